@@ -1,0 +1,75 @@
+# Makefile: the entry points of SEAGR: setup, generate, firmware, sim, test, demo and bench.
+# A fresh machine needs only `make demo` and `make test`; both run `setup` (idempotent) first.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+PY := .venv/bin/python
+STAMP := .venv/.setup-done
+BUILD := build
+NATIVE := $(BUILD)/native
+CORE := firmware/arduino/lib/seagr
+CC ?= gcc
+NATIVE_CFLAGS := -std=c11 -O2 -g -Wall -Wextra -Wconversion -Werror -I$(CORE)
+ASAN_FLAGS := -O1 -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
+CORE_SRCS := $(wildcard $(CORE)/*.c)
+CORE_HDRS := $(wildcard $(CORE)/*.h)
+
+.PHONY: help setup generate check-generated native test demo firmware sim bench clean
+
+help:
+	@echo "make demo    - run SEAGR on its built-in default (firmware simulator, sample scene)"
+	@echo "make test    - install what is needed, check generated code, run every test"
+	@echo "make setup | generate | check-generated | firmware | sim | bench | clean"
+
+setup: $(STAMP)
+$(STAMP): tools/setup.sh requirements.lock pyproject.toml
+	tools/setup.sh
+	touch $@
+
+generate: $(STAMP)
+	$(PY) tools/gen_protocol.py
+	$(PY) tools/gen_vectors.py
+
+check-generated: $(STAMP)
+	$(PY) tools/gen_protocol.py --check
+	$(PY) tools/gen_vectors.py --check
+
+# Native (PC) builds of the portable core for the tests: plain and sanitized.
+native: $(NATIVE)/libcodec.so $(NATIVE)/libcodec_asan.so $(NATIVE)/test_vectors
+
+$(NATIVE)/libcodec.so: $(CORE)/seagr_frame.c tests/c/codec_shim.c $(CORE_HDRS)
+	@mkdir -p $(@D)
+	$(CC) $(NATIVE_CFLAGS) -fPIC -shared $(filter %.c,$^) -o $@
+
+$(NATIVE)/libcodec_asan.so: $(CORE)/seagr_frame.c tests/c/codec_shim.c $(CORE_HDRS)
+	@mkdir -p $(@D)
+	$(CC) $(NATIVE_CFLAGS) $(ASAN_FLAGS) -fPIC -shared $(filter %.c,$^) -o $@
+
+$(NATIVE)/test_vectors: tests/c/test_vectors.c $(CORE)/seagr_frame.c $(CORE_HDRS)
+	@mkdir -p $(@D)
+	$(CC) $(NATIVE_CFLAGS) $(ASAN_FLAGS) $(filter %.c,$^) -o $@
+
+test: $(STAMP) check-generated native
+	$(NATIVE)/test_vectors protocol/vectors/frames.txt
+	$(PY) -m pytest
+
+demo: $(STAMP) native
+	.venv/bin/seagr-host demo
+
+# The firmware for the ATmega328P. For now the portable core only: its objects and their sizes.
+AVR_CFLAGS := -mmcu=atmega328p -DF_CPU=16000000L -Os -std=gnu11 -Wall -Wextra -ffunction-sections -fdata-sections
+firmware: $(STAMP)
+	@mkdir -p $(BUILD)/avr
+	@for src in $(CORE_SRCS); do avr-gcc $(AVR_CFLAGS) -I$(CORE) -c $$src -o $(BUILD)/avr/$$(basename $${src%.c}).o || exit 1; done
+	@echo "firmware: the Arduino application is not written yet (issues 3 and 4); portable core objects:"
+	avr-size $(BUILD)/avr/*.o
+
+sim:
+	@echo "sim: the firmware simulator is not written yet (issue 3)"
+
+bench: $(STAMP) native
+	$(CC) -std=c11 -O2 -I$(CORE) tests/c/bench_codec.c $(CORE)/seagr_frame.c -o $(NATIVE)/bench_codec
+	$(NATIVE)/bench_codec
+	$(PY) tools/bench_codec.py
+
+clean:
+	rm -rf $(BUILD)

@@ -1,0 +1,1 @@
+"""Subcommands of seagr-host, one module each (registered in seagr.cli.COMMANDS)."""
