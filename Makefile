@@ -10,10 +10,17 @@ CORE := firmware/arduino/lib/seagr
 CC ?= gcc
 NATIVE_CFLAGS := -std=c11 -O2 -g -Wall -Wextra -Wconversion -Werror -I$(CORE)
 ASAN_FLAGS := -O1 -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
-CORE_SRCS := $(wildcard $(CORE)/*.c)
+CORE_SRCS := $(wildcard $(CORE)/*.c)   # every core source builds for both gcc and avr-gcc
 CORE_HDRS := $(wildcard $(CORE)/*.h)
 
 .PHONY: help setup generate check-generated native test demo firmware sim bench clean
+
+# Each area adds its own targets in mk/*.mk and appends to these lists.
+TEST_PREREQS := native   # built before the Python tests run
+C_TESTS :=               # commands run by make test before pytest
+BENCHES :=               # targets run by make bench
+SIMS :=                  # targets built by make sim
+-include mk/*.mk
 
 help:
 	@echo "make demo    - run SEAGR on its built-in default (firmware simulator, sample scene)"
@@ -48,8 +55,9 @@ $(NATIVE)/test_vectors: tests/c/test_vectors.c $(CORE)/seagr_frame.c $(CORE_HDRS
 	@mkdir -p $(@D)
 	$(CC) $(NATIVE_CFLAGS) $(ASAN_FLAGS) $(filter %.c,$^) -o $@
 
-test: $(STAMP) check-generated native
+test: $(STAMP) check-generated $(TEST_PREREQS)
 	$(NATIVE)/test_vectors protocol/vectors/frames.txt
+	@for t in $(C_TESTS); do echo "$$t"; $$t || exit 1; done
 	$(PY) -m pytest
 
 demo: $(STAMP) native
@@ -63,10 +71,13 @@ firmware: $(STAMP)
 	@echo "firmware: the Arduino application is not written yet (issues 3 and 4); portable core objects:"
 	avr-size $(BUILD)/avr/*.o
 
-sim:
-	@echo "sim: the firmware simulator is not written yet (issue 3)"
+sim: $(SIMS)
+	@[ -n "$(SIMS)" ] || echo "sim: no simulator yet (issue 3)"
 
-bench: $(STAMP) native
+bench: $(STAMP) native bench-codec $(BENCHES)
+
+.PHONY: bench-codec
+bench-codec:
 	$(CC) -std=c11 -O2 -I$(CORE) tests/c/bench_codec.c $(CORE)/seagr_frame.c -o $(NATIVE)/bench_codec
 	$(NATIVE)/bench_codec
 	$(PY) tools/bench_codec.py

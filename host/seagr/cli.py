@@ -3,15 +3,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import pkgutil
 import sys
 
-from . import __version__
+from . import __version__, commands
 
-# name -> (module under seagr.commands, one-line help). Each module has add_arguments(parser)
-# and run(args) -> exit status, and imports its heavy dependencies inside run().
-COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("demo", "run SEAGR end to end on its built-in default, no hardware"),
-}
+# Every module in seagr.commands is a subcommand named after the module (underscores become
+# dashes). It has HELP (one line), add_arguments(parser) and run(args) -> exit status, and
+# imports its heavy dependencies inside run() so that --help stays fast.
 
 
 class CliError(Exception):
@@ -23,9 +22,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="seagr-host", description="SEAGR greeting robot host")
     parser.add_argument("--version", action="version", version=f"seagr-host {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name, (module, help_text) in COMMANDS.items():
-        mod = importlib.import_module(f"seagr.commands.{module}")
-        p = sub.add_parser(name, help=help_text, description=(mod.__doc__ or help_text).strip())
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name):
+        mod = importlib.import_module(f"seagr.commands.{info.name}")
+        name = info.name.replace("_", "-")
+        p = sub.add_parser(name, help=mod.HELP, description=(mod.__doc__ or mod.HELP).strip())
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
@@ -39,6 +39,9 @@ def main(argv: list[str] | None = None) -> int:
     except CliError as exc:
         print(f"seagr-host {args.command}: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into head and friends
+        sys.stdout = open("/dev/null", "w")
+        return 0
     except KeyboardInterrupt:
         print(f"seagr-host {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -1,1 +1,1 @@
-"""Subcommands of seagr-host, one module each (registered in seagr.cli.COMMANDS)."""
+"""Subcommands of seagr-host, one module each, found by seagr.cli (HELP, add_arguments, run)."""

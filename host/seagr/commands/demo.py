@@ -6,6 +6,8 @@ import argparse
 from .. import _protocol as P
 from .. import frame
 
+HELP = "run SEAGR end to end on its built-in default, no hardware"
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """No options yet."""
