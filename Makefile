@@ -16,7 +16,7 @@ CORE_HDRS := $(wildcard $(CORE)/*.h)
 .PHONY: help setup generate check-generated native test demo firmware sim bench clean
 
 # Each area adds its own targets in mk/*.mk and appends to these lists.
-TEST_PREREQS := native   # built before the Python tests run
+TEST_PREREQS := native $(BUILD)/avr/bench_codec.elf   # built before the Python tests run
 C_TESTS :=               # commands run by make test before pytest
 BENCHES :=               # targets run by make bench
 SIMS :=                  # targets built by make sim
@@ -68,10 +68,16 @@ sim: $(SIMS)
 
 bench: $(STAMP) native bench-codec $(BENCHES)
 
+# The codec on the ATmega328P itself: cycle counts from Timer1, run on simavr (16 MHz: 16 cycles = 1 us).
+$(BUILD)/avr/bench_codec.elf: tests/c/avr_bench_codec.c $(CORE)/seagr_frame.c $(CORE_HDRS)
+	@mkdir -p $(@D)
+	avr-gcc -mmcu=atmega328p -DF_CPU=16000000L -Os -std=gnu11 -Wall -Wextra -Werror -I$(CORE) $(filter %.c,$^) -o $@
+
 .PHONY: bench-codec
-bench-codec:
+bench-codec: $(BUILD)/avr/bench_codec.elf
 	$(CC) -std=c11 -O2 -I$(CORE) tests/c/bench_codec.c $(CORE)/seagr_frame.c -o $(NATIVE)/bench_codec
 	$(NATIVE)/bench_codec
+	simavr -m atmega328p -f 16000000 $< 2>&1 | grep -a 'AVR codec' | sed 's/\x1b\[[0-9;]*m//g'
 	$(PY) tools/bench_codec.py
 
 clean:

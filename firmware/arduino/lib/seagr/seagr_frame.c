@@ -1,14 +1,31 @@
 /* seagr_frame.c: COBS encoder/decoder and CRC-16/CCITT-FALSE for the host link, no heap, bounded buffers. */
 #include "seagr_frame.h"
 
+#if defined(__AVR__)
+#include <util/crc16.h>  /* _crc_xmodem_update: the same MSB-first 0x1021 CRC, in avr-libc's assembly */
+
+/* One byte into the CRC (avr-libc's version is about 5x faster than the loop below on the AVR). */
+static inline uint16_t crc16_byte(uint16_t crc, uint8_t byte)
+{
+    return _crc_xmodem_update(crc, byte);
+}
+#else
+/* One byte into the CRC, bit by bit, MSB first. */
+static inline uint16_t crc16_byte(uint16_t crc, uint8_t byte)
+{
+    crc = (uint16_t)(crc ^ (uint16_t)((unsigned)byte << 8));
+    for (uint8_t bit = 0; bit < 8u; bit++) {
+        uint16_t shifted = (uint16_t)((unsigned)crc << 1);
+        crc = (crc & 0x8000u) ? (uint16_t)(shifted ^ SEAGR_CRC_POLY) : shifted;
+    }
+    return crc;
+}
+#endif
+
 uint16_t seagr_crc16(uint16_t crc, const uint8_t *data, uint8_t len)
 {
     for (uint8_t i = 0; i < len; i++) {
-        crc = (uint16_t)(crc ^ (uint16_t)((unsigned)data[i] << 8));
-        for (uint8_t bit = 0; bit < 8u; bit++) {
-            uint16_t shifted = (uint16_t)((unsigned)crc << 1);
-            crc = (crc & 0x8000u) ? (uint16_t)(shifted ^ SEAGR_CRC_POLY) : shifted;
-        }
+        crc = crc16_byte(crc, data[i]);
     }
     return crc;
 }
