@@ -1,0 +1,93 @@
+/* servo.c: up to 6 hobby servos from the Timer1 compare-A interrupt, one pulse after another in a 20 ms frame. */
+#include <avr/interrupt.h>  /* ISR, cli, SREG */
+#include <util/atomic.h>    /* ATOMIC_BLOCK */
+
+#include "board.h"
+#include "seagr_hal.h"      /* hal_servo_write_us, SEAGR_SERVO_COUNT */
+
+#define SERVO_FRAME_US 20000u
+#define SERVO_MIN_US 500u
+#define SERVO_MAX_US 2500u
+#define SERVO_SLOT_GAP 0xFFu  /* the rest of the frame after the last pulse */
+
+#define SERVO_MASK_B (_BV(BOARD_SERVO_HEAD_BIT) | _BV(BOARD_SERVO_TORSO_BIT) | _BV(BOARD_SERVO_BASE_BIT))
+#define SERVO_MASK_D (_BV(BOARD_SERVO_LSHOULDER_BIT) | _BV(BOARD_SERVO_RSHOULDER_BIT) | _BV(BOARD_SERVO_RELBOW_BIT))
+
+/* Each channel's pin as its bit in PORTB or PORTD, in the order of enum seagr_servo. */
+static const uint8_t servo_bit_b[SEAGR_SERVO_COUNT] = {
+    _BV(BOARD_SERVO_HEAD_BIT), _BV(BOARD_SERVO_TORSO_BIT), 0, 0, 0, _BV(BOARD_SERVO_BASE_BIT)
+};
+static const uint8_t servo_bit_d[SEAGR_SERVO_COUNT] = {
+    0, 0, _BV(BOARD_SERVO_LSHOULDER_BIT), _BV(BOARD_SERVO_RSHOULDER_BIT), _BV(BOARD_SERVO_RELBOW_BIT), 0
+};
+
+/* Pulse widths in microseconds, 0 = off; written by the main loop, read by the ISR. */
+static volatile uint16_t servo_pulse_us[SEAGR_SERVO_COUNT];
+/* The slot the next compare match starts: its channel (or SERVO_SLOT_GAP), pin bits and length. */
+static uint8_t servo_next_slot = SERVO_SLOT_GAP;
+static uint8_t servo_next_b;
+static uint8_t servo_next_d;
+static uint16_t servo_next_ticks = (uint16_t)(SERVO_FRAME_US * BOARD_T1_TICKS_PER_US);
+/* Timer1 ticks taken by the pulses of this frame so far, the one scheduled next included. */
+static uint16_t servo_frame_used_ticks;
+
+void board_servo_init(void)
+{
+    DDRB |= SERVO_MASK_B;
+    DDRD |= SERVO_MASK_D;
+    PORTB &= (uint8_t)~SERVO_MASK_B;
+    PORTD &= (uint8_t)~SERVO_MASK_D;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        TCCR1A = 0;                 /* normal mode, OC1A/OC1B disconnected: the ISR drives the pins */
+        TCCR1B = _BV(CS11);         /* clk / 8 = 2 MHz, free running over 32.768 ms */
+        OCR1A = (uint16_t)(TCNT1 + 100u * BOARD_T1_TICKS_PER_US);
+        TIFR1 = _BV(OCF1A);
+        TIMSK1 |= _BV(OCIE1A);
+    }
+}
+
+/* Set a channel's pulse (clamped to 500..2500 us, 0 = off); the ISR uses it at the channel's next slot. */
+void hal_servo_write_us(uint8_t channel, uint16_t pulse_us)
+{
+    if (channel >= SEAGR_SERVO_COUNT) {
+        return;
+    }
+    if (pulse_us != 0u && pulse_us < SERVO_MIN_US) {
+        pulse_us = SERVO_MIN_US;
+    } else if (pulse_us > SERVO_MAX_US) {
+        pulse_us = SERVO_MAX_US;
+    }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        servo_pulse_us[channel] = pulse_us;
+    }
+}
+
+/* Start the slot prepared by the previous match: one write per port ends the last pulse and raises
+ * the next one at a fixed point after the match, so every width is exact. Then prepare the slot
+ * after it. Each compare time is the previous one plus a width: the frame never drifts. */
+ISR(TIMER1_COMPA_vect)
+{
+    PORTB = (uint8_t)((PORTB & (uint8_t)~SERVO_MASK_B) | servo_next_b);
+    PORTD = (uint8_t)((PORTD & (uint8_t)~SERVO_MASK_D) | servo_next_d);
+    OCR1A = (uint16_t)(OCR1A + servo_next_ticks);
+
+    uint8_t slot = (servo_next_slot == SERVO_SLOT_GAP) ? 0u : (uint8_t)(servo_next_slot + 1u);
+    if (slot == 0u) {
+        servo_frame_used_ticks = 0;
+    }
+    while (slot < SEAGR_SERVO_COUNT && servo_pulse_us[slot] == 0u) {
+        slot++;
+    }
+    if (slot < SEAGR_SERVO_COUNT) {
+        servo_next_ticks = (uint16_t)(servo_pulse_us[slot] * BOARD_T1_TICKS_PER_US);
+        servo_next_b = servo_bit_b[slot];
+        servo_next_d = servo_bit_d[slot];
+        servo_frame_used_ticks = (uint16_t)(servo_frame_used_ticks + servo_next_ticks);
+    } else {
+        servo_next_ticks = (uint16_t)((uint16_t)(SERVO_FRAME_US * BOARD_T1_TICKS_PER_US) - servo_frame_used_ticks);
+        servo_next_b = 0;
+        servo_next_d = 0;
+        slot = SERVO_SLOT_GAP;
+    }
+    servo_next_slot = slot;
+}
