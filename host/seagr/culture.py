@@ -1,0 +1,263 @@
+"""Culture selection Phi(b) (paper Eq. 2): the catalogue of protocol/cultures.toml, country lookup, user extensions."""
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from . import _protocol as P
+from .iso3166 import COUNTRIES
+
+NEUTRAL_ID = 0
+
+# Gestures an attendee or a user catalogue may ask for in GREET ("rest" and "step_back" are the
+# firmware's own); "none" means no gestures at all and becomes "still".
+GREET_GESTURES = {g.name.lower(): g for g in P.Gesture if g not in (P.Gesture.DEFAULT, P.Gesture.REST, P.Gesture.STEP_BACK)}
+GESTURE_ALIASES = {"none": P.Gesture.STILL, "no_gestures": P.Gesture.STILL, "handshake_invitation": P.Gesture.HANDSHAKE}
+
+
+class CatalogueError(ValueError):
+    """A user catalogue file that cannot be used; the message names the file, the entry and the field."""
+
+
+@dataclass(frozen=True)
+class Culture:
+    """One culture of the catalogue: the firmware's gesture and the host's phrases."""
+
+    id: int
+    key: str
+    name: str
+    gesture: str
+    language: str
+    phrase: str
+    phrases: dict[str, str] = field(default_factory=dict)
+    gesture_override: P.Gesture = P.Gesture.DEFAULT
+
+    def phrase_for(self, language: str | None) -> tuple[str, str]:
+        """(phrase, language) in the preferred language when the catalogue has it, else its own."""
+        primary = primary_language(language) if language else None
+        if primary is not None and primary != primary_language(self.language) and primary in self.phrases:
+            return self.phrases[primary], primary
+        return self.phrase, self.language
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The outcome of Phi(b) for one visitor."""
+
+    culture: Culture
+    gesture: P.Gesture  # what GREET carries: DEFAULT (the culture's own) or an override
+    phrase: str
+    language: str
+    reason: str  # why this culture and gesture, for the log
+
+    @property
+    def gesture_name(self) -> str:
+        """The gesture the robot will perform."""
+        return self.culture.gesture if self.gesture == P.Gesture.DEFAULT else self.gesture.name.lower()
+
+
+def primary_language(tag: str) -> str:
+    """The primary subtag of a language tag, lower case: 'pt-BR' -> 'pt'."""
+    return tag.replace("_", "-").split("-", 1)[0].lower()
+
+
+def parse_gesture(text: str) -> P.Gesture | None:
+    """A greeting preference as GREET's gesture: None for blank, STILL for 'none'; ValueError otherwise."""
+    word = text.strip().lower().replace("-", "_").replace(" ", "_")
+    if not word or word == "default":
+        return None
+    if word in GESTURE_ALIASES:
+        return GESTURE_ALIASES[word]
+    if word in GREET_GESTURES:
+        return GREET_GESTURES[word]
+    raise ValueError(f"unknown gesture {text.strip()!r} (one of {', '.join(sorted(GREET_GESTURES))}, or none)")
+
+
+def _norm(name: str) -> str:
+    """A country name or code folded for lookup."""
+    return " ".join(name.replace(".", " ").replace(",", " ").split()).casefold()
+
+
+class Catalogue:
+    """Cultures by id and countries (ISO 3166 alpha-2) to culture ids, with every name and code indexed."""
+
+    def __init__(self, cultures: dict[int, Culture], country_culture: dict[str, int], names: dict[str, str]) -> None:
+        self.cultures = cultures
+        self.country_culture = country_culture  # alpha-2 -> culture id
+        self._names = names  # folded name / alpha-2 / alpha-3 -> alpha-2
+        self.sources: list[str] = ["protocol/cultures.toml"]
+
+    @classmethod
+    def default(cls) -> Catalogue:
+        """The catalogue generated from protocol/cultures.toml, over every ISO 3166-1 country."""
+        names: dict[str, str] = {}
+        for alpha2, alpha3, *country_names in COUNTRIES:
+            for n in (alpha2, alpha3, *country_names):
+                names[_norm(n)] = alpha2
+        cultures: dict[int, Culture] = {}
+        country_culture: dict[str, int] = {}
+        for c in P.CULTURES:
+            cultures[c["id"]] = Culture(c["id"], c["key"], c["name"], c["gesture"], c["language"], c["phrase"],
+                                        dict(c["phrases"]))
+            for alpha2, alpha3, name in c["countries"]:
+                country_culture[alpha2] = c["id"]
+                for n in (alpha2, alpha3, name):
+                    names[_norm(n)] = alpha2
+        return cls(cultures, country_culture, names)
+
+    def resolve_country(self, text: str) -> str | None:
+        """ISO alpha-2 of a country name, alpha-2 or alpha-3 code; None when unknown."""
+        return self._names.get(_norm(text))
+
+    def culture_of_country(self, alpha2: str | None) -> Culture:
+        """The culture of a country, neutral when it has none."""
+        return self.cultures[self.country_culture.get(alpha2, NEUTRAL_ID)] if alpha2 else self.cultures[NEUTRAL_ID]
+
+    def find_culture(self, ref: Any) -> Culture | None:
+        """A culture by id or key."""
+        if isinstance(ref, int) and not isinstance(ref, bool):
+            return self.cultures.get(ref)
+        if isinstance(ref, str):
+            for c in self.cultures.values():
+                if c.key == ref.strip().lower():
+                    return c
+        return None
+
+    def select(self, attendee: Any | None, venue_language: str | None = None) -> Selection:
+        """Phi(b): culture, gesture and phrase for an attendee record (None: no badge or not registered)."""
+        if attendee is None:
+            culture = self.cultures[NEUTRAL_ID]
+            phrase, language = culture.phrase_for(venue_language)
+            return Selection(culture, culture.gesture_override, phrase, language, "no attendee record: neutral")
+        culture = self.culture_of_country(attendee.nationality)
+        reason = (f"nationality {attendee.nationality} -> {culture.key}" if culture.id != NEUTRAL_ID
+                  else f"nationality {attendee.nationality or 'not given'} has no culture entry: neutral")
+        gesture = culture.gesture_override
+        if attendee.greeting_preference is not None:
+            gesture = attendee.greeting_preference
+            reason += f"; attendee prefers {'no gestures' if gesture == P.Gesture.STILL else gesture.name.lower()}"
+        phrase, language = culture.phrase_for(attendee.preferred_language or venue_language)
+        return Selection(culture, gesture, phrase, language, reason)
+
+    def extend(self, path: str | Path) -> Catalogue:
+        """A new catalogue with a user file (TOML or JSON) applied: countries mapped, phrases added or replaced.
+
+        The file holds [[culture]] entries (key or id of an existing culture; phrase, language, phrases,
+        gesture) and [[country]] entries (country: a name or code, ISO or new; culture: key or id;
+        optional names and alpha3). A new culture id needs a firmware rebuild and is refused.
+        """
+        path = Path(path)
+        data = _read_user_file(path)
+        cultures = dict(self.cultures)
+        country_culture = dict(self.country_culture)
+        names = dict(self._names)
+        errors: list[str] = []
+        unknown = set(data) - {"culture", "country"}
+        if unknown:
+            errors.append(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (expected culture, country)")
+        for i, entry in enumerate(_entries(path, data, "culture", errors)):
+            where = f"{path}: culture[{i}]"
+            ref = entry.get("key", entry.get("id"))
+            base = self.find_culture(ref)
+            if base is None:
+                errors.append(f"{where}: key: {ref!r} is not a culture of the firmware catalogue "
+                              f"({', '.join(c.key for c in self.cultures.values())}); a new culture needs a firmware rebuild")
+                continue
+            changes: dict[str, Any] = {}
+            for fld in ("phrase", "language", "name"):
+                if fld in entry:
+                    if not isinstance(entry[fld], str) or not entry[fld].strip():
+                        errors.append(f"{where}: {fld}: must be a non-empty string")
+                    else:
+                        changes[fld] = entry[fld].strip()
+            if "phrases" in entry:
+                if not isinstance(entry["phrases"], dict) or not all(
+                        isinstance(k, str) and isinstance(v, str) and v.strip() for k, v in entry["phrases"].items()):
+                    errors.append(f"{where}: phrases: must map language codes to non-empty strings")
+                else:
+                    changes["phrases"] = {**base.phrases, **{primary_language(k): v.strip() for k, v in entry["phrases"].items()}}
+            if "gesture" in entry:
+                try:
+                    g = parse_gesture(str(entry["gesture"]))
+                    changes["gesture_override"] = g if g is not None else P.Gesture.DEFAULT
+                except ValueError as exc:
+                    errors.append(f"{where}: gesture: {exc}")
+            extra = set(entry) - {"key", "id", "phrase", "language", "name", "phrases", "gesture"}
+            if extra:
+                errors.append(f"{where}: unknown field(s) {', '.join(sorted(extra))}")
+            cultures[base.id] = replace(cultures[base.id], **changes)
+        for i, entry in enumerate(_entries(path, data, "country", errors)):
+            where = f"{path}: country[{i}]"
+            text = entry.get("country")
+            if not isinstance(text, str) or not text.strip():
+                errors.append(f"{where}: country: missing (a country name, ISO alpha-2 or alpha-3 code)")
+                continue
+            target = self.find_culture(entry.get("culture"))
+            if target is None:
+                errors.append(f"{where}: culture: {entry.get('culture')!r} is not a culture of the catalogue")
+                continue
+            alpha2 = names.get(_norm(text))
+            if alpha2 is None:
+                code = text.strip().upper()
+                if len(code) != 2 or not code.isalpha():
+                    errors.append(f"{where}: country: {text!r} is not an ISO 3166 country; "
+                                  "give a new one as a two-letter code with names = [...]")
+                    continue
+                alpha2 = code
+            aliases = entry.get("names", [])
+            if not isinstance(aliases, list) or not all(isinstance(a, str) and a.strip() for a in aliases):
+                errors.append(f"{where}: names: must be a list of non-empty strings")
+                continue
+            extra = set(entry) - {"country", "culture", "names", "alpha3"}
+            if extra:
+                errors.append(f"{where}: unknown field(s) {', '.join(sorted(extra))}")
+            country_culture[alpha2] = target.id
+            for n in (alpha2, *aliases, *([entry["alpha3"]] if isinstance(entry.get("alpha3"), str) else [])):
+                names[_norm(n)] = alpha2
+        if errors:
+            raise CatalogueError("\n".join(errors))
+        out = Catalogue(cultures, country_culture, names)
+        out.sources = [*self.sources, str(path)]
+        return out
+
+
+def _read_user_file(path: Path) -> dict[str, Any]:
+    """A user catalogue file parsed by its suffix (.toml or .json)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CatalogueError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        if path.suffix.lower() == ".json":
+            data = json.loads(text)
+        elif path.suffix.lower() == ".toml":
+            data = tomllib.loads(text)
+        else:
+            raise CatalogueError(f"{path}: unknown format (expected .toml or .json)")
+    except json.JSONDecodeError as exc:
+        raise CatalogueError(f"{path}:{exc.lineno}: {exc.msg}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CatalogueError(f"{path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise CatalogueError(f"{path}: expected a table with culture and country entries")
+    return data
+
+
+def _entries(path: Path, data: dict[str, Any], section: str, errors: list[str]) -> list[dict[str, Any]]:
+    """The list of tables in one section, recording an error when it is not one."""
+    entries = data.get(section, [])
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        errors.append(f"{path}: {section}: must be a list of tables ([[{section}]])")
+        return []
+    return entries
+
+
+def load_catalogue(paths: list[str | Path] | None = None) -> Catalogue:
+    """The default catalogue with each user file applied in order."""
+    cat = Catalogue.default()
+    for p in paths or []:
+        cat = cat.extend(p)
+    return cat
