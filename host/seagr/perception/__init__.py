@@ -1,0 +1,58 @@
+"""The host's eyes: frame sources, faces, emotion (fer's model on LiteRT) and badges.
+
+Public API (what the orchestrator calls):
+
+    open_source(spec) -> FrameSource
+        spec: a camera index (int or digits), a video file, an image file or a folder of images.
+        Iterate it for BGR uint8 frames; close() it (or use it as a context manager). A camera,
+        file or folder that cannot be opened raises SourceError with the reason.
+    read_image(path) -> BGR frame (SourceError naming the file when it cannot be read)
+
+    FaceDetector(kind="blazeface" | "haar", **options) -> detector with .detect(bgr) -> list[Box]
+        blazeface: MediaPipe BlazeFace on LiteRT (model="full" up to about 5 m, or "short"),
+        options min_score=0.5, num_threads=2. haar: OpenCV's frontal-face cascade, options
+        scale_factor=1.1, min_neighbors=5, min_size_px=50 (fer's own settings).
+    Box(x, y, w, h, score): pixels in the frame; .area_px, .centre, .as_dict()
+    pick_visitor(boxes, frame_shape) -> Box | None: the largest, most central face
+
+    EMOTIONS = ("angry", "disgust", "fear", "happy", "sad", "surprise", "neutral")
+    EmotionModel(num_threads=1) with .predict(bgr, box) -> numpy array of 7 probabilities
+        (EMOTIONS order), or None where fer itself would skip the box (an empty crop). The input
+        is prepared exactly as fer 25.10.3 prepares it (see emotion.fer_crop).
+    coarse(probs, threshold=DEFAULT_THRESHOLD) -> "relaxed" | "neutral" | "stressed" | "unknown"
+        relaxed = happy; neutral = neutral + surprise; stressed = angry + disgust + fear + sad. The
+        category with the most probability wins if it gathers at least threshold (0.5), else
+        unknown; probs None (no face, no consent) is unknown.
+    EmotionSmoother(window=8, threshold=DEFAULT_THRESHOLD): .add(probs), .probs (mean of the last
+        window frames, or None), .count, .category(threshold=None), .reset()
+
+    analyze_frame(bgr, detector, model, consent, threshold=DEFAULT_THRESHOLD) -> dict
+        {"consent", "faces": [{"box", "probs", "category"}], "visitor", "category"}; with consent
+        False nothing runs (no detection, no model) and the category is unknown.
+
+    BadgeReader(pattern=None, formats=("QRCode", "MicroQRCode", "Aztec", "DataMatrix"))
+        .read(bgr) -> list[Badge]; Badge(text, format, badge_id, box). pattern: a regular
+        expression for the badge id in the payload (group "id", else group 1, else the match);
+        without it badge_id_from's rules (plain ids, URLs, vCards).
+    BadgeVote(window=15): .add(list[Badge]) once per frame, .votes, .winner(min_votes=2) -> id or
+        None (also None on a tie), .reset()
+
+Nothing here writes frames to disk.
+"""
+from __future__ import annotations
+
+from .badges import BADGE_FORMATS, Badge, BadgeReader, BadgeVote, badge_id_from
+from .emotion import (CATEGORIES, DEFAULT_THRESHOLD, EMOTIONS, EmotionModel, EmotionSmoother,
+                      category_masses, coarse)
+from .faces import DETECTORS, BlazeFace, Box, FaceDetector, HaarFaces, pick_visitor
+from .pipeline import analyze_frame
+from .sources import FrameSource, SourceError, open_source, read_image
+
+__all__ = [
+    "BADGE_FORMATS", "Badge", "BadgeReader", "BadgeVote", "badge_id_from",
+    "CATEGORIES", "DEFAULT_THRESHOLD", "EMOTIONS", "EmotionModel", "EmotionSmoother",
+    "category_masses", "coarse",
+    "DETECTORS", "BlazeFace", "Box", "FaceDetector", "HaarFaces", "pick_visitor",
+    "analyze_frame",
+    "FrameSource", "SourceError", "open_source", "read_image",
+]
