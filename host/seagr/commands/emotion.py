@@ -1,0 +1,44 @@
+"""Faces and their emotions in image files: one JSON object per image on stdout."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+HELP = "detect faces and estimate their emotion in images (one JSON line per image)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """IMAGE..., the detector and the confidence threshold."""
+    parser.add_argument("images", nargs="+", metavar="IMAGE", help="image files to analyse")
+    parser.add_argument("--detector", choices=("blazeface", "haar"), default="blazeface",
+                        help="face detector (default: blazeface, MediaPipe's model on LiteRT; "
+                             "haar: OpenCV's cascade, the paper's)")
+    parser.add_argument("--threshold", type=float, default=None, metavar="P",
+                        help="least probability the winning coarse category needs, else unknown "
+                             "(default 0.5)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Analyse each image; unreadable ones are reported on stderr and make the exit status 1."""
+    from ..cli import CliError
+    from ..perception import DEFAULT_THRESHOLD, EmotionModel, FaceDetector, SourceError, analyze_frame, read_image
+
+    threshold = DEFAULT_THRESHOLD if args.threshold is None else args.threshold
+    if not 0.0 <= threshold <= 1.0:
+        raise CliError(f"--threshold must be between 0 and 1, got {threshold}")
+    detector = FaceDetector(args.detector)
+    model = EmotionModel()
+    status = 0
+    for path in args.images:
+        try:
+            frame = read_image(path)
+        except SourceError as exc:
+            print(f"seagr-host emotion: {exc}", file=sys.stderr)
+            status = 1
+            continue
+        # The operator asked for this analysis of these files: that is the consent here.
+        result = analyze_frame(frame, detector, model, consent=True, threshold=threshold)
+        result.pop("consent")
+        print(json.dumps({"file": path, "detector": args.detector, **result}), flush=True)
+    return status
