@@ -1,0 +1,116 @@
+"""The attendee registry on real CSV and JSON files: good rows, every bad row as file:line: field: problem, duplicates, speed."""
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from seagr import _protocol as P
+from seagr.registry import Registry, RegistryError
+
+HEADER = "badge_id,name,nationality,preferred_language,greeting_preference,face_analysis_consent\n"
+
+
+def write(tmp_path, name, text):
+    """A registry file with this content."""
+    p = tmp_path / name
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def test_csv_rows_parse_into_attendees(tmp_path):
+    p = write(tmp_path, "a.csv", HEADER + "A1,Aiko Tanaka,Japan,ja,,yes\nA2,Bob,USA,en-US,none,no\n"
+              "A3,,DEU,,bow,true\nA4,Zoe,esp,es,,\n")
+    reg = Registry.load(p)
+    assert len(reg) == 4
+    a1 = reg.lookup("A1")
+    assert (a1.nationality, a1.preferred_language, a1.greeting_preference, a1.face_analysis_consent) == ("JP", "ja", None, True)
+    assert a1.name == "Aiko Tanaka"
+    assert reg.lookup("A2").greeting_preference == P.Gesture.STILL
+    assert reg.lookup("A2").nationality == "US"
+    assert reg.lookup("A3").greeting_preference == P.Gesture.BOW and reg.lookup("A3").name is None
+    assert reg.lookup("A4").nationality == "ES" and reg.lookup("A4").face_analysis_consent is False
+    assert reg.lookup(" A1 ") == a1
+    assert reg.lookup("nobody") is None and reg.lookup(None) is None
+    assert {a.badge_id for a in reg} == {"A1", "A2", "A3", "A4"}
+
+
+def test_every_bad_csv_row_is_named_by_file_line_and_field(tmp_path):
+    p = write(tmp_path, "bad.csv", HEADER + "A1,Aiko,Japan,ja,,yes\n"
+              "A2,X,Narnia,en,,yes\n"                 # line 3
+              "A1,Dup,JP,en,,no\n"                    # line 4
+              "A4,Y,FR,fr,wave,maybe\n"               # line 5
+              "A5,Z,FR,english!,,no\n"                # line 6
+              "A6,too,few\n"                          # line 7
+              ",Empty,FR,fr,,no\n")                   # line 8
+    with pytest.raises(RegistryError) as err:
+        Registry.load(p)
+    problems = err.value.problems
+    assert f"{p}:3: nationality: unknown country 'Narnia' (a country name, ISO 3166 alpha-2 or alpha-3)" in problems
+    assert f"{p}:4: badge_id: duplicate 'A1' (first on line 2)" in problems
+    assert any(s.startswith(f"{p}:5: greeting_preference: unknown gesture 'wave'") for s in problems)
+    assert f"{p}:5: face_analysis_consent: 'maybe' is not yes or no" in problems
+    assert any(s.startswith(f"{p}:6: preferred_language:") for s in problems)
+    assert f"{p}:7: row: 3 fields, the header has 6" in problems
+    assert f"{p}:8: badge_id: empty" in problems
+    assert len(problems) == 7
+
+
+def test_missing_column_and_empty_file(tmp_path):
+    p = write(tmp_path, "cols.csv", "badge_id,nationality\nA1,JP\n")
+    with pytest.raises(RegistryError, match=r"cols.csv:1: header: missing column\(s\) preferred_language, greeting_preference, face_analysis_consent"):
+        Registry.load(p)
+    with pytest.raises(RegistryError, match=r"empty.csv:1: header: the file is empty"):
+        Registry.load(write(tmp_path, "empty.csv", ""))
+    with pytest.raises(RegistryError, match=r"unknown registry format '.xlsx'"):
+        Registry.load(write(tmp_path, "r.xlsx", "x"))
+    with pytest.raises(RegistryError, match="cannot read"):
+        Registry.load(tmp_path / "absent.csv")
+
+
+def test_json_registry_with_line_numbers(tmp_path):
+    rows = [
+        {"badge_id": "J1", "nationality": "IN", "preferred_language": "hi", "greeting_preference": "namaste",
+         "face_analysis_consent": True, "name": "Priya"},
+        {"badge_id": "J2", "nationality": "Thailand", "preferred_language": None, "greeting_preference": "",
+         "face_analysis_consent": False},
+    ]
+    good = write(tmp_path, "good.json", json.dumps({"attendees": rows}, indent=2))
+    reg = Registry.load(good)
+    assert reg.lookup("J1").greeting_preference == P.Gesture.NAMASTE and reg.lookup("J1").face_analysis_consent
+    assert reg.lookup("J2").nationality == "TH" and reg.lookup("J2").preferred_language is None
+    bad_rows = rows + [{"badge_id": "J3", "nationality": ["JP"], "preferred_language": "ja",
+                        "greeting_preference": "bow", "face_analysis_consent": "yes"},
+                       {"badge_id": "J1", "nationality": "JP", "preferred_language": "ja",
+                        "greeting_preference": "bow"}]
+    text = "[\n" + ",\n".join(json.dumps(r) for r in bad_rows) + "\n]\n"
+    bad = write(tmp_path, "bad.json", text)
+    with pytest.raises(RegistryError) as err:
+        Registry.load(bad)
+    assert err.value.problems == [f"{bad}:4: nationality: ['JP'] is not text",
+                                  f"{bad}:5: face_analysis_consent: missing"]
+    with pytest.raises(RegistryError, match=r"broken.json:2: JSON:"):
+        Registry.load(write(tmp_path, "broken.json", '[\n{"badge_id": }\n]'))
+
+
+def test_json_duplicate_is_an_error(tmp_path):
+    row = {"badge_id": "D1", "nationality": "FR", "preferred_language": "fr", "greeting_preference": "",
+           "face_analysis_consent": "no"}
+    p = write(tmp_path, "dup.json", json.dumps([row, row], indent=1))
+    with pytest.raises(RegistryError) as err:
+        Registry.load(p)
+    assert err.value.problems == [f"{p}:9: badge_id: duplicate 'D1' (first on line 2)"]
+
+
+def test_100000_rows_load_fast(tmp_path):
+    nations = ["Japan", "JP", "USA", "DEU", "France", "Spain", "IN", "BRA", "Thailand", "NG", "AE", "GB"]
+    lines = [HEADER] + [f"B{i:06d},Person {i},{nations[i % 12]},{['en', 'ja', ''][i % 3]},"
+                        f"{['', 'none', 'bow'][i % 3]},{['yes', 'no'][i % 2]}\n" for i in range(100_000)]
+    p = write(tmp_path, "big.csv", "".join(lines))
+    t0 = time.perf_counter()
+    reg = Registry.load(p)
+    elapsed_s = time.perf_counter() - t0
+    assert len(reg) == 100_000
+    assert reg.lookup("B099996").nationality == "JP" and reg.lookup("B000004").greeting_preference == P.Gesture.STILL
+    assert elapsed_s < 3.0, "a loose ceiling only; make bench measures the real figure"

@@ -1,0 +1,62 @@
+"""Speech with the real espeak-ng: a voice per language, softened = slower/quieter/lower, WAV sink, no audio device."""
+from __future__ import annotations
+
+import array
+import shutil
+import wave
+
+import pytest
+
+from seagr import _protocol as P
+from seagr.speech import Speaker, SpeechError, voice_for
+
+pytestmark = pytest.mark.skipif(shutil.which("espeak-ng") is None, reason="espeak-ng is not installed (make setup)")
+
+
+def rms(path):
+    """Root-mean-square level of a 16-bit mono WAV."""
+    with wave.open(str(path), "rb") as w:
+        samples = array.array("h", w.readframes(w.getnframes()))
+    return (sum(s * s for s in samples) / len(samples)) ** 0.5
+
+
+def test_voice_per_language():
+    assert [voice_for(x) for x in ("ja", "hi", "de", "fr", "ar", "pt-BR", "th", "en", None, "en-GB")] == \
+        ["ja", "hi", "de", "fr-fr", "ar", "pt-br", "th", "en-us", "en-us", "en-gb"]
+
+
+def test_every_catalogue_phrase_speaks_in_its_voice(tmp_path):
+    speaker = Speaker(tmp_path)
+    for c in P.CULTURES:
+        u = speaker.say(c["phrase"], c["language"])
+        assert u.wav_path.exists() and u.audio_s > 0.2, c["key"]
+
+
+def test_softened_is_slower_and_quieter(tmp_path):
+    speaker = Speaker(tmp_path)
+    normal = speaker.say("Hello, and welcome", "en", P.Tone.NORMAL)
+    soft = speaker.say("Hello, and welcome", "en", P.Tone.SOFTENED)
+    assert soft.audio_s > normal.audio_s * 1.15
+    assert rms(soft.wav_path) < rms(normal.wav_path) * 0.8
+
+
+def test_japanese_in_kana_is_spoken_not_spelled(tmp_path):
+    u = Speaker(tmp_path).say("こんにちは", "ja")
+    assert 0.4 < u.audio_s < 2.5
+
+
+def test_no_audio_device_is_a_clear_error_not_a_crash(tmp_path, monkeypatch):
+    monkeypatch.setenv("AUDIODEV", "/nonexistent-audio-device")
+    monkeypatch.setenv("AUDIODRIVER", "alsa")
+    with pytest.raises(SpeechError, match="no audio device|cannot play"):
+        Speaker().say("Hello", "en")
+    with pytest.raises(SpeechError, match="nothing to say"):
+        Speaker(tmp_path).say("  ", "en")
+
+
+def test_say_async_reports_done(tmp_path):
+    got = []
+    speaker = Speaker(tmp_path)
+    speaker.say_async("Namaste", "hi", P.Tone.NORMAL, got.append)
+    speaker.wait(10)
+    assert len(got) == 1 and got[0].wav_path.exists()
