@@ -1,0 +1,169 @@
+"""The link client over real ptys with pyserial: HELLO on open or on request, schema refusal, ACK/NACK, retransmission, heartbeats, reconnection."""
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from fwpeer import FirmwarePeer
+from seagr import _protocol as P
+from seagr.link import Link, LinkDown, NackError, SchemaMismatch
+
+
+def wait_for(pred, timeout_s=3.0):
+    """Poll pred until true or timeout; its last value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()
+
+
+def kinds(frames):
+    """Message ids of received frames."""
+    return [f.msg_id for f in frames]
+
+
+def test_hello_on_open_and_greet_acked():
+    peer = FirmwarePeer()
+    link = Link(peer.path)
+    try:
+        t0 = time.monotonic()
+        hello = link.open()
+        assert time.monotonic() - t0 < 0.5, "the boot HELLO is used, no fixed sleep"
+        assert hello.schema_hash == P.SCHEMA_HASH and link.up
+        assert peer.received == [] or P.HelloReq.ID not in kinds(peer.received)
+        rtt_ms = link.greet(3, P.Gesture.DEFAULT, 27853, 27853, P.Tone.NORMAL)
+        assert rtt_ms < 40
+        assert peer.greets_run == [P.Greet(3, 0, 27853, 27853, 0)]
+        ev = None
+        while ev is None or ev.kind != "event":
+            ev = link.next_event(2.0)
+            assert ev is not None
+        assert ev.event.event == P.EventKind.GESTURE_STARTED
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_no_reset_on_open_sends_hello_req():
+    peer = FirmwarePeer(hello_on_open=False)
+    link = Link(peer.path)
+    try:
+        link.open()
+        assert P.HelloReq.ID in kinds(peer.received)
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_schema_mismatch_is_refused_naming_both_hashes():
+    peer = FirmwarePeer(schema_hash=0xDEADBEEF)
+    link = Link(peer.path, reconnect=False)
+    with pytest.raises(SchemaMismatch, match=rf"firmware 0xDEADBEEF, host 0x{P.SCHEMA_HASH:08X}"):
+        link.open()
+    assert not link.up
+    link.close()
+    peer.unplug()
+
+
+def test_silent_port_times_out_with_a_clear_message():
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    link = Link(path, hello_wait_ms=400, reconnect=False)
+    with pytest.raises(LinkDown, match="no HELLO .* within 400 ms"):
+        link.open()
+    link.close()
+    os.close(master)
+    os.close(slave)
+    with pytest.raises(LinkDown, match="cannot open"):
+        Link("/dev/does-not-exist", reconnect=False).open()
+
+
+def test_lost_greet_is_retransmitted_with_the_same_seq_and_run_once():
+    peer = FirmwarePeer(drop_first=2)
+    link = Link(peer.path)
+    try:
+        link.open()
+        link.greet(1, P.Gesture.DEFAULT, P.Q15_ONE, P.Q15_ONE, P.Tone.NORMAL)
+        greets = [f for f in peer.received if f.msg_id == P.Greet.ID]
+        assert len(greets) == 3 and len({f.seq for f in greets}) == 1
+        assert len(peer.greets_run) == 1
+        assert link.stats.retransmits == 2
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_unanswered_command_reports_link_down():
+    peer = FirmwarePeer(drop_first=100)
+    link = Link(peer.path, reconnect=False)
+    try:
+        link.open()
+        with pytest.raises(LinkDown, match=f"after {P.RETRIES + 1} tries"):
+            link.greet(1, 0, P.Q15_ONE, P.Q15_ONE, 0)
+        assert not link.up
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_nack_is_a_typed_error():
+    peer = FirmwarePeer(greet_nack=P.NackReason.WRONG_STATE)
+    link = Link(peer.path)
+    try:
+        link.open()
+        with pytest.raises(NackError) as err:
+            link.greet(1, 0, P.Q15_ONE, P.Q15_ONE, 0)
+        assert err.value.reason == P.NackReason.WRONG_STATE
+        assert "wrong_state: not allowed in the gate's current state" in str(err.value)
+        assert link.up
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_heartbeats_status_and_config():
+    peer = FirmwarePeer()
+    link = Link(peer.path)
+    try:
+        link.open()
+        assert wait_for(lambda: kinds(peer.received).count(P.Heartbeat.ID) >= 3, 2.0)
+        status = link.status()
+        assert status.flags & P.StatusFlag.HOST_ONLINE
+        assert link.config_get(P.ConfigKey.D_MIN_MM) == 500
+        assert link.config_set(P.ConfigKey.D_MIN_MM, 0, 600) == 600
+        assert link.config_get(P.ConfigKey.D_MIN_MM) == 600
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_reconnects_after_an_unplug(tmp_path):
+    port = tmp_path / "ttySEAGR"  # like /dev/serial/by-id/...: a stable name for a changing device
+    peer = FirmwarePeer()
+    port.symlink_to(peer.path)
+    link = Link(str(port))
+    try:
+        link.open()
+        peer.unplug()
+        ev = link.next_event(2.0)
+        while ev is not None and ev.kind != "down":
+            ev = link.next_event(2.0)
+        assert ev is not None and ev.kind == "down"
+        with pytest.raises(LinkDown):
+            link.greet(1, 0, P.Q15_ONE, P.Q15_ONE, 0)
+        peer = FirmwarePeer()
+        port.unlink()
+        port.symlink_to(peer.path)
+        ev = link.next_event(3.0)
+        while ev is not None and ev.kind != "up":
+            ev = link.next_event(3.0)
+        assert ev is not None and ev.kind == "up" and link.up
+        link.greet(2, 0, P.Q15_ONE, P.Q15_ONE, 0)
+        assert len(peer.greets_run) == 1 and link.stats.reconnects == 1
+    finally:
+        link.close()
+        peer.unplug()
