@@ -26,7 +26,6 @@
 
 #define MCU_HZ 16000000.0
 #define SERVO_COUNT 6
-#define SERVO_JITTER_US 2       /* pin-edge jitter from other ISRs: smaller changes are not reported */
 #define SERVO_OFF_US 45000      /* no pulse for this long: the channel is off */
 #define PUMP_US 200             /* host I/O, scenario and pacing every 200 us of simulated time */
 #define ECHO_DELAY_US 400       /* HC-SR04: trigger end to echo rise (the 40 kHz burst) */
@@ -42,6 +41,8 @@
 #define SPL_ADDR 0x5D
 #define SPH_ADDR 0x5E
 #define SRAM_START 0x100
+#define UART_BYTE_CYCLES 1360   /* 10 bits at 117647 Bd (UBRR 16 with U2X, as the firmware sets it) */
+#define UART_LOG_BYTES 128      /* --trace-uart prints at most this many bytes of a frame */
 
 enum fault { FAULT_NONE, FAULT_NOECHO, FAULT_STUCK };
 
@@ -52,6 +53,7 @@ struct options {
     double speed;
     bool reset_on_open;
     bool trace;
+    bool trace_uart;
 };
 
 /* A scenario line: a command applied when simulated time reaches t_ms. */
@@ -73,7 +75,7 @@ struct servo {
     uint32_t pulses;
 };
 
-static struct options opt = { "build/avr/seagr.elf", NULL, 1.0, true, false };
+static struct options opt = { "build/avr/seagr.elf", NULL, 1.0, true, false, false };
 static avr_t *avr;
 static volatile sig_atomic_t stop_requested;
 static bool quit_requested;
@@ -94,6 +96,15 @@ static size_t rx_head, rx_tail;
 static bool uart_xon = true;
 static uint64_t uart_rx_bytes, uart_tx_bytes, uart_tx_dropped;
 static uint32_t resets;
+
+/* --trace-uart: one frame in each direction being collected up to its 0x00, with its wire times. */
+struct uart_log {
+    uint8_t bytes[UART_LOG_BYTES];
+    size_t len;
+    avr_cycle_count_t start_cycle;
+};
+static struct uart_log rx_log, tx_log;
+static avr_cycle_count_t rx_wire_free_cycle;
 
 /* Control input. */
 static struct event events[MAX_EVENTS];
@@ -264,7 +275,7 @@ static void servo_changed(avr_irq_t *irq, uint32_t value, void *param)
     if (width_us > s->max_us) {
         s->max_us = width_us;
     }
-    if (s->reported_us == 0 || abs(width_us - s->reported_us) > SERVO_JITTER_US) {
+    if (width_us != s->reported_us) {
         s->reported_us = width_us;
         if (opt.trace) {
             out("T %ld servo %d %d", sim_ms(), (int)(s - servos), width_us);
@@ -301,12 +312,40 @@ static void gpior0_written(avr_t *a, avr_io_addr_t addr, uint8_t v, void *param)
     loop_count++;
 }
 
+/* --trace-uart: add a byte to a direction's frame; at its 0x00 print `U <start_us> <end_us> rx|tx <hex>`. */
+static void uart_log_byte(struct uart_log *log, const char *dir, uint8_t b, avr_cycle_count_t wire_start)
+{
+    if (!opt.trace_uart) {
+        return;
+    }
+    if (log->len == 0) {
+        log->start_cycle = wire_start;
+    }
+    if (log->len < UART_LOG_BYTES) {
+        log->bytes[log->len] = b;
+    }
+    log->len++;
+    if (b != 0) {
+        return;
+    }
+    char hex[UART_LOG_BYTES * 2 + 1];
+    size_t shown = log->len < UART_LOG_BYTES ? log->len : UART_LOG_BYTES;
+    for (size_t i = 0; i < shown; i++) {
+        snprintf(hex + 2 * i, 3, "%02x", log->bytes[i]);
+    }
+    double start_us = (double)(log->start_cycle - t0_cycle) * 1e6 / MCU_HZ;
+    double end_us = (double)(wire_start + UART_BYTE_CYCLES - t0_cycle) * 1e6 / MCU_HZ;
+    out("U %.1f %.1f %s %s%s", start_us, end_us, dir, hex, shown < log->len ? "..." : "");
+    log->len = 0;
+}
+
 /* A byte the firmware sent: to the pty while a client has it open, else dropped. */
 static void uart_out(avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq; (void)param;
     uint8_t b = (uint8_t)value;
     uart_tx_bytes++;
+    uart_log_byte(&tx_log, "tx", b, avr->cycle);
     if (!client_open || write(pty_master, &b, 1) != 1) {
         uart_tx_dropped++;
     }
@@ -478,6 +517,7 @@ static void reset_avr(void)
     uart_clear_flags();
     uart_xon = true;
     rx_head = rx_tail = 0;
+    rx_log.len = tx_log.len = 0;
     loop_last_cycle = 0;
     trig_level = 0;
     for (int ch = 0; ch < SERVO_COUNT; ch++) {
@@ -522,7 +562,11 @@ static void pump_uart_rx(void)
     }
     avr_irq_t *in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
     while (rx_tail != rx_head && uart_xon && (avr->data[UCSR0B_ADDR] & (1u << RXEN0_BIT))) {
-        avr_raise_irq(in, rx_fifo[rx_tail++ % RX_FIFO_BYTES]);
+        uint8_t b = rx_fifo[rx_tail++ % RX_FIFO_BYTES];
+        avr_cycle_count_t wire_start = avr->cycle > rx_wire_free_cycle ? avr->cycle : rx_wire_free_cycle;
+        rx_wire_free_cycle = wire_start + UART_BYTE_CYCLES;
+        uart_log_byte(&rx_log, "rx", b, wire_start);
+        avr_raise_irq(in, b);
         uart_rx_bytes++;
     }
 }
@@ -590,8 +634,10 @@ static void parse_args(int argc, char **argv)
             opt.reset_on_open = false;
         } else if (strcmp(a, "--trace") == 0) {
             opt.trace = true;
+        } else if (strcmp(a, "--trace-uart") == 0) {
+            opt.trace_uart = true;
         } else {
-            fprintf(stderr, "usage: seagr-simavr [--elf PATH] [--scenario FILE] [--speed X] [--no-reset-on-open] [--trace]\n"
+            fprintf(stderr, "usage: seagr-simavr [--elf PATH] [--scenario FILE] [--speed X] [--no-reset-on-open] [--trace] [--trace-uart]\n"
                             "bad or incomplete argument: %s\n", a);
             exit(2);
         }
