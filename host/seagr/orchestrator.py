@@ -1,0 +1,411 @@
+"""The orchestrator: on zone entered, badge -> attendee -> consent -> emotion -> GREET before the host timeout; speech on gesture started; every step logged."""
+from __future__ import annotations
+
+import statistics
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from . import _protocol as P
+from .affect import Affect, affect
+from .culture import Catalogue, Selection
+from .interaction_log import InteractionLog
+from .link import Link, LinkError, LinkEvent, NackError
+from .registry import Attendee, Registry
+
+FACE_POLICIES = ("consent", "signage", "off")
+# consent: analyse faces of attendees whose record says yes; signage: everyone (the operator has put
+# up signage and takes responsibility); off: never.
+
+
+@dataclass
+class Settings:
+    """Timing and policy of one deployment."""
+
+    badge_window_ms: int = 600  # read the badge for at most this long after zone entered
+    badge_min_votes: int = 2  # frames that must agree on a badge id
+    emotion_frames: int = 5  # frames with a face averaged for the emotion
+    greet_deadline_ms: int = 1000  # GREET is sent by this time after zone entered (firmware waits 1500)
+    face_policy: str = "consent"
+    venue_language: str = "en"
+    emotion_threshold: float = 0.5
+    status_poll_ms: int = 200  # STATUS for the timeline (distance, gate); 0 = never
+
+    def check(self) -> list[str]:
+        """Problems with these settings, as sentences."""
+        problems = []
+        if self.face_policy not in FACE_POLICIES:
+            problems.append(f"face-analysis policy {self.face_policy!r} is not one of {', '.join(FACE_POLICIES)}")
+        if not 0 < self.badge_window_ms < self.greet_deadline_ms:
+            problems.append(f"badge window {self.badge_window_ms} ms must be positive and below the GREET deadline")
+        if not 0 < self.greet_deadline_ms <= 1300:
+            problems.append(f"GREET deadline {self.greet_deadline_ms} ms must leave margin before the firmware's 1500 ms host timeout")
+        if self.emotion_frames < 1 or self.badge_min_votes < 1:
+            problems.append("emotion frames and badge votes must be at least 1")
+        return problems
+
+
+class Perception:
+    """The perception pieces the orchestrator uses (seagr.perception), created once."""
+
+    def __init__(self, detector: str = "blazeface", badge_pattern: str | None = None) -> None:
+        from . import perception as per  # heavy: LiteRT, OpenCV, zxing-cpp
+        self.per = per
+        self.badges = per.BadgeReader(pattern=badge_pattern)
+        self.detector = per.FaceDetector(detector)
+        self.model = per.EmotionModel()
+
+    def read_badges(self, bgr: np.ndarray) -> list[Any]:
+        """Every badge in a frame."""
+        return self.badges.read(bgr)
+
+    def visitor_probs(self, bgr: np.ndarray) -> np.ndarray | None:
+        """The visitor's 7 emotion probabilities in a frame, None without a face."""
+        box = self.per.pick_visitor(self.detector.detect(bgr), bgr.shape)
+        return None if box is None else self.model.predict(bgr, box)
+
+
+class LatestFrame:
+    """Keeps the newest frame of a source read on a thread; frames stay in memory only."""
+
+    def __init__(self, source: Iterable[np.ndarray], pace_fps: float = 0.0) -> None:
+        self._source = source
+        self._pace_s = 1.0 / pace_fps if pace_fps > 0 else 0.0
+        self._cond = threading.Condition()
+        self._frame: np.ndarray | None = None
+        self._count = 0
+        self.ended = False
+        self.error: str | None = None
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="seagr-frames", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        """Read frames until the source ends or stop()."""
+        try:
+            for frame in self._source:
+                with self._cond:
+                    self._frame, self._count = frame, self._count + 1
+                    self._cond.notify_all()
+                if self._stop:
+                    break
+                if self._pace_s:
+                    time.sleep(self._pace_s)
+        except Exception as exc:  # a camera that fails mid-run: reported, the robot keeps its fallback
+            self.error = f"{type(exc).__name__}: {exc}"
+        with self._cond:
+            self.ended = True
+            self._cond.notify_all()
+
+    def next(self, after: int, timeout_s: float) -> tuple[int, np.ndarray | None]:
+        """The first frame newer than number after, waiting up to timeout_s: (its number, frame or None)."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._count <= after and not self.ended:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return self._count, None
+                self._cond.wait(left)
+            if self._count <= after:
+                return self._count, None
+            return self._count, self._frame
+
+    def stop(self) -> None:
+        """Stop reading."""
+        self._stop = True
+        close = getattr(self._source, "close", None)
+        self._thread.join(1.0)
+        if callable(close):
+            close()
+
+
+@dataclass
+class Decision:
+    """Everything decided for one visitor."""
+
+    badge_hash: str | None
+    registered: bool
+    consent: bool
+    emotion: str
+    emotion_faces: int
+    selection: Selection
+    affect: Affect
+    badge_ms: float
+    decide_ms: float
+    greet_ms: float | None = None  # zone entered -> GREET sent
+    rtt_ms: float | None = None
+    outcome: str = "pending"  # greeted, nacked, link_down
+
+
+@dataclass
+class Summary:
+    """What a run did."""
+
+    visits: int = 0
+    greeted: int = 0
+    fallbacks: int = 0
+    nacked: int = 0
+    spoken: int = 0
+    greet_ms: list[float] = field(default_factory=list)
+    decisions: list[Decision] = field(default_factory=list)
+
+    def latency_text(self) -> str:
+        """Zone entered -> GREET sent: median and worst."""
+        if not self.greet_ms:
+            return "no GREET sent"
+        return f"median {statistics.median(self.greet_ms):.0f} ms, worst {max(self.greet_ms):.0f} ms over {len(self.greet_ms)}"
+
+
+class Orchestrator:
+    """Runs greetings: reads the link's events and answers each zone entered with a GREET."""
+
+    def __init__(self, link: Link, frames: LatestFrame | None, registry: Registry | None, catalogue: Catalogue,
+                 perception: Perception | None, log: InteractionLog, settings: Settings | None = None,
+                 speaker: Any = None, say: Callable[[str], None] = print) -> None:
+        self.link, self.frames, self.registry, self.catalogue = link, frames, registry, catalogue
+        self.perception, self.log = perception, log
+        self.settings = settings or Settings()
+        self.speaker = speaker
+        self.say = say
+        self.summary = Summary()
+        self._pending: Decision | None = None  # the GREET whose gesture_started starts speech
+        self._last_status_ms = 0.0
+        self._visits_left = 0
+
+    # --- the loop -----------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event, until_visits: int | None = None, idle_after_s: float = 0.0) -> Summary:
+        """Handle events until stop is set (or until_visits visitors have left, plus idle_after_s)."""
+        done_at: float | None = None
+        while not stop.is_set():
+            ev = self.link.next_event(0.02)
+            if ev is not None:
+                self.handle(ev)
+            self._poll_status()
+            if until_visits is not None and done_at is None and self._visits_left >= until_visits:
+                done_at = time.monotonic() + idle_after_s
+            if done_at is not None and time.monotonic() >= done_at:
+                break
+        if self.speaker is not None:
+            self.speaker.wait(10.0)
+        return self.summary
+
+    def _poll_status(self) -> None:
+        """Log STATUS now and then for the timeline (distance and gate state)."""
+        s = self.settings.status_poll_ms
+        now = time.monotonic() * 1000.0
+        if not s or not self.link.up or now - self._last_status_ms < s:
+            return
+        self._last_status_ms = now
+        try:
+            st = self.link.status()
+        except LinkError:
+            return
+        self.log.write("status", gate=P.GateState(st.gate_state).name.lower(), distance_mm=st.distance_mm,
+                       fw_ms=st.uptime_ms, greetings=st.greetings, fallbacks=st.fallbacks,
+                       sonar_timeouts=st.sonar_timeouts, sonar_stuck=st.sonar_stuck, step_backs=st.step_backs,
+                       rx_crc_errors=st.rx_crc_errors, duplicates=st.duplicates)
+
+    def handle(self, ev: LinkEvent) -> None:
+        """One item of the link's event stream."""
+        if ev.kind != "event":
+            self.log.write("link", state=ev.kind, reason=ev.reason,
+                           fw_version=(f"{ev.hello.fw_version >> 8}.{ev.hello.fw_version & 0xFF}" if ev.hello else None))
+            self.say(f"link {ev.kind}: {ev.reason}")
+            return
+        e = ev.event
+        assert e is not None
+        try:
+            kind = P.EventKind(e.event)
+            kind_name = kind.name.lower()
+        except ValueError:
+            kind, kind_name = None, f"unknown_{e.event}"
+        try:
+            gate = P.GateState(e.gate_state).name.lower()
+        except ValueError:
+            gate = f"unknown_{e.gate_state}"
+        detail: Any = e.detail
+        if kind in (P.EventKind.GESTURE_STARTED, P.EventKind.GESTURE_DONE, P.EventKind.GESTURE_ABORTED):
+            try:
+                detail = P.Gesture(e.detail).name.lower()
+            except ValueError:
+                pass
+        self.log.write("event", event=kind_name, detail=detail, gate=gate, distance_mm=e.distance_mm, fw_ms=e.time_ms)
+        if kind == P.EventKind.ZONE_ENTERED:
+            self.summary.visits += 1
+            self.say(f"[{self.log.t_ms() / 1000:7.2f} s] zone entered at {e.distance_mm} mm")
+            self.greet_visitor(ev.host_ms)
+        elif kind == P.EventKind.GESTURE_STARTED:
+            self._speak_for(detail)
+        elif kind == P.EventKind.FALLBACK_USED:
+            self.summary.fallbacks += 1
+            self.say(f"[{self.log.t_ms() / 1000:7.2f} s] firmware used its fallback greeting (no GREET in time)")
+        elif kind == P.EventKind.ZONE_LEFT:
+            self._visits_left += 1
+            self._pending = None
+            self.say(f"[{self.log.t_ms() / 1000:7.2f} s] visitor left")
+        elif kind in (P.EventKind.TOO_CLOSE, P.EventKind.SENSOR_FAULT, P.EventKind.HOST_LOST, P.EventKind.STOPPED):
+            self.say(f"[{self.log.t_ms() / 1000:7.2f} s] {kind_name} (gate {gate}, {e.distance_mm} mm)")
+
+    # --- one visitor --------------------------------------------------------------------------
+
+    def greet_visitor(self, entered_ms: float) -> Decision:
+        """Badge, attendee, consent, emotion, then GREET, all before settings.greet_deadline_ms."""
+        st = self.settings
+        deadline = entered_ms + st.greet_deadline_ms
+        badge_deadline = entered_ms + st.badge_window_ms
+        buffered: list[np.ndarray] = []  # this visitor's frames, in memory only, dropped on return
+        badge_id, votes = self._read_badge(badge_deadline, buffered)
+        badge_ms = _now_ms() - entered_ms
+        attendee = self.registry.lookup(badge_id) if (self.registry is not None and badge_id) else None
+        bh = self.log.hash_badge(badge_id)
+        self.log.write("badge", badge=bh, votes=votes, registered=attendee is not None, read_ms=round(badge_ms, 1))
+        consent = self._consent(attendee)
+        self.log.write("consent", policy=st.face_policy, consent=consent,
+                       source=("operator signage" if st.face_policy == "signage" else
+                               "disabled" if st.face_policy == "off" else
+                               "attendee record" if attendee is not None else "no record: no consent"))
+        emotion, faces, probs = "unknown", 0, None
+        if consent:
+            emotion, faces, probs = self._estimate_emotion(buffered, deadline - 60.0)
+        buffered.clear()
+        aff = affect(emotion)
+        self.log.write("emotion", category=emotion, faces=faces, analysed=consent,
+                       probs=None if probs is None else [round(float(p), 4) for p in probs])
+        sel = self.catalogue.select(attendee, st.venue_language)
+        decide_ms = _now_ms() - entered_ms
+        d = Decision(bh, attendee is not None, consent, emotion, faces, sel, aff, badge_ms, decide_ms)
+        self.log.write("decision", badge=bh, culture=sel.culture.key, culture_id=sel.culture.id,
+                       gesture=sel.gesture_name, gesture_override=sel.gesture != P.Gesture.DEFAULT,
+                       phrase_language=sel.language, emotion=emotion, alpha=aff.alpha, beta=aff.beta,
+                       tone=aff.tone.name.lower(), reason=sel.reason, decide_ms=round(decide_ms, 1))
+        try:
+            rtt = self.link.greet(sel.culture.id, sel.gesture, aff.alpha_q15, aff.beta_q15, aff.tone)
+            d.greet_ms, d.rtt_ms, d.outcome = _now_ms() - entered_ms - rtt, rtt, "greeted"
+            self.summary.greeted += 1
+            self.summary.greet_ms.append(d.greet_ms)
+            self._pending = d
+        except NackError as exc:
+            d.outcome = f"nacked: {exc.reason.name.lower() if hasattr(exc.reason, 'name') else exc.reason}"
+            self.summary.nacked += 1
+            self.log.write("greet", sent=False, error=str(exc))
+        except LinkError as exc:
+            d.outcome = "link_down"
+            self.log.write("greet", sent=False, error=str(exc))
+        if d.outcome == "greeted":
+            self.log.write("greet", sent=True, greet_ms=round(d.greet_ms, 1), rtt_ms=round(d.rtt_ms, 2),
+                           culture_id=sel.culture.id, gesture=sel.gesture_name,
+                           alpha_q15=aff.alpha_q15, beta_q15=aff.beta_q15, tone=aff.tone.name.lower())
+        self.summary.decisions.append(d)
+        badge_text = f"badge {bh}" if bh else "no badge read"
+        self.say(f"           {badge_text}{' (registered)' if attendee else ' (not registered)' if bh else ''}, "
+                 f"{votes} vote(s) in {badge_ms:.0f} ms")
+        self.say(f"           culture {sel.culture.key} ({sel.reason})")
+        self.say(f"           face analysis {'on' if consent else 'off'} ({st.face_policy} policy): emotion {emotion}"
+                 f"{f' over {faces} frame(s)' if consent else ''}")
+        self.say(f"           alpha {aff.alpha:.2f} beta {aff.beta:.2f} tone {aff.tone.name.lower()} -> "
+                 f"gesture {sel.gesture_name}, phrase {sel.phrase!r} ({sel.language})")
+        if d.outcome == "greeted":
+            self.say(f"           GREET sent {d.greet_ms:.0f} ms after zone entered, ACK in {d.rtt_ms:.1f} ms")
+        else:
+            self.say(f"           GREET not sent: {d.outcome}")
+        return d
+
+    def _read_badge(self, deadline_ms: float, buffered: list[np.ndarray]) -> tuple[str | None, int]:
+        """The badge id the frames agree on before the deadline (None when none), and its votes."""
+        if self.frames is None or self.perception is None:
+            return None, 0
+        vote = self.perception.per.BadgeVote()
+        seen = 0
+        while True:
+            left_s = (deadline_ms - _now_ms()) / 1000.0
+            if left_s <= 0:
+                break
+            seen, frame = self.frames.next(seen, left_s)
+            if frame is None:
+                break
+            buffered.append(frame)
+            del buffered[:-self.settings.emotion_frames]
+            vote.add(self.perception.read_badges(frame))
+            winner = vote.winner(min_votes=self.settings.badge_min_votes)
+            if winner is not None:
+                return winner, vote.votes[winner]
+        winner = vote.winner(min_votes=1)
+        return winner, (vote.votes[winner] if winner else 0)
+
+    def _consent(self, attendee: Attendee | None) -> bool:
+        """Whether this visitor's face may be analysed."""
+        policy = self.settings.face_policy
+        if policy == "off":
+            return False
+        if policy == "signage":
+            return True
+        return bool(attendee is not None and attendee.face_analysis_consent)
+
+    def _estimate_emotion(self, buffered: list[np.ndarray], deadline_ms: float) -> tuple[str, int, np.ndarray | None]:
+        """The smoothed coarse emotion over the buffered frames and new ones until enough faces or the deadline."""
+        assert self.perception is not None
+        smoother = self.perception.per.EmotionSmoother(window=self.settings.emotion_frames,
+                                                       threshold=self.settings.emotion_threshold)
+        faces = 0
+        frames = list(buffered)
+        seen = None
+        while faces < self.settings.emotion_frames:
+            if frames:
+                frame = frames.pop(0)
+            else:
+                if self.frames is None:
+                    break
+                left_s = (deadline_ms - _now_ms()) / 1000.0
+                if left_s <= 0:
+                    break
+                if seen is None:
+                    seen = self.frames.next(0, 0)[0]
+                seen, frame = self.frames.next(seen, left_s)
+                if frame is None:
+                    break
+            if _now_ms() >= deadline_ms:
+                break
+            probs = self.perception.visitor_probs(frame)
+            if probs is not None:
+                smoother.add(probs)
+                faces += 1
+        if faces == 0:
+            return "unknown", 0, None
+        return smoother.category(), faces, smoother.probs
+
+    def _speak_for(self, gesture: Any) -> None:
+        """Speech starts with the gesture: the pending GREET's phrase, or the neutral one for a fallback."""
+        d, self._pending = self._pending, None
+        if d is not None:
+            phrase, language, tone = d.selection.phrase, d.selection.language, d.affect.tone
+        else:
+            neutral = self.catalogue.select(None, self.settings.venue_language)
+            phrase, language, tone = neutral.phrase, neutral.language, P.Tone.NORMAL
+        t_ms = self.log.t_ms()
+        self.say(f"[{t_ms / 1000:7.2f} s] gesture {gesture} started: saying {phrase!r} "
+                 f"({language}, {P.Tone(tone).name.lower()})")
+        if self.speaker is None:
+            self.log.write("speech", phrase_language=language, tone=P.Tone(tone).name.lower(), spoken=False,
+                           reason="voice off")
+            return
+
+        def done(result: Any) -> None:
+            if isinstance(result, Exception):
+                self.log.write("speech", phrase_language=language, tone=P.Tone(tone).name.lower(), spoken=False,
+                               reason=str(result))
+                self.say(f"           speech: {result}")
+            else:
+                self.summary.spoken += 1
+                self.log.write("speech", phrase_language=language, voice=result.voice, tone=P.Tone(tone).name.lower(),
+                               spoken=True, audio_s=round(result.audio_s, 3), synth_ms=round(result.synth_ms, 1),
+                               wav=str(result.wav_path) if result.wav_path else None)
+        self.speaker.say_async(phrase, language, tone, done)
+
+
+def _now_ms() -> float:
+    """The host's monotonic clock in ms (the link's clock)."""
+    return time.monotonic() * 1000.0

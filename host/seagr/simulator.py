@@ -1,0 +1,142 @@
+"""Starting a firmware simulator process (build/native/seagr-fwsim or build/avr/seagr-simavr) and reading the pty it prints."""
+from __future__ import annotations
+
+import select
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+BINARIES = {"native": ROOT / "build" / "native" / "seagr-fwsim", "avr": ROOT / "build" / "avr" / "seagr-simavr"}
+MAKE_HINT = {"native": "make sim", "avr": "make sim (needs make firmware)"}
+PTY_WAIT_S = 10.0
+
+
+class SimulatorError(RuntimeError):
+    """The simulator could not be started or stopped responding; the message says what to do."""
+
+
+class Simulator:
+    """One running simulator: its pty path, its stdout lines (trace, ERR) and a control channel on stdin."""
+
+    def __init__(self, firmware: str = "native", scenario: str | Path | None = None, speed: float = 1.0,
+                 trace: bool = False, reset_on_open: bool = True, binary: str | Path | None = None,
+                 extra_args: list[str] | None = None) -> None:
+        if firmware not in BINARIES:
+            raise SimulatorError(f"unknown firmware {firmware!r} (native or avr)")
+        self.binary = Path(binary) if binary else BINARIES[firmware]
+        if not self.binary.exists():
+            raise SimulatorError(f"{self.binary} is not built: run {MAKE_HINT[firmware]}")
+        argv = [str(self.binary), "--speed", f"{speed:g}"]
+        if scenario is not None:
+            argv += ["--scenario", str(scenario)]
+        if trace:
+            argv.append("--trace")
+        if not reset_on_open:
+            argv.append("--no-reset-on-open")
+        argv += extra_args or []
+        self.argv = argv
+        self.lines: list[str] = []
+        self.errors: list[str] = []
+        self._lock = threading.Lock()
+        self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, bufsize=1, cwd=ROOT)
+        self.pty = self._read_pty()
+        self._reader = threading.Thread(target=self._read_stdout, daemon=True)
+        self._reader.start()
+        self._err_reader = threading.Thread(target=self._read_stderr, daemon=True)
+        self._err_reader.start()
+
+    def _read_pty(self) -> str:
+        """The pty path from the first stdout line (`PTY <path>`)."""
+        assert self.proc.stdout is not None
+        deadline = time.monotonic() + PTY_WAIT_S
+        fd = self.proc.stdout.fileno()
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([fd], [], [], 0.1)
+            if ready:
+                line = self.proc.stdout.readline()
+                if not line:
+                    break
+                if line.startswith("PTY "):
+                    return line.split(None, 1)[1].strip()
+                raise SimulatorError(f"{self.binary.name}: expected 'PTY <path>' first, got {line.strip()!r}")
+            if self.proc.poll() is not None:
+                break
+        err = self.stop()
+        raise SimulatorError(f"{self.binary.name} did not print its pty within {PTY_WAIT_S:.0f} s"
+                             f"{': ' + err if err else ''}")
+
+    def _read_stdout(self) -> None:
+        """Collect the simulator's later stdout lines (trace and ERR)."""
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            with self._lock:
+                self.lines.append(line.rstrip("\n"))
+
+    def _read_stderr(self) -> None:
+        """Keep the simulator's stderr lines (so a chatty simulator never blocks on a full pipe)."""
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            with self._lock:
+                self.errors.append(line.rstrip("\n"))
+                del self.errors[:-200]
+
+    def trace(self) -> list[str]:
+        """The stdout lines so far (after the PTY line)."""
+        with self._lock:
+            return list(self.lines)
+
+    def send(self, command: str) -> None:
+        """One control command (distance, walk, fault, quit) on the simulator's stdin."""
+        if self.proc.poll() is not None or self.proc.stdin is None:
+            raise SimulatorError(f"{self.binary.name} has exited ({self.proc.returncode})")
+        try:
+            self.proc.stdin.write(command.strip() + "\n")
+            self.proc.stdin.flush()
+        except (BrokenPipeError, OSError) as exc:
+            raise SimulatorError(f"{self.binary.name} control channel closed: {exc}") from None
+
+    def alive(self) -> bool:
+        """True while the process runs."""
+        return self.proc.poll() is None
+
+    def stop(self, timeout_s: float = 3.0) -> str:
+        """Stop the process (SIGTERM, then SIGKILL); its stderr text."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout_s)
+        if hasattr(self, "_err_reader"):
+            self._err_reader.join(1.0)
+            with self._lock:
+                err = "\n".join(self.errors[-5:])
+        else:
+            try:
+                err = self.proc.stderr.read().strip() if self.proc.stderr is not None else ""
+            except (OSError, ValueError):
+                err = ""
+        for f in (self.proc.stdin, self.proc.stdout, self.proc.stderr):
+            try:
+                if f is not None:
+                    f.close()
+            except (OSError, ValueError, BrokenPipeError):
+                pass
+        return err
+
+    def __enter__(self) -> Simulator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def exists(firmware: str = "native") -> bool:
+    """Whether that simulator is built."""
+    return BINARIES.get(firmware, Path("/nonexistent")).exists()
+
