@@ -19,6 +19,19 @@ void seagr_core_init(uint32_t now_us);
  * link timers. Returns quickly (bounded work per call); call it as often as possible. */
 void seagr_core_tick(uint32_t now_us);
 
+/* Extra HELLO capability bits set by the build before seagr_core_init (the simulator sets
+ * SEAGR_CAPABILITY_SIMULATOR; the board leaves 0). */
+extern uint16_t seagr_core_extra_capabilities;
+
+/* Optional observer of every gate transition (tests and the simulator set it; NULL on the board). */
+extern void (*seagr_core_gate_hook)(uint8_t from, uint8_t to, uint32_t now_us);
+
+/* The gate's state now (enum seagr_gate_state). */
+uint8_t seagr_core_gate_state(void);
+
+/* Transitions the core attempted that the gate table refused (must stay 0). */
+uint16_t seagr_core_refused_transitions(void);
+
 #ifdef __cplusplus
 }
 #endif

@@ -1,0 +1,582 @@
+/* seagr_core.c: the firmware's behaviour: command dispatch, the proxemic gate, step-back, fallback, EEPROM and timers. */
+#include "seagr_core.h"
+#include "seagr_config.h"    /* seagr_config_t, EEPROM image */
+#include "seagr_cultures.h"  /* SEAGR_CULTURE_TABLE: culture -> gesture, G_base, T_base */
+#include "seagr_gate.h"      /* seagr_gate_go */
+#include "seagr_gesture.h"   /* seagr_motion_* */
+#include "seagr_hal.h"       /* hal_eeprom_*, hal_led */
+#include "seagr_link.h"      /* seagr_link_* */
+#include "seagr_protocol.h"  /* messages, enums */
+#include "seagr_sonar.h"     /* seagr_sonar_* */
+#include "seagr_util.h"      /* seagr_reached, seagr_elapsed, seagr_sat_inc, SEAGR_ROM */
+
+#define FALLBACK_Q15 27853u     /* alpha = beta = 0.85 for g_neutral */
+#define CLOSE_READINGS 2u       /* consecutive raw readings below d_min that mean too close */
+#define FALLBACK_TIMEOUT 1u     /* FALLBACK_USED detail: no GREET within host_timeout_ms */
+#define FALLBACK_NO_HOST 2u     /* FALLBACK_USED detail: host lost */
+
+uint16_t seagr_core_extra_capabilities;
+void (*seagr_core_gate_hook)(uint8_t from, uint8_t to, uint32_t now_us);
+
+static const seagr_culture_t CULTURES[SEAGR_CULTURE_COUNT] SEAGR_ROM = SEAGR_CULTURE_TABLE;
+
+/* Everything the core remembers (static: no heap). */
+static struct core {
+    seagr_config_t cfg;
+    seagr_sonar_t sonar;
+    seagr_motion_t motion;
+    seagr_link_t link;
+    uint8_t gate;            /* enum seagr_gate_state */
+    uint8_t close_count;     /* consecutive raw readings below d_min */
+    uint8_t visit;           /* the zone was entered and the visitor has not left */
+    uint8_t greeted;         /* this visit had its greeting */
+    uint8_t latched;         /* STOP latch */
+    uint8_t host_online;
+    uint8_t config_default;  /* running on defaults (not loaded from EEPROM) */
+    uint8_t out;             /* nobody within d_max + hysteresis since out_since_us */
+    uint8_t led;
+    uint8_t saving;          /* CONFIG_SAVE writing image[save_at...] */
+    uint8_t save_at;
+    uint8_t save_seq;
+    uint8_t save_msg;
+    uint16_t greetings;
+    uint16_t fallbacks;
+    uint16_t step_backs;
+    uint16_t refused;
+    uint16_t us_carry;       /* microseconds not yet counted in uptime_ms */
+    uint32_t last_us;
+    uint32_t uptime_ms;
+    uint32_t now_us;
+    uint32_t state_since_us;
+    uint32_t out_since_us;
+    uint32_t last_host_us;
+    uint32_t next_heartbeat_us;
+    uint8_t image[SEAGR_CONFIG_IMAGE_BYTES];  /* EEPROM image being saved */
+} core;
+
+/* Send an EVENT with the gate state, filtered distance and clock now. */
+static void event(uint8_t kind, uint8_t detail)
+{
+    seagr_event_msg_t e = {kind, detail, core.gate, core.sonar.filtered_mm, core.uptime_ms};
+    uint8_t p[SEAGR_MSG_EVENT_LEN];
+    seagr_link_send(&core.link, SEAGR_MSG_EVENT, p, seagr_event_pack(&e, p));
+}
+
+/* Move the gate through the transition table; a refused move is counted and ignored. */
+static void go(uint8_t to)
+{
+    uint8_t from = core.gate;
+    if (!seagr_gate_go(&core.gate, to)) {
+        seagr_sat_inc(&core.refused);
+        return;
+    }
+    core.state_since_us = core.now_us;
+    if (seagr_core_gate_hook) {
+        seagr_core_gate_hook(from, to, core.now_us);
+    }
+}
+
+/* Start a gesture at alpha = beta = 1 with its own defaults (rest, step back). */
+static void start_plain(uint8_t gesture)
+{
+    seagr_motion_start(&core.motion, &core.cfg, gesture, 0u, 0u, SEAGR_Q15_ONE, SEAGR_Q15_ONE, core.now_us);
+}
+
+/* Stop the running motion and go to `to`; reports GESTURE_ABORTED when a greeting was cut short. */
+static void abort_to(uint8_t to)
+{
+    uint8_t was_state = core.gate;
+    uint8_t gesture = seagr_motion_abort(&core.motion);
+    go(to);
+    if (was_state == SEAGR_GATE_STATE_GREETING && gesture != SEAGR_GESTURE_NONE) {
+        event(SEAGR_EVENT_KIND_GESTURE_ABORTED, gesture);
+    }
+}
+
+/* Too close: abort, lean back, drive the base back (when fitted), report. */
+static void step_back(void)
+{
+    abort_to(SEAGR_GATE_STATE_TOO_CLOSE);
+    start_plain(SEAGR_GESTURE_STEP_BACK);
+    seagr_motion_base_back(&core.motion, &core.cfg, core.now_us);
+    seagr_sat_inc(&core.step_backs);
+    event(SEAGR_EVENT_KIND_TOO_CLOSE, 0u);
+}
+
+/* Start the visitor's greeting and report it. */
+static void greet(uint8_t gesture, uint8_t amplitude_deg, uint16_t duration_ms, uint16_t alpha_q15, uint16_t beta_q15)
+{
+    seagr_motion_start(&core.motion, &core.cfg, gesture, amplitude_deg, duration_ms, alpha_q15, beta_q15, core.now_us);
+    core.greeted = 1;
+    go(SEAGR_GATE_STATE_GREETING);
+    event(SEAGR_EVENT_KIND_GESTURE_STARTED, gesture);
+}
+
+/* The offline fallback: g_neutral (nod, alpha = beta = 0.85). */
+static void fallback(uint8_t why)
+{
+    seagr_culture_t c;
+    seagr_rom_copy(&c, &CULTURES[SEAGR_CULTURE_NEUTRAL], sizeof c);
+    seagr_sat_inc(&core.fallbacks);
+    event(SEAGR_EVENT_KIND_FALLBACK_USED, why);
+    greet(c.gesture, c.amplitude_deg, c.duration_ms, FALLBACK_Q15, FALLBACK_Q15);
+}
+
+/* Where the gate goes when a too-close, fault or STOP episode ends. */
+static uint8_t settled_state(void)
+{
+    return core.greeted ? SEAGR_GATE_STATE_DONE : SEAGR_GATE_STATE_IDLE;
+}
+
+/* The gate: too close first, then sensor fault, then the visit's end, then the state's own rule. */
+static void gate_step(seagr_sonar_result_t r)
+{
+    const seagr_config_t *cfg = &core.cfg;
+    uint32_t now = core.now_us;
+    if (r.flags & SEAGR_SONAR_READING) {
+        bool close = r.raw_mm != 0u && r.raw_mm < cfg->d_min_mm;
+        core.close_count = close ? (uint8_t)(core.close_count < 255u ? core.close_count + 1u : 255u) : 0u;
+    }
+    uint16_t d_mm = core.sonar.filtered_mm;
+    bool out = d_mm == 0u || d_mm > (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm;
+    if (out && !core.out) {
+        core.out_since_us = now;
+    }
+    core.out = out;
+    bool left = out && seagr_elapsed(now, core.out_since_us) >= (uint32_t)cfg->leave_ms * 1000u;
+    bool fault = core.sonar.fault != SEAGR_SONAR_OK;
+    uint8_t s = core.gate;
+
+    if (s != SEAGR_GATE_STATE_TOO_CLOSE && core.close_count >= CLOSE_READINGS) {
+        step_back();
+        return;
+    }
+    if (fault && s != SEAGR_GATE_STATE_FAULT && s != SEAGR_GATE_STATE_STOPPED) {
+        abort_to(SEAGR_GATE_STATE_FAULT);
+        start_plain(SEAGR_GESTURE_REST);
+        seagr_motion_base_stop(&core.motion, cfg);
+        return;
+    }
+    if (core.visit && left && s != SEAGR_GATE_STATE_GREETING && s != SEAGR_GATE_STATE_TOO_CLOSE) {
+        core.visit = 0;
+        core.greeted = 0;
+        if (s == SEAGR_GATE_STATE_ENGAGED || s == SEAGR_GATE_STATE_DONE) {
+            go(SEAGR_GATE_STATE_IDLE);
+        }
+        event(SEAGR_EVENT_KIND_ZONE_LEFT, 0u);
+        return;
+    }
+    switch (s) {
+    case SEAGR_GATE_STATE_TOO_CLOSE:
+        if (core.close_count == 0u && d_mm > (uint32_t)cfg->d_min_mm + cfg->hysteresis_mm) {
+            start_plain(SEAGR_GESTURE_REST);
+            seagr_motion_base_stop(&core.motion, cfg);
+            go(core.latched ? SEAGR_GATE_STATE_STOPPED : settled_state());
+            event(SEAGR_EVENT_KIND_CLEAR, 0u);
+        }
+        break;
+    case SEAGR_GATE_STATE_FAULT:
+        if (!fault) {
+            go(settled_state());
+        }
+        break;
+    case SEAGR_GATE_STATE_IDLE:
+        if (d_mm >= cfg->d_min_mm && d_mm <= cfg->d_max_mm) {
+            go(SEAGR_GATE_STATE_ENTERING);
+        }
+        break;
+    case SEAGR_GATE_STATE_ENTERING:
+        if (d_mm < cfg->d_min_mm || d_mm > (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm) {
+            go(SEAGR_GATE_STATE_IDLE);
+        } else if (seagr_elapsed(now, core.state_since_us) >= (uint32_t)cfg->dwell_ms * 1000u) {
+            core.visit = 1;
+            go(SEAGR_GATE_STATE_ENGAGED);
+            event(SEAGR_EVENT_KIND_ZONE_ENTERED, 0u);
+        }
+        break;
+    case SEAGR_GATE_STATE_ENGAGED:
+        if (!core.host_online) {
+            fallback(FALLBACK_NO_HOST);
+        } else if (seagr_elapsed(now, core.state_since_us) >= (uint32_t)cfg->host_timeout_ms * 1000u) {
+            fallback(FALLBACK_TIMEOUT);
+        }
+        break;
+    default:
+        break;
+    }
+}
+
+/* Send HELLO. */
+static void send_hello(void)
+{
+    uint16_t caps = (uint16_t)(SEAGR_CAPABILITY_EEPROM_CONFIG | seagr_core_extra_capabilities |
+                               (core.cfg.base_fitted ? SEAGR_CAPABILITY_BASE_DRIVE : 0u));
+    seagr_hello_msg_t h = {SEAGR_PROTO_VERSION, SEAGR_SCHEMA_HASH, SEAGR_FW_VERSION, caps, SEAGR_CULTURE_COUNT};
+    uint8_t p[SEAGR_MSG_HELLO_LEN];
+    seagr_link_send(&core.link, SEAGR_MSG_HELLO, p, seagr_hello_pack(&h, p));
+}
+
+/* Send STATUS. */
+static void send_status(void)
+{
+    const seagr_link_t *l = &core.link;
+    uint8_t flags = (uint8_t)((core.host_online ? SEAGR_STATUS_FLAG_HOST_ONLINE : 0u) |
+                              (core.latched ? SEAGR_STATUS_FLAG_LATCHED : 0u) |
+                              (core.sonar.fault ? SEAGR_STATUS_FLAG_SENSOR_FAULT : 0u) |
+                              (core.config_default ? SEAGR_STATUS_FLAG_CONFIG_DEFAULT : 0u));
+    seagr_status_msg_t st = {core.gate, flags, core.sonar.filtered_mm, core.uptime_ms,
+                             l->rx_crc_errors, l->rx_cobs_errors, l->rx_oversize, l->rx_short,
+                             l->nacks_sent, l->duplicates, core.sonar.timeouts, core.sonar.stuck,
+                             core.greetings, core.fallbacks, core.step_backs, l->tx_dropped};
+    uint8_t p[SEAGR_MSG_STATUS_LEN];
+    seagr_link_send(&core.link, SEAGR_MSG_STATUS, p, seagr_status_pack(&st, p));
+}
+
+/* Send CONFIG for one key (known to be valid). */
+static void send_config(uint8_t key, uint8_t index)
+{
+    seagr_config_msg_t c = {key, index, 0};
+    if (seagr_config_get(&core.cfg, key, index, &c.value) != 0u) {
+        return;
+    }
+    uint8_t p[SEAGR_MSG_CONFIG_LEN];
+    seagr_link_send(&core.link, SEAGR_MSG_CONFIG, p, seagr_config_pack(&c, p));
+}
+
+/* Why a command that moves servos (calibration, defaults) may not run now; 0 when it may. */
+static uint8_t motion_config_refusal(void)
+{
+    if (core.latched) {
+        return SEAGR_NACK_REASON_STOPPED;
+    }
+    if (core.gate != SEAGR_GATE_STATE_IDLE && core.gate != SEAGR_GATE_STATE_FAULT) {
+        return SEAGR_NACK_REASON_WRONG_STATE;
+    }
+    return 0u;
+}
+
+/* GREET: validate every field, then the state; ACK and start, or NACK with the first reason. */
+static void on_greet(const seagr_greet_msg_t *g)
+{
+    uint8_t reason = 0;
+    if (g->culture_id >= SEAGR_CULTURE_COUNT) {
+        reason = SEAGR_NACK_REASON_BAD_CULTURE;
+    } else if (g->gesture > SEAGR_GESTURE_STILL) {
+        reason = SEAGR_NACK_REASON_BAD_GESTURE;
+    } else if (g->alpha_q15 == 0u || g->alpha_q15 > SEAGR_Q15_ONE) {
+        reason = SEAGR_NACK_REASON_BAD_ALPHA;
+    } else if (g->beta_q15 == 0u || g->beta_q15 > SEAGR_Q15_ONE) {
+        reason = SEAGR_NACK_REASON_BAD_BETA;
+    } else if (g->tone > SEAGR_TONE_MAX) {
+        reason = SEAGR_NACK_REASON_BAD_TONE;
+    } else if (core.latched) {
+        reason = SEAGR_NACK_REASON_STOPPED;
+    } else if (core.gate != SEAGR_GATE_STATE_ENGAGED) {
+        reason = SEAGR_NACK_REASON_WRONG_STATE;
+    }
+    seagr_link_answer(&core.link, reason);
+    if (reason) {
+        return;
+    }
+    seagr_culture_t c;
+    seagr_rom_copy(&c, &CULTURES[g->culture_id], sizeof c);
+    uint8_t gesture = g->gesture == SEAGR_GESTURE_DEFAULT ? c.gesture : g->gesture;
+    uint8_t amplitude_deg = c.amplitude_deg;
+    uint16_t duration_ms = c.duration_ms;
+    if (gesture != c.gesture) {
+        seagr_gesture_defaults(gesture, &amplitude_deg, &duration_ms);
+    }
+    seagr_sat_inc(&core.greetings);
+    greet(gesture, amplitude_deg, duration_ms, g->alpha_q15, g->beta_q15);
+}
+
+/* STOP: abort, rest and latch (a running step-back keeps going). */
+static void on_stop(void)
+{
+    seagr_link_answer(&core.link, 0u);
+    if (core.latched) {
+        return;
+    }
+    core.latched = 1;
+    if (core.gate != SEAGR_GATE_STATE_TOO_CLOSE) {
+        abort_to(SEAGR_GATE_STATE_STOPPED);
+        start_plain(SEAGR_GESTURE_REST);
+        seagr_motion_base_stop(&core.motion, &core.cfg);
+    }
+    event(SEAGR_EVENT_KIND_STOPPED, 0u);
+}
+
+/* RESUME: clear the latch. */
+static void on_resume(void)
+{
+    seagr_link_answer(&core.link, 0u);
+    if (!core.latched) {
+        return;
+    }
+    core.latched = 0;
+    if (core.gate == SEAGR_GATE_STATE_STOPPED) {
+        go(settled_state());
+    }
+    event(SEAGR_EVENT_KIND_RESUMED, 0u);
+}
+
+/* CONFIG_SET: one value, all or nothing; calibration changes move the servos to their new rest pose. */
+static void on_config_set(const seagr_config_set_msg_t *c)
+{
+    bool moves = seagr_config_is_servo_key(c->key) || c->key == SEAGR_CONFIG_KEY_BASE_FITTED;
+    uint8_t reason = moves ? motion_config_refusal() : 0u;
+    if (reason == 0u) {
+        reason = seagr_config_set(&core.cfg, c->key, c->index, c->value);
+    }
+    seagr_link_answer(&core.link, reason);
+    if (reason) {
+        return;
+    }
+    send_config(c->key, c->index);
+    if (moves) {
+        start_plain(SEAGR_GESTURE_REST);
+        seagr_motion_base_stop(&core.motion, &core.cfg);
+    }
+}
+
+/* CONFIG_SAVE: start writing the image; the answer comes when it is written and verified. */
+static void on_config_save(void)
+{
+    if (core.saving || (core.gate != SEAGR_GATE_STATE_IDLE && core.gate != SEAGR_GATE_STATE_FAULT)) {
+        seagr_link_answer(&core.link, SEAGR_NACK_REASON_WRONG_STATE);
+        return;
+    }
+    seagr_config_to_image(&core.cfg, core.image);
+    core.saving = 1;
+    core.save_at = 0;
+    core.save_seq = core.link.frame.seq;
+    core.save_msg = core.link.frame.msg_id;
+    seagr_link_answer(&core.link, SEAGR_ANSWER_PENDING);
+}
+
+/* Validate and run the frame in core.link.frame. */
+static void dispatch(void)
+{
+    seagr_link_t *l = &core.link;
+    const seagr_frame_t *f = &l->frame;
+    int16_t expected = seagr_msg_payload_len(f->msg_id);
+    if (f->msg_id != SEAGR_MSG_HELLO_REQ && seagr_link_duplicate(l)) {
+        return;
+    }
+    if (expected < 0 || !seagr_msg_from_host(f->msg_id)) {
+        seagr_link_answer(l, SEAGR_NACK_REASON_UNKNOWN_MSG);
+        return;
+    }
+    if (f->len != (uint8_t)expected) {
+        seagr_link_answer(l, SEAGR_NACK_REASON_BAD_LENGTH);
+        return;
+    }
+    switch (f->msg_id) {
+    case SEAGR_MSG_HELLO_REQ:
+        seagr_link_answer(l, 0u);
+        seagr_link_forget(l);
+        send_hello();
+        break;
+    case SEAGR_MSG_HEARTBEAT:
+        seagr_link_answer(l, 0u);
+        break;
+    case SEAGR_MSG_GREET: {
+        seagr_greet_msg_t g;
+        if (seagr_greet_unpack(f->payload, f->len, &g)) {
+            on_greet(&g);
+        }
+        break;
+    }
+    case SEAGR_MSG_STATUS_REQ:
+        seagr_link_answer(l, 0u);
+        send_status();
+        break;
+    case SEAGR_MSG_CONFIG_GET: {
+        seagr_config_get_msg_t g;
+        int16_t value = 0;
+        if (seagr_config_get_unpack(f->payload, f->len, &g)) {
+            uint8_t reason = seagr_config_get(&core.cfg, g.key, g.index, &value);
+            seagr_link_answer(l, reason);
+            if (reason == 0u) {
+                send_config(g.key, g.index);
+            }
+        }
+        break;
+    }
+    case SEAGR_MSG_CONFIG_SET: {
+        seagr_config_set_msg_t c;
+        if (seagr_config_set_unpack(f->payload, f->len, &c)) {
+            on_config_set(&c);
+        }
+        break;
+    }
+    case SEAGR_MSG_CONFIG_SAVE:
+        on_config_save();
+        break;
+    case SEAGR_MSG_CONFIG_DEFAULTS: {
+        uint8_t reason = motion_config_refusal();
+        seagr_link_answer(l, reason);
+        if (reason == 0u) {
+            seagr_config_defaults(&core.cfg);
+            core.config_default = 1;
+            start_plain(SEAGR_GESTURE_REST);
+            seagr_motion_base_stop(&core.motion, &core.cfg);
+        }
+        break;
+    }
+    case SEAGR_MSG_STOP:
+        on_stop();
+        break;
+    case SEAGR_MSG_RESUME:
+        on_resume();
+        break;
+    default:
+        seagr_link_answer(l, SEAGR_NACK_REASON_UNKNOWN_MSG);
+        break;
+    }
+}
+
+/* Write the pending EEPROM image one byte per tick (only bytes that differ), then verify and answer. */
+static void save_step(void)
+{
+    if (!core.saving || !hal_eeprom_ready()) {
+        return;
+    }
+    while (core.save_at < SEAGR_CONFIG_IMAGE_BYTES &&
+           hal_eeprom_read((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + core.save_at)) == core.image[core.save_at]) {
+        core.save_at++;
+    }
+    if (core.save_at < SEAGR_CONFIG_IMAGE_BYTES) {
+        hal_eeprom_write((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + core.save_at), core.image[core.save_at]);
+        core.save_at++;
+        return;
+    }
+    uint8_t reason = 0;
+    for (uint8_t i = 0; i < SEAGR_CONFIG_IMAGE_BYTES; i++) {
+        if (hal_eeprom_read((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + i)) != core.image[i]) {
+            reason = SEAGR_NACK_REASON_EEPROM;
+        }
+    }
+    core.saving = 0;
+    if (reason == 0u) {
+        core.config_default = 0;
+    }
+    seagr_link_answer_late(&core.link, core.save_seq, core.save_msg, reason);
+}
+
+/* Host liveness (lost after host_lost_ms of silence) and our own heartbeat. */
+static void link_timers(void)
+{
+    uint32_t now = core.now_us;
+    if (core.host_online && seagr_elapsed(now, core.last_host_us) >= SEAGR_HOST_LOST_MS * 1000u) {
+        core.host_online = 0;
+        event(SEAGR_EVENT_KIND_HOST_LOST, 0u);
+    }
+    if (seagr_reached(now, core.next_heartbeat_us)) {
+        core.next_heartbeat_us += SEAGR_HEARTBEAT_MS * 1000u;
+        if (!seagr_reached(core.next_heartbeat_us, now)) {
+            core.next_heartbeat_us = now + SEAGR_HEARTBEAT_MS * 1000u;
+        }
+        seagr_heartbeat_msg_t h = {core.uptime_ms};
+        uint8_t p[SEAGR_MSG_HEARTBEAT_LEN];
+        seagr_link_send(&core.link, SEAGR_MSG_HEARTBEAT, p, seagr_heartbeat_pack(&h, p));
+    }
+}
+
+/* Status LED: fault 5 Hz, stopped 2 Hz, host offline 1 Hz, someone engaged steady, idle a blip every 2 s. */
+static void led_step(void)
+{
+    uint32_t t = core.uptime_ms;
+    uint8_t g = core.gate;
+    bool on;
+    if (g == SEAGR_GATE_STATE_FAULT) {
+        on = (t / 100u) & 1u;
+    } else if (g == SEAGR_GATE_STATE_STOPPED) {
+        on = (t / 250u) & 1u;
+    } else if (g == SEAGR_GATE_STATE_TOO_CLOSE || g == SEAGR_GATE_STATE_ENGAGED || g == SEAGR_GATE_STATE_GREETING ||
+               g == SEAGR_GATE_STATE_ENTERING) {
+        on = true;
+    } else if (!core.host_online) {
+        on = (t / 500u) & 1u;
+    } else {
+        on = t % 2000u < 50u;
+    }
+    if (on != core.led) {
+        core.led = on;
+        hal_led(on);
+    }
+}
+
+void seagr_core_init(uint32_t now_us)
+{
+    core = (struct core){0};
+    core.now_us = now_us;
+    core.last_us = now_us;
+    core.state_since_us = now_us;
+    core.next_heartbeat_us = now_us + SEAGR_HEARTBEAT_MS * 1000u;
+    seagr_link_init(&core.link);
+    uint8_t image[SEAGR_CONFIG_IMAGE_BYTES];
+    for (uint8_t i = 0; i < SEAGR_CONFIG_IMAGE_BYTES; i++) {
+        image[i] = hal_eeprom_read((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + i));
+    }
+    if (!seagr_config_from_image(image, &core.cfg)) {
+        seagr_config_defaults(&core.cfg);
+        core.config_default = 1;
+    }
+    seagr_motion_init(&core.motion, &core.cfg, now_us);
+    seagr_sonar_init(&core.sonar, now_us);
+    hal_led(false);
+    send_hello();
+    if (core.config_default) {
+        event(SEAGR_EVENT_KIND_CONFIG_DEFAULTS, 0u);
+    }
+}
+
+void seagr_core_tick(uint32_t now_us)
+{
+    uint32_t delta_us = seagr_elapsed(now_us, core.last_us);
+    core.last_us = now_us;
+    core.now_us = now_us;
+    core.uptime_ms += delta_us / 1000u;
+    core.us_carry = (uint16_t)(core.us_carry + delta_us % 1000u);
+    if (core.us_carry >= 1000u) {
+        core.us_carry = (uint16_t)(core.us_carry - 1000u);
+        core.uptime_ms++;
+    }
+    uint8_t budget = SEAGR_LINK_RX_BYTES_PER_TICK;
+    while (seagr_link_poll(&core.link, &budget)) {
+        bool was_online = core.host_online;
+        dispatch();
+        core.host_online = 1;
+        core.last_host_us = now_us;
+        if (!was_online) {
+            event(SEAGR_EVENT_KIND_HOST_FOUND, 0u);
+        }
+    }
+    seagr_sonar_result_t r = seagr_sonar_tick(&core.sonar, now_us);
+    gate_step(r);
+    if (r.flags & SEAGR_SONAR_FAULT_RAISED) {
+        event(SEAGR_EVENT_KIND_SENSOR_FAULT, core.sonar.fault);
+    }
+    if (r.flags & SEAGR_SONAR_RECOVERED) {
+        event(SEAGR_EVENT_KIND_SENSOR_OK, 0u);
+    }
+    uint8_t finished = seagr_motion_tick(&core.motion, &core.cfg, now_us);
+    if (finished != SEAGR_GESTURE_NONE && core.gate == SEAGR_GATE_STATE_GREETING) {
+        go(SEAGR_GATE_STATE_DONE);
+        event(SEAGR_EVENT_KIND_GESTURE_DONE, finished);
+    }
+    save_step();
+    link_timers();
+    led_step();
+}
+
+uint8_t seagr_core_gate_state(void)
+{
+    return core.gate;
+}
+
+uint16_t seagr_core_refused_transitions(void)
+{
+    return core.refused;
+}

@@ -1,0 +1,257 @@
+/* seagr_gesture.c: the one table of gesture keyframes and the engine that plays them through the calibration. */
+#include "seagr_gesture.h"
+#include "seagr_hal.h"       /* hal_servo_write_us */
+#include "seagr_protocol.h"  /* enum seagr_gesture, enum seagr_servo */
+#include "seagr_util.h"      /* SEAGR_ROM, seagr_rom_copy, seagr_mul_q15, seagr_reached */
+
+#define EASE_SMOOTH 0u  /* minimum-jerk: zero velocity and acceleration at both ends */
+#define EASE_FAST 1u    /* ease-out: full speed at once, soft arrival (step-back) */
+#define MAX_KEYS 4u
+
+/* One keyframe: its share of T_base (1/256), the easing into it, and each joint's angle at the
+ * gesture's reference amplitude (degrees from neutral; + = head down, torso forward, arm forward, elbow open). */
+typedef struct keyframe {
+    uint8_t span_q8;
+    uint8_t ease;
+    int8_t deg[SEAGR_JOINTS];
+} keyframe_t;
+
+/* A gesture: reference amplitude of its primary joint, default duration, keyframes, hold at the end. */
+typedef struct gesture_def {
+    uint8_t ref_deg;
+    uint8_t keys;
+    uint8_t hold;
+    uint16_t default_ms;
+    keyframe_t key[MAX_KEYS];
+} gesture_def_t;
+
+/* The gesture table (DESIGN section 3; tune on hardware here and only here). Index = enum seagr_gesture. */
+static const gesture_def_t GESTURES[SEAGR_GESTURE_MAX + 1u] SEAGR_ROM = {
+    /* default: never played (resolved to the culture's gesture) */
+    {1u, 1u, 0u, 600u, {{255u, EASE_SMOOTH, {0, 0, 0, 0, 0}}}},
+    /* nod: head down 15 degrees, a short hold, back; 0.5 s */
+    {15u, 3u, 0u, 500u, {{102u, EASE_SMOOTH, {15, 0, 0, 0, 0}}, {26u, EASE_SMOOTH, {15, 0, 0, 0, 0}},
+                         {128u, EASE_SMOOTH, {0, 0, 0, 0, 0}}}},
+    /* bow: torso forward 15 degrees with the head following, hold, back; 1.8 s */
+    {15u, 3u, 0u, 1800u, {{90u, EASE_SMOOTH, {4, 15, 0, 0, 0}}, {64u, EASE_SMOOTH, {4, 15, 0, 0, 0}},
+                          {102u, EASE_SMOOTH, {0, 0, 0, 0, 0}}}},
+    /* namaste: hands together in front, slight head bow, hold, back; 2 s */
+    {12u, 4u, 0u, 2000u, {{77u, EASE_SMOOTH, {0, 0, 40, 40, 0}}, {51u, EASE_SMOOTH, {12, 0, 40, 40, 0}},
+                          {51u, EASE_SMOOTH, {12, 0, 40, 40, 0}}, {77u, EASE_SMOOTH, {0, 0, 0, 0, 0}}}},
+    /* wai: as namaste with the hands higher and a deeper head bow; 2 s */
+    {14u, 4u, 0u, 2000u, {{77u, EASE_SMOOTH, {0, 0, 60, 60, 0}}, {51u, EASE_SMOOTH, {14, 6, 60, 60, 0}},
+                          {51u, EASE_SMOOTH, {14, 6, 60, 60, 0}}, {77u, EASE_SMOOTH, {0, 0, 0, 0, 0}}}},
+    /* handshake invitation: right shoulder forward, elbow open, held, back; 2 s */
+    {40u, 3u, 0u, 2000u, {{64u, EASE_SMOOTH, {0, 0, 0, 40, 30}}, {128u, EASE_SMOOTH, {0, 0, 0, 40, 30}},
+                          {64u, EASE_SMOOTH, {0, 0, 0, 0, 0}}}},
+    /* verbal greeting: neutral posture, slight head tilt while speaking; 1.5 s */
+    {6u, 3u, 0u, 1500u, {{64u, EASE_SMOOTH, {6, 0, 0, 0, 0}}, {128u, EASE_SMOOTH, {6, 0, 0, 0, 0}},
+                         {64u, EASE_SMOOTH, {0, 0, 0, 0, 0}}}},
+    /* still: no motion for the length of the speech */
+    {1u, 1u, 0u, 1500u, {{255u, EASE_SMOOTH, {0, 0, 0, 0, 0}}}},
+    /* rest: back to the neutral pose from wherever the robot is */
+    {1u, 1u, 0u, 600u, {{255u, EASE_SMOOTH, {0, 0, 0, 0, 0}}}},
+    /* step back: torso leans back 15 degrees at once, arms and head to neutral; held until clear */
+    {15u, 1u, 1u, 250u, {{255u, EASE_FAST, {0, -15, 0, 0, 0}}}},
+};
+
+/* The table entry of a gesture (copied out of flash). */
+static void load(uint8_t gesture, gesture_def_t *def)
+{
+    seagr_rom_copy(def, &GESTURES[gesture <= SEAGR_GESTURE_MAX ? gesture : SEAGR_GESTURE_REST], sizeof *def);
+}
+
+void seagr_gesture_defaults(uint8_t gesture, uint8_t *amplitude_deg, uint16_t *duration_ms)
+{
+    gesture_def_t def;
+    load(gesture, &def);
+    *amplitude_deg = def.ref_deg;
+    *duration_ms = def.default_ms;
+}
+
+uint16_t seagr_motion_pulse_us(const seagr_servo_cal_t *cal, int32_t pose_dd)
+{
+    int32_t pulse = (int32_t)cal->neutral_us + (int32_t)cal->direction * pose_dd * (int32_t)cal->us_per_10deg / 100;
+    int32_t lo = cal->min_us > SEAGR_PULSE_MIN_US ? cal->min_us : SEAGR_PULSE_MIN_US;
+    int32_t hi = cal->max_us < SEAGR_PULSE_MAX_US ? cal->max_us : SEAGR_PULSE_MAX_US;
+    if (pulse < lo) {
+        pulse = lo;
+    }
+    if (pulse > hi) {
+        pulse = hi;
+    }
+    return (uint16_t)pulse;
+}
+
+/* Write a servo when its pulse changed. */
+static void write(seagr_motion_t *m, uint8_t channel, uint16_t pulse_us)
+{
+    if (m->pulse_us[channel] != pulse_us) {
+        m->pulse_us[channel] = pulse_us;
+        hal_servo_write_us(channel, pulse_us);
+    }
+}
+
+/* The base pulse now: off when not fitted, its neutral (stopped) or driving back. */
+static void write_base(seagr_motion_t *m, const seagr_config_t *cfg)
+{
+    const seagr_servo_cal_t *cal = &cfg->servo[SEAGR_SERVO_BASE];
+    if (!cfg->base_fitted) {
+        write(m, SEAGR_SERVO_BASE, 0u);
+        return;
+    }
+    int32_t offset_dd = m->base_driving ? -(int32_t)SEAGR_BASE_BACK_US * 100 / cal->us_per_10deg : 0;
+    write(m, SEAGR_SERVO_BASE, seagr_motion_pulse_us(cal, offset_dd));
+}
+
+/* Write every joint's pulse for the commanded pose. */
+static void write_pose(seagr_motion_t *m, const seagr_config_t *cfg)
+{
+    for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {
+        write(m, j, seagr_motion_pulse_us(&cfg->servo[j], m->pose_dd[j]));
+    }
+    write_base(m, cfg);
+}
+
+void seagr_motion_init(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us)
+{
+    *m = (seagr_motion_t){0};
+    m->gesture = SEAGR_GESTURE_NONE;
+    m->next_frame_us = now_us;
+    write_pose(m, cfg);
+}
+
+/* Duration of keyframe k's segment in us: span/256 of T_base, times beta. */
+static uint32_t segment_us(const seagr_motion_t *m, const gesture_def_t *def, uint8_t k)
+{
+    uint32_t nominal_us = ((uint32_t)def->key[k].span_q8 * m->duration_ms * 125u) >> 5;
+    return seagr_mul_q15(nominal_us, m->beta_q15);
+}
+
+/* Target of keyframe k in 0.1 degree: the table angle rescaled to G_base, times alpha. */
+static void target(const seagr_motion_t *m, const gesture_def_t *def, uint8_t k, int16_t out_dd[SEAGR_JOINTS])
+{
+    for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {
+        int32_t deg = def->key[k].deg[j];
+        uint32_t mag_dd = (uint32_t)(deg < 0 ? -deg : deg) * 10u * m->amplitude_deg / def->ref_deg;
+        if (mag_dd > 1800u) {
+            mag_dd = 1800u; /* never more than 180 degrees from neutral (the calibration clamps further) */
+        }
+        int32_t scaled = (int32_t)seagr_mul_q15(mag_dd, m->alpha_q15);
+        out_dd[j] = (int16_t)(deg < 0 ? -scaled : scaled);
+    }
+}
+
+/* Enter segment k, starting from the commanded pose. */
+static void enter(seagr_motion_t *m, const gesture_def_t *def, uint8_t k, uint32_t start_us)
+{
+    m->segment = k;
+    m->segment_start_us = start_us;
+    m->segment_us = segment_us(m, def, k);
+    for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {
+        m->from_dd[j] = m->pose_dd[j];
+    }
+    target(m, def, k, m->to_dd);
+}
+
+void seagr_motion_start(seagr_motion_t *m, const seagr_config_t *cfg, uint8_t gesture, uint8_t amplitude_deg,
+                        uint16_t duration_ms, uint16_t alpha_q15, uint16_t beta_q15, uint32_t now_us)
+{
+    gesture_def_t def;
+    load(gesture, &def);
+    m->gesture = gesture;
+    m->amplitude_deg = amplitude_deg ? amplitude_deg : def.ref_deg;
+    m->duration_ms = duration_ms ? duration_ms : def.default_ms;
+    m->alpha_q15 = alpha_q15;
+    m->beta_q15 = beta_q15;
+    enter(m, &def, 0, now_us);
+    m->next_frame_us = now_us; /* first frame now: motion begins at the next servo frame */
+    (void)seagr_motion_tick(m, cfg, now_us);
+}
+
+uint8_t seagr_motion_abort(seagr_motion_t *m)
+{
+    uint8_t was = m->gesture;
+    m->gesture = SEAGR_GESTURE_NONE;
+    return was;
+}
+
+void seagr_motion_base_back(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us)
+{
+    m->base_driving = cfg->base_fitted;
+    m->base_until_us = now_us + SEAGR_BASE_BACK_MS * 1000u;
+    write_base(m, cfg);
+}
+
+void seagr_motion_base_stop(seagr_motion_t *m, const seagr_config_t *cfg)
+{
+    m->base_driving = 0;
+    write_base(m, cfg);
+}
+
+/* Easing of a Q1.15 progress t into a Q1.15 position. */
+static uint32_t ease(uint8_t kind, uint32_t t)
+{
+    if (kind == EASE_FAST) {
+        uint32_t u = 32768u - t;
+        return 32768u - ((u * u) >> 15);
+    }
+    uint32_t t2 = (t * t) >> 15;
+    uint32_t t3 = (t2 * t) >> 15;
+    uint32_t poly = 10u * 32768u - 15u * t + ((6u * t2));  /* 10 - 15t + 6t^2, never negative */
+    return (t3 * (poly >> 3)) >> 12;
+}
+
+/* elapsed_us / span_us in Q1.15 (elapsed_us < span_us), in 32-bit arithmetic. */
+static uint32_t progress_q15(uint32_t elapsed_us, uint32_t span_us)
+{
+    while (span_us > 0xFFFFu) {
+        span_us >>= 1;
+        elapsed_us >>= 1;
+    }
+    return (elapsed_us << 15) / span_us;
+}
+
+uint8_t seagr_motion_tick(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us)
+{
+    if (m->base_driving && seagr_reached(now_us, m->base_until_us)) {
+        seagr_motion_base_stop(m, cfg);
+    }
+    if (!seagr_reached(now_us, m->next_frame_us)) {
+        return SEAGR_GESTURE_NONE;
+    }
+    m->next_frame_us += SEAGR_FRAME_US;
+    if (!seagr_reached(m->next_frame_us, now_us)) {
+        m->next_frame_us = now_us + SEAGR_FRAME_US; /* fell behind (or just started): realign */
+    }
+    if (m->gesture == SEAGR_GESTURE_NONE) {
+        write_pose(m, cfg);
+        return SEAGR_GESTURE_NONE;
+    }
+    gesture_def_t def;
+    load(m->gesture, &def);
+    uint32_t at_us = now_us + SEAGR_FRAME_US; /* a write takes effect by the next frame: aim at that instant */
+    uint8_t finished = SEAGR_GESTURE_NONE;
+    while (seagr_elapsed(at_us, m->segment_start_us) >= m->segment_us) {
+        for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {
+            m->pose_dd[j] = m->to_dd[j];
+        }
+        if (m->segment + 1u >= def.keys) {
+            if (!def.hold) {
+                finished = m->gesture;
+                m->gesture = SEAGR_GESTURE_NONE;
+            }
+            break;
+        }
+        enter(m, &def, (uint8_t)(m->segment + 1u), m->segment_start_us + m->segment_us);
+    }
+    if (m->gesture != SEAGR_GESTURE_NONE && seagr_elapsed(at_us, m->segment_start_us) < m->segment_us) {
+        uint32_t s_q15 = ease(def.key[m->segment].ease, progress_q15(seagr_elapsed(at_us, m->segment_start_us), m->segment_us));
+        for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {
+            int32_t span = (int32_t)m->to_dd[j] - m->from_dd[j];
+            m->pose_dd[j] = (int16_t)(m->from_dd[j] + span * (int32_t)s_q15 / 32768);
+        }
+    }
+    write_pose(m, cfg);
+    return finished;
+}

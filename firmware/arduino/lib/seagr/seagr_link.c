@@ -1,0 +1,93 @@
+/* seagr_link.c: receive and count frames, send frames, answer each command once and re-answer duplicates. */
+#include "seagr_link.h"
+#include "seagr_hal.h"       /* hal_serial_read, hal_serial_write */
+#include "seagr_protocol.h"  /* SEAGR_MSG_ACK, SEAGR_MSG_NACK */
+#include "seagr_util.h"      /* seagr_sat_inc */
+
+void seagr_link_init(seagr_link_t *l)
+{
+    *l = (seagr_link_t){0};
+    seagr_rx_init(&l->rx);
+    l->last_answer = SEAGR_ANSWER_NONE;
+}
+
+bool seagr_link_poll(seagr_link_t *l, uint8_t *budget)
+{
+    while (*budget > 0u) {
+        int16_t byte = hal_serial_read();
+        if (byte < 0) {
+            return false;
+        }
+        (*budget)--;
+        switch (seagr_rx_feed(&l->rx, (uint8_t)byte, &l->frame)) {
+        case SEAGR_RX_FRAME: return true;
+        case SEAGR_RX_OVERSIZE: seagr_sat_inc(&l->rx_oversize); break;
+        case SEAGR_RX_COBS: seagr_sat_inc(&l->rx_cobs_errors); break;
+        case SEAGR_RX_SHORT: seagr_sat_inc(&l->rx_short); break;
+        case SEAGR_RX_CRC: seagr_sat_inc(&l->rx_crc_errors); break;
+        case SEAGR_RX_NONE: break;
+        default: break;
+        }
+    }
+    return false;
+}
+
+void seagr_link_send(seagr_link_t *l, uint8_t msg_id, const uint8_t *payload, uint8_t len)
+{
+    uint8_t wire[SEAGR_MAX_WIRE_BYTES];
+    uint8_t n = seagr_frame_encode(msg_id, l->tx_seq, payload, len, wire);
+    if (n == 0u || !hal_serial_write(wire, n)) {
+        seagr_sat_inc(&l->tx_dropped);
+        return;
+    }
+    l->tx_seq++;
+}
+
+/* Send ACK (reason 0) or NACK(reason) for (seq, msg_id). */
+static void send_answer(seagr_link_t *l, uint8_t seq, uint8_t msg_id, uint8_t reason)
+{
+    uint8_t p[SEAGR_MSG_NACK_LEN];
+    if (reason == 0u) {
+        seagr_ack_msg_t a = {seq, msg_id};
+        seagr_link_send(l, SEAGR_MSG_ACK, p, seagr_ack_pack(&a, p));
+    } else {
+        seagr_nack_msg_t n = {seq, msg_id, reason};
+        seagr_sat_inc(&l->nacks_sent);
+        seagr_link_send(l, SEAGR_MSG_NACK, p, seagr_nack_pack(&n, p));
+    }
+}
+
+bool seagr_link_duplicate(seagr_link_t *l)
+{
+    if (l->last_answer == SEAGR_ANSWER_NONE || l->frame.seq != l->last_seq || l->frame.msg_id != l->last_msg) {
+        return false;
+    }
+    seagr_sat_inc(&l->duplicates);
+    if (l->last_answer != SEAGR_ANSWER_PENDING) {
+        send_answer(l, l->last_seq, l->last_msg, l->last_answer);
+    }
+    return true;
+}
+
+void seagr_link_answer(seagr_link_t *l, uint8_t reason)
+{
+    l->last_seq = l->frame.seq;
+    l->last_msg = l->frame.msg_id;
+    l->last_answer = reason;
+    if (reason != SEAGR_ANSWER_PENDING) {
+        send_answer(l, l->frame.seq, l->frame.msg_id, reason);
+    }
+}
+
+void seagr_link_answer_late(seagr_link_t *l, uint8_t seq, uint8_t msg_id, uint8_t reason)
+{
+    if (l->last_answer == SEAGR_ANSWER_PENDING && l->last_seq == seq && l->last_msg == msg_id) {
+        l->last_answer = reason;
+    }
+    send_answer(l, seq, msg_id, reason);
+}
+
+void seagr_link_forget(seagr_link_t *l)
+{
+    l->last_answer = SEAGR_ANSWER_NONE;
+}
