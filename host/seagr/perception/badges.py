@@ -30,6 +30,10 @@ _NOTE_ID = re.compile(r"badge[ _-]?id\s*[:=]\s*([A-Za-z0-9][A-Za-z0-9._:-]{0,63}
 # Retries when the whole frame yields nothing: small codes are read from upscaled tiles.
 _UPSCALE_LIMIT_PX = 1600     # upscale the whole frame 2x only up to this width
 _TILE_GRID = 2               # then 2x2 overlapping tiles, each upscaled 2x
+_MAX_REGIONS = 4             # code-like regions tried per frame, largest first
+_REGION_SIZES_PX = (300, 220, 380)  # each is rescaled so its longer side is these sizes
+_SHARPEN_SIGMA_PX = 1.5      # unsharp mask: subtract a Gaussian of this sigma...
+_SHARPEN_AMOUNT = 1.5        # ...with this weight
 
 
 @dataclass(frozen=True)
@@ -126,15 +130,44 @@ class BadgeReader:
         found = self._decode(gray, 0, 0, 1.0)
         if found or not self.retries:
             return found
-        h_px, w_px = gray.shape
-        if w_px <= _UPSCALE_LIMIT_PX:
-            found = self._decode(cv2.resize(gray, None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC), 0, 0, 2.0)
+        # Retries, only while nothing has been read. First the regions that look like a code
+        # (dense, strong local contrast), each rescaled to a few sizes: zxing-cpp's module sampling
+        # is sensitive to scale, most of all under tilt. Then the whole frame sharpened (blur),
+        # rescaled 1.5x, upscaled 2x and sharpened (small or distant codes), and upscaled tiles.
+        found = self._decode_regions(gray)
+        if found:
+            return found
+        found = self._decode(_sharpened(gray, _SHARPEN_SIGMA_PX), 0, 0, 1.0)
+        if found:
+            return found
+        if gray.shape[1] <= _UPSCALE_LIMIT_PX:
+            found = self._decode(cv2.resize(gray, None, fx=1.5, fy=1.5, interpolation=cv2.INTER_CUBIC), 0, 0, 1.5)
+            if found:
+                return found
+            found = self._decode(_upscaled_sharpened(gray), 0, 0, 2.0)
             if found:
                 return found
         return self._decode_tiles(gray)
 
+    def _decode_regions(self, gray: np.ndarray) -> list[Badge]:
+        """Each code-like region (code_regions), cropped with a margin and read at a few sizes."""
+        h_px, w_px = gray.shape
+        for x, y, w, h in code_regions(gray)[:_MAX_REGIONS]:
+            margin = max(w, h) // 4
+            x0, y0 = max(0, x - margin), max(0, y - margin)
+            x1, y1 = min(w_px, x + w + margin), min(h_px, y + h + margin)
+            crop = gray[y0:y1, x0:x1]
+            for target_px in _REGION_SIZES_PX:
+                scale = target_px / max(w, h)
+                resized = cv2.resize(crop, None, fx=scale, fy=scale,
+                                     interpolation=cv2.INTER_CUBIC if scale > 1 else cv2.INTER_AREA)
+                found = self._decode(resized, x0, y0, scale)
+                if found:
+                    return found
+        return []
+
     def _decode_tiles(self, gray: np.ndarray) -> list[Badge]:
-        """Overlapping tiles of the frame, each upscaled 2x: codes too small for the whole-frame pass."""
+        """Overlapping tiles of the frame, each upscaled 2x and sharpened: codes too small for the frame."""
         h_px, w_px = gray.shape
         tile_w, tile_h = w_px * 2 // (_TILE_GRID + 1), h_px * 2 // (_TILE_GRID + 1)
         seen: dict[tuple[str, str], Badge] = {}
@@ -142,8 +175,7 @@ class BadgeReader:
             for col in range(_TILE_GRID):
                 x0 = col * (w_px - tile_w) // max(_TILE_GRID - 1, 1)
                 y0 = row * (h_px - tile_h) // max(_TILE_GRID - 1, 1)
-                tile = cv2.resize(gray[y0:y0 + tile_h, x0:x0 + tile_w], None, fx=2, fy=2,
-                                  interpolation=cv2.INTER_CUBIC)
+                tile = _upscaled_sharpened(gray[y0:y0 + tile_h, x0:x0 + tile_w])
                 for badge in self._decode(tile, x0, y0, 2.0):
                     seen.setdefault((badge.format, badge.text), badge)
         return list(seen.values())
@@ -164,6 +196,36 @@ class BadgeReader:
             badges.setdefault((fmt, result.text),
                               Badge(result.text, fmt, badge_id_from(result.text, self.pattern), box))
         return list(badges.values())
+
+
+def code_regions(gray: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Roughly square regions (x, y, w, h) dense in strong local contrast, as a 2D code is; largest first.
+
+    A 5x5 morphological gradient above 100 grey levels marks module edges; where more than a third
+    of a 15x15 neighbourhood is marked, and the blobs are at least 24 px and no more than twice as
+    long as wide, is a candidate (printed text lines are long and thin and mostly fall out).
+    """
+    grad = cv2.morphologyEx(gray, cv2.MORPH_GRADIENT, np.ones((5, 5), np.uint8))
+    density = cv2.boxFilter((grad > 100).astype(np.float32), -1, (15, 15))
+    mask = cv2.morphologyEx((density > 0.35).astype(np.uint8), cv2.MORPH_CLOSE, np.ones((9, 9), np.uint8))
+    count, _, stats, _ = cv2.connectedComponentsWithStats(mask)
+    regions = []
+    for x, y, w, h, area in stats[1:count]:
+        if w >= 24 and h >= 24 and area >= 400 and max(w, h) <= 2 * min(w, h):
+            regions.append((int(x), int(y), int(w), int(h)))
+    return sorted(regions, key=lambda r: -r[2] * r[3])
+
+
+def _sharpened(gray: np.ndarray, sigma_px: float) -> np.ndarray:
+    """An unsharp-masked copy: undoes some of a camera's defocus and motion blur."""
+    blurred = cv2.GaussianBlur(gray, (0, 0), sigma_px)
+    return cv2.addWeighted(gray, 1.0 + _SHARPEN_AMOUNT, blurred, -_SHARPEN_AMOUNT, 0)
+
+
+def _upscaled_sharpened(gray: np.ndarray) -> np.ndarray:
+    """Upscaled 2x (bicubic), then sharpened at the doubled scale."""
+    up = cv2.resize(gray, None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
+    return _sharpened(up, 2.0 * _SHARPEN_SIGMA_PX)
 
 
 class BadgeVote:
