@@ -338,8 +338,9 @@ class Link:
                 raise LinkDown(f"write to {self.port} failed: {exc}") from None
         self.stats.tx_frames += 1
 
-    def command(self, msg: P.Message, reply: type[P.Message] | None = None) -> tuple[float, P.Message | None]:
-        """Send one command, resending every retransmit_ms up to retries times until ACK or NACK.
+    def command(self, msg: P.Message, reply: type[P.Message] | None = None,
+                answer_ms: float | None = None) -> tuple[float, P.Message | None]:
+        """Send one command, resending every retransmit_ms (or answer_ms) up to retries times until ACK or NACK.
 
         Returns (round trip in ms from the first transmission to the ACK, the report announced by the
         ACK when reply names its type). NackError when refused, LinkDown when never answered.
@@ -359,7 +360,7 @@ class Link:
                 if attempt:
                     self.stats.retransmits += 1
                 self._write(wire)
-                deadline = now_ms() + self.retransmit_ms
+                deadline = now_ms() + (answer_ms or self.retransmit_ms)
                 answer = self._wait_answer(seq, msg.ID, deadline)
                 if answer is not None:
                     break

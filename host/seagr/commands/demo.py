@@ -1,29 +1,101 @@
-"""Run SEAGR on its built-in default. Until the firmware simulator lands, this shows the link: each culture's GREET as framed on the wire."""
+"""Run SEAGR end to end with no hardware: the firmware simulator, a generated scene (visitors with QR badges walk up), the real perception, speech to WAV files, the log and its timeline PNG."""
 from __future__ import annotations
 
 import argparse
-
-from .. import _protocol as P
-from .. import frame
+import threading
+import time
+from pathlib import Path
 
 HELP = "run SEAGR end to end on its built-in default, no hardware"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """No options yet."""
+    """Demo options."""
+    parser.add_argument("--firmware", choices=("native", "avr"), default="native",
+                        help="native: the firmware core built for the PC (default); avr: the real AVR binary under simavr")
+    parser.add_argument("--out", default="build/demo", help="folder for the scene, log, WAVs and PNG (default build/demo)")
+    parser.add_argument("--face-analysis", choices=("consent", "signage", "off"), default="consent",
+                        help="face analysis policy (default consent: only attendees who agreed)")
+    parser.add_argument("--voice", action="store_true", help="play speech on the audio device instead of writing WAVs")
+    parser.add_argument("--no-voice", action="store_true", help="no speech at all")
+    parser.add_argument("--short", action="store_true", help="one visitor instead of three")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Print the catalogue's GREET frames and decode them back."""
-    print(f"SEAGR protocol v{P.PROTO_VERSION}, schema 0x{P.SCHEMA_HASH:08X}, {P.CRC_NAME} "
-          f"(check 0x{frame.crc16(b'123456789'):04X})")
-    print("demo: the firmware simulator and the perception pipeline are not built yet; "
-          "showing each culture's GREET on the wire (relaxed visitor, alpha = beta = 1.00):")
-    for seq, culture in enumerate(P.CULTURES):
-        msg = P.Greet(culture["id"], P.Gesture.DEFAULT, P.Q15_ONE, P.Q15_ONE, P.Tone.NORMAL)
-        wire = frame.encode_message(msg, seq)
-        (decoded,) = frame.Decoder().feed(wire)
-        assert decoded.message() == msg
-        print(f"  {culture['key']:<9} {culture['gesture']:<9} {culture['phrase']:<20} "
-              f"{len(wire):2d} B  {wire.hex(' ')}")
+    """Write the scene, start the simulator, greet every visitor, then print the summary and write the PNG."""
+    from ..cli import CliError
+    from ..interaction_log import InteractionLog, read_log
+    from ..link import Link, LinkError
+    from ..orchestrator import LatestFrame, Perception, Settings
+    from ..report import summarize, table, timeline_png
+    from ..runtime import describe_hello, greeting_session, load_inputs
+    from ..scene import demo_scene, short_scene
+    from ..simulator import Simulator, SimulatorError
+    from ..speech import Speaker, SpeechError
+
+    out = Path(args.out)
+    scene = short_scene() if args.short else demo_scene()
+    scenario, registry_path = scene.write(out)
+    log_path = out / "interaction.jsonl"
+    log_path.unlink(missing_ok=True)
+    print(f"demo: scene of {len(scene.visitors)} visitor(s), {scene.end_ms / 1000:.1f} s: {scenario}, {registry_path}")
+    for v in scene.visitors:
+        who = "no badge"
+        if v.badge_id:
+            who = (f"badge {v.badge_id}, {v.nationality}, prefers {v.preferred_language or '-'}, "
+                   f"face analysis {'yes' if v.face_analysis_consent else 'no'}")
+        print(f"  {v.label}: {who} (photo: scikit-image {v.photo})")
+    inputs = load_inputs(str(registry_path), [], Settings(face_policy=args.face_analysis))
+    if inputs.problems:
+        raise CliError("the generated scene is invalid:\n" + "\n".join(inputs.problems))
+    print("demo: loading perception (BlazeFace, fer emotion model on LiteRT, zxing-cpp badges) ...")
+    perception = Perception("blazeface")
+    speaker = None
+    if not args.no_voice:
+        try:
+            speaker = Speaker(None if args.voice else out / "speech")
+        except SpeechError as exc:
+            print(f"demo: speech off: {exc}")
+    try:
+        sim = Simulator(args.firmware, scenario=scenario, speed=1.0)
+    except SimulatorError as exc:
+        raise CliError(str(exc)) from None
+    print(f"demo: {args.firmware} firmware simulator on {sim.pty}")
+    log = InteractionLog(log_path)
+    scene_t0: list[float] = []
+    frames = LatestFrame(scene.camera(lambda: scene_t0[0] if scene_t0 else None))
+    link = Link(sim.pty, reconnect=False)
+    stop = threading.Event()
+    try:
+        scene_t0.append(time.monotonic())  # the simulator starts its scenario when the port opens
+        hello = link.open()
+        log.write("session", mode="demo", firmware=args.firmware, hello=describe_hello(hello),
+                  registry_rows=len(inputs.registry or []), face_policy=args.face_analysis)
+        print(f"demo: link up: {describe_hello(hello)}")
+        summary = greeting_session(link, frames, inputs, perception, log, speaker, stop,
+                                   until_visits=len(scene.visitors), idle_after_s=0.5)
+    except LinkError as exc:
+        raise CliError(f"link: {exc}") from None
+    finally:
+        link.close()
+        frames.stop()
+        err = sim.stop()
+        log.close()
+    records = read_log(log_path)
+    png = timeline_png(records, out / "timeline.png", title="SEAGR demo: firmware simulator + generated scene")
+    print()
+    print(table(summarize(records)))
+    print()
+    for i, d in enumerate(summary.decisions, 1):
+        print(f"greeting {i}: {d.selection.gesture_name} for culture {d.selection.culture.key}, "
+              f"saying {d.selection.phrase!r} ({d.selection.language}), emotion {d.emotion}, "
+              f"alpha {d.affect.alpha:.2f} beta {d.affect.beta:.2f}, tone {d.affect.tone.name.lower()}, "
+              f"{d.outcome}" + (f" {d.greet_ms:.0f} ms after zone entered" if d.greet_ms is not None else ""))
+    print(f"zone entered -> GREET sent: {summary.latency_text()}")
+    print(f"log: {log_path}   timeline: {png}" + (f"   speech: {out / 'speech'}" if speaker and not args.voice else ""))
+    if err:
+        print(f"simulator said: {err}")
+    if summary.greeted == 0:
+        print("demo: FAILED: no visitor was greeted")
+        return 1
     return 0

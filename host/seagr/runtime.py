@@ -1,0 +1,74 @@
+"""What the run, demo and sim subcommands share: loading and checking inputs, and one greeting session against a link."""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from . import _protocol as P
+from .culture import Catalogue, CatalogueError, load_catalogue
+from .interaction_log import InteractionLog
+from .link import Link
+from .orchestrator import LatestFrame, Orchestrator, Perception, Settings, Summary
+from .registry import Registry, RegistryError
+
+
+@dataclass
+class Inputs:
+    """Everything a greeting session needs besides the port, loaded and checked."""
+
+    catalogue: Catalogue
+    registry: Registry | None
+    settings: Settings
+    problems: list[str] = field(default_factory=list)
+
+
+def load_inputs(attendees: str | None, cultures: list[str] | None, settings: Settings) -> Inputs:
+    """Load the catalogue and the registry; every problem is collected (file:line: field: problem)."""
+    problems: list[str] = list(settings.check())
+    try:
+        catalogue = load_catalogue(cultures or [])
+    except CatalogueError as exc:
+        problems += str(exc).splitlines()
+        catalogue = Catalogue.default()
+    registry = None
+    if attendees:
+        try:
+            registry = Registry.load(attendees, catalogue)
+        except RegistryError as exc:
+            problems += exc.problems
+    return Inputs(catalogue, registry, settings, problems)
+
+
+def describe_hello(hello: P.Hello) -> str:
+    """HELLO as one line."""
+    caps = [c.name.lower() for c in P.Capability if hello.capabilities & c]
+    return (f"firmware {hello.fw_version >> 8}.{hello.fw_version & 0xFF}, protocol v{hello.proto_version}, "
+            f"schema 0x{hello.schema_hash:08X}, {hello.culture_count} cultures, "
+            f"capabilities {', '.join(caps) or 'none'}")
+
+
+def greeting_session(link: Link, frames: LatestFrame | None, inputs: Inputs, perception: Perception | None,
+                     log: InteractionLog, speaker: Any, stop: threading.Event, say: Callable[[str], None] = print,
+                     until_visits: int | None = None, idle_after_s: float = 0.0) -> Summary:
+    """Run the orchestrator on an open link until stop (or until_visits visitors have left)."""
+    orch = Orchestrator(link, frames, inputs.registry, inputs.catalogue, perception, log, inputs.settings,
+                        speaker=speaker, say=say)
+    return orch.run(stop, until_visits=until_visits, idle_after_s=idle_after_s)
+
+
+def wait_until(pred: Callable[[], bool], timeout_s: float) -> bool:
+    """Poll pred every 10 ms until true or timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()
+
+
+def default_log_path() -> Path:
+    """logs/seagr-<UTC date and time>.jsonl"""
+    return Path("logs") / time.strftime("seagr-%Y%m%d-%H%M%S.jsonl", time.gmtime())
