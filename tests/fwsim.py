@@ -128,6 +128,41 @@ class Sim:
         assert got, "no STATUS"
         return got[-1]
 
+    def hello(self) -> None:
+        """Bring the host online: HELLO_REQ and its answer."""
+        self.command(P.HelloReq(), 10)
+
+    def run(self, ms: float, heartbeat_ms: float | None = 200) -> None:
+        """Advance ms, sending a host HEARTBEAT every heartbeat_ms (None: a silent host)."""
+        if heartbeat_ms is None:
+            self.advance_ms(ms)
+            return
+        while ms > 0:
+            step = min(ms, heartbeat_ms)
+            self.send(P.Heartbeat(self.now_us // 1000 & 0xFFFFFFFF))
+            self.advance_ms(step)
+            ms -= step
+
+    def run_until(self, predicate, limit_ms: float, step_ms: float = 5, heartbeat_ms: float | None = 200) -> float:
+        """Advance in step_ms slices until predicate() holds; returns the simulated ms it took (AssertionError at limit)."""
+        start = self.now_us
+        last_hb = -1e18
+        while (self.now_us - start) / 1000 < limit_ms:
+            if predicate():
+                return (self.now_us - start) / 1000
+            if heartbeat_ms is not None and (self.now_us - last_hb) / 1000 >= heartbeat_ms:
+                self.send(P.Heartbeat(self.now_us // 1000 & 0xFFFFFFFF))
+                last_hb = self.now_us
+            self.advance_ms(step_ms)
+        if predicate():
+            return (self.now_us - start) / 1000
+        raise AssertionError(f"condition not reached within {limit_ms} ms")
+
+    def engage(self, distance_mm: float = 1500) -> None:
+        """A visitor steps into the zone and stays until the gate is engaged (host online)."""
+        self.distance(distance_mm)
+        self.run_until(lambda: self.gate() == P.GateState.ENGAGED, 2000)
+
     # --- board outputs --------------------------------------------------------------------
     def servo_us(self, channel: int) -> int:
         return self.lib.sim_servo_us(channel)

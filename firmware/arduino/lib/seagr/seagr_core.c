@@ -324,9 +324,13 @@ static void on_resume(void)
 static void on_config_set(const seagr_config_set_msg_t *c)
 {
     bool moves = seagr_config_is_servo_key(c->key) || c->key == SEAGR_CONFIG_KEY_BASE_FITTED;
-    uint8_t reason = moves ? motion_config_refusal() : 0u;
+    seagr_config_t next = core.cfg;
+    uint8_t reason = seagr_config_set(&next, c->key, c->index, c->value);
+    if (reason == 0u && moves) {
+        reason = motion_config_refusal();
+    }
     if (reason == 0u) {
-        reason = seagr_config_set(&core.cfg, c->key, c->index, c->value);
+        core.cfg = next;
     }
     seagr_link_answer(&core.link, reason);
     if (reason) {
@@ -468,14 +472,14 @@ static void save_step(void)
 static void link_timers(void)
 {
     uint32_t now = core.now_us;
-    if (core.host_online && seagr_elapsed(now, core.last_host_us) >= SEAGR_HOST_LOST_MS * 1000u) {
+    if (core.host_online && seagr_elapsed(now, core.last_host_us) >= SEAGR_HOST_LOST_MS * 1000ul) {
         core.host_online = 0;
         event(SEAGR_EVENT_KIND_HOST_LOST, 0u);
     }
     if (seagr_reached(now, core.next_heartbeat_us)) {
-        core.next_heartbeat_us += SEAGR_HEARTBEAT_MS * 1000u;
+        core.next_heartbeat_us += SEAGR_HEARTBEAT_MS * 1000ul;
         if (!seagr_reached(core.next_heartbeat_us, now)) {
-            core.next_heartbeat_us = now + SEAGR_HEARTBEAT_MS * 1000u;
+            core.next_heartbeat_us = now + SEAGR_HEARTBEAT_MS * 1000ul;
         }
         seagr_heartbeat_msg_t h = {core.uptime_ms};
         uint8_t p[SEAGR_MSG_HEARTBEAT_LEN];
@@ -513,7 +517,7 @@ void seagr_core_init(uint32_t now_us)
     core.now_us = now_us;
     core.last_us = now_us;
     core.state_since_us = now_us;
-    core.next_heartbeat_us = now_us + SEAGR_HEARTBEAT_MS * 1000u;
+    core.next_heartbeat_us = now_us + SEAGR_HEARTBEAT_MS * 1000ul;
     seagr_link_init(&core.link);
     uint8_t image[SEAGR_CONFIG_IMAGE_BYTES];
     for (uint8_t i = 0; i < SEAGR_CONFIG_IMAGE_BYTES; i++) {
@@ -543,6 +547,7 @@ void seagr_core_tick(uint32_t now_us)
         core.us_carry = (uint16_t)(core.us_carry - 1000u);
         core.uptime_ms++;
     }
+    seagr_link_flush(&core.link);
     uint8_t budget = SEAGR_LINK_RX_BYTES_PER_TICK;
     while (seagr_link_poll(&core.link, &budget)) {
         bool was_online = core.host_online;

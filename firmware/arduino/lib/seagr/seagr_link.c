@@ -13,7 +13,7 @@ void seagr_link_init(seagr_link_t *l)
 
 bool seagr_link_poll(seagr_link_t *l, uint8_t *budget)
 {
-    while (*budget > 0u) {
+    while (*budget > 0u && SEAGR_LINK_TXQ_BYTES - l->txq_len >= SEAGR_LINK_RX_RESERVE) {
         int16_t byte = hal_serial_read();
         if (byte < 0) {
             return false;
@@ -32,15 +32,43 @@ bool seagr_link_poll(seagr_link_t *l, uint8_t *budget)
     return false;
 }
 
+/* Byte i of the transmit queue. */
+static uint8_t *txq_at(seagr_link_t *l, uint8_t i)
+{
+    return &l->txq[(uint8_t)((l->txq_head + i) % SEAGR_LINK_TXQ_BYTES)];
+}
+
+void seagr_link_flush(seagr_link_t *l)
+{
+    while (l->txq_len > 0u) {
+        uint8_t wire[SEAGR_MAX_WIRE_BYTES];
+        uint8_t n = *txq_at(l, 0);
+        for (uint8_t i = 0; i < n; i++) {
+            wire[i] = *txq_at(l, (uint8_t)(i + 1u));
+        }
+        if (!hal_serial_write(wire, n)) {
+            return;
+        }
+        l->txq_head = (uint8_t)((l->txq_head + n + 1u) % SEAGR_LINK_TXQ_BYTES);
+        l->txq_len = (uint8_t)(l->txq_len - n - 1u);
+    }
+}
+
 void seagr_link_send(seagr_link_t *l, uint8_t msg_id, const uint8_t *payload, uint8_t len)
 {
     uint8_t wire[SEAGR_MAX_WIRE_BYTES];
     uint8_t n = seagr_frame_encode(msg_id, l->tx_seq, payload, len, wire);
-    if (n == 0u || !hal_serial_write(wire, n)) {
+    if (n == 0u || SEAGR_LINK_TXQ_BYTES - l->txq_len < n + 1u) {
         seagr_sat_inc(&l->tx_dropped);
         return;
     }
+    *txq_at(l, l->txq_len) = n;
+    for (uint8_t i = 0; i < n; i++) {
+        *txq_at(l, (uint8_t)(l->txq_len + 1u + i)) = wire[i];
+    }
+    l->txq_len = (uint8_t)(l->txq_len + n + 1u);
     l->tx_seq++;
+    seagr_link_flush(l);
 }
 
 /* Send ACK (reason 0) or NACK(reason) for (seq, msg_id). */

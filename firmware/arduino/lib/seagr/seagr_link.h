@@ -11,6 +11,8 @@ extern "C" {
 #endif
 
 #define SEAGR_LINK_RX_BYTES_PER_TICK 32u  /* bounded work per tick; 115200 baud brings ~12 bytes per ms */
+#define SEAGR_LINK_TXQ_BYTES 160u         /* frames waiting for room in the UART buffer (length-prefixed) */
+#define SEAGR_LINK_RX_RESERVE 80u         /* queue room kept for one command's answer and reports before reading more */
 #define SEAGR_ANSWER_NONE 0xFFu           /* no command remembered */
 #define SEAGR_ANSWER_PENDING 0xFEu        /* remembered command's answer not sent yet (CONFIG_SAVE writing) */
 
@@ -19,6 +21,9 @@ typedef struct seagr_link {
     seagr_rx_t rx;
     seagr_frame_t frame;     /* the frame being dispatched */
     uint8_t tx_seq;          /* seq of the next firmware frame */
+    uint8_t txq_head;        /* transmit queue: first byte, bytes queued */
+    uint8_t txq_len;
+    uint8_t txq[SEAGR_LINK_TXQ_BYTES];
     uint8_t last_seq;        /* seq and msg_id of the last command answered ... */
     uint8_t last_msg;
     uint8_t last_answer;     /* ... and its answer: 0 = ACK, a nack_reason, or SEAGR_ANSWER_* */
@@ -34,12 +39,16 @@ typedef struct seagr_link {
 /* Reset the receiver, the duplicate memory and the counters. */
 void seagr_link_init(seagr_link_t *l);
 
-/* Read waiting bytes (at most SEAGR_LINK_RX_BYTES_PER_TICK); true when an intact frame is in l->frame.
- * Damaged frames are counted and dropped. Call again until false to drain. */
+/* Read waiting bytes (at most *budget); true when an intact frame is in l->frame. Damaged frames are
+ * counted and dropped. Reads nothing while the transmit queue lacks room for an answer and its reports
+ * (the bytes wait in the UART's receive buffer). Call again until false to drain. */
 bool seagr_link_poll(seagr_link_t *l, uint8_t *budget);
 
-/* Send one firmware frame; counts tx_dropped when the UART buffer cannot take it whole. */
+/* Queue one firmware frame and pass whole frames on to the UART; counts tx_dropped when the queue is full. */
 void seagr_link_send(seagr_link_t *l, uint8_t msg_id, const uint8_t *payload, uint8_t len);
+
+/* Pass queued frames, oldest first, to the UART while it takes them whole. */
+void seagr_link_flush(seagr_link_t *l);
 
 /* True (and counted) when l->frame repeats the last command; its remembered answer is sent again
  * (nothing is sent while that answer is still pending). */
