@@ -126,6 +126,7 @@ static bool echo_busy;
 static uint32_t echo_width_us;
 static avr_irq_t *echo_irq;
 static uint64_t sonar_pings, sonar_echoes;
+static double trig_min_us, trig_max_us;  /* TRIG pulse widths seen */
 
 /* Servo recorder, in the order of enum seagr_servo. */
 static struct servo servos[SERVO_COUNT] = {
@@ -238,6 +239,12 @@ static void trig_changed(avr_irq_t *irq, uint32_t value, void *param)
         return;
     }
     double width_us = (double)(avr->cycle - trig_rise_cycle) * 1e6 / MCU_HZ;
+    if (trig_min_us == 0 || width_us < trig_min_us) {
+        trig_min_us = width_us;
+    }
+    if (width_us > trig_max_us) {
+        trig_max_us = width_us;
+    }
     if (width_us < TRIG_MIN_US || echo_busy || fault != FAULT_NONE) {
         return;
     }
@@ -392,6 +399,8 @@ static void print_stats(void)
     out("M free_stack_bytes %d", sp_min == 0xFFFF ? -1 : (int)sp_min - (int)bss_end);
     out("M sonar_pings %llu", (unsigned long long)sonar_pings);
     out("M sonar_echoes %llu", (unsigned long long)sonar_echoes);
+    out("M trig_min_us %.1f", trig_min_us);
+    out("M trig_max_us %.1f", trig_max_us);
     out("M uart_rx_bytes %llu", (unsigned long long)uart_rx_bytes);
     out("M uart_tx_bytes %llu", (unsigned long long)uart_tx_bytes);
     out("M uart_tx_dropped %llu", (unsigned long long)uart_tx_dropped);

@@ -3,6 +3,7 @@
 #define SEAGR_BOARD_H
 
 #include <avr/io.h>  /* PORTB, PORTD, DDRx, PINx */
+#include <stdint.h>  /* uint32_t */
 
 #ifdef __cplusplus
 extern "C" {
@@ -32,6 +33,9 @@ void board_servo_init(void);
 
 /* Configure TRIG and ECHO and enable INT0 on any echo edge. */
 void board_sonar_init(void);
+
+/* Tell the sonar the now_us of the tick about to run (called by loop() before seagr_core_tick). */
+void board_sonar_tick(uint32_t now_us);
 
 /* UART0 at 115200 8N1 with interrupt-driven ring buffers. */
 void board_uart_init(void);

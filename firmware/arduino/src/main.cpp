@@ -14,12 +14,16 @@ void setup()
     board_servo_init();
     board_sonar_init();
     board_uart_init();
-    seagr_core_init(micros());
+    uint32_t now_us = micros();
+    board_sonar_tick(now_us);
+    seagr_core_init(now_us);
 }
 
 /* One bounded step of the core; nothing here blocks. */
 void loop()
 {
     GPIOR0 = ++loop_count;
-    seagr_core_tick(micros());
+    uint32_t now_us = micros();
+    board_sonar_tick(now_us);
+    seagr_core_tick(now_us);
 }

@@ -12,6 +12,14 @@
 static volatile uint8_t sonar_edges;
 static volatile uint32_t sonar_rise_us;
 static volatile uint32_t sonar_fall_us;
+/* The now_us of the core's current tick: edges stamped after it are reported from the next tick on,
+ * so the core never sees an echo time later than its own clock (an INT0 may fire mid-tick). */
+static uint32_t sonar_tick_now_us;
+
+void board_sonar_tick(uint32_t now_us)
+{
+    sonar_tick_now_us = now_us;
+}
 
 void board_sonar_init(void)
 {
@@ -58,18 +66,27 @@ ISR(INT0_vect)
     }
 }
 
-/* Copy the edges seen since the last trigger. */
+/* Copy the edges seen since the last trigger, up to the current tick's now_us. */
 uint8_t hal_sonar_echo(uint32_t *rise_us, uint32_t *fall_us)
 {
     uint8_t edges;
+    uint32_t rise, fall;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         edges = sonar_edges;
-        if (edges & SEAGR_ECHO_ROSE) {
-            *rise_us = sonar_rise_us;
-        }
-        if (edges & SEAGR_ECHO_FELL) {
-            *fall_us = sonar_fall_us;
-        }
+        rise = sonar_rise_us;
+        fall = sonar_fall_us;
+    }
+    if ((edges & SEAGR_ECHO_ROSE) && (int32_t)(rise - sonar_tick_now_us) > 0) {
+        return 0;
+    }
+    if ((edges & SEAGR_ECHO_FELL) && (int32_t)(fall - sonar_tick_now_us) > 0) {
+        edges = SEAGR_ECHO_ROSE;
+    }
+    if (edges & SEAGR_ECHO_ROSE) {
+        *rise_us = rise;
+    }
+    if (edges & SEAGR_ECHO_FELL) {
+        *fall_us = fall;
     }
     return edges;
 }
