@@ -213,7 +213,7 @@ def pick_visitor(boxes: list[Box], frame_shape: tuple[int, ...]) -> Box | None:
     def weight(box: Box) -> float:
         cx, cy = box.centre
         off_centre = math.hypot(cx - w_px / 2.0, cy - h_px / 2.0) / half_diagonal
-        return box.area_px * (1.0 - 0.5 * min(off_centre, 1.0))
+        return box.area_px * (1.0 - min(off_centre, 1.0))
 
     return max(boxes, key=weight)
 
