@@ -1,0 +1,100 @@
+"""Frame sources: folders of images, video files, cameras that are not there, and bad paths."""
+import cv2
+import numpy as np
+import pytest
+
+from perception_support import astronaut_bgr
+from seagr.perception import SourceError, open_source, read_image
+from seagr.perception.sources import CameraSource, ImageFolderSource, VideoSource
+
+
+def _frames(n):
+    """n distinguishable 640x480 frames: the astronaut shifted, with the frame number drawn in."""
+    base = cv2.resize(astronaut_bgr(), (640, 480))
+    out = []
+    for i in range(n):
+        f = np.roll(base, 8 * i, axis=1)
+        cv2.putText(f, str(i), (20, 60), cv2.FONT_HERSHEY_SIMPLEX, 2, (255, 255, 255), 4)
+        out.append(f)
+    return out
+
+
+def test_folder_in_name_order_skipping_unreadable_images(tmp_path):
+    frames = _frames(3)
+    for i, f in enumerate(frames):
+        assert cv2.imwrite(str(tmp_path / f"frame_{i:02d}.png"), f)
+    (tmp_path / "frame_01b.jpg").write_bytes(b"not a jpeg at all")
+    (tmp_path / "notes.txt").write_text("ignored: not an image suffix")
+    cv2.imwrite(str(tmp_path / "gray_09.png"), cv2.cvtColor(frames[0], cv2.COLOR_BGR2GRAY))
+    with open_source(str(tmp_path)) as source:
+        assert isinstance(source, ImageFolderSource)
+        got = list(source)
+    assert len(got) == 4
+    for f, expected in zip(got[:3], frames):
+        assert np.array_equal(f, expected)
+    assert got[3].shape == (480, 640, 3)  # grayscale files come out BGR too
+    assert len(source.skipped) == 1 and "frame_01b.jpg" in source.skipped[0]
+
+
+def test_empty_folder_is_an_error(tmp_path):
+    (tmp_path / "readme.txt").write_text("no images")
+    with pytest.raises(SourceError, match="no images"):
+        open_source(tmp_path)
+
+
+def test_video_file_round_trip(tmp_path):
+    path = tmp_path / "visitor.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 15, (640, 480))
+    assert writer.isOpened()
+    frames = _frames(12)
+    for f in frames:
+        writer.write(f)
+    writer.release()
+    with open_source(str(path)) as source:
+        assert isinstance(source, VideoSource)
+        got = list(source)
+    assert len(got) == 12
+    for f, expected in zip(got, frames):
+        assert f.shape == (480, 640, 3)
+        assert np.abs(f.astype(int) - expected.astype(int)).mean() < 6  # MJPG is lossy
+    assert list(source) == []  # closed: no more frames, no crash
+
+
+def test_single_image_file(tmp_path):
+    path = tmp_path / "astronaut.jpg"
+    cv2.imwrite(str(path), astronaut_bgr())
+    frames = list(open_source(str(path)))
+    assert len(frames) == 1 and frames[0].shape == (512, 512, 3)
+
+
+def test_a_camera_that_is_not_there_is_a_clear_error():
+    with pytest.raises(SourceError, match=r"camera 97 could not be opened.*/dev/video97"):
+        open_source(97)
+    with pytest.raises(SourceError, match="camera 98 could not be opened"):
+        open_source("98")
+    with pytest.raises(SourceError):
+        CameraSource(99)
+
+
+@pytest.mark.parametrize("spec, message", [("/no/such/path.avi", "no such camera, video file or folder"),
+                                           ("", "empty frame source"), (True, "not a frame source")])
+def test_bad_specs(spec, message):
+    with pytest.raises(SourceError, match=message):
+        open_source(spec)
+
+
+def test_a_file_that_is_not_a_video(tmp_path):
+    path = tmp_path / "clip.avi"
+    path.write_bytes(b"\x00" * 2048)
+    with pytest.raises(SourceError, match="not a video"):
+        open_source(str(path))
+
+
+def test_read_image_errors_name_the_file(tmp_path):
+    with pytest.raises(SourceError, match="missing.png: no such file"):
+        read_image(tmp_path / "missing.png")
+    (tmp_path / "empty.png").write_bytes(b"")
+    with pytest.raises(SourceError, match="empty.png: not an image"):
+        read_image(tmp_path / "empty.png")
+    with pytest.raises(SourceError, match="not a file"):
+        read_image(tmp_path)
