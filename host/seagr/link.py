@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import queue
+import re
 import threading
 import time
 from collections import Counter
@@ -345,7 +346,7 @@ class Link:
         Returns (round trip in ms from the first transmission to the ACK, the report announced by the
         ACK when reply names its type). NackError when refused, LinkDown when never answered.
         """
-        name = type(msg).__name__.upper()
+        name = re.sub(r"(?<!^)(?=[A-Z])", "_", type(msg).__name__).upper()
         with self._cmd_lock:
             if self._ser is None:
                 raise LinkDown(f"{self.port} is not open")

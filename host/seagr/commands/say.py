@@ -1,0 +1,57 @@
+"""Say a phrase with espeak-ng as SEAGR would: a culture's greeting or any text, in a language and a tone."""
+from __future__ import annotations
+
+import argparse
+
+HELP = "speak a phrase or a culture's greeting (espeak-ng), to the audio device or a WAV file"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of say."""
+    parser.add_argument("text", nargs="?", help="what to say (default: the culture's phrase)")
+    parser.add_argument("--culture", help="a culture key or id of the catalogue (japan, india, ...)")
+    parser.add_argument("--language", help="language of the text, or the preferred language for --culture")
+    parser.add_argument("--tone", choices=("normal", "softened"), default="normal")
+    parser.add_argument("--cultures", action="append", default=[], metavar="FILE", help="user catalogue file(s)")
+    parser.add_argument("--wav", metavar="FILE", help="write a WAV file instead of playing")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Speak, or write the WAV."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from .. import _protocol as P
+    from ..cli import CliError
+    from ..culture import CatalogueError, load_catalogue
+    from ..speech import Speaker, SpeechError, play, voice_for
+
+    text, language = args.text, args.language
+    if args.culture is not None:
+        try:
+            cat = load_catalogue(args.cultures)
+        except CatalogueError as exc:
+            raise CliError(str(exc)) from None
+        ref = int(args.culture) if args.culture.isdigit() else args.culture
+        culture = cat.find_culture(ref)
+        if culture is None:
+            raise CliError(f"unknown culture {args.culture!r} (one of {', '.join(c.key for c in cat.cultures.values())})")
+        if text is None:
+            text, language = culture.phrase_for(language)
+    if not text:
+        raise CliError("give the text to say, or --culture")
+    tone = P.Tone.SOFTENED if args.tone == "softened" else P.Tone.NORMAL
+    try:
+        if args.wav:
+            wav = Path(args.wav)
+            wav.parent.mkdir(parents=True, exist_ok=True)
+            u = Speaker(wav.parent).synthesize(text, language, tone, wav)
+            print(f"say: {text!r} in voice {u.voice}, {args.tone}: {u.audio_s:.2f} s written to {wav} "
+                  f"(synthesised in {u.synth_ms:.0f} ms)")
+        else:
+            u = Speaker().say(text, language, tone)
+            print(f"say: {text!r} in voice {u.voice}, {args.tone}: {u.audio_s:.2f} s played")
+    except SpeechError as exc:
+        raise CliError(str(exc)) from None
+    return 0

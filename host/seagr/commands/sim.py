@@ -1,0 +1,101 @@
+"""Run the firmware simulator (the native core, or the real AVR binary under simavr) and print the pty to connect to; or --session: a scripted session against it."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "run the firmware simulator and print its pty (or run a scripted --session)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of sim."""
+    parser.add_argument("--firmware", choices=("native", "avr"), default="native",
+                        help="native: build/native/seagr-fwsim (default); avr: build/avr/seagr-simavr running build/avr/seagr.elf")
+    parser.add_argument("--scenario", help="scenario file: `<t_ms> <command>` lines (distance, walk, fault, quit)")
+    parser.add_argument("--speed", type=float, default=1.0, help="1 = real time (default), 0 = as fast as possible")
+    parser.add_argument("--trace", action="store_true", help="print servo pulse changes and target moves")
+    parser.add_argument("--session", action="store_true",
+                        help="connect, walk a visitor in, GREET, and print what the firmware did, then exit")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the simulator; forward stdin lines to it, or run the scripted session."""
+    from ..cli import CliError
+    from ..simulator import Simulator, SimulatorError
+
+    try:
+        sim = Simulator(args.firmware, scenario=args.scenario, speed=args.speed, trace=args.trace)
+    except SimulatorError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        if args.session:
+            return _session(sim)
+        print(f"PTY {sim.pty}", flush=True)
+        print(f"sim: {args.firmware} firmware on {sim.pty}; connect with: seagr-host run --port {sim.pty} ...", flush=True)
+        print("sim: type control commands (distance MM, walk MM MS, fault none|noecho|stuck, quit)", flush=True)
+        shown = 0
+        for line in sys.stdin:
+            if not sim.alive():
+                break
+            try:
+                sim.send(line)
+            except SimulatorError as exc:
+                raise CliError(str(exc)) from None
+            lines = sim.trace()
+            for out in lines[shown:]:
+                print(out, flush=True)
+            shown = len(lines)
+            if line.strip() == "quit":
+                break
+        if args.scenario and sim.alive():
+            sim.proc.wait()
+    finally:
+        err = sim.stop()
+        if err:
+            print(f"sim: {err}", file=sys.stderr)
+    return 0
+
+
+def _session(sim) -> int:
+    """HELLO, STATUS, a visitor at 1.5 m, GREET on zone entered, the gesture's events, STATUS."""
+    import time
+
+    from .. import _protocol as P
+    from ..cli import CliError
+    from ..link import Link, LinkError
+    from ..runtime import describe_hello
+
+    link = Link(sim.pty, reconnect=False)
+    try:
+        t0 = time.monotonic()
+        hello = link.open()
+        print(f"session: HELLO after {(time.monotonic() - t0) * 1000:.0f} ms: {describe_hello(hello)}")
+        st = link.status()
+        print(f"session: gate {P.GateState(st.gate_state).name.lower()}, distance {st.distance_mm} mm")
+        sim.send("distance 1500")
+        print("session: visitor placed at 1500 mm")
+        deadline = time.monotonic() + 8.0
+        greeted = False
+        while time.monotonic() < deadline:
+            ev = link.next_event(0.2)
+            if ev is None or ev.kind != "event":
+                continue
+            e = ev.event
+            kind = P.EventKind(e.event).name.lower()
+            print(f"session: [{e.time_ms:6d} ms] {kind} (gate {P.GateState(e.gate_state).name.lower()}, {e.distance_mm} mm)")
+            if e.event == P.EventKind.ZONE_ENTERED and not greeted:
+                rtt = link.greet(5, P.Gesture.DEFAULT, 27853, 27853, P.Tone.NORMAL)
+                greeted = True
+                print(f"session: GREET culture france (nod), alpha = beta = 0.85: ACK in {rtt:.1f} ms")
+            if e.event in (P.EventKind.GESTURE_DONE, P.EventKind.FALLBACK_USED) and greeted:
+                break
+        st = link.status()
+        print(f"session: greetings {st.greetings}, fallbacks {st.fallbacks}, crc errors {st.rx_crc_errors}, "
+              f"duplicates {st.duplicates}; host retransmits {link.stats.retransmits}")
+        if sim.trace():
+            print("\n".join(f"sim: {x}" for x in sim.trace()[-10:]))
+        return 0 if greeted else 1
+    except LinkError as exc:
+        raise CliError(f"link: {exc}") from None
+    finally:
+        link.close()
