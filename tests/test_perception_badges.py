@@ -1,0 +1,144 @@
+"""Badges encoded by independent encoders (segno, libzint), degraded, read with zxing-cpp; ids and votes."""
+import cv2
+import numpy as np
+import pytest
+
+from perception_support import badge_frame, badge_text, code_modules, render_code
+from seagr.perception import Badge, BadgeReader, BadgeVote, Box, badge_id_from
+
+FORMATS = ("QRCode", "Aztec", "DataMatrix")
+MILD = ("clean", "blur", "tilt", "noise", "jpeg", "mild-all")
+SIZES_PX = (100, 120, 160, 220)
+
+
+@pytest.fixture(scope="module")
+def reader():
+    return BadgeReader()
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_at_least_99_percent_of_mildly_degraded_badges_100px_and_up(reader, fmt):
+    """The acceptance figure: 180 badges per format, every size >= 100 px, every mild degradation."""
+    rng = np.random.default_rng(FORMATS.index(fmt) + 100)
+    failures = []
+    n = 180
+    for i in range(n):
+        text = badge_text(fmt, i)
+        size_px, degradation = SIZES_PX[i % len(SIZES_PX)], MILD[i % len(MILD)]
+        frame = badge_frame(fmt, text, size_px, degradation, rng)
+        badges = reader.read(frame)
+        if not any(b.text == text and b.format == fmt for b in badges):
+            failures.append((i, size_px, degradation))
+    assert len(failures) <= n // 100, failures
+
+
+def test_retries_read_small_tilted_codes_a_single_pass_misses(reader):
+    single = BadgeReader(retries=False)
+    rng = np.random.default_rng(7)
+    frames = [(badge_text("QRCode", i), badge_frame("QRCode", badge_text("QRCode", i), 60, "tilt", rng))
+              for i in range(24)]
+    with_retries = sum(any(b.text == t for b in reader.read(f)) for t, f in frames)
+    one_pass = sum(any(b.text == t for b in single.read(f)) for t, f in frames)
+    assert with_retries >= 20 and with_retries >= one_pass + 6, (with_retries, one_pass)
+
+
+def _place(frame, image, x, y):
+    frame[y:y + image.shape[0], x:x + image.shape[1]] = image
+
+
+def test_several_codes_in_one_frame_with_their_boxes(reader):
+    frame = np.full((480, 640), 170, np.uint8)
+    qr = render_code(code_modules("QRCode", "SEAGR-000001"), 120)
+    dm = render_code(code_modules("DataMatrix", "https://conf.example.org/b/SEAGR-000002"), 140)
+    _place(frame, qr, 30, 40)
+    _place(frame, dm, 380, 260)
+    badges = {b.format: b for b in reader.read(cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR))}
+    assert set(badges) == {"QRCode", "DataMatrix"}
+    assert badges["QRCode"].badge_id == "SEAGR-000001"
+    assert badges["DataMatrix"].badge_id == "SEAGR-000002"
+    q = badges["QRCode"].box
+    quiet_px = (qr.shape[1] - 120) // 2
+    assert abs(q.x - (30 + quiet_px)) <= 3 and abs(q.y - (40 + quiet_px)) <= 3 and abs(q.w - 120) <= 6
+    d = badges["DataMatrix"].box
+    assert 380 < d.x < 420 and 260 < d.y < 300 and abs(d.w - 140) <= 8
+
+
+def test_no_codes_in_a_photo(reader):
+    from skimage import data
+    assert reader.read(cv2.cvtColor(data.astronaut(), cv2.COLOR_RGB2BGR)) == []
+
+
+def test_formats_can_be_restricted():
+    frame = np.full((300, 300), 255, np.uint8)
+    _place(frame, render_code(code_modules("Aztec", "SEAGR-42"), 120), 60, 60)
+    assert [b.badge_id for b in BadgeReader().read(frame)] == ["SEAGR-42"]
+    assert BadgeReader(formats=("QRCode",)).read(frame) == []
+    with pytest.raises(ValueError, match="unknown badge formats"):
+        BadgeReader(formats=("EAN13",))
+
+
+def test_a_configured_pattern_picks_the_id(reader):
+    frame = np.full((300, 300), 255, np.uint8)
+    _place(frame, render_code(code_modules("QRCode", "EVT2026;att=00417;seat=B3"), 150), 40, 40)
+    (badge,) = reader.read(frame)
+    assert badge.badge_id is None  # not a plain id, URL or vCard
+    (badge,) = BadgeReader(pattern=r"att=(?P<id>\d+)").read(frame)
+    assert badge.badge_id == "00417" and badge.text == "EVT2026;att=00417;seat=B3"
+    assert badge.as_dict()["box"].keys() == {"x", "y", "w", "h"}
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("SEAGR-000123", "SEAGR-000123"),
+    ("  A17  ", "A17"),
+    ("hello world", None),
+    ("", None),
+    ("x" * 65, None),
+    ("https://conf.example.org/attendee?badge=000417&ev=x", "000417"),
+    ("https://conf.example.org/a?ID=B-9", "B-9"),
+    ("https://conf.example.org/attendees/SEAGR-77/", "SEAGR-77"),
+    ("https://conf.example.org/", None),
+    ("BEGIN:VCARD\r\nVERSION:3.0\r\nFN:Ada\r\nUID:urn:uuid:A000123\r\nEND:VCARD", "A000123"),
+    ("BEGIN:VCARD\nVERSION:4.0\nX-BADGE-ID;TYPE=x:B77\nUID:other\nEND:VCARD", "B77"),
+    ("BEGIN:VCARD\nVERSION:3.0\nFN:Ada\nNOTE:Badge ID: C-5\nEND:VCARD", "C-5"),
+    ("BEGIN:VCARD\nVERSION:3.0\nFN:Ada Lovelace\nEND:VCARD", None),
+    ("BEGIN:VCARD\nVERSION:3.0\nUID:A0\n 00042\nEND:VCARD", "A000042"),  # a folded line
+])
+def test_badge_id_rules(text, expected):
+    assert badge_id_from(text) == expected
+
+
+def test_badge_id_patterns():
+    assert badge_id_from("ticket 12345 row 2", r"ticket (\d+)") == "12345"
+    assert badge_id_from("ticket 12345 row 2", r"\d{5}") == "12345"
+    assert badge_id_from("ticket 12345", r"seat (\d+)") is None
+    assert badge_id_from("id=7;name=x", r"name=(?P<n>\w+);?|id=(?P<id>\d+)") == "7"
+
+
+def _badge(badge_id):
+    return Badge(text=str(badge_id), format="QRCode", badge_id=badge_id, box=Box(0, 0, 1, 1))
+
+
+def test_vote_over_frames():
+    vote = BadgeVote(window=5)
+    assert vote.winner() is None
+    vote.add([_badge("A")])
+    assert vote.winner() is None and vote.winner(min_votes=1) == "A"
+    vote.add([_badge("A"), _badge("A")])  # the same id twice in one frame is one vote
+    assert vote.votes["A"] == 2 and vote.winner() == "A"
+    vote.add([_badge("B"), _badge(None)])
+    vote.add([_badge("B")])
+    assert vote.winner() is None  # a tie is no winner
+    vote.add([_badge("B")])
+    assert vote.winner() == "B"
+    for _ in range(3):
+        vote.add([])  # the oldest frames leave the window
+    assert vote.votes == {"B": 2} and vote.winner() == "B" and vote.winner(min_votes=3) is None
+    vote.reset()
+    assert vote.winner(min_votes=1) is None
+    with pytest.raises(ValueError):
+        BadgeVote(window=0)
+
+
+def test_read_refuses_bad_frames(reader):
+    with pytest.raises(TypeError):
+        reader.read(np.zeros((10, 10), np.float64))
