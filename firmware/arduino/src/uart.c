@@ -20,9 +20,9 @@ static volatile uint8_t uart_rx_tail;
 void board_uart_init(void)
 {
     uint16_t ubrr = (uint16_t)((F_CPU / 8u / UART_BAUD) - 1u);  /* U2X: 16 -> 117.6 kBd, as the Arduino core */
+    UCSR0A = _BV(U2X0);  /* before UBRR: simavr derives the byte time when UBRR0L is written */
     UBRR0H = (uint8_t)(ubrr >> 8);
     UBRR0L = (uint8_t)ubrr;
-    UCSR0A = _BV(U2X0);
     UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);  /* 8N1 */
     UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
 }
