@@ -1,0 +1,92 @@
+"""seagr-host scan and emotion, run as the installed command on real files."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from perception_support import astronaut_bgr, code_modules, render_code
+
+SEAGR_HOST = Path(sys.executable).with_name("seagr-host")
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([str(SEAGR_HOST), *map(str, args)], capture_output=True, text=True, timeout=120,
+                          cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    astro = d / "astronaut.png"
+    cv2.imwrite(str(astro), astronaut_bgr())
+    badge = d / "badge.jpg"
+    frame = np.full((480, 640), 200, np.uint8)
+    code = render_code(code_modules("QRCode", "https://conf.example.org/attendee?badge=SEAGR-000777"), 140)
+    frame[100:100 + code.shape[0], 200:200 + code.shape[1]] = code
+    cv2.imwrite(str(badge), frame, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    broken = d / "broken.png"
+    broken.write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    return {"astro": astro, "badge": badge, "broken": broken, "missing": d / "missing.png", "dir": d}
+
+
+def test_scan_prints_one_json_line_per_image(files):
+    r = run_cli("scan", files["badge"], files["astro"])
+    assert r.returncode == 0, r.stderr
+    lines = [json.loads(line) for line in r.stdout.splitlines()]
+    assert [line["file"] for line in lines] == [str(files["badge"]), str(files["astro"])]
+    (badge,) = lines[0]["badges"]
+    assert badge["text"] == "https://conf.example.org/attendee?badge=SEAGR-000777"
+    assert badge["format"] == "QRCode" and badge["badge_id"] == "SEAGR-000777"
+    assert abs(badge["box"]["w"] - 140) <= 6
+    assert lines[1]["badges"] == []
+
+
+def test_scan_pattern(files):
+    r = run_cli("scan", "--pattern", r"SEAGR-(?P<id>\d+)", files["badge"])
+    assert r.returncode == 0 and json.loads(r.stdout)["badges"][0]["badge_id"] == "000777"
+    r = run_cli("scan", "--pattern", "(unclosed", files["badge"])
+    assert r.returncode == 2 and "not a valid regular expression" in r.stderr and r.stdout == ""
+
+
+def test_scan_reports_unreadable_files_and_goes_on(files):
+    r = run_cli("scan", files["missing"], files["broken"], files["badge"])
+    assert r.returncode == 1
+    assert f"{files['missing']}: no such file" in r.stderr
+    assert f"{files['broken']}: not an image" in r.stderr
+    (line,) = r.stdout.splitlines()
+    assert json.loads(line)["badges"][0]["badge_id"] == "SEAGR-000777"
+
+
+@pytest.mark.parametrize("detector", ["blazeface", "haar"])
+def test_emotion_on_the_astronaut(files, detector):
+    r = run_cli("emotion", "--detector", detector, files["astro"], files["badge"])
+    assert r.returncode == 0, r.stderr
+    astro, badge = (json.loads(line) for line in r.stdout.splitlines())
+    assert astro["file"] == str(files["astro"]) and astro["detector"] == detector
+    assert astro["visitor"] == 0 and astro["category"] == "relaxed"
+    (face,) = astro["faces"]
+    assert set(face["box"]) == {"x", "y", "w", "h", "score"}
+    assert list(face["probs"]) == ["angry", "disgust", "fear", "happy", "sad", "surprise", "neutral"]
+    assert abs(sum(face["probs"].values()) - 1) < 1e-3 and face["category"] == "relaxed"
+    assert badge["faces"] == [] and badge["visitor"] is None and badge["category"] == "unknown"
+
+
+def test_emotion_threshold_and_errors(files):
+    r = run_cli("emotion", "--threshold", "1.0", files["astro"])
+    assert r.returncode == 0 and json.loads(r.stdout)["category"] == "unknown"
+    r = run_cli("emotion", "--threshold", "2", files["astro"])
+    assert r.returncode == 2 and "--threshold" in r.stderr
+    r = run_cli("emotion", files["missing"], files["astro"])
+    assert r.returncode == 1 and "no such file" in r.stderr
+    assert json.loads(r.stdout)["category"] == "relaxed"
+
+
+def test_no_frames_are_written(files):
+    before = sorted(p.name for p in files["dir"].iterdir())
+    assert run_cli("emotion", files["astro"], cwd=files["dir"]).returncode == 0
+    assert run_cli("scan", files["badge"], cwd=files["dir"]).returncode == 0
+    assert sorted(p.name for p in files["dir"].iterdir()) == before
