@@ -162,6 +162,7 @@ class Sim:
         """A visitor steps into the zone and stays until the gate is engaged (host online)."""
         self.distance(distance_mm)
         self.run_until(lambda: self.gate() == P.GateState.ENGAGED, 2000)
+        self.advance_ms(3)  # ZONE_ENTERED on the wire
 
     # --- board outputs --------------------------------------------------------------------
     def servo_us(self, channel: int) -> int:
