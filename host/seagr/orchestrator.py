@@ -351,6 +351,7 @@ class Orchestrator:
         smoother = self.perception.per.EmotionSmoother(window=self.settings.emotion_frames,
                                                        threshold=self.settings.emotion_threshold)
         faces = 0
+        worst_ms = 0.0
         frames = list(buffered)
         seen = None
         while faces < self.settings.emotion_frames:
@@ -367,9 +368,11 @@ class Orchestrator:
                 seen, frame = self.frames.next(seen, left_s)
                 if frame is None:
                     break
-            if _now_ms() >= deadline_ms:
-                break
+            if _now_ms() + worst_ms >= deadline_ms:
+                break  # no time for one more analysis as slow as the slowest so far
+            t0 = _now_ms()
             probs = self.perception.visitor_probs(frame)
+            worst_ms = max(worst_ms, _now_ms() - t0)
             if probs is not None:
                 smoother.add(probs)
                 faces += 1

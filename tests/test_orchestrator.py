@@ -1,0 +1,194 @@
+"""The orchestrator on real frames (scikit-image photos with segno badges), the real perception, and links to the real firmware core (seagr-fwsim) or a scripted peer."""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import pytest
+
+from fwpeer import FirmwarePeer
+from seagr import _protocol as P
+from seagr.culture import Catalogue
+from seagr.interaction_log import InteractionLog, read_log
+from seagr.link import Link
+from seagr.orchestrator import LatestFrame, Orchestrator, Perception, Settings
+from seagr.registry import Registry
+from seagr.scene import Scene, Visitor, Walk
+from seagr.simulator import Simulator, exists
+from seagr.speech import Speaker
+
+needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
+
+
+@pytest.fixture(scope="module")
+def perception():
+    """The real perception stack, loaded once."""
+    return Perception("blazeface")
+
+
+class CountingPerception:
+    """The real perception, counting face analyses (to prove consent is honoured)."""
+
+    def __init__(self, real: Perception) -> None:
+        self.real, self.per, self.face_calls = real, real.per, 0
+
+    def read_badges(self, bgr):
+        return self.real.read_badges(bgr)
+
+    def visitor_probs(self, bgr):
+        self.face_calls += 1
+        return self.real.visitor_probs(bgr)
+
+
+def scene_of(visitor: Visitor, stand_ms: int = 3500) -> Scene:
+    """One visitor walking in from 3 m to 1.4 m, standing, then leaving."""
+    walks = [Walk(200, 1200, 3000, 1400, 0), Walk(1200, 1200 + stand_ms, 1400, 1400, 0),
+             Walk(1200 + stand_ms, 1700 + stand_ms, 1400, 3800, 0)]
+    return Scene([visitor], walks, end_ms=4500 + stand_ms)
+
+
+def registry_for(tmp_path, scene: Scene) -> Registry:
+    """The scene's registry written to a real CSV and loaded."""
+    _, reg = scene.write(tmp_path)
+    return Registry.load(reg)
+
+
+@needs_fwsim
+def test_visit_against_the_firmware_core(tmp_path, perception):
+    visitor = Visitor("v", "astronaut", "SEAGR-0042", "Japan", "ja", "", True, "Aiko Secretname")
+    scene = scene_of(visitor)
+    scenario, _ = scene.write(tmp_path)
+    registry = registry_for(tmp_path, scene)
+    log = InteractionLog(tmp_path / "log.jsonl")
+    speaker = Speaker(tmp_path / "speech")
+    t0: list[float] = []
+    frames = LatestFrame(scene.camera(lambda: t0[0] if t0 else None))
+    with Simulator("native", scenario=scenario) as sim:
+        link = Link(sim.pty, reconnect=False)
+        t0.append(time.monotonic())
+        link.open()
+        orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, log, Settings(),
+                            speaker=speaker, say=lambda s: None)
+        summary = orch.run(threading.Event(), until_visits=1, idle_after_s=0.3)
+        status = link.status()
+        link.close()
+    frames.stop()
+    log.close()
+    assert summary.visits == 1 and summary.greeted == 1
+    assert status.greetings == 1 and status.fallbacks == 0, "the GREET beat the firmware's host timeout"
+    (d,) = summary.decisions
+    assert d.registered and d.consent and d.emotion == "relaxed"  # the astronaut smiles
+    assert d.selection.culture.key == "japan" and d.selection.gesture_name == "bow"
+    assert d.affect.alpha_q15 == P.Q15_ONE and d.greet_ms < Settings().greet_deadline_ms
+    records = read_log(tmp_path / "log.jsonl")
+    kinds = [r["kind"] if r["kind"] != "event" else r["event"] for r in records]
+    assert kinds.index("zone_entered") < kinds.index("badge") < kinds.index("consent") < kinds.index("emotion") \
+        < kinds.index("decision") < kinds.index("greet") < kinds.index("gesture_started") < kinds.index("speech")
+    started = next(r for r in records if r.get("event") == "gesture_started")
+    assert started["detail"] == "bow"
+    speech = next(r for r in records if r["kind"] == "speech")
+    assert speech["spoken"] and speech["voice"] == "ja" and speech["t_ms"] >= started["t_ms"]
+    assert list((tmp_path / "speech").glob("*.wav"))
+    text = (tmp_path / "log.jsonl").read_text(encoding="utf-8")
+    assert "SEAGR-0042" not in text and "Secretname" not in text, "no raw badge ids, no names"
+    assert any(r["kind"] == "status" and r["distance_mm"] > 0 for r in records)
+
+
+def greet_once(peer_path, orch_factory):
+    """Open a link to a scripted peer, run greet_visitor once; (decision, peer greets, log records)."""
+    link = Link(peer_path, reconnect=False)
+    link.open()
+    try:
+        orch = orch_factory(link)
+        d = orch.greet_visitor(time.monotonic() * 1000.0)
+    finally:
+        link.close()
+    return d
+
+
+def still_frames(scene: Scene, t_ms: int):
+    """A camera showing the scene frozen at t_ms, 15 frames a second."""
+    frame = scene.render(t_ms)
+    while True:
+        yield frame
+        time.sleep(1 / 15)
+
+
+@pytest.mark.parametrize("consent,policy,expect_faces", [(False, "consent", False), (True, "off", False),
+                                                         (False, "signage", True), (True, "consent", True)])
+def test_consent_and_policy_decide_whether_faces_are_analysed(tmp_path, perception, consent, policy, expect_faces):
+    visitor = Visitor("v", "astronaut", "B-7", "DEU", "de", "", consent)
+    scene = scene_of(visitor)
+    registry = registry_for(tmp_path, scene)
+    counting = CountingPerception(perception)
+    frames = LatestFrame(still_frames(scene, 2000))
+    peer = FirmwarePeer()
+    log = InteractionLog(None)
+    try:
+        d = greet_once(peer.path, lambda link: Orchestrator(link, frames, registry, Catalogue.default(), counting, log,
+                                                            Settings(face_policy=policy), say=lambda s: None))
+    finally:
+        frames.stop()
+        peer.unplug()
+    assert d.registered and d.selection.culture.key == "germany" and d.selection.phrase == "Guten Tag"
+    assert (counting.face_calls > 0) == expect_faces
+    assert d.consent == expect_faces
+    if expect_faces:
+        assert d.emotion == "relaxed" and d.affect.alpha == 1.0
+    else:
+        assert d.emotion == "unknown" and d.affect.alpha == 0.85 and d.emotion_faces == 0
+    assert peer.greets_run and peer.greets_run[0].culture_id == 4
+    assert peer.greets_run[0].alpha_q15 == d.affect.alpha_q15
+
+
+def test_preference_and_unregistered_and_no_camera(tmp_path, perception):
+    visitor = Visitor("v", "astronaut", "B-8", "Thailand", "en", "none", True)
+    scene = scene_of(visitor)
+    registry = registry_for(tmp_path, scene)
+    peer = FirmwarePeer()
+    log = InteractionLog(None)
+    frames = LatestFrame(still_frames(scene, 2000))
+    try:
+        d = greet_once(peer.path, lambda link: Orchestrator(link, frames, registry, Catalogue.default(), perception,
+                                                            log, Settings(), say=lambda s: None))
+        assert d.selection.culture.key == "thailand" and d.selection.gesture == P.Gesture.STILL
+        assert d.selection.phrase == "Sawasdee" and peer.greets_run[-1].gesture == P.Gesture.STILL
+        empty = Registry({}, None)
+        d2 = greet_once(peer.path, lambda link: Orchestrator(link, frames, empty, Catalogue.default(), perception,
+                                                             log, Settings(), say=lambda s: None))
+        assert not d2.registered and d2.badge_hash is not None and d2.selection.culture.id == 0
+        assert d2.emotion == "unknown", "an unregistered visitor has not consented"
+        t0 = time.monotonic()
+        d3 = greet_once(peer.path, lambda link: Orchestrator(link, None, registry, Catalogue.default(), None,
+                                                             log, Settings(), say=lambda s: None))
+        assert d3.badge_hash is None and d3.selection.culture.id == 0 and d3.outcome == "greeted"
+        assert time.monotonic() - t0 < 1.0
+    finally:
+        frames.stop()
+        peer.unplug()
+    assert all("B-8" not in json.dumps(r) for r in log.records)
+
+
+def test_greet_is_sent_by_the_deadline_even_when_perception_is_slow(tmp_path, perception):
+    visitor = Visitor("v", "astronaut", "B-9", "France", "fr", "", True)
+    scene = scene_of(visitor)
+    registry = registry_for(tmp_path, scene)
+
+    class Slow(CountingPerception):
+        def visitor_probs(self, bgr):
+            time.sleep(0.25)
+            return super().visitor_probs(bgr)
+
+    frames = LatestFrame(still_frames(scene, 2000))
+    peer = FirmwarePeer()
+    settings = Settings(emotion_frames=20)
+    try:
+        d = greet_once(peer.path, lambda link: Orchestrator(link, frames, registry, Catalogue.default(),
+                                                            Slow(perception), InteractionLog(None), settings,
+                                                            say=lambda s: None))
+    finally:
+        frames.stop()
+        peer.unplug()
+    assert d.outcome == "greeted" and d.greet_ms < settings.greet_deadline_ms + 50
+    assert 1 <= d.emotion_faces < 20
