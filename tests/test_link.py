@@ -8,7 +8,9 @@ import pytest
 
 from fwpeer import FirmwarePeer
 from seagr import _protocol as P
+from seagr import frame
 from seagr.link import Link, LinkDown, NackError, SchemaMismatch
+from seagr.simulator import Simulator, exists
 
 
 def wait_for(pred, timeout_s=3.0):
@@ -167,3 +169,91 @@ def test_reconnects_after_an_unplug(tmp_path):
     finally:
         link.close()
         peer.unplug()
+
+
+# --- against the real firmware core (build/native/seagr-fwsim) over its pty -------------------------
+
+needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
+
+
+@needs_fwsim
+def test_fwsim_hello_on_open_and_greet_only_when_engaged():
+    with Simulator("native") as sim:
+        link = Link(sim.pty, reconnect=False)
+        try:
+            t0 = time.monotonic()
+            hello = link.open()
+            assert time.monotonic() - t0 < 0.5 and hello.capabilities & P.Capability.SIMULATOR
+            with pytest.raises(NackError) as err:
+                link.greet(1, 0, P.Q15_ONE, P.Q15_ONE, 0)
+            assert err.value.reason == P.NackReason.WRONG_STATE
+            with pytest.raises(NackError) as err:
+                link.greet(200, 0, P.Q15_ONE, P.Q15_ONE, 0)
+            assert err.value.reason == P.NackReason.BAD_CULTURE
+            with pytest.raises(NackError) as err:
+                link.config_set(P.ConfigKey.D_MIN_MM, 0, 9999)
+            assert err.value.reason == P.NackReason.BAD_VALUE
+            sim.send("distance 1500")
+            ev = link.next_event(3.0)
+            while ev is not None and not (ev.kind == "event" and ev.event.event == P.EventKind.ZONE_ENTERED):
+                ev = link.next_event(3.0)
+            assert ev is not None, "zone entered"
+            rtt_ms = link.greet(3, 0, 27853, 27853, 0)
+            assert rtt_ms < 40
+            ev = link.next_event(1.0)
+            while ev is not None and not (ev.kind == "event" and ev.event.event == P.EventKind.GESTURE_STARTED):
+                ev = link.next_event(1.0)
+            assert ev is not None and ev.event.detail == P.Gesture.HANDSHAKE
+            # heartbeats keep the firmware's host_online flag up for well over host_lost_ms
+            time.sleep(1.5)
+            st = link.status()
+            assert st.flags & P.StatusFlag.HOST_ONLINE and st.greetings == 1 and st.fallbacks == 0
+        finally:
+            link.close()
+
+
+@needs_fwsim
+def test_fwsim_without_reset_on_open_answers_hello_req_and_duplicates_are_not_rerun():
+    with Simulator("native", reset_on_open=False) as sim:
+        link = Link(sim.pty, reconnect=False)
+        try:
+            link.open()
+            assert link.stats.tx_frames >= 2, "HELLO_REQ was sent"
+            before = link.status().duplicates
+            # a lost ACK, as the firmware sees it: the same frame (seq and msg_id) twice
+            wire = frame.encode_message(P.ConfigSet(P.ConfigKey.DWELL_MS, 0, 320), 77)
+            link._write(wire)
+            link._write(wire)
+            time.sleep(0.1)
+            st = link.status()
+            assert st.duplicates == before + 1
+            assert link.config_get(P.ConfigKey.DWELL_MS) == 320
+        finally:
+            link.close()
+
+
+@needs_fwsim
+def test_fwsim_reconnects_after_the_board_is_unplugged(tmp_path):
+    port = tmp_path / "ttyACM-seagr"
+    sim = Simulator("native")
+    port.symlink_to(sim.pty)
+    link = Link(str(port))
+    try:
+        link.open()
+        sim.stop()
+        ev = link.next_event(3.0)
+        while ev is not None and ev.kind != "down":
+            ev = link.next_event(3.0)
+        assert ev is not None and ev.kind == "down"
+        sim = Simulator("native")
+        port.unlink()
+        port.symlink_to(sim.pty)
+        ev = link.next_event(4.0)
+        while ev is not None and ev.kind != "up":
+            ev = link.next_event(4.0)
+        assert ev is not None and link.up
+        time.sleep(0.3)
+        assert link.status().flags & P.StatusFlag.HOST_ONLINE and link.stats.reconnects == 1
+    finally:
+        link.close()
+        sim.stop()
