@@ -142,6 +142,13 @@ static struct servo servos[SERVO_COUNT] = {
 static avr_cycle_count_t loop_last_cycle;
 static avr_cycle_count_t loop_max_cycles;
 static uint64_t loop_count;
+static uint64_t loop_over_1ms;
+/* SEAGR_SIMAVR_PROFILE=FILE: instructions per program address in the longest loop iteration, written at exit. */
+#define FLASH_WORDS 16384
+static const char *profile_path;
+static uint32_t profile_now[FLASH_WORDS];
+static uint32_t profile_longest[FLASH_WORDS];          /* iterations longer than the 1 ms target */
+static avr_cycle_count_t loop_max_end_cycle;
 static uint16_t sp_min = 0xFFFF;
 static uint32_t bss_end;
 
@@ -313,10 +320,20 @@ static void gpior0_written(avr_t *a, avr_io_addr_t addr, uint8_t v, void *param)
         avr_cycle_count_t d = a->cycle - loop_last_cycle;
         if (d > loop_max_cycles) {
             loop_max_cycles = d;
+            loop_max_end_cycle = a->cycle;
+            if (profile_path) {
+                memcpy(profile_longest, profile_now, sizeof profile_now);
+            }
+        }
+        if (d > (avr_cycle_count_t)(MCU_HZ / 1000.0)) {
+            loop_over_1ms++;
         }
     }
     loop_last_cycle = a->cycle;
     loop_count++;
+    if (profile_path) {
+        memset(profile_now, 0, sizeof profile_now);
+    }
 }
 
 /* --trace-uart: add a byte to a direction's frame; at its 0x00 print `U <start_us> <end_us> rx|tx <hex>`. */
@@ -387,6 +404,21 @@ static void no_sleep(avr_t *a, avr_cycle_count_t how_long)
     (void)a; (void)how_long;
 }
 
+/* Write the longest iteration's profile: `<byte address hex> <instructions>` per executed address. */
+static void write_profile(void)
+{
+    FILE *f = profile_path ? fopen(profile_path, "w") : NULL;
+    if (!f) {
+        return;
+    }
+    for (uint32_t w = 0; w < FLASH_WORDS; w++) {
+        if (profile_longest[w]) {
+            fprintf(f, "%05x %u\n", w * 2u, profile_longest[w]);
+        }
+    }
+    fclose(f);
+}
+
 /* Print every measurement as `M <name> <value>`. */
 static void print_stats(void)
 {
@@ -394,6 +426,8 @@ static void print_stats(void)
     out("M loop_count %llu", (unsigned long long)loop_count);
     out("M loop_max_cycles %llu", (unsigned long long)loop_max_cycles);
     out("M loop_max_us %.2f", (double)loop_max_cycles * 1e6 / MCU_HZ);
+    out("M loop_max_at_ms %.3f", started ? (double)(loop_max_end_cycle - t0_cycle) * 1e3 / MCU_HZ : 0.0);
+    out("M loop_over_1ms %llu", (unsigned long long)loop_over_1ms);
     out("M stack_min_sp 0x%04X", sp_min);
     out("M static_ram_end 0x%04X", bss_end);
     out("M free_stack_bytes %d", sp_min == 0xFFFF ? -1 : (int)sp_min - (int)bss_end);
@@ -723,6 +757,7 @@ static void make_pty(void)
 int main(int argc, char **argv)
 {
     parse_args(argc, argv);
+    profile_path = getenv("SEAGR_SIMAVR_PROFILE");
     if (opt.scenario_path) {
         load_scenario(opt.scenario_path);
     }
@@ -751,6 +786,9 @@ int main(int argc, char **argv)
             pump_stdin();
             continue;
         }
+        if (profile_path && avr->pc / 2u < FLASH_WORDS) {
+            profile_now[avr->pc / 2u]++;
+        }
         int state = avr_run(avr);
         uint16_t sp = (uint16_t)(avr->data[SPL_ADDR] | (avr->data[SPH_ADDR] << 8));
         if (sp < sp_min) {
@@ -767,5 +805,6 @@ int main(int argc, char **argv)
         }
     }
     print_stats();
+    write_profile();
     return exit_code;
 }
