@@ -338,6 +338,7 @@ static void on_config_set(const seagr_config_set_msg_t *c)
     }
     send_config(c->key, c->index);
     if (moves) {
+        seagr_motion_rebase(&core.motion, &core.cfg);
         start_plain(SEAGR_GESTURE_REST);
         seagr_motion_base_stop(&core.motion, &core.cfg);
     }
@@ -423,6 +424,7 @@ static void dispatch(void)
         if (reason == 0u) {
             seagr_config_defaults(&core.cfg);
             core.config_default = 1;
+            seagr_motion_rebase(&core.motion, &core.cfg);
             start_plain(SEAGR_GESTURE_REST);
             seagr_motion_base_stop(&core.motion, &core.cfg);
         }

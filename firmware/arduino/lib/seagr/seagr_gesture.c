@@ -176,10 +176,19 @@ uint8_t seagr_motion_abort(seagr_motion_t *m)
     return was;
 }
 
+void seagr_motion_rebase(seagr_motion_t *m, const seagr_config_t *cfg)
+{
+    for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {
+        const seagr_servo_cal_t *cal = &cfg->servo[j];
+        int32_t pose_dd = ((int32_t)m->pulse_us[j] - cal->neutral_us) * cal->direction * 100 / cal->us_per_10deg;
+        m->pose_dd[j] = (int16_t)(pose_dd > 1800 ? 1800 : pose_dd < -1800 ? -1800 : pose_dd);
+    }
+}
+
 void seagr_motion_base_back(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us)
 {
     m->base_driving = cfg->base_fitted;
-    m->base_until_us = now_us + SEAGR_BASE_BACK_MS * 1000u;
+    m->base_until_us = now_us + SEAGR_BASE_BACK_MS * 1000ul;
     write_base(m, cfg);
 }
 
@@ -198,7 +207,7 @@ static uint32_t ease(uint8_t kind, uint32_t t)
     }
     uint32_t t2 = (t * t) >> 15;
     uint32_t t3 = (t2 * t) >> 15;
-    uint32_t poly = 10u * 32768u - 15u * t + ((6u * t2));  /* 10 - 15t + 6t^2, never negative */
+    uint32_t poly = (uint32_t)10u * 32768u - 15u * t + 6u * t2;  /* 10 - 15t + 6t^2, never negative; 32-bit on the AVR too */
     return (t3 * (poly >> 3)) >> 12;
 }
 

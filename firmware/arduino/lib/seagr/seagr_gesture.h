@@ -49,6 +49,9 @@ uint8_t seagr_motion_abort(seagr_motion_t *m);
  * A step-back never finishes: it holds the retreat pose until the next start. */
 uint8_t seagr_motion_tick(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us);
 
+/* After a calibration change: re-express the pose from the pulses now held, so the next motion starts there. */
+void seagr_motion_rebase(seagr_motion_t *m, const seagr_config_t *cfg);
+
 /* Drive the base back now (when fitted) for SEAGR_BASE_BACK_MS. */
 void seagr_motion_base_back(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us);
 
