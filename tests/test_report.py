@@ -1,0 +1,82 @@
+"""The interaction log (no names, hashed badges, refused fields) and the report: summary table and PNG timeline from a real log file."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from seagr.interaction_log import InteractionLog, LogError, badge_hash, load_salt, read_log
+from seagr.report import summarize, table, timeline_png
+
+
+def sample_log(path):
+    """A log of one greeted visit and one fallback, written through InteractionLog."""
+    log = InteractionLog(path, salt=b"0123456789abcdef")
+    log.write("link", state="up", reason="HELLO after 3 ms")
+    for d in (3000, 2400, 1800, 1400):
+        log.write("status", gate="idle", distance_mm=d, fw_ms=0)
+    log.write("event", event="zone_entered", detail=0, gate="engaged", distance_mm=2200, fw_ms=900)
+    log.write("badge", badge=log.hash_badge("SEAGR-1"), votes=2, registered=True, read_ms=40.0)
+    log.write("consent", policy="consent", consent=True, source="attendee record")
+    log.write("emotion", category="stressed", faces=5, analysed=True, probs=None)
+    log.write("decision", badge=log.hash_badge("SEAGR-1"), culture="india", culture_id=2, gesture="namaste",
+              emotion="stressed", alpha=0.65, beta=0.65, tone="softened", reason="nationality IN -> india")
+    log.write("greet", sent=True, greet_ms=212.5, rtt_ms=2.3, culture_id=2, gesture="namaste")
+    log.write("event", event="gesture_started", detail="namaste", gate="greeting", distance_mm=1400, fw_ms=1200)
+    log.write("speech", phrase_language="hi", voice="hi", tone="softened", spoken=True, audio_s=1.2)
+    log.write("event", event="gesture_done", detail="namaste", gate="done", distance_mm=1400, fw_ms=2500)
+    log.write("event", event="zone_left", detail=0, gate="idle", distance_mm=0, fw_ms=5000)
+    log.write("event", event="zone_entered", detail=0, gate="engaged", distance_mm=2000, fw_ms=7000)
+    log.write("event", event="fallback_used", detail=0, gate="greeting", distance_mm=1900, fw_ms=8500)
+    log.write("greet", sent=False, error="GREET (seq 9) refused: wrong_state")
+    log.close()
+    return log
+
+
+def test_summary_counts_and_latency(tmp_path):
+    sample_log(tmp_path / "s.jsonl")
+    records = read_log(tmp_path / "s.jsonl")
+    s = summarize(records)
+    assert (s["visits"], s["greets_sent"], s["greets_failed"], s["fallbacks"]) == (2, 1, 1, 1)
+    assert s["greet_ms_median"] == 212.5 and s["greet_ms_worst"] == 212.5
+    assert s["cultures"] == {"india": 1} and s["tones"] == {"softened": 1} and s["spoken"] == 1
+    text = table(s)
+    assert "zone entered -> GREET, median (ms)  212.5" in text and "cultures" in text
+
+
+def test_timeline_png_is_written(tmp_path):
+    sample_log(tmp_path / "s.jsonl")
+    out = timeline_png(read_log(tmp_path / "s.jsonl"), tmp_path / "t.png")
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_log_holds_no_names_nor_raw_badges(tmp_path):
+    log = sample_log(tmp_path / "s.jsonl")
+    text = (tmp_path / "s.jsonl").read_text(encoding="utf-8")
+    assert "SEAGR-1" not in text and badge_hash("SEAGR-1", b"0123456789abcdef") in text
+    assert badge_hash("SEAGR-1", b"another salt 123") != badge_hash("SEAGR-1", b"0123456789abcdef")
+    log2 = InteractionLog(None)
+    for bad in ({"name": "Aiko"}, {"badge_id": "SEAGR-1"}, {"frame": [0, 1]}):
+        with pytest.raises(LogError, match="refusing to log"):
+            log2.write("x", **bad)
+    assert log.records and all("name" not in r for r in log.records)
+
+
+def test_salt_file_is_created_once_and_reused(tmp_path):
+    salt = load_salt(tmp_path / "salt")
+    assert len(salt) == 16 and load_salt(tmp_path / "salt") == salt
+    assert (tmp_path / "salt").stat().st_mode & 0o077 == 0
+    (tmp_path / "short").write_bytes(b"abc")
+    with pytest.raises(LogError, match="at least 16 bytes"):
+        load_salt(tmp_path / "short")
+
+
+def test_bad_log_lines_name_file_and_line(tmp_path):
+    p = tmp_path / "bad.jsonl"
+    p.write_text(json.dumps({"t_ms": 0, "kind": "link"}) + "\n{oops\n", encoding="utf-8")
+    with pytest.raises(LogError, match=r"bad.jsonl:2: not JSON"):
+        read_log(p)
+    p.write_text('{"a": 1}\n', encoding="utf-8")
+    with pytest.raises(LogError, match=r"bad.jsonl:1: not a SEAGR log record"):
+        read_log(p)
