@@ -1,0 +1,110 @@
+"""seagr-host subcommands run as the installed console script: run --check, report, say, sim --session, doctor, calibrate, demo."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from seagr.simulator import Simulator, exists
+
+ROOT = Path(__file__).resolve().parents[1]
+HOST = Path(sys.executable).parent / "seagr-host"
+needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
+HEADER = "badge_id,name,nationality,preferred_language,greeting_preference,face_analysis_consent\n"
+
+
+def host(*args, timeout=120):
+    """Run seagr-host; the completed process (text)."""
+    return subprocess.run([str(HOST), *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def video_folder(tmp_path):
+    """A folder with one frame of the demo scene as a JPEG."""
+    import cv2
+    from seagr.scene import demo_scene
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "f0001.jpg"), demo_scene().render(3000))
+    return folder
+
+
+def test_help_lists_every_subcommand():
+    out = host("--help").stdout
+    for name in ("run", "demo", "sim", "say", "doctor", "calibrate", "report", "scan", "emotion"):
+        assert name in out
+
+
+def test_run_check_names_file_and_line_of_a_bad_row(tmp_path):
+    reg = tmp_path / "attendees.csv"
+    reg.write_text(HEADER + "A1,Aiko,Japan,ja,,yes\nA2,Bob,Narnia,en,,no\nA1,Dup,JP,ja,bow,yes\n", encoding="utf-8")
+    p = host("run", "--check", "--attendees", reg, "--video", video_folder(tmp_path))
+    assert p.returncode != 0
+    assert f"{reg}:3: nationality: unknown country 'Narnia'" in p.stdout
+    assert f"{reg}:4: badge_id: duplicate 'A1' (first on line 2)" in p.stdout
+
+
+def test_run_check_passes_good_inputs_and_flags_bad_ones(tmp_path):
+    reg = tmp_path / "attendees.json"
+    reg.write_text('[{"badge_id": "A1", "nationality": "KR", "preferred_language": "ko", '
+                   '"greeting_preference": "", "face_analysis_consent": "yes"}]', encoding="utf-8")
+    cultures = tmp_path / "venue.toml"
+    cultures.write_text('[[country]]\ncountry = "KR"\nculture = "japan"\n', encoding="utf-8")
+    frames = video_folder(tmp_path)
+    p = host("run", "--check", "--attendees", reg, "--cultures", cultures, "--video", frames)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "run --check: ok: 1 attendees" in p.stdout and str(cultures) in p.stdout
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[country]]\ncountry = "KR"\nculture = "klingon"\n', encoding="utf-8")
+    p = host("run", "--check", "--cultures", bad, "--video", tmp_path / "missing.mp4", "--port", "/dev/nonexistent-tty")
+    assert p.returncode != 0
+    assert f"{bad}: country[0]: culture: 'klingon'" in p.stdout
+    assert "missing.mp4" in p.stdout and "--port /dev/nonexistent-tty: no such device" in p.stdout
+    p = host("run", "--video", frames)
+    assert p.returncode == 2 and "--port is required" in p.stderr
+
+
+def test_say_writes_a_wav_and_report_reads_a_log(tmp_path):
+    wav = tmp_path / "namaste.wav"
+    p = host("say", "--culture", "india", "--tone", "softened", "--wav", wav)
+    assert p.returncode == 0 and wav.stat().st_size > 10_000 and "voice hi" in p.stdout
+    p = host("say", "--culture", "atlantis", "--wav", wav)
+    assert p.returncode == 2 and "unknown culture 'atlantis'" in p.stderr
+    log = tmp_path / "x.jsonl"
+    log.write_text('{"t_ms": 0, "kind": "event", "event": "zone_entered", "gate": "engaged", "distance_mm": 2000}\n'
+                   '{"t_ms": 300, "kind": "greet", "sent": true, "greet_ms": 300, "rtt_ms": 2}\n', encoding="utf-8")
+    p = host("report", log)
+    assert p.returncode == 0 and "zone entered -> GREET, median (ms)  300" in p.stdout
+    assert (tmp_path / "x.png").exists()
+    p = host("report", tmp_path / "none.jsonl")
+    assert p.returncode == 2 and "cannot read" in p.stderr
+
+
+@needs_fwsim
+def test_sim_session_doctor_and_calibrate():
+    p = host("sim", "--session", timeout=60)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "zone_entered" in p.stdout and "gesture_done" in p.stdout and "fallbacks 0" in p.stdout
+    with Simulator("native") as sim:
+        p = host("doctor", "--port", sim.pty, timeout=60)
+        assert p.returncode == 0, p.stdout + p.stderr
+        assert "handshake ok" in p.stdout and "swept head" in p.stdout
+        p = host("calibrate", "--port", sim.pty, "--set", "d_min_mm=600", "--set", "servo_neutral_us:head=1520", "--save")
+        assert p.returncode == 0, p.stdout + p.stderr
+        assert "d_min_mm                           600" in p.stdout and "saved to EEPROM" in p.stdout
+        p = host("calibrate", "--port", sim.pty, "--set", "d_min_mm=9999")
+        assert p.returncode == 2 and "bad_value" in p.stderr
+        p = host("calibrate", "--port", sim.pty, "--set", "servo_neutral_us:nose=1500")
+        assert p.returncode == 2 and "unknown servo 'nose'" in p.stderr
+
+
+@needs_fwsim
+def test_demo_short_greets_and_writes_the_timeline(tmp_path):
+    p = host("demo", "--short", "--out", tmp_path, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "greeting 1: bow for culture japan, saying 'こんにちは' (ja), emotion relaxed, alpha 1.00 beta 1.00" in p.stdout
+    assert "zone entered -> GREET sent: median" in p.stdout
+    assert (tmp_path / "timeline.png").stat().st_size > 20_000
+    assert list((tmp_path / "speech").glob("*.wav"))
+    assert "SEAGR-0042" not in (tmp_path / "interaction.jsonl").read_text(encoding="utf-8")
