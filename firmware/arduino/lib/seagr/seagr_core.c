@@ -37,8 +37,6 @@ static struct core {
     uint8_t led;
     uint8_t saving;          /* CONFIG_SAVE writing image[save_at...] */
     uint8_t save_at;
-    uint8_t save_seq;
-    uint8_t save_msg;
     uint16_t greetings;
     uint16_t fallbacks;
     uint16_t step_backs;
@@ -354,8 +352,6 @@ static void on_config_save(void)
     seagr_config_to_image(&core.cfg, core.image);
     core.saving = 1;
     core.save_at = 0;
-    core.save_seq = core.link.frame.seq;
-    core.save_msg = core.link.frame.msg_id;
     seagr_link_answer(&core.link, SEAGR_ANSWER_PENDING);
 }
 
@@ -467,7 +463,7 @@ static void save_step(void)
     if (reason == 0u) {
         core.config_default = 0;
     }
-    seagr_link_answer_late(&core.link, core.save_seq, core.save_msg, reason);
+    seagr_link_answer_late(&core.link, reason);
 }
 
 /* Host liveness (lost after host_lost_ms of silence) and our own heartbeat. */

@@ -9,6 +9,7 @@ void seagr_link_init(seagr_link_t *l)
     *l = (seagr_link_t){0};
     seagr_rx_init(&l->rx);
     l->last_answer = SEAGR_ANSWER_NONE;
+    l->held_answer = SEAGR_ANSWER_NONE;
 }
 
 bool seagr_link_poll(seagr_link_t *l, uint8_t *budget)
@@ -87,35 +88,49 @@ static void send_answer(seagr_link_t *l, uint8_t seq, uint8_t msg_id, uint8_t re
 
 bool seagr_link_duplicate(seagr_link_t *l)
 {
-    if (l->last_answer == SEAGR_ANSWER_NONE || l->frame.seq != l->last_seq || l->frame.msg_id != l->last_msg) {
-        return false;
-    }
-    seagr_sat_inc(&l->duplicates);
-    if (l->last_answer != SEAGR_ANSWER_PENDING) {
+    const seagr_frame_t *f = &l->frame;
+    if (l->last_answer != SEAGR_ANSWER_NONE && f->seq == l->last_seq && f->msg_id == l->last_msg) {
+        seagr_sat_inc(&l->duplicates);
         send_answer(l, l->last_seq, l->last_msg, l->last_answer);
+        return true;
     }
-    return true;
+    if (l->held_answer != SEAGR_ANSWER_NONE && f->seq == l->held_seq && f->msg_id == l->held_msg) {
+        seagr_sat_inc(&l->duplicates);
+        if (l->held_answer != SEAGR_ANSWER_PENDING) {
+            send_answer(l, l->held_seq, l->held_msg, l->held_answer);
+        }
+        return true;
+    }
+    return false;
 }
 
 void seagr_link_answer(seagr_link_t *l, uint8_t reason)
 {
+    if (reason == SEAGR_ANSWER_PENDING) {
+        l->held_seq = l->frame.seq;
+        l->held_msg = l->frame.msg_id;
+        l->held_answer = SEAGR_ANSWER_PENDING;
+        return;
+    }
+    if (l->held_answer != SEAGR_ANSWER_PENDING) {
+        l->held_answer = SEAGR_ANSWER_NONE; /* a new command after the late answer: forget the held one */
+    }
     l->last_seq = l->frame.seq;
     l->last_msg = l->frame.msg_id;
     l->last_answer = reason;
-    if (reason != SEAGR_ANSWER_PENDING) {
-        send_answer(l, l->frame.seq, l->frame.msg_id, reason);
-    }
+    send_answer(l, l->frame.seq, l->frame.msg_id, reason);
 }
 
-void seagr_link_answer_late(seagr_link_t *l, uint8_t seq, uint8_t msg_id, uint8_t reason)
+void seagr_link_answer_late(seagr_link_t *l, uint8_t reason)
 {
-    if (l->last_answer == SEAGR_ANSWER_PENDING && l->last_seq == seq && l->last_msg == msg_id) {
-        l->last_answer = reason;
-    }
-    send_answer(l, seq, msg_id, reason);
+    l->held_answer = reason;
+    send_answer(l, l->held_seq, l->held_msg, reason);
 }
 
 void seagr_link_forget(seagr_link_t *l)
 {
     l->last_answer = SEAGR_ANSWER_NONE;
+    if (l->held_answer != SEAGR_ANSWER_PENDING) {
+        l->held_answer = SEAGR_ANSWER_NONE;
+    }
 }

@@ -26,7 +26,10 @@ typedef struct seagr_link {
     uint8_t txq[SEAGR_LINK_TXQ_BYTES];
     uint8_t last_seq;        /* seq and msg_id of the last command answered ... */
     uint8_t last_msg;
-    uint8_t last_answer;     /* ... and its answer: 0 = ACK, a nack_reason, or SEAGR_ANSWER_* */
+    uint8_t last_answer;     /* ... and its answer: 0 = ACK, a nack_reason, or SEAGR_ANSWER_NONE */
+    uint8_t held_seq;        /* a command answered late (CONFIG_SAVE), kept until the next command after its answer */
+    uint8_t held_msg;
+    uint8_t held_answer;     /* SEAGR_ANSWER_PENDING while it runs, then its answer; SEAGR_ANSWER_NONE when none */
     uint16_t rx_crc_errors;
     uint16_t rx_cobs_errors;
     uint16_t rx_oversize;
@@ -50,15 +53,15 @@ void seagr_link_send(seagr_link_t *l, uint8_t msg_id, const uint8_t *payload, ui
 /* Pass queued frames, oldest first, to the UART while it takes them whole. */
 void seagr_link_flush(seagr_link_t *l);
 
-/* True (and counted) when l->frame repeats the last command; its remembered answer is sent again
- * (nothing is sent while that answer is still pending). */
+/* True (and counted) when l->frame repeats the last command or the held one; the remembered answer is
+ * sent again (nothing is sent while the held command's answer is still pending). */
 bool seagr_link_duplicate(seagr_link_t *l);
 
-/* Answer l->frame: reason 0 = ACK, else NACK(reason); SEAGR_ANSWER_PENDING remembers it unanswered. */
+/* Answer l->frame: reason 0 = ACK, else NACK(reason); SEAGR_ANSWER_PENDING holds it for a late answer. */
 void seagr_link_answer(seagr_link_t *l, uint8_t reason);
 
-/* Send the answer of a pending command (seq, msg_id) now. */
-void seagr_link_answer_late(seagr_link_t *l, uint8_t seq, uint8_t msg_id, uint8_t reason);
+/* Send the late answer of the held command now. */
+void seagr_link_answer_late(seagr_link_t *l, uint8_t reason);
 
 /* Forget the last command (HELLO_REQ: a restarted host may reuse any seq). */
 void seagr_link_forget(seagr_link_t *l);
