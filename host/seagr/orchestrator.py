@@ -320,16 +320,19 @@ class Orchestrator:
             return None, 0
         vote = self.perception.per.BadgeVote()
         seen = 0
+        worst_ms = 0.0
         while True:
-            left_s = (deadline_ms - _now_ms()) / 1000.0
+            left_s = (deadline_ms - _now_ms() - worst_ms) / 1000.0
             if left_s <= 0:
-                break
+                break  # no time for one more read as slow as the slowest so far
             seen, frame = self.frames.next(seen, left_s)
             if frame is None:
                 break
             buffered.append(frame)
             del buffered[:-self.settings.emotion_frames]
+            t0 = _now_ms()
             vote.add(self.perception.read_badges(frame))
+            worst_ms = max(worst_ms, _now_ms() - t0)
             winner = vote.winner(min_votes=self.settings.badge_min_votes)
             if winner is not None:
                 return winner, vote.votes[winner]
