@@ -40,6 +40,16 @@ def test_blazeface_short_range_model_too():
     assert iou(face, ASTRONAUT_FACE) > 0.5
 
 
+def test_auto_uses_the_full_range_model_for_small_faces():
+    photo = cv2.resize(astronaut_bgr(), None, fx=0.45, fy=0.45, interpolation=cv2.INTER_AREA)
+    frame = np.full((480, 640, 3), 100, np.uint8)
+    frame[100:100 + photo.shape[0], 50:50 + photo.shape[1]] = photo  # a 43 px face
+    auto = FaceDetector("blazeface", model="auto")
+    assert auto.short.detect(frame) == [] and len(auto.full.detect(frame)) == 1
+    assert auto.detect(frame) == auto.full.detect(frame)
+    assert auto.detect(astronaut_bgr()) == auto.short.detect(astronaut_bgr()) != []
+
+
 def test_blazeface_finds_the_cameraman_whom_haar_misses(blaze, haar):
     """The cameraman looks down at his camera: the frontal Haar cascade finds nobody."""
     (face,) = blaze.detect(camera_bgr())

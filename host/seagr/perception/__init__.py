@@ -9,8 +9,9 @@ Public API (what the orchestrator calls):
     read_image(path) -> BGR frame (SourceError naming the file when it cannot be read)
 
     FaceDetector(kind="blazeface" | "haar", **options) -> detector with .detect(bgr) -> list[Box]
-        blazeface: MediaPipe BlazeFace on LiteRT (model="full" up to about 5 m, or "short"),
-        options min_score=0.5, num_threads=2. haar: OpenCV's frontal-face cascade, options
+        blazeface: MediaPipe BlazeFace on LiteRT (model="full": faces down to about 40 px in a
+        640x480 frame; "short": faster, faces above about 80 px; "auto": short, then full when
+        short finds nobody), options min_score=0.5, num_threads=2. haar: OpenCV's frontal-face cascade, options
         scale_factor=1.1, min_neighbors=5, min_size_px=50 (fer's own settings).
     Box(x, y, w, h, score): pixels in the frame; .area_px, .centre, .as_dict()
     pick_visitor(boxes, frame_shape) -> Box | None: the largest, most central face
@@ -44,7 +45,7 @@ from __future__ import annotations
 from .badges import BADGE_FORMATS, Badge, BadgeReader, BadgeVote, badge_id_from
 from .emotion import (CATEGORIES, DEFAULT_THRESHOLD, EMOTIONS, EmotionModel, EmotionSmoother,
                       category_masses, coarse)
-from .faces import DETECTORS, BlazeFace, Box, FaceDetector, HaarFaces, pick_visitor
+from .faces import DETECTORS, BlazeFace, BlazeFaceAuto, Box, FaceDetector, HaarFaces, pick_visitor
 from .pipeline import analyze_frame
 from .sources import FrameSource, SourceError, open_source, read_image
 
@@ -52,7 +53,7 @@ __all__ = [
     "BADGE_FORMATS", "Badge", "BadgeReader", "BadgeVote", "badge_id_from",
     "CATEGORIES", "DEFAULT_THRESHOLD", "EMOTIONS", "EmotionModel", "EmotionSmoother",
     "category_masses", "coarse",
-    "DETECTORS", "BlazeFace", "Box", "FaceDetector", "HaarFaces", "pick_visitor",
+    "DETECTORS", "BlazeFace", "BlazeFaceAuto", "Box", "FaceDetector", "HaarFaces", "pick_visitor",
     "analyze_frame",
     "FrameSource", "SourceError", "open_source", "read_image",
 ]

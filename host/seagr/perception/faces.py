@@ -9,7 +9,7 @@ import numpy as np
 
 from ._litert import load_interpreter, packaged_file
 
-__all__ = ["Box", "FaceDetector", "BlazeFace", "HaarFaces", "pick_visitor", "DETECTORS"]
+__all__ = ["Box", "FaceDetector", "BlazeFace", "BlazeFaceAuto", "HaarFaces", "pick_visitor", "DETECTORS"]
 
 DETECTORS = ("blazeface", "haar")
 
@@ -162,6 +162,20 @@ class BlazeFace:
         return [f for f in faces if f.w > 0 and f.h > 0]
 
 
+class BlazeFaceAuto:
+    """Short-range BlazeFace first (fast; faces within about 2 m); full-range when it finds nobody."""
+
+    model = "auto"
+
+    def __init__(self, min_score: float = 0.5, num_threads: int = 2) -> None:
+        self.short = BlazeFace(min_score, "short", num_threads)
+        self.full = BlazeFace(min_score, "full", num_threads)
+
+    def detect(self, bgr: np.ndarray) -> list[Box]:
+        """The faces in a BGR frame, best first."""
+        return self.short.detect(bgr) or self.full.detect(bgr)
+
+
 class HaarFaces:
     """OpenCV's frontal-face Haar cascade (the paper's detector), as the fer package runs it."""
 
@@ -194,9 +208,15 @@ class HaarFaces:
         return sorted(boxes, key=lambda b: -b.area_px)
 
 
-def FaceDetector(kind: str = "blazeface", **options) -> BlazeFace | HaarFaces:
-    """A face detector by name: "blazeface" (default, LiteRT) or "haar" (OpenCV); options go to it."""
+def FaceDetector(kind: str = "blazeface", **options) -> BlazeFace | BlazeFaceAuto | HaarFaces:
+    """A face detector by name: "blazeface" (default, LiteRT) or "haar" (OpenCV); options go to it.
+
+    blazeface's model option: "full" (default), "short", or "auto" (short first, then full).
+    """
     if kind == "blazeface":
+        if options.get("model") == "auto":
+            options.pop("model")
+            return BlazeFaceAuto(**options)
         return BlazeFace(**options)
     if kind == "haar":
         return HaarFaces(**options)
