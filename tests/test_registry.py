@@ -114,3 +114,10 @@ def test_100000_rows_load_fast(tmp_path):
     assert len(reg) == 100_000
     assert reg.lookup("B099996").nationality == "JP" and reg.lookup("B000004").greeting_preference == P.Gesture.STILL
     assert elapsed_s < 3.0, "a loose ceiling only; make bench measures the real figure"
+
+
+def test_quoted_fields_and_crlf_take_the_csv_path(tmp_path):
+    p = write(tmp_path, "q.csv", HEADER.replace("\n", "\r\n") + '"Q1","Tanaka, Aiko",Japan,ja,,yes\r\nQ2,"Smith ""Bob""",US,en,nod,no\r\n')
+    reg = Registry.load(p)
+    assert reg.lookup("Q1").name == "Tanaka, Aiko" and reg.lookup("Q2").name == 'Smith "Bob"'
+    assert reg.lookup("Q2").greeting_preference == P.Gesture.NOD

@@ -5,6 +5,7 @@ import csv
 import io
 import json
 import re
+from itertools import repeat
 from pathlib import Path
 from collections.abc import Mapping
 from typing import Any, Iterator, NamedTuple
@@ -96,10 +97,13 @@ def _fast_columns(suffix: str, text: str) -> list[Any] | None:
             header = [h.strip().lower() for h in next(reader)]
             if any(c not in header for c in REQUIRED) or len(set(header)) != len(header):
                 return None
-            rows = list(reader)
-            if not rows or set(map(len, rows)) != {len(header)}:
-                return None
-            cols = list(zip(*rows))
+            width = len(header)
+            cols = _plain_csv_columns(text, width)
+            if cols is None:
+                rows = list(reader)
+                if not rows or set(map(len, rows)) != {width}:
+                    return None
+                cols = list(zip(*rows))
             return [cols[header.index(c)] if c in header else None for c in _COLUMNS]
         if suffix == ".json":
             top = json.loads(text)
@@ -110,6 +114,19 @@ def _fast_columns(suffix: str, text: str) -> list[Any] | None:
     except (csv.Error, StopIteration, ValueError):
         return None
     return None
+
+
+def _plain_csv_columns(text: str, width: int) -> list[list[str]] | None:
+    """The columns of a CSV without quotes, blank lines or ragged rows, split at C speed; None otherwise."""
+    if '"' in text or "\r" in text:
+        return None
+    lines = text.split("\n")[1:]
+    if lines and lines[-1] == "":
+        lines.pop()
+    if not lines or set(map(str.count, lines, repeat(",", len(lines)))) != {width - 1}:
+        return None
+    flat = ",".join(lines).split(",")
+    return [flat[i::width] for i in range(width)]
 
 
 def _fast_validate(cols: list[Any], catalogue: Catalogue) -> Mapping[str, Attendee] | None:
