@@ -18,10 +18,10 @@ def reader():
 
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_at_least_99_percent_of_mildly_degraded_badges_100px_and_up(reader, fmt):
-    """The acceptance figure: 180 badges per format, every size >= 100 px, every mild degradation."""
+    """The acceptance figure: 300 badges per format, every size >= 100 px, every mild degradation."""
     rng = np.random.default_rng(FORMATS.index(fmt) + 100)
     failures = []
-    n = 180
+    n = 300
     for i in range(n):
         text = badge_text(fmt, i)
         size_px, degradation = SIZES_PX[i % len(SIZES_PX)], MILD[i % len(MILD)]
