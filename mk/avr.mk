@@ -72,3 +72,9 @@ $(AVR)/seagr-simavr: tools/simavr/seagr_simavr.c
 
 TEST_PREREQS += firmware $(AVR)/seagr-simavr
 SIMS += $(AVR)/seagr-simavr
+
+# Size, free stack, loop time, step-back, fallback and GREET->ACK of the real binary (DESIGN section 5).
+.PHONY: bench-firmware-avr
+bench-firmware-avr: $(STAMP) firmware $(AVR)/seagr-simavr
+	$(PY) tools/bench_firmware_avr.py
+BENCHES += bench-firmware-avr

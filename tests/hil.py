@@ -18,8 +18,11 @@ from seagr import frame
 ROOT = Path(__file__).resolve().parents[1]
 SIMAVR = ROOT / "build" / "avr" / "seagr-simavr"
 ELF = ROOT / "build" / "avr" / "seagr.elf"
-# Every harness run appends its measurements here, one JSON object per line (read by the bench).
+# Every harness run appends its measurements here, one JSON object per line: a fresh file per test
+# session unless SEAGR_HIL_MEASUREMENTS names one (tools/bench_firmware_avr.py does, and reads it).
 MEASUREMENTS = Path(os.environ.get("SEAGR_HIL_MEASUREMENTS", ROOT / "build" / "avr" / "hil-measurements.jsonl"))
+if "SEAGR_HIL_MEASUREMENTS" not in os.environ:
+    MEASUREMENTS.unlink(missing_ok=True)
 
 NEUTRAL_US = 1500  # default calibration: every servo's neutral pulse
 SERVO_JITTER_US = 6  # a servo edge delayed by another interrupt (Timer0, UART) moves a pulse this much
