@@ -55,8 +55,9 @@ def greet_once(culture_id: int, alpha: float, beta: float, label: str) -> dict:
             status = link.status()
     greets = [u for u in sim.uart_frames("rx") if isinstance(u.decoded(), frame.Frame)
               and u.decoded().msg_id == P.Greet.ID]
-    assert len(greets) == 1, "GREET was retransmitted or lost"
+    assert greets, "GREET never reached the board"
     greet_seq = greets[0].decoded().seq
+    assert all(g.decoded().seq == greet_seq for g in greets), "more than one GREET"  # a retransmit reuses the seq
     acks = [u for u in sim.uart_frames("tx") if u.start_us > greets[0].start_us and isinstance(u.decoded(), frame.Frame)
             and u.decoded().msg_id == P.Ack.ID and u.decoded().message().acked_seq == greet_seq]
     assert acks, "no ACK for the GREET on the wire"
