@@ -138,6 +138,11 @@ static struct servo servos[SERVO_COUNT] = {
     { 'B', 3, 0, 0, 0, 0, 0, 0, 0, 0 },  /* base D11 */
 };
 
+/* The status LED on D13 (PB5): level changes and time on. */
+static uint8_t led_level;
+static uint64_t led_changes;
+static avr_cycle_count_t led_on_since, led_on_cycles;
+
 /* Measurements: main-loop iterations (GPIOR0 writes) and the lowest stack pointer. */
 static avr_cycle_count_t loop_last_cycle;
 static avr_cycle_count_t loop_max_cycles;
@@ -191,11 +196,13 @@ static double target_mm(void)
     return dist_mm;
 }
 
-/* Print `T <t_ms> dist <mm>` when the target moved 10 mm or more since the last line. */
+/* Print `T <t_ms> dist <mm>` when the target moved 10 mm or more since the last line, and where a walk ends. */
 static void trace_distance(void)
 {
+    bool was_walking = walking;
     double d = target_mm();
-    if (opt.trace && fabs(d - dist_reported_mm) >= 10.0) {
+    bool walk_ended = was_walking && !walking && d != dist_reported_mm;
+    if (opt.trace && (fabs(d - dist_reported_mm) >= 10.0 || walk_ended)) {
         out("T %ld dist %.0f", sim_ms(), d);
         dist_reported_mm = d;
     } else if (!opt.trace) {
@@ -308,6 +315,23 @@ static void servo_check_off(void)
                 out("T %ld servo %d 0", sim_ms(), ch);
             }
         }
+    }
+}
+
+/* D13 changed: count it and add up the time the LED was lit. */
+static void led_changed(avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq; (void)param;
+    uint8_t level = value ? 1 : 0;
+    if (level == led_level) {
+        return;
+    }
+    led_level = level;
+    led_changes++;
+    if (level) {
+        led_on_since = avr->cycle;
+    } else {
+        led_on_cycles += avr->cycle - led_on_since;
     }
 }
 
@@ -439,6 +463,8 @@ static void print_stats(void)
     out("M uart_tx_bytes %llu", (unsigned long long)uart_tx_bytes);
     out("M uart_tx_dropped %llu", (unsigned long long)uart_tx_dropped);
     out("M resets %u", resets);
+    out("M led_changes %llu", (unsigned long long)led_changes);
+    out("M led_on_ms %.1f", (double)(led_on_cycles + (led_level ? avr->cycle - led_on_since : 0)) * 1e3 / MCU_HZ);
     for (int ch = 0; ch < SERVO_COUNT; ch++) {
         out("M servo%d_pulses %u", ch, servos[ch].pulses);
         out("M servo%d_min_us %d", ch, servos[ch].min_us);
@@ -565,6 +591,10 @@ static void reset_avr(void)
     trig_level = 0;
     for (int ch = 0; ch < SERVO_COUNT; ch++) {
         servos[ch].level = 0;
+    }
+    if (led_level) {
+        led_on_cycles += avr->cycle - led_on_since;
+        led_level = 0;
     }
     set_fault(fault);
     resets++;
@@ -728,6 +758,7 @@ static void make_avr(void)
         avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(servos[ch].port), servos[ch].bit),
                                 servo_changed, &servos[ch]);
     }
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 5), led_changed, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), uart_out, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON), uart_xon_cb, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), uart_xoff_cb, NULL);

@@ -1,0 +1,128 @@
+"""The simavr harness honours the simulator process contract, and the board layer's pins do what the HAL promises."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+
+import pytest
+
+from hil import ELF, SERVO_JITTER_US, SIMAVR, RawClient, Simavr, require_binaries
+from seagr import _protocol as P
+
+
+def spawn(*args: str, stdin=subprocess.PIPE) -> subprocess.Popen:
+    """Start the harness directly (no helper), text mode."""
+    require_binaries()
+    return subprocess.Popen([str(SIMAVR), "--elf", str(ELF), *args], stdin=stdin, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def test_pty_is_the_first_line_and_unknown_commands_get_err():
+    """`PTY <path>` first; an unknown or malformed command prints ERR and changes nothing; quit exits 0."""
+    p = spawn("--no-reset-on-open")
+    first = p.stdout.readline().split()
+    assert first[0] == "PTY" and first[1].startswith("/dev/")
+    p.stdin.write("dance\ndistance -5\nwalk 100\nfault melted\nquit\n")
+    p.stdin.flush()
+    out, _ = p.communicate(timeout=10)
+    errs = [line for line in out.splitlines() if line.startswith("ERR")]
+    assert len(errs) == 4, out
+    assert p.returncode == 0
+
+
+def test_eof_on_stdin_quits_without_a_scenario_but_not_with_one(tmp_path):
+    """EOF quits a control-channel run; with a scenario the run lasts until the scenario's quit."""
+    p = spawn("--no-reset-on-open", stdin=subprocess.DEVNULL)
+    p.stdout.readline()
+    assert p.wait(10) == 0
+    scn = tmp_path / "s.scn"
+    scn.write_text("# comment\n300 quit\n")
+    p = spawn("--no-reset-on-open", "--speed", "0", "--scenario", str(scn), stdin=subprocess.DEVNULL)
+    out, _ = p.communicate(timeout=20)
+    sim_ms = [float(line.split()[2]) for line in out.splitlines() if line.startswith("M sim_ms")]
+    assert p.returncode == 0 and sim_ms and sim_ms[-1] >= 300
+
+
+def test_bad_arguments_and_missing_elf_are_clear_errors(tmp_path):
+    """A bad option or a missing ELF: exit 2 and a message naming the problem."""
+    require_binaries()
+    r = subprocess.run([str(SIMAVR), "--speed", "fast"], capture_output=True, text=True, timeout=10)
+    assert r.returncode == 2 and "--speed" in r.stderr
+    r = subprocess.run([str(SIMAVR), "--elf", str(tmp_path / "none.elf")], capture_output=True, text=True, timeout=10)
+    assert r.returncode == 2 and "none.elf" in r.stderr
+    r = subprocess.run([str(SIMAVR), "--scenario", str(tmp_path / "none.scn")], capture_output=True, text=True,
+                       timeout=10)
+    assert r.returncode == 2 and "none.scn" in r.stderr
+    bad = tmp_path / "bad.scn"
+    bad.write_text("soon distance 100\n")
+    r = subprocess.run([str(SIMAVR), "--scenario", str(bad)], capture_output=True, text=True, timeout=10)
+    assert r.returncode == 2 and "bad.scn:1" in r.stderr
+
+
+def test_held_in_reset_until_the_port_opens_then_sigterm_exits_promptly():
+    """No client: simulated time does not move. After the open it does; SIGTERM ends the run at once."""
+    with Simavr(speed=0.0) as sim:
+        time.sleep(0.3)
+        assert sim.stats()["sim_ms"] == 0
+        with RawClient(sim.pty) as c:
+            c.wait_for(lambda m: isinstance(m, P.Hello))
+            assert sim.stats()["sim_ms"] > 0
+            t0 = time.monotonic()
+            sim.proc.send_signal(signal.SIGTERM)
+            assert sim.proc.wait(5) == 0
+            assert time.monotonic() - t0 < 2
+
+
+def test_walk_is_traced_linearly():
+    """`walk` moves the target linearly; --trace prints it every 10 mm or more."""
+    with Simavr("0 distance 3000\n100 walk 2000 1000\n1300 quit\n", speed=0.0, reset_on_open=False) as sim:
+        sim.proc.wait(30)
+    dist = sim.run.dist
+    assert dist[0] == (0, 3000)
+    mid = [(t, mm) for t, mm in dist if 100 < t < 1100]
+    assert len(mid) >= 50
+    for t, mm in mid:
+        assert mm == pytest.approx(3000 - (t - 100), abs=15)
+    assert dist[-1][1] == 2000
+
+
+def test_servo_pulses_are_exact_and_the_base_is_off_until_fitted():
+    """At rest every joint pulses exactly its 1500 us neutral every 20 ms; channel 5 (base) sends no pulse
+    until base_fitted is set, then pulses at its neutral, and a step-back drives it back and stops it."""
+    with Simavr(speed=0.0) as sim, RawClient(sim.pty) as c:
+        c.wait_for(lambda m: isinstance(m, P.Hello))
+        sim.wait_sim_ms(500)
+        m = sim.stats()
+        for ch in range(5):
+            assert 1500 - SERVO_JITTER_US <= m[f"servo{ch}_min_us"] <= m[f"servo{ch}_max_us"] <= 1500 + SERVO_JITTER_US
+            assert m[f"servo{ch}_pulses"] == pytest.approx(m["sim_ms"] / 20, abs=3)
+            values = [us for _, us in sim.servo_series(ch)]
+            assert values[0] == 1500 and values[-1] == 1500, values  # off-by-one edges are lone interrupts
+        assert m["servo5_pulses"] == 0
+        cfg = c.request(P.ConfigSet(P.ConfigKey.BASE_FITTED, 0, 1), 1, P.Config)
+        assert cfg.value == 1
+        t_fit = sim.sim_ms()
+        sim.send("distance 300")
+        sim.wait_sim_ms(t_fit + 1500)
+    base = [(t, us) for t, us in sim.servo_series(P.Servo.BASE) if t >= t_fit]
+    assert base and base[0][1] == 1500, base
+    driving = [(t, us) for t, us in base if us != 1500 and us != 0]
+    assert driving, f"the base never drove back: {base}"
+    drive_ms = max(t for t, _ in driving) - min(t for t, _ in driving)
+    assert 600 <= drive_ms <= 1000, f"base drove back for {drive_ms} ms"
+    assert base[-1][1] == 1500, "the base did not stop after driving back"
+
+
+def test_trigger_pulse_is_at_least_10_us_and_led_blinks_while_host_is_offline():
+    """The HAL's TRIG pulse (ended by a timer compare, not a busy wait) is 10-20 us; with no host the LED blinks."""
+    with Simavr("0 distance 0\n", speed=0.0) as sim, RawClient(sim.pty) as c:
+        c.wait_for(lambda m: isinstance(m, P.Hello))
+        sim.wait_sim_ms(600)
+        a = sim.stats()
+        sim.wait_sim_ms(a["sim_ms"] + 1500)
+        b = sim.stats()
+    assert 10 <= a["trig_min_us"] <= a["trig_max_us"] <= 20
+    assert a["sonar_pings"] >= 600 / 40
+    toggles_per_s = (b["led_changes"] - a["led_changes"]) / ((b["sim_ms"] - a["sim_ms"]) / 1000)
+    assert toggles_per_s > 0.5, "the status LED did not blink with the host offline"
