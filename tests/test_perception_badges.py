@@ -142,3 +142,20 @@ def test_vote_over_frames():
 def test_read_refuses_bad_frames(reader):
     with pytest.raises(TypeError):
         reader.read(np.zeros((10, 10), np.float64))
+
+
+def test_a_retry_budget_bounds_the_work_on_frames_without_codes():
+    from skimage import data
+
+    class CountingReader(BadgeReader):
+        def _decode(self, gray, x0, y0, scale):
+            self.passes = getattr(self, "passes", 0) + 1
+            return super()._decode(gray, x0, y0, scale)
+
+    photo = cv2.resize(cv2.cvtColor(data.astronaut(), cv2.COLOR_RGB2GRAY), (640, 480))
+    zero, unbounded = CountingReader(retry_budget_ms=0), CountingReader()
+    assert zero.read(photo) == [] and unbounded.read(photo) == []
+    assert zero.passes == 1  # the whole-frame pass only
+    assert unbounded.passes > 10  # regions at three sizes, sharpened, rescaled, tiles
+    with pytest.raises(ValueError):
+        BadgeReader(retry_budget_ms=-1)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import re
+import time
 from collections import Counter, deque
 from dataclasses import dataclass
 from urllib.parse import parse_qs, unquote, urlsplit
@@ -110,61 +111,66 @@ def _url_id(text: str) -> str | None:
 
 
 class BadgeReader:
-    """Reads every badge code in a frame; small or distant codes get upscaled retries."""
+    """Reads every badge code in a frame; when a whole-frame pass finds none, retries within a time budget."""
 
     def __init__(self, pattern: str | None = None, formats: tuple[str, ...] = tuple(BADGE_FORMATS),
-                 retries: bool = True) -> None:
+                 retries: bool = True, retry_budget_ms: float | None = None) -> None:
         unknown = [f for f in formats if f not in BADGE_FORMATS]
         if unknown or not formats:
             raise ValueError(f"unknown badge formats {unknown}; choose from {', '.join(BADGE_FORMATS)}")
+        if retry_budget_ms is not None and retry_budget_ms < 0:
+            raise ValueError(f"retry_budget_ms must be >= 0, got {retry_budget_ms}")
         self.pattern = re.compile(pattern) if pattern is not None else None
         self.formats = tuple(formats)
         self._formats = zxingcpp.BarcodeFormats([BADGE_FORMATS[name] for name in formats])
         self.retries = retries
+        self.retry_budget_ms = retry_budget_ms
 
     def read(self, frame: np.ndarray) -> list[Badge]:
-        """The distinct codes in a BGR or grayscale frame (first pass over the whole frame, then retries)."""
+        """The distinct codes in a BGR or grayscale frame (a pass over the whole frame, then retries).
+
+        Retries run only while nothing has been read, and stop starting new attempts once
+        retry_budget_ms (if set) has passed: a frame without any code costs the most.
+        """
         if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.ndim not in (2, 3):
             raise TypeError("a frame must be a uint8 grayscale or BGR numpy array")
         gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
         found = self._decode(gray, 0, 0, 1.0)
         if found or not self.retries:
             return found
-        # Retries, only while nothing has been read. First the regions that look like a code
-        # (dense, strong local contrast), each rescaled to a few sizes: zxing-cpp's module sampling
-        # is sensitive to scale, most of all under tilt. Then the whole frame sharpened (blur),
-        # rescaled 1.5x, upscaled 2x and sharpened (small or distant codes), and upscaled tiles.
-        found = self._decode_regions(gray)
-        if found:
-            return found
-        found = self._decode(_sharpened(gray, _SHARPEN_SIGMA_PX), 0, 0, 1.0)
-        if found:
-            return found
-        if gray.shape[1] <= _UPSCALE_LIMIT_PX:
-            found = self._decode(cv2.resize(gray, None, fx=1.5, fy=1.5, interpolation=cv2.INTER_CUBIC), 0, 0, 1.5)
+        deadline = None if self.retry_budget_ms is None else time.perf_counter() + self.retry_budget_ms / 1e3
+        for attempt in self._retry_attempts(gray):
+            if deadline is not None and time.perf_counter() > deadline:
+                break
+            found = attempt()
             if found:
                 return found
-            found = self._decode(_upscaled_sharpened(gray), 0, 0, 2.0)
-            if found:
-                return found
-        return self._decode_tiles(gray)
+        return []
 
-    def _decode_regions(self, gray: np.ndarray) -> list[Badge]:
-        """Each code-like region (code_regions), cropped with a margin and read at a few sizes."""
+    def _retry_attempts(self, gray: np.ndarray):
+        """The retries, cheapest and likeliest first, each a callable returning what it read.
+
+        First the regions that look like a code (dense, strong local contrast), each rescaled to a
+        few sizes: zxing-cpp's module sampling is sensitive to scale, most of all under tilt. Then
+        the whole frame sharpened (blur), rescaled 1.5x, upscaled 2x and sharpened (small or
+        distant codes), and upscaled overlapping tiles.
+        """
         h_px, w_px = gray.shape
         for x, y, w, h in code_regions(gray)[:_MAX_REGIONS]:
             margin = max(w, h) // 4
             x0, y0 = max(0, x - margin), max(0, y - margin)
-            x1, y1 = min(w_px, x + w + margin), min(h_px, y + h + margin)
-            crop = gray[y0:y1, x0:x1]
+            crop = gray[y0:min(h_px, y + h + margin), x0:min(w_px, x + w + margin)]
             for target_px in _REGION_SIZES_PX:
-                scale = target_px / max(w, h)
-                resized = cv2.resize(crop, None, fx=scale, fy=scale,
-                                     interpolation=cv2.INTER_CUBIC if scale > 1 else cv2.INTER_AREA)
-                found = self._decode(resized, x0, y0, scale)
-                if found:
-                    return found
-        return []
+                yield lambda crop=crop, x0=x0, y0=y0, scale=target_px / max(w, h): self._decode(
+                    cv2.resize(crop, None, fx=scale, fy=scale,
+                               interpolation=cv2.INTER_CUBIC if scale > 1 else cv2.INTER_AREA),
+                    x0, y0, scale)
+        yield lambda: self._decode(_sharpened(gray, _SHARPEN_SIGMA_PX), 0, 0, 1.0)
+        if w_px <= _UPSCALE_LIMIT_PX:
+            yield lambda: self._decode(cv2.resize(gray, None, fx=1.5, fy=1.5, interpolation=cv2.INTER_CUBIC),
+                                       0, 0, 1.5)
+            yield lambda: self._decode(_upscaled_sharpened(gray), 0, 0, 2.0)
+        yield lambda: self._decode_tiles(gray)
 
     def _decode_tiles(self, gray: np.ndarray) -> list[Badge]:
         """Overlapping tiles of the frame, each upscaled 2x and sharpened: codes too small for the frame."""
