@@ -31,10 +31,14 @@ Public API (what the orchestrator calls):
         {"consent", "faces": [{"box", "probs", "category"}], "visitor", "category"}; with consent
         False nothing runs (no detection, no model) and the category is unknown.
 
-    BadgeReader(pattern=None, formats=("QRCode", "MicroQRCode", "Aztec", "DataMatrix"))
-        .read(bgr) -> list[Badge]; Badge(text, format, badge_id, box). pattern: a regular
-        expression for the badge id in the payload (group "id", else group 1, else the match);
-        without it badge_id_from's rules (plain ids, URLs, vCards).
+    BadgeReader(pattern=None, formats=("QRCode", "MicroQRCode", "Aztec", "DataMatrix"),
+                retries=True, retry_budget_ms=None)
+        .read(bgr) -> list[Badge]; Badge(text, format, badge_id, box), .as_dict(). pattern: a
+        regular expression for the badge id in the payload (group "id", else group 1, else the
+        match); without it badge_id_from's rules (plain ids, URLs, vCards). When the whole-frame
+        pass reads nothing, retries (code-like regions at several scales, sharpened, upscaled,
+        tiles) run until one reads a code or retry_budget_ms has passed; a frame with no code at
+        all costs the most (about 45 ms quiet, 2 cores), so a loop may want a budget.
     BadgeVote(window=15): .add(list[Badge]) once per frame, .votes, .winner(min_votes=2) -> id or
         None (also None on a tie), .reset()
 

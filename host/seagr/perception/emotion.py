@@ -108,6 +108,8 @@ class EmotionModel:
         """
         if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.ndim not in (2, 3):
             raise TypeError("frame must be a uint8 grayscale or BGR numpy array")
+        if frame.ndim == 3 and frame.shape[2] != 3:
+            raise ValueError(f"a BGR frame has 3 channels, got shape {frame.shape}")
         if frame.ndim == 2:
             return self.predict_face64(fer_crop(frame, box))
         h_px, w_px = frame.shape[:2]
