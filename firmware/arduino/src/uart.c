@@ -6,10 +6,11 @@
 #include "seagr_hal.h"      /* hal_serial_write, hal_serial_read */
 
 #define UART_BAUD 115200UL
-#define UART_TX_BYTES 128u  /* two full frames */
+#define UART_TX_BYTES 64u   /* one full frame; the core queues the frames behind it */
 #define UART_RX_BYTES 64u   /* one full frame; the core drains it every loop */
 
-/* Ring buffers: head is written by the producer, tail by the consumer; sizes are powers of two. */
+/* Ring buffers: head is written by the producer, tail by the consumer; indices run free over 0..255
+ * and are masked on use, so head - tail is the fill level (sizes are powers of two up to 128). */
 static volatile uint8_t uart_tx_buf[UART_TX_BYTES];
 static volatile uint8_t uart_tx_head;
 static volatile uint8_t uart_tx_tail;
@@ -32,7 +33,7 @@ bool hal_serial_write(const uint8_t *data, uint8_t len)
 {
     uint8_t head = uart_tx_head;
     uint8_t used = (uint8_t)(head - uart_tx_tail);
-    if ((uint16_t)used + len > UART_TX_BYTES - 1u) {
+    if ((uint16_t)used + len > UART_TX_BYTES) {  /* free-running indices: all 64 bytes usable */
         return false;
     }
     for (uint8_t i = 0; i < len; i++) {
