@@ -38,7 +38,7 @@ Public API (what the orchestrator calls):
         match); without it badge_id_from's rules (plain ids, URLs, vCards). When the whole-frame
         pass reads nothing, retries (code-like regions at several scales, sharpened, upscaled,
         tiles) run until one reads a code or retry_budget_ms has passed; a frame with no code at
-        all costs the most (about 45 ms quiet, 2 cores), so a loop may want a budget.
+        all costs the most (make bench reports how much), so a loop may want a budget.
     BadgeVote(window=15): .add(list[Badge]) once per frame, .votes, .winner(min_votes=2) -> id or
         None (also None on a tie), .reset()
 
