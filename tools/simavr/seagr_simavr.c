@@ -156,6 +156,25 @@ static uint32_t profile_longest[FLASH_WORDS];          /* iterations longer than
 static avr_cycle_count_t loop_max_end_cycle;
 static uint16_t sp_min = 0xFFFF;
 static uint32_t bss_end;
+#define STACK_PAINT 0xA5
+
+/* Paint the RAM between the end of .bss and the top of the stack before the firmware runs. */
+static void paint_stack(void)
+{
+    for (uint32_t a = bss_end; a <= avr->ramend; a++) {
+        avr->data[a] = STACK_PAINT;
+    }
+}
+
+/* Bytes above .bss that still hold the paint: the stack never reached them (cross-checks sp_min). */
+static int painted_free_bytes(void)
+{
+    uint32_t a = bss_end;
+    while (a <= avr->ramend && avr->data[a] == STACK_PAINT) {
+        a++;
+    }
+    return (int)(a - bss_end);
+}
 
 /* Microseconds of simulated time since t = 0. */
 static double sim_us(void)
@@ -455,6 +474,7 @@ static void print_stats(void)
     out("M stack_min_sp 0x%04X", sp_min);
     out("M static_ram_end 0x%04X", bss_end);
     out("M free_stack_bytes %d", sp_min == 0xFFFF ? -1 : (int)sp_min - (int)bss_end);
+    out("M free_stack_painted_bytes %d", painted_free_bytes());
     out("M sonar_pings %llu", (unsigned long long)sonar_pings);
     out("M sonar_echoes %llu", (unsigned long long)sonar_echoes);
     out("M trig_min_us %.1f", trig_min_us);
@@ -583,6 +603,7 @@ static void pump_stdin(void)
 static void reset_avr(void)
 {
     avr_reset(avr);
+    paint_stack();
     uart_clear_flags();
     uart_xon = true;
     rx_head = rx_tail = 0;
@@ -751,6 +772,7 @@ static void make_avr(void)
     avr->sleep = no_sleep;
     avr->log = 0;
     bss_end = SRAM_START + fw.datasize + fw.bsssize;
+    paint_stack();
 
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 4), trig_changed, NULL);
     echo_irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 2);
