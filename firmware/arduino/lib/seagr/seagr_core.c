@@ -143,6 +143,9 @@ static void gate_step(seagr_sonar_result_t r)
     core.out = out;
     bool left = out && seagr_elapsed(now, core.out_since_us) >= (uint32_t)cfg->leave_ms * 1000u;
     bool fault = core.sonar.fault != SEAGR_SONAR_OK;
+    if (fault) {
+        core.close_count = 0; /* readings before a fault are no evidence (else too close <-> fault every tick) */
+    }
     uint8_t s = core.gate;
 
     if (s != SEAGR_GATE_STATE_TOO_CLOSE && core.close_count >= CLOSE_READINGS) {

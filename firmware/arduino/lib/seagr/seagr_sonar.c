@@ -6,7 +6,7 @@
 void seagr_sonar_init(seagr_sonar_t *s, uint32_t now_us)
 {
     *s = (seagr_sonar_t){0};
-    s->next_ping_us = now_us;
+    s->next_ping_us = now_us + SEAGR_SONAR_PERIOD_US; /* a ping of the previous run (before a reset) may still echo */
 }
 
 uint16_t seagr_sonar_width_to_mm(uint32_t width_us)

@@ -50,7 +50,7 @@ typedef struct seagr_sonar {
     uint16_t stuck;        /* stuck-high episodes (saturating) */
 } seagr_sonar_t;
 
-/* Reset; the first ping goes out at now_us. */
+/* Reset; the first ping goes out one period after now_us. */
 void seagr_sonar_init(seagr_sonar_t *s, uint32_t now_us);
 
 /* Trigger, time and filter pings; never blocks. */

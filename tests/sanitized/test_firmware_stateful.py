@@ -1,0 +1,343 @@
+"""Hypothesis stateful test: random frames, garbage, time, distance walks, faults and resets into the ASan/UBSan-built firmware simulator, checking INVARIANTS.md 6-12 after every step."""
+from __future__ import annotations
+
+import os
+import random
+
+from hypothesis import HealthCheck, Phase, settings
+from hypothesis import strategies as st
+from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
+
+from fwsim import CONFIG_IMAGE_BYTES, FAULT_NONE, Sim
+from seagr import _protocol as P
+from seagr.frame import Decoder, Frame, encode, encode_message
+
+K = P.ConfigKey
+E = P.EventKind
+G = P.GateState
+SERVO_KEYS = {K.SERVO_MIN_US, K.SERVO_MAX_US, K.SERVO_NEUTRAL_US, K.SERVO_DIRECTION, K.SERVO_US_PER_10DEG}
+MOTION_KEYS = SERVO_KEYS | {K.BASE_FITTED}
+ALLOWED = {  # DESIGN section 3, independent of firmware/arduino/lib/seagr/seagr_gate.c
+    G.IDLE: {G.ENTERING, G.TOO_CLOSE, G.FAULT, G.STOPPED},
+    G.ENTERING: {G.IDLE, G.ENGAGED, G.TOO_CLOSE, G.FAULT, G.STOPPED},
+    G.ENGAGED: {G.IDLE, G.GREETING, G.TOO_CLOSE, G.FAULT, G.STOPPED},
+    G.GREETING: {G.DONE, G.TOO_CLOSE, G.FAULT, G.STOPPED},
+    G.DONE: {G.IDLE, G.TOO_CLOSE, G.FAULT, G.STOPPED},
+    G.TOO_CLOSE: {G.IDLE, G.DONE, G.STOPPED, G.FAULT},
+    G.FAULT: {G.IDLE, G.DONE, G.TOO_CLOSE, G.STOPPED},
+    G.STOPPED: {G.IDLE, G.DONE, G.TOO_CLOSE},
+}
+MOTION_WINDOW_US = 3_000_000   # longest motion one cause can start: a 2 s gesture ending at rest, or 0.8 s of base drive
+CAL_SLACK_US = 45_000           # a calibration change reaches the pulses within a servo frame or two
+STEP_MS = 10                    # the collector's slice: time stamps are late by at most this
+MIN_STEPS = 2000                # make test runs at least this many stateful steps
+STEPS = {"rules": 0}
+
+
+def default_config() -> dict[tuple[int, int], int]:
+    cfg = {(K.D_MIN_MM, 0): 500, (K.D_MAX_MM, 0): 2500, (K.DWELL_MS, 0): 300, (K.HYSTERESIS_MM, 0): 150,
+           (K.LEAVE_MS, 0): 1000, (K.HOST_TIMEOUT_MS, 0): 1500, (K.BASE_FITTED, 0): 0}
+    for ch in range(6):
+        cfg.update({(K.SERVO_MIN_US, ch): 800, (K.SERVO_MAX_US, ch): 2200, (K.SERVO_NEUTRAL_US, ch): 1500,
+                    (K.SERVO_DIRECTION, ch): 1, (K.SERVO_US_PER_10DEG, ch): 111})
+    return cfg
+
+
+def limits(cfg: dict) -> dict[int, tuple[int, int, bool]]:
+    return {ch: (cfg[(K.SERVO_MIN_US, ch)], cfg[(K.SERVO_MAX_US, ch)], bool(cfg[(K.BASE_FITTED, 0)])) for ch in range(6)}
+
+
+seqs = st.integers(0, 255)
+q15 = st.one_of(st.just(32768), st.just(27853), st.integers(0, 40000))
+greets = st.builds(P.Greet, culture_id=st.integers(0, 12), gesture=st.integers(0, 10), alpha_q15=q15,
+                   beta_q15=q15, tone=st.integers(0, 2))
+config_values = st.one_of(st.integers(-300, 5000), st.sampled_from([-1, 0, 1, 111, 600, 800, 1500, 2200, 2500, 2600]))
+commands = st.one_of(
+    greets, greets,
+    st.builds(P.Heartbeat, st.integers(0, 2**32 - 1)),
+    st.just(P.HelloReq()), st.just(P.StatusReq()), st.just(P.Stop()), st.just(P.Resume()),
+    st.just(P.ConfigDefaults()), st.just(P.ConfigSave()),
+    st.builds(P.ConfigGet, st.integers(0, 13), st.integers(0, 7)),
+    st.builds(P.ConfigSet, st.integers(0, 13), st.integers(0, 7), config_values),
+)
+distances = st.one_of(st.sampled_from([0, 150, 300, 450, 520, 700, 1500, 2450, 2600, 2700, 3500, 5000]),
+                      st.integers(0, 4500))
+
+
+class FirmwareMachine(RuleBasedStateMachine):
+    """The host and the world around one simulated board, with a model of what the board must do."""
+
+    @initialize()
+    def power_on(self) -> None:
+        self.sim = Sim(sanitized=True)
+        self.cfg = default_config()
+        self.saved: dict | None = None
+        self.save_snapshots: dict[int, dict] = {}
+        self.save_seqs: set[int] = set()
+        self.cal_history: list[tuple[int, dict]] = [(0, limits(self.cfg))]
+        self.causes: list[int] = [0]
+        self.boot_us = 0
+        self.ref = Decoder()
+        self.intact: list[tuple[int, int]] = []      # intact host frames except CONFIG_SAVE, in order
+        self.answers: list[tuple[int, int, int]] = []  # (seq, msg_id, reason) except for CONFIG_SAVE
+        self.save_answers: list[tuple[int, int]] = []
+        self.last_cmd: tuple[bytes, int, int] | None = None  # wire, seq, msg_id of the last intact command
+        self.frames_seen = 0
+        self.servo_seen = 0
+        self.trans_seen = 0
+        self.gate = G.IDLE
+        self.greetings_this_visit = 0
+        self.below_since_us: int | None = None
+        self.fault = FAULT_NONE
+        self.expect_boot_hello = True
+        self.settle(5)
+
+    # --- sending ----------------------------------------------------------------------------
+    def deliver(self, wire: bytes) -> None:
+        """Send bytes, record which intact frames they hold, and let them arrive (paced: no receive overrun)."""
+        for item in self.ref.feed(wire):
+            if isinstance(item, Frame):
+                if item.msg_id == P.ConfigSave.ID:
+                    self.save_seqs.add(item.seq)
+                    self.save_snapshots.setdefault(item.seq, dict(self.cfg))
+                else:
+                    self.intact.append((item.seq, item.msg_id))
+                self.last_cmd = (encode(item.msg_id, item.seq, item.payload), item.seq, item.msg_id)
+        self.sim.feed(wire)
+        self.settle(len(wire) * 0.087 + 12)
+
+    @rule(msg=commands, seq=seqs)
+    def send_command(self, msg, seq):
+        self.deliver(encode_message(msg, seq))
+
+    @rule(msg_id=st.integers(0, 255), seq=seqs, payload=st.binary(max_size=12))
+    def send_any_frame(self, msg_id, seq, payload):
+        self.deliver(encode(msg_id, seq, payload))
+
+    @rule(junk=st.binary(min_size=1, max_size=90))
+    def send_garbage(self, junk):
+        self.deliver(junk + b"\x00")
+
+    @rule(msg=commands, seq=seqs, where=st.integers(0, 200), bit=st.integers(0, 7))
+    def send_damaged(self, msg, seq, where, bit):
+        wire = bytearray(encode_message(msg, seq))
+        i = where % (len(wire) - 1)
+        wire[i] ^= 1 << bit
+        self.deliver(bytes(wire) + b"\x00")
+
+    @precondition(lambda self: self.last_cmd is not None and self.last_cmd[2] not in (P.HelloReq.ID, P.ConfigSave.ID))
+    @rule()
+    def resend_last(self):
+        """A retransmission: same seq and msg_id as the last command. Same answer, nothing re-run (invariant 7)."""
+        wire, seq, msg_id = self.last_cmd
+        first = [a for a in self.answers if a[:2] == (seq, msg_id)][-1]
+        start = len(self.sim.frames)
+        self.deliver(wire)
+        got = [r.msg for r in self.sim.frames[start:]]
+        answers = [m for m in got if isinstance(m, (P.Ack, P.Nack))]
+        assert answers and (answers[0].acked_seq, answers[0].acked_msg) == (seq, msg_id)
+        assert getattr(answers[0], "reason", 0) == first[2], "a duplicate got a different answer"
+        assert not [m for m in got if isinstance(m, (P.Hello, P.Status, P.Config))], "a duplicate was re-run"
+        started = [m for m in got if isinstance(m, P.Event) and m.event == E.GESTURE_STARTED]
+        fallbacks = [m for m in got if isinstance(m, P.Event) and m.event == E.FALLBACK_USED]
+        assert len(started) <= len(fallbacks), "a duplicate GREET started a gesture"
+
+    # --- the world ---------------------------------------------------------------------------
+    @rule(ms=st.one_of(st.integers(1, 120), st.integers(100, 3000)), heartbeat=st.booleans())
+    def advance(self, ms, heartbeat):
+        while ms > 0:
+            if heartbeat:
+                self.deliver(encode_message(P.Heartbeat(0), random.Random(ms).randrange(256)))
+            step = min(ms, 200)
+            self.settle(step)
+            ms -= step
+
+    @rule(mm=distances, duration_ms=st.integers(0, 3000))
+    def walk(self, mm, duration_ms):
+        self.sim.walk(mm, duration_ms)
+
+    @rule(mm=distances)
+    def jump(self, mm):
+        self.sim.distance(mm)
+
+    @rule(kind=st.sampled_from([0, 0, 1, 2]))
+    def sonar_fault(self, kind):
+        self.fault = kind
+        self.sim.fault(kind)
+
+    @rule(corrupt=st.booleans(), where=st.integers(0, CONFIG_IMAGE_BYTES - 1), bit=st.integers(0, 7))
+    def reset(self, corrupt, where, bit):
+        """Reset the board (as opening the port does), optionally with one bit of the EEPROM image flipped."""
+        self.settle_saves()
+        if corrupt:
+            self.sim.eeprom_poke(where, self.sim.eeprom(where) ^ (1 << bit))
+        self.settle(0)
+        self.sim.reset()
+        self.expect_boot_hello = True
+        self.boot_us = self.sim.now_us
+        self.causes.append(self.boot_us)
+        self.ref = Decoder()
+        self.last_cmd = None
+        self.gate = G.IDLE
+        self.greetings_this_visit = 0
+        self.below_since_us = None
+        start = len(self.sim.frames)
+        self.settle(5)
+        boot = [r.msg for r in self.sim.frames[start:]]
+        assert isinstance(boot[0], P.Hello), boot
+        defaults = any(isinstance(m, P.Event) and m.event == E.CONFIG_DEFAULTS for m in boot)
+        if corrupt or self.saved is None:
+            assert defaults, "blank or corrupt EEPROM without CONFIG_DEFAULTS"  # invariant 12
+            self.saved = None
+            self.cfg = default_config()
+        else:
+            assert not defaults, "a good EEPROM image was not loaded"
+            self.cfg = dict(self.saved)
+        self.cal_history.append((self.boot_us, limits(self.cfg)))
+
+    def settle_saves(self) -> None:
+        """Wait until every CONFIG_SAVE has its answer (an EEPROM image takes up to 66 x 3.4 ms)."""
+        for _ in range(60):
+            if {s for s, _ in self.save_answers} >= self.pending_save_seqs():
+                return
+            self.settle(10)
+        raise AssertionError("CONFIG_SAVE never answered")
+
+    def pending_save_seqs(self) -> set[int]:
+        return set(self.save_snapshots)
+
+    # --- time and checks ----------------------------------------------------------------------
+    def settle(self, ms: float) -> None:
+        """Advance in slices, checking the too-close rule (invariant 10) and digesting the board's output."""
+        remaining = ms
+        while True:
+            step = min(remaining, STEP_MS)
+            if step > 0:
+                self.sim.advance_ms(step)
+            remaining -= step
+            self.digest()
+            self.check_too_close()
+            if remaining <= 0:
+                break
+
+    def check_too_close(self) -> None:
+        d_mm = self.sim.lib.sim_distance_mm()
+        d_min = self.cfg[(K.D_MIN_MM, 0)]
+        if self.fault == FAULT_NONE and 25 <= d_mm < d_min - 5:
+            if self.below_since_us is None:
+                self.below_since_us = self.sim.now_us
+            elif self.sim.now_us - self.below_since_us >= 100_000:
+                assert self.sim.gate() == G.TOO_CLOSE, \
+                    f"{d_mm:.0f} mm < d_min {d_min} for 100 ms, gate {G(self.sim.gate()).name}"
+        else:
+            self.below_since_us = None
+
+    def event_us(self, m: P.Event) -> int:
+        return self.boot_us + m.time_ms * 1000
+
+    def digest(self) -> None:
+        frames = self.sim.frames
+        for i in range(self.frames_seen, len(frames)):
+            r = frames[i]
+            m = r.msg
+            prev = frames[i - 1].msg if i > 0 else None
+            if isinstance(m, (P.Ack, P.Nack)):
+                reason = getattr(m, "reason", 0)
+                if m.acked_msg == P.ConfigSave.ID:
+                    self.save_answers.append((m.acked_seq, reason))
+                    snap = self.save_snapshots.pop(m.acked_seq, None)
+                    if reason == 0 and snap is not None:
+                        self.saved = snap
+                else:
+                    self.answers.append((m.acked_seq, m.acked_msg, reason))
+                if reason == 0 and m.acked_msg == P.ConfigDefaults.ID:
+                    self.cfg = default_config()
+                    self.cal_history.append((r.t_us, limits(self.cfg)))
+                    self.causes.append(r.t_us)
+            elif isinstance(m, P.Hello):
+                # invariant 6: a report comes right after the ACK of the command that asked for it
+                if self.expect_boot_hello:
+                    self.expect_boot_hello = False
+                else:
+                    assert isinstance(prev, P.Ack) and prev.acked_msg == P.HelloReq.ID, (prev, m)
+            elif isinstance(m, P.Status):
+                assert isinstance(prev, P.Ack) and prev.acked_msg == P.StatusReq.ID, (prev, m)
+            elif isinstance(m, P.Config):
+                assert isinstance(prev, P.Ack) and prev.acked_msg in (P.ConfigGet.ID, P.ConfigSet.ID), (prev, m)
+                if prev.acked_msg == P.ConfigGet.ID:
+                    assert self.cfg[(m.key, m.index)] == m.value, "configuration changed behind a NACK"  # inv. 12
+                else:
+                    self.cfg[(m.key, m.index)] = m.value
+                    self.cal_history.append((r.t_us, limits(self.cfg)))
+                    if m.key in MOTION_KEYS:
+                        self.causes.append(r.t_us)
+            elif isinstance(m, P.Event):
+                if m.event in (E.GESTURE_STARTED, E.TOO_CLOSE, E.CLEAR, E.STOPPED, E.RESUMED, E.GESTURE_ABORTED,
+                               E.SENSOR_FAULT):
+                    self.causes.append(self.event_us(m))
+                if m.event == E.ZONE_LEFT:
+                    self.greetings_this_visit = 0
+                elif m.event == E.GESTURE_STARTED:
+                    self.greetings_this_visit += 1
+                    assert self.greetings_this_visit == 1, "two greetings in one visit"  # invariant 11
+                elif m.event == E.TOO_CLOSE and m.gate_state != G.TOO_CLOSE:
+                    raise AssertionError(f"TOO_CLOSE event with gate {m.gate_state}")
+        self.frames_seen = len(frames)
+        self.digest_transitions()
+        self.digest_servos()
+
+    def digest_transitions(self) -> None:
+        trans = self.sim.transitions
+        for i in range(self.trans_seen, len(trans)):
+            t, frm, to = trans[i]
+            assert frm == self.gate, (frm, self.gate)
+            assert to in ALLOWED[frm], f"forbidden transition {G(frm).name} -> {G(to).name}"  # invariant 11
+            if to in (G.GREETING, G.TOO_CLOSE, G.FAULT, G.STOPPED) or frm == G.TOO_CLOSE:
+                self.causes.append(t)
+            self.gate = to
+        self.trans_seen = len(trans)
+
+    def digest_servos(self) -> None:
+        events = self.sim.servo_events
+        for i in range(self.servo_seen, len(events)):
+            t, ch, us = events[i]
+            # invariant 9: inside 500-2500 us and the calibration in force (allowing a frame for a change)
+            cals = [c for when, c in self.cal_history if t - CAL_SLACK_US <= when <= t + STEP_MS * 1000]
+            cals += [c for when, c in self.cal_history if when <= t - CAL_SLACK_US][-1:]
+            if us == 0:
+                assert ch == P.Servo.BASE and any(not c[ch][2] for c in cals), (t, ch, us)
+            else:
+                assert 500 <= us <= 2500, (t, ch, us)
+                assert any(c[ch][0] <= us <= c[ch][1] for c in cals), (t, ch, us, cals)
+            # invariant 8: a servo moves only after a GREET, a fallback, a step-back or a return to rest
+            assert any(c - 25_000 <= t <= c + MOTION_WINDOW_US for c in self.causes[-64:]), \
+                f"servo {ch} moved to {us} us at {t} us with no cause"
+        self.servo_seen = len(events)
+
+    @invariant()
+    def every_intact_command_answered_once_in_order(self):
+        STEPS["rules"] += 1
+        # invariant 6 (CONFIG_SAVE is answered when its EEPROM write is verified; checked in teardown)
+        assert self.answers == [(s, m, a[2]) for (s, m), a in zip(self.intact, self.answers)], "answer order"
+        assert len(self.answers) == len(self.intact), (len(self.answers), len(self.intact))
+        assert {s for s, _ in self.save_answers} <= self.save_seqs
+        problems = self.sim.problems()
+        assert problems == {k: 0 for k in problems}, problems
+
+    def teardown(self):
+        if not hasattr(self, "sim"):
+            return
+        self.settle_saves()
+        assert {s for s, _ in self.save_answers} == self.save_seqs
+
+
+NO_SHRINK = [Phase.explicit, Phase.reuse, Phase.generate]  # SEAGR_NOSHRINK=1: report failures unshrunk (debugging)
+FirmwareMachine.TestCase.settings = settings(max_examples=80, stateful_step_count=60, deadline=None,
+                                             suppress_health_check=[HealthCheck.too_slow],
+                                             phases=NO_SHRINK if os.environ.get("SEAGR_NOSHRINK") else tuple(Phase))
+test_firmware_stateful = FirmwareMachine.TestCase
+
+
+def test_enough_stateful_steps_ran():
+    """Runs after the machine (file order): the acceptance asks for >= 2,000 steps per make test."""
+    assert STEPS["rules"] >= MIN_STEPS, STEPS
