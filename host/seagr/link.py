@@ -174,6 +174,9 @@ class Link:
         except (serial.SerialException, OSError, ValueError) as exc:
             raise LinkDown(f"cannot open {self.port}: {exc}") from None
         with self._state_lock:
+            if self._closing and self._keeper is not None and threading.current_thread() is self._keeper:
+                ser.close()
+                raise LinkDown("closed by the host")
             self._ser = ser
             self._fw_seq = None
             self._hello_seen.clear()

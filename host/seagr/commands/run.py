@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..cli import CliError
     from ..orchestrator import Settings
-    from ..runtime import default_log_path, load_inputs
+    from ..runtime import load_inputs
 
     settings = Settings(face_policy=args.face_analysis, venue_language=args.venue_language,
                         greet_deadline_ms=args.greet_deadline_ms)
