@@ -108,3 +108,28 @@ def test_demo_short_greets_and_writes_the_timeline(tmp_path):
     assert (tmp_path / "timeline.png").stat().st_size > 20_000
     assert list((tmp_path / "speech").glob("*.wav"))
     assert "SEAGR-0042" not in (tmp_path / "interaction.jsonl").read_text(encoding="utf-8")
+
+
+@needs_fwsim
+def test_run_greets_from_a_video_against_the_simulator(tmp_path):
+    import cv2
+    from seagr.interaction_log import read_log
+    from seagr.scene import short_scene
+    scene = short_scene()
+    scenario, registry = scene.write(tmp_path)
+    video = tmp_path / "walk.avi"
+    out = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 15.0, (640, 480))
+    for i in range(int(scene.end_ms / 1000 * 15)):
+        out.write(scene.render(i * 1000 / 15))
+    out.release()
+    log = tmp_path / "run.jsonl"
+    with Simulator("native", scenario=scenario) as sim:
+        p = host("run", "--port", sim.pty, "--video", video, "--attendees", registry, "--log", log,
+                 "--wav", tmp_path / "speech", "--minutes", 0.13, timeout=60)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "1 visit(s), 1 greeted, 0 fallback(s)" in p.stdout
+    records = read_log(log)
+    decision = next(r for r in records if r["kind"] == "decision")
+    assert decision["culture"] == "japan" and decision["gesture"] == "bow"
+    assert next(r for r in records if r["kind"] == "badge")["registered"]
+    assert any(r["kind"] == "speech" and r["spoken"] for r in records)

@@ -114,7 +114,9 @@ def _greet(args, inputs, source, perception, settings) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     if args.minutes:
-        threading.Timer(args.minutes * 60.0, stop.set).start()
+        timer = threading.Timer(args.minutes * 60.0, stop.set)
+        timer.daemon = True
+        timer.start()
     try:
         print(f"run: opening {args.port} and waiting for HELLO ...")
         hello = link.open()
