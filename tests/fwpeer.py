@@ -147,8 +147,15 @@ class FirmwarePeer:
         if fr.msg_id != P.HelloReq.ID:
             self._last = (fr.seq, fr.msg_id, wire)
 
+    def freeze(self) -> None:
+        """Stop answering and sending, the port staying open (a hung board)."""
+        self._stop = True
+        self._thread.join(1.0)
+
     def unplug(self) -> None:
         """Close the master: the host's port goes away as when a USB cable is pulled."""
         self._stop = True
         self._thread.join(1.0)
-        os.close(self.master)
+        if self.master >= 0:
+            os.close(self.master)
+            self.master = -1

@@ -257,3 +257,21 @@ def test_fwsim_reconnects_after_the_board_is_unplugged(tmp_path):
     finally:
         link.close()
         sim.stop()
+
+
+def test_a_silent_board_takes_the_link_down():
+    peer = FirmwarePeer()
+    link = Link(peer.path, reconnect=False)
+    try:
+        link.open()
+        peer.freeze()
+        t0 = time.monotonic()
+        ev = link.next_event(3.0)
+        while ev is not None and ev.kind != "down":
+            ev = link.next_event(3.0)
+        assert ev is not None and ev.kind == "down"
+        assert time.monotonic() - t0 < P.HOST_LOST_MS / 1000 + 0.5
+        assert "unanswered" in ev.reason or "nothing from the firmware" in ev.reason
+    finally:
+        link.close()
+        peer.unplug()

@@ -115,6 +115,12 @@ def still_frames(scene: Scene, t_ms: int):
         time.sleep(1 / 15)
 
 
+def running(frames: LatestFrame) -> LatestFrame:
+    """The frames once the camera delivers (a booth's camera runs before anyone walks up)."""
+    assert frames.next(0, 10.0)[1] is not None
+    return frames
+
+
 @pytest.mark.parametrize("consent,policy,expect_faces", [(False, "consent", False), (True, "off", False),
                                                          (False, "signage", True), (True, "consent", True)])
 def test_consent_and_policy_decide_whether_faces_are_analysed(tmp_path, perception, consent, policy, expect_faces):
@@ -122,7 +128,7 @@ def test_consent_and_policy_decide_whether_faces_are_analysed(tmp_path, percepti
     scene = scene_of(visitor)
     registry = registry_for(tmp_path, scene)
     counting = CountingPerception(perception)
-    frames = LatestFrame(still_frames(scene, 2000))
+    frames = running(LatestFrame(still_frames(scene, 2000)))
     peer = FirmwarePeer()
     log = InteractionLog(None)
     try:
@@ -148,11 +154,11 @@ def test_preference_and_unregistered_and_no_camera(tmp_path, perception):
     registry = registry_for(tmp_path, scene)
     peer = FirmwarePeer()
     log = InteractionLog(None)
-    frames = LatestFrame(still_frames(scene, 2000))
+    frames = running(LatestFrame(still_frames(scene, 2000)))
     try:
         d = greet_once(peer.path, lambda link: Orchestrator(link, frames, registry, Catalogue.default(), perception,
                                                             log, Settings(), say=lambda s: None))
-        assert d.selection.culture.key == "thailand" and d.selection.gesture == P.Gesture.STILL
+        assert d.selection.culture.key == "thailand" and d.selection.gesture == P.Gesture.STILL, log.records
         assert d.selection.phrase == "Sawasdee" and peer.greets_run[-1].gesture == P.Gesture.STILL
         empty = Registry({}, None)
         d2 = greet_once(peer.path, lambda link: Orchestrator(link, frames, empty, Catalogue.default(), perception,
@@ -180,7 +186,7 @@ def test_greet_is_sent_by_the_deadline_even_when_perception_is_slow(tmp_path, pe
             time.sleep(0.25)
             return super().visitor_probs(bgr)
 
-    frames = LatestFrame(still_frames(scene, 2000))
+    frames = running(LatestFrame(still_frames(scene, 2000)))
     peer = FirmwarePeer()
     settings = Settings(emotion_frames=20)
     try:
@@ -192,3 +198,29 @@ def test_greet_is_sent_by_the_deadline_even_when_perception_is_slow(tmp_path, pe
         peer.unplug()
     assert d.outcome == "greeted" and d.greet_ms < settings.greet_deadline_ms + 50
     assert 1 <= d.emotion_faces < 20
+
+
+def test_a_camera_that_ends_is_reported_once_and_greeting_goes_on(tmp_path):
+    def broken():
+        yield from ()
+        raise OSError("camera unplugged")
+
+    frames = LatestFrame(broken())
+    peer = FirmwarePeer()
+    link = Link(peer.path, reconnect=False)
+    said = []
+    log = InteractionLog(None)
+    try:
+        link.open()
+        orch = Orchestrator(link, frames, None, Catalogue.default(), None, log, Settings(status_poll_ms=0),
+                            say=said.append)
+        stop = threading.Event()
+        threading.Timer(0.3, stop.set).start()
+        orch.run(stop)
+        d = orch.greet_visitor(time.monotonic() * 1000.0)
+    finally:
+        link.close()
+        peer.unplug()
+    cams = [r for r in log.records if r["kind"] == "camera"]
+    assert len(cams) == 1 and "camera unplugged" in cams[0]["reason"]
+    assert d.outcome == "greeted" and d.selection.culture.id == 0

@@ -174,6 +174,7 @@ class Orchestrator:
         self._pending: Decision | None = None  # the GREET whose gesture_started starts speech
         self._last_status_ms = 0.0
         self._visits_left = 0
+        self._camera_reported = False
 
     # --- the loop -----------------------------------------------------------------------------
 
@@ -185,6 +186,7 @@ class Orchestrator:
             if ev is not None:
                 self.handle(ev)
             self._poll_status()
+            self._check_camera()
             if until_visits is not None and done_at is None and self._visits_left >= until_visits:
                 done_at = time.monotonic() + idle_after_s
             if done_at is not None and time.monotonic() >= done_at:
@@ -192,6 +194,15 @@ class Orchestrator:
         if self.speaker is not None:
             self.speaker.wait(10.0)
         return self.summary
+
+    def _check_camera(self) -> None:
+        """Say once when the frame source has ended or failed: greetings go on without badges or faces."""
+        if self.frames is None or not self.frames.ended or self._camera_reported:
+            return
+        self._camera_reported = True
+        why = self.frames.error or "the source ended"
+        self.log.write("camera", state="ended", reason=why)
+        self.say(f"camera: {why}; greeting on without badges or faces (neutral greeting)")
 
     def _poll_status(self) -> None:
         """Log STATUS now and then for the timeline (distance and gate state)."""

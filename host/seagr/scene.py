@@ -126,6 +126,8 @@ class Scene:
 
     def camera(self, start: Callable[[], float | None], fps: float = CAMERA_FPS) -> Iterator[np.ndarray]:
         """Frames paced at fps in real time; scene time runs from start() (None: not started, an empty room)."""
+        for v in self.visitors:  # build every photo and badge now, not while a visitor walks up
+            self._photo(v)
         period_s = 1.0 / fps
         next_s = time.monotonic()
         while True:
