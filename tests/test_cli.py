@@ -133,3 +133,12 @@ def test_run_greets_from_a_video_against_the_simulator(tmp_path):
     assert decision["culture"] == "japan" and decision["gesture"] == "bow"
     assert next(r for r in records if r["kind"] == "badge")["registered"]
     assert any(r["kind"] == "speech" and r["spoken"] for r in records)
+
+
+@needs_fwsim
+def test_sim_prints_its_pty_and_takes_control_commands():
+    p = subprocess.run([str(HOST), "sim", "--speed", "0"], input="distance 1500\nbogus 1\nquit\n",
+                       capture_output=True, text=True, timeout=30, cwd=ROOT)
+    assert p.returncode == 0, p.stdout + p.stderr
+    first = p.stdout.splitlines()[0]
+    assert first.startswith("PTY /dev/") and "connect with: seagr-host run --port" in p.stdout

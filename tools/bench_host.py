@@ -54,11 +54,11 @@ def bench_registry() -> None:
 
 
 def bench_greet() -> None:
-    """The demo scene (three visitors) against the firmware core: zone entered -> GREET sent, and GREET -> ACK."""
+    """The demo scene twice over (six visitors) against the firmware core: zone entered -> GREET sent, and GREET -> ACK."""
     if not exists("native"):
         print("greet: build/native/seagr-fwsim is not built (make sim); skipped")
         return
-    scene = demo_scene()
+    scene = demo_scene(rounds=2)
     perception = Perception("blazeface")
     with tempfile.TemporaryDirectory() as tmp:
         scenario, reg_path = scene.write(tmp)
@@ -76,7 +76,7 @@ def bench_greet() -> None:
             link.close()
         frames.stop()
     g = summary.greet_ms
-    print(f"greet: zone entered -> GREET sent over {len(g)} demo visits: median {statistics.median(g):.0f} ms, "
+    print(f"greet: zone entered -> GREET sent over {len(g)} visits of the demo scene: median {statistics.median(g):.0f} ms, "
           f"worst {max(g):.0f} ms (per visit: {', '.join(f'{x:.0f}' for x in g)} ms; firmware waits 1500 ms)")
     rtts.sort()
     print(f"link: HEARTBEAT -> ACK over the simulator's pty, 200 commands: median {statistics.median(rtts):.2f} ms, "

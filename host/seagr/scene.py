@@ -169,13 +169,18 @@ def visitor_image(v: Visitor) -> np.ndarray:
     return img
 
 
-def demo_scene() -> Scene:
-    """The demo: a Japanese attendee who consents, a German one who declines face analysis, a visitor without a badge."""
-    visitors = [
-        Visitor("visitor 1", "astronaut", "SEAGR-0042", "Japan", "ja", "", True, "Demo Visitor One"),
-        Visitor("visitor 2", "camera", "SEAGR-0107", "DEU", "de", "", False, "Demo Visitor Two"),
-        Visitor("visitor 3", "astronaut", None),
-    ]
+def demo_scene(rounds: int = 1) -> Scene:
+    """The demo: a Japanese attendee who consents, a German one who declines face analysis, a visitor without a badge.
+
+    rounds > 1 repeats the three with new badge ids (for benchmarks over more visits).
+    """
+    visitors = []
+    for r in range(rounds):
+        visitors += [
+            Visitor(f"visitor {3 * r + 1}", "astronaut", f"SEAGR-{42 + 1000 * r:04d}", "Japan", "ja", "", True, "Demo Visitor One"),
+            Visitor(f"visitor {3 * r + 2}", "camera", f"SEAGR-{107 + 1000 * r:04d}", "DEU", "de", "", False, "Demo Visitor Two"),
+            Visitor(f"visitor {3 * r + 3}", "astronaut", None),
+        ]
     walks = []
     t = 1000
     for i in range(len(visitors)):

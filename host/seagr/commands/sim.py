@@ -27,13 +27,13 @@ def run(args: argparse.Namespace) -> int:
         sim = Simulator(args.firmware, scenario=args.scenario, speed=args.speed, trace=args.trace)
     except SimulatorError as exc:
         raise CliError(str(exc)) from None
+    shown = 0
     try:
         if args.session:
             return _session(sim)
         print(f"PTY {sim.pty}", flush=True)
         print(f"sim: {args.firmware} firmware on {sim.pty}; connect with: seagr-host run --port {sim.pty} ...", flush=True)
         print("sim: type control commands (distance MM, walk MM MS, fault none|noecho|stuck, quit)", flush=True)
-        shown = 0
         for line in sys.stdin:
             if not sim.alive():
                 break
@@ -51,6 +51,9 @@ def run(args: argparse.Namespace) -> int:
             sim.proc.wait()
     finally:
         err = sim.stop()
+        if not args.session:
+            for out in sim.trace()[shown:]:
+                print(out, flush=True)
         if err:
             print(f"sim: {err}", file=sys.stderr)
     return 0
