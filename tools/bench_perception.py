@@ -21,22 +21,48 @@ from seagr.perception import EMOTIONS, Box, BadgeReader, EmotionModel, FaceDetec
 FER_REFERENCE_MS = 31.9  # fer's FER(mtcnn=False).detect_emotions, median, on the machine the DESIGN names
 
 
-def bench_frames() -> list[np.ndarray]:
-    """20 frames at 640x480: the astronaut at several sizes and places over real backgrounds, and 2 without faces."""
+ASTRONAUT_FACE = (177, 66, 95, 95)  # x, y, w, h of the face in the 512x512 photo
+
+
+def bench_frames() -> tuple[list[np.ndarray], list[tuple[int, int, int, int] | None]]:
+    """20 frames at 640x480 and where the face is: the astronaut at several sizes and places over
+    real backgrounds (18 frames), and 2 photos without a face."""
     from skimage import data
     backgrounds = [None, camera_bgr(), cv2.cvtColor(data.coffee(), cv2.COLOR_RGB2BGR),
                    cv2.cvtColor(data.chelsea(), cv2.COLOR_RGB2BGR)]
     astro = astronaut_bgr()
-    frames = []
+    frames, truth = [], []
     for i, (scale, x, y) in enumerate([(1.0, 60, -20), (0.8, 150, 20), (0.6, 250, 100), (0.5, 20, 200),
                                        (0.9, 100, -10), (0.7, 300, 60), (1.1, -60, -40), (0.55, 330, 200),
                                        (0.65, 0, 0), (0.75, 200, 150), (0.45, 350, 250), (1.2, -100, -60),
                                        (0.85, 120, 40), (0.6, 40, 120), (0.7, 180, 90), (0.95, 80, 0),
                                        (0.5, 300, 10), (0.8, 10, 80)]):
-        frames.append(scene_640x480(astro, scale, max(x, 0), max(y, 0), backgrounds[i % len(backgrounds)]))
-    frames.append(cv2.resize(cv2.cvtColor(data.coffee(), cv2.COLOR_RGB2BGR), (640, 480)))
-    frames.append(cv2.resize(cv2.cvtColor(data.chelsea(), cv2.COLOR_RGB2BGR), (640, 480)))
-    return frames
+        x, y = max(x, 0), max(y, 0)
+        frames.append(scene_640x480(astro, scale, x, y, backgrounds[i % len(backgrounds)]))
+        fx, fy, fw, fh = ASTRONAUT_FACE
+        truth.append((int(fx * scale + x), int(fy * scale + y), int(fw * scale), int(fh * scale)))
+    for photo in (data.coffee(), data.chelsea()):
+        frames.append(cv2.resize(cv2.cvtColor(photo, cv2.COLOR_RGB2BGR), (640, 480)))
+        truth.append(None)
+    return frames, truth
+
+
+def _iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
+    """Intersection over union of two (x, y, w, h) boxes."""
+    ix = max(0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    return inter / (a[2] * a[3] + b[2] * b[3] - inter)
+
+
+def accuracy(boxes_per_frame: list[list[tuple[int, int, int, int]]], truth: list) -> dict:
+    """Faces found (IoU > 0.3 with the pasted face) and false positives over the frames."""
+    found = false = 0
+    for boxes, face in zip(boxes_per_frame, truth):
+        hits = [b for b in boxes if face is not None and _iou(b, face) > 0.3]
+        found += bool(hits)
+        false += len(boxes) - min(len(hits), 1)
+    return {"faces_found": f"{found}/{sum(t is not None for t in truth)}", "false_positives": false}
 
 
 def timed(fn, frames, repeats: int) -> list[float]:
@@ -81,7 +107,7 @@ FER_NAME = "fer own pipeline (its code, LiteRT)"
 
 def face_bench(repeats: int) -> dict:
     """Detection plus emotion (every face) per frame, for each detector, and fer's own pipeline."""
-    frames = bench_frames()
+    frames, truth = bench_frames()
     model = EmotionModel(num_threads=1)
 
     def pipeline(detector):
@@ -101,11 +127,11 @@ def face_bench(repeats: int) -> dict:
     out: dict = {"frames": len(frames), "repeats": repeats, "opencv_threads": cv2.getNumThreads(),
                  "cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "pipelines": {}}
     fer_stats = stats(times[FER_NAME])
-    fer_stats["faces_found"] = sum(len(r) for r in results[FER_NAME])
+    fer_stats.update(accuracy([[tuple(int(v) for v in f["box"]) for f in r] for r in results[FER_NAME]], truth))
     out["pipelines"][FER_NAME] = fer_stats
     for name in detectors:
         s = stats(times[name])
-        s["faces_found"] = sum(len(r) for r in results[name])
+        s.update(accuracy([[(b.x, b.y, b.w, b.h) for b, _ in r] for r in results[name]], truth))
         s["speedup_vs_fer_here"] = round(fer_stats["median_ms"] / s["median_ms"], 2)
         s["speedup_vs_31.9ms"] = round(FER_REFERENCE_MS / s["median_ms"], 2)
         out["pipelines"][name] = s
@@ -151,6 +177,7 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=5, help="passes over the 20 frames per pipeline")
     parser.add_argument("--badges-per-cell", type=int, default=20)
     parser.add_argument("--quick", action="store_true", help="1 pass, 5 badges per cell")
+    parser.add_argument("--faces-only", action="store_true", help="skip the badge bench")
     args = parser.parse_args()
     repeats, per_cell = (1, 5) if args.quick else (args.repeats, args.badges_per_cell)
 
@@ -162,9 +189,11 @@ def main() -> int:
         ratio = "" if name == FER_NAME else \
             f"  x{s['speedup_vs_fer_here']:.1f} vs fer here, x{s['speedup_vs_31.9ms']:.1f} vs 31.9 ms"
         print(f"  {name:<50} median {s['median_ms']:7.2f} ms  p95 {s['p95_ms']:7.2f} ms  "
-              f"faces {s['faces_found']:3d}{ratio}")
+              f"faces {s['faces_found']:>5}  false {s['false_positives']}{ratio}")
     print(f"  same top emotion as fer on fer's boxes: {faces['same_top_emotion_as_fer_on_fer_boxes']}")
 
+    if args.faces_only:
+        return 0
     badges = badge_bench(per_cell, (60, 80, 100, 150, 200))
     print(f"badge decode rate and median/p95 time per 640x480 frame ({per_cell} badges per cell)")
     for cell, s in badges["cells"].items():
