@@ -159,3 +159,19 @@ def test_a_retry_budget_bounds_the_work_on_frames_without_codes():
     assert unbounded.passes > 10  # regions at three sizes, sharpened, rescaled, tiles
     with pytest.raises(ValueError):
         BadgeReader(retry_budget_ms=-1)
+
+
+def test_rectangular_datamatrix(reader):
+    import zint
+    symbol = zint.Symbol()
+    symbol.symbology = zint.Symbology.DATAMATRIX
+    symbol.option_3 = 101  # DM_DMRE: rectangular extensions allowed
+    symbol.option_2 = 26   # 12x26, a rectangular size
+    symbol.encode("SEAGR-000321")
+    bits = np.unpackbits(np.array(symbol.encoded_data), axis=1, bitorder="little")
+    modules = bits[:symbol.rows, :symbol.width].astype(bool)
+    assert modules.shape[0] < modules.shape[1]
+    frame = np.full((300, 400), 240, np.uint8)
+    _place(frame, render_code(modules, 200), 60, 100)
+    (badge,) = reader.read(frame)
+    assert badge.format == "DataMatrix" and badge.badge_id == "SEAGR-000321"

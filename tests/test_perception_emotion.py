@@ -258,3 +258,28 @@ def test_predict_refuses_bad_frames(model):
         model.predict(np.zeros((10, 10), np.float32), Box(0, 0, 5, 5))
     with pytest.raises(ValueError):
         model.predict_face64(np.zeros((48, 48), np.uint8))
+
+
+def test_gray_and_bgr_frames_give_the_same_probabilities(photos, model):
+    frame = photos["scene"]
+    gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+    for box in (Box(290, 73, 76, 76), Box(600, 440, 80, 80), Box(-5, 200, 50, 70)):
+        np.testing.assert_array_equal(model.predict(frame, box), model.predict(gray, box))
+
+
+def test_visitor_only_skips_the_other_faces(model):
+    astro = astronaut_bgr()
+    frame = np.full((480, 640, 3), 100, np.uint8)
+    near = cv2.resize(astro[40:220, 140:310], None, fx=1.3, fy=1.3)
+    far = cv2.resize(astro[40:220, 140:310], None, fx=0.7, fy=0.7)
+    frame[100:100 + near.shape[0], 210:210 + near.shape[1]] = near
+    frame[20:20 + far.shape[0], 10:10 + far.shape[1]] = far
+    detector = FaceDetector("blazeface")
+    every = analyze_frame(frame, detector, model, consent=True)
+    only = analyze_frame(frame, detector, model, consent=True, visitor_only=True)
+    assert len(every["faces"]) == len(only["faces"]) == 2 and every["visitor"] == only["visitor"]
+    other = 1 - only["visitor"]
+    assert only["faces"][other]["probs"] is None and only["faces"][other]["category"] == "unknown"
+    assert every["faces"][other]["probs"] is not None
+    assert only["faces"][only["visitor"]] == every["faces"][every["visitor"]]
+    assert only["category"] == "relaxed"
