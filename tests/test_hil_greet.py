@@ -53,6 +53,7 @@ def greet_once(culture_id: int, alpha: float, beta: float, label: str) -> dict:
             started = wait_event(P.EventKind.GESTURE_STARTED)
             done = wait_event(P.EventKind.GESTURE_DONE)
             status = link.status()
+            sim.wait_sim_ms(done.time_ms + 100)  # the rest pose reaches the pins by the next frames
     greets = [u for u in sim.uart_frames("rx") if isinstance(u.decoded(), frame.Frame)
               and u.decoded().msg_id == P.Greet.ID]
     assert greets, "GREET never reached the board"

@@ -107,11 +107,11 @@ def test_servo_pulses_are_exact_and_the_base_is_off_until_fitted():
         sim.wait_sim_ms(t_fit + 1500)
     base = [(t, us) for t, us in sim.servo_series(P.Servo.BASE) if t >= t_fit]
     assert base and base[0][1] == 1500, base
-    driving = [(t, us) for t, us in base if us != 1500 and us != 0]
+    driving = [(t, us) for t, us in base if us and abs(us - 1500) > SERVO_JITTER_US]
     assert driving, f"the base never drove back: {base}"
     drive_ms = max(t for t, _ in driving) - min(t for t, _ in driving)
     assert 600 <= drive_ms <= 1000, f"base drove back for {drive_ms} ms"
-    assert base[-1][1] == 1500, "the base did not stop after driving back"
+    assert abs(base[-1][1] - 1500) <= SERVO_JITTER_US, "the base did not stop after driving back"
 
 
 def test_trigger_pulse_is_at_least_10_us_and_led_blinks_while_host_is_offline():

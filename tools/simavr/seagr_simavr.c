@@ -81,8 +81,10 @@ static volatile sig_atomic_t stop_requested;
 static bool quit_requested;
 static int exit_code;
 
-/* Simulated time: started when the firmware first ran (t = 0 of the scenario). */
+/* Simulated time: t = 0 of the scenario is the firmware's latest (re)start. The AVR runs only while
+ * `running`: held in reset until a client opens the pty, and again after it closes (reset on open). */
 static bool started;
+static bool running;
 static avr_cycle_count_t t0_cycle;
 static struct timespec wall_t0;
 static avr_cycle_count_t next_pump_cycle;
@@ -621,7 +623,26 @@ static void reset_avr(void)
     resets++;
 }
 
-/* Track whether a client holds the pty open; the first open starts the firmware, later ones reset it. */
+/* Power on or reset the board: the scenario starts again at t = 0 with nobody in front and no fault,
+ * as the native simulator does. */
+static void start_board(void)
+{
+    if (started) {
+        reset_avr();
+    }
+    started = true;
+    running = true;
+    t0_cycle = avr->cycle;
+    clock_gettime(CLOCK_MONOTONIC, &wall_t0);
+    event_next = 0;
+    walking = false;
+    dist_mm = 0.0;
+    dist_reported_mm = 0.0;
+    set_fault(FAULT_NONE);
+}
+
+/* Track whether a client holds the pty open: an open (re)starts the board like the Uno's DTR reset,
+ * a close holds it until the next open (unless --no-reset-on-open). */
 static void pump_pty_state(void)
 {
     struct pollfd p = { pty_master, POLLIN, 0 };
@@ -631,15 +652,14 @@ static void pump_pty_state(void)
     bool open_now = !(p.revents & POLLHUP);
     if (open_now && !client_open) {
         client_open = true;
-        if (!started) {
-            started = true;
-            t0_cycle = avr->cycle;
-            clock_gettime(CLOCK_MONOTONIC, &wall_t0);
-        } else if (opt.reset_on_open) {
-            reset_avr();
+        if (opt.reset_on_open) {
+            start_board();
         }
     } else if (!open_now && client_open) {
         client_open = false;
+        if (opt.reset_on_open) {
+            running = false;
+        }
     }
 }
 
@@ -825,14 +845,12 @@ int main(int argc, char **argv)
     make_avr();
     make_pty();
     if (!opt.reset_on_open) {
-        started = true;
-        t0_cycle = avr->cycle;
-        clock_gettime(CLOCK_MONOTONIC, &wall_t0);
+        start_board();
     }
 
     while (!stop_requested && !quit_requested) {
-        if (!started) {
-            /* Held in reset until the first client opens the port. */
+        if (!running) {
+            /* Held in reset until a client opens the port. */
             struct pollfd p[2] = { { pty_master, POLLIN, 0 }, { STDIN_FILENO, POLLIN, 0 } };
             poll(p, stdin_open ? 2 : 1, 20);
             pump_pty_state();
