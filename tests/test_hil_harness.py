@@ -126,3 +126,27 @@ def test_trigger_pulse_is_at_least_10_us_and_led_blinks_while_host_is_offline():
     assert a["sonar_pings"] >= 600 / 40
     toggles_per_s = (b["led_changes"] - a["led_changes"]) / ((b["sim_ms"] - a["sim_ms"]) / 1000)
     assert toggles_per_s > 0.5, "the status LED did not blink with the host offline"
+
+
+def test_config_saved_to_eeprom_survives_a_reset():
+    """CONFIG_SET + CONFIG_SAVE write the ATmega328P's EEPROM through the HAL (one byte at a time, never
+    blocking); after a reset the board boots with the saved value and without the defaults event."""
+    with Simavr(speed=0.0, label="eeprom") as sim:
+        with RawClient(sim.pty) as c:
+            c.wait_for(lambda m: isinstance(m, P.Event) and m.event == P.EventKind.CONFIG_DEFAULTS)  # blank EEPROM
+            assert c.request(P.ConfigSet(P.ConfigKey.D_MIN_MM, 0, 620), 1, P.Config).value == 620
+            start = c.count()
+            c.send(P.ConfigSave(), 2)
+            ans = c.wait_for(lambda m: isinstance(m, (P.Ack, P.Nack)) and m.acked_seq == 2, 10, start)
+            assert isinstance(ans, P.Ack), ans
+            status = c.request(P.StatusReq(), 3, P.Status)
+            assert not status.flags & P.StatusFlag.CONFIG_DEFAULT
+        time.sleep(0.1)
+        with RawClient(sim.pty) as c:
+            c.wait_for(lambda m: isinstance(m, P.Hello))
+            assert c.request(P.ConfigGet(P.ConfigKey.D_MIN_MM, 0), 4, P.Config).value == 620
+            time.sleep(0.1)
+            assert P.EventKind.CONFIG_DEFAULTS not in [m.event for _, m in c.messages(P.Event)]
+        m = sim.stats()
+    assert m["resets"] == 1
+    assert m["loop_max_us"] <= 5000, "EEPROM writes blocked the loop"
