@@ -90,3 +90,10 @@ def test_no_frames_are_written(files):
     assert run_cli("emotion", files["astro"], cwd=files["dir"]).returncode == 0
     assert run_cli("scan", files["badge"], cwd=files["dir"]).returncode == 0
     assert sorted(p.name for p in files["dir"].iterdir()) == before
+
+
+def test_emotion_blazeface_models(files):
+    r = run_cli("emotion", "--model", "short", files["astro"])
+    assert r.returncode == 0 and json.loads(r.stdout)["category"] == "relaxed"
+    r = run_cli("emotion", "--detector", "haar", "--model", "auto", files["astro"])
+    assert r.returncode == 2 and "--model applies to --detector blazeface only" in r.stderr

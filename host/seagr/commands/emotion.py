@@ -14,6 +14,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--detector", choices=("blazeface", "haar"), default="blazeface",
                         help="face detector (default: blazeface, MediaPipe's model on LiteRT; "
                              "haar: OpenCV's cascade, the paper's)")
+    parser.add_argument("--model", choices=("full", "short", "auto"), default="full",
+                        help="BlazeFace model: full (faces down to about 40 px, default), short "
+                             "(faster, faces above about 80 px), auto (short, then full)")
     parser.add_argument("--threshold", type=float, default=None, metavar="P",
                         help="least probability the winning coarse category needs, else unknown "
                              "(default 0.5)")
@@ -27,7 +30,9 @@ def run(args: argparse.Namespace) -> int:
     threshold = DEFAULT_THRESHOLD if args.threshold is None else args.threshold
     if not 0.0 <= threshold <= 1.0:
         raise CliError(f"--threshold must be between 0 and 1, got {threshold}")
-    detector = FaceDetector(args.detector)
+    if args.detector == "haar" and args.model != "full":
+        raise CliError("--model applies to --detector blazeface only")
+    detector = FaceDetector(args.detector, **({"model": args.model} if args.detector == "blazeface" else {}))
     model = EmotionModel()
     status = 0
     for path in args.images:
