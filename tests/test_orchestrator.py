@@ -69,7 +69,7 @@ def test_visit_against_the_firmware_core(tmp_path, perception):
         t0.append(time.monotonic())
         link.open()
         orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, log, Settings(),
-                            speaker=speaker, say=lambda s: None)
+                            speaker=speaker, echo=lambda s: None)
         summary = orch.run(threading.Event(), until_visits=1, idle_after_s=0.3)
         status = link.status()
         link.close()
@@ -133,7 +133,7 @@ def test_consent_and_policy_decide_whether_faces_are_analysed(tmp_path, percepti
     log = InteractionLog(None)
     try:
         d = greet_once(peer.path, lambda link: Orchestrator(link, frames, registry, Catalogue.default(), counting, log,
-                                                            Settings(face_policy=policy), say=lambda s: None))
+                                                            Settings(face_policy=policy), echo=lambda s: None))
     finally:
         frames.stop()
         peer.unplug()
@@ -157,17 +157,17 @@ def test_preference_and_unregistered_and_no_camera(tmp_path, perception):
     frames = running(LatestFrame(still_frames(scene, 2000)))
     try:
         d = greet_once(peer.path, lambda link: Orchestrator(link, frames, registry, Catalogue.default(), perception,
-                                                            log, Settings(), say=lambda s: None))
+                                                            log, Settings(), echo=lambda s: None))
         assert d.selection.culture.key == "thailand" and d.selection.gesture == P.Gesture.STILL, log.records
         assert d.selection.phrase == "Sawasdee" and peer.greets_run[-1].gesture == P.Gesture.STILL
         empty = Registry({}, None)
         d2 = greet_once(peer.path, lambda link: Orchestrator(link, frames, empty, Catalogue.default(), perception,
-                                                             log, Settings(), say=lambda s: None))
+                                                             log, Settings(), echo=lambda s: None))
         assert not d2.registered and d2.badge_hash is not None and d2.selection.culture.id == 0
         assert d2.emotion == "unknown", "an unregistered visitor has not consented"
         t0 = time.monotonic()
         d3 = greet_once(peer.path, lambda link: Orchestrator(link, None, registry, Catalogue.default(), None,
-                                                             log, Settings(), say=lambda s: None))
+                                                             log, Settings(), echo=lambda s: None))
         assert d3.badge_hash is None and d3.selection.culture.id == 0 and d3.outcome == "greeted"
         assert time.monotonic() - t0 < 1.0
     finally:
@@ -192,7 +192,7 @@ def test_greet_is_sent_by_the_deadline_even_when_perception_is_slow(tmp_path, pe
     try:
         d = greet_once(peer.path, lambda link: Orchestrator(link, frames, registry, Catalogue.default(),
                                                             Slow(perception), InteractionLog(None), settings,
-                                                            say=lambda s: None))
+                                                            echo=lambda s: None))
     finally:
         frames.stop()
         peer.unplug()
@@ -213,7 +213,7 @@ def test_a_camera_that_ends_is_reported_once_and_greeting_goes_on(tmp_path):
     try:
         link.open()
         orch = Orchestrator(link, frames, None, Catalogue.default(), None, log, Settings(status_poll_ms=0),
-                            say=said.append)
+                            echo=said.append)
         stop = threading.Event()
         threading.Timer(0.3, stop.set).start()
         orch.run(stop)

@@ -70,7 +70,7 @@ def bench_greet() -> None:
             t0.append(time.monotonic())
             link.open()
             orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, InteractionLog(None),
-                                Settings(), say=lambda s: None)
+                                Settings(), echo=lambda s: None)
             summary = orch.run(threading.Event(), until_visits=len(scene.visitors), idle_after_s=0.2)
             rtts = [link.command(P.Heartbeat(0))[0] for _ in range(200)]
             link.close()

@@ -164,12 +164,12 @@ class Orchestrator:
 
     def __init__(self, link: Link, frames: LatestFrame | None, registry: Registry | None, catalogue: Catalogue,
                  perception: Perception | None, log: InteractionLog, settings: Settings | None = None,
-                 speaker: Any = None, say: Callable[[str], None] = print) -> None:
+                 speaker: Any = None, echo: Callable[[str], None] = print) -> None:
         self.link, self.frames, self.registry, self.catalogue = link, frames, registry, catalogue
         self.perception, self.log = perception, log
         self.settings = settings or Settings()
         self.speaker = speaker
-        self.say = say
+        self.echo = echo
         self.summary = Summary()
         self._pending: Decision | None = None  # the GREET whose gesture_started starts speech
         self._last_status_ms = 0.0
@@ -202,7 +202,7 @@ class Orchestrator:
         self._camera_reported = True
         why = self.frames.error or "the source ended"
         self.log.write("camera", state="ended", reason=why)
-        self.say(f"camera: {why}; greeting on without badges or faces (neutral greeting)")
+        self.echo(f"camera: {why}; greeting on without badges or faces (neutral greeting)")
 
     def _poll_status(self) -> None:
         """Log STATUS now and then for the timeline (distance and gate state)."""
@@ -225,7 +225,7 @@ class Orchestrator:
         if ev.kind != "event":
             self.log.write("link", state=ev.kind, reason=ev.reason,
                            fw_version=(f"{ev.hello.fw_version >> 8}.{ev.hello.fw_version & 0xFF}" if ev.hello else None))
-            self.say(f"link {ev.kind}: {ev.reason}")
+            self.echo(f"link {ev.kind}: {ev.reason}")
             return
         e = ev.event
         assert e is not None
@@ -247,19 +247,19 @@ class Orchestrator:
         self.log.write("event", event=kind_name, detail=detail, gate=gate, distance_mm=e.distance_mm, fw_ms=e.time_ms)
         if kind == P.EventKind.ZONE_ENTERED:
             self.summary.visits += 1
-            self.say(f"[{self.log.t_ms() / 1000:7.2f} s] zone entered at {e.distance_mm} mm")
+            self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] zone entered at {e.distance_mm} mm")
             self.greet_visitor(ev.host_ms)
         elif kind == P.EventKind.GESTURE_STARTED:
             self._speak_for(detail)
         elif kind == P.EventKind.FALLBACK_USED:
             self.summary.fallbacks += 1
-            self.say(f"[{self.log.t_ms() / 1000:7.2f} s] firmware used its fallback greeting (no GREET in time)")
+            self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] firmware used its fallback greeting (no GREET in time)")
         elif kind == P.EventKind.ZONE_LEFT:
             self._visits_left += 1
             self._pending = None
-            self.say(f"[{self.log.t_ms() / 1000:7.2f} s] visitor left")
+            self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] visitor left")
         elif kind in (P.EventKind.TOO_CLOSE, P.EventKind.SENSOR_FAULT, P.EventKind.HOST_LOST, P.EventKind.STOPPED):
-            self.say(f"[{self.log.t_ms() / 1000:7.2f} s] {kind_name} (gate {gate}, {e.distance_mm} mm)")
+            self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] {kind_name} (gate {gate}, {e.distance_mm} mm)")
 
     # --- one visitor --------------------------------------------------------------------------
 
@@ -312,17 +312,17 @@ class Orchestrator:
                            alpha_q15=aff.alpha_q15, beta_q15=aff.beta_q15, tone=aff.tone.name.lower())
         self.summary.decisions.append(d)
         badge_text = f"badge {bh}" if bh else "no badge read"
-        self.say(f"           {badge_text}{' (registered)' if attendee else ' (not registered)' if bh else ''}, "
+        self.echo(f"           {badge_text}{' (registered)' if attendee else ' (not registered)' if bh else ''}, "
                  f"{votes} vote(s) in {badge_ms:.0f} ms")
-        self.say(f"           culture {sel.culture.key} ({sel.reason})")
-        self.say(f"           face analysis {'on' if consent else 'off'} ({st.face_policy} policy): emotion {emotion}"
+        self.echo(f"           culture {sel.culture.key} ({sel.reason})")
+        self.echo(f"           face analysis {'on' if consent else 'off'} ({st.face_policy} policy): emotion {emotion}"
                  f"{f' over {faces} frame(s)' if consent else ''}")
-        self.say(f"           alpha {aff.alpha:.2f} beta {aff.beta:.2f} tone {aff.tone.name.lower()} -> "
+        self.echo(f"           alpha {aff.alpha:.2f} beta {aff.beta:.2f} tone {aff.tone.name.lower()} -> "
                  f"gesture {sel.gesture_name}, phrase {sel.phrase!r} ({sel.language})")
         if d.outcome == "greeted":
-            self.say(f"           GREET sent {d.greet_ms:.0f} ms after zone entered, ACK in {d.rtt_ms:.1f} ms")
+            self.echo(f"           GREET sent {d.greet_ms:.0f} ms after zone entered, ACK in {d.rtt_ms:.1f} ms")
         else:
-            self.say(f"           GREET not sent: {d.outcome}")
+            self.echo(f"           GREET not sent: {d.outcome}")
         return d
 
     def _read_badge(self, deadline_ms: float, buffered: list[np.ndarray]) -> tuple[str | None, int]:
@@ -403,7 +403,7 @@ class Orchestrator:
             neutral = self.catalogue.select(None, self.settings.venue_language)
             phrase, language, tone = neutral.phrase, neutral.language, P.Tone.NORMAL
         t_ms = self.log.t_ms()
-        self.say(f"[{t_ms / 1000:7.2f} s] gesture {gesture} started: saying {phrase!r} "
+        self.echo(f"[{t_ms / 1000:7.2f} s] gesture {gesture} started: saying {phrase!r} "
                  f"({language}, {P.Tone(tone).name.lower()})")
         if self.speaker is None:
             self.log.write("speech", phrase_language=language, tone=P.Tone(tone).name.lower(), spoken=False,
@@ -414,7 +414,7 @@ class Orchestrator:
             if isinstance(result, Exception):
                 self.log.write("speech", phrase_language=language, tone=P.Tone(tone).name.lower(), spoken=False,
                                reason=str(result))
-                self.say(f"           speech: {result}")
+                self.echo(f"           speech: {result}")
             else:
                 self.summary.spoken += 1
                 self.log.write("speech", phrase_language=language, voice=result.voice, tone=P.Tone(tone).name.lower(),

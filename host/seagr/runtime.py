@@ -51,11 +51,11 @@ def describe_hello(hello: P.Hello) -> str:
 
 
 def greeting_session(link: Link, frames: LatestFrame | None, inputs: Inputs, perception: Perception | None,
-                     log: InteractionLog, speaker: Any, stop: threading.Event, say: Callable[[str], None] = print,
+                     log: InteractionLog, speaker: Any, stop: threading.Event, echo: Callable[[str], None] = print,
                      until_visits: int | None = None, idle_after_s: float = 0.0) -> Summary:
     """Run the orchestrator on an open link until stop (or until_visits visitors have left)."""
     orch = Orchestrator(link, frames, inputs.registry, inputs.catalogue, perception, log, inputs.settings,
-                        speaker=speaker, say=say)
+                        speaker=speaker, echo=echo)
     return orch.run(stop, until_visits=until_visits, idle_after_s=idle_after_s)
 
 
