@@ -25,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Analyse each image; unreadable ones are reported on stderr and make the exit status 1."""
     from ..cli import CliError
-    from ..perception import DEFAULT_THRESHOLD, EmotionModel, FaceDetector, SourceError, analyze_frame, read_image
+    from ..perception import DEFAULT_THRESHOLD, EmotionModel, FaceDetector, analyze_frame
+    from ..perception.sources import read_images
 
     threshold = DEFAULT_THRESHOLD if args.threshold is None else args.threshold
     if not 0.0 <= threshold <= 1.0:
@@ -34,16 +35,12 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--model applies to --detector blazeface only")
     detector = FaceDetector(args.detector, **({"model": args.model} if args.detector == "blazeface" else {}))
     model = EmotionModel()
-    status = 0
-    for path in args.images:
-        try:
-            frame = read_image(path)
-        except SourceError as exc:
-            print(f"seagr-host emotion: {exc}", file=sys.stderr)
-            status = 1
-            continue
+    unreadable = []
+    for path, frame in read_images(args.images, unreadable.append):
         # The operator asked for this analysis of these files: that is the consent here.
         result = analyze_frame(frame, detector, model, consent=True, threshold=threshold)
         result.pop("consent")
         print(json.dumps({"file": path, "detector": args.detector, **result}), flush=True)
-    return status
+    for exc in unreadable:
+        print(f"seagr-host emotion: {exc}", file=sys.stderr)
+    return 1 if unreadable else 0

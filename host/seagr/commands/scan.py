@@ -22,20 +22,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Scan each image; unreadable ones are reported on stderr and make the exit status 1."""
     from ..cli import CliError
-    from ..perception import BadgeReader, SourceError, read_image
+    from ..perception import BadgeReader
+    from ..perception.sources import read_images
 
     try:
         reader = BadgeReader(pattern=args.pattern, retries=not args.no_retries)
     except re.error as exc:
         raise CliError(f"--pattern is not a valid regular expression: {exc}") from exc
-    status = 0
-    for path in args.images:
-        try:
-            frame = read_image(path)
-        except SourceError as exc:
-            print(f"seagr-host scan: {exc}", file=sys.stderr)
-            status = 1
-            continue
+    unreadable = []
+    for path, frame in read_images(args.images, unreadable.append):
         badges = [b.as_dict() for b in reader.read(frame)]
         print(json.dumps({"file": path, "badges": badges}, ensure_ascii=False), flush=True)
-    return status
+    for exc in unreadable:
+        print(f"seagr-host scan: {exc}", file=sys.stderr)
+    return 1 if unreadable else 0

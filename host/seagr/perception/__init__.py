@@ -7,6 +7,7 @@ Public API (what the orchestrator calls):
         Iterate it for BGR uint8 frames; close() it (or use it as a context manager). A camera,
         file or folder that cannot be opened raises SourceError with the reason.
     read_image(path) -> BGR frame (SourceError naming the file when it cannot be read)
+    sources.read_images(paths, on_error) -> (path, frame) for each readable file
 
     FaceDetector(kind="blazeface" | "haar", **options) -> detector with .detect(bgr) -> list[Box]
         blazeface: MediaPipe BlazeFace on LiteRT (model="full": faces down to about 40 px in a

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 __all__ = ["SourceError", "FrameSource", "CameraSource", "VideoSource", "ImageFolderSource",
-           "open_source", "read_image", "IMAGE_SUFFIXES"]
+           "open_source", "read_image", "read_images", "IMAGE_SUFFIXES"]
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +32,17 @@ def read_image(path: str | Path) -> np.ndarray:
     if frame is None:
         raise SourceError(f"{p}: not an image OpenCV can decode")
     return frame
+
+
+def read_images(paths, on_error) -> Iterator[tuple[str, np.ndarray]]:
+    """(path, BGR frame) for each readable image file; each unreadable one goes to on_error(SourceError)."""
+    for path in paths:
+        try:
+            frame = read_image(path)
+        except SourceError as exc:
+            on_error(exc)
+            continue
+        yield str(path), frame
 
 
 class FrameSource:
