@@ -86,10 +86,13 @@ def test_sim_session_doctor_and_calibrate():
     p = host("sim", "--session", timeout=60)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "zone_entered" in p.stdout and "gesture_done" in p.stdout and "fallbacks 0" in p.stdout
-    with Simulator("native") as sim:
+    with Simulator("native", trace=True) as sim:
         p = host("doctor", "--port", sim.pty, timeout=60)
         assert p.returncode == 0, p.stdout + p.stderr
         assert "handshake ok" in p.stdout and "swept head" in p.stdout
+        head_us = [int(line.split()[4]) for line in sim.trace() if line.startswith("T ") and line.split()[2:4] == ["servo", "0"]]
+        assert head_us and max(head_us) <= 1560 and min(head_us) >= 1440, "a gentle sweep"
+        assert max(head_us) > 1540 and min(head_us) < 1460, "the head servo really moved both ways"
         p = host("calibrate", "--port", sim.pty, "--set", "d_min_mm=600", "--set", "servo_neutral_us:head=1520", "--save")
         assert p.returncode == 0, p.stdout + p.stderr
         assert "d_min_mm                           600" in p.stdout and "saved to EEPROM" in p.stdout

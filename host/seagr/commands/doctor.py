@@ -5,6 +5,7 @@ import argparse
 
 HELP = "check the board: handshake, versions, sonar reading, counters, gentle servo sweep"
 SWEEP_US = 60  # each servo's rest pose moves this much each way and back
+SWEEP_HOLD_S = 0.8  # time for the smooth move to each pose
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -64,22 +65,24 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _sweep(link, P, NackError) -> None:
-    """Move each servo's rest pose a little each way and back (RAM only, restored; only while idle)."""
+    """Move every servo's rest pose a little each way and back, all together (RAM only, restored; only while idle)."""
     import time
 
-    for servo in P.Servo:
-        if servo == P.Servo.BASE:
-            continue
-        name = servo.name.lower()
-        neutral_us = link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, servo)
-        lo = link.config_get(P.ConfigKey.SERVO_MIN_US, servo)
-        hi = link.config_get(P.ConfigKey.SERVO_MAX_US, servo)
-        try:
-            for target in (min(hi, neutral_us + SWEEP_US), max(lo, neutral_us - SWEEP_US)):
-                link.config_set(P.ConfigKey.SERVO_NEUTRAL_US, servo, target)
-                time.sleep(0.4)
-        except NackError as exc:
-            print(f"doctor: sweep of {name} skipped: {exc}")
-        finally:
-            link.config_set(P.ConfigKey.SERVO_NEUTRAL_US, servo, neutral_us)
-        print(f"doctor: swept {name} {neutral_us} +/- {SWEEP_US} us (limits {lo}-{hi} us), restored")
+    servos = [s for s in P.Servo if s != P.Servo.BASE]
+    cal = {s: tuple(link.config_get(k, s) for k in (P.ConfigKey.SERVO_NEUTRAL_US, P.ConfigKey.SERVO_MIN_US,
+                                                    P.ConfigKey.SERVO_MAX_US)) for s in servos}
+    try:
+        for sign in (1, -1):
+            for s in servos:
+                neutral_us, lo, hi = cal[s]
+                link.config_set(P.ConfigKey.SERVO_NEUTRAL_US, s, max(lo, min(hi, neutral_us + sign * SWEEP_US)))
+            time.sleep(SWEEP_HOLD_S)
+    except NackError as exc:
+        print(f"doctor: sweep stopped: {exc}")
+    finally:
+        for s in servos:
+            link.config_set(P.ConfigKey.SERVO_NEUTRAL_US, s, cal[s][0])
+        time.sleep(SWEEP_HOLD_S)
+    for s in servos:
+        neutral_us, lo, hi = cal[s]
+        print(f"doctor: swept {s.name.lower()} {neutral_us} +/- {SWEEP_US} us (limits {lo}-{hi} us), restored")
