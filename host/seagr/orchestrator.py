@@ -223,6 +223,8 @@ class Orchestrator:
     def handle(self, ev: LinkEvent) -> None:
         """One item of the link's event stream."""
         if ev.kind != "event":
+            if ev.kind in ("down", "reset"):
+                self._pending = None  # a board that rebooted or vanished will not start that gesture
             self.log.write("link", state=ev.kind, reason=ev.reason,
                            fw_version=(f"{ev.hello.fw_version >> 8}.{ev.hello.fw_version & 0xFF}" if ev.hello else None))
             self.echo(f"link {ev.kind}: {ev.reason}")
@@ -249,7 +251,7 @@ class Orchestrator:
             self.summary.visits += 1
             self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] zone entered at {e.distance_mm} mm")
             self.greet_visitor(ev.host_ms)
-        elif kind == P.EventKind.GESTURE_STARTED:
+        elif kind == P.EventKind.GESTURE_STARTED and detail not in ("rest", "step_back"):
             self._speak_for(detail)
         elif kind == P.EventKind.FALLBACK_USED:
             self.summary.fallbacks += 1
