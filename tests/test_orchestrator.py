@@ -224,3 +224,32 @@ def test_a_camera_that_ends_is_reported_once_and_greeting_goes_on(tmp_path):
     cams = [r for r in log.records if r["kind"] == "camera"]
     assert len(cams) == 1 and "camera unplugged" in cams[0]["reason"]
     assert d.outcome == "greeted" and d.selection.culture.id == 0
+
+
+@needs_fwsim
+def test_a_host_too_slow_gets_the_firmware_fallback_and_speaks_the_neutral_phrase(tmp_path):
+    class TooSlow(Orchestrator):
+        def greet_visitor(self, entered_ms):
+            time.sleep(1.8)  # past the firmware's 1500 ms host timeout
+            return None
+
+    scenario = tmp_path / "walk.txt"
+    scenario.write_text("0 distance 3900\n100 walk 1400 800\n5000 quit\n", encoding="utf-8")
+    log = InteractionLog(tmp_path / "log.jsonl")
+    with Simulator("native", scenario=scenario) as sim:
+        link = Link(sim.pty, reconnect=False)
+        link.open()
+        orch = TooSlow(link, None, None, Catalogue.default(), None, log, Settings(venue_language="de"),
+                       speaker=Speaker(tmp_path / "speech"), echo=lambda s: None)
+        stop = threading.Event()
+        threading.Timer(3.5, stop.set).start()
+        summary = orch.run(stop)
+        st = link.status()
+        link.close()
+    log.close()
+    assert st.fallbacks == 1 and summary.fallbacks == 1
+    records = read_log(tmp_path / "log.jsonl")
+    started = next(r for r in records if r.get("event") == "gesture_started")
+    assert started["detail"] == "nod"
+    speech = next(r for r in records if r["kind"] == "speech")
+    assert speech["spoken"] and speech["phrase_language"] == "de" and speech["t_ms"] >= started["t_ms"]
