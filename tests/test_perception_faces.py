@@ -170,3 +170,37 @@ def test_anchors_equal_the_reference_generator_shipped_with_the_models():
     reference = namespace["_ssd_generate_anchors"]
     np.testing.assert_array_equal(_ssd_anchors(192, (4,), 1), reference(namespace["SSD_OPTIONS_FULL"]))
     np.testing.assert_array_equal(_ssd_anchors(128, (8, 16, 16, 16), 2), reference(namespace["SSD_OPTIONS_SHORT"]))
+
+
+def _moving_visitor(n):
+    """n frames of the astronaut walking up: growing and drifting right, and where the face is."""
+    photo, background = astronaut_bgr(), camera_bgr()
+    for i in range(n):
+        scale, x, y = 0.5 + 0.01 * i, 40 + 4 * i, 20 + i
+        face = Box(int(ASTRONAUT_FACE.x * scale + x), int(ASTRONAUT_FACE.y * scale + y),
+                   int(ASTRONAUT_FACE.w * scale), int(ASTRONAUT_FACE.h * scale))
+        yield scene_640x480(photo, scale, x, y, background=background), face
+
+
+def test_tracker_follows_the_visitor_and_searches_the_whole_frame_only_now_and_then():
+    tracker = FaceDetector("blazeface", model="track", redetect_every=10)
+    whole_frame_searches = []
+    original = tracker.full.detect
+    tracker.full.detect = lambda frame: whole_frame_searches.append(1) or original(frame)
+    for frame, face in _moving_visitor(40):
+        (found,) = tracker.detect(frame)
+        assert iou(found, face) > 0.5
+    assert len(whole_frame_searches) == 4  # frames 0, 11, 22, 33: one search, then 10 tracked
+
+
+def test_tracker_searches_again_when_the_face_is_gone_and_after_reset():
+    tracker = FaceDetector("blazeface", model="track")
+    frames = [f for f, _ in _moving_visitor(3)]
+    assert len(tracker.detect(frames[0])) == 1
+    assert tracker.detect(np.full((480, 640, 3), 90, np.uint8)) == []  # crop empty, then whole frame
+    assert tracker._last is None
+    assert len(tracker.detect(frames[1])) == 1 and tracker._last is not None
+    tracker.reset()
+    assert tracker._last is None and len(tracker.detect(frames[2])) == 1
+    with pytest.raises(ValueError):
+        FaceDetector("blazeface", model="track", redetect_every=0)

@@ -148,6 +148,54 @@ def face_bench(repeats: int) -> dict:
     return out
 
 
+def walking_visitor(n: int = 60) -> tuple[list[np.ndarray], list[tuple[int, int, int, int]]]:
+    """A video-like sequence: the astronaut walking up to the camera (growing, drifting right)."""
+    astro, background = astronaut_bgr(), camera_bgr()
+    frames, truth = [], []
+    for i in range(n):
+        scale, x, y = 0.5 + 0.01 * i, 40 + 4 * i, 20 + i
+        frames.append(scene_640x480(astro, scale, x, y, background))
+        fx, fy, fw, fh = ASTRONAUT_FACE
+        truth.append((int(fx * scale + x), int(fy * scale + y), int(fw * scale), int(fh * scale)))
+    return frames, truth
+
+
+def video_bench(repeats: int) -> dict:
+    """Per-frame latency over a sequence, where FaceTracker can follow the visitor between frames."""
+    frames, truth = walking_visitor()
+    model = EmotionModel(num_threads=1)
+
+    def pipeline(detector):
+        return lambda f: [(b, model.predict(f, b)) for b in detector.detect(f)]
+
+    fer = new_fer()
+    pipelines = {FER_NAME: fer.detect_emotions,
+                 "blazeface full, 2 threads": pipeline(FaceDetector("blazeface", model="full")),
+                 "blazeface track (FaceTracker), 2 threads": pipeline(FaceDetector("blazeface", model="track"))}
+    times, results = interleaved(pipelines, frames, repeats)
+    out = {"frames": len(frames), "repeats": repeats, "pipelines": {}}
+    fer_median = float(np.median(times[FER_NAME]))
+    for name in pipelines:
+        s = stats(times[name])
+        boxes = ([[tuple(int(v) for v in f["box"]) for f in r] for r in results[name]] if name == FER_NAME
+                 else [[(b.x, b.y, b.w, b.h) for b, _ in r] for r in results[name]])
+        s.update(accuracy(boxes, truth))
+        if name != FER_NAME:
+            s["speedup_vs_fer_here"] = round(fer_median / s["median_ms"], 2)
+            s["speedup_vs_31.9ms"] = round(FER_REFERENCE_MS / s["median_ms"], 2)
+        out["pipelines"][name] = s
+    return out
+
+
+def print_pipelines(pipelines: dict) -> None:
+    """One line per pipeline: latency, accuracy, ratios."""
+    for name, s in pipelines.items():
+        ratio = "" if name == FER_NAME else \
+            f"  x{s['speedup_vs_fer_here']:.1f} vs fer here, x{s['speedup_vs_31.9ms']:.1f} vs 31.9 ms"
+        print(f"  {name:<50} median {s['median_ms']:7.2f} ms  p95 {s['p95_ms']:7.2f} ms  "
+              f"faces {s['faces_found']:>5}  false {s['false_positives']}{ratio}")
+
+
 def badge_bench(per_cell: int, sizes_px: tuple[int, ...]) -> dict:
     """Decode rate and time by format, code size and degradation (frames 640x480, independent encoders)."""
     reader = BadgeReader()
@@ -185,14 +233,17 @@ def main() -> int:
     print(f"face + emotion per 640x480 frame ({faces['frames']} frames x {repeats}, interleaved; "
           f"{faces['cpu_count']} CPUs, load {faces['load_average'][0]:.2f}, OpenCV {faces['opencv_threads']} "
           f"threads, emotion model 1 thread)")
-    for name, s in faces["pipelines"].items():
-        ratio = "" if name == FER_NAME else \
-            f"  x{s['speedup_vs_fer_here']:.1f} vs fer here, x{s['speedup_vs_31.9ms']:.1f} vs 31.9 ms"
-        print(f"  {name:<50} median {s['median_ms']:7.2f} ms  p95 {s['p95_ms']:7.2f} ms  "
-              f"faces {s['faces_found']:>5}  false {s['false_positives']}{ratio}")
+    print_pipelines(faces["pipelines"])
     print(f"  same top emotion as fer on fer's boxes: {faces['same_top_emotion_as_fer_on_fer_boxes']}")
+    video = video_bench(max(1, repeats // 2))
+    print(f"a visitor walking up: {video['frames']} frames in sequence x {video['repeats']}, interleaved")
+    print_pipelines(video["pipelines"])
+    result = {"faces": faces, "video": video}
 
+    out_dir = ROOT / "build" / "bench"
+    out_dir.mkdir(parents=True, exist_ok=True)
     if args.faces_only:
+        (out_dir / "perception.json").write_text(json.dumps(result, indent=2))
         return 0
     badges = badge_bench(per_cell, (60, 80, 100, 150, 200))
     print(f"badge decode rate and median/p95 time per 640x480 frame ({per_cell} badges per cell)")
@@ -205,9 +256,8 @@ def main() -> int:
     rate = sum(s["rate"] * s["n"] for s in at_100) / sum(s["n"] for s in at_100)
     print(f"  all codes >= 100 px, clean or mildly degraded: {rate * 100:.2f} %")
 
-    out_dir = ROOT / "build" / "bench"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "perception.json").write_text(json.dumps({"faces": faces, "badges": badges}, indent=2))
+    result["badges"] = badges
+    (out_dir / "perception.json").write_text(json.dumps(result, indent=2))
     print(f"written {out_dir / 'perception.json'}")
     return 0
 

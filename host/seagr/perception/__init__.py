@@ -12,7 +12,10 @@ Public API (what the orchestrator calls):
     FaceDetector(kind="blazeface" | "haar", **options) -> detector with .detect(bgr) -> list[Box]
         blazeface: MediaPipe BlazeFace on LiteRT (model="full": faces down to about 40 px in a
         640x480 frame; "short": faster, faces above about 80 px; "auto": short, then full when
-        short finds nobody), options min_score=0.5, num_threads=2. haar: OpenCV's frontal-face cascade, options
+        short finds nobody; "track": a FaceTracker for a video stream, which searches the whole
+        frame, then only a crop around the visitor with the short model, and the whole frame
+        again when it loses the face or every redetect_every=15 frames; .reset() for a new
+        visitor), options min_score=0.5, num_threads=2. haar: OpenCV's frontal-face cascade, options
         scale_factor=1.1, min_neighbors=5, min_size_px=50 (fer's own settings).
     Box(x, y, w, h, score): pixels in the frame; .area_px, .centre, .as_dict()
     pick_visitor(boxes, frame_shape) -> Box | None: the largest, most central face
@@ -50,7 +53,7 @@ from __future__ import annotations
 from .badges import BADGE_FORMATS, Badge, BadgeReader, BadgeVote, badge_id_from
 from .emotion import (CATEGORIES, DEFAULT_THRESHOLD, EMOTIONS, EmotionModel, EmotionSmoother,
                       category_masses, coarse)
-from .faces import DETECTORS, BlazeFace, BlazeFaceAuto, Box, FaceDetector, HaarFaces, pick_visitor
+from .faces import DETECTORS, BlazeFace, BlazeFaceAuto, Box, FaceDetector, FaceTracker, HaarFaces, pick_visitor
 from .pipeline import analyze_frame
 from .sources import FrameSource, SourceError, open_source, read_image
 
@@ -58,7 +61,7 @@ __all__ = [
     "BADGE_FORMATS", "Badge", "BadgeReader", "BadgeVote", "badge_id_from",
     "CATEGORIES", "DEFAULT_THRESHOLD", "EMOTIONS", "EmotionModel", "EmotionSmoother",
     "category_masses", "coarse",
-    "DETECTORS", "BlazeFace", "BlazeFaceAuto", "Box", "FaceDetector", "HaarFaces", "pick_visitor",
+    "DETECTORS", "BlazeFace", "BlazeFaceAuto", "Box", "FaceTracker", "FaceDetector", "HaarFaces", "pick_visitor",
     "analyze_frame",
     "FrameSource", "SourceError", "open_source", "read_image",
 ]

@@ -9,7 +9,7 @@ import numpy as np
 
 from ._litert import load_interpreter, packaged_file
 
-__all__ = ["Box", "FaceDetector", "BlazeFace", "BlazeFaceAuto", "HaarFaces", "pick_visitor", "DETECTORS"]
+__all__ = ["Box", "FaceDetector", "BlazeFace", "BlazeFaceAuto", "FaceTracker", "HaarFaces", "pick_visitor", "DETECTORS"]
 
 DETECTORS = ("blazeface", "haar")
 
@@ -176,6 +176,60 @@ class BlazeFaceAuto:
         return self.short.detect(bgr) or self.full.detect(bgr)
 
 
+class FaceTracker:
+    """BlazeFace that follows the visitor: after a whole-frame detection, the next frames look only
+    at a square around the last visitor with the short-range model (the face is large in that crop),
+    as MediaPipe's own face pipeline does. The whole frame is searched again when the crop loses
+    the face, and every `redetect_every` frames to notice someone new. Between whole-frame
+    searches only the tracked face is reported. Call reset() for a new visitor or scene cut.
+    """
+
+    model = "track"
+
+    def __init__(self, min_score: float = 0.5, num_threads: int = 2, redetect_every: int = 15,
+                 crop_scale: float = 2.2) -> None:
+        if redetect_every < 1 or crop_scale < 1.2:
+            raise ValueError("redetect_every must be >= 1 and crop_scale >= 1.2")
+        self.full = BlazeFace(min_score, "full", num_threads)
+        self.short = BlazeFace(min_score, "short", num_threads)
+        self.redetect_every = redetect_every
+        self.crop_scale = crop_scale
+        self._last: Box | None = None
+        self._since_full = 0
+
+    def reset(self) -> None:
+        """Forget the tracked face: the next frame is searched whole."""
+        self._last = None
+        self._since_full = 0
+
+    def detect(self, bgr: np.ndarray) -> list[Box]:
+        """The faces in a BGR frame: the tracked one (crop search), or all of them (whole-frame search)."""
+        _check_frame(bgr)
+        if self._last is not None and self._since_full < self.redetect_every:
+            faces = self._detect_around(bgr, self._last)
+            if faces:
+                self._since_full += 1
+                self._last = faces[0]
+                return faces
+        faces = self.full.detect(bgr)
+        self._since_full = 0
+        self._last = pick_visitor(faces, bgr.shape)
+        return faces
+
+    def _detect_around(self, bgr: np.ndarray, box: Box) -> list[Box]:
+        """The face nearest the last one, searched in a square crop around it (frame coordinates)."""
+        h_px, w_px = bgr.shape[:2]
+        side = int(max(box.w, box.h) * self.crop_scale)
+        cx, cy = box.centre
+        x0 = int(min(max(cx - side / 2, 0), max(w_px - side, 0)))
+        y0 = int(min(max(cy - side / 2, 0), max(h_px - side, 0)))
+        crop = bgr[y0:y0 + side, x0:x0 + side]
+        found = [Box(b.x + x0, b.y + y0, b.w, b.h, b.score) for b in self.short.detect(crop)]
+        if not found:
+            return []
+        return [min(found, key=lambda b: math.hypot(b.centre[0] - cx, b.centre[1] - cy))]
+
+
 class HaarFaces:
     """OpenCV's frontal-face Haar cascade (the paper's detector), as the fer package runs it."""
 
@@ -208,15 +262,19 @@ class HaarFaces:
         return sorted(boxes, key=lambda b: -b.area_px)
 
 
-def FaceDetector(kind: str = "blazeface", **options) -> BlazeFace | BlazeFaceAuto | HaarFaces:
+def FaceDetector(kind: str = "blazeface", **options) -> BlazeFace | BlazeFaceAuto | FaceTracker | HaarFaces:
     """A face detector by name: "blazeface" (default, LiteRT) or "haar" (OpenCV); options go to it.
 
-    blazeface's model option: "full" (default), "short", or "auto" (short first, then full).
+    blazeface's model option: "full" (default), "short", "auto" (short first, then full), or
+    "track" (a FaceTracker: whole-frame search, then a crop around the visitor; stateful).
     """
     if kind == "blazeface":
         if options.get("model") == "auto":
             options.pop("model")
             return BlazeFaceAuto(**options)
+        if options.get("model") == "track":
+            options.pop("model")
+            return FaceTracker(**options)
         return BlazeFace(**options)
     if kind == "haar":
         return HaarFaces(**options)
