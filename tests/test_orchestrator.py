@@ -62,11 +62,9 @@ def test_visit_against_the_firmware_core(tmp_path, perception):
     registry = registry_for(tmp_path, scene)
     log = InteractionLog(tmp_path / "log.jsonl")
     speaker = Speaker(tmp_path / "speech")
-    t0: list[float] = []
-    frames = LatestFrame(scene.camera(lambda: t0[0] if t0 else None))
     with Simulator("native", scenario=scenario) as sim:
         link = Link(sim.pty, reconnect=False)
-        t0.append(time.monotonic())
+        frames = LatestFrame(scene.camera(link.firmware_ms))
         link.open()
         orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, log, Settings(),
                             speaker=speaker, echo=lambda s: None)

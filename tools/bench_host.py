@@ -63,11 +63,9 @@ def bench_greet() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         scenario, reg_path = scene.write(tmp)
         registry = Registry.load(reg_path)
-        t0: list[float] = []
-        frames = LatestFrame(scene.camera(lambda: t0[0] if t0 else None))
         with Simulator("native", scenario=scenario) as sim:
             link = Link(sim.pty, reconnect=False)
-            t0.append(time.monotonic())
+            frames = LatestFrame(scene.camera(link.firmware_ms))
             link.open()
             orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, InteractionLog(None),
                                 Settings(), echo=lambda s: None)

@@ -123,6 +123,7 @@ class Link:
         self._closing = False
         self._seq = 0
         self._fw_seq: int | None = None
+        self._fw_clock: tuple[int, float] | None = None  # (firmware ms, host ms when it arrived)
         self._last_rx_ms = 0.0
         self._last_hb_ms = 0.0
         self._write_lock = threading.Lock()
@@ -179,6 +180,7 @@ class Link:
                 raise LinkDown("closed by the host")
             self._ser = ser
             self._fw_seq = None
+            self._fw_clock = None
             self._hello_seen.clear()
             self._any_rx.clear()
             self.hello = None
@@ -265,6 +267,9 @@ class Link:
             return
         self.stats.rx_frames += 1
         self._last_rx_ms = now_ms()
+        fw_ms = getattr(msg, "uptime_ms", None) if not isinstance(msg, P.Event) else msg.time_ms
+        if fw_ms is not None:
+            self._fw_clock = (fw_ms, self._last_rx_ms)
         if self._fw_seq is not None:
             gap = (fr.seq - self._fw_seq - 1) & 0xFF
             if gap and not isinstance(msg, P.Hello):
@@ -427,6 +432,13 @@ class Link:
         _, rep = self.command(P.ConfigSet(key, index, value), reply=P.Config)
         assert isinstance(rep, P.Config)
         return rep.value
+
+    def firmware_ms(self) -> float | None:
+        """The firmware's clock now, extrapolated from its last timestamped frame; None before one arrived."""
+        if self._fw_clock is None:
+            return None
+        fw_ms, host_ms = self._fw_clock
+        return fw_ms + (now_ms() - host_ms)
 
     def next_event(self, timeout_s: float | None = None) -> LinkEvent | None:
         """The next item of the event stream, or None after timeout_s."""

@@ -124,16 +124,19 @@ class Scene:
         frame[fy0:fy1, fx0:fx1] = img[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0]
         return frame
 
-    def camera(self, start: Callable[[], float | None], fps: float = CAMERA_FPS) -> Iterator[np.ndarray]:
-        """Frames paced at fps in real time; scene time runs from start() (None: not started, an empty room)."""
+    def camera(self, clock: Callable[[], float | None], fps: float = CAMERA_FPS) -> Iterator[np.ndarray]:
+        """Frames paced at fps in real time showing the scene at clock() ms (None: not started, an empty room).
+
+        The demo's clock is the firmware's (Link.firmware_ms), so the camera and the simulated sonar agree
+        even when the simulator runs slower than real time.
+        """
         for v in self.visitors:  # build every photo and badge now, not while a visitor walks up
             self._photo(v)
         period_s = 1.0 / fps
         next_s = time.monotonic()
         while True:
-            t0 = start()
-            now = time.monotonic()
-            yield self.render((now - t0) * 1000.0) if t0 is not None else background()
+            t_ms = clock()
+            yield self.render(t_ms) if t_ms is not None else background()
             next_s += period_s
             time.sleep(max(0.0, next_s - time.monotonic()))
 

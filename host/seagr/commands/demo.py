@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import threading
-import time
 from pathlib import Path
 
 HELP = "run SEAGR end to end on its built-in default, no hardware"
@@ -62,12 +61,10 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     print(f"demo: {args.firmware} firmware simulator on {sim.pty}")
     log = InteractionLog(log_path)
-    scene_t0: list[float] = []
-    frames = LatestFrame(scene.camera(lambda: scene_t0[0] if scene_t0 else None))
     link = Link(sim.pty, reconnect=False)
+    frames = LatestFrame(scene.camera(link.firmware_ms))  # the camera shows the scene at the firmware's time
     stop = threading.Event()
     try:
-        scene_t0.append(time.monotonic())  # the simulator starts its scenario when the port opens
         hello = link.open()
         log.write("session", mode="demo", firmware=args.firmware, hello=describe_hello(hello),
                   registry_rows=len(inputs.registry or []), face_policy=args.face_analysis)
