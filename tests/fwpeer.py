@@ -147,6 +147,10 @@ class FirmwarePeer:
         if fr.msg_id != P.HelloReq.ID:
             self._last = (fr.seq, fr.msg_id, wire)
 
+    def garbage(self, data: bytes) -> None:
+        """Write raw bytes to the host (line noise, a truncated frame, a bad CRC)."""
+        os.write(self.master, data)
+
     def freeze(self) -> None:
         """Stop answering and sending, the port staying open (a hung board)."""
         self._stop = True

@@ -275,3 +275,24 @@ def test_a_silent_board_takes_the_link_down():
     finally:
         link.close()
         peer.unplug()
+
+
+def test_line_noise_is_counted_and_the_link_keeps_working():
+    import random
+    rng = random.Random(6)
+    peer = FirmwarePeer()
+    link = Link(peer.path)
+    try:
+        link.open()
+        good = frame.encode_message(P.Event(P.EventKind.SENSOR_OK, 0, 0, 0, 1), 200)
+        bad_crc = good[:-3] + bytes([good[-3] ^ 0x55]) + good[-2:]
+        peer.garbage(bytes(rng.randrange(256) for _ in range(500)) + b"\x00" + bad_crc + b"\x01" * 80 + b"\x00")
+        peer.garbage(frame.encode(0x7E, 1, b"\x01\x02"))  # an intact frame of an unknown message
+        time.sleep(0.2)
+        link.greet(1, 0, P.Q15_ONE, P.Q15_ONE, 0)
+        assert link.up and len(peer.greets_run) == 1
+        errors = link.stats.rx_errors
+        assert errors["crc"] >= 1 and errors["oversize"] >= 1 and errors["bad_message"] == 1
+    finally:
+        link.close()
+        peer.unplug()

@@ -121,3 +121,38 @@ def test_quoted_fields_and_crlf_take_the_csv_path(tmp_path):
     reg = Registry.load(p)
     assert reg.lookup("Q1").name == "Tanaka, Aiko" and reg.lookup("Q2").name == 'Smith "Bob"'
     assert reg.lookup("Q2").greeting_preference == P.Gesture.NOD
+
+
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+CELL = st.sampled_from(["", "JP", "Japan", "xx", "yes", "no", "bow", "none", "en", "pt-BR", " ", '"', ",", "\n",
+                        "B1", "B2", "Ünï", "\x00", "1", "true", "[", "{"])
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.lists(CELL, min_size=0, max_size=8), max_size=8), st.booleans())
+def test_any_csv_loads_or_is_refused_with_file_line_errors(tmp_path, rows, with_header):
+    body = "\n".join(",".join(r) for r in rows)
+    p = tmp_path / "fuzz.csv"
+    p.write_text((HEADER if with_header else "") + body, encoding="utf-8")
+    try:
+        reg = Registry.load(p)
+    except RegistryError as exc:
+        assert exc.problems and all(s.startswith(f"{p}:") for s in exc.problems)
+    else:
+        assert all(a.badge_id for a in reg)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.recursive(st.none() | st.booleans() | st.integers() | st.text(max_size=6),
+                    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(
+                        st.sampled_from(["badge_id", "nationality", "preferred_language", "greeting_preference",
+                                         "face_analysis_consent", "name", "attendees", "x"]), inner, max_size=6),
+                    max_leaves=20))
+def test_any_json_loads_or_is_refused_with_file_line_errors(tmp_path, value):
+    p = tmp_path / "fuzz.json"
+    p.write_text(json.dumps(value, indent=1), encoding="utf-8")
+    try:
+        Registry.load(p)
+    except RegistryError as exc:
+        assert exc.problems and all(s.startswith(f"{p}:") for s in exc.problems)
