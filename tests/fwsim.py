@@ -2,13 +2,15 @@
 from __future__ import annotations
 
 import ctypes
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from seagr import _protocol as P
 from seagr.frame import Decoder, Frame, encode_message
 
-NATIVE = Path(__file__).resolve().parent.parent / "build" / "native"
+# SEAGR_NATIVE_DIR points the tests at another build (e.g. a deliberately broken core, to see them fail).
+NATIVE = Path(os.environ.get("SEAGR_NATIVE_DIR", Path(__file__).resolve().parent.parent / "build" / "native"))
 
 FAULT_NONE, FAULT_NOECHO, FAULT_STUCK = 0, 1, 2
 PROBLEMS = ("servo_out_of_range", "eeprom_write_busy", "trigger_too_soon", "rx_overrun", "refused_transition", "log_full")

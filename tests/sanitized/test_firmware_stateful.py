@@ -48,19 +48,21 @@ def limits(cfg: dict) -> dict[int, tuple[int, int, bool]]:
 
 
 seqs = st.integers(0, 255)
-q15 = st.one_of(st.just(32768), st.just(27853), st.integers(0, 40000))
+q15 = st.one_of(st.just(32768), st.just(27853), st.integers(1, 32768), st.integers(0, 40000))
 greets = st.builds(P.Greet, culture_id=st.integers(0, 12), gesture=st.integers(0, 10), alpha_q15=q15,
                    beta_q15=q15, tone=st.integers(0, 2))
+valid_greets = st.builds(P.Greet, culture_id=st.integers(0, len(P.CULTURES) - 1), gesture=st.integers(0, 7),
+                         alpha_q15=st.integers(1, 32768), beta_q15=st.integers(1, 32768), tone=st.integers(0, 1))
 config_values = st.one_of(st.integers(-300, 5000), st.sampled_from([-1, 0, 1, 111, 600, 800, 1500, 2200, 2500, 2600]))
 commands = st.one_of(
-    greets, greets,
+    greets, valid_greets, valid_greets,
     st.builds(P.Heartbeat, st.integers(0, 2**32 - 1)),
-    st.just(P.HelloReq()), st.just(P.StatusReq()), st.just(P.Stop()), st.just(P.Resume()),
+    st.just(P.HelloReq()), st.just(P.StatusReq()), st.just(P.Stop()), st.just(P.Stop()), st.just(P.Resume()),
     st.just(P.ConfigDefaults()), st.just(P.ConfigSave()),
     st.builds(P.ConfigGet, st.integers(0, 13), st.integers(0, 7)),
     st.builds(P.ConfigSet, st.integers(0, 13), st.integers(0, 7), config_values),
 )
-distances = st.one_of(st.sampled_from([0, 150, 300, 450, 520, 700, 1500, 2450, 2600, 2700, 3500, 5000]),
+distances = st.one_of(st.sampled_from([0, 150, 300, 450, 520, 700, 1500, 1500, 2450, 2600, 2700, 3500, 5000]),
                       st.integers(0, 4500))
 
 
@@ -108,7 +110,19 @@ class FirmwareMachine(RuleBasedStateMachine):
 
     @rule(msg=commands, seq=seqs)
     def send_command(self, msg, seq):
+        start = len(self.answers)
         self.deliver(encode_message(msg, seq))
+        answer = self.answers[start:start + 1]
+        if isinstance(msg, P.ConfigSet) and answer and answer[0][2] != 0 and (msg.key, msg.index) in self.cfg:
+            # invariant 12: a refused CONFIG_SET changed nothing (digest compares the CONFIG with the model)
+            self.deliver(encode_message(P.ConfigGet(msg.key, msg.index), (seq + 1) & 0xFF))
+
+    @rule(steps=st.lists(st.tuples(distances, st.integers(50, 2500), st.booleans()), min_size=2, max_size=5))
+    def visitor_episode(self, steps):
+        """A visitor's path: a few positions held for a while, with or without the host's heartbeats."""
+        for mm, ms, heartbeat in steps:
+            self.sim.distance(mm)
+            self.advance(ms, heartbeat)
 
     @rule(msg_id=st.integers(0, 255), seq=seqs, payload=st.binary(max_size=12))
     def send_any_frame(self, msg_id, seq, payload):
@@ -160,7 +174,17 @@ class FirmwareMachine(RuleBasedStateMachine):
     def jump(self, mm):
         self.sim.distance(mm)
 
-    @rule(kind=st.sampled_from([0, 0, 1, 2]))
+    @rule(ch=st.integers(0, 5), lo=st.integers(500, 1500), span=st.integers(1, 600), at=st.floats(0, 1),
+          direction=st.sampled_from([1, -1]), us_per_10deg=st.integers(10, 250))
+    def calibrate(self, ch, lo, span, at, direction, us_per_10deg):
+        """A tight calibration (often narrower than the gestures' excursions) so the clamps matter."""
+        hi = min(lo + span, 2500)
+        for key, value in ((K.SERVO_MAX_US, 2500), (K.SERVO_MIN_US, lo), (K.SERVO_MAX_US, hi),
+                           (K.SERVO_NEUTRAL_US, round(lo + (hi - lo) * at)), (K.SERVO_DIRECTION, direction),
+                           (K.SERVO_US_PER_10DEG, us_per_10deg)):
+            self.deliver(encode_message(P.ConfigSet(key, ch, value), random.Random(value).randrange(256)))
+
+    @rule(kind=st.sampled_from([0, 0, 0, 1, 2]))
     def sonar_fault(self, kind):
         self.fault = kind
         self.sim.fault(kind)
@@ -181,19 +205,19 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.gate = G.IDLE
         self.greetings_this_visit = 0
         self.below_since_us = None
+        expect_defaults = corrupt or self.saved is None
+        self.cfg = default_config() if expect_defaults else dict(self.saved)
+        self.cal_history.append((self.boot_us, limits(self.cfg)))
         start = len(self.sim.frames)
         self.settle(5)
         boot = [r.msg for r in self.sim.frames[start:]]
         assert isinstance(boot[0], P.Hello), boot
         defaults = any(isinstance(m, P.Event) and m.event == E.CONFIG_DEFAULTS for m in boot)
-        if corrupt or self.saved is None:
+        if expect_defaults:
             assert defaults, "blank or corrupt EEPROM without CONFIG_DEFAULTS"  # invariant 12
             self.saved = None
-            self.cfg = default_config()
         else:
             assert not defaults, "a good EEPROM image was not loaded"
-            self.cfg = dict(self.saved)
-        self.cal_history.append((self.boot_us, limits(self.cfg)))
 
     def settle_saves(self) -> None:
         """Wait until every CONFIG_SAVE has its answer (an EEPROM image takes up to 66 x 3.4 ms)."""
