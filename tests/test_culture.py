@@ -102,3 +102,23 @@ def test_bad_user_catalogue_names_file_entry_and_field(tmp_path):
     broken.write_text("[[culture]\n", encoding="utf-8")
     with pytest.raises(CatalogueError, match="broken.toml"):
         load_catalogue([broken])
+
+
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.recursive(st.none() | st.booleans() | st.integers(-3, 300) | st.sampled_from(["japan", "JP", "nod", "wave", "", "x"]),
+                    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(
+                        st.sampled_from(["culture", "country", "key", "id", "phrase", "phrases", "gesture",
+                                         "language", "names", "alpha3", "en"]), inner, max_size=5),
+                    max_leaves=15))
+def test_any_user_catalogue_extends_or_is_refused_clearly(tmp_path, value):
+    p = tmp_path / "user.json"
+    p.write_text(json.dumps(value), encoding="utf-8")
+    try:
+        cat = load_catalogue([p])
+    except CatalogueError as exc:
+        assert str(exc).startswith(str(p))
+    else:
+        assert set(cat.cultures) == set(Catalogue.default().cultures)
