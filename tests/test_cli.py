@@ -54,7 +54,7 @@ def test_run_check_passes_good_inputs_and_flags_bad_ones(tmp_path):
     frames = video_folder(tmp_path)
     p = host("run", "--check", "--attendees", reg, "--cultures", cultures, "--video", frames)
     assert p.returncode == 0, p.stdout + p.stderr
-    assert "run --check: ok: 1 attendees" in p.stdout and str(cultures) in p.stdout
+    assert "run --check: ok: 1 attendees (loaded in" in p.stdout and str(cultures) in p.stdout
     bad = tmp_path / "bad.toml"
     bad.write_text('[[country]]\ncountry = "KR"\nculture = "klingon"\n', encoding="utf-8")
     p = host("run", "--check", "--cultures", bad, "--video", tmp_path / "missing.mp4", "--port", "/dev/nonexistent-tty")

@@ -23,6 +23,7 @@ class Inputs:
     registry: Registry | None
     settings: Settings
     problems: list[str] = field(default_factory=list)
+    registry_ms: float = 0.0  # time to load and check the registry
 
 
 def load_inputs(attendees: str | None, cultures: list[str] | None, settings: Settings) -> Inputs:
@@ -34,12 +35,13 @@ def load_inputs(attendees: str | None, cultures: list[str] | None, settings: Set
         problems += str(exc).splitlines()
         catalogue = Catalogue.default()
     registry = None
+    t0 = time.perf_counter()
     if attendees:
         try:
             registry = Registry.load(attendees, catalogue)
         except RegistryError as exc:
             problems += exc.problems
-    return Inputs(catalogue, registry, settings, problems)
+    return Inputs(catalogue, registry, settings, problems, (time.perf_counter() - t0) * 1000.0)
 
 
 def describe_hello(hello: P.Hello) -> str:

@@ -79,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
                 print(p)
             print(f"run --check: {len(problems)} problem(s)")
             return 1
-        reg = f"{len(inputs.registry)} attendees" if inputs.registry is not None else "no registry"
+        reg = (f"{len(inputs.registry)} attendees (loaded in {inputs.registry_ms:.0f} ms)"
+               if inputs.registry is not None else "no registry")
         print(f"run --check: ok: {reg}, {len(inputs.catalogue.cultures)} cultures "
               f"({', '.join(inputs.catalogue.sources)}), face analysis {settings.face_policy}, source {source_spec}")
         return 0
@@ -120,6 +121,8 @@ def _greet(args, inputs, source, perception, settings) -> int:
     try:
         print(f"run: opening {args.port} and waiting for HELLO ...")
         hello = link.open()
+        if inputs.registry is not None:
+            print(f"run: {len(inputs.registry)} attendees from {args.attendees} (loaded in {inputs.registry_ms:.0f} ms)")
         print(f"run: link up: {describe_hello(hello)}; log {log_path}; Ctrl-C to stop")
         log.write("session", mode="run", hello=describe_hello(hello), face_policy=settings.face_policy,
                   registry_rows=len(inputs.registry or []), cultures=inputs.catalogue.sources)
