@@ -251,3 +251,36 @@ def test_a_host_too_slow_gets_the_firmware_fallback_and_speaks_the_neutral_phras
     assert started["detail"] == "nod"
     speech = next(r for r in records if r["kind"] == "speech")
     assert speech["spoken"] and speech["phrase_language"] == "de" and speech["t_ms"] >= started["t_ms"]
+
+
+@needs_fwsim
+def test_deadline_fits_a_shorter_host_timeout_configured_on_the_board(tmp_path, perception):
+    visitor = Visitor("v", "astronaut", "B-10", "India", "hi", "", True)
+    scene = scene_of(visitor)
+    registry = registry_for(tmp_path, scene)
+
+    class Slow(CountingPerception):
+        def visitor_probs(self, bgr):
+            time.sleep(0.1)
+            return super().visitor_probs(bgr)
+
+    scenario = tmp_path / "walk.txt"
+    scenario.write_text("0 distance 3900\n300 walk 1400 600\n6000 quit\n", encoding="utf-8")
+    frames = running(LatestFrame(still_frames(scene, 2000)))
+    log = InteractionLog(None)
+    with Simulator("native", scenario=scenario) as sim:
+        link = Link(sim.pty, reconnect=False)
+        link.open()
+        assert link.config_set(P.ConfigKey.HOST_TIMEOUT_MS, 0, 700) == 700
+        orch = Orchestrator(link, frames, registry, Catalogue.default(), Slow(perception), log,
+                            Settings(emotion_frames=20), echo=lambda s: None)
+        stop = threading.Event()
+        threading.Timer(3.0, stop.set).start()
+        summary = orch.run(stop)
+        st = link.status()
+        link.close()
+    frames.stop()
+    assert orch.deadline_ms == 300
+    assert summary.greeted == 1 and st.fallbacks == 0 and st.greetings == 1
+    (d,) = summary.decisions
+    assert d.greet_ms < 340 and d.selection.culture.key == "india"

@@ -17,6 +17,8 @@ from .link import Link, LinkError, LinkEvent, NackError
 from .registry import Attendee, Registry
 
 FACE_POLICIES = ("consent", "signage", "off")
+HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the board gives up and falls back
+MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
 # consent: analyse faces of attendees whose record says yes; signage: everyone (the operator has put
 # up signage and takes responsibility); off: never.
 
@@ -175,6 +177,7 @@ class Orchestrator:
         self._last_status_ms = 0.0
         self._visits_left = 0
         self._camera_reported = False
+        self.deadline_ms = float(self.settings.greet_deadline_ms)  # lowered to fit the board's host timeout
 
     # --- the loop -----------------------------------------------------------------------------
 
@@ -194,6 +197,19 @@ class Orchestrator:
         if self.speaker is not None:
             self.speaker.wait(10.0)
         return self.summary
+
+    def _fit_deadline(self) -> None:
+        """Keep the GREET deadline at least HOST_TIMEOUT_MARGIN_MS inside the board's configured host timeout."""
+        try:
+            host_timeout_ms = self.link.config_get(P.ConfigKey.HOST_TIMEOUT_MS)
+        except LinkError:
+            return
+        fitted = min(float(self.settings.greet_deadline_ms), float(host_timeout_ms - HOST_TIMEOUT_MARGIN_MS))
+        fitted = max(fitted, float(MIN_DEADLINE_MS))
+        if fitted != self.deadline_ms:
+            self.echo(f"GREET deadline {fitted:.0f} ms (the board waits {host_timeout_ms} ms)")
+        self.deadline_ms = fitted
+        self.log.write("deadline", greet_deadline_ms=fitted, host_timeout_ms=host_timeout_ms)
 
     def _check_camera(self) -> None:
         """Say once when the frame source has ended or failed: greetings go on without badges or faces."""
@@ -228,6 +244,8 @@ class Orchestrator:
             self.log.write("link", state=ev.kind, reason=ev.reason,
                            fw_version=(f"{ev.hello.fw_version >> 8}.{ev.hello.fw_version & 0xFF}" if ev.hello else None))
             self.echo(f"link {ev.kind}: {ev.reason}")
+            if ev.kind in ("up", "reset"):
+                self._fit_deadline()
             return
         e = ev.event
         assert e is not None
@@ -268,8 +286,8 @@ class Orchestrator:
     def greet_visitor(self, entered_ms: float) -> Decision:
         """Badge, attendee, consent, emotion, then GREET, all before settings.greet_deadline_ms."""
         st = self.settings
-        deadline = entered_ms + st.greet_deadline_ms
-        badge_deadline = entered_ms + st.badge_window_ms
+        deadline = entered_ms + self.deadline_ms
+        badge_deadline = entered_ms + min(st.badge_window_ms, self.deadline_ms * 0.6)
         buffered: list[np.ndarray] = []  # this visitor's frames, in memory only, dropped on return
         badge_id, votes = self._read_badge(badge_deadline, buffered)
         badge_ms = _now_ms() - entered_ms
