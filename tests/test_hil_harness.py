@@ -150,3 +150,14 @@ def test_config_saved_to_eeprom_survives_a_reset():
         m = sim.stats()
     assert m["resets"] == 1
     assert m["loop_max_us"] <= 5000, "EEPROM writes blocked the loop"
+
+
+def test_speed_paces_simulated_time_to_the_wall_clock():
+    """--speed 0.25: simulated time runs at a quarter of the wall clock, never ahead of it."""
+    with Simavr(speed=0.25) as sim, RawClient(sim.pty) as c:
+        c.wait_for(lambda m: isinstance(m, P.Hello))
+        t0_wall, t0_sim = time.monotonic(), sim.sim_ms()
+        time.sleep(1.2)
+        wall_ms = (time.monotonic() - t0_wall) * 1000
+        sim_ms = sim.sim_ms() - t0_sim
+    assert 0.2 * wall_ms <= sim_ms <= 0.25 * wall_ms + 20, (sim_ms, wall_ms)
