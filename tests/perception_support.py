@@ -60,13 +60,14 @@ def load_fer_class():
 
     fer/fer.py imports TensorFlow (for tf.lite.Interpreter and Keras) and pkg_resources at module
     level, so `import fer` fails here. Its code is otherwise plain OpenCV and numpy: this drops the
-    module's import statements and runs the rest with tf.lite.Interpreter bound to LiteRT's
+    module's import statements (and its logging.basicConfig) and runs the rest with tf.lite.Interpreter bound to LiteRT's
     interpreter (the same TFLite runtime) and pkg_resources' resource_filename bound to
     importlib.metadata. Every line of FER's preprocessing and inference that runs is fer's own.
     """
     path = fer_source_path()
     tree = ast.parse(path.read_text(), str(path))
-    tree.body = [n for n in tree.body if not isinstance(n, (ast.Import, ast.ImportFrom, ast.Try))]
+    tree.body = [n for n in tree.body if not isinstance(n, (ast.Import, ast.ImportFrom, ast.Try))
+                 and not _is_logging_setup(n)]
     dist = importlib.metadata.distribution("fer")
     namespace = {
         "__name__": "fer_reference", "cv2": cv2, "np": np, "logging": logging, "sys": __import__("sys"),
@@ -80,6 +81,12 @@ def load_fer_class():
     fer_class = namespace["FER"]
     fer_class._tflite_interpreter_cache = None
     return fer_class
+
+
+def _is_logging_setup(node: ast.stmt) -> bool:
+    """fer's module-level logging.basicConfig(...), which would reconfigure the test process's logging."""
+    return (isinstance(node, ast.Expr) and isinstance(node.value, ast.Call)
+            and ast.unparse(node.value.func) == "logging.basicConfig")
 
 
 def new_fer(**options):
