@@ -6,7 +6,7 @@ import json
 import pytest
 
 from seagr.interaction_log import InteractionLog, LogError, badge_hash, load_salt, read_log
-from seagr.report import summarize, table, timeline_png
+from seagr.report import summarize, table, timeline_png, visits_table
 
 
 def sample_log(path):
@@ -42,6 +42,8 @@ def test_summary_counts_and_latency(tmp_path):
     assert s["cultures"] == {"india": 1} and s["tones"] == {"softened": 1} and s["spoken"] == 1
     text = table(s)
     assert "zone entered -> GREET, median (ms)  212.5" in text and "cultures" in text
+    visits = visits_table(records).splitlines()
+    assert len(visits) == 2 and visits[1].split()[2:8] == ["india", "namaste", "stressed", "0.65/0.65", "softened", "212"]
 
 
 def test_timeline_png_is_written(tmp_path):

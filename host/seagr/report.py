@@ -74,6 +74,19 @@ def table(summary: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def visits_table(records: list[dict[str, Any]]) -> str:
+    """One line per decision: when, badge hash, culture, gesture, emotion, alpha/beta, tone, GREET latency."""
+    rows = [("t (s)", "badge", "culture", "gesture", "emotion", "alpha/beta", "tone", "GREET (ms)")]
+    greets = iter(r for r in records if r["kind"] == "greet")
+    for d in (r for r in records if r["kind"] == "decision"):
+        g = next(greets, {})
+        latency = f"{g['greet_ms']:.0f}" if g.get("sent") and isinstance(g.get("greet_ms"), (int, float)) else "not sent"
+        rows.append((f"{d['t_ms'] / 1000:.1f}", d.get("badge") or "-", str(d.get("culture")), str(d.get("gesture")),
+                     str(d.get("emotion")), f"{d.get('alpha', 0):.2f}/{d.get('beta', 0):.2f}", str(d.get("tone")), latency))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows)
+
+
 def timeline_png(records: list[dict[str, Any]], out: str | Path, title: str = "SEAGR interaction timeline") -> Path:
     """Draw distance, gate state, gestures and emotion against time into a PNG; its path."""
     import matplotlib

@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..cli import CliError
     from ..interaction_log import LogError, read_log
-    from ..report import summarize, table, timeline_png
+    from ..report import summarize, table, timeline_png, visits_table
 
     try:
         records = read_log(args.log)
@@ -29,7 +29,12 @@ def run(args: argparse.Namespace) -> int:
     if not records:
         raise CliError(f"{args.log}: the log is empty")
     summary = summarize(records)
-    print(json.dumps(summary, indent=2) if args.json else table(summary))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(table(summary))
+        print()
+        print(visits_table(records))
     png = Path(args.png) if args.png else Path(args.log).with_suffix(".png")
     timeline_png(records, png, title=f"SEAGR: {Path(args.log).name}")
     print(f"timeline: {png}")
