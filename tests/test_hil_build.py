@@ -39,13 +39,14 @@ def test_binary_links_nothing_that_blocks_or_allocates():
         assert needed in syms, f"{needed} missing (the INT0, TIMER1_COMPA/B and USART RX/UDRE handlers)"
 
 
-def test_hex_is_the_elf_for_the_atmega328p():
+def test_hex_is_the_elf_for_the_atmega328p(tmp_path):
     """The .hex that `make flash` uploads is the ELF's flash image, for the ATmega328P."""
     require_binaries()
     head = subprocess.run(["avr-objdump", "-f", str(ELF)], check=True, capture_output=True, text=True).stdout
     assert "architecture: avr:5" in head  # the ATmega328P's core
-    flash = subprocess.run(["avr-objcopy", "-O", "binary", "-R", ".eeprom", str(ELF), "/dev/stdout"],
-                           check=True, capture_output=True).stdout
+    image = tmp_path / "flash.bin"
+    subprocess.run(["avr-objcopy", "-O", "binary", "-R", ".eeprom", str(ELF), str(image)], check=True)
+    flash = image.read_bytes()
     data = bytearray()
     for line in HEX.read_text().splitlines():
         n, kind = int(line[1:3], 16), int(line[7:9], 16)
