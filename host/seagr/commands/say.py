@@ -18,14 +18,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Speak, or write the WAV."""
-    import shutil
-    import tempfile
     from pathlib import Path
 
     from .. import _protocol as P
     from ..cli import CliError
     from ..culture import CatalogueError, load_catalogue
-    from ..speech import Speaker, SpeechError, play, voice_for
+    from ..speech import Speaker, SpeechError
 
     text, language = args.text, args.language
     if args.culture is not None:
