@@ -431,6 +431,7 @@ class Orchestrator:
             return
 
         def done(result: Any) -> None:
+            """Log the utterance, or why there was none."""
             if isinstance(result, Exception):
                 self.log.write("speech", phrase_language=language, tone=P.Tone(tone).name.lower(), spoken=False,
                                reason=str(result))

@@ -358,6 +358,7 @@ def _cached(cache: dict[Any, tuple[Any, str | None]], parse: Any, raw: Any) -> t
 def _parse_nationality(catalogue: Catalogue) -> Any:
     """A parser of nationality values against this catalogue's countries."""
     def parse(raw: Any) -> tuple[str | None, str | None]:
+        """(alpha-2 or None, problem or None) for one nationality value."""
         text = _text(raw)
         if text is None:
             return None, f"{raw!r} is not text"

@@ -104,6 +104,7 @@ class Speaker:
     def say_async(self, text: str, language: str | None, tone: P.Tone, done: object = None) -> threading.Thread:
         """Say text on a thread; done(utterance or SpeechError) is called when it finishes."""
         def work() -> None:
+            """Say it and report the outcome."""
             try:
                 result: Utterance | SpeechError = self.say(text, language, tone)
             except SpeechError as exc:
