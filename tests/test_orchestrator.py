@@ -284,3 +284,23 @@ def test_deadline_fits_a_shorter_host_timeout_configured_on_the_board(tmp_path, 
     assert summary.greeted == 1 and st.fallbacks == 0 and st.greetings == 1
     (d,) = summary.decisions
     assert d.greet_ms < 340 and d.selection.culture.key == "india"
+
+
+def test_a_zone_entered_handled_too_late_sends_no_greet():
+    from seagr.link import LinkEvent
+    peer = FirmwarePeer()
+    link = Link(peer.path, reconnect=False)
+    log = InteractionLog(None)
+    try:
+        link.open()
+        orch = Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(), echo=lambda s: None)
+        stale = P.Event(P.EventKind.ZONE_ENTERED, 0, P.GateState.ENGAGED, 2000, 100)
+        orch.handle(LinkEvent("event", time.monotonic() * 1000.0 - 1600.0, event=stale))
+        fresh = P.Event(P.EventKind.ZONE_ENTERED, 0, P.GateState.ENGAGED, 2000, 5000)
+        orch.handle(LinkEvent("event", time.monotonic() * 1000.0, event=fresh))
+    finally:
+        link.close()
+        peer.unplug()
+    greets = [r for r in log.records if r["kind"] == "greet"]
+    assert not greets[0]["sent"] and "too late" in greets[0]["error"]
+    assert greets[1]["sent"] and len(peer.greets_run) == 1

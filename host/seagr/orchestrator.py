@@ -231,7 +231,8 @@ class Orchestrator:
             st = self.link.status()
         except LinkError:
             return
-        self.log.write("status", gate=P.GateState(st.gate_state).name.lower(), distance_mm=st.distance_mm,
+        gate = P.GateState(st.gate_state).name.lower() if st.gate_state in P.GateState._value2member_map_ else f"unknown_{st.gate_state}"
+        self.log.write("status", gate=gate, distance_mm=st.distance_mm,
                        fw_ms=st.uptime_ms, greetings=st.greetings, fallbacks=st.fallbacks,
                        sonar_timeouts=st.sonar_timeouts, sonar_stuck=st.sonar_stuck, step_backs=st.step_backs,
                        rx_crc_errors=st.rx_crc_errors, duplicates=st.duplicates)
@@ -268,7 +269,12 @@ class Orchestrator:
         if kind == P.EventKind.ZONE_ENTERED:
             self.summary.visits += 1
             self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] zone entered at {e.distance_mm} mm")
-            self.greet_visitor(ev.host_ms)
+            late_ms = _now_ms() - ev.host_ms
+            if late_ms > self.deadline_ms:
+                self.log.write("greet", sent=False, error=f"zone entered {late_ms:.0f} ms ago: too late, the board greets on its own")
+                self.echo(f"           too late to greet ({late_ms:.0f} ms after zone entered): the board's fallback greets")
+            else:
+                self.greet_visitor(ev.host_ms)
         elif kind == P.EventKind.GESTURE_STARTED and detail not in ("rest", "step_back"):
             self._speak_for(detail)
         elif kind == P.EventKind.FALLBACK_USED:

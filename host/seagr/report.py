@@ -77,9 +77,13 @@ def table(summary: dict[str, Any]) -> str:
 def visits_table(records: list[dict[str, Any]]) -> str:
     """One line per decision: when, badge hash, culture, gesture, emotion, alpha/beta, tone, GREET latency."""
     rows = [("t (s)", "badge", "culture", "gesture", "emotion", "alpha/beta", "tone", "GREET (ms)")]
-    greets = iter(r for r in records if r["kind"] == "greet")
-    for d in (r for r in records if r["kind"] == "decision"):
-        g = next(greets, {})
+    pairs: list[tuple[dict[str, Any], dict[str, Any]]] = []
+    for r in records:  # each decision with the greet record that follows it
+        if r["kind"] == "decision":
+            pairs.append((r, {}))
+        elif r["kind"] == "greet" and pairs and not pairs[-1][1]:
+            pairs[-1] = (pairs[-1][0], r)
+    for d, g in pairs:
         latency = f"{g['greet_ms']:.0f}" if g.get("sent") and isinstance(g.get("greet_ms"), (int, float)) else "not sent"
         rows.append((f"{d['t_ms'] / 1000:.1f}", d.get("badge") or "-", str(d.get("culture")), str(d.get("gesture")),
                      str(d.get("emotion")), f"{d.get('alpha', 0):.2f}/{d.get('beta', 0):.2f}", str(d.get("tone")), latency))
