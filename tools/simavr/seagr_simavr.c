@@ -192,6 +192,7 @@ static long sim_ms(void)
 
 /* One line on stdout, flushed at once (the host reads it through a pipe). */
 static void out(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+/* printf plus a newline, flushed. */
 static void out(const char *fmt, ...)
 {
     va_list ap;
@@ -827,6 +828,7 @@ static void make_pty(void)
     out("PTY %s", pty_path);
 }
 
+/* Options, the AVR and its parts, the pty; then run until quit, EOF without a scenario, or a signal. */
 int main(int argc, char **argv)
 {
     parse_args(argc, argv);

@@ -30,6 +30,7 @@ void hal_eeprom_write(uint16_t addr, uint8_t value)
     eeprom_update_byte((uint8_t *)(uintptr_t)addr, value);
 }
 
+/* Status LED pin as output, off. */
 void board_led_init(void)
 {
     DDRB |= _BV(BOARD_LED_BIT);

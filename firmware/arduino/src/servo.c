@@ -31,6 +31,7 @@ static uint16_t servo_next_ticks = (uint16_t)(SERVO_FRAME_US * BOARD_T1_TICKS_PE
 /* Timer1 ticks taken by the pulses of this frame so far, the one scheduled next included. */
 static uint16_t servo_frame_used_ticks;
 
+/* Servo pins as low outputs; Timer1 free running at 2 MHz with the compare-A interrupt on. */
 void board_servo_init(void)
 {
     DDRB |= SERVO_MASK_B;

@@ -16,11 +16,13 @@ static volatile uint32_t sonar_fall_us;
  * so the core never sees an echo time later than its own clock (an INT0 may fire mid-tick). */
 static uint32_t sonar_tick_now_us;
 
+/* Remember the now_us of the tick about to run. */
 void board_sonar_tick(uint32_t now_us)
 {
     sonar_tick_now_us = now_us;
 }
 
+/* TRIG as a low output, ECHO as an input without pull-up, INT0 on any change. */
 void board_sonar_init(void)
 {
     DDRD |= _BV(BOARD_SONAR_TRIG_BIT);

@@ -18,6 +18,7 @@ static volatile uint8_t uart_rx_buf[UART_RX_BYTES];
 static volatile uint8_t uart_rx_head;
 static volatile uint8_t uart_rx_tail;
 
+/* 115200 8N1 (U2X, UBRR 16: 117.6 kBd, as the Arduino core), receiver interrupt on. */
 void board_uart_init(void)
 {
     uint16_t ubrr = (uint16_t)((F_CPU / 8u / UART_BAUD) - 1u);  /* U2X: 16 -> 117.6 kBd, as the Arduino core */
