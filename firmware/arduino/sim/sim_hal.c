@@ -111,6 +111,7 @@ static void boot(void)
     seagr_core_init(core_clock(S.now_us));
 }
 
+/* Power on: blank EEPROM, time 0, the core started. */
 void sim_power_on(uint32_t clock_offset_us, uint32_t tick_us)
 {
     memset(&S, 0, sizeof S);
@@ -120,11 +121,13 @@ void sim_power_on(uint32_t clock_offset_us, uint32_t tick_us)
     boot();
 }
 
+/* Reset the board: EEPROM and clock kept, UART emptied, core restarted. */
 void sim_reset(void)
 {
     boot();
 }
 
+/* Simulated time since power on. */
 uint64_t sim_now_us(void)
 {
     return S.now_us;
@@ -143,12 +146,14 @@ static double distance_at(uint64_t t_us)
     return S.walk_from_mm + (S.walk_to_mm - S.walk_from_mm) * f;
 }
 
+/* Put the sonar target at mm from now on. */
 void sim_set_distance_mm(double mm)
 {
     S.walking = 0;
     S.dist_mm = mm;
 }
 
+/* Move the target linearly to mm over duration_ms. */
 void sim_walk_mm(double mm, uint32_t duration_ms)
 {
     S.walk_from_mm = distance_at(S.now_us);
@@ -159,11 +164,13 @@ void sim_walk_mm(double mm, uint32_t duration_ms)
     S.walking = 1;
 }
 
+/* The target's distance now. */
 double sim_distance_mm(void)
 {
     return distance_at(S.now_us);
 }
 
+/* Set the sonar fault (none, no echo, stuck high). */
 void sim_set_fault(int kind)
 {
     S.fault = kind;
@@ -228,6 +235,7 @@ static void step(void)
     seagr_core_tick(core_clock(S.now_us));
 }
 
+/* Run whole ticks for us microseconds. */
 void sim_advance_us(uint64_t us)
 {
     uint64_t end = S.now_us + us;
@@ -236,6 +244,7 @@ void sim_advance_us(uint64_t us)
     }
 }
 
+/* Queue host bytes for the wire. */
 size_t sim_feed(const uint8_t *data, size_t n)
 {
     size_t i = 0;
@@ -245,6 +254,7 @@ size_t sim_feed(const uint8_t *data, size_t n)
     return i;
 }
 
+/* Take bytes the board has put on the wire. */
 size_t sim_read(uint8_t *out, size_t max)
 {
     size_t n = 0;
@@ -255,11 +265,13 @@ size_t sim_read(uint8_t *out, size_t max)
     return n;
 }
 
+/* A servo's pulse in effect now. */
 uint32_t sim_servo_us(uint32_t channel)
 {
     return channel < SEAGR_SERVO_COUNT ? S.output_us[channel] : 0u;
 }
 
+/* Pop servo pulse changes, oldest first. */
 size_t sim_servo_log(sim_servo_event_t *out, size_t max)
 {
     size_t n = 0;
@@ -271,6 +283,7 @@ size_t sim_servo_log(sim_servo_event_t *out, size_t max)
     return n;
 }
 
+/* Pop gate transitions, oldest first. */
 size_t sim_transitions(sim_transition_t *out, size_t max)
 {
     size_t n = 0;
@@ -282,6 +295,7 @@ size_t sim_transitions(sim_transition_t *out, size_t max)
     return n;
 }
 
+/* One of the HAL's problem counters (see sim_api.h). */
 uint32_t sim_problem(uint32_t which)
 {
     if (which == 4u) {
@@ -290,21 +304,25 @@ uint32_t sim_problem(uint32_t which)
     return which < 6u ? S.problems[which] : 0u;
 }
 
+/* Trigger pulses sent so far. */
 uint32_t sim_triggers(void)
 {
     return S.triggers;
 }
 
+/* Shortest spacing seen between two trigger pulses. */
 uint64_t sim_min_trigger_gap_us(void)
 {
     return S.min_gap_us;
 }
 
+/* Read an EEPROM byte. */
 uint32_t sim_eeprom_read(uint32_t addr)
 {
     return addr < SIM_EEPROM_BYTES ? S.eeprom[addr] : 0u;
 }
 
+/* Overwrite an EEPROM byte (corruption). */
 void sim_eeprom_poke(uint32_t addr, uint32_t value)
 {
     if (addr < SIM_EEPROM_BYTES) {
@@ -312,21 +330,25 @@ void sim_eeprom_poke(uint32_t addr, uint32_t value)
     }
 }
 
+/* Make EEPROM writes fail (leave bytes unchanged) or work again. */
 void sim_eeprom_fail(int fail)
 {
     S.eeprom_fail = fail;
 }
 
+/* The status LED now. */
 int sim_led(void)
 {
     return S.led;
 }
 
+/* The gate's state now. */
 uint32_t sim_gate_state(void)
 {
     return seagr_core_gate_state();
 }
 
+/* hal_servo_write_us calls so far. */
 uint64_t sim_servo_writes(void)
 {
     return S.servo_writes;
@@ -334,6 +356,7 @@ uint64_t sim_servo_writes(void)
 
 /* ---- seagr_hal.h ---- */
 
+/* HAL: set a servo pulse from the next 20 ms frame; out-of-range writes are counted, then clamped. */
 void hal_servo_write_us(uint8_t channel, uint16_t pulse_us)
 {
     S.servo_writes++;
@@ -347,6 +370,7 @@ void hal_servo_write_us(uint8_t channel, uint16_t pulse_us)
     S.pending_us[channel] = pulse_us;
 }
 
+/* HAL: a trigger pulse; schedules the echo the target returns (58 us per cm). */
 void hal_sonar_trigger(void)
 {
     if (S.triggers && S.now_us - S.last_trigger_us < MIN_TRIGGER_GAP_US) {
@@ -371,6 +395,7 @@ void hal_sonar_trigger(void)
     S.fall_at_us = S.rise_at_us + (uint64_t)(d_mm * 5.8 + 0.5);
 }
 
+/* HAL: echo edges since the last trigger, time-stamped as INT0 would. */
 uint8_t hal_sonar_echo(uint32_t *rise_us, uint32_t *fall_us)
 {
     if (S.echo_bits & SEAGR_ECHO_ROSE) {
@@ -382,6 +407,7 @@ uint8_t hal_sonar_echo(uint32_t *rise_us, uint32_t *fall_us)
     return S.echo_bits;
 }
 
+/* HAL: the echo line now. */
 bool hal_sonar_echo_level(void)
 {
     if (S.fault == SIM_FAULT_STUCK) {
@@ -390,6 +416,7 @@ bool hal_sonar_echo_level(void)
     return (S.echo_bits & SEAGR_ECHO_ROSE) && !(S.echo_bits & SEAGR_ECHO_FELL);
 }
 
+/* HAL: queue bytes in the 64 B transmit buffer, all or nothing. */
 bool hal_serial_write(const uint8_t *data, uint8_t len)
 {
     if (S.tx.cap - S.tx.len < len) {
@@ -401,21 +428,25 @@ bool hal_serial_write(const uint8_t *data, uint8_t len)
     return true;
 }
 
+/* HAL: one byte from the 64 B receive buffer, or -1. */
 int16_t hal_serial_read(void)
 {
     return (int16_t)ring_get(&S.rx);
 }
 
+/* HAL: read an EEPROM byte. */
 uint8_t hal_eeprom_read(uint16_t addr)
 {
     return addr < SIM_EEPROM_BYTES ? S.eeprom[addr] : 0xFFu;
 }
 
+/* HAL: true when no EEPROM write is in progress. */
 bool hal_eeprom_ready(void)
 {
     return S.now_us >= S.eeprom_busy_until_us;
 }
 
+/* HAL: start a 3.4 ms EEPROM byte write (a write while busy is counted). */
 void hal_eeprom_write(uint16_t addr, uint8_t value)
 {
     if (!hal_eeprom_ready() || addr >= SIM_EEPROM_BYTES) {
@@ -428,6 +459,7 @@ void hal_eeprom_write(uint16_t addr, uint8_t value)
     S.eeprom_busy_until_us = S.now_us + SIM_EEPROM_WRITE_US;
 }
 
+/* HAL: the status LED. */
 void hal_led(bool on)
 {
     S.led = on;

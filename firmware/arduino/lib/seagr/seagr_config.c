@@ -12,6 +12,7 @@ static void servo_defaults(seagr_servo_cal_t *s)
     s->us_per_10deg = 111u;
 }
 
+/* Fill cfg with the defaults. */
 void seagr_config_defaults(seagr_config_t *cfg)
 {
     cfg->d_min_mm = 500u;
@@ -32,6 +33,7 @@ static bool in_range(uint16_t v, uint16_t lo, uint16_t hi)
     return v >= lo && v <= hi;
 }
 
+/* True when every value is inside its range and the values agree with each other. */
 bool seagr_config_valid(const seagr_config_t *cfg)
 {
     if (!in_range(cfg->d_min_mm, 100u, 3000u) || !in_range(cfg->d_max_mm, 300u, 4000u) ||
@@ -57,6 +59,7 @@ bool seagr_config_valid(const seagr_config_t *cfg)
     return true;
 }
 
+/* True for the keys that take a servo index (servo_min_us ... servo_us_per_10deg). */
 bool seagr_config_is_servo_key(uint8_t key)
 {
     return key >= SEAGR_CONFIG_KEY_SERVO_MIN_US && key <= SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG;
@@ -88,6 +91,7 @@ static void *field(seagr_config_t *cfg, uint8_t key, uint8_t index, uint8_t *wid
     }
 }
 
+/* Read one value; 0 or a seagr_nack_reason (bad_key). */
 uint8_t seagr_config_get(const seagr_config_t *cfg, uint8_t key, uint8_t index, int16_t *value)
 {
     uint8_t width = 0;
@@ -105,6 +109,7 @@ uint8_t seagr_config_get(const seagr_config_t *cfg, uint8_t key, uint8_t index, 
     return 0;
 }
 
+/* Change one value, all or nothing; 0 or a seagr_nack_reason (bad_key, bad_value). */
 uint8_t seagr_config_set(seagr_config_t *cfg, uint8_t key, uint8_t index, int16_t value)
 {
     seagr_config_t next = *cfg;
@@ -145,6 +150,7 @@ static uint16_t get16(const uint8_t *image, uint8_t *at)
     return v;
 }
 
+/* The EEPROM image of cfg. */
 void seagr_config_to_image(const seagr_config_t *cfg, uint8_t image[SEAGR_CONFIG_IMAGE_BYTES])
 {
     uint8_t at = 0;
@@ -171,6 +177,7 @@ void seagr_config_to_image(const seagr_config_t *cfg, uint8_t image[SEAGR_CONFIG
     image[at] = (uint8_t)crc;
 }
 
+/* Decode an EEPROM image; false (cfg untouched) when anything in it is wrong. */
 bool seagr_config_from_image(const uint8_t image[SEAGR_CONFIG_IMAGE_BYTES], seagr_config_t *cfg)
 {
     const uint8_t body = (uint8_t)(SEAGR_CONFIG_IMAGE_BYTES - 2u);

@@ -512,6 +512,7 @@ static void led_step(void)
     }
 }
 
+/* Reset every piece of state, load the configuration, put the servos at rest and send HELLO. */
 void seagr_core_init(uint32_t now_us)
 {
     core = (struct core){0};
@@ -537,6 +538,7 @@ void seagr_core_init(uint32_t now_us)
     }
 }
 
+/* Advance the core to now_us: serial bytes, pings, gate, gestures, EEPROM and link timers. */
 void seagr_core_tick(uint32_t now_us)
 {
     uint32_t delta_us = seagr_elapsed(now_us, core.last_us);
@@ -577,11 +579,13 @@ void seagr_core_tick(uint32_t now_us)
     led_step();
 }
 
+/* The gate's state now. */
 uint8_t seagr_core_gate_state(void)
 {
     return core.gate;
 }
 
+/* Transitions the core attempted that the gate table refused (must stay 0). */
 uint16_t seagr_core_refused_transitions(void)
 {
     return core.refused;

@@ -24,6 +24,7 @@ static const uint8_t ALLOWED[SEAGR_GATE_STATE_MAX + 1u] SEAGR_ROM = {
     [SEAGR_GATE_STATE_STOPPED] = B(IDLE) | B(DONE) | B(TOO_CLOSE),
 };
 
+/* True when the gate may go from state `from` to state `to`. */
 bool seagr_gate_allowed(uint8_t from, uint8_t to)
 {
     if (from > SEAGR_GATE_STATE_MAX || to > SEAGR_GATE_STATE_MAX || from == to) {
@@ -34,6 +35,7 @@ bool seagr_gate_allowed(uint8_t from, uint8_t to)
     return ((unsigned)mask >> to) & 1u;
 }
 
+/* Move *state to `to` when the table allows it; returns false (and leaves it) otherwise. */
 bool seagr_gate_go(uint8_t *state, uint8_t to)
 {
     if (!seagr_gate_allowed(*state, to)) {

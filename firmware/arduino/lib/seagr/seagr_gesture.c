@@ -61,6 +61,7 @@ static void load(uint8_t gesture, gesture_def_t *def)
     seagr_rom_copy(def, &GESTURES[gesture <= SEAGR_GESTURE_MAX ? gesture : SEAGR_GESTURE_REST], sizeof *def);
 }
 
+/* The gesture's own G_base (degrees) and T_base (ms), used when GREET overrides the culture's gesture. */
 void seagr_gesture_defaults(uint8_t gesture, uint8_t *amplitude_deg, uint16_t *duration_ms)
 {
     gesture_def_t def;
@@ -69,6 +70,7 @@ void seagr_gesture_defaults(uint8_t gesture, uint8_t *amplitude_deg, uint16_t *d
     *duration_ms = def.default_ms;
 }
 
+/* Pulse for an excursion of pose_dd (0.1 degree), clamped to the calibration and 500..2500 us. */
 uint16_t seagr_motion_pulse_us(const seagr_servo_cal_t *cal, int32_t pose_dd)
 {
     int32_t pulse = (int32_t)cal->neutral_us + (int32_t)cal->direction * pose_dd * (int32_t)cal->us_per_10deg / 100;
@@ -113,6 +115,7 @@ static void write_pose(seagr_motion_t *m, const seagr_config_t *cfg)
     write_base(m, cfg);
 }
 
+/* Reset at the neutral pose and write the rest pulses. */
 void seagr_motion_init(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us)
 {
     *m = (seagr_motion_t){0};
@@ -154,6 +157,7 @@ static void enter(seagr_motion_t *m, const gesture_def_t *def, uint8_t k, uint32
     target(m, def, k, m->to_dd);
 }
 
+/* Start a gesture from the pose it is in now (0 amplitude/duration = its own defaults). */
 void seagr_motion_start(seagr_motion_t *m, const seagr_config_t *cfg, uint8_t gesture, uint8_t amplitude_deg,
                         uint16_t duration_ms, uint16_t alpha_q15, uint16_t beta_q15, uint32_t now_us)
 {
@@ -169,6 +173,7 @@ void seagr_motion_start(seagr_motion_t *m, const seagr_config_t *cfg, uint8_t ge
     (void)seagr_motion_tick(m, cfg, now_us);
 }
 
+/* Stop where it is (the caller starts what comes next); returns the gesture that was running or NONE. */
 uint8_t seagr_motion_abort(seagr_motion_t *m)
 {
     uint8_t was = m->gesture;
@@ -176,6 +181,7 @@ uint8_t seagr_motion_abort(seagr_motion_t *m)
     return was;
 }
 
+/* After a calibration change: re-express the pose from the pulses now held. */
 void seagr_motion_rebase(seagr_motion_t *m, const seagr_config_t *cfg)
 {
     for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {
@@ -185,6 +191,7 @@ void seagr_motion_rebase(seagr_motion_t *m, const seagr_config_t *cfg)
     }
 }
 
+/* Drive the base back now (when fitted) for SEAGR_BASE_BACK_MS. */
 void seagr_motion_base_back(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us)
 {
     m->base_driving = cfg->base_fitted;
@@ -192,6 +199,7 @@ void seagr_motion_base_back(seagr_motion_t *m, const seagr_config_t *cfg, uint32
     write_base(m, cfg);
 }
 
+/* Stop the base drive now. */
 void seagr_motion_base_stop(seagr_motion_t *m, const seagr_config_t *cfg)
 {
     m->base_driving = 0;
@@ -221,6 +229,7 @@ static uint32_t progress_q15(uint32_t elapsed_us, uint32_t span_us)
     return (elapsed_us << 15) / span_us;
 }
 
+/* Advance one frame when due; returns the gesture that finished this tick, or SEAGR_GESTURE_NONE. */
 uint8_t seagr_motion_tick(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us)
 {
     if (m->base_driving && seagr_reached(now_us, m->base_until_us)) {

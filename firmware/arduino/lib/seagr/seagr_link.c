@@ -4,6 +4,7 @@
 #include "seagr_protocol.h"  /* SEAGR_MSG_ACK, SEAGR_MSG_NACK */
 #include "seagr_util.h"      /* seagr_sat_inc */
 
+/* Reset the receiver, the duplicate memory and the counters. */
 void seagr_link_init(seagr_link_t *l)
 {
     *l = (seagr_link_t){0};
@@ -12,6 +13,7 @@ void seagr_link_init(seagr_link_t *l)
     l->held_answer = SEAGR_ANSWER_NONE;
 }
 
+/* Read waiting bytes (at most *budget); true when an intact frame is in l->frame. */
 bool seagr_link_poll(seagr_link_t *l, uint8_t *budget)
 {
     while (*budget > 0u && SEAGR_LINK_TXQ_BYTES - l->txq_len >= SEAGR_LINK_RX_RESERVE) {
@@ -39,6 +41,7 @@ static uint8_t *txq_at(seagr_link_t *l, uint8_t i)
     return &l->txq[(uint8_t)((l->txq_head + i) % SEAGR_LINK_TXQ_BYTES)];
 }
 
+/* Pass queued frames, oldest first, to the UART while it takes them whole. */
 void seagr_link_flush(seagr_link_t *l)
 {
     while (l->txq_len > 0u) {
@@ -55,6 +58,7 @@ void seagr_link_flush(seagr_link_t *l)
     }
 }
 
+/* Queue one firmware frame and pass whole frames on to the UART; tx_dropped when full. */
 void seagr_link_send(seagr_link_t *l, uint8_t msg_id, const uint8_t *payload, uint8_t len)
 {
     uint8_t wire[SEAGR_MAX_WIRE_BYTES];
@@ -86,6 +90,7 @@ static void send_answer(seagr_link_t *l, uint8_t seq, uint8_t msg_id, uint8_t re
     }
 }
 
+/* True (and counted) when l->frame repeats the last or the held command; re-answers it. */
 bool seagr_link_duplicate(seagr_link_t *l)
 {
     const seagr_frame_t *f = &l->frame;
@@ -104,6 +109,7 @@ bool seagr_link_duplicate(seagr_link_t *l)
     return false;
 }
 
+/* Answer l->frame: reason 0 = ACK, else NACK(reason); SEAGR_ANSWER_PENDING holds it for a late answer. */
 void seagr_link_answer(seagr_link_t *l, uint8_t reason)
 {
     if (reason == SEAGR_ANSWER_PENDING) {
@@ -121,12 +127,14 @@ void seagr_link_answer(seagr_link_t *l, uint8_t reason)
     send_answer(l, l->frame.seq, l->frame.msg_id, reason);
 }
 
+/* Send the late answer of the held command now. */
 void seagr_link_answer_late(seagr_link_t *l, uint8_t reason)
 {
     l->held_answer = reason;
     send_answer(l, l->held_seq, l->held_msg, reason);
 }
 
+/* Forget the last command (HELLO_REQ: a restarted host may reuse any seq). */
 void seagr_link_forget(seagr_link_t *l)
 {
     l->last_answer = SEAGR_ANSWER_NONE;

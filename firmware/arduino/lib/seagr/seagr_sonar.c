@@ -3,12 +3,14 @@
 #include "seagr_hal.h"   /* hal_sonar_trigger, hal_sonar_echo, hal_sonar_echo_level */
 #include "seagr_util.h"  /* seagr_reached, seagr_elapsed, seagr_sat_inc */
 
+/* Reset; the first ping goes out one period after now_us. */
 void seagr_sonar_init(seagr_sonar_t *s, uint32_t now_us)
 {
     *s = (seagr_sonar_t){0};
     s->next_ping_us = now_us + SEAGR_SONAR_PERIOD_US; /* a ping of the previous run (before a reset) may still echo */
 }
 
+/* Distance in mm for an echo pulse width (58 us per cm of distance: sound's round trip). */
 uint16_t seagr_sonar_width_to_mm(uint32_t width_us)
 {
     if (width_us > 65535u) {
@@ -96,6 +98,7 @@ static void watch_line(seagr_sonar_t *s, uint32_t now_us, seagr_sonar_result_t *
     }
 }
 
+/* Trigger, time and filter pings; never blocks. */
 seagr_sonar_result_t seagr_sonar_tick(seagr_sonar_t *s, uint32_t now_us)
 {
     seagr_sonar_result_t r = {0, 0};
