@@ -342,3 +342,44 @@ def test_long_random_runs_only_allowed_transitions():
                 greetings_in_visit += 1
                 assert greetings_in_visit == 1, f"seed {seed}: two greetings in one visit"
         assert s.problems() == {k: 0 for k in s.problems()}
+
+
+def test_distance_measured_to_the_millimetre(sim):
+    for mm in (250, 1234, 2500, 3999):
+        sim.distance(mm)
+        sim.run(300)
+        assert abs(sim.status().distance_mm - mm) <= 1, mm
+
+
+def test_one_spurious_reading_changes_nothing(sim):
+    sim.distance(3500)
+    sim.run(500)
+    sim.distance(1500)  # one ping's worth of a reflection inside the zone: the median ignores it
+    sim.run(30)
+    sim.distance(3500)
+    sim.run(500)
+    assert G.ENTERING not in [to for _, _, to in sim.transitions]
+    sim.engage()
+    sim.distance(200)  # a single close reading (a hand waved past): no step-back without a second one
+    sim.run(30)
+    sim.distance(1500)
+    sim.run(300)
+    assert not sim.events(E.TOO_CLOSE)
+
+
+def test_status_led_patterns(sim):
+    def pattern(ms: int) -> list[bool]:
+        seen = []
+        for _ in range(ms // 10):
+            sim.run(10)
+            seen.append(sim.led())
+        return seen
+    sim.distance(3500)
+    idle = pattern(2000)  # idle with the host online: a blip every 2 s
+    assert 0 < sum(idle) <= 6
+    sim.engage()
+    assert all(pattern(300))  # someone engaged: steady
+    sim.fault(FAULT_STUCK)
+    sim.run(300)
+    fault = pattern(1000)  # sonar fault: 5 Hz
+    assert 4 <= sum(b and not a for a, b in zip(fault, fault[1:])) <= 6
