@@ -21,7 +21,7 @@ $(NATIVE)/firmware-warnings.stamp: $(CORE_SRCS) $(CORE_HDRS)
 	@mkdir -p $(@D)/fw-warn
 	@for src in $(CORE_SRCS); do \
 	  $(CC) -std=c11 -O2 -Wall -Wextra -Wconversion -Werror -I$(CORE) -c $$src -o $(@D)/fw-warn/$$(basename $${src%.c}).o || exit 1; \
-	  avr-gcc -mmcu=atmega328p -DF_CPU=16000000L -Os -std=gnu11 -Wall -Wextra -Werror -I$(CORE) -c $$src -o $(@D)/fw-warn/$$(basename $${src%.c}).avr.o || exit 1; \
+	  avr-gcc -mmcu=atmega328p -DF_CPU=16000000L -Os -std=gnu11 -Wall -Wextra -Wconversion -Werror -I$(CORE) -c $$src -o $(@D)/fw-warn/$$(basename $${src%.c}).avr.o || exit 1; \
 	done
 	@! grep -nE '#include *[<"](Arduino|WProgram)|\<(delay|delayMicroseconds|pulseIn|malloc|calloc|realloc|free)\s*\(' $(CORE_SRCS) $(CORE_HDRS) \
 	  || { echo "firmware core: Arduino include, blocking call or heap use (above)"; exit 1; }

@@ -38,7 +38,7 @@ bool seagr_link_poll(seagr_link_t *l, uint8_t *budget)
 /* Byte i of the transmit queue. */
 static uint8_t *txq_at(seagr_link_t *l, uint8_t i)
 {
-    return &l->txq[(uint8_t)((l->txq_head + i) % SEAGR_LINK_TXQ_BYTES)];
+    return &l->txq[(uint8_t)(((unsigned)l->txq_head + i) % SEAGR_LINK_TXQ_BYTES)];
 }
 
 /* Pass queued frames, oldest first, to the UART while it takes them whole. */
@@ -53,8 +53,8 @@ void seagr_link_flush(seagr_link_t *l)
         if (!hal_serial_write(wire, n)) {
             return;
         }
-        l->txq_head = (uint8_t)((l->txq_head + n + 1u) % SEAGR_LINK_TXQ_BYTES);
-        l->txq_len = (uint8_t)(l->txq_len - n - 1u);
+        l->txq_head = (uint8_t)(((unsigned)l->txq_head + n + 1u) % SEAGR_LINK_TXQ_BYTES);
+        l->txq_len = (uint8_t)((unsigned)l->txq_len - n - 1u);
     }
 }
 
@@ -71,7 +71,7 @@ void seagr_link_send(seagr_link_t *l, uint8_t msg_id, const uint8_t *payload, ui
     for (uint8_t i = 0; i < n; i++) {
         *txq_at(l, (uint8_t)(l->txq_len + 1u + i)) = wire[i];
     }
-    l->txq_len = (uint8_t)(l->txq_len + n + 1u);
+    l->txq_len = (uint8_t)((unsigned)l->txq_len + n + 1u);
     l->tx_seq++;
     seagr_link_flush(l);
 }
