@@ -284,7 +284,8 @@ class Orchestrator:
             self._visits_left += 1
             self._pending = None
             self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] visitor left")
-        elif kind in (P.EventKind.TOO_CLOSE, P.EventKind.SENSOR_FAULT, P.EventKind.HOST_LOST, P.EventKind.STOPPED):
+        elif kind in (P.EventKind.TOO_CLOSE, P.EventKind.CLEAR, P.EventKind.GESTURE_ABORTED, P.EventKind.SENSOR_FAULT,
+                      P.EventKind.SENSOR_OK, P.EventKind.HOST_LOST, P.EventKind.STOPPED, P.EventKind.RESUMED):
             self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] {kind_name} (gate {gate}, {e.distance_mm} mm)")
 
     # --- one visitor --------------------------------------------------------------------------

@@ -110,7 +110,8 @@ def timeline_png(records: list[dict[str, Any]], out: str | Path, title: str = "S
                   color="tab:blue", label="filtered distance (gap: no echo)")
     ax_d.axhspan(500, 2500, color="tab:green", alpha=0.08, label="social zone (default)")
     ax_d.set_ylabel("distance (mm)")
-    ax_d.legend(loc="lower right", fontsize=8)
+    ax_d.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=2, fontsize=8, frameon=False)
+    ax_d.set_ylim(bottom=0)
     if gate:
         ax_g.step([a for a, _ in gate], [GATE_ORDER.index(g) for _, g in gate], where="post", color="tab:purple")
     ax_g.set_yticks(range(len(GATE_ORDER)), GATE_ORDER, fontsize=7)

@@ -173,7 +173,8 @@ def visitor_image(v: Visitor) -> np.ndarray:
 
 
 def demo_scene(rounds: int = 1) -> Scene:
-    """The demo: a Japanese attendee who consents, a German one who declines face analysis, a visitor without a badge.
+    """The demo: a Japanese attendee who consents, a German one who declines face analysis, a visitor without a badge
+    who then steps too close.
 
     rounds > 1 repeats the three with new badge ids (for benchmarks over more visits).
     """
@@ -186,10 +187,17 @@ def demo_scene(rounds: int = 1) -> Scene:
         ]
     walks = []
     t = 1000
-    for i in range(len(visitors)):
-        walks += [Walk(t, t + 2000, 3300, 1400, i), Walk(t + 2000, t + 6500, 1400, 1400, i),
-                  Walk(t + 6500, t + 8000, 1400, 3600, i)]
-        t += 9500
+    for i, v in enumerate(visitors):
+        if v.badge_id:
+            walks += [Walk(t, t + 2000, 3300, 1400, i), Walk(t + 2000, t + 6500, 1400, 1400, i),
+                      Walk(t + 6500, t + 8000, 1400, 3600, i)]
+            t += 9500
+        else:  # after the greeting this visitor steps too close (0.4 m): the board steps back
+            walks += [Walk(t, t + 2000, 3300, 1400, i), Walk(t + 2000, t + 4500, 1400, 1400, i),
+                      Walk(t + 4500, t + 5100, 1400, 400, i), Walk(t + 5100, t + 6300, 400, 400, i),
+                      Walk(t + 6300, t + 7100, 400, 1400, i), Walk(t + 7100, t + 8000, 1400, 1400, i),
+                      Walk(t + 8000, t + 9500, 1400, 3600, i)]
+            t += 11000
     return Scene(visitors, walks, end_ms=t + 1500)
 
 
