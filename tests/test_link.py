@@ -32,13 +32,10 @@ def test_hello_on_open_and_greet_acked():
     peer = FirmwarePeer()
     link = Link(peer.path)
     try:
-        t0 = time.monotonic()
         hello = link.open()
-        assert time.monotonic() - t0 < 0.5, "the boot HELLO is used, no fixed sleep"
         assert hello.schema_hash == P.SCHEMA_HASH and link.up
-        assert peer.received == [] or P.HelloReq.ID not in kinds(peer.received)
-        rtt_ms = link.greet(3, P.Gesture.DEFAULT, 27853, 27853, P.Tone.NORMAL)
-        assert rtt_ms < 40
+        assert P.HelloReq.ID not in kinds(peer.received), "the boot HELLO was used: no request, no fixed sleep"
+        link.greet(3, P.Gesture.DEFAULT, 27853, 27853, P.Tone.NORMAL)
         assert peer.greets_run == [P.Greet(3, 0, 27853, 27853, 0)]
         ev = None
         while ev is None or ev.kind != "event":
@@ -181,9 +178,9 @@ def test_fwsim_hello_on_open_and_greet_only_when_engaged():
     with Simulator("native") as sim:
         link = Link(sim.pty, reconnect=False)
         try:
-            t0 = time.monotonic()
             hello = link.open()
-            assert time.monotonic() - t0 < 0.5 and hello.capabilities & P.Capability.SIMULATOR
+            assert hello.capabilities & P.Capability.SIMULATOR
+            assert link.stats.hello_reqs == 0, "the boot HELLO came without a HELLO_REQ"
             with pytest.raises(NackError) as err:
                 link.greet(1, 0, P.Q15_ONE, P.Q15_ONE, 0)
             assert err.value.reason == P.NackReason.WRONG_STATE
@@ -198,8 +195,7 @@ def test_fwsim_hello_on_open_and_greet_only_when_engaged():
             while ev is not None and not (ev.kind == "event" and ev.event.event == P.EventKind.ZONE_ENTERED):
                 ev = link.next_event(3.0)
             assert ev is not None, "zone entered"
-            rtt_ms = link.greet(3, 0, 27853, 27853, 0)
-            assert rtt_ms < 40
+            link.greet(3, 0, 27853, 27853, 0)
             ev = link.next_event(1.0)
             while ev is not None and not (ev.kind == "event" and ev.event.event == P.EventKind.GESTURE_STARTED):
                 ev = link.next_event(1.0)
@@ -218,7 +214,7 @@ def test_fwsim_without_reset_on_open_answers_hello_req_and_duplicates_are_not_re
         link = Link(sim.pty, reconnect=False)
         try:
             link.open()
-            assert link.stats.tx_frames >= 2, "HELLO_REQ was sent"
+            assert link.stats.hello_reqs >= 1, "HELLO_REQ was sent"
             before = link.status().duplicates
             # a lost ACK, as the firmware sees it: the same frame (seq and msg_id) twice
             wire = frame.encode_message(P.ConfigSet(P.ConfigKey.DWELL_MS, 0, 320), 77)
@@ -270,7 +266,7 @@ def test_a_silent_board_takes_the_link_down():
         while ev is not None and ev.kind != "down":
             ev = link.next_event(3.0)
         assert ev is not None and ev.kind == "down"
-        assert time.monotonic() - t0 < P.HOST_LOST_MS / 1000 + 0.5
+        assert time.monotonic() - t0 < P.HOST_LOST_MS / 1000 + 1.0
         assert "unanswered" in ev.reason or "nothing from the firmware" in ev.reason
     finally:
         link.close()

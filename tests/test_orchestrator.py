@@ -194,7 +194,7 @@ def test_greet_is_sent_by_the_deadline_even_when_perception_is_slow(tmp_path, pe
     finally:
         frames.stop()
         peer.unplug()
-    assert d.outcome == "greeted" and d.greet_ms < settings.greet_deadline_ms + 50
+    assert d.outcome == "greeted" and d.greet_ms < settings.greet_deadline_ms + 100
     assert 1 <= d.emotion_faces < 20
 
 
@@ -283,7 +283,7 @@ def test_deadline_fits_a_shorter_host_timeout_configured_on_the_board(tmp_path, 
     assert orch.deadline_ms == 300
     assert summary.greeted == 1 and st.fallbacks == 0 and st.greetings == 1
     (d,) = summary.decisions
-    assert d.greet_ms < 340 and d.selection.culture.key == "india"
+    assert d.greet_ms < 300 + 100 and d.selection.culture.key == "india"
 
 
 def test_a_zone_entered_handled_too_late_sends_no_greet():

@@ -83,6 +83,7 @@ class LinkStats:
     """Host-side counters of the link."""
 
     tx_frames: int = 0
+    hello_reqs: int = 0  # HELLO_REQ sent while waiting for HELLO (a board that did not reset on open)
     retransmits: int = 0
     nacks: int = 0
     rx_frames: int = 0
@@ -199,6 +200,7 @@ class Link:
                 if now >= next_req or (self._any_rx.is_set() and now >= t0 + 50):
                     self._any_rx.clear()
                     self._write(frame.encode_message(P.HelloReq(), self._next_seq()))
+                    self.stats.hello_reqs += 1
                     next_req = now + HELLO_REQ_EVERY_MS
                 self._hello_seen.wait(min(0.05, max(0.0, (min(next_req, deadline) - now) / 1000.0)))
             hello = self.hello
