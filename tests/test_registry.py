@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import time
 
 import pytest
 
@@ -103,17 +102,15 @@ def test_json_duplicate_is_an_error(tmp_path):
     assert err.value.problems == [f"{p}:9: badge_id: duplicate 'D1' (first on line 2)"]
 
 
-def test_100000_rows_load_fast(tmp_path):
+def test_100000_rows_load(tmp_path):
     nations = ["Japan", "JP", "USA", "DEU", "France", "Spain", "IN", "BRA", "Thailand", "NG", "AE", "GB"]
     lines = [HEADER] + [f"B{i:06d},Person {i},{nations[i % 12]},{['en', 'ja', ''][i % 3]},"
                         f"{['', 'none', 'bow'][i % 3]},{['yes', 'no'][i % 2]}\n" for i in range(100_000)]
     p = write(tmp_path, "big.csv", "".join(lines))
-    t0 = time.perf_counter()
-    reg = Registry.load(p)
-    elapsed_s = time.perf_counter() - t0
+    reg = Registry.load(p)  # its speed is measured by make bench (tools/bench_host.py)
     assert len(reg) == 100_000
     assert reg.lookup("B099996").nationality == "JP" and reg.lookup("B000004").greeting_preference == P.Gesture.STILL
-    assert elapsed_s < 3.0, "a loose ceiling only; make bench measures the real figure"
+    assert reg.lookup("B050001").face_analysis_consent is False and reg.lookup("B050000").face_analysis_consent is True
 
 
 def test_quoted_fields_and_crlf_take_the_csv_path(tmp_path):
