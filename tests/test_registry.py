@@ -1,4 +1,4 @@
-"""The attendee registry on real CSV and JSON files: good rows, every bad row as file:line: field: problem, duplicates, speed."""
+"""The attendee registry on real CSV and JSON files: good rows, every bad row as file:line: field: problem, duplicates, 100,000 rows."""
 from __future__ import annotations
 
 import json
