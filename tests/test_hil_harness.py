@@ -62,7 +62,7 @@ def test_bad_arguments_and_missing_elf_are_clear_errors(tmp_path):
 
 def test_held_in_reset_until_the_port_opens_then_sigterm_exits_promptly():
     """No client: simulated time does not move. After the open it does; SIGTERM ends the run at once."""
-    with Simavr(speed=0.0) as sim:
+    with Simavr(speed=0.0, label="held-in-reset") as sim:
         time.sleep(0.3)
         assert sim.stats()["sim_ms"] == 0
         with RawClient(sim.pty) as c:
@@ -76,7 +76,7 @@ def test_held_in_reset_until_the_port_opens_then_sigterm_exits_promptly():
 
 def test_walk_is_traced_linearly():
     """`walk` moves the target linearly; --trace prints it every 10 mm or more."""
-    with Simavr("0 distance 3000\n100 walk 2000 1000\n1300 quit\n", speed=0.0, reset_on_open=False) as sim:
+    with Simavr("0 distance 3000\n100 walk 2000 1000\n1300 quit\n", speed=0.0, reset_on_open=False, label="walk") as sim:
         sim.proc.wait(30)
     dist = sim.run.dist
     assert dist[0] == (0, 3000)
@@ -90,7 +90,7 @@ def test_walk_is_traced_linearly():
 def test_servo_pulses_are_exact_and_the_base_is_off_until_fitted():
     """At rest every joint pulses exactly its 1500 us neutral every 20 ms; channel 5 (base) sends no pulse
     until base_fitted is set, then pulses at its neutral, and a step-back drives it back and stops it."""
-    with Simavr(speed=0.0) as sim, RawClient(sim.pty) as c:
+    with Simavr(speed=0.0, label="servo-base") as sim, RawClient(sim.pty) as c:
         c.wait_for(lambda m: isinstance(m, P.Hello))
         sim.wait_sim_ms(500)
         m = sim.stats()
@@ -116,7 +116,7 @@ def test_servo_pulses_are_exact_and_the_base_is_off_until_fitted():
 
 def test_trigger_pulse_is_at_least_10_us_and_led_blinks_while_host_is_offline():
     """The HAL's TRIG pulse (ended by a timer compare, not a busy wait) is 10-20 us; with no host the LED blinks."""
-    with Simavr("0 distance 0\n", speed=0.0) as sim, RawClient(sim.pty) as c:
+    with Simavr("0 distance 0\n", speed=0.0, label="trig-led") as sim, RawClient(sim.pty) as c:
         c.wait_for(lambda m: isinstance(m, P.Hello))
         sim.wait_sim_ms(600)
         a = sim.stats()
@@ -154,7 +154,7 @@ def test_config_saved_to_eeprom_survives_a_reset():
 
 def test_speed_paces_simulated_time_to_the_wall_clock():
     """--speed 0.25: simulated time runs at a quarter of the wall clock, never ahead of it."""
-    with Simavr(speed=0.25) as sim, RawClient(sim.pty) as c:
+    with Simavr(speed=0.25, label="pacing") as sim, RawClient(sim.pty) as c:
         c.wait_for(lambda m: isinstance(m, P.Hello))
         t0_wall, t0_sim = time.monotonic(), sim.sim_ms()
         time.sleep(1.2)
