@@ -192,3 +192,13 @@ def test_calibration_change_moves_to_new_rest_only_when_idle(sim):
     seq = sim.send(P.ConfigSet(K.SERVO_NEUTRAL_US, S.HEAD, 1500))
     sim.run(50)
     assert sim.answer_to(seq, P.ConfigSet.ID, start) == [P.Nack(seq, P.ConfigSet.ID, P.NackReason.WRONG_STATE)]
+
+
+@pytest.mark.parametrize("beta_q15", [1, 2, 100])
+def test_tiny_beta_gesture_still_finishes(sim, beta_q15):
+    """A gesture scaled to (almost) zero time completes and the gate moves on (found stuck in greeting once)."""
+    sim.engage()
+    sim.command(P.Greet(culture_id=0, gesture=0, alpha_q15=Q15, beta_q15=beta_q15, tone=0))
+    sim.run(100)
+    assert sim.gate() == P.GateState.DONE
+    assert sim.events(P.EventKind.GESTURE_DONE)

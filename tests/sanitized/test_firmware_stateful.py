@@ -30,6 +30,7 @@ ALLOWED = {  # DESIGN section 3, independent of firmware/arduino/lib/seagr/seagr
 MOTION_WINDOW_US = 3_000_000   # longest motion one cause can start: a 2 s gesture ending at rest, or 0.8 s of base drive
 CAL_SLACK_US = 45_000           # a calibration change reaches the pulses within a servo frame or two
 STEP_MS = 10                    # the collector's slice: time stamps are late by at most this
+GREETING_MAX_US = 2_100_000     # the longest gesture (T_base 2 s at beta 1) and a frame
 MIN_STEPS = 2000                # make test runs at least this many stateful steps
 STEPS = {"rules": 0}
 
@@ -123,6 +124,20 @@ class FirmwareMachine(RuleBasedStateMachine):
         for mm, ms, heartbeat in steps:
             self.sim.distance(mm)
             self.advance(ms, heartbeat)
+
+    @rule(msg=st.builds(P.Greet, culture_id=st.integers(0, len(P.CULTURES) - 1), gesture=st.integers(0, 7),
+                        alpha_q15=st.one_of(st.integers(1, 3000), st.integers(1, 32768)),
+                        beta_q15=st.one_of(st.integers(1, 3000), st.integers(1, 32768)), tone=st.integers(0, 1)),
+          seq=seqs, mm=st.integers(600, 2400), hold_ms=st.integers(0, 2500))
+    def visitor_greeted(self, msg, seq, mm, hold_ms):
+        """A visitor steps into the zone with the host online; once engaged, the host's GREET; then time passes."""
+        self.sim.distance(mm)
+        for _ in range(20):
+            if self.gate == G.ENGAGED:
+                break
+            self.advance(100, True)
+        self.deliver(encode_message(msg, seq))
+        self.advance(hold_ms, True)
 
     @rule(msg_id=st.integers(0, 255), seq=seqs, payload=st.binary(max_size=12))
     def send_any_frame(self, msg_id, seq, payload):
@@ -241,8 +256,15 @@ class FirmwareMachine(RuleBasedStateMachine):
             remaining -= step
             self.digest()
             self.check_too_close()
+            self.check_greeting_ends()
             if remaining <= 0:
                 break
+
+    def check_greeting_ends(self) -> None:
+        """Liveness: a greeting lasts at most its T_base (<= 2 s) times beta (<= 1)."""
+        if self.gate == G.GREETING:
+            since = next(t for t, _, to in reversed(self.sim.transitions) if to == G.GREETING)
+            assert self.sim.now_us - since <= GREETING_MAX_US, "stuck in greeting"
 
     def check_too_close(self) -> None:
         d_mm = self.sim.lib.sim_distance_mm()

@@ -44,6 +44,7 @@ static struct core {
     uint16_t us_carry;       /* microseconds not yet counted in uptime_ms */
     uint32_t last_us;
     uint32_t uptime_ms;
+    uint32_t led_ms;         /* uptime of the last LED update */
     uint32_t now_us;
     uint32_t state_since_us;
     uint32_t out_since_us;
@@ -77,7 +78,7 @@ static void go(uint8_t to)
 /* Start a gesture at alpha = beta = 1 with its own defaults (rest, step back). */
 static void start_plain(uint8_t gesture)
 {
-    seagr_motion_start(&core.motion, &core.cfg, gesture, 0u, 0u, SEAGR_Q15_ONE, SEAGR_Q15_ONE, core.now_us);
+    seagr_motion_start(&core.motion, gesture, 0u, 0u, SEAGR_Q15_ONE, SEAGR_Q15_ONE, core.now_us);
 }
 
 /* Stop the running motion and go to `to`; reports GESTURE_ABORTED when a greeting was cut short. */
@@ -104,7 +105,7 @@ static void step_back(void)
 /* Start the visitor's greeting and report it. */
 static void greet(uint8_t gesture, uint8_t amplitude_deg, uint16_t duration_ms, uint16_t alpha_q15, uint16_t beta_q15)
 {
-    seagr_motion_start(&core.motion, &core.cfg, gesture, amplitude_deg, duration_ms, alpha_q15, beta_q15, core.now_us);
+    seagr_motion_start(&core.motion, gesture, amplitude_deg, duration_ms, alpha_q15, beta_q15, core.now_us);
     core.greeted = 1;
     go(SEAGR_GATE_STATE_GREETING);
     event(SEAGR_EVENT_KIND_GESTURE_STARTED, gesture);
@@ -488,10 +489,15 @@ static void link_timers(void)
     }
 }
 
-/* Status LED: fault 5 Hz, stopped 2 Hz, host offline 1 Hz, someone engaged steady, idle a blip every 2 s. */
+/* Status LED: fault 5 Hz, stopped 2 Hz, host offline 1 Hz, someone engaged steady, idle a blip every 2 s.
+ * Evaluated every 10 ms only (its divisions are slow on the AVR). */
 static void led_step(void)
 {
     uint32_t t = core.uptime_ms;
+    if ((uint32_t)(t - core.led_ms) < 10u) {
+        return;
+    }
+    core.led_ms = t;
     uint8_t g = core.gate;
     bool on;
     if (g == SEAGR_GATE_STATE_FAULT) {
@@ -544,17 +550,24 @@ void seagr_core_tick(uint32_t now_us)
     uint32_t delta_us = seagr_elapsed(now_us, core.last_us);
     core.last_us = now_us;
     core.now_us = now_us;
-    core.uptime_ms += delta_us / 1000u;
-    core.us_carry = (uint16_t)(core.us_carry + delta_us % 1000u);
-    if (core.us_carry >= 1000u) {
+    if (delta_us >= 60000u) {
+        core.uptime_ms += delta_us / 1000u; /* a long gap: divide once (a 32-bit division is slow on the AVR) */
+        delta_us %= 1000u;
+    }
+    core.us_carry = (uint16_t)(core.us_carry + delta_us);
+    while (core.us_carry >= 1000u) {
         core.us_carry = (uint16_t)(core.us_carry - 1000u);
         core.uptime_ms++;
     }
     seagr_link_flush(&core.link);
+    /* At most one command per tick, and no servo frame in a tick that dispatched one or started a motion:
+     * each tick stays well under 1 ms on the AVR (the frame or the next command waits one short tick). */
     uint8_t budget = SEAGR_LINK_RX_BYTES_PER_TICK;
-    while (seagr_link_poll(&core.link, &budget)) {
+    bool busy = false;
+    if (seagr_link_poll(&core.link, &budget)) {
         bool was_online = core.host_online;
         dispatch();
+        busy = true;
         core.host_online = 1;
         core.last_host_us = now_us;
         if (!was_online) {
@@ -562,14 +575,16 @@ void seagr_core_tick(uint32_t now_us)
         }
     }
     seagr_sonar_result_t r = seagr_sonar_tick(&core.sonar, now_us);
+    uint8_t before = core.gate;
     gate_step(r);
+    busy = busy || core.gate != before;
     if (r.flags & SEAGR_SONAR_FAULT_RAISED) {
         event(SEAGR_EVENT_KIND_SENSOR_FAULT, core.sonar.fault);
     }
     if (r.flags & SEAGR_SONAR_RECOVERED) {
         event(SEAGR_EVENT_KIND_SENSOR_OK, 0u);
     }
-    uint8_t finished = seagr_motion_tick(&core.motion, &core.cfg, now_us);
+    uint8_t finished = busy ? SEAGR_GESTURE_NONE : seagr_motion_tick(&core.motion, &core.cfg, now_us);
     if (finished != SEAGR_GESTURE_NONE && core.gate == SEAGR_GATE_STATE_GREETING) {
         go(SEAGR_GATE_STATE_DONE);
         event(SEAGR_EVENT_KIND_GESTURE_DONE, finished);

@@ -73,7 +73,14 @@ void seagr_gesture_defaults(uint8_t gesture, uint8_t *amplitude_deg, uint16_t *d
 /* Pulse for an excursion of pose_dd (0.1 degree), clamped to the calibration and 500..2500 us. */
 uint16_t seagr_motion_pulse_us(const seagr_servo_cal_t *cal, int32_t pose_dd)
 {
-    int32_t pulse = (int32_t)cal->neutral_us + (int32_t)cal->direction * pose_dd * (int32_t)cal->us_per_10deg / 100;
+    if (pose_dd > 1800) {
+        pose_dd = 1800;
+    } else if (pose_dd < -1800) {
+        pose_dd = -1800;
+    }
+    /* pose_dd * us_per_10deg / 100, rounded, as a multiply and shift (2621 / 2^18 = 1 / 100.015): no division */
+    int32_t offset = (pose_dd * (int32_t)cal->us_per_10deg * 2621 + 131072) >> 18;
+    int32_t pulse = (int32_t)cal->neutral_us + (int32_t)cal->direction * offset;
     int32_t lo = cal->min_us > SEAGR_PULSE_MIN_US ? cal->min_us : SEAGR_PULSE_MIN_US;
     int32_t hi = cal->max_us < SEAGR_PULSE_MAX_US ? cal->max_us : SEAGR_PULSE_MAX_US;
     if (pulse < lo) {
@@ -131,17 +138,16 @@ static uint32_t segment_us(const seagr_motion_t *m, const gesture_def_t *def, ui
     return seagr_mul_q15(nominal_us, m->beta_q15);
 }
 
-/* Target of keyframe k in 0.1 degree: the table angle rescaled to G_base, times alpha. */
+/* Target of keyframe k in 0.1 degree: the table angle times the gesture's gain (G_base / reference, alpha). */
 static void target(const seagr_motion_t *m, const gesture_def_t *def, uint8_t k, int16_t out_dd[SEAGR_JOINTS])
 {
     for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {
         int32_t deg = def->key[k].deg[j];
-        uint32_t mag_dd = (uint32_t)(deg < 0 ? -deg : deg) * 10u * m->amplitude_deg / def->ref_deg;
+        uint32_t mag_dd = ((uint32_t)(deg < 0 ? -deg : deg) * m->gain_q12) >> 12;
         if (mag_dd > 1800u) {
             mag_dd = 1800u; /* never more than 180 degrees from neutral (the calibration clamps further) */
         }
-        int32_t scaled = (int32_t)seagr_mul_q15(mag_dd, m->alpha_q15);
-        out_dd[j] = (int16_t)(deg < 0 ? -scaled : scaled);
+        out_dd[j] = (int16_t)(deg < 0 ? -(int32_t)mag_dd : (int32_t)mag_dd);
     }
 }
 
@@ -158,7 +164,7 @@ static void enter(seagr_motion_t *m, const gesture_def_t *def, uint8_t k, uint32
 }
 
 /* Start a gesture from the pose it is in now (0 amplitude/duration = its own defaults). */
-void seagr_motion_start(seagr_motion_t *m, const seagr_config_t *cfg, uint8_t gesture, uint8_t amplitude_deg,
+void seagr_motion_start(seagr_motion_t *m, uint8_t gesture, uint8_t amplitude_deg,
                         uint16_t duration_ms, uint16_t alpha_q15, uint16_t beta_q15, uint32_t now_us)
 {
     gesture_def_t def;
@@ -168,9 +174,10 @@ void seagr_motion_start(seagr_motion_t *m, const seagr_config_t *cfg, uint8_t ge
     m->duration_ms = duration_ms ? duration_ms : def.default_ms;
     m->alpha_q15 = alpha_q15;
     m->beta_q15 = beta_q15;
+    /* 0.1 degree per table degree, Q12: 10 x G_base / reference x alpha; the one division per gesture */
+    m->gain_q12 = seagr_mul_q15((uint32_t)m->amplitude_deg * 40960u / def.ref_deg, alpha_q15);
     enter(m, &def, 0, now_us);
-    m->next_frame_us = now_us; /* first frame now: motion begins at the next servo frame */
-    (void)seagr_motion_tick(m, cfg, now_us);
+    m->next_frame_us = now_us; /* the next seagr_motion_tick writes the first frame (and reports a 0 ms gesture done) */
 }
 
 /* Stop where it is (the caller starts what comes next); returns the gesture that was running or NONE. */

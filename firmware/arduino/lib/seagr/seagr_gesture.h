@@ -24,6 +24,7 @@ typedef struct seagr_motion {
     uint16_t alpha_q15;         /* excursion scale */
     uint16_t beta_q15;          /* duration scale */
     uint16_t duration_ms;       /* T_base */
+    uint32_t gain_q12;          /* 0.1 degree per table degree (Q12): 10 x G_base / reference x alpha */
     uint32_t segment_start_us;
     uint32_t segment_us;
     uint32_t next_frame_us;
@@ -38,8 +39,9 @@ typedef struct seagr_motion {
 /* Reset at the neutral pose and write the rest pulses. */
 void seagr_motion_init(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us);
 
-/* Start a gesture from the pose it is in now; amplitude_deg/duration_ms 0 = the gesture's own defaults. */
-void seagr_motion_start(seagr_motion_t *m, const seagr_config_t *cfg, uint8_t gesture, uint8_t amplitude_deg,
+/* Start a gesture from the pose it is in now; amplitude_deg/duration_ms 0 = the gesture's own defaults.
+ * Its first frame is written by the next seagr_motion_tick. */
+void seagr_motion_start(seagr_motion_t *m, uint8_t gesture, uint8_t amplitude_deg,
                         uint16_t duration_ms, uint16_t alpha_q15, uint16_t beta_q15, uint32_t now_us);
 
 /* Stop where it is (the caller starts what comes next); returns the gesture that was running or NONE. */

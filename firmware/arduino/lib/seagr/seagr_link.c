@@ -35,10 +35,16 @@ bool seagr_link_poll(seagr_link_t *l, uint8_t *budget)
     return false;
 }
 
+/* Index i places after a queue position, wrapped without a division (slow on the AVR). */
+static uint8_t txq_wrap(unsigned at)
+{
+    return (uint8_t)(at >= SEAGR_LINK_TXQ_BYTES ? at - SEAGR_LINK_TXQ_BYTES : at);
+}
+
 /* Byte i of the transmit queue. */
 static uint8_t *txq_at(seagr_link_t *l, uint8_t i)
 {
-    return &l->txq[(uint8_t)(((unsigned)l->txq_head + i) % SEAGR_LINK_TXQ_BYTES)];
+    return &l->txq[txq_wrap((unsigned)l->txq_head + i)];
 }
 
 /* Pass queued frames, oldest first, to the UART while it takes them whole. */
@@ -53,7 +59,7 @@ void seagr_link_flush(seagr_link_t *l)
         if (!hal_serial_write(wire, n)) {
             return;
         }
-        l->txq_head = (uint8_t)(((unsigned)l->txq_head + n + 1u) % SEAGR_LINK_TXQ_BYTES);
+        l->txq_head = txq_wrap((unsigned)l->txq_head + n + 1u);
         l->txq_len = (uint8_t)((unsigned)l->txq_len - n - 1u);
     }
 }
