@@ -1,8 +1,4 @@
 /* seagr_core.c: the firmware's behaviour: command dispatch, the proxemic gate, step-back, fallback, EEPROM and timers. */
-#if defined(__AVR__)
-/* gcc turns the generated seagr_msg_payload_len() switch into a 97-byte lookup table in SRAM; keep it code */
-#pragma GCC optimize("no-tree-switch-conversion")
-#endif
 #include "seagr_core.h"
 #include "seagr_config.h"    /* seagr_config_t, EEPROM image */
 #include "seagr_cultures.h"  /* SEAGR_CULTURE_TABLE: culture -> gesture, G_base, T_base */
