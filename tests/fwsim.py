@@ -18,6 +18,20 @@ CONFIG_IMAGE_BYTES = 3 + 13 + 8 * 6 + 2
 EEPROM_WRITE_US = 3400
 FRAME_US = 20_000
 
+G = P.GateState
+# The gate's allowed transitions, written from DESIGN section 3 independently of the C table in
+# firmware/arduino/lib/seagr/seagr_gate.c that the gate and stateful tests check against it.
+ALLOWED = {
+    G.IDLE: {G.ENTERING, G.TOO_CLOSE, G.FAULT, G.STOPPED},
+    G.ENTERING: {G.IDLE, G.ENGAGED, G.TOO_CLOSE, G.FAULT, G.STOPPED},
+    G.ENGAGED: {G.IDLE, G.GREETING, G.TOO_CLOSE, G.FAULT, G.STOPPED},
+    G.GREETING: {G.DONE, G.TOO_CLOSE, G.FAULT, G.STOPPED},
+    G.DONE: {G.IDLE, G.TOO_CLOSE, G.FAULT, G.STOPPED},
+    G.TOO_CLOSE: {G.IDLE, G.DONE, G.STOPPED, G.FAULT},
+    G.FAULT: {G.IDLE, G.DONE, G.TOO_CLOSE, G.STOPPED},
+    G.STOPPED: {G.IDLE, G.DONE, G.TOO_CLOSE},
+}
+
 
 class _ServoEvent(ctypes.Structure):
     _fields_ = [("t_us", ctypes.c_uint64), ("channel", ctypes.c_uint32), ("pulse_us", ctypes.c_uint32)]

@@ -6,24 +6,13 @@ import statistics
 
 import pytest
 
-from fwsim import FAULT_NOECHO, FAULT_NONE, FAULT_STUCK, Sim
+from fwsim import ALLOWED, FAULT_NOECHO, FAULT_NONE, FAULT_STUCK, Sim
 from seagr import _protocol as P
 
 G = P.GateState
 E = P.EventKind
 NEUTRAL_US = 1500
 
-# The allowed transitions, written from DESIGN section 3 independently of the C table they check.
-ALLOWED = {
-    G.IDLE: {G.ENTERING, G.TOO_CLOSE, G.FAULT, G.STOPPED},
-    G.ENTERING: {G.IDLE, G.ENGAGED, G.TOO_CLOSE, G.FAULT, G.STOPPED},
-    G.ENGAGED: {G.IDLE, G.GREETING, G.TOO_CLOSE, G.FAULT, G.STOPPED},
-    G.GREETING: {G.DONE, G.TOO_CLOSE, G.FAULT, G.STOPPED},
-    G.DONE: {G.IDLE, G.TOO_CLOSE, G.FAULT, G.STOPPED},
-    G.TOO_CLOSE: {G.IDLE, G.DONE, G.STOPPED, G.FAULT},
-    G.FAULT: {G.IDLE, G.DONE, G.TOO_CLOSE, G.STOPPED},
-    G.STOPPED: {G.IDLE, G.DONE, G.TOO_CLOSE},
-}
 GREET = P.Greet(culture_id=0, gesture=0, alpha_q15=32768, beta_q15=32768, tone=0)
 
 

@@ -10,17 +10,8 @@ from fwpeer import FirmwarePeer
 from seagr import _protocol as P
 from seagr import frame
 from seagr.link import Link, LinkDown, NackError, SchemaMismatch
+from seagr.runtime import wait_until
 from seagr.simulator import Simulator, exists
-
-
-def wait_for(pred, timeout_s=3.0):
-    """Poll pred until true or timeout; its last value."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 def kinds(frames):
@@ -129,7 +120,7 @@ def test_heartbeats_status_and_config():
     link = Link(peer.path)
     try:
         link.open()
-        assert wait_for(lambda: kinds(peer.received).count(P.Heartbeat.ID) >= 3, 2.0)
+        assert wait_until(lambda: kinds(peer.received).count(P.Heartbeat.ID) >= 3, 2.0)
         status = link.status()
         assert status.flags & P.StatusFlag.HOST_ONLINE
         assert link.config_get(P.ConfigKey.D_MIN_MM) == 500

@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, Phase, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 
-from fwsim import CONFIG_IMAGE_BYTES, FAULT_NONE, Sim
+from fwsim import ALLOWED, CONFIG_IMAGE_BYTES, FAULT_NONE, Sim
 from seagr import _protocol as P
 from seagr.frame import Decoder, Frame, encode, encode_message
 
@@ -17,16 +17,6 @@ E = P.EventKind
 G = P.GateState
 SERVO_KEYS = {K.SERVO_MIN_US, K.SERVO_MAX_US, K.SERVO_NEUTRAL_US, K.SERVO_DIRECTION, K.SERVO_US_PER_10DEG}
 MOTION_KEYS = SERVO_KEYS | {K.BASE_FITTED}
-ALLOWED = {  # DESIGN section 3, independent of firmware/arduino/lib/seagr/seagr_gate.c
-    G.IDLE: {G.ENTERING, G.TOO_CLOSE, G.FAULT, G.STOPPED},
-    G.ENTERING: {G.IDLE, G.ENGAGED, G.TOO_CLOSE, G.FAULT, G.STOPPED},
-    G.ENGAGED: {G.IDLE, G.GREETING, G.TOO_CLOSE, G.FAULT, G.STOPPED},
-    G.GREETING: {G.DONE, G.TOO_CLOSE, G.FAULT, G.STOPPED},
-    G.DONE: {G.IDLE, G.TOO_CLOSE, G.FAULT, G.STOPPED},
-    G.TOO_CLOSE: {G.IDLE, G.DONE, G.STOPPED, G.FAULT},
-    G.FAULT: {G.IDLE, G.DONE, G.TOO_CLOSE, G.STOPPED},
-    G.STOPPED: {G.IDLE, G.DONE, G.TOO_CLOSE},
-}
 MOTION_WINDOW_US = 3_000_000   # longest motion one cause can start: a 2 s gesture ending at rest, or 0.8 s of base drive
 CAL_SLACK_US = 45_000           # a calibration change reaches the pulses within a servo frame or two
 STEP_MS = 10                    # the collector's slice: time stamps are late by at most this
