@@ -104,9 +104,9 @@ def test_servo_pulses_are_exact_and_the_base_is_off_until_fitted():
                 held_ms[us] += t_next - t
             assert held_ms.most_common(1)[0][0] == 1500, series
         assert m["servo5_pulses"] == 0
+        t_fit = m["sim_ms"]  # before the request: the first 1500 us base pulse may come before the reply is read
         cfg = c.request(P.ConfigSet(P.ConfigKey.BASE_FITTED, 0, 1), 1, P.Config)
         assert cfg.value == 1
-        t_fit = sim.sim_ms()
         sim.send("distance 300")
         sim.wait_sim_ms(t_fit + 1500)
     base = [(t, us) for t, us in sim.servo_series(P.Servo.BASE) if t >= t_fit]
