@@ -271,6 +271,55 @@ def test_stop_aborts_latches_and_resume_clears(sim):
     assert_transitions_allowed(sim)
 
 
+def test_stop_latch_survives_a_sonar_fault_while_too_close(sim):
+    """STOP while stepped back, then a stuck echo line and its recovery: the gate comes back stopped,
+    and nobody is greeted (not even by the fallback) until RESUME."""
+    sim.distance(300)
+    sim.run(300)
+    assert sim.gate() == G.TOO_CLOSE
+    sim.command(P.Stop())
+    sim.fault(FAULT_STUCK)
+    sim.run(500)
+    assert sim.gate() == G.FAULT
+    sim.fault(FAULT_NONE)
+    sim.distance(1500)
+    sim.run(3000)
+    assert sim.gate() == G.STOPPED
+    assert not sim.events(E.GESTURE_STARTED) and not sim.events(E.FALLBACK_USED)
+    assert sim.status().flags & P.StatusFlag.LATCHED
+    sim.command(P.Resume())
+    sim.run(3000)
+    assert sim.events(E.FALLBACK_USED) and sim.events(E.GESTURE_STARTED)  # greeting again after RESUME
+    assert_transitions_allowed(sim)
+
+
+def test_dwell_counts_only_inside_d_max(sim):
+    """One reading inside d_max starts the dwell; standing beyond d_max (inside the leave hysteresis)
+    ends it: the zone is not entered from outside [d_min, d_max]."""
+    sim.distance(2450)
+    sim.run_until(lambda: sim.gate() == G.ENTERING, 500, step_ms=1)
+    sim.distance(2640)
+    sim.run(2000)
+    assert not sim.events(E.ZONE_ENTERED)
+    assert sim.gate() == G.IDLE
+    assert_transitions_allowed(sim)
+
+
+def test_config_defaults_refused_while_a_save_is_writing(sim):
+    """CONFIG_DEFAULTS during CONFIG_SAVE's write is refused: RAM, EEPROM and the config_default flag stay consistent."""
+    sim.command(P.ConfigSet(P.ConfigKey.D_MAX_MM, 0, 2000))
+    save_seq = sim.send(P.ConfigSave())
+    sim.run(5)
+    start = len(sim.frames)
+    seq = sim.send(P.ConfigDefaults())
+    sim.run(20)
+    assert sim.answer_to(seq, P.ConfigDefaults.ID, start) == [
+        P.Nack(seq, P.ConfigDefaults.ID, P.NackReason.WRONG_STATE)]
+    sim.run(1000)
+    assert sim.answer_to(save_seq, P.ConfigSave.ID) == [P.Ack(save_seq, P.ConfigSave.ID)]
+    assert not sim.status().flags & P.StatusFlag.CONFIG_DEFAULT
+
+
 def test_sonar_rate_and_trigger_spacing(sim):
     sim.distance(1500)
     t0, n0 = sim.now_us, sim.triggers()

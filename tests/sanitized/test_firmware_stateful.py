@@ -80,6 +80,7 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.trans_seen = 0
         self.gate = G.IDLE
         self.greetings_this_visit = 0
+        self.latched = False  # the firmware's STOP latch, followed from its events
         self.below_since_us: int | None = None
         self.fault = FAULT_NONE
         self.expect_boot_hello = True
@@ -209,6 +210,7 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.last_cmd = None
         self.gate = G.IDLE
         self.greetings_this_visit = 0
+        self.latched = False  # the firmware's STOP latch, followed from its events
         self.below_since_us = None
         expect_defaults = corrupt or self.saved is None
         self.cfg = default_config() if expect_defaults else dict(self.saved)
@@ -316,6 +318,11 @@ class FirmwareMachine(RuleBasedStateMachine):
                 elif m.event == E.GESTURE_STARTED:
                     self.greetings_this_visit += 1
                     assert self.greetings_this_visit == 1, "two greetings in one visit"  # invariant 11
+                    assert not self.latched, "a greeting started while STOP was latched"  # invariant 8
+                elif m.event == E.STOPPED:
+                    self.latched = True
+                elif m.event == E.RESUMED:
+                    self.latched = False
                 elif m.event == E.TOO_CLOSE and m.gate_state != G.TOO_CLOSE:
                     raise AssertionError(f"TOO_CLOSE event with gate {m.gate_state}")
         self.frames_seen = len(frames)

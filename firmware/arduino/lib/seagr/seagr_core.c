@@ -36,6 +36,7 @@ static struct core {
     uint8_t out;             /* nobody within d_max + hysteresis since out_since_us */
     uint8_t led;
     uint8_t saving;          /* CONFIG_SAVE writing image[save_at...] */
+    uint8_t rest_pending;    /* the calibration changed: glide to the new rest pose next tick */
     uint8_t save_at;
     uint16_t greetings;
     uint16_t fallbacks;
@@ -179,7 +180,7 @@ static void gate_step(seagr_sonar_result_t r)
         break;
     case SEAGR_GATE_STATE_FAULT:
         if (!fault) {
-            go(settled_state());
+            go(core.latched ? SEAGR_GATE_STATE_STOPPED : settled_state());
         }
         break;
     case SEAGR_GATE_STATE_IDLE:
@@ -188,7 +189,7 @@ static void gate_step(seagr_sonar_result_t r)
         }
         break;
     case SEAGR_GATE_STATE_ENTERING:
-        if (d_mm < cfg->d_min_mm || d_mm > (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm) {
+        if (d_mm < cfg->d_min_mm || d_mm > cfg->d_max_mm) {  /* the dwell counts only inside [d_min, d_max] */
             go(SEAGR_GATE_STATE_IDLE);
         } else if (seagr_elapsed(now, core.state_since_us) >= (uint32_t)cfg->dwell_ms * 1000u) {
             core.visit = 1;
@@ -197,7 +198,9 @@ static void gate_step(seagr_sonar_result_t r)
         }
         break;
     case SEAGR_GATE_STATE_ENGAGED:
-        if (!core.host_online) {
+        if (core.latched) {
+            go(SEAGR_GATE_STATE_STOPPED);  /* never greet while latched, however the gate got here */
+        } else if (!core.host_online) {
             fallback(FALLBACK_NO_HOST);
         } else if (seagr_elapsed(now, core.state_since_us) >= (uint32_t)cfg->host_timeout_ms * 1000u) {
             fallback(FALLBACK_TIMEOUT);
@@ -340,9 +343,7 @@ static void on_config_set(const seagr_config_set_msg_t *c)
     }
     send_config(c->key, c->index);
     if (moves) {
-        seagr_motion_rebase(&core.motion, &core.cfg);
-        start_plain(SEAGR_GESTURE_REST);
-        seagr_motion_base_stop(&core.motion, &core.cfg);
+        core.rest_pending = 1;
     }
 }
 
@@ -419,14 +420,13 @@ static void dispatch(void)
         on_config_save();
         break;
     case SEAGR_MSG_CONFIG_DEFAULTS: {
-        uint8_t reason = motion_config_refusal();
+        /* while CONFIG_SAVE writes, defaults would leave RAM and EEPROM disagreeing about config_default */
+        uint8_t reason = core.saving ? (uint8_t)SEAGR_NACK_REASON_WRONG_STATE : motion_config_refusal();
         seagr_link_answer(l, reason);
         if (reason == 0u) {
             seagr_config_defaults(&core.cfg);
             core.config_default = 1;
-            seagr_motion_rebase(&core.motion, &core.cfg);
-            start_plain(SEAGR_GESTURE_REST);
-            seagr_motion_base_stop(&core.motion, &core.cfg);
+            core.rest_pending = 1;
         }
         break;
     }
@@ -564,7 +564,14 @@ void seagr_core_tick(uint32_t now_us)
      * each tick stays well under 1 ms on the AVR (the frame or the next command waits one short tick). */
     uint8_t budget = SEAGR_LINK_RX_BYTES_PER_TICK;
     bool busy = false;
-    if (seagr_link_poll(&core.link, &budget)) {
+    if (core.rest_pending) {
+        /* The tick after a calibration change: its divisions get a tick of their own, before any command. */
+        core.rest_pending = 0;
+        busy = true;
+        seagr_motion_rebase(&core.motion, &core.cfg);
+        start_plain(SEAGR_GESTURE_REST);
+        seagr_motion_base_stop(&core.motion, &core.cfg);
+    } else if (seagr_link_poll(&core.link, &budget)) {
         bool was_online = core.host_online;
         dispatch();
         busy = true;
