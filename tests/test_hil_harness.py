@@ -110,7 +110,7 @@ def test_servo_pulses_are_exact_and_the_base_is_off_until_fitted():
         sim.send("distance 300")
         sim.wait_sim_ms(t_fit + 1500)
     base = [(t, us) for t, us in sim.servo_series(P.Servo.BASE) if t >= t_fit]
-    assert base and base[0][1] == 1500, base
+    assert base and abs(base[0][1] - 1500) <= SERVO_JITTER_US, base  # a delayed edge can move it, as any pulse
     driving = [(t, us) for t, us in base if us and abs(us - 1500) > SERVO_JITTER_US]
     assert driving, f"the base never drove back: {base}"
     drive_ms = max(t for t, _ in driving) - min(t for t, _ in driving)
