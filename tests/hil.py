@@ -25,7 +25,9 @@ if "SEAGR_HIL_MEASUREMENTS" not in os.environ:
     MEASUREMENTS.unlink(missing_ok=True)
 
 NEUTRAL_US = 1500  # default calibration: every servo's neutral pulse
-SERVO_JITTER_US = 6  # a servo edge delayed by another interrupt (Timer0, UART) moves a pulse this much
+# A servo edge waits for whatever ISR is running (INT0 with micros(), Timer0, UART RX/UDRE: 60-150
+# cycles each), sometimes two back to back: up to about 12 us (the Servo library has the same jitter).
+SERVO_JITTER_US = 12
 START_TIMEOUT_S = 10.0
 
 
