@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x15AA5F2A
+SCHEMA_HASH = 0x9A1F30D7
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -55,7 +55,7 @@ class GateState(IntEnum):
     ENTERING = 1  # somebody inside [d_min, d_max], dwell time running
     ENGAGED = 2  # zone entered, waiting for the host's GREET
     GREETING = 3  # a gesture is running
-    DONE = 4  # greeted; no new greeting until the visitor leaves
+    DONE = 4  # greeted; no further greeting until the visitor leaves
     TOO_CLOSE = 5  # closer than d_min: stepped back, waiting for clearance
     FAULT = 6  # sonar fault: treated as nobody present
     STOPPED = 7  # latched by STOP: no motion until RESUME
@@ -313,7 +313,7 @@ class ConfigSet(Message):
     SIZE: ClassVar[int] = 4
     key: int  # enum:config_key: which value
     index: int  # u8: servo index for servo keys, else 0
-    value: int  # i16: new value
+    value: int  # i16: the value to set
 
 
 @dataclass(frozen=True)

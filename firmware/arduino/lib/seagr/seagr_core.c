@@ -36,7 +36,7 @@ static struct core {
     uint8_t out;             /* nobody within d_max + hysteresis since out_since_us */
     uint8_t led;
     uint8_t saving;          /* CONFIG_SAVE writing image[save_at...] */
-    uint8_t rest_pending;    /* the calibration changed: glide to the new rest pose next tick */
+    uint8_t rest_pending;    /* the calibration changed: glide to the changed rest pose next tick */
     uint8_t save_at;
     uint16_t greetings;
     uint16_t fallbacks;
@@ -325,7 +325,7 @@ static void on_resume(void)
     event(SEAGR_EVENT_KIND_RESUMED, 0u);
 }
 
-/* CONFIG_SET: one value, all or nothing; calibration changes move the servos to their new rest pose. */
+/* CONFIG_SET: one value, all or nothing; calibration changes move the servos to their changed rest pose. */
 static void on_config_set(const seagr_config_set_msg_t *c)
 {
     bool moves = seagr_config_is_servo_key(c->key) || c->key == SEAGR_CONFIG_KEY_BASE_FITTED;

@@ -125,7 +125,7 @@ void seagr_link_answer(seagr_link_t *l, uint8_t reason)
         return;
     }
     if (l->held_answer != SEAGR_ANSWER_PENDING) {
-        l->held_answer = SEAGR_ANSWER_NONE; /* a new command after the late answer: forget the held one */
+        l->held_answer = SEAGR_ANSWER_NONE; /* another command after the late answer: forget the held one */
     }
     l->last_seq = l->frame.seq;
     l->last_msg = l->frame.msg_id;

@@ -12,7 +12,7 @@
 #define SEAGR_MUST_CHECK
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x15AA5F2AUL
+#define SEAGR_SCHEMA_HASH 0x9A1F30D7UL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -58,7 +58,7 @@ enum seagr_gate_state {
     SEAGR_GATE_STATE_ENTERING = 1, /* somebody inside [d_min, d_max], dwell time running */
     SEAGR_GATE_STATE_ENGAGED = 2, /* zone entered, waiting for the host's GREET */
     SEAGR_GATE_STATE_GREETING = 3, /* a gesture is running */
-    SEAGR_GATE_STATE_DONE = 4, /* greeted; no new greeting until the visitor leaves */
+    SEAGR_GATE_STATE_DONE = 4, /* greeted; no further greeting until the visitor leaves */
     SEAGR_GATE_STATE_TOO_CLOSE = 5, /* closer than d_min: stepped back, waiting for clearance */
     SEAGR_GATE_STATE_FAULT = 6, /* sonar fault: treated as nobody present */
     SEAGR_GATE_STATE_STOPPED = 7, /* latched by STOP: no motion until RESUME */
@@ -460,7 +460,7 @@ SEAGR_MUST_CHECK static inline bool seagr_config_get_unpack(const uint8_t *p, ui
 typedef struct seagr_config_set_msg {
     uint8_t key; /* which value */
     uint8_t index; /* servo index for servo keys, else 0 */
-    int16_t value; /* new value */
+    int16_t value; /* the value to set */
 } seagr_config_set_msg_t;
 
 /* Pack CONFIG_SET into p (at least SEAGR_MSG_CONFIG_SET_LEN bytes); returns the payload length. */

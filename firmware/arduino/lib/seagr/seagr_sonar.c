@@ -128,7 +128,7 @@ seagr_sonar_result_t seagr_sonar_tick(seagr_sonar_t *s, uint32_t now_us)
     if (s->high && s->fault != SEAGR_SONAR_STUCK) {
         return r; /* the last echo has not ended yet: skip this slot, never trigger into a high line */
     }
-    hal_sonar_trigger(); /* while stuck, keep triggering: some clones release the line on a new trigger */
+    hal_sonar_trigger(); /* while stuck, keep triggering: some clones release the line on the next trigger */
     s->ping_us = now_us;
     s->waiting = 1;
     s->high = 0;
