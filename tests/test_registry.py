@@ -140,6 +140,16 @@ def test_any_csv_loads_or_is_refused_with_file_line_errors(tmp_path, rows, with_
         assert all(a.badge_id for a in reg)
 
 
+def test_nested_attendees_key_does_not_mislead_line_numbers(tmp_path):
+    """A key "attendees" nested before the top-level one: errors still name the top-level array's lines
+    (found by the fuzz test below: the line lookup started at the first "attendees" in the text)."""
+    p = tmp_path / "nested.json"
+    p.write_text(json.dumps({"x": {"attendees": None}, "y": [], "attendees": [None]}, indent=1), encoding="utf-8")
+    with pytest.raises(RegistryError) as exc:
+        Registry.load(p)
+    assert exc.value.problems == [f"{p}:7: row: expected an object, got NoneType"]
+
+
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.recursive(st.none() | st.booleans() | st.integers() | st.text(max_size=6),
                     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(

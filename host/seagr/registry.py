@@ -215,7 +215,7 @@ def _json_rows(path: Path, text: str) -> Iterator[tuple[int, Any]]:
     if isinstance(top, dict):
         if not isinstance(top.get("attendees"), list):
             raise RegistryError([f"{path}:1: JSON: expected an array of attendees or {{\"attendees\": [...]}}"])
-        items, start = top["attendees"], text.index("[", text.index('"attendees"'))
+        items, start = top["attendees"], _member_start(text, "attendees")
     elif isinstance(top, list):
         items, start = top, text.index("[")
     else:
@@ -257,6 +257,25 @@ class _LineOf:
 
     def __int__(self) -> int:
         return self._owner.resolve(self._k)
+
+
+def _member_start(text: str, key: str) -> int:
+    """Where the value of the top-level object's member `key` starts (the last one, as json.loads keeps)."""
+    decoder = json.JSONDecoder()
+    ws = " \t\r\n"
+    i, n, found = text.index("{") + 1, len(text), -1
+    while i < n:
+        while i < n and text[i] in ws + ",":
+            i += 1
+        if i >= n or text[i] == "}":
+            break
+        name, i = decoder.raw_decode(text, i)
+        while i < n and text[i] in ws + ":":
+            i += 1
+        if name == key:
+            found = i
+        _, i = decoder.raw_decode(text, i)
+    return found
 
 
 def _element_lines(text: str, start: int) -> list[int]:
