@@ -14,6 +14,14 @@ from seagr.runtime import wait_until
 from seagr.simulator import Simulator, exists
 
 
+def next_of_kind(link: Link, kind: str, timeout_s: float):
+    """The next link event of this kind ("up", "down", ...), skipping others; None when none comes in time."""
+    ev = link.next_event(timeout_s)
+    while ev is not None and ev.kind != kind:
+        ev = link.next_event(timeout_s)
+    return ev
+
+
 def kinds(frames):
     """Message ids of received frames."""
     return [f.msg_id for f in frames]
@@ -139,18 +147,14 @@ def test_reconnects_after_an_unplug(tmp_path):
     try:
         link.open()
         peer.unplug()
-        ev = link.next_event(2.0)
-        while ev is not None and ev.kind != "down":
-            ev = link.next_event(2.0)
+        ev = next_of_kind(link, "down", 2.0)
         assert ev is not None and ev.kind == "down"
         with pytest.raises(LinkDown):
             link.greet(1, 0, P.Q15_ONE, P.Q15_ONE, 0)
         peer = FirmwarePeer()
         port.unlink()
         port.symlink_to(peer.path)
-        ev = link.next_event(3.0)
-        while ev is not None and ev.kind != "up":
-            ev = link.next_event(3.0)
+        ev = next_of_kind(link, "up", 3.0)
         assert ev is not None and ev.kind == "up" and link.up
         link.greet(2, 0, P.Q15_ONE, P.Q15_ONE, 0)
         assert len(peer.greets_run) == 1 and link.stats.reconnects == 1
@@ -228,16 +232,12 @@ def test_fwsim_reconnects_after_the_board_is_unplugged(tmp_path):
     try:
         link.open()
         sim.stop()
-        ev = link.next_event(3.0)
-        while ev is not None and ev.kind != "down":
-            ev = link.next_event(3.0)
+        ev = next_of_kind(link, "down", 3.0)
         assert ev is not None and ev.kind == "down"
         sim = Simulator("native")
         port.unlink()
         port.symlink_to(sim.pty)
-        ev = link.next_event(4.0)
-        while ev is not None and ev.kind != "up":
-            ev = link.next_event(4.0)
+        ev = next_of_kind(link, "up", 4.0)
         assert ev is not None and link.up
         time.sleep(0.3)
         assert link.status().flags & P.StatusFlag.HOST_ONLINE and link.stats.reconnects == 1
@@ -253,9 +253,7 @@ def test_a_silent_board_takes_the_link_down():
         link.open()
         peer.freeze()
         t0 = time.monotonic()
-        ev = link.next_event(3.0)
-        while ev is not None and ev.kind != "down":
-            ev = link.next_event(3.0)
+        ev = next_of_kind(link, "down", 3.0)
         assert ev is not None and ev.kind == "down"
         assert time.monotonic() - t0 < P.HOST_LOST_MS / 1000 + 1.0
         assert "unanswered" in ev.reason or "nothing from the firmware" in ev.reason

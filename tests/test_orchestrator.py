@@ -41,6 +41,18 @@ class CountingPerception:
         return self.real.visitor_probs(bgr)
 
 
+class SlowPerception(CountingPerception):
+    """The real perception with every face analysis delayed by delay_s (a slow laptop)."""
+
+    def __init__(self, real: Perception, delay_s: float) -> None:
+        super().__init__(real)
+        self.delay_s = delay_s
+
+    def visitor_probs(self, bgr):
+        time.sleep(self.delay_s)
+        return super().visitor_probs(bgr)
+
+
 def scene_of(visitor: Visitor, stand_ms: int = 3500) -> Scene:
     """One visitor walking in from 3 m to 1.4 m, standing, then leaving."""
     walks = [Walk(200, 1200, 3000, 1400, 0), Walk(1200, 1200 + stand_ms, 1400, 1400, 0),
@@ -179,18 +191,13 @@ def test_greet_is_sent_by_the_deadline_even_when_perception_is_slow(tmp_path, pe
     scene = scene_of(visitor)
     registry = registry_for(tmp_path, scene)
 
-    class Slow(CountingPerception):
-        def visitor_probs(self, bgr):
-            time.sleep(0.25)
-            return super().visitor_probs(bgr)
-
     frames = running(LatestFrame(still_frames(scene, 2000)))
     peer = FirmwarePeer()
     settings = Settings(emotion_frames=20)
     try:
         d = greet_once(peer.path, lambda link: Orchestrator(link, frames, registry, Catalogue.default(),
-                                                            Slow(perception), InteractionLog(None), settings,
-                                                            echo=lambda s: None))
+                                                            SlowPerception(perception, 0.25), InteractionLog(None),
+                                                            settings, echo=lambda s: None))
     finally:
         frames.stop()
         peer.unplug()
@@ -259,11 +266,6 @@ def test_deadline_fits_a_shorter_host_timeout_configured_on_the_board(tmp_path, 
     scene = scene_of(visitor)
     registry = registry_for(tmp_path, scene)
 
-    class Slow(CountingPerception):
-        def visitor_probs(self, bgr):
-            time.sleep(0.1)
-            return super().visitor_probs(bgr)
-
     scenario = tmp_path / "walk.txt"
     scenario.write_text("0 distance 3900\n300 walk 1400 600\n6000 quit\n", encoding="utf-8")
     frames = running(LatestFrame(still_frames(scene, 2000)))
@@ -272,7 +274,7 @@ def test_deadline_fits_a_shorter_host_timeout_configured_on_the_board(tmp_path, 
         link = Link(sim.pty, reconnect=False)
         link.open()
         assert link.config_set(P.ConfigKey.HOST_TIMEOUT_MS, 0, 700) == 700
-        orch = Orchestrator(link, frames, registry, Catalogue.default(), Slow(perception), log,
+        orch = Orchestrator(link, frames, registry, Catalogue.default(), SlowPerception(perception, 0.1), log,
                             Settings(emotion_frames=20), echo=lambda s: None)
         stop = threading.Event()
         threading.Timer(3.0, stop.set).start()
