@@ -15,6 +15,16 @@ CORE_HDRS := $(wildcard $(CORE)/*.h)
 
 .PHONY: help setup generate check-generated native test demo firmware sim bench clean
 
+# Set-up installs the toolchains whose files the rules below list (the Arduino core's sources are a
+# wildcard), so every goal but help, setup and clean runs set-up first, through an included stamp
+# makefile, and make then reads its rules again with the toolchains in place.
+ifneq ($(filter-out help setup clean,$(MAKECMDGOALS)),)
+include $(BUILD)/setup.mk
+endif
+$(BUILD)/setup.mk: $(STAMP)
+	@mkdir -p $(@D)
+	@echo "# made after set-up: its only purpose is to make make read the rules again" > $@
+
 # Each area adds its own targets in mk/*.mk and appends to these lists.
 TEST_PREREQS := native $(BUILD)/avr/bench_codec.elf   # built before the Python tests run
 C_TESTS :=               # commands run by make test before pytest
