@@ -14,9 +14,9 @@ NATIVE = Path(os.environ.get("SEAGR_NATIVE_DIR", Path(__file__).resolve().parent
 
 FAULT_NONE, FAULT_NOECHO, FAULT_STUCK = 0, 1, 2
 PROBLEMS = ("servo_out_of_range", "eeprom_write_busy", "trigger_too_soon", "rx_overrun", "refused_transition", "log_full")
-CONFIG_IMAGE_BYTES = 3 + 13 + 8 * 6 + 2
+CONFIG_IMAGE_BYTES = P.CONFIG_IMAGE_BYTES  # one EEPROM slot image
 EEPROM_WRITE_US = 3400
-FRAME_US = 20_000
+FRAME_US = P.SERVO_FRAME_US
 
 G = P.GateState
 # The gate's allowed transitions, written from DESIGN section 3 independently of the C table in
@@ -214,6 +214,14 @@ class Sim:
     def eeprom_fail(self, fail: bool) -> None:
         self.lib.sim_eeprom_fail(int(fail))
 
+    def eeprom_writes(self) -> int:
+        """EEPROM byte writes started since power on."""
+        return self.lib.sim_eeprom_writes()
+
+    def estop(self, closed: bool) -> None:
+        """Close or open the e-stop loop on D7 (closed at power on)."""
+        self.lib.sim_set_estop_closed(int(closed))
+
     # --- collection -------------------------------------------------------------------------
     def _collect(self) -> None:
         buf = ctypes.create_string_buffer(65536)
@@ -267,6 +275,8 @@ def _load(path: Path) -> ctypes.CDLL:
         "sim_led": (i, []),
         "sim_gate_state": (u32, []),
         "sim_servo_writes": (u64, []),
+        "sim_eeprom_writes": (u64, []),
+        "sim_set_estop_closed": (None, [i]),
     }
     for name, (res, args) in sig.items():
         fn = getattr(lib, name)

@@ -8,8 +8,7 @@ from seagr import _protocol as P
 
 K = P.ConfigKey
 R = P.NackReason
-DEFAULTS = {K.D_MIN_MM: 500, K.D_MAX_MM: 2500, K.DWELL_MS: 300, K.HYSTERESIS_MM: 150, K.LEAVE_MS: 1000,
-            K.HOST_TIMEOUT_MS: 1500, K.BASE_FITTED: 0}
+SLOT0, SLOT1 = P.EEPROM_SLOTS  # the first save from a blank EEPROM goes to slot 1
 
 
 @pytest.fixture
@@ -37,11 +36,11 @@ def save(sim: Sim, limit_ms: float = 1000) -> P.Message:
 
 
 def test_defaults_match_the_protocol(sim):
-    for key, value in DEFAULTS.items():
-        assert get(sim, key) == value
-    for ch in range(6):
-        assert get(sim, K.SERVO_NEUTRAL_US, ch) == 1500
-        assert get(sim, K.SERVO_DIRECTION, ch) == 1
+    for key, spec in P.CONFIG_SPECS.items():
+        if spec.per_servo:
+            assert [get(sim, key, ch) for ch in P.Servo] == list(spec.default), key
+        else:
+            assert get(sim, key) == spec.default, key
 
 
 def test_refused_set_changes_nothing(sim):
@@ -54,7 +53,8 @@ def test_refused_set_changes_nothing(sim):
         sim.advance_ms(15)
         assert sim.answer_to(seq, P.ConfigSet.ID, start) == [P.Nack(seq, P.ConfigSet.ID, reason)]
         assert not sim.of_type(P.Config, start)
-    assert get(sim, K.D_MAX_MM) == 2500 and get(sim, K.SERVO_MIN_US, 0) == 800
+    assert get(sim, K.D_MAX_MM) == P.CONFIG_SPECS[K.D_MAX_MM].default
+    assert get(sim, K.SERVO_MIN_US, 0) == P.CONFIG_SPECS[K.SERVO_MIN_US].default[0]
 
 
 def test_set_save_and_survive_reset(sim):
@@ -79,45 +79,52 @@ def test_set_save_and_survive_reset(sim):
 
 
 def test_save_writes_only_changed_bytes_one_at_a_time(sim):
-    t0 = sim.now_us
-    save(sim)
-    first_ms = (sim.now_us - t0) / 1000
-    # blank EEPROM: every byte of the image is written, 3.4 ms each
-    assert first_ms >= CONFIG_IMAGE_BYTES * EEPROM_WRITE_US / 1000 * 0.95
+    for _slot in (SLOT1, SLOT0):  # blank EEPROM: each slot's first image is written whole, 3.4 ms a byte
+        t0, w0 = sim.now_us, sim.eeprom_writes()
+        save(sim)
+        assert (sim.now_us - t0) / 1000 >= (sim.eeprom_writes() - w0) * EEPROM_WRITE_US / 1000 * 0.95
+        assert sim.eeprom_writes() - w0 >= CONFIG_IMAGE_BYTES - 8  # a few bytes happen to be 0xFF already
     assert sim.problem("eeprom_write_busy") == 0
     sim.command(P.ConfigSet(K.DWELL_MS, 0, 400))
-    t0 = sim.now_us
+    w0 = sim.eeprom_writes()
     save(sim)
-    assert (sim.now_us - t0) / 1000 <= 4 * EEPROM_WRITE_US / 1000 + 5  # one value and the CRC
+    # into slot 1 again: its sequence number, the value (300 -> 400: both bytes) and the CRC
+    assert sim.eeprom_writes() - w0 <= 5
+    sim.command(P.ConfigSet(K.DWELL_MS, 0, 401))
+    w0 = sim.eeprom_writes()
+    save(sim)
+    assert sim.eeprom_writes() - w0 <= 5
 
 
 @pytest.mark.parametrize("damage", ["blank", "bit_flip", "crc", "layout", "out_of_range"])
 def test_eeprom_corruption_recovered(sim, damage):
     sim.command(P.ConfigSet(K.LEAVE_MS, 0, 2000))
     assert isinstance(save(sim), P.Ack)
+    base = SLOT1  # the one slot written so far
     if damage == "blank":
         for a in range(CONFIG_IMAGE_BYTES):
-            sim.eeprom_poke(a, 0xFF)
+            sim.eeprom_poke(base + a, 0xFF)
     elif damage == "bit_flip":
-        sim.eeprom_poke(10, sim.eeprom(10) ^ 0x04)
+        sim.eeprom_poke(base + 10, sim.eeprom(base + 10) ^ 0x04)
     elif damage == "crc":
-        sim.eeprom_poke(CONFIG_IMAGE_BYTES - 1, sim.eeprom(CONFIG_IMAGE_BYTES - 1) ^ 0xFF)
+        sim.eeprom_poke(base + CONFIG_IMAGE_BYTES - 1, sim.eeprom(base + CONFIG_IMAGE_BYTES - 1) ^ 0xFF)
     elif damage == "layout":
-        sim.eeprom_poke(1, 2)  # an image written by another layout version
+        sim.eeprom_poke(base + 1, sim.eeprom(base + 1) ^ 1)  # an image written by another layout
     else:
         # a CRC-valid image holding a value out of range (d_min = 0) is refused too
         from seagr.frame import crc16
-        image = bytearray(sim.eeprom(a) for a in range(CONFIG_IMAGE_BYTES))
-        image[3:5] = (0).to_bytes(2, "little")
+        image = bytearray(sim.eeprom(base + a) for a in range(CONFIG_IMAGE_BYTES))
+        h = P.EEPROM_HEADER_BYTES
+        image[h:h + 2] = (0).to_bytes(2, "little")
         image[-2:] = crc16(bytes(image[:-2])).to_bytes(2, "big")
         for a, b in enumerate(image):
-            sim.eeprom_poke(a, b)
+            sim.eeprom_poke(base + a, b)
     sim.reset()
     sim.advance_ms(5)
     assert sim.frames[-2].msg.__class__ is P.Hello
     assert sim.frames[-1].msg.event == P.EventKind.CONFIG_DEFAULTS
     sim.hello()
-    assert get(sim, K.LEAVE_MS) == 1000
+    assert get(sim, K.LEAVE_MS) == P.CONFIG_SPECS[K.LEAVE_MS].default
     assert sim.status().flags & P.StatusFlag.CONFIG_DEFAULT
     # and the robot works on its defaults
     sim.engage()
@@ -156,8 +163,8 @@ def test_config_defaults_restores(sim):
     assert sim.servo_us(P.Servo.TORSO) == 1700
     sim.command(P.ConfigDefaults())
     sim.run(800)
-    assert get(sim, K.HOST_TIMEOUT_MS) == 1500
-    assert sim.servo_us(P.Servo.TORSO) == 1500
+    assert get(sim, K.HOST_TIMEOUT_MS) == P.CONFIG_SPECS[K.HOST_TIMEOUT_MS].default
+    assert sim.servo_us(P.Servo.TORSO) == P.CONFIG_SPECS[K.SERVO_NEUTRAL_US].default[P.Servo.TORSO]
     assert sim.status().flags & P.StatusFlag.CONFIG_DEFAULT
 
 

@@ -25,6 +25,9 @@ TYPES = {  # type -> (bytes, C type, struct code)
     "u32": (4, "uint32_t", "I"),
     "i16": (2, "int16_t", "h"),
 }
+CONFIG_TYPES = {"u8": (0, 255), "u16": (0, 32767), "i8": (-128, 127)}  # a config value travels as i16
+CONFIG_C_TYPES = {"u8": "uint8_t", "u16": "uint16_t", "i8": "int8_t"}
+CONFIG_C_KIND = {"u8": "SEAGR_CFG_U8", "u16": "SEAGR_CFG_U16", "i8": "SEAGR_CFG_I8"}
 DIRECTIONS = ("firmware", "host", "both")
 
 
@@ -40,17 +43,63 @@ def load(schema_path: Path = SCHEMA, cultures_path: Path = CULTURES) -> dict:
         cultures = tomllib.load(f)
     canonical = json.dumps({"schema": schema, "cultures": cultures}, sort_keys=True,
                            ensure_ascii=False, separators=(",", ":")).encode()
+    config = schema["config"]
+    layout = json.dumps([[c["name"], c["id"], c["type"], bool(c.get("per_servo"))] for c in config],
+                        separators=(",", ":")).encode()
+    enums = list(schema["enum"])
+    enums.append({"name": "config_key",
+                  "doc": "CONFIG_GET / CONFIG_SET keys (the [[config]] entries). Servo keys take the servo's index; others index 0.",
+                  "values": [[c["name"], c["id"], config_doc(c)] for c in config]})
     model = {
         "frame": schema["frame"],
         "timing": schema["timing"],
         "q15": schema["q15"],
-        "enums": schema["enum"],
+        "limits": schema["limits"],
+        "pins": schema["pins"],
+        "eeprom": schema["eeprom"],
+        "event_detail": schema["event_detail"],
+        "config": config,
+        "config_layout": int.from_bytes(hashlib.sha256(layout).digest()[:2], "big"),
+        "enums": enums,
         "messages": schema["message"],
         "cultures": cultures["culture"],
         "hash": int.from_bytes(hashlib.sha256(canonical).digest()[:4], "big"),
     }
     validate(model)
     return model
+
+
+def config_doc(c: dict) -> str:
+    """One config key's description with its default and range."""
+    unit = f" {c['unit']}" if c["unit"] else ""
+    return f"{c['doc']} (default {c['default']}{unit}, {c['min']}..{c['max']})"
+
+
+def servo_defaults(c: dict, count: int) -> list[int]:
+    """A per-servo key's default for every servo channel."""
+    d = c["default"]
+    return list(d) if isinstance(d, list) else [d] * count
+
+
+def config_data_bytes(model: dict) -> int:
+    """Bytes of configuration data in an EEPROM image."""
+    servos = len(enum_values(model, "servo"))
+    return sum((2 if c["type"] == "u16" else 1) * (servos if c.get("per_servo") else 1) for c in model["config"])
+
+
+def pin_port(pin: int) -> tuple[str, int]:
+    """An Uno digital pin's AVR port letter and bit (D0-D7: PORTD, D8-D13: PORTB)."""
+    return ("D", pin) if pin < 8 else ("B", pin - 8)
+
+
+def enum_values(model: dict, name: str) -> list:
+    """The [name, value, doc] rows of one enum."""
+    return next(e for e in model["enums"] if e["name"] == name)["values"]
+
+
+def cls_name(name: str) -> str:
+    """snake_case -> CamelCase."""
+    return "".join(p.capitalize() for p in name.split("_"))
 
 
 def field_type(ftype: str) -> str:
@@ -91,6 +140,36 @@ def validate(model: dict) -> None:
         if size > frame["max_payload_bytes"]:
             raise SchemaError(f"message {msg['name']}: payload {size} B exceeds the maximum")
         msg["size"] = size
+    servos = len(enum_values(model, "servo"))
+    seen_servo_block = prev_servo = False
+    for c in model["config"]:
+        lo, hi = CONFIG_TYPES.get(c["type"], (None, None))
+        if lo is None:
+            raise SchemaError(f"config {c['name']}: type must be one of {sorted(CONFIG_TYPES)}")
+        if not lo <= c["min"] <= c["max"] <= hi:
+            raise SchemaError(f"config {c['name']}: need {lo} <= min <= max <= {hi}")
+        per_servo = bool(c.get("per_servo"))
+        if per_servo != c["name"].startswith("servo_"):
+            raise SchemaError(f"config {c['name']}: per_servo keys, and only they, are named servo_*")
+        defaults = servo_defaults(c, servos) if per_servo else [c["default"]]
+        if isinstance(c["default"], list) and (not per_servo or len(c["default"]) != servos):
+            raise SchemaError(f"config {c['name']}: a list default needs per_servo and {servos} values")
+        if not all(c["min"] <= d <= c["max"] for d in defaults):
+            raise SchemaError(f"config {c['name']}: default outside min..max")
+        if per_servo and seen_servo_block and not prev_servo:
+            raise SchemaError(f"config {c['name']}: per_servo keys must be consecutive")
+        seen_servo_block = seen_servo_block or per_servo
+        prev_servo = per_servo
+    pins = model["pins"]
+    if len(pins["servo"]) != servos:
+        raise SchemaError(f"pins.servo: {servos} pins expected, in the order of enum servo")
+    every_pin = list(pins["servo"]) + [v for k, v in pins.items() if k != "servo"]
+    if len(set(every_pin)) != len(every_pin) or not all(0 <= p <= 13 for p in every_pin):
+        raise SchemaError("pins: every pin once, each an Uno digital pin 0..13")
+    kinds = enums["event_kind"]
+    for kind, enum in model["event_detail"].items():
+        if kind not in kinds or enum not in enums:
+            raise SchemaError(f"event_detail.{kind}: unknown event kind or enum {enum}")
     culture_ids = [c["id"] for c in model["cultures"]]
     if culture_ids != list(range(len(culture_ids))):
         raise SchemaError("culture ids must be 0, 1, 2, ... in order")
@@ -111,6 +190,7 @@ def c_header(model: dict) -> str:
         "#define SEAGR_PROTOCOL_H",
         "",
         "#include <stdbool.h> /* bool */",
+        "#include <stddef.h>  /* offsetof */",
         "#include <stdint.h>  /* uint8_t ... */",
         "",
         "#if defined(__GNUC__)",
@@ -131,10 +211,22 @@ def c_header(model: dict) -> str:
         f"#define SEAGR_CRC_CHECK 0x{fr['crc_check']:04X}u /* CRC of \"123456789\" */",
         f"#define SEAGR_BAUD {fr['baud']}UL",
         f"#define SEAGR_Q15_ONE {model['q15']['one']}u",
+        f"#define SEAGR_Q15_FALLBACK {model['q15']['fallback']}u /* g_neutral's alpha = beta */",
     ]
     for key, value in tm.items():
         out.append(f"#define SEAGR_{key.upper()} {value}u")
+    for key, value in model["limits"].items():
+        out.append(f"#define SEAGR_{key.upper()} {value}u")
+    ee = model["eeprom"]
+    for key, value in ee.items():
+        if key == "slots":
+            out.append(f"#define SEAGR_EEPROM_SLOTS {len(value)}u")
+            for i, addr in enumerate(value):
+                out.append(f"#define SEAGR_EEPROM_SLOT{i}_ADDR {addr}u")
+        else:
+            out.append(f"#define SEAGR_EEPROM_{key.upper()} {value}u")
     out.append("")
+    out.extend(c_pins(model))
     for enum in model["enums"]:
         out.append(f"/* {enum['doc']} */")
         out.append(f"enum seagr_{enum['name']} {{")
@@ -144,6 +236,7 @@ def c_header(model: dict) -> str:
         top = max(v[1] for v in enum["values"])
         out.append(f"#define SEAGR_{enum['name'].upper()}_MAX {top}u")
         out.append("")
+    out.extend(c_config(model))
     for msg in model["messages"]:
         up, name = msg["name"].upper(), msg["name"]
         out.append(f"/* {msg['name'].upper()} (0x{msg['id']:02X}, from {msg['from']}): {msg['doc']} */")
@@ -211,6 +304,99 @@ def c_header(model: dict) -> str:
     return "\n".join(out) + "\n"
 
 
+def c_pins(model: dict) -> list[str]:
+    """The Uno pin map: each pin's number and port bit, the servo channels' port bit tables and masks."""
+    pins = model["pins"]
+    out = ["/* Uno pin map (DESIGN section 2): pin number and its bit in PORTD (D0-D7) or PORTB (D8-D13). */"]
+    for name, pin in pins.items():
+        if name == "servo":
+            continue
+        port, bit = pin_port(pin)
+        out.append(f"#define SEAGR_PIN_{name.upper()} {pin}u /* P{port}{bit} */")
+        out.append(f"#define SEAGR_PIN_{name.upper()}_BIT {bit}u")
+        out.append(f"#define SEAGR_PIN_{name.upper()}_ON_PORTB {1 if port == 'B' else 0}")
+    servos = enum_values(model, "servo")
+    out.append(f"#define SEAGR_SERVO_COUNT {len(servos)}u")
+    masks = {"B": 0, "D": 0}
+    tables = {"B": [], "D": []}
+    for (sname, _v, _d), pin in zip(servos, pins["servo"]):
+        port, bit = pin_port(pin)
+        out.append(f"#define SEAGR_PIN_SERVO_{sname.upper()} {pin}u /* P{port}{bit} */")
+        masks[port] |= 1 << bit
+        for q in "BD":
+            tables[q].append(f"0x{1 << bit:02X}u" if q == port else "0u")
+    for q in "BD":
+        out.append(f"#define SEAGR_SERVO_PORT{q}_MASK 0x{masks[q]:02X}u")
+        out.append(f"#define SEAGR_SERVO_PORT{q}_BITS {{{', '.join(tables[q])}}} /* per channel, enum servo order */")
+    out.append("")
+    return out
+
+
+def c_config(model: dict) -> list[str]:
+    """The configuration: struct, defaults, ranges and the field table seagr_config.c walks."""
+    servos = len(enum_values(model, "servo"))
+    cfg = model["config"]
+    plain = [c for c in cfg if not c.get("per_servo")]
+    servo = [c for c in cfg if c.get("per_servo")]
+    data_bytes = config_data_bytes(model)
+    out = [
+        f"/* Configuration (protocol/seagr.toml [[config]]): {len(cfg)} keys, {data_bytes} bytes in an EEPROM image. */",
+        f"#define SEAGR_CONFIG_LAYOUT 0x{model['config_layout']:04X}u /* changes whenever the keys change */",
+        f"#define SEAGR_CONFIG_KEYS {len(cfg)}u",
+        f"#define SEAGR_CONFIG_DATA_BYTES {data_bytes}u",
+        f"#define SEAGR_CONFIG_SERVO_KEY_FIRST {servo[0]['id']}u",
+        f"#define SEAGR_CONFIG_SERVO_KEY_LAST {servo[-1]['id']}u",
+    ]
+    for c in cfg:
+        up = c["name"].upper()
+        if not isinstance(c["default"], list):
+            out.append(f"#define SEAGR_CONFIG_{up}_DEFAULT {c['default']}")
+        out.append(f"#define SEAGR_CONFIG_{up}_MIN {c['min']}")
+        out.append(f"#define SEAGR_CONFIG_{up}_MAX {c['max']}")
+    out.append("")
+    out.append("/* One servo's calibration (the per_servo keys without their servo_ prefix). */")
+    out.append("typedef struct seagr_servo_cal {")
+    for c in servo:
+        out.append(f"    {CONFIG_C_TYPES[c['type']]} {c['name'][6:]}; /* {c['doc']} */")
+    out.append("} seagr_servo_cal_t;")
+    out.append("")
+    out.append("/* Everything CONFIG_GET / CONFIG_SET can reach. */")
+    out.append("typedef struct seagr_config {")
+    for c in plain:
+        out.append(f"    {CONFIG_C_TYPES[c['type']]} {c['name']}; /* {c['doc']} */")
+    out.append("    seagr_servo_cal_t servo[SEAGR_SERVO_COUNT];")
+    out.append("} seagr_config_t;")
+    out.append("")
+    per = [servo_defaults(c, servos) for c in servo]
+    cals = ", ".join("{" + ", ".join(str(d[i]) for d in per) + "}" for i in range(servos))
+    out.append("/* The default configuration, as an initializer of seagr_config_t. */")
+    out.append("#define SEAGR_CONFIG_DEFAULTS_INIT { " + ", ".join(str(c["default"]) for c in plain) + ", {" + cals + "} }")
+    out.append("")
+    out.append("/* How a config value is stored. */")
+    out.append("enum seagr_cfg_kind { SEAGR_CFG_U8 = 0, SEAGR_CFG_U16 = 1, SEAGR_CFG_I8 = 2 };")
+    out.append("")
+    out.append("/* One key: id, storage, per servo, offset in seagr_config_t (or seagr_servo_cal_t), range. */")
+    out.append("typedef struct seagr_config_field {")
+    out.append("    uint8_t key;")
+    out.append("    uint8_t kind;       /* enum seagr_cfg_kind */")
+    out.append("    uint8_t per_servo;")
+    out.append("    uint8_t offset;")
+    out.append("    int16_t min;")
+    out.append("    int16_t max;")
+    out.append("} seagr_config_field_t;")
+    out.append("")
+    out.append("/* Every key in id order (the EEPROM image's order; the per-servo block goes servo by servo). */")
+    out.append("#define SEAGR_CONFIG_FIELDS_INIT { \\")
+    for c in cfg:
+        ps = bool(c.get("per_servo"))
+        off = f"offsetof(seagr_servo_cal_t, {c['name'][6:]})" if ps else f"offsetof(seagr_config_t, {c['name']})"
+        out.append(f"    {{SEAGR_CONFIG_KEY_{c['name'].upper()}, {CONFIG_C_KIND[c['type']]}, {int(ps)}u, "
+                   f"(uint8_t){off}, {c['min']}, {c['max']}}}, \\")
+    out.append("}")
+    out.append("")
+    return out
+
+
 def c_cultures(model: dict) -> str:
     """The firmware's culture table: culture id -> gesture, G_base and T_base."""
     out = [
@@ -266,9 +452,21 @@ def py_module(model: dict) -> str:
         f"CRC_CHECK = 0x{fr['crc_check']:04X}",
         f"BAUD = {fr['baud']}",
         f"Q15_ONE = {model['q15']['one']}",
+        f"Q15_FALLBACK = {model['q15']['fallback']}  # g_neutral's alpha = beta",
     ]
     for key, value in tm.items():
         out.append(f"{key.upper()} = {value}")
+    for key, value in model["limits"].items():
+        out.append(f"{key.upper()} = {value}")
+    for key, value in model["pins"].items():
+        if key != "servo":
+            out.append(f"{key.upper()}_PIN = {value}")
+    out.append(f"CONFIG_LAYOUT = 0x{model['config_layout']:04X}")
+    ee = model["eeprom"]
+    for key, value in ee.items():
+        out.append(f"EEPROM_{key.upper()} = {tuple(value) if isinstance(value, list) else value}")
+    out.append(f"CONFIG_DATA_BYTES = {config_data_bytes(model)}")
+    out.append(f"CONFIG_IMAGE_BYTES = {ee['header_bytes'] + config_data_bytes(model) + model['frame']['crc_bytes']}")
     out.append("")
     for enum in model["enums"]:
         base = "IntFlag" if enum["name"] in ("capability", "status_flag") else "IntEnum"
@@ -280,6 +478,8 @@ def py_module(model: dict) -> str:
         for vname, value, doc in enum["values"]:
             out.append(f"    {vname.upper()} = {value}  # {doc}")
         out.append("")
+    out.extend(py_tables(model))
+    out.append("")
     out.append("")
     out.append("@dataclass(frozen=True)")
     out.append("class Message:")
@@ -328,6 +528,43 @@ def py_module(model: dict) -> str:
     return "\n".join(out) + "\n"
 
 
+def py_tables(model: dict) -> list[str]:
+    """SERVO_PINS, EVENT_DETAIL and CONFIG_SPECS for the host."""
+    servos = enum_values(model, "servo")
+    out = ["", "", "# Arduino Uno pin of each servo channel (DESIGN section 2)."]
+    out.append("SERVO_PINS: dict[Servo, int] = {" +
+               ", ".join(f"Servo.{n.upper()}: {pin}" for (n, _v, _d), pin in zip(servos, model["pins"]["servo"])) + "}")
+    out.append("")
+    out.append("# The enum EVENT.detail holds for an event kind (the others send 0).")
+    out.append("EVENT_DETAIL: dict[EventKind, type[IntEnum]] = {" +
+               ", ".join(f"EventKind.{k.upper()}: {cls_name(v)}" for k, v in model["event_detail"].items()) + "}")
+    out.append("")
+    out.append("")
+    out.append("@dataclass(frozen=True)")
+    out.append("class ConfigSpec:")
+    out.append('    """One configuration key: its default (a tuple per servo for per-servo keys), range, unit and meaning."""')
+    out.append("")
+    out.append("    key: ConfigKey")
+    out.append("    type: str")
+    out.append("    default: int | tuple[int, ...]")
+    out.append("    minimum: int")
+    out.append("    maximum: int")
+    out.append("    per_servo: bool")
+    out.append("    unit: str")
+    out.append("    doc: str")
+    out.append("")
+    out.append("")
+    out.append("CONFIG_SPECS: dict[ConfigKey, ConfigSpec] = {")
+    for c in model["config"]:
+        ps = bool(c.get("per_servo"))
+        default = tuple(servo_defaults(c, len(servos))) if ps else c["default"]
+        out.append(f"    ConfigKey.{c['name'].upper()}: ConfigSpec(ConfigKey.{c['name'].upper()}, {c['type']!r}, {default!r}, "
+                   f"{c['min']}, {c['max']}, {ps}, {c['unit']!r},")
+        out.append(f"                                {c['doc']!r}),")
+    out.append("}")
+    return out
+
+
 def md_section(model: dict) -> str:
     """PROTOCOL.md's generated part: frame constants, message layouts, enums and cultures."""
     fr = model["frame"]
@@ -354,6 +591,30 @@ def md_section(model: dict) -> str:
                 out.append(f"| {span} | `{fname}` | {ftype} | {doc} |")
                 off += n
             out.append("")
+    out.append("### Configuration keys")
+    out.append("")
+    out.append(f"EEPROM layout id `0x{model['config_layout']:04X}`. Per-servo keys take the servo index, the others index 0.")
+    out.append("")
+    out.append("| id | key | type | default | range | unit | meaning |")
+    out.append("|---|---|---|---|---|---|---|")
+    for c in model["config"]:
+        d = c["default"]
+        default = ", ".join(map(str, d)) if isinstance(d, list) else str(d)
+        if c.get("per_servo") and not isinstance(d, list):
+            default += " (every servo)"
+        out.append(f"| {c['id']} | `{c['name']}` | {c['type']} | {default} | {c['min']}..{c['max']} | {c['unit']} | {c['doc']} |")
+    out.append("")
+    out.append("### Pins and limits")
+    out.append("")
+    servos = enum_values(model, "servo")
+    out.append("Servo pins: " + ", ".join(f"{n} D{p}" for (n, _v, _d), p in zip(servos, model["pins"]["servo"])) +
+               "; " + ", ".join(f"{k} D{v}" for k, v in model["pins"].items() if k != "servo") + ".")
+    out.append("")
+    out.append("Limits: " + ", ".join(f"`{k}` = {v}" for k, v in model["limits"].items()) +
+               f"; g_neutral's alpha = beta = {model['q15']['fallback']} (Q1.15).")
+    out.append("")
+    out.append("EVENT detail: " + ", ".join(f"`{k}` -> `{v}`" for k, v in model["event_detail"].items()) + "; 0 otherwise.")
+    out.append("")
     out.append("### Enums")
     out.append("")
     for enum in model["enums"]:

@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x9A1F30D7
+SCHEMA_HASH = 0x07BD09E5
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -19,11 +19,31 @@ CRC_INIT = 0xFFFF
 CRC_CHECK = 0x29B1
 BAUD = 115200
 Q15_ONE = 32768
+Q15_FALLBACK = 27853  # g_neutral's alpha = beta
 HEARTBEAT_MS = 250
 HOST_LOST_MS = 1000
 RETRANSMIT_MS = 40
 RETRIES = 5
 HELLO_WAIT_MS = 3000
+PULSE_MIN_US = 500
+PULSE_MAX_US = 2500
+SERVO_FRAME_US = 20000
+ZONE_REACH_MM = 4300
+ESTOP_DEBOUNCE_MS = 10
+ESTOP_RELEASE_MS = 1000
+SONAR_TRIG_PIN = 4
+SONAR_ECHO_PIN = 2
+ESTOP_PIN = 7
+LED_PIN = 13
+CONFIG_LAYOUT = 0x0024
+EEPROM_MAGIC = 94
+EEPROM_HEADER_BYTES = 5
+EEPROM_SLOTS = (128, 256)
+EEPROM_LEGACY_ADDR = 0
+EEPROM_LEGACY_LAYOUT = 1
+EEPROM_LEGACY_DATA_BYTES = 61
+CONFIG_DATA_BYTES = 64
+CONFIG_IMAGE_BYTES = 71
 
 
 class Gesture(IntEnum):
@@ -71,14 +91,16 @@ class EventKind(IntEnum):
     GESTURE_STARTED = 5  # detail = gesture; the host starts speech now
     GESTURE_DONE = 6  # detail = gesture
     GESTURE_ABORTED = 7  # detail = gesture
-    FALLBACK_USED = 8  # no GREET in time or host lost: g_neutral performed
-    SENSOR_FAULT = 9  # detail = 1 no echo, 2 echo stuck high
+    FALLBACK_USED = 8  # no GREET in time or host lost: g_neutral performed; detail = fallback_reason
+    SENSOR_FAULT = 9  # detail = sensor_fault_kind
     SENSOR_OK = 10  # the sonar recovered
     HOST_LOST = 11  # no frame from the host for host_lost_ms
     HOST_FOUND = 12  # a frame from the host after host_lost
     CONFIG_DEFAULTS = 13  # EEPROM blank or corrupt: defaults loaded
-    STOPPED = 14  # STOP latched
-    RESUMED = 15  # RESUME cleared the latch
+    STOPPED = 14  # STOP latched; detail = stop_reason
+    RESUMED = 15  # RESUME cleared the host's latch
+    ESTOP_OPEN = 16  # the e-stop loop opened: STOP latched with reason e-stop, every joint holds
+    ESTOP_RELEASED = 17  # the loop was closed for estop_release_ms: released to idle, nothing moves by itself
 
 
 class NackReason(IntEnum):
@@ -98,21 +120,25 @@ class NackReason(IntEnum):
     EEPROM = 12  # EEPROM write failed verification
 
 
-class ConfigKey(IntEnum):
-    """CONFIG_GET / CONFIG_SET keys. Servo keys take the servo's index; others index 0."""
+class FallbackReason(IntEnum):
+    """EVENT fallback_used detail: why the firmware greeted on its own."""
 
-    D_MIN_MM = 1  # inner edge of the social zone (default 500)
-    D_MAX_MM = 2  # outer edge of the social zone (default 2500)
-    DWELL_MS = 3  # time inside the zone before it counts as entered (default 300)
-    HYSTERESIS_MM = 4  # hysteresis on both zone edges (default 150)
-    LEAVE_MS = 5  # time beyond d_max + hysteresis to count as left (default 1000)
-    HOST_TIMEOUT_MS = 6  # wait for GREET after zone entered (default 1500)
-    BASE_FITTED = 7  # 1 when a continuous-rotation base servo is fitted on D11
-    SERVO_MIN_US = 8  # servo calibrated minimum pulse
-    SERVO_MAX_US = 9  # servo calibrated maximum pulse
-    SERVO_NEUTRAL_US = 10  # servo pulse at the neutral pose
-    SERVO_DIRECTION = 11  # 1 or -1: sign of a positive excursion
-    SERVO_US_PER_10DEG = 12  # pulse change for 10 degrees of excursion
+    TIMEOUT = 1  # no GREET within host_timeout_ms of zone entered
+    NO_HOST = 2  # the host is lost (no frame for host_lost_ms)
+
+
+class StopReason(IntEnum):
+    """EVENT stopped detail: which latch stopped the robot."""
+
+    HOST = 1  # STOP from the host (RESUME clears it)
+    ESTOP = 2  # the D7 e-stop loop opened (closing it for estop_release_ms clears it)
+
+
+class SensorFaultKind(IntEnum):
+    """EVENT sensor_fault detail: what is wrong with the sonar."""
+
+    NO_ECHO = 1  # no echo for about 0.9 s
+    STUCK_HIGH = 2  # the echo line is stuck high
 
 
 class Servo(IntEnum):
@@ -141,6 +167,80 @@ class StatusFlag(IntFlag):
     LATCHED = 2  # STOP latched
     SENSOR_FAULT = 4  # the sonar is in fault
     CONFIG_DEFAULT = 8  # running on default configuration
+    ESTOP_OPEN = 16  # the D7 e-stop loop is open, or was and has not yet been closed for estop_release_ms
+
+
+class ConfigKey(IntEnum):
+    """CONFIG_GET / CONFIG_SET keys (the [[config]] entries). Servo keys take the servo's index; others index 0."""
+
+    D_MIN_MM = 1  # inner edge of the social zone (default 500 mm, 100..3000)
+    D_MAX_MM = 2  # outer edge of the social zone (default 2500 mm, 300..4000)
+    DWELL_MS = 3  # time inside the zone before it counts as entered (default 300 ms, 0..10000)
+    HYSTERESIS_MM = 4  # hysteresis on both zone edges (default 150 mm, 0..1000)
+    LEAVE_MS = 5  # time beyond d_max + hysteresis to count as left (default 1000 ms, 100..30000)
+    HOST_TIMEOUT_MS = 6  # wait for GREET after zone entered, then the fallback greeting (default 1500 ms, 100..30000)
+    BASE_FITTED = 7  # 1 when a continuous-rotation base servo is fitted on D11 (default 0, 0..1)
+    SERVO_MIN_US = 8  # servo calibrated minimum pulse (default 800 us, 500..2500)
+    SERVO_MAX_US = 9  # servo calibrated maximum pulse (default 2200 us, 500..2500)
+    SERVO_NEUTRAL_US = 10  # servo pulse at the neutral pose (stop, for the base drive) (default 1500 us, 500..2500)
+    SERVO_DIRECTION = 11  # 1 or -1: sign of a positive excursion (default 1, -1..1)
+    SERVO_US_PER_10DEG = 12  # pulse change for 10 degrees of excursion (default 111 us, 10..250)
+    ESTOP_ENABLED = 13  # 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1)
+    SLEW_US_PER_FRAME = 14  # largest change of a joint's pulse from one 20 ms servo frame to the next (default 60 us, 5..2000)
+
+
+
+# Arduino Uno pin of each servo channel (DESIGN section 2).
+SERVO_PINS: dict[Servo, int] = {Servo.HEAD: 9, Servo.TORSO: 10, Servo.LEFT_SHOULDER: 5, Servo.RIGHT_SHOULDER: 6, Servo.RIGHT_ELBOW: 3, Servo.BASE: 11}
+
+# The enum EVENT.detail holds for an event kind (the others send 0).
+EVENT_DETAIL: dict[EventKind, type[IntEnum]] = {EventKind.GESTURE_STARTED: Gesture, EventKind.GESTURE_DONE: Gesture, EventKind.GESTURE_ABORTED: Gesture, EventKind.FALLBACK_USED: FallbackReason, EventKind.SENSOR_FAULT: SensorFaultKind, EventKind.STOPPED: StopReason}
+
+
+@dataclass(frozen=True)
+class ConfigSpec:
+    """One configuration key: its default (a tuple per servo for per-servo keys), range, unit and meaning."""
+
+    key: ConfigKey
+    type: str
+    default: int | tuple[int, ...]
+    minimum: int
+    maximum: int
+    per_servo: bool
+    unit: str
+    doc: str
+
+
+CONFIG_SPECS: dict[ConfigKey, ConfigSpec] = {
+    ConfigKey.D_MIN_MM: ConfigSpec(ConfigKey.D_MIN_MM, 'u16', 500, 100, 3000, False, 'mm',
+                                'inner edge of the social zone'),
+    ConfigKey.D_MAX_MM: ConfigSpec(ConfigKey.D_MAX_MM, 'u16', 2500, 300, 4000, False, 'mm',
+                                'outer edge of the social zone'),
+    ConfigKey.DWELL_MS: ConfigSpec(ConfigKey.DWELL_MS, 'u16', 300, 0, 10000, False, 'ms',
+                                'time inside the zone before it counts as entered'),
+    ConfigKey.HYSTERESIS_MM: ConfigSpec(ConfigKey.HYSTERESIS_MM, 'u16', 150, 0, 1000, False, 'mm',
+                                'hysteresis on both zone edges'),
+    ConfigKey.LEAVE_MS: ConfigSpec(ConfigKey.LEAVE_MS, 'u16', 1000, 100, 30000, False, 'ms',
+                                'time beyond d_max + hysteresis to count as left'),
+    ConfigKey.HOST_TIMEOUT_MS: ConfigSpec(ConfigKey.HOST_TIMEOUT_MS, 'u16', 1500, 100, 30000, False, 'ms',
+                                'wait for GREET after zone entered, then the fallback greeting'),
+    ConfigKey.BASE_FITTED: ConfigSpec(ConfigKey.BASE_FITTED, 'u8', 0, 0, 1, False, '',
+                                '1 when a continuous-rotation base servo is fitted on D11'),
+    ConfigKey.SERVO_MIN_US: ConfigSpec(ConfigKey.SERVO_MIN_US, 'u16', (800, 800, 800, 800, 800, 800), 500, 2500, True, 'us',
+                                'servo calibrated minimum pulse'),
+    ConfigKey.SERVO_MAX_US: ConfigSpec(ConfigKey.SERVO_MAX_US, 'u16', (2200, 2200, 2200, 2200, 2200, 2200), 500, 2500, True, 'us',
+                                'servo calibrated maximum pulse'),
+    ConfigKey.SERVO_NEUTRAL_US: ConfigSpec(ConfigKey.SERVO_NEUTRAL_US, 'u16', (1500, 1500, 1500, 1500, 1500, 1500), 500, 2500, True, 'us',
+                                'servo pulse at the neutral pose (stop, for the base drive)'),
+    ConfigKey.SERVO_DIRECTION: ConfigSpec(ConfigKey.SERVO_DIRECTION, 'i8', (1, 1, 1, 1, 1, 1), -1, 1, True, '',
+                                '1 or -1: sign of a positive excursion'),
+    ConfigKey.SERVO_US_PER_10DEG: ConfigSpec(ConfigKey.SERVO_US_PER_10DEG, 'u8', (111, 111, 111, 111, 111, 111), 10, 250, True, 'us',
+                                'pulse change for 10 degrees of excursion'),
+    ConfigKey.ESTOP_ENABLED: ConfigSpec(ConfigKey.ESTOP_ENABLED, 'u8', 1, 0, 1, False, '',
+                                '1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot)'),
+    ConfigKey.SLEW_US_PER_FRAME: ConfigSpec(ConfigKey.SLEW_US_PER_FRAME, 'u16', 60, 5, 2000, False, 'us',
+                                "largest change of a joint's pulse from one 20 ms servo frame to the next"),
+}
 
 
 @dataclass(frozen=True)

@@ -26,11 +26,9 @@ STEPS = {"rules": 0}
 
 
 def default_config() -> dict[tuple[int, int], int]:
-    cfg = {(K.D_MIN_MM, 0): 500, (K.D_MAX_MM, 0): 2500, (K.DWELL_MS, 0): 300, (K.HYSTERESIS_MM, 0): 150,
-           (K.LEAVE_MS, 0): 1000, (K.HOST_TIMEOUT_MS, 0): 1500, (K.BASE_FITTED, 0): 0}
-    for ch in range(6):
-        cfg.update({(K.SERVO_MIN_US, ch): 800, (K.SERVO_MAX_US, ch): 2200, (K.SERVO_NEUTRAL_US, ch): 1500,
-                    (K.SERVO_DIRECTION, ch): 1, (K.SERVO_US_PER_10DEG, ch): 111})
+    cfg = {}
+    for key, spec in P.CONFIG_SPECS.items():
+        cfg.update({(key, ch): v for ch, v in enumerate(spec.default)} if spec.per_servo else {(key, 0): spec.default})
     return cfg
 
 
@@ -39,7 +37,7 @@ def limits(cfg: dict) -> dict[int, tuple[int, int, bool]]:
 
 
 seqs = st.integers(0, 255)
-q15 = st.one_of(st.just(32768), st.just(27853), st.integers(1, 32768), st.integers(0, 40000))
+q15 = st.one_of(st.just(P.Q15_ONE), st.just(P.Q15_FALLBACK), st.integers(1, 32768), st.integers(0, 40000))
 greets = st.builds(P.Greet, culture_id=st.integers(0, 12), gesture=st.integers(0, 10), alpha_q15=q15,
                    beta_q15=q15, tone=st.integers(0, 2))
 valid_greets = st.builds(P.Greet, culture_id=st.integers(0, len(P.CULTURES) - 1), gesture=st.integers(0, 7),
@@ -64,7 +62,9 @@ class FirmwareMachine(RuleBasedStateMachine):
     def power_on(self) -> None:
         self.sim = Sim(sanitized=True)
         self.cfg = default_config()
-        self.saved: dict | None = None
+        # the two EEPROM slots as the model sees them: (config saved there, bits flipped since), and the one in force
+        self.slots: list[tuple[dict | None, set]] = [(None, set()), (None, set())]
+        self.active = 0
         self.save_snapshots: dict[int, dict] = {}
         self.save_seqs: set[int] = set()
         self.cal_history: list[tuple[int, dict]] = [(0, limits(self.cfg))]
@@ -195,12 +195,19 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.fault = kind
         self.sim.fault(kind)
 
-    @rule(corrupt=st.booleans(), where=st.integers(0, CONFIG_IMAGE_BYTES - 1), bit=st.integers(0, 7))
-    def reset(self, corrupt, where, bit):
-        """Reset the board (as opening the port does), optionally with one bit of the EEPROM image flipped."""
+    def slot_valid(self, slot: int) -> bool:
+        cfg, flips = self.slots[slot]
+        return cfg is not None and not flips  # CRC-16 detects every 1-3 bit error in an image this size
+
+    @rule(corrupt=st.booleans(), slot=st.integers(0, 1), where=st.integers(0, CONFIG_IMAGE_BYTES - 1),
+          bit=st.integers(0, 7))
+    def reset(self, corrupt, slot, where, bit):
+        """Reset the board (as opening the port does), optionally with one bit of an EEPROM slot flipped."""
         self.settle_saves()
         if corrupt:
-            self.sim.eeprom_poke(where, self.sim.eeprom(where) ^ (1 << bit))
+            addr = P.EEPROM_SLOTS[slot] + where
+            self.sim.eeprom_poke(addr, self.sim.eeprom(addr) ^ (1 << bit))
+            self.slots[slot][1].symmetric_difference_update({(where, bit)})
         self.settle(0)
         self.sim.reset()
         self.expect_boot_hello = True
@@ -212,8 +219,12 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.greetings_this_visit = 0
         self.latched = False  # the firmware's STOP latch, followed from its events
         self.below_since_us = None
-        expect_defaults = corrupt or self.saved is None
-        self.cfg = default_config() if expect_defaults else dict(self.saved)
+        if not self.slot_valid(self.active) and self.slot_valid(self.active ^ 1):
+            self.active ^= 1  # the newer image is damaged: the older one is in force
+        expect_defaults = not self.slot_valid(self.active)
+        if expect_defaults:
+            self.active = 0  # with no valid slot the next save goes to slot 1
+        self.cfg = default_config() if expect_defaults else dict(self.slots[self.active][0])
         self.cal_history.append((self.boot_us, limits(self.cfg)))
         start = len(self.sim.frames)
         self.settle(5)
@@ -222,7 +233,6 @@ class FirmwareMachine(RuleBasedStateMachine):
         defaults = any(isinstance(m, P.Event) and m.event == E.CONFIG_DEFAULTS for m in boot)
         if expect_defaults:
             assert defaults, "blank or corrupt EEPROM without CONFIG_DEFAULTS"  # invariant 12
-            self.saved = None
         else:
             assert not defaults, "a good EEPROM image was not loaded"
 
@@ -285,7 +295,8 @@ class FirmwareMachine(RuleBasedStateMachine):
                     self.save_answers.append((m.acked_seq, reason))
                     snap = self.save_snapshots.pop(m.acked_seq, None)
                     if reason == 0 and snap is not None:
-                        self.saved = snap
+                        self.active ^= 1  # a save writes the slot not in force, then puts it in force
+                        self.slots[self.active] = (snap, set())
                 else:
                     self.answers.append((m.acked_seq, m.acked_msg, reason))
                 if reason == 0 and m.acked_msg == P.ConfigDefaults.ID:

@@ -49,6 +49,9 @@ static struct sim {
     uint8_t eeprom[SIM_EEPROM_BYTES];
     uint64_t eeprom_busy_until_us;
     int eeprom_fail;
+    uint32_t eeprom_addr;        /* the byte being written until eeprom_busy_until_us */
+    uint64_t eeprom_writes;
+    int estop_open;              /* the D7 loop is open (the power-on default is closed) */
     int led;
     uint32_t problems[6];
 } S;
@@ -121,10 +124,27 @@ void sim_power_on(uint32_t clock_offset_us, uint32_t tick_us)
     boot();
 }
 
-/* Reset the board: EEPROM and clock kept, UART emptied, core restarted. */
+/* Reset the board: EEPROM and clock kept, UART emptied, core restarted. A byte whose write is still
+ * in progress is left erased (0xFF): the ATmega328P erases, then writes, and a reset ends both. */
 void sim_reset(void)
 {
+    if (!hal_eeprom_ready()) {
+        S.eeprom[S.eeprom_addr] = 0xFFu;
+        S.eeprom_busy_until_us = S.now_us;
+    }
     boot();
+}
+
+/* Open (0) or close (1) the e-stop loop on D7. */
+void sim_set_estop_closed(int closed)
+{
+    S.estop_open = !closed;
+}
+
+/* EEPROM byte writes started since power on. */
+uint64_t sim_eeprom_writes(void)
+{
+    return S.eeprom_writes;
 }
 
 /* Simulated time since power on. */
@@ -456,7 +476,15 @@ void hal_eeprom_write(uint16_t addr, uint8_t value)
     if (!S.eeprom_fail) {
         S.eeprom[addr] = value;
     }
+    S.eeprom_addr = addr;
+    S.eeprom_writes++;
     S.eeprom_busy_until_us = S.now_us + SIM_EEPROM_WRITE_US;
+}
+
+/* HAL: the e-stop loop is closed. */
+bool hal_estop_closed(void)
+{
+    return !S.estop_open;
 }
 
 /* HAL: the status LED. */

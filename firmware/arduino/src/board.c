@@ -1,8 +1,8 @@
-/* board.c: EEPROM and the status LED of the HAL on the ATmega328P. */
+/* board.c: EEPROM, the status LED and the e-stop loop of the HAL on the ATmega328P. */
 #include <avr/eeprom.h>  /* eeprom_read_byte, eeprom_update_byte, eeprom_is_ready */
 
 #include "board.h"
-#include "seagr_hal.h"   /* hal_eeprom_*, hal_led */
+#include "seagr_hal.h"   /* hal_eeprom_*, hal_led, hal_estop_closed */
 
 #define EEPROM_BYTES 1024u
 
@@ -45,4 +45,17 @@ void hal_led(bool on)
     } else {
         PORTB &= (uint8_t)~_BV(BOARD_LED_BIT);
     }
+}
+
+/* E-stop loop pin as input with its pull-up on. */
+void board_estop_init(void)
+{
+    DDRD &= (uint8_t)~_BV(BOARD_ESTOP_BIT);
+    PORTD |= _BV(BOARD_ESTOP_BIT);
+}
+
+/* True while the normally-closed loop pulls D7 to GND. */
+bool hal_estop_closed(void)
+{
+    return (PIND & _BV(BOARD_ESTOP_BIT)) == 0u;
 }

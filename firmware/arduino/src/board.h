@@ -2,28 +2,26 @@
 #ifndef SEAGR_BOARD_H
 #define SEAGR_BOARD_H
 
-#include <avr/io.h>  /* PORTB, PORTD, DDRx, PINx */
-#include <stdint.h>  /* uint32_t */
+#include <avr/io.h>          /* PORTB, PORTD, DDRx, PINx */
+#include <stdint.h>           /* uint32_t */
+#include "seagr_protocol.h"   /* SEAGR_PIN_* and SEAGR_SERVO_PORT*: the pin map of protocol/seagr.toml */
 
 #ifdef __cplusplus
 extern "C" {
 #endif
 
-/* Servo pins, in the order of enum seagr_servo: head D9 (PB1), torso D10 (PB2),
- * left shoulder D5 (PD5), right shoulder D6 (PD6), right elbow D3 (PD3), base D11 (PB3). */
-#define BOARD_SERVO_HEAD_BIT PB1
-#define BOARD_SERVO_TORSO_BIT PB2
-#define BOARD_SERVO_LSHOULDER_BIT PD5
-#define BOARD_SERVO_RSHOULDER_BIT PD6
-#define BOARD_SERVO_RELBOW_BIT PD3
-#define BOARD_SERVO_BASE_BIT PB3
-
-/* HC-SR04: TRIG on D4 (PD4), ECHO on D2 (PD2, INT0). */
-#define BOARD_SONAR_TRIG_BIT PD4
-#define BOARD_SONAR_ECHO_BIT PD2
-
-/* Status LED on D13 (PB5). */
-#define BOARD_LED_BIT PB5
+/* The pin map is generated from protocol/seagr.toml [pins]; this layer drives TRIG, ECHO and the e-stop
+ * on PORTD and the LED on PORTB, and the servo channels through SEAGR_SERVO_PORTB/PORTD_BITS. */
+#if SEAGR_PIN_SONAR_TRIG_ON_PORTB || SEAGR_PIN_SONAR_ECHO_ON_PORTB || SEAGR_PIN_ESTOP_ON_PORTB || !SEAGR_PIN_LED_ON_PORTB
+#error "board layer: TRIG, ECHO and the e-stop must be on PORTD, the LED on PORTB"
+#endif
+#if SEAGR_PIN_SONAR_ECHO != 2
+#error "board layer: ECHO must be on D2 (INT0)"
+#endif
+#define BOARD_SONAR_TRIG_BIT SEAGR_PIN_SONAR_TRIG_BIT
+#define BOARD_SONAR_ECHO_BIT SEAGR_PIN_SONAR_ECHO_BIT
+#define BOARD_ESTOP_BIT SEAGR_PIN_ESTOP_BIT
+#define BOARD_LED_BIT SEAGR_PIN_LED_BIT
 
 /* Timer1 runs free at F_CPU / 8: two ticks per microsecond. */
 #define BOARD_T1_TICKS_PER_US 2u
@@ -42,6 +40,9 @@ void board_uart_init(void);
 
 /* Status LED pin as output, off. */
 void board_led_init(void);
+
+/* E-stop loop pin as input with its pull-up on (an open loop then reads high: stopped). */
+void board_estop_init(void);
 
 #ifdef __cplusplus
 }

@@ -11,6 +11,7 @@ static uint8_t loop_count;
 void setup()
 {
     board_led_init();
+    board_estop_init();
     board_servo_init();
     board_sonar_init();
     board_uart_init();

@@ -5,21 +5,17 @@
 #include "board.h"
 #include "seagr_hal.h"      /* hal_servo_write_us, SEAGR_SERVO_COUNT */
 
-#define SERVO_FRAME_US 20000u
-#define SERVO_MIN_US 500u
-#define SERVO_MAX_US 2500u
+#define SERVO_FRAME_US SEAGR_SERVO_FRAME_US
+#define SERVO_MIN_US SEAGR_PULSE_MIN_US
+#define SERVO_MAX_US SEAGR_PULSE_MAX_US
 #define SERVO_SLOT_GAP 0xFFu  /* the rest of the frame after the last pulse */
 
-#define SERVO_MASK_B (_BV(BOARD_SERVO_HEAD_BIT) | _BV(BOARD_SERVO_TORSO_BIT) | _BV(BOARD_SERVO_BASE_BIT))
-#define SERVO_MASK_D (_BV(BOARD_SERVO_LSHOULDER_BIT) | _BV(BOARD_SERVO_RSHOULDER_BIT) | _BV(BOARD_SERVO_RELBOW_BIT))
+#define SERVO_MASK_B SEAGR_SERVO_PORTB_MASK
+#define SERVO_MASK_D SEAGR_SERVO_PORTD_MASK
 
-/* Each channel's pin as its bit in PORTB or PORTD, in the order of enum seagr_servo. */
-static const uint8_t servo_bit_b[SEAGR_SERVO_COUNT] = {
-    _BV(BOARD_SERVO_HEAD_BIT), _BV(BOARD_SERVO_TORSO_BIT), 0, 0, 0, _BV(BOARD_SERVO_BASE_BIT)
-};
-static const uint8_t servo_bit_d[SEAGR_SERVO_COUNT] = {
-    0, 0, _BV(BOARD_SERVO_LSHOULDER_BIT), _BV(BOARD_SERVO_RSHOULDER_BIT), _BV(BOARD_SERVO_RELBOW_BIT), 0
-};
+/* Each channel's pin as its bit in PORTB or PORTD, in the order of enum seagr_servo (generated pin map). */
+static const uint8_t servo_bit_b[SEAGR_SERVO_COUNT] = SEAGR_SERVO_PORTB_BITS;
+static const uint8_t servo_bit_d[SEAGR_SERVO_COUNT] = SEAGR_SERVO_PORTD_BITS;
 
 /* Pulse widths in microseconds, 0 = off; written by the main loop, read by the ISR. */
 static volatile uint16_t servo_pulse_us[SEAGR_SERVO_COUNT];

@@ -1,49 +1,37 @@
-/* seagr_config.h: the robot's configuration (gate distances and times, servo calibration), its limits and its EEPROM image. */
+/* seagr_config.h: the robot's configuration (generated struct, defaults and ranges), its consistency rules and its two-slot EEPROM images. */
 #ifndef SEAGR_CONFIG_H
 #define SEAGR_CONFIG_H
 
 #include <stdbool.h>         /* bool */
 #include <stdint.h>          /* uint16_t ... */
 #include "seagr_hal.h"       /* SEAGR_SERVO_COUNT */
-#include "seagr_protocol.h"  /* enum seagr_config_key, enum seagr_nack_reason, SEAGR_MUST_CHECK */
+#include "seagr_protocol.h"  /* seagr_config_t, SEAGR_CONFIG_*, enum seagr_nack_reason, SEAGR_MUST_CHECK */
 
 #ifdef __cplusplus
 extern "C" {
 #endif
 
-/* Hard limits of every servo output, whatever the calibration says (DESIGN section 2). */
-#define SEAGR_PULSE_MIN_US 500u
-#define SEAGR_PULSE_MAX_US 2500u
+#if SEAGR_EEPROM_SLOTS != 2
+#error "seagr_config.h: two EEPROM slots expected"
+#endif
 
-/* One servo's calibration. */
-typedef struct seagr_servo_cal {
-    uint16_t min_us;        /* calibrated minimum pulse */
-    uint16_t max_us;        /* calibrated maximum pulse */
-    uint16_t neutral_us;    /* pulse at the neutral pose (stop, for the base drive) */
-    int8_t direction;       /* +1 or -1: sign of a positive excursion */
-    uint8_t us_per_10deg;   /* pulse change for 10 degrees */
-} seagr_servo_cal_t;
+/* EEPROM slot image (protocol/seagr.toml [eeprom]): magic, layout id (u16 LE), sequence number, data
+ * length, data (every key in id order), CRC-16/CCITT-FALSE (big-endian) over all before it. Two slots;
+ * the valid one with the newer sequence number wins, and a save always writes the other one, CRC last. */
+#define SEAGR_CONFIG_MAGIC SEAGR_EEPROM_MAGIC
+#define SEAGR_CONFIG_HEADER_BYTES SEAGR_EEPROM_HEADER_BYTES
+#define SEAGR_CONFIG_IMAGE_BYTES (SEAGR_CONFIG_HEADER_BYTES + SEAGR_CONFIG_DATA_BYTES + SEAGR_CRC_BYTES)
+#define SEAGR_CONFIG_SLOT_ADDR(slot) ((slot) ? SEAGR_EEPROM_SLOT1_ADDR : SEAGR_EEPROM_SLOT0_ADDR)
+#define SEAGR_CONFIG_SLOTS SEAGR_EEPROM_SLOTS
 
-/* Everything CONFIG_GET / CONFIG_SET can reach. */
-typedef struct seagr_config {
-    uint16_t d_min_mm;
-    uint16_t d_max_mm;
-    uint16_t dwell_ms;
-    uint16_t hysteresis_mm;
-    uint16_t leave_ms;
-    uint16_t host_timeout_ms;
-    uint8_t base_fitted;
-    seagr_servo_cal_t servo[SEAGR_SERVO_COUNT];
-} seagr_config_t;
+/* The image of firmware 1.0 (magic, layout 1, 61 data bytes = keys 1-12, CRC): read only when
+ * neither slot is valid, so a board updated from it keeps its calibration. */
+#define SEAGR_CONFIG_LEGACY_ADDR SEAGR_EEPROM_LEGACY_ADDR
+#define SEAGR_CONFIG_LEGACY_LAYOUT SEAGR_EEPROM_LEGACY_LAYOUT
+#define SEAGR_CONFIG_LEGACY_DATA_BYTES SEAGR_EEPROM_LEGACY_DATA_BYTES
+#define SEAGR_CONFIG_LEGACY_IMAGE_BYTES (3u + SEAGR_CONFIG_LEGACY_DATA_BYTES + SEAGR_CRC_BYTES)
 
-/* EEPROM image: magic, layout version, data length, data, CRC-16/CCITT-FALSE (big-endian) over all before it. */
-#define SEAGR_CONFIG_MAGIC 0x5Eu
-#define SEAGR_CONFIG_LAYOUT 1u
-#define SEAGR_CONFIG_DATA_BYTES (13u + 8u * SEAGR_SERVO_COUNT)
-#define SEAGR_CONFIG_IMAGE_BYTES (3u + SEAGR_CONFIG_DATA_BYTES + 2u)
-#define SEAGR_CONFIG_EEPROM_ADDR 0u
-
-/* Fill cfg with the defaults (d_min 500 mm, d_max 2500 mm, dwell 300 ms, ...). */
+/* Fill cfg with the defaults of protocol/seagr.toml. */
 void seagr_config_defaults(seagr_config_t *cfg);
 
 /* True when every value is inside its range and the values agree with each other. */
@@ -55,14 +43,23 @@ SEAGR_MUST_CHECK uint8_t seagr_config_get(const seagr_config_t *cfg, uint8_t key
 /* Change one value, all or nothing; 0 or a seagr_nack_reason (bad_key, bad_value). */
 SEAGR_MUST_CHECK uint8_t seagr_config_set(seagr_config_t *cfg, uint8_t key, uint8_t index, int16_t value);
 
-/* True for the keys that take a servo index (servo_min_us ... servo_us_per_10deg). */
+/* True for the keys that take a servo index. */
 bool seagr_config_is_servo_key(uint8_t key);
 
-/* The EEPROM image of cfg. */
-void seagr_config_to_image(const seagr_config_t *cfg, uint8_t image[SEAGR_CONFIG_IMAGE_BYTES]);
+/* The slot image of cfg with sequence number seq. */
+void seagr_config_to_image(const seagr_config_t *cfg, uint8_t seq, uint8_t image[SEAGR_CONFIG_IMAGE_BYTES]);
 
-/* Decode an EEPROM image; false (cfg untouched) for a wrong magic, layout, length, CRC or an invalid value. */
+/* Decode a slot image; false (cfg untouched) for a wrong magic, layout, length, CRC or an invalid value. */
 SEAGR_MUST_CHECK bool seagr_config_from_image(const uint8_t image[SEAGR_CONFIG_IMAGE_BYTES], seagr_config_t *cfg);
+
+/* Decode a firmware 1.0 image (keys it lacks take their defaults); false (cfg untouched) when it is not a valid one. */
+SEAGR_MUST_CHECK bool seagr_config_from_legacy(const uint8_t image[SEAGR_CONFIG_LEGACY_IMAGE_BYTES], seagr_config_t *cfg);
+
+/* The sequence number of a slot image (valid only after seagr_config_from_image accepted it). */
+static inline uint8_t seagr_config_image_seq(const uint8_t image[SEAGR_CONFIG_IMAGE_BYTES])
+{
+    return image[3];
+}
 
 #ifdef __cplusplus
 }

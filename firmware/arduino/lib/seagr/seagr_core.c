@@ -10,10 +10,7 @@
 #include "seagr_sonar.h"     /* seagr_sonar_* */
 #include "seagr_util.h"      /* seagr_reached, seagr_elapsed, seagr_sat_inc, SEAGR_ROM */
 
-#define FALLBACK_Q15 27853u     /* alpha = beta = 0.85 for g_neutral */
 #define CLOSE_READINGS 2u       /* consecutive raw readings below d_min that mean too close */
-#define FALLBACK_TIMEOUT 1u     /* FALLBACK_USED detail: no GREET within host_timeout_ms */
-#define FALLBACK_NO_HOST 2u     /* FALLBACK_USED detail: host lost */
 
 uint16_t seagr_core_extra_capabilities;
 void (*seagr_core_gate_hook)(uint8_t from, uint8_t to, uint32_t now_us);
@@ -38,6 +35,8 @@ static struct core {
     uint8_t saving;          /* CONFIG_SAVE writing image[save_at...] */
     uint8_t rest_pending;    /* the calibration changed: glide to the changed rest pose next tick */
     uint8_t save_at;
+    uint8_t slot;            /* EEPROM slot holding the configuration in force (or the one to keep) */
+    uint8_t seq;             /* its sequence number */
     uint16_t greetings;
     uint16_t fallbacks;
     uint16_t step_backs;
@@ -119,7 +118,7 @@ static void fallback(uint8_t why)
     seagr_rom_copy(&c, &CULTURES[SEAGR_CULTURE_NEUTRAL], sizeof c);
     seagr_sat_inc(&core.fallbacks);
     event(SEAGR_EVENT_KIND_FALLBACK_USED, why);
-    greet(c.gesture, c.amplitude_deg, c.duration_ms, FALLBACK_Q15, FALLBACK_Q15);
+    greet(c.gesture, c.amplitude_deg, c.duration_ms, SEAGR_Q15_FALLBACK, SEAGR_Q15_FALLBACK);
 }
 
 /* Where the gate goes when a too-close, fault or STOP episode ends. */
@@ -201,9 +200,9 @@ static void gate_step(seagr_sonar_result_t r)
         if (core.latched) {
             go(SEAGR_GATE_STATE_STOPPED);  /* never greet while latched, however the gate got here */
         } else if (!core.host_online) {
-            fallback(FALLBACK_NO_HOST);
+            fallback(SEAGR_FALLBACK_REASON_NO_HOST);
         } else if (seagr_elapsed(now, core.state_since_us) >= (uint32_t)cfg->host_timeout_ms * 1000u) {
-            fallback(FALLBACK_TIMEOUT);
+            fallback(SEAGR_FALLBACK_REASON_TIMEOUT);
         }
         break;
     default:
@@ -354,7 +353,7 @@ static void on_config_save(void)
         seagr_link_answer(&core.link, SEAGR_NACK_REASON_WRONG_STATE);
         return;
     }
-    seagr_config_to_image(&core.cfg, core.image);
+    seagr_config_to_image(&core.cfg, (uint8_t)(core.seq + 1u), core.image);  /* into the other slot */
     core.saving = 1;
     core.save_at = 0;
     seagr_link_answer(&core.link, SEAGR_ANSWER_PENDING);
@@ -442,30 +441,35 @@ static void dispatch(void)
     }
 }
 
-/* Write the pending EEPROM image one byte per tick (only bytes that differ), then verify and answer. */
+/* Write the pending image into the slot not in force, one byte per tick, only the bytes that differ,
+ * in address order (the CRC last); then verify, make it the slot in force and answer. A reset before
+ * the last byte leaves this slot invalid and the other one in force. */
 static void save_step(void)
 {
     if (!core.saving || !hal_eeprom_ready()) {
         return;
     }
+    uint16_t base = SEAGR_CONFIG_SLOT_ADDR(core.slot ^ 1u);
     while (core.save_at < SEAGR_CONFIG_IMAGE_BYTES &&
-           hal_eeprom_read((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + core.save_at)) == core.image[core.save_at]) {
+           hal_eeprom_read((uint16_t)(base + core.save_at)) == core.image[core.save_at]) {
         core.save_at++;
     }
     if (core.save_at < SEAGR_CONFIG_IMAGE_BYTES) {
-        hal_eeprom_write((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + core.save_at), core.image[core.save_at]);
+        hal_eeprom_write((uint16_t)(base + core.save_at), core.image[core.save_at]);
         core.save_at++;
         return;
     }
     uint8_t reason = 0;
     for (uint8_t i = 0; i < SEAGR_CONFIG_IMAGE_BYTES; i++) {
-        if (hal_eeprom_read((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + i)) != core.image[i]) {
+        if (hal_eeprom_read((uint16_t)(base + i)) != core.image[i]) {
             reason = SEAGR_NACK_REASON_EEPROM;
         }
     }
     core.saving = 0;
     if (reason == 0u) {
         core.config_default = 0;
+        core.slot ^= 1u;
+        core.seq = seagr_config_image_seq(core.image);
     }
     seagr_link_answer_late(&core.link, reason);
 }
@@ -518,6 +522,38 @@ static void led_step(void)
     }
 }
 
+/* Read n EEPROM bytes from addr into core.image. */
+static void read_image(uint16_t addr, uint8_t n)
+{
+    for (uint8_t i = 0; i < n; i++) {
+        core.image[i] = hal_eeprom_read((uint16_t)(addr + i));
+    }
+}
+
+/* The configuration in force at boot: the valid slot with the newer sequence number, else a firmware 1.0
+ * image, else the defaults. */
+static void load_config(void)
+{
+    bool found = false;
+    for (uint8_t slot = 0; slot < SEAGR_CONFIG_SLOTS; slot++) {
+        read_image(SEAGR_CONFIG_SLOT_ADDR(slot), SEAGR_CONFIG_IMAGE_BYTES);
+        uint8_t seq = seagr_config_image_seq(core.image);
+        if ((!found || (int8_t)(uint8_t)(seq - core.seq) > 0) && seagr_config_from_image(core.image, &core.cfg)) {
+            found = true;
+            core.slot = slot;
+            core.seq = seq;
+        }
+    }
+    if (found) {
+        return;
+    }
+    read_image(SEAGR_CONFIG_LEGACY_ADDR, SEAGR_CONFIG_LEGACY_IMAGE_BYTES);
+    if (!seagr_config_from_legacy(core.image, &core.cfg)) {
+        seagr_config_defaults(&core.cfg);
+        core.config_default = 1;
+    }
+}
+
 /* Reset every piece of state, load the configuration, put the servos at rest and send HELLO. */
 void seagr_core_init(uint32_t now_us)
 {
@@ -527,14 +563,7 @@ void seagr_core_init(uint32_t now_us)
     core.state_since_us = now_us;
     core.next_heartbeat_us = now_us + SEAGR_HEARTBEAT_MS * 1000ul;
     seagr_link_init(&core.link);
-    uint8_t image[SEAGR_CONFIG_IMAGE_BYTES];
-    for (uint8_t i = 0; i < SEAGR_CONFIG_IMAGE_BYTES; i++) {
-        image[i] = hal_eeprom_read((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + i));
-    }
-    if (!seagr_config_from_image(image, &core.cfg)) {
-        seagr_config_defaults(&core.cfg);
-        core.config_default = 1;
-    }
+    load_config();
     seagr_motion_init(&core.motion, &core.cfg, now_us);
     seagr_sonar_init(&core.sonar, now_us);
     hal_led(false);

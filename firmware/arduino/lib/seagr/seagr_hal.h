@@ -2,16 +2,16 @@
 #ifndef SEAGR_HAL_H
 #define SEAGR_HAL_H
 
-#include <stdbool.h>  /* bool */
-#include <stdint.h>   /* uint8_t ... */
+#include <stdbool.h>         /* bool */
+#include <stdint.h>          /* uint8_t ... */
+#include "seagr_protocol.h"  /* SEAGR_SERVO_COUNT and the pin map (generated) */
 
 #ifdef __cplusplus
 extern "C" {
 #endif
 
-/* Servo channels, in the order of enum seagr_servo (generated): head D9, torso D10,
- * left shoulder D5, right shoulder D6, right elbow D3, base D11. */
-#define SEAGR_SERVO_COUNT 6u
+/* Servo channels: SEAGR_SERVO_COUNT, in the order of enum seagr_servo, on the pins SEAGR_PIN_SERVO_*
+ * (protocol/seagr.toml [pins]). */
 
 /* Set a servo's pulse width in microseconds from the next 20 ms frame on; 0 stops its pulses.
  * The HAL clamps to 500..2500 us again as a last line of defence. */
@@ -45,6 +45,10 @@ void hal_eeprom_write(uint16_t addr, uint8_t value);
 
 /* Status LED on D13. */
 void hal_led(bool on);
+
+/* The e-stop loop on D7 (input with pull-up, a normally-closed button to GND): true while the loop
+ * is closed (pin low). An open, cut or unwired loop reads false. The core debounces it. */
+bool hal_estop_closed(void);
 
 #ifdef __cplusplus
 }

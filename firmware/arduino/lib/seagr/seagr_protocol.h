@@ -4,6 +4,7 @@
 #define SEAGR_PROTOCOL_H
 
 #include <stdbool.h> /* bool */
+#include <stddef.h>  /* offsetof */
 #include <stdint.h>  /* uint8_t ... */
 
 #if defined(__GNUC__)
@@ -12,7 +13,7 @@
 #define SEAGR_MUST_CHECK
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x9A1F30D7UL
+#define SEAGR_SCHEMA_HASH 0x07BD09E5UL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -24,11 +25,51 @@
 #define SEAGR_CRC_CHECK 0x29B1u /* CRC of "123456789" */
 #define SEAGR_BAUD 115200UL
 #define SEAGR_Q15_ONE 32768u
+#define SEAGR_Q15_FALLBACK 27853u /* g_neutral's alpha = beta */
 #define SEAGR_HEARTBEAT_MS 250u
 #define SEAGR_HOST_LOST_MS 1000u
 #define SEAGR_RETRANSMIT_MS 40u
 #define SEAGR_RETRIES 5u
 #define SEAGR_HELLO_WAIT_MS 3000u
+#define SEAGR_PULSE_MIN_US 500u
+#define SEAGR_PULSE_MAX_US 2500u
+#define SEAGR_SERVO_FRAME_US 20000u
+#define SEAGR_ZONE_REACH_MM 4300u
+#define SEAGR_ESTOP_DEBOUNCE_MS 10u
+#define SEAGR_ESTOP_RELEASE_MS 1000u
+#define SEAGR_EEPROM_MAGIC 94u
+#define SEAGR_EEPROM_HEADER_BYTES 5u
+#define SEAGR_EEPROM_SLOTS 2u
+#define SEAGR_EEPROM_SLOT0_ADDR 128u
+#define SEAGR_EEPROM_SLOT1_ADDR 256u
+#define SEAGR_EEPROM_LEGACY_ADDR 0u
+#define SEAGR_EEPROM_LEGACY_LAYOUT 1u
+#define SEAGR_EEPROM_LEGACY_DATA_BYTES 61u
+
+/* Uno pin map (DESIGN section 2): pin number and its bit in PORTD (D0-D7) or PORTB (D8-D13). */
+#define SEAGR_PIN_SONAR_TRIG 4u /* PD4 */
+#define SEAGR_PIN_SONAR_TRIG_BIT 4u
+#define SEAGR_PIN_SONAR_TRIG_ON_PORTB 0
+#define SEAGR_PIN_SONAR_ECHO 2u /* PD2 */
+#define SEAGR_PIN_SONAR_ECHO_BIT 2u
+#define SEAGR_PIN_SONAR_ECHO_ON_PORTB 0
+#define SEAGR_PIN_ESTOP 7u /* PD7 */
+#define SEAGR_PIN_ESTOP_BIT 7u
+#define SEAGR_PIN_ESTOP_ON_PORTB 0
+#define SEAGR_PIN_LED 13u /* PB5 */
+#define SEAGR_PIN_LED_BIT 5u
+#define SEAGR_PIN_LED_ON_PORTB 1
+#define SEAGR_SERVO_COUNT 6u
+#define SEAGR_PIN_SERVO_HEAD 9u /* PB1 */
+#define SEAGR_PIN_SERVO_TORSO 10u /* PB2 */
+#define SEAGR_PIN_SERVO_LEFT_SHOULDER 5u /* PD5 */
+#define SEAGR_PIN_SERVO_RIGHT_SHOULDER 6u /* PD6 */
+#define SEAGR_PIN_SERVO_RIGHT_ELBOW 3u /* PD3 */
+#define SEAGR_PIN_SERVO_BASE 11u /* PB3 */
+#define SEAGR_SERVO_PORTB_MASK 0x0Eu
+#define SEAGR_SERVO_PORTB_BITS {0x02u, 0x04u, 0u, 0u, 0u, 0x08u} /* per channel, enum servo order */
+#define SEAGR_SERVO_PORTD_MASK 0x68u
+#define SEAGR_SERVO_PORTD_BITS {0u, 0u, 0x20u, 0x40u, 0x08u, 0u} /* per channel, enum servo order */
 
 /* Gesture primitives the firmware knows. GREET may name one as an override. */
 enum seagr_gesture {
@@ -74,16 +115,18 @@ enum seagr_event_kind {
     SEAGR_EVENT_KIND_GESTURE_STARTED = 5, /* detail = gesture; the host starts speech now */
     SEAGR_EVENT_KIND_GESTURE_DONE = 6, /* detail = gesture */
     SEAGR_EVENT_KIND_GESTURE_ABORTED = 7, /* detail = gesture */
-    SEAGR_EVENT_KIND_FALLBACK_USED = 8, /* no GREET in time or host lost: g_neutral performed */
-    SEAGR_EVENT_KIND_SENSOR_FAULT = 9, /* detail = 1 no echo, 2 echo stuck high */
+    SEAGR_EVENT_KIND_FALLBACK_USED = 8, /* no GREET in time or host lost: g_neutral performed; detail = fallback_reason */
+    SEAGR_EVENT_KIND_SENSOR_FAULT = 9, /* detail = sensor_fault_kind */
     SEAGR_EVENT_KIND_SENSOR_OK = 10, /* the sonar recovered */
     SEAGR_EVENT_KIND_HOST_LOST = 11, /* no frame from the host for host_lost_ms */
     SEAGR_EVENT_KIND_HOST_FOUND = 12, /* a frame from the host after host_lost */
     SEAGR_EVENT_KIND_CONFIG_DEFAULTS = 13, /* EEPROM blank or corrupt: defaults loaded */
-    SEAGR_EVENT_KIND_STOPPED = 14, /* STOP latched */
-    SEAGR_EVENT_KIND_RESUMED = 15, /* RESUME cleared the latch */
+    SEAGR_EVENT_KIND_STOPPED = 14, /* STOP latched; detail = stop_reason */
+    SEAGR_EVENT_KIND_RESUMED = 15, /* RESUME cleared the host's latch */
+    SEAGR_EVENT_KIND_ESTOP_OPEN = 16, /* the e-stop loop opened: STOP latched with reason e-stop, every joint holds */
+    SEAGR_EVENT_KIND_ESTOP_RELEASED = 17, /* the loop was closed for estop_release_ms: released to idle, nothing moves by itself */
 };
-#define SEAGR_EVENT_KIND_MAX 15u
+#define SEAGR_EVENT_KIND_MAX 17u
 
 /* Why a command was refused. Human text lives on the host only. */
 enum seagr_nack_reason {
@@ -102,22 +145,26 @@ enum seagr_nack_reason {
 };
 #define SEAGR_NACK_REASON_MAX 12u
 
-/* CONFIG_GET / CONFIG_SET keys. Servo keys take the servo's index; others index 0. */
-enum seagr_config_key {
-    SEAGR_CONFIG_KEY_D_MIN_MM = 1, /* inner edge of the social zone (default 500) */
-    SEAGR_CONFIG_KEY_D_MAX_MM = 2, /* outer edge of the social zone (default 2500) */
-    SEAGR_CONFIG_KEY_DWELL_MS = 3, /* time inside the zone before it counts as entered (default 300) */
-    SEAGR_CONFIG_KEY_HYSTERESIS_MM = 4, /* hysteresis on both zone edges (default 150) */
-    SEAGR_CONFIG_KEY_LEAVE_MS = 5, /* time beyond d_max + hysteresis to count as left (default 1000) */
-    SEAGR_CONFIG_KEY_HOST_TIMEOUT_MS = 6, /* wait for GREET after zone entered (default 1500) */
-    SEAGR_CONFIG_KEY_BASE_FITTED = 7, /* 1 when a continuous-rotation base servo is fitted on D11 */
-    SEAGR_CONFIG_KEY_SERVO_MIN_US = 8, /* servo calibrated minimum pulse */
-    SEAGR_CONFIG_KEY_SERVO_MAX_US = 9, /* servo calibrated maximum pulse */
-    SEAGR_CONFIG_KEY_SERVO_NEUTRAL_US = 10, /* servo pulse at the neutral pose */
-    SEAGR_CONFIG_KEY_SERVO_DIRECTION = 11, /* 1 or -1: sign of a positive excursion */
-    SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG = 12, /* pulse change for 10 degrees of excursion */
+/* EVENT fallback_used detail: why the firmware greeted on its own. */
+enum seagr_fallback_reason {
+    SEAGR_FALLBACK_REASON_TIMEOUT = 1, /* no GREET within host_timeout_ms of zone entered */
+    SEAGR_FALLBACK_REASON_NO_HOST = 2, /* the host is lost (no frame for host_lost_ms) */
 };
-#define SEAGR_CONFIG_KEY_MAX 12u
+#define SEAGR_FALLBACK_REASON_MAX 2u
+
+/* EVENT stopped detail: which latch stopped the robot. */
+enum seagr_stop_reason {
+    SEAGR_STOP_REASON_HOST = 1, /* STOP from the host (RESUME clears it) */
+    SEAGR_STOP_REASON_ESTOP = 2, /* the D7 e-stop loop opened (closing it for estop_release_ms clears it) */
+};
+#define SEAGR_STOP_REASON_MAX 2u
+
+/* EVENT sensor_fault detail: what is wrong with the sonar. */
+enum seagr_sensor_fault_kind {
+    SEAGR_SENSOR_FAULT_KIND_NO_ECHO = 1, /* no echo for about 0.9 s */
+    SEAGR_SENSOR_FAULT_KIND_STUCK_HIGH = 2, /* the echo line is stuck high */
+};
+#define SEAGR_SENSOR_FAULT_KIND_MAX 2u
 
 /* Servo channels (DESIGN section 2 pin map). */
 enum seagr_servo {
@@ -144,8 +191,134 @@ enum seagr_status_flag {
     SEAGR_STATUS_FLAG_LATCHED = 2, /* STOP latched */
     SEAGR_STATUS_FLAG_SENSOR_FAULT = 4, /* the sonar is in fault */
     SEAGR_STATUS_FLAG_CONFIG_DEFAULT = 8, /* running on default configuration */
+    SEAGR_STATUS_FLAG_ESTOP_OPEN = 16, /* the D7 e-stop loop is open, or was and has not yet been closed for estop_release_ms */
 };
-#define SEAGR_STATUS_FLAG_MAX 8u
+#define SEAGR_STATUS_FLAG_MAX 16u
+
+/* CONFIG_GET / CONFIG_SET keys (the [[config]] entries). Servo keys take the servo's index; others index 0. */
+enum seagr_config_key {
+    SEAGR_CONFIG_KEY_D_MIN_MM = 1, /* inner edge of the social zone (default 500 mm, 100..3000) */
+    SEAGR_CONFIG_KEY_D_MAX_MM = 2, /* outer edge of the social zone (default 2500 mm, 300..4000) */
+    SEAGR_CONFIG_KEY_DWELL_MS = 3, /* time inside the zone before it counts as entered (default 300 ms, 0..10000) */
+    SEAGR_CONFIG_KEY_HYSTERESIS_MM = 4, /* hysteresis on both zone edges (default 150 mm, 0..1000) */
+    SEAGR_CONFIG_KEY_LEAVE_MS = 5, /* time beyond d_max + hysteresis to count as left (default 1000 ms, 100..30000) */
+    SEAGR_CONFIG_KEY_HOST_TIMEOUT_MS = 6, /* wait for GREET after zone entered, then the fallback greeting (default 1500 ms, 100..30000) */
+    SEAGR_CONFIG_KEY_BASE_FITTED = 7, /* 1 when a continuous-rotation base servo is fitted on D11 (default 0, 0..1) */
+    SEAGR_CONFIG_KEY_SERVO_MIN_US = 8, /* servo calibrated minimum pulse (default 800 us, 500..2500) */
+    SEAGR_CONFIG_KEY_SERVO_MAX_US = 9, /* servo calibrated maximum pulse (default 2200 us, 500..2500) */
+    SEAGR_CONFIG_KEY_SERVO_NEUTRAL_US = 10, /* servo pulse at the neutral pose (stop, for the base drive) (default 1500 us, 500..2500) */
+    SEAGR_CONFIG_KEY_SERVO_DIRECTION = 11, /* 1 or -1: sign of a positive excursion (default 1, -1..1) */
+    SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG = 12, /* pulse change for 10 degrees of excursion (default 111 us, 10..250) */
+    SEAGR_CONFIG_KEY_ESTOP_ENABLED = 13, /* 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1) */
+    SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME = 14, /* largest change of a joint's pulse from one 20 ms servo frame to the next (default 60 us, 5..2000) */
+};
+#define SEAGR_CONFIG_KEY_MAX 14u
+
+/* Configuration (protocol/seagr.toml [[config]]): 14 keys, 64 bytes in an EEPROM image. */
+#define SEAGR_CONFIG_LAYOUT 0x0024u /* changes whenever the keys change */
+#define SEAGR_CONFIG_KEYS 14u
+#define SEAGR_CONFIG_DATA_BYTES 64u
+#define SEAGR_CONFIG_SERVO_KEY_FIRST 8u
+#define SEAGR_CONFIG_SERVO_KEY_LAST 12u
+#define SEAGR_CONFIG_D_MIN_MM_DEFAULT 500
+#define SEAGR_CONFIG_D_MIN_MM_MIN 100
+#define SEAGR_CONFIG_D_MIN_MM_MAX 3000
+#define SEAGR_CONFIG_D_MAX_MM_DEFAULT 2500
+#define SEAGR_CONFIG_D_MAX_MM_MIN 300
+#define SEAGR_CONFIG_D_MAX_MM_MAX 4000
+#define SEAGR_CONFIG_DWELL_MS_DEFAULT 300
+#define SEAGR_CONFIG_DWELL_MS_MIN 0
+#define SEAGR_CONFIG_DWELL_MS_MAX 10000
+#define SEAGR_CONFIG_HYSTERESIS_MM_DEFAULT 150
+#define SEAGR_CONFIG_HYSTERESIS_MM_MIN 0
+#define SEAGR_CONFIG_HYSTERESIS_MM_MAX 1000
+#define SEAGR_CONFIG_LEAVE_MS_DEFAULT 1000
+#define SEAGR_CONFIG_LEAVE_MS_MIN 100
+#define SEAGR_CONFIG_LEAVE_MS_MAX 30000
+#define SEAGR_CONFIG_HOST_TIMEOUT_MS_DEFAULT 1500
+#define SEAGR_CONFIG_HOST_TIMEOUT_MS_MIN 100
+#define SEAGR_CONFIG_HOST_TIMEOUT_MS_MAX 30000
+#define SEAGR_CONFIG_BASE_FITTED_DEFAULT 0
+#define SEAGR_CONFIG_BASE_FITTED_MIN 0
+#define SEAGR_CONFIG_BASE_FITTED_MAX 1
+#define SEAGR_CONFIG_SERVO_MIN_US_DEFAULT 800
+#define SEAGR_CONFIG_SERVO_MIN_US_MIN 500
+#define SEAGR_CONFIG_SERVO_MIN_US_MAX 2500
+#define SEAGR_CONFIG_SERVO_MAX_US_DEFAULT 2200
+#define SEAGR_CONFIG_SERVO_MAX_US_MIN 500
+#define SEAGR_CONFIG_SERVO_MAX_US_MAX 2500
+#define SEAGR_CONFIG_SERVO_NEUTRAL_US_DEFAULT 1500
+#define SEAGR_CONFIG_SERVO_NEUTRAL_US_MIN 500
+#define SEAGR_CONFIG_SERVO_NEUTRAL_US_MAX 2500
+#define SEAGR_CONFIG_SERVO_DIRECTION_DEFAULT 1
+#define SEAGR_CONFIG_SERVO_DIRECTION_MIN -1
+#define SEAGR_CONFIG_SERVO_DIRECTION_MAX 1
+#define SEAGR_CONFIG_SERVO_US_PER_10DEG_DEFAULT 111
+#define SEAGR_CONFIG_SERVO_US_PER_10DEG_MIN 10
+#define SEAGR_CONFIG_SERVO_US_PER_10DEG_MAX 250
+#define SEAGR_CONFIG_ESTOP_ENABLED_DEFAULT 1
+#define SEAGR_CONFIG_ESTOP_ENABLED_MIN 0
+#define SEAGR_CONFIG_ESTOP_ENABLED_MAX 1
+#define SEAGR_CONFIG_SLEW_US_PER_FRAME_DEFAULT 60
+#define SEAGR_CONFIG_SLEW_US_PER_FRAME_MIN 5
+#define SEAGR_CONFIG_SLEW_US_PER_FRAME_MAX 2000
+
+/* One servo's calibration (the per_servo keys without their servo_ prefix). */
+typedef struct seagr_servo_cal {
+    uint16_t min_us; /* servo calibrated minimum pulse */
+    uint16_t max_us; /* servo calibrated maximum pulse */
+    uint16_t neutral_us; /* servo pulse at the neutral pose (stop, for the base drive) */
+    int8_t direction; /* 1 or -1: sign of a positive excursion */
+    uint8_t us_per_10deg; /* pulse change for 10 degrees of excursion */
+} seagr_servo_cal_t;
+
+/* Everything CONFIG_GET / CONFIG_SET can reach. */
+typedef struct seagr_config {
+    uint16_t d_min_mm; /* inner edge of the social zone */
+    uint16_t d_max_mm; /* outer edge of the social zone */
+    uint16_t dwell_ms; /* time inside the zone before it counts as entered */
+    uint16_t hysteresis_mm; /* hysteresis on both zone edges */
+    uint16_t leave_ms; /* time beyond d_max + hysteresis to count as left */
+    uint16_t host_timeout_ms; /* wait for GREET after zone entered, then the fallback greeting */
+    uint8_t base_fitted; /* 1 when a continuous-rotation base servo is fitted on D11 */
+    uint8_t estop_enabled; /* 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) */
+    uint16_t slew_us_per_frame; /* largest change of a joint's pulse from one 20 ms servo frame to the next */
+    seagr_servo_cal_t servo[SEAGR_SERVO_COUNT];
+} seagr_config_t;
+
+/* The default configuration, as an initializer of seagr_config_t. */
+#define SEAGR_CONFIG_DEFAULTS_INIT { 500, 2500, 300, 150, 1000, 1500, 0, 1, 60, {{800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}} }
+
+/* How a config value is stored. */
+enum seagr_cfg_kind { SEAGR_CFG_U8 = 0, SEAGR_CFG_U16 = 1, SEAGR_CFG_I8 = 2 };
+
+/* One key: id, storage, per servo, offset in seagr_config_t (or seagr_servo_cal_t), range. */
+typedef struct seagr_config_field {
+    uint8_t key;
+    uint8_t kind;       /* enum seagr_cfg_kind */
+    uint8_t per_servo;
+    uint8_t offset;
+    int16_t min;
+    int16_t max;
+} seagr_config_field_t;
+
+/* Every key in id order (the EEPROM image's order; the per-servo block goes servo by servo). */
+#define SEAGR_CONFIG_FIELDS_INIT { \
+    {SEAGR_CONFIG_KEY_D_MIN_MM, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, d_min_mm), 100, 3000}, \
+    {SEAGR_CONFIG_KEY_D_MAX_MM, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, d_max_mm), 300, 4000}, \
+    {SEAGR_CONFIG_KEY_DWELL_MS, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, dwell_ms), 0, 10000}, \
+    {SEAGR_CONFIG_KEY_HYSTERESIS_MM, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, hysteresis_mm), 0, 1000}, \
+    {SEAGR_CONFIG_KEY_LEAVE_MS, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, leave_ms), 100, 30000}, \
+    {SEAGR_CONFIG_KEY_HOST_TIMEOUT_MS, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, host_timeout_ms), 100, 30000}, \
+    {SEAGR_CONFIG_KEY_BASE_FITTED, SEAGR_CFG_U8, 0u, (uint8_t)offsetof(seagr_config_t, base_fitted), 0, 1}, \
+    {SEAGR_CONFIG_KEY_SERVO_MIN_US, SEAGR_CFG_U16, 1u, (uint8_t)offsetof(seagr_servo_cal_t, min_us), 500, 2500}, \
+    {SEAGR_CONFIG_KEY_SERVO_MAX_US, SEAGR_CFG_U16, 1u, (uint8_t)offsetof(seagr_servo_cal_t, max_us), 500, 2500}, \
+    {SEAGR_CONFIG_KEY_SERVO_NEUTRAL_US, SEAGR_CFG_U16, 1u, (uint8_t)offsetof(seagr_servo_cal_t, neutral_us), 500, 2500}, \
+    {SEAGR_CONFIG_KEY_SERVO_DIRECTION, SEAGR_CFG_I8, 1u, (uint8_t)offsetof(seagr_servo_cal_t, direction), -1, 1}, \
+    {SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG, SEAGR_CFG_U8, 1u, (uint8_t)offsetof(seagr_servo_cal_t, us_per_10deg), 10, 250}, \
+    {SEAGR_CONFIG_KEY_ESTOP_ENABLED, SEAGR_CFG_U8, 0u, (uint8_t)offsetof(seagr_config_t, estop_enabled), 0, 1}, \
+    {SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, slew_us_per_frame), 5, 2000}, \
+}
 
 /* HELLO (0x01, from firmware): Sent at boot and in answer to HELLO_REQ. Its layout never changes between versions. */
 #define SEAGR_MSG_HELLO 0x01u
