@@ -57,6 +57,9 @@ class Sim:
     sanitized: bool = False
     clock_offset_us: int = 0
     tick_us: int = 100
+    # simulated time with nobody in front before the test starts: the first ping after boot (35 ms + 25 ms
+    # timeout) must see nobody, or the board takes whoever it sees as already inside (no greeting until they leave)
+    empty_boot_ms: float = 70
     lib: ctypes.CDLL = field(init=False, repr=False)
     decoder: Decoder = field(init=False, repr=False)
     frames: list[Received] = field(init=False, default_factory=list)
@@ -72,7 +75,7 @@ class Sim:
         self.lib = _load(path)
         self.decoder = Decoder()
         self.lib.sim_power_on(self.clock_offset_us, self.tick_us)
-        self._collect()
+        self.advance_us(int(self.empty_boot_ms * 1000))
 
     # --- time and world -------------------------------------------------------------------
     @property

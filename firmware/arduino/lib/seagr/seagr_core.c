@@ -27,7 +27,11 @@ static struct core {
     uint8_t close_count;     /* consecutive raw readings below d_min */
     uint8_t visit;           /* the zone was entered and the visitor has not left */
     uint8_t greeted;         /* this visit had its greeting */
-    uint8_t latched;         /* STOP latch */
+    uint8_t latched;         /* the host's STOP latch (RESUME clears it) */
+    uint8_t estop;           /* e-stop latch: the loop opened and has not been closed for estop_release_ms */
+    uint8_t estop_open;      /* the loop reads open now (before debouncing) */
+    uint8_t must_leave;      /* someone was inside at boot or at the e-stop's release: no greeting until they leave */
+    uint8_t first_reading;   /* the first ping after boot decides whether someone was inside */
     uint8_t host_online;
     uint8_t config_default;  /* running on defaults (not loaded from EEPROM) */
     uint8_t out;             /* nobody within d_max + hysteresis since out_since_us */
@@ -50,6 +54,7 @@ static struct core {
     uint32_t out_since_us;
     uint32_t last_host_us;
     uint32_t next_heartbeat_us;
+    uint32_t estop_since_us; /* when the loop's raw reading last changed */
     uint8_t image[SEAGR_CONFIG_IMAGE_BYTES];  /* EEPROM image being saved */
 } core;
 
@@ -143,6 +148,18 @@ static void gate_step(seagr_sonar_result_t r)
     }
     core.out = out;
     bool left = out && seagr_elapsed(now, core.out_since_us) >= (uint32_t)cfg->leave_ms * 1000u;
+    if (core.first_reading && (r.flags & SEAGR_SONAR_READING)) {
+        core.first_reading = 0;  /* nobody within d_max + hysteresis on the first ping: nobody was inside at boot */
+        if (r.raw_mm == 0u || r.raw_mm > (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm) {
+            core.must_leave = 0;
+        }
+    }
+    if (left) {
+        core.must_leave = 0;
+    }
+    if (core.estop) {
+        return;  /* the e-stop outranks everything: no step-back, no greeting, nothing moves */
+    }
     bool fault = core.sonar.fault != SEAGR_SONAR_OK;
     if (fault) {
         core.close_count = 0; /* readings before a fault are no evidence (else too close <-> fault every tick) */
@@ -183,7 +200,7 @@ static void gate_step(seagr_sonar_result_t r)
         }
         break;
     case SEAGR_GATE_STATE_IDLE:
-        if (d_mm >= cfg->d_min_mm && d_mm <= cfg->d_max_mm) {
+        if (!core.must_leave && d_mm >= cfg->d_min_mm && d_mm <= cfg->d_max_mm) {
             go(SEAGR_GATE_STATE_ENTERING);
         }
         break;
@@ -227,7 +244,8 @@ static void send_status(void)
     uint8_t flags = (uint8_t)((core.host_online ? SEAGR_STATUS_FLAG_HOST_ONLINE : 0u) |
                               (core.latched ? SEAGR_STATUS_FLAG_LATCHED : 0u) |
                               (core.sonar.fault ? SEAGR_STATUS_FLAG_SENSOR_FAULT : 0u) |
-                              (core.config_default ? SEAGR_STATUS_FLAG_CONFIG_DEFAULT : 0u));
+                              (core.config_default ? SEAGR_STATUS_FLAG_CONFIG_DEFAULT : 0u) |
+                              (core.estop ? SEAGR_STATUS_FLAG_ESTOP_OPEN : 0u));
     seagr_status_msg_t st = {core.gate, flags, core.sonar.filtered_mm, core.uptime_ms,
                              l->rx_crc_errors, l->rx_cobs_errors, l->rx_oversize, l->rx_short,
                              l->nacks_sent, l->duplicates, core.sonar.timeouts, core.sonar.stuck,
@@ -250,7 +268,7 @@ static void send_config(uint8_t key, uint8_t index)
 /* Why a command that moves servos (calibration, defaults) may not run now; 0 when it may. */
 static uint8_t motion_config_refusal(void)
 {
-    if (core.latched) {
+    if (core.latched || core.estop) {
         return SEAGR_NACK_REASON_STOPPED;
     }
     if (core.gate != SEAGR_GATE_STATE_IDLE && core.gate != SEAGR_GATE_STATE_FAULT) {
@@ -273,7 +291,7 @@ static void on_greet(const seagr_greet_msg_t *g)
         reason = SEAGR_NACK_REASON_BAD_BETA;
     } else if (g->tone > SEAGR_TONE_MAX) {
         reason = SEAGR_NACK_REASON_BAD_TONE;
-    } else if (core.latched) {
+    } else if (core.latched || core.estop) {
         reason = SEAGR_NACK_REASON_STOPPED;
     } else if (core.gate != SEAGR_GATE_STATE_ENGAGED) {
         reason = SEAGR_NACK_REASON_WRONG_STATE;
@@ -294,7 +312,7 @@ static void on_greet(const seagr_greet_msg_t *g)
     greet(gesture, amplitude_deg, duration_ms, g->alpha_q15, g->beta_q15);
 }
 
-/* STOP: abort, rest and latch (a running step-back keeps going). */
+/* STOP: abort, rest and latch (a running step-back keeps going; under the e-stop nothing moves). */
 static void on_stop(void)
 {
     seagr_link_answer(&core.link, 0u);
@@ -302,15 +320,15 @@ static void on_stop(void)
         return;
     }
     core.latched = 1;
-    if (core.gate != SEAGR_GATE_STATE_TOO_CLOSE) {
+    if (core.gate != SEAGR_GATE_STATE_TOO_CLOSE && !core.estop) {
         abort_to(SEAGR_GATE_STATE_STOPPED);
         start_plain(SEAGR_GESTURE_REST);
         seagr_motion_base_stop(&core.motion, &core.cfg);
     }
-    event(SEAGR_EVENT_KIND_STOPPED, 0u);
+    event(SEAGR_EVENT_KIND_STOPPED, SEAGR_STOP_REASON_HOST);
 }
 
-/* RESUME: clear the latch. */
+/* RESUME: clear the host's latch (the e-stop's stays until its loop is closed). */
 static void on_resume(void)
 {
     seagr_link_answer(&core.link, 0u);
@@ -318,10 +336,57 @@ static void on_resume(void)
         return;
     }
     core.latched = 0;
-    if (core.gate == SEAGR_GATE_STATE_STOPPED) {
+    if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.estop) {
         go(settled_state());
     }
     event(SEAGR_EVENT_KIND_RESUMED, 0u);
+}
+
+/* The loop opened: latch, stop the motion where it is (every joint holds its pulse) and stop the base. */
+static void estop_trip(void)
+{
+    core.estop = 1;
+    core.rest_pending = 0;
+    if (core.gate != SEAGR_GATE_STATE_STOPPED) {
+        abort_to(SEAGR_GATE_STATE_STOPPED);
+    }
+    seagr_motion_hold(&core.motion, &core.cfg);
+    event(SEAGR_EVENT_KIND_ESTOP_OPEN, 0u);
+    event(SEAGR_EVENT_KIND_STOPPED, SEAGR_STOP_REASON_ESTOP);
+}
+
+/* The loop stayed closed for estop_release_ms: release to idle (unless the host's latch holds it).
+ * Nothing moves until a gesture starts, and a visitor inside must leave and come back first. */
+static void estop_release(void)
+{
+    core.estop = 0;
+    core.must_leave = (uint8_t)(core.must_leave | !core.out);
+    seagr_motion_rebase(&core.motion, &core.cfg);  /* the next motion starts from the held pose */
+    if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.latched) {
+        go(SEAGR_GATE_STATE_IDLE);
+    }
+    event(SEAGR_EVENT_KIND_ESTOP_RELEASED, 0u);
+}
+
+/* Debounce the e-stop loop (estop_enabled 0 reads it as closed): open for estop_debounce_ms trips,
+ * closed for estop_release_ms without a break releases. Returns true when the latch changed. */
+static bool estop_step(void)
+{
+    bool open = core.cfg.estop_enabled && !hal_estop_closed();
+    if (open != (bool)core.estop_open) {
+        core.estop_open = open;
+        core.estop_since_us = core.now_us;
+    }
+    uint32_t held_us = seagr_elapsed(core.now_us, core.estop_since_us);
+    if (!core.estop && open && held_us >= SEAGR_ESTOP_DEBOUNCE_MS * 1000ul) {
+        estop_trip();
+        return true;
+    }
+    if (core.estop && !open && held_us >= SEAGR_ESTOP_RELEASE_MS * 1000ul) {
+        estop_release();
+        return true;
+    }
+    return false;
 }
 
 /* CONFIG_SET: one value, all or nothing; calibration changes move the servos to their changed rest pose. */
@@ -493,7 +558,7 @@ static void link_timers(void)
     }
 }
 
-/* Status LED: fault 5 Hz, stopped 2 Hz, host offline 1 Hz, someone engaged steady, idle a blip every 2 s.
+/* Status LED: e-stop 10 Hz, fault 5 Hz, stopped 2 Hz, host offline 1 Hz, someone engaged steady, idle a blip every 2 s.
  * Evaluated every 10 ms only (its divisions are slow on the AVR). */
 static void led_step(void)
 {
@@ -504,7 +569,9 @@ static void led_step(void)
     core.led_ms = t;
     uint8_t g = core.gate;
     bool on;
-    if (g == SEAGR_GATE_STATE_FAULT) {
+    if (core.estop) {
+        on = (t / 50u) & 1u;  /* e-stop: 10 Hz */
+    } else if (g == SEAGR_GATE_STATE_FAULT) {
         on = (t / 100u) & 1u;
     } else if (g == SEAGR_GATE_STATE_STOPPED) {
         on = (t / 250u) & 1u;
@@ -564,6 +631,9 @@ void seagr_core_init(uint32_t now_us)
     core.next_heartbeat_us = now_us + SEAGR_HEARTBEAT_MS * 1000ul;
     seagr_link_init(&core.link);
     load_config();
+    core.must_leave = 1;     /* until the first ping shows nobody inside, or whoever is there leaves */
+    core.first_reading = 1;
+    core.estop_since_us = now_us;
     seagr_motion_init(&core.motion, &core.cfg, now_us);
     seagr_sonar_init(&core.sonar, now_us);
     hal_led(false);
@@ -612,6 +682,7 @@ void seagr_core_tick(uint32_t now_us)
     }
     seagr_sonar_result_t r = seagr_sonar_tick(&core.sonar, now_us);
     uint8_t before = core.gate;
+    busy = estop_step() || busy;
     gate_step(r);
     busy = busy || core.gate != before;
     if (r.flags & SEAGR_SONAR_FAULT_RAISED) {

@@ -81,8 +81,8 @@ uint16_t seagr_motion_pulse_us(const seagr_servo_cal_t *cal, int32_t pose_dd)
     /* pose_dd * us_per_10deg / 100, rounded, as a multiply and shift (2621 / 2^18 = 1 / 100.015): no division */
     int32_t offset = (pose_dd * (int32_t)cal->us_per_10deg * 2621 + 131072) >> 18;
     int32_t pulse = (int32_t)cal->neutral_us + (int32_t)cal->direction * offset;
-    int32_t lo = cal->min_us > SEAGR_PULSE_MIN_US ? cal->min_us : SEAGR_PULSE_MIN_US;
-    int32_t hi = cal->max_us < SEAGR_PULSE_MAX_US ? cal->max_us : SEAGR_PULSE_MAX_US;
+    int32_t lo = cal->min_us > SEAGR_PULSE_MIN_US ? cal->min_us : (int32_t)SEAGR_PULSE_MIN_US;
+    int32_t hi = cal->max_us < SEAGR_PULSE_MAX_US ? cal->max_us : (int32_t)SEAGR_PULSE_MAX_US;
     if (pulse < lo) {
         pulse = lo;
     }
@@ -113,11 +113,32 @@ static void write_base(seagr_motion_t *m, const seagr_config_t *cfg)
     write(m, SEAGR_SERVO_BASE, seagr_motion_pulse_us(cal, offset_dd));
 }
 
-/* Write every joint's pulse for the commanded pose. */
-static void write_pose(seagr_motion_t *m, const seagr_config_t *cfg)
+/* Write every joint's pulse for the commanded pose, each moved at most slew_us_per_frame from the
+ * pulse it has (a channel that was off gets its pulse at once); held joints are not written. */
+static void write_pose(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us)
 {
-    for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {
-        write(m, j, seagr_motion_pulse_us(&cfg->servo[j], m->pose_dd[j]));
+    uint16_t slew = cfg->slew_us_per_frame;
+    /* A frame sooner than a period after the last one (a motion started between frames) may fall into
+     * the same HAL frame period as the last: it stays within slew of both the last two pulses. */
+    bool early = seagr_elapsed(now_us, m->last_frame_us) < SEAGR_FRAME_US;
+    m->last_frame_us = now_us;
+    for (uint8_t j = 0; j < SEAGR_JOINTS && !m->held; j++) {
+        uint16_t want = seagr_motion_pulse_us(&cfg->servo[j], m->pose_dd[j]);
+        uint16_t have = m->pulse_us[j];
+        uint16_t lo = have;
+        uint16_t hi = have;
+        if (early && m->prev_us[j] != 0u && m->prev_us[j] < lo) {
+            lo = m->prev_us[j];
+        } else if (early && m->prev_us[j] > hi) {
+            hi = m->prev_us[j];
+        }
+        m->prev_us[j] = have;
+        if (have != 0u && want > lo + slew) {
+            want = (uint16_t)(lo + slew);
+        } else if (have != 0u && want + slew < hi) {
+            want = (uint16_t)(hi - slew);
+        }
+        write(m, j, want);
     }
     write_base(m, cfg);
 }
@@ -128,7 +149,8 @@ void seagr_motion_init(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t no
     *m = (seagr_motion_t){0};
     m->gesture = SEAGR_GESTURE_NONE;
     m->next_frame_us = now_us;
-    write_pose(m, cfg);
+    m->last_frame_us = now_us - SEAGR_FRAME_US;
+    write_pose(m, cfg, now_us);
 }
 
 /* Duration of keyframe k's segment in us: span/256 of T_base, times beta. */
@@ -174,6 +196,7 @@ void seagr_motion_start(seagr_motion_t *m, uint8_t gesture, uint8_t amplitude_de
     m->duration_ms = duration_ms ? duration_ms : def.default_ms;
     m->alpha_q15 = alpha_q15;
     m->beta_q15 = beta_q15;
+    m->held = 0;
     /* 0.1 degree per table degree, Q12: 10 x G_base / reference x alpha; the one division per gesture */
     m->gain_q12 = seagr_mul_q15((uint32_t)m->amplitude_deg * 40960u / def.ref_deg, alpha_q15);
     enter(m, &def, 0, now_us);
@@ -196,6 +219,14 @@ void seagr_motion_rebase(seagr_motion_t *m, const seagr_config_t *cfg)
         int32_t pose_dd = ((int32_t)m->pulse_us[j] - cal->neutral_us) * cal->direction * 100 / cal->us_per_10deg;
         m->pose_dd[j] = (int16_t)(pose_dd > 1800 ? 1800 : pose_dd < -1800 ? -1800 : pose_dd);
     }
+}
+
+/* E-stop: stop the motion and the base; every joint keeps its pulse until the next start. */
+void seagr_motion_hold(seagr_motion_t *m, const seagr_config_t *cfg)
+{
+    m->gesture = SEAGR_GESTURE_NONE;
+    m->held = 1;
+    seagr_motion_base_stop(m, cfg);
 }
 
 /* Drive the base back now (when fitted) for SEAGR_BASE_BACK_MS. */
@@ -245,12 +276,11 @@ uint8_t seagr_motion_tick(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t
     if (!seagr_reached(now_us, m->next_frame_us)) {
         return SEAGR_GESTURE_NONE;
     }
-    m->next_frame_us += SEAGR_FRAME_US;
-    if (!seagr_reached(m->next_frame_us, now_us)) {
-        m->next_frame_us = now_us + SEAGR_FRAME_US; /* fell behind (or just started): realign */
-    }
+    /* the next frame a whole period after this one: two writes never fall into one period of the HAL's
+     * frame, so the slew limit holds from one output frame to the next */
+    m->next_frame_us = now_us + SEAGR_FRAME_US;
     if (m->gesture == SEAGR_GESTURE_NONE) {
-        write_pose(m, cfg);
+        write_pose(m, cfg, now_us);
         return SEAGR_GESTURE_NONE;
     }
     gesture_def_t def;
@@ -277,6 +307,6 @@ uint8_t seagr_motion_tick(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t
             m->pose_dd[j] = (int16_t)(m->from_dd[j] + span * (int32_t)s_q15 / 32768);
         }
     }
-    write_pose(m, cfg);
+    write_pose(m, cfg, now_us);
     return finished;
 }

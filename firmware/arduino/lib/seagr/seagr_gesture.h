@@ -10,7 +10,7 @@
 extern "C" {
 #endif
 
-#define SEAGR_FRAME_US 20000u        /* servo frame period */
+#define SEAGR_FRAME_US SEAGR_SERVO_FRAME_US  /* servo frame period */
 #define SEAGR_JOINTS 5u              /* head, torso, left shoulder, right shoulder, right elbow */
 #define SEAGR_BASE_BACK_US 200u      /* base drive speed while stepping back (offset from its neutral) */
 #define SEAGR_BASE_BACK_MS 800u      /* how long the base drives back per step-back */
@@ -28,12 +28,15 @@ typedef struct seagr_motion {
     uint32_t segment_start_us;
     uint32_t segment_us;
     uint32_t next_frame_us;
+    uint32_t last_frame_us;     /* when the last frame was written */
     uint32_t base_until_us;     /* base drives back until then */
     uint8_t base_driving;
+    uint8_t held;               /* e-stop: every joint keeps its pulse until the next start */
     int16_t from_dd[SEAGR_JOINTS];  /* pose at segment start, 0.1 degree from neutral */
     int16_t to_dd[SEAGR_JOINTS];    /* pose at segment end */
     int16_t pose_dd[SEAGR_JOINTS];  /* pose last commanded */
     uint16_t pulse_us[SEAGR_SERVO_COUNT];  /* pulses last written */
+    uint16_t prev_us[SEAGR_JOINTS];        /* each joint's pulse before the last frame */
 } seagr_motion_t;
 
 /* Reset at the neutral pose and write the rest pulses. */
@@ -48,11 +51,16 @@ void seagr_motion_start(seagr_motion_t *m, uint8_t gesture, uint8_t amplitude_de
 uint8_t seagr_motion_abort(seagr_motion_t *m);
 
 /* Advance one frame when due; returns the gesture that finished this tick, or SEAGR_GESTURE_NONE.
- * A step-back never finishes: it holds the retreat pose until the next start. */
+ * A step-back never finishes: it holds the retreat pose until the next start. Frames are at least
+ * SEAGR_FRAME_US apart, and no joint's pulse moves more than cfg->slew_us_per_frame from one to the
+ * next (the first pulse of a channel that was off excepted), whatever the pose asks for. */
 uint8_t seagr_motion_tick(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us);
 
 /* After a calibration change: re-express the pose from the pulses now held, so the next motion starts there. */
 void seagr_motion_rebase(seagr_motion_t *m, const seagr_config_t *cfg);
+
+/* E-stop: stop the motion and the base; every joint keeps the pulse it has until the next start. */
+void seagr_motion_hold(seagr_motion_t *m, const seagr_config_t *cfg);
 
 /* Drive the base back now (when fitted) for SEAGR_BASE_BACK_MS. */
 void seagr_motion_base_back(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us);
