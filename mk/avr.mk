@@ -70,7 +70,13 @@ $(AVR)/seagr-simavr: tools/simavr/seagr_simavr.c
 	@mkdir -p $(@D)
 	$(CC) $(SIMAVR_CFLAGS) $< -o $@ $$(pkg-config --libs simavr simavrparts) -lelf -lutil -lm
 
-TEST_PREREQS += firmware $(AVR)/seagr-simavr
+# Test ELFs that check the harness itself (tests/test_hil_harness.py): the e-stop pin, the TIFR1 fix.
+AVR_TEST_ELFS := $(AVR)/test_estop.elf
+$(AVR)/test_%.elf: tests/c/avr_%.c
+	@mkdir -p $(@D)
+	avr-gcc -mmcu=atmega328p -DF_CPU=16000000L -Os -std=gnu11 $(AVR_WARN) $< -o $@
+
+TEST_PREREQS += firmware $(AVR)/seagr-simavr $(AVR_TEST_ELFS)
 SIMS += $(AVR)/seagr-simavr
 
 # Size, free stack, loop time, step-back, fallback and GREET->ACK of the real binary (DESIGN section 5).

@@ -16,7 +16,8 @@ from seagr import _protocol as P
 from seagr import frame
 
 ROOT = Path(__file__).resolve().parents[1]
-SIMAVR = ROOT / "build" / "avr" / "seagr-simavr"
+AVR_DIR = ROOT / "build" / "avr"
+SIMAVR = AVR_DIR / "seagr-simavr"
 ELF = ROOT / "build" / "avr" / "seagr.elf"
 # Every harness run appends its measurements here, one JSON object per line: a fresh file per test
 # session unless SEAGR_HIL_MEASUREMENTS names one (tools/bench_firmware_avr.py does, and reads it).

@@ -99,10 +99,11 @@ def test_scenario_drives_the_sonar_and_trace_shows_servos(tmp_path):
 
 def test_stdin_commands_errors_and_eof(tmp_path):
     proc, path = start("--no-reset-on-open", "--speed", "0")
-    proc.stdin.write("distance 1500\nbogus 3\nwalk 1\nfault maybe\nfault stuck\n")
+    proc.stdin.write("distance 1500\nbogus 3\nwalk 1\nfault maybe\nfault stuck\nestop open\nestop ajar\nestop closed\n")
     proc.stdin.flush()
-    errs = [proc.stdout.readline().strip() for _ in range(3)]
+    errs = [proc.stdout.readline().strip() for _ in range(4)]
     assert all(e.startswith("ERR ") for e in errs), errs
+    assert "estop open|closed" in errs[-1]
     proc.stdin.close()  # no scenario: EOF quits
     assert proc.wait(timeout=5) == 0
 
@@ -114,6 +115,20 @@ def test_bad_scenario_is_refused_with_its_line(tmp_path):
     assert proc.returncode == 2
     assert f"{bad}:3:" in proc.stderr and "unknown command" in proc.stderr
     assert proc.stdout == ""
+
+
+def test_estop_option_and_scenario_command(tmp_path):
+    """`--estop open|closed` is a start option (anything else: exit 2); `estop open|closed` is a scenario command."""
+    bad = subprocess.run([str(FWSIM), "--estop", "ajar"], capture_output=True, text=True, timeout=5)
+    assert bad.returncode == 2 and "--estop" in bad.stderr
+    scenario = tmp_path / "e.txt"
+    scenario.write_text("0 estop open\n100 estop closed\n200 quit\n")
+    ok = subprocess.run([str(FWSIM), "--estop", "open", "--no-reset-on-open", "--speed", "0", "--scenario", str(scenario)],
+                        capture_output=True, text=True, timeout=10, stdin=subprocess.DEVNULL)
+    assert ok.returncode == 0 and "ERR" not in ok.stdout, ok.stdout + ok.stderr
+    scenario.write_text("0 estop ajar\n")
+    refused = subprocess.run([str(FWSIM), "--scenario", str(scenario)], capture_output=True, text=True, timeout=5)
+    assert refused.returncode == 2 and f"{scenario}:1:" in refused.stderr
 
 
 def test_sigterm_exits_promptly():

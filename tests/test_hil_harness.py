@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from hil import ELF, SERVO_JITTER_US, SIMAVR, RawClient, Simavr, require_binaries
+from hil import AVR_DIR, ELF, SERVO_JITTER_US, SIMAVR, RawClient, Simavr, require_binaries
 from seagr import _protocol as P
 
 
@@ -24,11 +24,11 @@ def test_pty_is_the_first_line_and_unknown_commands_get_err():
     p = spawn("--no-reset-on-open")
     first = p.stdout.readline().split()
     assert first[0] == "PTY" and first[1].startswith("/dev/")
-    p.stdin.write("dance\ndistance -5\nwalk 100\nfault melted\nquit\n")
+    p.stdin.write("dance\ndistance -5\nwalk 100\nfault melted\nestop ajar\nestop\nquit\n")
     p.stdin.flush()
     out, _ = p.communicate(timeout=10)
     errs = [line for line in out.splitlines() if line.startswith("ERR")]
-    assert len(errs) == 4, out
+    assert len(errs) == 6, out
     assert p.returncode == 0
 
 
@@ -59,6 +59,35 @@ def test_bad_arguments_and_missing_elf_are_clear_errors(tmp_path):
     bad.write_text("soon distance 100\n")
     r = subprocess.run([str(SIMAVR), "--scenario", str(bad)], capture_output=True, text=True, timeout=10)
     assert r.returncode == 2 and "bad.scn:1" in r.stderr
+
+
+@pytest.mark.parametrize("start", ["closed", "open"])
+def test_estop_loop_drives_d7_low_when_closed_and_high_when_open(start):
+    """`--estop` sets D7 at every (re)start, `estop open|closed` changes it; a closed loop stays low while the
+    program has D7's pull-up on and writes PORTD (a test ELF that prints D7's level on every change)."""
+    import serial
+
+    elf = AVR_DIR / "test_estop.elf"
+    assert elf.exists(), "build/avr/test_estop.elf is missing: run make test"
+    p = subprocess.Popen([str(SIMAVR), "--elf", str(elf), "--estop", start], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        pty = p.stdout.readline().split()[1]
+        with serial.Serial(pty, P.BAUD, timeout=1.0) as port:
+            assert port.read(1) == (b"0" if start == "closed" else b"1")
+            steps = ["open", "closed", "open"] if start == "closed" else ["closed", "open"]
+            for state in steps:
+                p.stdin.write(f"estop {state}\n")
+                p.stdin.flush()
+                assert port.read(1) == (b"0" if state == "closed" else b"1"), state
+        p.stdin.write("stats\nquit\n")
+        p.stdin.flush()
+        out, _ = p.communicate(timeout=10)
+        assert "M estop_closed 0" in out and "M estop_pin 1" in out
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
 
 
 def test_held_in_reset_until_the_port_opens_then_sigterm_exits_promptly():

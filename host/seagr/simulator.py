@@ -23,13 +23,15 @@ class Simulator:
 
     def __init__(self, firmware: str = "native", scenario: str | Path | None = None, speed: float = 1.0,
                  trace: bool = False, reset_on_open: bool = True, binary: str | Path | None = None,
-                 extra_args: list[str] | None = None) -> None:
+                 extra_args: list[str] | None = None, estop: str = "closed") -> None:
         if firmware not in BINARIES:
             raise SimulatorError(f"unknown firmware {firmware!r} (native or avr)")
         self.binary = Path(binary) if binary else BINARIES[firmware]
         if not self.binary.exists():
             raise SimulatorError(f"{self.binary} is not built: run {MAKE_HINT[firmware]}")
-        argv = [str(self.binary), "--speed", f"{speed:g}"]
+        if estop not in ("open", "closed"):
+            raise SimulatorError(f"estop must be open or closed, not {estop!r}")
+        argv = [str(self.binary), "--speed", f"{speed:g}", "--estop", estop]
         if scenario is not None:
             argv += ["--scenario", str(scenario)]
         if trace:
@@ -90,7 +92,7 @@ class Simulator:
             return list(self.lines)
 
     def send(self, command: str) -> None:
-        """One control command (distance, walk, fault, quit) on the simulator's stdin."""
+        """One control command (distance, walk, fault, estop, quit) on the simulator's stdin."""
         if self.proc.poll() is not None or self.proc.stdin is None:
             raise SimulatorError(f"{self.binary.name} has exited ({self.proc.returncode})")
         try:

@@ -41,6 +41,8 @@
 #define SPL_ADDR 0x5D
 #define SPH_ADDR 0x5E
 #define SRAM_START 0x100
+#define PIND_ADDR 0x29
+#define ESTOP_BIT 7             /* D7 = PD7: the e-stop loop, a normally-closed button to GND */
 #define UART_BYTE_CYCLES 1360   /* 10 bits at 117647 Bd (UBRR 16 with U2X, as the firmware sets it) */
 #define UART_LOG_BYTES 128      /* --trace-uart prints at most this many bytes of a frame */
 
@@ -54,6 +56,7 @@ struct options {
     bool reset_on_open;
     bool trace;
     bool trace_uart;
+    bool estop_closed;          /* --estop: the loop's state at every (re)start */
 };
 
 /* A scenario line: a command applied when simulated time reaches t_ms. */
@@ -75,7 +78,7 @@ struct servo {
     uint32_t pulses;
 };
 
-static struct options opt = { "build/avr/seagr.elf", NULL, 1.0, true, false, false };
+static struct options opt = { "build/avr/seagr.elf", NULL, 1.0, true, false, false, true };
 static avr_t *avr;
 static volatile sig_atomic_t stop_requested;
 static bool quit_requested;
@@ -129,6 +132,9 @@ static uint32_t echo_width_us;
 static avr_irq_t *echo_irq;
 static uint64_t sonar_pings, sonar_echoes;
 static double trig_min_us, trig_max_us;  /* TRIG pulse widths seen */
+
+/* The e-stop loop on D7: closed = the button holds the pin at GND, open = the pull-up reads high. */
+static bool estop_closed = true;
 
 /* Servo recorder, in the order of enum seagr_servo. */
 static struct servo servos[SERVO_COUNT] = {
@@ -259,6 +265,15 @@ static void set_fault(enum fault f)
     avr_cycle_timer_cancel(avr, echo_fall, NULL);
     echo_busy = false;
     avr_raise_irq(echo_irq, f == FAULT_STUCK ? 1 : 0);
+}
+
+/* Drive D7 as the loop does: low while closed, high while open (the pull-up, also after PORTD writes). */
+static void set_estop(bool closed)
+{
+    estop_closed = closed;
+    avr_ioport_external_t ext = { .name = 'D', .mask = 1u << ESTOP_BIT, .value = closed ? 0u : 1u << ESTOP_BIT };
+    avr_ioctl(avr, AVR_IOCTL_IOPORT_SET_EXTERNAL('D'), &ext);
+    avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), ESTOP_BIT), closed ? 0 : 1);
 }
 
 /* TRIG on D4: a high pulse of >= 10 us starts a measurement on its falling edge. */
@@ -486,6 +501,8 @@ static void print_stats(void)
     out("M uart_tx_bytes %llu", (unsigned long long)uart_tx_bytes);
     out("M uart_tx_dropped %llu", (unsigned long long)uart_tx_dropped);
     out("M resets %u", resets);
+    out("M estop_closed %d", estop_closed ? 1 : 0);
+    out("M estop_pin %d", (avr->data[PIND_ADDR] >> ESTOP_BIT) & 1);
     out("M led_changes %llu", (unsigned long long)led_changes);
     out("M led_on_ms %.1f", (double)(led_on_cycles + (led_level ? avr->cycle - led_on_since : 0)) * 1e3 / MCU_HZ);
     for (int ch = 0; ch < SERVO_COUNT; ch++) {
@@ -538,6 +555,8 @@ static void run_command(const char *line)
     } else if (strcmp(cmd, "fault") == 0 && a1 && !a2 &&
                (strcmp(a1, "none") == 0 || strcmp(a1, "noecho") == 0 || strcmp(a1, "stuck") == 0)) {
         set_fault(strcmp(a1, "none") == 0 ? FAULT_NONE : strcmp(a1, "noecho") == 0 ? FAULT_NOECHO : FAULT_STUCK);
+    } else if (strcmp(cmd, "estop") == 0 && a1 && !a2 && (strcmp(a1, "open") == 0 || strcmp(a1, "closed") == 0)) {
+        set_estop(strcmp(a1, "closed") == 0);
     } else if (strcmp(cmd, "quit") == 0 && !a1) {
         quit_requested = true;
     } else if (strcmp(cmd, "stats") == 0 && !a1) {
@@ -640,6 +659,7 @@ static void start_board(void)
     dist_mm = 0.0;
     dist_reported_mm = 0.0;
     set_fault(FAULT_NONE);
+    set_estop(opt.estop_closed);
 }
 
 /* Track whether a client holds the pty open: an open (re)starts the board like the Uno's DTR reset,
@@ -745,6 +765,9 @@ static void parse_args(int argc, char **argv)
             i++;
         } else if (strcmp(a, "--elf") == 0 && i + 1 < argc) {
             opt.elf_path = argv[++i];
+        } else if (strcmp(a, "--estop") == 0 && i + 1 < argc &&
+                   (strcmp(argv[i + 1], "open") == 0 || strcmp(argv[i + 1], "closed") == 0)) {
+            opt.estop_closed = strcmp(argv[++i], "closed") == 0;
         } else if (strcmp(a, "--no-reset-on-open") == 0) {
             opt.reset_on_open = false;
         } else if (strcmp(a, "--trace") == 0) {
@@ -752,7 +775,7 @@ static void parse_args(int argc, char **argv)
         } else if (strcmp(a, "--trace-uart") == 0) {
             opt.trace_uart = true;
         } else {
-            fprintf(stderr, "usage: seagr-simavr [--elf PATH] [--scenario FILE] [--speed X] [--no-reset-on-open] [--trace] [--trace-uart]\n"
+            fprintf(stderr, "usage: seagr-simavr [--elf PATH] [--scenario FILE] [--speed X] [--estop open|closed] [--no-reset-on-open] [--trace] [--trace-uart]\n"
                             "bad or incomplete argument: %s\n", a);
             exit(2);
         }
@@ -807,6 +830,7 @@ static void make_avr(void)
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), uart_xoff_cb, NULL);
     uart_clear_flags();
     avr_register_io_write(avr, GPIOR0_ADDR, gpior0_written, NULL);
+    set_estop(opt.estop_closed);
 }
 
 /* Create the pty in raw mode and announce it as the first stdout line. */

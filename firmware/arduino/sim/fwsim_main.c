@@ -19,12 +19,13 @@
 #define TICK_US 100u
 #define FAST_CHUNK_US 20000u
 
-/* One control command: distance, walk, fault or quit. */
+/* One control command: distance, walk, fault, estop or quit. */
 typedef struct command {
-    int kind;        /* 'd' distance, 'w' walk, 'f' fault, 'q' quit */
+    int kind;        /* 'd' distance, 'w' walk, 'f' fault, 'e' estop, 'q' quit */
     double mm;
     uint32_t duration_ms;
     int fault;
+    int closed;      /* estop: 1 closed, 0 open */
 } command_t;
 
 /* A scenario line: when, and what. */
@@ -44,7 +45,19 @@ static void on_signal(int sig)
     stop_requested = 1;
 }
 
-/* Parse "distance <mm>", "walk <mm> <ms>", "fault none|noecho|stuck", "quit"; NULL or the reason it is wrong. */
+/* Parse "open" or "closed" (the e-stop loop); -1 for anything else. */
+static int parse_estop(const char *word)
+{
+    if (word != NULL && strcmp(word, "closed") == 0) {
+        return 1;
+    }
+    if (word != NULL && strcmp(word, "open") == 0) {
+        return 0;
+    }
+    return -1;
+}
+
+/* Parse "distance <mm>", "walk <mm> <ms>", "fault none|noecho|stuck", "estop open|closed", "quit"; NULL or the reason it is wrong. */
 static const char *parse_command(char *text, command_t *c)
 {
     char *save = NULL;
@@ -99,6 +112,14 @@ static const char *parse_command(char *text, command_t *c)
         }
         return NULL;
     }
+    if (strcmp(word, "estop") == 0) {
+        c->kind = 'e';
+        c->closed = parse_estop(a);
+        if (c->closed < 0 || b != NULL) {
+            return "usage: estop open|closed";
+        }
+        return NULL;
+    }
     if (strcmp(word, "quit") == 0) {
         if (a != NULL) {
             return "usage: quit";
@@ -106,7 +127,7 @@ static const char *parse_command(char *text, command_t *c)
         c->kind = 'q';
         return NULL;
     }
-    return "unknown command (distance, walk, fault, quit)";
+    return "unknown command (distance, walk, fault, estop, quit)";
 }
 
 /* Load a scenario file of "<t_ms> <command>" lines; exits 2 with file:line: reason on bad input. */
@@ -167,6 +188,7 @@ static int apply(const command_t *c)
     case 'd': sim_set_distance_mm(c->mm); return 0;
     case 'w': sim_walk_mm(c->mm, c->duration_ms); return 0;
     case 'f': sim_set_fault(c->fault); return 0;
+    case 'e': sim_set_estop_closed(c->closed); return 0;
     default: return 1;
     }
 }
@@ -182,7 +204,7 @@ static uint64_t wall_us(void)
 /* Print the usage and exit 2. */
 static void usage(void)
 {
-    fprintf(stderr, "usage: seagr-fwsim [--scenario FILE] [--speed X] [--no-reset-on-open] [--trace]\n");
+    fprintf(stderr, "usage: seagr-fwsim [--scenario FILE] [--speed X] [--estop open|closed] [--no-reset-on-open] [--trace]\n");
     exit(2);
 }
 
@@ -190,7 +212,7 @@ int main(int argc, char **argv)
 {
     const char *scenario_path = NULL;
     double speed = 1.0;
-    int reset_on_open = 1, trace = 0;
+    int reset_on_open = 1, trace = 0, estop_start = 1;
     for (int i = 1; i < argc; i++) {
         if (strcmp(argv[i], "--scenario") == 0 && i + 1 < argc) {
             scenario_path = argv[++i];
@@ -199,6 +221,12 @@ int main(int argc, char **argv)
             speed = strtod(argv[++i], &end);
             if (*end != '\0' || speed < 0.0) {
                 fprintf(stderr, "seagr-fwsim: --speed needs a number >= 0\n");
+                exit(2);
+            }
+        } else if (strcmp(argv[i], "--estop") == 0 && i + 1 < argc) {
+            estop_start = parse_estop(argv[++i]);
+            if (estop_start < 0) {
+                fprintf(stderr, "seagr-fwsim: --estop needs open or closed\n");
                 exit(2);
             }
         } else if (strcmp(argv[i], "--no-reset-on-open") == 0) {
@@ -265,6 +293,7 @@ int main(int argc, char **argv)
         }
         client = present;
         if (start) {
+            sim_set_estop_closed(estop_start); /* before the core boots: it may read the loop at once */
             if (!powered) {
                 sim_power_on(0u, TICK_US);
                 powered = 1;

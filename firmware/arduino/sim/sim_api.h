@@ -55,6 +55,10 @@ double sim_distance_mm(void);
 /* Sonar fault: SIM_FAULT_NONE, _NOECHO (never an echo) or _STUCK (echo line stuck high). */
 void sim_set_fault(int kind);
 
+/* The e-stop loop on D7: 1 closed (pin held low by the normally-closed button), 0 open (the pull-up reads high).
+ * Kept across power-on and reset (it is wiring outside the board); closed until set. */
+void sim_set_estop_closed(int closed);
+
 /* Bytes from the host: queued and delivered to the board's receive buffer at the wire rate; returns bytes queued. */
 size_t sim_feed(const uint8_t *data, size_t n);
 

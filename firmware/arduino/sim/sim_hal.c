@@ -53,6 +53,9 @@ static struct sim {
     uint32_t problems[6];
 } S;
 
+/* The e-stop loop (outside the board: power-on and reset keep it); closed until sim_set_estop_closed says otherwise. */
+static int estop_closed = 1;
+
 /* Append a byte; false when full. */
 static int ring_put(ring_t *r, uint8_t b)
 {
@@ -177,6 +180,12 @@ void sim_set_fault(int kind)
     if (kind == SIM_FAULT_STUCK) {
         S.echo_pending = 0;
     }
+}
+
+/* Close (1) or open (0) the e-stop loop on D7. */
+void sim_set_estop_closed(int closed)
+{
+    estop_closed = closed ? 1 : 0;
 }
 
 /* Deliver due edges, servo frames, UART bytes; then one core tick. */

@@ -11,8 +11,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of sim."""
     parser.add_argument("--firmware", choices=("native", "avr"), default="native",
                         help="native: build/native/seagr-fwsim (default); avr: build/avr/seagr-simavr running build/avr/seagr.elf")
-    parser.add_argument("--scenario", help="scenario file: `<t_ms> <command>` lines (distance, walk, fault, quit)")
+    parser.add_argument("--scenario", help="scenario file: `<t_ms> <command>` lines (distance, walk, fault, estop, quit)")
     parser.add_argument("--speed", type=float, default=1.0, help="1 = real time (default), 0 = as fast as possible")
+    parser.add_argument("--estop", choices=("closed", "open"), default="closed",
+                        help="the e-stop loop on D7 at every board start: closed (default, the robot may move) or open (stopped)")
     parser.add_argument("--trace", action="store_true", help="print servo pulse changes and target moves")
     parser.add_argument("--session", action="store_true",
                         help="connect, walk a visitor in, GREET, and print what the firmware did, then exit")
@@ -24,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from ..simulator import Simulator, SimulatorError
 
     try:
-        sim = Simulator(args.firmware, scenario=args.scenario, speed=args.speed, trace=args.trace)
+        sim = Simulator(args.firmware, scenario=args.scenario, speed=args.speed, trace=args.trace, estop=args.estop)
     except SimulatorError as exc:
         raise CliError(str(exc)) from None
     shown = 0
@@ -33,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
             return _session(sim)
         print(f"PTY {sim.pty}", flush=True)
         print(f"sim: {args.firmware} firmware on {sim.pty}; connect with: seagr-host run --port {sim.pty} ...", flush=True)
-        print("sim: type control commands (distance MM, walk MM MS, fault none|noecho|stuck, quit)", flush=True)
+        print("sim: type control commands (distance MM, walk MM MS, fault none|noecho|stuck, estop open|closed, quit)", flush=True)
         for line in sys.stdin:
             if not sim.alive():
                 break
