@@ -71,7 +71,7 @@ $(AVR)/seagr-simavr: tools/simavr/seagr_simavr.c
 	$(CC) $(SIMAVR_CFLAGS) $< -o $@ $$(pkg-config --libs simavr simavrparts) -lelf -lutil -lm
 
 # Test ELFs that check the harness itself (tests/test_hil_harness.py): the e-stop pin, the TIFR1 fix.
-AVR_TEST_ELFS := $(AVR)/test_estop.elf
+AVR_TEST_ELFS := $(AVR)/test_estop.elf $(AVR)/test_tifr1.elf
 $(AVR)/test_%.elf: tests/c/avr_%.c
 	@mkdir -p $(@D)
 	avr-gcc -mmcu=atmega328p -DF_CPU=16000000L -Os -std=gnu11 $(AVR_WARN) $< -o $@

@@ -29,6 +29,9 @@ NEUTRAL_US = 1500  # default calibration: every servo's neutral pulse
 # A servo edge waits for whatever ISR is running (INT0 with micros(), Timer0, UART RX/UDRE: 60-150
 # cycles each), sometimes two back to back: up to about 12 us (the Servo library has the same jitter).
 SERVO_JITTER_US = 12
+# No servo pulse may be longer than this, whatever a test does: a longer one is a lost compare interrupt (a
+# pulse stretched by a Timer1 wrap, 1500 + 32,768 us, as simavr's stock TIFR1 handler made) or a HAL bug.
+SERVO_MAX_PULSE_US = 2500 + SERVO_JITTER_US
 START_TIMEOUT_S = 10.0
 
 
@@ -173,6 +176,7 @@ class Simavr:
             MEASUREMENTS.parent.mkdir(parents=True, exist_ok=True)
             with MEASUREMENTS.open("a") as f:
                 f.write(json.dumps({"label": self.label, **self.run.measures}) + "\n")
+        check_servo_pulses(self.run, self.label)
         return self.run
 
     def __enter__(self) -> Simavr:
@@ -180,6 +184,16 @@ class Simavr:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def check_servo_pulses(run: Run, label: str = "") -> None:
+    """AssertionError when any traced pulse, or any channel's longest pulse (`M servo<N>_max_us`), exceeds SERVO_MAX_PULSE_US."""
+    long_traced = [(t, ch, us) for t, ch, us in run.servo if us > SERVO_MAX_PULSE_US]
+    long_max = {ch: run.measures.get(f"servo{ch}_max_us", 0) for ch in range(len(P.Servo))}
+    long_max = {ch: us for ch, us in long_max.items() if us > SERVO_MAX_PULSE_US}
+    assert not long_traced and not long_max, (
+        f"servo pulse longer than {SERVO_MAX_PULSE_US} us in run {label!r}: traced (t_ms, channel, us) "
+        f"{long_traced[:5]}, longest per channel {long_max}")
 
 
 def excursion(series: list[tuple[int, int]], t0_ms: int = 0, t1_ms: int | None = None,

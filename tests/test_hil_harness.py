@@ -90,6 +90,47 @@ def test_estop_loop_drives_d7_low_when_closed_and_high_when_open(start):
             p.wait()
 
 
+@pytest.mark.parametrize("stock", [False, True], ids=["fixed", "stock-simavr"])
+def test_tifr1_write_clears_only_the_flags_written_as_1(stock):
+    """A test ELF raises OCF1A (its interrupt enabled, pending) and OCF1B, writes TIFR1 = _BV(OCF1B) and reports:
+    with the harness's handler OCF1A and its interrupt survive; with simavr's stock handler (SEAGR_SIMAVR_STOCK_TIFR1)
+    both flags are gone and compare A never runs, which is what stretched servo pulses by 32,768 us."""
+    import os
+
+    import serial
+
+    elf = AVR_DIR / "test_tifr1.elf"
+    assert elf.exists(), "build/avr/test_tifr1.elf is missing: run make test"
+    env = dict(os.environ)
+    env.pop("SEAGR_SIMAVR_STOCK_TIFR1", None)
+    if stock:
+        env["SEAGR_SIMAVR_STOCK_TIFR1"] = "1"
+    p = subprocess.Popen([str(SIMAVR), "--elf", str(elf)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        pty = p.stdout.readline().split()[1]
+        with serial.Serial(pty, P.BAUD, timeout=5.0) as port:
+            line = port.readline().decode().strip()
+    finally:
+        p.kill()
+        p.communicate()
+    if stock:
+        assert line == "TIFR1 FAIL before=06 after=00 compa_runs=00", line
+    else:
+        assert line == "TIFR1 ok before=06 after=02 compa_runs=01", line
+
+
+def test_hil_fails_on_a_servo_pulse_longer_than_2500_us():
+    """The harness's central check (run by Simavr.close on every HIL run) refuses a stretched pulse."""
+    from hil import SERVO_MAX_PULSE_US, Run, check_servo_pulses
+
+    check_servo_pulses(Run(servo=[(10, 0, 1500), (30, 0, SERVO_MAX_PULSE_US)], measures={"servo0_max_us": 2500}))
+    with pytest.raises(AssertionError, match="longer than"):
+        check_servo_pulses(Run(servo=[(10, 0, 1500), (30, 0, 1500 + 32768)]))
+    with pytest.raises(AssertionError, match="longer than"):
+        check_servo_pulses(Run(measures={"servo3_max_us": 34268}))
+
+
 def test_held_in_reset_until_the_port_opens_then_sigterm_exits_promptly():
     """No client: simulated time does not move. After the open it does; SIGTERM ends the run at once."""
     with Simavr(speed=0.0, label="held-in-reset") as sim:

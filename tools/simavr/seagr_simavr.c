@@ -42,6 +42,7 @@
 #define SPH_ADDR 0x5E
 #define SRAM_START 0x100
 #define PIND_ADDR 0x29
+#define TIFR1_ADDR 0x36         /* data-space address of TIFR1: write 1 to clear a flag */
 #define ESTOP_BIT 7             /* D7 = PD7: the e-stop loop, a normally-closed button to GND */
 #define UART_BYTE_CYCLES 1360   /* 10 bits at 117647 Bd (UBRR 16 with U2X, as the firmware sets it) */
 #define UART_LOG_BYTES 128      /* --trace-uart prints at most this many bytes of a frame */
@@ -791,6 +792,38 @@ static void log_to_stderr(avr_t *a, const int level, const char *fmt, va_list ap
     }
 }
 
+/* Timer1's interrupt vectors whose flag lives in TIFR1 (overflow, compare A and B, capture). */
+static avr_int_vector_t *tifr1_vectors[8];
+static int tifr1_vector_count;
+
+/* TIFR1 written: clear only the flags written as 1, as the ATmega328P does (simavr 1.6's own handler
+ * clears every raised Timer1 flag, which loses a pending compare-A when the firmware clears OCF1B). */
+static void tifr1_written(avr_t *a, avr_io_addr_t addr, uint8_t v, void *param)
+{
+    (void)addr; (void)param;
+    for (int i = 0; i < tifr1_vector_count; i++) {
+        if (v & (1u << tifr1_vectors[i]->raised.bit)) {
+            avr_clear_interrupt(a, tifr1_vectors[i]);
+        }
+    }
+}
+
+/* Replace simavr's TIFR1 write handler by tifr1_written (unless SEAGR_SIMAVR_STOCK_TIFR1 is set, to show the bug). */
+static void fix_tifr1(void)
+{
+    if (getenv("SEAGR_SIMAVR_STOCK_TIFR1")) {
+        return;
+    }
+    for (int i = 0; i < avr->interrupts.vector_count && tifr1_vector_count < 8; i++) {
+        avr_int_vector_t *v = avr->interrupts.vector[i];
+        if (v && v->raised.reg == TIFR1_ADDR) {
+            tifr1_vectors[tifr1_vector_count++] = v;
+        }
+    }
+    avr->io[AVR_DATA_TO_IO(TIFR1_ADDR)].w.c = tifr1_written;
+    avr->io[AVR_DATA_TO_IO(TIFR1_ADDR)].w.param = NULL;
+}
+
 /* Load the ELF into a fresh ATmega328P and hook up the sonar, servos, UART and probes. */
 static void make_avr(void)
 {
@@ -815,6 +848,7 @@ static void make_avr(void)
     avr->frequency = (uint32_t)MCU_HZ;
     avr->sleep = no_sleep;
     avr->log = 0;
+    fix_tifr1();
     bss_end = SRAM_START + fw.datasize + fw.bsssize;
     paint_stack();
 
