@@ -35,7 +35,7 @@ SIMS :=                  # targets built by make sim
 help:
 	@echo "make demo    - run SEAGR on its built-in default (firmware simulator, sample scene)"
 	@echo "make test    - install what is needed, check generated code, run every test"
-	@echo "make setup | generate | check-generated | firmware | sim | bench | clean"
+	@echo "make setup | generate | check-generated | firmware | pio-check | sim | bench | clean"
 
 setup: $(STAMP)
 $(STAMP): tools/setup.sh requirements.lock pyproject.toml

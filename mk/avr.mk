@@ -84,3 +84,19 @@ SIMS += $(AVR)/seagr-simavr
 bench-firmware-avr: $(STAMP) firmware $(AVR)/seagr-simavr
 	$(PY) tools/bench_firmware_avr.py
 BENCHES += bench-firmware-avr
+
+# PlatformIO's build of the same sources (platformio.ini) must give the sizes make firmware gives: through
+# ../shared/pio-offline (PlatformIO without its registry, with Debian's avr-gcc) when that kit exists,
+# else plain pio; skipped with a message when neither is there.
+PIO_OFFLINE := ../shared/pio-offline/pio-offline
+# flash (.text + .data) and static RAM (.data + .bss) of an ELF, as make firmware prints them
+AVR_SIZES = avr-size -A $(1) | awk '$$1==".text"{t=$$2} $$1==".data"{d=$$2} $$1==".bss"{b=$$2} END{print t+d, d+b}'
+.PHONY: pio-check
+pio-check: firmware
+	@if [ -x $(PIO_OFFLINE) ]; then pio=$(PIO_OFFLINE); elif command -v pio >/dev/null; then pio=pio; \
+	 else echo "pio-check: skipped: neither $(PIO_OFFLINE) nor pio is available"; exit 0; fi; \
+	 echo "pio-check: $$pio run -e uno"; $$pio run -e uno || exit 1; \
+	 echo "pio-check: $$pio test -e native"; $$pio test -e native || exit 1; \
+	 set -- $$($(call AVR_SIZES,.pio/build/uno/firmware.elf)) $$($(call AVR_SIZES,$(AVR)/seagr.elf)); \
+	 echo "pio-check: PlatformIO flash $$1 B, static RAM $$2 B; make firmware flash $$3 B, static RAM $$4 B"; \
+	 if [ "$$1" != "$$3" ] || [ "$$2" != "$$4" ]; then echo "pio-check: PlatformIO's build differs from make firmware's" >&2; exit 1; fi
