@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from hil import ELF, SERVO_JITTER_US, SIMAVR, RawClient, Simavr, require_binaries
+from hil import AVR_DIR, ELF, SERVO_JITTER_US, SIMAVR, RawClient, Simavr, require_binaries
 from seagr import _protocol as P
 
 
@@ -24,11 +24,11 @@ def test_pty_is_the_first_line_and_unknown_commands_get_err():
     p = spawn("--no-reset-on-open")
     first = p.stdout.readline().split()
     assert first[0] == "PTY" and first[1].startswith("/dev/")
-    p.stdin.write("dance\ndistance -5\nwalk 100\nfault melted\nquit\n")
+    p.stdin.write("dance\ndistance -5\nwalk 100\nfault melted\nestop ajar\nestop\nquit\n")
     p.stdin.flush()
     out, _ = p.communicate(timeout=10)
     errs = [line for line in out.splitlines() if line.startswith("ERR")]
-    assert len(errs) == 4, out
+    assert len(errs) == 6, out
     assert p.returncode == 0
 
 
@@ -59,6 +59,76 @@ def test_bad_arguments_and_missing_elf_are_clear_errors(tmp_path):
     bad.write_text("soon distance 100\n")
     r = subprocess.run([str(SIMAVR), "--scenario", str(bad)], capture_output=True, text=True, timeout=10)
     assert r.returncode == 2 and "bad.scn:1" in r.stderr
+
+
+@pytest.mark.parametrize("start", ["closed", "open"])
+def test_estop_loop_drives_d7_low_when_closed_and_high_when_open(start):
+    """`--estop` sets D7 at every (re)start, `estop open|closed` changes it; a closed loop stays low while the
+    program has D7's pull-up on and writes PORTD (a test ELF that prints D7's level on every change)."""
+    import serial
+
+    elf = AVR_DIR / "test_estop.elf"
+    assert elf.exists(), "build/avr/test_estop.elf is missing: run make test"
+    p = subprocess.Popen([str(SIMAVR), "--elf", str(elf), "--estop", start], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        pty = p.stdout.readline().split()[1]
+        with serial.Serial(pty, P.BAUD, timeout=1.0) as port:
+            assert port.read(1) == (b"0" if start == "closed" else b"1")
+            steps = ["open", "closed", "open"] if start == "closed" else ["closed", "open"]
+            for state in steps:
+                p.stdin.write(f"estop {state}\n")
+                p.stdin.flush()
+                assert port.read(1) == (b"0" if state == "closed" else b"1"), state
+        p.stdin.write("stats\nquit\n")
+        p.stdin.flush()
+        out, _ = p.communicate(timeout=10)
+        assert "M estop_closed 0" in out and "M estop_pin 1" in out
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+@pytest.mark.parametrize("stock", [False, True], ids=["fixed", "stock-simavr"])
+def test_tifr1_write_clears_only_the_flags_written_as_1(stock):
+    """A test ELF raises OCF1A (its interrupt enabled, pending) and OCF1B, writes TIFR1 = _BV(OCF1B) and reports:
+    with the harness's handler OCF1A and its interrupt survive; with simavr's stock handler (SEAGR_SIMAVR_STOCK_TIFR1)
+    both flags are gone and compare A never runs, which is what stretched servo pulses by 32,768 us."""
+    import os
+
+    import serial
+
+    elf = AVR_DIR / "test_tifr1.elf"
+    assert elf.exists(), "build/avr/test_tifr1.elf is missing: run make test"
+    env = dict(os.environ)
+    env.pop("SEAGR_SIMAVR_STOCK_TIFR1", None)
+    if stock:
+        env["SEAGR_SIMAVR_STOCK_TIFR1"] = "1"
+    p = subprocess.Popen([str(SIMAVR), "--elf", str(elf)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        pty = p.stdout.readline().split()[1]
+        with serial.Serial(pty, P.BAUD, timeout=5.0) as port:
+            line = port.readline().decode().strip()
+    finally:
+        p.kill()
+        p.communicate()
+    if stock:
+        assert line == "TIFR1 FAIL before=06 after=00 compa_runs=00", line
+    else:
+        assert line == "TIFR1 ok before=06 after=02 compa_runs=01", line
+
+
+def test_hil_fails_on_a_servo_pulse_longer_than_2500_us():
+    """The harness's central check (run by Simavr.close on every HIL run) refuses a stretched pulse."""
+    from hil import SERVO_MAX_PULSE_US, Run, check_servo_pulses
+
+    check_servo_pulses(Run(servo=[(10, 0, 1500), (30, 0, SERVO_MAX_PULSE_US)], measures={"servo0_max_us": 2500}))
+    with pytest.raises(AssertionError, match="longer than"):
+        check_servo_pulses(Run(servo=[(10, 0, 1500), (30, 0, 1500 + 32768)]))
+    with pytest.raises(AssertionError, match="longer than"):
+        check_servo_pulses(Run(measures={"servo3_max_us": 34268}))
 
 
 def test_held_in_reset_until_the_port_opens_then_sigterm_exits_promptly():
