@@ -74,6 +74,7 @@ class Sim:
             raise FileNotFoundError(f"{path} is missing: run make test (or make {path.relative_to(NATIVE.parent.parent)})")
         self.lib = _load(path)
         self.decoder = Decoder()
+        self.lib.sim_set_estop_closed(1)  # the loop is wiring outside the board: a fresh test closes it
         self.lib.sim_power_on(self.clock_offset_us, self.tick_us)
         self.advance_us(int(self.empty_boot_ms * 1000))
 

@@ -88,9 +88,6 @@ uint32_t sim_eeprom_read(uint32_t addr);
 void sim_eeprom_poke(uint32_t addr, uint32_t value);
 void sim_eeprom_fail(int fail);
 
-/* The e-stop loop on D7: closed (1, the power-on default) or open (0). */
-void sim_set_estop_closed(int closed);
-
 /* EEPROM byte writes started since power on. A reset during a write leaves that byte erased (0xFF). */
 uint64_t sim_eeprom_writes(void);
 

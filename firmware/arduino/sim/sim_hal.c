@@ -51,7 +51,6 @@ static struct sim {
     int eeprom_fail;
     uint32_t eeprom_addr;        /* the byte being written until eeprom_busy_until_us */
     uint64_t eeprom_writes;
-    int estop_open;              /* the D7 loop is open (the power-on default is closed) */
     int led;
     uint32_t problems[6];
 } S;
@@ -136,12 +135,6 @@ void sim_reset(void)
         S.eeprom_busy_until_us = S.now_us;
     }
     boot();
-}
-
-/* Open (0) or close (1) the e-stop loop on D7. */
-void sim_set_estop_closed(int closed)
-{
-    S.estop_open = !closed;
 }
 
 /* EEPROM byte writes started since power on. */
@@ -493,7 +486,7 @@ void hal_eeprom_write(uint16_t addr, uint8_t value)
 /* HAL: the e-stop loop is closed. */
 bool hal_estop_closed(void)
 {
-    return !S.estop_open;
+    return estop_closed != 0;
 }
 
 /* HAL: the status LED. */
