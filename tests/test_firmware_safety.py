@@ -1,0 +1,419 @@
+"""Safety on the simulated board: the D7 e-stop loop, the slew limit, saves that survive a reset at any instant, one greeting per visit across resets."""
+from __future__ import annotations
+
+import pytest
+
+from fwsim import EEPROM_WRITE_US, FRAME_US, Sim
+from seagr import _protocol as P
+
+G = P.GateState
+E = P.EventKind
+K = P.ConfigKey
+R = P.NackReason
+JOINTS = range(P.Servo.BASE)  # every channel but the base drive
+SLEW = P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].default
+HANDSHAKE = P.Greet(culture_id=3, gesture=0, alpha_q15=P.Q15_ONE, beta_q15=P.Q15_ONE, tone=0)
+
+
+@pytest.fixture
+def sim() -> Sim:
+    s = Sim()
+    s.distance(3500)  # someone far off: the sonar sees an echo (nothing in range at all is a no-echo fault)
+    s.hello()
+    return s
+
+
+def joint_changes(sim: Sim, after_us: int = 0) -> list[tuple[int, int, int]]:
+    return [(t, ch, us) for t, ch, us in sim.servo_events if ch in JOINTS and t > after_us]
+
+
+def largest_step(sim: Sim, after_us: int = 0) -> int:
+    """The largest change of one joint's pulse from one servo frame to the next (first pulses excepted)."""
+    last: dict[int, int] = {}
+    worst = 0
+    for t, ch, us in sim.servo_events:
+        if ch in JOINTS:
+            if t > after_us and last.get(ch):
+                worst = max(worst, abs(us - last[ch]))
+            last[ch] = us
+    return worst
+
+
+def get(sim: Sim, key: int, index: int = 0) -> int:
+    start = len(sim.frames)
+    sim.command(P.ConfigGet(key, index))
+    return sim.of_type(P.Config, start)[-1].value
+
+
+# --- e-stop -----------------------------------------------------------------------------------
+
+def open_loop_during_handshake(sim: Sim) -> int:
+    """Engage, start a handshake, open the loop 300 ms into it; returns the instant it opened (us)."""
+    sim.engage()
+    sim.command(HANDSHAKE)
+    sim.run(300)
+    assert joint_changes(sim, sim.now_us - 40_000), "the arm should be moving"
+    t_open = sim.now_us
+    sim.estop(False)
+    return t_open
+
+
+def test_estop_open_latches_and_every_joint_holds_within_40_ms(sim):
+    t_open = open_loop_during_handshake(sim)
+    held = {ch: sim.servo_us(ch) for ch in JOINTS}
+    sim.run(2000)
+    late = joint_changes(sim, t_open + 40_000)
+    assert not late, late
+    assert {ch: sim.servo_us(ch) for ch in JOINTS} != {ch: 1500 for ch in JOINTS}  # held where it was
+    last = max(t for t, _, _ in joint_changes(sim, 0) if t >= t_open - FRAME_US) if joint_changes(sim, t_open) else t_open
+    assert (last - t_open) / 1000 <= 40
+    assert all(abs(sim.servo_us(ch) - held[ch]) <= SLEW for ch in JOINTS)  # at most the frame already on its way
+    assert sim.gate() == G.STOPPED
+    opened = sim.events(E.ESTOP_OPEN)
+    stopped = sim.events(E.STOPPED)
+    assert len(opened) == 1 and stopped[-1].detail == P.StopReason.ESTOP
+    assert (opened[0].time_ms * 1000 - t_open) / 1000 <= P.ESTOP_DEBOUNCE_MS + 2
+    assert sim.events(E.GESTURE_ABORTED)[-1].detail == P.Gesture.HANDSHAKE
+    st = sim.status()
+    assert st.flags & P.StatusFlag.ESTOP_OPEN and st.gate_state == G.STOPPED
+
+
+def test_estop_led_blinks_10_hz(sim):
+    sim.estop(False)
+    sim.run(100)
+    levels = []
+    for _ in range(100):
+        sim.advance_ms(10)
+        levels.append(sim.led())
+    toggles = sum(a != b for a, b in zip(levels, levels[1:]))
+    assert 17 <= toggles <= 21, toggles  # 10 Hz: a change every 50 ms
+
+
+def test_estop_shorter_than_debounce_is_ignored(sim):
+    sim.engage()
+    sim.command(HANDSHAKE)
+    sim.run(300)
+    sim.estop(False)
+    sim.advance_ms(P.ESTOP_DEBOUNCE_MS / 2)
+    sim.estop(True)
+    sim.run(2500)
+    assert not sim.events(E.ESTOP_OPEN) and sim.events(E.GESTURE_DONE)
+
+
+def test_estop_release_needs_the_loop_closed_for_a_second_and_starts_nothing(sim):
+    t_open = open_loop_during_handshake(sim)
+    sim.run(500)
+    sim.estop(True)
+    sim.run(700)
+    sim.estop(False)  # a break in the closed loop restarts the release time
+    sim.advance_ms(3)
+    sim.estop(True)
+    t_closed = sim.now_us
+    sim.run(800)
+    assert not sim.events(E.ESTOP_RELEASED) and sim.gate() == G.STOPPED
+    sim.run(400)
+    released = sim.events(E.ESTOP_RELEASED)
+    assert len(released) == 1
+    assert P.ESTOP_RELEASE_MS <= released[0].time_ms - t_closed / 1000 <= P.ESTOP_RELEASE_MS + 2
+    assert sim.gate() == G.IDLE and not sim.status().flags & P.StatusFlag.ESTOP_OPEN
+    # nothing moves by itself, and the visitor still standing there is not greeted
+    sim.run(4000)
+    assert not joint_changes(sim, t_open + 40_000)
+    n_entered = len(sim.events(E.ZONE_ENTERED))
+    assert not sim.events(E.FALLBACK_USED) and len(sim.events(E.GESTURE_STARTED)) == 1
+    # they leave and come back: now greeted (from the held pose, within the slew limit)
+    sim.distance(3500)
+    sim.run(1500)
+    sim.engage()
+    assert len(sim.events(E.ZONE_ENTERED)) == n_entered + 1
+    sim.command(P.Greet(5, 0, P.Q15_ONE, P.Q15_ONE, 0))
+    sim.run(1500)
+    assert sim.events(E.GESTURE_STARTED)[-1].detail == P.Gesture.NOD
+    assert largest_step(sim, t_open + 40_000) <= SLEW
+
+
+def test_resume_clears_only_the_hosts_latch(sim):
+    sim.engage()
+    sim.command(P.Stop())
+    sim.run(700)
+    sim.estop(False)
+    sim.run(100)
+    t0 = sim.now_us
+    start = len(sim.frames)
+    seq = sim.send(P.Resume())
+    sim.advance_ms(15)
+    assert sim.answer_to(seq, P.Resume.ID, start) == [P.Ack(seq, P.Resume.ID)]
+    assert sim.gate() == G.STOPPED and sim.status().flags & P.StatusFlag.ESTOP_OPEN
+    assert not sim.status().flags & P.StatusFlag.LATCHED
+    for msg in (P.Greet(0, 0, P.Q15_ONE, P.Q15_ONE, 0), P.ConfigSet(K.SERVO_NEUTRAL_US, 0, 1600), P.ConfigDefaults()):
+        start = len(sim.frames)
+        seq = sim.send(msg)
+        sim.advance_ms(15)
+        assert sim.answer_to(seq, msg.ID, start) == [P.Nack(seq, msg.ID, R.STOPPED)]
+    sim.distance(300)  # too close: the e-stop outranks the step-back
+    sim.run(1000)
+    assert sim.gate() == G.STOPPED and not joint_changes(sim, t0) and not sim.events(E.TOO_CLOSE)
+
+
+def test_host_latch_outlives_an_estop_release(sim):
+    sim.command(P.Stop())
+    sim.run(700)
+    sim.estop(False)
+    sim.run(100)
+    sim.estop(True)
+    sim.run(1200)
+    assert sim.events(E.ESTOP_RELEASED) and sim.gate() == G.STOPPED
+    assert sim.status().flags & P.StatusFlag.LATCHED
+    sim.command(P.Resume())
+    assert sim.gate() == G.IDLE
+
+
+def test_stop_during_estop_moves_nothing(sim):
+    t_open = open_loop_during_handshake(sim)
+    sim.run(100)
+    sim.command(P.Stop())
+    sim.run(1000)
+    assert not joint_changes(sim, t_open + 40_000)
+    assert sim.events(E.STOPPED)[-1].detail == P.StopReason.HOST
+
+
+def test_estop_enabled_zero_ignores_the_loop_and_releases_a_trip(sim):
+    assert get(sim, K.ESTOP_ENABLED) == 1
+    sim.estop(False)
+    sim.run(200)
+    assert sim.gate() == G.STOPPED
+    sim.command(P.ConfigSet(K.ESTOP_ENABLED, 0, 0))
+    sim.run(1200)
+    assert sim.events(E.ESTOP_RELEASED) and sim.gate() == G.IDLE
+    sim.engage()  # the loop is still open: bench work goes on
+    assert sim.gate() == G.ENGAGED
+    sim.command(P.ConfigSet(K.ESTOP_ENABLED, 0, 1))
+    sim.run(50)
+    assert sim.gate() == G.STOPPED
+
+
+def test_estop_open_at_boot_stops_before_anything_moves(sim):
+    sim.distance(0)
+    sim.estop(False)
+    sim.reset()
+    sim.run(3000)
+    first = [e for e in sim.servo_events if e[0] >= sim.now_us - 3_000_000]
+    assert sim.gate() == G.STOPPED and sim.events(E.ESTOP_OPEN)
+    assert all(us == 1500 for _, ch, us in first if ch in JOINTS)  # only the rest pulses of power-on
+
+
+# --- slew limit -------------------------------------------------------------------------------
+
+def gesture_trace(culture: int, gesture: int, alpha: int, slew: int | None) -> list[tuple[int, int, int]]:
+    s = Sim()
+    s.hello()
+    if slew is not None:
+        s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, slew))
+    s.engage()
+    t0 = s.now_us
+    s.command(P.Greet(culture, gesture, alpha, alpha, 0))
+    s.run(2600)
+    return [(t - t0, ch, us) for t, ch, us in s.servo_events if t >= t0]
+
+
+@pytest.mark.parametrize("alpha", [P.Q15_ONE, P.Q15_FALLBACK, round(0.65 * P.Q15_ONE)])
+def test_default_slew_keeps_every_gesture_shape(alpha):
+    cases = [(c["id"], 0) for c in P.CULTURES] + [(0, g) for g in range(P.Gesture.NOD, P.Gesture.STILL + 1)]
+    for culture, gesture in cases:
+        limited = gesture_trace(culture, gesture, alpha, None)
+        free = gesture_trace(culture, gesture, alpha, P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].maximum)
+        assert limited == free, (culture, gesture)
+
+
+def test_calibration_change_while_gliding_home_is_slew_limited(sim):
+    # the review's case: STOP mid-handshake, RESUME, and the shoulder's limit is lowered while it glides home
+    sim.engage()
+    sim.command(HANDSHAKE)
+    sim.run(700)
+    sim.command(P.Stop())
+    sim.command(P.Resume())
+    assert sim.servo_us(P.Servo.RIGHT_SHOULDER) > 1750
+    t0 = sim.now_us
+    sim.command(P.ConfigSet(K.SERVO_MAX_US, P.Servo.RIGHT_SHOULDER, 1550))
+    sim.run(1500)
+    assert largest_step(sim, t0) <= SLEW
+    assert sim.servo_us(P.Servo.RIGHT_SHOULDER) == 1500
+
+
+def test_calibration_change_after_step_back_is_slew_limited(sim):
+    sim.distance(300)
+    sim.run(600)
+    assert sim.servo_us(P.Servo.TORSO) < 1400
+    sim.distance(3500)
+    sim.run(150)
+    t0 = sim.now_us
+    sim.command(P.ConfigSet(K.SERVO_MIN_US, P.Servo.TORSO, 1450))
+    sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.TORSO, 1700))
+    sim.command(P.ConfigDefaults())
+    sim.run(1500)
+    assert largest_step(sim, t0) <= SLEW
+    assert sim.servo_us(P.Servo.TORSO) == 1500
+
+
+@pytest.mark.parametrize("slew", [5, 20, 300])
+def test_configured_slew_holds_for_defaults_and_a_changed_image(slew):
+    s = Sim()
+    s.hello()
+    s.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 2100))
+    s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, slew))
+    s.command(P.ConfigSave())
+    s.run(400)
+    s.reset()  # boots on the saved image: the first pulses, at 2100, are exempt
+    s.hello()
+    t0 = s.now_us + 1
+    s.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 800))
+    s.run(3000)
+    assert largest_step(s, t0) <= slew
+    if slew >= 20:  # 1300 us at 20 us a frame: 1.3 s
+        assert s.servo_us(P.Servo.HEAD) == 800
+
+
+def test_step_back_latency_with_the_slew_limit():
+    from test_firmware_gate import step_back_latency_ms
+    latencies = [step_back_latency_ms(offset_ms=7.3 * i, during_greeting=i % 2 == 1)[0] for i in range(10)]
+    assert max(latencies) <= 100, latencies
+
+
+# --- EEPROM: a save survives a reset at any instant --------------------------------------------
+
+def config_values(sim: Sim) -> dict[tuple[int, int], int]:
+    return {(key, i): get(sim, key, i) for key, spec in P.CONFIG_SPECS.items()
+            for i in (range(len(P.Servo)) if spec.per_servo else (0,))}
+
+
+OLD = {(K.D_MIN_MM, 0): 700, (K.SERVO_MIN_US, P.Servo.HEAD): 1600, (K.SERVO_NEUTRAL_US, P.Servo.HEAD): 1900,
+       (K.SERVO_MAX_US, P.Servo.HEAD): 2200}
+ONE_VALUE = {(K.DWELL_MS, 0): 400}
+ALL_VALUES = {(K.D_MIN_MM, 0): 600, (K.D_MAX_MM, 0): 2400, (K.DWELL_MS, 0): 350, (K.HYSTERESIS_MM, 0): 120,
+              (K.LEAVE_MS, 0): 1200, (K.HOST_TIMEOUT_MS, 0): 1400, (K.BASE_FITTED, 0): 1, (K.ESTOP_ENABLED, 0): 0,
+              (K.SLEW_US_PER_FRAME, 0): 70,
+              **{(key, ch): value + ch for ch in range(len(P.Servo))
+                 for key, value in ((K.SERVO_MIN_US, 700), (K.SERVO_MAX_US, 2300), (K.SERVO_NEUTRAL_US, 1450),
+                                    (K.SERVO_US_PER_10DEG, 120))},
+              **{(K.SERVO_DIRECTION, ch): -1 for ch in range(len(P.Servo))}}
+
+
+def apply(sim: Sim, values: dict) -> None:
+    for (key, index), value in values.items():
+        if key == K.SERVO_MIN_US and value > get(sim, K.SERVO_NEUTRAL_US, index):
+            sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, index, value))
+        sim.command(P.ConfigSet(key, index, value))
+        assert get(sim, key, index) == value, (key, index, value)
+
+
+def save_window(change: dict) -> tuple[dict, dict, int, float]:
+    """The old and the changed configuration, the bytes one save writes and how long it takes (ms)."""
+    s = Sim()
+    s.hello()
+    apply(s, OLD)
+    s.command(P.ConfigSave())
+    s.run(400)
+    s.command(P.ConfigSave())  # both slots hold the old image
+    s.run(400)
+    old = config_values(s)
+    apply(s, change)
+    new = config_values(s)
+    w0, t0, start = s.eeprom_writes(), s.now_us, len(s.frames)
+    seq = s.send(P.ConfigSave())
+    s.run_until(lambda: s.answer_to(seq, P.ConfigSave.ID, start), 1000, step_ms=0.5)
+    return old, new, s.eeprom_writes() - w0, (s.now_us - t0) / 1000
+
+
+@pytest.mark.parametrize("change", [ONE_VALUE, ALL_VALUES], ids=["one_value", "all_values"])
+def test_reset_at_every_half_millisecond_of_a_save_leaves_old_or_new(change):
+    old, new, written, window_ms = save_window(change)
+    assert written * EEPROM_WRITE_US / 1000 <= window_ms + 5
+    seen = {"old": 0, "new": 0}
+    steps = int(window_ms / 0.5) + 4
+    for k in range(steps):
+        s = Sim()
+        s.hello()
+        apply(s, OLD)
+        s.command(P.ConfigSave())
+        s.run(400)
+        s.command(P.ConfigSave())
+        s.run(400)
+        apply(s, change)
+        s.send(P.ConfigSave())
+        s.advance_us(500 * k)
+        boot = len(s.frames)
+        s.reset()
+        s.advance_ms(5)
+        assert not s.events(E.CONFIG_DEFAULTS, boot), f"defaults after a reset {0.5 * k} ms into the save"
+        s.hello()
+        got = config_values(s)
+        assert got in (old, new), f"reset {0.5 * k} ms into the save"
+        seen["old" if got == old else "new"] += 1
+    assert seen["old"] and seen["new"], seen
+
+
+def test_bytes_written_per_save():
+    _old, _new, one, _ = save_window(ONE_VALUE)
+    _old, _new, every, _ = save_window(ALL_VALUES)
+    assert one <= 5  # sequence number, one value (2 bytes), CRC (2 bytes)
+    assert every <= P.CONFIG_IMAGE_BYTES
+
+
+def test_firmware_1_0_image_is_read_when_no_slot_is_valid(sim):
+    from seagr.frame import crc16
+    data = bytearray()
+    values = {K.D_MIN_MM: 650, K.D_MAX_MM: 2500, K.DWELL_MS: 300, K.HYSTERESIS_MM: 150, K.LEAVE_MS: 1000,
+              K.HOST_TIMEOUT_MS: 1500}
+    for key in values:
+        data += values[key].to_bytes(2, "little")
+    data.append(0)
+    for ch in range(len(P.Servo)):
+        data += (1600 if ch == 0 else 800).to_bytes(2, "little") + (2200).to_bytes(2, "little")
+        data += (1900 if ch == 0 else 1500).to_bytes(2, "little") + bytes([1, 111])
+    image = bytes([P.EEPROM_MAGIC, P.EEPROM_LEGACY_LAYOUT, len(data)]) + data
+    image += crc16(image).to_bytes(2, "big")
+    assert len(data) == P.EEPROM_LEGACY_DATA_BYTES
+    for i, b in enumerate(image):
+        sim.eeprom_poke(P.EEPROM_LEGACY_ADDR + i, b)
+    boot = len(sim.frames)
+    sim.reset()
+    sim.advance_ms(5)
+    assert not sim.events(E.CONFIG_DEFAULTS, boot)
+    sim.hello()
+    assert get(sim, K.D_MIN_MM) == 650 and get(sim, K.SERVO_MIN_US, 0) == 1600
+    assert sim.servo_us(P.Servo.HEAD) == 1900
+    assert get(sim, K.SLEW_US_PER_FRAME) == SLEW and get(sim, K.ESTOP_ENABLED) == 1
+
+
+# --- one greeting per visit across resets -----------------------------------------------------
+
+def test_visitor_inside_at_boot_is_not_greeted_until_they_come_back():
+    s = Sim(empty_boot_ms=0)
+    s.distance(1500)  # there before the first ping
+    s.hello()
+    s.run(5000)
+    assert not s.events(E.ZONE_ENTERED) and not s.events(E.GESTURE_STARTED) and s.gate() == G.IDLE
+    s.distance(3500)
+    s.run(1500)
+    s.engage()
+    s.run(2000)
+    assert len(s.events(E.ZONE_ENTERED)) == 1 and s.events(E.FALLBACK_USED)
+
+
+def test_reset_mid_visit_does_not_greet_the_same_visitor_again(sim):
+    sim.engage()
+    sim.run(3500)  # no GREET: the fallback greets
+    assert len(sim.events(E.GESTURE_STARTED)) == 1
+    sim.reset()
+    sim.hello()
+    sim.run(5000)
+    assert len(sim.events(E.GESTURE_STARTED)) == 1 and len(sim.events(E.ZONE_ENTERED)) == 1
+    sim.distance(3500)
+    sim.run(1500)
+    sim.engage()
+    assert len(sim.events(E.ZONE_ENTERED)) == 2
+
+
+def test_nobody_at_boot_then_a_visitor_is_greeted(sim):
+    sim.engage()
+    assert sim.gate() == G.ENGAGED
