@@ -81,6 +81,11 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.gate = G.IDLE
         self.greetings_this_visit = 0
         self.latched = False  # the firmware's STOP latch, followed from its events
+        self.loop_open = False  # the e-stop loop as this test set it
+        self.estop = False      # the firmware's e-stop latch, followed from its events
+        self.estop_since_us = 0
+        self.slew_history: list[tuple[int, int]] = [(0, self.cfg[(K.SLEW_US_PER_FRAME, 0)])]
+        self.last_pulse: dict[int, int] = {}
         self.below_since_us: int | None = None
         self.fault = FAULT_NONE
         self.expect_boot_hello = True
@@ -190,6 +195,25 @@ class FirmwareMachine(RuleBasedStateMachine):
                            (K.SERVO_US_PER_10DEG, us_per_10deg)):
             self.deliver(encode_message(P.ConfigSet(key, ch, value), random.Random(value).randrange(256)))
 
+    @rule(open_ms=st.one_of(st.integers(1, 30), st.integers(30, 3000)), closed_ms=st.integers(0, 1500),
+          enabled=st.sampled_from([1, 1, 1, 0]))
+    def estop_episode(self, open_ms, closed_ms, enabled):
+        """The e-stop loop opens for a while (sometimes shorter than its debounce), then closes again."""
+        if not enabled:
+            self.deliver(encode_message(P.ConfigSet(K.ESTOP_ENABLED, 0, 0), 77))
+        self.loop_open = True
+        self.sim.estop(False)
+        self.settle(open_ms)  # exactly open_ms (a heartbeat's delivery alone takes 13 ms)
+        self.loop_open = False
+        self.sim.estop(True)
+        self.advance(closed_ms, True)
+        if not enabled:
+            self.deliver(encode_message(P.ConfigSet(K.ESTOP_ENABLED, 0, 1), 78))
+
+    @rule(slew=st.sampled_from([5, 20, 60, 150, 2000]))
+    def set_slew(self, slew):
+        self.deliver(encode_message(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, slew), slew & 0xFF))
+
     @rule(kind=st.sampled_from([0, 0, 0, 1, 2]))
     def sonar_fault(self, kind):
         self.fault = kind
@@ -218,6 +242,8 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.gate = G.IDLE
         self.greetings_this_visit = 0
         self.latched = False  # the firmware's STOP latch, followed from its events
+        self.estop = False
+        self.last_pulse = {}  # the board stops every pulse at a reset: the first one after it is exempt
         self.below_since_us = None
         if not self.slot_valid(self.active) and self.slot_valid(self.active ^ 1):
             self.active ^= 1  # the newer image is damaged: the older one is in force
@@ -226,6 +252,7 @@ class FirmwareMachine(RuleBasedStateMachine):
             self.active = 0  # with no valid slot the next save goes to slot 1
         self.cfg = default_config() if expect_defaults else dict(self.slots[self.active][0])
         self.cal_history.append((self.boot_us, limits(self.cfg)))
+        self.slew_history.append((self.boot_us, self.cfg[(K.SLEW_US_PER_FRAME, 0)]))
         start = len(self.sim.frames)
         self.settle(5)
         boot = [r.msg for r in self.sim.frames[start:]]
@@ -271,7 +298,7 @@ class FirmwareMachine(RuleBasedStateMachine):
     def check_too_close(self) -> None:
         d_mm = self.sim.lib.sim_distance_mm()
         d_min = self.cfg[(K.D_MIN_MM, 0)]
-        if self.fault == FAULT_NONE and 25 <= d_mm < d_min - 5:
+        if self.fault == FAULT_NONE and 25 <= d_mm < d_min - 5 and not (self.loop_open or self.estop):
             if self.below_since_us is None:
                 self.below_since_us = self.sim.now_us
             elif self.sim.now_us - self.below_since_us >= 100_000:
@@ -302,6 +329,7 @@ class FirmwareMachine(RuleBasedStateMachine):
                 if reason == 0 and m.acked_msg == P.ConfigDefaults.ID:
                     self.cfg = default_config()
                     self.cal_history.append((r.t_us, limits(self.cfg)))
+                    self.slew_history.append((r.t_us, self.cfg[(K.SLEW_US_PER_FRAME, 0)]))
                     self.causes.append(r.t_us)
             elif isinstance(m, P.Hello):
                 # invariant 6: a report comes right after the ACK of the command that asked for it
@@ -318,6 +346,8 @@ class FirmwareMachine(RuleBasedStateMachine):
                 else:
                     self.cfg[(m.key, m.index)] = m.value
                     self.cal_history.append((r.t_us, limits(self.cfg)))
+                    if m.key == K.SLEW_US_PER_FRAME:
+                        self.slew_history.append((r.t_us, m.value))
                     if m.key in MOTION_KEYS:
                         self.causes.append(r.t_us)
             elif isinstance(m, P.Event):
@@ -330,10 +360,19 @@ class FirmwareMachine(RuleBasedStateMachine):
                     self.greetings_this_visit += 1
                     assert self.greetings_this_visit == 1, "two greetings in one visit"  # invariant 11
                     assert not self.latched, "a greeting started while STOP was latched"  # invariant 8
+                    assert not self.estop, "a greeting started while the e-stop was latched"  # invariant 14
                 elif m.event == E.STOPPED:
-                    self.latched = True
+                    self.latched = self.latched or m.detail == P.StopReason.HOST
                 elif m.event == E.RESUMED:
                     self.latched = False
+                elif m.event == E.ESTOP_OPEN:
+                    assert not self.estop
+                    self.estop, self.estop_since_us = True, self.event_us(m)
+                    assert m.gate_state == G.STOPPED
+                elif m.event == E.ESTOP_RELEASED:
+                    assert self.estop and not (self.loop_open and self.cfg[(K.ESTOP_ENABLED, 0)])
+                    self.estop = False
+                    assert m.gate_state == (G.STOPPED if self.latched else G.IDLE)
                 elif m.event == E.TOO_CLOSE and m.gate_state != G.TOO_CLOSE:
                     raise AssertionError(f"TOO_CLOSE event with gate {m.gate_state}")
         self.frames_seen = len(frames)
@@ -362,7 +401,21 @@ class FirmwareMachine(RuleBasedStateMachine):
                 assert ch == P.Servo.BASE and any(not c[ch][2] for c in cals), (t, ch, us)
             else:
                 assert 500 <= us <= 2500, (t, ch, us)
-                assert any(c[ch][0] <= us <= c[ch][1] for c in cals), (t, ch, us, cals)
+                prev = self.last_pulse.get(ch)
+                if not any(c[ch][0] <= us <= c[ch][1] for c in cals):
+                    # outside the calibration in force only while gliding into it at the slew limit (invariant 9)
+                    c = cals[-1][ch]
+                    gap = lambda v: max(c[0] - v, v - c[1], 0)  # noqa: E731
+                    assert prev and gap(us) < gap(prev), (t, ch, us, prev, cals)
+                if ch != P.Servo.BASE and prev:
+                    # invariant 13: no joint's pulse moves more than the slew limit from one frame to the next
+                    slews = [v for when, v in self.slew_history if t - CAL_SLACK_US <= when <= t + STEP_MS * 1000]
+                    slews += [v for when, v in self.slew_history if when <= t - CAL_SLACK_US][-1:]
+                    assert abs(us - prev) <= max(slews), (t, ch, prev, us, slews)
+                if ch != P.Servo.BASE and self.estop:
+                    # invariant 14: under the e-stop no joint moves (a frame already on its way excepted)
+                    assert t <= self.estop_since_us + 30_000, (t, ch, us, self.estop_since_us)
+            self.last_pulse[ch] = us
             # invariant 8: a servo moves only after a GREET, a fallback, a step-back or a return to rest
             assert any(c - 25_000 <= t <= c + MOTION_WINDOW_US for c in self.causes[-64:]), \
                 f"servo {ch} moved to {us} us at {t} us with no cause"
