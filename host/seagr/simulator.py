@@ -1,17 +1,28 @@
 """Starting a firmware simulator process (build/native/seagr-fwsim or build/avr/seagr-simavr) and reading the pty it prints."""
 from __future__ import annotations
 
+import ctypes
 import select
 import signal
 import subprocess
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 ROOT = Path(__file__).resolve().parents[2]
 BINARIES = {"native": ROOT / "build" / "native" / "seagr-fwsim", "avr": ROOT / "build" / "avr" / "seagr-simavr"}
 MAKE_HINT = {"native": "make sim", "avr": "make sim (needs make firmware)"}
 PTY_WAIT_S = 10.0
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM it when the process that started it dies (even by SIGKILL)."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
 
 
 class SimulatorError(RuntimeError):
@@ -23,7 +34,8 @@ class Simulator:
 
     def __init__(self, firmware: str = "native", scenario: str | Path | None = None, speed: float = 1.0,
                  trace: bool = False, reset_on_open: bool = True, binary: str | Path | None = None,
-                 extra_args: list[str] | None = None, estop: str = "closed") -> None:
+                 extra_args: list[str] | None = None, estop: str = "closed",
+                 on_line: Callable[[str], None] | None = None, on_error: Callable[[str], None] | None = None) -> None:
         if firmware not in BINARIES:
             raise SimulatorError(f"unknown firmware {firmware!r} (native or avr)")
         self.binary = Path(binary) if binary else BINARIES[firmware]
@@ -33,7 +45,7 @@ class Simulator:
             raise SimulatorError(f"estop must be open or closed, not {estop!r}")
         argv = [str(self.binary), "--speed", f"{speed:g}", "--estop", estop]
         if scenario is not None:
-            argv += ["--scenario", str(scenario)]
+            argv += ["--scenario", str(Path(scenario).resolve())]  # the child runs in the repository
         if trace:
             argv.append("--trace")
         if not reset_on_open:
@@ -42,9 +54,10 @@ class Simulator:
         self.argv = argv
         self.lines: list[str] = []
         self.errors: list[str] = []
+        self._on_line, self._on_error = on_line, on_error
         self._lock = threading.Lock()
         self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, bufsize=1, cwd=ROOT)
+                                     text=True, bufsize=1, cwd=ROOT, preexec_fn=_die_with_parent)
         self.pty = self._read_pty()
         self._reader = threading.Thread(target=self._read_stdout, daemon=True)
         self._reader.start()
@@ -77,6 +90,8 @@ class Simulator:
         for line in self.proc.stdout:
             with self._lock:
                 self.lines.append(line.rstrip("\n"))
+            if self._on_line is not None:
+                self._on_line(line.rstrip("\n"))
 
     def _read_stderr(self) -> None:
         """Keep the simulator's stderr lines (so a chatty simulator never blocks on a full pipe)."""
@@ -85,6 +100,8 @@ class Simulator:
             with self._lock:
                 self.errors.append(line.rstrip("\n"))
                 del self.errors[:-200]
+            if self._on_error is not None:
+                self._on_error(line.rstrip("\n"))
 
     def trace(self) -> list[str]:
         """The stdout lines so far (after the PTY line)."""

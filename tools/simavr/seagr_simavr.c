@@ -118,6 +118,9 @@ static size_t event_count, event_next;
 static char stdin_line[LINE_BYTES];
 static size_t stdin_len;
 static bool stdin_open = true;
+#define MAX_HELD 64
+static char held[MAX_HELD][LINE_BYTES];   /* commands given while the board is held: applied after the open-reset */
+static size_t held_count;
 
 /* The HC-SR04 model. */
 static double dist_mm;
@@ -525,8 +528,9 @@ static bool parse_num(const char *s, double *v)
     return errno == 0 && end != s && *end == '\0' && isfinite(*v);
 }
 
-/* Apply one control command (from stdin or the scenario); unknown ones get `ERR <reason>`. */
-static void run_command(const char *line)
+/* Check one control command (from stdin or the scenario) and apply it when `apply`; a bad one gets
+ * `ERR <reason>` and false. quit and stats act at once, whatever `apply` says. */
+static bool run_command(const char *line, bool apply)
 {
     char buf[LINE_BYTES];
     snprintf(buf, sizeof buf, "%s", line);
@@ -537,13 +541,33 @@ static void run_command(const char *line)
     char *extra = strtok_r(NULL, " \t\r\n", &save);
     double v1, v2;
     if (!cmd || cmd[0] == '#') {
-        return;
+        return false;
     }
-    if (strcmp(cmd, "distance") == 0 && parse_num(a1, &v1) && v1 >= 0 && !a2) {
+    if (strcmp(cmd, "quit") == 0 && !a1) {
+        quit_requested = true;
+        return false;
+    }
+    if (strcmp(cmd, "stats") == 0 && !a1) {
+        print_stats();
+        return false;
+    }
+    bool ok = (strcmp(cmd, "distance") == 0 && parse_num(a1, &v1) && v1 >= 0 && !a2) ||
+              (strcmp(cmd, "walk") == 0 && parse_num(a1, &v1) && v1 >= 0 && parse_num(a2, &v2) && v2 >= 0 && !extra) ||
+              (strcmp(cmd, "fault") == 0 && a1 && !a2 &&
+               (strcmp(a1, "none") == 0 || strcmp(a1, "noecho") == 0 || strcmp(a1, "stuck") == 0)) ||
+              (strcmp(cmd, "estop") == 0 && a1 && !a2 && (strcmp(a1, "open") == 0 || strcmp(a1, "closed") == 0));
+    if (!ok) {
+        out("ERR bad command: %s", line);
+        return false;
+    }
+    if (!apply) {
+        return true;
+    }
+    if (strcmp(cmd, "distance") == 0) {
         walking = false;
         dist_mm = v1;
         trace_distance();
-    } else if (strcmp(cmd, "walk") == 0 && parse_num(a1, &v1) && v1 >= 0 && parse_num(a2, &v2) && v2 >= 0 && !extra) {
+    } else if (strcmp(cmd, "walk") == 0) {
         walk_from_mm = target_mm();
         walk_to_mm = v1;
         walk_start_cycle = avr->cycle;
@@ -553,18 +577,12 @@ static void run_command(const char *line)
             dist_mm = v1;
         }
         trace_distance();
-    } else if (strcmp(cmd, "fault") == 0 && a1 && !a2 &&
-               (strcmp(a1, "none") == 0 || strcmp(a1, "noecho") == 0 || strcmp(a1, "stuck") == 0)) {
+    } else if (strcmp(cmd, "fault") == 0) {
         set_fault(strcmp(a1, "none") == 0 ? FAULT_NONE : strcmp(a1, "noecho") == 0 ? FAULT_NOECHO : FAULT_STUCK);
-    } else if (strcmp(cmd, "estop") == 0 && a1 && !a2 && (strcmp(a1, "open") == 0 || strcmp(a1, "closed") == 0)) {
-        set_estop(strcmp(a1, "closed") == 0);
-    } else if (strcmp(cmd, "quit") == 0 && !a1) {
-        quit_requested = true;
-    } else if (strcmp(cmd, "stats") == 0 && !a1) {
-        print_stats();
     } else {
-        out("ERR bad command: %s", line);
+        set_estop(strcmp(a1, "closed") == 0);
     }
+    return true;
 }
 
 /* Load `<t_ms> <command>` lines; exits with a message naming the line on a bad one. */
@@ -607,15 +625,26 @@ static void pump_stdin(void)
     if (n == 0) {
         stdin_open = false;
         if (!opt.scenario_path) {
+            fprintf(stderr, "seagr-simavr: end of stdin: quitting\n");
             quit_requested = true;
+        } else {
+            fprintf(stderr, "seagr-simavr: end of stdin: the scenario goes on (its quit, SIGTERM or SIGINT ends it)\n");
         }
         return;
     }
     for (ssize_t i = 0; i < n; i++) {
         if (buf[i] == '\n') {
             stdin_line[stdin_len] = '\0';
-            run_command(stdin_line);
             stdin_len = 0;
+            if (running) {
+                run_command(stdin_line, true);
+            } else if (run_command(stdin_line, false)) {
+                if (held_count == MAX_HELD) {
+                    out("ERR %d commands already wait for a client to open the port", MAX_HELD);
+                } else {
+                    snprintf(held[held_count++], LINE_BYTES, "%s", stdin_line);
+                }
+            }
         } else if (stdin_len < LINE_BYTES - 1) {
             stdin_line[stdin_len++] = buf[i];
         }
@@ -661,6 +690,10 @@ static void start_board(void)
     dist_reported_mm = 0.0;
     set_fault(FAULT_NONE);
     set_estop(opt.estop_closed);
+    for (size_t i = 0; i < held_count; i++) {
+        run_command(held[i], true);
+    }
+    held_count = 0;
 }
 
 /* Track whether a client holds the pty open: an open (re)starts the board like the Uno's DTR reset,
@@ -670,7 +703,7 @@ static void pump_pty_state(void)
     struct pollfd p = { pty_master, POLLIN, 0 };
     if (poll(&p, 1, 0) < 0) {
         return;
-    }
+    }  /* never waits: with no client the master reports POLLHUP at once */
     bool open_now = !(p.revents & POLLHUP);
     if (open_now && !client_open) {
         client_open = true;
@@ -712,7 +745,7 @@ static void pump_scenario(void)
 {
     double now_ms = sim_us() / 1000.0;
     while (event_next < event_count && events[event_next].t_ms <= now_ms) {
-        run_command(events[event_next++].cmd);
+        run_command(events[event_next++].cmd, true);
     }
 }
 
@@ -910,9 +943,14 @@ int main(int argc, char **argv)
 
     while (!stop_requested && !quit_requested) {
         if (!running) {
-            /* Held in reset until a client opens the port. */
-            struct pollfd p[2] = { { pty_master, POLLIN, 0 }, { STDIN_FILENO, POLLIN, 0 } };
-            poll(p, stdin_open ? 2 : 1, 20);
+            /* Held in reset until a client opens the port: wait on stdin alone (the master would report
+             * POLLHUP at once), 20 ms at a time, so a held board costs almost no CPU. */
+            struct pollfd p = { STDIN_FILENO, POLLIN, 0 };
+            if (stdin_open) {
+                poll(&p, 1, 20);
+            } else {
+                nanosleep(&(struct timespec){ 0, 20000000L }, NULL);
+            }
             pump_pty_state();
             pump_stdin();
             continue;

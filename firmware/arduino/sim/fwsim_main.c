@@ -18,6 +18,8 @@
 #define LINE_MAX_CHARS 256
 #define TICK_US 100u
 #define FAST_CHUNK_US 20000u
+#define HELD_POLL_MS 20      /* a held board looks for a client this often */
+#define MAX_HELD 64          /* control commands kept for the next open-reset */
 
 /* One control command: distance, walk, fault, estop or quit. */
 typedef struct command {
@@ -193,6 +195,23 @@ static int apply(const command_t *c)
     }
 }
 
+/* Whether a client has the pty open (the master reports POLLHUP while none has). */
+static int client_present(int master)
+{
+    struct pollfd p = {master, POLLIN, 0};
+    return poll(&p, 1, 0) >= 0 && !(p.revents & POLLHUP);
+}
+
+/* --trace: `T <t_ms> dist <mm>` when the target moved 10 mm or more since the last such line. */
+static void trace_distance(int trace, uint64_t start_sim_us, double *last_dist)
+{
+    double d = sim_distance_mm();
+    if (trace && fabs(d - *last_dist) >= 10.0) {
+        printf("T %llu dist %.0f\n", (unsigned long long)((sim_now_us() - start_sim_us) / 1000u), d);
+        *last_dist = d;
+    }
+}
+
 /* Monotonic wall clock in microseconds. */
 static uint64_t wall_us(void)
 {
@@ -261,27 +280,37 @@ int main(int argc, char **argv)
     printf("PTY %s\n", name);
     fflush(stdout);
 
+    fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK); /* a partial line must never stall the board */
     int stdin_open = 1, running = 0, powered = 0, client = 0;
     uint64_t start_sim_us = 0, base_sim_us = 0, base_wall_us = 0;
     size_t next_cmd = 0;
     double last_dist = -1e9;
     static uint8_t out[65536];
     size_t out_len = 0;
+    static command_t held[MAX_HELD];  /* commands given while the board is held: applied after the open-reset */
+    size_t held_len = 0;
     char line[LINE_MAX_CHARS];
     size_t line_len = 0;
     int quit = 0;
 
     while (!stop_requested && !quit) {
-        struct pollfd fds[2] = {{master, POLLIN, 0}, {0, POLLIN, 0}};
-        int nfds = stdin_open ? 2 : 1;
-        int timeout_ms = (running && speed == 0.0) ? 0 : 1;
-        if (out_len && client) {
-            fds[0].events |= POLLOUT;
+        /* No client: the master reports POLLHUP at once, so it is polled (without waiting) only while a client
+         * has the port; a held board waits on stdin alone, HELD_POLL_MS at a time (idle costs almost nothing). */
+        struct pollfd fds[2];
+        nfds_t nfds = 0;
+        int stdin_slot = -1;
+        if (client) {
+            fds[nfds++] = (struct pollfd){master, (short)(POLLIN | (out_len ? POLLOUT : 0)), 0};
         }
-        if (poll(fds, (nfds_t)nfds, timeout_ms) < 0 && errno != EINTR) {
+        if (stdin_open) {
+            stdin_slot = (int)nfds;
+            fds[nfds++] = (struct pollfd){0, POLLIN, 0};
+        }
+        int timeout_ms = !running ? HELD_POLL_MS : speed == 0.0 ? 0 : 1;
+        if (poll(fds, nfds, timeout_ms) < 0 && errno != EINTR) {
             break;
         }
-        int present = !(fds[0].revents & POLLHUP);
+        int present = client_present(master);
         int start = 0;
         if (!reset_on_open && !powered) {
             start = 1;
@@ -307,46 +336,64 @@ int main(int argc, char **argv)
             next_cmd = 0;
             out_len = 0;
             running = 1;
-            last_dist = -1e9;
+            last_dist = 0.0; /* the target starts at 0 (nobody); the trace shows where it moves */
+            for (size_t i = 0; i < held_len; i++) {
+                apply(&held[i]);
+            }
+            held_len = 0;
+            trace_distance(trace, start_sim_us, &last_dist);
         }
-        if (fds[0].revents & POLLIN) {
+        if (client) {
             uint8_t buf[4096];
             ssize_t n = read(master, buf, sizeof buf);
             if (n > 0 && running) {
                 sim_feed(buf, (size_t)n);
             }
         }
-        if (stdin_open && (fds[1].revents & (POLLIN | POLLHUP))) {
-            char c;
-            ssize_t n;
-            while ((n = read(0, &c, 1)) == 1) {
-                if (c == '\n') {
-                    line[line_len] = '\0';
-                    command_t cmd;
-                    char *p = line;
-                    while (*p == ' ' || *p == '\t') {
-                        p++;
+        if (stdin_slot >= 0 && (fds[stdin_slot].revents & (POLLIN | POLLHUP | POLLERR))) {
+            char buf[512];
+            ssize_t n = read(0, buf, sizeof buf);
+            for (ssize_t k = 0; k < n && !quit; k++) {
+                if (buf[k] != '\n') {
+                    if (line_len < sizeof line - 1) {
+                        line[line_len++] = buf[k];
                     }
-                    if (*p != '\0' && *p != '#') {
-                        const char *why = parse_command(line, &cmd);
-                        if (why) {
-                            printf("ERR %s\n", why);
-                            fflush(stdout);
-                        } else if (apply(&cmd)) {
-                            quit = 1;
-                        }
+                    continue;
+                }
+                line[line_len] = '\0';
+                line_len = 0;
+                char *p = line;
+                while (*p == ' ' || *p == '\t' || *p == '\r') {
+                    p++;
+                }
+                if (*p == '\0' || *p == '#') {
+                    continue;
+                }
+                command_t cmd;
+                const char *why = parse_command(line, &cmd);
+                if (why) {
+                    printf("ERR %s\n", why);
+                } else if (cmd.kind == 'q') {
+                    quit = 1;
+                } else if (!running) {
+                    if (held_len == MAX_HELD) {
+                        printf("ERR %d commands already wait for a client to open the port\n", MAX_HELD);
+                    } else {
+                        held[held_len++] = cmd;
                     }
-                    line_len = 0;
-                    break;
+                } else {
+                    apply(&cmd);
+                    trace_distance(trace, start_sim_us, &last_dist);
                 }
-                if (line_len < sizeof line - 1) {
-                    line[line_len++] = c;
-                }
+                fflush(stdout);
             }
             if (n == 0) {
                 stdin_open = 0;
                 if (scenario_path == NULL) {
+                    fprintf(stderr, "seagr-fwsim: end of stdin: quitting\n");
                     quit = 1;
+                } else {
+                    fprintf(stderr, "seagr-fwsim: end of stdin: the scenario goes on (its quit, SIGTERM or SIGINT ends it)\n");
                 }
             }
         }
@@ -364,6 +411,7 @@ int main(int argc, char **argv)
                     if (at <= sim_now_us()) {
                         quit = apply(&scenario[next_cmd].cmd);
                         next_cmd++;
+                        trace_distance(trace, start_sim_us, &last_dist);
                         continue;
                     }
                     if (at < until) {
@@ -380,11 +428,7 @@ int main(int argc, char **argv)
                                    ev[i].channel, ev[i].pulse_us);
                         }
                     }
-                    double d = sim_distance_mm();
-                    if (fabs(d - last_dist) >= 10.0) {
-                        printf("T %llu dist %.0f\n", (unsigned long long)((sim_now_us() - start_sim_us) / 1000u), d);
-                        last_dist = d;
-                    }
+                    trace_distance(trace, start_sim_us, &last_dist);
                     fflush(stdout);
                 } else {
                     sim_servo_event_t ev[64];

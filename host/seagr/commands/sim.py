@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 HELP = "run the firmware simulator and print its pty (or run a scripted --session)"
@@ -21,21 +22,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Start the simulator; forward stdin lines to it, or run the scripted session."""
+    """Start the simulator; forward stdin lines to it (its answers are printed as they come), or run the scripted session.
+    SIGTERM, like Ctrl-C, stops the simulator before seagr-host exits."""
     from ..cli import CliError
     from ..simulator import Simulator, SimulatorError
 
+    def on_sigterm(signum, frame) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    live = not args.session
     try:
-        sim = Simulator(args.firmware, scenario=args.scenario, speed=args.speed, trace=args.trace, estop=args.estop)
+        sim = Simulator(args.firmware, scenario=args.scenario, speed=args.speed, trace=args.trace, estop=args.estop,
+                        on_line=(lambda line: print(line, flush=True)) if live else None,
+                        on_error=(lambda line: print(f"sim: {line}", file=sys.stderr, flush=True)) if live else None)
     except SimulatorError as exc:
+        signal.signal(signal.SIGTERM, previous)
         raise CliError(str(exc)) from None
-    shown = 0
     try:
         if args.session:
             return _session(sim)
         print(f"PTY {sim.pty}", flush=True)
         print(f"sim: {args.firmware} firmware on {sim.pty}; connect with: seagr-host run --port {sim.pty} ...", flush=True)
-        print("sim: type control commands (distance MM, walk MM MS, fault none|noecho|stuck, estop open|closed, quit)", flush=True)
+        print("sim: type control commands (distance MM, walk MM MS, fault none|noecho|stuck, estop open|closed, "
+              "stats, quit)", flush=True)
         for line in sys.stdin:
             if not sim.alive():
                 break
@@ -43,21 +53,18 @@ def run(args: argparse.Namespace) -> int:
                 sim.send(line)
             except SimulatorError as exc:
                 raise CliError(str(exc)) from None
-            lines = sim.trace()
-            for out in lines[shown:]:
-                print(out, flush=True)
-            shown = len(lines)
             if line.strip() == "quit":
                 break
-        if args.scenario and sim.alive():
-            sim.proc.wait()
+        else:
+            if args.scenario and sim.alive():
+                print("sim: end of input: the scenario goes on until its quit (Ctrl-C or SIGTERM stops it)", flush=True)
+                sim.proc.stdin.close()
+                sim.proc.wait()
+            else:
+                print("sim: end of input: stopping the simulator", flush=True)
     finally:
-        err = sim.stop()
-        if not args.session:
-            for out in sim.trace()[shown:]:
-                print(out, flush=True)
-        if err:
-            print(f"sim: {err}", file=sys.stderr)
+        sim.stop()
+        signal.signal(signal.SIGTERM, previous)
     return 0
 
 
