@@ -65,10 +65,13 @@ flash: firmware
 	avrdude -p atmega328p -c arduino -P $(PORT) -b 115200 -D -U flash:w:$(AVR)/seagr.hex:i
 
 # The simavr harness: the real ELF on a simulated ATmega328P with HC-SR04, servo recorder and a pty.
-SIMAVR_CFLAGS := -std=gnu11 -O2 -g -Wall -Wextra -Werror -idirafter /usr/include/simavr -idirafter /usr/include/simavr/parts
-$(AVR)/seagr-simavr: tools/simavr/seagr_simavr.c
+# It links the simulator contract and world model that seagr-fwsim links (firmware/arduino/sim, mk/firmware.mk).
+SIM_DIR := firmware/arduino/sim
+SIMAVR_CFLAGS := -std=gnu11 -O2 -g -Wall -Wextra -Werror -I$(SIM_DIR) -idirafter /usr/include/simavr -idirafter /usr/include/simavr/parts
+SIMAVR_SRCS := tools/simavr/seagr_simavr.c $(SIM_DIR)/sim_contract.c $(SIM_DIR)/sim_model.c
+$(AVR)/seagr-simavr: $(SIMAVR_SRCS) $(SIM_DIR)/sim_contract.h $(SIM_DIR)/sim_model.h
 	@mkdir -p $(@D)
-	$(CC) $(SIMAVR_CFLAGS) $< -o $@ $$(pkg-config --libs simavr simavrparts) -lelf -lutil -lm
+	$(CC) $(SIMAVR_CFLAGS) $(SIMAVR_SRCS) -o $@ $$(pkg-config --libs simavr simavrparts) -lelf -lutil -lm
 
 # Test ELFs that check the harness itself (tests/test_hil_harness.py): the e-stop pin, the TIFR1 fix.
 AVR_TEST_ELFS := $(AVR)/test_estop.elf $(AVR)/test_tifr1.elf

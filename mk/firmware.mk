@@ -1,20 +1,23 @@
 # mk/firmware.mk: the portable firmware core on the PC: the simulator library (plain and ASan/UBSan), seagr-fwsim, warning checks.
 FWSIM_DIR := firmware/arduino/sim
-FWSIM_SRCS := $(FWSIM_DIR)/sim_hal.c
+FWSIM_SRCS := $(FWSIM_DIR)/sim_hal.c $(FWSIM_DIR)/sim_model.c   # the simulated board (sim_model: shared with seagr-simavr)
+FWSIM_HDRS := $(wildcard $(FWSIM_DIR)/*.h)
 
 .PHONY: firmware-warnings bench-firmware
 
-$(NATIVE)/libseagr_sim.so: $(CORE_SRCS) $(FWSIM_SRCS) $(CORE_HDRS) $(FWSIM_DIR)/sim_api.h
+$(NATIVE)/libseagr_sim.so: $(CORE_SRCS) $(FWSIM_SRCS) $(CORE_HDRS) $(FWSIM_HDRS)
 	@mkdir -p $(@D)
 	$(CC) $(NATIVE_CFLAGS) -I$(FWSIM_DIR) -fPIC -shared $(CORE_SRCS) $(FWSIM_SRCS) -o $@
 
-$(NATIVE)/libseagr_sim_asan.so: $(CORE_SRCS) $(FWSIM_SRCS) $(CORE_HDRS) $(FWSIM_DIR)/sim_api.h
+$(NATIVE)/libseagr_sim_asan.so: $(CORE_SRCS) $(FWSIM_SRCS) $(CORE_HDRS) $(FWSIM_HDRS)
 	@mkdir -p $(@D)
 	$(CC) $(NATIVE_CFLAGS) $(ASAN_FLAGS) -I$(FWSIM_DIR) -fPIC -shared $(CORE_SRCS) $(FWSIM_SRCS) -o $@
 
-$(NATIVE)/seagr-fwsim: $(CORE_SRCS) $(FWSIM_SRCS) $(FWSIM_DIR)/fwsim_main.c $(CORE_HDRS) $(FWSIM_DIR)/sim_api.h
+# The simulator process contract (options, commands, scenario, pty, trace, stats): one module, also in seagr-simavr.
+SIM_CONTRACT_SRCS := $(FWSIM_DIR)/sim_contract.c
+$(NATIVE)/seagr-fwsim: $(CORE_SRCS) $(FWSIM_SRCS) $(SIM_CONTRACT_SRCS) $(FWSIM_DIR)/fwsim_main.c $(CORE_HDRS) $(FWSIM_HDRS)
 	@mkdir -p $(@D)
-	$(CC) $(NATIVE_CFLAGS) -Wno-conversion -I$(FWSIM_DIR) $(CORE_SRCS) $(FWSIM_SRCS) $(FWSIM_DIR)/fwsim_main.c -o $@ -lutil -lm
+	$(CC) $(NATIVE_CFLAGS) -Wno-conversion -I$(FWSIM_DIR) $(CORE_SRCS) $(FWSIM_SRCS) $(SIM_CONTRACT_SRCS) $(FWSIM_DIR)/fwsim_main.c -o $@ -lutil -lm
 
 # The core must compile warning-free for the PC (gcc) and for the Uno (avr-gcc); the stamp records that it did.
 $(NATIVE)/firmware-warnings.stamp: $(CORE_SRCS) $(CORE_HDRS)

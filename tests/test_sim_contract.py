@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 import os
-import select
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -33,7 +34,7 @@ def program(request) -> list[str]:
 
 
 class Proc:
-    """A simulator process with line reads that wait at most a given time."""
+    """A simulator process whose stdout lines a reader thread collects, read with a time limit."""
 
     def __init__(self, argv: list[str], *args: str, stdin=subprocess.PIPE) -> None:
         self.p = subprocess.Popen([*argv, *args], stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -41,6 +42,14 @@ class Proc:
         first = self.p.stdout.readline().split()
         assert len(first) == 2 and first[0] == "PTY" and first[1].startswith("/dev/"), first
         self.pty = first[1]
+        self._lines: queue.Queue[str] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        """Queue every later stdout line."""
+        for line in self.p.stdout:
+            self._lines.put(line.rstrip("\n"))
 
     def send(self, text: str) -> None:
         """Lines on the control channel."""
@@ -49,8 +58,18 @@ class Proc:
 
     def line(self, timeout_s: float) -> str | None:
         """The next stdout line, or None when none came within timeout_s."""
-        ready, _, _ = select.select([self.p.stdout], [], [], timeout_s)
-        return self.p.stdout.readline().rstrip("\n") if ready else None
+        try:
+            return self._lines.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def all_lines(self) -> list[str]:
+        """Every stdout line after the PTY line, once the program has exited."""
+        self._reader.join(10)
+        out = []
+        while not self._lines.empty():
+            out.append(self._lines.get())
+        return out
 
     def lines_until(self, pred, timeout_s: float) -> list[str]:
         """Stdout lines up to and including the first for which pred is true (AssertionError if none in time)."""
@@ -184,3 +203,133 @@ def test_seagr_host_sim_ends_its_simulator_on_a_signal(firmware, sig, tmp_path):
         if host.poll() is None:
             host.kill()
         host.communicate()
+
+
+def stats(sim: Proc) -> dict[str, float]:
+    """The `stats` answer: every `M <name> <value>` line up to `M servo5_max_us`, the contract's last."""
+    sim.send("stats\n")
+    lines = sim.lines_until(lambda line: line.startswith("M servo5_max_us "), 10)
+    return {p[1]: float(int(p[2], 0)) if p[2].startswith("0x") else float(p[2])
+            for p in (line.split() for line in lines) if p[0] == "M" and len(p) == 3}
+
+
+COMMON_STATS = ("sim_ms", "resets", "estop_closed", "sonar_pings", "sonar_echoes", "uart_rx_bytes", "uart_tx_bytes",
+                *(f"servo{ch}_{what}" for ch in range(6) for what in ("pulses", "min_us", "max_us")))
+
+
+def test_stats_has_the_common_figures_and_reset_on_open_restarts_the_board(program):
+    """Held: time stands still. Each open restarts the board at t = 0 (resets counts them); `stats` names the
+    same figures in both programs, the servo lines last; the e-stop loop is reported as commanded."""
+    sim = Proc(program, "--speed", "0")
+    try:
+        time.sleep(0.2)
+        held = stats(sim)
+        assert set(COMMON_STATS) <= set(held), set(COMMON_STATS) - set(held)
+        assert held["sim_ms"] == 0 and held["estop_closed"] == 1
+        for opened in (1, 2):
+            with serial.Serial(sim.pty, P.BAUD, timeout=0.05) as port:
+                t0 = time.monotonic()
+                while b"\x00" not in port.read(64):  # the board's first frame (HELLO) after the reset
+                    assert time.monotonic() - t0 < 10, "no frame after the open"
+                sim.send("estop open\n")
+                running = stats(sim)
+            assert running["sim_ms"] > 0 and running["resets"] == opened - 1
+            assert running["estop_closed"] == 0 and running["uart_tx_bytes"] > 0
+            time.sleep(0.1)
+    finally:
+        sim.close()
+
+
+def test_no_reset_on_open_runs_from_launch(program):
+    """--no-reset-on-open: the board runs before any client, and an open does not restart it."""
+    sim = Proc(program, "--no-reset-on-open", "--speed", "0")
+    try:
+        deadline = time.monotonic() + 10
+        while stats(sim)["sim_ms"] < 50:
+            assert time.monotonic() < deadline
+        with serial.Serial(sim.pty, P.BAUD, timeout=0.05):
+            time.sleep(0.2)
+            assert stats(sim)["resets"] == 0
+    finally:
+        sim.close()
+
+
+BAD_SCENARIOS = [
+    ("soon distance 100\n", 1, "expected '<t_ms> <command>'"),
+    ("0 distance 100\n# comment\n100 dance 3\n", 3, "unknown command (distance, walk, fault, estop, stats, quit)"),
+    ("200 distance 1\n100 distance 2\n", 2, "times must not decrease"),
+    ("0 estop ajar\n", 1, "usage: estop open|closed"),
+    ("0 walk 1000\n", 1, "usage: walk <mm> <duration_ms>"),
+    ("0 distance -5\n", 1, "distance: <mm> must be a number >= 0"),
+]
+
+
+@pytest.mark.parametrize("text,line,why", BAD_SCENARIOS, ids=[b[2].split()[0] for b in BAD_SCENARIOS])
+def test_a_bad_scenario_is_refused_with_its_file_line_and_reason(program, tmp_path, text, line, why):
+    """One parser: the same file is refused with the same `FILE:LINE: reason` (exit 2, nothing on stdout)."""
+    bad = tmp_path / "bad.txt"
+    bad.write_text(text)
+    r = subprocess.run([*program, "--scenario", str(bad)], capture_output=True, text=True, timeout=10)
+    assert r.returncode == 2 and r.stdout == ""
+    name = Path(program[0]).name
+    assert r.stderr.strip() == f"{name}: {bad}:{line}: {why}", r.stderr
+
+
+def test_bad_options_exit_2_naming_the_option(program, tmp_path):
+    """--speed, --estop and --scenario with a bad value or a missing file: exit 2 and the option in the message."""
+    for args, word in ((["--speed", "fast"], "--speed"), (["--estop", "ajar"], "--estop"),
+                       (["--scenario", str(tmp_path / "none.txt")], "none.txt"), (["--bogus"], "--bogus")):
+        r = subprocess.run([*program, *args], capture_output=True, text=True, timeout=10)
+        assert r.returncode == 2 and word in r.stderr, (args, r.stderr)
+
+
+def test_control_command_errors_are_the_same_words(program):
+    """Every malformed command gets the shared parser's ERR line."""
+    sim = Proc(program, "--no-reset-on-open", "--speed", "0")
+    try:
+        sim.send("dance\ndistance -5\nwalk 100\nfault melted\nestop ajar\nstats now\n")
+        got = [sim.line(5.0) for _ in range(6)]
+        assert got == ["ERR unknown command (distance, walk, fault, estop, stats, quit)",
+                       "ERR distance: <mm> must be a number >= 0", "ERR usage: walk <mm> <duration_ms>",
+                       "ERR fault: expected none, noecho or stuck", "ERR usage: estop open|closed",
+                       "ERR usage: stats"], got
+    finally:
+        sim.close()
+
+
+def test_trace_of_a_walk_follows_the_shared_rule(program, tmp_path):
+    """`T <t_ms> dist <mm>` on every move of 10 mm or more and where a walk ends, on the straight line of the walk;
+    `T <t_ms> servo <ch> <us>` for the servos; the scenario's quit ends the run with the stats."""
+    scenario = tmp_path / "walk.txt"
+    scenario.write_text("0 distance 3000\n100 walk 2000 1000\n1300 quit\n")
+    sim = Proc(program, "--no-reset-on-open", "--speed", "0", "--trace", "--scenario", str(scenario),
+               stdin=subprocess.DEVNULL)
+    assert sim.p.wait(60) == 0
+    lines = sim.all_lines()
+    dist = [(int(p[1]), int(p[3])) for p in (line.split() for line in lines) if p[:1] == ["T"] and p[2] == "dist"]
+    assert dist[0] == (0, 3000) and dist[-1][1] == 2000 and 1090 <= dist[-1][0] <= 1101, dist
+    walk = dist[1:-1]
+    assert 80 <= len(walk) <= 101, len(walk)
+    for (t0, mm0), (t1, mm1) in zip(dist[1:], dist[2:]):
+        assert 10 <= mm0 - mm1 <= 12 or mm1 == 2000, (t0, mm0, t1, mm1)
+    for t, mm in walk:
+        assert abs(mm - (3000 - (t - 100))) <= 2, (t, mm)
+    servo = [p for p in (line.split() for line in lines) if p[:1] == ["T"] and p[2] == "servo"]
+    assert servo and all(len(p) == 5 and 0 <= int(p[3]) < 6 for p in servo)
+    assert lines[-1].startswith("M servo5_max_us ")
+
+
+def test_the_board_measures_the_scripted_distance(program):
+    """The sonar model (one echo timing, 5.8 us per mm) gives the firmware the same distance in both programs."""
+    from hil import RawClient
+
+    sim = Proc(program, "--speed", "1")
+    try:
+        sim.send("distance 1234\n")
+        with RawClient(sim.pty) as c:
+            c.wait_for(lambda m: isinstance(m, P.Hello))
+            time.sleep(0.5)
+            status = c.request(P.StatusReq(), 5, P.Status)
+        assert abs(status.distance_mm - 1234) <= 12, status
+    finally:
+        sim.close()

@@ -1,20 +1,14 @@
-/* seagr_simavr.c: runs the real SEAGR AVR firmware on simavr with a simulated HC-SR04, servo pulse recorder and a pty for the host. */
+/* seagr_simavr.c: runs the real SEAGR AVR firmware on simavr with a simulated HC-SR04, servo pulse recorder and a pty for the host; the process contract is sim_contract.c's. */
 #define _GNU_SOURCE
-#include <errno.h>
-#include <stdarg.h>
-#include <fcntl.h>
-#include <math.h>
-#include <poll.h>
-#include <pty.h>             /* openpty */
-#include <signal.h>
+#include <stdarg.h>           /* va_list (simavr's logger) */
+#include <math.h>             /* lround */
 #include <stdbool.h>
 #include <stdint.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include <termios.h>
-#include <time.h>
-#include <unistd.h>
+#include <stdio.h>            /* fprintf, fopen */
+#include <stdlib.h>           /* getenv, exit */
+#include <string.h>           /* strcmp, memcpy */
+#include <time.h>             /* clock_gettime, nanosleep */
+#include <unistd.h>           /* access, write */
 
 #include <sim_avr.h>         /* avr_t, avr_run, avr_reset */
 #include <sim_elf.h>         /* elf_read_firmware */
@@ -24,17 +18,14 @@
 #include <avr_ioport.h>      /* AVR_IOCTL_IOPORT_GETIRQ */
 #include <avr_uart.h>        /* AVR_IOCTL_UART_GETIRQ, UART_IRQ_*, flags */
 
+#include "sim_contract.h"    /* options, commands, scenario, pty, trace, stats: shared with seagr-fwsim */
+#include "sim_model.h"       /* the target and the HC-SR04 echo timing: shared with seagr-fwsim */
+
 #define MCU_HZ 16000000.0
 #define SERVO_COUNT 6
 #define SERVO_OFF_US 45000      /* no pulse for this long: the channel is off */
 #define PUMP_US 200             /* host I/O, scenario and pacing every 200 us of simulated time */
-#define ECHO_DELAY_US 400       /* HC-SR04: trigger end to echo rise (the 40 kHz burst) */
-#define ECHO_US_PER_MM 5.8      /* 58 us per cm, round trip */
-#define RANGE_MAX_MM 4000.0
-#define TRIG_MIN_US 10.0
 #define RX_FIFO_BYTES 4096
-#define MAX_EVENTS 4096
-#define LINE_BYTES 256
 #define GPIOR0_ADDR 0x3E        /* data-space address of GPIOR0: main.cpp writes it on every loop() */
 #define UCSR0B_ADDR 0xC1
 #define RXEN0_BIT 4
@@ -47,23 +38,13 @@
 #define UART_BYTE_CYCLES 1360   /* 10 bits at 117647 Bd (UBRR 16 with U2X, as the firmware sets it) */
 #define UART_LOG_BYTES 128      /* --trace-uart prints at most this many bytes of a frame */
 
-enum fault { FAULT_NONE, FAULT_NOECHO, FAULT_STUCK };
+#define NAME "seagr-simavr"
 
-/* Command-line options of the shared simulator process contract. */
+/* The contract's options, and this harness's own. */
 struct options {
+    sim_options_t sim;
     const char *elf_path;
-    const char *scenario_path;
-    double speed;
-    bool reset_on_open;
-    bool trace;
     bool trace_uart;
-    bool estop_closed;          /* --estop: the loop's state at every (re)start */
-};
-
-/* A scenario line: a command applied when simulated time reaches t_ms. */
-struct event {
-    double t_ms;
-    char cmd[LINE_BYTES];
 };
 
 /* One servo pin: its port and bit, the last edge and the widths seen. */
@@ -79,10 +60,8 @@ struct servo {
     uint32_t pulses;
 };
 
-static struct options opt = { "build/avr/seagr.elf", NULL, 1.0, true, false, false, true };
+static struct options opt;
 static avr_t *avr;
-static volatile sig_atomic_t stop_requested;
-static bool quit_requested;
 static int exit_code;
 
 /* Simulated time: t = 0 of the scenario is the firmware's latest (re)start. The AVR runs only while
@@ -95,13 +74,10 @@ static avr_cycle_count_t next_pump_cycle;
 
 /* The pty and the host link. */
 static int pty_master = -1;
-static char pty_path[256];
-static bool client_open;
 static uint8_t rx_fifo[RX_FIFO_BYTES];
 static size_t rx_head, rx_tail;
 static bool uart_xon = true;
 static uint64_t uart_rx_bytes, uart_tx_bytes, uart_tx_dropped;
-static uint32_t resets;
 
 /* --trace-uart: one frame in each direction being collected up to its 0x00, with its wire times. */
 struct uart_log {
@@ -112,23 +88,9 @@ struct uart_log {
 static struct uart_log rx_log, tx_log;
 static avr_cycle_count_t rx_wire_free_cycle;
 
-/* Control input. */
-static struct event events[MAX_EVENTS];
-static size_t event_count, event_next;
-static char stdin_line[LINE_BYTES];
-static size_t stdin_len;
-static bool stdin_open = true;
-#define MAX_HELD 64
-static char held[MAX_HELD][LINE_BYTES];   /* commands given while the board is held: applied after the open-reset */
-static size_t held_count;
-
-/* The HC-SR04 model. */
-static double dist_mm;
-static double walk_from_mm, walk_to_mm;
-static avr_cycle_count_t walk_start_cycle, walk_cycles;
-static bool walking;
-static double dist_reported_mm;
-static enum fault fault = FAULT_NONE;
+/* The HC-SR04 model (sim_model.h) on D4 / D2. */
+static sim_target_t target;
+static int fault = SIM_FAULT_NONE;
 static uint8_t trig_level;
 static avr_cycle_count_t trig_rise_cycle;
 static bool echo_busy;
@@ -194,52 +156,24 @@ static double sim_us(void)
     return started ? (double)(avr->cycle - t0_cycle) * 1e6 / MCU_HZ : 0.0;
 }
 
-/* Whole milliseconds of simulated time since t = 0 (for trace lines). */
-static long sim_ms(void)
-{
-    return (long)(sim_us() / 1000.0);
-}
 
-/* One line on stdout, flushed at once (the host reads it through a pipe). */
-static void out(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
-/* printf plus a newline, flushed. */
-static void out(const char *fmt, ...)
+/* Whole microseconds of simulated time since t = 0 (the target's clock). */
+static uint64_t sim_now_us(void)
 {
-    va_list ap;
-    va_start(ap, fmt);
-    vprintf(fmt, ap);
-    va_end(ap);
-    fputc('\n', stdout);
-    fflush(stdout);
+    return (uint64_t)sim_us();
 }
 
 /* The target's distance now, following a walk in progress. */
 static double target_mm(void)
 {
-    if (walking) {
-        avr_cycle_count_t done = avr->cycle - walk_start_cycle;
-        if (done >= walk_cycles) {
-            walking = false;
-            dist_mm = walk_to_mm;
-        } else {
-            dist_mm = walk_from_mm + (walk_to_mm - walk_from_mm) * (double)done / (double)walk_cycles;
-        }
-    }
-    return dist_mm;
+    return sim_target_at(&target, sim_now_us());
 }
 
-/* Print `T <t_ms> dist <mm>` when the target moved 10 mm or more since the last line, and where a walk ends. */
-static void trace_distance(void)
+/* The target's trace line (the contract's rule: a 10 mm move, or where a walk ends). */
+static void trace_target(void)
 {
-    bool was_walking = walking;
     double d = target_mm();
-    bool walk_ended = was_walking && !walking && d != dist_reported_mm;
-    if (opt.trace && (fabs(d - dist_reported_mm) >= 10.0 || walk_ended)) {
-        out("T %ld dist %.0f", sim_ms(), d);
-        dist_reported_mm = d;
-    } else if (!opt.trace) {
-        dist_reported_mm = d;
-    }
+    sim_trace_target(sim_us() / 1000.0, d, target.walking);
 }
 
 /* End of the echo pulse. */
@@ -262,13 +196,13 @@ static avr_cycle_count_t echo_rise(avr_t *a, avr_cycle_count_t when, void *param
 }
 
 /* Cancel any echo in flight and drive the line to the fault's level. */
-static void set_fault(enum fault f)
+static void set_fault(int f)
 {
     fault = f;
     avr_cycle_timer_cancel(avr, echo_rise, NULL);
     avr_cycle_timer_cancel(avr, echo_fall, NULL);
     echo_busy = false;
-    avr_raise_irq(echo_irq, f == FAULT_STUCK ? 1 : 0);
+    avr_raise_irq(echo_irq, f == SIM_FAULT_STUCK ? 1 : 0);
 }
 
 /* Drive D7 as the loop does: low while closed, high while open (the pull-up, also after PORTD writes). */
@@ -300,17 +234,15 @@ static void trig_changed(avr_irq_t *irq, uint32_t value, void *param)
     if (width_us > trig_max_us) {
         trig_max_us = width_us;
     }
-    if (width_us < TRIG_MIN_US || echo_busy || fault != FAULT_NONE) {
+    if (width_us < SIM_TRIG_MIN_US || echo_busy || fault != SIM_FAULT_NONE) {
         return;
     }
     sonar_pings++;
-    double d = target_mm();
-    if (d <= 0.0 || d > RANGE_MAX_MM) {
+    if (!sim_echo_width_us(target_mm(), &echo_width_us)) {
         return;
     }
-    echo_width_us = (uint32_t)lround(d * ECHO_US_PER_MM);
     echo_busy = true;
-    avr_cycle_timer_register_usec(avr, ECHO_DELAY_US, echo_rise, NULL);
+    avr_cycle_timer_register_usec(avr, SIM_ECHO_DELAY_US, echo_rise, NULL);
 }
 
 /* A servo pin changed: time the pulse from its rising to its falling edge. */
@@ -339,9 +271,7 @@ static void servo_changed(avr_irq_t *irq, uint32_t value, void *param)
     }
     if (width_us != s->reported_us) {
         s->reported_us = width_us;
-        if (opt.trace) {
-            out("T %ld servo %d %d", sim_ms(), (int)(s - servos), width_us);
-        }
+        sim_trace_servo(sim_us() / 1000.0, (unsigned)(s - servos), (unsigned)width_us);
     }
 }
 
@@ -352,9 +282,7 @@ static void servo_check_off(void)
         struct servo *s = &servos[ch];
         if (s->reported_us != 0 && avr->cycle - s->last_pulse_cycle > (avr_cycle_count_t)(SERVO_OFF_US * 16)) {
             s->reported_us = 0;
-            if (opt.trace) {
-                out("T %ld servo %d 0", sim_ms(), ch);
-            }
+            sim_trace_servo(sim_us() / 1000.0, (unsigned)ch, 0u);
         }
     }
 }
@@ -424,7 +352,7 @@ static void uart_log_byte(struct uart_log *log, const char *dir, uint8_t b, avr_
     }
     double start_us = (double)(log->start_cycle - t0_cycle) * 1e6 / MCU_HZ;
     double end_us = (double)(wire_start + UART_BYTE_CYCLES - t0_cycle) * 1e6 / MCU_HZ;
-    out("U %.1f %.1f %s %s%s", start_us, end_us, dir, hex, shown < log->len ? "..." : "");
+    sim_out("U %.1f %.1f %s %s%s", start_us, end_us, dir, hex, shown < log->len ? "..." : "");
     log->len = 0;
 }
 
@@ -435,7 +363,7 @@ static void uart_out(avr_irq_t *irq, uint32_t value, void *param)
     uint8_t b = (uint8_t)value;
     uart_tx_bytes++;
     uart_log_byte(&tx_log, "tx", b, avr->cycle);
-    if (!client_open || write(pty_master, &b, 1) != 1) {
+    if (!sim_pty_client() || write(pty_master, &b, 1) != 1) {
         uart_tx_dropped++;
     }
 }
@@ -484,170 +412,60 @@ static void write_profile(void)
     fclose(f);
 }
 
-/* Print every measurement as `M <name> <value>`. */
-static void print_stats(void)
+/* The contract's common figures. */
+static void fill_stats(sim_stats_t *st)
 {
-    out("M sim_ms %ld", sim_ms());
-    out("M loop_count %llu", (unsigned long long)loop_count);
-    out("M loop_max_cycles %llu", (unsigned long long)loop_max_cycles);
-    out("M loop_max_us %.2f", (double)loop_max_cycles * 1e6 / MCU_HZ);
-    out("M loop_max_at_ms %.3f", started ? (double)(loop_max_end_cycle - t0_cycle) * 1e3 / MCU_HZ : 0.0);
-    out("M loop_over_1ms %llu", (unsigned long long)loop_over_1ms);
-    out("M stack_min_sp 0x%04X", sp_min);
-    out("M static_ram_end 0x%04X", bss_end);
-    out("M free_stack_bytes %d", sp_min == 0xFFFF ? -1 : (int)sp_min - (int)bss_end);
-    out("M free_stack_painted_bytes %d", painted_free_bytes());
-    out("M sonar_pings %llu", (unsigned long long)sonar_pings);
-    out("M sonar_echoes %llu", (unsigned long long)sonar_echoes);
-    out("M trig_min_us %.1f", trig_min_us);
-    out("M trig_max_us %.1f", trig_max_us);
-    out("M uart_rx_bytes %llu", (unsigned long long)uart_rx_bytes);
-    out("M uart_tx_bytes %llu", (unsigned long long)uart_tx_bytes);
-    out("M uart_tx_dropped %llu", (unsigned long long)uart_tx_dropped);
-    out("M resets %u", resets);
-    out("M estop_closed %d", estop_closed ? 1 : 0);
-    out("M estop_pin %d", (avr->data[PIND_ADDR] >> ESTOP_BIT) & 1);
-    out("M led_changes %llu", (unsigned long long)led_changes);
-    out("M led_on_ms %.1f", (double)(led_on_cycles + (led_level ? avr->cycle - led_on_since : 0)) * 1e3 / MCU_HZ);
+    st->sim_ms = sim_us() / 1000.0;
+    st->sonar_pings = sonar_pings;
+    st->sonar_echoes = sonar_echoes;
+    st->uart_rx_bytes = uart_rx_bytes;
+    st->uart_tx_bytes = uart_tx_bytes;
     for (int ch = 0; ch < SERVO_COUNT; ch++) {
-        out("M servo%d_pulses %u", ch, servos[ch].pulses);
-        out("M servo%d_min_us %d", ch, servos[ch].min_us);
-        out("M servo%d_max_us %d", ch, servos[ch].max_us);
+        st->servo_pulses[ch] = servos[ch].pulses;
+        st->servo_min_us[ch] = servos[ch].min_us;
+        st->servo_max_us[ch] = servos[ch].max_us;
     }
 }
 
-/* Parse a decimal number that must be the whole token. */
-static bool parse_num(const char *s, double *v)
+/* This harness's own measurements as `M <name> <value>` lines. */
+static void print_extra_stats(void)
 {
-    char *end;
-    if (!s) {
-        return false;
-    }
-    errno = 0;
-    *v = strtod(s, &end);
-    return errno == 0 && end != s && *end == '\0' && isfinite(*v);
+    sim_stat("loop_count", "%llu", (unsigned long long)loop_count);
+    sim_stat("loop_max_cycles", "%llu", (unsigned long long)loop_max_cycles);
+    sim_stat("loop_max_us", "%.2f", (double)loop_max_cycles * 1e6 / MCU_HZ);
+    sim_stat("loop_max_at_ms", "%.3f", started ? (double)(loop_max_end_cycle - t0_cycle) * 1e3 / MCU_HZ : 0.0);
+    sim_stat("loop_over_1ms", "%llu", (unsigned long long)loop_over_1ms);
+    sim_stat("stack_min_sp", "0x%04X", sp_min);
+    sim_stat("static_ram_end", "0x%04X", bss_end);
+    sim_stat("free_stack_bytes", "%d", sp_min == 0xFFFF ? -1 : (int)sp_min - (int)bss_end);
+    sim_stat("free_stack_painted_bytes", "%d", painted_free_bytes());
+    sim_stat("trig_min_us", "%.1f", trig_min_us);
+    sim_stat("trig_max_us", "%.1f", trig_max_us);
+    sim_stat("uart_tx_dropped", "%llu", (unsigned long long)uart_tx_dropped);
+    sim_stat("estop_pin", "%d", (avr->data[PIND_ADDR] >> ESTOP_BIT) & 1);
+    sim_stat("led_changes", "%llu", (unsigned long long)led_changes);
+    sim_stat("led_on_ms", "%.1f",
+             (double)(led_on_cycles + (led_level ? avr->cycle - led_on_since : 0)) * 1e3 / MCU_HZ);
 }
 
-/* Check one control command (from stdin or the scenario) and apply it when `apply`; a bad one gets
- * `ERR <reason>` and false. quit and stats act at once, whatever `apply` says. */
-static bool run_command(const char *line, bool apply)
+/* The contract's world commands on the simulated parts. */
+static void apply(const sim_command_t *c)
 {
-    char buf[LINE_BYTES];
-    snprintf(buf, sizeof buf, "%s", line);
-    char *save = NULL;
-    char *cmd = strtok_r(buf, " \t\r\n", &save);
-    char *a1 = strtok_r(NULL, " \t\r\n", &save);
-    char *a2 = strtok_r(NULL, " \t\r\n", &save);
-    char *extra = strtok_r(NULL, " \t\r\n", &save);
-    double v1, v2;
-    if (!cmd || cmd[0] == '#') {
-        return false;
-    }
-    if (strcmp(cmd, "quit") == 0 && !a1) {
-        quit_requested = true;
-        return false;
-    }
-    if (strcmp(cmd, "stats") == 0 && !a1) {
-        print_stats();
-        return false;
-    }
-    bool ok = (strcmp(cmd, "distance") == 0 && parse_num(a1, &v1) && v1 >= 0 && !a2) ||
-              (strcmp(cmd, "walk") == 0 && parse_num(a1, &v1) && v1 >= 0 && parse_num(a2, &v2) && v2 >= 0 && !extra) ||
-              (strcmp(cmd, "fault") == 0 && a1 && !a2 &&
-               (strcmp(a1, "none") == 0 || strcmp(a1, "noecho") == 0 || strcmp(a1, "stuck") == 0)) ||
-              (strcmp(cmd, "estop") == 0 && a1 && !a2 && (strcmp(a1, "open") == 0 || strcmp(a1, "closed") == 0));
-    if (!ok) {
-        out("ERR bad command: %s", line);
-        return false;
-    }
-    if (!apply) {
-        return true;
-    }
-    if (strcmp(cmd, "distance") == 0) {
-        walking = false;
-        dist_mm = v1;
-        trace_distance();
-    } else if (strcmp(cmd, "walk") == 0) {
-        walk_from_mm = target_mm();
-        walk_to_mm = v1;
-        walk_start_cycle = avr->cycle;
-        walk_cycles = (avr_cycle_count_t)(v2 * MCU_HZ / 1000.0);
-        walking = walk_cycles > 0;
-        if (!walking) {
-            dist_mm = v1;
-        }
-        trace_distance();
-    } else if (strcmp(cmd, "fault") == 0) {
-        set_fault(strcmp(a1, "none") == 0 ? FAULT_NONE : strcmp(a1, "noecho") == 0 ? FAULT_NOECHO : FAULT_STUCK);
-    } else {
-        set_estop(strcmp(a1, "closed") == 0);
-    }
-    return true;
-}
-
-/* Load `<t_ms> <command>` lines; exits with a message naming the line on a bad one. */
-static void load_scenario(const char *path)
-{
-    FILE *f = fopen(path, "r");
-    if (!f) {
-        fprintf(stderr, "seagr-simavr: cannot open scenario %s: %s\n", path, strerror(errno));
-        exit(2);
-    }
-    char line[LINE_BYTES];
-    int lineno = 0;
-    while (fgets(line, sizeof line, f)) {
-        lineno++;
-        char *p = line + strspn(line, " \t");
-        if (*p == '#' || *p == '\n' || *p == '\r' || *p == '\0') {
-            continue;
-        }
-        char *end;
-        double t = strtod(p, &end);
-        if (end == p || (*end != ' ' && *end != '\t') || t < 0 || event_count >= MAX_EVENTS) {
-            fprintf(stderr, "seagr-simavr: %s:%d: expected `<t_ms> <command>`\n", path, lineno);
-            exit(2);
-        }
-        events[event_count].t_ms = t;
-        snprintf(events[event_count].cmd, LINE_BYTES, "%s", end + strspn(end, " \t"));
-        event_count++;
-    }
-    fclose(f);
-}
-
-/* Read stdin without blocking and run every complete line; EOF quits unless a scenario runs. */
-static void pump_stdin(void)
-{
-    if (!stdin_open) {
-        return;
-    }
-    char buf[512];
-    ssize_t n = read(STDIN_FILENO, buf, sizeof buf);
-    if (n == 0) {
-        stdin_open = false;
-        if (!opt.scenario_path) {
-            fprintf(stderr, "seagr-simavr: end of stdin: quitting\n");
-            quit_requested = true;
-        } else {
-            fprintf(stderr, "seagr-simavr: end of stdin: the scenario goes on (its quit, SIGTERM or SIGINT ends it)\n");
-        }
-        return;
-    }
-    for (ssize_t i = 0; i < n; i++) {
-        if (buf[i] == '\n') {
-            stdin_line[stdin_len] = '\0';
-            stdin_len = 0;
-            if (running) {
-                run_command(stdin_line, true);
-            } else if (run_command(stdin_line, false)) {
-                if (held_count == MAX_HELD) {
-                    out("ERR %d commands already wait for a client to open the port", MAX_HELD);
-                } else {
-                    snprintf(held[held_count++], LINE_BYTES, "%s", stdin_line);
-                }
-            }
-        } else if (stdin_len < LINE_BYTES - 1) {
-            stdin_line[stdin_len++] = buf[i];
-        }
+    switch (c->kind) {
+    case SIM_CMD_DISTANCE:
+        sim_target_set(&target, c->mm);
+        break;
+    case SIM_CMD_WALK:
+        sim_target_walk(&target, c->mm, (uint64_t)c->duration_ms * 1000u, sim_now_us());
+        break;
+    case SIM_CMD_FAULT:
+        set_fault(c->fault);
+        break;
+    case SIM_CMD_ESTOP:
+        set_estop(c->estop_closed != 0);
+        break;
+    default:
+        break;
     }
 }
 
@@ -670,11 +488,10 @@ static void reset_avr(void)
         led_level = 0;
     }
     set_fault(fault);
-    resets++;
 }
 
-/* Power on or reset the board: the scenario starts again at t = 0 with nobody in front and no fault,
- * as the native simulator does. */
+/* Power on or reset the board: the contract puts the world back to its start (t = 0, nobody in front,
+ * no fault, the e-stop loop as --estop) and applies what was typed while the board was held. */
 static void start_board(void)
 {
     if (started) {
@@ -684,44 +501,25 @@ static void start_board(void)
     running = true;
     t0_cycle = avr->cycle;
     clock_gettime(CLOCK_MONOTONIC, &wall_t0);
-    event_next = 0;
-    walking = false;
-    dist_mm = 0.0;
-    dist_reported_mm = 0.0;
-    set_fault(FAULT_NONE);
-    set_estop(opt.estop_closed);
-    for (size_t i = 0; i < held_count; i++) {
-        run_command(held[i], true);
-    }
-    held_count = 0;
+    sim_board_started();
 }
 
-/* Track whether a client holds the pty open: an open (re)starts the board like the Uno's DTR reset,
- * a close holds it until the next open (unless --no-reset-on-open). */
+/* Look at the port: an open (re)starts the board like the Uno's DTR reset, a close holds it until the
+ * next open (unless --no-reset-on-open). */
 static void pump_pty_state(void)
 {
-    struct pollfd p = { pty_master, POLLIN, 0 };
-    if (poll(&p, 1, 0) < 0) {
-        return;
-    }  /* never waits: with no client the master reports POLLHUP at once */
-    bool open_now = !(p.revents & POLLHUP);
-    if (open_now && !client_open) {
-        client_open = true;
-        if (opt.reset_on_open) {
-            start_board();
-        }
-    } else if (!open_now && client_open) {
-        client_open = false;
-        if (opt.reset_on_open) {
-            running = false;
-        }
+    enum sim_board_action act = sim_pty_update();
+    if (act == SIM_BOARD_START) {
+        start_board();
+    } else if (act == SIM_BOARD_HOLD) {
+        running = false;
     }
 }
 
 /* Move host bytes from the pty to simavr's UART while the receiver is on and XON holds. */
 static void pump_uart_rx(void)
 {
-    if (client_open && rx_head - rx_tail < RX_FIFO_BYTES) {
+    if (sim_pty_client() && rx_head - rx_tail < RX_FIFO_BYTES) {
         uint8_t buf[256];
         size_t room = RX_FIFO_BYTES - (rx_head - rx_tail);
         ssize_t n = read(pty_master, buf, room < sizeof buf ? room : sizeof buf);
@@ -740,25 +538,17 @@ static void pump_uart_rx(void)
     }
 }
 
-/* Scenario commands whose time has come. */
-static void pump_scenario(void)
-{
-    double now_ms = sim_us() / 1000.0;
-    while (event_next < event_count && events[event_next].t_ms <= now_ms) {
-        run_command(events[event_next++].cmd, true);
-    }
-}
 
 /* Hold simulated time to wall-clock time scaled by --speed (0 = as fast as possible). */
 static void pace(void)
 {
-    if (opt.speed <= 0.0) {
+    if (opt.sim.speed <= 0.0) {
         return;
     }
     struct timespec now;
     clock_gettime(CLOCK_MONOTONIC, &now);
     double wall_us = (double)(now.tv_sec - wall_t0.tv_sec) * 1e6 + (double)(now.tv_nsec - wall_t0.tv_nsec) / 1e3;
-    double ahead_us = sim_us() / opt.speed - wall_us;
+    double ahead_us = sim_us() / opt.sim.speed - wall_us;
     if (ahead_us > 1000.0) {
         struct timespec ts = { 0, (long)(ahead_us * 1000.0) };
         if (ahead_us >= 1e6) {
@@ -773,43 +563,30 @@ static void pace(void)
 static void pump(void)
 {
     pump_pty_state();
-    pump_stdin();
+    sim_control_pump(running);
     pump_uart_rx();
-    pump_scenario();
-    trace_distance();
+    sim_scenario_run_due(sim_us() / 1000.0);
+    trace_target();
     servo_check_off();
     pace();
 }
 
-/* SIGTERM / SIGINT: leave the run loop, print the measurements, exit 0. */
-static void on_signal(int sig)
-{
-    (void)sig;
-    stop_requested = 1;
-}
-
-/* Parse the options of the simulator process contract. */
+/* Parse the contract's options and this harness's own (--elf, --trace-uart). */
 static void parse_args(int argc, char **argv)
 {
+    sim_options_init(&opt.sim);
+    opt.elf_path = "build/avr/seagr.elf";
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
-        if (strcmp(a, "--scenario") == 0 && i + 1 < argc) {
-            opt.scenario_path = argv[++i];
-        } else if (strcmp(a, "--speed") == 0 && i + 1 < argc && parse_num(argv[i + 1], &opt.speed) && opt.speed >= 0) {
-            i++;
-        } else if (strcmp(a, "--elf") == 0 && i + 1 < argc) {
+        if (sim_options_take(&opt.sim, NAME, argc, argv, &i)) {
+            continue;
+        }
+        if (strcmp(a, "--elf") == 0 && i + 1 < argc) {
             opt.elf_path = argv[++i];
-        } else if (strcmp(a, "--estop") == 0 && i + 1 < argc &&
-                   (strcmp(argv[i + 1], "open") == 0 || strcmp(argv[i + 1], "closed") == 0)) {
-            opt.estop_closed = strcmp(argv[++i], "closed") == 0;
-        } else if (strcmp(a, "--no-reset-on-open") == 0) {
-            opt.reset_on_open = false;
-        } else if (strcmp(a, "--trace") == 0) {
-            opt.trace = true;
         } else if (strcmp(a, "--trace-uart") == 0) {
             opt.trace_uart = true;
         } else {
-            fprintf(stderr, "usage: seagr-simavr [--elf PATH] [--scenario FILE] [--speed X] [--estop open|closed] [--no-reset-on-open] [--trace] [--trace-uart]\n"
+            fprintf(stderr, "usage: " NAME " [--elf PATH] " SIM_OPTIONS_USAGE " [--trace-uart]\n"
                             "bad or incomplete argument: %s\n", a);
             exit(2);
         }
@@ -897,26 +674,7 @@ static void make_avr(void)
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), uart_xoff_cb, NULL);
     uart_clear_flags();
     avr_register_io_write(avr, GPIOR0_ADDR, gpior0_written, NULL);
-    set_estop(opt.estop_closed);
-}
-
-/* Create the pty in raw mode and announce it as the first stdout line. */
-static void make_pty(void)
-{
-    int slave;
-    struct termios tio;
-    if (openpty(&pty_master, &slave, pty_path, NULL, NULL) != 0) {
-        fprintf(stderr, "seagr-simavr: openpty: %s\n", strerror(errno));
-        exit(2);
-    }
-    tcgetattr(slave, &tio);
-    cfmakeraw(&tio);
-    cfsetispeed(&tio, B115200);
-    cfsetospeed(&tio, B115200);
-    tcsetattr(slave, TCSANOW, &tio);
-    close(slave);  /* from now on POLLHUP on the master means: no client has the port open */
-    fcntl(pty_master, F_SETFL, fcntl(pty_master, F_GETFL) | O_NONBLOCK);
-    out("PTY %s", pty_path);
+    set_estop(opt.sim.estop_closed != 0);
 }
 
 /* Options, the AVR and its parts, the pty; then run until quit, EOF without a scenario, or a signal. */
@@ -924,35 +682,18 @@ int main(int argc, char **argv)
 {
     parse_args(argc, argv);
     profile_path = getenv("SEAGR_SIMAVR_PROFILE");
-    if (opt.scenario_path) {
-        load_scenario(opt.scenario_path);
-    }
-    signal(SIGPIPE, SIG_IGN);
-    struct sigaction sa;
-    memset(&sa, 0, sizeof sa);
-    sa.sa_handler = on_signal;
-    sigaction(SIGTERM, &sa, NULL);
-    sigaction(SIGINT, &sa, NULL);
-    fcntl(STDIN_FILENO, F_SETFL, fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
-
+    static const sim_program_t program = { NAME, apply, fill_stats, print_extra_stats, trace_target };
+    sim_contract_init(&program, &opt.sim);
     make_avr();
-    make_pty();
-    if (!opt.reset_on_open) {
-        start_board();
-    }
+    pty_master = sim_pty_open();
+    pump_pty_state();
 
-    while (!stop_requested && !quit_requested) {
+    while (!sim_contract_done()) {
         if (!running) {
-            /* Held in reset until a client opens the port: wait on stdin alone (the master would report
-             * POLLHUP at once), 20 ms at a time, so a held board costs almost no CPU. */
-            struct pollfd p = { STDIN_FILENO, POLLIN, 0 };
-            if (stdin_open) {
-                poll(&p, 1, 20);
-            } else {
-                nanosleep(&(struct timespec){ 0, 20000000L }, NULL);
-            }
+            /* Held in reset until a client opens the port: the contract waits on stdin alone (the master
+             * would report POLLHUP at once), SIM_HELD_POLL_MS at a time, so a held board costs almost no CPU. */
+            sim_wait_held();
             pump_pty_state();
-            pump_stdin();
             continue;
         }
         if (profile_path && avr->pc / 2u < FLASH_WORDS) {
@@ -964,7 +705,7 @@ int main(int argc, char **argv)
             sp_min = sp;
         }
         if (state == cpu_Done || state == cpu_Crashed) {
-            out("ERR firmware stopped (%s) at pc 0x%04X", state == cpu_Done ? "done" : "crashed", avr->pc);
+            sim_out("ERR firmware stopped (%s) at pc 0x%04X", state == cpu_Done ? "done" : "crashed", avr->pc);
             exit_code = 1;
             break;
         }
@@ -973,7 +714,7 @@ int main(int argc, char **argv)
             pump();
         }
     }
-    print_stats();
+    sim_print_stats();
     write_profile();
     return exit_code;
 }

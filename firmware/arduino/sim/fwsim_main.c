@@ -1,215 +1,137 @@
-/* fwsim_main.c: seagr-fwsim, the firmware core on the simulated board behind a pty that seagr-host opens like a serial port. */
+/* fwsim_main.c: seagr-fwsim, the firmware core on the simulated board behind a pty that seagr-host opens like a serial port; the process contract is sim_contract.c's. */
 #define _DEFAULT_SOURCE
 #include <errno.h>     /* errno */
-#include <fcntl.h>     /* fcntl, O_NONBLOCK */
-#include <math.h>      /* fabs */
 #include <poll.h>      /* poll */
-#include <pty.h>       /* openpty */
-#include <signal.h>    /* sigaction */
-#include <stdio.h>     /* printf, fgets */
-#include <stdlib.h>    /* strtod, exit */
-#include <string.h>    /* strcmp */
-#include <termios.h>   /* cfmakeraw */
+#include <stdio.h>     /* fprintf */
+#include <stdlib.h>    /* exit */
+#include <string.h>    /* memmove */
 #include <time.h>      /* clock_gettime */
 #include <unistd.h>    /* read, write */
 #include "sim_api.h"
+#include "sim_contract.h"
 
-#define MAX_SCENARIO 4096
-#define LINE_MAX_CHARS 256
+#define NAME "seagr-fwsim"
 #define TICK_US 100u
 #define FAST_CHUNK_US 20000u
-#define HELD_POLL_MS 20      /* a held board looks for a client this often */
-#define MAX_HELD 64          /* control commands kept for the next open-reset */
+#define FRAME_US 20000u
+#define STEP_US 200u          /* the target is traced this often, as seagr-simavr's pump does */
 
-/* One control command: distance, walk, fault, estop or quit. */
-typedef struct command {
-    int kind;        /* 'd' distance, 'w' walk, 'f' fault, 'e' estop, 'q' quit */
-    double mm;
-    uint32_t duration_ms;
-    int fault;
-    int closed;      /* estop: 1 closed, 0 open */
-} command_t;
+/* One servo channel's pulses for `stats`: the width in effect since since_us, and what was seen. */
+struct servo_stats {
+    uint64_t since_us;
+    uint32_t us;
+    uint32_t pulses;
+    int min_us, max_us;
+};
 
-/* A scenario line: when, and what. */
-typedef struct timed {
-    uint64_t t_ms;
-    command_t cmd;
-} timed_t;
+static uint64_t start_sim_us;        /* simulated time of the board's latest start: t = 0 */
+static uint64_t walk_end_us;         /* a walk is in progress until then */
+static uint64_t uart_rx_bytes, uart_tx_bytes;
+static struct servo_stats servo[SIM_SERVOS];
 
-static timed_t scenario[MAX_SCENARIO];
-static size_t scenario_len;
-static volatile sig_atomic_t stop_requested;
-
-/* SIGTERM / SIGINT: leave the main loop. */
-static void on_signal(int sig)
+/* Milliseconds of simulated time since the board's latest start. */
+static double now_ms(void)
 {
-    (void)sig;
-    stop_requested = 1;
+    return (double)(sim_now_us() - start_sim_us) / 1000.0;
 }
 
-/* Parse "open" or "closed" (the e-stop loop); -1 for anything else. */
-static int parse_estop(const char *word)
-{
-    if (word != NULL && strcmp(word, "closed") == 0) {
-        return 1;
-    }
-    if (word != NULL && strcmp(word, "open") == 0) {
-        return 0;
-    }
-    return -1;
-}
-
-/* Parse "distance <mm>", "walk <mm> <ms>", "fault none|noecho|stuck", "estop open|closed", "quit"; NULL or the reason it is wrong. */
-static const char *parse_command(char *text, command_t *c)
-{
-    char *save = NULL;
-    char *word = strtok_r(text, " \t\r\n", &save);
-    char *a = word ? strtok_r(NULL, " \t\r\n", &save) : NULL;
-    char *b = a ? strtok_r(NULL, " \t\r\n", &save) : NULL;
-    char *extra = b ? strtok_r(NULL, " \t\r\n", &save) : NULL;
-    char *end = NULL;
-    if (word == NULL) {
-        return "empty command";
-    }
-    if (strcmp(word, "distance") == 0) {
-        if (a == NULL || b != NULL) {
-            return "usage: distance <mm>";
-        }
-        c->kind = 'd';
-        c->mm = strtod(a, &end);
-        if (*end != '\0' || c->mm < 0.0 || c->mm > 100000.0) {
-            return "distance: <mm> must be a number >= 0";
-        }
-        return NULL;
-    }
-    if (strcmp(word, "walk") == 0) {
-        if (a == NULL || b == NULL || extra != NULL) {
-            return "usage: walk <mm> <duration_ms>";
-        }
-        c->kind = 'w';
-        c->mm = strtod(a, &end);
-        if (*end != '\0' || c->mm < 0.0 || c->mm > 100000.0) {
-            return "walk: <mm> must be a number >= 0";
-        }
-        double ms = strtod(b, &end);
-        if (*end != '\0' || ms < 0.0 || ms > 3.6e6) {
-            return "walk: <duration_ms> must be a number of ms >= 0";
-        }
-        c->duration_ms = (uint32_t)ms;
-        return NULL;
-    }
-    if (strcmp(word, "fault") == 0) {
-        if (a == NULL || b != NULL) {
-            return "usage: fault none|noecho|stuck";
-        }
-        c->kind = 'f';
-        if (strcmp(a, "none") == 0) {
-            c->fault = SIM_FAULT_NONE;
-        } else if (strcmp(a, "noecho") == 0) {
-            c->fault = SIM_FAULT_NOECHO;
-        } else if (strcmp(a, "stuck") == 0) {
-            c->fault = SIM_FAULT_STUCK;
-        } else {
-            return "fault: expected none, noecho or stuck";
-        }
-        return NULL;
-    }
-    if (strcmp(word, "estop") == 0) {
-        c->kind = 'e';
-        c->closed = parse_estop(a);
-        if (c->closed < 0 || b != NULL) {
-            return "usage: estop open|closed";
-        }
-        return NULL;
-    }
-    if (strcmp(word, "quit") == 0) {
-        if (a != NULL) {
-            return "usage: quit";
-        }
-        c->kind = 'q';
-        return NULL;
-    }
-    return "unknown command (distance, walk, fault, estop, quit)";
-}
-
-/* Load a scenario file of "<t_ms> <command>" lines; exits 2 with file:line: reason on bad input. */
-static void load_scenario(const char *path)
-{
-    FILE *f = fopen(path, "r");
-    if (f == NULL) {
-        fprintf(stderr, "seagr-fwsim: %s: %s\n", path, strerror(errno));
-        exit(2);
-    }
-    char line[LINE_MAX_CHARS];
-    unsigned lineno = 0;
-    uint64_t last_ms = 0;
-    while (fgets(line, sizeof line, f)) {
-        lineno++;
-        char *hash = strchr(line, '#');
-        if (hash) {
-            *hash = '\0';
-        }
-        char *p = line;
-        while (*p == ' ' || *p == '\t') {
-            p++;
-        }
-        if (*p == '\0' || *p == '\n' || *p == '\r') {
-            continue;
-        }
-        char *end = NULL;
-        double t = strtod(p, &end);
-        if (end == p || t < 0.0 || (*end != ' ' && *end != '\t')) {
-            fprintf(stderr, "seagr-fwsim: %s:%u: expected '<t_ms> <command>'\n", path, lineno);
-            exit(2);
-        }
-        if (scenario_len == MAX_SCENARIO) {
-            fprintf(stderr, "seagr-fwsim: %s:%u: more than %d lines\n", path, lineno, MAX_SCENARIO);
-            exit(2);
-        }
-        timed_t *s = &scenario[scenario_len];
-        const char *why = parse_command(end, &s->cmd);
-        if (why) {
-            fprintf(stderr, "seagr-fwsim: %s:%u: %s\n", path, lineno, why);
-            exit(2);
-        }
-        s->t_ms = (uint64_t)t;
-        if (s->t_ms < last_ms) {
-            fprintf(stderr, "seagr-fwsim: %s:%u: times must not decrease\n", path, lineno);
-            exit(2);
-        }
-        last_ms = s->t_ms;
-        scenario_len++;
-    }
-    fclose(f);
-}
-
-/* Apply one command; returns 1 for quit. */
-static int apply(const command_t *c)
+/* The contract's world commands on the simulated board. */
+static void apply(const sim_command_t *c)
 {
     switch (c->kind) {
-    case 'd': sim_set_distance_mm(c->mm); return 0;
-    case 'w': sim_walk_mm(c->mm, c->duration_ms); return 0;
-    case 'f': sim_set_fault(c->fault); return 0;
-    case 'e': sim_set_estop_closed(c->closed); return 0;
-    default: return 1;
+    case SIM_CMD_DISTANCE:
+        sim_set_distance_mm(c->mm);
+        walk_end_us = 0;
+        break;
+    case SIM_CMD_WALK:
+        sim_walk_mm(c->mm, c->duration_ms);
+        walk_end_us = sim_now_us() + (uint64_t)c->duration_ms * 1000u;
+        break;
+    case SIM_CMD_FAULT:
+        sim_set_fault(c->fault);
+        break;
+    case SIM_CMD_ESTOP:
+        sim_set_estop_closed(c->estop_closed);
+        break;
+    default:
+        break;
     }
 }
 
-/* Whether a client has the pty open (the master reports POLLHUP while none has). */
-static int client_present(int master)
+/* The target's trace line, if it moved. */
+static void trace_target(void)
 {
-    struct pollfd p = {master, POLLIN, 0};
-    return poll(&p, 1, 0) >= 0 && !(p.revents & POLLHUP);
+    sim_trace_target(now_ms(), sim_distance_mm(), sim_now_us() < walk_end_us);
 }
 
-/* --trace: `T <t_ms> dist <mm>` when the target moved 10 mm or more since the last such line. */
-static void trace_distance(int trace, uint64_t start_sim_us, double *last_dist)
+/* Frames with a pulse on a channel from since_us up to (not including) t_us. */
+static uint32_t frames_until(const struct servo_stats *s, uint64_t t_us)
 {
-    double d = sim_distance_mm();
-    if (trace && fabs(d - *last_dist) >= 10.0) {
-        printf("T %llu dist %.0f\n", (unsigned long long)((sim_now_us() - start_sim_us) / 1000u), d);
-        *last_dist = d;
+    if (s->us == 0u || t_us <= s->since_us) {
+        return 0u;
     }
+    return (uint32_t)((t_us - s->since_us + FRAME_US - 1u) / FRAME_US);
+}
+
+/* A pulse width change from the HAL's log: count the frames of the old width, trace the new one. */
+static void servo_changed(const sim_servo_event_t *ev)
+{
+    if (ev->channel >= SIM_SERVOS) {
+        return;
+    }
+    struct servo_stats *s = &servo[ev->channel];
+    s->pulses += frames_until(s, ev->t_us);
+    s->since_us = ev->t_us;
+    s->us = ev->pulse_us;
+    if (ev->pulse_us != 0u) {
+        if (s->min_us == 0 || (int)ev->pulse_us < s->min_us) {
+            s->min_us = (int)ev->pulse_us;
+        }
+        if ((int)ev->pulse_us > s->max_us) {
+            s->max_us = (int)ev->pulse_us;
+        }
+    }
+    uint64_t t = ev->t_us > start_sim_us ? ev->t_us - start_sim_us : 0u;
+    sim_trace_servo((double)t / 1000.0, ev->channel, ev->pulse_us);
+}
+
+/* Empty the HAL's servo log into the stats and the trace. */
+static void drain_servo_log(void)
+{
+    sim_servo_event_t ev[64];
+    size_t n;
+    while ((n = sim_servo_log(ev, 64)) > 0) {
+        for (size_t i = 0; i < n; i++) {
+            servo_changed(&ev[i]);
+        }
+    }
+}
+
+/* The contract's common figures. */
+static void fill_stats(sim_stats_t *st)
+{
+    st->sim_ms = now_ms();
+    st->sonar_pings = sim_triggers();
+    st->sonar_echoes = sim_echoes();
+    st->uart_rx_bytes = uart_rx_bytes;
+    st->uart_tx_bytes = uart_tx_bytes;
+    for (int ch = 0; ch < SIM_SERVOS; ch++) {
+        st->servo_pulses[ch] = servo[ch].pulses + frames_until(&servo[ch], sim_now_us() + 1u);
+        st->servo_min_us[ch] = servo[ch].min_us;
+        st->servo_max_us[ch] = servo[ch].max_us;
+    }
+}
+
+/* seagr-fwsim's own figures: the HAL's problem counters (sim_api.h). */
+static void print_extra_stats(void)
+{
+    static const char *const names[] = {"problem_servo_out_of_range", "problem_eeprom_write_busy",
+                                        "problem_trigger_too_soon", "problem_rx_overrun",
+                                        "problem_refused_transition", "problem_log_full"};
+    for (uint32_t i = 0; i < 6u; i++) {
+        sim_stat(names[i], "%u", sim_problem(i));
+    }
+    sim_stat("gate_state", "%u", sim_gate_state());
 }
 
 /* Monotonic wall clock in microseconds. */
@@ -220,238 +142,117 @@ static uint64_t wall_us(void)
     return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
 }
 
-/* Print the usage and exit 2. */
-static void usage(void)
+/* Power the board on (first start) or reset it (a later open), as the Uno's DTR does. */
+static void start_board(int powered)
 {
-    fprintf(stderr, "usage: seagr-fwsim [--scenario FILE] [--speed X] [--estop open|closed] [--no-reset-on-open] [--trace]\n");
-    exit(2);
+    sim_set_estop_closed(sim_contract_options()->estop_closed); /* before the core boots: it may read the loop */
+    if (!powered) {
+        sim_power_on(0u, TICK_US);
+    } else {
+        drain_servo_log();
+        sim_reset();
+    }
+    start_sim_us = sim_now_us();
+    walk_end_us = 0;
+    sim_board_started();
+}
+
+/* Run the board up to target_us of simulated time, stopping at each scenario command's time. */
+static void run_until(uint64_t target_us)
+{
+    while (sim_now_us() + TICK_US <= target_us && !sim_contract_done()) {
+        uint64_t until = target_us, at_us;
+        if (sim_scenario_next_us(&at_us)) {
+            uint64_t at = start_sim_us + at_us;
+            if (at <= sim_now_us()) {
+                sim_scenario_run_due(now_ms());
+                continue;
+            }
+            if (at < until) {
+                until = at;
+            }
+        }
+        uint64_t step = until - sim_now_us() < TICK_US ? TICK_US : until - sim_now_us();
+        sim_advance_us(step < STEP_US ? step : STEP_US);
+        drain_servo_log();
+        trace_target();
+    }
 }
 
 int main(int argc, char **argv)
 {
-    const char *scenario_path = NULL;
-    double speed = 1.0;
-    int reset_on_open = 1, trace = 0, estop_start = 1;
+    sim_options_t opt;
+    sim_options_init(&opt);
     for (int i = 1; i < argc; i++) {
-        if (strcmp(argv[i], "--scenario") == 0 && i + 1 < argc) {
-            scenario_path = argv[++i];
-        } else if (strcmp(argv[i], "--speed") == 0 && i + 1 < argc) {
-            char *end = NULL;
-            speed = strtod(argv[++i], &end);
-            if (*end != '\0' || speed < 0.0) {
-                fprintf(stderr, "seagr-fwsim: --speed needs a number >= 0\n");
-                exit(2);
-            }
-        } else if (strcmp(argv[i], "--estop") == 0 && i + 1 < argc) {
-            estop_start = parse_estop(argv[++i]);
-            if (estop_start < 0) {
-                fprintf(stderr, "seagr-fwsim: --estop needs open or closed\n");
-                exit(2);
-            }
-        } else if (strcmp(argv[i], "--no-reset-on-open") == 0) {
-            reset_on_open = 0;
-        } else if (strcmp(argv[i], "--trace") == 0) {
-            trace = 1;
-        } else {
-            usage();
+        if (!sim_options_take(&opt, NAME, argc, argv, &i)) {
+            fprintf(stderr, "usage: " NAME " " SIM_OPTIONS_USAGE "\nunknown argument: %s\n", argv[i]);
+            exit(2);
         }
     }
-    if (scenario_path) {
-        load_scenario(scenario_path);
-    }
-    struct sigaction sa = {0};
-    sa.sa_handler = on_signal;
-    sigaction(SIGTERM, &sa, NULL);
-    sigaction(SIGINT, &sa, NULL);
-    signal(SIGPIPE, SIG_IGN);
+    static const sim_program_t program = {NAME, apply, fill_stats, print_extra_stats, trace_target};
+    sim_contract_init(&program, &opt);
+    int master = sim_pty_open();
 
-    int master = -1, slave = -1;
-    char name[256];
-    if (openpty(&master, &slave, name, NULL, NULL) != 0) {
-        fprintf(stderr, "seagr-fwsim: openpty: %s\n", strerror(errno));
-        return 1;
-    }
-    struct termios tio;
-    tcgetattr(slave, &tio);
-    cfmakeraw(&tio);
-    tcsetattr(slave, TCSANOW, &tio);
-    close(slave); /* the master reports POLLHUP until a client opens the slave */
-    fcntl(master, F_SETFL, fcntl(master, F_GETFL) | O_NONBLOCK);
-    printf("PTY %s\n", name);
-    fflush(stdout);
-
-    fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK); /* a partial line must never stall the board */
-    int stdin_open = 1, running = 0, powered = 0, client = 0;
-    uint64_t start_sim_us = 0, base_sim_us = 0, base_wall_us = 0;
-    size_t next_cmd = 0;
-    double last_dist = -1e9;
+    int running = 0, powered = 0;
+    uint64_t base_sim_us = 0, base_wall_us = 0;
     static uint8_t out[65536];
     size_t out_len = 0;
-    static command_t held[MAX_HELD];  /* commands given while the board is held: applied after the open-reset */
-    size_t held_len = 0;
-    char line[LINE_MAX_CHARS];
-    size_t line_len = 0;
-    int quit = 0;
-
-    while (!stop_requested && !quit) {
-        /* No client: the master reports POLLHUP at once, so it is polled (without waiting) only while a client
-         * has the port; a held board waits on stdin alone, HELD_POLL_MS at a time (idle costs almost nothing). */
-        struct pollfd fds[2];
-        nfds_t nfds = 0;
-        int stdin_slot = -1;
-        if (client) {
-            fds[nfds++] = (struct pollfd){master, (short)(POLLIN | (out_len ? POLLOUT : 0)), 0};
-        }
-        if (stdin_open) {
-            stdin_slot = (int)nfds;
-            fds[nfds++] = (struct pollfd){0, POLLIN, 0};
-        }
-        int timeout_ms = !running ? HELD_POLL_MS : speed == 0.0 ? 0 : 1;
-        if (poll(fds, nfds, timeout_ms) < 0 && errno != EINTR) {
-            break;
-        }
-        int present = client_present(master);
-        int start = 0;
-        if (!reset_on_open && !powered) {
-            start = 1;
-        } else if (reset_on_open && present && !client) {
-            start = 1;
-        }
-        if (reset_on_open && !present && client) {
+    while (!sim_contract_done()) {
+        enum sim_board_action act = sim_pty_update();
+        if (act == SIM_BOARD_START) {
+            start_board(powered);
+            powered = running = 1;
+            base_sim_us = sim_now_us();
+            base_wall_us = wall_us();
+            out_len = 0;
+        } else if (act == SIM_BOARD_HOLD) {
             running = 0; /* client gone: held until the next open resets the board */
         }
-        client = present;
-        if (start) {
-            sim_set_estop_closed(estop_start); /* before the core boots: it may read the loop at once */
-            if (!powered) {
-                sim_power_on(0u, TICK_US);
-                powered = 1;
-            } else {
-                sim_reset();
-            }
-            sim_set_distance_mm(0.0);
-            sim_set_fault(SIM_FAULT_NONE);
-            start_sim_us = base_sim_us = sim_now_us();
-            base_wall_us = wall_us();
-            next_cmd = 0;
-            out_len = 0;
-            running = 1;
-            last_dist = 0.0; /* the target starts at 0 (nobody); the trace shows where it moves */
-            for (size_t i = 0; i < held_len; i++) {
-                apply(&held[i]);
-            }
-            held_len = 0;
-            trace_distance(trace, start_sim_us, &last_dist);
+        if (!running) {
+            sim_wait_held();
+            continue;
         }
-        if (client) {
+        struct pollfd fds[2];
+        nfds_t nfds = 0;
+        if (sim_pty_client()) {
+            fds[nfds++] = (struct pollfd){master, (short)(POLLIN | (out_len ? POLLOUT : 0)), 0};
+        }
+        if (sim_control_fd() >= 0) {
+            fds[nfds++] = (struct pollfd){sim_control_fd(), POLLIN, 0};
+        }
+        if (poll(fds, nfds, opt.speed == 0.0 ? 0 : 1) < 0 && errno != EINTR) {
+            break;
+        }
+        if (sim_pty_client()) {
             uint8_t buf[4096];
             ssize_t n = read(master, buf, sizeof buf);
-            if (n > 0 && running) {
-                sim_feed(buf, (size_t)n);
+            if (n > 0) {
+                uart_rx_bytes += sim_feed(buf, (size_t)n);
             }
         }
-        if (stdin_slot >= 0 && (fds[stdin_slot].revents & (POLLIN | POLLHUP | POLLERR))) {
-            char buf[512];
-            ssize_t n = read(0, buf, sizeof buf);
-            for (ssize_t k = 0; k < n && !quit; k++) {
-                if (buf[k] != '\n') {
-                    if (line_len < sizeof line - 1) {
-                        line[line_len++] = buf[k];
-                    }
-                    continue;
-                }
-                line[line_len] = '\0';
-                line_len = 0;
-                char *p = line;
-                while (*p == ' ' || *p == '\t' || *p == '\r') {
-                    p++;
-                }
-                if (*p == '\0' || *p == '#') {
-                    continue;
-                }
-                command_t cmd;
-                const char *why = parse_command(line, &cmd);
-                if (why) {
-                    printf("ERR %s\n", why);
-                } else if (cmd.kind == 'q') {
-                    quit = 1;
-                } else if (!running) {
-                    if (held_len == MAX_HELD) {
-                        printf("ERR %d commands already wait for a client to open the port\n", MAX_HELD);
-                    } else {
-                        held[held_len++] = cmd;
-                    }
-                } else {
-                    apply(&cmd);
-                    trace_distance(trace, start_sim_us, &last_dist);
-                }
-                fflush(stdout);
-            }
-            if (n == 0) {
-                stdin_open = 0;
-                if (scenario_path == NULL) {
-                    fprintf(stderr, "seagr-fwsim: end of stdin: quitting\n");
-                    quit = 1;
-                } else {
-                    fprintf(stderr, "seagr-fwsim: end of stdin: the scenario goes on (its quit, SIGTERM or SIGINT ends it)\n");
-                }
-            }
+        sim_control_pump(1);
+        if (opt.speed == 0.0) {
+            run_until(sim_now_us() + FAST_CHUNK_US);
+        } else {
+            run_until(base_sim_us + (uint64_t)((double)(wall_us() - base_wall_us) * opt.speed));
         }
-        if (running && !quit) {
-            uint64_t target_us;
-            if (speed == 0.0) {
-                target_us = sim_now_us() + FAST_CHUNK_US;
-            } else {
-                target_us = base_sim_us + (uint64_t)((double)(wall_us() - base_wall_us) * speed);
-            }
-            while (sim_now_us() + TICK_US <= target_us && !quit) {
-                uint64_t until = target_us;
-                if (next_cmd < scenario_len) {
-                    uint64_t at = start_sim_us + scenario[next_cmd].t_ms * 1000u;
-                    if (at <= sim_now_us()) {
-                        quit = apply(&scenario[next_cmd].cmd);
-                        next_cmd++;
-                        trace_distance(trace, start_sim_us, &last_dist);
-                        continue;
-                    }
-                    if (at < until) {
-                        until = at;
-                    }
-                }
-                sim_advance_us(until - sim_now_us() < TICK_US ? TICK_US : until - sim_now_us());
-                if (trace) {
-                    sim_servo_event_t ev[64];
-                    size_t n;
-                    while ((n = sim_servo_log(ev, 64)) > 0) {
-                        for (size_t i = 0; i < n; i++) {
-                            printf("T %llu servo %u %u\n", (unsigned long long)((ev[i].t_us - start_sim_us) / 1000u),
-                                   ev[i].channel, ev[i].pulse_us);
-                        }
-                    }
-                    trace_distance(trace, start_sim_us, &last_dist);
-                    fflush(stdout);
-                } else {
-                    sim_servo_event_t ev[64];
-                    while (sim_servo_log(ev, 64) > 0) {
-                    }
-                }
-            }
-            if (out_len < sizeof out) {
-                out_len += sim_read(out + out_len, sizeof out - out_len);
-            }
+        if (out_len < sizeof out) {
+            size_t n = sim_read(out + out_len, sizeof out - out_len);
+            out_len += n;
+            uart_tx_bytes += n;
         }
-        if (out_len) {
-            if (client) {
-                ssize_t n = write(master, out, out_len);
-                if (n > 0) {
-                    memmove(out, out + n, out_len - (size_t)n);
-                    out_len -= (size_t)n;
-                }
-            } else {
-                out_len = 0; /* nobody listening: bytes on an unconnected wire are lost */
+        if (out_len && sim_pty_client()) {
+            ssize_t n = write(master, out, out_len);
+            if (n > 0) {
+                memmove(out, out + n, out_len - (size_t)n);
+                out_len -= (size_t)n;
             }
+        } else {
+            out_len = 0; /* nobody listening: bytes on an unconnected wire are lost */
         }
     }
+    drain_servo_log();
+    sim_print_stats();
     close(master);
     return 0;
 }

@@ -5,16 +5,13 @@
 #include <stddef.h>  /* size_t */
 #include <stdint.h>  /* uint64_t ... */
 
-#define SIM_FAULT_NONE 0
-#define SIM_FAULT_NOECHO 1
-#define SIM_FAULT_STUCK 2
+#include "sim_model.h" /* SIM_FAULT_*, the target and echo timing */
 
 #define SIM_EEPROM_BYTES 1024u       /* ATmega328P */
 #define SIM_EEPROM_WRITE_US 3400u    /* one EEPROM byte write on the ATmega328P (datasheet: 3.3 ms) */
 #define SIM_UART_TX_FIFO 64u         /* the board's transmit ring buffer */
 #define SIM_UART_RX_FIFO 64u         /* the board's receive ring buffer */
 #define SIM_UART_BYTE_NS 86806u      /* one 8N1 byte at 115200 baud */
-#define SIM_ECHO_DELAY_US 460u       /* HC-SR04: trigger to echo rise (the 40 kHz burst) */
 
 /* A change of a servo's pulse width, in effect from t_us (simulated time). */
 typedef struct sim_servo_event {
@@ -79,8 +76,9 @@ size_t sim_transitions(sim_transition_t *out, size_t max);
  * 5 log entries lost (log full). */
 uint32_t sim_problem(uint32_t which);
 
-/* Trigger pulses sent, and the shortest spacing seen between two (us; 0 before two). */
+/* Trigger pulses sent, echoes returned, and the shortest spacing seen between two triggers (us; 0 before two). */
 uint32_t sim_triggers(void);
+uint32_t sim_echoes(void);
 uint64_t sim_min_trigger_gap_us(void);
 
 /* EEPROM access for tests: read, overwrite (corrupt), and make writes fail (they leave the byte unchanged). */

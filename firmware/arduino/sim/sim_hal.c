@@ -4,6 +4,7 @@
 #include "seagr_hal.h"   /* the interface implemented here */
 #include "seagr_protocol.h"
 #include "sim_api.h"
+#include "sim_model.h"   /* the target and the echo timing, shared with seagr-simavr */
 
 #define LOG_CAP 65536u                 /* servo changes and transitions kept until read */
 #define WIRE_CAP (1u << 20)            /* bytes on the wire kept until read */
@@ -25,17 +26,14 @@ static struct sim {
     uint64_t now_us;
     uint32_t offset_us;
     uint32_t tick_us;
-    /* target */
-    double dist_mm, walk_from_mm, walk_to_mm;
-    uint64_t walk_start_us, walk_us;
-    int walking;
+    sim_target_t target;
     int fault;
     /* sonar */
     int echo_pending;            /* a rise and fall are scheduled */
     uint64_t rise_at_us, fall_at_us;
     uint8_t echo_bits;
     uint32_t rise_stamp, fall_stamp;
-    uint32_t triggers;
+    uint32_t triggers, echoes;
     uint64_t last_trigger_us, min_gap_us;
     /* servos */
     uint16_t pending_us[SEAGR_SERVO_COUNT], output_us[SEAGR_SERVO_COUNT];
@@ -136,41 +134,22 @@ uint64_t sim_now_us(void)
     return S.now_us;
 }
 
-/* The target's distance at simulated time t. */
-static double distance_at(uint64_t t_us)
-{
-    if (!S.walking) {
-        return S.dist_mm;
-    }
-    if (t_us >= S.walk_start_us + S.walk_us) {
-        return S.walk_to_mm;
-    }
-    double f = S.walk_us ? (double)(t_us - S.walk_start_us) / (double)S.walk_us : 1.0;
-    return S.walk_from_mm + (S.walk_to_mm - S.walk_from_mm) * f;
-}
-
 /* Put the sonar target at mm from now on. */
 void sim_set_distance_mm(double mm)
 {
-    S.walking = 0;
-    S.dist_mm = mm;
+    sim_target_set(&S.target, mm);
 }
 
 /* Move the target linearly to mm over duration_ms. */
 void sim_walk_mm(double mm, uint32_t duration_ms)
 {
-    S.walk_from_mm = distance_at(S.now_us);
-    S.dist_mm = S.walk_from_mm;
-    S.walk_to_mm = mm;
-    S.walk_start_us = S.now_us;
-    S.walk_us = (uint64_t)duration_ms * 1000u;
-    S.walking = 1;
+    sim_target_walk(&S.target, mm, (uint64_t)duration_ms * 1000u, S.now_us);
 }
 
 /* The target's distance now. */
 double sim_distance_mm(void)
 {
-    return distance_at(S.now_us);
+    return sim_target_at(&S.target, S.now_us);
 }
 
 /* Set the sonar fault (none, no echo, stuck high). */
@@ -192,13 +171,10 @@ void sim_set_estop_closed(int closed)
 static void step(void)
 {
     S.now_us += S.tick_us;
-    if (S.walking && S.now_us >= S.walk_start_us + S.walk_us) {
-        S.dist_mm = S.walk_to_mm;
-        S.walking = 0;
-    }
     if (S.echo_pending && S.now_us >= S.rise_at_us && !(S.echo_bits & SEAGR_ECHO_ROSE)) {
         S.echo_bits |= SEAGR_ECHO_ROSE;
         S.rise_stamp = core_clock(S.rise_at_us);
+        S.echoes++;
     }
     if (S.echo_pending && S.now_us >= S.fall_at_us) {
         S.echo_bits |= SEAGR_ECHO_FELL;
@@ -319,6 +295,12 @@ uint32_t sim_triggers(void)
     return S.triggers;
 }
 
+/* Echoes returned so far. */
+uint32_t sim_echoes(void)
+{
+    return S.echoes;
+}
+
 /* Shortest spacing seen between two trigger pulses. */
 uint64_t sim_min_trigger_gap_us(void)
 {
@@ -379,7 +361,7 @@ void hal_servo_write_us(uint8_t channel, uint16_t pulse_us)
     S.pending_us[channel] = pulse_us;
 }
 
-/* HAL: a trigger pulse; schedules the echo the target returns (58 us per cm). */
+/* HAL: a trigger pulse (SIM_TRIG_MIN_US long from now); schedules the echo the target returns (sim_model.h). */
 void hal_sonar_trigger(void)
 {
     if (S.triggers && S.now_us - S.last_trigger_us < MIN_TRIGGER_GAP_US) {
@@ -395,13 +377,13 @@ void hal_sonar_trigger(void)
     if (S.fault != SIM_FAULT_NONE) {
         return;
     }
-    double d_mm = distance_at(S.now_us);
-    if (d_mm <= 0.0 || d_mm > 4000.0) {
+    uint32_t width_us;
+    if (!sim_echo_width_us(sim_target_at(&S.target, S.now_us), &width_us)) {
         return;
     }
     S.echo_pending = 1;
-    S.rise_at_us = S.now_us + 10u + SIM_ECHO_DELAY_US;
-    S.fall_at_us = S.rise_at_us + (uint64_t)(d_mm * 5.8 + 0.5);
+    S.rise_at_us = S.now_us + SIM_TRIG_MIN_US + SIM_ECHO_DELAY_US;
+    S.fall_at_us = S.rise_at_us + width_us;
 }
 
 /* HAL: echo edges since the last trigger, time-stamped as INT0 would. */
