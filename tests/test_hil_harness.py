@@ -1,64 +1,21 @@
-"""The simavr harness honours the simulator process contract, and the board layer's pins do what the HAL promises."""
+"""The simavr harness's own parts (the e-stop pin, the TIFR1 fix, the servo check, LED, EEPROM) and the board layer's pins doing what the HAL promises; the process contract both simulators share is tests/test_sim_contract.py's."""
 from __future__ import annotations
 
 import collections
-import signal
 import subprocess
 import time
 
 import pytest
 
-from hil import AVR_DIR, ELF, SERVO_JITTER_US, SIMAVR, RawClient, Simavr, require_binaries
+from hil import AVR_DIR, SERVO_JITTER_US, SIMAVR, RawClient, Simavr, require_binaries
 from seagr import _protocol as P
 
 
-def spawn(*args: str, stdin=subprocess.PIPE) -> subprocess.Popen:
-    """Start the harness directly (no helper), text mode."""
+def test_a_missing_elf_is_a_clear_error(tmp_path):
+    """A missing ELF: exit 2 and a message naming it (the contract's own options: tests/test_sim_contract.py)."""
     require_binaries()
-    return subprocess.Popen([str(SIMAVR), "--elf", str(ELF), *args], stdin=stdin, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-
-
-def test_pty_is_the_first_line_and_unknown_commands_get_err():
-    """`PTY <path>` first; an unknown or malformed command prints ERR and changes nothing; quit exits 0."""
-    p = spawn("--no-reset-on-open")
-    first = p.stdout.readline().split()
-    assert first[0] == "PTY" and first[1].startswith("/dev/")
-    p.stdin.write("dance\ndistance -5\nwalk 100\nfault melted\nestop ajar\nestop\nquit\n")
-    p.stdin.flush()
-    out, _ = p.communicate(timeout=10)
-    errs = [line for line in out.splitlines() if line.startswith("ERR")]
-    assert len(errs) == 6, out
-    assert p.returncode == 0
-
-
-def test_eof_on_stdin_quits_without_a_scenario_but_not_with_one(tmp_path):
-    """EOF quits a control-channel run; with a scenario the run lasts until the scenario's quit."""
-    p = spawn("--no-reset-on-open", stdin=subprocess.DEVNULL)
-    p.stdout.readline()
-    assert p.wait(10) == 0
-    scn = tmp_path / "s.scn"
-    scn.write_text("# comment\n300 quit\n")
-    p = spawn("--no-reset-on-open", "--speed", "0", "--scenario", str(scn), stdin=subprocess.DEVNULL)
-    out, _ = p.communicate(timeout=20)
-    sim_ms = [float(line.split()[2]) for line in out.splitlines() if line.startswith("M sim_ms")]
-    assert p.returncode == 0 and sim_ms and sim_ms[-1] >= 300
-
-
-def test_bad_arguments_and_missing_elf_are_clear_errors(tmp_path):
-    """A bad option or a missing ELF: exit 2 and a message naming the problem."""
-    require_binaries()
-    r = subprocess.run([str(SIMAVR), "--speed", "fast"], capture_output=True, text=True, timeout=10)
-    assert r.returncode == 2 and "--speed" in r.stderr
     r = subprocess.run([str(SIMAVR), "--elf", str(tmp_path / "none.elf")], capture_output=True, text=True, timeout=10)
-    assert r.returncode == 2 and "none.elf" in r.stderr
-    r = subprocess.run([str(SIMAVR), "--scenario", str(tmp_path / "none.scn")], capture_output=True, text=True,
-                       timeout=10)
-    assert r.returncode == 2 and "none.scn" in r.stderr
-    bad = tmp_path / "bad.scn"
-    bad.write_text("soon distance 100\n")
-    r = subprocess.run([str(SIMAVR), "--scenario", str(bad)], capture_output=True, text=True, timeout=10)
-    assert r.returncode == 2 and "bad.scn:1" in r.stderr
+    assert r.returncode == 2 and "none.elf" in r.stderr and r.stdout == ""
 
 
 @pytest.mark.parametrize("start", ["closed", "open"])
@@ -131,33 +88,6 @@ def test_hil_fails_on_a_servo_pulse_longer_than_2500_us():
         check_servo_pulses(Run(measures={"servo3_max_us": 34268}))
 
 
-def test_held_in_reset_until_the_port_opens_then_sigterm_exits_promptly():
-    """No client: simulated time does not move. After the open it does; SIGTERM ends the run at once."""
-    with Simavr(speed=0.0, label="held-in-reset") as sim:
-        time.sleep(0.3)
-        assert sim.stats()["sim_ms"] == 0
-        with RawClient(sim.pty) as c:
-            c.wait_for(lambda m: isinstance(m, P.Hello))
-            assert sim.stats()["sim_ms"] > 0
-            t0 = time.monotonic()
-            sim.proc.send_signal(signal.SIGTERM)
-            assert sim.proc.wait(5) == 0
-            assert time.monotonic() - t0 < 2
-
-
-def test_walk_is_traced_linearly():
-    """`walk` moves the target linearly; --trace prints it every 10 mm or more."""
-    with Simavr("0 distance 3000\n100 walk 2000 1000\n1300 quit\n", speed=0.0, reset_on_open=False, label="walk") as sim:
-        sim.proc.wait(30)
-    dist = sim.run.dist
-    assert dist[0] == (0, 3000)
-    mid = [(t, mm) for t, mm in dist if 100 < t < 1100]
-    assert len(mid) >= 50
-    for t, mm in mid:
-        assert mm == pytest.approx(3000 - (t - 100), abs=15)
-    assert dist[-1][1] == 2000
-
-
 def test_servo_pulses_are_exact_and_the_base_is_off_until_fitted():
     """At rest every joint pulses exactly its 1500 us neutral every 20 ms; channel 5 (base) sends no pulse
     until base_fitted is set, then pulses at its neutral, and a step-back drives it back and stops it."""
@@ -224,14 +154,3 @@ def test_config_saved_to_eeprom_survives_a_reset():
         m = sim.stats()
     assert m["resets"] == 1
     assert m["loop_max_us"] <= 5000, "EEPROM writes blocked the loop"
-
-
-def test_speed_paces_simulated_time_to_the_wall_clock():
-    """--speed 0.25: simulated time runs at a quarter of the wall clock, never ahead of it."""
-    with Simavr(speed=0.25, label="pacing") as sim, RawClient(sim.pty) as c:
-        c.wait_for(lambda m: isinstance(m, P.Hello))
-        t0_wall, t0_sim = time.monotonic(), sim.sim_ms()
-        time.sleep(1.2)
-        wall_ms = (time.monotonic() - t0_wall) * 1000
-        sim_ms = sim.sim_ms() - t0_sim
-    assert 0.15 * wall_ms <= sim_ms <= 0.25 * wall_ms + 20, (sim_ms, wall_ms)  # behind only when starved of CPU

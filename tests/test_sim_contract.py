@@ -301,7 +301,7 @@ def test_trace_of_a_walk_follows_the_shared_rule(program, tmp_path):
     """`T <t_ms> dist <mm>` on every move of 10 mm or more and where a walk ends, on the straight line of the walk;
     `T <t_ms> servo <ch> <us>` for the servos; the scenario's quit ends the run with the stats."""
     scenario = tmp_path / "walk.txt"
-    scenario.write_text("0 distance 3000\n100 walk 2000 1000\n1300 quit\n")
+    scenario.write_text("0 distance 3000\n50 estop open\n100 walk 2000 1000\n1300 quit\n")
     sim = Proc(program, "--no-reset-on-open", "--speed", "0", "--trace", "--scenario", str(scenario),
                stdin=subprocess.DEVNULL)
     assert sim.p.wait(60) == 0
@@ -316,7 +316,7 @@ def test_trace_of_a_walk_follows_the_shared_rule(program, tmp_path):
         assert abs(mm - (3000 - (t - 100))) <= 2, (t, mm)
     servo = [p for p in (line.split() for line in lines) if p[:1] == ["T"] and p[2] == "servo"]
     assert servo and all(len(p) == 5 and 0 <= int(p[3]) < 6 for p in servo)
-    assert lines[-1].startswith("M servo5_max_us ")
+    assert lines[-1].startswith("M servo5_max_us ") and "M estop_closed 0" in lines
 
 
 def test_the_board_measures_the_scripted_distance(program):
@@ -331,5 +331,61 @@ def test_the_board_measures_the_scripted_distance(program):
             time.sleep(0.5)
             status = c.request(P.StatusReq(), 5, P.Status)
         assert abs(status.distance_mm - 1234) <= 12, status
+    finally:
+        sim.close()
+
+
+def test_each_open_resets_the_board_and_it_says_hello(program):
+    """Like an Uno's DTR: every open restarts the firmware (HELLO first, uptime from the open); nothing is lost
+    before the open, and `resets` counts the restarts after the first start."""
+    from hil import RawClient
+
+    sim = Proc(program, "--speed", "1")
+    try:
+        time.sleep(0.3)
+        for opened in (1, 2):
+            with RawClient(sim.pty) as c:
+                hello = c.wait_for(lambda m: isinstance(m, P.Hello))
+                assert hello.schema_hash == P.SCHEMA_HASH and c.messages()[0][1] == hello
+                beat = c.wait_for(lambda m: isinstance(m, P.Heartbeat), 5)
+                assert 200 <= beat.uptime_ms <= 300, beat
+                status = c.request(P.StatusReq(), 9, P.Status)
+                assert status.uptime_ms < 1500
+            assert stats(sim)["resets"] == opened - 1
+            time.sleep(0.2)
+    finally:
+        sim.close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_ends_the_run_at_once_with_the_stats(program, sig):
+    """SIGTERM or SIGINT while a client has the port: exit 0 within 2 s, the `M` lines printed."""
+    sim = Proc(program, "--speed", "0")
+    try:
+        with serial.Serial(sim.pty, P.BAUD, timeout=0.05) as port:
+            port.read(64)
+            time.sleep(0.2)
+            t0 = time.monotonic()
+            sim.p.send_signal(sig)
+            assert sim.p.wait(5) == 0
+            assert time.monotonic() - t0 < 2
+        assert sim.all_lines()[-1].startswith("M servo5_max_us ")
+    finally:
+        sim.close()
+
+
+def test_speed_paces_simulated_time_to_the_wall_clock(program):
+    """--speed 0.25: simulated time runs at a quarter of the wall clock, never ahead of it."""
+    from hil import RawClient
+
+    sim = Proc(program, "--speed", "0.25")
+    try:
+        with RawClient(sim.pty) as c:
+            c.wait_for(lambda m: isinstance(m, P.Hello))
+            t0_wall, t0_sim = time.monotonic(), stats(sim)["sim_ms"]
+            time.sleep(1.2)
+            sim_ms = stats(sim)["sim_ms"] - t0_sim
+            wall_ms = (time.monotonic() - t0_wall) * 1000
+        assert 0.15 * wall_ms <= sim_ms <= 0.25 * wall_ms + 20, (sim_ms, wall_ms)  # behind only when starved of CPU
     finally:
         sim.close()
