@@ -67,18 +67,21 @@ def test_log_holds_no_names_nor_raw_badges(tmp_path):
 
 def test_salt_file_is_created_once_and_reused(tmp_path):
     salt = load_salt(tmp_path / "salt")
-    assert len(salt) == 16 and load_salt(tmp_path / "salt") == salt
+    assert len(salt) >= 16 and load_salt(tmp_path / "salt") == salt
     assert (tmp_path / "salt").stat().st_mode & 0o077 == 0
     (tmp_path / "short").write_bytes(b"abc")
+    (tmp_path / "short").chmod(0o600)
     with pytest.raises(LogError, match="at least 16 bytes"):
         load_salt(tmp_path / "short")
 
 
-def test_bad_log_lines_name_file_and_line(tmp_path):
+def test_bad_log_lines_are_skipped_counted_and_named(tmp_path):
+    from seagr.interaction_log import LogReader
     p = tmp_path / "bad.jsonl"
-    p.write_text(json.dumps({"t_ms": 0, "kind": "link"}) + "\n{oops\n", encoding="utf-8")
-    with pytest.raises(LogError, match=r"bad.jsonl:2: not JSON"):
-        read_log(p)
-    p.write_text('{"a": 1}\n', encoding="utf-8")
-    with pytest.raises(LogError, match=r"bad.jsonl:1: not a SEAGR log record"):
-        read_log(p)
+    p.write_text(json.dumps({"t_ms": 0, "kind": "link"}) + "\n{oops\n" + '{"a": 1}\n' + '{"t_ms": "abc", "kind": "x"}\n'
+                 + json.dumps({"t_ms": 5, "kind": "link"}) + "\n", encoding="utf-8")
+    reader = LogReader(p)
+    assert [r["t_ms"] for r in reader] == [0, 5]
+    assert reader.bad == 3
+    assert reader.problems[0].startswith(f"{p}:2: not JSON") and reader.problems[1].startswith(f"{p}:3: not a SEAGR log")
+    assert reader.problems[2].startswith(f"{p}:4: t_ms 'abc'")

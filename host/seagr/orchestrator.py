@@ -1,26 +1,31 @@
-"""The orchestrator: on zone entered, badge -> attendee -> consent -> emotion -> GREET before the host timeout; speech on gesture started; every step logged."""
+"""The orchestrator: on zone entered, badge -> attendee -> consent -> emotion -> decide -> GREET before the host timeout; speech on gesture started; every step published once as a record."""
 from __future__ import annotations
 
-import statistics
+import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from collections import deque
+from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
 import numpy as np
 
 from . import _protocol as P
-from .affect import Affect, affect
-from .culture import Catalogue, Selection
+from . import records as R
+from .culture import Catalogue
+from .decide import FACE_POLICIES, Decision, consent_for, decide
 from .interaction_log import InteractionLog
 from .link import Link, LinkError, LinkEvent, NackError
-from .registry import Attendee, Registry
+from .records import RecordBus
+from .registry import Registry
+from .summary import SummaryFold
+from .terminal import TerminalLines
 
-FACE_POLICIES = ("consent", "signage", "off")
+__all__ = ["Decision", "FACE_POLICIES", "LatestFrame", "Orchestrator", "Perception", "Settings", "Summary"]
 HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the board gives up and falls back
 MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
-# consent: analyse faces of attendees whose record says yes; signage: everyone (the operator has put
-# up signage and takes responsibility); off: never.
+MAX_DECISIONS = 1000  # the last decisions kept for the end-of-run summary (the log has them all)
+HEALTH_EVERY_S = 10.0  # how often the subscribers' counters are checked for drops and failures
 
 
 @dataclass
@@ -124,60 +129,73 @@ class LatestFrame:
             close()
 
 
-@dataclass
-class Decision:
-    """Everything decided for one visitor."""
-
-    badge_hash: str | None
-    registered: bool
-    consent: bool
-    emotion: str
-    emotion_faces: int
-    selection: Selection
-    affect: Affect
-    badge_ms: float
-    decide_ms: float
-    greet_ms: float | None = None  # zone entered -> GREET sent
-    rtt_ms: float | None = None
-    outcome: str = "pending"  # greeted, nacked, link_down
-
-
-@dataclass
 class Summary:
-    """What a run did."""
+    """What a run did: the summary fold of the record stream, plus the last decisions (bounded)."""
 
-    visits: int = 0
-    greeted: int = 0
-    fallbacks: int = 0
-    nacked: int = 0
-    spoken: int = 0
-    greet_ms: list[float] = field(default_factory=list)
-    decisions: list[Decision] = field(default_factory=list)
+    def __init__(self) -> None:
+        self.fold = SummaryFold()
+        self.decisions: deque[Decision] = deque(maxlen=MAX_DECISIONS)
+        self.nacked = 0
+
+    @property
+    def visits(self) -> int:
+        """Visits (zone entered)."""
+        return self.fold.visits
+
+    @property
+    def greeted(self) -> int:
+        """GREETs the board acknowledged."""
+        return self.fold.greets_sent
+
+    @property
+    def fallbacks(self) -> int:
+        """Fallback greetings the board performed."""
+        return self.fold.fallbacks
+
+    @property
+    def spoken(self) -> int:
+        """Phrases spoken."""
+        return self.fold.spoken
+
+    @property
+    def greet_ms(self) -> list[float]:
+        """Zone entered -> GREET sent, per greeting."""
+        return self.fold.greet_ms
 
     def latency_text(self) -> str:
         """Zone entered -> GREET sent: median and worst."""
-        if not self.greet_ms:
-            return "no GREET sent"
-        return f"median {statistics.median(self.greet_ms):.0f} ms, worst {max(self.greet_ms):.0f} ms over {len(self.greet_ms)}"
+        return self.fold.latency_text()
 
 
 class Orchestrator:
-    """Runs greetings: reads the link's events and answers each zone entered with a GREET."""
+    """Runs greetings: reads the link's events, answers each zone entered with a GREET, publishes every step as a record."""
 
     def __init__(self, link: Link, frames: LatestFrame | None, registry: Registry | None, catalogue: Catalogue,
-                 perception: Perception | None, log: InteractionLog, settings: Settings | None = None,
-                 speaker: Any = None, echo: Callable[[str], None] = print) -> None:
+                 perception: Perception | None, log: InteractionLog | None, settings: Settings | None = None,
+                 speaker: Any = None, echo: Callable[[str], None] | None = print, bus: RecordBus | None = None) -> None:
         self.link, self.frames, self.registry, self.catalogue = link, frames, registry, catalogue
         self.perception, self.log = perception, log
         self.settings = settings or Settings()
         self.speaker = speaker
-        self.echo = echo
+        self.bus = bus or RecordBus()
         self.summary = Summary()
+        self.bus.subscribe("summary", self.summary.fold.add_record, inline=True)
+        if log is not None:
+            log.attach(self.bus)
+        if echo is not None:
+            self.bus.subscribe("terminal", TerminalLines(echo))
+        self._handoff: queue.SimpleQueue[R.Record] = queue.SimpleQueue()  # records made on other threads (speech)
         self._pending: Decision | None = None  # the GREET whose gesture_started starts speech
         self._last_status_ms = 0.0
+        self._last_health_s = time.monotonic()
+        self._reported_trouble: dict[str, tuple[int, int]] = {}
         self._visits_left = 0
         self._camera_reported = False
         self.deadline_ms = float(self.settings.greet_deadline_ms)  # lowered to fit the board's host timeout
+
+    def publish(self, record: R.Record) -> R.Record:
+        """Put one record on the stream (the only way anything the orchestrator does is told)."""
+        return self.bus.publish(record)
 
     # --- the loop -----------------------------------------------------------------------------
 
@@ -188,15 +206,43 @@ class Orchestrator:
             ev = self.link.next_event(0.02)
             if ev is not None:
                 self.handle(ev)
+            self._take_handoffs()
             self._poll_status()
             self._check_camera()
+            self._check_subscribers()
             if until_visits is not None and done_at is None and self._visits_left >= until_visits:
                 done_at = time.monotonic() + idle_after_s
             if done_at is not None and time.monotonic() >= done_at:
                 break
         if self.speaker is not None:
             self.speaker.wait(10.0)
+        self._take_handoffs()
+        self._check_subscribers(force=True)
+        self.bus.flush(5.0)
         return self.summary
+
+    def _take_handoffs(self) -> None:
+        """Publish the records other threads handed in (the loop owns the stream)."""
+        while True:
+            try:
+                rec = self._handoff.get_nowait()
+            except queue.Empty:
+                return
+            self.publish(rec)
+
+    def _check_subscribers(self, force: bool = False) -> None:
+        """Every HEALTH_EVERY_S: a notice for each subscriber that dropped or failed records since the last one."""
+        now = time.monotonic()
+        if not force and now - self._last_health_s < HEALTH_EVERY_S:
+            return
+        self._last_health_s = now
+        for h in self.bus.health():
+            seen = (h["dropped"], h["failed"])
+            if (h["dropped"] or h["failed"]) and self._reported_trouble.get(h["name"]) != seen:
+                self._reported_trouble[h["name"]] = seen
+                self.publish(R.Notice(source="records", message=(
+                    f"subscriber {h['name']} is behind or failing: {h['dropped']} record(s) dropped, {h['failed']} failed"
+                    + (f" (last: {h['last_error']})" if h["last_error"] else "") + "; greeting goes on")))
 
     def _fit_deadline(self) -> None:
         """Keep the GREET deadline at least HOST_TIMEOUT_MARGIN_MS inside the board's configured host timeout."""
@@ -206,22 +252,18 @@ class Orchestrator:
             return
         fitted = min(float(self.settings.greet_deadline_ms), float(host_timeout_ms - HOST_TIMEOUT_MARGIN_MS))
         fitted = max(fitted, float(MIN_DEADLINE_MS))
-        if fitted != self.deadline_ms:
-            self.echo(f"GREET deadline {fitted:.0f} ms (the board waits {host_timeout_ms} ms)")
         self.deadline_ms = fitted
-        self.log.write("deadline", greet_deadline_ms=fitted, host_timeout_ms=host_timeout_ms)
+        self.publish(R.Deadline(greet_deadline_ms=fitted, host_timeout_ms=host_timeout_ms))
 
     def _check_camera(self) -> None:
         """Say once when the frame source has ended or failed: greetings go on without badges or faces."""
         if self.frames is None or not self.frames.ended or self._camera_reported:
             return
         self._camera_reported = True
-        why = self.frames.error or "the source ended"
-        self.log.write("camera", state="ended", reason=why)
-        self.echo(f"camera: {why}; greeting on without badges or faces (neutral greeting)")
+        self.publish(R.Camera(state="ended", reason=self.frames.error or "the source ended"))
 
     def _poll_status(self) -> None:
-        """Log STATUS now and then for the timeline (distance and gate state)."""
+        """Publish STATUS now and then for the timeline (distance and gate state)."""
         s = self.settings.status_poll_ms
         now = time.monotonic() * 1000.0
         if not s or not self.link.up or now - self._last_status_ms < s:
@@ -232,19 +274,18 @@ class Orchestrator:
         except LinkError:
             return
         gate = P.GateState(st.gate_state).name.lower() if st.gate_state in P.GateState._value2member_map_ else f"unknown_{st.gate_state}"
-        self.log.write("status", gate=gate, distance_mm=st.distance_mm,
-                       fw_ms=st.uptime_ms, greetings=st.greetings, fallbacks=st.fallbacks,
-                       sonar_timeouts=st.sonar_timeouts, sonar_stuck=st.sonar_stuck, step_backs=st.step_backs,
-                       rx_crc_errors=st.rx_crc_errors, duplicates=st.duplicates)
+        self.publish(R.StatusSample(gate=gate, distance_mm=st.distance_mm, fw_ms=st.uptime_ms, greetings=st.greetings,
+                                    fallbacks=st.fallbacks, sonar_timeouts=st.sonar_timeouts, sonar_stuck=st.sonar_stuck,
+                                    step_backs=st.step_backs, rx_crc_errors=st.rx_crc_errors, duplicates=st.duplicates))
 
     def handle(self, ev: LinkEvent) -> None:
         """One item of the link's event stream."""
         if ev.kind != "event":
             if ev.kind in ("down", "reset"):
                 self._pending = None  # a board that rebooted or vanished will not start that gesture
-            self.log.write("link", state=ev.kind, reason=ev.reason,
-                           fw_version=(f"{ev.hello.fw_version >> 8}.{ev.hello.fw_version & 0xFF}" if ev.hello else None))
-            self.echo(f"link {ev.kind}: {ev.reason}")
+            self.publish(R.LinkChange(state=ev.kind, reason=ev.reason,
+                                      fw_version=(f"{ev.hello.fw_version >> 8}.{ev.hello.fw_version & 0xFF}"
+                                                  if ev.hello else None)))
             if ev.kind in ("up", "reset"):
                 self._fit_deadline()
             return
@@ -265,33 +306,24 @@ class Orchestrator:
                 detail = P.Gesture(e.detail).name.lower()
             except ValueError:
                 pass
-        self.log.write("event", event=kind_name, detail=detail, gate=gate, distance_mm=e.distance_mm, fw_ms=e.time_ms)
+        self.publish(R.BoardEvent(event=kind_name, detail=detail, gate=gate, distance_mm=e.distance_mm, fw_ms=e.time_ms))
         if kind == P.EventKind.ZONE_ENTERED:
-            self.summary.visits += 1
-            self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] zone entered at {e.distance_mm} mm")
             late_ms = _now_ms() - ev.host_ms
+            self.publish(R.VisitStarted(visit=self.summary.visits, distance_mm=e.distance_mm, late_ms=round(late_ms, 1)))
             if late_ms > self.deadline_ms:
-                self.log.write("greet", sent=False, error=f"zone entered {late_ms:.0f} ms ago: too late, the board greets on its own")
-                self.echo(f"           too late to greet ({late_ms:.0f} ms after zone entered): the board's fallback greets")
+                self.publish(R.GreetRefused(error=f"zone entered {late_ms:.0f} ms ago: too late, the board greets on its own"))
             else:
                 self.greet_visitor(ev.host_ms)
         elif kind == P.EventKind.GESTURE_STARTED and detail not in ("rest", "step_back"):
             self._speak_for(detail)
-        elif kind == P.EventKind.FALLBACK_USED:
-            self.summary.fallbacks += 1
-            self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] firmware used its fallback greeting (no GREET in time)")
         elif kind == P.EventKind.ZONE_LEFT:
             self._visits_left += 1
             self._pending = None
-            self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] visitor left")
-        elif kind in (P.EventKind.TOO_CLOSE, P.EventKind.CLEAR, P.EventKind.GESTURE_ABORTED, P.EventKind.SENSOR_FAULT,
-                      P.EventKind.SENSOR_OK, P.EventKind.HOST_LOST, P.EventKind.STOPPED, P.EventKind.RESUMED):
-            self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] {kind_name} (gate {gate}, {e.distance_mm} mm)")
 
     # --- one visitor --------------------------------------------------------------------------
 
     def greet_visitor(self, entered_ms: float) -> Decision:
-        """Badge, attendee, consent, emotion, then GREET, all before settings.greet_deadline_ms."""
+        """Perceive (badge, then emotion with consent), decide, publish, then GREET, all before the deadline."""
         st = self.settings
         deadline = entered_ms + self.deadline_ms
         badge_deadline = entered_ms + min(st.badge_window_ms, self.deadline_ms * 0.6)
@@ -299,57 +331,39 @@ class Orchestrator:
         badge_id, votes = self._read_badge(badge_deadline, buffered)
         badge_ms = _now_ms() - entered_ms
         attendee = self.registry.lookup(badge_id) if (self.registry is not None and badge_id) else None
-        bh = self.log.hash_badge(badge_id)
-        self.log.write("badge", badge=bh, votes=votes, registered=attendee is not None, read_ms=round(badge_ms, 1))
-        consent = self._consent(attendee)
-        self.log.write("consent", policy=st.face_policy, consent=consent,
-                       source=("operator signage" if st.face_policy == "signage" else
-                               "disabled" if st.face_policy == "off" else
-                               "attendee record" if attendee is not None else "no record: no consent"))
-        emotion, faces, probs = "unknown", 0, None
+        bh = self.log.hash_badge(badge_id) if self.log is not None else None
+        self.publish(R.BadgeRead(badge=bh, votes=votes, registered=attendee is not None, read_ms=round(badge_ms, 1)))
+        consent, source = consent_for(attendee, st.face_policy)
+        self.publish(R.ConsentDecided(policy=st.face_policy, consent=consent, source=source))
+        faces, probs = 0, None
         if consent:
-            emotion, faces, probs = self._estimate_emotion(buffered, deadline - 60.0)
+            _, faces, probs = self._estimate_emotion(buffered, deadline - 60.0)
         buffered.clear()
-        aff = affect(emotion)
-        self.log.write("emotion", category=emotion, faces=faces, analysed=consent,
-                       probs=None if probs is None else [round(float(p), 4) for p in probs])
-        sel = self.catalogue.select(attendee, st.venue_language)
-        decide_ms = _now_ms() - entered_ms
-        d = Decision(bh, attendee is not None, consent, emotion, faces, sel, aff, badge_ms, decide_ms)
-        self.log.write("decision", badge=bh, culture=sel.culture.key, culture_id=sel.culture.id,
-                       gesture=sel.gesture_name, gesture_override=sel.gesture != P.Gesture.DEFAULT,
-                       phrase_language=sel.language, emotion=emotion, alpha=aff.alpha, beta=aff.beta,
-                       tone=aff.tone.name.lower(), reason=sel.reason, decide_ms=round(decide_ms, 1))
+        d = decide(attendee, st.face_policy, probs, self.catalogue, st.venue_language, st.emotion_threshold, faces, bh)
+        d.badge_ms, d.decide_ms = badge_ms, _now_ms() - entered_ms
+        sel, aff = d.selection, d.affect
+        self.publish(R.EmotionEstimated(category=d.emotion, faces=faces, analysed=consent,
+                                        probs=None if probs is None else [round(float(p), 4) for p in probs]))
+        self.publish(R.DecisionMade(badge=bh, culture=sel.culture.key, culture_id=sel.culture.id,
+                                    gesture=sel.gesture_name, gesture_override=sel.gesture != P.Gesture.DEFAULT,
+                                    phrase_language=sel.language, phrase=sel.phrase, emotion=d.emotion, alpha=aff.alpha,
+                                    beta=aff.beta, tone=aff.tone.name.lower(), reason=sel.reason,
+                                    decide_ms=round(d.decide_ms, 1)))
         try:
             rtt = self.link.greet(sel.culture.id, sel.gesture, aff.alpha_q15, aff.beta_q15, aff.tone)
             d.greet_ms, d.rtt_ms, d.outcome = _now_ms() - entered_ms - rtt, rtt, "greeted"
-            self.summary.greeted += 1
-            self.summary.greet_ms.append(d.greet_ms)
             self._pending = d
+            self.publish(R.GreetSent(greet_ms=round(d.greet_ms, 1), rtt_ms=round(d.rtt_ms, 2), culture_id=sel.culture.id,
+                                     gesture=sel.gesture_name, alpha_q15=aff.alpha_q15, beta_q15=aff.beta_q15,
+                                     tone=aff.tone.name.lower()))
         except NackError as exc:
             d.outcome = f"nacked: {exc.reason.name.lower() if hasattr(exc.reason, 'name') else exc.reason}"
             self.summary.nacked += 1
-            self.log.write("greet", sent=False, error=str(exc))
+            self.publish(R.GreetRefused(error=str(exc)))
         except LinkError as exc:
             d.outcome = "link_down"
-            self.log.write("greet", sent=False, error=str(exc))
-        if d.outcome == "greeted":
-            self.log.write("greet", sent=True, greet_ms=round(d.greet_ms, 1), rtt_ms=round(d.rtt_ms, 2),
-                           culture_id=sel.culture.id, gesture=sel.gesture_name,
-                           alpha_q15=aff.alpha_q15, beta_q15=aff.beta_q15, tone=aff.tone.name.lower())
+            self.publish(R.GreetRefused(error=str(exc)))
         self.summary.decisions.append(d)
-        badge_text = f"badge {bh}" if bh else "no badge read"
-        self.echo(f"           {badge_text}{' (registered)' if attendee else ' (not registered)' if bh else ''}, "
-                 f"{votes} vote(s) in {badge_ms:.0f} ms")
-        self.echo(f"           culture {sel.culture.key} ({sel.reason})")
-        self.echo(f"           face analysis {'on' if consent else 'off'} ({st.face_policy} policy): emotion {emotion}"
-                 f"{f' over {faces} frame(s)' if consent else ''}")
-        self.echo(f"           alpha {aff.alpha:.2f} beta {aff.beta:.2f} tone {aff.tone.name.lower()} -> "
-                 f"gesture {sel.gesture_name}, phrase {sel.phrase!r} ({sel.language})")
-        if d.outcome == "greeted":
-            self.echo(f"           GREET sent {d.greet_ms:.0f} ms after zone entered, ACK in {d.rtt_ms:.1f} ms")
-        else:
-            self.echo(f"           GREET not sent: {d.outcome}")
         return d
 
     def _read_badge(self, deadline_ms: float, buffered: list[np.ndarray]) -> tuple[str | None, int]:
@@ -376,15 +390,6 @@ class Orchestrator:
                 return winner, vote.votes[winner]
         winner = vote.winner(min_votes=1)
         return winner, (vote.votes[winner] if winner else 0)
-
-    def _consent(self, attendee: Attendee | None) -> bool:
-        """Whether this visitor's face may be analysed."""
-        policy = self.settings.face_policy
-        if policy == "off":
-            return False
-        if policy == "signage":
-            return True
-        return bool(attendee is not None and attendee.face_analysis_consent)
 
     def _estimate_emotion(self, buffered: list[np.ndarray], deadline_ms: float) -> tuple[str, int, np.ndarray | None]:
         """The smoothed coarse emotion over the buffered frames and new ones until enough faces or the deadline."""
@@ -429,25 +434,20 @@ class Orchestrator:
         else:
             neutral = self.catalogue.select(None, self.settings.venue_language)
             phrase, language, tone = neutral.phrase, neutral.language, P.Tone.NORMAL
-        t_ms = self.log.t_ms()
-        self.echo(f"[{t_ms / 1000:7.2f} s] gesture {gesture} started: saying {phrase!r} "
-                 f"({language}, {P.Tone(tone).name.lower()})")
+        tone_name = P.Tone(tone).name.lower()
         if self.speaker is None:
-            self.log.write("speech", phrase_language=language, tone=P.Tone(tone).name.lower(), spoken=False,
-                           reason="voice off")
+            self.publish(R.Speech(phrase_language=language, phrase=phrase, tone=tone_name, spoken=False, reason="voice off"))
             return
 
         def done(result: Any) -> None:
-            """Log the utterance, or why there was none."""
-            if isinstance(result, Exception):
-                self.log.write("speech", phrase_language=language, tone=P.Tone(tone).name.lower(), spoken=False,
-                               reason=str(result))
-                self.echo(f"           speech: {result}")
+            """Hand the utterance (or why there was none) to the loop, which publishes it."""
+            if isinstance(result, BaseException) or not hasattr(result, "voice"):
+                rec = R.Speech(phrase_language=language, phrase=phrase, tone=tone_name, spoken=False, reason=str(result))
             else:
-                self.summary.spoken += 1
-                self.log.write("speech", phrase_language=language, voice=result.voice, tone=P.Tone(tone).name.lower(),
-                               spoken=True, audio_s=round(result.audio_s, 3), synth_ms=round(result.synth_ms, 1),
+                rec = R.Speech(phrase_language=language, phrase=phrase, voice=result.voice, tone=tone_name, spoken=True,
+                               audio_s=round(result.audio_s, 3), synth_ms=round(result.synth_ms, 1),
                                wav=str(result.wav_path) if result.wav_path else None)
+            self._handoff.put(rec)
         self.speaker.say_async(phrase, language, tone, done)
 
 
