@@ -57,9 +57,14 @@ def test_every_bad_csv_row_is_named_by_file_line_and_field(tmp_path):
 
 
 def test_missing_column_and_empty_file(tmp_path):
-    p = write(tmp_path, "cols.csv", "badge_id,nationality\nA1,JP\n")
-    with pytest.raises(RegistryError, match=r"cols.csv:1: header: missing column\(s\) preferred_language, greeting_preference, face_analysis_consent"):
+    p = write(tmp_path, "cols.csv", "badge_id,name\nA1,JP\n")
+    with pytest.raises(RegistryError, match=r"cols.csv:1: header: missing column\(s\) nationality \('nationality'\); "
+                                            r"the header has 'badge_id', 'name'; map them with --columns"):
         Registry.load(p)
+    reg = Registry.load(write(tmp_path, "two.csv", "badge_id,nationality\nA1,JP\n"))
+    a1 = reg.lookup("A1")
+    assert (a1.nationality, a1.preferred_language, a1.greeting_preference, a1.face_analysis_consent) == ("JP", None, None, False)
+    assert any("no face_analysis_consent column: nobody consents" in n for n in reg.notes)
     with pytest.raises(RegistryError, match=r"empty.csv:1: header: the file is empty"):
         Registry.load(write(tmp_path, "empty.csv", ""))
     with pytest.raises(RegistryError, match=r"unknown registry format '.xlsx'"):
@@ -88,7 +93,7 @@ def test_json_registry_with_line_numbers(tmp_path):
     with pytest.raises(RegistryError) as err:
         Registry.load(bad)
     assert err.value.problems == [f"{bad}:4: nationality: ['JP'] is not text",
-                                  f"{bad}:5: face_analysis_consent: missing"]
+                                  f"{bad}:5: badge_id: duplicate 'J1' (first on line 2)"]
     with pytest.raises(RegistryError, match=r"broken.json:2: JSON:"):
         Registry.load(write(tmp_path, "broken.json", '[\n{"badge_id": }\n]'))
 

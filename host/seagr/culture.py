@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from . import _protocol as P
-from .iso3166 import COUNTRIES
+from . import countries
 
 NEUTRAL_ID = 0
 
@@ -78,7 +78,7 @@ def parse_gesture(text: str) -> P.Gesture | None:
 
 def _norm(name: str) -> str:
     """A country name or code folded for lookup."""
-    return " ".join(name.replace(".", " ").replace(",", " ").split()).casefold()
+    return countries.fold(name)
 
 
 class Catalogue:
@@ -87,16 +87,13 @@ class Catalogue:
     def __init__(self, cultures: dict[int, Culture], country_culture: dict[str, int], names: dict[str, str]) -> None:
         self.cultures = cultures
         self.country_culture = country_culture  # alpha-2 -> culture id
-        self._names = names  # folded name / alpha-2 / alpha-3 -> alpha-2
+        self._names = names  # the catalogue's own folded names and aliases -> alpha-2 (ISO ones come from pycountry)
         self.sources: list[str] = ["protocol/cultures.toml"]
 
     @classmethod
     def default(cls) -> Catalogue:
-        """The catalogue generated from protocol/cultures.toml, over every ISO 3166-1 country."""
+        """The catalogue generated from protocol/cultures.toml, over every ISO 3166-1 country (pycountry)."""
         names: dict[str, str] = {}
-        for alpha2, alpha3, *country_names in COUNTRIES:
-            for n in (alpha2, alpha3, *country_names):
-                names[_norm(n)] = alpha2
         cultures: dict[int, Culture] = {}
         country_culture: dict[str, int] = {}
         for c in P.CULTURES:
@@ -109,8 +106,12 @@ class Catalogue:
         return cls(cultures, country_culture, names)
 
     def resolve_country(self, text: str) -> str | None:
-        """ISO alpha-2 of a country name, alpha-2 or alpha-3 code; None when unknown."""
-        return self._names.get(_norm(text))
+        """ISO alpha-2 of a country name, alpha-2 or alpha-3 code; None when unknown or ambiguous."""
+        return countries.resolve(text, self._names)[0]
+
+    def country_problem(self, text: str) -> tuple[str | None, str | None]:
+        """(alpha-2, None), or (None, why not: unknown, or ambiguous with its candidates)."""
+        return countries.resolve(text, self._names)
 
     def culture_of_country(self, alpha2: str | None) -> Culture:
         """The culture of a country, neutral when it has none."""
@@ -199,10 +200,13 @@ class Catalogue:
             if target is None:
                 errors.append(f"{where}: culture: {entry.get('culture')!r} is not a culture of the catalogue")
                 continue
-            alpha2 = names.get(_norm(text))
+            alpha2, problem = countries.resolve(text, names)
             if alpha2 is None:
                 code = text.strip().upper()
-                if len(code) != 2 or not code.isalpha():
+                if problem and problem.startswith("ambiguous"):
+                    errors.append(f"{where}: country: {problem}")
+                    continue
+                if len(code) != 2 or not code.isascii() or not code.isalpha():
                     errors.append(f"{where}: country: {text!r} is not an ISO 3166 country; "
                                   "give a new one as a two-letter code with names = [...]")
                     continue

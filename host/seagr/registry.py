@@ -1,6 +1,7 @@
-"""Attendee registry from CSV or JSON: badge id -> nationality, language, greeting preference, consent; every bad row reported."""
+"""Attendee registry from CSV or JSON as registration systems export them: delimiter sniffed, BOM or --encoding, column mapping and presets; badge id -> nationality, language, greeting preference, consent; every bad row reported as file:line: field: problem."""
 from __future__ import annotations
 
+import codecs
 import csv
 import io
 import json
@@ -11,15 +12,39 @@ from collections.abc import Mapping
 from typing import Any, Iterator, NamedTuple
 
 from . import _protocol as P
+from .badge_grammar import PLAIN_ID, badge_problem
 from .culture import Catalogue, parse_gesture
 
-REQUIRED = ("badge_id", "nationality", "preferred_language", "greeting_preference", "face_analysis_consent")
+FIELDS = ("badge_id", "nationality", "preferred_language", "greeting_preference", "face_analysis_consent")
+REQUIRED = ("badge_id", "nationality")  # a missing optional column: no language, the culture's gesture, no consent
 OPTIONAL = ("name",)
-MAX_BADGE_CHARS = 64
+DELIMITERS = (",", ";", "\t", "|")
+FIELD_LIMIT = 1_000_000  # characters in one CSV field (Python's default, 131,072, is refused as a row problem)
+MAX_PROBLEMS_KEPT = 10_000  # problems listed one by one; beyond that only counted
+
+# Column presets: the header each registration system's attendee export gives each field (the first
+# header found in the file wins). Sources, from the systems' public documentation and code:
+# - eventbrite: the Attendee Summary report / attendee export of Eventbrite (the badge barcode is the
+#   "Barcode #" column, the API's attendee "barcode"; addresses are collected as Home/Work address
+#   fields, so "Home Country"; "Country" where the organiser asked for it as a custom question).
+# - open-event: FOSSASIA Open Event / eventyay attendee CSV (open-event-server
+#   app/api/helpers/csv_jobs_util.py export_attendees_csv: "Ticket ID", "Country", custom form fields
+#   by their names).
+# Preference, language and consent are custom questions in both; name them with --columns.
+PRESETS: dict[str, dict[str, tuple[str, ...]]] = {
+    "seagr": {f: (f,) for f in (*FIELDS, "name")},
+    "eventbrite": {"badge_id": ("Barcode #", "Barcode"), "nationality": ("Home Country", "Country", "Work Country"),
+                   "name": ("First Name",), "preferred_language": ("Preferred Language", "Language"),
+                   "greeting_preference": ("Greeting Preference",),
+                   "face_analysis_consent": ("Face Analysis Consent", "Consent")},
+    "open-event": {"badge_id": ("Ticket ID",), "nationality": ("Country",), "name": ("First Name",),
+                   "preferred_language": ("Preferred Language", "Language"),
+                   "greeting_preference": ("Greeting Preference",),
+                   "face_analysis_consent": ("Face Analysis Consent", "Consent")},
+}
 _TRUE = {"yes", "y", "true", "1", "on"}
 _FALSE = {"no", "n", "false", "0", "off", ""}
 _LANGUAGE = re.compile(r"^[A-Za-z]{2,3}([-_][A-Za-z0-9]{2,8})*$")
-_BADGE = re.compile(r"^[\x21-\x7e]+$")  # printable ASCII, no spaces
 
 
 class RegistryError(ValueError):
@@ -42,11 +67,15 @@ class Attendee(NamedTuple):
 
 
 class Registry:
-    """Attendees by badge id, loaded from one file."""
+    """Attendees by badge id, loaded from one file; problems lists the rows that were skipped."""
 
-    def __init__(self, attendees: Mapping[str, Attendee], path: Path | None = None) -> None:
+    def __init__(self, attendees: Mapping[str, Attendee], path: Path | None = None, problems: list[str] | None = None,
+                 bad_rows: int = 0, notes: list[str] | None = None) -> None:
         self._by_badge = attendees
         self.path = path
+        self.problems = problems or []  # file:line: field: problem, for each skipped row (the first MAX_PROBLEMS_KEPT)
+        self.bad_rows = bad_rows  # rows skipped
+        self.notes = notes or []  # how the file was read (delimiter, preset, columns not found)
 
     def __len__(self) -> int:
         return len(self._by_badge)
@@ -59,74 +88,211 @@ class Registry:
         return self._by_badge.get(badge_id.strip()) if badge_id else None
 
     @classmethod
-    def load(cls, path: str | Path, catalogue: Catalogue | None = None) -> Registry:
-        """Load a .csv or .json registry; RegistryError naming file:line: field: problem for every bad row."""
+    def load(cls, path: str | Path, catalogue: Catalogue | None = None, encoding: str | None = None,
+             columns: Mapping[str, str] | None = None, preset: str | None = None, strict: bool = True) -> Registry:
+        """Load a .csv (.tsv, .txt) or .json registry.
+
+        RegistryError when the file cannot be used at all; with strict, also when any row is bad (every
+        problem as file:line: field: problem). Without strict the good rows load and .problems lists the rest.
+        """
         path = Path(path)
         catalogue = catalogue or Catalogue.default()
         suffix = path.suffix.lower()
-        try:
-            text = path.read_text(encoding="utf-8-sig")
-        except UnicodeDecodeError as exc:
-            raise RegistryError([f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})"]) from None
-        except OSError as exc:
-            raise RegistryError([f"{path}: cannot read: {exc.strerror}"]) from None
-        fast = _fast_columns(suffix, text)
+        if suffix not in (".csv", ".tsv", ".txt", ".json"):
+            raise RegistryError([f"{path}: unknown registry format {suffix or '(no suffix)'!r} (expected .csv or .json)"])
+        if preset is not None and preset not in PRESETS:
+            raise RegistryError([f"--preset {preset!r}: one of {', '.join(PRESETS)}"])
+        text = _read_text(path, encoding)
+        notes: list[str] = []
+        if suffix == ".json":
+            keys = _json_keys(columns, preset)
+            fast = _fast_json_columns(text, keys)
+            rows_factory = lambda: _json_rows(path, text, keys)  # noqa: E731 - built only when needed
+        else:
+            delimiter, header = _csv_header(path, text)
+            if delimiter != ",":
+                notes.append(f"columns separated by {'tab' if delimiter == chr(9) else repr(delimiter)}")
+            idx = _column_index(path, header, columns, preset, notes)
+            fast = _fast_csv_columns(text, delimiter, len(header), idx)
+            rows_factory = lambda: _csv_rows(path, text, delimiter, idx, len(header))  # noqa: E731
         if fast is not None:
             attendees = _fast_validate(fast, catalogue)
             if attendees is not None:
-                return cls(attendees, path)
-        if suffix == ".csv":
-            rows = _csv_rows(path, text)
-        elif suffix == ".json":
-            rows = _json_rows(path, text)
-        else:
-            raise RegistryError([f"{path}: unknown registry format {suffix or '(no suffix)'!r} (expected .csv or .json)"])
-        return cls(_validate(path, rows, catalogue), path)
+                return cls(attendees, path, notes=notes)
+        by_badge, problems, bad = _validate(path, rows_factory(), catalogue)
+        if problems and strict:
+            raise RegistryError(problems)
+        return cls(by_badge, path, problems, bad, notes)
+
+
+def parse_columns(spec: str) -> dict[str, str]:
+    """--columns badge_id="Barcode #",nationality=Country as {field: header}; ValueError naming the problem."""
+    out: dict[str, str] = {}
+    items, cur, quote = [], "", False
+    for ch in spec:
+        if ch == '"':
+            quote = not quote
+        elif ch == "," and not quote:
+            items.append(cur)
+            cur = ""
+            continue
+        cur += ch
+    items.append(cur)
+    known = (*FIELDS, "name")
+    for item in items:
+        if not item.strip():
+            continue
+        field_name, sep, header = item.partition("=")
+        field_name = field_name.strip().lower()
+        header = header.strip().strip('"').strip()
+        if not sep or not header:
+            raise ValueError(f"--columns: {item.strip()!r} is not FIELD=HEADER (e.g. badge_id=\"Barcode #\")")
+        if field_name not in known:
+            raise ValueError(f"--columns: unknown field {field_name!r} (one of {', '.join(known)})")
+        out[field_name] = header
+    if not out:
+        raise ValueError("--columns: no FIELD=HEADER given")
+    return out
+
+
+def _read_text(path: Path, encoding: str | None) -> str:
+    """The file's text: UTF-8 with or without BOM, or the given encoding; RegistryError saying what to do."""
+    if encoding is not None:
+        try:
+            codecs.lookup(encoding)
+        except LookupError:
+            raise RegistryError([f"--encoding {encoding!r}: unknown encoding (e.g. utf-8, cp1252, latin-1, utf-16)"]) from None
+    try:
+        data = path.read_bytes()
+    except IsADirectoryError:
+        raise RegistryError([f"{path}: is a directory, not a registry file"]) from None
+    except OSError as exc:
+        raise RegistryError([f"{path}: cannot read: {exc.strerror}"]) from None
+    enc = encoding or ("utf-16" if data[:2] in (b"\xff\xfe", b"\xfe\xff") else "utf-8-sig")
+    try:
+        text = data.decode(enc)
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        hint = "" if encoding else "; give its encoding with --encoding (e.g. --encoding cp1252 for Excel on Windows)"
+        raise RegistryError([f"{path}:{line}: not {enc.replace('-sig', '').upper()} text ({exc.reason} at byte {exc.start}){hint}"]) from None
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    return text
+
+
+def _csv_header(path: Path, text: str) -> tuple[str, list[str]]:
+    """(delimiter, header names stripped) of a CSV: the delimiter is the one of , ; tab | the header line holds most of."""
+    first = text.split("\n", 1)[0]
+    if not first.strip():
+        raise RegistryError([f"{path}:1: header: the file is empty" if not text.strip() else f"{path}:1: header: the first line is blank"])
+    counts = {d: _count_outside_quotes(first, d) for d in DELIMITERS}
+    delimiter = max(DELIMITERS, key=lambda d: counts[d]) if any(counts.values()) else ","
+    try:
+        header = next(csv.reader(io.StringIO(first), delimiter=delimiter))
+    except (csv.Error, StopIteration) as exc:
+        raise RegistryError([f"{path}:1: header: {exc}"]) from None
+    return delimiter, [h.strip() for h in header]
+
+
+def _count_outside_quotes(line: str, ch: str) -> int:
+    """How often ch occurs in line outside double quotes."""
+    n, quote = 0, False
+    for c in line:
+        if c == '"':
+            quote = not quote
+        elif c == ch and not quote:
+            n += 1
+    return n
+
+
+def _column_index(path: Path, header: list[str], columns: Mapping[str, str] | None, preset: str | None,
+                  notes: list[str]) -> list[int | None]:
+    """The header index of each field in _COLUMNS order (None: not in the file); RegistryError for a missing required one."""
+    folded = [h.casefold() for h in header]
+
+    def find(names: tuple[str, ...]) -> int | None:
+        """The index of the first of names in the header."""
+        for n in names:
+            if n.casefold() in folded:
+                return folded.index(n.casefold())
+        return None
+
+    def mapping_for(name: str) -> dict[str, tuple[str, ...]]:
+        """A preset's candidates with the --columns overrides."""
+        m = dict(PRESETS[name])
+        for f, h in (columns or {}).items():
+            m[f] = (h,)
+        return m
+
+    chosen = preset
+    if chosen is None:
+        chosen = "seagr"
+        if not all(find(mapping_for("seagr").get(f, ())) is not None for f in REQUIRED):
+            for name in PRESETS:
+                if name != "seagr" and all(find(mapping_for(name).get(f, ())) is not None for f in REQUIRED):
+                    chosen = name
+                    notes.append(f"columns of the {name} preset")
+                    break
+    mapping = mapping_for(chosen)
+    idx = [find(mapping.get(f, ())) for f in _COLUMNS]
+    missing = [f"{f} ({' or '.join(repr(h) for h in mapping.get(f, (f,)))})" for f, i in zip(_COLUMNS, idx)
+               if i is None and f in REQUIRED]
+    if missing:
+        raise RegistryError([f"{path}:1: header: missing column(s) {', '.join(missing)}; the header has "
+                             f"{', '.join(repr(h) for h in header[:12])}{' ...' if len(header) > 12 else ''}; "
+                             f"map them with --columns badge_id=\"...\",nationality=... or --preset "
+                             f"({', '.join(PRESETS)})"])
+    dup = sorted({header[i] for i in idx if i is not None and folded.count(folded[i]) > 1})
+    if dup:
+        raise RegistryError([f"{path}:1: header: repeated column(s) {', '.join(dup)}"])
+    for f, i in zip(_COLUMNS, idx):
+        if i is None and f in ("preferred_language", "greeting_preference", "face_analysis_consent"):
+            notes.append(f"no {f} column: {_ABSENT[f]}")
+    return idx
+
+
+_ABSENT = {"preferred_language": "phrases in the culture's own language", "greeting_preference": "the culture's own gesture",
+           "face_analysis_consent": "nobody consents to face analysis (use --face-analysis signage with signage)"}
+
+
+def _json_keys(columns: Mapping[str, str] | None, preset: str | None) -> tuple[str, ...]:
+    """The JSON key of each field in _COLUMNS order."""
+    base = PRESETS[preset or "seagr"]
+    return tuple((columns or {}).get(f) or base.get(f, (f,))[0] for f in _COLUMNS)
 
 
 _MISSING = object()
-_COLUMNS = (*REQUIRED, *OPTIONAL)
-_BADGES = re.compile(r"[\x21-\x7e]{1,%d}(?:\n[\x21-\x7e]{1,%d})*" % (MAX_BADGE_CHARS, MAX_BADGE_CHARS))
+_COLUMNS = (*FIELDS, *OPTIONAL)
+_BADGES = re.compile(r"{p}(?:\n{p})*".format(p=PLAIN_ID.pattern))
 
 
-def _fast_columns(suffix: str, text: str) -> list[Any] | None:
-    """The six columns of a well-shaped file, or None to leave it to the row-by-row path."""
-    try:
-        if suffix == ".csv":
-            reader = csv.reader(io.StringIO(text, newline=""))
-            header = [h.strip().lower() for h in next(reader)]
-            if any(c not in header for c in REQUIRED) or len(set(header)) != len(header):
-                return None
-            width = len(header)
-            cols = _plain_csv_columns(text, width)
-            if cols is None:
-                rows = list(reader)
-                if not rows or set(map(len, rows)) != {width}:
-                    return None
-                cols = list(zip(*rows))
-            return [cols[header.index(c)] if c in header else None for c in _COLUMNS]
-        if suffix == ".json":
-            top = json.loads(text)
-            items = top.get("attendees") if isinstance(top, dict) else top
-            if not isinstance(items, list) or not items or set(map(type, items)) != {dict}:
-                return None
-            return [[o.get(c, _MISSING) for o in items] for c in REQUIRED] + [[o.get("name") for o in items]]
-    except (csv.Error, StopIteration, ValueError):
-        return None
-    return None
-
-
-def _plain_csv_columns(text: str, width: int) -> list[list[str]] | None:
-    """The columns of a CSV without quotes, blank lines or ragged rows, split at C speed; None otherwise."""
+def _fast_csv_columns(text: str, delimiter: str, width: int, idx: list[int | None]) -> list[Any] | None:
+    """The six columns of a CSV without quotes, CR or ragged rows, split at C speed; None to take the row-by-row path."""
     if '"' in text or "\r" in text:
         return None
     lines = text.split("\n")[1:]
     if lines and lines[-1] == "":
         lines.pop()
-    if not lines or set(map(str.count, lines, repeat(",", len(lines)))) != {width - 1}:
+    if not lines or set(map(str.count, lines, repeat(delimiter, len(lines)))) != {width - 1}:
         return None
-    flat = ",".join(lines).split(",")
-    return [flat[i::width] for i in range(width)]
+    flat = delimiter.join(lines).split(delimiter)
+    cols = [flat[i::width] for i in range(width)]
+    n = len(lines)
+    return [cols[i] if i is not None else ([""] * n if f != "name" else None) for f, i in zip(_COLUMNS, idx)]
+
+
+def _fast_json_columns(text: str, keys: tuple[str, ...]) -> list[Any] | None:
+    """The six columns of a JSON array of objects, or None to take the row-by-row path."""
+    try:
+        top = json.loads(text)
+    except (ValueError, RecursionError):
+        return None
+    items = top.get("attendees") if isinstance(top, dict) else top
+    if not isinstance(items, list) or not items or set(map(type, items)) != {dict}:
+        return None
+    req = keys[:len(FIELDS)]
+    return ([[o.get(k, _MISSING if f in REQUIRED else None) for o in items] for f, k in zip(FIELDS, req)]
+            + [[o.get(keys[-1]) for o in items]])
 
 
 def _fast_validate(cols: list[Any], catalogue: Catalogue) -> Mapping[str, Attendee] | None:
@@ -181,37 +347,46 @@ class _Columns(Mapping):
         return len(self._badges)
 
 
-def _csv_rows(path: Path, text: str) -> Iterator[tuple[int, Any]]:
-    """(line, values in _COLUMNS order) for each data row of a CSV file with a header row."""
-    reader = csv.reader(io.StringIO(text, newline=""))
+def _csv_rows(path: Path, text: str, delimiter: str, idx: list[int | None], width: int) -> Iterator[tuple[int, Any]]:
+    """(line, values in _COLUMNS order, or a problem) for each data row of a CSV file with a header row."""
+    csv.field_size_limit(FIELD_LIMIT)
+    reader = csv.reader(io.StringIO(text, newline=""), delimiter=delimiter)
     try:
-        header = [h.strip().lower() for h in next(reader)]
-    except StopIteration:
-        raise RegistryError([f"{path}:1: header: the file is empty"]) from None
-    missing = [c for c in REQUIRED if c not in header]
-    if missing:
-        raise RegistryError([f"{path}:1: header: missing column(s) {', '.join(missing)}"])
-    dup = sorted({h for h in header if header.count(h) > 1})
-    if dup:
-        raise RegistryError([f"{path}:1: header: repeated column(s) {', '.join(dup)}"])
-    width = len(header)
-    idx = [header.index(c) if c in header else None for c in _COLUMNS]
+        next(reader)
+    except (csv.Error, StopIteration):
+        return
     i0, i1, i2, i3, i4, i5 = idx
-    for row in reader:
+    last_error_line = -1
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as exc:
+            if reader.line_num == last_error_line:
+                return  # the reader cannot get past this line
+            last_error_line = reader.line_num
+            yield reader.line_num, f"{exc}"
+            continue
         if len(row) != width:
             if not row or (len(row) == 1 and not row[0].strip()):
                 continue
             yield reader.line_num, f"{len(row)} fields, the header has {width}"
             continue
-        yield reader.line_num, (row[i0], row[i1], row[i2], row[i3], row[i4], row[i5] if i5 is not None else None)
+        yield reader.line_num, (row[i0], row[i1], row[i2] if i2 is not None else "", row[i3] if i3 is not None else "",
+                                row[i4] if i4 is not None else "", row[i5] if i5 is not None else None)
 
 
-def _json_rows(path: Path, text: str) -> Iterator[tuple[int, Any]]:
+def _json_rows(path: Path, text: str, keys: tuple[str, ...]) -> Iterator[tuple[Any, Any]]:
     """(line, values in _COLUMNS order) for each element of a JSON array (or of {"attendees": [...]})."""
     try:
         top = json.loads(text)
     except json.JSONDecodeError as exc:
         raise RegistryError([f"{path}:{exc.lineno}: JSON: {exc.msg} (column {exc.colno})"]) from None
+    except RecursionError:
+        raise RegistryError([f"{path}:1: JSON: nested too deep (an attendee list is an array of flat objects)"]) from None
+    except ValueError as exc:  # e.g. an integer of thousands of digits
+        raise RegistryError([f"{path}:1: JSON: {exc}"]) from None
     if isinstance(top, dict):
         if not isinstance(top.get("attendees"), list):
             raise RegistryError([f"{path}:1: JSON: expected an array of attendees or {{\"attendees\": [...]}}"])
@@ -221,11 +396,13 @@ def _json_rows(path: Path, text: str) -> Iterator[tuple[int, Any]]:
     else:
         raise RegistryError([f"{path}:1: JSON: expected an array of attendees"])
     lines = _LazyLines(text, start)
+    req = keys[:len(FIELDS)]
     for k, obj in enumerate(items):
         if not isinstance(obj, dict):
             yield lines[k], f"expected an object, got {type(obj).__name__}"
             continue
-        yield lines[k], (*(obj.get(c, _MISSING) for c in REQUIRED), obj.get("name"))
+        yield lines[k], (*(obj.get(key, _MISSING if f in REQUIRED else None) for f, key in zip(FIELDS, req)),
+                         obj.get(keys[-1]))
 
 
 class _LazyLines:
@@ -299,12 +476,14 @@ def _element_lines(text: str, start: int) -> list[int]:
             i += 1
 
 
-def _validate(path: Path, rows: Iterator[tuple[Any, Any]], catalogue: Catalogue) -> dict[str, Attendee]:
-    """Attendees by badge id; RegistryError with every problem of every row.
+def _validate(path: Path, rows: Iterator[tuple[Any, Any]], catalogue: Catalogue
+              ) -> tuple[dict[str, Attendee], list[str], int]:
+    """(attendees by badge id, every problem of every bad row, how many rows were skipped).
 
     Each field's parse is cached by its raw value, so a large registry costs one dict lookup per field.
     """
     problems: list[str] = []
+    bad_rows = 0
     by_badge: dict[str, Attendee] = {}
     first_line: dict[str, Any] = {}
     parsers = (_parse_nationality(catalogue), _parse_language, _parse_preference, _parse_consent)
@@ -314,16 +493,23 @@ def _validate(path: Path, rows: Iterator[tuple[Any, Any]], catalogue: Catalogue)
     cc: dict[Any, tuple[Any, str | None]] = {}
     caches = (nc, lc, pc, cc)
     names = ("nationality", "preferred_language", "greeting_preference", "face_analysis_consent")
-    badge_ok = _BADGE.match
+
+    def problem(text: str) -> None:
+        """Keep one problem (the first MAX_PROBLEMS_KEPT)."""
+        if len(problems) < MAX_PROBLEMS_KEPT:
+            problems.append(text)
+
     for line, values in rows:
         if isinstance(values, str):
-            problems.append(f"{path}:{line}: row: {values}")
+            problem(f"{path}:{line}: row: {values}")
+            bad_rows += 1
             continue
         badge_raw, nat_raw, lang_raw, pref_raw, consent_raw, name_raw = values
         if _MISSING in values:
-            for col, v in zip(REQUIRED, values):
+            for col, v in zip(FIELDS, values):
                 if v is _MISSING:
-                    problems.append(f"{path}:{line}: {col}: missing")
+                    problem(f"{path}:{line}: {col}: missing")
+            bad_rows += 1
             continue
         try:
             n, la, pr, co = nc[nat_raw], lc[lang_raw], pc[pref_raw], cc[consent_raw]
@@ -334,33 +520,33 @@ def _validate(path: Path, rows: Iterator[tuple[Any, Any]], catalogue: Catalogue)
         if n[1] is not None or la[1] is not None or pr[1] is not None or co[1] is not None:
             for col, hit in zip(names, (n, la, pr, co)):
                 if hit[1] is not None:
-                    problems.append(f"{path}:{line}: {col}: {hit[1]}")
+                    problem(f"{path}:{line}: {col}: {hit[1]}")
             bad = True
         badge = badge_raw.strip() if isinstance(badge_raw, str) else None
         if badge is None:
-            problems.append(f"{path}:{line}: badge_id: {badge_raw!r} is not text")
+            problem(f"{path}:{line}: badge_id: {str(badge_raw)[:80]!r} is not text")
             bad = True
         elif not badge:
-            problems.append(f"{path}:{line}: badge_id: empty")
+            problem(f"{path}:{line}: badge_id: empty")
             bad = True
-        elif len(badge) > MAX_BADGE_CHARS or not badge_ok(badge):
-            problems.append(f"{path}:{line}: badge_id: {badge[:80]!r} must be 1-{MAX_BADGE_CHARS} "
-                            "printable ASCII characters without spaces")
+        elif (why := badge_problem(badge)) is not None:
+            problem(f"{path}:{line}: badge_id: {why}")
             bad = True
         elif badge in first_line:
-            problems.append(f"{path}:{line}: badge_id: duplicate {badge!r} (first on line {first_line[badge]})")
+            problem(f"{path}:{line}: badge_id: duplicate {badge!r} (first on line {first_line[badge]})")
             bad = True
         if name_raw is not None and name_raw is not _MISSING and not isinstance(name_raw, str):
-            problems.append(f"{path}:{line}: name: {name_raw!r} is not text")
+            problem(f"{path}:{line}: name: {str(name_raw)[:80]!r} is not text")
             bad = True
         if bad:
+            bad_rows += 1
             continue
         first_line[badge] = line
         name = name_raw.strip() or None if isinstance(name_raw, str) else None
         by_badge[badge] = Attendee(badge, n[0], la[0], pr[0], co[0], name)
-    if problems:
-        raise RegistryError(problems)
-    return by_badge
+    if bad_rows > len(problems) and len(problems) >= MAX_PROBLEMS_KEPT:
+        problems.append(f"{path}: ... {bad_rows} bad rows in all (the first {MAX_PROBLEMS_KEPT} problems listed)")
+    return by_badge, problems, bad_rows
 
 
 def _cached(cache: dict[Any, tuple[Any, str | None]], parse: Any, raw: Any) -> tuple[Any, str | None]:
@@ -383,10 +569,7 @@ def _parse_nationality(catalogue: Catalogue) -> Any:
             return None, f"{raw!r} is not text"
         if not text:
             return None, None
-        alpha2 = catalogue.resolve_country(text)
-        if alpha2 is None:
-            return None, f"unknown country {text!r} (a country name, ISO 3166 alpha-2 or alpha-3)"
-        return alpha2, None
+        return catalogue.country_problem(text)
     return parse
 
 

@@ -22,8 +22,7 @@ BADGE_FORMATS = {
     "Aztec": zxingcpp.BarcodeFormat.Aztec,
     "DataMatrix": zxingcpp.BarcodeFormat.DataMatrix,
 }
-# A plain badge id: letters, digits and . _ : - (1 to 64 characters, starting with a letter or digit).
-PLAIN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._:-]{0,63}")
+from ..badge_grammar import PLAIN_ID  # the one badge-id grammar, shared with the registry
 # URL query keys and vCard properties that carry a badge id, most specific first.
 _URL_KEYS = ("badge_id", "badgeid", "badge", "attendee_id", "attendee", "uid", "id")
 _VCARD_KEYS = ("X-BADGE-ID", "X-SEAGR-BADGE", "X-ATTENDEE-ID", "UID")
