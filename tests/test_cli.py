@@ -52,17 +52,23 @@ def test_run_check_passes_good_inputs_and_flags_bad_ones(tmp_path):
     cultures = tmp_path / "venue.toml"
     cultures.write_text('[[country]]\ncountry = "KR"\nculture = "japan"\n', encoding="utf-8")
     frames = video_folder(tmp_path)
-    p = host("run", "--check", "--attendees", reg, "--cultures", cultures, "--video", frames)
+    p = host("run", "--check", "--attendees", reg, "--cultures", cultures, "--video", frames, "--wav", tmp_path / "speech",
+             "--log-dir", tmp_path / "logs")
     assert p.returncode == 0, p.stdout + p.stderr
+    assert f"the salt {tmp_path / 'logs' / 'seagr.salt'} will be created" in p.stdout
     assert "run --check: ok: 1 attendees (loaded in" in p.stdout and str(cultures) in p.stdout
     bad = tmp_path / "bad.toml"
     bad.write_text('[[country]]\ncountry = "KR"\nculture = "klingon"\n', encoding="utf-8")
     p = host("run", "--check", "--cultures", bad, "--video", tmp_path / "missing.mp4", "--port", "/dev/nonexistent-tty")
     assert p.returncode != 0
-    assert f"{bad}: country[0]: culture: 'klingon'" in p.stdout
+    assert f"{bad}:1: country[0]: culture: 'klingon'" in p.stdout
     assert "missing.mp4" in p.stdout and "--port /dev/nonexistent-tty: no such device" in p.stdout
     p = host("run", "--video", frames)
     assert p.returncode == 2 and "--port is required" in p.stderr
+    from seagr.speech import audio_problem
+    if audio_problem() is not None:  # this machine cannot play: --check says so (a booth laptop with speakers does not)
+        p = host("run", "--check", "--video", frames, "--log-dir", tmp_path / "logs")
+        assert p.returncode == 1 and audio_problem() in p.stdout
 
 
 def test_say_writes_a_wav_and_report_reads_a_log(tmp_path):

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -151,7 +152,9 @@ class Catalogue:
         optional names and alpha3). A new culture id needs a firmware rebuild and is refused.
         """
         path = Path(path)
-        data = _read_user_file(path)
+        data, text = _read_user_file(path)
+        culture_lines = _entry_lines(path, text, "culture")
+        country_lines = _entry_lines(path, text, "country")
         cultures = dict(self.cultures)
         country_culture = dict(self.country_culture)
         names = dict(self._names)
@@ -160,7 +163,7 @@ class Catalogue:
         if unknown:
             errors.append(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (expected culture, country)")
         for i, entry in enumerate(_entries(path, data, "culture", errors)):
-            where = f"{path}: culture[{i}]"
+            where = f"{culture_lines(i)}: culture[{i}]"
             ref = entry.get("key", entry.get("id"))
             base = self.find_culture(ref)
             if base is None:
@@ -172,12 +175,22 @@ class Catalogue:
                 if fld in entry:
                     if not isinstance(entry[fld], str) or not entry[fld].strip():
                         errors.append(f"{where}: {fld}: must be a non-empty string")
+                    elif (bad := text_problem(entry[fld])) is not None:
+                        errors.append(f"{where}: {fld}: {bad} (a phrase is plain text)")
+                    elif fld == "language" and not _LANGUAGE_TAG.match(entry[fld].strip()):
+                        errors.append(f"{where}: language: {entry[fld].strip()!r} is not a language code like en, ja or pt-BR")
                     else:
                         changes[fld] = entry[fld].strip()
             if "phrases" in entry:
                 if not isinstance(entry["phrases"], dict) or not all(
                         isinstance(k, str) and isinstance(v, str) and v.strip() for k, v in entry["phrases"].items()):
                     errors.append(f"{where}: phrases: must map language codes to non-empty strings")
+                elif any(not _LANGUAGE_TAG.match(k) for k in entry["phrases"]):
+                    bad_keys = [k for k in entry["phrases"] if not _LANGUAGE_TAG.match(k)]
+                    errors.append(f"{where}: phrases: {bad_keys[0][:40]!r} is not a language code like en, ja or pt-BR")
+                elif any(text_problem(v) for v in entry["phrases"].values()):
+                    k, v = next((k, v) for k, v in entry["phrases"].items() if text_problem(v))
+                    errors.append(f"{where}: phrases.{k}: {text_problem(v)} (a phrase is plain text)")
                 else:
                     changes["phrases"] = {**base.phrases, **{primary_language(k): v.strip() for k, v in entry["phrases"].items()}}
             if "gesture" in entry:
@@ -191,7 +204,7 @@ class Catalogue:
                 errors.append(f"{where}: unknown field(s) {', '.join(sorted(extra))}")
             cultures[base.id] = replace(cultures[base.id], **changes)
         for i, entry in enumerate(_entries(path, data, "country", errors)):
-            where = f"{path}: country[{i}]"
+            where = f"{country_lines(i)}: country[{i}]"
             text = entry.get("country")
             if not isinstance(text, str) or not text.strip():
                 errors.append(f"{where}: country: missing (a country name, ISO alpha-2 or alpha-3 code)")
@@ -228,26 +241,59 @@ class Catalogue:
         return out
 
 
-def _read_user_file(path: Path) -> dict[str, Any]:
-    """A user catalogue file parsed by its suffix (.toml or .json)."""
+def text_problem(text: str) -> str | None:
+    """Why a phrase cannot be spoken: a NUL or another control character (tab and newline are fine); None when it can."""
+    for i, ch in enumerate(text):
+        if ch in "\t\n":
+            continue
+        o = ord(ch)
+        if o < 32 or o == 127 or 0x80 <= o < 0xA0:
+            return f"control character {ch!r} at position {i + 1}"
+    return None
+
+
+_LANGUAGE_TAG = re.compile(r"^[A-Za-z]{2,3}([-_][A-Za-z0-9]{2,8})*$")
+_TOML_AT = re.compile(r"^(.*) \(at line (\d+), column (\d+)\)$", re.S)
+
+
+def _read_user_file(path: Path) -> tuple[dict[str, Any], str]:
+    """A user catalogue file parsed by its suffix (.toml or .json), and its text; CatalogueError as file:line: problem."""
+    suffix = path.suffix.lower()
+    if suffix not in (".toml", ".json"):
+        raise CatalogueError(f"{path}: unknown format (expected .toml or .json)")
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
+    except IsADirectoryError:
+        raise CatalogueError(f"{path}: is a directory, not a catalogue file") from None
     except OSError as exc:
         raise CatalogueError(f"{path}: cannot read: {exc.strerror}") from None
     try:
-        if path.suffix.lower() == ".json":
-            data = json.loads(text)
-        elif path.suffix.lower() == ".toml":
-            data = tomllib.loads(text)
-        else:
-            raise CatalogueError(f"{path}: unknown format (expected .toml or .json)")
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise CatalogueError(f"{path}:{line}: not UTF-8 text ({exc.reason} at byte {exc.start}); "
+                             "save the file as UTF-8") from None
+    try:
+        data = json.loads(text) if suffix == ".json" else tomllib.loads(text)
     except json.JSONDecodeError as exc:
         raise CatalogueError(f"{path}:{exc.lineno}: {exc.msg}") from None
     except tomllib.TOMLDecodeError as exc:
-        raise CatalogueError(f"{path}: {exc}") from None
+        m = _TOML_AT.match(str(exc))
+        raise CatalogueError(f"{path}:{m.group(2)}: {m.group(1)} (column {m.group(3)})" if m else f"{path}: {exc}") from None
+    except RecursionError:
+        raise CatalogueError(f"{path}:1: nested too deep (a catalogue holds flat [[culture]] and [[country]] tables)") from None
+    except ValueError as exc:  # e.g. an integer of thousands of digits
+        raise CatalogueError(f"{path}:1: {exc}") from None
     if not isinstance(data, dict):
-        raise CatalogueError(f"{path}: expected a table with culture and country entries")
-    return data
+        raise CatalogueError(f"{path}:1: expected a table with culture and country entries")
+    return data, text
+
+
+def _entry_lines(path: Path, text: str, section: str) -> Any:
+    """A function: entry index -> "file:line" of that [[section]] header (just "file" for JSON or an unknown index)."""
+    rx = re.compile(r"^\s*\[\[\s*%s\s*\]\]" % re.escape(section))
+    lines = [n for n, line in enumerate(text.splitlines(), 1) if rx.match(line)] if path.suffix.lower() == ".toml" else []
+    return lambda i: f"{path}:{lines[i]}" if i < len(lines) else str(path)
 
 
 def _entries(path: Path, data: dict[str, Any], section: str, errors: list[str]) -> list[dict[str, Any]]:

@@ -4,7 +4,6 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable
 
 from . import _protocol as P
@@ -24,10 +23,17 @@ class Inputs:
     settings: Settings
     problems: list[str] = field(default_factory=list)
     registry_ms: float = 0.0  # time to load and check the registry
+    skipped: list[str] = field(default_factory=list)  # registry rows skipped (file:line: field: problem)
+    bad_rows: int = 0
+    notes: list[str] = field(default_factory=list)  # how the registry was read
 
 
-def load_inputs(attendees: str | None, cultures: list[str] | None, settings: Settings) -> Inputs:
-    """Load the catalogue and the registry; every problem is collected (file:line: field: problem)."""
+def load_inputs(attendees: str | None, cultures: list[str] | None, settings: Settings, encoding: str | None = None,
+                columns: dict[str, str] | None = None, preset: str | None = None, strict: bool = True) -> Inputs:
+    """Load the catalogue and the registry; every problem is collected (file:line: field: problem).
+
+    Without strict, bad registry rows are skipped: the good ones load and the bad ones are in skipped.
+    """
     problems: list[str] = list(settings.check())
     try:
         catalogue = load_catalogue(cultures or [])
@@ -36,12 +42,18 @@ def load_inputs(attendees: str | None, cultures: list[str] | None, settings: Set
         catalogue = Catalogue.default()
     registry = None
     t0 = time.perf_counter()
+    skipped: list[str] = []
+    notes: list[str] = []
+    bad_rows = 0
     if attendees:
         try:
-            registry = Registry.load(attendees, catalogue)
+            registry = Registry.load(attendees, catalogue, encoding=encoding, columns=columns, preset=preset,
+                                     strict=strict)
+            skipped, bad_rows = registry.problems, registry.bad_rows
+            notes = [f"{attendees}: {n}" for n in registry.notes]
         except RegistryError as exc:
             problems += exc.problems
-    return Inputs(catalogue, registry, settings, problems, (time.perf_counter() - t0) * 1000.0)
+    return Inputs(catalogue, registry, settings, problems, (time.perf_counter() - t0) * 1000.0, skipped, bad_rows, notes)
 
 
 def describe_hello(hello: P.Hello) -> str:
@@ -69,8 +81,3 @@ def wait_until(pred: Callable[[], bool], timeout_s: float) -> bool:
             return True
         time.sleep(0.01)
     return pred()
-
-
-def default_log_path() -> Path:
-    """logs/seagr-<UTC date and time>.jsonl"""
-    return Path("logs") / time.strftime("seagr-%Y%m%d-%H%M%S.jsonl", time.gmtime())

@@ -1,6 +1,8 @@
-"""Speech with espeak-ng: a voice per language, softened tone as slower, quieter and lower; a WAV sink or the audio device."""
+"""Speech with espeak-ng (text on stdin, never on the command line): a voice per language, softened tone as slower, quieter and lower; a WAV sink or the audio device (aplay, else sox's play)."""
 from __future__ import annotations
 
+import glob
+import os
 import shutil
 import subprocess
 import tempfile
@@ -11,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import _protocol as P
-from .culture import primary_language
+from .culture import primary_language, text_problem
 
 # espeak-ng voice per primary language (the voices Debian's espeak-ng ships).
 VOICES = {"en": "en-us", "ja": "ja", "hi": "hi", "de": "de", "fr": "fr-fr", "ar": "ar", "pt": "pt-br", "th": "th",
@@ -48,10 +50,11 @@ def voice_for(language: str | None) -> str:
     return VOICES.get(primary_language(tag), primary_language(tag))
 
 
-def espeak_argv(text: str, voice: str, tone: P.Tone, wav_path: Path) -> list[str]:
-    """The espeak-ng command line that writes text as a WAV file."""
+def espeak_argv(voice: str, tone: P.Tone, wav_path: Path) -> list[str]:
+    """The espeak-ng command line that writes the text it reads on stdin as a WAV file (no text on the command line)."""
     wpm, amplitude, pitch = TONE_SETTINGS[P.Tone(tone)]
-    return ["espeak-ng", "-v", voice, "-s", str(wpm), "-a", str(amplitude), "-p", str(pitch), "-w", str(wav_path), text]
+    return ["espeak-ng", "-v", voice, "-s", str(wpm), "-a", str(amplitude), "-p", str(pitch), "-w", str(wav_path),
+            "--stdin"]
 
 
 def wav_seconds(path: Path) -> float:
@@ -77,13 +80,18 @@ class Speaker:
         """Write text spoken in the language's voice and the tone to wav_path."""
         if not text.strip():
             raise SpeechError("nothing to say: the phrase is empty")
+        bad = text_problem(text)
+        if bad:
+            raise SpeechError(f"cannot say a phrase with a {bad}")
         voice = voice_for(language)
         t0 = time.perf_counter()
         try:
-            proc = subprocess.run(espeak_argv(text, voice, tone, wav_path), capture_output=True, text=True,
-                                  timeout=SYNTH_TIMEOUT_S)
+            proc = subprocess.run(espeak_argv(voice, tone, wav_path), input=text, capture_output=True, text=True,
+                                  encoding="utf-8", errors="replace", timeout=SYNTH_TIMEOUT_S)
         except subprocess.TimeoutExpired:
             raise SpeechError(f"espeak-ng took over {SYNTH_TIMEOUT_S:.0f} s") from None
+        except OSError as exc:
+            raise SpeechError(f"cannot run espeak-ng: {exc.strerror}") from None
         synth_ms = (time.perf_counter() - t0) * 1000.0
         if proc.returncode != 0 or not wav_path.exists() or wav_path.stat().st_size <= 44:
             raise SpeechError(f"espeak-ng failed for voice {voice!r}: {proc.stderr.strip() or 'no audio written'}")
@@ -102,18 +110,23 @@ class Speaker:
             return Utterance(utt.text, utt.voice, utt.tone, None, utt.audio_s, utt.synth_ms)
 
     def say_async(self, text: str, language: str | None, tone: P.Tone, done: object = None) -> threading.Thread:
-        """Say text on a thread; done(utterance or SpeechError) is called when it finishes."""
+        """Say text on a thread; done(utterance or the exception) is called when it finishes, whatever happened."""
         def work() -> None:
-            """Say it and report the outcome."""
+            """Say it and report the outcome; no error ends the thread unreported."""
             try:
-                result: Utterance | SpeechError = self.say(text, language, tone)
+                result: Utterance | Exception = self.say(text, language, tone)
             except SpeechError as exc:
                 result = exc
+            except Exception as exc:  # an unexpected failure is reported like any other, never a dead thread
+                result = SpeechError(f"speech failed: {type(exc).__name__}: {exc}")
             if callable(done):
-                done(result)
+                try:
+                    done(result)
+                except Exception:  # the caller's own callback failing must not kill later speech
+                    pass
         t = threading.Thread(target=work, name="seagr-speech", daemon=True)
         t.start()
-        self._threads.append(t)
+        self._threads = [x for x in self._threads if x.is_alive()] + [t]
         return t
 
     def wait(self, timeout_s: float = 10.0) -> None:
@@ -124,13 +137,38 @@ class Speaker:
         self._threads = [t for t in self._threads if t.is_alive()]
 
 
+def player() -> list[str] | None:
+    """The command that plays a WAV on the default audio device: ALSA's aplay, else sox's play; None when neither is installed."""
+    if shutil.which("aplay"):
+        return ["aplay", "-q"]
+    if shutil.which("play"):
+        return ["play", "-q"]
+    return None
+
+
+def audio_problem() -> str | None:
+    """Why speech would not be heard on this machine (no player, no audio device), None when it can be."""
+    if player() is None:
+        return ("no audio player: install alsa-utils (tools/setup.sh does) for aplay, or give --wav DIR to write "
+                "WAV files, or --no-voice")
+    runtime = os.environ.get("XDG_RUNTIME_DIR", "")
+    servers = [os.environ.get("PULSE_SERVER")] + ([f"{runtime}/pulse/native", f"{runtime}/pipewire-0"] if runtime else [])
+    if glob.glob("/dev/snd/pcmC*D*p") or any(s and os.path.exists(s.removeprefix("unix:")) for s in servers):
+        return None
+    return ("no audio device: no ALSA playback device in /dev/snd and no PulseAudio/PipeWire server; "
+            "plug in speakers, or give --wav DIR to write WAV files, or --no-voice")
+
+
 def play(wav_path: Path) -> None:
-    """Play a WAV on the default audio device with sox's play; SpeechError with the reason when there is none."""
-    player = shutil.which("play")
-    if player is None:
-        raise SpeechError("cannot play audio: sox's play is not installed (apt-get install sox); "
+    """Play a WAV on the default audio device; SpeechError with the reason when there is none."""
+    cmd = player()
+    if cmd is None:
+        raise SpeechError("cannot play audio: no audio player (apt-get install alsa-utils, or run tools/setup.sh); "
                           "use --wav DIR to write WAV files, or --no-voice")
-    proc = subprocess.run([player, "-q", str(wav_path)], capture_output=True, text=True, timeout=60)
+    try:
+        proc = subprocess.run([*cmd, str(wav_path)], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise SpeechError(f"cannot play audio ({exc}); use --wav DIR to write WAV files, or --no-voice") from None
     if proc.returncode != 0:
-        reason = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"play exited {proc.returncode}"
+        reason = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"{cmd[0]} exited {proc.returncode}"
         raise SpeechError(f"no audio device ({reason}); use --wav DIR to write WAV files, or --no-voice")

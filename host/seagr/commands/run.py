@@ -7,6 +7,7 @@ import threading
 from pathlib import Path
 
 HELP = "greet visitors with the robot on a serial port (or --check the configuration)"
+MAX_NOTES_PRINTED = 25  # skipped registry rows and other notes printed when run starts; --check lists all
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,8 +23,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--face-analysis", choices=("consent", "signage", "off"), default="consent",
                         help="consent: only attendees whose record agrees (default); signage: everyone, the operator "
                              "has put up signage; off: never")
-    parser.add_argument("--log", help="interaction log, JSON lines (default logs/seagr-<date>.jsonl)")
-    parser.add_argument("--log-salt", help="file holding the salt of badge hashes (created if absent); default: a new salt per run")
+    parser.add_argument("--log", help="interaction log, one JSON-lines file (beside --log-dir when both are given)")
+    parser.add_argument("--log-dir", metavar="DIR", help="daily logs DIR/seagr-YYYY-MM-DD.jsonl (default logs, when no --log)")
+    parser.add_argument("--log-salt", help="file holding the salt of badge hashes (created 0600 if absent; "
+                                           "default: seagr.salt in the log directory, so hashes stay the same across restarts)")
+    parser.add_argument("--encoding", help="text encoding of the registry when it is not UTF-8 (e.g. cp1252, latin-1)")
+    parser.add_argument("--columns", metavar="FIELD=HEADER,...",
+                        help='registry column names, e.g. badge_id="Barcode #",nationality=Country')
+    parser.add_argument("--preset", help="registry columns of a registration system's export: seagr, eventbrite, open-event")
+    parser.add_argument("--strict", action="store_true", help="refuse to start when any registry row is bad "
+                                                              "(default: start with the good rows and list the bad ones)")
     parser.add_argument("--no-voice", action="store_true", help="no speech")
     parser.add_argument("--wav", metavar="DIR", help="write speech as WAV files into DIR instead of playing it")
     parser.add_argument("--venue-language", default="en", help="language of the neutral greeting (default en)")
@@ -45,9 +54,23 @@ def run(args: argparse.Namespace) -> int:
 
     settings = Settings(face_policy=args.face_analysis, venue_language=args.venue_language,
                         greet_deadline_ms=args.greet_deadline_ms)
-    inputs = load_inputs(args.attendees, args.cultures, settings)
-    problems = list(inputs.problems)
-    notes = []
+    problems, notes = [], []
+    columns = None
+    if args.columns is not None:
+        from ..registry import parse_columns
+        try:
+            columns = parse_columns(args.columns)
+        except ValueError as exc:
+            problems.append(str(exc))
+    inputs = load_inputs(args.attendees, args.cultures, settings, encoding=args.encoding, columns=columns,
+                         preset=args.preset, strict=args.strict)
+    problems += inputs.problems
+    notes += inputs.notes
+    if inputs.skipped and not args.strict:
+        (problems if args.check else notes).extend(inputs.skipped)
+        (problems if args.check else notes).append(f"{args.attendees}: {inputs.bad_rows} bad row(s) skipped, "
+                                                   f"{len(inputs.registry or [])} attendees loaded (--strict refuses)")
+    problems += _check_run_paths(args, notes)
     if not args.check and not args.port:
         problems.append("--port is required (or --check)")
     if args.port and not Path(args.port).exists():
@@ -56,6 +79,11 @@ def run(args: argparse.Namespace) -> int:
         notes.append("no --attendees: every visitor gets the neutral greeting and no face analysis under the consent policy")
     if not args.no_voice and shutil.which("espeak-ng") is None:
         problems.append("espeak-ng is not installed (apt-get install espeak-ng) and --no-voice is not given")
+    elif not args.no_voice and not args.wav:
+        from ..speech import audio_problem
+        audio = audio_problem()
+        if audio:
+            (problems if args.check else notes).append(audio)
     source_spec = args.video if args.video else (args.camera if args.camera is not None else "0")
     source = None
     try:
@@ -88,6 +116,9 @@ def run(args: argparse.Namespace) -> int:
         if source is not None:
             source.close()
         raise CliError("\n".join(problems))
+    for n in notes[:MAX_NOTES_PRINTED] + ([f"... and {len(notes) - MAX_NOTES_PRINTED} more (see run --check)"]
+                                         if len(notes) > MAX_NOTES_PRINTED else []):
+        print(f"run: {n}")
     return _greet(args, inputs, source, perception, settings)
 
 
@@ -96,14 +127,19 @@ def _greet(args, inputs, source, perception, settings) -> int:
     import time
 
     from ..cli import CliError
-    from ..interaction_log import InteractionLog, load_salt
+    from ..interaction_log import InteractionLog, LogError, load_salt
     from ..link import Link, LinkError
     from ..orchestrator import LatestFrame
-    from ..runtime import default_log_path, describe_hello, greeting_session
+    from ..runtime import describe_hello, greeting_session
     from ..speech import Speaker, SpeechError
 
-    log_path = Path(args.log) if args.log else default_log_path()
-    log = InteractionLog(log_path, load_salt(args.log_salt) if args.log_salt else None)
+    log_path, log_dir, salt_path = _log_targets(args)
+    try:
+        salt = load_salt(salt_path)
+    except LogError as exc:
+        raise CliError(str(exc)) from None
+    log = InteractionLog(log_path, salt, log_dir=log_dir)
+    log_path = log_path or log_dir
     speaker = None
     if not args.no_voice:
         try:
@@ -137,8 +173,62 @@ def _greet(args, inputs, source, perception, settings) -> int:
         link.close()
         frames.stop()
         log.close()
+    for line in log.trouble():
+        print(f"run: {line}")
     if summary is not None:
         print(f"run: {summary.visits} visit(s), {summary.greeted} greeted, {summary.fallbacks} fallback(s) in "
               f"{(time.monotonic() - t0) / 60:.1f} min; zone entered -> GREET: {summary.latency_text()}")
     print(f"run: log {log_path} (seagr-host report {log_path})")
     return 0
+
+
+def _log_targets(args: argparse.Namespace) -> tuple[Path | None, Path | None, Path]:
+    """(--log file, --log-dir directory, salt file) as run will use them: logs/ daily when neither is given."""
+    from ..interaction_log import default_salt_path
+
+    log_path = Path(args.log) if args.log else None
+    log_dir = Path(args.log_dir) if args.log_dir else (None if log_path else Path("logs"))
+    salt = Path(args.log_salt) if args.log_salt else default_salt_path(log_path, log_dir)
+    assert salt is not None
+    return log_path, log_dir, salt
+
+
+def _check_run_paths(args: argparse.Namespace, notes: list[str]) -> list[str]:
+    """Problems with what run would write or read besides the inputs: log file and directory, salt, venue language, numbers."""
+    import re
+
+    from ..culture import Catalogue, primary_language
+    from ..interaction_log import LogError, check_log_target, load_salt
+
+    problems = []
+    log_path, log_dir, salt = _log_targets(args)
+    if log_path is not None and (why := check_log_target(log_path)):
+        problems.append(f"--log {log_path}: {why}")
+    if log_dir is not None and (why := check_log_target(log_dir, is_dir=True)):
+        problems.append(f"--log-dir {log_dir}: {why}")
+    if salt.exists() or salt.is_symlink():
+        try:
+            load_salt(salt)
+        except LogError as exc:
+            problems.append(f"--log-salt {exc}" if args.log_salt else str(exc))
+    elif (why := check_log_target(salt)):
+        problems.append(f"--log-salt {salt}: {why}")
+    else:
+        notes.append(f"the salt {salt} will be created (mode 0600) at the first run")
+    lang = args.venue_language
+    if not re.fullmatch(r"[A-Za-z]{2,3}([-_][A-Za-z0-9]{2,8})*", lang or ""):
+        problems.append(f"--venue-language {lang!r}: not a language code like en, de or pt-BR")
+    else:
+        neutral = Catalogue.default().cultures[0]
+        if primary_language(lang) not in neutral.phrases and primary_language(lang) != primary_language(neutral.language):
+            notes.append(f"--venue-language {lang}: the neutral greeting has no phrase in it; it says "
+                         f"{neutral.phrase!r} ({neutral.language}) (add one in a --cultures file)")
+    if not 0 < args.video_fps <= 240:
+        problems.append(f"--video-fps {args.video_fps}: must be above 0 and at most 240")
+    if args.minutes is not None and not 0 < args.minutes <= 7 * 24 * 60:
+        problems.append(f"--minutes {args.minutes}: must be above 0 (and at most a week)")
+    if args.wav:
+        wav = Path(args.wav)
+        if (wav.exists() and not wav.is_dir()) or (why := check_log_target(wav, is_dir=True)):
+            problems.append(f"--wav {wav}: {'not a directory' if wav.exists() and not wav.is_dir() else why}")
+    return problems
