@@ -207,6 +207,11 @@ class LogFile:
             except OSError:
                 pass
         self._close_fd()
+        for folder in (path.parent, *path.parent.parents):
+            if folder.exists():
+                if not folder.is_dir():
+                    raise OSError(errno.ENOTDIR, f"Not a directory: {folder}")
+                break
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o640)
         try:
@@ -393,15 +398,19 @@ class LogReader:
                 if len(raw) > MAX_LINE_CHARS:
                     self._bad(n, f"line of {len(raw)} bytes skipped (not a log record)")
                     continue
+                raw = raw.rstrip(b"\r\n")
                 try:
                     rec = loads(raw)
                 except UnicodeDecodeError:
                     self._bad(n, "not UTF-8 text")
                     continue
-                except (ValueError, RecursionError) as exc:
+                except json.JSONDecodeError as exc:
                     if not raw.strip():
                         continue
-                    self._bad(n, f"not JSON ({getattr(exc, 'msg', 'nested too deep')})")
+                    self._bad(n, f"not JSON ({exc.msg} at column {exc.colno})")
+                    continue
+                except (ValueError, RecursionError) as exc:  # a huge integer, nesting too deep
+                    self._bad(n, f"not a log record ({str(exc)[:80] or 'nested too deep'})")
                     continue
                 if not isinstance(rec, dict) or not isinstance(rec.get("kind"), str):
                     self._bad(n, "not a SEAGR log record (needs t_ms and kind)")
