@@ -1,0 +1,232 @@
+"""No traceback for any input: every file or argument a person gives (registry, cultures TOML/JSON, log, salt, report input, paths) through the real command line ends in file:line: problem (or the argument's name) and exit 1 or 2."""
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from seagr.cli import main
+from seagr.registry import Registry
+
+HEADER = "badge_id,name,nationality,preferred_language,greeting_preference,face_analysis_consent\n"
+
+
+def run_cli(capsys, *argv) -> tuple[int, str]:
+    """seagr-host in this process (an exception would fail the test): (exit status, stdout + stderr)."""
+    rc = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return rc, out.out + out.err
+
+
+def check(capsys, tmp_path, *extra) -> tuple[int, str]:
+    """run --check with a valid log folder, WAV speech and a folder of one frame (only what the case gives is wrong)."""
+    import cv2
+    import numpy as np
+    frames = tmp_path / "frames"
+    frames.mkdir(exist_ok=True)
+    cv2.imwrite(str(frames / "f.jpg"), np.zeros((48, 64, 3), np.uint8))
+    return run_cli(capsys, "run", "--check", "--log-dir", tmp_path / "logs", "--wav", tmp_path / "speech",
+                   "--video", frames, *extra)
+
+
+def write(tmp_path, name, data) -> object:
+    """A file with this text (str, UTF-8) or these bytes."""
+    p = tmp_path / name
+    if isinstance(data, bytes):
+        p.write_bytes(data)
+    else:
+        p.write_text(data, encoding="utf-8")
+    return p
+
+
+# (case, file name, content, option, what the output must say; {p} is the file's path)
+REGISTRY_CASES = [
+    ("csv field over 1,000,000 characters", "big-field.csv", HEADER + 'A1,"' + "x" * 1_100_000 + '",JP,ja,,yes\n',
+     "{p}:2: row: field larger than field limit"),
+    ("csv field over 131,072 characters loads", "long-name.csv", HEADER + "A1," + "x" * 200_000 + ",JP,ja,,yes\nA2,y,Narnia,,,\n",
+     "{p}:3: nationality: unknown country 'Narnia'"),
+    ("5,000-digit JSON integer", "digits.json", '[{"badge_id": "A1", "nationality": ' + "9" * 5000 + "}]",
+     "{p}:1: JSON: Exceeds the limit"),
+    ("JSON nested 100,000 deep", "deep.json", "[" * 100_000 + "]" * 100_000, "{p}:1: JSON: nested too deep"),
+    ("NUL bytes in a CSV", "nul.csv", HEADER + "A\x001,Aiko,Japan,ja,,yes\nA2,Bo\x00b,JP,ja,,yes\n",
+     "{p}:2: badge_id: 'A\\x001' can never be read from a badge"),
+    ("ids the badge reader can never return", "ids.csv",
+     HEADER + "2024#0042,a,JP,,,\nID+7,b,JP,,,\n_x1,c,JP,,,\nname@corp,d,JP,,,\nOK-1,e,JP,,,\n",
+     "{p}:5: badge_id: 'name@corp' can never be read from a badge"),
+    ("Latin-1 registry", "latin1.csv", (HEADER + "A1,Jos\xe9,Espa\xf1a,es,,yes\n").encode("latin-1"),
+     "{p}:2: not UTF-8 text (invalid continuation byte at byte"),
+    ("a directory as the registry", "folder.csv", None, "{p}: is a directory, not a registry file"),
+    ("a PNG as the registry", "image.json", b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 8, "{p}:1: not UTF-8 text"),
+    ("an ambiguous country", "korea.csv", HEADER + "A1,a,Korea,,,\n", "{p}:2: nationality: ambiguous country 'Korea': "
+     "one of Korea, Democratic People's Republic of (KP); Korea, Republic of (KR)"),
+]
+
+
+@pytest.mark.parametrize("case,name,content,expect", REGISTRY_CASES, ids=[c[0] for c in REGISTRY_CASES])
+def test_registry_inputs_end_in_file_line_problem(capsys, tmp_path, case, name, content, expect):
+    if content is None:
+        p = tmp_path / name
+        p.mkdir()
+    else:
+        p = write(tmp_path, name, content)
+    rc, out = check(capsys, tmp_path, "--attendees", p)
+    assert rc == 1 and expect.format(p=p) in out, out[-2000:]
+    assert "Traceback" not in out
+
+
+def test_latin1_registry_message_suggests_encoding_and_encoding_reads_it(capsys, tmp_path):
+    p = write(tmp_path, "latin1.csv", (HEADER + "A1,Jos\xe9,Espa\xf1a,es,,yes\n").encode("latin-1"))
+    rc, out = check(capsys, tmp_path, "--attendees", p)
+    assert rc == 1 and "--encoding" in out
+    reg = Registry.load(p, encoding="latin-1")
+    assert reg.lookup("A1").nationality == "ES" and reg.lookup("A1").name == "José"
+    rc, out = check(capsys, tmp_path, "--attendees", p, "--encoding", "klingon-8")
+    assert rc == 1 and "--encoding 'klingon-8': unknown encoding" in out
+
+
+CATALOGUE_CASES = [
+    ("Latin-1 TOML", "latin1.toml", '[[culture]]\nkey = "france"\nphrase = "Bonjour \xe0 tous"\n'.encode("latin-1"),
+     "{p}:3: not UTF-8 text"),
+    ("TOML nested 5,000 deep", "deep.toml", "x = " + "[" * 5000 + "]" * 5000 + "\n", "{p}:1: nested too deep"),
+    ("JSON nested 100,000 deep", "deep.json", "[" * 100_000 + "]" * 100_000, "{p}:1: nested too deep"),
+    ("5,000-digit JSON integer", "digits.json", '{"culture": [{"id": ' + "9" * 5000 + "}]}", "{p}:1: Exceeds the limit"),
+    ("a NUL escape in a phrase", "nul.toml", '[[culture]]\nkey = "france"\nphrase = "Bon\\u0000jour"\n',
+     "{p}:1: culture[0]: phrase: control character '\\x00' at position 4"),
+    ("a raw NUL byte in TOML", "rawnul.toml", b'[[culture]]\nkey = "france"\nphrase = "Bon\x00jour"\n', "{p}:3: "),
+    ("a control character in phrases", "ctl.toml", '\n[[culture]]\nkey = "japan"\nphrases = { en = "Hi\\u001b[2J" }\n',
+     "{p}:2: culture[0]: phrases.en: control character '\\x1b'"),
+    ("a broken TOML line", "broken.toml", '[[country]]\ncountry = "UK\nculture = "japan"\n', "{p}:2: "),
+    ("a directory as the catalogue", "folder.toml", None, "{p}: is a directory, not a catalogue file"),
+]
+
+
+@pytest.mark.parametrize("case,name,content,expect", CATALOGUE_CASES, ids=[c[0] for c in CATALOGUE_CASES])
+def test_catalogue_inputs_end_in_file_line_problem(capsys, tmp_path, case, name, content, expect):
+    if content is None:
+        p = tmp_path / name
+        p.mkdir()
+    else:
+        p = write(tmp_path, name, content)
+    rc, out = check(capsys, tmp_path, "--cultures", p)
+    assert rc == 1 and expect.format(p=p) in out, out[-2000:]
+
+
+def test_a_utf8_bom_toml_loads(capsys, tmp_path):
+    p = write(tmp_path, "bom.toml", "\ufeff[[country]]\ncountry = \"UK\"\nculture = \"japan\"\n")
+    rc, out = check(capsys, tmp_path, "--cultures", p)
+    assert str(p) in out and "Invalid statement" not in out and "culture" not in out.split(str(p))[-1][:40]
+
+
+PATH_CASES = [
+    ("--log under a file", lambda t: ["--log", write(t, "afile", "x") / "x.jsonl"], "is not a directory"),
+    ("--log in /proc", lambda t: ["--log", "/proc/seagr.jsonl"], "--log /proc/seagr.jsonl: "),
+    ("--log-dir is a file", lambda t: ["--log-dir", write(t, "afile", "x")], "is not a directory"),
+    ("a directory as --log-salt", lambda t: ["--log-salt", t], "the salt must be a regular file, not a directory"),
+    ("a readable salt", lambda t: ["--log-salt", _readable_salt(t)], "may be read by others (mode 0644)"),
+    ("a bad venue language", lambda t: ["--venue-language", "english!"], "--venue-language 'english!': not a language code"),
+    ("no frames per second", lambda t: ["--video-fps", "0"], "--video-fps 0.0: must be above 0"),
+    ("negative minutes", lambda t: ["--minutes", "-1"], "--minutes -1.0: must be above 0"),
+    ("a deadline past the board's", lambda t: ["--greet-deadline-ms", "5000"], "GREET deadline 5000 ms must leave margin"),
+    ("bad --columns", lambda t: ["--columns", "badge=Barcode"], "--columns: unknown field 'badge'"),
+    ("unknown preset", lambda t: ["--attendees", write(t, "a.csv", HEADER), "--preset", "cvent9"], "--preset 'cvent9': one of"),
+    ("--wav is a file", lambda t: ["--wav", write(t, "afile", "x")], "--wav "),
+]
+
+
+def _readable_salt(tmp_path):
+    """A salt file others may read."""
+    p = write(tmp_path, "salt", "0123456789abcdef0123")
+    p.chmod(0o644)
+    return p
+
+
+@pytest.mark.parametrize("case,args,expect", PATH_CASES, ids=[c[0] for c in PATH_CASES])
+def test_paths_and_numbers_are_checked_by_run_check(capsys, tmp_path, case, args, expect):
+    rc, out = check(capsys, tmp_path, *args(tmp_path))
+    assert rc == 1 and expect in out, out[-2000:]
+
+
+REPORT_CASES = [
+    ("a PNG", "image.png", b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 8, 2, "no log records ("),
+    ('"t_ms": "abc"', "abc.jsonl", '{"t_ms": "abc", "kind": "event"}\n{"t_ms": 5, "kind": "event", "event": "zone_entered"}\n',
+     0, "{p}:1: t_ms 'abc' is not a number"),
+    ("a 5,000-digit integer", "digits.jsonl", '{"t_ms": ' + "9" * 5000 + ', "kind": "x"}\n{"t_ms": 1, "kind": "link"}\n',
+     0, "{p}:1: not a log record"),
+    ("nested 100,000 deep", "deep.jsonl", "[" * 100_000 + "]" * 100_000 + '\n{"t_ms": 1, "kind": "link"}\n', 0,
+     "{p}:1: not a log record"),
+    ("NUL bytes", "nul.jsonl", b'{"t_ms": 1, "kind": "link"}\n\x00\x00\x00\n{"t_ms": 2, "kind": "link"}\n', 0,
+     "{p}:2: not JSON"),
+    ("a directory", "folder.jsonl", None, 2, "{p}: is a directory, not a log"),
+    ("an empty file", "empty.jsonl", "", 2, "{p}: no log records"),
+]
+
+
+@pytest.mark.parametrize("case,name,content,rc_expected,expect", REPORT_CASES, ids=[c[0] for c in REPORT_CASES])
+def test_report_inputs_are_skipped_or_refused_without_traceback(capsys, tmp_path, case, name, content, rc_expected, expect):
+    if content is None:
+        p = tmp_path / name
+        p.mkdir()
+    else:
+        p = write(tmp_path, name, content)
+    rc, out = run_cli(capsys, "report", p, "--no-png")
+    assert rc == rc_expected and expect.format(p=p) in out, out[-2000:]
+
+
+def test_report_json_is_one_valid_document(capsys, tmp_path):
+    p = write(tmp_path, "s.jsonl", '{"t_ms": 0, "wall": "2026-12-15T10:00:00.000+01:00", "kind": "event", "event": "zone_entered"}\n'
+              "garbage\n" '{"t_ms": 300, "wall": "2026-12-15T10:00:00.300+01:00", "kind": "greet", "sent": true, "greet_ms": 300}\n')
+    rc, out = run_cli(capsys, "report", p, "--json", "--png", tmp_path / "t.png")
+    doc = json.loads(out)
+    assert rc == 0 and doc["summary"]["visits"] == 1 and doc["bad_lines"] == 1
+    assert doc["summary"]["visitors_per_hour"] == {"2026-12-15 10": 1} and doc["timeline"] == str(tmp_path / "t.png")
+    rc, out = run_cli(capsys, "report", p, "--from", "25:00")
+    assert rc == 2 and "--from '25:00': expected a clock time HH:MM" in out
+
+
+def test_a_semicolon_export_with_short_country_forms_loads(tmp_path):
+    p = write(tmp_path, "excel.csv", "\ufeffbadge_id;name;nationality;preferred_language;greeting_preference;"
+              "face_analysis_consent\r\nA1;Ann;UK;en;;yes\r\nA2;Ivan;Russia;ru;;no\r\nA3;Min;South Korea;ko;;\r\n"
+              "A4;Sam;USA;;;\r\n")
+    reg = Registry.load(p)
+    assert [reg.lookup(b).nationality for b in ("A1", "A2", "A3", "A4")] == ["GB", "RU", "KR", "US"]
+    tab = write(tmp_path, "tab.csv", "badge_id\tnationality\nT1\tUAE\n")
+    assert Registry.load(tab).lookup("T1").nationality == "AE"
+
+
+def test_an_eventbrite_export_maps_its_columns(tmp_path):
+    p = write(tmp_path, "eventbrite.csv", "Order #,Order Date,First Name,Last Name,Email,Quantity,Ticket Type,Attendee #,"
+              "Barcode #,Home Country,Attendee Status\n"
+              "1001,2026-11-01,Aiko,Tanaka,a@example.org,1,General,2001,0814847311126137001,Japan,Attending\n"
+              "1002,2026-11-02,Raj,Patel,r@example.org,1,General,2002,0814847311126137002,India,Attending\n")
+    reg = Registry.load(p)
+    assert reg.lookup("0814847311126137001").nationality == "JP" and reg.lookup("0814847311126137002").nationality == "IN"
+    assert "columns of the eventbrite preset" in reg.notes
+    custom = write(tmp_path, "custom.csv", "Ticket,Land\nT-1,Deutschland\n")
+    reg = Registry.load(custom, columns={"badge_id": "Ticket", "nationality": "Land"})
+    assert reg.lookup("T-1").nationality == "DE"
+
+
+def test_run_starts_with_the_good_rows_and_strict_refuses(tmp_path):
+    from seagr.orchestrator import Settings
+    from seagr.runtime import load_inputs
+    p = write(tmp_path, "mixed.csv", HEADER + "A1,a,JP,,,yes\nA2,b,Narnia,,,\nA3,c,FR,,,no\n")
+    inputs = load_inputs(str(p), [], Settings(), strict=False)
+    assert not inputs.problems and len(inputs.registry) == 2 and inputs.bad_rows == 1
+    assert inputs.skipped == [f"{p}:3: nationality: unknown country 'Narnia' (a country name, ISO 3166 alpha-2 or alpha-3)"]
+    strict = load_inputs(str(p), [], Settings(), strict=True)
+    assert strict.registry is None and strict.problems == inputs.skipped
+
+
+def test_a_million_row_registry_loads(tmp_path):
+    nations = ["Japan", "JP", "USA", "DEU", "France", "UK", "IN", "BRA", "Thailand", "NG", "AE", "Russia"]
+    p = tmp_path / "million.csv"
+    with open(p, "w", encoding="utf-8") as f:
+        f.write(HEADER)
+        for i in range(1_000_000):
+            f.write(f"M{i:07d},Person {i},{nations[i % 12]},{['en', 'ja', ''][i % 3]},{['', 'none', 'bow'][i % 3]},"
+                    f"{['yes', 'no'][i % 2]}\n")
+    t0 = time.perf_counter()
+    reg = Registry.load(p)  # its time is measured by make bench (tools/bench_day.py)
+    assert len(reg) == 1_000_000, f"loaded in {time.perf_counter() - t0:.1f} s"
+    assert reg.lookup("M0999999").nationality == "DE" and reg.lookup("M0000011").nationality == "RU" and reg.lookup("M0000005").nationality == "GB"
