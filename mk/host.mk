@@ -1,5 +1,5 @@
-# mk/host.mk: the Python host: make demo needs the native firmware simulator; make bench measures the host (registry load, zone entered -> GREET).
-.PHONY: bench-host
+# mk/host.mk: the Python host: make demo needs the native firmware simulator; make bench measures the host (registry load, zone entered -> GREET, a simulated day).
+.PHONY: bench-host bench-day
 
 # The demo runs the whole pipeline against build/native/seagr-fwsim (mk/firmware.mk builds it).
 demo: $(NATIVE)/seagr-fwsim
@@ -7,4 +7,8 @@ demo: $(NATIVE)/seagr-fwsim
 bench-host: $(STAMP) $(NATIVE)/seagr-fwsim
 	$(PY) tools/bench_host.py
 
-BENCHES += bench-host
+# A day at the booth: RSS over a simulated 10-hour run, report time on its log, a 1,000,000-row registry.
+bench-day: $(STAMP)
+	$(PY) tools/bench_day.py
+
+BENCHES += bench-host bench-day

@@ -24,7 +24,7 @@ from .terminal import TerminalLines
 __all__ = ["Decision", "FACE_POLICIES", "LatestFrame", "Orchestrator", "Perception", "Settings", "Summary"]
 HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the board gives up and falls back
 MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
-MAX_DECISIONS = 1000  # the last decisions kept for the end-of-run summary (the log has them all)
+MAX_DECISIONS = 100  # the last decisions kept for the end-of-run summary (the log has them all)
 HEALTH_EVERY_S = 10.0  # how often the subscribers' counters are checked for drops and failures
 
 
@@ -133,7 +133,7 @@ class Summary:
     """What a run did: the summary fold of the record stream, plus the last decisions (bounded)."""
 
     def __init__(self) -> None:
-        self.fold = SummaryFold()
+        self.fold = SummaryFold(keep_visits=False)  # the log has every visit; memory stays flat over a day
         self.decisions: deque[Decision] = deque(maxlen=MAX_DECISIONS)
         self.nacked = 0
 

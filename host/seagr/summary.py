@@ -7,7 +7,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 MAX_VISIT_ROWS = 100_000  # per-visit rows kept (a day at a busy booth is a few thousand)
-MAX_DETAIL_POINTS = 200_000  # records kept for a --from/--to detail timeline
 
 
 def _num(value: Any) -> float | None:
@@ -65,7 +64,7 @@ class HourBin:
 class SummaryFold:
     """Folds records (log-line dicts) one at a time into a day's summary; memory bounded by visits, not records."""
 
-    def __init__(self, window: tuple[str, str] | None = None) -> None:
+    def __init__(self, keep_visits: bool = True) -> None:
         self.records = 0
         self.first_t_ms: float | None = None
         self.last_t_ms: float | None = None
@@ -87,10 +86,8 @@ class SummaryFold:
         self.spoken = 0
         self.speech_failed = 0
         self.notices = 0
-        self.visit_rows: deque[VisitRow] = deque(maxlen=MAX_VISIT_ROWS)
+        self.visit_rows: deque[VisitRow] = deque(maxlen=MAX_VISIT_ROWS if keep_visits else 1)  # the live run keeps one
         self.hours: dict[str, HourBin] = {}
-        self.window = window  # (HH:MM, HH:MM): keep the records inside it for the detail timeline
-        self.detail: deque[dict[str, Any]] = deque(maxlen=MAX_DETAIL_POINTS)
 
     def add_record(self, record: Any) -> None:
         """Fold a live record (records.Record)."""
@@ -119,10 +116,6 @@ class SummaryFold:
             if self.first_wall is None:
                 self.first_wall = wall
             self.last_wall = wall
-        if self.window is not None:
-            hhmm = clock_of(rec)
-            if hhmm is not None and self.window[0] <= hhmm[:5] < self.window[1]:
-                self.detail.append(rec)
         kind = rec.get("kind")
         if kind == "event":
             ev = rec.get("event")
