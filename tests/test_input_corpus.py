@@ -230,3 +230,24 @@ def test_a_million_row_registry_loads(tmp_path):
     reg = Registry.load(p)  # its time is measured by make bench (tools/bench_day.py)
     assert len(reg) == 1_000_000, f"loaded in {time.perf_counter() - t0:.1f} s"
     assert reg.lookup("M0999999").nationality == "DE" and reg.lookup("M0000011").nationality == "RU" and reg.lookup("M0000005").nationality == "GB"
+
+
+def test_every_option_a_message_suggests_exists():
+    """Messages say what to do (--no-voice, --wav DIR, --encoding ...): each option they name is a real option."""
+    import re
+    from pathlib import Path
+
+    from seagr.cli import build_parser
+    parser = build_parser()
+    options = {"--version", "--help"}
+    for sub in parser._subparsers._group_actions[0].choices.values():
+        for action in sub._actions:
+            options.update(o for o in action.option_strings if o.startswith("--"))
+    other_programs = {"--stdin", "--no-deps", "--no-reset-on-open"}  # espeak-ng's, pip's, the simulators' own
+    src = Path(__file__).resolve().parents[1] / "host" / "seagr"
+    missing = {}
+    for f in src.rglob("*.py"):
+        for m in re.finditer(r"--[a-z][a-z0-9-]+", f.read_text(encoding="utf-8")):
+            if m.group(0) not in options | other_programs:
+                missing.setdefault(m.group(0), f.name)
+    assert not missing, missing

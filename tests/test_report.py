@@ -85,3 +85,37 @@ def test_bad_log_lines_are_skipped_counted_and_named(tmp_path):
     assert reader.bad == 3
     assert reader.problems[0].startswith(f"{p}:2: not JSON") and reader.problems[1].startswith(f"{p}:3: not a SEAGR log")
     assert reader.problems[2].startswith(f"{p}:4: t_ms 'abc'")
+
+
+def day_log(path, hours=3):
+    """A log of `hours` with one visit every 10 minutes from 08:00 (+01:00), written through the record bus."""
+    from datetime import datetime, timedelta, timezone
+
+    from seagr import records as R
+    now = [datetime(2026, 12, 15, 8, 0, tzinfo=timezone(timedelta(hours=1)))]
+    bus = R.RecordBus(wall=lambda: now[0].isoformat(timespec="milliseconds"))
+    log = InteractionLog(path, salt=b"0123456789abcdef", warn=None)
+    log.attach(bus)
+    for minute in range(0, hours * 60, 10):
+        now[0] = datetime(2026, 12, 15, 8, 0, tzinfo=timezone(timedelta(hours=1))) + timedelta(minutes=minute)
+        bus.publish(R.BoardEvent(event="zone_entered", gate="engaged", distance_mm=1500))
+        bus.publish(R.DecisionMade(culture="france", gesture="nod", emotion="neutral", alpha=0.85, beta=0.85))
+        bus.publish(R.GreetSent(greet_ms=150.0, rtt_ms=2.0))
+        bus.publish(R.StatusSample(gate="engaged", distance_mm=1500))
+    log.close()
+
+
+def test_day_report_has_clock_times_visitors_per_hour_and_an_hourly_overview(tmp_path, capsys):
+    from seagr.cli import main
+    p = tmp_path / "day.jsonl"
+    day_log(p)
+    assert main(["report", str(p), "--png", str(tmp_path / "day.png")]) == 0
+    out = capsys.readouterr().out
+    assert "2026-12-15 08:00      6" in out and "2026-12-15 10:00      6" in out  # visitors per hour
+    assert "\n08:10:00  -      france" in out  # the per-visit table's clock times
+    assert (tmp_path / "day.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["report", str(p), "--from", "9:00", "--to", "09:30", "--png", str(tmp_path / "detail.png")]) == 0
+    out = capsys.readouterr().out
+    table_rows = [line for line in out.splitlines() if line[:3] in ("08:", "09:", "10:") and "france" in line]
+    assert [r[:8] for r in table_rows] == ["09:00:00", "09:10:00", "09:20:00"]
+    assert (tmp_path / "detail.png").stat().st_size > 10_000

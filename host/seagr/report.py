@@ -154,7 +154,7 @@ def _overview_png(f: SummaryFold, out: Path, title: str) -> Path:
     ax_v.bar(x, [b.greeted for b in bins], width=0.27, label="greeted (GREET)", color="tab:green")
     ax_v.bar([i + 0.27 for i in x], [b.fallbacks for b in bins], width=0.27, label="fallback", color="tab:orange")
     ax_v.set_ylabel("per hour")
-    ax_v.legend(loc="upper right", fontsize=8, frameon=False)
+    ax_v.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=3, fontsize=8, frameon=False)
     bottom = [0] * len(hours)
     colors = {"relaxed": "tab:green", "neutral": "tab:gray", "stressed": "tab:red", "unknown": "black"}
     for emo in reversed(EMOTION_ORDER):
@@ -162,7 +162,7 @@ def _overview_png(f: SummaryFold, out: Path, title: str) -> Path:
         ax_e.bar(x, vals, bottom=bottom, color=colors[emo], label=emo, width=0.6)
         bottom = [a + b for a, b in zip(bottom, vals)]
     ax_e.set_ylabel("emotions")
-    ax_e.legend(loc="upper right", fontsize=8, ncol=4, frameon=False)
+    ax_e.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), fontsize=8, ncol=4, frameon=False)
     labels = [h[-2:] + ":00" if i and hours[i - 1][:10] == h[:10] else h[5:10] + "\n" + h[-2:] + ":00"
               for i, h in enumerate(hours)]
     ax_e.set_xticks(x, labels, fontsize=8)
@@ -186,7 +186,7 @@ def _detail_png(records: list[dict[str, Any]], out: Path, title: str) -> Path:
         """The x of a record: its wall clock, else seconds."""
         w = r.get("wall")
         if clock_mode:
-            return mdates.date2num(datetime.fromisoformat(w))
+            return mdates.date2num(datetime.fromisoformat(w).replace(tzinfo=None))  # the clock as written
         return r["t_ms"] / 1000.0
 
     clock_mode = all(isinstance(r.get("wall"), str) and clock_of(r) for r in records)

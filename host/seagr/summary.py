@@ -4,6 +4,7 @@ from __future__ import annotations
 import statistics
 from collections import Counter, deque
 from dataclasses import dataclass, field
+from datetime import datetime
 from typing import Any
 
 MAX_VISIT_ROWS = 100_000  # per-visit rows kept (a day at a busy booth is a few thousand)
@@ -209,6 +210,11 @@ class SummaryFold:
     def summary(self) -> dict[str, Any]:
         """The summary as plain JSON values (the keys report prints)."""
         span_s = ((self.last_t_ms or 0.0) - (self.first_t_ms or 0.0)) / 1000.0
+        if self.first_wall and self.last_wall:  # t_ms starts again at each restart; the wall clock does not
+            try:
+                span_s = (datetime.fromisoformat(self.last_wall) - datetime.fromisoformat(self.first_wall)).total_seconds()
+            except (ValueError, TypeError):
+                pass
         gm, rm = self.greet_ms, self.rtt_ms
         return {
             "records": self.records,
