@@ -122,3 +122,18 @@ def test_any_user_catalogue_extends_or_is_refused_clearly(tmp_path, value):
         assert str(exc).startswith(str(p))
     else:
         assert set(cat.cultures) == set(Catalogue.default().cultures)
+
+
+def test_the_readme_venue_example_loads_and_does_what_it_says():
+    from pathlib import Path
+
+    from seagr.culture import load_catalogue
+    root = Path(__file__).resolve().parents[1]
+    example = root / "docs" / "examples" / "venue.toml"
+    readme = (root / "README.md").read_text(encoding="utf-8")
+    assert example.read_text(encoding="utf-8") in readme, "the README shows the example file as it is"
+    cat = load_catalogue([example])
+    assert [cat.resolve_country(n) for n in ("UK", "England", "Austria", "Kosovo", "XKX")] == ["GB", "GB", "AT", "XK", "XK"]
+    assert cat.culture_of_country("GB").key == "usa" and cat.culture_of_country("AT").key == "germany"
+    assert cat.select(None, "fr").phrase == "Bienvenue sur notre stand" and cat.select(None, "de").phrase == "Willkommen am Stand"
+    assert cat.cultures[1].gesture_override.name == "NOD"
