@@ -316,3 +316,29 @@ def test_salt_is_created_0600_stripped_refused_when_readable_and_stable_across_r
         load_salt(tmp_path)
     with pytest.raises(LogError, match="cannot use as a salt file: Not a directory"):
         load_salt(tmp_path / "seagr.salt" / "under-a-file")
+
+
+def test_the_orchestrator_reports_a_failing_subscriber_and_greets_on(tmp_path):
+    import time
+
+    from fwpeer import FirmwarePeer
+    from seagr.link import Link
+    from seagr.orchestrator import Orchestrator, Settings
+    peer = FirmwarePeer()
+    link = Link(peer.path, reconnect=False)
+    log = InteractionLog(None, warn=None)
+    said: list[str] = []
+    try:
+        link.open()
+        orch = Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(), echo=said.append)
+        orch.bus.subscribe("console", lambda rec: 1 / 0)
+        d = orch.greet_visitor(time.monotonic() * 1000.0)
+        orch._check_subscribers(force=True)
+        assert orch.bus.flush(10.0)
+    finally:
+        link.close()
+        peer.unplug()
+    assert d.outcome == "greeted"
+    notice = next(r for r in log.records if r["kind"] == "notice")
+    assert "subscriber console is behind or failing" in notice["message"] and "ZeroDivisionError" in notice["message"]
+    assert any("subscriber console" in line for line in said), "the terminal shows it too"

@@ -60,3 +60,37 @@ def test_say_async_reports_done(tmp_path):
     speaker.say_async("Namaste", "hi", P.Tone.NORMAL, got.append)
     speaker.wait(10)
     assert len(got) == 1 and got[0].wav_path.exists()
+
+
+def test_text_is_never_read_as_an_option(tmp_path):
+    from seagr.speech import espeak_argv
+    target = tmp_path / "overwritten.wav"
+    argv = espeak_argv("en-us", P.Tone.NORMAL, tmp_path / "x.wav")
+    assert argv[-1] == "--stdin" and all("overwritten" not in a for a in argv)
+    u = Speaker(tmp_path).say(f"-w{target}", "en")
+    assert not target.exists() and u.audio_s > 0.5, "the phrase is spoken, not obeyed"
+    u = Speaker(tmp_path).say("-Willkommen", "de")
+    assert u.audio_s > 0.4, "a phrase starting with a dash is said"
+
+
+def test_a_nul_phrase_is_refused_and_the_speech_thread_goes_on(tmp_path, monkeypatch):
+    speaker = Speaker(tmp_path)
+    with pytest.raises(SpeechError, match=r"control character '\\x00'"):
+        speaker.say("Bon\x00jour", "fr")
+    got = []
+
+    def failing_callback(result):
+        got.append(result)
+        raise RuntimeError("the caller's callback broke")
+
+    speaker.say_async("Bon\x00jour", "fr", P.Tone.NORMAL, failing_callback)
+    speaker.wait(10)
+    monkeypatch.setattr("seagr.speech.subprocess.run", lambda *a, **k: (_ for _ in ()).throw(ValueError("boom")))
+    speaker.say_async("Hello", "en", P.Tone.NORMAL, got.append)  # an unexpected error inside synthesis
+    speaker.wait(10)
+    monkeypatch.undo()
+    speaker.say_async("Hello", "en", P.Tone.NORMAL, got.append)
+    speaker.wait(10)
+    assert isinstance(got[0], SpeechError) and "control character" in str(got[0])
+    assert isinstance(got[1], SpeechError) and "ValueError: boom" in str(got[1])
+    assert got[2].wav_path.exists(), "speech still works after both failures"
