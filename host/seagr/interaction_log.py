@@ -113,9 +113,11 @@ class LogFile:
     """
 
     def __init__(self, path: Path | None = None, directory: Path | None = None, buffer_lines: int = BUFFER_LINES,
-                 warn: Callable[[str], None] | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+                 warn: Callable[[str], None] | None = None, clock: Callable[[], float] = time.monotonic,
+                 t_ms: Callable[[], float] | None = None) -> None:
         assert (path is None) != (directory is None)
         self.path, self.directory = path, directory
+        self._t_ms = t_ms or (lambda: 0.0)
         self.warn, self._clock = warn, clock
         self._fd: int | None = None
         self._open_path: Path | None = None
@@ -164,7 +166,7 @@ class LogFile:
             was, self.failing = self.failing, None
             lost = self.dropped - self._dropped_reported
             self._dropped_reported = self.dropped
-            note = {"t_ms": None, "wall": wall_now(), "kind": "notice", "source": "log",
+            note = {"t_ms": round(self._t_ms(), 1), "wall": wall_now(), "kind": "notice", "source": "log",
                     "message": f"log writable again after: {was}; {lost} record(s) dropped"}
             try:
                 self._write_line(self.target(note["wall"][:10]), json.dumps(note, ensure_ascii=False))
@@ -275,9 +277,10 @@ class InteractionLog:
         self._lock = threading.Lock()
         self.files: list[LogFile] = []
         if self.path is not None:
-            self.files.append(LogFile(path=self.path, buffer_lines=buffer_lines, warn=warn, clock=clock))
+            self.files.append(LogFile(path=self.path, buffer_lines=buffer_lines, warn=warn, clock=clock, t_ms=self.t_ms))
         if self.log_dir is not None:
-            self.files.append(LogFile(directory=self.log_dir, buffer_lines=buffer_lines, warn=warn, clock=clock))
+            self.files.append(LogFile(directory=self.log_dir, buffer_lines=buffer_lines, warn=warn, clock=clock,
+                                      t_ms=self.t_ms))
         self.refused = 0  # records that could not be serialised
         self._sub: Subscription | None = None
 
@@ -416,9 +419,7 @@ class LogReader:
                     self._bad(n, "not a SEAGR log record (needs t_ms and kind)")
                     continue
                 t = rec.get("t_ms")
-                if t is None and rec.get("kind") == "notice":
-                    rec["t_ms"] = 0.0
-                elif not isinstance(t, (int, float)) or isinstance(t, bool) or t != t or abs(t) > 1e15:
+                if not isinstance(t, (int, float)) or isinstance(t, bool) or t != t or abs(t) > 1e15:
                     self._bad(n, f"t_ms {str(t)[:40]!r} is not a number of milliseconds")
                     continue
                 yield rec

@@ -70,7 +70,10 @@ def greeting_session(link: Link, frames: LatestFrame | None, inputs: Inputs, per
     """Run the orchestrator on an open link until stop (or until_visits visitors have left)."""
     orch = Orchestrator(link, frames, inputs.registry, inputs.catalogue, perception, log, inputs.settings,
                         speaker=speaker, echo=echo)
-    return orch.run(stop, until_visits=until_visits, idle_after_s=idle_after_s)
+    try:
+        return orch.run(stop, until_visits=until_visits, idle_after_s=idle_after_s)
+    finally:
+        orch.bus.close()  # deliver what is queued (terminal, log) and stop the subscribers' threads
 
 
 def wait_until(pred: Callable[[], bool], timeout_s: float) -> bool:

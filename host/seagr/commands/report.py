@@ -24,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..cli import CliError
     from ..interaction_log import LogError, LogReader
-    from ..report import parse_hhmm, summarize, table, timeline_png, visit_rows, visits_table, window_records
+    from ..report import in_window, parse_hhmm, summarize, table, timeline_png, visit_rows, visits_table, window_records
     from ..summary import SummaryFold
 
     window = None
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"--png {png}: cannot write: {exc.strerror}") from None
     if args.json:
         doc = {"log": str(args.log), "summary": summary, "bad_lines": reader.bad, "bad_line_examples": reader.problems,
-               "visits": [vars(v) for v in visit_rows(fold)], "timeline": str(png) if png else None,
+               "visits": [vars(v) for v in visit_rows(fold) if in_window(v.clock, window)], "timeline": str(png) if png else None,
                "window": list(window) if window else None}
         print(json.dumps(doc, indent=2))
         return 0
