@@ -9,7 +9,7 @@ import pytest
 from fwpeer import FirmwarePeer
 from seagr import _protocol as P
 from seagr import frame
-from seagr.link import Link, LinkDown, NackError, SchemaMismatch
+from seagr.link import Link, LinkDown, NackError, PortDown, SchemaMismatch
 from seagr.runtime import wait_until
 from seagr.simulator import Simulator, exists
 
@@ -71,13 +71,15 @@ def test_silent_port_times_out_with_a_clear_message():
     master, slave = os.openpty()
     path = os.ttyname(slave)
     link = Link(path, hello_wait_ms=400, reconnect=False)
-    with pytest.raises(LinkDown, match="no HELLO .* within 400 ms"):
+    with pytest.raises(PortDown, match=f"{path}: not a SEAGR board: no HELLO within 400 ms") as err:
         link.open()
+    assert err.value.kind == "not_seagr"
     link.close()
     os.close(master)
     os.close(slave)
-    with pytest.raises(LinkDown, match="cannot open"):
+    with pytest.raises(PortDown, match="/dev/does-not-exist: no such port: is the board plugged in") as err:
         Link("/dev/does-not-exist", reconnect=False).open()
+    assert err.value.kind == "missing"
 
 
 def test_lost_greet_is_retransmitted_with_the_same_seq_and_run_once():
@@ -280,4 +282,78 @@ def test_line_noise_is_counted_and_the_link_keeps_working():
         assert errors["crc"] >= 1 and errors["oversize"] >= 1 and errors["bad_message"] == 1
     finally:
         link.close()
+        peer.unplug()
+
+
+def test_a_lost_board_is_said_and_so_is_its_return(tmp_path):
+    port = tmp_path / "ttySEAGR"
+    peer = FirmwarePeer()
+    port.symlink_to(peer.path)
+    link = Link(str(port), notice_ms=600)
+    try:
+        link.open()
+        peer.unplug()
+        ev = next_of_kind(link, "down", 2.0)
+        assert ev is not None and ev.reason.startswith("board lost, reconnecting... (")
+        ev = next_of_kind(link, "down", 2.0)
+        assert ev is not None and ev.reason.startswith("board still lost after "), "said again while it stays lost"
+        assert "no such port" in ev.reason or "cannot open" in ev.reason or "not a SEAGR board" in ev.reason
+        peer = FirmwarePeer()
+        port.unlink()
+        port.symlink_to(peer.path)
+        ev = next_of_kind(link, "up", 3.0)
+        assert ev is not None and ev.reason.startswith("board back after ") and " s (HELLO after " in ev.reason
+        back_s = float(ev.reason.split()[3])
+        assert back_s >= 0.6, "counted from the loss"
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_a_board_back_with_another_schema_is_retried_and_refused_loudly(tmp_path, monkeypatch):
+    import seagr.link as link_module
+    monkeypatch.setattr(link_module, "MISMATCH_RETRY_MS", 300)
+    port = tmp_path / "ttySEAGR"
+    peer = FirmwarePeer()
+    port.symlink_to(peer.path)
+    link = Link(str(port), notice_ms=1000)
+    try:
+        link.open()
+        peer.unplug()
+        assert next_of_kind(link, "down", 2.0) is not None
+        peer = FirmwarePeer(schema_hash=0xDEADBEEF)
+        port.unlink()
+        port.symlink_to(peer.path)
+        refusals = []
+        t0 = time.monotonic()
+        while len(refusals) < 2 and time.monotonic() - t0 < 6.0:
+            ev = next_of_kind(link, "down", 3.0)
+            if ev is not None and ev.reason.startswith("REFUSED"):
+                refusals.append((time.monotonic(), ev.reason))
+        assert len(refusals) == 2, "the refusal is repeated while it lasts"
+        assert "schema mismatch: firmware 0xDEADBEEF" in refusals[0][1] and "retrying every" in refusals[0][1]
+        assert refusals[1][0] - refusals[0][0] >= 0.9, "not more often than notice_ms"
+        tries = sum(1 for f in peer.received if f.msg_id == P.HelloReq.ID)
+        assert tries >= 3, "reopened every MISMATCH_RETRY_MS"
+        peer.unplug()
+        peer = FirmwarePeer()
+        port.unlink()
+        port.symlink_to(peer.path)
+        ev = next_of_kind(link, "up", 3.0)
+        assert ev is not None and ev.reason.startswith("board back after ") and link.up
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_a_busy_port_is_named_busy():
+    peer = FirmwarePeer()
+    first = Link(peer.path, reconnect=False)
+    try:
+        first.open()
+        with pytest.raises(PortDown, match=f"{peer.path}: busy: another program has it open") as err:
+            Link(peer.path, reconnect=False).open()
+        assert err.value.kind == "busy" and f"pid {os.getpid()}" in str(err.value)
+    finally:
+        first.close()
         peer.unplug()

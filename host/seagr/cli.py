@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import pkgutil
 import sys
@@ -17,11 +18,47 @@ class CliError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
 
 
+class CommandParser(argparse.ArgumentParser):
+    """A subcommand's parser: an unknown option is refused with this subcommand's usage and a "did you mean"."""
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        """Parse; anything left over is an error here, not at the top level."""
+        ns, extras = super().parse_known_args(args, namespace)
+        if extras:
+            self.error(unrecognized(extras, self.option_names()))
+        return ns, extras
+
+    def option_names(self) -> list[str]:
+        """Every option string of this parser."""
+        return [o for action in self._actions for o in action.option_strings]
+
+
+def unrecognized(extras: list[str], known: list[str]) -> str:
+    """The error for left-over arguments, with the closest known option for each unknown one."""
+    hints = []
+    for arg in extras:
+        if arg.startswith("-"):
+            close = difflib.get_close_matches(arg.split("=", 1)[0], known, n=1, cutoff=0.6)
+            if close:
+                hints.append(f"{arg.split('=', 1)[0]}: did you mean {close[0]}?")
+    return f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else "")
+
+
+def unknown_command(argv: list[str], names: list[str]) -> str | None:
+    """The error for a mistyped subcommand (the first word that is not an option), or None."""
+    word = next((a for a in argv if not a.startswith("-")), None)
+    if word is None or word in names:
+        return None
+    close = difflib.get_close_matches(word, names, n=1, cutoff=0.5)
+    return (f"unknown command {word!r}" + (f": did you mean {close[0]}?" if close else "")
+            + f" (one of {', '.join(names)})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser with every subcommand registered."""
     parser = argparse.ArgumentParser(prog="seagr-host", description="SEAGR greeting robot host")
     parser.add_argument("--version", action="version", version=f"seagr-host {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=CommandParser)
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name):
         mod = importlib.import_module(f"seagr.commands.{info.name}")
         name = info.name.replace("_", "-")
@@ -33,7 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of seagr-host."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    typo = unknown_command(sys.argv[1:] if argv is None else argv, sorted(sub.choices))
+    if typo:
+        parser.error(typo)
+    args = parser.parse_args(argv)
     try:
         return int(args._run(args) or 0)
     except CliError as exc:

@@ -1,4 +1,4 @@
-"""The host's link client (protocol/PROTOCOL.md): open, HELLO and schema check, heartbeats, ACK/NACK with retransmission, reconnection, events as a stream."""
+"""The host's link client (protocol/PROTOCOL.md): open, HELLO and schema check, heartbeats, ACK/NACK with retransmission, reconnection said out loud, events as a stream."""
 from __future__ import annotations
 
 import queue
@@ -13,6 +13,7 @@ import serial
 
 from . import _protocol as P
 from . import frame
+from . import ports
 
 # Human text of the firmware's NACK reasons (the wire carries codes only).
 NACK_TEXT = {
@@ -33,6 +34,8 @@ FIRST_HELLO_REQ_MS = 600  # after opening, ask for HELLO if the board has said n
 HELLO_REQ_EVERY_MS = 500
 REPLY_WAIT_MS = 300  # after an ACK, how long the report it announces (STATUS, CONFIG, HELLO) may take
 RECONNECT_EVERY_MS = 500
+MISMATCH_RETRY_MS = 5000  # a board with another schema is reopened (which resets an Uno) this rarely
+NOTICE_EVERY_MS = 60_000  # while the board stays lost or refused, say so again this often
 READ_TIMEOUT_S = 0.02
 
 
@@ -42,6 +45,14 @@ class LinkError(Exception):
 
 class LinkDown(LinkError):
     """No working link: the port is closed or gone, no HELLO, or a command went unanswered after every retry."""
+
+
+class PortDown(LinkDown):
+    """The port cannot be used (missing, busy, permission denied) or holds no SEAGR board; kind says which."""
+
+    def __init__(self, error: ports.PortError) -> None:
+        self.kind = error.kind
+        super().__init__(str(error))
 
 
 class SchemaMismatch(LinkError):
@@ -71,7 +82,7 @@ class NackError(LinkError):
 class LinkEvent:
     """One item of the event stream: an EVENT from the board, or a change of the link itself."""
 
-    kind: str  # "event", "up", "down" or "reset" (the board rebooted while connected)
+    kind: str  # "event", "up", "down" (also repeated while it stays down) or "reset" (the board rebooted while connected)
     host_ms: float  # host monotonic clock, milliseconds
     event: P.Event | None = None
     hello: P.Hello | None = None
@@ -108,12 +119,16 @@ class Link:
     def __init__(self, port: str, *, baud: int = P.BAUD, hello_wait_ms: int = P.HELLO_WAIT_MS,
                  heartbeat_ms: int = P.HEARTBEAT_MS, retransmit_ms: int = P.RETRANSMIT_MS,
                  retries: int = P.RETRIES, lost_ms: int = P.HOST_LOST_MS, reconnect: bool = True,
+                 notice_ms: int = NOTICE_EVERY_MS,
                  on_event: Callable[[LinkEvent], None] | None = None,
                  serial_factory: Callable[[str, int], Any] = _default_serial) -> None:
         self.port, self.baud = port, baud
         self.hello_wait_ms, self.heartbeat_ms = hello_wait_ms, heartbeat_ms
         self.retransmit_ms, self.retries, self.lost_ms = retransmit_ms, retries, lost_ms
         self.reconnect = reconnect
+        self.notice_ms = notice_ms
+        self._down_since: float | None = None  # host ms when an up link was lost
+        self._last_notice_ms = 0.0
         self.on_event = on_event
         self._serial_factory = serial_factory
         self.events: queue.Queue[LinkEvent] = queue.Queue()
@@ -169,12 +184,12 @@ class Link:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _connect(self) -> P.Hello:
+    def _connect(self, back_after_s: float | None = None) -> P.Hello:
         """One attempt: open the port, send a lone delimiter, wait for a HELLO with our schema."""
         try:
             ser = self._serial_factory(self.port, self.baud)
         except (serial.SerialException, OSError, ValueError) as exc:
-            raise LinkDown(f"cannot open {self.port}: {exc}") from None
+            raise PortDown(ports.open_error(self.port, exc)) from None
         with self._state_lock:
             if self._closing and self._keeper is not None and threading.current_thread() is self._keeper:
                 ser.close()
@@ -195,8 +210,7 @@ class Link:
             while not self._hello_seen.is_set():
                 now = now_ms()
                 if now >= deadline:
-                    raise LinkDown(f"no HELLO from {self.port} within {self.hello_wait_ms} ms: "
-                                   "is the SEAGR firmware flashed and the right port given?")
+                    raise PortDown(ports.PortError(self.port, "not_seagr", f"no HELLO within {self.hello_wait_ms} ms"))
                 if now >= next_req or (self._any_rx.is_set() and now >= t0 + 50):
                     self._any_rx.clear()
                     self._write(frame.encode_message(P.HelloReq(), self._next_seq()))
@@ -213,7 +227,10 @@ class Link:
             self._up = True
             self._last_rx_ms = now_ms()
             self._last_hb_ms = 0.0
-        self._emit(LinkEvent("up", now_ms(), hello=hello, reason=f"HELLO after {now_ms() - t0:.0f} ms"))
+        reason = f"HELLO after {now_ms() - t0:.0f} ms"
+        if back_after_s is not None:
+            reason = f"board back after {back_after_s:.1f} s ({reason})"
+        self._emit(LinkEvent("up", now_ms(), hello=hello, reason=reason))
         return hello
 
     @staticmethod
@@ -235,7 +252,9 @@ class Link:
             except (serial.SerialException, OSError):
                 pass
         if was_up and announce:
-            self._emit(LinkEvent("down", now_ms(), reason=reason))
+            self._down_since = self._last_notice_ms = now_ms()
+            self._emit(LinkEvent("down", now_ms(), reason=(f"board lost, reconnecting... ({reason})" if self.reconnect
+                                                           else f"board lost ({reason})")))
 
     # --- threads ------------------------------------------------------------------------------
 
@@ -290,7 +309,7 @@ class Link:
                     self._check_hello(msg)
                     self._emit(LinkEvent("reset", now_ms(), hello=msg, reason="the board sent HELLO again"))
                 except SchemaMismatch as exc:
-                    self._drop_port(str(exc))
+                    self._drop_port(f"the board came back with another schema: {exc}")
         elif isinstance(msg, P.Event):
             self._emit(LinkEvent("event", now_ms(), event=msg))
         elif isinstance(msg, (P.Status, P.Config)):
@@ -303,8 +322,9 @@ class Link:
             self.on_event(ev)
 
     def _keep(self) -> None:
-        """Heartbeats while up, loss detection, and reconnection while down."""
+        """Heartbeats while up, loss detection, and reconnection while down (said again every notice_ms)."""
         last_try = 0.0
+        retry_ms = RECONNECT_EVERY_MS
         while not self._closing:
             time.sleep(0.02)
             now = now_ms()
@@ -317,16 +337,27 @@ class Link:
                         self.command(P.Heartbeat(int(now) & 0xFFFFFFFF))
                     except LinkError:
                         pass
-            elif self.reconnect and not self._closing and now - last_try >= RECONNECT_EVERY_MS:
+            elif self.reconnect and not self._closing and now - last_try >= retry_ms:
                 last_try = now
+                since = self._down_since if self._down_since is not None else now
                 try:
-                    self._connect()
+                    self._connect(back_after_s=(now_ms() - since) / 1000.0)
                     self.stats.reconnects += 1
+                    self._down_since = None
+                    retry_ms = RECONNECT_EVERY_MS
                 except SchemaMismatch as exc:
-                    self._emit(LinkEvent("down", now_ms(), reason=str(exc)))
-                    self.reconnect = False
-                except LinkError:
-                    pass
+                    if retry_ms != MISMATCH_RETRY_MS or now_ms() - self._last_notice_ms >= self.notice_ms:
+                        self._last_notice_ms = now_ms()
+                        self._emit(LinkEvent("down", now_ms(), reason=(
+                            f"REFUSED, board not usable for {(now_ms() - since) / 1000:.0f} s: {exc}; "
+                            f"retrying every {MISMATCH_RETRY_MS / 1000:.0f} s")))
+                    retry_ms = MISMATCH_RETRY_MS
+                except LinkError as exc:
+                    retry_ms = RECONNECT_EVERY_MS
+                    if now_ms() - self._last_notice_ms >= self.notice_ms:
+                        self._last_notice_ms = now_ms()
+                        self._emit(LinkEvent("down", now_ms(), reason=(
+                            f"board still lost after {(now_ms() - since) / 1000:.0f} s, reconnecting... ({exc})")))
 
     # --- commands -----------------------------------------------------------------------------
 

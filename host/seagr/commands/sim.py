@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ..paths import existing_file
+
 HELP = "run the firmware simulator and print its pty (or run a scripted --session)"
 
 
@@ -11,7 +13,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of sim."""
     parser.add_argument("--firmware", choices=("native", "avr"), default="native",
                         help="native: build/native/seagr-fwsim (default); avr: build/avr/seagr-simavr running build/avr/seagr.elf")
-    parser.add_argument("--scenario", help="scenario file: `<t_ms> <command>` lines (distance, walk, fault, quit)")
+    parser.add_argument("--scenario", type=existing_file, help="scenario file: `<t_ms> <command>` lines (distance, walk, fault, quit)")
     parser.add_argument("--speed", type=float, default=1.0, help="1 = real time (default), 0 = as fast as possible")
     parser.add_argument("--trace", action="store_true", help="print servo pulse changes and target moves")
     parser.add_argument("--session", action="store_true",
