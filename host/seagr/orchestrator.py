@@ -60,6 +60,10 @@ class Perception:
         self.detector = per.FaceDetector(detector)
         self.model = per.EmotionModel()
 
+    def close(self) -> None:
+        """Release the zxing-cpp and LiteRT objects now, not at interpreter exit (where nanobind reports them leaked)."""
+        self.badges = self.detector = self.model = None
+
     def read_badges(self, bgr: np.ndarray) -> list[Any]:
         """Every badge in a frame."""
         return self.badges.read(bgr)

@@ -19,6 +19,8 @@ LIKELY_BOARDS = {
     (0x10C4, 0xEA60): "CP210x clone",
 }
 LIST_HINT = "seagr-host ports lists the serial ports"
+PORT_HELP = ("serial port of the board, e.g. /dev/ttyACM0, a simulator's pty, or auto: the only port with an Uno's "
+             "USB id (seagr-host ports lists them)")
 DIALOUT_HINT = ("add your user to the dialout group (sudo usermod -aG dialout $USER), "
                 "then log out and back in")
 
@@ -151,7 +153,7 @@ def resolve(spec: str, ports: list[PortInfo] | None = None) -> str:
     likely = [p for p in ports if p.board]
     if len(likely) == 1:
         return likely[0].device
-    shown = "; ".join(describe(p) for p in ports) or "no serial ports at all"
+    shown = "; ".join(f"{p.device} {p.usb_id()}" + (f" {p.board}" if p.board else "") for p in ports) or "no serial ports at all"
     if not likely:
         raise PortError("auto", "auto", f"no port with a known Uno or clone USB id (ports: {shown}); give --port PORT")
     raise PortError("auto", "auto", f"{len(likely)} likely boards ({shown}); give one with --port PORT")

@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 import argparse
-import threading
-from pathlib import Path
+
+from ..paths import cwd_path
 
 HELP = "run SEAGR end to end on its built-in default, no hardware"
 
@@ -12,7 +12,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Demo options."""
     parser.add_argument("--firmware", choices=("native", "avr"), default="native",
                         help="native: the firmware core built for the PC (default); avr: the real AVR binary under simavr")
-    parser.add_argument("--out", default="build/demo", help="folder for the scene, log, WAVs and PNG (default build/demo)")
+    parser.add_argument("--out", type=cwd_path, default="build/demo",
+                        help="folder for the scene, log, WAVs and PNG, relative to the current folder (default build/demo)")
     parser.add_argument("--face-analysis", choices=("consent", "signage", "off"), default="consent",
                         help="face analysis policy (default consent: only attendees who agreed)")
     parser.add_argument("--voice", action="store_true", help="play speech on the audio device instead of writing WAVs")
@@ -27,12 +28,16 @@ def run(args: argparse.Namespace) -> int:
     from ..link import Link, LinkError
     from ..orchestrator import LatestFrame, Perception, Settings
     from ..report import summarize, table, timeline_png
-    from ..runtime import describe_hello, greeting_session, load_inputs
+    from ..runtime import describe_hello, load_inputs
     from ..scene import demo_scene, short_scene
+    from ..session import Session
     from ..simulator import Simulator, SimulatorError
     from ..speech import Speaker, SpeechError
 
-    out = Path(args.out)
+    out = args.out
+    stale = _stale_simulator(args.firmware)
+    if stale:
+        print(f"demo: note: {stale}")
     scene = short_scene() if args.short else demo_scene()
     scenario, registry_path = scene.write(out)
     log_path = out / "interaction.jsonl"
@@ -63,19 +68,17 @@ def run(args: argparse.Namespace) -> int:
     log = InteractionLog(log_path)
     link = Link(sim.pty, reconnect=False)
     frames = LatestFrame(scene.camera(link.firmware_ms))  # the camera shows the scene at the firmware's time
-    stop = threading.Event()
+    session = Session("demo", link, inputs, log, frames=frames, perception=perception, speaker=speaker)
     try:
-        hello = link.open()
+        hello = session.open()
         log.write("session", mode="demo", firmware=args.firmware, hello=describe_hello(hello),
                   registry_rows=len(inputs.registry or []), face_policy=args.face_analysis)
         print(f"demo: link up: {describe_hello(hello)}")
-        summary = greeting_session(link, frames, inputs, perception, log, speaker, stop,
-                                   until_visits=len(scene.visitors), idle_after_s=0.5)
+        summary = session.run(until_visits=len(scene.visitors), idle_after_s=0.5)
     except LinkError as exc:
         raise CliError(f"link: {exc}") from None
     finally:
-        link.close()
-        frames.stop()
+        session.close()
         err = sim.stop()
         log.close()
     records = read_log(log_path)
@@ -92,7 +95,20 @@ def run(args: argparse.Namespace) -> int:
     print(f"log: {log_path}   timeline: {png}" + (f"   speech: {out / 'speech'}" if speaker and not args.voice else ""))
     if err:
         print(f"simulator said: {err}")
+    if session.stopped_early and summary.greeted == 0:
+        print("demo: ended by the operator before any greeting")
+        return 0
     if summary.greeted == 0:
         print("demo: FAILED: no visitor was greeted")
         return 1
     return 0
+
+
+def _stale_simulator(firmware: str) -> str | None:
+    """A note when the simulator binary in the repository's build folder is older than the firmware it was built from."""
+    from ..paths import REPO, stale_note
+    from ..simulator import BINARIES
+    sources = [REPO / "firmware" / "arduino" / "lib", REPO / "firmware" / "arduino" / "sim", REPO / "protocol"]
+    if firmware == "avr":
+        sources = [REPO / "firmware" / "arduino", REPO / "tools" / "simavr", REPO / "protocol"]
+    return stale_note(BINARIES[firmware], sources)

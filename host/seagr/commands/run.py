@@ -2,16 +2,17 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import threading
 from pathlib import Path
+
+from ..ports import PORT_HELP
 
 HELP = "greet visitors with the robot on a serial port (or --check the configuration)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of run."""
-    parser.add_argument("--port", help="serial port of the board, e.g. /dev/ttyACM0 (or a simulator's pty)")
+    parser.add_argument("--port", help=PORT_HELP)
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--camera", help="camera index (default 0 when no --video)")
     src.add_argument("--video", help="a video file, image file or folder of images instead of a camera")
@@ -33,6 +34,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="send GREET at most this long after zone entered (default 1000; the board waits 1500)")
     parser.add_argument("--minutes", type=float, help="stop after this many minutes (default: until Ctrl-C)")
     parser.add_argument("--check", action="store_true", help="validate every input and the configuration, then exit")
+    add_operator_arguments(parser)
+
+
+def add_operator_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of how the operator ends a run."""
+    parser.add_argument("--on-exit", choices=("stop", "standalone"), default="stop",
+                        help="on an orderly exit (Ctrl-C, q, --minutes, SIGTERM): stop = send STOP before closing, the "
+                             "robot stays still (default); standalone = leave the board greeting on its own")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,8 +59,9 @@ def run(args: argparse.Namespace) -> int:
     notes = []
     if not args.check and not args.port:
         problems.append("--port is required (or --check)")
-    if args.port and not Path(args.port).exists():
-        problems.append(f"--port {args.port}: no such device")
+    port_problem = _port_problem(args)
+    if port_problem:
+        problems.append(port_problem)
     if not args.attendees:
         notes.append("no --attendees: every visitor gets the neutral greeting and no face analysis under the consent policy")
     if not args.no_voice and shutil.which("espeak-ng") is None:
@@ -91,15 +101,28 @@ def run(args: argparse.Namespace) -> int:
     return _greet(args, inputs, source, perception, settings)
 
 
+def _port_problem(args: argparse.Namespace) -> str | None:
+    """The problem with --port (resolving auto), or None; args.port becomes the resolved port."""
+    from .. import ports
+    if not args.port:
+        return None
+    try:
+        args.port = ports.resolve(args.port)
+    except ports.PortError as exc:
+        return str(exc)
+    return ports.check(args.port)
+
+
 def _greet(args, inputs, source, perception, settings) -> int:
-    """Open the link and greet until Ctrl-C, --minutes, or SIGTERM."""
+    """Open the link and greet until Ctrl-C, q, --minutes, or SIGTERM; the summary, and STOP unless --on-exit standalone."""
     import time
 
     from ..cli import CliError
     from ..interaction_log import InteractionLog, load_salt
     from ..link import Link, LinkError
     from ..orchestrator import LatestFrame
-    from ..runtime import default_log_path, describe_hello, greeting_session
+    from ..runtime import default_log_path, describe_hello
+    from ..session import Session
     from ..speech import Speaker, SpeechError
 
     log_path = Path(args.log) if args.log else default_log_path()
@@ -111,31 +134,28 @@ def _greet(args, inputs, source, perception, settings) -> int:
         except SpeechError as exc:
             print(f"run: speech off: {exc}")
     frames = LatestFrame(source, pace_fps=args.video_fps if args.video else 0.0)
-    link = Link(args.port)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    session = Session("run", Link(args.port), inputs, log, frames=frames, perception=perception, speaker=speaker,
+                      on_exit=args.on_exit)
     if args.minutes:
-        timer = threading.Timer(args.minutes * 60.0, stop.set)
+        timer = threading.Timer(args.minutes * 60.0, session.stop.set)
         timer.daemon = True
         timer.start()
+    summary = None
+    t0 = time.monotonic()
     try:
         print(f"run: opening {args.port} and waiting for HELLO ...")
-        hello = link.open()
+        hello = session.open()
         if inputs.registry is not None:
             print(f"run: {len(inputs.registry)} attendees from {args.attendees} (loaded in {inputs.registry_ms:.0f} ms)")
-        print(f"run: link up: {describe_hello(hello)}; log {log_path}; Ctrl-C to stop")
+        print(f"run: link up: {describe_hello(hello)}; log {log_path}; Ctrl-C to end the run")
         log.write("session", mode="run", hello=describe_hello(hello), face_policy=settings.face_policy,
                   registry_rows=len(inputs.registry or []), cultures=inputs.catalogue.sources)
         t0 = time.monotonic()
-        summary = greeting_session(link, frames, inputs, perception, log, speaker, stop)
+        summary = session.run()
     except LinkError as exc:
         raise CliError(f"link: {exc}") from None
-    except KeyboardInterrupt:
-        stop.set()
-        summary = None
     finally:
-        link.close()
-        frames.stop()
+        session.close()
         log.close()
     if summary is not None:
         print(f"run: {summary.visits} visit(s), {summary.greeted} greeted, {summary.fallbacks} fallback(s) in "

@@ -1,0 +1,23 @@
+"""Latch STOP: through the control socket of a running seagr-host run, or else by opening the board's port (which resets an Uno) and sending STOP."""
+from __future__ import annotations
+
+import argparse
+
+from ..ports import PORT_HELP
+
+HELP = "latch STOP on the robot (a running seagr-host run, or the board on --port)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of stop."""
+    parser.add_argument("--port", help=PORT_HELP + "; default: the only running seagr-host run, else auto")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Send STOP and say where it went."""
+    from ..cli import CliError
+    from ..control import ControlError, operator_command
+    try:
+        return operator_command("stop", "stop", args.port)
+    except ControlError as exc:
+        raise CliError(str(exc)) from None

@@ -1,0 +1,118 @@
+"""One greeting session for run and demo, started and stopped in one order: link, operator controls (keys, control socket), orchestrator; an orderly exit sends STOP unless standalone."""
+from __future__ import annotations
+
+import contextlib
+import gc
+import signal
+import threading
+from typing import Any, Callable, Iterator
+
+from . import _protocol as P
+from .control import KEY_HELP, ControlError, ControlServer, KeyReader, Operator
+from .interaction_log import InteractionLog
+from .link import Link, LinkError
+from .orchestrator import LatestFrame, Orchestrator, Perception, Summary
+from .runtime import Inputs
+
+ON_EXIT = ("stop", "standalone")
+EXIT_TEXT = {
+    "stop": "STOP sent before closing: the board stays still (LED blinking 2 Hz) until seagr-host resume "
+            "or the next port open, which resets an Uno",
+    "standalone": "left standalone: the board greets on its own (its offline fallback) once it misses the host",
+}
+
+
+class Session:
+    """The parts of one greeting session; open(), run(), close() in that order (close is safe after a failed open)."""
+
+    def __init__(self, name: str, link: Link, inputs: Inputs, log: InteractionLog, *, frames: LatestFrame | None = None,
+                 perception: Perception | None = None, speaker: Any = None, on_exit: str = "stop",
+                 keys: bool = True, control: bool = True, echo: Callable[[str], None] = print) -> None:
+        if on_exit not in ON_EXIT:
+            raise ValueError(f"on_exit {on_exit!r} is not one of {', '.join(ON_EXIT)}")
+        self.name, self.link, self.inputs, self.log = name, link, inputs, log
+        self.frames, self.perception, self.speaker = frames, perception, speaker
+        self.on_exit, self.echo = on_exit, echo
+        self.stop = threading.Event()
+        self.interrupted = False  # a second Ctrl-C ended the session at once
+        self.stopped_early = False  # the operator (or a signal) ended the session, not its own end
+        self.operator = Operator(link, self.stop, echo)
+        self.orchestrator: Orchestrator | None = None
+        self._want_keys, self._want_control = keys, control
+        self._keys: KeyReader | None = None
+        self._control: ControlServer | None = None
+
+    def open(self) -> P.Hello:
+        """Open the link (waiting for HELLO), then start listening to the operator."""
+        hello = self.link.open()
+        if self._want_control:
+            try:
+                self._control = ControlServer(self.link.port, self.operator)
+            except (ControlError, OSError) as exc:
+                self.echo(f"{self.name}: no control socket, seagr-host stop cannot reach this session: {exc}")
+        if self._want_keys and KeyReader.usable():
+            self._keys = KeyReader(self.operator)
+            self.echo(f"{self.name}: {KEY_HELP}")
+        return hello
+
+    def run(self, until_visits: int | None = None, idle_after_s: float = 0.0) -> Summary:
+        """Greet until stop (Ctrl-C, SIGTERM, the quit key, seagr-host quit) or until_visits visitors have left."""
+        self.orchestrator = Orchestrator(self.link, self.frames, self.inputs.registry, self.inputs.catalogue,
+                                         self.perception, self.log, self.inputs.settings, speaker=self.speaker,
+                                         echo=self.echo)
+        with self._signals():
+            try:
+                summary = self.orchestrator.run(self.stop, until_visits=until_visits, idle_after_s=idle_after_s)
+            except KeyboardInterrupt:
+                self.interrupted = True
+                summary = self.orchestrator.summary
+        self.stopped_early = self.stop.is_set()
+        return summary
+
+    @contextlib.contextmanager
+    def _signals(self) -> Iterator[None]:
+        """SIGINT and SIGTERM end the session in order; a second SIGINT ends it at once."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def on_sigint(signum: int, frame: Any) -> None:
+            """First Ctrl-C: orderly stop; the next one interrupts."""
+            if self.stop.is_set():
+                raise KeyboardInterrupt
+            self.stop.set()
+            self.echo(f"{self.name}: stopping (Ctrl-C again to quit at once)")
+
+        old_int = signal.signal(signal.SIGINT, on_sigint)
+        old_term = signal.signal(signal.SIGTERM, lambda *_: self.stop.set())
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
+
+    def close(self) -> None:
+        """Stop listening to the operator, send STOP unless standalone, close the link, the frames and perception."""
+        self.stop.set()
+        if self._keys is not None:
+            self._keys.close()
+            self._keys = None
+        if self._control is not None:
+            self._control.close()
+            self._control = None
+        if self.link.up:
+            if self.on_exit == "stop":
+                try:
+                    self.link.command(P.Stop())
+                    self.echo(f"{self.name}: {EXIT_TEXT['stop']}")
+                except LinkError as exc:
+                    self.echo(f"{self.name}: STOP not sent ({exc}): the board falls back to greeting on its own")
+            else:
+                self.echo(f"{self.name}: {EXIT_TEXT['standalone']}")
+        self.link.close()
+        if self.frames is not None:
+            self.frames.stop()
+        if self.perception is not None:
+            self.perception.close()  # zxing-cpp and LiteRT objects go before the interpreter does
+        self.orchestrator = None
+        gc.collect()
