@@ -60,7 +60,7 @@ def test_run_check_passes_good_inputs_and_flags_bad_ones(tmp_path):
     p = host("run", "--check", "--cultures", bad, "--video", tmp_path / "missing.mp4", "--port", "/dev/nonexistent-tty")
     assert p.returncode != 0
     assert f"{bad}: country[0]: culture: 'klingon'" in p.stdout
-    assert "missing.mp4" in p.stdout and "--port /dev/nonexistent-tty: no such device" in p.stdout
+    assert "missing.mp4" in p.stdout and "/dev/nonexistent-tty: no such port: is the board plugged in?" in p.stdout
     p = host("run", "--video", frames)
     assert p.returncode == 2 and "--port is required" in p.stderr
 

@@ -1,0 +1,353 @@
+"""The operator's controls against the firmware simulator over a real pty: STOP/RESUME by key, by seagr-host stop/resume (socket or port), orderly and killed exits, ports."""
+from __future__ import annotations
+
+import os
+import re
+import select
+import signal
+import stat
+import subprocess
+import sys
+import termios
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from seagr import _protocol as P
+from seagr import control, ports
+from seagr.link import Link
+from seagr.simulator import Simulator, exists
+
+ROOT = Path(__file__).resolve().parents[1]
+HOST = Path(sys.executable).parent / "seagr-host"
+needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
+
+
+class Host:
+    """seagr-host as a child process whose output is collected on a thread; on a pty when tty=True (keys)."""
+
+    def __init__(self, *args, tty: bool = False, cwd: Path = ROOT) -> None:
+        argv = [str(HOST), *map(str, args)]
+        self.text = ""
+        self._lock = threading.Lock()
+        if tty:
+            self.master, self.slave = os.openpty()
+            self.proc = subprocess.Popen(argv, stdin=self.slave, stdout=self.slave, stderr=self.slave, cwd=cwd,
+                                         start_new_session=True)
+            self._fd = self.master
+        else:
+            self.master = self.slave = None
+            self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                         stderr=subprocess.STDOUT, cwd=cwd)
+            self._fd = self.proc.stdout.fileno()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        """Collect everything the child writes."""
+        while True:
+            try:
+                ready, _, _ = select.select([self._fd], [], [], 0.1)
+                if not ready:
+                    if self.proc.poll() is not None and self.master is None:
+                        return
+                    continue
+                data = os.read(self._fd, 4096)
+            except OSError:
+                return
+            if not data:
+                return
+            with self._lock:
+                self.text += data.decode("utf-8", "replace")
+
+    def output(self) -> str:
+        with self._lock:
+            return self.text
+
+    def wait_for(self, needle: str, timeout_s: float = 60.0) -> str:
+        """Wait until needle appears in the output; the output (AssertionError with it on timeout)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if needle in self.output():
+                return self.output()
+            if self.proc.poll() is not None:
+                time.sleep(0.2)
+                break
+            time.sleep(0.05)
+        assert needle in self.output(), f"{needle!r} not in:\n{self.output()}"
+        return self.output()
+
+    def key(self, k: str) -> None:
+        os.write(self.master, k.encode())
+
+    def finish(self, timeout_s: float = 30.0) -> int:
+        rc = self.proc.wait(timeout_s)
+        time.sleep(0.2)
+        return rc
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+        for fd in (self.master, self.slave):
+            if fd is not None:
+                os.close(fd)
+
+
+def host(*args, timeout=60, cwd=ROOT):
+    """Run seagr-host to its end; the completed process (text)."""
+    return subprocess.run([str(HOST), *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=cwd)
+
+
+@pytest.fixture
+def frames(tmp_path):
+    """A folder with one empty-room JPEG: run needs a source; no badge, no face."""
+    import cv2
+    from seagr.scene import background
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "f0001.jpg"), background())
+    return folder
+
+
+def board_status(sim: Simulator) -> P.Status:
+    """STATUS read over a fresh link (the simulator runs with --no-reset-on-open, so the board keeps its state)."""
+    link = Link(sim.pty, reconnect=False)
+    try:
+        link.open()
+        return link.status()
+    finally:
+        link.close()
+
+
+def head_moves_after(sim: Simulator, since_line: int) -> list[int]:
+    """Head servo pulses traced since line number since_line."""
+    return [int(x.split()[4]) for x in sim.trace()[since_line:] if x.startswith("T ") and x.split()[2:4] == ["servo", "0"]]
+
+
+def no_leak_no_traceback(text: str) -> None:
+    assert "nanobind" not in text and "leaked" not in text and "Traceback" not in text, text
+
+
+# --- STOP/RESUME through the control socket of a running run ------------------------------------
+
+@needs_fwsim
+def test_stop_and_resume_reach_a_running_run_and_ctrl_c_exits_in_order(tmp_path, frames):
+    with Simulator("native", reset_on_open=False) as sim:
+        run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+        try:
+            run.wait_for("run: link up")
+            sock = control.socket_path(sim.pty)
+            assert stat.S_IMODE(sock.stat().st_mode) == 0o600 and stat.S_IMODE(sock.parent.stat().st_mode) == 0o700
+            p = host("stop")
+            assert p.returncode == 0, p.stdout + p.stderr
+            assert f"the seagr-host session on {sim.pty} answered: ok: STOP latched" in p.stdout
+            assert control.ask_session(sim.pty, "status")[1].startswith("ok: STOP latched, gate stopped")
+            run.wait_for("stopped (gate stopped")
+            p = host("resume", "--port", sim.pty)
+            assert p.returncode == 0 and "answered: ok: resumed" in p.stdout, p.stdout + p.stderr
+            assert control.ask_session(sim.pty, "status")[1].startswith("ok: running")
+            run.wait_for("resumed (gate")
+            run.proc.send_signal(signal.SIGINT)
+            assert run.finish() == 0
+            out = run.output()
+            assert "run: stopping" in out and "STOP sent before closing" in out
+            assert re.search(r"run: \d+ visit\(s\), \d+ greeted, \d+ fallback\(s\) in", out), out
+            no_leak_no_traceback(out)
+            assert not sock.exists(), "the socket goes with the session"
+        finally:
+            run.close()
+        assert board_status(sim).flags & P.StatusFlag.LATCHED, "STOP reached the board before the port closed"
+
+
+@needs_fwsim
+def test_on_exit_standalone_leaves_the_board_greeting_on_its_own(tmp_path, frames):
+    with Simulator("native", reset_on_open=False, trace=True) as sim:
+        run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl",
+                   "--on-exit", "standalone")
+        try:
+            run.wait_for("run: link up")
+            run.proc.send_signal(signal.SIGTERM)
+            assert run.finish() == 0
+            assert "left standalone: the board greets on its own" in run.output()
+            no_leak_no_traceback(run.output())
+        finally:
+            run.close()
+        mark = len(sim.trace())
+        sim.send("distance 1500")
+        deadline = time.monotonic() + 8.0
+        while time.monotonic() < deadline and len(set(head_moves_after(sim, mark))) < 3:
+            time.sleep(0.1)
+        assert len(set(head_moves_after(sim, mark))) >= 3, "the board nodded on its own (offline fallback)"
+        st = board_status(sim)
+        assert not st.flags & P.StatusFlag.LATCHED and st.fallbacks >= 1
+
+
+@needs_fwsim
+def test_a_killed_run_leaves_the_board_to_its_fallback(tmp_path, frames):
+    with Simulator("native", reset_on_open=False, trace=True) as sim:
+        run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+        try:
+            run.wait_for("run: link up")
+            sock = control.socket_path(sim.pty)
+            run.proc.kill()
+            run.finish()
+        finally:
+            run.close()
+        assert sock.exists(), "a killed run cannot clean up"
+        mark = len(sim.trace())
+        sim.send("distance 1500")
+        deadline = time.monotonic() + 8.0
+        while time.monotonic() < deadline and len(set(head_moves_after(sim, mark))) < 3:
+            time.sleep(0.1)
+        assert len(set(head_moves_after(sim, mark))) >= 3, "the board greets on its own"
+        assert sim.pty not in control.sessions(), "a stale socket is no session"
+        assert board_status(sim).fallbacks >= 1
+
+
+# --- stop/resume with no run: the command opens the port ------------------------------------------
+
+@needs_fwsim
+def test_stop_without_a_run_opens_the_port_and_latches_then_resume_clears_it():
+    with Simulator("native", reset_on_open=False, trace=True) as sim:
+        p = host("stop", "--port", sim.pty)
+        assert p.returncode == 0, p.stdout + p.stderr
+        assert f"no seagr-host run holds {sim.pty}: opening it. Opening an Uno's port resets the board" in p.stdout
+        assert f"STOP latched on {sim.pty}" in p.stdout
+        mark = len(sim.trace())
+        sim.send("distance 1500")
+        time.sleep(3.0)
+        assert len(set(head_moves_after(sim, mark))) <= 1, "latched: no greeting of its own"
+        assert board_status(sim).flags & P.StatusFlag.LATCHED
+        p = host("resume", "--port", sim.pty)
+        assert p.returncode == 0 and f"{sim.pty} resumed" in p.stdout, p.stdout + p.stderr
+        assert "which clears STOP by itself" in p.stdout
+        assert not board_status(sim).flags & P.StatusFlag.LATCHED
+
+
+# --- keys on a terminal ---------------------------------------------------------------------------
+
+@needs_fwsim
+def test_keys_on_a_terminal_stop_resume_and_quit(tmp_path, frames):
+    with Simulator("native", reset_on_open=False) as sim:
+        run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl", tty=True)
+        try:
+            run.wait_for("run: link up")
+            assert "keys: s or space = STOP (latched), r = resume, q = quit" in run.output()
+            run.key("s")
+            run.wait_for("operator (key 's'): STOP latched")
+            run.wait_for("stopped (gate stopped")
+            assert board_flags_via_socket(sim.pty).startswith("ok: STOP latched")
+            run.key("r")
+            run.wait_for("operator (key 'r'): resumed")
+            run.key(" ")
+            run.wait_for("operator (key space): STOP latched")
+            run.key("q")
+            assert run.finish() == 0
+            out = run.output()
+            assert "STOP sent before closing" in out and "visit(s)" in out
+            no_leak_no_traceback(out)
+            assert termios.tcgetattr(run.slave)[3] & termios.ICANON, "the terminal is given back in line mode"
+        finally:
+            run.close()
+
+
+def board_flags_via_socket(port: str) -> str:
+    """The running session's answer to status."""
+    return control.ask_session(port, "status")[1]
+
+
+@needs_fwsim
+def test_demo_stop_key_holds_the_robot_and_quit_ends_it(tmp_path):
+    demo = Host("demo", "--short", "--no-voice", "--out", tmp_path / "demo", tty=True)
+    try:
+        demo.wait_for("demo: link up", timeout_s=120)
+        demo.key("s")
+        demo.wait_for("operator (key 's'): STOP latched")
+        time.sleep(4.0)  # the visitor walks in at about 1.4 s: no greeting while latched
+        demo.key("q")
+        assert demo.finish(60) == 0
+        out = demo.output()
+        assert "zone entered at" not in out and "gesture bow started" not in out and "greeting 1:" not in out
+        assert "demo: ended by the operator before any greeting" in out
+        no_leak_no_traceback(out)
+    finally:
+        demo.close()
+
+
+# --- the control socket's folder ------------------------------------------------------------------
+
+def test_control_folder_is_owner_only_and_refused_when_open(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    folder = control.runtime_dir()
+    assert folder == tmp_path / "seagr" and stat.S_IMODE(folder.stat().st_mode) == 0o700
+    folder.chmod(0o755)
+    with pytest.raises(control.ControlError, match="open to other users"):
+        control.runtime_dir()
+    folder.chmod(0o700)
+    assert control.socket_path("/dev/ttyACM0").name == "run-dev_ttyACM0.sock"
+
+
+# --- finding the board ----------------------------------------------------------------------------
+
+def _port(device, vid=None, pid=None, description="n/a"):
+    """A pyserial ListPortInfo as list_ports makes them."""
+    from serial.tools.list_ports_common import ListPortInfo
+    info = ListPortInfo(device, skip_link_detection=True)
+    info.vid, info.pid, info.description = vid, pid, description
+    return info
+
+
+def test_likely_boards_are_marked_and_auto_picks_the_only_one():
+    found = ports.listing([_port("/dev/ttyS0"), _port("/dev/ttyUSB0", 0x1A86, 0x7523, "USB2.0-Serial"),
+                           _port("/dev/ttyACM1", 0x046D, 0xC52B, "a mouse receiver")])
+    assert [p.device for p in found][0] == "/dev/ttyUSB0", "likely boards first"
+    assert "1A86:7523" in ports.describe(found[0]) and "likely board: CH340 clone" in ports.describe(found[0])
+    assert "not a known Uno id" in ports.describe(found[1])
+    assert ports.resolve("auto", found) == "/dev/ttyUSB0"
+    assert ports.resolve("/dev/ttyX", found) == "/dev/ttyX"
+    two = ports.listing([_port("/dev/ttyACM0", 0x2341, 0x0043, "Arduino Uno"), _port("/dev/ttyUSB0", 0x0403, 0x6001)])
+    with pytest.raises(ports.PortError, match=r"2 likely boards .*/dev/ttyACM0 2341:0043.*/dev/ttyUSB0 0403:6001.*give one with --port"):
+        ports.resolve("auto", two)
+    with pytest.raises(ports.PortError, match=r"no port with a known Uno or clone USB id \(ports: /dev/ttyS0 -\)"):
+        ports.resolve("auto", ports.listing([_port("/dev/ttyS0")]))
+
+
+def test_port_problems_are_worded_once():
+    import errno
+    import serial
+    denied = serial.SerialException(errno.EACCES, "could not open port /dev/ttyACM0: [Errno 13] Permission denied: '/dev/ttyACM0'")
+    assert str(ports.open_error("/dev/ttyACM0", denied)) == (
+        "/dev/ttyACM0: permission denied: add your user to the dialout group (sudo usermod -aG dialout $USER), "
+        "then log out and back in")
+    busy = serial.SerialException(errno.EAGAIN, "Could not exclusively lock port /dev/ttyACM0: [Errno 11] Resource temporarily unavailable")
+    assert ports.open_error("/dev/ttyACM0", busy).kind == "busy"
+    gone = serial.SerialException(errno.ENOENT, "could not open port /dev/ttyACM9: [Errno 2] No such file or directory")
+    assert ports.open_error("/dev/ttyACM9", gone).kind == "missing"
+
+
+@needs_fwsim
+def test_every_command_words_a_port_problem_the_same(frames):
+    missing = "/dev/ttyNOPE0: no such port: is the board plugged in? (seagr-host ports lists the serial ports)"
+    for argv in (["run", "--port", "/dev/ttyNOPE0", "--video", frames, "--no-voice"],
+                 ["calibrate", "--port", "/dev/ttyNOPE0"], ["doctor", "--port", "/dev/ttyNOPE0"],
+                 ["stop", "--port", "/dev/ttyNOPE0"], ["resume", "--port", "/dev/ttyNOPE0"]):
+        p = host(*argv)
+        assert p.returncode == 2 and missing in p.stderr, (argv, p.stdout, p.stderr)
+    master, slave = os.openpty()
+    silent = os.ttyname(slave)
+    try:
+        for argv in (["calibrate", "--port", silent], ["doctor", "--port", silent], ["stop", "--port", silent]):
+            p = host(*argv)
+            assert p.returncode == 2 and f"{silent}: not a SEAGR board: no HELLO within" in p.stderr, (argv, p.stderr)
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_ports_command_lists_and_says_what_auto_picks():
+    p = host("ports")
+    assert p.returncode == 0, p.stderr
+    assert "ports: --port auto" in p.stdout
