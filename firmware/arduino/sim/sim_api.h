@@ -55,6 +55,10 @@ double sim_distance_mm(void);
 /* Sonar fault: SIM_FAULT_NONE, _NOECHO (never an echo) or _STUCK (echo line stuck high). */
 void sim_set_fault(int kind);
 
+/* The e-stop loop on D7: 1 closed (pin held low by the normally-closed button), 0 open (the pull-up reads high).
+ * Kept across power-on and reset (it is wiring outside the board); closed until set. */
+void sim_set_estop_closed(int closed);
+
 /* Bytes from the host: queued and delivered to the board's receive buffer at the wire rate; returns bytes queued. */
 size_t sim_feed(const uint8_t *data, size_t n);
 
@@ -83,6 +87,9 @@ uint64_t sim_min_trigger_gap_us(void);
 uint32_t sim_eeprom_read(uint32_t addr);
 void sim_eeprom_poke(uint32_t addr, uint32_t value);
 void sim_eeprom_fail(int fail);
+
+/* EEPROM byte writes started since power on. A reset during a write leaves that byte erased (0xFF). */
+uint64_t sim_eeprom_writes(void);
 
 /* Status LED, gate state now, and the number of hal_servo_write_us calls so far. */
 int sim_led(void);

@@ -10,10 +10,7 @@
 #include "seagr_sonar.h"     /* seagr_sonar_* */
 #include "seagr_util.h"      /* seagr_reached, seagr_elapsed, seagr_sat_inc, SEAGR_ROM */
 
-#define FALLBACK_Q15 27853u     /* alpha = beta = 0.85 for g_neutral */
 #define CLOSE_READINGS 2u       /* consecutive raw readings below d_min that mean too close */
-#define FALLBACK_TIMEOUT 1u     /* FALLBACK_USED detail: no GREET within host_timeout_ms */
-#define FALLBACK_NO_HOST 2u     /* FALLBACK_USED detail: host lost */
 
 uint16_t seagr_core_extra_capabilities;
 void (*seagr_core_gate_hook)(uint8_t from, uint8_t to, uint32_t now_us);
@@ -30,7 +27,11 @@ static struct core {
     uint8_t close_count;     /* consecutive raw readings below d_min */
     uint8_t visit;           /* the zone was entered and the visitor has not left */
     uint8_t greeted;         /* this visit had its greeting */
-    uint8_t latched;         /* STOP latch */
+    uint8_t latched;         /* the host's STOP latch (RESUME clears it) */
+    uint8_t estop;           /* e-stop latch: the loop opened and has not been closed for estop_release_ms */
+    uint8_t estop_open;      /* the loop reads open now (before debouncing) */
+    uint8_t must_leave;      /* someone was inside at boot or at the e-stop's release: no greeting until they leave */
+    uint8_t first_reading;   /* the first ping after boot decides whether someone was inside */
     uint8_t host_online;
     uint8_t config_default;  /* running on defaults (not loaded from EEPROM) */
     uint8_t out;             /* nobody within d_max + hysteresis since out_since_us */
@@ -38,6 +39,8 @@ static struct core {
     uint8_t saving;          /* CONFIG_SAVE writing image[save_at...] */
     uint8_t rest_pending;    /* the calibration changed: glide to the changed rest pose next tick */
     uint8_t save_at;
+    uint8_t slot;            /* EEPROM slot holding the configuration in force (or the one to keep) */
+    uint8_t seq;             /* its sequence number */
     uint16_t greetings;
     uint16_t fallbacks;
     uint16_t step_backs;
@@ -51,6 +54,7 @@ static struct core {
     uint32_t out_since_us;
     uint32_t last_host_us;
     uint32_t next_heartbeat_us;
+    uint32_t estop_since_us; /* when the loop's raw reading last changed */
     uint8_t image[SEAGR_CONFIG_IMAGE_BYTES];  /* EEPROM image being saved */
 } core;
 
@@ -119,7 +123,7 @@ static void fallback(uint8_t why)
     seagr_rom_copy(&c, &CULTURES[SEAGR_CULTURE_NEUTRAL], sizeof c);
     seagr_sat_inc(&core.fallbacks);
     event(SEAGR_EVENT_KIND_FALLBACK_USED, why);
-    greet(c.gesture, c.amplitude_deg, c.duration_ms, FALLBACK_Q15, FALLBACK_Q15);
+    greet(c.gesture, c.amplitude_deg, c.duration_ms, SEAGR_Q15_FALLBACK, SEAGR_Q15_FALLBACK);
 }
 
 /* Where the gate goes when a too-close, fault or STOP episode ends. */
@@ -144,6 +148,18 @@ static void gate_step(seagr_sonar_result_t r)
     }
     core.out = out;
     bool left = out && seagr_elapsed(now, core.out_since_us) >= (uint32_t)cfg->leave_ms * 1000u;
+    if (core.first_reading && (r.flags & SEAGR_SONAR_READING)) {
+        core.first_reading = 0;  /* nobody within d_max + hysteresis on the first ping: nobody was inside at boot */
+        if (r.raw_mm == 0u || r.raw_mm > (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm) {
+            core.must_leave = 0;
+        }
+    }
+    if (left) {
+        core.must_leave = 0;
+    }
+    if (core.estop) {
+        return;  /* the e-stop outranks everything: no step-back, no greeting, nothing moves */
+    }
     bool fault = core.sonar.fault != SEAGR_SONAR_OK;
     if (fault) {
         core.close_count = 0; /* readings before a fault are no evidence (else too close <-> fault every tick) */
@@ -184,7 +200,7 @@ static void gate_step(seagr_sonar_result_t r)
         }
         break;
     case SEAGR_GATE_STATE_IDLE:
-        if (d_mm >= cfg->d_min_mm && d_mm <= cfg->d_max_mm) {
+        if (!core.must_leave && d_mm >= cfg->d_min_mm && d_mm <= cfg->d_max_mm) {
             go(SEAGR_GATE_STATE_ENTERING);
         }
         break;
@@ -201,9 +217,9 @@ static void gate_step(seagr_sonar_result_t r)
         if (core.latched) {
             go(SEAGR_GATE_STATE_STOPPED);  /* never greet while latched, however the gate got here */
         } else if (!core.host_online) {
-            fallback(FALLBACK_NO_HOST);
+            fallback(SEAGR_FALLBACK_REASON_NO_HOST);
         } else if (seagr_elapsed(now, core.state_since_us) >= (uint32_t)cfg->host_timeout_ms * 1000u) {
-            fallback(FALLBACK_TIMEOUT);
+            fallback(SEAGR_FALLBACK_REASON_TIMEOUT);
         }
         break;
     default:
@@ -228,7 +244,8 @@ static void send_status(void)
     uint8_t flags = (uint8_t)((core.host_online ? SEAGR_STATUS_FLAG_HOST_ONLINE : 0u) |
                               (core.latched ? SEAGR_STATUS_FLAG_LATCHED : 0u) |
                               (core.sonar.fault ? SEAGR_STATUS_FLAG_SENSOR_FAULT : 0u) |
-                              (core.config_default ? SEAGR_STATUS_FLAG_CONFIG_DEFAULT : 0u));
+                              (core.config_default ? SEAGR_STATUS_FLAG_CONFIG_DEFAULT : 0u) |
+                              (core.estop ? SEAGR_STATUS_FLAG_ESTOP_OPEN : 0u));
     seagr_status_msg_t st = {core.gate, flags, core.sonar.filtered_mm, core.uptime_ms,
                              l->rx_crc_errors, l->rx_cobs_errors, l->rx_oversize, l->rx_short,
                              l->nacks_sent, l->duplicates, core.sonar.timeouts, core.sonar.stuck,
@@ -251,7 +268,7 @@ static void send_config(uint8_t key, uint8_t index)
 /* Why a command that moves servos (calibration, defaults) may not run now; 0 when it may. */
 static uint8_t motion_config_refusal(void)
 {
-    if (core.latched) {
+    if (core.latched || core.estop) {
         return SEAGR_NACK_REASON_STOPPED;
     }
     if (core.gate != SEAGR_GATE_STATE_IDLE && core.gate != SEAGR_GATE_STATE_FAULT) {
@@ -274,7 +291,7 @@ static void on_greet(const seagr_greet_msg_t *g)
         reason = SEAGR_NACK_REASON_BAD_BETA;
     } else if (g->tone > SEAGR_TONE_MAX) {
         reason = SEAGR_NACK_REASON_BAD_TONE;
-    } else if (core.latched) {
+    } else if (core.latched || core.estop) {
         reason = SEAGR_NACK_REASON_STOPPED;
     } else if (core.gate != SEAGR_GATE_STATE_ENGAGED) {
         reason = SEAGR_NACK_REASON_WRONG_STATE;
@@ -295,7 +312,7 @@ static void on_greet(const seagr_greet_msg_t *g)
     greet(gesture, amplitude_deg, duration_ms, g->alpha_q15, g->beta_q15);
 }
 
-/* STOP: abort, rest and latch (a running step-back keeps going). */
+/* STOP: abort, rest and latch (a running step-back keeps going; under the e-stop nothing moves). */
 static void on_stop(void)
 {
     seagr_link_answer(&core.link, 0u);
@@ -303,15 +320,15 @@ static void on_stop(void)
         return;
     }
     core.latched = 1;
-    if (core.gate != SEAGR_GATE_STATE_TOO_CLOSE) {
+    if (core.gate != SEAGR_GATE_STATE_TOO_CLOSE && !core.estop) {
         abort_to(SEAGR_GATE_STATE_STOPPED);
         start_plain(SEAGR_GESTURE_REST);
         seagr_motion_base_stop(&core.motion, &core.cfg);
     }
-    event(SEAGR_EVENT_KIND_STOPPED, 0u);
+    event(SEAGR_EVENT_KIND_STOPPED, SEAGR_STOP_REASON_HOST);
 }
 
-/* RESUME: clear the latch. */
+/* RESUME: clear the host's latch (the e-stop's stays until its loop is closed). */
 static void on_resume(void)
 {
     seagr_link_answer(&core.link, 0u);
@@ -319,10 +336,57 @@ static void on_resume(void)
         return;
     }
     core.latched = 0;
-    if (core.gate == SEAGR_GATE_STATE_STOPPED) {
+    if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.estop) {
         go(settled_state());
     }
     event(SEAGR_EVENT_KIND_RESUMED, 0u);
+}
+
+/* The loop opened: latch, stop the motion where it is (every joint holds its pulse) and stop the base. */
+static void estop_trip(void)
+{
+    core.estop = 1;
+    core.rest_pending = 0;
+    if (core.gate != SEAGR_GATE_STATE_STOPPED) {
+        abort_to(SEAGR_GATE_STATE_STOPPED);
+    }
+    seagr_motion_hold(&core.motion, &core.cfg);
+    event(SEAGR_EVENT_KIND_ESTOP_OPEN, 0u);
+    event(SEAGR_EVENT_KIND_STOPPED, SEAGR_STOP_REASON_ESTOP);
+}
+
+/* The loop stayed closed for estop_release_ms: release to idle (unless the host's latch holds it).
+ * Nothing moves until a gesture starts, and a visitor inside must leave and come back first. */
+static void estop_release(void)
+{
+    core.estop = 0;
+    core.must_leave = (uint8_t)(core.must_leave | !core.out);
+    seagr_motion_rebase(&core.motion, &core.cfg);  /* the next motion starts from the held pose */
+    if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.latched) {
+        go(SEAGR_GATE_STATE_IDLE);
+    }
+    event(SEAGR_EVENT_KIND_ESTOP_RELEASED, 0u);
+}
+
+/* Debounce the e-stop loop (estop_enabled 0 reads it as closed): open for estop_debounce_ms trips,
+ * closed for estop_release_ms without a break releases. Returns true when the latch changed. */
+static bool estop_step(void)
+{
+    bool open = core.cfg.estop_enabled && !hal_estop_closed();
+    if (open != (bool)core.estop_open) {
+        core.estop_open = open;
+        core.estop_since_us = core.now_us;
+    }
+    uint32_t held_us = seagr_elapsed(core.now_us, core.estop_since_us);
+    if (!core.estop && open && held_us >= SEAGR_ESTOP_DEBOUNCE_MS * 1000ul) {
+        estop_trip();
+        return true;
+    }
+    if (core.estop && !open && held_us >= SEAGR_ESTOP_RELEASE_MS * 1000ul) {
+        estop_release();
+        return true;
+    }
+    return false;
 }
 
 /* CONFIG_SET: one value, all or nothing; calibration changes move the servos to their changed rest pose. */
@@ -354,7 +418,7 @@ static void on_config_save(void)
         seagr_link_answer(&core.link, SEAGR_NACK_REASON_WRONG_STATE);
         return;
     }
-    seagr_config_to_image(&core.cfg, core.image);
+    seagr_config_to_image(&core.cfg, (uint8_t)(core.seq + 1u), core.image);  /* into the other slot */
     core.saving = 1;
     core.save_at = 0;
     seagr_link_answer(&core.link, SEAGR_ANSWER_PENDING);
@@ -442,30 +506,35 @@ static void dispatch(void)
     }
 }
 
-/* Write the pending EEPROM image one byte per tick (only bytes that differ), then verify and answer. */
+/* Write the pending image into the slot not in force, one byte per tick, only the bytes that differ,
+ * in address order (the CRC last); then verify, make it the slot in force and answer. A reset before
+ * the last byte leaves this slot invalid and the other one in force. */
 static void save_step(void)
 {
     if (!core.saving || !hal_eeprom_ready()) {
         return;
     }
+    uint16_t base = SEAGR_CONFIG_SLOT_ADDR(core.slot ^ 1u);
     while (core.save_at < SEAGR_CONFIG_IMAGE_BYTES &&
-           hal_eeprom_read((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + core.save_at)) == core.image[core.save_at]) {
+           hal_eeprom_read((uint16_t)(base + core.save_at)) == core.image[core.save_at]) {
         core.save_at++;
     }
     if (core.save_at < SEAGR_CONFIG_IMAGE_BYTES) {
-        hal_eeprom_write((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + core.save_at), core.image[core.save_at]);
+        hal_eeprom_write((uint16_t)(base + core.save_at), core.image[core.save_at]);
         core.save_at++;
         return;
     }
     uint8_t reason = 0;
     for (uint8_t i = 0; i < SEAGR_CONFIG_IMAGE_BYTES; i++) {
-        if (hal_eeprom_read((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + i)) != core.image[i]) {
+        if (hal_eeprom_read((uint16_t)(base + i)) != core.image[i]) {
             reason = SEAGR_NACK_REASON_EEPROM;
         }
     }
     core.saving = 0;
     if (reason == 0u) {
         core.config_default = 0;
+        core.slot ^= 1u;
+        core.seq = seagr_config_image_seq(core.image);
     }
     seagr_link_answer_late(&core.link, reason);
 }
@@ -489,7 +558,7 @@ static void link_timers(void)
     }
 }
 
-/* Status LED: fault 5 Hz, stopped 2 Hz, host offline 1 Hz, someone engaged steady, idle a blip every 2 s.
+/* Status LED: e-stop 10 Hz, fault 5 Hz, stopped 2 Hz, host offline 1 Hz, someone engaged steady, idle a blip every 2 s.
  * Evaluated every 10 ms only (its divisions are slow on the AVR). */
 static void led_step(void)
 {
@@ -500,7 +569,9 @@ static void led_step(void)
     core.led_ms = t;
     uint8_t g = core.gate;
     bool on;
-    if (g == SEAGR_GATE_STATE_FAULT) {
+    if (core.estop) {
+        on = (t / 50u) & 1u;  /* e-stop: 10 Hz */
+    } else if (g == SEAGR_GATE_STATE_FAULT) {
         on = (t / 100u) & 1u;
     } else if (g == SEAGR_GATE_STATE_STOPPED) {
         on = (t / 250u) & 1u;
@@ -518,6 +589,38 @@ static void led_step(void)
     }
 }
 
+/* Read n EEPROM bytes from addr into core.image. */
+static void read_image(uint16_t addr, uint8_t n)
+{
+    for (uint8_t i = 0; i < n; i++) {
+        core.image[i] = hal_eeprom_read((uint16_t)(addr + i));
+    }
+}
+
+/* The configuration in force at boot: the valid slot with the newer sequence number, else a firmware 1.0
+ * image, else the defaults. */
+static void load_config(void)
+{
+    bool found = false;
+    for (uint8_t slot = 0; slot < SEAGR_CONFIG_SLOTS; slot++) {
+        read_image(SEAGR_CONFIG_SLOT_ADDR(slot), SEAGR_CONFIG_IMAGE_BYTES);
+        uint8_t seq = seagr_config_image_seq(core.image);
+        if ((!found || (int8_t)(uint8_t)(seq - core.seq) > 0) && seagr_config_from_image(core.image, &core.cfg)) {
+            found = true;
+            core.slot = slot;
+            core.seq = seq;
+        }
+    }
+    if (found) {
+        return;
+    }
+    read_image(SEAGR_CONFIG_LEGACY_ADDR, SEAGR_CONFIG_LEGACY_IMAGE_BYTES);
+    if (!seagr_config_from_legacy(core.image, &core.cfg)) {
+        seagr_config_defaults(&core.cfg);
+        core.config_default = 1;
+    }
+}
+
 /* Reset every piece of state, load the configuration, put the servos at rest and send HELLO. */
 void seagr_core_init(uint32_t now_us)
 {
@@ -527,14 +630,10 @@ void seagr_core_init(uint32_t now_us)
     core.state_since_us = now_us;
     core.next_heartbeat_us = now_us + SEAGR_HEARTBEAT_MS * 1000ul;
     seagr_link_init(&core.link);
-    uint8_t image[SEAGR_CONFIG_IMAGE_BYTES];
-    for (uint8_t i = 0; i < SEAGR_CONFIG_IMAGE_BYTES; i++) {
-        image[i] = hal_eeprom_read((uint16_t)(SEAGR_CONFIG_EEPROM_ADDR + i));
-    }
-    if (!seagr_config_from_image(image, &core.cfg)) {
-        seagr_config_defaults(&core.cfg);
-        core.config_default = 1;
-    }
+    load_config();
+    core.must_leave = 1;     /* until the first ping shows nobody inside, or whoever is there leaves */
+    core.first_reading = 1;
+    core.estop_since_us = now_us;
     seagr_motion_init(&core.motion, &core.cfg, now_us);
     seagr_sonar_init(&core.sonar, now_us);
     hal_led(false);
@@ -583,6 +682,7 @@ void seagr_core_tick(uint32_t now_us)
     }
     seagr_sonar_result_t r = seagr_sonar_tick(&core.sonar, now_us);
     uint8_t before = core.gate;
+    busy = estop_step() || busy;
     gate_step(r);
     busy = busy || core.gate != before;
     if (r.flags & SEAGR_SONAR_FAULT_RAISED) {
