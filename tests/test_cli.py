@@ -97,7 +97,7 @@ def test_sim_session_doctor_and_calibrate():
         assert p.returncode == 0, p.stdout + p.stderr
         assert "d_min_mm                           600" in p.stdout and "saved to EEPROM" in p.stdout
         p = host("calibrate", "--port", sim.pty, "--set", "d_min_mm=9999")
-        assert p.returncode == 2 and "bad_value" in p.stderr
+        assert p.returncode == 2 and "the board allows 100..3000 mm" in p.stderr
         p = host("calibrate", "--port", sim.pty, "--set", "servo_neutral_us:nose=1500")
         assert p.returncode == 2 and "unknown servo 'nose'" in p.stderr
 

@@ -3,102 +3,20 @@ from __future__ import annotations
 
 import os
 import re
-import select
 import signal
 import stat
-import subprocess
-import sys
 import termios
-import threading
 import time
-from pathlib import Path
 
 import pytest
 
+from hostproc import Host, host
 from seagr import _protocol as P
 from seagr import control, ports
 from seagr.link import Link
 from seagr.simulator import Simulator, exists
 
-ROOT = Path(__file__).resolve().parents[1]
-HOST = Path(sys.executable).parent / "seagr-host"
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
-
-
-class Host:
-    """seagr-host as a child process whose output is collected on a thread; on a pty when tty=True (keys)."""
-
-    def __init__(self, *args, tty: bool = False, cwd: Path = ROOT) -> None:
-        argv = [str(HOST), *map(str, args)]
-        self.text = ""
-        self._lock = threading.Lock()
-        if tty:
-            self.master, self.slave = os.openpty()
-            self.proc = subprocess.Popen(argv, stdin=self.slave, stdout=self.slave, stderr=self.slave, cwd=cwd,
-                                         start_new_session=True)
-            self._fd = self.master
-        else:
-            self.master = self.slave = None
-            self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                         stderr=subprocess.STDOUT, cwd=cwd)
-            self._fd = self.proc.stdout.fileno()
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
-
-    def _read(self) -> None:
-        """Collect everything the child writes."""
-        while True:
-            try:
-                ready, _, _ = select.select([self._fd], [], [], 0.1)
-                if not ready:
-                    if self.proc.poll() is not None and self.master is None:
-                        return
-                    continue
-                data = os.read(self._fd, 4096)
-            except OSError:
-                return
-            if not data:
-                return
-            with self._lock:
-                self.text += data.decode("utf-8", "replace")
-
-    def output(self) -> str:
-        with self._lock:
-            return self.text
-
-    def wait_for(self, needle: str, timeout_s: float = 60.0) -> str:
-        """Wait until needle appears in the output; the output (AssertionError with it on timeout)."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if needle in self.output():
-                return self.output()
-            if self.proc.poll() is not None:
-                time.sleep(0.2)
-                break
-            time.sleep(0.05)
-        assert needle in self.output(), f"{needle!r} not in:\n{self.output()}"
-        return self.output()
-
-    def key(self, k: str) -> None:
-        os.write(self.master, k.encode())
-
-    def finish(self, timeout_s: float = 30.0) -> int:
-        rc = self.proc.wait(timeout_s)
-        time.sleep(0.2)
-        return rc
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(5)
-        for fd in (self.master, self.slave):
-            if fd is not None:
-                os.close(fd)
-
-
-def host(*args, timeout=60, cwd=ROOT):
-    """Run seagr-host to its end; the completed process (text)."""
-    return subprocess.run([str(HOST), *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=cwd)
 
 
 @pytest.fixture
