@@ -82,11 +82,16 @@ def test_say_writes_a_wav_and_report_reads_a_log(tmp_path):
 
 
 @needs_fwsim
-def test_sim_session_doctor_and_calibrate():
+def test_sim_session():
     p = host("sim", "--session", timeout=60)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "zone_entered" in p.stdout and "gesture_done" in p.stdout and "fallbacks 0" in p.stdout
-    with Simulator("native", trace=True) as sim:
+
+
+@needs_fwsim
+def test_doctor_and_calibrate():
+    with Simulator("native", trace=True, reset_on_open=False) as sim:
+        sim.send("distance 1200")  # someone in front: the sonar hears an echo
         p = host("doctor", "--port", sim.pty, timeout=60)
         assert p.returncode == 0, p.stdout + p.stderr
         assert "handshake ok" in p.stdout and "swept head" in p.stdout

@@ -1,0 +1,93 @@
+"""doctor against the firmware simulator over a real pty: a sonar with no echo is a problem unless a hand is seen, the e-stop loop, each servo by pin with the operator answering, the LED legend."""
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from hostproc import Host, host
+from seagr import _protocol as P
+from seagr.simulator import Simulator, exists
+
+pytestmark = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
+
+
+def test_no_echo_at_all_is_a_problem():
+    with Simulator("native", reset_on_open=False) as sim:  # the board runs from launch: faults apply at once
+        sim.send("distance 1200")
+        sim.send("fault noecho")  # the echo wire unplugged, with a visitor in front
+        time.sleep(1.2)
+        p = host("doctor", "--port", sim.pty, "--no-sweep")
+        assert p.returncode == 1, p.stdout
+        assert "doctor: sonar no echo, no echo, no echo, no echo, no echo" in p.stdout
+        assert "PROBLEM: the sonar gave no echo at all: nothing within about 4 m, or a wiring fault (ECHO on D2, TRIG on D4" in p.stdout
+        assert "doctor: ok" not in p.stdout
+
+
+def test_a_hand_at_30_cm_confirms_a_quiet_sonar_and_a_dead_one_stays_a_problem():
+    with Simulator("native") as sim:
+        doc = Host("doctor", "--port", sim.pty, "--no-sweep", "--hand")
+        try:
+            doc.wait_for("Hold a hand about 30 cm in front of the sonar now")
+            sim.send("distance 300")
+            assert doc.finish() == 0, doc.output()
+            assert "doctor: the sonar sees your hand at 300 mm" in doc.output() and "doctor: ok" in doc.output()
+        finally:
+            doc.close()
+    with Simulator("native", reset_on_open=False) as sim:
+        sim.send("fault noecho")
+        doc = Host("doctor", "--port", sim.pty, "--no-sweep", "--hand")
+        try:
+            doc.wait_for("Hold a hand about 30 cm")
+            sim.send("distance 300")  # the echo wire is off: the hand is not heard
+            assert doc.finish() == 1
+            assert "PROBLEM: the sonar gives no echo at all, not even from a hand at 30 cm" in doc.output()
+        finally:
+            doc.close()
+
+
+def test_the_e_stop_loop_is_reported():
+    with Simulator("native", estop="open", reset_on_open=False) as sim:
+        sim.send("distance 1200")
+        p = host("doctor", "--port", sim.pty)
+        assert p.returncode == 1
+        assert "doctor: e-stop loop on D7: OPEN (the robot is stopped)" in p.stdout
+        assert "PROBLEM: the e-stop loop on D7 is open" in p.stdout and "servo check skipped" in p.stdout
+    with Simulator("native", reset_on_open=False) as sim:
+        sim.send("distance 1200")
+        p = host("doctor", "--port", sim.pty, "--no-sweep")
+        assert p.returncode == 0, p.stdout
+        assert "doctor: e-stop loop on D7: closed" in p.stdout
+
+
+def test_each_servo_is_named_by_pin_and_the_led_legend_is_printed():
+    with Simulator("native", trace=True, reset_on_open=False) as sim:
+        sim.send("distance 1200")
+        p = host("doctor", "--port", sim.pty)
+        assert p.returncode == 0, p.stdout
+        for name, servo in (("head", P.Servo.HEAD), ("torso", P.Servo.TORSO), ("left shoulder", P.Servo.LEFT_SHOULDER),
+                            ("right shoulder", P.Servo.RIGHT_SHOULDER), ("right elbow", P.Servo.RIGHT_ELBOW)):
+            pin = P.SERVO_PINS[servo]
+            assert f"doctor: watch the {name} servo on D{pin}: it moves" in p.stdout
+            assert f"doctor: swept {name} on D{pin}:" in p.stdout
+        assert "the status LED on D13:" in p.stdout and "10 Hz" in p.stdout and "a blip every 2 s" in p.stdout
+        moved = {int(x.split()[3]) for x in sim.trace() if x.startswith("T ") and x.split()[2] == "servo"
+                 and int(x.split()[4]) != 1500}
+        assert moved == {0, 1, 2, 3, 4}, "every joint moved, the base did not"
+
+
+def test_on_a_terminal_the_operator_says_which_servo_did_not_move():
+    with Simulator("native", reset_on_open=False) as sim:
+        sim.send("distance 1200")
+        doc = Host("doctor", "--port", sim.pty, tty=True)
+        try:
+            for name, answer in (("head", "y"), ("torso", "n"), ("left shoulder", "y"), ("right shoulder", "y"),
+                                 ("right elbow", "y")):
+                doc.wait_for(f"did the {name} on D")
+                doc.key(answer + "\n")
+                time.sleep(0.1)
+            assert doc.finish() == 1
+            assert "PROBLEM: the torso servo on D10 did not move: check its signal wire on D10" in doc.output()
+            assert doc.output().count("PROBLEM") == 1
+        finally:
+            doc.close()
