@@ -91,3 +91,13 @@ def test_on_a_terminal_the_operator_says_which_servo_did_not_move():
             assert doc.output().count("PROBLEM") == 1
         finally:
             doc.close()
+
+
+def test_the_readme_shows_the_same_led_legend():
+    from pathlib import Path
+    from seagr.commands.doctor import LED_LEGEND
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    rows = [line.strip("|").split("|") for line in readme.splitlines() if line.startswith("| ")]
+    table = {a.strip(): b.strip().replace("`", "") for a, b, *_ in rows}
+    for blink, meaning in LED_LEGEND:
+        assert table.get(blink) == meaning, blink

@@ -64,10 +64,14 @@ class Operator:
             elif command == "resume":
                 self.link.command(P.Resume())
                 answer = "ok: resumed: the robot greets again"
+                if self.link.status().flags & P.StatusFlag.ESTOP_OPEN:
+                    answer = ("ok: STOP cleared, but the e-stop loop on D7 is open: the robot stays stopped until "
+                              "the loop is closed")
             elif command == "status":
                 st = self.link.status()
                 latched = "STOP latched" if st.flags & P.StatusFlag.LATCHED else "running"
-                return f"ok: {latched}, gate {P.GateState(st.gate_state).name.lower()}, distance {st.distance_mm} mm"
+                estop = ", e-stop loop open" if st.flags & P.StatusFlag.ESTOP_OPEN else ""
+                return f"ok: {latched}{estop}, gate {P.GateState(st.gate_state).name.lower()}, distance {st.distance_mm} mm"
             elif command == "port":
                 return f"ok: {self.link.port}"
             elif command == "quit":
@@ -279,7 +283,8 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
     try:
         link.open()
         link.command(P.Stop() if command == "stop" else P.Resume())
-        latched = bool(link.status().flags & P.StatusFlag.LATCHED)
+        flags = link.status().flags
+        latched = bool(flags & P.StatusFlag.LATCHED)
     except LinkError as exc:
         raise ControlError(f"link: {exc}") from None
     finally:
@@ -287,6 +292,9 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
     if command == "stop" and latched:
         echo(f"{name}: STOP latched on {port}: the robot stays still (step-back still works) until seagr-host resume "
              "or the next port open, which resets an Uno and clears STOP")
+        return 0
+    if command == "resume" and not latched and flags & P.StatusFlag.ESTOP_OPEN:
+        echo(f"{name}: STOP cleared on {port}, but the e-stop loop on D7 is open: the robot stays stopped until it is closed")
         return 0
     if command == "resume" and not latched:
         echo(f"{name}: {port} resumed: the board greets on its own (offline fallback) until a seagr-host run connects")

@@ -289,7 +289,7 @@ class Orchestrator:
             self._pending = None
             self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] visitor left")
         elif kind in (P.EventKind.TOO_CLOSE, P.EventKind.CLEAR, P.EventKind.GESTURE_ABORTED, P.EventKind.SENSOR_FAULT,
-                      P.EventKind.SENSOR_OK, P.EventKind.HOST_LOST, P.EventKind.STOPPED, P.EventKind.RESUMED):
+                      P.EventKind.SENSOR_OK, P.EventKind.HOST_LOST, P.EventKind.STOPPED, P.EventKind.RESUMED, P.EventKind.ESTOP_OPEN, P.EventKind.ESTOP_RELEASED):
             self.echo(f"[{self.log.t_ms() / 1000:7.2f} s] {kind_name} (gate {gate}, {e.distance_mm} mm)")
 
     # --- one visitor --------------------------------------------------------------------------
