@@ -15,9 +15,9 @@ needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seag
 HEADER = "badge_id,name,nationality,preferred_language,greeting_preference,face_analysis_consent\n"
 
 
-def host(*args, timeout=120):
-    """Run seagr-host; the completed process (text)."""
-    return subprocess.run([str(HOST), *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+def host(*args, timeout=120, cwd=ROOT):
+    """Run seagr-host (in the repository unless cwd); the completed process (text)."""
+    return subprocess.run([str(HOST), *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=cwd)
 
 
 def video_folder(tmp_path):
@@ -109,8 +109,10 @@ def test_doctor_and_calibrate():
 
 @needs_fwsim
 def test_demo_short_greets_and_writes_the_timeline(tmp_path):
-    p = host("demo", "--short", "--out", tmp_path, timeout=120)
+    p = host("demo", "--short", "--out", "reldemo", timeout=120, cwd=tmp_path)  # relative to the current folder
     assert p.returncode == 0, p.stdout + p.stderr
+    assert f"{tmp_path / 'reldemo' / 'scenario.txt'}" in p.stdout
+    tmp_path = tmp_path / "reldemo"
     assert "greeting 1: bow for culture japan, saying 'こんにちは' (ja), emotion relaxed, alpha 1.00 beta 1.00" in p.stdout
     assert "zone entered -> GREET sent: median" in p.stdout
     assert (tmp_path / "timeline.png").stat().st_size > 20_000
@@ -150,3 +152,51 @@ def test_sim_prints_its_pty_and_takes_control_commands():
     assert p.returncode == 0, p.stdout + p.stderr
     first = p.stdout.splitlines()[0]
     assert first.startswith("PTY /dev/") and "connect with: seagr-host run --port" in p.stdout
+
+
+def test_an_unknown_option_gets_did_you_mean_with_the_subcommands_usage():
+    p = host("run", "--prot", "/dev/ttyACM0")
+    assert p.returncode == 2
+    assert p.stderr.startswith("usage: seagr-host run ") and "--port PORT" in p.stderr
+    assert "seagr-host run: error: unrecognized arguments: --prot /dev/ttyACM0 (--prot: did you mean --port?)" in p.stderr
+    p = host("calibrate", "--port", "x", "--svae")
+    assert p.returncode == 2 and "usage: seagr-host calibrate" in p.stderr and "did you mean --save?" in p.stderr
+    p = host("docter", "--port", "x")
+    assert p.returncode == 2 and "unknown command 'docter': did you mean doctor?" in p.stderr
+
+
+@needs_fwsim
+def test_sim_scenario_is_relative_to_the_current_folder(tmp_path):
+    from seagr.link import Link
+    (tmp_path / "booth_scene.txt").write_text("0 distance 1500\n300 quit\n", encoding="utf-8")
+    p = host("sim", "--scenario", "missing.txt", cwd=tmp_path)
+    assert p.returncode == 2 and f"missing.txt: no such file (looked for {tmp_path / 'missing.txt'})" in p.stderr
+    proc = subprocess.Popen([str(HOST), "sim", "--scenario", "booth_scene.txt"], cwd=tmp_path, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()
+        assert first.startswith("PTY /dev/"), first + proc.stderr.read()
+        link = Link(first.split()[1], reconnect=False)
+        link.open()  # the open starts the board and its scenario, which quits at 300 ms
+        assert proc.wait(20) == 0
+        link.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(5)
+
+
+def test_a_build_older_than_its_sources_is_said(tmp_path):
+    import os
+    from seagr.paths import stale_note
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "a.c").write_text("int a;\n")
+    built = tmp_path / "prog"
+    built.write_text("")
+    os.utime(src / "a.c", (1000, 1000))
+    assert stale_note(built, [src]) is None
+    (src / "b.c").write_text("int b;\n")
+    os.utime(built, (2000, 2000))
+    note = stale_note(built, [src])
+    assert note is not None and f"{built} is older than {src / 'b.c'}" in note and "make sim" in note
