@@ -5,6 +5,8 @@ import argparse
 import signal
 import sys
 
+from ..paths import existing_file
+
 HELP = "run the firmware simulator and print its pty (or run a scripted --session)"
 
 
@@ -12,7 +14,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of sim."""
     parser.add_argument("--firmware", choices=("native", "avr"), default="native",
                         help="native: build/native/seagr-fwsim (default); avr: build/avr/seagr-simavr running build/avr/seagr.elf")
-    parser.add_argument("--scenario", help="scenario file: `<t_ms> <command>` lines (distance, walk, fault, estop, quit)")
+    parser.add_argument("--scenario", type=existing_file, help="scenario file: `<t_ms> <command>` lines (distance, walk, fault, estop, quit)")
     parser.add_argument("--speed", type=float, default=1.0, help="1 = real time (default), 0 = as fast as possible")
     parser.add_argument("--estop", choices=("closed", "open"), default="closed",
                         help="the e-stop loop on D7 at every board start: closed (default, the robot may move) or open (stopped)")
