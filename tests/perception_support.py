@@ -230,3 +230,71 @@ def badge_text(fmt: str, i: int) -> str:
     if kind == 1:
         return f"https://conf.example.org/attendee?badge={i:06d}&ev=seagr"
     return f"BEGIN:VCARD\nVERSION:3.0\nFN:Attendee {i}\nUID:A{i:06d}\nEND:VCARD"
+
+
+# ---- expressions: the packaged photos with their faces locally warped (no labelled data set ships here)
+
+# Landmarks in the 512x512 photos, placed by hand: mouth corners, mouth centre, brows (x, y) px.
+_LANDMARKS = {
+    "astronaut": {"mouth_l": (203, 138), "mouth_r": (248, 137), "mouth_c": (225, 145), "lip_low": (225, 152),
+                  "brow_l": (200, 93), "brow_r": (246, 93), "face_h": 95},
+    "camera": {"mouth_l": (227, 182), "mouth_r": (245, 180), "mouth_c": (236, 183), "lip_low": (236, 188),
+               "brow_l": (215, 140), "brow_r": (242, 140), "face_h": 80},
+}
+# Each expression: (landmark, dx, dy) shifts in units of the face height, applied as smooth local warps.
+EXPRESSIONS = {
+    "as photographed": [],
+    "frown": [("mouth_l", 0.0, 0.09), ("mouth_r", 0.0, 0.09), ("mouth_c", 0.0, -0.03)],
+    "mouth open": [("lip_low", 0.0, 0.12), ("mouth_l", 0.03, 0.02), ("mouth_r", -0.03, 0.02)],
+    "brows raised": [("brow_l", 0.0, -0.08), ("brow_r", 0.0, -0.08)],
+    "brows knitted": [("brow_l", 0.05, 0.06), ("brow_r", -0.05, 0.06)],
+    "surprised": [("brow_l", 0.0, -0.08), ("brow_r", 0.0, -0.08), ("lip_low", 0.0, 0.14),
+                  ("mouth_l", 0.04, 0.02), ("mouth_r", -0.04, 0.02)],
+    "sad": [("mouth_l", 0.0, 0.09), ("mouth_r", 0.0, 0.09), ("brow_l", 0.03, -0.04), ("brow_r", -0.03, -0.04)],
+    "angry": [("brow_l", 0.05, 0.07), ("brow_r", -0.05, 0.07), ("mouth_l", 0.03, 0.05), ("mouth_r", -0.03, 0.05)],
+}
+
+
+def local_warp(img: np.ndarray, shifts: list[tuple[tuple[float, float], float, float]], radius_px: float) -> np.ndarray:
+    """The image with each point (x, y) moved by (dx, dy) px, the motion fading as a Gaussian of radius_px."""
+    h, w = img.shape[:2]
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    map_x, map_y = xs.copy(), ys.copy()
+    for (px, py), dx, dy in shifts:
+        weight = np.exp(-((xs - px) ** 2 + (ys - py) ** 2) / (2.0 * radius_px ** 2))
+        map_x -= dx * weight  # backward mapping: the pixel at p + d comes from p
+        map_y -= dy * weight
+    return cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def expression_photo(photo: str, expression: str) -> np.ndarray:
+    """A packaged photo (astronaut or camera) with its face warped into the named expression."""
+    img = astronaut_bgr() if photo == "astronaut" else camera_bgr()
+    marks = _LANDMARKS[photo]
+    face_h = marks["face_h"]
+    shifts = [(marks[name], dx * face_h, dy * face_h) for name, dx, dy in EXPRESSIONS[expression]]
+    return local_warp(img, shifts, 0.09 * face_h) if shifts else img
+
+
+def expression_frames(seed: int = 7) -> list[tuple[str, np.ndarray]]:
+    """640x480 frames of both photos in every expression at several sizes and places over real
+    backgrounds, some mirrored, darker or brighter: (description, frame)."""
+    from skimage import data
+    rng = np.random.default_rng(seed)
+    backgrounds = [None, cv2.cvtColor(data.coffee(), cv2.COLOR_RGB2BGR), cv2.cvtColor(data.chelsea(), cv2.COLOR_RGB2BGR)]
+    out = []
+    for photo in ("astronaut", "camera"):
+        for expression in EXPRESSIONS:
+            img = expression_photo(photo, expression)
+            for k in range(3):
+                variant = img[:, ::-1].copy() if k == 1 else img
+                gamma = (1.0, 1.0, 0.7)[k] if photo == "astronaut" else (1.0, 1.0, 1.3)[k]
+                if gamma != 1.0:
+                    variant = np.clip(255.0 * (variant / 255.0) ** gamma, 0, 255).astype(np.uint8)
+                scale = float(rng.uniform(0.6, 1.1))
+                x = int(rng.integers(0, max(1, 640 - int(512 * scale) // 2)))
+                y = int(rng.integers(0, 60))
+                frame = scene_640x480(variant, scale, x, y, backgrounds[k])
+                out.append((f"{photo} {expression} {('plain', 'mirrored', f'gamma {gamma}')[k]} "
+                            f"x{scale:.2f} at {x},{y}", frame))
+    return out

@@ -33,12 +33,12 @@ class CountingPerception:
     def __init__(self, real: Perception) -> None:
         self.real, self.per, self.face_calls = real, real.per, 0
 
-    def read_badges(self, bgr):
-        return self.real.read_badges(bgr)
+    def __getattr__(self, name):
+        return getattr(self.real, name)
 
-    def visitor_probs(self, bgr):
+    def face_probs(self, bgr, box):
         self.face_calls += 1
-        return self.real.visitor_probs(bgr)
+        return self.real.face_probs(bgr, box)
 
 
 class SlowPerception(CountingPerception):
@@ -48,9 +48,9 @@ class SlowPerception(CountingPerception):
         super().__init__(real)
         self.delay_s = delay_s
 
-    def visitor_probs(self, bgr):
+    def face_probs(self, bgr, box):
         time.sleep(self.delay_s)
-        return super().visitor_probs(bgr)
+        return super().face_probs(bgr, box)
 
 
 def scene_of(visitor: Visitor, stand_ms: int = 3500) -> Scene:

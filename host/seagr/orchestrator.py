@@ -19,6 +19,7 @@ from .registry import Attendee, Registry
 FACE_POLICIES = ("consent", "signage", "off")
 HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the board gives up and falls back
 MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
+NO_FRAMES_WAIT_MS = 250  # at zone entry without a recent frame, wait this long for one, then greet without
 # consent: analyse faces of attendees whose record says yes; signage: everyone (the operator has put
 # up signage and takes responsibility); off: never.
 
@@ -35,6 +36,8 @@ class Settings:
     venue_language: str = "en"
     emotion_threshold: float = 0.5
     status_poll_ms: int = 200  # STATUS for the timeline (distance, gate); 0 = never
+    track_settle_ms: int = 800  # a face followed this long without a badge read has none: decide at once
+    camera_fov_deg: float = 60.0  # horizontal field of view, for matching a face's size to the sonar's distance
 
     def check(self) -> list[str]:
         """Problems with these settings, as sentences."""
@@ -53,12 +56,27 @@ class Settings:
 class Perception:
     """The perception pieces the orchestrator uses (seagr.perception), created once."""
 
-    def __init__(self, detector: str = "blazeface", badge_pattern: str | None = None) -> None:
+    def __init__(self, detector: str = "blazeface", badge_pattern: str | None = None,
+                 badge_formats: tuple[str, ...] | None = None) -> None:
         from . import perception as per  # heavy: LiteRT, OpenCV, zxing-cpp
         self.per = per
-        self.badges = per.BadgeReader(pattern=badge_pattern)
+        self.badges = per.BadgeReader(pattern=badge_pattern, formats=badge_formats or per.DEFAULT_FORMATS)
+        self.detector_kind = detector
         self.detector = per.FaceDetector(detector)
         self.model = per.EmotionModel()
+        self._model_lock = threading.Lock()  # one LiteRT interpreter, used by every tracker thread
+
+    def track_detector(self) -> Any:
+        """A detector of its own for one tracker thread: BlazeFace over the whole frame and the centred crop the sonar looks at."""
+        if self.detector_kind == "blazeface":
+            return self.per.FaceDetector("blazeface", model="far", num_threads=1)
+        return self.per.FaceDetector(self.detector_kind)
+
+    def face_probs(self, bgr: np.ndarray, box: Any) -> np.ndarray | None:
+        """The 7 emotion probabilities of one face, framed as fer frames faces (BlazeFace boxes remapped)."""
+        framed = box if self.detector_kind == "haar" else self.per.fer_framing(box)
+        with self._model_lock:
+            return self.model.predict(bgr, framed)
 
     def read_badges(self, bgr: np.ndarray) -> list[Any]:
         """Every badge in a frame."""
@@ -178,6 +196,39 @@ class Orchestrator:
         self._visits_left = 0
         self._camera_reported = False
         self.deadline_ms = float(self.settings.greet_deadline_ms)  # lowered to fit the board's host timeout
+        self.tracker: Any = None  # perception's VisitorTracker, fed every frame by _feed_tracker
+        if frames is not None and perception is not None:
+            self._start_tracker()
+
+    def _start_tracker(self) -> None:
+        """Follow the faces in view from now on: badges, consent and emotion are known before zone entry."""
+        p = self.perception
+        self.tracker = p.per.VisitorTracker(self._consent_for_badge, detector=p.track_detector(), reader=p.badges,
+                                            face_probs=p.face_probs, fov_deg=self.settings.camera_fov_deg,
+                                            threshold=self.settings.emotion_threshold,
+                                            emotion_window=self.settings.emotion_frames)
+        self._tracker_stop = threading.Event()
+        self._tracker_thread = threading.Thread(target=self._feed_tracker, name="seagr-tracker", daemon=True)
+        self._tracker_thread.start()
+
+    def _feed_tracker(self) -> None:
+        """The frame loop: the newest frame into the tracker, until the source ends or close()."""
+        seen = 0
+        while not self._tracker_stop.is_set() and not self.frames.ended:
+            seen, frame = self.frames.next(seen, 0.5)
+            if frame is not None:
+                self.tracker.update(frame)
+
+    def close(self) -> None:
+        """Stop feeding the tracker."""
+        if self.tracker is not None:
+            self._tracker_stop.set()
+            self._tracker_thread.join(2.0)
+
+    def _consent_for_badge(self, badge_id: str | None) -> bool:
+        """Whether the wearer of this badge (None: a face without one) may have their face analysed."""
+        attendee = self.registry.lookup(badge_id) if (self.registry is not None and badge_id) else None
+        return self._consent(attendee)
 
     # --- the loop -----------------------------------------------------------------------------
 
@@ -196,6 +247,7 @@ class Orchestrator:
                 break
         if self.speaker is not None:
             self.speaker.wait(10.0)
+        self.close()
         return self.summary
 
     def _fit_deadline(self) -> None:
@@ -274,7 +326,7 @@ class Orchestrator:
                 self.log.write("greet", sent=False, error=f"zone entered {late_ms:.0f} ms ago: too late, the board greets on its own")
                 self.echo(f"           too late to greet ({late_ms:.0f} ms after zone entered): the board's fallback greets")
             else:
-                self.greet_visitor(ev.host_ms)
+                self.greet_visitor(ev.host_ms, e.distance_mm)
         elif kind == P.EventKind.GESTURE_STARTED and detail not in ("rest", "step_back"):
             self._speak_for(detail)
         elif kind == P.EventKind.FALLBACK_USED:
@@ -290,26 +342,28 @@ class Orchestrator:
 
     # --- one visitor --------------------------------------------------------------------------
 
-    def greet_visitor(self, entered_ms: float) -> Decision:
+    def greet_visitor(self, entered_ms: float, distance_mm: float | None = None) -> Decision:
         """Badge, attendee, consent, emotion, then GREET, all before settings.greet_deadline_ms."""
         st = self.settings
         deadline = entered_ms + self.deadline_ms
-        badge_deadline = entered_ms + min(st.badge_window_ms, self.deadline_ms * 0.6)
-        buffered: list[np.ndarray] = []  # this visitor's frames, in memory only, dropped on return
-        badge_id, votes = self._read_badge(badge_deadline, buffered)
+        state = self._visitor_state(entered_ms, distance_mm, deadline - 60.0)
+        badge_id, votes = (state.badge_id, state.votes) if state is not None else (None, 0)
         badge_ms = _now_ms() - entered_ms
         attendee = self.registry.lookup(badge_id) if (self.registry is not None and badge_id) else None
         bh = self.log.hash_badge(badge_id)
-        self.log.write("badge", badge=bh, votes=votes, registered=attendee is not None, read_ms=round(badge_ms, 1))
+        elsewhere = sorted({self.log.hash_badge(b) for b in ([*state.off_body, *state.others] if state else [])
+                            if b != badge_id})
+        self.log.write("badge", badge=bh, votes=votes, registered=attendee is not None, read_ms=round(badge_ms, 1),
+                       face_tracked_ms=round(state.age_s * 1000.0) if state is not None and state.box else None,
+                       not_on_visitor=elsewhere)
         consent = self._consent(attendee)
         self.log.write("consent", policy=st.face_policy, consent=consent,
                        source=("operator signage" if st.face_policy == "signage" else
                                "disabled" if st.face_policy == "off" else
                                "attendee record" if attendee is not None else "no record: no consent"))
         emotion, faces, probs = "unknown", 0, None
-        if consent:
-            emotion, faces, probs = self._estimate_emotion(buffered, deadline - 60.0)
-        buffered.clear()
+        if consent and state is not None and state.consent and state.emotion_frames:
+            emotion, faces, probs = state.emotion, state.emotion_frames, state.probs
         aff = affect(emotion)
         self.log.write("emotion", category=emotion, faces=faces, analysed=consent,
                        probs=None if probs is None else [round(float(p), 4) for p in probs])
@@ -341,6 +395,8 @@ class Orchestrator:
         badge_text = f"badge {bh}" if bh else "no badge read"
         self.echo(f"           {badge_text}{' (registered)' if attendee else ' (not registered)' if bh else ''}, "
                  f"{votes} vote(s) in {badge_ms:.0f} ms")
+        if elsewhere:
+            self.echo(f"           ignored {len(elsewhere)} badge(s) not on the visitor ({', '.join(elsewhere)})")
         self.echo(f"           culture {sel.culture.key} ({sel.reason})")
         self.echo(f"           face analysis {'on' if consent else 'off'} ({st.face_policy} policy): emotion {emotion}"
                  f"{f' over {faces} frame(s)' if consent else ''}")
@@ -352,30 +408,32 @@ class Orchestrator:
             self.echo(f"           GREET not sent: {d.outcome}")
         return d
 
-    def _read_badge(self, deadline_ms: float, buffered: list[np.ndarray]) -> tuple[str | None, int]:
-        """The badge id the frames agree on before the deadline (None when none), and its votes."""
-        if self.frames is None or self.perception is None:
-            return None, 0
-        vote = self.perception.per.BadgeVote()
-        seen = 0
-        worst_ms = 0.0
+    def _visitor_state(self, entered_ms: float, distance_mm: float | None, deadline_ms: float) -> Any:
+        """The tracker's visitor (the face fitting the sonar's distance) once its decision is ready.
+
+        Ready at once when the face has been followed long enough: its badge is decided, or it has
+        been in view track_settle_ms without one, and (with consent) emotion_frames are smoothed.
+        Otherwise (a face only just seen) this waits for more frames, for the badge until the badge
+        window closes and for the emotion until deadline_ms. No frames (no camera, or one that went
+        away): None at once, the neutral greeting.
+        """
+        if self.tracker is None:
+            return None
+        st = self.settings
+        badge_deadline = entered_ms + min(st.badge_window_ms, self.deadline_ms * 0.6)
         while True:
-            left_s = (deadline_ms - _now_ms() - worst_ms) / 1000.0
-            if left_s <= 0:
-                break  # no time for one more read as slow as the slowest so far
-            seen, frame = self.frames.next(seen, left_s)
-            if frame is None:
-                break
-            buffered.append(frame)
-            del buffered[:-self.settings.emotion_frames]
-            t0 = _now_ms()
-            vote.add(self.perception.read_badges(frame))
-            worst_ms = max(worst_ms, _now_ms() - t0)
-            winner = vote.winner(min_votes=self.settings.badge_min_votes)
-            if winner is not None:
-                return winner, vote.votes[winner]
-        winner = vote.winner(min_votes=1)
-        return winner, (vote.votes[winner] if winner else 0)
+            s = self.tracker.visitor(distance_mm)
+            now = _now_ms()
+            if not s.fresh and (self.frames.ended or now >= entered_ms + NO_FRAMES_WAIT_MS):
+                return s  # no frames: decide without badge or face
+            followed_ms = (s.age_s if s.box is not None else s.frames_s) * 1000.0
+            badge_known = s.fresh and (s.badge_id is not None or followed_ms >= st.track_settle_ms)
+            emotion_known = not s.consent or s.emotion_frames >= st.emotion_frames
+            if (badge_known or now >= badge_deadline) and (emotion_known or now >= deadline_ms):
+                return s
+            if now >= deadline_ms:
+                return s
+            self.tracker.wait_update(min(0.1, max(0.0, (deadline_ms - now) / 1000.0)))
 
     def _consent(self, attendee: Attendee | None) -> bool:
         """Whether this visitor's face may be analysed."""
@@ -385,41 +443,6 @@ class Orchestrator:
         if policy == "signage":
             return True
         return bool(attendee is not None and attendee.face_analysis_consent)
-
-    def _estimate_emotion(self, buffered: list[np.ndarray], deadline_ms: float) -> tuple[str, int, np.ndarray | None]:
-        """The smoothed coarse emotion over the buffered frames and new ones until enough faces or the deadline."""
-        assert self.perception is not None
-        smoother = self.perception.per.EmotionSmoother(window=self.settings.emotion_frames,
-                                                       threshold=self.settings.emotion_threshold)
-        faces = 0
-        worst_ms = 0.0
-        frames = list(buffered)
-        seen = None
-        while faces < self.settings.emotion_frames:
-            if frames:
-                frame = frames.pop(0)
-            else:
-                if self.frames is None:
-                    break
-                left_s = (deadline_ms - _now_ms()) / 1000.0
-                if left_s <= 0:
-                    break
-                if seen is None:
-                    seen = self.frames.next(0, 0)[0]
-                seen, frame = self.frames.next(seen, left_s)
-                if frame is None:
-                    break
-            if _now_ms() + worst_ms >= deadline_ms:
-                break  # no time for one more analysis as slow as the slowest so far
-            t0 = _now_ms()
-            probs = self.perception.visitor_probs(frame)
-            worst_ms = max(worst_ms, _now_ms() - t0)
-            if probs is not None:
-                smoother.add(probs)
-                faces += 1
-        if faces == 0:
-            return "unknown", 0, None
-        return smoother.category(), faces, smoother.probs
 
     def _speak_for(self, gesture: Any) -> None:
         """Speech starts with the gesture: the pending GREET's phrase, or the neutral one for a fallback."""

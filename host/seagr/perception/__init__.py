@@ -50,18 +50,24 @@ Nothing here writes frames to disk.
 """
 from __future__ import annotations
 
-from .badges import BADGE_FORMATS, Badge, BadgeReader, BadgeVote, badge_id_from
+from .badges import (BADGE_FORMATS, DEFAULT_FORMATS, Badge, BadgeReader, BadgeVote, badge_id_from, body_region,
+                     on_body, parse_formats)
 from .emotion import (CATEGORIES, DEFAULT_THRESHOLD, EMOTIONS, EmotionModel, EmotionSmoother,
                       category_masses, coarse)
-from .faces import DETECTORS, BlazeFace, BlazeFaceAuto, Box, FaceDetector, FaceTracker, HaarFaces, pick_visitor
+from .faces import (DEFAULT_FOV_DEG, DETECTORS, BlazeFace, BlazeFaceAuto, BlazeFaceFar, Box, FaceDetector, FaceTracker,
+                    HaarFaces, expected_face_px, fer_framing, fov_from_face, pick_by_distance, pick_visitor)
 from .pipeline import analyze_frame
 from .sources import FrameSource, SourceError, open_source, read_image
+from .tracker import Track, VisitorState, VisitorTracker
 
 __all__ = [
-    "BADGE_FORMATS", "Badge", "BadgeReader", "BadgeVote", "badge_id_from",
+    "BADGE_FORMATS", "DEFAULT_FORMATS", "Badge", "BadgeReader", "BadgeVote", "badge_id_from", "body_region",
+    "on_body", "parse_formats",
     "CATEGORIES", "DEFAULT_THRESHOLD", "EMOTIONS", "EmotionModel", "EmotionSmoother",
     "category_masses", "coarse",
-    "DETECTORS", "BlazeFace", "BlazeFaceAuto", "Box", "FaceTracker", "FaceDetector", "HaarFaces", "pick_visitor",
+    "DEFAULT_FOV_DEG", "DETECTORS", "BlazeFace", "BlazeFaceAuto", "BlazeFaceFar", "Box", "FaceTracker", "FaceDetector",
+    "HaarFaces", "expected_face_px", "fer_framing", "fov_from_face", "pick_by_distance", "pick_visitor",
     "analyze_frame",
     "FrameSource", "SourceError", "open_source", "read_image",
+    "Track", "VisitorState", "VisitorTracker",
 ]

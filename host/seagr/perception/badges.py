@@ -1,4 +1,4 @@
-"""Badges: QR, Aztec and DataMatrix codes read with zxing-cpp, the payload's badge id, a vote over frames."""
+"""Badges: QR, Aztec, DataMatrix and PDF417 (Code 128 / Code 39 on request) read with zxing-cpp, the payload's badge id, where a badge sits on its wearer, a vote over frames."""
 from __future__ import annotations
 
 import re
@@ -13,7 +13,8 @@ import zxingcpp
 
 from .faces import Box
 
-__all__ = ["Badge", "BadgeReader", "BadgeVote", "badge_id_from", "BADGE_FORMATS", "PLAIN_ID"]
+__all__ = ["Badge", "BadgeReader", "BadgeVote", "badge_id_from", "BADGE_FORMATS", "DEFAULT_FORMATS", "PLAIN_ID",
+           "body_region", "on_body", "parse_formats"]
 
 # The symbologies a conference badge carries.
 BADGE_FORMATS = {
@@ -21,7 +22,22 @@ BADGE_FORMATS = {
     "MicroQRCode": zxingcpp.BarcodeFormat.MicroQRCode,
     "Aztec": zxingcpp.BarcodeFormat.Aztec,
     "DataMatrix": zxingcpp.BarcodeFormat.DataMatrix,
+    "PDF417": zxingcpp.BarcodeFormat.PDF417,
+    "Code128": zxingcpp.BarcodeFormat.Code128,
+    "Code39": zxingcpp.BarcodeFormat.Code39,
 }
+# Read unless told otherwise; the 1D codes (Code128, Code39) only on request (--badge-formats), since
+# product labels and posters carry them too.
+DEFAULT_FORMATS = ("QRCode", "MicroQRCode", "Aztec", "DataMatrix", "PDF417")
+_LONG_FORMATS = ("PDF417", "Code128", "Code39")  # wide codes: their retries rectify elongated regions
+# Where a badge sits on its wearer (body_region), in units of the face box's width w and height h,
+# from the face box's horizontal centre and top edge: a lanyard or clip badge hangs on the chest,
+# 1.5-3 face heights below the chin; a badge held up to the camera is beside or under the face.
+BODY_HALF_WIDTH = 1.5    # the region spans the face centre +- 1.5 w (the shoulders)
+BODY_TOP = 0.0           # from the top of the face (a badge held up beside the face)...
+BODY_BOTTOM = 4.5        # ...to 4.5 h below it (the waist; 3.5 face heights below the chin)
+BADGE_MIN_WIDTH = 0.1    # a worn code is 0.1-2.0 face widths wide (same distance as the face);
+BADGE_MAX_WIDTH = 2.0    # much larger or smaller is nearer or farther than the wearer
 # A plain badge id: letters, digits and . _ : - (1 to 64 characters, starting with a letter or digit).
 PLAIN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._:-]{0,63}")
 # URL query keys and vCard properties that carry a badge id, most specific first.
@@ -50,6 +66,39 @@ class Badge:
         """The badge as plain JSON-ready values."""
         return {"text": self.text, "format": self.format, "badge_id": self.badge_id,
                 "box": {k: v for k, v in self.box.as_dict().items() if k != "score"}}
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """Badge formats from a comma-separated list (names as in BADGE_FORMATS, any case); ValueError naming a bad one."""
+    by_lower = {name.lower(): name for name in BADGE_FORMATS}
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n.lower() not in by_lower]
+    if bad or not names:
+        raise ValueError(f"unknown badge format(s) {', '.join(bad) or '(none given)'}; choose from {', '.join(BADGE_FORMATS)}")
+    return tuple(dict.fromkeys(by_lower[n.lower()] for n in names))
+
+
+def body_region(face: Box) -> Box:
+    """The region where the badge of the person with this face box can be: see BODY_* above.
+
+    x from cx - 1.5 w to cx + 1.5 w; y from the face's top to 4.5 h below it (the face, the neck, the
+    chest and the belly of someone standing). Proportional to the face box, so it is the same part
+    of the body at any distance.
+    """
+    cx = face.x + face.w / 2.0
+    x0 = int(round(cx - BODY_HALF_WIDTH * face.w))
+    y0 = int(round(face.y + BODY_TOP * face.h))
+    return Box(x0, y0, int(round(2 * BODY_HALF_WIDTH * face.w)), int(round((BODY_BOTTOM - BODY_TOP) * face.h)), 1.0)
+
+
+def on_body(badge: Box, face: Box) -> bool:
+    """Whether a badge (its code's box) is worn by the person with this face: its centre lies in
+    body_region(face) and its width is 0.1-2.0 face widths (a code on the counter nearer the camera,
+    or on someone behind, is out of scale)."""
+    region = body_region(face)
+    bx, by = badge.centre
+    inside = region.x <= bx <= region.x + region.w and region.y <= by <= region.y + region.h
+    return inside and BADGE_MIN_WIDTH * face.w <= max(badge.w, badge.h) <= BADGE_MAX_WIDTH * face.w
 
 
 def badge_id_from(text: str, pattern: str | re.Pattern | None = None) -> str | None:
@@ -113,7 +162,7 @@ def _url_id(text: str) -> str | None:
 class BadgeReader:
     """Reads every badge code in a frame; when a whole-frame pass finds none, retries within a time budget."""
 
-    def __init__(self, pattern: str | None = None, formats: tuple[str, ...] = tuple(BADGE_FORMATS),
+    def __init__(self, pattern: str | None = None, formats: tuple[str, ...] = DEFAULT_FORMATS,
                  retries: bool = True, retry_budget_ms: float | None = None) -> None:
         unknown = [f for f in formats if f not in BADGE_FORMATS]
         if unknown or not formats:
@@ -125,6 +174,7 @@ class BadgeReader:
         self._formats = zxingcpp.BarcodeFormats([BADGE_FORMATS[name] for name in formats])
         self.retries = retries
         self.retry_budget_ms = retry_budget_ms
+        self._long = any(f in _LONG_FORMATS for f in self.formats)
 
     def read(self, frame: np.ndarray) -> list[Badge]:
         """The distinct codes in a BGR or grayscale frame (a pass over the whole frame, then retries).
@@ -156,6 +206,10 @@ class BadgeReader:
         distant codes), and upscaled overlapping tiles.
         """
         h_px, w_px = gray.shape
+        if self._long:
+            for quad in long_code_quads(gray)[:_MAX_REGIONS]:
+                for width_px in _LONG_WIDTHS_PX:
+                    yield lambda quad=quad, width_px=width_px: self._decode_rectified(gray, quad, width_px)
         for x, y, w, h in code_regions(gray)[:_MAX_REGIONS]:
             margin = max(w, h) // 4
             x0, y0 = max(0, x - margin), max(0, y - margin)
@@ -185,6 +239,28 @@ class BadgeReader:
                 for badge in self._decode(tile, x0, y0, 2.0):
                     seen.setdefault((badge.format, badge.text), badge)
         return list(seen.values())
+
+    def _decode_rectified(self, gray: np.ndarray, quad: np.ndarray, width_px: int) -> list[Badge]:
+        """A wide code's region warped to a frontal rectangle width_px wide (undoing tilt and perspective),
+        sharpened, decoded; boxes are the region's bounding box in the frame."""
+        (tl, tr, br, bl) = quad
+        w_src = max(np.linalg.norm(tr - tl), np.linalg.norm(br - bl))
+        h_src = max(np.linalg.norm(bl - tl), np.linalg.norm(br - tr))
+        if w_src < 8 or h_src < 4:
+            return []
+        height_px = max(16, int(round(width_px * h_src / w_src)))
+        margin = 0.08  # quiet zone kept around the code (fraction of the width)
+        mx, my = margin * width_px, margin * width_px
+        dst = np.float32([[mx, my], [mx + width_px, my], [mx + width_px, my + height_px], [mx, my + height_px]])
+        matrix = cv2.getPerspectiveTransform(quad.astype(np.float32), dst)
+        size = (int(width_px + 2 * mx), int(height_px + 2 * my))
+        flat = cv2.warpPerspective(gray, matrix, size, flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        found = self._decode(flat, 0, 0, 1.0) or self._decode(_sharpened(flat, _SHARPEN_SIGMA_PX), 0, 0, 1.0)
+        if not found:
+            return []
+        xs, ys = quad[:, 0], quad[:, 1]
+        box = Box(int(xs.min()), int(ys.min()), max(1, int(xs.max() - xs.min())), max(1, int(ys.max() - ys.min())), 1.0)
+        return [Badge(b.text, b.format, b.badge_id, box) for b in found]
 
     def _decode(self, gray: np.ndarray, x0: int, y0: int, scale: float) -> list[Badge]:
         """zxing-cpp over one image; boxes mapped back to the frame (offset x0, y0, upscaled by scale)."""
@@ -220,6 +296,38 @@ def code_regions(gray: np.ndarray) -> list[tuple[int, int, int, int]]:
         if w >= 24 and h >= 24 and area >= 400 and max(w, h) <= 2 * min(w, h):
             regions.append((int(x), int(y), int(w), int(h)))
     return sorted(regions, key=lambda r: -r[2] * r[3])
+
+
+_LONG_WIDTHS_PX = (420, 300, 600)  # a wide code's region is rectified to these widths
+
+
+def long_code_quads(gray: np.ndarray) -> list[np.ndarray]:
+    """The corners (tl, tr, br, bl; float32 4x2) of elongated regions dense in strong contrast, as a
+    PDF417 or a 1D barcode is, largest first. The region's minimum-area rectangle gives its in-plane
+    turn; its convex hull, reduced to four corners where it is a clear quadrilateral, its perspective.
+    """
+    grad = cv2.morphologyEx(gray, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8))
+    density = cv2.boxFilter((grad > 70).astype(np.float32), -1, (9, 9))
+    mask = cv2.morphologyEx((density > 0.3).astype(np.uint8), cv2.MORPH_CLOSE, np.ones((7, 7), np.uint8))
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    quads = []
+    for contour in contours:
+        (cx, cy), (w, h), _ = rect = cv2.minAreaRect(contour)
+        long_side, short_side = max(w, h), min(w, h)
+        if long_side < 40 or short_side < 8 or long_side < 1.3 * short_side or cv2.contourArea(contour) < 400:
+            continue
+        hull = cv2.convexHull(contour)
+        approx = cv2.approxPolyDP(hull, 0.04 * cv2.arcLength(hull, True), True)
+        corners = approx.reshape(-1, 2).astype(np.float32) if len(approx) == 4 else cv2.boxPoints(rect)
+        quads.append((long_side * short_side, _ordered(corners)))
+    return [q for _, q in sorted(quads, key=lambda t: -t[0])]
+
+
+def _ordered(corners: np.ndarray) -> np.ndarray:
+    """Four corners ordered tl, tr, br, bl (a badge's code is turned less than 45 degrees in plane)."""
+    total, diff = corners.sum(axis=1), corners[:, 1] - corners[:, 0]
+    return np.float32([corners[np.argmin(total)], corners[np.argmin(diff)],
+                       corners[np.argmax(total)], corners[np.argmax(diff)]])
 
 
 def _sharpened(gray: np.ndarray, sigma_px: float) -> np.ndarray:

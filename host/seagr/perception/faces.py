@@ -9,7 +9,9 @@ import numpy as np
 
 from ._litert import load_interpreter, packaged_file
 
-__all__ = ["Box", "FaceDetector", "BlazeFace", "BlazeFaceAuto", "FaceTracker", "HaarFaces", "pick_visitor", "DETECTORS"]
+__all__ = ["Box", "FaceDetector", "BlazeFace", "BlazeFaceAuto", "BlazeFaceFar", "FaceTracker", "HaarFaces",
+           "pick_visitor", "pick_by_distance", "expected_face_px", "fov_from_face", "fer_framing",
+           "DETECTORS", "DEFAULT_FOV_DEG", "FACE_BOX_HEIGHT_M"]
 
 DETECTORS = ("blazeface", "haar")
 
@@ -23,6 +25,20 @@ _BLAZE_MODELS = {
 }
 _RAW_SCORE_LIMIT = 80.0  # MediaPipe clips logits at 100; 80 keeps exp() inside float32
 _NMS_IOU = 0.3           # MediaPipe's min_suppression_threshold for this model
+
+# The camera and the face, for matching a face to the sonar's distance (pick_by_distance).
+DEFAULT_FOV_DEG = 60.0   # horizontal field of view of a typical USB webcam; calibrate with scan --calibrate-fov
+FACE_BOX_HEIGHT_M = 0.18  # the height a BlazeFace box spans on an adult face (brow to chin, about 18 cm)
+SIZE_TIE = 0.15          # faces whose size misfit (|ln(measured / expected)|) differs by less are a tie
+SIZE_MISFIT_MAX = 0.7    # a face more than about 2x off the expected size is not the person the sonar sees
+# fer's framing (notes/perception.md, "Face boxes and fer's framing"): BlazeFace boxes are about 1.13x
+# smaller than the Haar boxes fer's model is used with, and their centre is lower by about 8 % of the
+# face height; fer_framing maps one onto the other before the emotion crop.
+FER_BOX_SCALE = 1.13
+FER_BOX_UP = 0.08
+# Far faces (BlazeFaceFar): a square centred crop, the part of the frame the sonar looks at, is
+# searched as well as the whole frame, so faces down to about 18 px are found in a 640x480 frame.
+FAR_CROP_FRACTION = 0.5  # the crop's side as a fraction of the frame's width
 
 
 @dataclass(frozen=True)
@@ -176,6 +192,51 @@ class BlazeFaceAuto:
         return self.short.detect(bgr) or self.full.detect(bgr)
 
 
+class BlazeFaceFar:
+    """Full-range BlazeFace over the whole frame and over a centred square where the sonar looks.
+
+    The whole frame, letterboxed into the model's 192 px input, loses faces under about 40 px (2.2 m
+    with a 60 degree camera); the centred crop (FAR_CROP_FRACTION of the width) is seen at about 2x
+    the resolution, so faces down to about 18 px (beyond 5 m) are found there. The two lists are
+    merged with the same weighted NMS. every_far: search the crop on every n-th call only (CPU).
+    """
+
+    model = "far"
+
+    def __init__(self, min_score: float = 0.5, num_threads: int = 1, crop_fraction: float = FAR_CROP_FRACTION,
+                 every_far: int = 1) -> None:
+        if not 0.2 <= crop_fraction <= 1.0 or every_far < 1:
+            raise ValueError("crop_fraction must be in [0.2, 1] and every_far >= 1")
+        self.full = BlazeFace(min_score, "full", num_threads)
+        self.crop_fraction = crop_fraction
+        self.every_far = every_far
+        self._calls = 0
+
+    def crop_window(self, frame_shape: tuple[int, ...]) -> tuple[int, int, int]:
+        """The centred square searched for far faces: (x0, y0, side) in frame pixels."""
+        h_px, w_px = frame_shape[:2]
+        side = max(1, min(h_px, int(w_px * self.crop_fraction)))
+        return (w_px - side) // 2, (h_px - side) // 2, side
+
+    def detect(self, bgr: np.ndarray) -> list[Box]:
+        """The faces in a BGR frame, best first (whole frame and centred crop merged)."""
+        _check_frame(bgr)
+        faces = self.full.detect(bgr)
+        self._calls += 1
+        if (self._calls - 1) % self.every_far:
+            return faces
+        x0, y0, side = self.crop_window(bgr.shape)
+        far = [Box(b.x + x0, b.y + y0, b.w, b.h, b.score) for b in self.full.detect(bgr[y0:y0 + side, x0:x0 + side])]
+        if not far:
+            return faces
+        every = faces + far
+        corners = np.array([[b.x, b.y, b.x + b.w, b.y + b.h] for b in every], np.float32)
+        scores = np.array([b.score for b in every], np.float32)
+        h_px, w_px = bgr.shape[:2]
+        merged = [_clipped_box(*box, score, w_px, h_px) for box, score in weighted_nms(corners, scores)]
+        return [f for f in merged if f.w > 0 and f.h > 0]
+
+
 class FaceTracker:
     """BlazeFace that follows the visitor: after a whole-frame detection, the next frames look only
     at a square around the last visitor with the short-range model (the face is large in that crop),
@@ -262,13 +323,17 @@ class HaarFaces:
         return sorted(boxes, key=lambda b: -b.area_px)
 
 
-def FaceDetector(kind: str = "blazeface", **options) -> BlazeFace | BlazeFaceAuto | FaceTracker | HaarFaces:
+def FaceDetector(kind: str = "blazeface", **options) -> BlazeFace | BlazeFaceAuto | BlazeFaceFar | FaceTracker | HaarFaces:
     """A face detector by name: "blazeface" (default, LiteRT) or "haar" (OpenCV); options go to it.
 
-    blazeface's model option: "full" (default), "short", "auto" (short first, then full), or
-    "track" (a FaceTracker: whole-frame search, then a crop around the visitor; stateful).
+    blazeface's model option: "full" (default), "short", "auto" (short first, then full), "far"
+    (full over the whole frame and a centred crop: faces down to about 18 px), or "track" (a
+    FaceTracker: whole-frame search, then a crop around the visitor; stateful).
     """
     if kind == "blazeface":
+        if options.get("model") == "far":
+            options.pop("model")
+            return BlazeFaceFar(**options)
         if options.get("model") == "auto":
             options.pop("model")
             return BlazeFaceAuto(**options)
@@ -294,6 +359,68 @@ def pick_visitor(boxes: list[Box], frame_shape: tuple[int, ...]) -> Box | None:
         return box.area_px * (1.0 - min(off_centre, 1.0))
 
     return max(boxes, key=weight)
+
+
+def focal_px(frame_width_px: int, fov_deg: float = DEFAULT_FOV_DEG) -> float:
+    """The pinhole focal length in pixels of a camera with this horizontal field of view."""
+    if not 1.0 <= fov_deg <= 170.0:
+        raise ValueError(f"field of view must be between 1 and 170 degrees, got {fov_deg}")
+    return (frame_width_px / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
+
+
+def expected_face_px(distance_m: float, frame_width_px: int, fov_deg: float = DEFAULT_FOV_DEG) -> float:
+    """The height in pixels of a face box at distance_m: focal length x FACE_BOX_HEIGHT_M / distance."""
+    if distance_m <= 0:
+        raise ValueError(f"distance must be positive, got {distance_m}")
+    return focal_px(frame_width_px, fov_deg) * FACE_BOX_HEIGHT_M / distance_m
+
+
+def fov_from_face(face_px: float, distance_m: float, frame_width_px: int) -> float:
+    """The horizontal field of view (degrees) under which a face box face_px tall is at distance_m.
+
+    The calibration step (scan --calibrate-fov DIST_M): someone stands at a measured distance, the
+    median face height over some frames gives the focal length f = face_px x distance / FACE_BOX_HEIGHT_M,
+    and fov = 2 atan(width / 2 / f). It absorbs the camera's lens and how this detector frames faces.
+    """
+    if face_px <= 0 or distance_m <= 0 or frame_width_px <= 0:
+        raise ValueError("face height, distance and frame width must be positive")
+    f = face_px * distance_m / FACE_BOX_HEIGHT_M
+    return math.degrees(2.0 * math.atan(frame_width_px / 2.0 / f))
+
+
+def size_misfit(box: Box, distance_m: float, frame_width_px: int, fov_deg: float = DEFAULT_FOV_DEG) -> float:
+    """|ln(measured / expected face height)|: 0 is a perfect fit to the distance, ln 2 a factor 2 off."""
+    return abs(math.log(max(box.h, 1) / expected_face_px(distance_m, frame_width_px, fov_deg)))
+
+
+def pick_by_distance(boxes: list[Box], frame_shape: tuple[int, ...], distance_mm: float | None,
+                     fov_deg: float = DEFAULT_FOV_DEG) -> Box | None:
+    """The visitor the sonar sees: the face whose size fits distance_mm best, ties broken by centrality.
+
+    Faces whose misfit is within SIZE_TIE of the best one tie; among them the one nearest the frame's
+    centre (where the sonar points) wins. A face more than SIZE_MISFIT_MAX off (about 2x) is nobody
+    the sonar measured, so with only such faces there is no visitor face (None). Without a distance
+    this is pick_visitor.
+    """
+    if distance_mm is None or distance_mm <= 0:
+        return pick_visitor(boxes, frame_shape)
+    h_px, w_px = frame_shape[:2]
+    fits = [(size_misfit(b, distance_mm / 1000.0, w_px, fov_deg), b) for b in boxes]
+    fits = [(m, b) for m, b in fits if m <= SIZE_MISFIT_MAX]
+    if not fits:
+        return None
+    best = min(m for m, _ in fits)
+    tied = [b for m, b in fits if m - best <= SIZE_TIE]
+    return min(tied, key=lambda b: math.hypot(b.centre[0] - w_px / 2.0, b.centre[1] - h_px / 2.0))
+
+
+def fer_framing(box: Box) -> Box:
+    """A BlazeFace box framed as fer's Haar boxes are: FER_BOX_SCALE larger, centre FER_BOX_UP x height higher."""
+    cx, cy = box.centre
+    w, h = box.w * FER_BOX_SCALE, box.h * FER_BOX_SCALE
+    cy -= FER_BOX_UP * box.h
+    x0, y0 = int(round(cx - w / 2.0)), int(round(cy - h / 2.0))
+    return Box(x0, y0, int(round(w)), int(round(h)), box.score)
 
 
 def _clipped_box(x0: float, y0: float, x1: float, y1: float, score: float, w_px: int, h_px: int) -> Box:

@@ -1,0 +1,266 @@
+"""VisitorTracker: faces followed over frames while people approach, each with its own badge vote, consent and emotion.
+
+Fed every camera frame (update), it keeps one Track per face in view. Per frame:
+  1. faces: a detector (BlazeFaceFar by default: the whole frame and a centred crop, faces down to
+     about 18 px) and greedy matching to the tracks by overlap and size (a face that moved less
+     than its own width and kept its size within a factor 1.5 is the same person);
+  2. badges: one zxing-cpp pass over the whole frame (cheap), then retries (upscaled, rectified)
+     only inside the body region of tracks whose badge is not yet decided, within retry_budget_ms
+     per frame; each code is given to the track on whose body it lies (badges.on_body; nearest
+     face when several), a code on nobody's body is counted as "not on the visitor";
+  3. consent: when a track's badge vote has a winner, consent(badge_id) says whether its face may
+     be analysed (the operator's policy and the attendee's record); consent(None) answers for a
+     face without a badge (True only under a signage policy);
+  4. emotion: only for tracks with consent, fer's model on the face framed as fer frames it
+     (faces.fer_framing), smoothed per track; a track's smoothing starts when its consent is given
+     and is cleared whenever its badge (and so its consent) changes.
+A track not seen for lost_after_s is dropped. visitor(distance_mm) is the decision at zone entry:
+the track whose face size fits the sonar's distance (faces.pick_by_distance), with its badge,
+consent, emotion and age. Frames are never kept: only boxes, badge ids and probabilities.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .badges import Badge, BadgeReader, BadgeVote, body_region, on_body
+from .emotion import DEFAULT_THRESHOLD, EmotionModel, EmotionSmoother
+from .faces import DEFAULT_FOV_DEG, Box, FaceDetector, fer_framing, pick_by_distance
+
+__all__ = ["Track", "VisitorState", "VisitorTracker"]
+
+_MATCH_MAX_SHIFT = 1.0   # a face moved by at most this many face widths between frames...
+_MATCH_MAX_SCALE = 1.5   # ...and changed its size by at most this factor is the same track
+_DECIDED_VOTES = 3       # a badge seen in this many frames is settled: re-read only every _REREAD_EVERY frames
+_REREAD_EVERY = 5
+_OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
+
+
+@dataclass
+class Track:
+    """One face followed over frames, with what is known about its wearer."""
+
+    id: int
+    box: Box
+    first_s: float
+    last_s: float
+    frames: int = 1
+    vote: BadgeVote = field(default_factory=lambda: BadgeVote(15))
+    badge_id: str | None = None
+    consent: bool = False
+    consent_asked: bool = False
+    smoother: EmotionSmoother = field(default_factory=EmotionSmoother)
+    emotion_frames: int = 0  # frames analysed since consent (the smoother keeps the last window)
+
+    def age_s(self, now_s: float) -> float:
+        """How long this face has been followed."""
+        return now_s - self.first_s
+
+
+@dataclass(frozen=True)
+class VisitorState:
+    """The tracker's view of the visitor at one moment (what greet_visitor decides from)."""
+
+    box: Box | None
+    track_id: int | None
+    age_s: float
+    badge_id: str | None
+    votes: int
+    consent: bool
+    emotion: str
+    emotion_frames: int
+    probs: np.ndarray | None
+    faces: int  # faces in view
+    off_body: dict[str, int]  # badge id -> frames it was seen on nobody's body
+    others: tuple[str, ...]  # badge ids worn by the other faces in view
+    frames_s: float  # how long the tracker has been fed frames without a gap
+    fresh: bool  # whether the last frame is recent (a camera that went away is not)
+
+
+class VisitorTracker:
+    """Faces, badges, consent and emotion tracked over every frame; see the module docstring."""
+
+    def __init__(self, consent: Callable[[str | None], bool] | None = None, detector=None,
+                 reader: BadgeReader | None = None, model: EmotionModel | None = None,
+                 face_probs: Callable[[np.ndarray, Box], np.ndarray | None] | None = None,
+                 fov_deg: float = DEFAULT_FOV_DEG, retry_budget_ms: float = 4.0, min_votes: int = 2,
+                 emotion_window: int = 8, threshold: float = DEFAULT_THRESHOLD, lost_after_s: float = 0.7,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.consent_for = consent or (lambda badge_id: False)
+        self.detector = detector if detector is not None else FaceDetector("blazeface", model="far", num_threads=1)
+        self.reader = reader if reader is not None else BadgeReader()
+        self._region_reader = BadgeReader(pattern=self.reader.pattern, formats=self.reader.formats,
+                                          retries=True, retry_budget_ms=retry_budget_ms)
+        self._whole_reader = BadgeReader(pattern=self.reader.pattern, formats=self.reader.formats, retries=False)
+        if face_probs is None:
+            emotion_model = model if model is not None else EmotionModel()
+            face_probs = lambda frame, box: emotion_model.predict(frame, fer_framing(box))  # noqa: E731
+        self.face_probs = face_probs
+        self.fov_deg = fov_deg
+        self.retry_budget_ms = retry_budget_ms
+        self.min_votes = min_votes
+        self.emotion_window = emotion_window
+        self.threshold = threshold
+        self.lost_after_s = lost_after_s
+        self.clock = clock
+        self.tracks: list[Track] = []
+        self.off_body: dict[str, int] = {}
+        self.frames = 0
+        self._next_id = 1
+        self._shape: tuple[int, ...] = (480, 640, 3)
+        self._fed_since_s: float | None = None
+        self._last_frame_s: float | None = None
+        self._cond = threading.Condition()
+        self.face_analyses = 0  # emotion model runs, all tracks (for tests and the bench)
+
+    # --- feeding ------------------------------------------------------------------------------
+
+    def update(self, frame: np.ndarray, now_s: float | None = None) -> None:
+        """Analyse one frame: faces to tracks, badges to the bodies they are on, consent, emotion."""
+        now_s = self.clock() if now_s is None else now_s
+        boxes = self.detector.detect(frame)
+        with self._cond:
+            if self._last_frame_s is None or now_s - self._last_frame_s > self.lost_after_s:
+                self._fed_since_s = now_s
+            self._last_frame_s = now_s
+            self._shape = frame.shape
+            self.frames += 1
+            self._match(boxes, now_s)
+            tracks = list(self.tracks)
+        badges = self._read_badges(frame, tracks)
+        with self._cond:
+            self._assign(badges, tracks)
+            for t in tracks:
+                self._settle_consent(t)
+        for t in tracks:
+            if t.consent and t.last_s == now_s:
+                probs = self.face_probs(frame, t.box)
+                self.face_analyses += 1
+                with self._cond:
+                    if t.consent:
+                        t.smoother.add(probs)
+                        t.emotion_frames += probs is not None
+        with self._cond:
+            self._cond.notify_all()
+
+    def reset(self) -> None:
+        """Forget every track (a scene cut, a camera reopened)."""
+        with self._cond:
+            self.tracks.clear()
+            self.off_body.clear()
+            self._fed_since_s = self._last_frame_s = None
+
+    def wait_update(self, timeout_s: float) -> None:
+        """Block until the next frame has been analysed, or timeout_s."""
+        with self._cond:
+            self._cond.wait(max(0.0, timeout_s))
+
+    def _match(self, boxes: list[Box], now_s: float) -> None:
+        """Give each detected face to the nearest live track it plausibly continues, or a new track."""
+        self.tracks = [t for t in self.tracks if now_s - t.last_s <= self.lost_after_s]
+        pairs = []
+        for bi, b in enumerate(boxes):
+            for ti, t in enumerate(self.tracks):
+                shift = math.hypot(b.centre[0] - t.box.centre[0], b.centre[1] - t.box.centre[1]) / max(t.box.w, 1)
+                scale = max(b.h, 1) / max(t.box.h, 1)
+                if shift <= _MATCH_MAX_SHIFT and 1 / _MATCH_MAX_SCALE <= scale <= _MATCH_MAX_SCALE:
+                    pairs.append((shift + abs(math.log(scale)), bi, ti))
+        used_b, used_t = set(), set()
+        for _, bi, ti in sorted(pairs):
+            if bi in used_b or ti in used_t:
+                continue
+            used_b.add(bi)
+            used_t.add(ti)
+            t = self.tracks[ti]
+            t.box, t.last_s, t.frames = boxes[bi], now_s, t.frames + 1
+        for bi, b in enumerate(boxes):
+            if bi not in used_b:
+                self.tracks.append(Track(self._next_id, b, now_s, now_s,
+                                         smoother=EmotionSmoother(self.emotion_window, self.threshold)))
+                self._next_id += 1
+
+    def _read_badges(self, frame: np.ndarray, tracks: list[Track]) -> list[Badge]:
+        """The codes in this frame: a whole-frame pass, then budgeted retries on undecided tracks' bodies."""
+        found = self._whole_reader.read(frame)
+        if not tracks:
+            return found
+        h_px, w_px = frame.shape[:2]
+        deadline = time.perf_counter() + self.retry_budget_ms / 1e3
+        # Undecided tracks first, largest (nearest) first; a settled badge is re-read now and then.
+        for t in sorted(tracks, key=lambda t: -t.box.h):
+            if time.perf_counter() > deadline:
+                break
+            if any(on_body(b.box, t.box) for b in found):
+                continue
+            settled = t.vote.votes.get(t.badge_id or "", 0) >= _DECIDED_VOTES
+            if settled and t.frames % _REREAD_EVERY:
+                continue
+            r = body_region(t.box)
+            x0, y0 = max(0, r.x), max(0, r.y)
+            x1, y1 = min(w_px, r.x + r.w), min(h_px, r.y + r.h)
+            if x1 - x0 < 16 or y1 - y0 < 16:
+                continue
+            self._region_reader.retry_budget_ms = max(0.0, (deadline - time.perf_counter()) * 1e3)
+            for b in self._region_reader.read(np.ascontiguousarray(frame[y0:y1, x0:x1])):
+                found.append(Badge(b.text, b.format, b.badge_id,
+                                   Box(b.box.x + x0, b.box.y + y0, b.box.w, b.box.h, 1.0)))
+        return found
+
+    def _assign(self, badges: list[Badge], tracks: list[Track]) -> None:
+        """Each badge to the wearer it lies on (the nearest such face); each track votes on this frame's badges."""
+        mine: dict[int, list[Badge]] = {t.id: [] for t in tracks}
+        for b in badges:
+            if not b.badge_id:
+                continue
+            wearers = [t for t in tracks if on_body(b.box, t.box)]
+            if not wearers:
+                self.off_body[b.badge_id] = self.off_body.pop(b.badge_id, 0) + 1
+                while len(self.off_body) > _OFF_BODY_KEPT:
+                    self.off_body.pop(next(iter(self.off_body)))
+                continue
+            chest = lambda t: math.hypot(b.box.centre[0] - t.box.centre[0],  # noqa: E731
+                                         b.box.centre[1] - (t.box.y + 2.5 * t.box.h)) / max(t.box.h, 1)
+            mine[min(wearers, key=chest).id].append(b)
+        for t in tracks:
+            if t.last_s == self._last_frame_s:
+                t.vote.add(mine[t.id])
+
+    def _settle_consent(self, t: Track) -> None:
+        """The track's badge from its vote; consent asked again whenever the badge changes."""
+        winner = t.vote.winner(self.min_votes)
+        if winner == t.badge_id and t.consent_asked:
+            return
+        if winner is None and t.badge_id is not None:
+            return  # keep a decided badge through frames where it is hidden
+        t.badge_id = winner
+        t.consent = bool(self.consent_for(winner))
+        t.consent_asked = True
+        t.smoother.reset()  # emotion gathered only under the consent given for this badge
+        t.emotion_frames = 0
+
+    # --- reading ------------------------------------------------------------------------------
+
+    def visitor(self, distance_mm: float | None = None, now_s: float | None = None) -> VisitorState:
+        """The visitor now: the live track whose face fits the sonar's distance (None: largest central)."""
+        now_s = self.clock() if now_s is None else now_s
+        with self._cond:
+            fresh = self._last_frame_s is not None and now_s - self._last_frame_s <= self.lost_after_s
+            live = [t for t in self.tracks if now_s - t.last_s <= self.lost_after_s] if fresh else []
+            frames_s = (now_s - self._fed_since_s) if (fresh and self._fed_since_s is not None) else 0.0
+            box = pick_by_distance([t.box for t in live], self._shape, distance_mm, self.fov_deg)
+            t = next((t for t in live if t.box is box), None)
+            off = dict(self.off_body)
+            others = tuple(o.badge_id for o in live if o is not t and o.badge_id)
+            if t is None:
+                return VisitorState(None, None, 0.0, None, 0, False, "unknown", 0, None, len(live), off, others,
+                                    frames_s, fresh)
+            votes = t.vote.votes.get(t.badge_id, 0) if t.badge_id else 0
+            probs = t.smoother.probs if t.consent else None
+            return VisitorState(t.box, t.id, t.age_s(now_s), t.badge_id, votes, t.consent,
+                                t.smoother.category() if t.consent else "unknown",
+                                t.emotion_frames if t.consent else 0, probs, len(live), off, others, frames_s, fresh)
