@@ -197,6 +197,7 @@ class Orchestrator:
         self._camera_reported = False
         self.deadline_ms = float(self.settings.greet_deadline_ms)  # lowered to fit the board's host timeout
         self.tracker: Any = None  # perception's VisitorTracker, fed every frame by _feed_tracker
+        self.zone_distance_mm: float | None = None  # the last zone entered's distance
         if frames is not None and perception is not None:
             self._start_tracker()
 
@@ -326,7 +327,8 @@ class Orchestrator:
                 self.log.write("greet", sent=False, error=f"zone entered {late_ms:.0f} ms ago: too late, the board greets on its own")
                 self.echo(f"           too late to greet ({late_ms:.0f} ms after zone entered): the board's fallback greets")
             else:
-                self.greet_visitor(ev.host_ms, e.distance_mm)
+                self.zone_distance_mm = e.distance_mm  # the sonar's distance: which face is the visitor's
+                self.greet_visitor(ev.host_ms)
         elif kind == P.EventKind.GESTURE_STARTED and detail not in ("rest", "step_back"):
             self._speak_for(detail)
         elif kind == P.EventKind.FALLBACK_USED:
@@ -343,8 +345,12 @@ class Orchestrator:
     # --- one visitor --------------------------------------------------------------------------
 
     def greet_visitor(self, entered_ms: float, distance_mm: float | None = None) -> Decision:
-        """Badge, attendee, consent, emotion, then GREET, all before settings.greet_deadline_ms."""
+        """Badge, attendee, consent, emotion, then GREET, all before settings.greet_deadline_ms.
+
+        distance_mm: the sonar's distance at zone entry (default: the last zone entered event's).
+        """
         st = self.settings
+        distance_mm = self.zone_distance_mm if distance_mm is None else distance_mm
         deadline = entered_ms + self.deadline_ms
         state = self._visitor_state(entered_ms, distance_mm, deadline - 60.0)
         badge_id, votes = (state.badge_id, state.votes) if state is not None else (None, 0)

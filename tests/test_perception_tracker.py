@@ -1,0 +1,225 @@
+"""The visitor tracker on real photos (scikit-image) with independently encoded badges (segno, libzint): badges belong to their wearer, the sonar picks the visitor, emotion only after consent."""
+from __future__ import annotations
+
+import json
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from fwpeer import FirmwarePeer
+from perception_support import astronaut_bgr, camera_bgr, code_modules, render_code, scene_640x480
+from seagr.culture import Catalogue
+from seagr.interaction_log import InteractionLog
+from seagr.link import Link
+from seagr.orchestrator import LatestFrame, Orchestrator, Perception, Settings
+from seagr.perception import Box, VisitorTracker, body_region, expected_face_px, on_body
+from seagr.registry import Registry
+
+CONSENTING, DECLINING = "SEAGR-0042", "SEAGR-0107"
+
+
+def with_badge(frame: np.ndarray, text: str, centre: tuple[int, int], code_px: int, fmt: str = "QRCode") -> np.ndarray:
+    """The frame with a badge (the code on its white quiet zone) pasted centred at centre."""
+    card = render_code(code_modules(fmt, text), code_px)
+    h, w = card.shape
+    x0, y0 = centre[0] - w // 2, centre[1] - h // 2
+    out = frame.copy()
+    out[y0:y0 + h, x0:x0 + w] = card[:, :, None]
+    return out
+
+
+def counter_scene() -> np.ndarray:
+    """A badge-less visitor (the astronaut, face about 63 px) and a consenting attendee's badge lying
+    on the counter about 300 px from her face."""
+    frame = scene_640x480(astronaut_bgr(), 0.6, 0, 20)
+    return with_badge(frame, CONSENTING, (430, 330), 64)
+
+
+def two_people() -> np.ndarray:
+    """The astronaut (nearer, face about 73 px) with the consenting badge on her chest, and the
+    cameraman (farther, face about 55 px) with the declining one on his."""
+    frame = scene_640x480(astronaut_bgr(), 0.7, 0, 10)
+    small = cv2.resize(camera_bgr(), None, fx=0.8, fy=0.8, interpolation=cv2.INTER_AREA)
+    frame[100:480, 300:640] = small[:380, :340]
+    frame = with_badge(frame, CONSENTING, (175, 250), 70)
+    return with_badge(frame, DECLINING, (500, 350), 60)
+
+
+def held_up() -> np.ndarray:
+    """The astronaut holding her badge up beside her face."""
+    frame = scene_640x480(astronaut_bgr(), 0.6, 100, 40)
+    return with_badge(frame, CONSENTING, (312, 118), 58)
+
+
+def feed(tracker: VisitorTracker, frame: np.ndarray, n: int = 15, t0: float = 100.0) -> float:
+    """n frames at 15 fps of simulated time; the time after the last."""
+    t = t0
+    for _ in range(n):
+        tracker.update(frame, now_s=t)
+        t += 1 / 15
+    return t - 1 / 15
+
+
+@pytest.fixture(scope="module")
+def perception():
+    """The real perception stack, loaded once."""
+    return Perception("blazeface")
+
+
+def tracker_for(perception, consent: dict[str | None, bool]):
+    """A tracker on the real detector, reader and model; consent from a table (face analyses counted)."""
+    return VisitorTracker(lambda badge_id: consent.get(badge_id, False), detector=perception.track_detector(),
+                          reader=perception.badges, face_probs=perception.face_probs)
+
+
+def test_body_region_is_proportional_to_the_face():
+    face = Box(100, 50, 40, 40)
+    region = body_region(face)
+    assert (region.x, region.y, region.w, region.h) == (60, 50, 120, 180)
+    big = body_region(Box(100, 50, 80, 80))
+    assert big.w == 2 * region.w and big.h == 2 * region.h
+    assert on_body(Box(110, 150, 30, 30), face)          # on the chest
+    assert on_body(Box(150, 55, 25, 25), face)           # held up beside the face
+    assert not on_body(Box(250, 150, 30, 30), face)      # beside the person
+    assert not on_body(Box(110, 240, 30, 30), face)      # below the waist: the counter
+    assert not on_body(Box(100, 120, 100, 100), face)    # far too large: nearer the camera than the wearer
+
+
+def test_a_badge_on_the_counter_gives_a_badgeless_visitor_nothing(perception):
+    tracker = tracker_for(perception, {CONSENTING: True})
+    t = feed(tracker, counter_scene())
+    state = tracker.visitor(1580, now_s=t)
+    assert state.box is not None and state.faces == 1
+    assert state.badge_id is None and not state.consent and state.emotion == "unknown"
+    assert state.off_body.get(CONSENTING, 0) >= 10, "the code was read, and kept off the visitor"
+    assert tracker.face_analyses == 0, "no face analysis for a visitor without a badge"
+
+
+def test_two_people_each_get_their_own_badge_and_the_sonar_picks_the_visitor(perception):
+    tracker = tracker_for(perception, {CONSENTING: True, DECLINING: False})
+    frame = two_people()
+    t = feed(tracker, frame)
+    assert len(tracker.tracks) == 2
+    by_size = sorted(tracker.tracks, key=lambda tr: -tr.box.h)
+    assert [tr.badge_id for tr in by_size] == [CONSENTING, DECLINING]
+    near_mm = 554.26 * 0.18 / by_size[0].box.h * 1000
+    far_mm = 554.26 * 0.18 / by_size[1].box.h * 1000
+    near, far = tracker.visitor(near_mm, now_s=t), tracker.visitor(far_mm, now_s=t)
+    assert near.badge_id == CONSENTING and near.consent and near.emotion_frames > 0
+    assert near.emotion == "relaxed", "the astronaut smiles"
+    assert near.others == (DECLINING,)
+    assert far.badge_id == DECLINING and not far.consent and far.emotion == "unknown" and far.probs is None
+    assert far.box.centre[0] > near.box.centre[0]
+    assert tracker.visitor(5000, now_s=t).box is None, "nobody in view is 5 m away"
+
+
+def test_a_badge_held_up_beside_the_face_counts(perception):
+    tracker = tracker_for(perception, {CONSENTING: True})
+    t = feed(tracker, held_up())
+    state = tracker.visitor(None, now_s=t)
+    assert state.badge_id == CONSENTING and state.consent and state.emotion_frames > 0
+    assert not state.off_body
+
+
+def test_emotion_starts_only_once_the_badge_gives_consent(perception):
+    asked = []
+
+    def consent(badge_id):
+        asked.append(badge_id)
+        return badge_id == CONSENTING
+
+    tracker = VisitorTracker(consent, detector=perception.track_detector(), reader=perception.badges,
+                             face_probs=perception.face_probs)
+    plain = scene_640x480(astronaut_bgr(), 0.6, 100, 40)
+    t = feed(tracker, plain, n=8)
+    assert tracker.face_analyses == 0 and asked == [None]
+    feed(tracker, held_up(), n=1, t0=t + 1 / 15)
+    assert tracker.face_analyses == 0, "one frame is not yet a vote"
+    t = feed(tracker, held_up(), n=6, t0=t + 2 / 15)
+    assert asked == [None, CONSENTING]
+    assert tracker.face_analyses == 6, "analysed from the second frame with the badge (its second vote) on"
+    assert tracker.visitor(None, now_s=t).emotion_frames == tracker.face_analyses
+
+
+def test_tracks_are_dropped_when_the_face_is_gone(perception):
+    tracker = tracker_for(perception, {})
+    t = feed(tracker, held_up(), n=3)
+    assert len(tracker.tracks) == 1
+    empty = np.full((480, 640, 3), 128, np.uint8)
+    feed(tracker, empty, n=2, t0=t + 1.0)
+    assert tracker.tracks == [] and tracker.visitor(None, now_s=t + 1.2).box is None
+
+
+def test_distance_picks_between_two_real_faces():
+    from seagr.perception import FaceDetector, pick_by_distance
+    frame = two_people()
+    faces = FaceDetector("blazeface", model="far", num_threads=1).detect(frame)
+    assert len(faces) == 2
+    near, far = sorted(faces, key=lambda b: -b.h)
+    for box in (near, far):
+        d_m = 554.26 * 0.18 / box.h
+        assert abs(expected_face_px(d_m, 640) - box.h) < 1
+        assert pick_by_distance(faces, frame.shape, d_m * 1000) is box
+    # Faces of the same size tie on size and the more central one wins.
+    left, right = Box(100, 200, 60, 60), Box(330, 200, 60, 60)
+    assert pick_by_distance([left, right], (480, 640, 3), 1660) is right
+    assert pick_by_distance([left, right], (480, 640, 3), None) is right
+
+
+# ---- the orchestrator decides from the tracker at zone entry
+
+def registry(tmp_path) -> Registry:
+    """The two badges: the consenting one Japanese, the declining one German."""
+    path = tmp_path / "attendees.csv"
+    path.write_text("badge_id,name,nationality,preferred_language,greeting_preference,face_analysis_consent\n"
+                    f"{CONSENTING},A,Japan,ja,,yes\n{DECLINING},B,DEU,de,,no\n", encoding="utf-8")
+    return Registry.load(path)
+
+
+def still(frame: np.ndarray):
+    """A camera showing one frame, 15 frames a second."""
+    while True:
+        yield frame
+        time.sleep(1 / 15)
+
+
+def decide(perception, tmp_path, frame, distances_mm, watch_s: float = 1.2):
+    """An orchestrator watching frame for watch_s (people approaching), then a zone entered per distance."""
+    frames = LatestFrame(still(frame))
+    peer = FirmwarePeer()
+    log = InteractionLog(None)
+    reg = registry(tmp_path)
+    link = Link(peer.path, reconnect=False)
+    link.open()
+    try:
+        orch = Orchestrator(link, frames, reg, Catalogue.default(), perception, log, Settings(), echo=lambda s: None)
+        time.sleep(watch_s)
+        decisions = [orch.greet_visitor(time.monotonic() * 1000.0, d) for d in distances_mm]
+        orch.close()
+    finally:
+        link.close()
+        frames.stop()
+        peer.unplug()
+    return decisions, log.records
+
+
+def test_orchestrator_counter_badge_gives_the_neutral_greeting(perception, tmp_path):
+    (d,), records = decide(perception, tmp_path, counter_scene(), [1580])
+    assert d.badge_hash is None and not d.consent and d.emotion == "unknown" and d.emotion_faces == 0
+    assert d.selection.culture.id == 0 and d.outcome == "greeted"
+    badge = next(r for r in records if r["kind"] == "badge")
+    assert len(badge["not_on_visitor"]) == 1, "the counter badge is logged as not on the visitor"
+    assert CONSENTING not in json.dumps(records)
+    assert d.greet_ms < 100, "decided before the visitor stopped"
+
+
+def test_orchestrator_two_people_each_greeted_by_their_own_badge(perception, tmp_path):
+    frame = two_people()
+    faces = sorted(perception.track_detector().detect(frame), key=lambda b: -b.h)
+    near_mm, far_mm = (554.26 * 0.18 / b.h * 1000 for b in faces)
+    (near, far), _ = decide(perception, tmp_path, frame, [near_mm, far_mm])
+    assert near.selection.culture.key == "japan" and near.consent and near.emotion == "relaxed"
+    assert far.selection.culture.key == "germany" and not far.consent and far.emotion == "unknown"
+    assert near.greet_ms < 100 and far.greet_ms < 100
