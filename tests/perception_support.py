@@ -127,12 +127,24 @@ def scene_640x480(photo: np.ndarray, scale: float, x_px: int, y_px: int,
 # ---- badges, encoded by libraries other than the decoder (segno for QR, libzint for Aztec/DataMatrix)
 
 def code_modules(fmt: str, text: str) -> np.ndarray:
-    """The module matrix (True = dark) of a code made by an encoder independent of zxing-cpp."""
+    """The module matrix (True = dark) of a code made by an encoder independent of zxing-cpp.
+
+    PDF417 rows are as tall as libzint draws them (3 modules); 1D codes (Code128, Code39) are drawn
+    a sixth of their width tall, as badge printers do.
+    """
     if fmt == "QRCode":
         import segno
         return np.array(segno.make_qr(text, error="m").matrix, dtype=bool)
     import zint
     symbol = zint.Symbol()
+    if fmt in ("PDF417", "Code128", "Code39"):
+        symbol.symbology = {"PDF417": zint.Symbology.PDF417, "Code128": zint.Symbology.CODE128,
+                            "Code39": zint.Symbology.CODE39}[fmt]
+        symbol.encode(text)
+        bits = np.unpackbits(np.array(symbol.encoded_data), axis=1, bitorder="little")
+        bits = bits[:symbol.rows, :symbol.width].astype(bool)
+        row_px = int(round(symbol.height / symbol.rows)) if fmt == "PDF417" else max(1, symbol.width // 6)
+        return np.repeat(bits, row_px, axis=0)
     if fmt == "Aztec":
         symbol.symbology = zint.Symbology.AZTEC
     elif fmt == "DataMatrix":
@@ -145,8 +157,11 @@ def code_modules(fmt: str, text: str) -> np.ndarray:
     return bits[:symbol.rows, :symbol.width].astype(bool)
 
 
-def render_code(modules: np.ndarray, code_px: int, quiet_modules: int = 4) -> np.ndarray:
-    """A grayscale image of the code, the code itself code_px wide, with a white quiet zone."""
+def render_code(modules: np.ndarray, code_px: int, quiet_modules: int | None = None) -> np.ndarray:
+    """A grayscale image of the code, the code itself code_px wide, with a white quiet zone (4 modules;
+    10 for a 1D code, one row tall, as its specification asks)."""
+    if quiet_modules is None:
+        quiet_modules = 10 if np.all(modules == modules[:1]) else 4
     n = modules.shape[1]
     module_px = code_px / n
     padded = np.pad(modules, quiet_modules)
@@ -223,7 +238,9 @@ def _tilted(corners: np.ndarray, cw: int, ch: int, rng: np.random.Generator) -> 
 
 
 def badge_text(fmt: str, i: int) -> str:
-    """A varied payload: plain ids, URLs and vCards, as badges carry them."""
+    """A varied payload: plain ids, URLs and vCards, as badges carry them (1D codes: plain ids only)."""
+    if fmt in ("Code128", "Code39"):
+        return f"SEAGR-{i:06d}"
     kind = i % 3
     if kind == 0:
         return f"SEAGR-{i:06d}"

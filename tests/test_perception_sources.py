@@ -98,3 +98,31 @@ def test_read_image_errors_name_the_file(tmp_path):
         read_image(tmp_path / "empty.png")
     with pytest.raises(SourceError, match="not a file"):
         read_image(tmp_path)
+
+
+def test_a_source_that_goes_away_is_reopened_with_backoff_and_messages(tmp_path):
+    import threading
+    from seagr.perception.sources import ReopeningSource
+    video = tmp_path / "camera.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 15, (64, 48))
+    for i in range(5):
+        writer.write(np.full((48, 64, 3), 40 * i, np.uint8))
+    writer.release()
+    away = tmp_path / "unplugged.avi"
+    messages: list[str] = []
+    # A capture on a real file stands in for the camera: at its end it "goes away", and opening it
+    # fails while the file is moved aside (unplugged), and works again once it is back.
+    source = ReopeningSource(lambda: cv2.VideoCapture(str(video)), "camera test", backoff_s=(0.05, 0.1),
+                             notify=messages.append)
+    frames = iter(source)
+    first = [next(frames) for _ in range(5)]
+    assert [round(int(f[0, 0, 0]) / 40) for f in first] == [0, 1, 2, 3, 4]  # MJPG: within a few grey levels
+    video.rename(away)
+    threading.Timer(0.5, lambda: away.rename(video)).start()
+    again = next(frames)  # blocks through failed reopen tries until the file is back
+    assert int(again[0, 0, 0]) < 10 and source.reopened == 1, "from the file's first frame again"
+    assert "no frames (unplugged?)" in messages[0] and "reopened after" in messages[1]
+    tries = int(messages[1].split("after ")[1].split()[0])
+    assert tries >= 3, "several failed tries with backoff while it was away"
+    source.close()
+    assert next(frames, None) is None

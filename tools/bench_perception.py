@@ -1,4 +1,4 @@
-"""make bench: per-frame face + emotion latency at 640x480 per detector against fer's own pipeline; badge decode rates."""
+"""make bench: per-frame face + emotion latency at 640x480 per detector against fer's own pipeline, coarse-emotion agreement with it, the smallest face found, the tracker's CPU per wall second, badge decode rates (QR, Aztec, DataMatrix, PDF417, Code 128/39)."""
 from __future__ import annotations
 
 import argparse
@@ -15,8 +15,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))  # perception_support: fer's own code on LiteRT, badge makers
 
 from perception_support import (DEGRADATIONS, astronaut_bgr, badge_frame, badge_text, camera_bgr,  # noqa: E402
-                                new_fer, scene_640x480)
-from seagr.perception import EMOTIONS, Box, BadgeReader, EmotionModel, FaceDetector  # noqa: E402
+                                code_modules, expression_frames, new_fer, render_code, scene_640x480)
+from seagr.perception import (EMOTIONS, Box, BadgeReader, EmotionModel, FaceDetector, VisitorTracker,  # noqa: E402
+                              coarse, fer_framing)
 
 FER_REFERENCE_MS = 31.9  # fer's FER(mtcnn=False).detect_emotions, median, on the machine the DESIGN names
 
@@ -187,6 +188,119 @@ def video_bench(repeats: int) -> dict:
     return out
 
 
+def lfw_frames() -> list[tuple[str, np.ndarray]]:
+    """The 100 real faces of scikit-image's LFW subset (25x25 crops of different people and
+    expressions), each upscaled to 110-185 px and placed on a grey 640x480 frame."""
+    import skimage.data
+    faces = np.load(Path(skimage.data.__file__).parent / "lfw_subset.npy")[:100]
+    out = []
+    for i, face in enumerate(faces):
+        size = 110 + (i % 4) * 25
+        big = cv2.resize((face * 255).astype(np.uint8), (size, size), interpolation=cv2.INTER_CUBIC)
+        frame = np.full((480, 640), 128, np.uint8)
+        x, y = 60 + (i * 37) % 400, 40 + (i * 53) % 250
+        frame[y:y + size, x:x + size] = big
+        out.append((f"lfw {i} at {size} px", cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)))
+    return out
+
+
+def agreement_bench(repeats: int) -> dict:
+    """Coarse emotion of fer's own pipeline (its Haar boxes, crop, model) against this project's
+    (BlazeFace, then the box framed as fer frames faces, fer's crop and model) on the same frames,
+    where both find the same face (IoU > 0.3); side by side timing of both whole pipelines."""
+    sets = {"LFW subset (100 real people, upscaled)": lfw_frames(),
+            "astronaut and cameraman, 8 warped expressions x 3 variants": expression_frames()}
+    fer = new_fer()
+    detector = FaceDetector("blazeface", model="far", num_threads=1)
+    model = EmotionModel(num_threads=1)
+    out: dict = {}
+    all_frames = []
+    for name, frames in sets.items():
+        both = framed = raw = 0
+        cats: dict[str, int] = {}
+        for _, frame in frames:
+            theirs = fer.detect_emotions(frame)
+            ours = detector.detect(frame)
+            pairs = [(t, b) for t in theirs for b in ours
+                     if _iou(tuple(int(v) for v in t["box"]), (b.x, b.y, b.w, b.h)) > 0.3]
+            if not pairs:
+                continue
+            t, b = pairs[0]
+            ref = coarse(np.array([t["emotions"][e] for e in EMOTIONS]))
+            cats[ref] = cats.get(ref, 0) + 1
+            both += 1
+            framed += coarse(model.predict(frame, fer_framing(b))) == ref
+            raw += coarse(model.predict(frame, b)) == ref
+        out[name] = {"frames": len(frames), "both_found": both, "fer_categories": cats,
+                     "agree_fer_framing": framed, "agree_raw_blazeface_box": raw}
+        all_frames += [f for _, f in frames]
+    per_set = list(out.values())
+    total = sum(v["both_found"] for v in per_set)
+    out["overall_agreement_fer_framing"] = round(sum(v["agree_fer_framing"] for v in per_set) / max(total, 1), 3)
+    out["overall_agreement_raw_box"] = round(sum(v["agree_raw_blazeface_box"] for v in per_set) / max(total, 1), 3)
+    pipelines = {FER_NAME: fer.detect_emotions,
+                 "blazeface far + fer framing, 1 thread": lambda f: [model.predict(f, fer_framing(b))
+                                                                     for b in detector.detect(f)]}
+    times, _ = interleaved(pipelines, all_frames[::3], repeats)
+    fer_s, ours_s = stats(times[FER_NAME]), stats(times["blazeface far + fer framing, 1 thread"])
+    out["timing"] = {"fer": fer_s, "ours": ours_s, "speed_ratio": round(fer_s["median_ms"] / ours_s["median_ms"], 2),
+                     "frames_timed": len(all_frames[::3])}
+    return out
+
+
+def far_face_bench() -> dict:
+    """The smallest face found in a 640x480 frame: the astronaut, centred, ever smaller."""
+    far = FaceDetector("blazeface", model="far", num_threads=1)
+    whole = FaceDetector("blazeface", model="full", num_threads=1)
+    astro = astronaut_bgr()
+    smallest = {"far (whole frame + centred crop)": None, "full (whole frame)": None}
+    rows = []
+    for scale in np.arange(0.6, 0.12, -0.02):
+        fw = ASTRONAUT_FACE[3] * scale
+        frame = scene_640x480(astro, float(scale), int(320 - 224 * scale), int(240 - 113 * scale))
+        row = {"face_px": round(fw)}
+        for name, det in (("far (whole frame + centred crop)", far), ("full (whole frame)", whole)):
+            found = [b for b in det.detect(frame) if abs(b.centre[0] - 320) < fw and abs(b.centre[1] - 240) < fw]
+            row[name] = bool(found)
+            if found:
+                smallest[name] = round(fw)
+        rows.append(row)
+    return {"smallest_face_px": smallest, "rows": rows}
+
+
+def tracker_bench(seconds: float = 12.0) -> dict:
+    """The tracker fed the demo scene at 15 fps (visitors walking up with QR badges, one consenting)
+    plus a bystander with a badge standing at the side: CPU seconds of the analysing thread per
+    second of video, and whether the decision was ready at each zone entry."""
+    from seagr.scene import demo_scene
+    scene = demo_scene()
+    bystander = cv2.resize(camera_bgr(), None, fx=0.35, fy=0.35, interpolation=cv2.INTER_AREA)
+    card = render_code(code_modules("QRCode", "SEAGR-9001"), 34)
+    bystander[120:120 + card.shape[0], 60:60 + card.shape[1]] = card[:, :, None]
+    consents = {"SEAGR-0042": True}
+    tracker = VisitorTracker(lambda b: consents.get(b, False))
+    n = int(seconds * 15)
+    cpu = 0.0
+    entries, ready, in_zone_since = [], [], None
+    for i in range(n):
+        t_ms = 1000 + i * 1000 / 15
+        frame = scene.render(t_ms)
+        frame[300:300 + bystander.shape[0], 20:20 + bystander.shape[1]] = bystander
+        c0 = time.thread_time()
+        tracker.update(frame, now_s=t_ms / 1000)
+        cpu += time.thread_time() - c0
+        d_mm, _ = scene.distance_at(t_ms)
+        inside = d_mm is not None and 500 <= d_mm <= 2500
+        in_zone_since = (in_zone_since or t_ms) if inside else None
+        if inside and in_zone_since is not None and t_ms - in_zone_since >= 300 and (not entries or t_ms - entries[-1] > 4000):
+            entries.append(t_ms)
+            s = tracker.visitor(d_mm, now_s=t_ms / 1000)
+            ready.append({"t_ms": round(t_ms), "distance_mm": d_mm, "face_followed_ms": round(s.age_s * 1000),
+                          "badge": s.badge_id, "consent": s.consent, "emotion_frames": s.emotion_frames})
+    return {"frames": n, "cpu_s_per_wall_s_at_15fps": round(cpu / (n / 15.0), 3),
+            "cpu_ms_per_frame": round(cpu / n * 1e3, 2), "face_analyses": tracker.face_analyses, "zone_entries": ready}
+
+
 def print_pipelines(pipelines: dict) -> None:
     """One line per pipeline: latency, accuracy, ratios."""
     for name, s in pipelines.items():
@@ -198,10 +312,10 @@ def print_pipelines(pipelines: dict) -> None:
 
 def badge_bench(per_cell: int, sizes_px: tuple[int, ...]) -> dict:
     """Decode rate and time by format, code size and degradation (frames 640x480, independent encoders)."""
-    reader = BadgeReader()
+    reader = BadgeReader(formats=("QRCode", "MicroQRCode", "Aztec", "DataMatrix", "PDF417", "Code128", "Code39"))
     rng = np.random.default_rng(2026)
     table = {}
-    for fmt in ("QRCode", "Aztec", "DataMatrix"):
+    for fmt in ("QRCode", "Aztec", "DataMatrix", "PDF417", "Code128", "Code39"):
         for size_px in sizes_px:
             for degradation in DEGRADATIONS:
                 ok, times = 0, []
@@ -229,6 +343,26 @@ def main() -> int:
     args = parser.parse_args()
     repeats, per_cell = (1, 5) if args.quick else (args.repeats, args.badges_per_cell)
 
+    agreement = agreement_bench(repeats)
+    print("coarse emotion, fer's own pipeline vs BlazeFace + fer framing, where both find the face:")
+    for name, v in agreement.items():
+        if isinstance(v, dict) and "both_found" in v:
+            print(f"  {name}: both found {v['both_found']}/{v['frames']}, fer says {v['fer_categories']}; "
+                  f"same category {v['agree_fer_framing']}/{v['both_found']} framed, "
+                  f"{v['agree_raw_blazeface_box']}/{v['both_found']} with the raw BlazeFace box")
+    tm = agreement["timing"]
+    print(f"  overall agreement {agreement['overall_agreement_fer_framing'] * 100:.1f} % (raw box "
+          f"{agreement['overall_agreement_raw_box'] * 100:.1f} %); speed on {tm['frames_timed']} of these frames: fer "
+          f"{tm['fer']['median_ms']} ms, ours {tm['ours']['median_ms']} ms median: x{tm['speed_ratio']}")
+    far = far_face_bench()
+    print(f"smallest face found in a 640x480 frame (astronaut centred): {far['smallest_face_px']}")
+    track = tracker_bench()
+    print(f"tracker at 15 fps on the demo scene + a bystander ({track['frames']} frames): "
+          f"{track['cpu_s_per_wall_s_at_15fps']} CPU s per wall s ({track['cpu_ms_per_frame']} ms a frame), "
+          f"{track['face_analyses']} emotion runs")
+    for z in track["zone_entries"]:
+        print(f"  zone entered at {z['t_ms']} ms ({z['distance_mm']} mm): face followed {z['face_followed_ms']} ms, "
+              f"badge {'read' if z['badge'] else 'none'}, consent {z['consent']}, {z['emotion_frames']} emotion frames")
     faces = face_bench(repeats)
     print(f"face + emotion per 640x480 frame ({faces['frames']} frames x {repeats}, interleaved; "
           f"{faces['cpu_count']} CPUs, load {faces['load_average'][0]:.2f}, OpenCV {faces['opencv_threads']} "
@@ -238,7 +372,7 @@ def main() -> int:
     video = video_bench(max(1, repeats // 2))
     print(f"a visitor walking up: {video['frames']} frames in sequence x {video['repeats']}, interleaved")
     print_pipelines(video["pipelines"])
-    result = {"faces": faces, "video": video}
+    result = {"faces": faces, "video": video, "agreement": agreement, "far_faces": far, "tracker": track}
 
     out_dir = ROOT / "build" / "bench"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -251,10 +385,12 @@ def main() -> int:
         print(f"  {cell:<32} {s['rate'] * 100:6.1f} %  {s['median_ms']:7.2f} ms  {s['p95_ms']:7.2f} ms")
     e = badges["frame without a code (every retry runs)"]
     print(f"  frame without a code (every retry runs): median {e['median_ms']} ms, p95 {e['p95_ms']} ms")
-    at_100 = [s for cell, s in badges["cells"].items()
-              if int(cell.split()[1][:-2]) >= 100 and "strong" not in cell]
-    rate = sum(s["rate"] * s["n"] for s in at_100) / sum(s["n"] for s in at_100)
-    print(f"  all codes >= 100 px, clean or mildly degraded: {rate * 100:.2f} %")
+    for group in (("QRCode", "Aztec", "DataMatrix"), ("PDF417",), ("Code128",), ("Code39",)):
+        at_100 = [s for cell, s in badges["cells"].items() if cell.split()[0] in group
+                  and int(cell.split()[1][:-2]) >= 100 and "strong" not in cell]
+        rate = sum(s["rate"] * s["n"] for s in at_100) / sum(s["n"] for s in at_100)
+        print(f"  {'/'.join(group)} >= 100 px, clean or mildly degraded: {rate * 100:.2f} %")
+        badges[f"rate_at_100px_up {'/'.join(group)}"] = round(rate, 4)
 
     result["badges"] = badges
     (out_dir / "perception.json").write_text(json.dumps(result, indent=2))

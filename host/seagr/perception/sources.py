@@ -2,17 +2,20 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-__all__ = ["SourceError", "FrameSource", "CameraSource", "VideoSource", "ImageFolderSource",
-           "open_source", "read_image", "read_images", "IMAGE_SUFFIXES"]
+__all__ = ["SourceError", "FrameSource", "CameraSource", "ReopeningSource", "VideoSource", "ImageFolderSource",
+           "open_source", "read_image", "read_images", "IMAGE_SUFFIXES", "REOPEN_BACKOFF_S"]
 
 log = logging.getLogger(__name__)
 
+# A camera that stops delivering (unplugged, driver reset) is reopened after these waits, the last repeated.
+REOPEN_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pnm")
 
 
@@ -90,18 +93,91 @@ class _CaptureSource(FrameSource):
             self._capture = None
 
 
-class CameraSource(_CaptureSource):
-    """A camera by index, at the requested size (640x480 unless told otherwise)."""
+class ReopeningSource(FrameSource):
+    """Frames from a capture that is reopened, with backoff and a message, whenever it stops delivering.
 
-    def __init__(self, index: int, width_px: int = 640, height_px: int = 480) -> None:
-        capture = cv2.VideoCapture(index)
-        if not capture.isOpened():
+    opener() returns a cv2.VideoCapture (or anything with isOpened/read/release). Iteration never
+    ends on its own: while the capture is gone it waits REOPEN_BACKOFF_S between tries (yielding
+    nothing, so a consumer sees no new frames and greets without them), and says so through
+    notify (default: a logging warning) once when it is lost and once when it is back. close()
+    ends the iteration, also during a wait.
+    """
+
+    def __init__(self, opener: Callable[[], cv2.VideoCapture], description: str,
+                 backoff_s: tuple[float, ...] = REOPEN_BACKOFF_S,
+                 notify: Callable[[str], None] | None = None) -> None:
+        self._opener = opener
+        self.description = description
+        self.backoff_s = backoff_s
+        self.notify = notify or log.warning
+        self._closed = threading.Event()
+        self._capture = None
+        self.reopened = 0  # how many times the capture came back
+        capture = opener()
+        if capture.isOpened():
+            self._capture = capture
+        else:
             capture.release()
+
+    @property
+    def is_open(self) -> bool:
+        """Whether the capture is delivering (or at least open) now."""
+        return self._capture is not None
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        tries = 0
+        while not self._closed.is_set():
+            if self._capture is None:
+                wait_s = self.backoff_s[min(tries, len(self.backoff_s) - 1)]
+                if self._closed.wait(wait_s):
+                    return
+                tries += 1
+                capture = self._opener()
+                if not capture.isOpened():
+                    capture.release()
+                    continue
+                self._capture = capture
+                self.reopened += 1
+                self.notify(f"{self.description}: reopened after {tries} tr{'y' if tries == 1 else 'ies'}")
+                tries = 0
+            ok, frame = self._capture.read()
+            if ok and frame is not None:
+                yield cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR) if frame.ndim == 2 else frame
+                continue
+            self._capture.release()
+            self._capture = None
+            self.notify(f"{self.description}: no frames (unplugged?); reopening every "
+                        f"{self.backoff_s[0]:g}-{self.backoff_s[-1]:g} s; greeting goes on without the camera")
+
+    def close(self) -> None:
+        """Stop iterating and release the capture."""
+        self._closed.set()
+        if self._capture is not None:
+            self._capture.release()
+            self._capture = None
+
+
+class CameraSource(ReopeningSource):
+    """A camera by index, at the requested size (640x480 unless told otherwise), reopened if it goes away."""
+
+    def __init__(self, index: int, width_px: int = 640, height_px: int = 480,
+                 notify: Callable[[str], None] | None = None) -> None:
+        def opener() -> cv2.VideoCapture:
+            """The camera, asked for the frame size."""
+            capture = cv2.VideoCapture(index)
+            if capture.isOpened():
+                capture.set(cv2.CAP_PROP_FRAME_WIDTH, width_px)
+                capture.set(cv2.CAP_PROP_FRAME_HEIGHT, height_px)
+            return capture
+
+        super().__init__(opener, f"camera {index}", notify=notify)
+        if not self.is_open:
             raise SourceError(f"camera {index} could not be opened (is it connected, and free? "
                               f"on Linux, check /dev/video{index} and its permissions)")
-        capture.set(cv2.CAP_PROP_FRAME_WIDTH, width_px)
-        capture.set(cv2.CAP_PROP_FRAME_HEIGHT, height_px)
-        super().__init__(capture, f"camera {index}")
+
+    def read(self) -> np.ndarray | None:
+        """The next frame (waiting while the camera is reopened), or None once closed."""
+        return next(iter(self), None)
 
 
 class VideoSource(_CaptureSource):

@@ -39,6 +39,7 @@ _MATCH_MAX_SCALE = 1.5   # ...and changed its size by at most this factor is the
 _DECIDED_VOTES = 3       # a badge seen in this many frames is settled: re-read only every _REREAD_EVERY frames
 _REREAD_EVERY = 5
 _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
+_OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
 
 
 @dataclass
@@ -76,7 +77,7 @@ class VisitorState:
     emotion_frames: int
     probs: np.ndarray | None
     faces: int  # faces in view
-    off_body: dict[str, int]  # badge id -> frames it was seen on nobody's body
+    off_body: dict[str, int]  # badge id -> frames it was seen on nobody's body (in the last 2 s)
     others: tuple[str, ...]  # badge ids worn by the other faces in view
     frames_s: float  # how long the tracker has been fed frames without a gap
     fresh: bool  # whether the last frame is recent (a camera that went away is not)
@@ -109,7 +110,7 @@ class VisitorTracker:
         self.lost_after_s = lost_after_s
         self.clock = clock
         self.tracks: list[Track] = []
-        self.off_body: dict[str, int] = {}
+        self.off_body: dict[str, tuple[int, float]] = {}  # badge id -> (frames, last seen) on nobody's body
         self.frames = 0
         self._next_id = 1
         self._shape: tuple[int, ...] = (480, 640, 3)
@@ -219,7 +220,8 @@ class VisitorTracker:
                 continue
             wearers = [t for t in tracks if on_body(b.box, t.box)]
             if not wearers:
-                self.off_body[b.badge_id] = self.off_body.pop(b.badge_id, 0) + 1
+                count = self.off_body.pop(b.badge_id, (0, 0.0))[0]
+                self.off_body[b.badge_id] = (count + 1, self._last_frame_s or 0.0)
                 while len(self.off_body) > _OFF_BODY_KEPT:
                     self.off_body.pop(next(iter(self.off_body)))
                 continue
@@ -254,7 +256,7 @@ class VisitorTracker:
             frames_s = (now_s - self._fed_since_s) if (fresh and self._fed_since_s is not None) else 0.0
             box = pick_by_distance([t.box for t in live], self._shape, distance_mm, self.fov_deg)
             t = next((t for t in live if t.box is box), None)
-            off = dict(self.off_body)
+            off = {b: n for b, (n, last_s) in self.off_body.items() if now_s - last_s <= _OFF_BODY_RECENT_S}
             others = tuple(o.badge_id for o in live if o is not t and o.badge_id)
             if t is None:
                 return VisitorState(None, None, 0.0, None, 0, False, "unknown", 0, None, len(live), off, others,
