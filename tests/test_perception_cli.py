@@ -97,3 +97,39 @@ def test_emotion_blazeface_models(files):
     assert r.returncode == 0 and json.loads(r.stdout)["category"] == "relaxed"
     r = run_cli("emotion", "--detector", "haar", "--model", "auto", files["astro"])
     assert r.returncode == 2 and "--model applies to --detector blazeface only" in r.stderr
+
+
+def test_scan_calibrates_the_field_of_view_from_a_face_at_a_known_distance(files):
+    r = run_cli("scan", "--calibrate-fov", "1.0", files["astro"])
+    assert r.returncode == 0, r.stderr
+    cal = json.loads(r.stdout)["calibration"]
+    # The astronaut's BlazeFace box is about 105 px tall in the 512 px photo: f = 105 x 1.0 / 0.18 px.
+    import math
+    expected = math.degrees(2 * math.atan(256 / (cal["face_px"] * 1.0 / 0.18)))
+    assert 95 <= cal["face_px"] <= 115 and abs(cal["fov_deg"] - expected) < 0.1
+    assert "run --camera-fov" in r.stderr
+
+
+def test_live_camera_options_refuse_what_cannot_work(files):
+    r = run_cli("scan", "--camera", "99")
+    assert r.returncode == 2 and "camera 99 could not be opened" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("emotion", "--camera", "99")
+    assert r.returncode == 2 and "camera 99 could not be opened" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("scan")
+    assert r.returncode == 2 and "IMAGE files or --camera" in r.stderr
+    r = run_cli("scan", "--badge-formats", "QRCode,EAN13", files["badge"])
+    assert r.returncode == 2 and "EAN13" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_live_results_once_a_second_from_a_video_standing_in_for_the_camera(files, tmp_path):
+    video = tmp_path / "booth.avi"
+    badge = cv2.cvtColor(cv2.imread(str(files["badge"]), cv2.IMREAD_GRAYSCALE), cv2.COLOR_GRAY2BGR)
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 15, (640, 480))
+    for _ in range(400):
+        writer.write(badge)
+    writer.release()
+    r = run_cli("scan", "--camera", video, "--seconds", "2.5", "--badge-formats", "qrcode,pdf417")
+    assert r.returncode == 0, r.stderr
+    lines = [json.loads(line) for line in r.stdout.splitlines()]
+    assert [line["t_s"] for line in lines] == pytest.approx([1.0, 2.0], abs=0.3)
+    assert all(line["badges"][0]["badge_id"] == "SEAGR-000777" and line["badges"][0]["width_px"] > 100 for line in lines)

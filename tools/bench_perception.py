@@ -117,6 +117,9 @@ def face_bench(repeats: int) -> dict:
     detectors = {
         "blazeface full, 1 thread": FaceDetector("blazeface", model="full", num_threads=1),
         "blazeface full, 2 threads (default)": FaceDetector("blazeface", model="full", num_threads=2),
+        "blazeface far, crop every frame, 1 thread": FaceDetector("blazeface", model="far", num_threads=1),
+        "blazeface far, crop every 2nd frame (tracker), 1 thread": FaceDetector("blazeface", model="far",
+                                                                                num_threads=1, every_far=2),
         "blazeface short, 2 threads": FaceDetector("blazeface", model="short", num_threads=2),
         "haar 1.1/5/50 (paper baseline = fer's settings)": FaceDetector("haar", scale_factor=1.1,
                                                                          min_neighbors=5, min_size_px=50),
@@ -189,15 +192,19 @@ def video_bench(repeats: int) -> dict:
 
 
 def lfw_frames() -> list[tuple[str, np.ndarray]]:
-    """The 100 real faces of scikit-image's LFW subset (25x25 crops of different people and
-    expressions), each upscaled to 110-185 px and placed on a grey 640x480 frame."""
+    """The 100 real faces of scikit-image's LFW subset (25x25 grey crops of different people and
+    expressions), each upscaled to 110-185 px and placed on a 640x480 frame over a real photo
+    (scikit-image's coffee, chelsea, rocket, motorcycle; a grey wall every fifth frame)."""
     import skimage.data
     faces = np.load(Path(skimage.data.__file__).parent / "lfw_subset.npy")[:100]
+    backgrounds = [cv2.resize(cv2.cvtColor(p, cv2.COLOR_RGB2GRAY), (640, 480)) for p in
+                   (skimage.data.coffee(), skimage.data.chelsea(), skimage.data.rocket(),
+                    skimage.data.stereo_motorcycle()[0])] + [np.full((480, 640), 128, np.uint8)]
     out = []
     for i, face in enumerate(faces):
         size = 110 + (i % 4) * 25
         big = cv2.resize((face * 255).astype(np.uint8), (size, size), interpolation=cv2.INTER_CUBIC)
-        frame = np.full((480, 640), 128, np.uint8)
+        frame = backgrounds[i % len(backgrounds)].copy()
         x, y = 60 + (i * 37) % 400, 40 + (i * 53) % 250
         frame[y:y + size, x:x + size] = big
         out.append((f"lfw {i} at {size} px", cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)))
@@ -211,7 +218,7 @@ def agreement_bench(repeats: int) -> dict:
     sets = {"LFW subset (100 real people, upscaled)": lfw_frames(),
             "astronaut and cameraman, 8 warped expressions x 3 variants": expression_frames()}
     fer = new_fer()
-    detector = FaceDetector("blazeface", model="far", num_threads=1)
+    detector = FaceDetector("blazeface", model="far", num_threads=1, every_far=2)  # as the tracker runs it
     model = EmotionModel(num_threads=1)
     out: dict = {}
     all_frames = []
@@ -238,13 +245,15 @@ def agreement_bench(repeats: int) -> dict:
     total = sum(v["both_found"] for v in per_set)
     out["overall_agreement_fer_framing"] = round(sum(v["agree_fer_framing"] for v in per_set) / max(total, 1), 3)
     out["overall_agreement_raw_box"] = round(sum(v["agree_raw_blazeface_box"] for v in per_set) / max(total, 1), 3)
+    name = "blazeface far (crop every 2nd frame) + fer framing, 1 thread"
     pipelines = {FER_NAME: fer.detect_emotions,
-                 "blazeface far + fer framing, 1 thread": lambda f: [model.predict(f, fer_framing(b))
-                                                                     for b in detector.detect(f)]}
-    times, _ = interleaved(pipelines, all_frames[::3], repeats)
-    fer_s, ours_s = stats(times[FER_NAME]), stats(times["blazeface far + fer framing, 1 thread"])
-    out["timing"] = {"fer": fer_s, "ours": ours_s, "speed_ratio": round(fer_s["median_ms"] / ours_s["median_ms"], 2),
-                     "frames_timed": len(all_frames[::3])}
+                 name: lambda f: [model.predict(f, fer_framing(b)) for b in detector.detect(f)]}
+    times, _ = interleaved(pipelines, all_frames, repeats)
+    fer_s, ours_s = stats(times[FER_NAME]), stats(times[name])
+    out["timing"] = {"fer": fer_s, "ours": ours_s, "ours_name": name,
+                     "speed_ratio": round(fer_s["median_ms"] / ours_s["median_ms"], 2),
+                     "speed_ratio_mean": round(float(np.mean(times[FER_NAME]) / np.mean(times[name])), 2),
+                     "frames_timed": len(all_frames)}
     return out
 
 
@@ -268,7 +277,7 @@ def far_face_bench() -> dict:
     return {"smallest_face_px": smallest, "rows": rows}
 
 
-def tracker_bench(seconds: float = 12.0) -> dict:
+def tracker_bench(seconds: float | None = None) -> dict:
     """The tracker fed the demo scene at 15 fps (visitors walking up with QR badges, one consenting)
     plus a bystander with a badge standing at the side: CPU seconds of the analysing thread per
     second of video, and whether the decision was ready at each zone entry."""
@@ -279,7 +288,7 @@ def tracker_bench(seconds: float = 12.0) -> dict:
     bystander[120:120 + card.shape[0], 60:60 + card.shape[1]] = card[:, :, None]
     consents = {"SEAGR-0042": True}
     tracker = VisitorTracker(lambda b: consents.get(b, False))
-    n = int(seconds * 15)
+    n = int((seconds if seconds is not None else (scene.end_ms - 1000) / 1000.0) * 15)
     cpu = 0.0
     entries, ready, in_zone_since = [], [], None
     for i in range(n):
@@ -353,10 +362,11 @@ def main() -> int:
     tm = agreement["timing"]
     print(f"  overall agreement {agreement['overall_agreement_fer_framing'] * 100:.1f} % (raw box "
           f"{agreement['overall_agreement_raw_box'] * 100:.1f} %); speed on {tm['frames_timed']} of these frames: fer "
-          f"{tm['fer']['median_ms']} ms, ours {tm['ours']['median_ms']} ms median: x{tm['speed_ratio']}")
+          f"{tm['fer']['median_ms']} ms, ours ({tm['ours_name']}) {tm['ours']['median_ms']} ms median: "
+          f"x{tm['speed_ratio']} (x{tm['speed_ratio_mean']} on the means)")
     far = far_face_bench()
     print(f"smallest face found in a 640x480 frame (astronaut centred): {far['smallest_face_px']}")
-    track = tracker_bench()
+    track = tracker_bench(12.0 if args.quick else None)
     print(f"tracker at 15 fps on the demo scene + a bystander ({track['frames']} frames): "
           f"{track['cpu_s_per_wall_s_at_15fps']} CPU s per wall s ({track['cpu_ms_per_frame']} ms a frame), "
           f"{track['face_analyses']} emotion runs")

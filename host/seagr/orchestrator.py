@@ -50,6 +50,8 @@ class Settings:
             problems.append(f"GREET deadline {self.greet_deadline_ms} ms must leave margin before the firmware's 1500 ms host timeout")
         if self.emotion_frames < 1 or self.badge_min_votes < 1:
             problems.append("emotion frames and badge votes must be at least 1")
+        if not 10.0 <= self.camera_fov_deg <= 170.0:
+            problems.append(f"camera field of view {self.camera_fov_deg} degrees must be between 10 and 170")
         return problems
 
 
@@ -69,7 +71,7 @@ class Perception:
     def track_detector(self) -> Any:
         """A detector of its own for one tracker thread: BlazeFace over the whole frame and the centred crop the sonar looks at."""
         if self.detector_kind == "blazeface":
-            return self.per.FaceDetector("blazeface", model="far", num_threads=1)
+            return self.per.FaceDetector("blazeface", model="far", num_threads=1, every_far=2)
         return self.per.FaceDetector(self.detector_kind)
 
     def face_probs(self, bgr: np.ndarray, box: Any) -> np.ndarray | None:

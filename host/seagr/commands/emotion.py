@@ -1,22 +1,26 @@
-"""Faces and their emotions in image files: one JSON object per image on stdout."""
+"""Faces and their emotions in image files (one JSON object per image) or a live camera (one a second)."""
 from __future__ import annotations
 
 import argparse
 import json
 import sys
 
-HELP = "detect faces and estimate their emotion in images (one JSON line per image)"
+HELP = "detect faces and estimate their emotion in images or a live camera (JSON lines)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """IMAGE..., the detector and the confidence threshold."""
-    parser.add_argument("images", nargs="+", metavar="IMAGE", help="image files to analyse")
+    parser.add_argument("images", nargs="*", metavar="IMAGE", help="image files to analyse")
+    parser.add_argument("--camera", metavar="N",
+                        help="a live camera index (or a video file to rehearse with): print the faces once a second")
+    parser.add_argument("--seconds", type=float, metavar="S", help="with --camera: stop after S seconds (default: until Ctrl-C)")
     parser.add_argument("--detector", choices=("blazeface", "haar"), default="blazeface",
                         help="face detector (default: blazeface, MediaPipe's model on LiteRT; "
                              "haar: OpenCV's cascade, the paper's)")
-    parser.add_argument("--model", choices=("full", "short", "auto"), default="full",
+    parser.add_argument("--model", choices=("full", "short", "auto", "far"), default="full",
                         help="BlazeFace model: full (faces down to about 40 px, default), short "
-                             "(faster, faces above about 80 px), auto (short, then full)")
+                             "(faster, faces above about 80 px), auto (short, then full), far (full over "
+                             "the whole frame and a centred crop: faces down to about 18 px)")
     parser.add_argument("--threshold", type=float, default=None, metavar="P",
                         help="least probability the winning coarse category needs, else unknown "
                              "(default 0.5)")
@@ -28,6 +32,12 @@ def run(args: argparse.Namespace) -> int:
     from ..perception import DEFAULT_THRESHOLD, EmotionModel, FaceDetector, analyze_frame
     from ..perception.sources import read_images
 
+    if not args.images and args.camera is None:
+        raise CliError("give IMAGE files or --camera N")
+    if args.images and args.camera is not None:
+        raise CliError("give IMAGE files or --camera N, not both")
+    if args.seconds is not None and args.seconds <= 0:
+        raise CliError(f"--seconds must be positive, got {args.seconds}")
     threshold = DEFAULT_THRESHOLD if args.threshold is None else args.threshold
     if not 0.0 <= threshold <= 1.0:
         raise CliError(f"--threshold must be between 0 and 1, got {threshold}")
@@ -35,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--model applies to --detector blazeface only")
     detector = FaceDetector(args.detector, **({"model": args.model} if args.detector == "blazeface" else {}))
     model = EmotionModel()
+    if args.camera is not None:
+        return _live(args, detector, model, threshold, CliError)
     unreadable = []
     for path, frame in read_images(args.images, unreadable.append):
         # The operator asked for this analysis of these files: that is the consent here.
@@ -44,3 +56,29 @@ def run(args: argparse.Namespace) -> int:
     for exc in unreadable:
         print(f"seagr-host emotion: {exc}", file=sys.stderr)
     return 1 if unreadable else 0
+
+
+def _live(args: argparse.Namespace, detector, model, threshold: float, CliError) -> int:
+    """Once a second: the faces of the latest frame, each with its size, distance estimate and emotion."""
+    from ..perception import SourceError, analyze_frame, expected_face_px, open_source
+    from ..perception.sources import CameraSource, timed_frames
+
+    try:
+        source = open_source(args.camera)
+    except SourceError as exc:
+        raise CliError(f"--camera {args.camera}: {exc}") from None
+    frames, next_report = 0, 1.0
+    with source:
+        for t_s, frame in timed_frames(source, args.seconds, pace_fps=0.0 if isinstance(source, CameraSource) else 15.0):
+            frames += 1
+            if t_s < next_report:
+                continue
+            # The operator looking at the camera's framing before a day starts: consent is theirs.
+            result = analyze_frame(frame, detector, model, consent=True, threshold=threshold)
+            result.pop("consent")
+            per_metre = expected_face_px(1.0, frame.shape[1])
+            for face in result["faces"]:
+                face["distance_m_at_60deg"] = round(per_metre / max(face["box"]["h"], 1), 2)
+            print(json.dumps({"t_s": round(t_s, 1), "frames": frames, **result}), flush=True)
+            frames, next_report = 0, next_report + 1.0
+    return 0

@@ -29,6 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--venue-language", default="en", help="language of the neutral greeting (default en)")
     parser.add_argument("--detector", choices=("blazeface", "haar"), default="blazeface", help="face detector")
     parser.add_argument("--badge-pattern", help="regular expression for the badge id in a badge's code")
+    parser.add_argument("--badge-formats", metavar="LIST", help="comma-separated badge symbologies (default "
+                        "QRCode,MicroQRCode,Aztec,DataMatrix,PDF417; Code128, Code39 on request)")
+    parser.add_argument("--camera-fov", type=float, default=60.0, metavar="DEG",
+                        help="camera's horizontal field of view, to match faces to the sonar's distance "
+                             "(default 60; measure it with scan --calibrate-fov DIST_M)")
     parser.add_argument("--greet-deadline-ms", type=int, default=1000,
                         help="send GREET at most this long after zone entered (default 1000; the board waits 1500)")
     parser.add_argument("--minutes", type=float, help="stop after this many minutes (default: until Ctrl-C)")
@@ -44,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from ..runtime import load_inputs
 
     settings = Settings(face_policy=args.face_analysis, venue_language=args.venue_language,
-                        greet_deadline_ms=args.greet_deadline_ms)
+                        greet_deadline_ms=args.greet_deadline_ms, camera_fov_deg=args.camera_fov)
     inputs = load_inputs(args.attendees, args.cultures, settings)
     problems = list(inputs.problems)
     notes = []
@@ -66,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
     perception = None
     try:
         from ..orchestrator import Perception
-        perception = Perception(args.detector, args.badge_pattern)
+        formats = per.parse_formats(args.badge_formats) if args.badge_formats else None
+        perception = Perception(args.detector, args.badge_pattern, formats)
     except Exception as exc:
         problems.append(f"perception models: {exc}")
     if args.check:

@@ -175,13 +175,18 @@ class BadgeReader:
         self.retries = retries
         self.retry_budget_ms = retry_budget_ms
         self._long = any(f in _LONG_FORMATS for f in self.formats)
+        self.retries_tried = 0  # retries the last read ran
 
-    def read(self, frame: np.ndarray) -> list[Badge]:
+    def read(self, frame: np.ndarray, first_retry: int = 0) -> list[Badge]:
         """The distinct codes in a BGR or grayscale frame (a pass over the whole frame, then retries).
 
         Retries run only while nothing has been read, and stop starting new attempts once
         retry_budget_ms (if set) has passed: a frame without any code costs the most.
+        first_retry: start the retries at this one (modulo their number) and wrap around, so a
+        caller with a small budget per frame tries a different one on each frame of a video;
+        self.retries_tried says how many ran.
         """
+        self.retries_tried = 0
         if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.ndim not in (2, 3):
             raise TypeError("a frame must be a uint8 grayscale or BGR numpy array")
         gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
@@ -189,9 +194,12 @@ class BadgeReader:
         if found or not self.retries:
             return found
         deadline = None if self.retry_budget_ms is None else time.perf_counter() + self.retry_budget_ms / 1e3
-        for attempt in self._retry_attempts(gray):
+        attempts = list(self._retry_attempts(gray))
+        k = first_retry % len(attempts) if attempts else 0
+        for attempt in attempts[k:] + attempts[:k]:
             if deadline is not None and time.perf_counter() > deadline:
                 break
+            self.retries_tried += 1
             found = attempt()
             if found:
                 return found

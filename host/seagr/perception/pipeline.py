@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from .emotion import DEFAULT_THRESHOLD, EMOTIONS, EmotionModel, coarse
-from .faces import BlazeFace, HaarFaces, pick_visitor
+from .faces import BlazeFace, HaarFaces, fer_framing, pick_visitor
 
 __all__ = ["analyze_frame"]
 
@@ -17,6 +17,7 @@ def analyze_frame(frame: np.ndarray, detector: BlazeFace | HaarFaces, model: Emo
     Returns {"consent", "faces": [{"box", "probs" (label -> p, or None), "category"}], "visitor"
     (an index into faces, or None), "category" (the visitor's, unknown without one)}.
     visitor_only: run the emotion model on the visitor's face alone (the others get probs None).
+    BlazeFace boxes are framed as fer frames faces (faces.fer_framing) for the model; Haar boxes, fer's own, as they are.
     """
     if not consent:
         return {"consent": False, "faces": [], "visitor": None, "category": "unknown"}
@@ -26,7 +27,8 @@ def analyze_frame(frame: np.ndarray, detector: BlazeFace | HaarFaces, model: Emo
     visitor = None
     for i, box in enumerate(boxes):
         is_visitor = box is visitor_box
-        probs = model.predict(frame, box) if (is_visitor or not visitor_only) else None
+        framed = box if isinstance(detector, HaarFaces) else fer_framing(box)
+        probs = model.predict(frame, framed) if (is_visitor or not visitor_only) else None
         faces.append({
             "box": box.as_dict(),
             "probs": None if probs is None else {e: round(float(p), 6) for e, p in zip(EMOTIONS, probs)},

@@ -226,6 +226,21 @@ class _SingleImageSource(FrameSource):
         yield self._frame
 
 
+def timed_frames(source: FrameSource, seconds: float | None = None,
+                 pace_fps: float = 0.0) -> Iterator[tuple[float, np.ndarray]]:
+    """(seconds since the start, frame) from a source, until it ends or `seconds` have passed;
+    pace_fps > 0 plays a file no faster than that (a camera paces itself)."""
+    import time
+    t0 = time.monotonic()
+    for i, frame in enumerate(source):
+        if pace_fps > 0:
+            time.sleep(max(0.0, t0 + i / pace_fps - time.monotonic()))
+        t_s = time.monotonic() - t0
+        if seconds is not None and t_s > seconds:
+            return
+        yield t_s, frame
+
+
 def open_source(spec: str | int) -> FrameSource:
     """A frame source: a camera index (int or digits), a video file, an image file or a folder of images."""
     if isinstance(spec, bool):

@@ -1,8 +1,8 @@
 """VisitorTracker: faces followed over frames while people approach, each with its own badge vote, consent and emotion.
 
 Fed every camera frame (update), it keeps one Track per face in view. Per frame:
-  1. faces: a detector (BlazeFaceFar by default: the whole frame and a centred crop, faces down to
-     about 18 px) and greedy matching to the tracks by overlap and size (a face that moved less
+  1. faces: a detector (BlazeFaceFar by default: the whole frame every frame, and a centred crop
+     every second frame, faces down to about 18 px; a track outlives a frame without it) and greedy matching to the tracks by overlap and size (a face that moved less
      than its own width and kept its size within a factor 1.5 is the same person);
   2. badges: one zxing-cpp pass over the whole frame (cheap), then retries (upscaled, rectified)
      only inside the body region of tracks whose badge is not yet decided, within retry_budget_ms
@@ -57,6 +57,7 @@ class Track:
     consent_asked: bool = False
     smoother: EmotionSmoother = field(default_factory=EmotionSmoother)
     emotion_frames: int = 0  # frames analysed since consent (the smoother keeps the last window)
+    retry_cursor: int = 0  # the badge retry this track's body region starts with on the next frame
 
     def age_s(self, now_s: float) -> float:
         """How long this face has been followed."""
@@ -93,7 +94,7 @@ class VisitorTracker:
                  emotion_window: int = 8, threshold: float = DEFAULT_THRESHOLD, lost_after_s: float = 0.7,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.consent_for = consent or (lambda badge_id: False)
-        self.detector = detector if detector is not None else FaceDetector("blazeface", model="far", num_threads=1)
+        self.detector = detector if detector is not None else FaceDetector("blazeface", model="far", num_threads=1, every_far=2)
         self.reader = reader if reader is not None else BadgeReader()
         self._region_reader = BadgeReader(pattern=self.reader.pattern, formats=self.reader.formats,
                                           retries=True, retry_budget_ms=retry_budget_ms)
@@ -207,7 +208,10 @@ class VisitorTracker:
             if x1 - x0 < 16 or y1 - y0 < 16:
                 continue
             self._region_reader.retry_budget_ms = max(0.0, (deadline - time.perf_counter()) * 1e3)
-            for b in self._region_reader.read(np.ascontiguousarray(frame[y0:y1, x0:x1])):
+            region = self._region_reader.read(np.ascontiguousarray(frame[y0:y1, x0:x1]), first_retry=t.retry_cursor)
+            if not region:
+                t.retry_cursor += self._region_reader.retries_tried  # the next frame goes on where this one stopped
+            for b in region:
                 found.append(Badge(b.text, b.format, b.badge_id,
                                    Box(b.box.x + x0, b.box.y + y0, b.box.w, b.box.h, 1.0)))
         return found
