@@ -325,7 +325,8 @@ def badge_bench(per_cell: int, sizes_px: tuple[int, ...]) -> dict:
     rng = np.random.default_rng(2026)
     table = {}
     for fmt in ("QRCode", "Aztec", "DataMatrix", "PDF417", "Code128", "Code39"):
-        for size_px in sizes_px:
+        # Wide codes are also tried at 300 px (reported, not in the >= 100 px figures, which use the QR sizes).
+        for size_px in sizes_px + ((300,) if fmt in ("PDF417", "Code128", "Code39") else ()):
             for degradation in DEGRADATIONS:
                 ok, times = 0, []
                 for i in range(per_cell):
@@ -397,9 +398,9 @@ def main() -> int:
     print(f"  frame without a code (every retry runs): median {e['median_ms']} ms, p95 {e['p95_ms']} ms")
     for group in (("QRCode", "Aztec", "DataMatrix"), ("PDF417",), ("Code128",), ("Code39",)):
         at_100 = [s for cell, s in badges["cells"].items() if cell.split()[0] in group
-                  and int(cell.split()[1][:-2]) >= 100 and "strong" not in cell]
+                  and 100 <= int(cell.split()[1][:-2]) <= 200 and "strong" not in cell]
         rate = sum(s["rate"] * s["n"] for s in at_100) / sum(s["n"] for s in at_100)
-        print(f"  {'/'.join(group)} >= 100 px, clean or mildly degraded: {rate * 100:.2f} %")
+        print(f"  {'/'.join(group)} 100-200 px, clean or mildly degraded: {rate * 100:.2f} %")
         badges[f"rate_at_100px_up {'/'.join(group)}"] = round(rate, 4)
 
     result["badges"] = badges

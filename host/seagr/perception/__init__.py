@@ -5,7 +5,8 @@ Public API (what the orchestrator calls):
     open_source(spec) -> FrameSource
         spec: a camera index (int or digits), a video file, an image file or a folder of images.
         Iterate it for BGR uint8 frames; close() it (or use it as a context manager). A camera,
-        file or folder that cannot be opened raises SourceError with the reason.
+        file or folder that cannot be opened raises SourceError with the reason. A camera that
+        stops delivering later is reopened with backoff (sources.ReopeningSource).
     read_image(path) -> BGR frame (SourceError naming the file when it cannot be read)
     sources.read_images(paths, on_error) -> (path, frame) for each readable file
 
@@ -17,8 +18,15 @@ Public API (what the orchestrator calls):
         again when it loses the face or every redetect_every=15 frames; .reset() for a new
         visitor), options min_score=0.5, num_threads=2. haar: OpenCV's frontal-face cascade, options
         scale_factor=1.1, min_neighbors=5, min_size_px=50 (fer's own settings).
+        model="far": BlazeFaceFar, full over the whole frame and a centred crop (every_far=n: the
+        crop every n-th frame): faces down to about 18 px.
     Box(x, y, w, h, score): pixels in the frame; .area_px, .centre, .as_dict()
     pick_visitor(boxes, frame_shape) -> Box | None: the largest, most central face
+    pick_by_distance(boxes, frame_shape, distance_mm, fov_deg=60) -> Box | None: the face whose
+        size fits the sonar's distance, ties broken by centrality; None when none fits (2x off)
+    expected_face_px(distance_m, frame_width_px, fov_deg), fov_from_face(face_px, distance_m,
+        frame_width_px): the pinhole model behind it, and its calibration
+    fer_framing(box) -> Box: a BlazeFace box framed as fer's Haar boxes (1.13x, 8 % higher)
 
     EMOTIONS = ("angry", "disgust", "fear", "happy", "sad", "surprise", "neutral")
     EmotionModel(num_threads=1) with .predict(bgr, box) -> numpy array of 7 probabilities
@@ -35,8 +43,8 @@ Public API (what the orchestrator calls):
         {"consent", "faces": [{"box", "probs", "category"}], "visitor", "category"}; with consent
         False nothing runs (no detection, no model) and the category is unknown.
 
-    BadgeReader(pattern=None, formats=("QRCode", "MicroQRCode", "Aztec", "DataMatrix"),
-                retries=True, retry_budget_ms=None)
+    BadgeReader(pattern=None, formats=DEFAULT_FORMATS (QRCode, MicroQRCode, Aztec, DataMatrix,
+                PDF417; also Code128, Code39), retries=True, retry_budget_ms=None)
         .read(bgr) -> list[Badge]; Badge(text, format, badge_id, box), .as_dict(). pattern: a
         regular expression for the badge id in the payload (group "id", else group 1, else the
         match); without it badge_id_from's rules (plain ids, URLs, vCards). When the whole-frame
@@ -45,6 +53,14 @@ Public API (what the orchestrator calls):
         all costs the most (make bench reports how much), so a loop may want a budget.
     BadgeVote(window=15): .add(list[Badge]) once per frame, .votes, .winner(min_votes=2) -> id or
         None (also None on a tie), .reset()
+    body_region(face_box) -> Box, on_body(badge_box, face_box) -> bool: where a person's badge can
+        be (docs/PERCEPTION.md); parse_formats("QRCode,PDF417") -> tuple of format names
+
+    VisitorTracker(consent=badge_id -> bool, detector=None, reader=None, model=None, face_probs=None,
+                   fov_deg=60, retry_budget_ms=4.0, ...): .update(frame) on every frame; faces
+        tracked, badges voted per face on the body they lie on, consent asked per badge, emotion
+        smoothed only for consenting tracks; .visitor(distance_mm) -> VisitorState (box, badge_id,
+        votes, consent, emotion, emotion_frames, probs, age_s, off_body, others, fresh)
 
 Nothing here writes frames to disk.
 """
