@@ -223,3 +223,42 @@ def test_orchestrator_two_people_each_greeted_by_their_own_badge(perception, tmp
     assert near.selection.culture.key == "japan" and near.consent and near.emotion == "relaxed"
     assert far.selection.culture.key == "germany" and not far.consent and far.emotion == "unknown"
     assert near.greet_ms < 100 and far.greet_ms < 100
+
+
+def test_greeting_goes_on_neutral_while_the_camera_is_away_and_uses_it_again_once_back(perception, tmp_path):
+    from seagr.perception.sources import ReopeningSource
+    video = tmp_path / "camera.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 15, (640, 480))
+    for _ in range(20):
+        writer.write(held_up())
+    writer.release()
+    away = tmp_path / "unplugged.avi"
+    messages: list[str] = []
+    # A capture on a real file stands in for the camera: it "goes away" at the file's end while
+    # the file is moved aside, and comes back when the file is restored.
+    source = ReopeningSource(lambda: cv2.VideoCapture(str(video)), "camera test", backoff_s=(0.1, 0.2),
+                             notify=messages.append)
+    frames = LatestFrame(source, pace_fps=15)
+    peer = FirmwarePeer()
+    link = Link(peer.path, reconnect=False)
+    link.open()
+    try:
+        orch = Orchestrator(link, frames, registry(tmp_path), Catalogue.default(), perception, InteractionLog(None),
+                            Settings(), echo=lambda s: None)
+        video.rename(away)  # the open capture still plays the file; reopening it will fail
+        time.sleep(20 / 15 + 1.0)  # the file has ended and the tracker's last frame is stale
+        assert messages and "no frames" in messages[0]
+        t0 = time.monotonic()
+        gone = orch.greet_visitor(time.monotonic() * 1000.0)
+        assert time.monotonic() - t0 < 0.5, "no waiting for a camera that is away"
+        assert gone.outcome == "greeted" and gone.badge_hash is None and gone.selection.culture.id == 0
+        away.rename(video)
+        time.sleep(1.2)
+        assert source.reopened == 1 and "reopened" in messages[-1]
+        back = orch.greet_visitor(time.monotonic() * 1000.0)
+        assert back.selection.culture.key == "japan" and back.consent
+        orch.close()
+    finally:
+        link.close()
+        frames.stop()
+        peer.unplug()
