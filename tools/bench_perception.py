@@ -118,8 +118,8 @@ def face_bench(repeats: int) -> dict:
         "blazeface full, 1 thread": FaceDetector("blazeface", model="full", num_threads=1),
         "blazeface full, 2 threads (default)": FaceDetector("blazeface", model="full", num_threads=2),
         "blazeface far, crop every frame, 1 thread": FaceDetector("blazeface", model="far", num_threads=1),
-        "blazeface far, crop every 2nd frame (tracker), 1 thread": FaceDetector("blazeface", model="far",
-                                                                                num_threads=1, every_far=2),
+        "blazeface far, whole/crop alternating (tracker), 1 thread": FaceDetector("blazeface", model="far",
+                                                                                  num_threads=1, alternate=True),
         "blazeface short, 2 threads": FaceDetector("blazeface", model="short", num_threads=2),
         "haar 1.1/5/50 (paper baseline = fer's settings)": FaceDetector("haar", scale_factor=1.1,
                                                                          min_neighbors=5, min_size_px=50),
@@ -218,7 +218,8 @@ def agreement_bench(repeats: int) -> dict:
     sets = {"LFW subset (100 real people, upscaled)": lfw_frames(),
             "astronaut and cameraman, 8 warped expressions x 3 variants": expression_frames()}
     fer = new_fer()
-    detector = FaceDetector("blazeface", model="far", num_threads=1, every_far=2)  # as the tracker runs it
+    detector = FaceDetector("blazeface", model="far", num_threads=1)  # whole frame and crop on every frame
+    tracking = FaceDetector("blazeface", model="far", num_threads=1, alternate=True)  # as the tracker runs it
     model = EmotionModel(num_threads=1)
     out: dict = {}
     all_frames = []
@@ -245,15 +246,19 @@ def agreement_bench(repeats: int) -> dict:
     total = sum(v["both_found"] for v in per_set)
     out["overall_agreement_fer_framing"] = round(sum(v["agree_fer_framing"] for v in per_set) / max(total, 1), 3)
     out["overall_agreement_raw_box"] = round(sum(v["agree_raw_blazeface_box"] for v in per_set) / max(total, 1), 3)
-    name = "blazeface far (crop every 2nd frame) + fer framing, 1 thread"
+    both_name = "blazeface far (whole + crop every frame) + fer framing"
+    alt_name = "blazeface far (whole/crop alternating, as tracked) + fer framing"
     pipelines = {FER_NAME: fer.detect_emotions,
-                 name: lambda f: [model.predict(f, fer_framing(b)) for b in detector.detect(f)]}
+                 both_name: lambda f: [model.predict(f, fer_framing(b)) for b in detector.detect(f)],
+                 alt_name: lambda f: [model.predict(f, fer_framing(b)) for b in tracking.detect(f)]}
     times, _ = interleaved(pipelines, all_frames, repeats)
-    fer_s, ours_s = stats(times[FER_NAME]), stats(times[name])
-    out["timing"] = {"fer": fer_s, "ours": ours_s, "ours_name": name,
-                     "speed_ratio": round(fer_s["median_ms"] / ours_s["median_ms"], 2),
-                     "speed_ratio_mean": round(float(np.mean(times[FER_NAME]) / np.mean(times[name])), 2),
-                     "frames_timed": len(all_frames)}
+    fer_s = stats(times[FER_NAME])
+    out["timing"] = {"fer": fer_s, "frames_timed": len(all_frames), "ours": {}}
+    for name in (both_name, alt_name):
+        s = stats(times[name])
+        s["speed_ratio"] = round(fer_s["median_ms"] / s["median_ms"], 2)
+        s["speed_ratio_mean"] = round(float(np.mean(times[FER_NAME]) / np.mean(times[name])), 2)
+        out["timing"]["ours"][name] = s
     return out
 
 
@@ -298,11 +303,11 @@ def tracker_bench(seconds: float | None = None) -> dict:
         c0 = time.thread_time()
         tracker.update(frame, now_s=t_ms / 1000)
         cpu += time.thread_time() - c0
-        d_mm, _ = scene.distance_at(t_ms)
+        d_mm, who = scene.distance_at(t_ms)
         inside = d_mm is not None and 500 <= d_mm <= 2500
         in_zone_since = (in_zone_since or t_ms) if inside else None
-        if inside and in_zone_since is not None and t_ms - in_zone_since >= 300 and (not entries or t_ms - entries[-1] > 4000):
-            entries.append(t_ms)
+        if inside and in_zone_since is not None and t_ms - in_zone_since >= 300 and who not in entries:
+            entries.append(who)  # one zone entered per visitor, after the firmware's 300 ms dwell
             s = tracker.visitor(d_mm, now_s=t_ms / 1000)
             ready.append({"t_ms": round(t_ms), "distance_mm": d_mm, "face_followed_ms": round(s.age_s * 1000),
                           "badge": s.badge_id, "consent": s.consent, "emotion_frames": s.emotion_frames})
@@ -362,9 +367,10 @@ def main() -> int:
                   f"{v['agree_raw_blazeface_box']}/{v['both_found']} with the raw BlazeFace box")
     tm = agreement["timing"]
     print(f"  overall agreement {agreement['overall_agreement_fer_framing'] * 100:.1f} % (raw box "
-          f"{agreement['overall_agreement_raw_box'] * 100:.1f} %); speed on {tm['frames_timed']} of these frames: fer "
-          f"{tm['fer']['median_ms']} ms, ours ({tm['ours_name']}) {tm['ours']['median_ms']} ms median: "
-          f"x{tm['speed_ratio']} (x{tm['speed_ratio_mean']} on the means)")
+          f"{agreement['overall_agreement_raw_box'] * 100:.1f} %); side by side on these {tm['frames_timed']} frames: "
+          f"fer {tm['fer']['median_ms']} ms median")
+    for name, s in tm["ours"].items():
+        print(f"    {name}: {s['median_ms']} ms median, x{s['speed_ratio']} (x{s['speed_ratio_mean']} on the means)")
     far = far_face_bench()
     print(f"smallest face found in a 640x480 frame (astronaut centred): {far['smallest_face_px']}")
     track = tracker_bench(12.0 if args.quick else None)

@@ -71,7 +71,7 @@ class Perception:
     def track_detector(self) -> Any:
         """A detector of its own for one tracker thread: BlazeFace over the whole frame and the centred crop the sonar looks at."""
         if self.detector_kind == "blazeface":
-            return self.per.FaceDetector("blazeface", model="far", num_threads=1, every_far=2)
+            return self.per.FaceDetector("blazeface", model="far", num_threads=1, alternate=True)
         return self.per.FaceDetector(self.detector_kind)
 
     def face_probs(self, bgr: np.ndarray, box: Any) -> np.ndarray | None:

@@ -199,17 +199,20 @@ class BlazeFaceFar:
     with a 60 degree camera); the centred crop (FAR_CROP_FRACTION of the width) is seen at about 2x
     the resolution, so faces down to about 18 px (beyond 5 m) are found there. The two lists are
     merged with the same weighted NMS. every_far: search the crop on every n-th call only (CPU).
+    alternate: for a video, search the whole frame and the crop on alternate calls (one model run a
+    call, as cheap as the whole frame alone; a tracker bridges the frame a face is not searched in).
     """
 
     model = "far"
 
     def __init__(self, min_score: float = 0.5, num_threads: int = 1, crop_fraction: float = FAR_CROP_FRACTION,
-                 every_far: int = 1) -> None:
+                 every_far: int = 1, alternate: bool = False) -> None:
         if not 0.2 <= crop_fraction <= 1.0 or every_far < 1:
             raise ValueError("crop_fraction must be in [0.2, 1] and every_far >= 1")
         self.full = BlazeFace(min_score, "full", num_threads)
         self.crop_fraction = crop_fraction
         self.every_far = every_far
+        self.alternate = alternate
         self._calls = 0
 
     def crop_window(self, frame_shape: tuple[int, ...]) -> tuple[int, int, int]:
@@ -221,12 +224,15 @@ class BlazeFaceFar:
     def detect(self, bgr: np.ndarray) -> list[Box]:
         """The faces in a BGR frame, best first (whole frame and centred crop merged)."""
         _check_frame(bgr)
-        faces = self.full.detect(bgr)
         self._calls += 1
-        if (self._calls - 1) % self.every_far:
+        crop_turn = self._calls % 2 == 0
+        faces = [] if (self.alternate and crop_turn) else self.full.detect(bgr)
+        if (self.alternate and not crop_turn) or (not self.alternate and (self._calls - 1) % self.every_far):
             return faces
         x0, y0, side = self.crop_window(bgr.shape)
         far = [Box(b.x + x0, b.y + y0, b.w, b.h, b.score) for b in self.full.detect(bgr[y0:y0 + side, x0:x0 + side])]
+        if not faces:
+            return far
         if not far:
             return faces
         every = faces + far

@@ -1,8 +1,9 @@
 """VisitorTracker: faces followed over frames while people approach, each with its own badge vote, consent and emotion.
 
 Fed every camera frame (update), it keeps one Track per face in view. Per frame:
-  1. faces: a detector (BlazeFaceFar by default: the whole frame every frame, and a centred crop
-     every second frame, faces down to about 18 px; a track outlives a frame without it) and greedy matching to the tracks by overlap and size (a face that moved less
+  1. faces: a detector (BlazeFaceFar by default, alternating: the whole frame on one frame, a
+     centred crop where faces down to about 18 px are found on the next; a track outlives the
+     frames it is not searched in) and greedy matching to the tracks by overlap and size (a face that moved less
      than its own width and kept its size within a factor 1.5 is the same person);
   2. badges: one zxing-cpp pass over the whole frame (cheap), then retries (upscaled, rectified)
      only inside the body region of tracks whose badge is not yet decided, within retry_budget_ms
@@ -94,7 +95,7 @@ class VisitorTracker:
                  emotion_window: int = 8, threshold: float = DEFAULT_THRESHOLD, lost_after_s: float = 0.7,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.consent_for = consent or (lambda badge_id: False)
-        self.detector = detector if detector is not None else FaceDetector("blazeface", model="far", num_threads=1, every_far=2)
+        self.detector = detector if detector is not None else FaceDetector("blazeface", model="far", num_threads=1, alternate=True)
         self.reader = reader if reader is not None else BadgeReader()
         self._region_reader = BadgeReader(pattern=self.reader.pattern, formats=self.reader.formats,
                                           retries=True, retry_budget_ms=retry_budget_ms)
