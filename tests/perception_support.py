@@ -127,12 +127,24 @@ def scene_640x480(photo: np.ndarray, scale: float, x_px: int, y_px: int,
 # ---- badges, encoded by libraries other than the decoder (segno for QR, libzint for Aztec/DataMatrix)
 
 def code_modules(fmt: str, text: str) -> np.ndarray:
-    """The module matrix (True = dark) of a code made by an encoder independent of zxing-cpp."""
+    """The module matrix (True = dark) of a code made by an encoder independent of zxing-cpp.
+
+    PDF417 rows are as tall as libzint draws them (3 modules); 1D codes (Code128, Code39) are drawn
+    a sixth of their width tall, as badge printers do.
+    """
     if fmt == "QRCode":
         import segno
         return np.array(segno.make_qr(text, error="m").matrix, dtype=bool)
     import zint
     symbol = zint.Symbol()
+    if fmt in ("PDF417", "Code128", "Code39"):
+        symbol.symbology = {"PDF417": zint.Symbology.PDF417, "Code128": zint.Symbology.CODE128,
+                            "Code39": zint.Symbology.CODE39}[fmt]
+        symbol.encode(text)
+        bits = np.unpackbits(np.array(symbol.encoded_data), axis=1, bitorder="little")
+        bits = bits[:symbol.rows, :symbol.width].astype(bool)
+        row_px = int(round(symbol.height / symbol.rows)) if fmt == "PDF417" else max(1, symbol.width // 6)
+        return np.repeat(bits, row_px, axis=0)
     if fmt == "Aztec":
         symbol.symbology = zint.Symbology.AZTEC
     elif fmt == "DataMatrix":
@@ -145,8 +157,11 @@ def code_modules(fmt: str, text: str) -> np.ndarray:
     return bits[:symbol.rows, :symbol.width].astype(bool)
 
 
-def render_code(modules: np.ndarray, code_px: int, quiet_modules: int = 4) -> np.ndarray:
-    """A grayscale image of the code, the code itself code_px wide, with a white quiet zone."""
+def render_code(modules: np.ndarray, code_px: int, quiet_modules: int | None = None) -> np.ndarray:
+    """A grayscale image of the code, the code itself code_px wide, with a white quiet zone (4 modules;
+    10 for a 1D code, one row tall, as its specification asks)."""
+    if quiet_modules is None:
+        quiet_modules = 10 if np.all(modules == modules[:1]) else 4
     n = modules.shape[1]
     module_px = code_px / n
     padded = np.pad(modules, quiet_modules)
@@ -223,10 +238,80 @@ def _tilted(corners: np.ndarray, cw: int, ch: int, rng: np.random.Generator) -> 
 
 
 def badge_text(fmt: str, i: int) -> str:
-    """A varied payload: plain ids, URLs and vCards, as badges carry them."""
+    """A varied payload: plain ids, URLs and vCards, as badges carry them (1D codes: plain ids only)."""
+    if fmt in ("Code128", "Code39"):
+        return f"SEAGR-{i:06d}"
     kind = i % 3
     if kind == 0:
         return f"SEAGR-{i:06d}"
     if kind == 1:
         return f"https://conf.example.org/attendee?badge={i:06d}&ev=seagr"
     return f"BEGIN:VCARD\nVERSION:3.0\nFN:Attendee {i}\nUID:A{i:06d}\nEND:VCARD"
+
+
+# ---- expressions: the packaged photos with their faces locally warped (no labelled data set ships here)
+
+# Landmarks in the 512x512 photos, placed by hand: mouth corners, mouth centre, brows (x, y) px.
+_LANDMARKS = {
+    "astronaut": {"mouth_l": (203, 138), "mouth_r": (248, 137), "mouth_c": (225, 145), "lip_low": (225, 152),
+                  "brow_l": (200, 93), "brow_r": (246, 93), "face_h": 95},
+    "camera": {"mouth_l": (227, 182), "mouth_r": (245, 180), "mouth_c": (236, 183), "lip_low": (236, 188),
+               "brow_l": (215, 140), "brow_r": (242, 140), "face_h": 80},
+}
+# Each expression: (landmark, dx, dy) shifts in units of the face height, applied as smooth local warps.
+EXPRESSIONS = {
+    "as photographed": [],
+    "frown": [("mouth_l", 0.0, 0.09), ("mouth_r", 0.0, 0.09), ("mouth_c", 0.0, -0.03)],
+    "mouth open": [("lip_low", 0.0, 0.12), ("mouth_l", 0.03, 0.02), ("mouth_r", -0.03, 0.02)],
+    "brows raised": [("brow_l", 0.0, -0.08), ("brow_r", 0.0, -0.08)],
+    "brows knitted": [("brow_l", 0.05, 0.06), ("brow_r", -0.05, 0.06)],
+    "surprised": [("brow_l", 0.0, -0.08), ("brow_r", 0.0, -0.08), ("lip_low", 0.0, 0.14),
+                  ("mouth_l", 0.04, 0.02), ("mouth_r", -0.04, 0.02)],
+    "sad": [("mouth_l", 0.0, 0.09), ("mouth_r", 0.0, 0.09), ("brow_l", 0.03, -0.04), ("brow_r", -0.03, -0.04)],
+    "angry": [("brow_l", 0.05, 0.07), ("brow_r", -0.05, 0.07), ("mouth_l", 0.03, 0.05), ("mouth_r", -0.03, 0.05)],
+}
+
+
+def local_warp(img: np.ndarray, shifts: list[tuple[tuple[float, float], float, float]], radius_px: float) -> np.ndarray:
+    """The image with each point (x, y) moved by (dx, dy) px, the motion fading as a Gaussian of radius_px."""
+    h, w = img.shape[:2]
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    map_x, map_y = xs.copy(), ys.copy()
+    for (px, py), dx, dy in shifts:
+        weight = np.exp(-((xs - px) ** 2 + (ys - py) ** 2) / (2.0 * radius_px ** 2))
+        map_x -= dx * weight  # backward mapping: the pixel at p + d comes from p
+        map_y -= dy * weight
+    return cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def expression_photo(photo: str, expression: str) -> np.ndarray:
+    """A packaged photo (astronaut or camera) with its face warped into the named expression."""
+    img = astronaut_bgr() if photo == "astronaut" else camera_bgr()
+    marks = _LANDMARKS[photo]
+    face_h = marks["face_h"]
+    shifts = [(marks[name], dx * face_h, dy * face_h) for name, dx, dy in EXPRESSIONS[expression]]
+    return local_warp(img, shifts, 0.09 * face_h) if shifts else img
+
+
+def expression_frames(seed: int = 7) -> list[tuple[str, np.ndarray]]:
+    """640x480 frames of both photos in every expression at several sizes and places over real
+    backgrounds, some mirrored, darker or brighter: (description, frame)."""
+    from skimage import data
+    rng = np.random.default_rng(seed)
+    backgrounds = [None, cv2.cvtColor(data.coffee(), cv2.COLOR_RGB2BGR), cv2.cvtColor(data.chelsea(), cv2.COLOR_RGB2BGR)]
+    out = []
+    for photo in ("astronaut", "camera"):
+        for expression in EXPRESSIONS:
+            img = expression_photo(photo, expression)
+            for k in range(3):
+                variant = img[:, ::-1].copy() if k == 1 else img
+                gamma = (1.0, 1.0, 0.7)[k] if photo == "astronaut" else (1.0, 1.0, 1.3)[k]
+                if gamma != 1.0:
+                    variant = np.clip(255.0 * (variant / 255.0) ** gamma, 0, 255).astype(np.uint8)
+                scale = float(rng.uniform(0.6, 1.1))
+                x = int(rng.integers(0, max(1, 640 - int(512 * scale) // 2)))
+                y = int(rng.integers(0, 60))
+                frame = scene_640x480(variant, scale, x, y, backgrounds[k])
+                out.append((f"{photo} {expression} {('plain', 'mirrored', f'gamma {gamma}')[k]} "
+                            f"x{scale:.2f} at {x},{y}", frame))
+    return out

@@ -100,13 +100,15 @@ class VisitStarted(Record):
 
 @dataclass
 class BadgeRead(Record):
-    """The badge the frames agreed on (hashed), its votes, and whether it is registered."""
+    """The badge on the visitor's body the frames agreed on (hashed), its votes, whether it is registered, and badges ignored."""
 
     kind: ClassVar[str] = "badge"
     badge: str | None = None
     votes: int = 0
     registered: bool = False
     read_ms: float = 0.0
+    face_tracked_ms: float | None = None  # how long the visitor's face had been followed at zone entry
+    not_on_visitor: list[str] = field(default_factory=list)  # hashed badges in view but not on the visitor's body
 
 
 @dataclass

@@ -49,8 +49,12 @@ class TerminalLines:
             return [f"{pad} GREET not sent: {rec.error}"]
         if isinstance(rec, R.BadgeRead):
             reg = (" (registered)" if rec.registered else " (not registered)") if rec.badge else ""
-            return [f"{pad} {'badge ' + rec.badge if rec.badge else 'no badge read'}{reg}, "
-                    f"{rec.votes} vote(s) in {rec.read_ms:.0f} ms"]
+            lines = [f"{pad} {'badge ' + rec.badge if rec.badge else 'no badge read'}{reg}, "
+                     f"{rec.votes} vote(s) in {rec.read_ms:.0f} ms"]
+            if rec.not_on_visitor:
+                lines.append(f"{pad} ignored {len(rec.not_on_visitor)} badge(s) not on the visitor "
+                             f"({', '.join(rec.not_on_visitor)})")
+            return lines
         if isinstance(rec, R.ConsentDecided):
             self._policy = rec.policy
             return []
