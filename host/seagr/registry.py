@@ -252,7 +252,7 @@ def _column_index(path: Path, header: list[str], columns: Mapping[str, str] | No
 
 
 _ABSENT = {"preferred_language": "phrases in the culture's own language", "greeting_preference": "the culture's own gesture",
-           "face_analysis_consent": "nobody consents to face analysis (use --face-analysis signage with signage)"}
+           "face_analysis_consent": "nobody consents to face analysis (--face-analysis signage where signage is up)"}
 
 
 def _json_keys(columns: Mapping[str, str] | None, preset: str | None) -> tuple[str, ...]:

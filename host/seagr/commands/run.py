@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     if inputs.skipped and not args.strict:
         (problems if args.check else notes).extend(inputs.skipped)
         (problems if args.check else notes).append(f"{args.attendees}: {inputs.bad_rows} bad row(s) skipped, "
-                                                   f"{len(inputs.registry or [])} attendees loaded (--strict refuses)")
+                                                   f"{len(inputs.registry or [])} attendees loaded (run starts with them; --strict refuses)")
     problems += _check_run_paths(args, notes)
     if not args.check and not args.port:
         problems.append("--port is required (or --check)")
