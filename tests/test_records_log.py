@@ -342,3 +342,50 @@ def test_the_orchestrator_reports_a_failing_subscriber_and_greets_on(tmp_path):
     notice = next(r for r in log.records if r["kind"] == "notice")
     assert "subscriber console is behind or failing" in notice["message"] and "ZeroDivisionError" in notice["message"]
     assert any("subscriber console" in line for line in said), "the terminal shows it too"
+
+
+def test_run_greets_with_its_log_on_a_full_disk_and_writes_it_when_space_returns(tiny_disk, tmp_path):
+    """The real seagr-host run against the firmware simulator, its log on a full tmpfs: the visitor is greeted,
+    one warning is printed, and the records held in memory are written once the filler file is removed."""
+    import sys
+    import time
+    from pathlib import Path
+
+    import cv2
+
+    from seagr.scene import short_scene
+    from seagr.simulator import Simulator, exists
+    if not exists("native"):
+        pytest.skip("build/native/seagr-fwsim is not built (make sim)")
+    disk, filler = tiny_disk
+    scene = short_scene()
+    scenario, registry = scene.write(tmp_path / "scene")
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(0, int(scene.end_ms), 200):
+        cv2.imwrite(str(frames / f"f{i:06d}.jpg"), scene.render(i))
+    host = Path(sys.executable).parent / "seagr-host"
+    log = disk / "run.jsonl"
+    with Simulator("native", scenario=scenario) as sim:
+        proc = subprocess.Popen([str(host), "run", "--port", sim.pty, "--video", str(frames), "--video-fps", "5",
+                                 "--attendees", str(registry), "--log", str(log), "--log-salt", str(tmp_path / "salt"),
+                                 "--no-voice", "--minutes", "0.3"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True)
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
+        reader.start()
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not (any("log: cannot write" in x for x in lines)
+                                                    and any("visitor left" in x for x in lines)):
+            time.sleep(0.1)
+        filler.unlink()  # space returns after the visit; the run goes on until --minutes
+        proc.wait(timeout=60)
+        reader.join(10)
+        out = "".join(lines)
+    assert proc.returncode == 0, out
+    assert "1 visit(s), 1 greeted" in out, out
+    assert out.count("log: cannot write") == 1 and "No space left on device" in out
+    records = read_log(log)
+    kinds = [r["kind"] for r in records]
+    assert "decision" in kinds and "greet" in kinds and "notice" in kinds, kinds
+    assert next(r for r in records if r["kind"] == "greet")["sent"] is True
