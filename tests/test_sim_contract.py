@@ -180,10 +180,11 @@ def children(pid: int) -> list[int]:
     return out
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL], ids=["SIGTERM", "SIGINT", "SIGKILL"])
 @pytest.mark.parametrize("firmware", sorted(PROGRAMS))
 def test_seagr_host_sim_ends_its_simulator_on_a_signal(firmware, sig, tmp_path):
-    """`seagr-host sim --scenario` killed by SIGTERM or SIGINT leaves no simulator running."""
+    """`seagr-host sim --scenario` stopped by SIGTERM or SIGINT (it stops its simulator) or killed by SIGKILL
+    (the simulator gets SIGTERM when its parent dies) leaves no simulator running."""
     scenario = tmp_path / "s.txt"
     scenario.write_text("0 distance 1500\n")
     host = subprocess.Popen([str(HOST), "sim", "--firmware", firmware, "--scenario", str(scenario)],

@@ -15,14 +15,16 @@ BINARIES = {"native": ROOT / "build" / "native" / "seagr-fwsim", "avr": ROOT / "
 MAKE_HINT = {"native": "make sim", "avr": "make sim (needs make firmware)"}
 PTY_WAIT_S = 10.0
 PR_SET_PDEATHSIG = 1
+try:  # resolved here, not in the forked child (a child of a threaded parent must not load libraries)
+    _PRCTL = ctypes.CDLL(None, use_errno=True).prctl
+except (OSError, AttributeError):
+    _PRCTL = None
 
 
 def _die_with_parent() -> None:
     """In the child before exec: SIGTERM it when the process that started it dies (even by SIGKILL)."""
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except (OSError, AttributeError):
-        pass
+    if _PRCTL is not None:
+        _PRCTL(PR_SET_PDEATHSIG, int(signal.SIGTERM))
 
 
 class SimulatorError(RuntimeError):

@@ -38,6 +38,7 @@ static size_t scenario_len, scenario_next;
 static sim_command_t held[MAX_HELD];  /* given while the board was held: applied at its next start */
 static size_t held_len;
 static int stdin_open = 1;
+static int stdin_flags = -1;   /* stdin's file status flags before O_NONBLOCK (a terminal shares them with the shell) */
 static char stdin_line[LINE_CHARS];
 static size_t stdin_len;
 
@@ -279,6 +280,14 @@ static void load_scenario(const char *path)
     fclose(f);
 }
 
+/* At exit: give stdin back its blocking mode (the shell of an interactive run would see EAGAIN otherwise). */
+static void restore_stdin(void)
+{
+    if (stdin_flags >= 0) {
+        fcntl(0, F_SETFL, stdin_flags);
+    }
+}
+
 /* Register the program, load the scenario, set up stdin and signals. */
 void sim_contract_init(const sim_program_t *prog, const sim_options_t *opt)
 {
@@ -293,7 +302,11 @@ void sim_contract_init(const sim_program_t *prog, const sim_options_t *opt)
     sigaction(SIGTERM, &sa, NULL);
     sigaction(SIGINT, &sa, NULL);
     signal(SIGPIPE, SIG_IGN);
-    fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);  /* a partial line must never stall the board */
+    stdin_flags = fcntl(0, F_GETFL);
+    if (stdin_flags >= 0) {
+        fcntl(0, F_SETFL, stdin_flags | O_NONBLOCK);  /* a partial line must never stall the board */
+        atexit(restore_stdin);
+    }
 }
 
 /* The registered options. */
