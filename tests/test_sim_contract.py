@@ -390,3 +390,34 @@ def test_speed_paces_simulated_time_to_the_wall_clock(program):
         assert 0.15 * wall_ms <= sim_ms <= 0.25 * wall_ms + 20, (sim_ms, wall_ms)  # behind only when starved of CPU
     finally:
         sim.close()
+
+
+@pytest.mark.parametrize("firmware", sorted(PROGRAMS))
+def test_seagr_host_sim_shows_an_answer_at_once_and_says_end_of_input(firmware):
+    """Through `seagr-host sim`: a bad command's ERR appears before any later command; EOF on its stdin is said."""
+    host = subprocess.Popen([str(HOST), "sim", "--firmware", firmware], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, bufsize=1)
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x.rstrip("\n")) for x in host.stdout], daemon=True).start()
+    try:
+        assert lines.get(timeout=20).startswith("PTY /dev/")
+        host.stdin.write("dance 3\n")
+        host.stdin.flush()
+        deadline, got = time.monotonic() + 5, []
+        while not any(x.startswith("ERR ") for x in got) and time.monotonic() < deadline:
+            try:
+                got.append(lines.get(timeout=0.2))
+            except queue.Empty:
+                pass
+        assert any(x.startswith("ERR unknown command") for x in got), got
+        host.stdin.close()
+        assert host.wait(20) == 0
+        time.sleep(0.2)
+        rest = []
+        while not lines.empty():
+            rest.append(lines.get())
+        assert "sim: end of input: stopping the simulator" in rest, rest
+    finally:
+        if host.poll() is None:
+            host.kill()
+        host.wait(10)
