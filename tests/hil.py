@@ -177,6 +177,7 @@ class Simavr:
             with MEASUREMENTS.open("a") as f:
                 f.write(json.dumps({"label": self.label, **self.run.measures}) + "\n")
         check_servo_pulses(self.run, self.label)
+        check_slew(self.run, self.label)
         return self.run
 
     def __enter__(self) -> Simavr:
@@ -194,6 +195,28 @@ def check_servo_pulses(run: Run, label: str = "") -> None:
     assert not long_traced and not long_max, (
         f"servo pulse longer than {SERVO_MAX_PULSE_US} us in run {label!r}: traced (t_ms, channel, us) "
         f"{long_traced[:5]}, longest per channel {long_max}")
+
+
+def largest_joint_step(run: Run) -> int:
+    """The largest change of a joint's pulse width from one traced pulse to the next (channel switched on excepted)."""
+    last: dict[int, int] = {}
+    worst = 0
+    for _t, ch, us in run.servo:
+        if ch != P.Servo.BASE and us and last.get(ch):
+            worst = max(worst, abs(us - last[ch]))
+        last[ch] = us
+    return worst
+
+
+def check_slew(run: Run, label: str = "") -> None:
+    """Record the run's largest per-frame joint change; AssertionError when it exceeds the default slew
+    limit plus the edge jitter of both pulses (no HIL test changes slew_us_per_frame)."""
+    worst = largest_joint_step(run)
+    MEASUREMENTS.parent.mkdir(parents=True, exist_ok=True)
+    with MEASUREMENTS.open("a") as f:
+        f.write(json.dumps({"label": label, "largest_joint_step_us": worst}) + "\n")
+    limit = P.CONFIG_SPECS[P.ConfigKey.SLEW_US_PER_FRAME].default + 2 * SERVO_JITTER_US
+    assert worst <= limit, f"a joint moved {worst} us in one frame in run {label!r} (slew limit {limit - 2 * SERVO_JITTER_US} us)"
 
 
 def excursion(series: list[tuple[int, int]], t0_ms: int = 0, t1_ms: int | None = None,

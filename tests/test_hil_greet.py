@@ -35,7 +35,7 @@ def greet_once(culture_id: int, alpha: float, beta: float, label: str) -> dict:
 
     Returns the servo series, the events and the GREET->ACK round trip on the simulated wire.
     """
-    with Simavr("0 distance 1500\n", speed=1.0, trace_uart=True, label=label) as sim:
+    with Simavr("0 distance 3500\n80 distance 1500\n", speed=1.0, trace_uart=True, label=label) as sim:
         with Link(sim.pty, reconnect=False) as link:
             events = []
 

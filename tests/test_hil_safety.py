@@ -21,6 +21,7 @@ FALLBACK_Q = 0.85  # g_neutral: alpha = beta = 0.85
 NEUTRAL = next(c for c in P.CULTURES if c["key"] == "neutral")
 JOINTS = (S.HEAD, S.TORSO, S.LEFT_SHOULDER, S.RIGHT_SHOULDER, S.RIGHT_ELBOW)
 STACK_MIN_BYTES = 512  # DESIGN section 5: free stack under load
+ARRIVE = "0 distance 3500\n80 distance "  # the visitor arrives after the first ping (one inside at boot is not greeted)
 LOOP_SANITY_US = 5000  # a generous bound (the 1 ms target is reported by the bench, not asserted)
 
 
@@ -52,7 +53,7 @@ def test_too_close_steps_back_within_target(cross_ms):
     """A visitor steps from 1.2 m to 0.3 m: the torso leans back within 100 ms, any gesture aborts, and
     the robot comes back to rest once the visitor is back beyond d_min + hysteresis."""
     clear_ms = cross_ms + 1500
-    scenario = f"0 distance 1200\n{cross_ms} distance 300\n{clear_ms} distance 1200\n"
+    scenario = f"{ARRIVE}1200\n{cross_ms} distance 300\n{clear_ms} distance 1200\n"
     sim, events, status = run_silent(scenario, clear_ms + 1200, f"step-back-{cross_ms}")
     torso = sim.servo_series(S.TORSO)
     crossing = [t for t, mm in sim.run.dist if mm == 300]
@@ -79,7 +80,7 @@ def test_too_close_steps_back_within_target(cross_ms):
 
 def test_silent_host_gets_the_fallback_nod():
     """Nobody answers: the board greets on its own with g_neutral, a nod at alpha = beta = 0.85, and says so."""
-    sim, events, status = run_silent("0 distance 1500\n", 1600, "fallback-silent")
+    sim, events, status = run_silent(f"{ARRIVE}1500\n", 1600, "fallback-silent")
     zone = first(events, E.ZONE_ENTERED)
     fb = first(events, E.FALLBACK_USED)
     started = first(events, E.GESTURE_STARTED)
@@ -102,7 +103,7 @@ def test_silent_host_gets_the_fallback_nod():
 
 def test_host_timeout_fallback_begins_within_target():
     """The host is up but sends no GREET: the fallback nod starts within 50 ms of the 1.5 s host timeout."""
-    with Simavr("0 distance 1500\n", speed=1.0, label="fallback-timeout") as sim:
+    with Simavr(f"{ARRIVE}1500\n", speed=1.0, label="fallback-timeout") as sim:
         with Link(sim.pty, reconnect=False) as link:
             got: list[P.Event] = []
             deadline = time.monotonic() + 20
@@ -151,7 +152,7 @@ def test_sonar_fault_means_no_greeting_then_recovery(fault, detail, counter):
 def test_sonar_stuck_while_too_close_is_one_episode():
     """The echo line sticks while the visitor is too close: one step-back and a fault, not a storm of
     too_close <-> fault transitions (each counted as another step-back)."""
-    scenario = "0 distance 1200\n600 distance 300\n1500 fault stuck\n2200 fault none\n2300 distance 1200\n"
+    scenario = f"{ARRIVE}1200\n600 distance 300\n1500 fault stuck\n2200 fault none\n2300 distance 1200\n"
     sim, events, status = run_silent(scenario, 3200, "stuck-while-too-close")
     names = [E(k).name for k in kinds(events)]
     assert first(events, E.SENSOR_FAULT).detail == 2
@@ -163,7 +164,7 @@ def test_sonar_stuck_while_too_close_is_one_episode():
 def test_stack_and_loop_under_load():
     """Everything at once: host link up, a GREET, valid-frame and garbage floods, a visitor who comes too
     close, the sonar stuck then fine. Free stack stays >= 512 B; the loop never blocks (generous bound)."""
-    scenario = "0 distance 1500\n2500 distance 300\n3500 fault stuck\n4200 fault none\n4300 distance 1500\n"
+    scenario = f"{ARRIVE}1500\n2500 distance 300\n3500 fault stuck\n4200 fault none\n4300 distance 1500\n"
     with Simavr(scenario, speed=1.0, label="load") as sim:
         with Link(sim.pty, reconnect=False) as link:
             while True:

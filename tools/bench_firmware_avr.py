@@ -32,7 +32,7 @@ def extra_step_backs(n: int) -> list[int]:
     out = []
     for k in range(n):
         cross_ms = 1100 + k * 35 // n
-        scenario = f"0 distance 1200\n{cross_ms} distance 300\n"
+        scenario = f"0 distance 3500\n80 distance 1200\n{cross_ms} distance 300\n"
         with Simavr(scenario, speed=0.0, label=f"bench-step-back-{cross_ms}") as sim, RawClient(sim.pty) as c:
             c.wait_for(lambda m: isinstance(m, P.Hello))
             sim.wait_sim_ms(cross_ms + 400)

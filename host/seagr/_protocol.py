@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x07BD09E5
+SCHEMA_HASH = 0x4411C090
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -31,6 +31,7 @@ SERVO_FRAME_US = 20000
 ZONE_REACH_MM = 4300
 ESTOP_DEBOUNCE_MS = 10
 ESTOP_RELEASE_MS = 1000
+BOOT_LOOK_MS = 200
 SONAR_TRIG_PIN = 4
 SONAR_ECHO_PIN = 2
 ESTOP_PIN = 7

@@ -153,6 +153,9 @@ static void gate_step(seagr_sonar_result_t r)
         if (r.raw_mm == 0u || r.raw_mm > (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm) {
             core.must_leave = 0;
         }
+    } else if (core.first_reading && core.uptime_ms >= SEAGR_BOOT_LOOK_MS) {
+        core.first_reading = 0;  /* no reading at all (a faulty sonar): nobody was seen inside */
+        core.must_leave = 0;
     }
     if (left) {
         core.must_leave = 0;
