@@ -30,7 +30,7 @@ class FirmwarePeer:
         self.received: list[frame.Frame] = []
         self.greets_run: list[P.Greet] = []
         self.duplicates = 0
-        self.config = {(P.ConfigKey.D_MIN_MM, 0): 500, (P.ConfigKey.D_MAX_MM, 0): 2500}
+        self.config = {(k, 0): P.CONFIG_SPECS[k].default for k in (P.ConfigKey.D_MIN_MM, P.ConfigKey.D_MAX_MM)}
         self._seq = 0
         self._last: tuple[int, int, bytes] | None = None  # seq, msg_id, answer wire
         self._seen: dict[tuple[int, int], int] = {}

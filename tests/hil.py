@@ -25,13 +25,13 @@ MEASUREMENTS = Path(os.environ.get("SEAGR_HIL_MEASUREMENTS", ROOT / "build" / "a
 if "SEAGR_HIL_MEASUREMENTS" not in os.environ:
     MEASUREMENTS.unlink(missing_ok=True)
 
-NEUTRAL_US = 1500  # default calibration: every servo's neutral pulse
+NEUTRAL_US = P.CONFIG_SPECS[P.ConfigKey.SERVO_NEUTRAL_US].default[P.Servo.HEAD]  # default calibration (every servo's)
 # A servo edge waits for whatever ISR is running (INT0 with micros(), Timer0, UART RX/UDRE: 60-150
 # cycles each), sometimes two back to back: up to about 12 us (the Servo library has the same jitter).
 SERVO_JITTER_US = 12
 # No servo pulse may be longer than this, whatever a test does: a longer one is a lost compare interrupt (a
 # pulse stretched by a Timer1 wrap, 1500 + 32,768 us, as simavr's stock TIFR1 handler made) or a HAL bug.
-SERVO_MAX_PULSE_US = 2500 + SERVO_JITTER_US
+SERVO_MAX_PULSE_US = P.PULSE_MAX_US + SERVO_JITTER_US
 START_TIMEOUT_S = 10.0
 
 

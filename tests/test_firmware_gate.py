@@ -11,7 +11,7 @@ from seagr import _protocol as P
 
 G = P.GateState
 E = P.EventKind
-NEUTRAL_US = 1500
+NEUTRAL_US = P.CONFIG_SPECS[P.ConfigKey.SERVO_NEUTRAL_US].default[0]
 
 GREET = P.Greet(culture_id=0, gesture=0, alpha_q15=32768, beta_q15=32768, tone=0)
 

@@ -10,8 +10,8 @@ from seagr import _protocol as P
 
 S = P.Servo
 K = P.ConfigKey
-NEUTRAL_US = 1500
-US_PER_10DEG = 111
+NEUTRAL_US = P.CONFIG_SPECS[P.ConfigKey.SERVO_NEUTRAL_US].default[0]
+US_PER_10DEG = P.CONFIG_SPECS[P.ConfigKey.SERVO_US_PER_10DEG].default[0]
 Q15 = 32768
 
 

@@ -10,7 +10,7 @@ from seagr import _protocol as P
 from seagr import frame
 from seagr.link import Link
 
-US_PER_DEG = 11.1  # default calibration: 111 us per 10 degrees
+US_PER_DEG = P.CONFIG_SPECS[P.ConfigKey.SERVO_US_PER_10DEG].default[0] / 10  # default calibration
 S = P.Servo
 # Which channels each gesture moves (DESIGN section 3), and the one whose excursion is G_base.
 GESTURE_JOINTS = {

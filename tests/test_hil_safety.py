@@ -12,12 +12,12 @@ from seagr.link import Link
 
 S = P.Servo
 E = P.EventKind
-US_PER_DEG = 11.1  # default calibration: 111 us per 10 degrees
-D_MIN_MM = 500
-HOST_TIMEOUT_MS = 1500
+US_PER_DEG = P.CONFIG_SPECS[P.ConfigKey.SERVO_US_PER_10DEG].default[0] / 10  # default calibration
+D_MIN_MM = P.CONFIG_SPECS[P.ConfigKey.D_MIN_MM].default
+HOST_TIMEOUT_MS = P.CONFIG_SPECS[P.ConfigKey.HOST_TIMEOUT_MS].default
 STEP_BACK_TARGET_MS = 100  # DESIGN section 5
 FALLBACK_TARGET_MS = 50
-FALLBACK_Q = 0.85  # g_neutral: alpha = beta = 0.85
+FALLBACK_Q = P.Q15_FALLBACK / P.Q15_ONE  # g_neutral: alpha = beta = 0.85
 NEUTRAL = next(c for c in P.CULTURES if c["key"] == "neutral")
 JOINTS = (S.HEAD, S.TORSO, S.LEFT_SHOULDER, S.RIGHT_SHOULDER, S.RIGHT_ELBOW)
 STACK_MIN_BYTES = 512  # DESIGN section 5: free stack under load

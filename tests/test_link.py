@@ -34,8 +34,8 @@ def test_hello_on_open_and_greet_acked():
         hello = link.open()
         assert hello.schema_hash == P.SCHEMA_HASH and link.up
         assert P.HelloReq.ID not in kinds(peer.received), "the boot HELLO was used: no request, no fixed sleep"
-        link.greet(3, P.Gesture.DEFAULT, 27853, 27853, P.Tone.NORMAL)
-        assert peer.greets_run == [P.Greet(3, 0, 27853, 27853, 0)]
+        link.greet(3, P.Gesture.DEFAULT, P.Q15_FALLBACK, P.Q15_FALLBACK, P.Tone.NORMAL)
+        assert peer.greets_run == [P.Greet(3, 0, P.Q15_FALLBACK, P.Q15_FALLBACK, 0)]
         ev = None
         while ev is None or ev.kind != "event":
             ev = link.next_event(2.0)
@@ -131,7 +131,7 @@ def test_heartbeats_status_and_config():
         assert wait_until(lambda: kinds(peer.received).count(P.Heartbeat.ID) >= 3, 2.0)
         status = link.status()
         assert status.flags & P.StatusFlag.HOST_ONLINE
-        assert link.config_get(P.ConfigKey.D_MIN_MM) == 500
+        assert link.config_get(P.ConfigKey.D_MIN_MM) == P.CONFIG_SPECS[P.ConfigKey.D_MIN_MM].default
         assert link.config_set(P.ConfigKey.D_MIN_MM, 0, 600) == 600
         assert link.config_get(P.ConfigKey.D_MIN_MM) == 600
     finally:
@@ -185,12 +185,13 @@ def test_fwsim_hello_on_open_and_greet_only_when_engaged():
             with pytest.raises(NackError) as err:
                 link.config_set(P.ConfigKey.D_MIN_MM, 0, 9999)
             assert err.value.reason == P.NackReason.BAD_VALUE
+            time.sleep(0.1)  # the board's first ping (35-60 ms after boot) must see nobody, or the visitor counts as already inside
             sim.send("distance 1500")
             ev = link.next_event(3.0)
             while ev is not None and not (ev.kind == "event" and ev.event.event == P.EventKind.ZONE_ENTERED):
                 ev = link.next_event(3.0)
             assert ev is not None, "zone entered"
-            link.greet(3, 0, 27853, 27853, 0)
+            link.greet(3, 0, P.Q15_FALLBACK, P.Q15_FALLBACK, 0)
             ev = link.next_event(1.0)
             while ev is not None and not (ev.kind == "event" and ev.event.event == P.EventKind.GESTURE_STARTED):
                 ev = link.next_event(1.0)

@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x4411C090
+SCHEMA_HASH = 0x12256E72
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -143,14 +143,14 @@ class SensorFaultKind(IntEnum):
 
 
 class Servo(IntEnum):
-    """Servo channels (DESIGN section 2 pin map)."""
+    """Servo channels, in the order of [pins] servo (DESIGN section 2 pin map)."""
 
-    HEAD = 0  # head pitch, D9
-    TORSO = 1  # torso pitch, D10
-    LEFT_SHOULDER = 2  # left shoulder, D5
-    RIGHT_SHOULDER = 3  # right shoulder, D6
-    RIGHT_ELBOW = 4  # right elbow, D3
-    BASE = 5  # continuous-rotation base drive, D11 (off unless fitted)
+    HEAD = 0  # head pitch
+    TORSO = 1  # torso pitch
+    LEFT_SHOULDER = 2  # left shoulder
+    RIGHT_SHOULDER = 3  # right shoulder
+    RIGHT_ELBOW = 4  # right elbow
+    BASE = 5  # continuous-rotation base drive (off unless fitted)
 
 
 class Capability(IntFlag):

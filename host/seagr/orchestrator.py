@@ -30,7 +30,7 @@ class Settings:
     badge_window_ms: int = 600  # read the badge for at most this long after zone entered
     badge_min_votes: int = 2  # frames that must agree on a badge id
     emotion_frames: int = 5  # frames with a face averaged for the emotion
-    greet_deadline_ms: int = 1000  # GREET is sent by this time after zone entered (firmware waits 1500)
+    greet_deadline_ms: int = 1000  # GREET is sent by this time after zone entered (before the firmware's host_timeout_ms)
     face_policy: str = "consent"
     venue_language: str = "en"
     emotion_threshold: float = 0.5
@@ -44,7 +44,7 @@ class Settings:
         if not 0 < self.badge_window_ms < self.greet_deadline_ms:
             problems.append(f"badge window {self.badge_window_ms} ms must be positive and below the GREET deadline")
         if not 0 < self.greet_deadline_ms <= 1300:
-            problems.append(f"GREET deadline {self.greet_deadline_ms} ms must leave margin before the firmware's 1500 ms host timeout")
+            problems.append(f"GREET deadline {self.greet_deadline_ms} ms must leave margin before the firmware's {P.CONFIG_SPECS[P.ConfigKey.HOST_TIMEOUT_MS].default} ms host timeout")
         if self.emotion_frames < 1 or self.badge_min_votes < 1:
             problems.append("emotion frames and badge votes must be at least 1")
         return problems

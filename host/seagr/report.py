@@ -108,7 +108,7 @@ def timeline_png(records: list[dict[str, Any]], out: str | Path, title: str = "S
     if dist:
         ax_d.plot([a for a, _ in dist], [b if b else float("nan") for _, b in dist], ".-", ms=3, lw=1,
                   color="tab:blue", label="filtered distance (gap: no echo)")
-    ax_d.axhspan(500, 2500, color="tab:green", alpha=0.08, label="social zone (default)")
+    ax_d.axhspan(P.CONFIG_SPECS[P.ConfigKey.D_MIN_MM].default, P.CONFIG_SPECS[P.ConfigKey.D_MAX_MM].default, color="tab:green", alpha=0.08, label="social zone (default)")
     ax_d.set_ylabel("distance (mm)")
     ax_d.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=2, fontsize=8, frameon=False)
     ax_d.set_ylim(bottom=0)

@@ -8,7 +8,7 @@
 #define LOG_CAP 65536u                 /* servo changes and transitions kept until read */
 #define WIRE_CAP (1u << 20)            /* bytes on the wire kept until read */
 #define HOST_CAP (1u << 16)            /* host bytes not yet delivered */
-#define FRAME_US 20000u
+#define FRAME_US SEAGR_SERVO_FRAME_US
 #define MIN_TRIGGER_GAP_US 30000u
 
 /* A byte ring of fixed capacity. */
@@ -382,12 +382,12 @@ uint64_t sim_servo_writes(void)
 void hal_servo_write_us(uint8_t channel, uint16_t pulse_us)
 {
     S.servo_writes++;
-    if (channel >= SEAGR_SERVO_COUNT || (pulse_us != 0u && (pulse_us < 500u || pulse_us > 2500u))) {
+    if (channel >= SEAGR_SERVO_COUNT || (pulse_us != 0u && (pulse_us < SEAGR_PULSE_MIN_US || pulse_us > SEAGR_PULSE_MAX_US))) {
         S.problems[0]++;
         if (channel >= SEAGR_SERVO_COUNT) {
             return;
         }
-        pulse_us = pulse_us < 500u ? 500u : 2500u;
+        pulse_us = pulse_us < SEAGR_PULSE_MIN_US ? SEAGR_PULSE_MIN_US : SEAGR_PULSE_MAX_US;
     }
     S.pending_us[channel] = pulse_us;
 }

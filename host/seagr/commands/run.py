@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--detector", choices=("blazeface", "haar"), default="blazeface", help="face detector")
     parser.add_argument("--badge-pattern", help="regular expression for the badge id in a badge's code")
     parser.add_argument("--greet-deadline-ms", type=int, default=1000,
-                        help="send GREET at most this long after zone entered (default 1000; the board waits 1500)")
+                        help="send GREET at most this long after zone entered (default 1000; the board waits its host_timeout_ms)")
     parser.add_argument("--minutes", type=float, help="stop after this many minutes (default: until Ctrl-C)")
     parser.add_argument("--check", action="store_true", help="validate every input and the configuration, then exit")
 

@@ -89,7 +89,7 @@ def _session(sim) -> int:
             kind = P.EventKind(e.event).name.lower()
             print(f"session: [{e.time_ms:6d} ms] {kind} (gate {P.GateState(e.gate_state).name.lower()}, {e.distance_mm} mm)")
             if e.event == P.EventKind.ZONE_ENTERED and not greeted:
-                rtt = link.greet(5, P.Gesture.DEFAULT, 27853, 27853, P.Tone.NORMAL)
+                rtt = link.greet(5, P.Gesture.DEFAULT, P.Q15_FALLBACK, P.Q15_FALLBACK, P.Tone.NORMAL)
                 greeted = True
                 print(f"session: GREET culture france (nod), alpha = beta = 0.85: ACK in {rtt:.1f} ms")
             if e.event in (P.EventKind.GESTURE_DONE, P.EventKind.FALLBACK_USED) and greeted:

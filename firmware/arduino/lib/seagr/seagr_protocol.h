@@ -13,7 +13,7 @@
 #define SEAGR_MUST_CHECK
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x4411C090UL
+#define SEAGR_SCHEMA_HASH 0x12256E72UL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -167,14 +167,14 @@ enum seagr_sensor_fault_kind {
 };
 #define SEAGR_SENSOR_FAULT_KIND_MAX 2u
 
-/* Servo channels (DESIGN section 2 pin map). */
+/* Servo channels, in the order of [pins] servo (DESIGN section 2 pin map). */
 enum seagr_servo {
-    SEAGR_SERVO_HEAD = 0, /* head pitch, D9 */
-    SEAGR_SERVO_TORSO = 1, /* torso pitch, D10 */
-    SEAGR_SERVO_LEFT_SHOULDER = 2, /* left shoulder, D5 */
-    SEAGR_SERVO_RIGHT_SHOULDER = 3, /* right shoulder, D6 */
-    SEAGR_SERVO_RIGHT_ELBOW = 4, /* right elbow, D3 */
-    SEAGR_SERVO_BASE = 5, /* continuous-rotation base drive, D11 (off unless fitted) */
+    SEAGR_SERVO_HEAD = 0, /* head pitch */
+    SEAGR_SERVO_TORSO = 1, /* torso pitch */
+    SEAGR_SERVO_LEFT_SHOULDER = 2, /* left shoulder */
+    SEAGR_SERVO_RIGHT_SHOULDER = 3, /* right shoulder */
+    SEAGR_SERVO_RIGHT_ELBOW = 4, /* right elbow */
+    SEAGR_SERVO_BASE = 5, /* continuous-rotation base drive (off unless fitted) */
 };
 #define SEAGR_SERVO_MAX 5u
 
