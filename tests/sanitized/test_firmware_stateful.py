@@ -48,8 +48,8 @@ commands = st.one_of(
     st.builds(P.Heartbeat, st.integers(0, 2**32 - 1)),
     st.just(P.HelloReq()), st.just(P.StatusReq()), st.just(P.Stop()), st.just(P.Stop()), st.just(P.Resume()),
     st.just(P.ConfigDefaults()), st.just(P.ConfigSave()),
-    st.builds(P.ConfigGet, st.integers(0, 13), st.integers(0, 7)),
-    st.builds(P.ConfigSet, st.integers(0, 13), st.integers(0, 7), config_values),
+    st.builds(P.ConfigGet, st.integers(0, P.ConfigKey.SLEW_US_PER_FRAME + 1), st.integers(0, 7)),
+    st.builds(P.ConfigSet, st.integers(0, P.ConfigKey.SLEW_US_PER_FRAME + 1), st.integers(0, 7), config_values),
 )
 distances = st.one_of(st.sampled_from([0, 150, 300, 450, 520, 700, 1500, 1500, 2450, 2600, 2700, 3500, 5000]),
                       st.integers(0, 4500))

@@ -26,7 +26,7 @@ def parse_assignment(text: str, P) -> tuple[int, int, int]:
         key = P.ConfigKey[key_name.strip().upper()]
     except KeyError:
         raise ValueError(f"{text!r}: unknown key {key_name!r} (one of {', '.join(k.name.lower() for k in P.ConfigKey)})") from None
-    servo_key = key >= P.ConfigKey.SERVO_MIN_US
+    servo_key = P.CONFIG_SPECS[key].per_servo
     if servo_key != bool(servo_name):
         raise ValueError(f"{text!r}: {'servo keys need :SERVO' if servo_key else 'only servo keys take :SERVO'}")
     index = 0
@@ -48,7 +48,7 @@ def read_all(link, P) -> dict[str, int]:
     """Every configuration value, servo keys as key:servo."""
     out = {}
     for key in P.ConfigKey:
-        if key >= P.ConfigKey.SERVO_MIN_US:
+        if P.CONFIG_SPECS[key].per_servo:
             for servo in P.Servo:
                 out[f"{key.name.lower()}:{servo.name.lower()}"] = link.config_get(key, servo)
         else:
@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         for key, index, value in changes:
             got = link.config_set(key, index, value)
             print(f"calibrate: {P.ConfigKey(key).name.lower()}"
-                  f"{':' + P.Servo(index).name.lower() if key >= P.ConfigKey.SERVO_MIN_US else ''} = {got}")
+                  f"{':' + P.Servo(index).name.lower() if P.CONFIG_SPECS[P.ConfigKey(key)].per_servo else ''} = {got}")
         if args.save:
             link.command(P.ConfigSave(), answer_ms=1000)
             print("calibrate: saved to EEPROM")

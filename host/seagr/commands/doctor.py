@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
             problems.append("the sonar is in fault (check the HC-SR04 wiring: TRIG D4, ECHO D2)")
         if st.flags & P.StatusFlag.CONFIG_DEFAULT:
             print("doctor: note: running on the default configuration (seagr-host calibrate --save to store one)")
-        cfg = {k.name.lower(): link.config_get(k) for k in P.ConfigKey if k < P.ConfigKey.SERVO_MIN_US}
+        cfg = {k.name.lower(): link.config_get(k) for k in P.ConfigKey if not P.CONFIG_SPECS[k].per_servo}
         print("doctor: config " + ", ".join(f"{k} {v}" for k, v in cfg.items()))
         if not args.no_sweep:
             _sweep(link, P, NackError)

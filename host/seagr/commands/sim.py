@@ -77,6 +77,7 @@ def _session(sim) -> int:
         print(f"session: HELLO after {(time.monotonic() - t0) * 1000:.0f} ms: {describe_hello(hello)}")
         st = link.status()
         print(f"session: gate {P.GateState(st.gate_state).name.lower()}, distance {st.distance_mm} mm")
+        time.sleep(0.1)  # after the board's first ping: a visitor there at boot is not greeted until they come back
         sim.send("distance 1500")
         print("session: visitor placed at 1500 mm")
         deadline = time.monotonic() + 8.0

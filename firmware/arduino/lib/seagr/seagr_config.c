@@ -54,6 +54,23 @@ static bool in_range(uint16_t v, uint16_t lo, uint16_t hi)
     return v >= lo && v <= hi;
 }
 
+/* True when the values agree with each other (the rules between keys that their ranges cannot say). */
+static bool rules_hold(const seagr_config_t *cfg)
+{
+    /* clearing too-close must land inside the zone; leaving must stay within sonar range */
+    if ((uint32_t)cfg->d_min_mm + cfg->hysteresis_mm >= cfg->d_max_mm ||
+        (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm > SEAGR_ZONE_REACH_MM) {
+        return false;
+    }
+    for (uint8_t i = 0; i < SEAGR_SERVO_COUNT; i++) {
+        const seagr_servo_cal_t *s = &cfg->servo[i];
+        if (s->min_us >= s->max_us || !in_range(s->neutral_us, s->min_us, s->max_us) || s->direction == 0) {
+            return false;
+        }
+    }
+    return true;
+}
+
 /* True when every value is inside its range and the values agree with each other. */
 bool seagr_config_valid(const seagr_config_t *cfg)
 {
@@ -68,18 +85,7 @@ bool seagr_config_valid(const seagr_config_t *cfg)
             }
         }
     }
-    /* clearing too-close must land inside the zone; leaving must stay within sonar range */
-    if ((uint32_t)cfg->d_min_mm + cfg->hysteresis_mm >= cfg->d_max_mm ||
-        (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm > SEAGR_ZONE_REACH_MM) {
-        return false;
-    }
-    for (uint8_t i = 0; i < SEAGR_SERVO_COUNT; i++) {
-        const seagr_servo_cal_t *s = &cfg->servo[i];
-        if (s->min_us >= s->max_us || !in_range(s->neutral_us, s->min_us, s->max_us) || s->direction == 0) {
-            return false;
-        }
-    }
-    return true;
+    return rules_hold(cfg);
 }
 
 /* True for the keys that take a servo index. */
@@ -121,9 +127,9 @@ uint8_t seagr_config_set(seagr_config_t *cfg, uint8_t key, uint8_t index, int16_
     if (value < f.min || value > f.max) {
         return SEAGR_NACK_REASON_BAD_VALUE;
     }
-    seagr_config_t next = *cfg;
+    seagr_config_t next = *cfg;  /* valid, and only this value changes: its range and the rules suffice */
     store(where(&next, &f, index), f.kind, value);
-    if (!seagr_config_valid(&next)) {
+    if (!rules_hold(&next)) {
         return SEAGR_NACK_REASON_BAD_VALUE;
     }
     *cfg = next;
