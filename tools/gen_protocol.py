@@ -141,7 +141,9 @@ def validate(model: dict) -> None:
             raise SchemaError(f"message {msg['name']}: payload {size} B exceeds the maximum")
         msg["size"] = size
     servos = len(enum_values(model, "servo"))
-    seen_servo_block = prev_servo = False
+    ids = [c["id"] for c in model["config"]]
+    if ids != sorted(ids) or not all(0 < i < 256 for i in ids):
+        raise SchemaError("config ids must rise in file order (the EEPROM image's order) and fit a u8")
     for c in model["config"]:
         lo, hi = CONFIG_TYPES.get(c["type"], (None, None))
         if lo is None:
@@ -156,10 +158,6 @@ def validate(model: dict) -> None:
             raise SchemaError(f"config {c['name']}: a list default needs per_servo and {servos} values")
         if not all(c["min"] <= d <= c["max"] for d in defaults):
             raise SchemaError(f"config {c['name']}: default outside min..max")
-        if per_servo and seen_servo_block and not prev_servo:
-            raise SchemaError(f"config {c['name']}: per_servo keys must be consecutive")
-        seen_servo_block = seen_servo_block or per_servo
-        prev_servo = per_servo
     pins = model["pins"]
     if len(pins["servo"]) != servos:
         raise SchemaError(f"pins.servo: {servos} pins expected, in the order of enum servo")
@@ -344,8 +342,6 @@ def c_config(model: dict) -> list[str]:
         f"#define SEAGR_CONFIG_LAYOUT 0x{model['config_layout']:04X}u /* changes whenever the keys change */",
         f"#define SEAGR_CONFIG_KEYS {len(cfg)}u",
         f"#define SEAGR_CONFIG_DATA_BYTES {data_bytes}u",
-        f"#define SEAGR_CONFIG_SERVO_KEY_FIRST {servo[0]['id']}u",
-        f"#define SEAGR_CONFIG_SERVO_KEY_LAST {servo[-1]['id']}u",
     ]
     for c in cfg:
         up = c["name"].upper()
@@ -385,7 +381,7 @@ def c_config(model: dict) -> list[str]:
     out.append("    int16_t max;")
     out.append("} seagr_config_field_t;")
     out.append("")
-    out.append("/* Every key in id order (the EEPROM image's order; the per-servo block goes servo by servo). */")
+    out.append("/* Every key in id order (the EEPROM image's order; each run of per-servo keys goes servo by servo). */")
     out.append("#define SEAGR_CONFIG_FIELDS_INIT { \\")
     for c in cfg:
         ps = bool(c.get("per_servo"))

@@ -88,22 +88,29 @@ bool seagr_config_valid(const seagr_config_t *cfg)
     return rules_hold(cfg);
 }
 
+/* The table row of a key; false for an unknown key. */
+static bool lookup(uint8_t key, seagr_config_field_t *f)
+{
+    for (uint8_t i = 0; i < SEAGR_CONFIG_KEYS; i++) {
+        row(i, f);
+        if (f->key == key) {
+            return true;
+        }
+    }
+    return false;
+}
+
 /* True for the keys that take a servo index. */
 bool seagr_config_is_servo_key(uint8_t key)
 {
-    return key >= SEAGR_CONFIG_SERVO_KEY_FIRST && key <= SEAGR_CONFIG_SERVO_KEY_LAST;
+    seagr_config_field_t f;
+    return lookup(key, &f) && f.per_servo;
 }
 
 /* The table row of a key with a valid index; false for an unknown key or index. */
 static bool find(uint8_t key, uint8_t index, seagr_config_field_t *f)
 {
-    for (uint8_t i = 0; i < SEAGR_CONFIG_KEYS; i++) {
-        row(i, f);
-        if (f->key == key) {
-            return f->per_servo ? index < SEAGR_SERVO_COUNT : index == 0u;
-        }
-    }
-    return false;
+    return lookup(key, f) && (f->per_servo ? index < SEAGR_SERVO_COUNT : index == 0u);
 }
 
 /* Read one value; 0 or a seagr_nack_reason (bad_key). */
@@ -136,7 +143,7 @@ uint8_t seagr_config_set(seagr_config_t *cfg, uint8_t key, uint8_t index, int16_
     return 0;
 }
 
-/* Walk the data bytes in image order (keys in id order; the per-servo block servo by servo), up to
+/* Walk the data bytes in image order (keys in id order; each run of per-servo keys servo by servo), up to
  * len bytes: to_data copies cfg into data, otherwise data into cfg. */
 static void walk(seagr_config_t *cfg, uint8_t *data, uint8_t len, bool to_data)
 {
@@ -147,7 +154,7 @@ static void walk(seagr_config_t *cfg, uint8_t *data, uint8_t len, bool to_data)
         uint8_t first = i;
         uint8_t last = i;
         uint8_t servos = 1u;
-        if (f.per_servo) {  /* the whole block of per-servo keys, servo by servo */
+        if (f.per_servo) {  /* the whole run of per-servo keys, servo by servo */
             seagr_config_field_t g;
             while (last + 1u < SEAGR_CONFIG_KEYS && (row((uint8_t)(last + 1u), &g), g.per_servo)) {
                 last++;

@@ -219,8 +219,6 @@ enum seagr_config_key {
 #define SEAGR_CONFIG_LAYOUT 0x0024u /* changes whenever the keys change */
 #define SEAGR_CONFIG_KEYS 14u
 #define SEAGR_CONFIG_DATA_BYTES 64u
-#define SEAGR_CONFIG_SERVO_KEY_FIRST 8u
-#define SEAGR_CONFIG_SERVO_KEY_LAST 12u
 #define SEAGR_CONFIG_D_MIN_MM_DEFAULT 500
 #define SEAGR_CONFIG_D_MIN_MM_MIN 100
 #define SEAGR_CONFIG_D_MIN_MM_MAX 3000
@@ -303,7 +301,7 @@ typedef struct seagr_config_field {
     int16_t max;
 } seagr_config_field_t;
 
-/* Every key in id order (the EEPROM image's order; the per-servo block goes servo by servo). */
+/* Every key in id order (the EEPROM image's order; each run of per-servo keys goes servo by servo). */
 #define SEAGR_CONFIG_FIELDS_INIT { \
     {SEAGR_CONFIG_KEY_D_MIN_MM, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, d_min_mm), 100, 3000}, \
     {SEAGR_CONFIG_KEY_D_MAX_MM, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, d_max_mm), 300, 4000}, \
