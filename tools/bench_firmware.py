@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Step-back and fallback latency (median and worst, simulated time) and the sonar update rate of the firmware core on the native simulator (make bench)."""
+"""Step-back, fallback and e-stop latency (median and worst, simulated time) and the sonar update rate of the firmware core on the native simulator (make bench)."""
 from __future__ import annotations
 
 import json
@@ -64,6 +64,22 @@ def host_lost_ms(rng: random.Random) -> float:
     return (started - engaged) / 1000
 
 
+def estop_hold_ms(rng: random.Random) -> float:
+    """The e-stop loop opens at a random instant of a handshake: ms from the opening to the last joint pulse change."""
+    s = Sim()
+    s.hello()
+    s.distance(1500)
+    s.run_until(lambda: s.gate() == G.ENGAGED, 2000)
+    s.command(P.Greet(culture_id=3, gesture=0, alpha_q15=32768, beta_q15=32768, tone=0))
+    s.run(rng.uniform(0, 1800))
+    t_open = s.now_us
+    s.estop(False)
+    s.run(500)
+    s.estop(True)
+    changes = [t for t, ch, _us in s.servo_events if ch != P.Servo.BASE and t > t_open]
+    return (max(changes) - t_open) / 1000 if changes else 0.0
+
+
 def sonar_rate_hz(distance_mm: float) -> float:
     s = Sim()
     s.distance(distance_mm)
@@ -84,6 +100,7 @@ def main() -> int:
         "fallback_start_after_host_timeout": summary([f[0] for f in fb]),
         "fallback_first_servo_move_after_host_timeout": summary([f[1] for f in fb]),
         "fallback_start_after_zone_entry_host_absent": summary([host_lost_ms(rng) for _ in range(50)]),
+        "estop_open_to_last_joint_change": summary([estop_hold_ms(rng) for _ in range(100)]),
         "sonar_rate_hz_target_at_1500mm": round(sonar_rate_hz(1500), 2),
         "sonar_rate_hz_nothing_in_range": round(sonar_rate_hz(0), 2),
     }
@@ -93,8 +110,10 @@ def main() -> int:
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(results, indent=2) + "\n")
     ok = results["step_back_after_crossing_d_min"]["worst_ms"] <= 100 and \
-        results["fallback_first_servo_move_after_host_timeout"]["worst_ms"] <= 50
-    print("targets (DESIGN section 5: step-back <= 100 ms, fallback <= 50 ms):", "met" if ok else "MISSED")
+        results["fallback_first_servo_move_after_host_timeout"]["worst_ms"] <= 50 and \
+        results["estop_open_to_last_joint_change"]["worst_ms"] <= 40
+    print("targets (DESIGN section 5: step-back <= 100 ms, fallback <= 50 ms; issue 9: e-stop hold <= 40 ms):",
+          "met" if ok else "MISSED")
     return 0 if ok else 1
 
 
