@@ -12,7 +12,7 @@ K = P.ConfigKey
 JOINTS = (S.HEAD, S.TORSO, S.LEFT_SHOULDER, S.RIGHT_SHOULDER, S.RIGHT_ELBOW)
 SLEW = P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].default
 HOLD_MS = 40  # no joint's pulse changes later than this after the loop opens
-T_OPEN, T_CLOSE = 650, 2500  # the e-stop scenario: the loop opens during the fallback nod (about 480-905 ms)
+T_OPEN, T_CLOSE = 580, 2500  # the e-stop scenario: the loop opens while the fallback nod goes down (about 484-653 ms)
 
 
 def events_of(c: RawClient) -> list[P.Event]:
@@ -67,7 +67,12 @@ def test_estop_on_the_avr_latches_holds_and_releases_to_idle():
     # every joint holds: no change beyond the edge jitter from 40 ms after the opening until the release
     late = moved_after(sim, T_OPEN + HOLD_MS, released.time_ms)
     assert not late, late
-    last_change = max([t for t, _, _ in moved_after(sim, T_OPEN, released.time_ms)] or [T_OPEN])
+    last_change = T_OPEN  # the last pulse, after the opening, further than the jitter from the pulse held at the release
+    for ch in JOINTS:
+        series = [(t, us) for t, us in sim.servo_series(ch) if t <= released.time_ms]
+        held = series[-1][1]
+        last_change = max([last_change] + [t for t, us in series if t > T_OPEN and abs(us - held) > SERVO_JITTER_US])
+    assert last_change - T_OPEN <= HOLD_MS
     assert T_CLOSE + P.ESTOP_RELEASE_MS - 5 <= released.time_ms <= T_CLOSE + P.ESTOP_RELEASE_MS + 20  # firmware clock vs harness clock
     assert released.gate_state == P.GateState.IDLE
     # released: nothing moves and nobody is greeted while the visitor stays
