@@ -13,7 +13,7 @@
 #define SEAGR_MUST_CHECK
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x07BD09E5UL
+#define SEAGR_SCHEMA_HASH 0x12256E72UL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -37,6 +37,7 @@
 #define SEAGR_ZONE_REACH_MM 4300u
 #define SEAGR_ESTOP_DEBOUNCE_MS 10u
 #define SEAGR_ESTOP_RELEASE_MS 1000u
+#define SEAGR_BOOT_LOOK_MS 200u
 #define SEAGR_EEPROM_MAGIC 94u
 #define SEAGR_EEPROM_HEADER_BYTES 5u
 #define SEAGR_EEPROM_SLOTS 2u
@@ -166,14 +167,14 @@ enum seagr_sensor_fault_kind {
 };
 #define SEAGR_SENSOR_FAULT_KIND_MAX 2u
 
-/* Servo channels (DESIGN section 2 pin map). */
+/* Servo channels, in the order of [pins] servo (DESIGN section 2 pin map). */
 enum seagr_servo {
-    SEAGR_SERVO_HEAD = 0, /* head pitch, D9 */
-    SEAGR_SERVO_TORSO = 1, /* torso pitch, D10 */
-    SEAGR_SERVO_LEFT_SHOULDER = 2, /* left shoulder, D5 */
-    SEAGR_SERVO_RIGHT_SHOULDER = 3, /* right shoulder, D6 */
-    SEAGR_SERVO_RIGHT_ELBOW = 4, /* right elbow, D3 */
-    SEAGR_SERVO_BASE = 5, /* continuous-rotation base drive, D11 (off unless fitted) */
+    SEAGR_SERVO_HEAD = 0, /* head pitch */
+    SEAGR_SERVO_TORSO = 1, /* torso pitch */
+    SEAGR_SERVO_LEFT_SHOULDER = 2, /* left shoulder */
+    SEAGR_SERVO_RIGHT_SHOULDER = 3, /* right shoulder */
+    SEAGR_SERVO_RIGHT_ELBOW = 4, /* right elbow */
+    SEAGR_SERVO_BASE = 5, /* continuous-rotation base drive (off unless fitted) */
 };
 #define SEAGR_SERVO_MAX 5u
 
@@ -218,8 +219,6 @@ enum seagr_config_key {
 #define SEAGR_CONFIG_LAYOUT 0x0024u /* changes whenever the keys change */
 #define SEAGR_CONFIG_KEYS 14u
 #define SEAGR_CONFIG_DATA_BYTES 64u
-#define SEAGR_CONFIG_SERVO_KEY_FIRST 8u
-#define SEAGR_CONFIG_SERVO_KEY_LAST 12u
 #define SEAGR_CONFIG_D_MIN_MM_DEFAULT 500
 #define SEAGR_CONFIG_D_MIN_MM_MIN 100
 #define SEAGR_CONFIG_D_MIN_MM_MAX 3000
@@ -302,7 +301,7 @@ typedef struct seagr_config_field {
     int16_t max;
 } seagr_config_field_t;
 
-/* Every key in id order (the EEPROM image's order; the per-servo block goes servo by servo). */
+/* Every key in id order (the EEPROM image's order; each run of per-servo keys goes servo by servo). */
 #define SEAGR_CONFIG_FIELDS_INIT { \
     {SEAGR_CONFIG_KEY_D_MIN_MM, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, d_min_mm), 100, 3000}, \
     {SEAGR_CONFIG_KEY_D_MAX_MM, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, d_max_mm), 300, 4000}, \
