@@ -51,6 +51,7 @@ class Host:
                 self.text += data.decode("utf-8", "replace")
 
     def output(self) -> str:
+        """Everything written so far."""
         with self._lock:
             return self.text
 
@@ -68,14 +69,17 @@ class Host:
         return self.output()
 
     def key(self, k: str) -> None:
+        """Type on the child's terminal."""
         os.write(self.master, k.encode())
 
     def finish(self, timeout_s: float = 30.0) -> int:
+        """Wait for the child to end; its exit status (its last output collected)."""
         rc = self.proc.wait(timeout_s)
         time.sleep(0.2)
         return rc
 
     def close(self) -> None:
+        """Kill the child if it still runs and close the terminal."""
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(5)

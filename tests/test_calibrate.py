@@ -25,6 +25,7 @@ def config(port: str, key: P.ConfigKey, index: int = 0) -> int:
 
 
 def head_pulses(sim: Simulator) -> list[int]:
+    """Every head pulse the simulator traced."""
     return [int(x.split()[4]) for x in sim.trace() if x.startswith("T ") and x.split()[2:4] == ["servo", "0"]]
 
 

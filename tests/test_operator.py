@@ -46,6 +46,7 @@ def head_moves_after(sim: Simulator, since_line: int) -> list[int]:
 
 
 def no_leak_no_traceback(text: str) -> None:
+    """No nanobind leak report and no traceback in a command's output."""
     assert "nanobind" not in text and "leaked" not in text and "Traceback" not in text, text
 
 

@@ -257,7 +257,6 @@ class KeyReader:
 def operator_command(name: str, command: str, port_spec: str | None, echo: Callable[[str], None] = print) -> int:
     """stop / resume: through a running session's socket, or else by opening the port (which resets an Uno); exit status."""
     from . import ports
-    from .link import LinkError
 
     port = None
     try:

@@ -41,10 +41,12 @@ class Session:
         self._want_keys, self._want_control = keys, control
         self._keys: KeyReader | None = None
         self._control: ControlServer | None = None
+        self._opened = False
 
     def open(self) -> P.Hello:
         """Open the link (waiting for HELLO), then start listening to the operator."""
         hello = self.link.open()
+        self._opened = True
         if self._want_control:
             try:
                 self._control = ControlServer(self.link.port, self.operator)
@@ -109,6 +111,8 @@ class Session:
                     self.echo(f"{self.name}: STOP not sent ({exc}): the board falls back to greeting on its own")
             else:
                 self.echo(f"{self.name}: {EXIT_TEXT['standalone']}")
+        elif self._opened:
+            self.echo(f"{self.name}: the board is not connected: nothing sent; it greets on its own (offline fallback)")
         self.link.close()
         if self.frames is not None:
             self.frames.stop()
