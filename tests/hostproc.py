@@ -30,12 +30,13 @@ class Host:
             self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                          stderr=subprocess.STDOUT, cwd=cwd)
             self._fd = self.proc.stdout.fileno()
+        self._closing = False
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
 
     def _read(self) -> None:
         """Collect everything the child writes."""
-        while True:
+        while not self._closing:
             try:
                 ready, _, _ = select.select([self._fd], [], [], 0.1)
                 if not ready:
@@ -83,6 +84,8 @@ class Host:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(5)
+        self._closing = True
+        self._thread.join(2.0)  # before the fds close: their numbers are reused by the next open
         for fd in (self.master, self.slave):
             if fd is not None:
                 os.close(fd)

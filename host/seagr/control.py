@@ -220,12 +220,18 @@ class KeyReader:
 
     @staticmethod
     def usable(stream=None) -> bool:
-        """Whether stdin is a terminal that keys can be read from."""
+        """Whether stdin is a terminal that keys can be read from, and ours (a background job gets no keys)."""
         stream = stream or sys.stdin
         try:
-            return stream is not None and stream.isatty()
+            if stream is None or not stream.isatty():
+                return False
+            fd = stream.fileno()
         except (ValueError, OSError):
             return False
+        try:
+            return os.tcgetpgrp(fd) == os.getpgrp()
+        except OSError:
+            return True  # not our controlling terminal: no job control, so no SIGTTOU either
 
     def _read(self) -> None:
         """Turn key presses into operator commands until closed."""
