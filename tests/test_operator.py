@@ -292,3 +292,26 @@ def test_the_e_stop_is_shown_in_a_run_and_resume_says_it_still_holds(tmp_path, f
     with Simulator("native", reset_on_open=False, estop="open") as sim:
         p = host("resume", "--port", sim.pty)
         assert p.returncode == 0 and "STOP cleared on" in p.stdout and "e-stop loop on D7 is open" in p.stdout, p.stdout
+
+
+@needs_fwsim
+def test_a_run_says_when_the_board_is_lost_and_when_it_is_back(tmp_path, frames):
+    port = tmp_path / "ttyACM-seagr"  # a stable name, like /dev/serial/by-id/..., for a board that is replugged
+    sim = Simulator("native")
+    port.symlink_to(sim.pty)
+    run = Host("run", "--port", port, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+    try:
+        run.wait_for("run: link up")
+        sim.stop()  # the cable is pulled
+        run.wait_for("link down: board lost, reconnecting... (")
+        sim = Simulator("native")
+        port.unlink()
+        port.symlink_to(sim.pty)
+        out = run.wait_for("link up: board back after ")
+        assert re.search(r"link up: board back after \d+\.\d s \(HELLO after \d+ ms\)", out), out
+        run.proc.send_signal(signal.SIGINT)
+        assert run.finish() == 0
+        no_leak_no_traceback(run.output())
+    finally:
+        run.close()
+        sim.stop()
