@@ -293,13 +293,13 @@ def test_a_lost_board_is_said_and_so_is_its_return(tmp_path):
     try:
         link.open()
         peer.unplug()
+        port.unlink()  # as udev removes the by-id link (and the freed pty number may go to another program)
         ev = next_of_kind(link, "down", 2.0)
         assert ev is not None and ev.reason.startswith("board lost, reconnecting... (")
         ev = next_of_kind(link, "down", 2.0)
         assert ev is not None and ev.reason.startswith("board still lost after "), "said again while it stays lost"
-        assert "no such port" in ev.reason or "cannot open" in ev.reason or "not a SEAGR board" in ev.reason
+        assert f"{port}: no such port" in ev.reason
         peer = FirmwarePeer()
-        port.unlink()
         port.symlink_to(peer.path)
         ev = next_of_kind(link, "up", 3.0)
         assert ev is not None and ev.reason.startswith("board back after ") and " s (HELLO after " in ev.reason
@@ -320,9 +320,9 @@ def test_a_board_back_with_another_schema_is_retried_and_refused_loudly(tmp_path
     try:
         link.open()
         peer.unplug()
+        port.unlink()
         assert next_of_kind(link, "down", 2.0) is not None
         peer = FirmwarePeer(schema_hash=0xDEADBEEF)
-        port.unlink()
         port.symlink_to(peer.path)
         refusals = []
         t0 = time.monotonic()
@@ -336,8 +336,8 @@ def test_a_board_back_with_another_schema_is_retried_and_refused_loudly(tmp_path
         tries = sum(1 for f in peer.received if f.msg_id == P.HelloReq.ID)
         assert tries >= 3, "reopened every MISMATCH_RETRY_MS"
         peer.unplug()
-        peer = FirmwarePeer()
         port.unlink()
+        peer = FirmwarePeer()
         port.symlink_to(peer.path)
         ev = next_of_kind(link, "up", 3.0)
         assert ev is not None and ev.reason.startswith("board back after ") and link.up

@@ -156,13 +156,13 @@ def test_keys_on_a_terminal_stop_resume_and_quit(tmp_path, frames):
             run.wait_for("run: link up")
             assert "keys: s or space = STOP (latched), r = resume, q = quit" in run.output()
             run.key("s")
-            run.wait_for("operator (key 's'): STOP latched")
+            run.wait_for("operator: key 's': STOP latched")
             run.wait_for("stopped (gate stopped")
             assert board_flags_via_socket(sim.pty).startswith("ok: STOP latched")
             run.key("r")
-            run.wait_for("operator (key 'r'): resumed")
+            run.wait_for("operator: key 'r': resumed")
             run.key(" ")
-            run.wait_for("operator (key space): STOP latched")
+            run.wait_for("operator: key space: STOP latched")
             run.key("q")
             assert run.finish() == 0
             out = run.output()
@@ -184,7 +184,7 @@ def test_demo_stop_key_holds_the_robot_and_quit_ends_it(tmp_path):
     try:
         demo.wait_for("demo: link up", timeout_s=120)
         demo.key("s")
-        demo.wait_for("operator (key 's'): STOP latched")
+        demo.wait_for("operator: key 's': STOP latched")
         time.sleep(4.0)  # the visitor walks in at about 1.4 s: no greeting while latched
         demo.key("q")
         assert demo.finish(60) == 0
@@ -302,10 +302,10 @@ def test_a_run_says_when_the_board_is_lost_and_when_it_is_back(tmp_path, frames)
     run = Host("run", "--port", port, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
     try:
         run.wait_for("run: link up")
-        sim.stop()  # the cable is pulled
+        sim.stop()  # the cable is pulled: udev removes the link
+        port.unlink()
         run.wait_for("link down: board lost, reconnecting... (")
         sim = Simulator("native")
-        port.unlink()
         port.symlink_to(sim.pty)
         out = run.wait_for("link up: board back after ")
         assert re.search(r"link up: board back after \d+\.\d s \(HELLO after \d+ ms\)", out), out

@@ -83,7 +83,7 @@ class Operator:
             return f"error: {exc}"
         except LinkError as exc:
             return f"error: link: {exc}"
-        self.echo(f"operator ({source}): {answer[4:]}")
+        self.echo(f"{source}: {answer[4:]}")
         return answer
 
 
