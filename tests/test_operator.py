@@ -13,6 +13,7 @@ import pytest
 from hostproc import Host, host
 from seagr import _protocol as P
 from seagr import control, ports
+from seagr.interaction_log import read_log
 from seagr.link import Link
 from seagr.simulator import Simulator, exists
 
@@ -76,6 +77,8 @@ def test_stop_and_resume_reach_a_running_run_and_ctrl_c_exits_in_order(tmp_path,
             assert re.search(r"run: \d+ visit\(s\), \d+ greeted, \d+ fallback\(s\) in", out), out
             no_leak_no_traceback(out)
             assert not sock.exists(), "the socket goes with the session"
+            notices = [r for r in read_log(tmp_path / "run.jsonl") if r["kind"] == "notice" and r["source"] == "operator"]
+            assert [n["message"].split(":")[1].strip() for n in notices] == ["STOP latched", "resumed"], notices
         finally:
             run.close()
         assert board_status(sim).flags & P.StatusFlag.LATCHED, "STOP reached the board before the port closed"
