@@ -5,8 +5,11 @@ import os
 import re
 import signal
 import stat
+import subprocess
+import sys
 import termios
 import time
+from pathlib import Path
 
 import pytest
 
@@ -318,3 +321,24 @@ def test_a_run_says_when_the_board_is_lost_and_when_it_is_back(tmp_path, frames)
     finally:
         run.close()
         sim.stop()
+
+
+@needs_fwsim
+@pytest.mark.skipif(os.getuid() != 0 or not Path("/usr/bin/setpriv").exists(), reason="needs root and setpriv to act as another user")
+def test_another_user_cannot_reach_the_control_socket(tmp_path, frames):
+    with Simulator("native") as sim:
+        run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+        try:
+            run.wait_for("run: link up")
+            sock = control.socket_path(sim.pty)
+            probe = ("import socket,sys\ns=socket.socket(socket.AF_UNIX)\n"
+                     "try:\n s.connect(sys.argv[1]); s.sendall(b'stop\\n'); print('ANSWER', s.recv(200))\n"
+                     "except OSError as e:\n print('REFUSED', e.errno)\n")
+            p = subprocess.run(["/usr/bin/setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable,
+                                "-I", "-c", probe, str(sock)], capture_output=True, text=True, timeout=30)
+            assert p.stdout.startswith("REFUSED 13"), p.stdout + p.stderr
+            assert control.ask_session(sim.pty, "status")[1].startswith("ok: running"), "nothing was stopped"
+        finally:
+            run.proc.send_signal(signal.SIGINT)
+            run.finish()
+            run.close()
