@@ -32,7 +32,7 @@ def video_folder(tmp_path):
 
 def test_help_lists_every_subcommand():
     out = host("--help").stdout
-    for name in ("run", "demo", "sim", "say", "doctor", "calibrate", "report", "scan", "emotion"):
+    for name in ("run", "demo", "sim", "say", "doctor", "calibrate", "report", "scan", "emotion", "ports", "stop", "resume"):
         assert name in out
 
 
