@@ -1,16 +1,13 @@
-"""What the run, demo and sim subcommands share: loading and checking inputs, and one greeting session against a link."""
+"""What the run, demo and sim subcommands share: loading and checking inputs, HELLO as text (the greeting session itself is seagr.session)."""
 from __future__ import annotations
 
-import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Callable
 
 from . import _protocol as P
 from .culture import Catalogue, CatalogueError, load_catalogue
-from .interaction_log import InteractionLog
-from .link import Link
-from .orchestrator import LatestFrame, Orchestrator, Perception, Settings, Summary
+from .orchestrator import Settings
 from .registry import Registry, RegistryError
 
 
@@ -62,18 +59,6 @@ def describe_hello(hello: P.Hello) -> str:
     return (f"firmware {hello.fw_version >> 8}.{hello.fw_version & 0xFF}, protocol v{hello.proto_version}, "
             f"schema 0x{hello.schema_hash:08X}, {hello.culture_count} cultures, "
             f"capabilities {', '.join(caps) or 'none'}")
-
-
-def greeting_session(link: Link, frames: LatestFrame | None, inputs: Inputs, perception: Perception | None,
-                     log: InteractionLog, speaker: Any, stop: threading.Event, echo: Callable[[str], None] = print,
-                     until_visits: int | None = None, idle_after_s: float = 0.0) -> Summary:
-    """Run the orchestrator on an open link until stop (or until_visits visitors have left)."""
-    orch = Orchestrator(link, frames, inputs.registry, inputs.catalogue, perception, log, inputs.settings,
-                        speaker=speaker, echo=echo)
-    try:
-        return orch.run(stop, until_visits=until_visits, idle_after_s=idle_after_s)
-    finally:
-        orch.bus.close()  # deliver what is queued (terminal, log) and stop the subscribers' threads
 
 
 def wait_until(pred: Callable[[], bool], timeout_s: float) -> bool:
