@@ -23,6 +23,17 @@ from seagr.simulator import Simulator, exists
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
 
 
+@pytest.fixture(autouse=True)
+def own_runtime_dir(monkeypatch):
+    """A control-socket folder of this test's own (short: AF_UNIX paths), so other sessions of this user do not count."""
+    import shutil
+    import tempfile
+    folder = tempfile.mkdtemp(prefix="seagr-rt-")
+    monkeypatch.setenv("XDG_RUNTIME_DIR", folder)
+    yield Path(folder)
+    shutil.rmtree(folder, ignore_errors=True)
+
+
 @pytest.fixture
 def frames(tmp_path):
     """A folder with one empty-room JPEG: run needs a source; no badge, no face."""
@@ -129,6 +140,9 @@ def test_a_killed_run_leaves_the_board_to_its_fallback(tmp_path, frames):
             time.sleep(0.1)
         assert len(set(head_moves_after(sim, mark))) >= 3, "the board greets on its own"
         assert sim.pty not in control.sessions(), "a stale socket is no session"
+        os.utime(sock, (time.time() - 60, time.time() - 60))
+        control.sessions()
+        assert not sock.exists(), "and one older than a few seconds is cleared away"
         assert board_status(sim).fallbacks >= 1
 
 
@@ -204,10 +218,9 @@ def test_demo_stop_key_holds_the_robot_and_quit_ends_it(tmp_path):
 
 # --- the control socket's folder ------------------------------------------------------------------
 
-def test_control_folder_is_owner_only_and_refused_when_open(tmp_path, monkeypatch):
-    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+def test_control_folder_is_owner_only_and_refused_when_open(own_runtime_dir):
     folder = control.runtime_dir()
-    assert folder == tmp_path / "seagr" and stat.S_IMODE(folder.stat().st_mode) == 0o700
+    assert folder == own_runtime_dir / "seagr" and stat.S_IMODE(folder.stat().st_mode) == 0o700
     folder.chmod(0o755)
     with pytest.raises(control.ControlError, match="open to other users"):
         control.runtime_dir()

@@ -104,10 +104,10 @@ class ControlServer:
         old = os.umask(0o177)
         try:
             self._sock.bind(str(self.path))
+            self._sock.listen(4)
         finally:
             os.umask(old)
         os.chmod(self.path, 0o600)
-        self._sock.listen(4)
         self._sock.settimeout(0.2)
         self._closing = False
         self._thread = threading.Thread(target=self._serve, name="seagr-control", daemon=True)
@@ -171,6 +171,21 @@ def _ask(path: Path, command: str, timeout_s: float = SOCKET_TIMEOUT_S) -> str:
     return data.decode("utf-8", "replace").strip()
 
 
+def _remove_stale(path: Path) -> None:
+    """Remove a socket nobody listens on (left by a session that was killed; not one just bound)."""
+    import time
+    try:
+        if time.time() - path.stat().st_mtime < 5.0:
+            return
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+            s.settimeout(0.5)
+            s.connect(str(path))
+    except ConnectionRefusedError:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
 def sessions() -> dict[str, Path]:
     """The running sessions of this user: port -> control socket (stale sockets skipped)."""
     found = {}
@@ -178,6 +193,7 @@ def sessions() -> dict[str, Path]:
         try:
             answer = _ask(path, "port", 1.0)
         except ControlError:
+            _remove_stale(path)
             continue
         if answer.startswith("ok: "):
             found[answer[4:]] = path
