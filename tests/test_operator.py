@@ -5,18 +5,33 @@ import os
 import re
 import signal
 import stat
+import subprocess
+import sys
 import termios
 import time
+from pathlib import Path
 
 import pytest
 
 from hostproc import Host, host
 from seagr import _protocol as P
 from seagr import control, ports
+from seagr.interaction_log import read_log
 from seagr.link import Link
 from seagr.simulator import Simulator, exists
 
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
+
+
+@pytest.fixture(autouse=True)
+def own_runtime_dir(monkeypatch):
+    """A control-socket folder of this test's own (short: AF_UNIX paths), so other sessions of this user do not count."""
+    import shutil
+    import tempfile
+    folder = tempfile.mkdtemp(prefix="seagr-rt-")
+    monkeypatch.setenv("XDG_RUNTIME_DIR", folder)
+    yield Path(folder)
+    shutil.rmtree(folder, ignore_errors=True)
 
 
 @pytest.fixture
@@ -46,6 +61,7 @@ def head_moves_after(sim: Simulator, since_line: int) -> list[int]:
 
 
 def no_leak_no_traceback(text: str) -> None:
+    """No nanobind leak report and no traceback in a command's output."""
     assert "nanobind" not in text and "leaked" not in text and "Traceback" not in text, text
 
 
@@ -75,6 +91,8 @@ def test_stop_and_resume_reach_a_running_run_and_ctrl_c_exits_in_order(tmp_path,
             assert re.search(r"run: \d+ visit\(s\), \d+ greeted, \d+ fallback\(s\) in", out), out
             no_leak_no_traceback(out)
             assert not sock.exists(), "the socket goes with the session"
+            notices = [r for r in read_log(tmp_path / "run.jsonl") if r["kind"] == "notice" and r["source"] == "operator"]
+            assert [n["message"].split(":")[1].strip() for n in notices] == ["STOP latched", "resumed"], notices
         finally:
             run.close()
         assert board_status(sim).flags & P.StatusFlag.LATCHED, "STOP reached the board before the port closed"
@@ -122,6 +140,9 @@ def test_a_killed_run_leaves_the_board_to_its_fallback(tmp_path, frames):
             time.sleep(0.1)
         assert len(set(head_moves_after(sim, mark))) >= 3, "the board greets on its own"
         assert sim.pty not in control.sessions(), "a stale socket is no session"
+        os.utime(sock, (time.time() - 60, time.time() - 60))
+        control.sessions()
+        assert not sock.exists(), "and one older than a few seconds is cleared away"
         assert board_status(sim).fallbacks >= 1
 
 
@@ -155,13 +176,13 @@ def test_keys_on_a_terminal_stop_resume_and_quit(tmp_path, frames):
             run.wait_for("run: link up")
             assert "keys: s or space = STOP (latched), r = resume, q = quit" in run.output()
             run.key("s")
-            run.wait_for("operator (key 's'): STOP latched")
+            run.wait_for("operator: key 's': STOP latched")
             run.wait_for("stopped (gate stopped")
             assert board_flags_via_socket(sim.pty).startswith("ok: STOP latched")
             run.key("r")
-            run.wait_for("operator (key 'r'): resumed")
+            run.wait_for("operator: key 'r': resumed")
             run.key(" ")
-            run.wait_for("operator (key space): STOP latched")
+            run.wait_for("operator: key space: STOP latched")
             run.key("q")
             assert run.finish() == 0
             out = run.output()
@@ -183,7 +204,7 @@ def test_demo_stop_key_holds_the_robot_and_quit_ends_it(tmp_path):
     try:
         demo.wait_for("demo: link up", timeout_s=120)
         demo.key("s")
-        demo.wait_for("operator (key 's'): STOP latched")
+        demo.wait_for("operator: key 's': STOP latched")
         time.sleep(4.0)  # the visitor walks in at about 1.4 s: no greeting while latched
         demo.key("q")
         assert demo.finish(60) == 0
@@ -197,10 +218,9 @@ def test_demo_stop_key_holds_the_robot_and_quit_ends_it(tmp_path):
 
 # --- the control socket's folder ------------------------------------------------------------------
 
-def test_control_folder_is_owner_only_and_refused_when_open(tmp_path, monkeypatch):
-    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+def test_control_folder_is_owner_only_and_refused_when_open(own_runtime_dir):
     folder = control.runtime_dir()
-    assert folder == tmp_path / "seagr" and stat.S_IMODE(folder.stat().st_mode) == 0o700
+    assert folder == own_runtime_dir / "seagr" and stat.S_IMODE(folder.stat().st_mode) == 0o700
     folder.chmod(0o755)
     with pytest.raises(control.ControlError, match="open to other users"):
         control.runtime_dir()
@@ -291,3 +311,47 @@ def test_the_e_stop_is_shown_in_a_run_and_resume_says_it_still_holds(tmp_path, f
     with Simulator("native", reset_on_open=False, estop="open") as sim:
         p = host("resume", "--port", sim.pty)
         assert p.returncode == 0 and "STOP cleared on" in p.stdout and "e-stop loop on D7 is open" in p.stdout, p.stdout
+
+
+@needs_fwsim
+def test_a_run_says_when_the_board_is_lost_and_when_it_is_back(tmp_path, frames):
+    port = tmp_path / "ttyACM-seagr"  # a stable name, like /dev/serial/by-id/..., for a board that is replugged
+    sim = Simulator("native")
+    port.symlink_to(sim.pty)
+    run = Host("run", "--port", port, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+    try:
+        run.wait_for("run: link up")
+        sim.stop()  # the cable is pulled: udev removes the link
+        port.unlink()
+        run.wait_for("link down: board lost, reconnecting... (")
+        sim = Simulator("native")
+        port.symlink_to(sim.pty)
+        out = run.wait_for("link up: board back after ")
+        assert re.search(r"link up: board back after \d+\.\d s \(HELLO after \d+ ms\)", out), out
+        run.proc.send_signal(signal.SIGINT)
+        assert run.finish() == 0
+        no_leak_no_traceback(run.output())
+    finally:
+        run.close()
+        sim.stop()
+
+
+@needs_fwsim
+@pytest.mark.skipif(os.getuid() != 0 or not Path("/usr/bin/setpriv").exists(), reason="needs root and setpriv to act as another user")
+def test_another_user_cannot_reach_the_control_socket(tmp_path, frames):
+    with Simulator("native") as sim:
+        run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+        try:
+            run.wait_for("run: link up")
+            sock = control.socket_path(sim.pty)
+            probe = ("import socket,sys\ns=socket.socket(socket.AF_UNIX)\n"
+                     "try:\n s.connect(sys.argv[1]); s.sendall(b'stop\\n'); print('ANSWER', s.recv(200))\n"
+                     "except OSError as e:\n print('REFUSED', e.errno)\n")
+            p = subprocess.run(["/usr/bin/setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable,
+                                "-I", "-c", probe, str(sock)], capture_output=True, text=True, timeout=30)
+            assert p.stdout.startswith("REFUSED 13"), p.stdout + p.stderr
+            assert control.ask_session(sim.pty, "status")[1].startswith("ok: running"), "nothing was stopped"
+        finally:
+            run.proc.send_signal(signal.SIGINT)
+            run.finish()
+            run.close()

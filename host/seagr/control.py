@@ -83,7 +83,7 @@ class Operator:
             return f"error: {exc}"
         except LinkError as exc:
             return f"error: link: {exc}"
-        self.echo(f"operator ({source}): {answer[4:]}")
+        self.echo(f"{source}: {answer[4:]}")
         return answer
 
 
@@ -104,10 +104,10 @@ class ControlServer:
         old = os.umask(0o177)
         try:
             self._sock.bind(str(self.path))
+            self._sock.listen(4)
         finally:
             os.umask(old)
         os.chmod(self.path, 0o600)
-        self._sock.listen(4)
         self._sock.settimeout(0.2)
         self._closing = False
         self._thread = threading.Thread(target=self._serve, name="seagr-control", daemon=True)
@@ -171,6 +171,21 @@ def _ask(path: Path, command: str, timeout_s: float = SOCKET_TIMEOUT_S) -> str:
     return data.decode("utf-8", "replace").strip()
 
 
+def _remove_stale(path: Path) -> None:
+    """Remove a socket nobody listens on (left by a session that was killed; not one just bound)."""
+    import time
+    try:
+        if time.time() - path.stat().st_mtime < 5.0:
+            return
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+            s.settimeout(0.5)
+            s.connect(str(path))
+    except ConnectionRefusedError:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
 def sessions() -> dict[str, Path]:
     """The running sessions of this user: port -> control socket (stale sockets skipped)."""
     found = {}
@@ -178,6 +193,7 @@ def sessions() -> dict[str, Path]:
         try:
             answer = _ask(path, "port", 1.0)
         except ControlError:
+            _remove_stale(path)
             continue
         if answer.startswith("ok: "):
             found[answer[4:]] = path
@@ -220,12 +236,18 @@ class KeyReader:
 
     @staticmethod
     def usable(stream=None) -> bool:
-        """Whether stdin is a terminal that keys can be read from."""
+        """Whether stdin is a terminal that keys can be read from, and ours (a background job gets no keys)."""
         stream = stream or sys.stdin
         try:
-            return stream is not None and stream.isatty()
+            if stream is None or not stream.isatty():
+                return False
+            fd = stream.fileno()
         except (ValueError, OSError):
             return False
+        try:
+            return os.tcgetpgrp(fd) == os.getpgrp()
+        except OSError:
+            return True  # not our controlling terminal: no job control, so no SIGTTOU either
 
     def _read(self) -> None:
         """Turn key presses into operator commands until closed."""
@@ -257,7 +279,6 @@ class KeyReader:
 def operator_command(name: str, command: str, port_spec: str | None, echo: Callable[[str], None] = print) -> int:
     """stop / resume: through a running session's socket, or else by opening the port (which resets an Uno); exit status."""
     from . import ports
-    from .link import LinkError
 
     port = None
     try:

@@ -280,6 +280,10 @@ class Orchestrator:
         self.close()
         return self.summary
 
+    def hand_in(self, record: R.Record) -> None:
+        """A record made on another thread (an operator's key or command): the loop publishes it in order."""
+        self._handoff.put(record)
+
     def _take_handoffs(self) -> None:
         """Publish the records other threads handed in (the loop owns the stream)."""
         while True:

@@ -1,4 +1,4 @@
-"""What the run, demo and sim subcommands share: loading and checking inputs, describing HELLO, waiting on a condition."""
+"""What the run, demo and sim subcommands share: loading and checking inputs, HELLO as text (the greeting session itself is seagr.session)."""
 from __future__ import annotations
 
 import time

@@ -8,6 +8,7 @@ import threading
 from typing import Any, Callable, Iterator
 
 from . import _protocol as P
+from . import records as R
 from .control import KEY_HELP, ControlError, ControlServer, KeyReader, Operator
 from .interaction_log import InteractionLog
 from .link import Link, LinkError
@@ -37,16 +38,22 @@ class Session:
         self.stop = threading.Event()
         self.interrupted = False  # a second Ctrl-C ended the session at once
         self.stopped_early = False  # the operator (or a signal) ended the session, not its own end
-        self.operator = Operator(link, self.stop, echo)
+        self.operator = Operator(link, self.stop, self._tell)
         self.bus = RecordBus()  # the session's record stream: the orchestrator publishes, every sink subscribes
         self.orchestrator: Orchestrator | None = None
         self._want_keys, self._want_control = keys, control
         self._keys: KeyReader | None = None
         self._control: ControlServer | None = None
+        self._opened = False
+        self._running = False  # the orchestrator's loop runs (and publishes what is handed in)
 
     def open(self) -> P.Hello:
         """Open the link (waiting for HELLO), then start listening to the operator."""
         hello = self.link.open()
+        self._opened = True
+        self.orchestrator = Orchestrator(self.link, self.frames, self.inputs.registry, self.inputs.catalogue,
+                                         self.perception, self.log, self.inputs.settings, speaker=self.speaker,
+                                         echo=self.echo, bus=self.bus)
         if self._want_control:
             try:
                 self._control = ControlServer(self.link.port, self.operator)
@@ -59,17 +66,25 @@ class Session:
 
     def run(self, until_visits: int | None = None, idle_after_s: float = 0.0) -> Summary:
         """Greet until stop (Ctrl-C, SIGTERM, the quit key, seagr-host quit) or until_visits visitors have left."""
-        self.orchestrator = Orchestrator(self.link, self.frames, self.inputs.registry, self.inputs.catalogue,
-                                         self.perception, self.log, self.inputs.settings, speaker=self.speaker,
-                                         echo=self.echo, bus=self.bus)
+        assert self.orchestrator is not None, "open() first"
+        self._running = True
         with self._signals():
             try:
                 summary = self.orchestrator.run(self.stop, until_visits=until_visits, idle_after_s=idle_after_s)
             except KeyboardInterrupt:
                 self.interrupted = True
                 summary = self.orchestrator.summary
+            finally:
+                self._running = False
         self.stopped_early = self.stop.is_set()
         return summary
+
+    def _tell(self, text: str) -> None:
+        """What the operator did, as a record (terminal and log) while the session runs, else on the terminal."""
+        if self.orchestrator is not None and self._running:
+            self.orchestrator.hand_in(R.Notice(source="operator", message=text))
+        else:
+            self.echo(f"operator: {text}")
 
     @contextlib.contextmanager
     def _signals(self) -> Iterator[None]:
@@ -111,6 +126,8 @@ class Session:
                     self.echo(f"{self.name}: STOP not sent ({exc}): the board falls back to greeting on its own")
             else:
                 self.echo(f"{self.name}: {EXIT_TEXT['standalone']}")
+        elif self._opened:
+            self.echo(f"{self.name}: the board is not connected: nothing sent; it greets on its own (offline fallback)")
         self.link.close()
         self.bus.close()  # deliver what is queued (terminal, log) and stop the subscribers' threads
         if self.frames is not None:
