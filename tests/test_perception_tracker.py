@@ -202,7 +202,7 @@ def decide(perception, tmp_path, frame, distances_mm, watch_s: float = 1.2):
         link.close()
         frames.stop()
         peer.unplug()
-    return decisions, log.records
+    return decisions, list(log.records)
 
 
 def test_orchestrator_counter_badge_gives_the_neutral_greeting(perception, tmp_path):
