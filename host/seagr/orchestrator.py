@@ -335,7 +335,8 @@ class Orchestrator:
         gate = P.GateState(st.gate_state).name.lower() if st.gate_state in P.GateState._value2member_map_ else f"unknown_{st.gate_state}"
         self.publish(R.StatusSample(gate=gate, distance_mm=st.distance_mm, fw_ms=st.uptime_ms, greetings=st.greetings,
                                     fallbacks=st.fallbacks, sonar_timeouts=st.sonar_timeouts, sonar_stuck=st.sonar_stuck,
-                                    step_backs=st.step_backs, rx_crc_errors=st.rx_crc_errors, duplicates=st.duplicates))
+                                    step_backs=st.step_backs, rx_crc_errors=st.rx_crc_errors, duplicates=st.duplicates,
+                                    flags=int(st.flags)))
 
     def handle(self, ev: LinkEvent) -> None:
         """One item of the link's event stream."""

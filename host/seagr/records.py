@@ -207,6 +207,7 @@ class StatusSample(Record):
     step_backs: int = 0
     rx_crc_errors: int = 0
     duplicates: int = 0
+    flags: int = 0  # the STATUS flags (StatusFlag: latched, sensor fault, e-stop loop open, ...)
 
 
 @dataclass

@@ -5,7 +5,7 @@ import contextlib
 import gc
 import signal
 import threading
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Sequence
 
 from . import _protocol as P
 from .control import KEY_HELP, ControlError, ControlServer, KeyReader, Operator
@@ -28,7 +28,8 @@ class Session:
 
     def __init__(self, name: str, link: Link, inputs: Inputs, log: InteractionLog, *, frames: LatestFrame | None = None,
                  perception: Perception | None = None, speaker: Any = None, on_exit: str = "stop",
-                 keys: bool = True, control: bool = True, echo: Callable[[str], None] = print) -> None:
+                 keys: bool = True, control: bool = True, echo: Callable[[str], None] = print,
+                 hooks: Sequence[Any] = ()) -> None:
         if on_exit not in ON_EXIT:
             raise ValueError(f"on_exit {on_exit!r} is not one of {', '.join(ON_EXIT)}")
         self.name, self.link, self.inputs, self.log = name, link, inputs, log
@@ -43,6 +44,7 @@ class Session:
         self._want_keys, self._want_control = keys, control
         self._keys: KeyReader | None = None
         self._control: ControlServer | None = None
+        self.hooks = list(hooks)  # add-ons (the operator console): hook.open(session) after the link, hook.close(session) first
 
     def open(self) -> P.Hello:
         """Open the link (waiting for HELLO), then start listening to the operator."""
@@ -55,6 +57,8 @@ class Session:
         if self._want_keys and KeyReader.usable():
             self._keys = KeyReader(self.operator)
             self.echo(f"{self.name}: {KEY_HELP}")
+        for hook in self.hooks:
+            hook.open(self)
         return hello
 
     def run(self, until_visits: int | None = None, idle_after_s: float = 0.0) -> Summary:
@@ -96,6 +100,8 @@ class Session:
     def close(self) -> None:
         """Stop listening to the operator, send STOP unless standalone, close the link, the frames and perception."""
         self.stop.set()
+        for hook in self.hooks:
+            hook.close(self)
         if self._keys is not None:
             self._keys.close()
             self._keys = None

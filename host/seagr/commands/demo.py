@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from ..console.options import add_arguments as console_arguments
+from ..console.options import hooks_from
 from ..paths import cwd_path
 
 HELP = "run SEAGR end to end on its built-in default, no hardware"
@@ -19,6 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--voice", action="store_true", help="play speech on the audio device instead of writing WAVs")
     parser.add_argument("--no-voice", action="store_true", help="no speech at all")
     parser.add_argument("--short", action="store_true", help="one visitor instead of three")
+    console_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -68,7 +71,11 @@ def run(args: argparse.Namespace) -> int:
     log = InteractionLog(log_path)
     link = Link(sim.pty, reconnect=False)
     frames = LatestFrame(scene.camera(link.firmware_ms))  # the camera shows the scene at the firmware's time
-    session = Session("demo", link, inputs, log, frames=frames, perception=perception, speaker=speaker)
+    try:
+        hooks = hooks_from(args)  # the operator console, when --console is given
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    session = Session("demo", link, inputs, log, frames=frames, perception=perception, speaker=speaker, hooks=hooks)
     try:
         hello = session.open()
         log.write("session", mode="demo", firmware=args.firmware, hello=describe_hello(hello),

@@ -5,6 +5,8 @@ import argparse
 import threading
 from pathlib import Path
 
+from ..console.options import add_arguments as console_arguments
+from ..console.options import hooks_from
 from ..ports import PORT_HELP
 
 HELP = "greet visitors with the robot on a serial port (or --check the configuration)"
@@ -49,6 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, help="stop after this many minutes (default: until Ctrl-C)")
     parser.add_argument("--check", action="store_true", help="validate every input and the configuration, then exit")
     add_operator_arguments(parser)
+    console_arguments(parser)
 
 
 def add_operator_arguments(parser: argparse.ArgumentParser) -> None:
@@ -90,6 +93,10 @@ def run(args: argparse.Namespace) -> int:
     port_problem = _port_problem(args)
     if port_problem:
         problems.append(port_problem)
+    try:
+        args.hooks = hooks_from(args)  # the operator console, when --console is given
+    except ValueError as exc:
+        problems.append(str(exc))
     if not args.attendees:
         notes.append("no --attendees: every visitor gets the neutral greeting and no face analysis under the consent policy")
     if not args.no_voice and shutil.which("espeak-ng") is None:
@@ -177,7 +184,7 @@ def _greet(args, inputs, source, perception, settings) -> int:
             print(f"run: speech off: {exc}")
     frames = LatestFrame(source, pace_fps=args.video_fps if args.video else 0.0)
     session = Session("run", Link(args.port), inputs, log, frames=frames, perception=perception, speaker=speaker,
-                      on_exit=args.on_exit)
+                      on_exit=args.on_exit, hooks=args.hooks)
     if args.minutes:
         timer = threading.Timer(args.minutes * 60.0, session.stop.set)
         timer.daemon = True

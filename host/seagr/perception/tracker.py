@@ -120,6 +120,7 @@ class VisitorTracker:
         self._last_frame_s: float | None = None
         self._cond = threading.Condition()
         self.face_analyses = 0  # emotion model runs, all tracks (for tests and the bench)
+        self.badge_boxes: list[tuple[Box, bool]] = []  # the last frame's codes: (box, on somebody's body), for the preview
 
     # --- feeding ------------------------------------------------------------------------------
 
@@ -138,6 +139,7 @@ class VisitorTracker:
         badges = self._read_badges(frame, tracks)
         with self._cond:
             self._assign(badges, tracks)
+            self.badge_boxes = [(b.box, any(on_body(b.box, t.box) for t in tracks)) for b in badges]
             for t in tracks:
                 self._settle_consent(t)
         for t in tracks:
@@ -251,6 +253,15 @@ class VisitorTracker:
         t.emotion_frames = 0
 
     # --- reading ------------------------------------------------------------------------------
+
+    def faces_now(self, now_s: float | None = None) -> tuple[list[tuple[Box, bool, str]], list[tuple[Box, bool]], float]:
+        """For the preview: live faces as (box, consent, coarse emotion), the last frame's badges as (box, on a body), its age in s."""
+        now_s = self.clock() if now_s is None else now_s
+        with self._cond:
+            faces = [(t.box, t.consent, t.smoother.category() if t.consent else "unknown")
+                     for t in self.tracks if now_s - t.last_s <= self.lost_after_s]
+            age_s = math.inf if self._last_frame_s is None else now_s - self._last_frame_s
+            return faces, list(self.badge_boxes), age_s
 
     def visitor(self, distance_mm: float | None = None, now_s: float | None = None) -> VisitorState:
         """The visitor now: the live track whose face fits the sonar's distance (None: largest central)."""

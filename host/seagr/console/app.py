@@ -1,0 +1,198 @@
+"""The console's Starlette app: its pages (a list other features extend), the live event stream (SSE), the preview (MJPEG), STOP/RESUME and calibration."""
+from __future__ import annotations
+
+import asyncio
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable
+
+from starlette.applications import Starlette
+from starlette.concurrency import run_in_threadpool
+from starlette.requests import Request
+from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
+from starlette.routing import BaseRoute, Mount, Route
+from starlette.staticfiles import StaticFiles
+
+from .calibration import CalibrationError
+from .state import LED_LEGEND
+
+if TYPE_CHECKING:
+    from . import Console
+
+STATIC = Path(__file__).parent / "static"
+NO_STORE = {"Cache-Control": "no-store"}  # nothing the console serves is kept by the browser (no frame on disk)
+EVENT_POLL_S = 0.1  # how often an event stream looks for a new state
+KEEPALIVE_S = 15.0
+
+
+@dataclass
+class Page:
+    """One page of the console: its link in the navigation, its HTML file and the API routes it needs."""
+
+    name: str
+    path: str
+    html: Path
+    routes: Callable[["Console"], list[BaseRoute]] = field(default=lambda console: [])
+
+
+def page_response(console: "Console", page: Page) -> HTMLResponse:
+    """A page's HTML with the run's CSRF token and the navigation filled in."""
+    here = ' class="here"'
+    nav = " ".join(f'<a href="{p.path}"{here if p is page else ""}>{p.name}</a>' for p in console.pages)
+    html = page.html.read_text(encoding="utf-8").replace("{{csrf}}", console.csrf).replace("{{nav}}", nav)
+    return HTMLResponse(html, headers={**NO_STORE, "Content-Security-Policy": "default-src 'self'; img-src 'self' blob:",
+                                       "X-Frame-Options": "DENY", "Referrer-Policy": "no-referrer"})
+
+
+async def _body(request: Request) -> dict[str, Any]:
+    """A POST's JSON object body ({} when empty)."""
+    raw = await request.body()
+    if not raw:
+        return {}
+    try:
+        data = json.loads(raw)
+    except ValueError:
+        data = None
+    if not isinstance(data, dict):
+        raise CalibrationError("the request body must be a JSON object")
+    return data
+
+
+def live_routes(console: "Console") -> list[BaseRoute]:
+    """The live page's API: state, the event stream, the preview, STOP and RESUME."""
+
+    async def state(request: Request) -> Response:
+        """The state now, as JSON."""
+        return Response(console.state.json(), media_type="application/json", headers=NO_STORE)
+
+    async def events(request: Request) -> Response:
+        """Server-sent events: the state each time it changes, a comment now and then to keep the connection."""
+        async def stream():
+            """One browser's stream, ended by the console's close or the browser going away."""
+            sent, quiet = -1, 0.0
+            while not console.closing:
+                if console.state.version != sent:
+                    sent = console.state.version
+                    yield f"event: state\ndata: {console.state.json()}\n\n"
+                    quiet = 0.0
+                elif quiet >= KEEPALIVE_S:
+                    yield ": keepalive\n\n"
+                    quiet = 0.0
+                await asyncio.sleep(EVENT_POLL_S)
+                quiet += EVENT_POLL_S
+        return StreamingResponse(stream(), media_type="text/event-stream", headers={**NO_STORE, "X-Accel-Buffering": "no"})
+
+    async def preview(request: Request) -> Response:
+        """The preview as MJPEG (multipart/x-mixed-replace): encoded only while this (or another) browser watches."""
+        tap = console.tap
+        if tap is None:
+            return Response("preview off (the operator turned it off, or this session has no camera)", 404,
+                            headers=NO_STORE)
+
+        async def stream():
+            """Send each new JPEG until the browser goes away."""
+            tap.attach()
+            console.viewers += 1
+            try:
+                seq = 0
+                while not console.closing:
+                    seq, jpeg = await run_in_threadpool(tap.wait_newer, seq, 0.5)
+                    if jpeg is not None:
+                        yield (b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: " + str(len(jpeg)).encode()
+                               + b"\r\n\r\n" + jpeg + b"\r\n")
+            finally:
+                console.viewers -= 1
+                tap.detach()
+        return StreamingResponse(stream(), media_type="multipart/x-mixed-replace; boundary=frame", headers=NO_STORE)
+
+    async def snapshot_jpeg(request: Request) -> Response:
+        """One preview picture (the newest), for a page that polls or a check."""
+        tap = console.tap
+        if tap is None:
+            return Response("preview off", 404, headers=NO_STORE)
+        tap.attach()
+        try:
+            _, jpeg = await run_in_threadpool(tap.wait_newer, 0, 3.0)
+        finally:
+            tap.detach()
+        if jpeg is None:
+            return Response("no frame yet", 503, headers=NO_STORE)
+        return Response(jpeg, media_type="image/jpeg", headers=NO_STORE)
+
+    async def operator(request: Request) -> Response:
+        """STOP or RESUME through the session's operator (the same path as the keys and seagr-host stop)."""
+        command = request.path_params["command"]
+        if command not in ("stop", "resume"):
+            return JSONResponse({"ok": False, "answer": f"error: {command!r}: only stop and resume"}, status_code=404)
+        answer = await run_in_threadpool(console.operator.do, command, "console")
+        return JSONResponse({"ok": answer.startswith("ok"), "answer": answer}, status_code=200 if answer.startswith("ok") else 409,
+                            headers=NO_STORE)
+
+    async def legend(request: Request) -> Response:
+        """The status LED's legend and what the preview shows."""
+        return JSONResponse({"led": LED_LEGEND, "preview": console.preview_mode}, headers=NO_STORE)
+
+    return [Route("/api/state", state), Route("/api/events", events), Route("/api/legend", legend),
+            Route("/preview.mjpg", preview), Route("/preview.jpg", snapshot_jpeg),
+            Route("/api/operator/{command:str}", operator, methods=["POST"])]
+
+
+def calibration_routes(console: "Console") -> list[BaseRoute]:
+    """The calibration page's API: joints and gate, jog, store, done, gate distances, save."""
+
+    async def call(action: Callable[..., Any], *args: Any) -> Response:
+        """Run one calibration action off the event loop; a refusal is a 409 with its sentence."""
+        try:
+            result = await run_in_threadpool(action, *args)
+        except CalibrationError as exc:
+            return JSONResponse({"ok": False, "error": str(exc)}, status_code=409, headers=NO_STORE)
+        if isinstance(result, dict) and {"d_min_mm", "d_max_mm"} <= set(result):
+            console.state.set_gate_limits(result["d_min_mm"], result["d_max_mm"])
+        return JSONResponse({"ok": True, "result": result}, headers=NO_STORE)
+
+    async def config(request: Request) -> Response:
+        """Every joint and the gate distances."""
+        return await call(lambda: {"joints": console.calibration.joints(), "gate": console.calibration.gate()})
+
+    async def post(request: Request) -> Response:
+        """One calibration action named in the path, its arguments in the JSON body."""
+        try:
+            body = await _body(request)
+            what = request.path_params["action"]
+            c = console.calibration
+            if what == "jog":
+                target, step = body.get("us"), body.get("step_us")
+                for v in (target, step):
+                    if v is not None and (isinstance(v, bool) or not isinstance(v, int)):
+                        raise CalibrationError(f"{v!r} is not a whole number of us")
+                return await call(c.jog, str(body.get("servo", "")), target, step)
+            if what == "store":
+                return await call(c.store, str(body.get("servo", "")), str(body.get("what", "")))
+            if what == "done":
+                return await call(c.done, str(body.get("servo", "")))
+            if what == "gate":
+                return await call(c.set_gate, {k: v for k, v in body.items() if k in ("d_min_mm", "d_max_mm")} or body)
+            if what == "save":
+                return await call(c.save)
+        except CalibrationError as exc:
+            return JSONResponse({"ok": False, "error": str(exc)}, status_code=400, headers=NO_STORE)
+        return JSONResponse({"ok": False, "error": f"unknown action {what!r}"}, status_code=404, headers=NO_STORE)
+
+    return [Route("/api/calibration", config), Route("/api/calibration/{action:str}", post, methods=["POST"])]
+
+
+def default_pages() -> list[Page]:
+    """The console's own pages: live and calibration."""
+    return [Page("Live", "/", STATIC / "index.html", live_routes),
+            Page("Calibration", "/calibrate", STATIC / "calibrate.html", calibration_routes)]
+
+
+def make_app(console: "Console") -> Starlette:
+    """The app of one console: every page's HTML route and API routes, and the static assets (served here, no CDN)."""
+    routes: list[BaseRoute] = []
+    for page in console.pages:
+        routes.append(Route(page.path, (lambda p: lambda request: page_response(console, p))(page)))
+        routes += page.routes(console)
+    routes.append(Mount("/static", StaticFiles(directory=STATIC), name="static"))
+    return Starlette(routes=routes)

@@ -1,0 +1,141 @@
+"""The console's frame tap: the newest camera frame, faces without consent blurred, boxes drawn, JPEG in memory only, and only while a browser watches."""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+PREVIEW_FPS = 8.0  # frames encoded per second while somebody watches
+JPEG_QUALITY = 70
+MAX_WIDTH_PX = 640
+FACE_MARGIN = 0.35  # a blurred face's box grows by this share on every side (the boxes lag the newest frame)
+STALE_S = 1.0  # tracker boxes older than this cannot be trusted: the whole frame is blurred
+GREEN, RED, YELLOW, GREY = (80, 200, 60), (60, 60, 230), (0, 210, 240), (170, 170, 170)
+
+
+def blur_region(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> None:
+    """Blur a rectangle in place beyond recognition: down to a few pixels, then smoothly back up."""
+    import cv2
+    h_px, w_px = img.shape[:2]
+    x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w_px, x1), min(h_px, y1)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return
+    roi = img[y0:y1, x0:x1]
+    small = cv2.resize(roi, (max(1, (x1 - x0) // 24), max(1, (y1 - y0) // 24)), interpolation=cv2.INTER_AREA)
+    img[y0:y1, x0:x1] = cv2.resize(small, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
+
+
+def render(frame: np.ndarray, faces: list[tuple[Any, bool, str]] | None, badges: list[tuple[Any, bool]]) -> np.ndarray:
+    """The preview picture: a copy of frame, non-consenting faces blurred, every box labelled; faces None blurs everything."""
+    import cv2
+    scale = min(1.0, MAX_WIDTH_PX / frame.shape[1])
+    img = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1.0 else frame.copy()
+    if faces is None:
+        blur_region(img, 0, 0, img.shape[1], img.shape[0])
+        cv2.putText(img, "no face tracking: whole picture blurred", (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, RED, 2)
+        return img
+    for box, _on_body in badges:
+        x, y, w, h = (int(v * scale) for v in (box.x, box.y, box.w, box.h))
+        cv2.rectangle(img, (x, y), (x + w, y + h), YELLOW if _on_body else GREY, 2)
+        cv2.putText(img, "badge" if _on_body else "badge, on nobody", (x, y + h + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    YELLOW if _on_body else GREY, 1)
+    for box, consent, emotion in faces:
+        x, y, w, h = (int(v * scale) for v in (box.x, box.y, box.w, box.h))
+        if not consent:
+            mx, my = int(w * FACE_MARGIN), int(h * FACE_MARGIN)
+            blur_region(img, x - mx, y - my, x + w + mx, y + h + my)
+        colour = GREEN if consent else RED
+        cv2.rectangle(img, (x, y), (x + w, y + h), colour, 2)
+        label = emotion if consent else "no consent: blurred"
+        cv2.putText(img, label, (x, max(12, y - 6)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 2)
+    return img
+
+
+class FrameTap:
+    """Encodes the newest frame of a LatestFrame at PREVIEW_FPS while at least one viewer is registered; nothing is kept but the last JPEG."""
+
+    def __init__(self, frames: Any, tracker: Callable[[], Any], fps: float = PREVIEW_FPS,
+                 clock: Callable[[], float] = time.monotonic, on_fps: Callable[[float], None] | None = None) -> None:
+        self.frames, self._tracker, self.period_s, self._clock = frames, tracker, 1.0 / fps, clock
+        self._on_fps = on_fps or (lambda fps: None)  # told the encoded rate once a second (0 when nobody watches)
+        self._lock = threading.Condition()
+        self.viewers = 0
+        self.jpeg: bytes | None = None
+        self.seq = 0  # number of the last encoded frame
+        self.encoded = 0
+        self.encode_s = 0.0  # time spent rendering and encoding (for the bench)
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    def attach(self) -> None:
+        """A viewer starts watching: the encoder runs."""
+        with self._lock:
+            self.viewers += 1
+            if self._thread is None and not self._closed:
+                self._thread = threading.Thread(target=self._run, name="seagr-console-preview", daemon=True)
+                self._thread.start()
+
+    def detach(self) -> None:
+        """A viewer went away: with none left the encoder stops and the last picture is dropped."""
+        with self._lock:
+            self.viewers = max(0, self.viewers - 1)
+
+    def close(self) -> None:
+        """Stop encoding for good."""
+        with self._lock:
+            self._closed = True
+            self._lock.notify_all()
+            thread = self._thread
+        if thread is not None:
+            thread.join(2.0)
+
+    def wait_newer(self, seq: int, timeout_s: float) -> tuple[int, bytes | None]:
+        """The first JPEG newer than seq, waiting up to timeout_s: (its number, bytes or None)."""
+        deadline = self._clock() + timeout_s
+        with self._lock:
+            while self.seq <= seq and not self._closed:
+                left = deadline - self._clock()
+                if left <= 0:
+                    return self.seq, None
+                self._lock.wait(left)
+            return self.seq, (self.jpeg if self.seq > seq else None)
+
+    def _faces(self, now_s: float) -> tuple[list | None, list]:
+        """The tracker's faces and badges; None (blur everything) without a tracker or when it fell behind."""
+        tracker = self._tracker()
+        if tracker is None:
+            return None, []
+        faces, badges, age_s = tracker.faces_now(now_s)
+        return (None, []) if age_s > STALE_S else (faces, badges)
+
+    def _run(self) -> None:
+        """Encode at most PREVIEW_FPS frames a second until nobody watches."""
+        import cv2
+        seen = 0
+        next_s = rate_s = self._clock()
+        rate_n = self.encoded
+        while True:
+            with self._lock:
+                if self._closed or self.viewers == 0:
+                    self._thread, self.jpeg = None, None
+                    self._lock.notify_all()
+                    self._on_fps(0.0)
+                    return
+            if self._clock() - rate_s >= 1.0:
+                self._on_fps((self.encoded - rate_n) / (self._clock() - rate_s))
+                rate_s, rate_n = self._clock(), self.encoded
+            seen, frame = self.frames.next(seen, 0.5)
+            if frame is None:
+                continue
+            t0 = time.perf_counter()
+            faces, badges = self._faces(self._clock())
+            ok, buf = cv2.imencode(".jpg", render(frame, faces, badges), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+            with self._lock:
+                self.encode_s += time.perf_counter() - t0
+                if ok:
+                    self.jpeg, self.seq, self.encoded = buf.tobytes(), self.seq + 1, self.encoded + 1
+                    self._lock.notify_all()
+            next_s = max(next_s + self.period_s, self._clock())
+            time.sleep(max(0.0, next_s - self._clock()))

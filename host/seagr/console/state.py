@@ -1,0 +1,179 @@
+"""The console's live state: a fold of the record stream (sonar history, gate, link, sensor, e-stop, greeting feed, counters) read as JSON by the page."""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+from typing import Any
+
+from .. import _protocol as P
+from .. import records as R
+
+HISTORY_S = 30.0  # the sonar plot's width
+FEED_KEPT = 50  # greetings kept for the feed (the log has them all)
+HISTORY_KEPT = 600  # sonar points kept at most (30 s at 20 Hz); memory stays flat
+
+# The status LED on D13 (the README's table), strongest first: what the operator sees on the robot.
+LED_LEGEND = [
+    ("10 Hz flicker", "the e-stop loop on D7 is open: stopped"),
+    ("5 Hz", "sonar fault (no echo, or echo stuck high): nobody is seen"),
+    ("2 Hz", "STOP latched by the host (RESUME clears it)"),
+    ("1 Hz", "no host: the board greets on its own (offline fallback)"),
+]
+
+
+class ConsoleState:
+    """Folds records into what the page shows; add() runs on the console's bus thread, snapshot() on the server's."""
+
+    def __init__(self, clock=time.monotonic) -> None:
+        self._clock = clock
+        self._lock = threading.Lock()
+        self.version = 0  # bumped on every change; the event stream sends a snapshot when it moved
+        self._json_version = -1
+        self._json = ""
+        self.sonar: deque[tuple[float, int]] = deque(maxlen=HISTORY_KEPT)  # (monotonic s, distance mm)
+        self.gate = "unknown"
+        self.link = {"state": "unknown", "reason": "", "fw_version": None}
+        self.sensor = "ok"
+        self.estop_open = False
+        self.latched = False
+        self.host_online = True
+        self.d_min_mm: int | None = None
+        self.d_max_mm: int | None = None
+        self.feed: deque[dict[str, Any]] = deque(maxlen=FEED_KEPT)
+        self.board: dict[str, int] = {}
+        self.day = ""
+        self.counters = self._zero()
+        self.notices: deque[str] = deque(maxlen=5)
+        self._decision: dict[str, Any] | None = None  # the decision whose GREET outcome comes next
+        self.preview_fps = 0.0
+
+    @staticmethod
+    def _zero() -> dict[str, int]:
+        """The day's counters at the start of a day."""
+        return {"visits": 0, "greeted": 0, "fallbacks": 0, "refused": 0, "spoken": 0, "step_backs": 0, "consented": 0}
+
+    def set_gate_limits(self, d_min_mm: int, d_max_mm: int) -> None:
+        """The gate's distances as the board holds them (read at start and after calibration)."""
+        with self._lock:
+            self.d_min_mm, self.d_max_mm = d_min_mm, d_max_mm
+            self.version += 1
+
+    def set_preview_fps(self, fps: float) -> None:
+        """The preview's encoded frame rate over the last second."""
+        with self._lock:
+            self.preview_fps = round(fps, 1)
+            self.version += 1
+
+    def set_flags(self, flags: int) -> None:
+        """Latched, sensor fault, e-stop and host-online from a STATUS's flags."""
+        self.latched = bool(flags & P.StatusFlag.LATCHED)
+        self.estop_open = bool(flags & P.StatusFlag.ESTOP_OPEN)
+        self.sensor = "fault" if flags & P.StatusFlag.SENSOR_FAULT else "ok"
+        self.host_online = bool(flags & P.StatusFlag.HOST_ONLINE)
+
+    def add(self, rec: R.Record) -> None:
+        """Fold one record (the bus subscriber's callback)."""
+        with self._lock:
+            self._roll_day(rec.wall[:10])
+            changed = self._fold(rec)
+            if changed:
+                self.version += 1
+
+    def _roll_day(self, day: str) -> None:
+        """The counters start again at local midnight (the record's wall clock carries the local offset)."""
+        if day and day != self.day:
+            if self.day:
+                self.counters = self._zero()
+            self.day = day
+
+    def _sonar(self, distance_mm: int) -> None:
+        """One distance sample now."""
+        self.sonar.append((self._clock(), int(distance_mm)))
+
+    def _fold(self, rec: R.Record) -> bool:
+        """Update the state from one record; whether anything shown changed."""
+        c = self.counters
+        if isinstance(rec, R.StatusSample):
+            self._sonar(rec.distance_mm)
+            self.gate = rec.gate
+            self.set_flags(rec.flags)
+            self.board = {"greetings": rec.greetings, "fallbacks": rec.fallbacks, "sonar_timeouts": rec.sonar_timeouts,
+                          "sonar_stuck": rec.sonar_stuck, "step_backs": rec.step_backs,
+                          "rx_crc_errors": rec.rx_crc_errors, "duplicates": rec.duplicates}
+        elif isinstance(rec, R.LinkChange):
+            self.link = {"state": rec.state, "reason": rec.reason, "fw_version": rec.fw_version or self.link["fw_version"]}
+        elif isinstance(rec, R.BoardEvent):
+            self._sonar(rec.distance_mm)
+            self.gate = rec.gate or self.gate
+            self._event(rec)
+        elif isinstance(rec, R.VisitStarted):
+            c["visits"] += 1
+        elif isinstance(rec, R.ConsentDecided):
+            c["consented"] += bool(rec.consent)
+        elif isinstance(rec, R.DecisionMade):
+            self._decision = {"time": rec.wall[11:19], "culture": rec.culture, "gesture": rec.gesture,
+                              "alpha": rec.alpha, "beta": rec.beta, "tone": rec.tone, "emotion": rec.emotion}
+        elif isinstance(rec, R.GreetSent):
+            c["greeted"] += 1
+            self._feed_entry(latency_ms=rec.greet_ms, outcome="greeted")
+        elif isinstance(rec, R.GreetRefused):
+            c["refused"] += 1
+            self._feed_entry(latency_ms=None, outcome=f"not sent: {rec.error}")
+        elif isinstance(rec, R.Speech):
+            c["spoken"] += bool(rec.spoken)
+        elif isinstance(rec, (R.Notice, R.Camera)):
+            self.notices.append(f"{rec.wall[11:19]} " + (rec.message if isinstance(rec, R.Notice) else f"camera: {rec.reason}"))
+        else:
+            return False
+        return True
+
+    def _event(self, rec: R.BoardEvent) -> None:
+        """The board's events that change what is shown besides the gate."""
+        ev = rec.event
+        if ev == "fallback_used":
+            self.counters["fallbacks"] += 1
+            why = str(rec.detail).lower() if not isinstance(rec.detail, int) else (
+                P.FallbackReason(rec.detail).name.lower() if rec.detail in P.FallbackReason._value2member_map_ else str(rec.detail))
+            self.feed.appendleft({"time": rec.wall[11:19], "culture": "neutral", "gesture": "nod", "alpha": 0.85,
+                                  "beta": 0.85, "tone": "normal", "emotion": "-", "latency_ms": None,
+                                  "fallback": True, "outcome": f"board's fallback ({why})"})
+        elif ev == "too_close":
+            self.counters["step_backs"] += 1
+        elif ev in ("sensor_fault", "sensor_ok"):
+            self.sensor = "fault" if ev == "sensor_fault" else "ok"
+        elif ev in ("estop_open", "estop_released"):
+            self.estop_open = self.latched = ev == "estop_open"
+        elif ev in ("stopped", "resumed"):
+            self.latched = ev == "stopped"
+        elif ev in ("host_lost", "host_found"):
+            self.host_online = ev == "host_found"
+
+    def _feed_entry(self, latency_ms: float | None, outcome: str) -> None:
+        """The greeting feed's line for the decision just answered."""
+        d, self._decision = self._decision, None
+        if d is None:
+            d = {"time": "", "culture": "-", "gesture": "-", "alpha": None, "beta": None, "tone": "-", "emotion": "-"}
+        self.feed.appendleft({**d, "latency_ms": latency_ms, "fallback": False, "outcome": outcome})
+
+    def snapshot(self) -> dict[str, Any]:
+        """What the page shows, as plain values (sonar times as seconds before now)."""
+        with self._lock:
+            now = self._clock()
+            while self.sonar and now - self.sonar[0][0] > HISTORY_S:
+                self.sonar.popleft()
+            return {"version": self.version, "gate": self.gate, "link": dict(self.link), "sensor": self.sensor,
+                    "estop_open": self.estop_open, "latched": self.latched, "host_online": self.host_online,
+                    "d_min_mm": self.d_min_mm, "d_max_mm": self.d_max_mm,
+                    "sonar": [[round(t - now, 2), d] for t, d in self.sonar], "feed": list(self.feed),
+                    "counters": dict(self.counters), "board": dict(self.board), "day": self.day,
+                    "notices": list(self.notices), "preview_fps": self.preview_fps}
+
+    def json(self) -> str:
+        """The snapshot as JSON, made once per version (every browser shares it)."""
+        if self._json_version != self.version:
+            version = self.version
+            self._json = json.dumps(self.snapshot(), separators=(",", ":"))
+            self._json_version = version
+        return self._json
