@@ -1,0 +1,311 @@
+"""The operator console against the firmware simulator: its guard (401/403, CSRF, a cross-site page refused), then a real headless Chromium watching a scene, pressing STOP and jogging a joint."""
+from __future__ import annotations
+
+import http.client
+import http.server
+import json
+import shutil
+import stat
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from seagr import _protocol as P
+from seagr.interaction_log import InteractionLog
+from seagr.link import Link
+from seagr.orchestrator import Settings
+from seagr.runtime import load_inputs, wait_until
+from seagr.session import Session
+from seagr.simulator import Simulator, exists
+
+pytest.importorskip("starlette", reason="the console's web stack is not installed (make setup)")
+from seagr.console.options import hooks_from, parse_address  # noqa: E402
+from seagr.console.server import Console  # noqa: E402
+
+needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
+REPO = Path(__file__).resolve().parents[1]
+CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
+
+
+class Live:
+    """A session on the simulator with a console, run on a thread (no keys, no control socket)."""
+
+    def __init__(self, tmp: Path, console: Console, scene=None, trace: bool = False) -> None:
+        from seagr.orchestrator import LatestFrame, Perception
+        self.console = console
+        scenario, registry = (None, None)
+        if scene is not None:
+            scenario, registry = scene.write(tmp)
+            text = scenario.read_text().splitlines()
+            scenario.write_text("\n".join(ln for ln in text if not ln.endswith(" quit")) + "\n")  # the board stays
+        self.sim = Simulator("native", scenario=scenario, trace=trace)
+        inputs = load_inputs(str(registry) if registry else None, [], Settings())
+        link = Link(self.sim.pty, reconnect=False)
+        frames = LatestFrame(scene.camera(link.firmware_ms)) if scene is not None else None
+        perception = Perception("blazeface") if scene is not None else None
+        self.log = InteractionLog(tmp / "log.jsonl")
+        self.session = Session("test", link, inputs, self.log, frames=frames, perception=perception, keys=False,
+                               control=False, echo=lambda line: None, hooks=[console])
+        self.session.open()
+        self.thread = threading.Thread(target=self.session.run, daemon=True)
+        self.thread.start()
+
+    def flags(self) -> int:
+        """The board's STATUS flags, asked over the session's link (not through the console)."""
+        return int(self.session.link.status().flags)
+
+    def close(self) -> None:
+        """End the session and the simulator."""
+        self.session.stop.set()
+        self.thread.join(10.0)
+        self.session.close()
+        self.log.close()
+        self.sim.stop()
+
+
+def request(console: Console, method: str, path: str, headers: dict[str, str] | None = None,
+            body: bytes | None = None) -> tuple[int, dict[str, str], bytes]:
+    """One HTTP request to the console: (status, headers, body)."""
+    conn = http.client.HTTPConnection("127.0.0.1", console.port, timeout=10)
+    try:
+        conn.request(method, path, body=body, headers=headers or {})
+        r = conn.getresponse()
+        return r.status, {k.lower(): v for k, v in r.getheaders()}, r.read()
+    finally:
+        conn.close()
+
+
+def post_headers(console: Console, **extra: str) -> dict[str, str]:
+    """What the console's own page sends with a POST."""
+    return {"Content-Type": "application/json", "X-CSRF-Token": console.csrf,
+            "Origin": f"http://127.0.0.1:{console.port}", **extra}
+
+
+def test_addresses_parse_and_any_other_address_needs_a_token():
+    assert parse_address("8080") == ("127.0.0.1", 8080)
+    assert parse_address("0.0.0.0:9000") == ("0.0.0.0", 9000)
+    assert parse_address("[::1]:9000") == ("::1", 9000)
+    for bad in ("80a", "host:", ":80", "[::1]80", "70000"):
+        with pytest.raises(ValueError, match="--console"):
+            parse_address(bad)
+    assert Console("127.0.0.1", 0).token is None and Console("::1", 0).token is None
+    assert Console("0.0.0.0", 0).need_token and Console("192.0.2.7", 0).token
+
+
+def test_a_port_in_use_is_said_before_the_link_opens():
+    import argparse
+    first = Console("127.0.0.1", 0)
+    first.bind()
+    try:
+        args = argparse.Namespace(console=str(first.port), console_preview="blur")
+        with pytest.raises(ValueError, match=f"--console 127.0.0.1:{first.port}: cannot listen there"):
+            hooks_from(args)
+    finally:
+        first._sock.close()
+
+
+@needs_fwsim
+def test_the_guard_refuses_without_token_cross_site_and_without_csrf(tmp_path):
+    console = Console("127.0.0.1", 0, token=True)  # as on any non-loopback address
+    live = Live(tmp_path, console)
+    try:
+        assert console.token_path is not None and stat.S_IMODE(console.token_path.stat().st_mode) == 0o600
+        assert console.token_path.read_text().strip() == console.token
+        assert request(console, "GET", "/")[0] == 401
+        assert request(console, "GET", "/api/state", {"Authorization": "Bearer wrong"})[0] == 401
+        assert request(console, "GET", "/?token=wrong")[0] == 401
+        status, headers, _ = request(console, "GET", f"/?token={console.token}")
+        assert status == 303 and headers["location"] == "/"
+        assert "httponly" in headers["set-cookie"].lower() and "samesite=strict" in headers["set-cookie"].lower()
+        cookie = headers["set-cookie"].split(";")[0]
+        status, _, body = request(console, "GET", "/", {"Cookie": cookie})
+        assert status == 200 and console.csrf.encode() in body
+        auth = {"Authorization": f"Bearer {console.token}"}
+        assert request(console, "POST", "/api/operator/stop", {**auth, "Content-Type": "application/json"})[0] == 403
+        assert request(console, "POST", "/api/operator/stop", {**post_headers(console), **auth,
+                                                               "Origin": "http://evil.example"})[0] == 403
+        assert request(console, "POST", "/api/operator/stop", {**post_headers(console), **auth,
+                                                               "Sec-Fetch-Site": "cross-site"})[0] == 403
+        assert request(console, "POST", "/api/operator/stop", post_headers(console))[0] == 401
+        assert request(console, "GET", "/api/operator/stop", auth)[0] == 405, "state changes only by POST"
+        assert not live.flags() & P.StatusFlag.LATCHED, "no refused request reached the board"
+        status, _, body = request(console, "POST", "/api/operator/stop", {**post_headers(console), **auth})
+        assert status == 200 and json.loads(body)["answer"].startswith("ok: STOP latched")
+        assert live.flags() & P.StatusFlag.LATCHED
+    finally:
+        live.close()
+    assert not console.token_path.exists(), "the token file goes with the console"
+
+
+@needs_fwsim
+def test_loopback_console_refuses_a_rebound_host_name_and_writes_no_token(tmp_path):
+    console = Console("127.0.0.1", 0)
+    live = Live(tmp_path, console)
+    try:
+        assert console.token is None and console.token_path is None
+        assert request(console, "GET", "/", {"Host": f"localhost:{console.port}"})[0] == 200
+        assert request(console, "GET", "/", {"Host": f"attacker.example:{console.port}"})[0] == 403
+        assert request(console, "POST", "/api/operator/stop", {"Content-Type": "application/json"})[0] == 403
+        assert request(console, "POST", "/api/calibration/save", {"Content-Type": "application/json"})[0] == 403
+        assert not live.flags() & P.StatusFlag.LATCHED
+        status, headers, body = request(console, "GET", "/api/state")
+        state = json.loads(body)
+        assert status == 200 and headers["cache-control"] == "no-store"
+        assert state["link"]["state"] == "up" and state["d_min_mm"] == 500 and state["d_max_mm"] == 2500
+        assert request(console, "GET", "/preview.jpg")[0] == 404, "no camera, no preview"
+        assert request(console, "GET", "/static/console.js")[0] == 200
+    finally:
+        live.close()
+
+
+# --- in a real browser -----------------------------------------------------------------------------
+
+def chromium():
+    """Debian's headless Chromium through Debian's chromedriver (no Selenium Manager); skip only when it cannot start."""
+    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (make setup)")
+    from selenium.common.exceptions import WebDriverException
+    from selenium.webdriver.chrome.service import Service
+    if not (shutil.which(CHROMIUM) and shutil.which(CHROMEDRIVER)):
+        pytest.skip(f"{CHROMIUM} or {CHROMEDRIVER} missing (apt-get install chromium chromium-driver; make setup does)")
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1300,1500",
+                "--disable-gpu", "--no-first-run", "--disable-extensions"):
+        options.add_argument(arg)
+    try:
+        return webdriver.Chrome(service=Service(executable_path=CHROMEDRIVER), options=options)
+    except WebDriverException as exc:
+        pytest.skip(f"headless chromium cannot start here: {exc.msg}")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """One headless Chromium for the module's tests."""
+    driver = chromium()
+    driver.set_page_load_timeout(30)
+    yield driver
+    driver.quit()
+
+
+def wait_for(driver, predicate, timeout_s: float, what: str):
+    """Poll predicate(driver) until it is truthy; its value (fails naming what was awaited)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate(driver)
+        if value:
+            return value
+        time.sleep(0.2)
+    answer = driver.find_elements("id", "answer")
+    raise AssertionError(f"not within {timeout_s} s: {what}" + (f" (the page says {answer[0].text!r})" if answer else ""))
+
+
+def text(driver, element_id: str) -> str:
+    """An element's text on the page."""
+    return driver.find_element("id", element_id).text
+
+
+def head_pulses(sim: Simulator, since: int) -> list[int]:
+    """The head servo's traced pulses since trace line number since."""
+    return [int(x.split()[4]) for x in sim.trace()[since:] if x.startswith("T ") and x.split()[2:4] == ["servo", "0"]]
+
+
+@needs_fwsim
+def test_the_page_follows_a_scene_live_stops_the_board_and_jogs_a_joint(tmp_path, browser):
+    from selenium.webdriver.support.ui import Select
+    from seagr.scene import short_scene
+    console = Console("127.0.0.1", 0)
+    live = Live(tmp_path, console, scene=short_scene(), trace=True)
+    try:
+        browser.get(console.url)
+        assert browser.title == "SEAGR console"
+        wait_for(browser, lambda d: text(d, "link").startswith("up"), 10, "link up on the page")
+        first = int(wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-version"), 10,
+                             "a first state"))
+        wait_for(browser, lambda d: "japan" in text(d, "feed") and "bow" in text(d, "feed"), 30,
+                 "the greeting in the feed")
+        assert int(browser.find_element("tag name", "body").get_attribute("data-version")) > first, "state updated live"
+        row = text(browser, "feed")
+        assert "1.00" in row and "normal" in row and " ms" in row, row
+        assert "visits 1" in text(browser, "counters") and "greeted (GREET sent) 1" in text(browser, "counters")
+        assert "e-stop loop" in browser.find_element("id", "legend").text or "D7" in text(browser, "legend")
+        assert wait_for(browser, lambda d: d.execute_script(
+            "return document.getElementById('preview').naturalWidth"), 10, "a preview frame in the page") == 640
+        assert console.tap is not None and console.tap.encoded > 0 and console.viewers >= 1
+        Path(REPO / "build").mkdir(exist_ok=True)
+        browser.save_screenshot(str(REPO / "build" / "console.png"))
+        wait_for(browser, lambda d: text(d, "gate") == "idle", 20, "the visitor gone (gate idle)")
+
+        browser.find_element("id", "stop").click()
+        wait_for(browser, lambda d: "STOP latched" in text(d, "answer"), 10, "the STOP answer")
+        assert live.flags() & P.StatusFlag.LATCHED, "the board's STATUS says latched"
+        wait_for(browser, lambda d: text(d, "latched") == "latched", 5, "the page shows the latch")
+        browser.find_element("id", "resume").click()
+        wait_for(browser, lambda d: "resumed" in text(d, "answer"), 10, "the RESUME answer")
+        assert not live.flags() & P.StatusFlag.LATCHED
+
+        browser.get(console.url + "calibrate")
+        wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-loaded"), 10, "joints read")
+        Select(browser.find_element("id", "joint")).select_by_value("head")
+        neutral = live.session.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, P.Servo.HEAD)
+        since = len(live.sim.trace())
+        browser.find_element("css selector", "[data-step='50']").click()
+        wait_for(browser, lambda d: f"head at {neutral + 50}" in text(d, "answer"), 15, "the jog's answer")
+        assert wait_for(browser, lambda d: neutral + 50 in head_pulses(live.sim, since), 5,
+                        "the simulator's head servo at neutral + 50 us")
+        assert max(head_pulses(live.sim, since)) == neutral + 50, "within the step asked"
+        browser.find_element("id", "done").click()
+        wait_for(browser, lambda d: f"head back at {neutral}" in text(d, "answer"), 15, "back to neutral")
+        wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-busy") == "", 10,
+                 "the page has read the board again")
+        assert live.session.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, P.Servo.HEAD) == neutral
+
+        browser.find_element("id", "d_min_mm").clear()
+        browser.find_element("id", "d_min_mm").send_keys("600")
+        browser.find_element("id", "apply-gate").click()
+        wait_for(browser, lambda d: "gate 600..2500 mm" in text(d, "answer"), 10, "d_min set")
+        assert live.session.link.config_get(P.ConfigKey.D_MIN_MM) == 600
+        browser.find_element("id", "d_max_mm").clear()
+        browser.find_element("id", "d_max_mm").send_keys("500")
+        browser.find_element("id", "apply-gate").click()
+        wait_for(browser, lambda d: "refused" in text(d, "answer") and "allows" in text(d, "answer"), 10,
+                 "an impossible d_max refused, naming the range")
+        assert live.session.link.config_get(P.ConfigKey.D_MAX_MM) == 2500
+    finally:
+        live.close()
+
+
+@needs_fwsim
+def test_a_cross_site_page_in_the_browser_cannot_stop_the_robot(tmp_path, browser):
+    console = Console("127.0.0.1", 0)
+    live = Live(tmp_path, console)
+    target = f"http://127.0.0.1:{console.port}/api/operator/stop"
+    attack = (f'<html><body><form id="f" method="POST" action="{target}" enctype="text/plain">'
+              f'<input name="x" value="1"></form><script>'
+              f'fetch("{target}", {{method: "POST", mode: "no-cors", body: "{{}}"}});'
+              f'document.getElementById("f").submit();</script></body></html>').encode()
+
+    class Attacker(http.server.BaseHTTPRequestHandler):
+        """Another origin (another port) serving a page that tries to STOP the robot."""
+
+        def do_GET(self):
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.end_headers()
+            self.wfile.write(attack)
+
+        def log_message(self, *args):
+            pass
+
+    site = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Attacker)
+    threading.Thread(target=site.serve_forever, daemon=True).start()
+    try:
+        browser.get(f"http://127.0.0.1:{site.server_address[1]}/")
+        wait_for(browser, lambda d: d.current_url.startswith(target), 10, "the form posted to the console")
+        assert "refused: cross-site request" in browser.page_source
+        time.sleep(0.5)
+        assert not live.flags() & P.StatusFlag.LATCHED, "the board was not stopped by another site"
+    finally:
+        site.shutdown()
+        live.close()
