@@ -309,3 +309,76 @@ def test_a_cross_site_page_in_the_browser_cannot_stop_the_robot(tmp_path, browse
     finally:
         site.shutdown()
         live.close()
+
+
+# --- privacy of the preview ----------------------------------------------------------------------------
+
+def sharpness(img, box, inset: float = 0.15) -> float:
+    """The variance of the Laplacian inside a face box (shrunk by inset): high for a face, near 0 once blurred."""
+    import cv2
+    dx, dy = int(box.w * inset), int(box.h * inset)
+    roi = img[box.y + dy:box.y + box.h - dy, box.x + dx:box.x + box.w - dx]
+    return float(cv2.Laplacian(cv2.cvtColor(roi, cv2.COLOR_BGR2GRAY), cv2.CV_64F).var())
+
+
+def tracked(frame, consent: bool):
+    """A real VisitorTracker fed the frame a few times under a consent answer; its faces and badges now."""
+    from seagr.perception import VisitorTracker
+    tracker = VisitorTracker(lambda badge_id: consent)
+    for _ in range(4):
+        tracker.update(frame)
+    return tracker
+
+
+def test_faces_without_consent_are_blurred_and_frames_are_encoded_only_while_watched():
+    import itertools
+
+    import cv2
+    import numpy as np
+    from seagr.console.preview import FrameTap, render
+    from seagr.orchestrator import LatestFrame
+    from seagr.scene import demo_scene
+    frame = demo_scene().render(13500)  # the second visitor (no consent to face analysis) at 1.4 m
+    declined = tracked(frame, consent=False)
+    faces, badges, age_s = declined.faces_now()
+    assert faces and age_s < 1.0 and not any(consent for _, consent, _ in faces)
+    box = faces[0][0]
+    before = sharpness(frame, box)
+    assert before > 50, "a face has detail to lose"
+    assert sharpness(render(frame, faces, badges), box) < before / 20, "the face without consent is blurred"
+    agreed = tracked(frame, consent=True)
+    shown = render(frame, *agreed.faces_now()[:2])
+    b = agreed.faces_now()[0][0][0]
+    assert np.array_equal(shown[b.y + 5:b.y + b.h - 5, b.x + 5:b.x + b.w - 5],
+                          frame[b.y + 5:b.y + b.h - 5, b.x + 5:b.x + b.w - 5]), "a consenting face is shown as it is"
+    whole = render(frame, None, [])
+    assert sharpness(whole, box) < before / 20, "without face tracking the whole picture is blurred"
+
+    frames = LatestFrame(itertools.repeat(frame), pace_fps=30)
+    feeding = threading.Event()
+
+    def feed():
+        """Keep the tracker fresh, as the orchestrator's frame loop does."""
+        while not feeding.is_set():
+            declined.update(frame)
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    tap = FrameTap(frames, lambda: declined)
+    try:
+        time.sleep(0.5)
+        assert tap.encoded == 0 and tap.jpeg is None, "nothing is encoded while nobody watches"
+        tap.attach()
+        seq, jpeg = tap.wait_newer(0, 5.0)
+        assert jpeg is not None and jpeg[:2] == b"\xff\xd8"
+        picture = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        assert sharpness(picture, box) < before / 10, "the JPEG that leaves the host has the face blurred"
+        tap.detach()
+        assert wait_until(lambda: tap._thread is None, 3.0) and tap.jpeg is None, "the encoder stops with the last viewer"
+        count = tap.encoded
+        time.sleep(0.5)
+        assert tap.encoded == count
+    finally:
+        feeding.set()
+        feeder.join(2.0)
+        tap.close()
+        frames.stop()

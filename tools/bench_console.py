@@ -1,0 +1,157 @@
+#!/usr/bin/env python3
+"""The console's cost (make bench): the demo scene against seagr-fwsim with the console off and on (two watchers on the event stream and the preview), paired; GREET latency, console CPU, preview fps."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "host"))
+
+from seagr.interaction_log import InteractionLog  # noqa: E402
+from seagr.link import Link  # noqa: E402
+from seagr.orchestrator import LatestFrame, Perception, Settings  # noqa: E402
+from seagr.runtime import load_inputs  # noqa: E402
+from seagr.scene import demo_scene  # noqa: E402
+from seagr.session import Session  # noqa: E402
+from seagr.simulator import Simulator, exists  # noqa: E402
+
+CONSOLE_THREADS = ("seagr-console", "seagr-sub-console", "AnyIO worker")  # the server, its bus subscriber, its pool
+TICKS_S = os.sysconf("SC_CLK_TCK")
+# A watcher is what a browser does: the event stream and the MJPEG preview, read as they come, in its own process.
+WATCHER = r"""
+import http.client, json, sys, threading, time
+port, seconds = int(sys.argv[1]), float(sys.argv[2])
+counts = {"events": 0, "frames": 0, "bytes": 0}
+def read(path, key, mark):
+    c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    c.request("GET", path)
+    r = c.getresponse()
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        chunk = r.read1(65536)
+        if not chunk:
+            break
+        counts[key] += chunk.count(mark)
+        counts["bytes"] += len(chunk)
+    c.close()
+ts = [threading.Thread(target=read, args=("/api/events", "events", b"event: state")),
+      threading.Thread(target=read, args=("/preview.mjpg", "frames", b"--frame"))]
+for t in ts: t.start()
+for t in ts: t.join()
+print(json.dumps(counts))
+"""
+
+
+def thread_cpu_s(prefixes: tuple[str, ...]) -> float:
+    """CPU seconds (user + system) of this process's live threads whose names start with one of prefixes."""
+    total = 0.0
+    for t in threading.enumerate():
+        if t.native_id is None or not t.name.startswith(prefixes):
+            continue
+        try:
+            fields = Path(f"/proc/self/task/{t.native_id}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / TICKS_S
+    return total
+
+
+def process_cpu_s() -> float:
+    """CPU seconds of this process so far."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def one_arm(folder: Path, with_console: bool, watchers: int) -> dict:
+    """The demo scene once; with the console, watchers watching from the start: its figures."""
+    from seagr.console.server import Console
+    scene = demo_scene()
+    scenario, registry = scene.write(folder)
+    inputs = load_inputs(str(registry), [], Settings())
+    perception = Perception("blazeface")
+    sim = Simulator("native", scenario=scenario)
+    link = Link(sim.pty, reconnect=False)
+    frames = LatestFrame(scene.camera(link.firmware_ms))
+    log = InteractionLog(folder / "log.jsonl", warn=None)
+    console = Console("127.0.0.1", 0, echo=lambda line: None) if with_console else None
+    session = Session("bench", link, inputs, log, frames=frames, perception=perception, keys=False, control=False,
+                      echo=lambda line: None, hooks=[console] if console else [])
+    procs = []
+    try:
+        session.open()
+        if console is not None:
+            procs = [subprocess.Popen([sys.executable, "-c", WATCHER, str(console.port), str(scene.end_ms / 1000 + 5)],
+                                      stdout=subprocess.PIPE, text=True) for _ in range(watchers)]
+        cpu0, wall0 = process_cpu_s(), time.monotonic()
+        console_cpu0 = thread_cpu_s(CONSOLE_THREADS + ("seagr-console-preview",))
+        preview0 = console.tap.encoded if console is not None and console.tap is not None else 0
+        summary = session.run(until_visits=len(scene.visitors), idle_after_s=0.5)
+        wall = time.monotonic() - wall0
+        console_cpu = thread_cpu_s(CONSOLE_THREADS + ("seagr-console-preview",)) - console_cpu0
+        cpu = process_cpu_s() - cpu0
+        encoded = (console.tap.encoded - preview0) if console is not None and console.tap is not None else 0
+        encode_s = console.tap.encode_s if console is not None and console.tap is not None else 0.0
+    finally:
+        session.close()
+        log.close()
+        sim.stop()
+    seen = [json.loads(p.communicate(timeout=60)[0] or "{}") for p in procs]
+    return {"greet_ms": list(summary.greet_ms), "greeted": summary.greeted, "wall_s": wall, "cpu_s": cpu,
+            "console_cpu_s": console_cpu, "encoded": encoded, "encode_s": encode_s, "watchers": seen}
+
+
+def fmt(values: list[float]) -> str:
+    """Median and worst of a list of ms."""
+    return f"median {statistics.median(values):.1f} ms, worst {max(values):.1f} ms" if values else "no greeting"
+
+
+def main() -> int:
+    """Alternate console off and on for --pairs pairs and print the paired figures and the targets."""
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--pairs", type=int, default=2, help="off/on pairs of the demo scene (default 2, about 35 s an arm)")
+    ap.add_argument("--watchers", type=int, default=2, help="browsers watching (default 2)")
+    args = ap.parse_args()
+    if not exists("native"):
+        print("console: build/native/seagr-fwsim is not built (make sim); skipped")
+        return 0
+    arms: dict[bool, list[dict]] = {False: [], True: []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.pairs):
+            for on in (False, True):
+                arm = one_arm(Path(tmp) / f"{i}-{int(on)}", on, args.watchers)
+                arms[on].append(arm)
+                print(f"console: pair {i + 1} console {'on ' if on else 'off'}: zone entered -> GREET "
+                      f"{fmt(arm['greet_ms'])} ({arm['greeted']} greeted); process CPU {100 * arm['cpu_s'] / arm['wall_s']:.0f} % "
+                      f"of a core over {arm['wall_s']:.0f} s" + (
+                          f"; console threads {100 * arm['console_cpu_s'] / arm['wall_s']:.1f} % of a core; preview "
+                          f"{arm['encoded'] / arm['wall_s']:.1f} fps encoded ({1000 * arm['encode_s'] / max(arm['encoded'], 1):.1f} ms "
+                          f"each); watchers got " + ", ".join(f"{w.get('frames', 0) / arm['wall_s']:.1f} fps and "
+                                                          f"{w.get('events', 0)} state events" for w in arm["watchers"])
+                          if on else ""), flush=True)
+    off = [ms for a in arms[False] for ms in a["greet_ms"]]
+    on = [ms for a in arms[True] for ms in a["greet_ms"]]
+    cpu_off = statistics.mean(a["cpu_s"] / a["wall_s"] for a in arms[False])
+    cpu_on = statistics.mean(a["cpu_s"] / a["wall_s"] for a in arms[True])
+    console_share = statistics.mean(a["console_cpu_s"] / a["wall_s"] for a in arms[True])
+    fps = min(w.get("frames", 0) / a["wall_s"] for a in arms[True] for w in a["watchers"]) if args.watchers else 0.0
+    spread = max(off) - min(off) if off else 0.0
+    print(f"console: zone entered -> GREET, console off: {fmt(off)}; on with {args.watchers} watchers: {fmt(on)} "
+          f"({len(off)} and {len(on)} greetings; the off runs alone spread {spread:.1f} ms)")
+    print(f"console: process CPU off {100 * cpu_off:.0f} %, on {100 * cpu_on:.0f} % of a core (difference "
+          f"{100 * (cpu_on - cpu_off):+.1f} %); the console's own threads {100 * console_share:.1f} % of a core "
+          f"(target <= 10 %: {'met' if console_share <= 0.10 else 'NOT met'})")
+    print(f"console: preview as the slowest watcher received it: {fps:.1f} fps (target >= 5: {'met' if fps >= 5 else 'NOT met'})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
