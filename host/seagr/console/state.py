@@ -20,6 +20,8 @@ LED_LEGEND = [
     ("5 Hz", "sonar fault (no echo, or echo stuck high): nobody is seen"),
     ("2 Hz", "STOP latched by the host (RESUME clears it)"),
     ("1 Hz", "no host: the board greets on its own (offline fallback)"),
+    ("steady on", "someone in the zone: entering, engaged, greeting or too close"),
+    ("a blip every 2 s", "idle, host online"),
 ]
 
 

@@ -23,7 +23,12 @@ function plot(s) {
     g.setLineDash([]); g.fillStyle = colour; g.fillText(name + " " + mm + " mm", W - 110, y(mm) - 3);
   }
   g.strokeStyle = "#1565c0"; g.lineWidth = 2; g.beginPath();
-  s.sonar.forEach(([t, mm], i) => { if (i) g.lineTo(x(t), y(mm)); else g.moveTo(x(t), y(mm)); });
+  let pen = false;  // 0 mm is no reading (before the first ping): a gap in the line
+  for (const [t, mm] of s.sonar) {
+    if (mm <= 0) { pen = false; continue; }
+    if (pen) g.lineTo(x(t), y(mm)); else g.moveTo(x(t), y(mm));
+    pen = true;
+  }
   g.stroke(); g.lineWidth = 1;
 }
 
