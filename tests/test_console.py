@@ -382,3 +382,48 @@ def test_faces_without_consent_are_blurred_and_frames_are_encoded_only_while_wat
         feeder.join(2.0)
         tap.close()
         frames.stop()
+
+
+@needs_fwsim
+def test_run_console_serves_the_session_and_its_stop_reaches_the_board(tmp_path):
+    import re
+    import signal
+
+    import cv2
+    from hostproc import Host
+    from seagr.scene import background
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "f0001.jpg"), background())
+    with Simulator("native", reset_on_open=False) as sim:
+        run = Host("run", "--port", sim.pty, "--video", folder, "--no-voice", "--log", tmp_path / "run.jsonl",
+                   "--console", "127.0.0.1:0", "--on-exit", "standalone")  # the exit sends no STOP of its own
+        try:
+            line = run.wait_for("console on http://127.0.0.1:")
+            port = int(re.search(r"console on http://127\.0\.0\.1:(\d+)/", line).group(1))
+            run.wait_for("run: link up")
+            page = Console("127.0.0.1", port)  # only for its address and the request helpers
+            status, _, body = request(page, "GET", "/")
+            csrf = re.search(rb'name="csrf-token" content="([^"]+)"', body).group(1).decode()
+            assert status == 200 and b"SEAGR console" in body
+            status, _, body = request(page, "POST", "/api/operator/stop", {
+                "Content-Type": "application/json", "X-CSRF-Token": csrf, "Origin": f"http://127.0.0.1:{port}"})
+            assert status == 200, body
+            run.wait_for("operator (console): STOP latched")
+            run.proc.send_signal(signal.SIGINT)
+            assert run.finish() == 0
+            assert "Traceback" not in run.output()
+        finally:
+            run.close()
+        link = Link(sim.pty, reconnect=False)
+        try:
+            link.open()
+            assert link.status().flags & P.StatusFlag.LATCHED
+        finally:
+            link.close()
+
+
+def test_run_check_refuses_a_console_address_it_cannot_use():
+    from hostproc import host
+    p = host("run", "--check", "--no-voice", "--video", str(REPO / "docs" / "console.png"), "--console", "80a")
+    assert p.returncode == 1 and "--console '80a': the port must be a number 0..65535" in p.stdout, p.stdout + p.stderr

@@ -44,7 +44,7 @@ def read(path, key, mark):
         counts["bytes"] += len(chunk)
     c.close()
 ts = [threading.Thread(target=read, args=("/api/events", "events", b"event: state")),
-      threading.Thread(target=read, args=("/preview.mjpg", "frames", b"--frame"))]
+      threading.Thread(target=read, args=("/preview.mjpg", "frames", b"--seagr_frame"))]
 for t in ts: t.start()
 for t in ts: t.join()
 print(json.dumps(counts))

@@ -24,6 +24,7 @@ STATIC = Path(__file__).parent / "static"
 NO_STORE = {"Cache-Control": "no-store"}  # nothing the console serves is kept by the browser (no frame on disk)
 EVENT_POLL_S = 0.1  # how often an event stream looks for a new state
 KEEPALIVE_S = 15.0
+BOUNDARY = "seagr_frame"  # between the JPEGs of the MJPEG preview
 
 
 @dataclass
@@ -99,12 +100,12 @@ def live_routes(console: "Console") -> list[BaseRoute]:
                 while not console.closing:
                     seq, jpeg = await run_in_threadpool(tap.wait_newer, seq, 0.5)
                     if jpeg is not None:
-                        yield (b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: " + str(len(jpeg)).encode()
+                        yield (b"--" + BOUNDARY.encode() + b"\r\nContent-Type: image/jpeg\r\nContent-Length: " + str(len(jpeg)).encode()
                                + b"\r\n\r\n" + jpeg + b"\r\n")
             finally:
                 console.viewers -= 1
                 tap.detach()
-        return StreamingResponse(stream(), media_type="multipart/x-mixed-replace; boundary=frame", headers=NO_STORE)
+        return StreamingResponse(stream(), media_type=f"multipart/x-mixed-replace; boundary={BOUNDARY}", headers=NO_STORE)
 
     async def snapshot_jpeg(request: Request) -> Response:
         """One preview picture (the newest), for a page that polls or a check."""
