@@ -141,9 +141,29 @@ def test_the_guard_refuses_without_token_cross_site_and_without_csrf(tmp_path):
 
 @needs_fwsim
 def test_loopback_console_refuses_a_rebound_host_name_and_writes_no_token(tmp_path):
+    import re
+
+    from seagr.console.app import Page
+    from starlette.responses import PlainTextResponse
+    from starlette.routing import Route
     console = Console("127.0.0.1", 0)
+    extra = tmp_path / "venue.html"
+    extra.write_text('<html><meta name="csrf-token" content="{{csrf}}"><nav>{{nav}}</nav>venue page</html>')
+    console.pages.append(Page("Venue", "/venue", extra,
+                              lambda c: [Route("/api/venue", lambda request: PlainTextResponse("venue api"))]))
     live = Live(tmp_path, console)
     try:
+        status, _, body = request(console, "GET", "/venue")
+        assert status == 200 and b"venue page" in body and console.csrf.encode() in body
+        assert b'href="/calibrate"' in body and b'href="/venue"' in body, "every page is in the navigation"
+        assert request(console, "GET", "/api/venue")[2] == b"venue api"
+        assert request(console, "GET", "/api/venue", {"Host": "attacker.example"})[0] == 403, "the guard covers added pages"
+        for path in ("/", "/calibrate", "/static/console.js", "/static/live.js", "/static/calibrate.js",
+                     "/static/console.css"):
+            status, _, body = request(console, "GET", path)
+            assert status == 200, path
+            links = re.findall(rb'(?:src|href)="([^"]+)"', body) + re.findall(rb"https?://[^\s\"')]+", body)
+            assert all(u.startswith(b"/") for u in links), f"{path} loads only from the console itself: {links}"
         assert console.token is None and console.token_path is None
         assert request(console, "GET", "/", {"Host": f"localhost:{console.port}"})[0] == 200
         assert request(console, "GET", "/", {"Host": f"attacker.example:{console.port}"})[0] == 403
@@ -272,6 +292,9 @@ def test_the_page_follows_a_scene_live_stops_the_board_and_jogs_a_joint(tmp_path
         wait_for(browser, lambda d: "refused" in text(d, "answer") and "allows" in text(d, "answer"), 10,
                  "an impossible d_max refused, naming the range")
         assert live.session.link.config_get(P.ConfigKey.D_MAX_MM) == 2500
+        wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-busy") == "", 10, "idle page")
+        browser.find_element("id", "save").click()
+        wait_for(browser, lambda d: "saved to EEPROM" in text(d, "answer"), 10, "saved")
     finally:
         live.close()
 

@@ -51,6 +51,43 @@ print(json.dumps(counts))
 """
 
 
+def chromium_watchers(count: int) -> list:
+    """count headless Chromium browsers (Debian's, through its chromedriver), started before the scene."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    drivers = []
+    for _ in range(count):
+        options = webdriver.ChromeOptions()
+        options.binary_location = "/usr/bin/chromium"
+        for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1300,1100"):
+            options.add_argument(arg)
+        drivers.append(webdriver.Chrome(service=Service(executable_path="/usr/bin/chromedriver"), options=options))
+    return drivers
+
+
+def tree_cpu_s(roots: list[int]) -> float:
+    """CPU seconds of the processes roots and all their descendants now (the browsers' own cost)."""
+    parent, cpu = {}, {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parent[int(d.name)] = int(fields[1])
+        cpu[int(d.name)] = (int(fields[11]) + int(fields[12])) / TICKS_S
+    todo, total, seen = list(roots), 0.0, set()
+    while todo:
+        pid = todo.pop()
+        if pid in seen:
+            continue
+        seen.add(pid)
+        total += cpu.get(pid, 0.0)
+        todo += [c for c, p in parent.items() if p == pid]
+    return total
+
+
 def thread_cpu_s(prefixes: tuple[str, ...]) -> float:
     """CPU seconds (user + system) of this process's live threads whose names start with one of prefixes."""
     total = 0.0
@@ -71,9 +108,10 @@ def process_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def one_arm(folder: Path, with_console: bool, watchers: int) -> dict:
+def one_arm(folder: Path, with_console: bool, watchers: int, browsers: bool) -> dict:
     """The demo scene once; with the console, watchers watching from the start: its figures."""
     from seagr.console.server import Console
+    drivers = chromium_watchers(watchers) if with_console and browsers else []
     scene = demo_scene()
     scenario, registry = scene.write(folder)
     inputs = load_inputs(str(registry), [], Settings())
@@ -88,25 +126,35 @@ def one_arm(folder: Path, with_console: bool, watchers: int) -> dict:
     procs = []
     try:
         session.open()
-        if console is not None:
+        for d in drivers:
+            d.get(console.url)
+        if console is not None and not drivers:
             procs = [subprocess.Popen([sys.executable, "-c", WATCHER, str(console.port), str(scene.end_ms / 1000 + 5)],
                                       stdout=subprocess.PIPE, text=True) for _ in range(watchers)]
+        browsers0 = tree_cpu_s([d.service.process.pid for d in drivers])
         cpu0, wall0 = process_cpu_s(), time.monotonic()
         console_cpu0 = thread_cpu_s(CONSOLE_THREADS + ("seagr-console-preview",))
         preview0 = console.tap.encoded if console is not None and console.tap is not None else 0
+        sent0 = console.frames_sent if console is not None else 0
         summary = session.run(until_visits=len(scene.visitors), idle_after_s=0.5)
         wall = time.monotonic() - wall0
         console_cpu = thread_cpu_s(CONSOLE_THREADS + ("seagr-console-preview",)) - console_cpu0
         cpu = process_cpu_s() - cpu0
         encoded = (console.tap.encoded - preview0) if console is not None and console.tap is not None else 0
         encode_s = console.tap.encode_s if console is not None and console.tap is not None else 0.0
+        sent = (console.frames_sent - sent0) if console is not None else 0
+        browsers_cpu = tree_cpu_s([d.service.process.pid for d in drivers]) - browsers0
     finally:
+        for d in drivers:
+            d.quit()
         session.close()
         log.close()
         sim.stop()
     seen = [json.loads(p.communicate(timeout=60)[0] or "{}") for p in procs]
+    if drivers:  # a browser's frames are counted where they leave the console
+        seen = [{"frames": sent / len(drivers), "events": "?"} for _ in drivers]
     return {"greet_ms": list(summary.greet_ms), "greeted": summary.greeted, "wall_s": wall, "cpu_s": cpu,
-            "console_cpu_s": console_cpu, "encoded": encoded, "encode_s": encode_s, "watchers": seen}
+            "console_cpu_s": console_cpu, "browsers_cpu_s": browsers_cpu, "encoded": encoded, "encode_s": encode_s, "watchers": seen}
 
 
 def fmt(values: list[float]) -> str:
@@ -119,23 +167,30 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--pairs", type=int, default=2, help="off/on pairs of the demo scene (default 2, about 35 s an arm)")
     ap.add_argument("--watchers", type=int, default=2, help="browsers watching (default 2)")
+    ap.add_argument("--http", action="store_true",
+                    help="watch with plain HTTP readers in their own processes instead of headless Chromium")
     args = ap.parse_args()
     if not exists("native"):
         print("console: build/native/seagr-fwsim is not built (make sim); skipped")
         return 0
+    browsers = not args.http and Path("/usr/bin/chromium").exists() and Path("/usr/bin/chromedriver").exists()
+    print(f"console: watchers: {args.watchers} " + ("headless Chromium browsers on the live page" if browsers else
+                                                      "HTTP readers of the event stream and the MJPEG preview"))
     arms: dict[bool, list[dict]] = {False: [], True: []}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.pairs):
             for on in (False, True):
-                arm = one_arm(Path(tmp) / f"{i}-{int(on)}", on, args.watchers)
+                arm = one_arm(Path(tmp) / f"{i}-{int(on)}", on, args.watchers, browsers)
                 arms[on].append(arm)
                 print(f"console: pair {i + 1} console {'on ' if on else 'off'}: zone entered -> GREET "
-                      f"{fmt(arm['greet_ms'])} ({arm['greeted']} greeted); process CPU {100 * arm['cpu_s'] / arm['wall_s']:.0f} % "
+                      f"{fmt(arm['greet_ms'])} ({', '.join(f'{ms:.0f}' for ms in arm['greet_ms'])} ms); process CPU {100 * arm['cpu_s'] / arm['wall_s']:.0f} % "
                       f"of a core over {arm['wall_s']:.0f} s" + (
                           f"; console threads {100 * arm['console_cpu_s'] / arm['wall_s']:.1f} % of a core; preview "
                           f"{arm['encoded'] / arm['wall_s']:.1f} fps encoded ({1000 * arm['encode_s'] / max(arm['encoded'], 1):.1f} ms "
                           f"each); watchers got " + ", ".join(f"{w.get('frames', 0) / arm['wall_s']:.1f} fps and "
                                                           f"{w.get('events', 0)} state events" for w in arm["watchers"])
+                          + (f"; the browsers themselves {100 * arm['browsers_cpu_s'] / arm['wall_s']:.0f} % of a core"
+                             if browsers else "")
                           if on else ""), flush=True)
     off = [ms for a in arms[False] for ms in a["greet_ms"]]
     on = [ms for a in arms[True] for ms in a["greet_ms"]]

@@ -34,6 +34,7 @@ class Console:
         self.state = ConsoleState()
         self.closing = False
         self.viewers = 0  # preview streams open now
+        self.frames_sent = 0  # preview pictures sent, all streams together
         self.session: Any = None
         self.tap: Any = None
         self.calibration: Calibration | None = None
