@@ -136,6 +136,7 @@ def one_arm(folder: Path, with_console: bool, watchers: int, browsers: bool) -> 
         console_cpu0 = thread_cpu_s(CONSOLE_THREADS + ("seagr-console-preview",))
         preview0 = console.tap.encoded if console is not None and console.tap is not None else 0
         sent0 = console.frames_sent if console is not None else 0
+        events0 = console.events_sent if console is not None else 0
         summary = session.run(until_visits=len(scene.visitors), idle_after_s=0.5)
         wall = time.monotonic() - wall0
         console_cpu = thread_cpu_s(CONSOLE_THREADS + ("seagr-console-preview",)) - console_cpu0
@@ -143,6 +144,7 @@ def one_arm(folder: Path, with_console: bool, watchers: int, browsers: bool) -> 
         encoded = (console.tap.encoded - preview0) if console is not None and console.tap is not None else 0
         encode_s = console.tap.encode_s if console is not None and console.tap is not None else 0.0
         sent = (console.frames_sent - sent0) if console is not None else 0
+        events = (console.events_sent - events0) if console is not None else 0
         browsers_cpu = tree_cpu_s([d.service.process.pid for d in drivers]) - browsers0
     finally:
         for d in drivers:
@@ -152,7 +154,7 @@ def one_arm(folder: Path, with_console: bool, watchers: int, browsers: bool) -> 
         sim.stop()
     seen = [json.loads(p.communicate(timeout=60)[0] or "{}") for p in procs]
     if drivers:  # a browser's frames are counted where they leave the console
-        seen = [{"frames": sent / len(drivers), "events": "?"} for _ in drivers]
+        seen = [{"frames": sent / len(drivers), "events": events // len(drivers)} for _ in drivers]
     return {"greet_ms": list(summary.greet_ms), "greeted": summary.greeted, "wall_s": wall, "cpu_s": cpu,
             "console_cpu_s": console_cpu, "browsers_cpu_s": browsers_cpu, "encoded": encoded, "encode_s": encode_s, "watchers": seen}
 

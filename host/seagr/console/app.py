@@ -75,6 +75,7 @@ def live_routes(console: "Console") -> list[BaseRoute]:
             while not console.closing:
                 if console.state.version != sent:
                     sent = console.state.version
+                    console.events_sent += 1
                     yield f"event: state\ndata: {console.state.json()}\n\n"
                     quiet = 0.0
                 elif quiet >= KEEPALIVE_S:
@@ -184,10 +185,19 @@ def calibration_routes(console: "Console") -> list[BaseRoute]:
     return [Route("/api/calibration", config), Route("/api/calibration/{action:str}", post, methods=["POST"])]
 
 
+EXTRA_PAGES: list[Page] = []  # pages other features register (register_page) for every console from then on
+
+
+def register_page(page: Page) -> None:
+    """Add a page (the venue's, say) to every console opened from now on; its routes(console) get the console."""
+    if all(p.path != page.path for p in EXTRA_PAGES):
+        EXTRA_PAGES.append(page)
+
+
 def default_pages() -> list[Page]:
-    """The console's own pages: live and calibration."""
+    """The console's own pages (live and calibration), then the registered ones."""
     return [Page("Live", "/", STATIC / "index.html", live_routes),
-            Page("Calibration", "/calibrate", STATIC / "calibrate.html", calibration_routes)]
+            Page("Calibration", "/calibrate", STATIC / "calibrate.html", calibration_routes), *EXTRA_PAGES]
 
 
 def make_app(console: "Console") -> Starlette:

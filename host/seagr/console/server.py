@@ -35,6 +35,7 @@ class Console:
         self.closing = False
         self.viewers = 0  # preview streams open now
         self.frames_sent = 0  # preview pictures sent, all streams together
+        self.events_sent = 0  # state events sent, all event streams together
         self.session: Any = None
         self.tap: Any = None
         self.calibration: Calibration | None = None
