@@ -450,3 +450,48 @@ def test_run_check_refuses_a_console_address_it_cannot_use():
     from hostproc import host
     p = host("run", "--check", "--no-voice", "--video", str(REPO / "docs" / "console.png"), "--console", "80a")
     assert p.returncode == 1 and "--console '80a': the port must be a number 0..65535" in p.stdout, p.stdout + p.stderr
+
+
+def test_the_state_folds_the_record_stream_and_starts_the_counters_again_each_day():
+    from seagr import records as R
+    from seagr.console.state import ConsoleState
+    wall = ["2026-12-15T23:59:58.000+01:00"]
+    bus = R.RecordBus(wall=lambda: wall[0])
+    state = ConsoleState()
+    bus.subscribe("console", state.add, inline=True)
+    bus.publish(R.StatusSample(gate="idle", distance_mm=3000, flags=int(P.StatusFlag.HOST_ONLINE)))
+    bus.publish(R.VisitStarted(visit=1, distance_mm=1400))
+    bus.publish(R.DecisionMade(culture="japan", gesture="bow", alpha=1.0, beta=1.0, tone="normal", emotion="relaxed"))
+    bus.publish(R.GreetSent(greet_ms=3.5))
+    bus.publish(R.BoardEvent(event="fallback_used", detail=int(P.FallbackReason.TIMEOUT), gate="greeting"))
+    s = state.snapshot()
+    assert s["counters"]["visits"] == 1 and s["counters"]["greeted"] == 1 and s["counters"]["fallbacks"] == 1
+    fallback, greeting = s["feed"]
+    assert greeting["culture"] == "japan" and greeting["latency_ms"] == 3.5 and not greeting["fallback"]
+    assert fallback["fallback"] and "timeout" in fallback["outcome"]
+    assert s["sonar"][0][1] == 3000 and s["gate"] == "greeting" and s["day"] == "2026-12-15"
+    bus.publish(R.BoardEvent(event="estop_open", gate="stopped"))
+    assert state.snapshot()["estop_open"] and state.snapshot()["latched"]
+    bus.publish(R.BoardEvent(event="estop_released", gate="idle"))
+    assert not state.snapshot()["estop_open"] and not state.snapshot()["latched"]
+    bus.publish(R.StatusSample(gate="stopped", flags=int(P.StatusFlag.LATCHED | P.StatusFlag.SENSOR_FAULT)))
+    s = state.snapshot()
+    assert s["latched"] and s["sensor"] == "fault" and not s["host_online"]
+    wall[0] = "2026-12-16T00:00:01.000+01:00"
+    bus.publish(R.VisitStarted(visit=2))
+    s = state.snapshot()
+    assert s["day"] == "2026-12-16" and s["counters"]["visits"] == 1 and s["counters"]["greeted"] == 0
+    assert len(s["feed"]) == 2, "the feed keeps the last greetings across midnight"
+
+
+@needs_fwsim
+def test_preview_off_serves_no_picture_at_all(tmp_path):
+    from seagr.scene import short_scene
+    console = Console("127.0.0.1", 0, preview=False)
+    live = Live(tmp_path, console, scene=short_scene())
+    try:
+        assert console.tap is None
+        assert request(console, "GET", "/preview.mjpg")[0] == 404 and request(console, "GET", "/preview.jpg")[0] == 404
+        assert json.loads(request(console, "GET", "/api/legend")[2])["preview"] == "off"
+    finally:
+        live.close()
