@@ -495,3 +495,21 @@ def test_preview_off_serves_no_picture_at_all(tmp_path):
         assert json.loads(request(console, "GET", "/api/legend")[2])["preview"] == "off"
     finally:
         live.close()
+
+
+@needs_fwsim
+def test_a_token_console_works_in_the_browser_from_the_printed_address(tmp_path, browser):
+    console = Console("127.0.0.1", 0, token=True)
+    live = Live(tmp_path, console)
+    try:
+        browser.delete_all_cookies()
+        browser.get(console.url)
+        assert "token required" in browser.page_source
+        browser.get(f"{console.url}?token={console.token}")
+        assert browser.current_url == console.url, "the token leaves the address bar"
+        wait_for(browser, lambda d: text(d, "link").startswith("up"), 10, "the live state over the token cookie")
+        browser.find_element("id", "stop").click()
+        wait_for(browser, lambda d: "STOP latched" in text(d, "answer"), 10, "the STOP answer")
+        assert live.flags() & P.StatusFlag.LATCHED
+    finally:
+        live.close()
