@@ -101,7 +101,10 @@ class Session:
         """Stop listening to the operator, send STOP unless standalone, close the link, the frames and perception."""
         self.stop.set()
         for hook in self.hooks:
-            hook.close(self)
+            try:
+                hook.close(self)
+            except Exception as exc:  # an add-on that fails to close never keeps STOP from being sent
+                self.echo(f"{self.name}: {type(hook).__name__} did not close cleanly: {exc}")
         if self._keys is not None:
             self._keys.close()
             self._keys = None
