@@ -313,13 +313,14 @@ def test_a_cross_site_page_in_the_browser_cannot_stop_the_robot(tmp_path, browse
         """Another origin (another port) serving a page that tries to STOP the robot."""
 
         def do_GET(self):
+            """The attacking page, whatever the path."""
             self.send_response(200)
             self.send_header("Content-Type", "text/html")
             self.end_headers()
             self.wfile.write(attack)
 
         def log_message(self, *args):
-            pass
+            """Quiet."""
 
     site = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Attacker)
     threading.Thread(target=site.serve_forever, daemon=True).start()
@@ -513,3 +514,22 @@ def test_a_token_console_works_in_the_browser_from_the_printed_address(tmp_path,
         assert live.flags() & P.StatusFlag.LATCHED
     finally:
         live.close()
+
+
+@needs_fwsim
+def test_demo_console_serves_while_the_scene_runs(tmp_path):
+    import re
+    import urllib.request
+
+    from hostproc import Host
+    demo = Host("demo", "--short", "--no-voice", "--out", tmp_path, "--console", "127.0.0.1:0")
+    try:
+        line = demo.wait_for("demo: console on http://127.0.0.1:")
+        url = re.search(r"(http://127\.0\.0\.1:\d+/)", line).group(1)
+        demo.wait_for("demo: link up")
+        with urllib.request.urlopen(url + "api/state", timeout=10) as r:
+            assert json.loads(r.read())["link"]["state"] == "up"
+        assert demo.finish(60) == 0, demo.output()
+        assert "greeting 1: bow for culture japan" in demo.output() and "Traceback" not in demo.output()
+    finally:
+        demo.close()
