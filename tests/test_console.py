@@ -91,6 +91,10 @@ def test_addresses_parse_and_any_other_address_needs_a_token():
         with pytest.raises(ValueError, match="--console"):
             parse_address(bad)
     assert Console("127.0.0.1", 0).token is None and Console("::1", 0).token is None
+    import argparse
+    asked = hooks_from(argparse.Namespace(console="127.0.0.1:0", console_preview="off", console_token=True))[0]
+    asked._sock.close()
+    assert asked.token and asked.preview_mode == "off"
     assert Console("0.0.0.0", 0).need_token and Console("192.0.2.7", 0).token
 
 

@@ -30,6 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--console", metavar="[HOST:]PORT",
                         help="serve the operator console on PORT (default address 127.0.0.1; any other address "
                              "needs the token printed at start)")
+    parser.add_argument("--console-token", action="store_true",
+                        help="require the console's token on 127.0.0.1 too (a machine other people log in to)")
     parser.add_argument("--console-preview", choices=PREVIEW_MODES, default="blur",
                         help="the console's camera preview: blur = faces without consent blurred (default); off = no "
                              "preview at all")
@@ -41,6 +43,7 @@ def hooks_from(args: argparse.Namespace, echo: Callable[[str], None] = print) ->
         return []
     from .server import Console
     host, port = parse_address(args.console)
-    console = Console(host, port, preview=args.console_preview != "off", echo=echo)
+    console = Console(host, port, preview=args.console_preview != "off", echo=echo,
+                      token=True if getattr(args, "console_token", False) else None)
     console.bind()
     return [console]

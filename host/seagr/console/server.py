@@ -104,8 +104,9 @@ class Console:
             time.sleep(0.01)
         if self.token is not None:
             self._store_token()
+        everywhere = " (every address of this machine)" if self.host in ("0.0.0.0", "::") else ""
         self.echo(f"{session.name}: console on {self.url}" + (f"?token={self.token}" if self.token else "")
-                  + ("" if self.tap is not None else " (no preview)"))
+                  + everywhere + ("" if self.tap is not None else " (no preview)"))
         if self.token is not None:
             self.echo(f"{session.name}: console token shown once; it is also in {self.token_path} (owner-only); "
                       f"every request needs it")
