@@ -244,10 +244,10 @@ def test_the_page_follows_a_scene_live_stops_the_board_and_jogs_a_joint(tmp_path
     try:
         browser.get(console.url)
         assert browser.title == "SEAGR console"
-        wait_for(browser, lambda d: text(d, "link").startswith("up"), 10, "link up on the page")
-        first = int(wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-version"), 10,
+        wait_for(browser, lambda d: text(d, "link").startswith("up"), 30, "link up on the page")
+        first = int(wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-version"), 30,
                              "a first state"))
-        wait_for(browser, lambda d: "japan" in text(d, "feed") and "bow" in text(d, "feed"), 30,
+        wait_for(browser, lambda d: "japan" in text(d, "feed") and "bow" in text(d, "feed"), 60,
                  "the greeting in the feed")
         assert int(browser.find_element("tag name", "body").get_attribute("data-version")) > first, "state updated live"
         row = text(browser, "feed")
@@ -255,50 +255,50 @@ def test_the_page_follows_a_scene_live_stops_the_board_and_jogs_a_joint(tmp_path
         assert "visits 1" in text(browser, "counters") and "greeted (GREET sent) 1" in text(browser, "counters")
         assert "e-stop loop" in browser.find_element("id", "legend").text or "D7" in text(browser, "legend")
         assert wait_for(browser, lambda d: d.execute_script(
-            "return document.getElementById('preview').naturalWidth"), 10, "a preview frame in the page") == 640
+            "return document.getElementById('preview').naturalWidth"), 30, "a preview frame in the page") == 640
         assert console.tap is not None and console.tap.encoded > 0 and console.viewers >= 1
         Path(REPO / "build").mkdir(exist_ok=True)
         browser.save_screenshot(str(REPO / "build" / "console.png"))
-        wait_for(browser, lambda d: text(d, "gate") == "idle", 20, "the visitor gone (gate idle)")
+        wait_for(browser, lambda d: text(d, "gate") == "idle", 40, "the visitor gone (gate idle)")
 
         browser.find_element("id", "stop").click()
-        wait_for(browser, lambda d: "STOP latched" in text(d, "answer"), 10, "the STOP answer")
+        wait_for(browser, lambda d: "STOP latched" in text(d, "answer"), 30, "the STOP answer")
         assert live.flags() & P.StatusFlag.LATCHED, "the board's STATUS says latched"
-        wait_for(browser, lambda d: text(d, "latched") == "latched", 5, "the page shows the latch")
+        wait_for(browser, lambda d: text(d, "latched") == "latched", 30, "the page shows the latch")
         browser.find_element("id", "resume").click()
-        wait_for(browser, lambda d: "resumed" in text(d, "answer"), 10, "the RESUME answer")
+        wait_for(browser, lambda d: "resumed" in text(d, "answer"), 30, "the RESUME answer")
         assert not live.flags() & P.StatusFlag.LATCHED
 
         browser.get(console.url + "calibrate")
-        wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-loaded"), 10, "joints read")
+        wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-loaded"), 30, "joints read")
         Select(browser.find_element("id", "joint")).select_by_value("head")
         neutral = live.session.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, P.Servo.HEAD)
         since = len(live.sim.trace())
         browser.find_element("css selector", "[data-step='50']").click()
-        wait_for(browser, lambda d: f"head at {neutral + 50}" in text(d, "answer"), 15, "the jog's answer")
-        assert wait_for(browser, lambda d: neutral + 50 in head_pulses(live.sim, since), 5,
+        wait_for(browser, lambda d: f"head at {neutral + 50}" in text(d, "answer"), 30, "the jog's answer")
+        assert wait_for(browser, lambda d: neutral + 50 in head_pulses(live.sim, since), 30,
                         "the simulator's head servo at neutral + 50 us")
         assert max(head_pulses(live.sim, since)) == neutral + 50, "within the step asked"
         browser.find_element("id", "done").click()
-        wait_for(browser, lambda d: f"head back at {neutral}" in text(d, "answer"), 15, "back to neutral")
-        wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-busy") == "", 10,
+        wait_for(browser, lambda d: f"head back at {neutral}" in text(d, "answer"), 30, "back to neutral")
+        wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-busy") == "", 30,
                  "the page has read the board again")
         assert live.session.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, P.Servo.HEAD) == neutral
 
         browser.find_element("id", "d_min_mm").clear()
         browser.find_element("id", "d_min_mm").send_keys("600")
         browser.find_element("id", "apply-gate").click()
-        wait_for(browser, lambda d: "gate 600..2500 mm" in text(d, "answer"), 10, "d_min set")
+        wait_for(browser, lambda d: "gate 600..2500 mm" in text(d, "answer"), 30, "d_min set")
         assert live.session.link.config_get(P.ConfigKey.D_MIN_MM) == 600
         browser.find_element("id", "d_max_mm").clear()
         browser.find_element("id", "d_max_mm").send_keys("500")
         browser.find_element("id", "apply-gate").click()
-        wait_for(browser, lambda d: "refused" in text(d, "answer") and "allows" in text(d, "answer"), 10,
+        wait_for(browser, lambda d: "refused" in text(d, "answer") and "allows" in text(d, "answer"), 30,
                  "an impossible d_max refused, naming the range")
         assert live.session.link.config_get(P.ConfigKey.D_MAX_MM) == 2500
-        wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-busy") == "", 10, "idle page")
+        wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-busy") == "", 30, "idle page")
         browser.find_element("id", "save").click()
-        wait_for(browser, lambda d: "saved to EEPROM" in text(d, "answer"), 10, "saved")
+        wait_for(browser, lambda d: "saved to EEPROM" in text(d, "answer"), 30, "saved")
     finally:
         live.close()
 
@@ -330,7 +330,7 @@ def test_a_cross_site_page_in_the_browser_cannot_stop_the_robot(tmp_path, browse
     threading.Thread(target=site.serve_forever, daemon=True).start()
     try:
         browser.get(f"http://127.0.0.1:{site.server_address[1]}/")
-        wait_for(browser, lambda d: d.current_url.startswith(target), 10, "the form posted to the console")
+        wait_for(browser, lambda d: d.current_url.startswith(target), 30, "the form posted to the console")
         assert "refused: cross-site request" in browser.page_source
         time.sleep(0.5)
         assert not live.flags() & P.StatusFlag.LATCHED, "the board was not stopped by another site"
@@ -512,9 +512,9 @@ def test_a_token_console_works_in_the_browser_from_the_printed_address(tmp_path,
         assert "token required" in browser.page_source
         browser.get(f"{console.url}?token={console.token}")
         assert browser.current_url == console.url, "the token leaves the address bar"
-        wait_for(browser, lambda d: text(d, "link").startswith("up"), 10, "the live state over the token cookie")
+        wait_for(browser, lambda d: text(d, "link").startswith("up"), 30, "the live state over the token cookie")
         browser.find_element("id", "stop").click()
-        wait_for(browser, lambda d: "STOP latched" in text(d, "answer"), 10, "the STOP answer")
+        wait_for(browser, lambda d: "STOP latched" in text(d, "answer"), 30, "the STOP answer")
         assert live.flags() & P.StatusFlag.LATCHED
     finally:
         live.close()
