@@ -437,7 +437,7 @@ def test_run_console_serves_the_session_and_its_stop_reaches_the_board(tmp_path)
             status, _, body = request(page, "POST", "/api/operator/stop", {
                 "Content-Type": "application/json", "X-CSRF-Token": csrf, "Origin": f"http://127.0.0.1:{port}"})
             assert status == 200, body
-            run.wait_for("operator (console): STOP latched")
+            run.wait_for("console: STOP latched")
             run.proc.send_signal(signal.SIGINT)
             assert run.finish() == 0
             assert "Traceback" not in run.output()

@@ -10,7 +10,7 @@ from seagr import _protocol as P
 from seagr import frame
 from seagr.link import Link
 
-US_PER_DEG = 11.1  # default calibration: 111 us per 10 degrees
+US_PER_DEG = P.CONFIG_SPECS[P.ConfigKey.SERVO_US_PER_10DEG].default[0] / 10  # default calibration
 S = P.Servo
 # Which channels each gesture moves (DESIGN section 3), and the one whose excursion is G_base.
 GESTURE_JOINTS = {
@@ -35,7 +35,7 @@ def greet_once(culture_id: int, alpha: float, beta: float, label: str) -> dict:
 
     Returns the servo series, the events and the GREET->ACK round trip on the simulated wire.
     """
-    with Simavr("0 distance 1500\n", speed=1.0, trace_uart=True, label=label) as sim:
+    with Simavr("0 distance 3500\n80 distance 1500\n", speed=1.0, trace_uart=True, label=label) as sim:
         with Link(sim.pty, reconnect=False) as link:
             events = []
 

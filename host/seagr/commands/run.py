@@ -47,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="camera's horizontal field of view, to match faces to the sonar's distance "
                              "(default 60; measure it with scan --calibrate-fov DIST_M)")
     parser.add_argument("--greet-deadline-ms", type=int, default=1000,
-                        help="send GREET at most this long after zone entered (default 1000; the board waits 1500)")
+                        help="send GREET at most this long after zone entered (default 1000; the board waits its host_timeout_ms)")
     parser.add_argument("--minutes", type=float, help="stop after this many minutes (default: until Ctrl-C)")
     parser.add_argument("--check", action="store_true", help="validate every input and the configuration, then exit")
     add_operator_arguments(parser)
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     if inputs.skipped and not args.strict:
         (problems if args.check else notes).extend(inputs.skipped)
         (problems if args.check else notes).append(f"{args.attendees}: {inputs.bad_rows} bad row(s) skipped, "
-                                                   f"{len(inputs.registry or [])} attendees loaded (--strict refuses)")
+                                                   f"{len(inputs.registry or [])} attendees loaded (run starts with them; --strict refuses)")
     problems += _check_run_paths(args, notes)
     if not args.check and not args.port:
         problems.append("--port is required (or --check)")
