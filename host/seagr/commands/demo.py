@@ -37,6 +37,10 @@ def run(args: argparse.Namespace) -> int:
     from ..simulator import Simulator, SimulatorError
     from ..speech import Speaker, SpeechError
 
+    try:
+        hooks = hooks_from(args)  # the operator console, when --console is given
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     out = args.out
     stale = _stale_simulator(args.firmware)
     if stale:
@@ -71,10 +75,6 @@ def run(args: argparse.Namespace) -> int:
     log = InteractionLog(log_path)
     link = Link(sim.pty, reconnect=False)
     frames = LatestFrame(scene.camera(link.firmware_ms))  # the camera shows the scene at the firmware's time
-    try:
-        hooks = hooks_from(args)  # the operator console, when --console is given
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
     session = Session("demo", link, inputs, log, frames=frames, perception=perception, speaker=speaker, hooks=hooks)
     try:
         hello = session.open()
