@@ -5,7 +5,7 @@ import contextlib
 import gc
 import signal
 import threading
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Sequence
 
 from . import _protocol as P
 from . import records as R
@@ -29,7 +29,8 @@ class Session:
 
     def __init__(self, name: str, link: Link, inputs: Inputs, log: InteractionLog, *, frames: LatestFrame | None = None,
                  perception: Perception | None = None, speaker: Any = None, on_exit: str = "stop",
-                 keys: bool = True, control: bool = True, echo: Callable[[str], None] = print) -> None:
+                 keys: bool = True, control: bool = True, echo: Callable[[str], None] = print,
+                 hooks: Sequence[Any] = ()) -> None:
         if on_exit not in ON_EXIT:
             raise ValueError(f"on_exit {on_exit!r} is not one of {', '.join(ON_EXIT)}")
         self.name, self.link, self.inputs, self.log = name, link, inputs, log
@@ -46,6 +47,7 @@ class Session:
         self._control: ControlServer | None = None
         self._opened = False
         self._running = False  # the orchestrator's loop runs (and publishes what is handed in)
+        self.hooks = list(hooks)  # add-ons (the operator console): hook.open(session) after the link, hook.close(session) first
 
     def open(self) -> P.Hello:
         """Open the link (waiting for HELLO), then start listening to the operator."""
@@ -62,6 +64,8 @@ class Session:
         if self._want_keys and KeyReader.usable():
             self._keys = KeyReader(self.operator)
             self.echo(f"{self.name}: {KEY_HELP}")
+        for hook in self.hooks:
+            hook.open(self)
         return hello
 
     def run(self, until_visits: int | None = None, idle_after_s: float = 0.0) -> Summary:
@@ -111,6 +115,11 @@ class Session:
     def close(self) -> None:
         """Stop listening to the operator, send STOP unless standalone, close the link, the frames and perception."""
         self.stop.set()
+        for hook in self.hooks:
+            try:
+                hook.close(self)
+            except Exception as exc:  # an add-on that fails to close never keeps STOP from being sent
+                self.echo(f"{self.name}: {type(hook).__name__} did not close cleanly: {exc}")
         if self._keys is not None:
             self._keys.close()
             self._keys = None
