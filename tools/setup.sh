@@ -4,7 +4,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 APT_PACKAGES=(make gcc g++ libc6-dev pkg-config gcc-avr avr-libc binutils-avr arduino-core-avr
-              simavr libsimavr-dev libelf-dev espeak-ng avrdude alsa-utils)  # alsa-utils: aplay plays speech
+              simavr libsimavr-dev libelf-dev espeak-ng avrdude alsa-utils
+              mosquitto mosquitto-clients)  # alsa-utils: aplay plays speech; mosquitto: the venue tests start their own broker
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

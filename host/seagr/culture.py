@@ -18,6 +18,12 @@ NEUTRAL_ID = 0
 GREET_GESTURES = {g.name.lower(): g for g in P.Gesture if g not in (P.Gesture.DEFAULT, P.Gesture.REST, P.Gesture.STEP_BACK)}
 GESTURE_ALIASES = {"none": P.Gesture.STILL, "no_gestures": P.Gesture.STILL, "handshake_invitation": P.Gesture.HANDSHAKE}
 
+# The phrase for a visitor greeted earlier today by a robot of the venue (seagr-host run --mqtt), by
+# primary language; the gesture stays the culture's own, scaled as usual. A language not listed here
+# gets the English one.
+WELCOME_BACK = {"en": "Welcome back", "de": "Willkommen zurück", "fr": "Bon retour", "ja": "おかえりなさい",
+                "hi": "फिर से स्वागत है", "ar": "أهلاً بعودتك", "pt": "Bem-vindo de volta", "th": "ยินดีต้อนรับกลับมา"}
+
 
 class CatalogueError(ValueError):
     """A user catalogue file that cannot be used; the message names the file, the entry and the field."""
@@ -143,6 +149,13 @@ class Catalogue:
             reason += f"; attendee prefers {'no gestures' if gesture == P.Gesture.STILL else gesture.name.lower()}"
         phrase, language = culture.phrase_for(attendee.preferred_language or venue_language)
         return Selection(culture, gesture, phrase, language, reason)
+
+    def welcome_back(self, selection: Selection, greeted_by: str) -> Selection:
+        """The selection for a returning visitor: the same culture and gesture, the welcome-back phrase in its language."""
+        language = primary_language(selection.language)
+        phrase, language = (WELCOME_BACK[language], selection.language) if language in WELCOME_BACK else (WELCOME_BACK["en"], "en")
+        return replace(selection, phrase=phrase, language=language,
+                       reason=f"{selection.reason}; returning: greeted today by robot {greeted_by}")
 
     def extend(self, path: str | Path) -> Catalogue:
         """A new catalogue with a user file (TOML or JSON) applied: countries mapped, phrases added or replaced.

@@ -196,8 +196,10 @@ class Orchestrator:
 
     def __init__(self, link: Link, frames: LatestFrame | None, registry: Registry | None, catalogue: Catalogue,
                  perception: Perception | None, log: InteractionLog | None, settings: Settings | None = None,
-                 speaker: Any = None, echo: Callable[[str], None] | None = print, bus: RecordBus | None = None) -> None:
+                 speaker: Any = None, echo: Callable[[str], None] | None = print, bus: RecordBus | None = None,
+                 venue: Any = None) -> None:
         self.link, self.frames, self.registry, self.catalogue = link, frames, registry, catalogue
+        self.venue = venue  # a VenueBridge: returning(badge_id, log_hash) says who greeted this visitor today
         self.perception, self.log = perception, log
         self.settings = settings or Settings()
         self.speaker = speaker
@@ -406,6 +408,10 @@ class Orchestrator:
         if consent and state is not None and state.consent and state.emotion_frames:
             faces, probs = state.emotion_frames, state.probs
         d = decide(attendee, st.face_policy, probs, self.catalogue, st.venue_language, st.emotion_threshold, faces, bh)
+        if self.venue is not None and badge_id:
+            greeted_by = self.venue.returning(badge_id, bh)
+            if greeted_by is not None:
+                d.selection = self.catalogue.welcome_back(d.selection, greeted_by)
         d.badge_ms, d.decide_ms = badge_ms, _now_ms() - entered_ms
         sel, aff = d.selection, d.affect
         self.publish(R.EmotionEstimated(category=d.emotion, faces=faces, analysed=consent,

@@ -28,7 +28,7 @@ class Session:
 
     def __init__(self, name: str, link: Link, inputs: Inputs, log: InteractionLog, *, frames: LatestFrame | None = None,
                  perception: Perception | None = None, speaker: Any = None, on_exit: str = "stop",
-                 keys: bool = True, control: bool = True, echo: Callable[[str], None] = print) -> None:
+                 keys: bool = True, control: bool = True, echo: Callable[[str], None] = print, venue: Any = None) -> None:
         if on_exit not in ON_EXIT:
             raise ValueError(f"on_exit {on_exit!r} is not one of {', '.join(ON_EXIT)}")
         self.name, self.link, self.inputs, self.log = name, link, inputs, log
@@ -39,6 +39,9 @@ class Session:
         self.stopped_early = False  # the operator (or a signal) ended the session, not its own end
         self.operator = Operator(link, self.stop, echo)
         self.bus = RecordBus()  # the session's record stream: the orchestrator publishes, every sink subscribes
+        self.venue = venue  # a VenueBridge (seagr-host run --mqtt): subscribes to the bus, obeys a venue STOP/RESUME
+        if venue is not None:
+            venue.attach(self.bus, self.operator)
         self.orchestrator: Orchestrator | None = None
         self._want_keys, self._want_control = keys, control
         self._keys: KeyReader | None = None
@@ -61,7 +64,7 @@ class Session:
         """Greet until stop (Ctrl-C, SIGTERM, the quit key, seagr-host quit) or until_visits visitors have left."""
         self.orchestrator = Orchestrator(self.link, self.frames, self.inputs.registry, self.inputs.catalogue,
                                          self.perception, self.log, self.inputs.settings, speaker=self.speaker,
-                                         echo=self.echo, bus=self.bus)
+                                         echo=self.echo, bus=self.bus, venue=self.venue)
         with self._signals():
             try:
                 summary = self.orchestrator.run(self.stop, until_visits=until_visits, idle_after_s=idle_after_s)

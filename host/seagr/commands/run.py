@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import threading
+import time
 from pathlib import Path
 
 from ..ports import PORT_HELP
@@ -49,6 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, help="stop after this many minutes (default: until Ctrl-C)")
     parser.add_argument("--check", action="store_true", help="validate every input and the configuration, then exit")
     add_operator_arguments(parser)
+    from ..venue import add_mqtt_arguments
+    add_mqtt_arguments(parser, robot=True)
 
 
 def add_operator_arguments(parser: argparse.ArgumentParser) -> None:
@@ -85,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         (problems if args.check else notes).append(f"{args.attendees}: {inputs.bad_rows} bad row(s) skipped, "
                                                    f"{len(inputs.registry or [])} attendees loaded (--strict refuses)")
     problems += _check_run_paths(args, notes)
+    problems += _check_venue(args, notes)
     if not args.check and not args.port:
         problems.append("--port is required (or --check)")
     port_problem = _port_problem(args)
@@ -175,9 +179,10 @@ def _greet(args, inputs, source, perception, settings) -> int:
             speaker = Speaker(args.wav)
         except SpeechError as exc:
             print(f"run: speech off: {exc}")
+    bridge = _venue_bridge(args, log_path, log_dir)
     frames = LatestFrame(source, pace_fps=args.video_fps if args.video else 0.0)
     session = Session("run", Link(args.port), inputs, log, frames=frames, perception=perception, speaker=speaker,
-                      on_exit=args.on_exit)
+                      on_exit=args.on_exit, venue=bridge)
     if args.minutes:
         timer = threading.Timer(args.minutes * 60.0, session.stop.set)
         timer.daemon = True
@@ -198,6 +203,8 @@ def _greet(args, inputs, source, perception, settings) -> int:
         raise CliError(f"link: {exc}") from None
     finally:
         session.close()
+        if bridge is not None:
+            bridge.close()
         log.close()
     for line in log.trouble():
         print(f"run: {line}")
@@ -206,6 +213,38 @@ def _greet(args, inputs, source, perception, settings) -> int:
               f"{(time.monotonic() - t0) / 60:.1f} min; zone entered -> GREET: {summary.latency_text()}")
     print(f"run: log {log_path} (seagr-host report {log_path})")
     return 0
+
+
+def _check_venue(args: argparse.Namespace, notes: list[str]) -> list[str]:
+    """Problems with the --mqtt options (none without --mqtt: a robot alone)."""
+    from ..venue import VenueError, config_from_args
+    log_path, log_dir, _ = _log_targets(args)
+    try:
+        cfg = config_from_args(args, robot=True, log_folder=log_dir or (log_path.parent if log_path else None),
+                               check_only=True)
+    except VenueError as exc:
+        return [str(exc)]
+    if cfg is not None and cfg.salt is None:
+        notes.append(f"the venue salt {cfg.salt_path} will be created (mode 0600): copy it to every robot of venue {cfg.venue}")
+    return []
+
+
+def _venue_bridge(args: argparse.Namespace, log_path: Path | None, log_dir: Path | None):
+    """The venue bridge of --mqtt (None without): connects in the background, never holds up greeting."""
+    from ..cli import CliError
+    from ..venue import VenueBridge, VenueError, config_from_args
+    try:
+        cfg = config_from_args(args, robot=True, log_folder=log_dir or (log_path.parent if log_path else None))
+        if cfg is None:
+            return None
+        created = cfg.salt_path is not None and cfg.salt_path.stat().st_mtime > time.time() - 5
+        bridge = VenueBridge(cfg, echo=lambda line: print(f"run: {line}", flush=True))
+    except VenueError as exc:
+        raise CliError(str(exc)) from None
+    if created and not args.venue_salt:
+        print(f"run: venue salt {cfg.salt_path} created: copy it to every robot of venue {cfg.venue} (--venue-salt)")
+    print(f"run: venue {cfg.venue}: robot {cfg.robot}, broker {cfg.url}, records wait in {cfg.queue_path} while it is away")
+    return bridge
 
 
 def _log_targets(args: argparse.Namespace) -> tuple[Path | None, Path | None, Path]:

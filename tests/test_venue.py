@@ -1,0 +1,269 @@
+"""The venue over a real Mosquitto (password file, self-signed TLS): three seagr-fwsim robots, returning visitors, venue STOP/RESUME, nothing lost across broker kills and a host restart."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+import mosquitto
+from seagr import _protocol as P
+from seagr import records as R
+from seagr.culture import Catalogue
+from seagr.interaction_log import InteractionLog
+from seagr.link import Link
+from seagr.orchestrator import Settings
+from seagr.runtime import Inputs
+from seagr.session import Session
+from seagr.simulator import Simulator, exists
+from seagr.venue import (RecordStream, VenueBridge, VenueConfig, VenueError, VenueWatcher, config_from_args,
+                         parse_url, venue_command, venue_hash, venue_view)
+
+pytestmark = pytest.mark.skipif(mosquitto.available() is not None, reason=str(mosquitto.available()))
+needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture()
+def broker(tmp_path):
+    """A real mosquitto with a password file and a TLS listener (self-signed certificate)."""
+    b = mosquitto.Broker(tmp_path / "broker")
+    yield b
+    b.close()
+
+
+def venue_args(broker, tmp_path: Path, robot: str | None = None, tls: bool = True, **over) -> SimpleNamespace:
+    """Parsed options as run / stop / venue would have them."""
+    args = dict(mqtt=broker.tls_url if tls else broker.url, venue="hall-1", mqtt_user=mosquitto.USER,
+                mqtt_password_file=str(broker.password_file), mqtt_ca=str(broker.ca) if tls else None,
+                robot_id=robot, venue_salt=str(tmp_path / "venue.salt") if robot else None,
+                venue_queue=str(tmp_path / f"queue-{robot}.sqlite") if robot else None)
+    args.update(over)
+    return SimpleNamespace(**args)
+
+
+def bridge_for(broker, tmp_path: Path, robot: str, lines: list[str] | None = None) -> VenueBridge:
+    """A robot's bridge on the TLS listener with the venue's salt and its own durable queue."""
+    cfg = config_from_args(venue_args(broker, tmp_path, robot), robot=True)
+    return VenueBridge(cfg, echo=(lines.append if lines is not None else (lambda s: None)))
+
+
+def wait_for(predicate, timeout_s: float = 10.0, what: str = "") -> None:
+    """Poll until predicate() holds."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.02)
+
+
+class Collector:
+    """The venue's consumer (RecordStream, a persistent session): ids in the order they came, duplicates dropped by id."""
+
+    def __init__(self, cfg: VenueConfig) -> None:
+        self.ids: list[str] = []
+        self.replayed: set[str] = set()
+        self.lock = threading.Lock()
+        self.stream = RecordStream(cfg, self._record, client_id="collector")
+
+    def _record(self, body: dict) -> None:
+        with self.lock:
+            self.ids.append(body["id"])
+            if body.get("replay"):
+                self.replayed.add(body["id"])
+
+    def unique(self) -> list[str]:
+        """Ids as kept (RecordStream drops duplicates)."""
+        with self.lock:
+            return list(self.ids)
+
+    def close(self) -> None:
+        self.stream.close()
+
+
+def test_options_are_checked_without_tracebacks(tmp_path, broker):
+    for url, why in [("http://h:1", "expected mqtt://"), ("mqtt://", "no host"), ("mqtt://u:p@h:1", "--mqtt-user"),
+                     ("mqtt://h:99999", "out of range"), ("mqtt://h:1/x", "nothing may follow")]:
+        with pytest.raises(VenueError, match=why):
+            parse_url(url)
+    assert parse_url("mqtts://broker.example") == (True, "broker.example", 8883)
+    assert config_from_args(SimpleNamespace(mqtt=None, venue=None, robot_id=None)) is None  # a robot alone
+    with pytest.raises(VenueError, match="--venue 'a/b'"):
+        config_from_args(venue_args(broker, tmp_path, "r1", venue="a/b"), robot=True)
+    with pytest.raises(VenueError, match="--robot-id '#'"):
+        config_from_args(venue_args(broker, tmp_path, "#"), robot=True)
+    broker.password_file.chmod(0o644)
+    with pytest.raises(VenueError, match="may be read by others"):
+        config_from_args(venue_args(broker, tmp_path, "r1"), robot=True)
+    broker.password_file.chmod(0o600)
+    out = subprocess.run([str(ROOT / ".venv/bin/seagr-host"), "stop", "--venue", "hall-1"], capture_output=True, text=True)
+    assert out.returncode == 2 and "--venue needs --mqtt" in out.stderr and "Traceback" not in out.stderr
+    out = subprocess.run([str(ROOT / ".venv/bin/seagr-host"), "venue", "--mqtt", broker.url, "--venue", "hall-1",
+                          "--mqtt-user", mosquitto.USER, "--mqtt-password-file", str(tmp_path / "nope")],
+                         capture_output=True, text=True)
+    assert out.returncode == 2 and "--mqtt-password-file" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_login_and_tls_are_required_and_checked(tmp_path, broker):
+    bad = tmp_path / "bad.txt"
+    bad.write_text("wrong\n")
+    bad.chmod(0o600)
+    with pytest.raises(VenueError, match="refused the connection"):
+        VenueWatcher(config_from_args(venue_args(broker, tmp_path, mqtt_password_file=str(bad))))
+    with pytest.raises(VenueError, match="refused the connection"):
+        VenueWatcher(config_from_args(venue_args(broker, tmp_path, tls=False, mqtt_user=None, mqtt_password_file=None)))
+    with pytest.raises(VenueError, match="certificate verify failed"):  # the system's CAs do not know the test's
+        VenueWatcher(config_from_args(venue_args(broker, tmp_path, mqtt_ca=None)))
+    watcher = VenueWatcher(config_from_args(venue_args(broker, tmp_path)))
+    watcher.close()
+
+
+def test_returning_visitors_across_robots_and_restarts(tmp_path, broker):
+    a = bridge_for(broker, tmp_path, "entrance")
+    wait_for(lambda: a.connected, what="entrance connected")
+    assert a.returning("SEAGR-0001", "loghash1") is None  # first greeting of the day
+    a.on_record(R.RecordBus().publish(R.DecisionMade(badge="loghash1", culture="japan")))
+    b = bridge_for(broker, tmp_path, "booth")  # starts later: the retained marker tells it
+    wait_for(lambda: b.connected, what="booth connected")
+    wait_for(lambda: b.returning("SEAGR-0001") == "entrance", 5.0, "the booth to know the entrance's visitor")
+    assert b.returning("SEAGR-0002", "lh2") is None
+    b.on_record(R.RecordBus().publish(R.DecisionMade(badge="lh2")))
+    a.close()
+    broker.restart(signal.SIGTERM)
+    a = bridge_for(broker, tmp_path, "entrance")  # restarted, and the broker too
+    wait_for(lambda: a.returning("SEAGR-0002") == "booth", 10.0, "the restarted entrance to know the booth's visitor")
+    assert a.returning("SEAGR-0001") == "entrance"
+    text = (tmp_path / "broker" / "data").glob("*")
+    assert all(b"SEAGR-000" not in p.read_bytes() for p in text if p.is_file()), "no raw badge id reaches the broker"
+    salt = (tmp_path / "venue.salt").read_bytes().strip()
+    assert venue_hash(salt, "SEAGR-0001") != venue_hash(b"another salt 0123456789abcdef", "SEAGR-0001")
+    a.close()
+    b.close()
+
+
+def test_welcome_back_phrase_in_the_visitors_language():
+    cat = Catalogue.default()
+    for country, language, phrase in [("DE", "de", "Willkommen zurück"), ("JP", "ja", "おかえりなさい"),
+                                      ("JP", "en", "Welcome back"), ("FR", "fr", "Bon retour")]:
+        attendee = SimpleNamespace(nationality=country, greeting_preference=None, preferred_language=language)
+        first = cat.select(attendee, "en")
+        again = cat.welcome_back(first, "entrance")
+        assert again.phrase == phrase and again.culture == first.culture and again.gesture == first.gesture
+        assert "returning: greeted today by robot entrance" in again.reason
+
+
+def session_for(sim: Simulator, bridge: VenueBridge | None, name: str) -> Session:
+    """A real greeting session on a simulator's pty (no camera: every visitor gets the neutral greeting)."""
+    inputs = Inputs(registry=None, catalogue=Catalogue.default(), settings=Settings(status_poll_ms=100))
+    return Session(name, Link(sim.pty), inputs, InteractionLog(None), keys=False, control=False, echo=lambda s: None,
+                   venue=bridge)
+
+
+def synthetic_visit(bus: R.RecordBus, n: int) -> None:
+    """One visit's records as the orchestrator publishes them (for the bulk of the day)."""
+    bus.publish(R.BoardEvent(event="zone_entered", gate="engaged", distance_mm=1400))
+    bus.publish(R.VisitStarted(visit=n, distance_mm=1400))
+    bus.publish(R.DecisionMade(culture="neutral", gesture="nod", phrase="Hello, and welcome", alpha=0.85, beta=0.85))
+    bus.publish(R.GreetSent(greet_ms=12.0, rtt_ms=1.5, gesture="nod"))
+    bus.publish(R.BoardEvent(event="zone_left", gate="idle", distance_mm=3000))
+
+
+@needs_fwsim
+def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
+    """Three seagr-fwsim sessions greet real visitors; 200 more visits each go through their buses while the broker is killed twice and one host restarts."""
+    scenario = tmp_path / "visits.txt"
+    lines = ["0 distance 3000"]
+    for i in range(3):
+        t = 500 + i * 4000
+        lines += [f"{t} walk 1400 400", f"{t + 2000} walk 3200 300"]
+    scenario.write_text("\n".join(lines) + "\n")
+    robots = ["r1", "r2", "r3"]
+    said: dict[str, list[str]] = {r: [] for r in robots}
+    collector = Collector(config_from_args(venue_args(broker, tmp_path)))
+    sims = {r: Simulator("native", scenario=scenario, speed=2.0) for r in robots}
+    bridges = {r: bridge_for(broker, tmp_path, r, said[r]) for r in robots}
+    sessions = {r: session_for(sims[r], bridges[r], r) for r in robots}
+    threads = {}
+    try:
+        for r in robots:
+            sessions[r].open()
+            threads[r] = threading.Thread(target=sessions[r].run, daemon=True)
+            threads[r].start()
+        wait_for(lambda: all(b.connected for b in bridges.values()), what="three robots on the broker")
+        watcher = VenueWatcher(config_from_args(venue_args(broker, tmp_path)))
+        for k in range(200):
+            for r in robots:
+                synthetic_visit(sessions[r].bus, k)
+            if k in (60, 140):
+                broker.kill()  # SIGKILL: the broker says goodbye to nobody
+                if k == 140:  # r2's bridge restarts while the broker is away: its queue survives on disk
+                    sessions["r2"].bus.flush(5.0)
+                    sessions["r2"].bus.unsubscribe(bridges["r2"].sub)
+                    bridges["r2"].close(timeout_s=0.1)
+                    bridges["r2"] = bridge_for(broker, tmp_path, "r2", said["r2"])
+                    bridges["r2"].attach(sessions["r2"].bus, sessions["r2"].operator)
+                    sessions["r2"].venue = bridges["r2"]
+            if k in (100, 180):
+                broker.start()
+            time.sleep(0.002)
+        wait_for(lambda: all(b.connected for b in bridges.values()), 15.0, "reconnection")
+        wait_for(lambda: all(sessions[r].link.status().greetings >= 3 for r in robots), 20.0,
+                 "three real greetings on every simulated board")
+        # the venue stop: every robot latches STOP, measured from the command to each robot's acknowledgement
+        cid, acks, missing = venue_command(config_from_args(venue_args(broker, tmp_path)), "stop", by="test")
+        assert not missing and sorted(acks) == robots, f"STOP reached {sorted(acks)}, not {missing}"
+        assert all(a["ok"] for a in acks.values()), acks
+        stop_ms = {r: a["ms"] for r, a in acks.items()}
+        assert max(stop_ms.values()) <= 200.0, f"venue STOP took {stop_ms} ms"
+        for r in robots:
+            assert sessions[r].link.status().flags & P.StatusFlag.LATCHED, f"{r} did not latch STOP"
+        wait_for(lambda: all(v["state"] == "stopped" for v in venue_view(watcher)["robots"]), 10.0, "the view to say stopped")
+        cid, acks, missing = venue_command(config_from_args(venue_args(broker, tmp_path)), "resume", by="test")
+        assert sorted(acks) == robots and all(a["ok"] for a in acks.values())
+        for r in robots:
+            assert not sessions[r].link.status().flags & P.StatusFlag.LATCHED
+        for r in robots:
+            sessions[r].stop.set()
+            threads[r].join(10)
+            sessions[r].close()
+        for r in robots:
+            assert bridges[r].flush(15.0), f"{r}: {bridges[r].waiting()} record(s) still queued"
+        view = venue_view(watcher)
+        watcher.close()
+        expected = {}
+        import sqlite3
+        for r in robots:
+            db = sqlite3.connect(tmp_path / f"queue-{r}.sqlite")
+            expected[r] = db.execute("SELECT seq FROM sqlite_sequence WHERE name = 'outbox'").fetchone()[0]
+            db.close()
+        deadline = time.monotonic() + 20.0
+        while len(collector.unique()) < sum(expected.values()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        got = collector.unique()
+        for r in robots:
+            seqs = [int(i.split(":")[1]) for i in got if i.startswith(r + ":")]
+            in_turn = [int(i.split(":")[1]) for i in got if i.startswith(r + ":") and i not in collector.replayed]
+            assert expected[r] >= 200 * 5, f"{r}: only {expected[r]} records"
+            lost = sorted(set(range(1, expected[r] + 1)) - set(seqs))
+            assert not lost, f"{r}: {len(lost)} of {expected[r]} records lost: {lost[:5]} ... {lost[-5:]}"
+            assert in_turn == sorted(in_turn), f"{r}: records out of order"
+        assert len(got) == len(set(got)), "a duplicate was not dropped by id"
+        duplicates = collector.stream.duplicates
+        print(f"venue day: {sum(expected.values())} records, {duplicates} duplicate(s) dropped by id, "
+              f"{len(collector.replayed)} by replay ({collector.stream.replays_asked} request(s)), venue STOP {stop_ms} ms")
+        greeted = {v["robot"]: v["greetings"] for v in view["robots"]}
+        assert greeted["r1"] >= 203 and greeted["r3"] >= 203 and greeted["r2"] >= 59, greeted  # r2's bridge restarted at visit 141
+        assert any("lost the broker" in line for line in said["r1"])
+        assert any("back on the broker" in line for line in said["r1"])
+    finally:
+        for r in robots:
+            sessions[r].stop.set()
+            if r in threads:
+                threads[r].join(5)
+            sessions[r].close()
+            bridges[r].close(timeout_s=0.5)
+            sims[r].stop()
+        collector.close()
