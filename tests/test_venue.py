@@ -1,6 +1,7 @@
 """The venue over a real Mosquitto (password file, self-signed TLS): three seagr-fwsim robots, returning visitors, venue STOP/RESUME, nothing lost across broker kills and a host restart."""
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import threading
@@ -267,3 +268,59 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
             bridges[r].close(timeout_s=0.5)
             sims[r].stop()
         collector.close()
+
+
+@pytest.fixture(scope="module")
+def perception():
+    """The real perception stack, loaded once."""
+    from seagr.orchestrator import Perception
+    return Perception("blazeface")
+
+
+@needs_fwsim
+def test_a_visitor_greeted_at_the_entrance_hears_welcome_back_at_the_booth(tmp_path, broker, perception):
+    """The real greeting path twice: the same badge walks up to two seagr-fwsim robots; the second says welcome back."""
+    from seagr.orchestrator import LatestFrame, Orchestrator
+    from seagr.registry import Registry
+    from seagr.scene import Scene, Visitor, Walk
+    visitor = Visitor("v", "astronaut", "SEAGR-0042", "Germany", "de", "", True, "Hanna Secretname")
+    scene = Scene([visitor], [Walk(200, 1200, 3000, 1400, 0), Walk(1200, 3700, 1400, 1400, 0),
+                              Walk(3700, 4200, 1400, 3800, 0)], end_ms=6500)
+    scenario, reg = scene.write(tmp_path)
+    registry = Registry.load(reg)
+    seen: list[dict] = []
+    stream = RecordStream(config_from_args(venue_args(broker, tmp_path)), seen.append)
+    decisions = {}
+    for robot in ("entrance", "booth"):
+        bridge = bridge_for(broker, tmp_path, robot)
+        wait_for(lambda: bridge.connected, what=f"{robot} on the broker")
+        log = InteractionLog(tmp_path / f"{robot}.jsonl")
+        bus = R.RecordBus()
+        bridge.attach(bus)
+        with Simulator("native", scenario=scenario) as sim:
+            link = Link(sim.pty, reconnect=False)
+            frames = LatestFrame(scene.camera(link.firmware_ms))
+            link.open()
+            orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, log, Settings(),
+                                echo=lambda s: None, bus=bus, venue=bridge)
+            summary = orch.run(threading.Event(), until_visits=1, idle_after_s=0.3)
+            link.close()
+        frames.stop()
+        bus.close()
+        log.close()
+        assert bridge.flush(5.0)
+        bridge.close()
+        (decisions[robot],) = summary.decisions
+        assert summary.greeted == 1
+    first, again = decisions["entrance"], decisions["booth"]
+    assert first.selection.phrase == "Guten Tag" and first.selection.gesture_name == "handshake"
+    assert again.selection.phrase == "Willkommen zurück" and again.selection.gesture_name == "handshake"
+    assert again.affect == first.affect, "the same gesture, scaled as usual"
+    assert "greeted today by robot entrance" in again.selection.reason
+    wait_for(lambda: sum(r["kind"] == "decision" for r in seen) == 2, 5.0, "both decisions on the broker")
+    published = [r for r in seen if r["kind"] == "decision"]
+    salt = (tmp_path / "venue.salt").read_bytes().strip()
+    assert {r["badge"] for r in published} == {venue_hash(salt, "SEAGR-0042")}, "the venue's hash, the same on both"
+    text = json.dumps(seen)
+    assert "SEAGR-0042" not in text and "Secretname" not in text and first.badge_hash not in text
+    stream.close()
