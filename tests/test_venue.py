@@ -226,6 +226,18 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
         assert sorted(acks) == robots and all(a["ok"] for a in acks.values())
         for r in robots:
             assert not sessions[r].link.status().flags & P.StatusFlag.LATCHED
+        login = ["--mqtt", broker.tls_url, "--venue", "hall-1", "--mqtt-user", mosquitto.USER,
+                 "--mqtt-password-file", str(broker.password_file), "--mqtt-ca", str(broker.ca)]
+        host = str(ROOT / ".venv/bin/seagr-host")
+        out = subprocess.run([host, "stop", *login], capture_output=True, text=True, timeout=30)
+        assert out.returncode == 0 and "STOP reached 3 of 3 online robot(s)" in out.stdout, out.stdout + out.stderr
+        assert all(sessions[r].link.status().flags & P.StatusFlag.LATCHED for r in robots)
+        out = subprocess.run([host, "venue", *login, "--once"], capture_output=True, text=True, timeout=30)
+        assert out.returncode == 0 and "3 of 3 robot(s) online" in out.stdout, out.stdout + out.stderr
+        assert all(f"{r}  " in out.stdout for r in robots) and "stopped" in out.stdout
+        out = subprocess.run([host, "resume", *login], capture_output=True, text=True, timeout=30)
+        assert out.returncode == 0 and "RESUME reached 3 of 3" in out.stdout, out.stdout + out.stderr
+        assert not any(sessions[r].link.status().flags & P.StatusFlag.LATCHED for r in robots)
         for r in robots:
             sessions[r].stop.set()
             threads[r].join(10)
