@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import signal
+import stat
 import subprocess
 import threading
 import time
@@ -336,3 +337,63 @@ def test_a_visitor_greeted_at_the_entrance_hears_welcome_back_at_the_booth(tmp_p
     text = json.dumps(seen)
     assert "SEAGR-0042" not in text and "Secretname" not in text and first.badge_hash not in text
     stream.close()
+
+
+@pytest.fixture
+def frames(tmp_path):
+    """A folder with one empty-room JPEG: run needs a source; no badge, no face."""
+    import cv2
+    from seagr.scene import background
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "f0001.jpg"), background())
+    return folder
+
+
+def robot_status(watcher: VenueWatcher, robot: str) -> dict | None:
+    """One robot's row of the venue view."""
+    return next((r for r in venue_view(watcher)["robots"] if r["robot"] == robot), None)
+
+
+@needs_fwsim
+def test_run_with_mqtt_is_online_with_a_last_will_and_check_validates(tmp_path, broker, frames):
+    from hostproc import Host, host
+    login = ["--mqtt", broker.tls_url, "--venue", "hall-1", "--mqtt-user", mosquitto.USER,
+             "--mqtt-password-file", str(broker.password_file), "--mqtt-ca", str(broker.ca)]
+    p = host("run", "--check", "--video", frames, "--no-voice", "--log-dir", tmp_path / "logs", *login, "--robot-id", "a b")
+    assert p.returncode == 1 and "--robot-id 'a b'" in p.stdout and "Traceback" not in p.stdout + p.stderr
+    p = host("run", "--check", "--video", frames, "--no-voice", "--log-dir", tmp_path / "logs", *login, "--robot-id", "desk")
+    assert p.returncode == 0 and "venue salt" in p.stdout and "copy it to every robot" in p.stdout, p.stdout + p.stderr
+    assert not (tmp_path / "logs" / "venue.salt").exists(), "--check creates nothing"
+    p = host("run", "--check", "--video", frames, "--no-voice", "--log-dir", tmp_path / "logs", "--venue", "hall-1")
+    assert p.returncode == 1 and "--venue needs --mqtt" in p.stdout
+    p = host("run", "--check", "--video", frames, "--no-voice", "--log-dir", tmp_path / "logs")
+    assert p.returncode == 0 and "venue" not in p.stdout, "without --mqtt nothing changes"
+    watcher = VenueWatcher(config_from_args(venue_args(broker, tmp_path)))
+    try:
+        for end in ("sigint", "kill"):
+            with Simulator("native", reset_on_open=False) as sim:
+                run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log-dir", tmp_path / "logs",
+                           *login, "--robot-id", "desk")
+                try:
+                    run.wait_for("robot desk of venue hall-1 on mqtts://")
+                    run.wait_for("run: link up")
+                    wait_for(lambda: (robot_status(watcher, "desk") or {}).get("state") == "running", 10.0, "online")
+                    if end == "sigint":
+                        run.proc.send_signal(signal.SIGINT)
+                        assert run.finish() == 0
+                        want = "closed"
+                    else:
+                        run.proc.kill()  # no goodbye: the broker publishes the last will
+                        run.proc.wait(10)
+                        want = "lost"
+                    wait_for(lambda: not robot_status(watcher, "desk")["online"], 10.0, f"offline ({want})")
+                    assert watcher._listener.statuses["desk"]["reason"] == want
+                finally:
+                    run.close()
+        assert stat.S_IMODE((tmp_path / "logs" / "venue.salt").stat().st_mode) == 0o600
+        assert (tmp_path / "logs" / "seagr-venue-desk.sqlite").exists(), "the durable queue beside the log"
+        out = run.output()
+        assert "Traceback" not in out
+    finally:
+        watcher.close()
