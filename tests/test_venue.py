@@ -22,7 +22,7 @@ from seagr.orchestrator import Settings
 from seagr.runtime import Inputs
 from seagr.session import Session
 from seagr.simulator import Simulator, exists
-from seagr.venue import (RecordStream, VenueBridge, VenueConfig, VenueError, VenueWatcher, config_from_args,
+from seagr.venue import (RecordStream, VenueBridge, VenueConfig, VenueError, VenueWatcher, config_from_args, make_client,
                          parse_url, venue_command, venue_hash, venue_view)
 
 pytestmark = pytest.mark.skipif(mosquitto.available() is not None, reason=str(mosquitto.available()))
@@ -130,13 +130,14 @@ def test_returning_visitors_across_robots_and_restarts(tmp_path, broker):
     a.on_record(R.RecordBus().publish(R.DecisionMade(badge="loghash1", culture="japan")))
     b = bridge_for(broker, tmp_path, "booth")  # starts later: the retained marker tells it
     wait_for(lambda: b.connected, what="booth connected")
-    wait_for(lambda: b.returning("SEAGR-0001") == "entrance", 5.0, "the booth to know the entrance's visitor")
+    wait_for(lambda: b.greeted_by("SEAGR-0001") == "entrance", 5.0, "the booth to know the entrance's visitor")
+    assert b.returning("SEAGR-0001") == "entrance"
     assert b.returning("SEAGR-0002", "lh2") is None
     b.on_record(R.RecordBus().publish(R.DecisionMade(badge="lh2")))
     a.close()
     broker.restart(signal.SIGTERM)
     a = bridge_for(broker, tmp_path, "entrance")  # restarted, and the broker too
-    wait_for(lambda: a.returning("SEAGR-0002") == "booth", 10.0, "the restarted entrance to know the booth's visitor")
+    wait_for(lambda: a.greeted_by("SEAGR-0002") == "booth", 10.0, "the restarted entrance to know the booth's visitor")
     assert a.returning("SEAGR-0001") == "entrance"
     text = (tmp_path / "broker" / "data").glob("*")
     assert all(b"SEAGR-000" not in p.read_bytes() for p in text if p.is_file()), "no raw badge id reaches the broker"
@@ -191,7 +192,7 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
     threads = {}
     try:
         for r in robots:
-            sessions[r].open()
+            sessions[r].open()  # r4 joins later
             threads[r] = threading.Thread(target=sessions[r].run, daemon=True)
             threads[r].start()
         wait_for(lambda: all(b.connected for b in bridges.values()), what="three robots on the broker")
@@ -236,9 +237,22 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
         out = subprocess.run([host, "venue", *login, "--once"], capture_output=True, text=True, timeout=30)
         assert out.returncode == 0 and "3 of 3 robot(s) online" in out.stdout, out.stdout + out.stderr
         assert all(f"{r}  " in out.stdout for r in robots) and "stopped" in out.stdout
+        # a robot that starts while the venue STOP stands latches it too
+        sims["r4"] = Simulator("native", scenario=scenario, speed=2.0)
+        said["r4"] = []
+        bridges["r4"] = bridge_for(broker, tmp_path, "r4", said["r4"])
+        sessions["r4"] = session_for(sims["r4"], bridges["r4"], "r4")
+        sessions["r4"].open()
+        robots.append("r4")
+        wait_for(lambda: sessions["r4"].link.status().flags & P.StatusFlag.LATCHED, 10.0, "r4 to latch the standing STOP")
+        assert bridges["r4"].applied and bridges["r4"].applied[0]["command"] == "stop"
         out = subprocess.run([host, "resume", *login], capture_output=True, text=True, timeout=30)
-        assert out.returncode == 0 and "RESUME reached 3 of 3" in out.stdout, out.stdout + out.stderr
+        assert out.returncode == 0 and "RESUME reached 4 of 4" in out.stdout, out.stdout + out.stderr
         assert not any(sessions[r].link.status().flags & P.StatusFlag.LATCHED for r in robots)
+        robots.remove("r4")
+        sessions["r4"].close()
+        bridges["r4"].close()
+        sims["r4"].stop()
         for r in robots:
             sessions[r].stop.set()
             threads[r].join(10)
@@ -254,7 +268,8 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
             expected[r] = db.execute("SELECT seq FROM sqlite_sequence WHERE name = 'outbox'").fetchone()[0]
             db.close()
         deadline = time.monotonic() + 20.0
-        while len(collector.unique()) < sum(expected.values()) and time.monotonic() < deadline:
+        while time.monotonic() < deadline and any(
+                sum(i.startswith(r + ":") for i in collector.unique()) < expected[r] for r in robots):
             time.sleep(0.05)
         got = collector.unique()
         for r in robots:
@@ -273,7 +288,7 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
         assert any("lost the broker" in line for line in said["r1"])
         assert any("back on the broker" in line for line in said["r1"])
     finally:
-        for r in robots:
+        for r in sessions:
             sessions[r].stop.set()
             if r in threads:
                 threads[r].join(5)
@@ -397,3 +412,34 @@ def test_run_with_mqtt_is_online_with_a_last_will_and_check_validates(tmp_path, 
         assert "Traceback" not in out
     finally:
         watcher.close()
+
+
+def test_greeted_today_starts_again_at_midnight(tmp_path, broker, monkeypatch):
+    import seagr.venue as V
+    day = ["2026-12-14"]
+    monkeypatch.setattr(V, "today", lambda: day[0])
+    a = bridge_for(broker, tmp_path, "entrance")
+    wait_for(lambda: a.connected, what="connected")
+    assert a.returning("SEAGR-7", "lh7") is None
+    a.on_record(R.RecordBus().publish(R.DecisionMade(badge="lh7")))
+    salt = (tmp_path / "venue.salt").read_bytes().strip()
+    retained: dict[str, bytes] = {}
+    watcher = make_client(config_from_args(venue_args(broker, tmp_path)), "watch-markers")
+    watcher.on_connect = lambda c, u, f, r, p=None: c.subscribe("seagr/v1/hall-1/greeted/#", 1)
+    watcher.on_message = lambda c, u, m: retained.__setitem__(m.topic, m.payload)
+    watcher.connect("127.0.0.1", broker.tls_port)
+    watcher.loop_start()
+    topic = f"seagr/v1/hall-1/greeted/2026-12-14/{venue_hash(salt, 'SEAGR-7')}"
+    wait_for(lambda: retained.get(topic), 5.0, "the marker on the broker")
+    day[0] = "2026-12-15"
+    assert a.returning("SEAGR-7") is None, "a new day: not returning"
+    a._wake.set()
+    wait_for(lambda: retained.get(topic) == b"", 5.0, "yesterday's marker cleared")
+    a.on_record(R.RecordBus().publish(R.DecisionMade(badge="lh7")))  # today's greeting: a marker of the new day
+    b = bridge_for(broker, tmp_path, "booth")
+    wait_for(lambda: b.connected, what="booth connected")
+    wait_for(lambda: b.greeted_by("SEAGR-7") == "entrance", 5.0, "today's greeting known to a robot starting later")
+    watcher.loop_stop()
+    watcher.disconnect()
+    a.close()
+    b.close()

@@ -29,6 +29,7 @@ MAX_QUEUED = 1_000_000  # records the durable queue holds before new ones are dr
 KEEP_SENT = 100_000  # records kept after the broker acknowledged them, for consumers asking for a replay
 MAX_REPLAY = 5_000  # records one replay request gets at most
 KEEPALIVE_S = 5
+LINK_WAIT_S = 60.0  # a venue command that comes before the board's link is up waits this long for it
 STALE_S = 30.0  # a record handed to the MQTT client and connected this long without PUBACK is handed again
 RECONNECT_S = (0.2, 2.0)  # first and longest wait between reconnection attempts
 MAP_SIZE = 1000  # log hash -> venue hash of the last visitors (records carry the log's hash)
@@ -336,6 +337,7 @@ class VenueBridge:
                        "faults": {"sonar_timeouts": 0, "sonar_stuck": 0, "rx_crc_errors": 0, "sensor_faults": 0,
                                   "camera": None}}
         self._status_due = 0.0
+        self._subscribed_day: str | None = None
         self._last_cmd: str | None = None
         self.operator: Any = None
         self.applied: list[dict[str, Any]] = []  # venue commands carried out (for tests and the terminal)
@@ -380,6 +382,14 @@ class VenueBridge:
             if before is None:
                 self._seen[vh] = self.robot
         return before
+
+    def greeted_by(self, badge_id: str) -> str | None:
+        """The robot that greeted this visitor today, as known now (nothing marked)."""
+        assert self.cfg.salt is not None
+        vh = venue_hash(self.cfg.salt, badge_id)
+        with self._lock:
+            self._roll_day()
+            return self._seen.get(vh)
 
     def _roll_day(self) -> None:
         """At local midnight: today's set starts empty (the lock held)."""
@@ -480,12 +490,27 @@ class VenueBridge:
             if not self._connected:
                 continue
             try:
+                self._follow_day()
                 self._send_waiting()
                 if time.monotonic() >= self._status_due:
                     self._status_due = time.monotonic() + STATUS_EVERY_S
                     self.client.publish(self.t_status, self._status_payload(online=True), qos=1, retain=True)
             except (sqlite3.Error, ValueError, RuntimeError) as exc:
                 self._say(f"{self.name}: the durable queue failed: {exc}; records wait in memory until it works again")
+
+    def _follow_day(self) -> None:
+        """After local midnight: today's markers subscribed instead of yesterday's, this robot's old ones cleared."""
+        with self._lock:
+            self._roll_day()
+            day = self._day
+        old = self._subscribed_day
+        if old is None or old == day:
+            return
+        self.client.unsubscribe(f"{self.cfg.base}/greeted/{old}/+")
+        self.client.subscribe(f"{self.cfg.base}/greeted/{day}/+", 1)
+        self._subscribed_day = day
+        for old_day, vh in self.outbox.forget_before(day, self.robot):
+            self.client.publish(self._marker_topic(old_day, vh), b"", qos=1, retain=True)
 
     def _send_waiting(self) -> None:
         """The next waiting records, in order, while the window has room."""
@@ -617,6 +642,10 @@ class VenueBridge:
 
     def _apply(self, command: str, cid: str, by: str) -> None:
         """Carry out one venue command through the operator; acknowledge it."""
+        t0 = time.monotonic()
+        while not self._closing.is_set() and time.monotonic() - t0 < LINK_WAIT_S and (
+                self.operator is None or not getattr(self.operator.link, "up", True)):
+            time.sleep(0.05)  # a STOP found at start waits for the board's link to come up
         t0 = time.monotonic()
         if self.operator is None:
             answer = "error: no session"
