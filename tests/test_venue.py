@@ -109,6 +109,21 @@ def test_options_are_checked_without_tracebacks(tmp_path, broker):
     assert out.returncode == 2 and "--mqtt-password-file" in out.stderr and "Traceback" not in out.stderr
 
 
+def test_no_broker_greeting_goes_on_and_records_wait_on_disk(tmp_path, broker):
+    lines: list[str] = []
+    args = venue_args(broker, tmp_path, "lonely", tls=False, mqtt=f"mqtt://127.0.0.1:{mosquitto.free_port()}")
+    bridge = VenueBridge(config_from_args(args, robot=True), echo=lines.append)
+    t0 = time.monotonic()
+    bridge.on_record(R.RecordBus().publish(R.GreetSent(gesture="nod")))
+    assert time.monotonic() - t0 < 0.1, "a record is queued at once, broker or not"
+    wait_for(lambda: any("cannot connect to the broker" in line for line in lines), 10.0, "the broker problem said")
+    bridge.close(timeout_s=0.2)
+    assert any("1 record(s) wait in" in line for line in lines)
+    again = VenueBridge(config_from_args(args, robot=True), echo=lines.append)
+    assert again.waiting() == 1 and "1 record(s) from an earlier run wait" in lines[-1]
+    again.close(timeout_s=0.2)
+
+
 def test_login_and_tls_are_required_and_checked(tmp_path, broker):
     bad = tmp_path / "bad.txt"
     bad.write_text("wrong\n")
@@ -215,6 +230,7 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
         wait_for(lambda: all(b.connected for b in bridges.values()), 15.0, "reconnection")
         wait_for(lambda: all(sessions[r].link.status().greetings >= 3 for r in robots), 20.0,
                  "three real greetings on every simulated board")
+        wait_for(lambda: all(b.waiting() == 0 for b in bridges.values()), 20.0, "the queues drained")
         # the venue stop: every robot latches STOP, measured from the command to each robot's acknowledgement
         cid, acks, missing = venue_command(config_from_args(venue_args(broker, tmp_path)), "stop", by="test")
         assert not missing and sorted(acks) == robots, f"STOP reached {sorted(acks)}, not {missing}"

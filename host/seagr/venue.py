@@ -27,7 +27,10 @@ STATUS_EVERY_S = 5.0  # the retained status is refreshed this often (and at ever
 WINDOW = 64  # records handed to the MQTT client and not yet acknowledged (PUBACK)
 MAX_QUEUED = 1_000_000  # records the durable queue holds before new ones are dropped (counted and said)
 KEEP_SENT = 100_000  # records kept after the broker acknowledged them, for consumers asking for a replay
+MEMORY_QUEUE = 10_000  # records kept in memory while the durable queue's database fails
 MAX_REPLAY = 5_000  # records one replay request gets at most
+MAX_REPLAY_REQUESTS = 100  # replay requests waiting at most (more are ignored: consumers ask again)
+REPLAY_CHUNK = 200  # records sent again per turn of the bridge's thread
 KEEPALIVE_S = 5
 LINK_WAIT_S = 60.0  # a venue command that comes before the board's link is up waits this long for it
 STALE_S = 30.0  # a record handed to the MQTT client and connected this long without PUBACK is handed again
@@ -332,6 +335,9 @@ class VenueBridge:
         self._day = today()
         self._seen = self.outbox.seen_on(self._day)  # venue hash -> robot that greeted first, today
         self._map: OrderedDict[str, str] = OrderedDict()  # log hash -> venue hash
+        self._replays: deque[tuple[int, int]] = deque()  # (first, last) seqs a consumer asked for again
+        self._fresh: set[str] = set()  # visitors first greeted here whose marker is not yet out
+        self._memory: deque[dict[str, Any]] = deque(maxlen=MEMORY_QUEUE)  # records waiting while the database fails
         self._greets: deque[float] = deque()  # monotonic times of greetings in the last hour
         self._state = {"state": "starting", "gate": "", "greetings": 0, "fallbacks": 0, "visits": 0,
                        "faults": {"sonar_timeouts": 0, "sonar_stuck": 0, "rx_crc_errors": 0, "sensor_faults": 0,
@@ -353,6 +359,9 @@ class VenueBridge:
         self.client.on_disconnect = self._on_disconnect
         self.client.on_publish = self._on_publish
         self.client.on_message = self._on_message
+        self.client.on_connect_fail = lambda client, userdata: self._say(
+            f"{self.name}: cannot connect to the broker {cfg.url} (retrying): records wait in {cfg.queue_path}; "
+            "greeting goes on")
         self.client.connect_async(cfg.host, cfg.port, keepalive=KEEPALIVE_S)
         self.client.loop_start()
         self._thread = threading.Thread(target=self._run, name="seagr-venue", daemon=True)
@@ -381,6 +390,7 @@ class VenueBridge:
             before = self._seen.get(vh)
             if before is None:
                 self._seen[vh] = self.robot
+                self._fresh.add(vh)  # its marker goes out with the decision record
         return before
 
     def greeted_by(self, badge_id: str) -> str | None:
@@ -417,20 +427,43 @@ class VenueBridge:
         self._queue(d)
 
     def _queue(self, d: dict[str, Any]) -> None:
-        """Into the durable queue with its id; the sender thread takes it from there."""
+        """Into the durable queue with its id (in memory, bounded, while the database fails); the sender thread takes it from there."""
+        if self._memory or not self._put(d):
+            if len(self._memory) == self._memory.maxlen:
+                self.outbox.dropped += 1
+            self._memory.append(d)
+        self._wake.set()
+
+    def _put(self, d: dict[str, Any]) -> bool:
+        """One record into the durable queue; False (said once) when the database fails (a full disk)."""
         robot = self.robot
 
         def payload(seq: int) -> str:
             """The record's payload: version, id, robot, seq, then the record."""
             return json.dumps({"v": PAYLOAD_VERSION, "id": f"{robot}:{seq}", "robot": robot, "seq": seq, **d},
                               ensure_ascii=False, separators=(",", ":"), default=str)
-        self.outbox.put(payload)
-        self._wake.set()
+        try:
+            self.outbox.put(payload)
+            return True
+        except sqlite3.Error as exc:
+            self._say(f"{self.name}: the durable queue {self.cfg.queue_path} failed ({exc}): up to {MEMORY_QUEUE} "
+                      "records wait in memory until it works again")
+            return False
+
+    def _drain_memory(self) -> None:
+        """Records that waited in memory go into the database, in order, once it works again."""
+        while self._memory:
+            if not self._put(self._memory[0]):
+                return
+            self._memory.popleft()
 
     def _mark(self, vh: str, wall: str) -> None:
         """A visitor greeted here: remembered in the queue's database and published (retained) for the others."""
         with self._lock:
             day = self._day
+            if vh not in self._fresh:
+                return  # a returning visitor: the first robot's marker stands
+            self._fresh.discard(vh)
         self.outbox.seen_add(day, vh, self.robot, wall)
         if self._connected:
             self.client.publish(self._marker_topic(day, vh), self._marker(wall), qos=1, retain=True)
@@ -487,11 +520,14 @@ class VenueBridge:
         while not self._closing.is_set():
             self._wake.wait(0.2)
             self._wake.clear()
+            if self._memory:
+                self._drain_memory()
             if not self._connected:
                 continue
             try:
                 self._follow_day()
                 self._send_waiting()
+                self._send_replays()
                 if time.monotonic() >= self._status_due:
                     self._status_due = time.monotonic() + STATUS_EVERY_S
                     self.client.publish(self.t_status, self._status_payload(online=True), qos=1, retain=True)
@@ -621,8 +657,24 @@ class VenueBridge:
             first, last = int(body["from"]), int(body["to"])
         except (ValueError, KeyError, TypeError):
             return
-        for _, payload in self.outbox.sent_between(first, last):
+        with self._lock:
+            if len(self._replays) < MAX_REPLAY_REQUESTS:
+                self._replays.append((first, min(last, first + MAX_REPLAY - 1)))
+        self._wake.set()
+
+    def _send_replays(self) -> None:
+        """Records asked for again, REPLAY_CHUNK at a time on the bridge's thread (the network thread keeps reading commands)."""
+        with self._lock:
+            if not self._replays:
+                return
+            first, last = self._replays.popleft()
+        rows = self.outbox.sent_between(first, min(last, first + REPLAY_CHUNK - 1))
+        for _, payload in rows:
             self.client.publish(self.t_records, payload[:-1] + ',"replay":true}', qos=1)
+        if rows and rows[-1][0] < last:
+            with self._lock:
+                self._replays.appendleft((rows[-1][0] + 1, last))
+            self._wake.set()
 
     def _command(self, msg: Any) -> None:
         """STOP or RESUME for the whole venue: carried out on its own thread, acknowledged on the robot's ack topic."""
