@@ -16,6 +16,11 @@ if [ ${#missing[@]} -gt 0 ]; then
     [ "$(id -u)" -eq 0 ] || SUDO="sudo"
     $SUDO apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+    # The venue tests start their own broker on a free port; the system service that Debian's package
+    # starts is not needed: when set-up installed it, it is stopped and disabled again.
+    if [[ " ${missing[*]} " == *" mosquitto "* ]] && [ -d /run/systemd/system ]; then
+        $SUDO systemctl disable --now mosquitto >/dev/null 2>&1 && echo "setup: mosquitto's system service disabled (not needed)"
+    fi
 fi
 
 PYTHON=${PYTHON:-python3}
