@@ -345,6 +345,7 @@ class VenueBridge:
         self._status_due = 0.0
         self._subscribed_day: str | None = None
         self._last_cmd: str | None = None
+        self._standing: tuple[str, str] | None = None  # the venue command carried out last: (command, id)
         self.operator: Any = None
         self.applied: list[dict[str, Any]] = []  # venue commands carried out (for tests and the terminal)
         self.sub = None
@@ -355,10 +356,10 @@ class VenueBridge:
         self.t_replay = f"{t}/robot/{self.robot}/replay"
         self.client = make_client(cfg, f"seagr-{cfg.venue}-{self.robot}-{uuid.uuid4().hex[:8]}")
         self.client.will_set(self.t_status, self._status_payload(online=False, reason="lost"), qos=1, retain=True)
-        self.client.on_connect = self._on_connect
-        self.client.on_disconnect = self._on_disconnect
-        self.client.on_publish = self._on_publish
-        self.client.on_message = self._on_message
+        self.client.on_connect = self._guard(self._on_connect)
+        self.client.on_disconnect = self._guard(self._on_disconnect)
+        self.client.on_publish = self._guard(self._on_publish)
+        self.client.on_message = self._guard(self._on_message)
         self.client.on_connect_fail = lambda client, userdata: self._say(
             f"{self.name}: cannot connect to the broker {cfg.url} (retrying): records wait in {cfg.queue_path}; "
             "greeting goes on")
@@ -490,11 +491,17 @@ class VenueBridge:
                     s["state"], changed = "running", True
             elif isinstance(record, R.LinkChange):
                 s["state"], changed = ("running" if record.state in ("up", "reset") else "link down"), True
+                if record.state in ("up", "reset") and self._standing is not None and self._standing[0] == "stop":
+                    # a board that reset (an Uno does at every port open) has forgotten the venue's STOP
+                    threading.Thread(target=self._apply, args=("stop", self._standing[1], "standing venue STOP"),
+                                     daemon=True, name="seagr-venue-cmd").start()
             elif isinstance(record, R.BoardEvent):
                 new = {"stopped": "stopped", "estop_open": "e-stop open", "resumed": "running",
                        "estop_released": "running"}.get(record.event)
                 if new:
                     s["state"], changed = new, True
+                if record.event == "resumed":
+                    self._standing = None  # resumed here (a key, seagr-host resume): a board reset does not stop it again
                 if record.event == "fallback_used":
                     s["fallbacks"] += 1
                     self._greets.append(now)
@@ -583,6 +590,16 @@ class VenueBridge:
         return json.dumps(body)
 
     # --- paho's callbacks (its network thread) ---------------------------------------------------
+
+    def _guard(self, callback: Callable[..., None]) -> Callable[..., None]:
+        """A callback whose exception is said, never raised into paho's network thread (which it would end)."""
+        def guarded(*args: Any) -> None:
+            """Call it; say what went wrong."""
+            try:
+                callback(*args)
+            except Exception as exc:  # a failing database or a bad payload must not end the bridge
+                self._say(f"{self.name}: {callback.__name__.strip('_').replace('_', ' ')}: {type(exc).__name__}: {exc}")
+        return guarded
 
     def _on_connect(self, client: Any, userdata: Any, flags: Any, reason: Any, properties: Any = None) -> None:
         """Connected: subscribe to the venue's commands and today's markers, announce online, resend markers."""
@@ -704,6 +721,7 @@ class VenueBridge:
         else:
             answer = self.operator.do(command, f"venue {self.cfg.venue} ({by})")
         board_ms = round((time.monotonic() - t0) * 1000.0, 1)
+        self._standing = (command, cid)
         self.applied.append({"id": cid, "command": command, "answer": answer, "mono": time.monotonic()})
         self.client.publish(self.t_ack, json.dumps({"v": PAYLOAD_VERSION, "robot": self.robot, "id": cid,
                                                     "command": command, "answer": answer, "ok": answer.startswith("ok"),
