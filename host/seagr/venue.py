@@ -893,7 +893,8 @@ class _Listener:
         try:
             self.client.connect(cfg.host, cfg.port, keepalive=KEEPALIVE_S)
         except (OSError, ValueError) as exc:
-            raise VenueError(f"--mqtt {cfg.url}: cannot reach the broker: {exc}") from None
+            hint = " (trust the broker's CA with --mqtt-ca FILE)" if "CERTIFICATE_VERIFY_FAILED" in str(exc) else ""
+            raise VenueError(f"--mqtt {cfg.url}: cannot reach the broker: {exc}{hint}") from None
         self.client.loop_start()
 
     def _connect(self, reason: Any, topics: list[str]) -> None:
