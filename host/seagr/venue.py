@@ -606,9 +606,11 @@ class VenueBridge:
         if reason.is_failure:
             self._say(f"{self.name}: the broker {self.cfg.url} refused the connection: {connect_reason(reason)}")
             return
+        now = time.monotonic()
         with self._lock:
             self._roll_day()
             day = self._day
+            self._mids = {mid: (seq, now) for mid, (seq, _) in self._mids.items()}  # paho resends these now
         client.subscribe([(self.t_cmd, 1), (self.t_replay, 1), (f"{self.cfg.base}/greeted/{day}/+", 1)])
         self._subscribed_day = day
         for old_day, vh in self.outbox.forget_before(day, self.robot):
