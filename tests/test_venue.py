@@ -408,6 +408,8 @@ def test_run_with_mqtt_is_online_with_a_last_will_and_check_validates(tmp_path, 
                            *login, "--robot-id", "desk")
                 try:
                     run.wait_for("robot desk of venue hall-1 on mqtts://")
+                    if end == "sigint":
+                        assert "venue salt" in run.output() and "created: copy it to every robot" in run.output()
                     run.wait_for("run: link up")
                     wait_for(lambda: (robot_status(watcher, "desk") or {}).get("state") == "running", 10.0, "online")
                     if end == "sigint":

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import threading
-import time
 from pathlib import Path
 
 from ..ports import PORT_HELP
@@ -233,15 +232,17 @@ def _venue_bridge(args: argparse.Namespace, log_path: Path | None, log_dir: Path
     """The venue bridge of --mqtt (None without): connects in the background, never holds up greeting."""
     from ..cli import CliError
     from ..venue import VenueBridge, VenueError, config_from_args
+    folder = log_dir or (log_path.parent if log_path else None)
     try:
-        cfg = config_from_args(args, robot=True, log_folder=log_dir or (log_path.parent if log_path else None))
-        if cfg is None:
+        probe = config_from_args(args, robot=True, log_folder=folder, check_only=True)
+        if probe is None:
             return None
-        created = cfg.salt_path is not None and cfg.salt_path.stat().st_mtime > time.time() - 5
+        cfg = config_from_args(args, robot=True, log_folder=folder)
+        assert cfg is not None
         bridge = VenueBridge(cfg, echo=lambda line: print(f"run: {line}", flush=True))
     except VenueError as exc:
         raise CliError(str(exc)) from None
-    if created and not args.venue_salt:
+    if probe.salt is None:
         print(f"run: venue salt {cfg.salt_path} created: copy it to every robot of venue {cfg.venue} (--venue-salt)")
     print(f"run: venue {cfg.venue}: robot {cfg.robot}, broker {cfg.url}, records wait in {cfg.queue_path} while it is away")
     return bridge
