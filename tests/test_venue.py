@@ -124,6 +124,29 @@ def test_no_broker_greeting_goes_on_and_records_wait_on_disk(tmp_path, broker):
     again.close(timeout_s=0.2)
 
 
+def test_a_failing_queue_database_keeps_records_in_memory_in_order(tmp_path, broker):
+    from seagr.venue import Outbox
+    lines: list[str] = []
+    bridge = bridge_for(broker, tmp_path, "flaky", lines)
+    wait_for(lambda: bridge.connected, what="connected")
+    seen: list[dict] = []
+    stream = RecordStream(config_from_args(venue_args(broker, tmp_path)), seen.append)
+    wait_for(stream.client.is_connected, what="the consumer connected")
+    bridge.on_record(R.RecordBus().publish(R.VisitStarted(visit=1)))
+    wait_for(lambda: bridge.waiting() == 0, 5.0, "the first record acknowledged")
+    path = bridge.outbox.path
+    bridge.outbox._db.close()  # the database goes away under the bridge (as on a failing disk)
+    for n in (2, 3, 4):
+        bridge.on_record(R.RecordBus().publish(R.VisitStarted(visit=n)))
+    assert any("records wait in memory" in line for line in lines) and len(bridge._memory) == 3
+    bridge.outbox = Outbox(path)  # it works again
+    bridge._wake.set()
+    wait_for(lambda: sorted(r["visit"] for r in seen if r["kind"] == "visit") == [1, 2, 3, 4], 10.0, "every visit")
+    assert [r["seq"] for r in seen] == [1, 2, 3, 4]
+    stream.close()
+    bridge.close()
+
+
 def test_login_and_tls_are_required_and_checked(tmp_path, broker):
     bad = tmp_path / "bad.txt"
     bad.write_text("wrong\n")
