@@ -30,12 +30,13 @@ class Host:
             self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                          stderr=subprocess.STDOUT, cwd=cwd)
             self._fd = self.proc.stdout.fileno()
+        self._closing = False
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
 
     def _read(self) -> None:
         """Collect everything the child writes."""
-        while True:
+        while not self._closing:
             try:
                 ready, _, _ = select.select([self._fd], [], [], 0.1)
                 if not ready:
@@ -51,6 +52,7 @@ class Host:
                 self.text += data.decode("utf-8", "replace")
 
     def output(self) -> str:
+        """Everything written so far."""
         with self._lock:
             return self.text
 
@@ -68,17 +70,22 @@ class Host:
         return self.output()
 
     def key(self, k: str) -> None:
+        """Type on the child's terminal."""
         os.write(self.master, k.encode())
 
     def finish(self, timeout_s: float = 30.0) -> int:
+        """Wait for the child to end; its exit status (its last output collected)."""
         rc = self.proc.wait(timeout_s)
         time.sleep(0.2)
         return rc
 
     def close(self) -> None:
+        """Kill the child if it still runs and close the terminal."""
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(5)
+        self._closing = True
+        self._thread.join(2.0)  # before the fds close: their numbers are reused by the next open
         for fd in (self.master, self.slave):
             if fd is not None:
                 os.close(fd)
