@@ -324,6 +324,8 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
               f"{len(collector.replayed)} by replay ({collector.stream.replays_asked} request(s)), venue STOP {stop_ms} ms")
         greeted = {v["robot"]: v["greetings"] for v in view["robots"]}
         assert greeted["r1"] >= 203 and greeted["r3"] >= 203 and greeted["r2"] >= 59, greeted  # r2's bridge restarted at visit 141
+        per_hour = {v["robot"]: v["greetings_hour"] for v in view["robots"]}
+        assert all(per_hour[r] >= 203 for r in robots), f"greetings in the last hour, across r2's restart: {per_hour}"
         assert any("lost the broker" in line for line in said["r1"])
         assert any("back on the broker" in line for line in said["r1"])
     finally:

@@ -13,7 +13,7 @@ import time
 import uuid
 from collections import OrderedDict, deque
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any, Callable
 from urllib.parse import urlsplit
@@ -287,6 +287,17 @@ class Outbox:
             return list(self._db.execute("SELECT seq, payload FROM sent WHERE seq BETWEEN ? AND ? ORDER BY seq LIMIT ?",
                                          (first, last, MAX_REPLAY)))
 
+    def greetings_since(self, wall: str) -> list[str]:
+        """The wall stamps of greetings (GREET sent, or the board's fallback) at or after wall, from what this robot sent or queued."""
+        query = ("SELECT json_extract(payload, '$.wall') AS w FROM {t} WHERE w >= ? AND "
+                 "((json_extract(payload, '$.kind') = 'greet' AND json_extract(payload, '$.sent')) OR "
+                 "json_extract(payload, '$.event') = 'fallback_used')")
+        with self._lock:
+            out = []
+            for table in ("sent", "outbox"):
+                out += [w for (w,) in self._db.execute(query.format(t=table), (wall,))]
+            return sorted(out)
+
     def seen_add(self, day: str, vhash: str, robot: str, wall: str) -> None:
         """Remember that a visitor was greeted on day (the first robot's marker wins)."""
         with self._lock:
@@ -338,7 +349,7 @@ class VenueBridge:
         self._replays: deque[tuple[int, int]] = deque()  # (first, last) seqs a consumer asked for again
         self._fresh: set[str] = set()  # visitors first greeted here whose marker is not yet out
         self._memory: deque[dict[str, Any]] = deque(maxlen=MEMORY_QUEUE)  # records waiting while the database fails
-        self._greets: deque[float] = deque()  # monotonic times of greetings in the last hour
+        self._greets: deque[float] = deque(self._greetings_last_hour())  # monotonic times of greetings in the last hour
         self._state = {"state": "starting", "gate": "", "greetings": 0, "fallbacks": 0, "visits": 0,
                        "faults": {"sonar_timeouts": 0, "sonar_stuck": 0, "rx_crc_errors": 0, "sensor_faults": 0,
                                   "camera": None}}
@@ -370,6 +381,21 @@ class VenueBridge:
         waiting = self.outbox.count()
         if waiting:
             self.echo(f"{name}: {waiting} record(s) from an earlier run wait in {cfg.queue_path}: sent once the broker answers")
+
+    def _greetings_last_hour(self) -> list[float]:
+        """The last hour's greetings of an earlier run (from the queue's database), on this process's monotonic clock."""
+        now_wall, now_mono = datetime.now().astimezone(), time.monotonic()
+        try:
+            stamps = self.outbox.greetings_since((now_wall - timedelta(hours=1)).isoformat(timespec="milliseconds"))
+        except sqlite3.Error:
+            return []
+        out = []
+        for w in stamps:
+            try:
+                out.append(now_mono - (now_wall - datetime.fromisoformat(w)).total_seconds())
+            except (TypeError, ValueError):
+                continue
+        return out
 
     # --- the record stream (bus thread) and the greeting path (orchestrator thread) --------------
 
