@@ -101,6 +101,15 @@ def test_options_are_checked_without_tracebacks(tmp_path, broker):
     with pytest.raises(VenueError, match="may be read by others"):
         config_from_args(venue_args(broker, tmp_path, "r1"), robot=True)
     broker.password_file.chmod(0o600)
+    bad_ca, not_db = tmp_path / "bad-ca.pem", tmp_path / "not-a-db.sqlite"
+    bad_ca.write_text("not a certificate\n")
+    not_db.write_text("not a database\n")
+    with pytest.raises(VenueError, match="--mqtt-ca .*bad-ca.pem"):
+        VenueBridge(config_from_args(venue_args(broker, tmp_path, "r1", mqtt_ca=str(bad_ca)), robot=True))
+    with pytest.raises(VenueError, match="--venue-queue .*not a database"):
+        VenueBridge(config_from_args(venue_args(broker, tmp_path, "r1", venue_queue=str(not_db)), robot=True))
+    with pytest.raises(VenueError, match="--venue-salt .*not a directory"):
+        config_from_args(venue_args(broker, tmp_path, "r1", venue_salt=str(tmp_path)), robot=True)
     out = subprocess.run([str(ROOT / ".venv/bin/seagr-host"), "stop", "--venue", "hall-1"], capture_output=True, text=True)
     assert out.returncode == 2 and "--venue needs --mqtt" in out.stderr and "Traceback" not in out.stderr
     out = subprocess.run([str(ROOT / ".venv/bin/seagr-host"), "venue", "--mqtt", broker.url, "--venue", "hall-1",

@@ -235,6 +235,8 @@ class Outbox:
             self.last_sent = int(row[0] or 0)
         except sqlite3.Error as exc:
             raise VenueError(f"--venue-queue {path}: {exc}") from None
+        except OSError as exc:
+            raise VenueError(f"--venue-queue {path}: {exc.strerror}") from None
         self.path = path
         self._lock = threading.Lock()
         self.dropped = 0
