@@ -1073,9 +1073,10 @@ def render_view(view: dict[str, Any]) -> list[str]:
     """The venue view as terminal lines: one robot a line."""
     robots = view["robots"]
     lines = [f"venue {view['venue']} on {view['broker']}: {sum(r['online'] for r in robots)} of {len(robots)} robot(s) online",
-             f"{'robot':<16} {'state':<12} {'greet/h':>7} {'total':>6} {'fallbk':>6} {'queued':>6}  {'last seen':<24} faults"]
+             f"{'robot':<16} {'state':<12} {'greet/h':>7} {'total':>6} {'fallbk':>6} {'queued':>6}  {'last seen':<22} faults"]
     for r in robots:
         faults = ", ".join(f"{k} {v}" for k, v in r["faults"].items()) or "-"
+        seen = f"{r['last_seen'][11:19]} ({r['seen_s_ago']:.0f} s ago)" if r["last_seen"] else "-"
         lines.append(f"{r['robot']:<16} {r['state'] if r['online'] else 'offline':<12} {r['greetings_hour']:>7} "
-                     f"{r['greetings']:>6} {r['fallbacks']:>6} {r['queued']:>6}  {r['last_seen'][:23]:<24} {faults}")
+                     f"{r['greetings']:>6} {r['fallbacks']:>6} {r['queued']:>6}  {seen:<22} {faults}")
     return lines
