@@ -5,7 +5,8 @@ cd "$(dirname "$0")/.."
 
 APT_PACKAGES=(make gcc g++ libc6-dev pkg-config gcc-avr avr-libc binutils-avr arduino-core-avr
               simavr libsimavr-dev libelf-dev espeak-ng avrdude alsa-utils  # alsa-utils: aplay plays speech
-              chromium chromium-driver)  # the console's browser tests (Selenium drives them; nothing downloaded)
+              chromium chromium-driver  # the console's browser tests (Selenium drives them; nothing downloaded)
+              mosquitto mosquitto-clients)  # the venue tests start their own broker
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -16,6 +17,11 @@ if [ ${#missing[@]} -gt 0 ]; then
     [ "$(id -u)" -eq 0 ] || SUDO="sudo"
     $SUDO apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+    # The venue tests start their own broker on a free port; the system service that Debian's package
+    # starts is not needed: when set-up installed it, it is stopped and disabled again.
+    if [[ " ${missing[*]} " == *" mosquitto "* ]] && [ -d /run/systemd/system ]; then
+        $SUDO systemctl disable --now mosquitto >/dev/null 2>&1 && echo "setup: mosquitto's system service disabled (not needed)"
+    fi
 fi
 
 PYTHON=${PYTHON:-python3}
