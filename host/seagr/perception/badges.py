@@ -215,7 +215,7 @@ class BadgeReader:
         """
         h_px, w_px = gray.shape
         if self._long:
-            for quad in long_code_quads(gray)[:_MAX_REGIONS]:
+            for quad in long_code_quads(gray)[:_MAX_LONG_REGIONS]:
                 for width_px in _LONG_WIDTHS_PX:
                     yield lambda quad=quad, width_px=width_px: self._decode_rectified(gray, quad, width_px)
         for x, y, w, h in code_regions(gray)[:_MAX_REGIONS]:
@@ -307,6 +307,7 @@ def code_regions(gray: np.ndarray) -> list[tuple[int, int, int, int]]:
 
 
 _LONG_WIDTHS_PX = (420, 300, 600)  # a wide code's region is rectified to these widths
+_MAX_LONG_REGIONS = 3  # elongated regions tried per frame, largest first
 
 
 def long_code_quads(gray: np.ndarray) -> list[np.ndarray]:
