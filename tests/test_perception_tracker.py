@@ -262,3 +262,25 @@ def test_greeting_goes_on_neutral_while_the_camera_is_away_and_uses_it_again_onc
         link.close()
         frames.stop()
         peer.unplug()
+
+
+def test_fers_own_framing_is_found_near_a_blazeface_box():
+    from perception_support import expression_frames, new_fer
+    from seagr.perception import FaceDetector
+    from seagr.perception.faces import HaarFraming, box_iou
+    fer = new_fer()
+    detector = FaceDetector("blazeface", model="far", num_threads=1)
+    framing = HaarFraming()
+    frames = [f for desc, f in expression_frames() if desc.startswith("astronaut")][::4]
+    checked = 0
+    for frame in frames:
+        theirs = [Box(*(int(v) for v in face["box"])) for face in fer.detect_emotions(frame)]
+        ours = detector.detect(frame)
+        for b in ours:
+            match = [t for t in theirs if box_iou(t, b) > 0.3]
+            if not match:
+                continue
+            found = framing.frame(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), b)
+            assert found is not None and box_iou(found, match[0]) > 0.8, (found, match[0])
+            checked += 1
+    assert checked >= 4

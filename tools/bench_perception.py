@@ -18,6 +18,7 @@ from perception_support import (DEGRADATIONS, astronaut_bgr, badge_frame, badge_
                                 code_modules, expression_frames, new_fer, render_code, scene_640x480)
 from seagr.perception import (EMOTIONS, Box, BadgeReader, EmotionModel, FaceDetector, VisitorTracker,  # noqa: E402
                               coarse, fer_framing)
+from seagr.perception.faces import HaarFraming  # noqa: E402
 
 FER_REFERENCE_MS = 31.9  # fer's FER(mtcnn=False).detect_emotions, median, on the machine the DESIGN names
 
@@ -221,10 +222,16 @@ def agreement_bench(repeats: int) -> dict:
     detector = FaceDetector("blazeface", model="far", num_threads=1)  # whole frame and crop on every frame
     tracking = FaceDetector("blazeface", model="far", num_threads=1, alternate=True)  # as the tracker runs it
     model = EmotionModel(num_threads=1)
+    haar_framing = HaarFraming()
+
+    def haar_framed(frame, b):
+        """fer's own Haar box near the BlazeFace box, else the fixed mapping."""
+        return haar_framing.frame(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), b) or fer_framing(b)
+
     out: dict = {}
     all_frames = []
     for name, frames in sets.items():
-        both = framed = raw = 0
+        both = framed = raw = haar = 0
         cats: dict[str, int] = {}
         for _, frame in frames:
             theirs = fer.detect_emotions(frame)
@@ -239,22 +246,26 @@ def agreement_bench(repeats: int) -> dict:
             both += 1
             framed += coarse(model.predict(frame, fer_framing(b))) == ref
             raw += coarse(model.predict(frame, b)) == ref
+            haar += coarse(model.predict(frame, haar_framed(frame, b))) == ref
         out[name] = {"frames": len(frames), "both_found": both, "fer_categories": cats,
-                     "agree_fer_framing": framed, "agree_raw_blazeface_box": raw}
+                     "agree_fer_framing": framed, "agree_raw_blazeface_box": raw, "agree_haar_framing": haar}
         all_frames += [f for _, f in frames]
     per_set = list(out.values())
     total = sum(v["both_found"] for v in per_set)
     out["overall_agreement_fer_framing"] = round(sum(v["agree_fer_framing"] for v in per_set) / max(total, 1), 3)
     out["overall_agreement_raw_box"] = round(sum(v["agree_raw_blazeface_box"] for v in per_set) / max(total, 1), 3)
+    out["overall_agreement_haar_framing"] = round(sum(v["agree_haar_framing"] for v in per_set) / max(total, 1), 3)
     both_name = "blazeface far (whole + crop every frame) + fer framing"
     alt_name = "blazeface far (whole/crop alternating, as tracked) + fer framing"
+    haar_name = "blazeface far (alternating) + fer's Haar framing looked up on every frame"
     pipelines = {FER_NAME: fer.detect_emotions,
                  both_name: lambda f: [model.predict(f, fer_framing(b)) for b in detector.detect(f)],
-                 alt_name: lambda f: [model.predict(f, fer_framing(b)) for b in tracking.detect(f)]}
+                 alt_name: lambda f: [model.predict(f, fer_framing(b)) for b in tracking.detect(f)],
+                 haar_name: lambda f: [model.predict(f, haar_framed(f, b)) for b in tracking.detect(f)]}
     times, _ = interleaved(pipelines, all_frames, repeats)
     fer_s = stats(times[FER_NAME])
     out["timing"] = {"fer": fer_s, "frames_timed": len(all_frames), "ours": {}}
-    for name in (both_name, alt_name):
+    for name in (both_name, alt_name, haar_name):
         s = stats(times[name])
         s["speed_ratio"] = round(fer_s["median_ms"] / s["median_ms"], 2)
         s["speed_ratio_mean"] = round(float(np.mean(times[FER_NAME]) / np.mean(times[name])), 2)
@@ -364,10 +375,12 @@ def main() -> int:
         if isinstance(v, dict) and "both_found" in v:
             print(f"  {name}: both found {v['both_found']}/{v['frames']}, fer says {v['fer_categories']}; "
                   f"same category {v['agree_fer_framing']}/{v['both_found']} framed, "
-                  f"{v['agree_raw_blazeface_box']}/{v['both_found']} with the raw BlazeFace box")
+                  f"{v['agree_raw_blazeface_box']}/{v['both_found']} with the raw BlazeFace box, "
+                  f"{v['agree_haar_framing']}/{v['both_found']} with fer's Haar framing looked up")
     tm = agreement["timing"]
-    print(f"  overall agreement {agreement['overall_agreement_fer_framing'] * 100:.1f} % (raw box "
-          f"{agreement['overall_agreement_raw_box'] * 100:.1f} %); side by side on these {tm['frames_timed']} frames: "
+    print(f"  overall agreement: fixed framing {agreement['overall_agreement_fer_framing'] * 100:.1f} %, fer's Haar "
+          f"framing looked up {agreement['overall_agreement_haar_framing'] * 100:.1f} % (the tracker's: looked up every "
+          f"10th analysis), raw box {agreement['overall_agreement_raw_box'] * 100:.1f} %; side by side on these {tm['frames_timed']} frames: "
           f"fer {tm['fer']['median_ms']} ms median")
     for name, s in tm["ours"].items():
         print(f"    {name}: {s['median_ms']} ms median, x{s['speed_ratio']} (x{s['speed_ratio_mean']} on the means)")

@@ -75,10 +75,9 @@ class Perception:
         return self.per.FaceDetector(self.detector_kind)
 
     def face_probs(self, bgr: np.ndarray, box: Any) -> np.ndarray | None:
-        """The 7 emotion probabilities of one face, framed as fer frames faces (BlazeFace boxes remapped)."""
-        framed = box if self.detector_kind == "haar" else self.per.fer_framing(box)
+        """The 7 emotion probabilities of one face box (already framed as fer frames faces)."""
         with self._model_lock:
-            return self.model.predict(bgr, framed)
+            return self.model.predict(bgr, box)
 
     def read_badges(self, bgr: np.ndarray) -> list[Any]:
         """Every badge in a frame."""
@@ -208,6 +207,7 @@ class Orchestrator:
         p = self.perception
         self.tracker = p.per.VisitorTracker(self._consent_for_badge, detector=p.track_detector(), reader=p.badges,
                                             face_probs=p.face_probs, fov_deg=self.settings.camera_fov_deg,
+                                            framing="none" if p.detector_kind == "haar" else "fer",
                                             threshold=self.settings.emotion_threshold,
                                             emotion_window=self.settings.emotion_frames)
         self._tracker_stop = threading.Event()

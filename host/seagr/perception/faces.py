@@ -10,7 +10,8 @@ import numpy as np
 from ._litert import load_interpreter, packaged_file
 
 __all__ = ["Box", "FaceDetector", "BlazeFace", "BlazeFaceAuto", "BlazeFaceFar", "FaceTracker", "HaarFaces",
-           "pick_visitor", "pick_by_distance", "expected_face_px", "fov_from_face", "fer_framing",
+           "pick_visitor", "pick_by_distance", "expected_face_px", "fov_from_face", "fer_framing", "HaarFraming",
+           "relative_to", "apply_relative", "box_iou",
            "DETECTORS", "DEFAULT_FOV_DEG", "FACE_BOX_HEIGHT_M"]
 
 DETECTORS = ("blazeface", "haar")
@@ -427,6 +428,55 @@ def fer_framing(box: Box) -> Box:
     cy -= FER_BOX_UP * box.h
     x0, y0 = int(round(cx - w / 2.0)), int(round(cy - h / 2.0))
     return Box(x0, y0, int(round(w)), int(round(h)), box.score)
+
+
+class HaarFraming:
+    """fer's own framing of a face found by BlazeFace: fer's Haar cascade and settings (scaleFactor
+    1.1, minNeighbors 5) over the whole grayscale frame, but only at window sizes near the size
+    fer_framing predicts (0.75-1.45x), so it costs a few scales of the pyramid instead of all. The
+    window grid and scales are fer's, so the box is (nearly always) the one fer itself would crop.
+    """
+
+    def __init__(self, size_lo: float = 0.75, size_hi: float = 1.45) -> None:
+        self.haar = HaarFaces(scale_factor=1.1, min_neighbors=5, min_size_px=50)
+        self.size_lo, self.size_hi = size_lo, size_hi
+
+    def frame(self, gray: np.ndarray, box: Box) -> Box | None:
+        """fer's Haar box for the face BlazeFace found at box (gray: the whole frame), or None."""
+        guess = fer_framing(box)
+        lo = max(self.haar.min_size_px, int(guess.h * self.size_lo))
+        hi = max(lo + 1, int(guess.h * self.size_hi))
+        rects = self.haar._cascade.detectMultiScale(gray, scaleFactor=1.1, minNeighbors=5,
+                                                    flags=cv2.CASCADE_SCALE_IMAGE, minSize=(lo, lo), maxSize=(hi, hi))
+        best, best_overlap = None, 0.3
+        for x, y, w, h in rects:
+            cand = Box(int(x), int(y), int(w), int(h), box.score)
+            overlap = box_iou(cand, guess)
+            if overlap > best_overlap:
+                best, best_overlap = cand, overlap
+        return best
+
+
+def relative_to(inner: Box, outer: Box) -> tuple[float, float, float]:
+    """inner's centre offset (in outer's heights) and size ratio relative to outer."""
+    return ((inner.centre[0] - outer.centre[0]) / max(outer.h, 1), (inner.centre[1] - outer.centre[1]) / max(outer.h, 1),
+            inner.h / max(outer.h, 1))
+
+
+def apply_relative(rel: tuple[float, float, float], box: Box) -> Box:
+    """The square box at relative position rel (relative_to) to box."""
+    dx, dy, scale = rel
+    side = box.h * scale
+    cx, cy = box.centre[0] + dx * box.h, box.centre[1] + dy * box.h
+    return Box(int(round(cx - side / 2.0)), int(round(cy - side / 2.0)), int(round(side)), int(round(side)), box.score)
+
+
+def box_iou(a: Box, b: Box) -> float:
+    """Intersection over union of two boxes."""
+    ix = max(0, min(a.x + a.w, b.x + b.w) - max(a.x, b.x))
+    iy = max(0, min(a.y + a.h, b.y + b.h) - max(a.y, b.y))
+    inter = ix * iy
+    return inter / max(a.area_px + b.area_px - inter, 1)
 
 
 def _clipped_box(x0: float, y0: float, x1: float, y1: float, score: float, w_px: int, h_px: int) -> Box:

@@ -13,7 +13,8 @@ Fed every camera frame (update), it keeps one Track per face in view. Per frame:
      be analysed (the operator's policy and the attendee's record); consent(None) answers for a
      face without a badge (True only under a signage policy);
   4. emotion: only for tracks with consent, fer's model on the face framed as fer frames it
-     (faces.fer_framing), smoothed per track; a track's smoothing starts when its consent is given
+     (fer's own Haar box, looked up near the face every 10th analysis and kept relative to the
+     tracked box; faces.fer_framing's fixed mapping until found), smoothed per track; a track's smoothing starts when its consent is given
      and is cleared whenever its badge (and so its consent) changes.
 A track not seen for lost_after_s is dropped. visitor(distance_mm) is the decision at zone entry:
 the track whose face size fits the sonar's distance (faces.pick_by_distance), with its badge,
@@ -27,11 +28,13 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+import cv2
 import numpy as np
 
 from .badges import Badge, BadgeReader, BadgeVote, body_region, on_body
 from .emotion import DEFAULT_THRESHOLD, EmotionModel, EmotionSmoother
-from .faces import DEFAULT_FOV_DEG, Box, FaceDetector, fer_framing, pick_by_distance
+from .faces import (DEFAULT_FOV_DEG, Box, FaceDetector, HaarFraming, apply_relative, fer_framing, pick_by_distance,
+                    relative_to)
 
 __all__ = ["Track", "VisitorState", "VisitorTracker"]
 
@@ -39,6 +42,7 @@ _MATCH_MAX_SHIFT = 1.0   # a face moved by at most this many face widths between
 _MATCH_MAX_SCALE = 1.5   # ...and changed its size by at most this factor is the same track
 _DECIDED_VOTES = 3       # a badge seen in this many frames is settled: re-read only every _REREAD_EVERY frames
 _REREAD_EVERY = 5
+_REFRAME_EVERY = 10      # fer's own (Haar) framing of a consenting face is looked up again every 10 analyses
 _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
 
@@ -59,6 +63,7 @@ class Track:
     smoother: EmotionSmoother = field(default_factory=EmotionSmoother)
     emotion_frames: int = 0  # frames analysed since consent (the smoother keeps the last window)
     retry_cursor: int = 0  # the badge retry this track's body region starts with on the next frame
+    fer_rel: tuple[float, float, float] | None = None  # fer's Haar box relative to this face's box, when found
 
     def age_s(self, now_s: float) -> float:
         """How long this face has been followed."""
@@ -91,6 +96,7 @@ class VisitorTracker:
     def __init__(self, consent: Callable[[str | None], bool] | None = None, detector=None,
                  reader: BadgeReader | None = None, model: EmotionModel | None = None,
                  face_probs: Callable[[np.ndarray, Box], np.ndarray | None] | None = None,
+                 framing: str = "fer",
                  fov_deg: float = DEFAULT_FOV_DEG, retry_budget_ms: float = 4.0, min_votes: int = 2,
                  emotion_window: int = 8, threshold: float = DEFAULT_THRESHOLD, lost_after_s: float = 0.7,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -101,9 +107,12 @@ class VisitorTracker:
                                           retries=True, retry_budget_ms=retry_budget_ms)
         self._whole_reader = BadgeReader(pattern=self.reader.pattern, formats=self.reader.formats, retries=False)
         if face_probs is None:
-            emotion_model = model if model is not None else EmotionModel()
-            face_probs = lambda frame, box: emotion_model.predict(frame, fer_framing(box))  # noqa: E731
-        self.face_probs = face_probs
+            face_probs = (model if model is not None else EmotionModel()).predict
+        if framing not in ("fer", "none"):
+            raise ValueError(f"framing must be 'fer' or 'none', got {framing!r}")
+        self.face_probs = face_probs  # (frame, box framed for the model) -> probabilities
+        self.framing = framing
+        self._haar_framing = HaarFraming() if framing == "fer" else None
         self.fov_deg = fov_deg
         self.retry_budget_ms = retry_budget_ms
         self.min_votes = min_votes
@@ -142,7 +151,7 @@ class VisitorTracker:
                 self._settle_consent(t)
         for t in tracks:
             if t.consent and t.last_s == now_s:
-                probs = self.face_probs(frame, t.box)
+                probs = self.face_probs(frame, self._framed(frame, t))
                 self.face_analyses += 1
                 with self._cond:
                     if t.consent:
@@ -150,6 +159,22 @@ class VisitorTracker:
                         t.emotion_frames += probs is not None
         with self._cond:
             self._cond.notify_all()
+
+    def _framed(self, frame: np.ndarray, t: Track) -> Box:
+        """The track's face box framed as fer frames faces for its model.
+
+        framing "fer": fer's own Haar box (HaarFraming) is looked up for the track's first analysis
+        and every _REFRAME_EVERY-th, and kept relative to the BlazeFace box in between; until one
+        is found, fer_framing's fixed mapping. "none": the box as it is (a Haar detector's own).
+        """
+        if self._haar_framing is None:
+            return t.box
+        if t.emotion_frames % _REFRAME_EVERY == 0:
+            gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+            haar = self._haar_framing.frame(gray, t.box)
+            if haar is not None:
+                t.fer_rel = relative_to(haar, t.box)
+        return apply_relative(t.fer_rel, t.box) if t.fer_rel is not None else fer_framing(t.box)
 
     def reset(self) -> None:
         """Forget every track (a scene cut, a camera reopened)."""
