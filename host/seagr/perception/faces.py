@@ -433,11 +433,12 @@ def fer_framing(box: Box) -> Box:
 class HaarFraming:
     """fer's own framing of a face found by BlazeFace: fer's Haar cascade and settings (scaleFactor
     1.1, minNeighbors 5) over the whole grayscale frame, but only at window sizes near the size
-    fer_framing predicts (0.75-1.45x), so it costs a few scales of the pyramid instead of all. The
-    window grid and scales are fer's, so the box is (nearly always) the one fer itself would crop.
+    fer_framing predicts (0.6-1.6x: the windows fer groups into its box), so it costs a few scales
+    of the pyramid instead of all. The window grid and scales are fer's, so the box is (nearly
+    always) the one fer itself would crop.
     """
 
-    def __init__(self, size_lo: float = 0.75, size_hi: float = 1.45) -> None:
+    def __init__(self, size_lo: float = 0.6, size_hi: float = 1.6) -> None:
         self.haar = HaarFaces(scale_factor=1.1, min_neighbors=5, min_size_px=50)
         self.size_lo, self.size_hi = size_lo, size_hi
 
