@@ -420,7 +420,8 @@ class Orchestrator:
         """The tracker's visitor (the face fitting the sonar's distance) once its decision is ready.
 
         Ready at once when the face has been followed long enough: its badge is decided, or it has
-        been in view track_settle_ms without one, and (with consent) emotion_frames are smoothed.
+        been in view track_settle_ms without any badge read on it (a badge read once and not yet
+        confirmed is waited for), and (with consent) emotion_frames are smoothed.
         Otherwise (a face only just seen) this waits for more frames, for the badge until the badge
         window closes and for the emotion until deadline_ms. No frames (no camera, or one that went
         away): None at once, the neutral greeting.
@@ -435,7 +436,8 @@ class Orchestrator:
             if not s.fresh and (self.frames.ended or now >= entered_ms + NO_FRAMES_WAIT_MS):
                 return s  # no frames: decide without badge or face
             followed_ms = (s.age_s if s.box is not None else s.frames_s) * 1000.0
-            badge_known = s.fresh and (s.badge_id is not None or followed_ms >= st.track_settle_ms)
+            badge_known = s.fresh and (s.badge_id is not None or
+                                       (followed_ms >= st.track_settle_ms and not s.pending_votes))
             emotion_known = not s.consent or s.emotion_frames >= st.emotion_frames
             if (badge_known or now >= badge_deadline) and (emotion_known or now >= deadline_ms):
                 return s

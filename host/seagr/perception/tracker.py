@@ -86,6 +86,7 @@ class VisitorState:
     faces: int  # faces in view
     off_body: dict[str, int]  # badge id -> frames it was seen on nobody's body (in the last 2 s)
     others: tuple[str, ...]  # badge ids worn by the other faces in view
+    pending_votes: int  # votes of the leading badge id while none has won yet (a badge being read)
     frames_s: float  # how long the tracker has been fed frames without a gap
     fresh: bool  # whether the last frame is recent (a camera that went away is not)
 
@@ -289,10 +290,13 @@ class VisitorTracker:
             off = {b: n for b, (n, last_s) in self.off_body.items() if now_s - last_s <= _OFF_BODY_RECENT_S}
             others = tuple(o.badge_id for o in live if o is not t and o.badge_id)
             if t is None:
-                return VisitorState(None, None, 0.0, None, 0, False, "unknown", 0, None, len(live), off, others,
+                return VisitorState(None, None, 0.0, None, 0, False, "unknown", 0, None, len(live), off, others, 0,
                                     frames_s, fresh)
+            ranked = t.vote.votes.most_common(1)
             votes = t.vote.votes.get(t.badge_id, 0) if t.badge_id else 0
+            pending = ranked[0][1] if (ranked and t.badge_id is None) else 0
             probs = t.smoother.probs if t.consent else None
             return VisitorState(t.box, t.id, t.age_s(now_s), t.badge_id, votes, t.consent,
                                 t.smoother.category() if t.consent else "unknown",
-                                t.emotion_frames if t.consent else 0, probs, len(live), off, others, frames_s, fresh)
+                                t.emotion_frames if t.consent else 0, probs, len(live), off, others, pending,
+                                frames_s, fresh)
