@@ -273,6 +273,47 @@ def agreement_bench(repeats: int) -> dict:
     return out
 
 
+def tracked_agreement_bench(frames_per_face: int = 10) -> dict:
+    """The tracker's own emotion framing (fer's Haar box looked up every 3rd analysis, kept relative
+    to the tracked box) against fer's own pipeline, frame by frame, on short videos: each LFW face
+    and expression frame drifting 2 px and growing 1 % a frame; and both pipelines' time per frame
+    (the tracker with badges off and consent for every face, so faces and emotion only)."""
+    fer = new_fer()
+    still = FaceDetector("blazeface", model="far", num_threads=1)
+    agree = both = 0
+    fer_ms, ours_ms = [], []
+    seen: list = []
+    model = EmotionModel(num_threads=1)
+    tracker = VisitorTracker(lambda badge_id: True, badges=False,
+                             face_probs=lambda f, b: seen.append((b, model.predict(f, b))) or seen[-1][1])
+    tracker.update(lfw_frames()[0][1], now_s=0.0)  # warm-up
+    for i, (_, first) in enumerate(lfw_frames() + expression_frames()):
+        if not still.detect(first):
+            continue
+        tracker.reset()
+        for k in range(frames_per_face):
+            m = np.float32([[1 + 0.01 * k, 0, 2 * k - 320 * 0.01 * k], [0, 1 + 0.01 * k, k - 240 * 0.01 * k]])
+            frame = cv2.warpAffine(first, m, (640, 480), borderMode=cv2.BORDER_REPLICATE)
+            t0 = time.perf_counter()
+            theirs = fer.detect_emotions(frame)
+            t1 = time.perf_counter()
+            n = len(seen)
+            tracker.update(frame, now_s=100.0 * i + k / 15)
+            t2 = time.perf_counter()
+            fer_ms.append((t1 - t0) * 1e3)
+            ours_ms.append((t2 - t1) * 1e3)
+            for box, probs in seen[n:]:
+                match = [t for t in theirs if _iou(tuple(int(v) for v in t["box"]), (box.x, box.y, box.w, box.h)) > 0.3]
+                if match and probs is not None:
+                    both += 1
+                    ref = coarse(np.array([match[0]["emotions"][e] for e in EMOTIONS]))
+                    agree += coarse(probs) == ref
+    return {"frames": len(fer_ms), "both_found": both, "agree": agree, "agreement": round(agree / max(both, 1), 3),
+            "fer": stats(fer_ms), "tracker_faces_and_emotion": stats(ours_ms),
+            "speed_ratio": round(float(np.median(fer_ms) / np.median(ours_ms)), 2),
+            "speed_ratio_mean": round(float(np.mean(fer_ms) / np.mean(ours_ms)), 2)}
+
+
 def far_face_bench() -> dict:
     """The smallest face found in a 640x480 frame: the astronaut, centred, ever smaller."""
     far = FaceDetector("blazeface", model="far", num_threads=1)
@@ -380,10 +421,16 @@ def main() -> int:
     tm = agreement["timing"]
     print(f"  overall agreement: fixed framing {agreement['overall_agreement_fer_framing'] * 100:.1f} %, fer's Haar "
           f"framing looked up {agreement['overall_agreement_haar_framing'] * 100:.1f} % (the tracker's: looked up every "
-          f"10th analysis), raw box {agreement['overall_agreement_raw_box'] * 100:.1f} %; side by side on these {tm['frames_timed']} frames: "
+          f"3rd analysis), raw box {agreement['overall_agreement_raw_box'] * 100:.1f} %; side by side on these {tm['frames_timed']} frames: "
           f"fer {tm['fer']['median_ms']} ms median")
     for name, s in tm["ours"].items():
         print(f"    {name}: {s['median_ms']} ms median, x{s['speed_ratio']} (x{s['speed_ratio_mean']} on the means)")
+    tracked = tracked_agreement_bench(4 if args.quick else 10)
+    print(f"  the tracker frame by frame on {tracked['frames']} frames of short videos of the same faces: same category "
+          f"{tracked['agree']}/{tracked['both_found']} ({tracked['agreement'] * 100:.1f} %); fer "
+          f"{tracked['fer']['median_ms']} ms, the tracker's faces + emotion {tracked['tracker_faces_and_emotion']['median_ms']} "
+          f"ms median: x{tracked['speed_ratio']} (x{tracked['speed_ratio_mean']} on the means)")
+    agreement["tracked"] = tracked
     far = far_face_bench()
     print(f"smallest face found in a 640x480 frame (astronaut centred): {far['smallest_face_px']}")
     track = tracker_bench(12.0 if args.quick else None)

@@ -13,7 +13,7 @@ Fed every camera frame (update), it keeps one Track per face in view. Per frame:
      be analysed (the operator's policy and the attendee's record); consent(None) answers for a
      face without a badge (True only under a signage policy);
   4. emotion: only for tracks with consent, fer's model on the face framed as fer frames it
-     (fer's own Haar box, looked up near the face every 10th analysis and kept relative to the
+     (fer's own Haar box, looked up near the face every 3rd analysis and kept relative to the
      tracked box; faces.fer_framing's fixed mapping until found), smoothed per track; a track's smoothing starts when its consent is given
      and is cleared whenever its badge (and so its consent) changes.
 A track not seen for lost_after_s is dropped. visitor(distance_mm) is the decision at zone entry:
@@ -42,7 +42,7 @@ _MATCH_MAX_SHIFT = 1.0   # a face moved by at most this many face widths between
 _MATCH_MAX_SCALE = 1.5   # ...and changed its size by at most this factor is the same track
 _DECIDED_VOTES = 3       # a badge seen in this many frames is settled: re-read only every _REREAD_EVERY frames
 _REREAD_EVERY = 5
-_REFRAME_EVERY = 10      # fer's own (Haar) framing of a consenting face is looked up again every 10 analyses
+_REFRAME_EVERY = 3       # fer's own (Haar) framing of a consenting face is looked up again every 3rd analysis
 _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
 
@@ -97,7 +97,7 @@ class VisitorTracker:
     def __init__(self, consent: Callable[[str | None], bool] | None = None, detector=None,
                  reader: BadgeReader | None = None, model: EmotionModel | None = None,
                  face_probs: Callable[[np.ndarray, Box], np.ndarray | None] | None = None,
-                 framing: str = "fer",
+                 framing: str = "fer", badges: bool = True,
                  fov_deg: float = DEFAULT_FOV_DEG, retry_budget_ms: float = 4.0, min_votes: int = 2,
                  emotion_window: int = 8, threshold: float = DEFAULT_THRESHOLD, lost_after_s: float = 0.7,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -113,6 +113,7 @@ class VisitorTracker:
             raise ValueError(f"framing must be 'fer' or 'none', got {framing!r}")
         self.face_probs = face_probs  # (frame, box framed for the model) -> probabilities
         self.framing = framing
+        self.badges = badges  # False: faces and emotion only (a signage policy's consent(None), benches)
         self._haar_framing = HaarFraming() if framing == "fer" else None
         self.fov_deg = fov_deg
         self.retry_budget_ms = retry_budget_ms
@@ -145,7 +146,7 @@ class VisitorTracker:
             self.frames += 1
             self._match(boxes, now_s)
             tracks = list(self.tracks)
-        badges = self._read_badges(frame, tracks)
+        badges = self._read_badges(frame, tracks) if self.badges else []
         with self._cond:
             self._assign(badges, tracks)
             for t in tracks:
