@@ -185,8 +185,17 @@ def still(frame: np.ndarray):
         time.sleep(1 / 15)
 
 
-def decide(perception, tmp_path, frame, distances_mm, watch_s: float = 1.2):
-    """An orchestrator watching frame for watch_s (people approaching), then a zone entered per distance."""
+def watched(orch, frames: int = 25, at_least_s: float = 1.2) -> None:
+    """Until the tracker has analysed `frames` frames and at least at_least_s have passed (people
+    approaching for about a second; counted in frames too, so a loaded machine gets as many)."""
+    t0 = time.monotonic()
+    while orch.tracker.frames < frames or time.monotonic() - t0 < at_least_s:
+        assert time.monotonic() - t0 < 30.0, "the tracker is not being fed"
+        time.sleep(0.05)
+
+
+def decide(perception, tmp_path, frame, distances_mm):
+    """An orchestrator watching frame for about a second (people approaching), then a zone entered per distance."""
     frames = LatestFrame(still(frame))
     peer = FirmwarePeer()
     log = InteractionLog(None)
@@ -195,7 +204,7 @@ def decide(perception, tmp_path, frame, distances_mm, watch_s: float = 1.2):
     link.open()
     try:
         orch = Orchestrator(link, frames, reg, Catalogue.default(), perception, log, Settings(), echo=lambda s: None)
-        time.sleep(watch_s)
+        watched(orch)
         decisions = [orch.greet_visitor(time.monotonic() * 1000.0, d) for d in distances_mm]
         orch.close()
     finally:
@@ -246,15 +255,22 @@ def test_greeting_goes_on_neutral_while_the_camera_is_away_and_uses_it_again_onc
         orch = Orchestrator(link, frames, registry(tmp_path), Catalogue.default(), perception, InteractionLog(None),
                             Settings(), echo=lambda s: None)
         video.rename(away)  # the open capture still plays the file; reopening it will fail
-        time.sleep(20 / 15 + 1.0)  # the file has ended and the tracker's last frame is stale
-        assert messages and "no frames" in messages[0]
+        t0 = time.monotonic()
+        while not messages:  # the file has ended and reopening it fails
+            assert time.monotonic() - t0 < 20.0
+            time.sleep(0.05)
+        time.sleep(1.0)  # the tracker's last frame is stale
+        assert "no frames" in messages[0]
         t0 = time.monotonic()
         gone = orch.greet_visitor(time.monotonic() * 1000.0)
         assert time.monotonic() - t0 < 0.5, "no waiting for a camera that is away"
         assert gone.outcome == "greeted" and gone.badge_hash is None and gone.selection.culture.id == 0
         away.rename(video)
-        time.sleep(1.2)
-        assert source.reopened == 1 and "reopened" in messages[-1]
+        t0 = time.monotonic()
+        while orch.tracker.visitor(None).badge_id is None:
+            assert time.monotonic() - t0 < 20.0, "the badge is read again once the camera is back"
+            time.sleep(0.05)
+        assert source.reopened >= 1 and any("reopened" in m for m in messages)
         back = orch.greet_visitor(time.monotonic() * 1000.0)
         assert back.selection.culture.key == "japan" and back.consent
         orch.close()

@@ -63,8 +63,9 @@ class Perception:
         from . import perception as per  # heavy: LiteRT, OpenCV, zxing-cpp
         self.per = per
         self.badges = per.BadgeReader(pattern=badge_pattern, formats=badge_formats or per.DEFAULT_FORMATS)
+        if detector not in per.DETECTORS:
+            raise ValueError(f"unknown face detector {detector!r}; choose one of {', '.join(per.DETECTORS)}")
         self.detector_kind = detector
-        self.detector = per.FaceDetector(detector)
         self.model = per.EmotionModel()
         self._model_lock = threading.Lock()  # one LiteRT interpreter, used by every tracker thread
 
@@ -78,15 +79,6 @@ class Perception:
         """The 7 emotion probabilities of one face box (already framed as fer frames faces)."""
         with self._model_lock:
             return self.model.predict(bgr, box)
-
-    def read_badges(self, bgr: np.ndarray) -> list[Any]:
-        """Every badge in a frame."""
-        return self.badges.read(bgr)
-
-    def visitor_probs(self, bgr: np.ndarray) -> np.ndarray | None:
-        """The visitor's 7 emotion probabilities in a frame, None without a face."""
-        box = self.per.pick_visitor(self.detector.detect(bgr), bgr.shape)
-        return None if box is None else self.model.predict(bgr, box)
 
 
 class LatestFrame:
