@@ -70,10 +70,16 @@ class Perception:
         self._model_lock = threading.Lock()  # one LiteRT interpreter, used by every tracker thread
 
     def track_detector(self) -> Any:
-        """A detector of its own for one tracker thread: BlazeFace over the whole frame and the centred crop the sonar looks at."""
+        """A detector of its own for one tracker thread (BlazeFace over the whole frame and the centred
+        crop the sonar looks at, in turn), warmed up so that the first real frame is not the slow one."""
         if self.detector_kind == "blazeface":
-            return self.per.FaceDetector("blazeface", model="far", num_threads=1, alternate=True)
-        return self.per.FaceDetector(self.detector_kind)
+            detector = self.per.FaceDetector("blazeface", model="far", num_threads=1, alternate=True)
+        else:
+            detector = self.per.FaceDetector(self.detector_kind)
+        blank = np.zeros((480, 640, 3), np.uint8)
+        detector.detect(blank)
+        detector.detect(blank)
+        return detector
 
     def face_probs(self, bgr: np.ndarray, box: Any) -> np.ndarray | None:
         """The 7 emotion probabilities of one face box (already framed as fer frames faces)."""
