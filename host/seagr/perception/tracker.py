@@ -13,9 +13,10 @@ Fed every camera frame (update), it keeps one Track per face in view. Per frame:
      be analysed (the operator's policy and the attendee's record); consent(None) answers for a
      face without a badge (True only under a signage policy);
   4. emotion: only for tracks with consent, fer's model on the face framed as fer frames it
-     (fer's own Haar box, looked up near the face every 3rd analysis and kept relative to the
-     tracked box; faces.fer_framing's fixed mapping until found), smoothed per track; a track's smoothing starts when its consent is given
-     and is cleared whenever its badge (and so its consent) changes.
+     (fer's own Haar box, looked up near the face every 3rd analysis, every 9th while the emotion
+     is clear, and kept relative to the tracked box; faces.fer_framing's fixed mapping until
+     found), smoothed per track; a track's smoothing starts when its consent is given and is
+     cleared whenever its badge (and so its consent) changes.
 A track not seen for lost_after_s is dropped. visitor(distance_mm) is the decision at zone entry:
 the track whose face size fits the sonar's distance (faces.pick_by_distance), with its badge,
 consent, emotion and age. Frames are never kept: only boxes, badge ids and probabilities.
@@ -32,7 +33,7 @@ import cv2
 import numpy as np
 
 from .badges import Badge, BadgeReader, BadgeVote, body_region, on_body
-from .emotion import DEFAULT_THRESHOLD, EmotionModel, EmotionSmoother
+from .emotion import DEFAULT_THRESHOLD, EmotionModel, EmotionSmoother, category_masses
 from .faces import (DEFAULT_FOV_DEG, Box, FaceDetector, HaarFraming, apply_relative, fer_framing, pick_by_distance,
                     relative_to)
 
@@ -42,7 +43,9 @@ _MATCH_MAX_SHIFT = 1.0   # a face moved by at most this many face widths between
 _MATCH_MAX_SCALE = 1.5   # ...and changed its size by at most this factor is the same track
 _DECIDED_VOTES = 3       # a badge seen in this many frames is settled: re-read only every _REREAD_EVERY frames
 _REREAD_EVERY = 5
-_REFRAME_EVERY = 3       # fer's own (Haar) framing of a consenting face is looked up again every 3rd analysis
+_REFRAME_EVERY = 3       # fer's own (Haar) framing of a consenting face is looked up again every 3rd analysis...
+_REFRAME_CLEAR = 9       # ...or only every 9th while its emotion is clear:
+_CLEAR_MASS = 0.8        # the winning coarse category had this share (the framing hardly changes it)
 _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
 
@@ -64,6 +67,7 @@ class Track:
     emotion_frames: int = 0  # frames analysed since consent (the smoother keeps the last window)
     retry_cursor: int = 0  # the badge retry this track's body region starts with on the next frame
     fer_rel: tuple[float, float, float] | None = None  # fer's Haar box relative to this face's box, when found
+    clear_mass: float = 0.0  # the winning coarse category's share in the last analysis
 
     def age_s(self, now_s: float) -> float:
         """How long this face has been followed."""
@@ -155,6 +159,7 @@ class VisitorTracker:
             if t.consent and t.last_s == now_s:
                 probs = self.face_probs(frame, self._framed(frame, t))
                 self.face_analyses += 1
+                t.clear_mass = max(category_masses(probs).values()) if probs is not None else 0.0
                 with self._cond:
                     if t.consent:
                         t.smoother.add(probs)
@@ -166,12 +171,14 @@ class VisitorTracker:
         """The track's face box framed as fer frames faces for its model.
 
         framing "fer": fer's own Haar box (HaarFraming) is looked up for the track's first analysis
-        and every _REFRAME_EVERY-th, and kept relative to the BlazeFace box in between; until one
-        is found, fer_framing's fixed mapping. "none": the box as it is (a Haar detector's own).
+        and every _REFRAME_EVERY-th (every _REFRAME_CLEAR-th while the last analysis was clear),
+        and kept relative to the BlazeFace box in between; until one is found, fer_framing's fixed
+        mapping. "none": the box as it is (a Haar detector's own).
         """
         if self._haar_framing is None:
             return t.box
-        if t.emotion_frames % _REFRAME_EVERY == 0:
+        every = _REFRAME_CLEAR if (t.clear_mass >= _CLEAR_MASS and t.fer_rel is not None) else _REFRAME_EVERY
+        if t.emotion_frames % every == 0:
             gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
             haar = self._haar_framing.frame(gray, t.box)
             if haar is not None:
