@@ -1,4 +1,4 @@
-# mk/perception.mk: the perception bench (faces + emotion latency at 640x480 per detector, badge decode rates).
+# mk/perception.mk: the perception bench (faces + emotion at 640x480 against fer, agreement with fer, smallest face, tracker CPU, badge decode rates).
 .PHONY: bench-perception
 BENCHES += bench-perception
 bench-perception: $(STAMP)

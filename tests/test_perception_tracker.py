@@ -300,3 +300,18 @@ def test_fers_own_framing_is_found_near_a_blazeface_box():
             assert found is not None and box_iou(found, match[0]) > 0.8, (found, match[0])
             checked += 1
     assert checked >= 4
+
+
+def test_far_faces_are_found_in_the_centred_crop():
+    from seagr.perception import FaceDetector
+    far = FaceDetector("blazeface", model="far", num_threads=1)
+    whole = FaceDetector("blazeface", model="full", num_threads=1)
+    for scale in (0.3, 0.25):  # faces of about 28 and 24 px: 3.5 m and more with a 60 degree camera
+        frame = scene_640x480(astronaut_bgr(), scale, int(320 - 224 * scale), int(240 - 113 * scale))
+        assert whole.detect(frame) == []
+        (face,) = far.detect(frame)
+        assert abs(face.centre[0] - 320) < 10 and abs(face.centre[1] - 240) < 10 and 18 <= face.h <= 36
+    # Alternating (as the tracker runs it): the whole frame, then the crop.
+    alternating = FaceDetector("blazeface", model="far", num_threads=1, alternate=True)
+    frame = scene_640x480(astronaut_bgr(), 0.3, int(320 - 224 * 0.3), int(240 - 113 * 0.3))
+    assert [len(alternating.detect(frame)) for _ in range(4)] == [0, 1, 0, 1]
