@@ -207,6 +207,7 @@ class Orchestrator:
                                             face_probs=p.face_probs, fov_deg=self.settings.camera_fov_deg,
                                             framing="none" if p.detector_kind == "haar" else "fer",
                                             threshold=self.settings.emotion_threshold,
+                                            min_votes=self.settings.badge_min_votes,
                                             emotion_window=self.settings.emotion_frames)
         self._tracker_stop = threading.Event()
         self._tracker_thread = threading.Thread(target=self._feed_tracker, name="seagr-tracker", daemon=True)
@@ -369,7 +370,8 @@ class Orchestrator:
                                "attendee record" if attendee is not None else "no record: no consent"))
         emotion, faces, probs = "unknown", 0, None
         if consent and state is not None and state.consent and state.emotion_frames:
-            emotion, faces, probs = state.emotion, state.emotion_frames, state.probs
+            # the smoothed mean of the last emotion_frames analyses of this face
+            emotion, faces, probs = state.emotion, min(state.emotion_frames, st.emotion_frames), state.probs
         aff = affect(emotion)
         self.log.write("emotion", category=emotion, faces=faces, analysed=consent,
                        probs=None if probs is None else [round(float(p), 4) for p in probs])
@@ -421,8 +423,8 @@ class Orchestrator:
         been in view track_settle_ms without any badge read on it (a badge read once and not yet
         confirmed is waited for), and (with consent) emotion_frames are smoothed.
         Otherwise (a face only just seen) this waits for more frames, for the badge until the badge
-        window closes and for the emotion until deadline_ms. No frames (no camera, or one that went
-        away): None at once, the neutral greeting.
+        window closes and for the emotion until deadline_ms. No recent frame (a camera that went
+        away): the stale state, with no face, after at most NO_FRAMES_WAIT_MS; no camera at all: None.
         """
         if self.tracker is None:
             return None
