@@ -336,8 +336,9 @@ def far_face_bench() -> dict:
 
 def tracker_bench(seconds: float | None = None) -> dict:
     """The tracker fed the demo scene at 15 fps (visitors walking up with QR badges, one consenting)
-    plus a bystander with a badge standing at the side: CPU seconds of the analysing thread per
-    second of video, and whether the decision was ready at each zone entry."""
+    plus a bystander with a badge standing at the side: CPU seconds (all of the process's threads
+    while the tracker analyses a frame; the scene is drawn outside) per second of video, and
+    whether the decision was ready at each zone entry."""
     from seagr.scene import demo_scene
     scene = demo_scene()
     bystander = cv2.resize(camera_bgr(), None, fx=0.35, fy=0.35, interpolation=cv2.INTER_AREA)
@@ -352,9 +353,9 @@ def tracker_bench(seconds: float | None = None) -> dict:
         t_ms = 1000 + i * 1000 / 15
         frame = scene.render(t_ms)
         frame[300:300 + bystander.shape[0], 20:20 + bystander.shape[1]] = bystander
-        c0 = time.thread_time()
+        c0 = time.process_time()  # the whole process: LiteRT, zxing-cpp and OpenCV's worker threads too
         tracker.update(frame, now_s=t_ms / 1000)
-        cpu += time.thread_time() - c0
+        cpu += time.process_time() - c0
         d_mm, who = scene.distance_at(t_ms)
         inside = d_mm is not None and 500 <= d_mm <= 2500
         in_zone_since = (in_zone_since or t_ms) if inside else None
