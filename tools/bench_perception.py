@@ -18,6 +18,7 @@ from perception_support import (DEGRADATIONS, astronaut_bgr, badge_frame, badge_
                                 code_modules, expression_frames, new_fer, render_code, scene_640x480)
 from seagr.perception import (EMOTIONS, Box, BadgeReader, EmotionModel, FaceDetector, VisitorTracker,  # noqa: E402
                               coarse, fer_framing)
+from seagr.perception.faces import HaarFraming  # noqa: E402
 
 FER_REFERENCE_MS = 31.9  # fer's FER(mtcnn=False).detect_emotions, median, on the machine the DESIGN names
 
@@ -221,10 +222,16 @@ def agreement_bench(repeats: int) -> dict:
     detector = FaceDetector("blazeface", model="far", num_threads=1)  # whole frame and crop on every frame
     tracking = FaceDetector("blazeface", model="far", num_threads=1, alternate=True)  # as the tracker runs it
     model = EmotionModel(num_threads=1)
+    haar_framing = HaarFraming()
+
+    def haar_framed(frame, b):
+        """fer's own Haar box near the BlazeFace box, else the fixed mapping."""
+        return haar_framing.frame(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), b) or fer_framing(b)
+
     out: dict = {}
     all_frames = []
     for name, frames in sets.items():
-        both = framed = raw = 0
+        both = framed = raw = haar = 0
         cats: dict[str, int] = {}
         for _, frame in frames:
             theirs = fer.detect_emotions(frame)
@@ -239,27 +246,72 @@ def agreement_bench(repeats: int) -> dict:
             both += 1
             framed += coarse(model.predict(frame, fer_framing(b))) == ref
             raw += coarse(model.predict(frame, b)) == ref
+            haar += coarse(model.predict(frame, haar_framed(frame, b))) == ref
         out[name] = {"frames": len(frames), "both_found": both, "fer_categories": cats,
-                     "agree_fer_framing": framed, "agree_raw_blazeface_box": raw}
+                     "agree_fer_framing": framed, "agree_raw_blazeface_box": raw, "agree_haar_framing": haar}
         all_frames += [f for _, f in frames]
     per_set = list(out.values())
     total = sum(v["both_found"] for v in per_set)
     out["overall_agreement_fer_framing"] = round(sum(v["agree_fer_framing"] for v in per_set) / max(total, 1), 3)
     out["overall_agreement_raw_box"] = round(sum(v["agree_raw_blazeface_box"] for v in per_set) / max(total, 1), 3)
+    out["overall_agreement_haar_framing"] = round(sum(v["agree_haar_framing"] for v in per_set) / max(total, 1), 3)
     both_name = "blazeface far (whole + crop every frame) + fer framing"
     alt_name = "blazeface far (whole/crop alternating, as tracked) + fer framing"
+    haar_name = "blazeface far (alternating) + fer's Haar framing looked up on every frame"
     pipelines = {FER_NAME: fer.detect_emotions,
                  both_name: lambda f: [model.predict(f, fer_framing(b)) for b in detector.detect(f)],
-                 alt_name: lambda f: [model.predict(f, fer_framing(b)) for b in tracking.detect(f)]}
+                 alt_name: lambda f: [model.predict(f, fer_framing(b)) for b in tracking.detect(f)],
+                 haar_name: lambda f: [model.predict(f, haar_framed(f, b)) for b in tracking.detect(f)]}
     times, _ = interleaved(pipelines, all_frames, repeats)
     fer_s = stats(times[FER_NAME])
     out["timing"] = {"fer": fer_s, "frames_timed": len(all_frames), "ours": {}}
-    for name in (both_name, alt_name):
+    for name in (both_name, alt_name, haar_name):
         s = stats(times[name])
         s["speed_ratio"] = round(fer_s["median_ms"] / s["median_ms"], 2)
         s["speed_ratio_mean"] = round(float(np.mean(times[FER_NAME]) / np.mean(times[name])), 2)
         out["timing"]["ours"][name] = s
     return out
+
+
+def tracked_agreement_bench(frames_per_face: int = 10) -> dict:
+    """The tracker's own emotion framing (fer's Haar box looked up every 3rd analysis, kept relative
+    to the tracked box) against fer's own pipeline, frame by frame, on short videos: each LFW face
+    and expression frame drifting 2 px and growing 1 % a frame; and both pipelines' time per frame
+    (the tracker with badges off and consent for every face, so faces and emotion only)."""
+    fer = new_fer()
+    still = FaceDetector("blazeface", model="far", num_threads=1)
+    agree = both = 0
+    fer_ms, ours_ms = [], []
+    seen: list = []
+    model = EmotionModel(num_threads=1)
+    tracker = VisitorTracker(lambda badge_id: True, badges=False,
+                             face_probs=lambda f, b: seen.append((b, model.predict(f, b))) or seen[-1][1])
+    tracker.update(lfw_frames()[0][1], now_s=0.0)  # warm-up
+    for i, (_, first) in enumerate(lfw_frames() + expression_frames()):
+        if not still.detect(first):
+            continue
+        tracker.reset()
+        for k in range(frames_per_face):
+            m = np.float32([[1 + 0.01 * k, 0, 2 * k - 320 * 0.01 * k], [0, 1 + 0.01 * k, k - 240 * 0.01 * k]])
+            frame = cv2.warpAffine(first, m, (640, 480), borderMode=cv2.BORDER_REPLICATE)
+            t0 = time.perf_counter()
+            theirs = fer.detect_emotions(frame)
+            t1 = time.perf_counter()
+            n = len(seen)
+            tracker.update(frame, now_s=100.0 * i + k / 15)
+            t2 = time.perf_counter()
+            fer_ms.append((t1 - t0) * 1e3)
+            ours_ms.append((t2 - t1) * 1e3)
+            for box, probs in seen[n:]:
+                match = [t for t in theirs if _iou(tuple(int(v) for v in t["box"]), (box.x, box.y, box.w, box.h)) > 0.3]
+                if match and probs is not None:
+                    both += 1
+                    ref = coarse(np.array([match[0]["emotions"][e] for e in EMOTIONS]))
+                    agree += coarse(probs) == ref
+    return {"frames": len(fer_ms), "both_found": both, "agree": agree, "agreement": round(agree / max(both, 1), 3),
+            "fer": stats(fer_ms), "tracker_faces_and_emotion": stats(ours_ms),
+            "speed_ratio": round(float(np.median(fer_ms) / np.median(ours_ms)), 2),
+            "speed_ratio_mean": round(float(np.mean(fer_ms) / np.mean(ours_ms)), 2)}
 
 
 def far_face_bench() -> dict:
@@ -284,8 +336,9 @@ def far_face_bench() -> dict:
 
 def tracker_bench(seconds: float | None = None) -> dict:
     """The tracker fed the demo scene at 15 fps (visitors walking up with QR badges, one consenting)
-    plus a bystander with a badge standing at the side: CPU seconds of the analysing thread per
-    second of video, and whether the decision was ready at each zone entry."""
+    plus a bystander with a badge standing at the side: CPU seconds (all of the process's threads
+    while the tracker analyses a frame; the scene is drawn outside) per second of video, and
+    whether the decision was ready at each zone entry."""
     from seagr.scene import demo_scene
     scene = demo_scene()
     bystander = cv2.resize(camera_bgr(), None, fx=0.35, fy=0.35, interpolation=cv2.INTER_AREA)
@@ -300,9 +353,9 @@ def tracker_bench(seconds: float | None = None) -> dict:
         t_ms = 1000 + i * 1000 / 15
         frame = scene.render(t_ms)
         frame[300:300 + bystander.shape[0], 20:20 + bystander.shape[1]] = bystander
-        c0 = time.thread_time()
+        c0 = time.process_time()  # the whole process: LiteRT, zxing-cpp and OpenCV's worker threads too
         tracker.update(frame, now_s=t_ms / 1000)
-        cpu += time.thread_time() - c0
+        cpu += time.process_time() - c0
         d_mm, who = scene.distance_at(t_ms)
         inside = d_mm is not None and 500 <= d_mm <= 2500
         in_zone_since = (in_zone_since or t_ms) if inside else None
@@ -364,13 +417,21 @@ def main() -> int:
         if isinstance(v, dict) and "both_found" in v:
             print(f"  {name}: both found {v['both_found']}/{v['frames']}, fer says {v['fer_categories']}; "
                   f"same category {v['agree_fer_framing']}/{v['both_found']} framed, "
-                  f"{v['agree_raw_blazeface_box']}/{v['both_found']} with the raw BlazeFace box")
+                  f"{v['agree_raw_blazeface_box']}/{v['both_found']} with the raw BlazeFace box, "
+                  f"{v['agree_haar_framing']}/{v['both_found']} with fer's Haar framing looked up")
     tm = agreement["timing"]
-    print(f"  overall agreement {agreement['overall_agreement_fer_framing'] * 100:.1f} % (raw box "
-          f"{agreement['overall_agreement_raw_box'] * 100:.1f} %); side by side on these {tm['frames_timed']} frames: "
+    print(f"  overall agreement: fixed framing {agreement['overall_agreement_fer_framing'] * 100:.1f} %, fer's Haar "
+          f"framing looked up {agreement['overall_agreement_haar_framing'] * 100:.1f} % (the tracker's: looked up every "
+          f"3rd analysis), raw box {agreement['overall_agreement_raw_box'] * 100:.1f} %; side by side on these {tm['frames_timed']} frames: "
           f"fer {tm['fer']['median_ms']} ms median")
     for name, s in tm["ours"].items():
         print(f"    {name}: {s['median_ms']} ms median, x{s['speed_ratio']} (x{s['speed_ratio_mean']} on the means)")
+    tracked = tracked_agreement_bench(4 if args.quick else 10)
+    print(f"  the tracker frame by frame on {tracked['frames']} frames of short videos of the same faces: same category "
+          f"{tracked['agree']}/{tracked['both_found']} ({tracked['agreement'] * 100:.1f} %); fer "
+          f"{tracked['fer']['median_ms']} ms, the tracker's faces + emotion {tracked['tracker_faces_and_emotion']['median_ms']} "
+          f"ms median: x{tracked['speed_ratio']} (x{tracked['speed_ratio_mean']} on the means)")
+    agreement["tracked"] = tracked
     far = far_face_bench()
     print(f"smallest face found in a 640x480 frame (astronaut centred): {far['smallest_face_px']}")
     track = tracker_bench(12.0 if args.quick else None)

@@ -68,35 +68,32 @@ class Perception:
         from . import perception as per  # heavy: LiteRT, OpenCV, zxing-cpp
         self.per = per
         self.badges = per.BadgeReader(pattern=badge_pattern, formats=badge_formats or per.DEFAULT_FORMATS)
+        if detector not in per.DETECTORS:
+            raise ValueError(f"unknown face detector {detector!r}; choose one of {', '.join(per.DETECTORS)}")
         self.detector_kind = detector
-        self.detector = per.FaceDetector(detector)
         self.model = per.EmotionModel()
         self._model_lock = threading.Lock()  # one LiteRT interpreter, used by every tracker thread
 
     def track_detector(self) -> Any:
-        """A detector of its own for one tracker thread: BlazeFace over the whole frame and the centred crop the sonar looks at."""
+        """A detector of its own for one tracker thread (BlazeFace over the whole frame and the centred
+        crop the sonar looks at, in turn), warmed up so that the first real frame is not the slow one."""
         if self.detector_kind == "blazeface":
-            return self.per.FaceDetector("blazeface", model="far", num_threads=1, alternate=True)
-        return self.per.FaceDetector(self.detector_kind)
+            detector = self.per.FaceDetector("blazeface", model="far", num_threads=1, alternate=True)
+        else:
+            detector = self.per.FaceDetector(self.detector_kind)
+        blank = np.zeros((480, 640, 3), np.uint8)
+        detector.detect(blank)
+        detector.detect(blank)
+        return detector
 
     def face_probs(self, bgr: np.ndarray, box: Any) -> np.ndarray | None:
-        """The 7 emotion probabilities of one face, framed as fer frames faces (BlazeFace boxes remapped)."""
-        framed = box if self.detector_kind == "haar" else self.per.fer_framing(box)
+        """The 7 emotion probabilities of one face box (already framed as fer frames faces)."""
         with self._model_lock:
-            return self.model.predict(bgr, framed)
+            return self.model.predict(bgr, box)
 
     def close(self) -> None:
         """Release the zxing-cpp and LiteRT objects now, not at interpreter exit (where nanobind reports them leaked)."""
         self.badges = self.detector = self.model = None
-
-    def read_badges(self, bgr: np.ndarray) -> list[Any]:
-        """Every badge in a frame."""
-        return self.badges.read(bgr)
-
-    def visitor_probs(self, bgr: np.ndarray) -> np.ndarray | None:
-        """The visitor's 7 emotion probabilities in a frame, None without a face."""
-        box = self.per.pick_visitor(self.detector.detect(bgr), bgr.shape)
-        return None if box is None else self.model.predict(bgr, box)
 
 
 class LatestFrame:
@@ -228,7 +225,9 @@ class Orchestrator:
         p = self.perception
         self.tracker = p.per.VisitorTracker(self._consent_for_badge, detector=p.track_detector(), reader=p.badges,
                                             face_probs=p.face_probs, fov_deg=self.settings.camera_fov_deg,
+                                            framing="none" if p.detector_kind == "haar" else "fer",
                                             threshold=self.settings.emotion_threshold,
+                                            min_votes=self.settings.badge_min_votes,
                                             emotion_window=self.settings.emotion_frames)
         self._tracker_stop = threading.Event()
         self._tracker_thread = threading.Thread(target=self._feed_tracker, name="seagr-tracker", daemon=True)
@@ -411,7 +410,8 @@ class Orchestrator:
         self.publish(R.ConsentDecided(policy=st.face_policy, consent=consent, source=source))
         faces, probs = 0, None
         if consent and state is not None and state.consent and state.emotion_frames:
-            faces, probs = state.emotion_frames, state.probs
+            # the smoothed mean of the last emotion_frames analyses of this face
+            faces, probs = min(state.emotion_frames, st.emotion_frames), state.probs
         d = decide(attendee, st.face_policy, probs, self.catalogue, st.venue_language, st.emotion_threshold, faces, bh)
         if self.venue is not None and badge_id:
             greeted_by = self.venue.returning(badge_id, bh)
@@ -447,10 +447,11 @@ class Orchestrator:
         """The tracker's visitor (the face fitting the sonar's distance) once its decision is ready.
 
         Ready at once when the face has been followed long enough: its badge is decided, or it has
-        been in view track_settle_ms without one, and (with consent) emotion_frames are smoothed.
+        been in view track_settle_ms without any badge read on it (a badge read once and not yet
+        confirmed is waited for), and (with consent) emotion_frames are smoothed.
         Otherwise (a face only just seen) this waits for more frames, for the badge until the badge
-        window closes and for the emotion until deadline_ms. No frames (no camera, or one that went
-        away): None at once, the neutral greeting.
+        window closes and for the emotion until deadline_ms. No recent frame (a camera that went
+        away): the stale state, with no face, after at most NO_FRAMES_WAIT_MS; no camera at all: None.
         """
         if self.tracker is None:
             return None
@@ -462,7 +463,8 @@ class Orchestrator:
             if not s.fresh and (self.frames.ended or now >= entered_ms + NO_FRAMES_WAIT_MS):
                 return s  # no frames: decide without badge or face
             followed_ms = (s.age_s if s.box is not None else s.frames_s) * 1000.0
-            badge_known = s.fresh and (s.badge_id is not None or followed_ms >= st.track_settle_ms)
+            badge_known = s.fresh and (s.badge_id is not None or
+                                       (followed_ms >= st.track_settle_ms and not s.pending_votes))
             emotion_known = not s.consent or s.emotion_frames >= st.emotion_frames
             if (badge_known or now >= badge_deadline) and (emotion_known or now >= deadline_ms):
                 return s

@@ -13,8 +13,10 @@ Fed every camera frame (update), it keeps one Track per face in view. Per frame:
      be analysed (the operator's policy and the attendee's record); consent(None) answers for a
      face without a badge (True only under a signage policy);
   4. emotion: only for tracks with consent, fer's model on the face framed as fer frames it
-     (faces.fer_framing), smoothed per track; a track's smoothing starts when its consent is given
-     and is cleared whenever its badge (and so its consent) changes.
+     (fer's own Haar box, looked up near the face every 3rd analysis, every 9th while the emotion
+     is clear, and kept relative to the tracked box; faces.fer_framing's fixed mapping until
+     found), smoothed per track; a track's smoothing starts when its consent is given and is
+     cleared whenever its badge (and so its consent) changes.
 A track not seen for lost_after_s is dropped. visitor(distance_mm) is the decision at zone entry:
 the track whose face size fits the sonar's distance (faces.pick_by_distance), with its badge,
 consent, emotion and age. Frames are never kept: only boxes, badge ids and probabilities.
@@ -27,11 +29,13 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+import cv2
 import numpy as np
 
 from .badges import Badge, BadgeReader, BadgeVote, body_region, on_body
-from .emotion import DEFAULT_THRESHOLD, EmotionModel, EmotionSmoother
-from .faces import DEFAULT_FOV_DEG, Box, FaceDetector, fer_framing, pick_by_distance
+from .emotion import DEFAULT_THRESHOLD, EmotionModel, EmotionSmoother, category_masses
+from .faces import (DEFAULT_FOV_DEG, Box, FaceDetector, HaarFraming, apply_relative, fer_framing, pick_by_distance,
+                    relative_to)
 
 __all__ = ["Track", "VisitorState", "VisitorTracker"]
 
@@ -39,6 +43,9 @@ _MATCH_MAX_SHIFT = 1.0   # a face moved by at most this many face widths between
 _MATCH_MAX_SCALE = 1.5   # ...and changed its size by at most this factor is the same track
 _DECIDED_VOTES = 3       # a badge seen in this many frames is settled: re-read only every _REREAD_EVERY frames
 _REREAD_EVERY = 5
+_REFRAME_EVERY = 3       # fer's own (Haar) framing of a consenting face is looked up again every 3rd analysis...
+_REFRAME_CLEAR = 9       # ...or only every 9th while its emotion is clear:
+_CLEAR_MASS = 0.8        # the winning coarse category had this share (the framing hardly changes it)
 _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
 
@@ -59,6 +66,8 @@ class Track:
     smoother: EmotionSmoother = field(default_factory=EmotionSmoother)
     emotion_frames: int = 0  # frames analysed since consent (the smoother keeps the last window)
     retry_cursor: int = 0  # the badge retry this track's body region starts with on the next frame
+    fer_rel: tuple[float, float, float] | None = None  # fer's Haar box relative to this face's box, when found
+    clear_mass: float = 0.0  # the winning coarse category's share in the last analysis
 
     def age_s(self, now_s: float) -> float:
         """How long this face has been followed."""
@@ -81,6 +90,7 @@ class VisitorState:
     faces: int  # faces in view
     off_body: dict[str, int]  # badge id -> frames it was seen on nobody's body (in the last 2 s)
     others: tuple[str, ...]  # badge ids worn by the other faces in view
+    pending_votes: int  # votes of the leading badge id while none has won yet (a badge being read)
     frames_s: float  # how long the tracker has been fed frames without a gap
     fresh: bool  # whether the last frame is recent (a camera that went away is not)
 
@@ -91,6 +101,7 @@ class VisitorTracker:
     def __init__(self, consent: Callable[[str | None], bool] | None = None, detector=None,
                  reader: BadgeReader | None = None, model: EmotionModel | None = None,
                  face_probs: Callable[[np.ndarray, Box], np.ndarray | None] | None = None,
+                 framing: str = "fer", badges: bool = True,
                  fov_deg: float = DEFAULT_FOV_DEG, retry_budget_ms: float = 4.0, min_votes: int = 2,
                  emotion_window: int = 8, threshold: float = DEFAULT_THRESHOLD, lost_after_s: float = 0.7,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -101,9 +112,13 @@ class VisitorTracker:
                                           retries=True, retry_budget_ms=retry_budget_ms)
         self._whole_reader = BadgeReader(pattern=self.reader.pattern, formats=self.reader.formats, retries=False)
         if face_probs is None:
-            emotion_model = model if model is not None else EmotionModel()
-            face_probs = lambda frame, box: emotion_model.predict(frame, fer_framing(box))  # noqa: E731
-        self.face_probs = face_probs
+            face_probs = (model if model is not None else EmotionModel()).predict
+        if framing not in ("fer", "none"):
+            raise ValueError(f"framing must be 'fer' or 'none', got {framing!r}")
+        self.face_probs = face_probs  # (frame, box framed for the model) -> probabilities
+        self.framing = framing
+        self.badges = badges  # False: faces and emotion only (a signage policy's consent(None), benches)
+        self._haar_framing = HaarFraming() if framing == "fer" else None
         self.fov_deg = fov_deg
         self.retry_budget_ms = retry_budget_ms
         self.min_votes = min_votes
@@ -136,7 +151,7 @@ class VisitorTracker:
             self.frames += 1
             self._match(boxes, now_s)
             tracks = list(self.tracks)
-        badges = self._read_badges(frame, tracks)
+        badges = self._read_badges(frame, tracks) if self.badges else []
         with self._cond:
             self._assign(badges, tracks)
             self.badge_boxes = [(b.box, any(on_body(b.box, t.box) for t in tracks)) for b in badges]
@@ -144,14 +159,33 @@ class VisitorTracker:
                 self._settle_consent(t)
         for t in tracks:
             if t.consent and t.last_s == now_s:
-                probs = self.face_probs(frame, t.box)
+                probs = self.face_probs(frame, self._framed(frame, t))
                 self.face_analyses += 1
+                t.clear_mass = max(category_masses(probs).values()) if probs is not None else 0.0
                 with self._cond:
                     if t.consent:
                         t.smoother.add(probs)
                         t.emotion_frames += probs is not None
         with self._cond:
             self._cond.notify_all()
+
+    def _framed(self, frame: np.ndarray, t: Track) -> Box:
+        """The track's face box framed as fer frames faces for its model.
+
+        framing "fer": fer's own Haar box (HaarFraming) is looked up for the track's first analysis
+        and every _REFRAME_EVERY-th (every _REFRAME_CLEAR-th while the last analysis was clear),
+        and kept relative to the BlazeFace box in between; until one is found, fer_framing's fixed
+        mapping. "none": the box as it is (a Haar detector's own).
+        """
+        if self._haar_framing is None:
+            return t.box
+        every = _REFRAME_CLEAR if (t.clear_mass >= _CLEAR_MASS and t.fer_rel is not None) else _REFRAME_EVERY
+        if t.emotion_frames % every == 0:
+            gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+            haar = self._haar_framing.frame(gray, t.box)
+            if haar is not None:
+                t.fer_rel = relative_to(haar, t.box)
+        return apply_relative(t.fer_rel, t.box) if t.fer_rel is not None else fer_framing(t.box)
 
     def reset(self) -> None:
         """Forget every track (a scene cut, a camera reopened)."""
@@ -275,10 +309,13 @@ class VisitorTracker:
             off = {b: n for b, (n, last_s) in self.off_body.items() if now_s - last_s <= _OFF_BODY_RECENT_S}
             others = tuple(o.badge_id for o in live if o is not t and o.badge_id)
             if t is None:
-                return VisitorState(None, None, 0.0, None, 0, False, "unknown", 0, None, len(live), off, others,
+                return VisitorState(None, None, 0.0, None, 0, False, "unknown", 0, None, len(live), off, others, 0,
                                     frames_s, fresh)
+            ranked = t.vote.votes.most_common(1)
             votes = t.vote.votes.get(t.badge_id, 0) if t.badge_id else 0
+            pending = ranked[0][1] if (ranked and t.badge_id is None) else 0
             probs = t.smoother.probs if t.consent else None
             return VisitorState(t.box, t.id, t.age_s(now_s), t.badge_id, votes, t.consent,
                                 t.smoother.category() if t.consent else "unknown",
-                                t.emotion_frames if t.consent else 0, probs, len(live), off, others, frames_s, fresh)
+                                t.emotion_frames if t.consent else 0, probs, len(live), off, others, pending,
+                                frames_s, fresh)
