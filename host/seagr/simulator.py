@@ -89,11 +89,14 @@ class Simulator:
     def _read_stdout(self) -> None:
         """Collect the simulator's later stdout lines (trace and ERR)."""
         assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            with self._lock:
-                self.lines.append(line.rstrip("\n"))
-            if self._on_line is not None:
-                self._on_line(line.rstrip("\n"))
+        try:
+            for line in self.proc.stdout:
+                with self._lock:
+                    self.lines.append(line.rstrip("\n"))
+                if self._on_line is not None:
+                    self._on_line(line.rstrip("\n"))
+        except (OSError, ValueError):
+            return  # stop() closed the pipe: the process has ended
 
     def _read_stderr(self) -> None:
         """Keep the simulator's stderr lines (so a chatty simulator never blocks on a full pipe)."""
@@ -133,6 +136,8 @@ class Simulator:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout_s)
+        if hasattr(self, "_reader"):
+            self._reader.join(1.0)  # the process has ended: its reader sees end of file and returns
         if hasattr(self, "_err_reader"):
             self._err_reader.join(1.0)
             with self._lock:
