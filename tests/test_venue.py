@@ -495,3 +495,49 @@ def test_greeted_today_starts_again_at_midnight(tmp_path, broker, monkeypatch):
     watcher.disconnect()
     a.close()
     b.close()
+
+
+def test_the_console_shows_the_venue_when_run_has_both(tmp_path, broker, frames):
+    import http.client
+    import re
+    from hostproc import Host
+    login = ["--mqtt", broker.tls_url, "--venue", "hall-1", "--mqtt-user", mosquitto.USER,
+             "--mqtt-password-file", str(broker.password_file), "--mqtt-ca", str(broker.ca)]
+
+    def get(port: int, path: str) -> tuple[int, bytes]:
+        """One GET to the console on loopback."""
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        try:
+            conn.request("GET", path)
+            r = conn.getresponse()
+            return r.status, r.read()
+        finally:
+            conn.close()
+
+    with Simulator("native", reset_on_open=False) as sim:
+        run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log-dir", tmp_path / "logs",
+                   *login, "--robot-id", "desk", "--console", "127.0.0.1:0")
+        try:
+            line = run.wait_for("console on http://127.0.0.1:")
+            port = int(re.search(r"console on http://127\.0\.0\.1:(\d+)/", line).group(1))
+            run.wait_for("run: link up")
+            status, body = get(port, "/")
+            assert status == 200 and b'href="/venue"' in body, "the venue page is in the navigation"
+            status, body = get(port, "/venue")
+            assert status == 200 and b"SEAGR venue" in body
+            deadline = time.monotonic() + 15.0
+            view: dict = {}
+            while time.monotonic() < deadline:
+                status, body = get(port, "/api/venue")
+                assert status == 200
+                view = json.loads(body)
+                if any(r["robot"] == "desk" and r["online"] for r in view["robots"]):
+                    break
+                time.sleep(0.3)
+            assert view["venue"] == "hall-1" and "error" not in view, view
+            assert any(r["robot"] == "desk" and r["online"] for r in view["robots"]), view
+            run.proc.send_signal(signal.SIGINT)
+            assert run.finish() == 0
+            assert "Traceback" not in run.output()
+        finally:
+            run.close()

@@ -186,9 +186,13 @@ def _greet(args, inputs, source, perception, settings) -> int:
         except SpeechError as exc:
             print(f"run: speech off: {exc}")
     bridge = _venue_bridge(args, log_path, log_dir)
+    hooks = list(args.hooks)
+    if bridge is not None:
+        from ..console.venue_page import add_venue_page
+        hooks += add_venue_page(hooks, bridge.cfg)  # --console with --mqtt: the console shows the venue too
     frames = LatestFrame(source, pace_fps=args.video_fps if args.video else 0.0)
     session = Session("run", Link(args.port), inputs, log, frames=frames, perception=perception, speaker=speaker,
-                      on_exit=args.on_exit, hooks=args.hooks, venue=bridge)
+                      on_exit=args.on_exit, hooks=hooks, venue=bridge)
     if args.minutes:
         timer = threading.Timer(args.minutes * 60.0, session.stop.set)
         timer.daemon = True
