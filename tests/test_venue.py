@@ -15,7 +15,7 @@ import pytest
 import mosquitto
 from seagr import _protocol as P
 from seagr import records as R
-from seagr.culture import Catalogue
+from seagr.culture import Catalogue, CatalogueError
 from seagr.interaction_log import InteractionLog
 from seagr.link import Link
 from seagr.orchestrator import Settings
@@ -203,6 +203,22 @@ def test_welcome_back_phrase_in_the_visitors_language():
         again = cat.welcome_back(first, "entrance")
         assert again.phrase == phrase and again.culture == first.culture and again.gesture == first.gesture
         assert "returning: greeted today by robot entrance" in again.reason
+
+
+def test_a_venue_file_sets_the_welcome_back_phrases_and_bad_ones_are_named(tmp_path):
+    venue = tmp_path / "venue.toml"
+    venue.write_text('[welcome_back]\nde = "Schön, dass Sie wieder da sind"\n', encoding="utf-8")
+    cat = Catalogue.default().extend(venue)
+    for country, language, phrase in [("DE", "de", "Schön, dass Sie wieder da sind"), ("FR", "fr", "Bon retour")]:
+        attendee = SimpleNamespace(nationality=country, greeting_preference=None, preferred_language=language)
+        assert cat.welcome_back(cat.select(attendee, "en"), "entrance").phrase == phrase
+    assert Catalogue.default().welcome["de"] == "Willkommen zurück", "the catalogue itself is unchanged"
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[welcome_back]\nde = "Hallo\\u0007"\nxx_1 = ""\n', encoding="utf-8")
+    with pytest.raises(CatalogueError) as err:
+        Catalogue.default().extend(bad)
+    assert f"{bad}: welcome_back.de: control character" in str(err.value)
+    assert f"{bad}: welcome_back.xx_1: must be a non-empty string" in str(err.value)
 
 
 def session_for(sim: Simulator, bridge: VenueBridge | None, name: str) -> Session:

@@ -63,6 +63,7 @@ def load(schema_path: Path = SCHEMA, cultures_path: Path = CULTURES) -> dict:
         "enums": enums,
         "messages": schema["message"],
         "cultures": cultures["culture"],
+        "welcome_back": cultures.get("welcome_back", {}),
         "hash": int.from_bytes(hashlib.sha256(canonical).digest()[:4], "big"),
     }
     validate(model)
@@ -168,6 +169,9 @@ def validate(model: dict) -> None:
     for kind, enum in model["event_detail"].items():
         if kind not in kinds or enum not in enums:
             raise SchemaError(f"event_detail.{kind}: unknown event kind or enum {enum}")
+    welcome = model["welcome_back"]
+    if "en" not in welcome or not all(isinstance(k, str) and isinstance(v, str) and v.strip() for k, v in welcome.items()):
+        raise SchemaError("cultures.toml [welcome_back]: needs an \"en\" phrase, and language = \"phrase\" entries only")
     culture_ids = [c["id"] for c in model["cultures"]]
     if culture_ids != list(range(len(culture_ids))):
         raise SchemaError("culture ids must be 0, 1, 2, ... in order")
@@ -521,6 +525,9 @@ def py_module(model: dict) -> str:
     for c in model["cultures"]:
         out.append(f"    {c!r},")
     out.append(")")
+    out.append("")
+    out.append("# The returning visitor's phrase by language (cultures.toml [welcome_back]).")
+    out.append(f"WELCOME_BACK: dict[str, str] = {model['welcome_back']!r}")
     return "\n".join(out) + "\n"
 
 

@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x12256E72
+SCHEMA_HASH = 0x1BA4E372
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -485,3 +485,6 @@ CULTURES: tuple[dict, ...] = (
     {'id': 8, 'key': 'thailand', 'name': 'Thailand', 'countries': [['TH', 'THA', 'Thailand']], 'gesture': 'wai', 'amplitude_deg': 14, 'duration_ms': 2000, 'language': 'th', 'phrase': 'สวัสดี', 'phrases': {'en': 'Sawasdee'}},
     {'id': 9, 'key': 'nigeria', 'name': 'Nigeria', 'countries': [['NG', 'NGA', 'Nigeria']], 'gesture': 'nod', 'amplitude_deg': 15, 'duration_ms': 500, 'language': 'en', 'phrase': 'Hello', 'phrases': {}},
 )
+
+# The returning visitor's phrase by language (cultures.toml [welcome_back]).
+WELCOME_BACK: dict[str, str] = {'en': 'Welcome back', 'de': 'Willkommen zurück', 'fr': 'Bon retour', 'ja': 'おかえりなさい', 'hi': 'फिर से स्वागत है', 'ar': 'أهلاً بعودتك', 'pt': 'Bem-vindo de volta', 'th': 'ยินดีต้อนรับกลับมา'}

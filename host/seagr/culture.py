@@ -18,12 +18,6 @@ NEUTRAL_ID = 0
 GREET_GESTURES = {g.name.lower(): g for g in P.Gesture if g not in (P.Gesture.DEFAULT, P.Gesture.REST, P.Gesture.STEP_BACK)}
 GESTURE_ALIASES = {"none": P.Gesture.STILL, "no_gestures": P.Gesture.STILL, "handshake_invitation": P.Gesture.HANDSHAKE}
 
-# The phrase for a visitor greeted earlier today by a robot of the venue (seagr-host run --mqtt), by
-# primary language; the gesture stays the culture's own, scaled as usual. A language not listed here
-# gets the English one.
-WELCOME_BACK = {"en": "Welcome back", "de": "Willkommen zurück", "fr": "Bon retour", "ja": "おかえりなさい",
-                "hi": "फिर से स्वागत है", "ar": "أهلاً بعودتك", "pt": "Bem-vindo de volta", "th": "ยินดีต้อนรับกลับมา"}
-
 
 class CatalogueError(ValueError):
     """A user catalogue file that cannot be used; the message names the file, the entry and the field."""
@@ -96,6 +90,7 @@ class Catalogue:
         self.country_culture = country_culture  # alpha-2 -> culture id
         self._names = names  # the catalogue's own folded names and aliases -> alpha-2 (ISO ones come from pycountry)
         self.sources: list[str] = ["protocol/cultures.toml"]
+        self.welcome: dict[str, str] = dict(P.WELCOME_BACK)  # returning visitor's phrase by primary language
 
     @classmethod
     def default(cls) -> Catalogue:
@@ -153,7 +148,7 @@ class Catalogue:
     def welcome_back(self, selection: Selection, greeted_by: str) -> Selection:
         """The selection for a returning visitor: the same culture and gesture, the welcome-back phrase in its language."""
         language = primary_language(selection.language)
-        phrase, language = (WELCOME_BACK[language], selection.language) if language in WELCOME_BACK else (WELCOME_BACK["en"], "en")
+        phrase, language = (self.welcome[language], selection.language) if language in self.welcome else (self.welcome["en"], "en")
         return replace(selection, phrase=phrase, language=language,
                        reason=f"{selection.reason}; returning: greeted today by robot {greeted_by}")
 
@@ -172,9 +167,25 @@ class Catalogue:
         country_culture = dict(self.country_culture)
         names = dict(self._names)
         errors: list[str] = []
-        unknown = set(data) - {"culture", "country"}
+        unknown = set(data) - {"culture", "country", "welcome_back"}
         if unknown:
-            errors.append(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (expected culture, country)")
+            errors.append(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (expected culture, country, welcome_back)")
+        welcome = dict(self.welcome)
+        if "welcome_back" in data:
+            where = f"{path}: welcome_back"
+            table = data["welcome_back"]
+            if not isinstance(table, dict):
+                errors.append(f"{where}: must map language codes to phrases")
+            else:
+                for k, v in table.items():
+                    if not isinstance(v, str) or not v.strip():
+                        errors.append(f"{where}.{str(k)[:40]}: must be a non-empty string")
+                    elif not _LANGUAGE_TAG.match(k):
+                        errors.append(f"{where}: {k[:40]!r} is not a language code like en, ja or pt-BR")
+                    elif (bad := text_problem(v)) is not None:
+                        errors.append(f"{where}.{k}: {bad} (a phrase is plain text)")
+                    else:
+                        welcome[primary_language(k)] = v.strip()
         for i, entry in enumerate(_entries(path, data, "culture", errors)):
             where = f"{culture_lines(i)}: culture[{i}]"
             ref = entry.get("key", entry.get("id"))
@@ -251,6 +262,7 @@ class Catalogue:
             raise CatalogueError("\n".join(errors))
         out = Catalogue(cultures, country_culture, names)
         out.sources = [*self.sources, str(path)]
+        out.welcome = welcome
         return out
 
 
