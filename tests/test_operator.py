@@ -355,3 +355,32 @@ def test_another_user_cannot_reach_the_control_socket(tmp_path, frames):
             run.proc.send_signal(signal.SIGINT)
             run.finish()
             run.close()
+
+
+@needs_fwsim
+def test_a_stop_latched_before_the_board_resets_is_sent_again_when_it_is_back(tmp_path, frames):
+    port = tmp_path / "ttyACM-seagr"  # the board browns out or is replugged: a fresh board that forgot STOP
+    sim = Simulator("native", reset_on_open=False)
+    port.symlink_to(sim.pty)
+    run = Host("run", "--port", port, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+    try:
+        run.wait_for("run: link up")
+        assert control.ask_session(str(port), "stop")[1].startswith("ok: STOP latched")
+        sim.stop()
+        port.unlink()
+        run.wait_for("link down: board lost, reconnecting... (")
+        sim = Simulator("native", reset_on_open=False)
+        port.symlink_to(sim.pty)
+        out = run.wait_for("had forgotten STOP: sent it again (seagr-host stop)")
+        assert "link up: board back after " in out, out
+        assert control.ask_session(str(port), "status")[1].startswith("ok: STOP latched")
+        assert control.ask_session(str(port), "resume")[1].startswith("ok: resumed")
+        run.proc.send_signal(signal.SIGINT)
+        assert run.finish() == 0
+        no_leak_no_traceback(run.output())
+    finally:
+        run.close()
+    try:
+        assert board_status(sim).flags & P.StatusFlag.LATCHED, "the exit STOP reached the fresh board"
+    finally:
+        sim.stop()

@@ -495,3 +495,31 @@ def test_greeted_today_starts_again_at_midnight(tmp_path, broker, monkeypatch):
     watcher.disconnect()
     a.close()
     b.close()
+
+
+@needs_fwsim
+def test_a_venue_resume_clears_only_a_stop_the_venue_set(tmp_path, broker):
+    """A booth STOP (a key, seagr-host stop, the console) stays latched through a venue RESUME; a venue STOP is cleared by one."""
+    said: list[str] = []
+    sim = Simulator("native")
+    bridge = bridge_for(broker, tmp_path, "booth", said)
+    session = session_for(sim, bridge, "booth")
+    cfg = config_from_args(venue_args(broker, tmp_path))
+    try:
+        session.open()
+        threading.Thread(target=session.run, daemon=True).start()
+        wait_for(lambda: bridge.connected, what="the robot on the broker")
+        assert session.operator.do("stop", "key 's'").startswith("ok: STOP latched")
+        cid, acks, missing = venue_command(cfg, "resume", by="test")
+        assert not missing and not acks["booth"]["ok"], acks
+        assert "a venue RESUME does not clear it" in acks["booth"]["answer"], acks
+        assert session.link.status().flags & P.StatusFlag.LATCHED, "the booth's STOP still holds"
+        assert session.operator.do("resume", "key 'r'").startswith("ok: resumed")
+        cid, acks, missing = venue_command(cfg, "stop", by="test")
+        assert acks["booth"]["ok"] and session.link.status().flags & P.StatusFlag.LATCHED
+        cid, acks, missing = venue_command(cfg, "resume", by="test")
+        assert acks["booth"]["ok"] and not session.link.status().flags & P.StatusFlag.LATCHED, acks
+    finally:
+        session.close()
+        bridge.close(timeout_s=0.5)
+        sim.stop()

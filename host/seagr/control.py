@@ -54,15 +54,28 @@ class Operator:
 
     def __init__(self, link: Link, quit_event: threading.Event, echo: Callable[[str], None] = print) -> None:
         self.link, self.quit_event, self.echo = link, quit_event, echo
+        self.latch: tuple[str, str] | None = None  # the STOP asked for: (origin "local" or "venue", who); sent again after a reset
+        self._lock = threading.Lock()
 
-    def do(self, command: str, source: str) -> str:
-        """Run one operator command; its answer as one line ("ok: ..." or "error: ...")."""
+    def do(self, command: str, source: str, origin: str = "local") -> str:
+        """Run one operator command; its answer as one line ("ok: ..." or "error: ..."). origin "venue": a venue command."""
         try:
             if command == "stop":
+                with self._lock:
+                    if self.latch is None or self.latch[0] != "local":
+                        self.latch = (origin, source)  # a local STOP stays local: a venue RESUME must not clear it
                 self.link.command(P.Stop())
                 answer = "ok: STOP latched: the robot stays still (step-back still works) until resume"
             elif command == "resume":
+                with self._lock:
+                    latch = self.latch
+                if origin == "venue" and latch is not None and latch[0] == "local":
+                    answer = f"error: STOP was latched here ({latch[1]}): a venue RESUME does not clear it; resume at the robot"
+                    self.echo(f"{source}: {answer[7:]}")
+                    return answer
                 self.link.command(P.Resume())
+                with self._lock:
+                    self.latch = None
                 answer = "ok: resumed: the robot greets again"
                 if self.link.status().flags & P.StatusFlag.ESTOP_OPEN:
                     answer = ("ok: STOP cleared, but the e-stop loop on D7 is open: the robot stays stopped until "
@@ -82,9 +95,28 @@ class Operator:
         except NackError as exc:
             return f"error: {exc}"
         except LinkError as exc:
+            if command == "stop":
+                self.echo(f"{source}: STOP not sent (link: {exc}): it is sent as soon as the board is back")
             return f"error: link: {exc}"
+        except Exception as exc:  # a bug must not end the thread that reads keys or the socket
+            self.echo(f"{source}: {command} failed: {type(exc).__name__}: {exc}")
+            return f"error: {type(exc).__name__}: {exc}"
         self.echo(f"{source}: {answer[4:]}")
         return answer
+
+    def link_back(self, state: str) -> None:
+        """The link came up again or the board reset (which forgets STOP): send the latched STOP again and say so."""
+        with self._lock:
+            latch = self.latch
+        if latch is None:
+            return
+        why = "the board reset" if state == "reset" else "the link is back"
+        try:
+            self.link.command(P.Stop())
+        except (LinkError, NackError) as exc:
+            self.echo(f"{why}: STOP ({latch[1]}) could not be sent again: {exc}")
+            return
+        self.echo(f"{why} and had forgotten STOP: sent it again ({latch[1]}); resume to clear it")
 
 
 class ControlServer:
@@ -132,6 +164,8 @@ class ControlServer:
                     conn.sendall((self.operator.do(command, "seagr-host " + command) + "\n").encode())
                 except OSError:
                     continue
+                except Exception as exc:  # keep serving: the next seagr-host stop must still work
+                    self.operator.echo(f"control socket: {type(exc).__name__}: {exc}")
 
     def close(self) -> None:
         """Stop listening and remove the socket."""
@@ -263,7 +297,10 @@ class KeyReader:
                 return
             command = self.KEYS.get(key)
             if command is not None:
-                self.operator.do(command, f"key {key!r}" if key != " " else "key space")
+                try:
+                    self.operator.do(command, f"key {key!r}" if key != " " else "key space")
+                except Exception as exc:  # keep reading keys: STOP must still work
+                    self.operator.echo(f"keys: {command} failed: {type(exc).__name__}: {exc}")
 
     def close(self) -> None:
         """Stop reading and give the terminal back as it was."""

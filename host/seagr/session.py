@@ -41,6 +41,7 @@ class Session:
         self.stopped_early = False  # the operator (or a signal) ended the session, not its own end
         self.operator = Operator(link, self.stop, self._tell)
         self.bus = RecordBus()  # the session's record stream: the orchestrator publishes, every sink subscribes
+        self.bus.subscribe("operator-latch", self._link_back)
         self.venue = venue  # a VenueBridge (seagr-host run --mqtt): subscribes to the bus, obeys a venue STOP/RESUME
         if venue is not None:
             venue.attach(self.bus, self.operator)
@@ -85,6 +86,11 @@ class Session:
                 self._running = False
         self.stopped_early = self.stop.is_set()
         return summary
+
+    def _link_back(self, record: R.Record) -> None:
+        """A board that reset or came back has forgotten STOP: the operator sends a latched one again."""
+        if isinstance(record, R.LinkChange) and record.state in ("up", "reset"):
+            self.operator.link_back(record.state)
 
     def _tell(self, text: str) -> None:
         """What the operator did, as a record (terminal and log) while the session runs, else on the terminal."""

@@ -358,7 +358,6 @@ class VenueBridge:
         self._status_due = 0.0
         self._subscribed_day: str | None = None
         self._last_cmd: str | None = None
-        self._standing: tuple[str, str] | None = None  # the venue command carried out last: (command, id)
         self.operator: Any = None
         self.applied: list[dict[str, Any]] = []  # venue commands carried out (for tests and the terminal)
         self.sub = None
@@ -519,17 +518,11 @@ class VenueBridge:
                     s["state"], changed = "running", True
             elif isinstance(record, R.LinkChange):
                 s["state"], changed = ("running" if record.state in ("up", "reset") else "link down"), True
-                if record.state in ("up", "reset") and self._standing is not None and self._standing[0] == "stop":
-                    # a board that reset (an Uno does at every port open) has forgotten the venue's STOP
-                    threading.Thread(target=self._apply, args=("stop", self._standing[1], "standing venue STOP"),
-                                     daemon=True, name="seagr-venue-cmd").start()
             elif isinstance(record, R.BoardEvent):
                 new = {"stopped": "stopped", "estop_open": "e-stop open", "resumed": "running",
                        "estop_released": "running"}.get(record.event)
                 if new:
                     s["state"], changed = new, True
-                if record.event == "resumed":
-                    self._standing = None  # resumed here (a key, seagr-host resume): a board reset does not stop it again
                 if record.event == "fallback_used":
                     s["fallbacks"] += 1
                     self._greets.append(now)
@@ -749,9 +742,8 @@ class VenueBridge:
         if self.operator is None:
             answer = "error: no session"
         else:
-            answer = self.operator.do(command, f"venue {self.cfg.venue} ({by})")
+            answer = self.operator.do(command, f"venue {self.cfg.venue} ({by})", origin="venue")
         board_ms = round((time.monotonic() - t0) * 1000.0, 1)
-        self._standing = (command, cid)
         self.applied.append({"id": cid, "command": command, "answer": answer, "mono": time.monotonic()})
         self.client.publish(self.t_ack, json.dumps({"v": PAYLOAD_VERSION, "robot": self.robot, "id": cid,
                                                     "command": command, "answer": answer, "ok": answer.startswith("ok"),
