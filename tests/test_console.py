@@ -120,6 +120,12 @@ def test_the_guard_refuses_without_token_cross_site_and_without_csrf(tmp_path):
         assert request(console, "GET", "/")[0] == 401
         assert request(console, "GET", "/api/state", {"Authorization": "Bearer wrong"})[0] == 401
         assert request(console, "GET", "/?token=wrong")[0] == 401
+        # non-ASCII secrets are simply wrong (not a 500 with a traceback)
+        assert request(console, "GET", "/?token=%C3%A9t%C3%A9")[0] == 401
+        assert request(console, "GET", "/api/state", {"Authorization": "Bearer \u00e9t\u00e9"})[0] == 401
+        assert request(console, "GET", "/", {"Cookie": f"seagr_console_{console.port}=\u00e9t\u00e9"})[0] == 401
+        assert request(console, "POST", "/api/operator/stop", {**post_headers(console), "X-CSRF-Token": "\u00e9t\u00e9",
+                                                               "Authorization": f"Bearer {console.token}"})[0] == 403
         status, headers, _ = request(console, "GET", f"/?token={console.token}")
         assert status == 303 and headers["location"] == "/"
         assert "httponly" in headers["set-cookie"].lower() and "samesite=strict" in headers["set-cookie"].lower()

@@ -58,7 +58,7 @@ class Guard:
         if self.token is not None:
             query = parse_qs(scope.get("query_string", b"").decode("latin-1"))
             given = query.get("token", [None])[0]
-            if given is not None and hmac.compare_digest(given, self.token) and scope["method"] in SAFE_METHODS:
+            if given is not None and same(given, self.token) and scope["method"] in SAFE_METHODS:
                 rest = urlencode({k: v for k, v in query.items() if k != "token"}, doseq=True)
                 response = RedirectResponse(scope["path"] + (f"?{rest}" if rest else ""), 303)
                 response.set_cookie(self.cookie, self.token, httponly=True, samesite="strict", path="/")
@@ -80,7 +80,7 @@ class Guard:
         """The token in the console's cookie or an Authorization: Bearer header."""
         assert self.token is not None
         auth = headers.get("authorization", "")
-        if auth.lower().startswith("bearer ") and hmac.compare_digest(auth[7:].strip(), self.token):
+        if auth.lower().startswith("bearer ") and same(auth[7:].strip(), self.token):
             return True
         jar = SimpleCookie()
         try:
@@ -88,7 +88,7 @@ class Guard:
         except Exception:  # a malformed Cookie header is no token
             return False
         morsel = jar.get(self.cookie)
-        return morsel is not None and hmac.compare_digest(morsel.value, self.token)
+        return morsel is not None and same(morsel.value, self.token)
 
     def _csrf_problem(self, headers: dict[str, str], host: str) -> str | None:
         """Why a state-changing request is refused (another site's page, no CSRF token), or None."""
@@ -98,9 +98,14 @@ class Guard:
         site = headers.get("sec-fetch-site")
         if site is not None and site not in ("same-origin", "none"):
             return f"cross-site request (Sec-Fetch-Site {site})"
-        if not hmac.compare_digest(headers.get(CSRF_HEADER, ""), self.csrf):
+        if not same(headers.get(CSRF_HEADER, ""), self.csrf):
             return "missing or wrong CSRF token (reload the console page)"
         return None
+
+
+def same(given: str, secret: str) -> bool:
+    """Whether a secret given by a client is ours, in constant time (any characters: a non-ASCII one is simply wrong)."""
+    return hmac.compare_digest(given.encode("utf-8", "surrogateescape"), secret.encode("utf-8"))
 
 
 def new_secret() -> str:
