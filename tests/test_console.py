@@ -387,6 +387,11 @@ def test_faces_without_consent_are_blurred_and_frames_are_encoded_only_while_wat
                           frame[b.y + 5:b.y + b.h - 5, b.x + 5:b.x + b.w - 5]), "a consenting face is shown as it is"
     whole = render(frame, None, [])
     assert sharpness(whole, box) < before / 20, "without face tracking the whole picture is blurred"
+    assert sharpness(render(frame, [], []), box) < before / 20, "a face the tracker missed is blurred too"
+    badge = agreed.faces_now()[1][0][0]  # a printed badge has detail, and is no face
+    assert sharpness(shown, badge) < sharpness(frame, badge) / 10, "only the consenting face is shown sharp"
+    late = time.monotonic() + 0.5  # the tracker's boxes half a second old: a face may have moved out of them
+    assert FrameTap(None, lambda: agreed)._faces(late)[0] is None, "old boxes show nothing sharp"
 
     frames = LatestFrame(itertools.repeat(frame), pace_fps=30)
     feeding = threading.Event()

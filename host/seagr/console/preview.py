@@ -1,4 +1,4 @@
-"""The console's frame tap: the newest camera frame, faces without consent blurred, boxes drawn, JPEG in memory only, and only while a browser watches."""
+"""The console's frame tap: the newest camera frame blurred but for consenting tracked faces, boxes drawn, JPEG in memory only, and only while a browser watches."""
 from __future__ import annotations
 
 import threading
@@ -10,8 +10,7 @@ import numpy as np
 PREVIEW_FPS = 8.0  # frames encoded per second while somebody watches
 JPEG_QUALITY = 70
 MAX_WIDTH_PX = 640
-FACE_MARGIN = 0.35  # a blurred face's box grows by this share on every side (the boxes lag the newest frame)
-STALE_S = 1.0  # tracker boxes older than this cannot be trusted: the whole frame is blurred
+FRESH_S = 0.25  # tracker boxes older than this may miss a moved face: nothing is shown sharp
 GREEN, RED, YELLOW, GREY = (80, 200, 60), (60, 60, 230), (0, 210, 240), (170, 170, 170)
 
 
@@ -28,14 +27,21 @@ def blur_region(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> None:
 
 
 def render(frame: np.ndarray, faces: list[tuple[Any, bool, str]] | None, badges: list[tuple[Any, bool]]) -> np.ndarray:
-    """The preview picture: a copy of frame, non-consenting faces blurred, every box labelled; faces None blurs everything."""
+    """The preview picture: a blurred copy of frame with only consenting tracked faces sharp, every box labelled; faces None shows nothing sharp."""
     import cv2
     scale = min(1.0, MAX_WIDTH_PX / frame.shape[1])
     img = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1.0 else frame.copy()
+    sharp = img.copy()
+    blur_region(img, 0, 0, img.shape[1], img.shape[0])  # a face the tracker missed is blurred too
     if faces is None:
-        blur_region(img, 0, 0, img.shape[1], img.shape[0])
-        cv2.putText(img, "no face tracking: whole picture blurred", (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, RED, 2)
+        cv2.putText(img, "no recent face tracking: whole picture blurred", (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                    RED, 2)
         return img
+    for box, consent, _emotion in faces:
+        if consent:
+            x0, y0 = max(0, int(box.x * scale)), max(0, int(box.y * scale))
+            x1, y1 = int((box.x + box.w) * scale), int((box.y + box.h) * scale)
+            img[y0:y1, x0:x1] = sharp[y0:y1, x0:x1]
     for box, _on_body in badges:
         x, y, w, h = (int(v * scale) for v in (box.x, box.y, box.w, box.h))
         cv2.rectangle(img, (x, y), (x + w, y + h), YELLOW if _on_body else GREY, 2)
@@ -43,9 +49,6 @@ def render(frame: np.ndarray, faces: list[tuple[Any, bool, str]] | None, badges:
                     YELLOW if _on_body else GREY, 1)
     for box, consent, emotion in faces:
         x, y, w, h = (int(v * scale) for v in (box.x, box.y, box.w, box.h))
-        if not consent:
-            mx, my = int(w * FACE_MARGIN), int(h * FACE_MARGIN)
-            blur_region(img, x - mx, y - my, x + w + mx, y + h + my)
         colour = GREEN if consent else RED
         cv2.rectangle(img, (x, y), (x + w, y + h), colour, 2)
         label = emotion if consent else "no consent: blurred"
@@ -103,12 +106,12 @@ class FrameTap:
             return self.seq, (self.jpeg if self.seq > seq else None)
 
     def _faces(self, now_s: float) -> tuple[list | None, list]:
-        """The tracker's faces and badges; None (blur everything) without a tracker or when it fell behind."""
+        """The tracker's faces and badges; None (blur everything) without a tracker or when its boxes are not fresh."""
         tracker = self._tracker()
         if tracker is None:
             return None, []
         faces, badges, age_s = tracker.faces_now(now_s)
-        return (None, []) if age_s > STALE_S else (faces, badges)
+        return (None, []) if age_s > FRESH_S else (faces, badges)
 
     def _run(self) -> None:
         """Encode at most PREVIEW_FPS frames a second until nobody watches."""
