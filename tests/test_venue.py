@@ -523,3 +523,41 @@ def test_a_venue_resume_clears_only_a_stop_the_venue_set(tmp_path, broker):
         session.close()
         bridge.close(timeout_s=0.5)
         sim.stop()
+
+
+def test_names_and_texts_from_the_network_are_checked_before_the_terminal(tmp_path, broker):
+    """A marker's robot, a status's texts and a robot's name from the broker: never control characters, never unbounded."""
+    from seagr.venue import render_view, today
+    said: list[str] = []
+    booth = bridge_for(broker, tmp_path, "booth", said)
+    cfg = config_from_args(venue_args(broker, tmp_path))
+    watcher = VenueWatcher(cfg)
+    raw = make_client(cfg, "test-raw")
+    try:
+        wait_for(lambda: booth.connected, what="booth connected")
+        up = threading.Event()
+        raw.on_connect = lambda *args: up.set()
+        raw.connect(*parse_url(cfg.url)[1:])
+        raw.loop_start()
+        assert up.wait(10.0), "the raw client connects"
+        salt = (tmp_path / "venue.salt").read_bytes().strip()
+        evil = "\x1b[2J\x1b]0;owned\x07" + "x" * 5000
+        vh = venue_hash(salt, "SEAGR-0009")
+        raw.publish(f"{cfg.base}/greeted/{today()}/{vh}", json.dumps({"v": 1, "robot": evil, "wall": "w"}), qos=1, retain=True)
+        raw.publish(f"{cfg.base}/robot/{'r' * 300}/status", json.dumps({"online": True, "state": "x"}), qos=1, retain=True)
+        raw.publish(f"{cfg.base}/robot/intruder/status",
+                    json.dumps({"online": True, "state": evil, "wall": evil, "greetings": "\x1b[31m",
+                                "faults": {evil: evil}}), qos=1, retain=True).wait_for_publish(5.0)
+        wait_for(lambda: any(r["robot"] == "intruder" for r in watcher.snapshot()), 10.0, "the intruder's status")
+        time.sleep(0.3)
+        lines = render_view(venue_view(watcher))
+        assert all(ch.isprintable() for line in lines for ch in line), lines
+        assert max(len(line) for line in lines) < 300, lines
+        assert [r["robot"] for r in watcher.snapshot()] == ["booth", "intruder"], "no robot by a name that is none"
+        assert booth.greeted_by("SEAGR-0009") is None, "a marker with no robot's name is ignored"
+        assert all(ch.isprintable() for line in said for ch in line), said
+    finally:
+        raw.loop_stop()
+        raw.disconnect()
+        watcher.close()
+        booth.close()

@@ -66,6 +66,17 @@ def parse_url(url: str) -> tuple[bool, str, int]:
     return tls, parts.hostname, port if port is not None else (8883 if tls else 1883)
 
 
+def clean_text(value: Any, limit: int = 80) -> str:
+    """A string from the network fit for the terminal and the log: control characters dropped, at most limit characters."""
+    text = "".join(ch for ch in str(value) if ch.isprintable())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _number(value: Any) -> int | float:
+    """A count from the network, or 0 when it is none."""
+    return value if isinstance(value, (int, float)) and not isinstance(value, bool) and abs(value) < 1e12 else 0
+
+
 def check_name(option: str, value: str | None) -> str:
     """A venue or robot name fit for a topic level (letters, digits, _ . -, at most 64); VenueError otherwise."""
     if not value or not NAME_RX.match(value):
@@ -681,6 +692,8 @@ class VenueBridge:
                 robot = str(body["robot"])
             except (ValueError, KeyError, TypeError):
                 return
+            if not NAME_RX.match(robot) or not NAME_RX.match(vh) or not NAME_RX.match(day):
+                return  # not a robot's name: never shown, logged or said in a welcome back
             if body.get("salt_id") not in (None, self.salt_id):
                 self._say(f"{self.name}: robot {robot} hashes badges with another venue salt: its visitors are not "
                           "recognised here (give every robot the same --venue-salt file)")
@@ -729,7 +742,7 @@ class VenueBridge:
             self._last_cmd = cid  # a standing RESUME found at start: nothing to clear
             return
         self._last_cmd = cid
-        threading.Thread(target=self._apply, args=(command, cid, body.get("by", "venue")), daemon=True,
+        threading.Thread(target=self._apply, args=(command, cid, clean_text(body.get("by", "venue"), 64)), daemon=True,
                          name="seagr-venue-cmd").start()
 
     def _apply(self, command: str, cid: str, by: str) -> None:
@@ -947,6 +960,8 @@ class _Listener:
             return
         if not isinstance(body, dict):
             return
+        if not NAME_RX.match(parts[4]):
+            return  # not a robot's name: never shown
         with self._cond:
             if parts[5] == "status":
                 self.statuses[parts[4]] = body
@@ -997,7 +1012,7 @@ def venue_command(cfg: VenueConfig, command: str, by: str = "seagr-host", settle
 
 def command_text(name: str, cfg: VenueConfig, command: str, acks: dict[str, dict[str, Any]], missing: list[str]) -> tuple[list[str], int]:
     """What stop/resume --venue print, and their exit status."""
-    lines = [f"{name}: robot {r}: {a.get('answer')} ({a['ms']:.0f} ms)" for r, a in sorted(acks.items())]
+    lines = [f"{name}: robot {r}: {clean_text(a.get('answer'), 160)} ({a['ms']:.0f} ms)" for r, a in sorted(acks.items())]
     lines += [f"{name}: robot {r}: online but did not answer in {ACK_WAIT_S:.0f} s" for r in missing]
     ok = all(a.get("ok") for a in acks.values()) and not missing
     if not acks and not missing:
@@ -1043,12 +1058,14 @@ class VenueWatcher:
             items = sorted(self._listener.statuses.items())
             seen = dict(self._listener.seen_at)
         for robot, s in items:
-            faults = s.get("faults") or {}
-            out.append({"robot": robot, "online": bool(s.get("online")), "state": s.get("state", "?"),
-                        "gate": s.get("gate", ""), "greetings_hour": s.get("greetings_hour", 0),
-                        "greetings": s.get("greetings", 0), "fallbacks": s.get("fallbacks", 0),
-                        "faults": {k: v for k, v in faults.items() if v}, "queued": s.get("queued", 0),
-                        "last_seen": s.get("wall", ""), "seen_s_ago": round(now - seen.get(robot, now), 1)})
+            faults = s.get("faults") if isinstance(s.get("faults"), dict) else {}
+            out.append({"robot": robot, "online": bool(s.get("online")), "state": clean_text(s.get("state", "?"), 24),
+                        "gate": clean_text(s.get("gate", ""), 24), "greetings_hour": _number(s.get("greetings_hour")),
+                        "greetings": _number(s.get("greetings")), "fallbacks": _number(s.get("fallbacks")),
+                        "faults": {clean_text(k, 32): (v if _number(v) else clean_text(v, 40))
+                                   for k, v in list(faults.items())[:12] if v},
+                        "queued": _number(s.get("queued")), "last_seen": clean_text(s.get("wall", ""), 32),
+                        "seen_s_ago": round(now - seen.get(robot, now), 1)})
         return out
 
     def close(self) -> None:
