@@ -97,6 +97,15 @@ def test_options_are_checked_without_tracebacks(tmp_path, broker):
         config_from_args(venue_args(broker, tmp_path, "r1", venue="a/b"), robot=True)
     with pytest.raises(VenueError, match="--robot-id '#'"):
         config_from_args(venue_args(broker, tmp_path, "#"), robot=True)
+    for far in ("mqtt://192.0.2.7:1883", "mqtt://broker.example"):
+        with pytest.raises(VenueError, match="--mqtt-user over mqtt://.*in clear; use mqtts://"):
+            config_from_args(venue_args(broker, tmp_path, "r1", mqtt=far, mqtt_ca=None), robot=True)
+    for near in ("mqtt://127.0.0.1:1883", "mqtt://localhost", "mqtt://[::1]:1883", "mqtts://192.0.2.7"):
+        assert config_from_args(venue_args(broker, tmp_path, "r1", mqtt=near, mqtt_ca=None), robot=True).user
+    out = subprocess.run([str(ROOT / ".venv/bin/seagr-host"), "venue", "--mqtt", "mqtt://192.0.2.7", "--venue", "hall-1",
+                          "--mqtt-user", mosquitto.USER, "--mqtt-password-file", str(broker.password_file)],
+                         capture_output=True, text=True, timeout=30)
+    assert out.returncode == 2 and "in clear" in out.stderr and "Traceback" not in out.stderr, out.stderr
     broker.password_file.chmod(0o644)
     with pytest.raises(VenueError, match="may be read by others"):
         config_from_args(venue_args(broker, tmp_path, "r1"), robot=True)

@@ -66,6 +66,17 @@ def parse_url(url: str) -> tuple[bool, str, int]:
     return tls, parts.hostname, port if port is not None else (8883 if tls else 1883)
 
 
+def _loopback(host: str) -> bool:
+    """Whether a broker host is this machine (localhost or a loopback address)."""
+    import ipaddress
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def clean_text(value: Any, limit: int = 80) -> str:
     """A string from the network fit for the terminal and the log: control characters dropped, at most limit characters."""
     text = "".join(ch for ch in str(value) if ch.isprintable())
@@ -165,6 +176,9 @@ def config_from_args(args: Any, robot: bool = False, log_folder: Path | None = N
         cfg.robot = check_name("--robot-id", args.robot_id)
     if args.mqtt_password_file and not args.mqtt_user:
         raise VenueError("--mqtt-password-file needs --mqtt-user")
+    if args.mqtt_user and not tls and not _loopback(host):
+        raise VenueError(f"--mqtt-user over {args.mqtt}: the password would cross the network in clear; use "
+                         "mqtts://HOST:PORT (TLS), or a broker on this machine")
     cfg.user = args.mqtt_user
     if args.mqtt_password_file:
         cfg.password = read_secret_file("--mqtt-password-file", args.mqtt_password_file)
