@@ -384,3 +384,39 @@ def test_a_stop_latched_before_the_board_resets_is_sent_again_when_it_is_back(tm
         assert board_status(sim).flags & P.StatusFlag.LATCHED, "the exit STOP reached the fresh board"
     finally:
         sim.stop()
+
+
+class FaultyLink(Link):
+    """A real Link whose command() hits a bug below the operator (not a link error): the operator's threads must live on."""
+
+    def command(self, *args, **kwargs):
+        """Fail as a bug would."""
+        raise RuntimeError("a bug below the operator")
+
+
+def test_a_bug_behind_stop_is_said_and_the_socket_and_keys_keep_working():
+    import threading
+    said: list[str] = []
+    operator = control.Operator(FaultyLink("/dev/null-seagr"), threading.Event(), said.append)
+    server = control.ControlServer("/dev/null-seagr", operator)
+    master, slave = os.openpty()
+    stream = os.fdopen(slave, "r")
+    keys = control.KeyReader(operator, stream)
+    try:
+        answer = control._ask(server.path, "stop")
+        assert answer.startswith("error: RuntimeError: a bug below the operator"), answer
+        assert control._ask(server.path, "port") == "ok: /dev/null-seagr", "the control socket still answers"
+        os.write(master, b"s")
+        deadline = time.monotonic() + 5.0
+        while sum("failed: RuntimeError" in line for line in said) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        os.write(master, b"s")
+        while sum("failed: RuntimeError" in line for line in said) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert sum("failed: RuntimeError" in line for line in said) == 3, said
+        assert keys._thread.is_alive() and server._thread.is_alive()
+    finally:
+        keys.close()
+        server.close()
+        stream.close()
+        os.close(master)

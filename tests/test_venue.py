@@ -165,6 +165,39 @@ def test_a_failing_queue_database_keeps_records_in_memory_in_order(tmp_path, bro
     bridge.close()
 
 
+def test_a_bug_in_the_bridge_thread_is_said_and_sending_goes_on(tmp_path, broker):
+    from seagr.venue import Outbox
+
+    class Buggy(Outbox):
+        """The real durable queue, whose reading fails once as a bug would (not a database error)."""
+        failed = False
+
+        def after(self, seq: int, limit: int):
+            """Fail the first time."""
+            if not Buggy.failed:
+                Buggy.failed = True
+                raise KeyError("a bug in the bridge")
+            return super().after(seq, limit)
+    lines: list[str] = []
+    bridge = bridge_for(broker, tmp_path, "buggy", lines)
+    wait_for(lambda: bridge.connected, what="connected")
+    seen: list[dict] = []
+    stream = RecordStream(config_from_args(venue_args(broker, tmp_path)), seen.append)
+    wait_for(stream.client.is_connected, what="the consumer connected")
+    path = bridge.outbox.path
+    bridge.outbox.close()
+    bridge.outbox = Buggy(path)
+    try:
+        bridge.on_record(R.RecordBus().publish(R.VisitStarted(visit=1)))
+        wait_for(lambda: any("failed: KeyError" in line for line in lines), 5.0, "the bug said")
+        bridge.on_record(R.RecordBus().publish(R.VisitStarted(visit=2)))
+        wait_for(lambda: sorted(r["visit"] for r in seen if r["kind"] == "visit") == [1, 2], 10.0, "both visits")
+        assert bridge._thread.is_alive()
+    finally:
+        stream.close()
+        bridge.close()
+
+
 def test_login_and_tls_are_required_and_checked(tmp_path, broker):
     bad = tmp_path / "bad.txt"
     bad.write_text("wrong\n")

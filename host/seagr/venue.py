@@ -586,6 +586,8 @@ class VenueBridge:
                     self.client.publish(self.t_status, self._status_payload(online=True), qos=1, retain=True)
             except (sqlite3.Error, ValueError, RuntimeError) as exc:
                 self._say(f"{self.name}: the durable queue failed: {exc}; records wait in memory until it works again")
+            except Exception as exc:  # a bug must not end the thread that sends records and the status
+                self._say(f"{self.name}: sending to the broker failed: {type(exc).__name__}: {exc}; trying again")
 
     def _follow_day(self) -> None:
         """After local midnight: today's markers subscribed instead of yesterday's, this robot's old ones cleared."""
