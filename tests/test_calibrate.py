@@ -78,6 +78,13 @@ def test_from_restores_a_to_backup_whatever_order_its_values_need(tmp_path):
     bad.write_text('{"d_min_mm": 600,\n "d_max_mm": }\n', encoding="utf-8")
     p = host("calibrate", "--port", "/dev/null", "--from", bad)
     assert p.returncode == 2 and f"{bad}:2: not JSON" in p.stderr, p.stderr
+    bad.write_text("[" * 100_000 + "]" * 100_000, encoding="utf-8")
+    p = host("calibrate", "--port", "/dev/null", "--from", bad)
+    assert p.returncode == 2 and f"{bad}:1: not a --to backup: nested too deep" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr
+    bad.write_text('{"d_min_mm": 600,\n "d_max_mm": ' + "9" * 5000 + "}\n", encoding="utf-8")
+    p = host("calibrate", "--port", "/dev/null", "--from", bad)
+    assert p.returncode == 2 and f"{bad}:2: not a --to backup: Exceeds the limit" in p.stderr, p.stderr
 
 
 def test_jog_to_a_pulse_in_small_steps_and_store_it():

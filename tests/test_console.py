@@ -179,6 +179,9 @@ def test_loopback_console_refuses_a_rebound_host_name_and_writes_no_token(tmp_pa
         assert request(console, "GET", "/", {"Host": f"attacker.example:{console.port}"})[0] == 403
         assert request(console, "POST", "/api/operator/stop", {"Content-Type": "application/json"})[0] == 403
         assert request(console, "POST", "/api/calibration/save", {"Content-Type": "application/json"})[0] == 403
+        for bad in (b"[" * 100_000 + b"]" * 100_000, b'{"d_min_mm": ' + b"9" * 5000 + b"}"):
+            status, _, body = request(console, "POST", "/api/calibration/gate", post_headers(console), bad)
+            assert status == 400 and b"must be a JSON object" in body, (status, body[:200])
         assert not live.flags() & P.StatusFlag.LATCHED
         status, headers, body = request(console, "GET", "/api/state")
         state = json.loads(body)

@@ -215,6 +215,13 @@ def load_backup(path, P) -> list[tuple[int, int, int]]:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}:{exc.lineno}: not JSON: {exc.msg}") from None
+    except RecursionError:
+        raise ValueError(f"{path}:1: not a --to backup: nested too deep") from None
+    except ValueError as exc:  # an integer of thousands of digits
+        import re
+        digits = re.search(r"\d{4000,}", text)
+        line = text.count("\n", 0, digits.start()) + 1 if digits else 1
+        raise ValueError(f"{path}:{line}: not a --to backup: {exc}") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}:1: expected an object of KEY[:SERVO]: VALUE (as calibrate --to writes)")
     out = []

@@ -53,7 +53,7 @@ async def _body(request: Request) -> dict[str, Any]:
         return {}
     try:
         data = json.loads(raw)
-    except ValueError:
+    except (ValueError, RecursionError):  # not JSON, an integer of thousands of digits, nesting too deep
         data = None
     if not isinstance(data, dict):
         raise CalibrationError("the request body must be a JSON object")
