@@ -170,6 +170,24 @@ def test_a_killed_writers_fragment_gets_its_newline_and_report_skips_it(tmp_path
     assert reader.problems == [f"{p}:2: not JSON (Unterminated string starting at at column 22)"]
 
 
+def test_a_line_of_tens_of_megabytes_is_skipped_without_reading_it_whole(tmp_path):
+    import tracemalloc
+    p = tmp_path / "log.jsonl"
+    with open(p, "wb") as f:
+        f.write(b'{"t_ms": 0, "kind": "link", "state": "up"}\n')
+        f.write(b"x" * 40_000_000 + b"\n")
+        f.write(b'{"t_ms": 5, "kind": "event", "event": "zone_entered"}\n')
+    reader = LogReader(p)
+    tracemalloc.start()
+    try:
+        kinds = [r["kind"] for r in reader]
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert kinds == ["link", "event"] and reader.problems == [f"{p}:2: line of 40000001 bytes skipped (not a log record)"]
+    assert peak < 8_000_000, f"{peak} bytes held at once: the long line was read whole"
+
+
 # --- a full disk, a removed log, an unwritable log ----------------------------------------------
 
 @pytest.fixture

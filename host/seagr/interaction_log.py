@@ -396,10 +396,16 @@ class LogReader:
         loads = json.loads
         with f:
             n = 0
-            for raw in f:
+            while raw := f.readline(MAX_LINE_CHARS + 1):  # never more than that in memory, however long the line
                 n += 1
                 if len(raw) > MAX_LINE_CHARS:
-                    self._bad(n, f"line of {len(raw)} bytes skipped (not a log record)")
+                    size = len(raw)
+                    while not raw.endswith(b"\n"):
+                        raw = f.readline(MAX_LINE_CHARS)
+                        if not raw:
+                            break
+                        size += len(raw)
+                    self._bad(n, f"line of {size} bytes skipped (not a log record)")
                     continue
                 raw = raw.rstrip(b"\r\n")
                 try:
