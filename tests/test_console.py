@@ -551,3 +551,55 @@ def test_demo_console_serves_while_the_scene_runs(tmp_path):
         assert "greeting 1: bow for culture japan" in demo.output() and "Traceback" not in demo.output()
     finally:
         demo.close()
+
+
+@needs_fwsim
+def test_stop_answers_while_every_preview_thread_waits_for_a_frame(tmp_path):
+    """Sixty browsers wait on a camera that gives no frame (each holds a wait of 3 s): STOP still answers before any of them."""
+    from seagr.orchestrator import LatestFrame
+    stalled = threading.Event()
+
+    def camera():
+        """A camera that never delivers a frame (until the test ends)."""
+        stalled.wait()
+        return
+        yield
+
+    console = Console("127.0.0.1", 0)
+    sim = Simulator("native")
+    inputs = load_inputs(None, [], Settings())
+    log = InteractionLog(tmp_path / "log.jsonl")
+    session = Session("test", Link(sim.pty, reconnect=False), inputs, log, frames=LatestFrame(camera()), keys=False,
+                      control=False, echo=lambda line: None, hooks=[console])
+    done: list[float] = []
+    viewers: list[threading.Thread] = []
+    try:
+        session.open()
+        runner = threading.Thread(target=session.run, daemon=True)
+        runner.start()
+        assert console.tap is not None
+
+        def watch():
+            """One browser asking for the newest picture."""
+            try:
+                request(console, "GET", "/preview.jpg")
+            except OSError:
+                pass  # the console closed first
+            done.append(time.monotonic())
+        viewers += [threading.Thread(target=watch, daemon=True) for _ in range(60)]
+        for v in viewers:
+            v.start()
+        assert wait_until(lambda: console.tap.viewers >= 40, 5.0), "the preview waits have begun"
+        status, _, body = request(console, "POST", "/api/operator/stop", post_headers(console))
+        answered = time.monotonic()
+        assert status == 200 and json.loads(body)["answer"].startswith("ok: STOP latched"), body
+        assert not [t for t in done if t < answered], "STOP waited behind a preview"
+        assert session.link.status().flags & P.StatusFlag.LATCHED
+    finally:
+        stalled.set()
+        session.stop.set()
+        session.close()  # the console goes first: every preview wait ends
+        log.close()
+        sim.stop()
+    for v in viewers:
+        v.join(10.0)

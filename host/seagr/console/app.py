@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
+import anyio
+import anyio.to_thread
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
@@ -60,8 +62,30 @@ async def _body(request: Request) -> dict[str, Any]:
     return data
 
 
+class Limiters:
+    """Thread pools of their own: preview waits cannot take the threads that STOP and RESUME need (made in the server's loop)."""
+
+    def __init__(self) -> None:
+        self._made: dict[str, anyio.CapacityLimiter] = {}
+
+    def get(self, name: str, size: int) -> anyio.CapacityLimiter:
+        """The limiter of that name (size threads at once)."""
+        if name not in self._made:
+            self._made[name] = anyio.CapacityLimiter(size)
+        return self._made[name]
+
+
+PREVIEW_THREADS = 8  # preview waits at once; more viewers wait for a turn
+OPERATOR_THREADS = 4  # STOP/RESUME at once, never behind a preview
+
+
 def live_routes(console: "Console") -> list[BaseRoute]:
     """The live page's API: state, the event stream, the preview, STOP and RESUME."""
+    limiters = Limiters()
+
+    def preview_wait(tap: Any, seq: int, timeout_s: float) -> Any:
+        """tap.wait_newer on the preview's own threads."""
+        return anyio.to_thread.run_sync(tap.wait_newer, seq, timeout_s, limiter=limiters.get("preview", PREVIEW_THREADS))
 
     async def state(request: Request) -> Response:
         """The state now, as JSON."""
@@ -99,7 +123,7 @@ def live_routes(console: "Console") -> list[BaseRoute]:
             try:
                 seq = 0
                 while not console.closing:
-                    seq, jpeg = await run_in_threadpool(tap.wait_newer, seq, 0.5)
+                    seq, jpeg = await preview_wait(tap, seq, 0.5)
                     if jpeg is not None:
                         console.frames_sent += 1
                         yield (b"--" + BOUNDARY.encode() + b"\r\nContent-Type: image/jpeg\r\nContent-Length: " + str(len(jpeg)).encode()
@@ -116,7 +140,7 @@ def live_routes(console: "Console") -> list[BaseRoute]:
             return Response("preview off", 404, headers=NO_STORE)
         tap.attach()
         try:
-            _, jpeg = await run_in_threadpool(tap.wait_newer, 0, 3.0)
+            _, jpeg = await preview_wait(tap, 0, 3.0)
         finally:
             tap.detach()
         if jpeg is None:
@@ -128,7 +152,8 @@ def live_routes(console: "Console") -> list[BaseRoute]:
         command = request.path_params["command"]
         if command not in ("stop", "resume"):
             return JSONResponse({"ok": False, "answer": f"error: {command!r}: only stop and resume"}, status_code=404)
-        answer = await run_in_threadpool(console.operator.do, command, "console")
+        answer = await anyio.to_thread.run_sync(console.operator.do, command, "console",
+                                                limiter=limiters.get("operator", OPERATOR_THREADS))
         return JSONResponse({"ok": answer.startswith("ok"), "answer": answer}, status_code=200 if answer.startswith("ok") else 409,
                             headers=NO_STORE)
 
