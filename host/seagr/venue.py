@@ -573,11 +573,11 @@ class VenueBridge:
         while not self._closing.is_set():
             self._wake.wait(0.2)
             self._wake.clear()
-            if self._memory:
-                self._drain_memory()
-            if not self._connected:
-                continue
             try:
+                if self._memory:
+                    self._drain_memory()
+                if not self._connected:
+                    continue
                 self._follow_day()
                 self._send_waiting()
                 self._send_replays()
