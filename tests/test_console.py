@@ -120,6 +120,12 @@ def test_the_guard_refuses_without_token_cross_site_and_without_csrf(tmp_path):
         assert request(console, "GET", "/")[0] == 401
         assert request(console, "GET", "/api/state", {"Authorization": "Bearer wrong"})[0] == 401
         assert request(console, "GET", "/?token=wrong")[0] == 401
+        # non-ASCII secrets are simply wrong (not a 500 with a traceback)
+        assert request(console, "GET", "/?token=%C3%A9t%C3%A9")[0] == 401
+        assert request(console, "GET", "/api/state", {"Authorization": "Bearer \u00e9t\u00e9"})[0] == 401
+        assert request(console, "GET", "/", {"Cookie": f"seagr_console_{console.port}=\u00e9t\u00e9"})[0] == 401
+        assert request(console, "POST", "/api/operator/stop", {**post_headers(console), "X-CSRF-Token": "\u00e9t\u00e9",
+                                                               "Authorization": f"Bearer {console.token}"})[0] == 403
         status, headers, _ = request(console, "GET", f"/?token={console.token}")
         assert status == 303 and headers["location"] == "/"
         assert "httponly" in headers["set-cookie"].lower() and "samesite=strict" in headers["set-cookie"].lower()
@@ -173,6 +179,9 @@ def test_loopback_console_refuses_a_rebound_host_name_and_writes_no_token(tmp_pa
         assert request(console, "GET", "/", {"Host": f"attacker.example:{console.port}"})[0] == 403
         assert request(console, "POST", "/api/operator/stop", {"Content-Type": "application/json"})[0] == 403
         assert request(console, "POST", "/api/calibration/save", {"Content-Type": "application/json"})[0] == 403
+        for bad in (b"[" * 100_000 + b"]" * 100_000, b'{"d_min_mm": ' + b"9" * 5000 + b"}"):
+            status, _, body = request(console, "POST", "/api/calibration/gate", post_headers(console), bad)
+            assert status == 400 and b"must be a JSON object" in body, (status, body[:200])
         assert not live.flags() & P.StatusFlag.LATCHED
         status, headers, body = request(console, "GET", "/api/state")
         state = json.loads(body)
@@ -381,6 +390,11 @@ def test_faces_without_consent_are_blurred_and_frames_are_encoded_only_while_wat
                           frame[b.y + 5:b.y + b.h - 5, b.x + 5:b.x + b.w - 5]), "a consenting face is shown as it is"
     whole = render(frame, None, [])
     assert sharpness(whole, box) < before / 20, "without face tracking the whole picture is blurred"
+    assert sharpness(render(frame, [], []), box) < before / 20, "a face the tracker missed is blurred too"
+    badge = agreed.faces_now()[1][0][0]  # a printed badge has detail, and is no face
+    assert sharpness(shown, badge) < sharpness(frame, badge) / 10, "only the consenting face is shown sharp"
+    late = time.monotonic() + 0.5  # the tracker's boxes half a second old: a face may have moved out of them
+    assert FrameTap(None, lambda: agreed)._faces(late)[0] is None, "old boxes show nothing sharp"
 
     frames = LatestFrame(itertools.repeat(frame), pace_fps=30)
     feeding = threading.Event()
@@ -537,3 +551,55 @@ def test_demo_console_serves_while_the_scene_runs(tmp_path):
         assert "greeting 1: bow for culture japan" in demo.output() and "Traceback" not in demo.output()
     finally:
         demo.close()
+
+
+@needs_fwsim
+def test_stop_answers_while_every_preview_thread_waits_for_a_frame(tmp_path):
+    """Sixty browsers wait on a camera that gives no frame (each holds a wait of 3 s): STOP still answers before any of them."""
+    from seagr.orchestrator import LatestFrame
+    stalled = threading.Event()
+
+    def camera():
+        """A camera that never delivers a frame (until the test ends)."""
+        stalled.wait()
+        return
+        yield
+
+    console = Console("127.0.0.1", 0)
+    sim = Simulator("native")
+    inputs = load_inputs(None, [], Settings())
+    log = InteractionLog(tmp_path / "log.jsonl")
+    session = Session("test", Link(sim.pty, reconnect=False), inputs, log, frames=LatestFrame(camera()), keys=False,
+                      control=False, echo=lambda line: None, hooks=[console])
+    done: list[float] = []
+    viewers: list[threading.Thread] = []
+    try:
+        session.open()
+        runner = threading.Thread(target=session.run, daemon=True)
+        runner.start()
+        assert console.tap is not None
+
+        def watch():
+            """One browser asking for the newest picture."""
+            try:
+                request(console, "GET", "/preview.jpg")
+            except OSError:
+                pass  # the console closed first
+            done.append(time.monotonic())
+        viewers += [threading.Thread(target=watch, daemon=True) for _ in range(60)]
+        for v in viewers:
+            v.start()
+        assert wait_until(lambda: console.tap.viewers >= 40, 5.0), "the preview waits have begun"
+        status, _, body = request(console, "POST", "/api/operator/stop", post_headers(console))
+        answered = time.monotonic()
+        assert status == 200 and json.loads(body)["answer"].startswith("ok: STOP latched"), body
+        assert not [t for t in done if t < answered], "STOP waited behind a preview"
+        assert session.link.status().flags & P.StatusFlag.LATCHED
+    finally:
+        stalled.set()
+        session.stop.set()
+        session.close()  # the console goes first: every preview wait ends
+        log.close()
+        sim.stop()
+    for v in viewers:
+        v.join(10.0)

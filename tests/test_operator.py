@@ -355,3 +355,68 @@ def test_another_user_cannot_reach_the_control_socket(tmp_path, frames):
             run.proc.send_signal(signal.SIGINT)
             run.finish()
             run.close()
+
+
+@needs_fwsim
+def test_a_stop_latched_before_the_board_resets_is_sent_again_when_it_is_back(tmp_path, frames):
+    port = tmp_path / "ttyACM-seagr"  # the board browns out or is replugged: a fresh board that forgot STOP
+    sim = Simulator("native", reset_on_open=False)
+    port.symlink_to(sim.pty)
+    run = Host("run", "--port", port, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+    try:
+        run.wait_for("run: link up")
+        assert control.ask_session(str(port), "stop")[1].startswith("ok: STOP latched")
+        sim.stop()
+        port.unlink()
+        run.wait_for("link down: board lost, reconnecting... (")
+        sim = Simulator("native", reset_on_open=False)
+        port.symlink_to(sim.pty)
+        out = run.wait_for("had forgotten STOP: sent it again (seagr-host stop)")
+        assert "link up: board back after " in out, out
+        assert control.ask_session(str(port), "status")[1].startswith("ok: STOP latched")
+        assert control.ask_session(str(port), "resume")[1].startswith("ok: resumed")
+        run.proc.send_signal(signal.SIGINT)
+        assert run.finish() == 0
+        no_leak_no_traceback(run.output())
+    finally:
+        run.close()
+    try:
+        assert board_status(sim).flags & P.StatusFlag.LATCHED, "the exit STOP reached the fresh board"
+    finally:
+        sim.stop()
+
+
+class FaultyLink(Link):
+    """A real Link whose command() hits a bug below the operator (not a link error): the operator's threads must live on."""
+
+    def command(self, *args, **kwargs):
+        """Fail as a bug would."""
+        raise RuntimeError("a bug below the operator")
+
+
+def test_a_bug_behind_stop_is_said_and_the_socket_and_keys_keep_working():
+    import threading
+    said: list[str] = []
+    operator = control.Operator(FaultyLink("/dev/null-seagr"), threading.Event(), said.append)
+    server = control.ControlServer("/dev/null-seagr", operator)
+    master, slave = os.openpty()
+    stream = os.fdopen(slave, "r")
+    keys = control.KeyReader(operator, stream)
+    try:
+        answer = control._ask(server.path, "stop")
+        assert answer.startswith("error: RuntimeError: a bug below the operator"), answer
+        assert control._ask(server.path, "port") == "ok: /dev/null-seagr", "the control socket still answers"
+        os.write(master, b"s")
+        deadline = time.monotonic() + 5.0
+        while sum("failed: RuntimeError" in line for line in said) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        os.write(master, b"s")
+        while sum("failed: RuntimeError" in line for line in said) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert sum("failed: RuntimeError" in line for line in said) == 3, said
+        assert keys._thread.is_alive() and server._thread.is_alive()
+    finally:
+        keys.close()
+        server.close()
+        stream.close()
+        os.close(master)

@@ -97,6 +97,15 @@ def test_options_are_checked_without_tracebacks(tmp_path, broker):
         config_from_args(venue_args(broker, tmp_path, "r1", venue="a/b"), robot=True)
     with pytest.raises(VenueError, match="--robot-id '#'"):
         config_from_args(venue_args(broker, tmp_path, "#"), robot=True)
+    for far in ("mqtt://192.0.2.7:1883", "mqtt://broker.example"):
+        with pytest.raises(VenueError, match="--mqtt-user over mqtt://.*in clear; use mqtts://"):
+            config_from_args(venue_args(broker, tmp_path, "r1", mqtt=far, mqtt_ca=None), robot=True)
+    for near in ("mqtt://127.0.0.1:1883", "mqtt://localhost", "mqtt://[::1]:1883", "mqtts://192.0.2.7"):
+        assert config_from_args(venue_args(broker, tmp_path, "r1", mqtt=near, mqtt_ca=None), robot=True).user
+    out = subprocess.run([str(ROOT / ".venv/bin/seagr-host"), "venue", "--mqtt", "mqtt://192.0.2.7", "--venue", "hall-1",
+                          "--mqtt-user", mosquitto.USER, "--mqtt-password-file", str(broker.password_file)],
+                         capture_output=True, text=True, timeout=30)
+    assert out.returncode == 2 and "in clear" in out.stderr and "Traceback" not in out.stderr, out.stderr
     broker.password_file.chmod(0o644)
     with pytest.raises(VenueError, match="may be read by others"):
         config_from_args(venue_args(broker, tmp_path, "r1"), robot=True)
@@ -154,6 +163,39 @@ def test_a_failing_queue_database_keeps_records_in_memory_in_order(tmp_path, bro
     assert [r["seq"] for r in seen] == [1, 2, 3, 4]
     stream.close()
     bridge.close()
+
+
+def test_a_bug_in_the_bridge_thread_is_said_and_sending_goes_on(tmp_path, broker):
+    from seagr.venue import Outbox
+
+    class Buggy(Outbox):
+        """The real durable queue, whose reading fails once as a bug would (not a database error)."""
+        failed = False
+
+        def after(self, seq: int, limit: int):
+            """Fail the first time."""
+            if not Buggy.failed:
+                Buggy.failed = True
+                raise KeyError("a bug in the bridge")
+            return super().after(seq, limit)
+    lines: list[str] = []
+    bridge = bridge_for(broker, tmp_path, "buggy", lines)
+    wait_for(lambda: bridge.connected, what="connected")
+    seen: list[dict] = []
+    stream = RecordStream(config_from_args(venue_args(broker, tmp_path)), seen.append)
+    wait_for(stream.client.is_connected, what="the consumer connected")
+    path = bridge.outbox.path
+    bridge.outbox.close()
+    bridge.outbox = Buggy(path)
+    try:
+        bridge.on_record(R.RecordBus().publish(R.VisitStarted(visit=1)))
+        wait_for(lambda: any("failed: KeyError" in line for line in lines), 5.0, "the bug said")
+        bridge.on_record(R.RecordBus().publish(R.VisitStarted(visit=2)))
+        wait_for(lambda: sorted(r["visit"] for r in seen if r["kind"] == "visit") == [1, 2], 10.0, "both visits")
+        assert bridge._thread.is_alive()
+    finally:
+        stream.close()
+        bridge.close()
 
 
 def test_login_and_tls_are_required_and_checked(tmp_path, broker):
@@ -557,3 +599,69 @@ def test_the_console_shows_the_venue_when_run_has_both(tmp_path, broker, frames)
             assert "Traceback" not in run.output()
         finally:
             run.close()
+
+
+@needs_fwsim
+def test_a_venue_resume_clears_only_a_stop_the_venue_set(tmp_path, broker):
+    """A booth STOP (a key, seagr-host stop, the console) stays latched through a venue RESUME; a venue STOP is cleared by one."""
+    said: list[str] = []
+    sim = Simulator("native")
+    bridge = bridge_for(broker, tmp_path, "booth", said)
+    session = session_for(sim, bridge, "booth")
+    cfg = config_from_args(venue_args(broker, tmp_path))
+    try:
+        session.open()
+        threading.Thread(target=session.run, daemon=True).start()
+        wait_for(lambda: bridge.connected, what="the robot on the broker")
+        assert session.operator.do("stop", "key 's'").startswith("ok: STOP latched")
+        cid, acks, missing = venue_command(cfg, "resume", by="test")
+        assert not missing and not acks["booth"]["ok"], acks
+        assert "a venue RESUME does not clear it" in acks["booth"]["answer"], acks
+        assert session.link.status().flags & P.StatusFlag.LATCHED, "the booth's STOP still holds"
+        assert session.operator.do("resume", "key 'r'").startswith("ok: resumed")
+        cid, acks, missing = venue_command(cfg, "stop", by="test")
+        assert acks["booth"]["ok"] and session.link.status().flags & P.StatusFlag.LATCHED
+        cid, acks, missing = venue_command(cfg, "resume", by="test")
+        assert acks["booth"]["ok"] and not session.link.status().flags & P.StatusFlag.LATCHED, acks
+    finally:
+        session.close()
+        bridge.close(timeout_s=0.5)
+        sim.stop()
+
+
+def test_names_and_texts_from_the_network_are_checked_before_the_terminal(tmp_path, broker):
+    """A marker's robot, a status's texts and a robot's name from the broker: never control characters, never unbounded."""
+    from seagr.venue import render_view, today
+    said: list[str] = []
+    booth = bridge_for(broker, tmp_path, "booth", said)
+    cfg = config_from_args(venue_args(broker, tmp_path))
+    watcher = VenueWatcher(cfg)
+    raw = make_client(cfg, "test-raw")
+    try:
+        wait_for(lambda: booth.connected, what="booth connected")
+        up = threading.Event()
+        raw.on_connect = lambda *args: up.set()
+        raw.connect(*parse_url(cfg.url)[1:])
+        raw.loop_start()
+        assert up.wait(10.0), "the raw client connects"
+        salt = (tmp_path / "venue.salt").read_bytes().strip()
+        evil = "\x1b[2J\x1b]0;owned\x07" + "x" * 5000
+        vh = venue_hash(salt, "SEAGR-0009")
+        raw.publish(f"{cfg.base}/greeted/{today()}/{vh}", json.dumps({"v": 1, "robot": evil, "wall": "w"}), qos=1, retain=True)
+        raw.publish(f"{cfg.base}/robot/{'r' * 300}/status", json.dumps({"online": True, "state": "x"}), qos=1, retain=True)
+        raw.publish(f"{cfg.base}/robot/intruder/status",
+                    json.dumps({"online": True, "state": evil, "wall": evil, "greetings": "\x1b[31m",
+                                "faults": {evil: evil}}), qos=1, retain=True).wait_for_publish(5.0)
+        wait_for(lambda: any(r["robot"] == "intruder" for r in watcher.snapshot()), 10.0, "the intruder's status")
+        time.sleep(0.3)
+        lines = render_view(venue_view(watcher))
+        assert all(ch.isprintable() for line in lines for ch in line), lines
+        assert max(len(line) for line in lines) < 300, lines
+        assert [r["robot"] for r in watcher.snapshot()] == ["booth", "intruder"], "no robot by a name that is none"
+        assert booth.greeted_by("SEAGR-0009") is None, "a marker with no robot's name is ignored"
+        assert all(ch.isprintable() for line in said for ch in line), said
+    finally:
+        raw.loop_stop()
+        raw.disconnect()
+        watcher.close()
+        booth.close()

@@ -66,6 +66,28 @@ def parse_url(url: str) -> tuple[bool, str, int]:
     return tls, parts.hostname, port if port is not None else (8883 if tls else 1883)
 
 
+def _loopback(host: str) -> bool:
+    """Whether a broker host is this machine (localhost or a loopback address)."""
+    import ipaddress
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def clean_text(value: Any, limit: int = 80) -> str:
+    """A string from the network fit for the terminal and the log: control characters dropped, at most limit characters."""
+    text = "".join(ch for ch in str(value) if ch.isprintable())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _number(value: Any) -> int | float:
+    """A count from the network, or 0 when it is none."""
+    return value if isinstance(value, (int, float)) and not isinstance(value, bool) and abs(value) < 1e12 else 0
+
+
 def check_name(option: str, value: str | None) -> str:
     """A venue or robot name fit for a topic level (letters, digits, _ . -, at most 64); VenueError otherwise."""
     if not value or not NAME_RX.match(value):
@@ -154,6 +176,9 @@ def config_from_args(args: Any, robot: bool = False, log_folder: Path | None = N
         cfg.robot = check_name("--robot-id", args.robot_id)
     if args.mqtt_password_file and not args.mqtt_user:
         raise VenueError("--mqtt-password-file needs --mqtt-user")
+    if args.mqtt_user and not tls and not _loopback(host):
+        raise VenueError(f"--mqtt-user over {args.mqtt}: the password would cross the network in clear; use "
+                         "mqtts://HOST:PORT (TLS), or a broker on this machine")
     cfg.user = args.mqtt_user
     if args.mqtt_password_file:
         cfg.password = read_secret_file("--mqtt-password-file", args.mqtt_password_file)
@@ -358,7 +383,6 @@ class VenueBridge:
         self._status_due = 0.0
         self._subscribed_day: str | None = None
         self._last_cmd: str | None = None
-        self._standing: tuple[str, str] | None = None  # the venue command carried out last: (command, id)
         self.operator: Any = None
         self.applied: list[dict[str, Any]] = []  # venue commands carried out (for tests and the terminal)
         self.sub = None
@@ -519,17 +543,11 @@ class VenueBridge:
                     s["state"], changed = "running", True
             elif isinstance(record, R.LinkChange):
                 s["state"], changed = ("running" if record.state in ("up", "reset") else "link down"), True
-                if record.state in ("up", "reset") and self._standing is not None and self._standing[0] == "stop":
-                    # a board that reset (an Uno does at every port open) has forgotten the venue's STOP
-                    threading.Thread(target=self._apply, args=("stop", self._standing[1], "standing venue STOP"),
-                                     daemon=True, name="seagr-venue-cmd").start()
             elif isinstance(record, R.BoardEvent):
                 new = {"stopped": "stopped", "estop_open": "e-stop open", "resumed": "running",
                        "estop_released": "running"}.get(record.event)
                 if new:
                     s["state"], changed = new, True
-                if record.event == "resumed":
-                    self._standing = None  # resumed here (a key, seagr-host resume): a board reset does not stop it again
                 if record.event == "fallback_used":
                     s["fallbacks"] += 1
                     self._greets.append(now)
@@ -555,11 +573,11 @@ class VenueBridge:
         while not self._closing.is_set():
             self._wake.wait(0.2)
             self._wake.clear()
-            if self._memory:
-                self._drain_memory()
-            if not self._connected:
-                continue
             try:
+                if self._memory:
+                    self._drain_memory()
+                if not self._connected:
+                    continue
                 self._follow_day()
                 self._send_waiting()
                 self._send_replays()
@@ -568,6 +586,8 @@ class VenueBridge:
                     self.client.publish(self.t_status, self._status_payload(online=True), qos=1, retain=True)
             except (sqlite3.Error, ValueError, RuntimeError) as exc:
                 self._say(f"{self.name}: the durable queue failed: {exc}; records wait in memory until it works again")
+            except Exception as exc:  # a bug must not end the thread that sends records and the status
+                self._say(f"{self.name}: sending to the broker failed: {type(exc).__name__}: {exc}; trying again")
 
     def _follow_day(self) -> None:
         """After local midnight: today's markers subscribed instead of yesterday's, this robot's old ones cleared."""
@@ -688,6 +708,8 @@ class VenueBridge:
                 robot = str(body["robot"])
             except (ValueError, KeyError, TypeError):
                 return
+            if not NAME_RX.match(robot) or not NAME_RX.match(vh) or not NAME_RX.match(day):
+                return  # not a robot's name: never shown, logged or said in a welcome back
             if body.get("salt_id") not in (None, self.salt_id):
                 self._say(f"{self.name}: robot {robot} hashes badges with another venue salt: its visitors are not "
                           "recognised here (give every robot the same --venue-salt file)")
@@ -736,7 +758,7 @@ class VenueBridge:
             self._last_cmd = cid  # a standing RESUME found at start: nothing to clear
             return
         self._last_cmd = cid
-        threading.Thread(target=self._apply, args=(command, cid, body.get("by", "venue")), daemon=True,
+        threading.Thread(target=self._apply, args=(command, cid, clean_text(body.get("by", "venue"), 64)), daemon=True,
                          name="seagr-venue-cmd").start()
 
     def _apply(self, command: str, cid: str, by: str) -> None:
@@ -749,9 +771,8 @@ class VenueBridge:
         if self.operator is None:
             answer = "error: no session"
         else:
-            answer = self.operator.do(command, f"venue {self.cfg.venue} ({by})")
+            answer = self.operator.do(command, f"venue {self.cfg.venue} ({by})", origin="venue")
         board_ms = round((time.monotonic() - t0) * 1000.0, 1)
-        self._standing = (command, cid)
         self.applied.append({"id": cid, "command": command, "answer": answer, "mono": time.monotonic()})
         self.client.publish(self.t_ack, json.dumps({"v": PAYLOAD_VERSION, "robot": self.robot, "id": cid,
                                                     "command": command, "answer": answer, "ok": answer.startswith("ok"),
@@ -955,6 +976,8 @@ class _Listener:
             return
         if not isinstance(body, dict):
             return
+        if not NAME_RX.match(parts[4]):
+            return  # not a robot's name: never shown
         with self._cond:
             if parts[5] == "status":
                 self.statuses[parts[4]] = body
@@ -1005,7 +1028,7 @@ def venue_command(cfg: VenueConfig, command: str, by: str = "seagr-host", settle
 
 def command_text(name: str, cfg: VenueConfig, command: str, acks: dict[str, dict[str, Any]], missing: list[str]) -> tuple[list[str], int]:
     """What stop/resume --venue print, and their exit status."""
-    lines = [f"{name}: robot {r}: {a.get('answer')} ({a['ms']:.0f} ms)" for r, a in sorted(acks.items())]
+    lines = [f"{name}: robot {r}: {clean_text(a.get('answer'), 160)} ({a['ms']:.0f} ms)" for r, a in sorted(acks.items())]
     lines += [f"{name}: robot {r}: online but did not answer in {ACK_WAIT_S:.0f} s" for r in missing]
     ok = all(a.get("ok") for a in acks.values()) and not missing
     if not acks and not missing:
@@ -1051,12 +1074,14 @@ class VenueWatcher:
             items = sorted(self._listener.statuses.items())
             seen = dict(self._listener.seen_at)
         for robot, s in items:
-            faults = s.get("faults") or {}
-            out.append({"robot": robot, "online": bool(s.get("online")), "state": s.get("state", "?"),
-                        "gate": s.get("gate", ""), "greetings_hour": s.get("greetings_hour", 0),
-                        "greetings": s.get("greetings", 0), "fallbacks": s.get("fallbacks", 0),
-                        "faults": {k: v for k, v in faults.items() if v}, "queued": s.get("queued", 0),
-                        "last_seen": s.get("wall", ""), "seen_s_ago": round(now - seen.get(robot, now), 1)})
+            faults = s.get("faults") if isinstance(s.get("faults"), dict) else {}
+            out.append({"robot": robot, "online": bool(s.get("online")), "state": clean_text(s.get("state", "?"), 24),
+                        "gate": clean_text(s.get("gate", ""), 24), "greetings_hour": _number(s.get("greetings_hour")),
+                        "greetings": _number(s.get("greetings")), "fallbacks": _number(s.get("fallbacks")),
+                        "faults": {clean_text(k, 32): (v if _number(v) else clean_text(v, 40))
+                                   for k, v in list(faults.items())[:12] if v},
+                        "queued": _number(s.get("queued")), "last_seen": clean_text(s.get("wall", ""), 32),
+                        "seen_s_ago": round(now - seen.get(robot, now), 1)})
         return out
 
     def close(self) -> None:
