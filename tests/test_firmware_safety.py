@@ -1,10 +1,13 @@
 """Safety on the simulated board: the D7 e-stop loop, the slew limit, saves that survive a reset at any instant, one greeting per visit across resets."""
 from __future__ import annotations
 
+import random
+
 import pytest
 
 from fwsim import EEPROM_WRITE_US, FRAME_US, Sim
 from seagr import _protocol as P
+from seagr.frame import encode_message
 
 G = P.GateState
 E = P.EventKind
@@ -130,6 +133,31 @@ def test_estop_release_needs_the_loop_closed_for_a_second_and_starts_nothing(sim
     sim.run(1500)
     assert sim.events(E.GESTURE_STARTED)[-1].detail == P.Gesture.NOD
     assert largest_step(sim, t_open + 40_000) <= SLEW
+
+
+def test_visitor_back_within_leave_ms_of_an_estop_release_is_not_greeted_twice(sim):
+    # the stateful test's case: greeted, e-stop, they step out just before the release and come back
+    # before leave_ms has ended their visit: the same visit, no second greeting
+    sim.engage()
+    sim.command(HANDSHAKE)
+    sim.run(2500)
+    assert len(sim.events(E.GESTURE_STARTED)) == 1 and sim.gate() == G.DONE
+    sim.estop(False)
+    sim.run(300)
+    sim.estop(True)
+    sim.run(700)
+    sim.distance(3500)
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 600, step_ms=1)
+    assert sim.gate() == G.IDLE
+    sim.distance(1500)
+    sim.run(4000)
+    assert len(sim.events(E.ZONE_ENTERED)) == 1 and len(sim.events(E.GESTURE_STARTED)) == 1
+    # they leave for good and come back: a new visit, greeted
+    sim.distance(3500)
+    sim.run(P.CONFIG_SPECS[K.LEAVE_MS].default + 500)
+    assert sim.events(E.ZONE_LEFT)
+    sim.engage()
+    assert len(sim.events(E.ZONE_ENTERED)) == 2
 
 
 def test_resume_clears_only_the_hosts_latch(sim):
@@ -277,6 +305,160 @@ def test_step_back_latency_with_the_slew_limit():
     from test_firmware_gate import step_back_latency_ms
     latencies = [step_back_latency_ms(offset_ms=7.3 * i, during_greeting=i % 2 == 1)[0] for i in range(10)]
     assert max(latencies) <= 100, latencies
+
+
+# --- the slew limit on every path (the stateful test's three falsifying shapes) ----------------
+
+class Replay:
+    """Sends as the stateful test does: each frame followed by its transfer time and 12 ms; heartbeats while time passes."""
+
+    def __init__(self) -> None:
+        self.sim = Sim()
+        self.sim.advance_ms(5)  # as the machine's power_on
+
+    def deliver(self, msg: P.Message, seq: int) -> None:
+        wire = encode_message(msg, seq)
+        self.sim.feed(wire)
+        self.sim.advance_ms(len(wire) * 0.087 + 12)
+
+    def advance(self, ms: float) -> None:
+        while ms > 0:
+            self.deliver(P.Heartbeat(0), random.Random(ms).randrange(256))
+            self.sim.advance_ms(min(ms, 200))
+            ms -= 200
+
+    def calibrate(self, ch: int, lo: int, span: int, at: float, direction: int, us_per_10deg: int) -> None:
+        hi = min(lo + span, 2500)
+        for key, value in ((K.SERVO_MAX_US, 2500), (K.SERVO_MIN_US, lo), (K.SERVO_MAX_US, hi),
+                           (K.SERVO_NEUTRAL_US, round(lo + (hi - lo) * at)), (K.SERVO_DIRECTION, direction),
+                           (K.SERVO_US_PER_10DEG, us_per_10deg)):
+            self.deliver(P.ConfigSet(key, ch, value), random.Random(value).randrange(256))
+
+    def estop_episode(self, open_ms: int, closed_ms: int, enabled: int) -> None:
+        if not enabled:
+            self.deliver(P.ConfigSet(K.ESTOP_ENABLED, 0, 0), 77)
+        self.sim.estop(False)
+        self.sim.advance_ms(open_ms)
+        self.sim.estop(True)
+        self.advance(closed_ms)
+        if not enabled:
+            self.deliver(P.ConfigSet(K.ESTOP_ENABLED, 0, 1), 78)
+
+
+def test_stateful_example_estop_hold_then_smaller_slew():
+    # the stateful test's example: the head glides down at 60 us a frame, the e-stop holds it, the slew
+    # drops to 5, and the rest glide that the sonar fault starts at the release went 55 us the wrong way
+    r = Replay()
+    r.sim.distance(0)
+    r.calibrate(ch=0, lo=500, span=1, at=0.0, direction=1, us_per_10deg=10)
+    r.estop_episode(open_ms=27, closed_ms=312, enabled=1)
+    t0 = r.sim.now_us
+    r.deliver(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5), 5)
+    r.estop_episode(open_ms=30, closed_ms=557, enabled=0)
+    r.advance(2000)
+    assert r.sim.events(E.ESTOP_RELEASED) and r.sim.gate() == G.FAULT
+    assert largest_step(r.sim, t0) <= 5
+    assert joint_changes(r.sim, t0), "the head should glide on to its rest pose"
+
+
+@pytest.mark.parametrize("offset_ms", [0, 3, 7, 11, 15, 19])
+def test_motion_after_an_estop_hold_and_a_smaller_slew_moves_at_the_new_slew(sim, offset_ms):
+    # the head glides up, the e-stop holds it mid-way, the slew drops; after the release a calibration
+    # change starts a glide further up, at any instant between two servo frames
+    sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 2100))
+    sim.run(100)
+    sim.estop(False)
+    sim.run(100)
+    held = sim.servo_us(P.Servo.HEAD)
+    assert 1500 < held < 2100
+    sim.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5))
+    t0 = sim.now_us
+    sim.estop(True)
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500, step_ms=1)
+    sim.advance_ms(offset_ms)
+    sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 2200))  # max_us 2200
+    sim.run(600)
+    assert largest_step(sim, t0) <= 5
+    assert sim.servo_us(P.Servo.HEAD) > held
+
+
+@pytest.mark.parametrize("offset_ms", [0, 4, 9, 13, 18])
+def test_greeting_after_a_smaller_slew_mid_glide_moves_at_the_new_slew(sim, offset_ms):
+    # the slew drops while a glide runs; a greeting that starts between two frames keeps to the new slew
+    sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 1100))
+    sim.run(60)
+    sim.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5))
+    t0 = sim.now_us
+    sim.engage()
+    sim.advance_ms(offset_ms)
+    sim.command(P.Greet(culture_id=0, gesture=P.Gesture.NOD, alpha_q15=P.Q15_ONE, beta_q15=P.Q15_ONE, tone=0))
+    sim.run(3000)
+    assert sim.events(E.GESTURE_STARTED)
+    assert largest_step(sim, t0) <= 5
+
+
+def test_calibrations_in_quick_succession_keep_the_slew():
+    # the stateful test's case: every calibration value restarts the glide to rest; three frames fell into
+    # one servo frame and the head moved twice the slew limit
+    r = Replay()
+    r.deliver(P.ConfigSet(K.ESTOP_ENABLED, 0, 0), 252)
+    r.calibrate(ch=P.Servo.HEAD, lo=500, span=1, at=0.0448, direction=1, us_per_10deg=171)
+    r.calibrate(ch=P.Servo.TORSO, lo=1261, span=1, at=1.0, direction=-1, us_per_10deg=10)
+    r.deliver(P.ConfigSet(K.ESTOP_ENABLED, 0, 1), 81)
+    r.calibrate(ch=P.Servo.HEAD, lo=1199, span=1, at=1.0, direction=-1, us_per_10deg=250)
+    r.advance(1500)
+    assert joint_changes(r.sim, 300_000), "the head should glide to its changed rest pose"
+    assert largest_step(r.sim) <= SLEW
+
+
+@pytest.mark.parametrize("gap_ms", [1, 4, 7, 9, 13])
+def test_motion_restarted_every_few_milliseconds_keeps_the_slew(sim, gap_ms):
+    # each calibration change restarts the glide to rest between two frames, faster than the frame
+    targets = [2200, 800, 2200, 800, 2200, 800, 2200, 800]
+    t0 = sim.now_us
+    for value in targets:
+        sim.send(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, value))
+        sim.advance_ms(gap_ms)
+    sim.run(2000)
+    assert largest_step(sim, t0) <= SLEW
+    assert sim.servo_us(P.Servo.HEAD) == 800
+
+
+@pytest.mark.parametrize("gesture", [P.Gesture.NOD, P.Gesture.BOW, P.Gesture.HANDSHAKE])
+@pytest.mark.parametrize("offset_ms", [0, 5, 10, 15])
+def test_one_microsecond_head_calibration_during_a_greeting_is_slew_limited(gesture, offset_ms):
+    r = Replay()
+    r.sim.distance(3500)
+    r.sim.hello()
+    r.deliver(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 20), 20)
+    t0 = r.sim.now_us
+    r.sim.engage()
+    r.sim.advance_ms(offset_ms)
+    r.deliver(P.Greet(culture_id=0, gesture=gesture, alpha_q15=P.Q15_ONE, beta_q15=P.Q15_ONE, tone=0), 9)
+    r.advance(150)
+    r.calibrate(ch=P.Servo.HEAD, lo=500, span=1, at=1.0, direction=-1, us_per_10deg=250)
+    r.advance(2500)
+    r.calibrate(ch=P.Servo.HEAD, lo=1400, span=1, at=0.0, direction=1, us_per_10deg=10)
+    r.advance(2500)
+    assert r.sim.events(E.GESTURE_STARTED)
+    assert largest_step(r.sim, t0) <= 20
+
+
+@pytest.mark.parametrize("alpha,beta", [(1, 1), (1, P.Q15_ONE), (P.Q15_ONE, 1), (3, 7)])
+@pytest.mark.parametrize("offset_ms", [0, 6, 12, 17])
+def test_tiny_alpha_and_beta_greetings_keep_the_slew(alpha, beta, offset_ms):
+    r = Replay()
+    r.sim.distance(3500)
+    r.sim.hello()
+    r.calibrate(ch=P.Servo.HEAD, lo=500, span=1, at=0.0, direction=1, us_per_10deg=10)
+    r.deliver(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 20), 20)
+    t0 = r.sim.now_us
+    r.sim.engage()
+    r.sim.advance_ms(offset_ms)
+    r.deliver(P.Greet(culture_id=3, gesture=0, alpha_q15=alpha, beta_q15=beta, tone=0), 9)
+    r.advance(3000)
+    assert r.sim.events(E.GESTURE_STARTED)
+    assert largest_step(r.sim, t0) <= 20
 
 
 # --- EEPROM: a save survives a reset at any instant --------------------------------------------

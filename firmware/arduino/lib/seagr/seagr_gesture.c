@@ -114,26 +114,36 @@ static void write_base(seagr_motion_t *m, const seagr_config_t *cfg)
 }
 
 /* Write every joint's pulse for the commanded pose, each moved at most slew_us_per_frame from the
- * pulse it has (a channel that was off gets its pulse at once); held joints are not written. */
+ * pulse it has (a channel that was off gets its pulse at once); held joints keep theirs. Each call is
+ * a frame: it counts as writing every joint, changed or not. */
 static void write_pose(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us)
 {
     uint16_t slew = cfg->slew_us_per_frame;
     /* A frame sooner than a period after the last one (a motion started between frames) may fall into
-     * the same HAL frame period as the last: it stays within slew of both the last two pulses. */
+     * the HAL's frame period of the last one, which then never reaches the servo: it stays within slew
+     * of both the last two pulses (a joint where they are more than the slew apart, as after the slew was
+     * lowered, keeps its pulse). A third frame within a period writes nothing. */
     bool early = seagr_elapsed(now_us, m->last_frame_us) < SEAGR_FRAME_US;
+    bool crowded = early && seagr_elapsed(now_us, m->prev_frame_us) < SEAGR_FRAME_US;
+    m->prev_frame_us = m->last_frame_us;
     m->last_frame_us = now_us;
-    for (uint8_t j = 0; j < SEAGR_JOINTS && !m->held; j++) {
-        uint16_t want = seagr_motion_pulse_us(&cfg->servo[j], m->pose_dd[j]);
+    for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {
         uint16_t have = m->pulse_us[j];
+        uint16_t prev = m->prev_us[j];
+        m->prev_us[j] = have;
+        if (m->held || crowded) {
+            continue;
+        }
+        uint16_t want = seagr_motion_pulse_us(&cfg->servo[j], m->pose_dd[j]);
         uint16_t lo = have;
         uint16_t hi = have;
-        if (early && m->prev_us[j] != 0u && m->prev_us[j] < lo) {
-            lo = m->prev_us[j];
-        } else if (early && m->prev_us[j] > hi) {
-            hi = m->prev_us[j];
+        if (early && prev != 0u) {
+            lo = prev < have ? prev : have;
+            hi = prev > have ? prev : have;
         }
-        m->prev_us[j] = have;
-        if (have != 0u && want > lo + slew) {
+        if (have != 0u && hi - lo > slew) {
+            want = have;
+        } else if (have != 0u && want > lo + slew) {
             want = (uint16_t)(lo + slew);
         } else if (have != 0u && want + slew < hi) {
             want = (uint16_t)(hi - slew);
@@ -150,6 +160,7 @@ void seagr_motion_init(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t no
     m->gesture = SEAGR_GESTURE_NONE;
     m->next_frame_us = now_us;
     m->last_frame_us = now_us - SEAGR_FRAME_US;
+    m->prev_frame_us = now_us - 2u * SEAGR_FRAME_US;
     write_pose(m, cfg, now_us);
 }
 
@@ -200,7 +211,11 @@ void seagr_motion_start(seagr_motion_t *m, uint8_t gesture, uint8_t amplitude_de
     /* 0.1 degree per table degree, Q12: 10 x G_base / reference x alpha; the one division per gesture */
     m->gain_q12 = seagr_mul_q15((uint32_t)m->amplitude_deg * 40960u / def.ref_deg, alpha_q15);
     enter(m, &def, 0, now_us);
-    m->next_frame_us = now_us; /* the next seagr_motion_tick writes the first frame (and reports a 0 ms gesture done) */
+    /* the next seagr_motion_tick writes the first frame (and reports a 0 ms gesture done), unless the last
+     * frame already followed another within a period: then the first one waits for the next period */
+    if (seagr_elapsed(now_us, m->prev_frame_us) >= SEAGR_FRAME_US) {
+        m->next_frame_us = now_us;
+    }
 }
 
 /* Stop where it is (the caller starts what comes next); returns the gesture that was running or NONE. */
@@ -276,8 +291,8 @@ uint8_t seagr_motion_tick(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t
     if (!seagr_reached(now_us, m->next_frame_us)) {
         return SEAGR_GESTURE_NONE;
     }
-    /* the next frame a whole period after this one: two writes never fall into one period of the HAL's
-     * frame, so the slew limit holds from one output frame to the next */
+    /* the next frame a whole period after this one (only a start comes sooner, see write_pose), so the
+     * slew limit holds from one output frame of the HAL to the next */
     m->next_frame_us = now_us + SEAGR_FRAME_US;
     if (m->gesture == SEAGR_GESTURE_NONE) {
         write_pose(m, cfg, now_us);

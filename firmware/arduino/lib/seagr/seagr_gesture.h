@@ -29,6 +29,7 @@ typedef struct seagr_motion {
     uint32_t segment_us;
     uint32_t next_frame_us;
     uint32_t last_frame_us;     /* when the last frame was written */
+    uint32_t prev_frame_us;     /* when the frame before it was written */
     uint32_t base_until_us;     /* base drives back until then */
     uint8_t base_driving;
     uint8_t held;               /* e-stop: every joint keeps its pulse until the next start */
@@ -36,7 +37,7 @@ typedef struct seagr_motion {
     int16_t to_dd[SEAGR_JOINTS];    /* pose at segment end */
     int16_t pose_dd[SEAGR_JOINTS];  /* pose last commanded */
     uint16_t pulse_us[SEAGR_SERVO_COUNT];  /* pulses last written */
-    uint16_t prev_us[SEAGR_JOINTS];        /* each joint's pulse before the last frame */
+    uint16_t prev_us[SEAGR_JOINTS];        /* each joint's pulse before the last frame (0: it was off) */
 } seagr_motion_t;
 
 /* Reset at the neutral pose and write the rest pulses. */
@@ -51,9 +52,10 @@ void seagr_motion_start(seagr_motion_t *m, uint8_t gesture, uint8_t amplitude_de
 uint8_t seagr_motion_abort(seagr_motion_t *m);
 
 /* Advance one frame when due; returns the gesture that finished this tick, or SEAGR_GESTURE_NONE.
- * A step-back never finishes: it holds the retreat pose until the next start. Frames are at least
- * SEAGR_FRAME_US apart, and no joint's pulse moves more than cfg->slew_us_per_frame from one to the
- * next (the first pulse of a channel that was off excepted), whatever the pose asks for. */
+ * A step-back never finishes: it holds the retreat pose until the next start. Frames are SEAGR_FRAME_US
+ * apart (a start's first frame may come sooner, at most once a period), and no joint's pulse moves more
+ * than cfg->slew_us_per_frame from one HAL output frame to the next (the first pulse of a channel that
+ * was off excepted), whatever the pose asks for and however the slew changes. */
 uint8_t seagr_motion_tick(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us);
 
 /* After a calibration change: re-express the pose from the pulses now held, so the next motion starts there. */
