@@ -205,17 +205,50 @@ def test_stop_during_estop_moves_nothing(sim):
     assert sim.events(E.STOPPED)[-1].detail == P.StopReason.HOST
 
 
-def test_estop_enabled_zero_ignores_the_loop_and_releases_a_trip(sim):
+def answer(sim: Sim, msg: P.Message) -> P.Message:
+    """Send msg and return its one ACK or NACK."""
+    start = len(sim.frames)
+    seq = sim.send(msg)
+    sim.advance_ms(15)
+    got = sim.answer_to(seq, msg.ID, start)
+    assert len(got) == 1, got
+    return got[0]
+
+
+def test_estop_enabled_zero_ignores_the_loop_but_never_releases_a_trip(sim):
     assert get(sim, K.ESTOP_ENABLED) == 1
     sim.estop(False)
     sim.run(200)
     assert sim.gate() == G.STOPPED
-    sim.command(P.ConfigSet(K.ESTOP_ENABLED, 0, 0))
-    sim.run(1200)
-    assert sim.events(E.ESTOP_RELEASED) and sim.gate() == G.IDLE
-    sim.engage()  # the loop is still open: bench work goes on
+    off = P.ConfigSet(K.ESTOP_ENABLED, 0, 0)
+    assert answer(sim, off) == P.Nack(sim.seq - 1, off.ID, R.STOPPED)
+    sim.run(1500)
+    assert not sim.events(E.ESTOP_RELEASED) and sim.gate() == G.STOPPED and get(sim, K.ESTOP_ENABLED) == 1
+    sim.distance(300)  # still nothing moves: no step-back
+    sim.run(500)
+    assert not sim.events(E.TOO_CLOSE)
+    sim.distance(3500)
+    sim.estop(True)
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500)
+    assert sim.gate() == G.IDLE
+    # loop open but not yet latched (within the debounce): refused too
+    sim.estop(False)
+    sim.advance_ms(2)
+    assert answer(sim, off) == P.Nack(sim.seq - 1, off.ID, R.STOPPED)
+    sim.run(100)
+    assert sim.gate() == G.STOPPED
+    sim.estop(True)
+    sim.run_until(lambda: len(sim.events(E.ESTOP_RELEASED)) == 2, 1500)
+    # idle with the loop closed: accepted; then the open loop is ignored (bench work)
+    assert isinstance(answer(sim, off), P.Ack)
+    sim.estop(False)
+    sim.engage()
     assert sim.gate() == G.ENGAGED
-    sim.command(P.ConfigSet(K.ESTOP_ENABLED, 0, 1))
+    on = P.ConfigSet(K.ESTOP_ENABLED, 0, 1)
+    assert answer(sim, on) == P.Nack(sim.seq - 1, on.ID, R.WRONG_STATE)  # not idle
+    sim.distance(3500)
+    sim.run_until(lambda: sim.gate() == G.IDLE, 3000)
+    assert isinstance(answer(sim, on), P.Ack)
     sim.run(50)
     assert sim.gate() == G.STOPPED
 

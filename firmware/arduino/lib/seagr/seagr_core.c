@@ -280,6 +280,13 @@ static uint8_t motion_config_refusal(void)
     return 0u;
 }
 
+/* Why estop_enabled may not change now; 0 when it may: never while the e-stop is tripped or its loop reads
+ * open (turning it off would release the e-stop with the loop still open), and only while idle or in fault. */
+static uint8_t estop_config_refusal(void)
+{
+    return core.estop_open ? (uint8_t)SEAGR_NACK_REASON_STOPPED : motion_config_refusal();
+}
+
 /* GREET: validate every field, then the state; ACK and start, or NACK with the first reason. */
 static void on_greet(const seagr_greet_msg_t *g)
 {
@@ -401,6 +408,9 @@ static void on_config_set(const seagr_config_set_msg_t *c)
     uint8_t reason = seagr_config_set(&next, c->key, c->index, c->value);
     if (reason == 0u && moves) {
         reason = motion_config_refusal();
+    }
+    if (reason == 0u && c->key == SEAGR_CONFIG_KEY_ESTOP_ENABLED && c->value != (int16_t)core.cfg.estop_enabled) {
+        reason = estop_config_refusal();
     }
     if (reason == 0u) {
         core.cfg = next;
