@@ -632,3 +632,33 @@ def test_reset_mid_visit_does_not_greet_the_same_visitor_again(sim):
 def test_nobody_at_boot_then_a_visitor_is_greeted(sim):
     sim.engage()
     assert sim.gate() == G.ENGAGED
+
+
+# --- a calibration change never cancels a step-back ---------------------------------------------
+
+def step_in_and_calibrate(send_at_us: int | None) -> Sim:
+    """A visitor steps too close at 200 ms; a servo calibration change is sent at send_at_us (None: none)."""
+    s = Sim()
+    s.distance(3500)
+    s.hello()
+    s.advance_us(200_000 - s.now_us)
+    s.distance(300)
+    if send_at_us is not None:
+        s.advance_us(send_at_us - s.now_us)
+        s.send(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 1510))
+    s.advance_ms(800)
+    return s
+
+
+def test_calibration_change_landing_with_the_too_close_reading_keeps_the_step_back():
+    # the review's case: the change is accepted in the tick whose reading is the second too-close one;
+    # the next tick's rest glide then stopped the step-back for good (the gate stayed too_close)
+    ref = step_in_and_calibrate(None)
+    t_close = next(t for t, _, to in ref.transitions if to == G.TOO_CLOSE)
+    cancelled = []
+    for send_at in range(t_close - 3000, t_close + 500, 100):  # every tick around the frame's arrival
+        s = step_in_and_calibrate(send_at)
+        assert s.gate() == G.TOO_CLOSE and s.events(E.TOO_CLOSE)
+        if s.servo_us(P.Servo.TORSO) >= 1400:  # leaned back until they clear
+            cancelled.append(send_at - t_close)
+    assert not cancelled, f"step-back cancelled by a change sent {cancelled} us before the too-close transition"

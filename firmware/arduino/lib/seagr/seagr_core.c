@@ -100,6 +100,7 @@ static void abort_to(uint8_t to)
 /* Too close: abort, lean back, drive the base back (when fitted), report. */
 static void step_back(void)
 {
+    core.rest_pending = 0;  /* a calibration change's rest glide must not cancel the step-back */
     abort_to(SEAGR_GATE_STATE_TOO_CLOSE);
     start_plain(SEAGR_GESTURE_STEP_BACK);
     seagr_motion_base_back(&core.motion, &core.cfg, core.now_us);
@@ -110,6 +111,7 @@ static void step_back(void)
 /* Start the visitor's greeting and report it. */
 static void greet(uint8_t gesture, uint8_t amplitude_deg, uint16_t duration_ms, uint16_t alpha_q15, uint16_t beta_q15)
 {
+    core.rest_pending = 0;
     seagr_motion_start(&core.motion, gesture, amplitude_deg, duration_ms, alpha_q15, beta_q15, core.now_us);
     core.greeted = 1;
     go(SEAGR_GATE_STATE_GREETING);
@@ -331,6 +333,7 @@ static void on_stop(void)
     }
     core.latched = 1;
     if (core.gate != SEAGR_GATE_STATE_TOO_CLOSE && !core.estop) {
+        core.rest_pending = 0;
         abort_to(SEAGR_GATE_STATE_STOPPED);
         start_plain(SEAGR_GESTURE_REST);
         seagr_motion_base_stop(&core.motion, &core.cfg);
@@ -678,12 +681,17 @@ void seagr_core_tick(uint32_t now_us)
     uint8_t budget = SEAGR_LINK_RX_BYTES_PER_TICK;
     bool busy = false;
     if (core.rest_pending) {
-        /* The tick after a calibration change: its divisions get a tick of their own, before any command. */
+        /* The tick after a calibration change: its divisions get a tick of their own, before any command.
+         * The glide to rest starts only where nothing else moves the robot (never over a step-back). */
         core.rest_pending = 0;
         busy = true;
         seagr_motion_rebase(&core.motion, &core.cfg);
-        start_plain(SEAGR_GESTURE_REST);
-        seagr_motion_base_stop(&core.motion, &core.cfg);
+        uint8_t g = core.gate;
+        if (g == SEAGR_GATE_STATE_IDLE || g == SEAGR_GATE_STATE_ENTERING || g == SEAGR_GATE_STATE_FAULT ||
+            g == SEAGR_GATE_STATE_DONE) {
+            start_plain(SEAGR_GESTURE_REST);
+            seagr_motion_base_stop(&core.motion, &core.cfg);
+        }
     } else if (seagr_link_poll(&core.link, &budget)) {
         bool was_online = core.host_online;
         dispatch();
