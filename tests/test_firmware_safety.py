@@ -316,7 +316,7 @@ def test_calibration_change_after_step_back_is_slew_limited(sim):
     assert sim.servo_us(P.Servo.TORSO) == 1500
 
 
-@pytest.mark.parametrize("slew", [5, 20, 300])
+@pytest.mark.parametrize("slew", [5, 20, P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].maximum])
 def test_configured_slew_holds_for_defaults_and_a_changed_image(slew):
     s = Sim()
     s.hello()
@@ -384,9 +384,10 @@ def test_stateful_example_estop_hold_then_smaller_slew():
     r = Replay()
     r.sim.distance(0)
     r.calibrate(ch=0, lo=500, span=1, at=0.0, direction=1, us_per_10deg=10)
-    r.estop_episode(open_ms=27, closed_ms=312, enabled=1)
+    r.deliver(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5), 5)  # before the e-stop (under it, it is refused)
+    r.sim.advance_ms(2 * FRAME_US / 1000)  # the frame already on its way at the old slew
     t0 = r.sim.now_us
-    r.deliver(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5), 5)
+    r.estop_episode(open_ms=27, closed_ms=312, enabled=1)
     r.estop_episode(open_ms=30, closed_ms=557, enabled=0)
     r.advance(2000)
     assert r.sim.events(E.ESTOP_RELEASED) and r.sim.gate() == G.FAULT
@@ -404,10 +405,11 @@ def test_motion_after_an_estop_hold_and_a_smaller_slew_moves_at_the_new_slew(sim
     sim.run(100)
     held = sim.servo_us(P.Servo.HEAD)
     assert 1500 < held < 2100
-    sim.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5))
-    t0 = sim.now_us
     sim.estop(True)
     sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500, step_ms=1)
+    sim.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5))  # idle again: accepted
+    assert get(sim, K.SLEW_US_PER_FRAME) == 5
+    t0 = sim.now_us
     sim.advance_ms(offset_ms)
     sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 2200))  # max_us 2200
     sim.run(600)
@@ -662,3 +664,52 @@ def test_calibration_change_landing_with_the_too_close_reading_keeps_the_step_ba
         if s.servo_us(P.Servo.TORSO) >= 1400:  # leaned back until they clear
             cancelled.append(send_at - t_close)
     assert not cancelled, f"step-back cancelled by a change sent {cancelled} us before the too-close transition"
+
+
+# --- the slew limit cannot be loosened while anything moves or is stopped ------------------------
+
+def test_slew_changes_only_while_idle_or_in_fault(sim):
+    spec = P.CONFIG_SPECS[K.SLEW_US_PER_FRAME]
+    assert spec.maximum <= 150
+    too_big = P.ConfigSet(K.SLEW_US_PER_FRAME, 0, spec.maximum + 1)
+    assert answer(sim, too_big) == P.Nack(sim.seq - 1, too_big.ID, R.BAD_VALUE)
+    loosen = P.ConfigSet(K.SLEW_US_PER_FRAME, 0, spec.maximum)
+    sim.engage()
+    sim.command(HANDSHAKE)
+    sim.run(300)
+    assert answer(sim, loosen) == P.Nack(sim.seq - 1, loosen.ID, R.WRONG_STATE)  # mid-gesture
+    sim.command(P.Stop())
+    assert answer(sim, loosen) == P.Nack(sim.seq - 1, loosen.ID, R.STOPPED)  # under STOP
+    sim.command(P.Resume())
+    sim.estop(False)
+    sim.run(100)
+    assert answer(sim, loosen) == P.Nack(sim.seq - 1, loosen.ID, R.STOPPED)  # under the e-stop
+    assert get(sim, K.SLEW_US_PER_FRAME) == SLEW
+    sim.estop(True)
+    sim.distance(3500)
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500)
+    sim.run_until(lambda: sim.gate() == G.IDLE, 3000)
+    assert answer(sim, loosen) == P.Ack(sim.seq - 1, loosen.ID)
+    sim.distance(0)  # no echo: fault
+    sim.run_until(lambda: sim.gate() == G.FAULT, 2000)
+    assert answer(sim, P.ConfigSet(K.SLEW_US_PER_FRAME, 0, SLEW)) == P.Ack(sim.seq - 1, P.ConfigSet.ID)
+
+
+def test_step_back_latency_at_the_smallest_slew():
+    from test_firmware_gate import NEUTRAL_US
+    spec = P.CONFIG_SPECS[K.SLEW_US_PER_FRAME]
+    latencies = []
+    for i in range(6):
+        s = Sim()
+        s.hello()
+        s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, spec.minimum))
+        assert get(s, K.SLEW_US_PER_FRAME) == spec.minimum
+        s.engage(1200)
+        s.run(7.3 * i)
+        crossing_us = s.now_us + 700_000
+        s.walk(300, 900)  # 1200 -> 300 mm in 900 ms: crosses d_min (500 mm) after 700 ms
+        s.run(1200)
+        lean = [t for t, ch, us in s.servo_events if ch == P.Servo.TORSO and t > crossing_us - 200_000 and us < NEUTRAL_US]
+        assert lean, "the torso never leaned back"
+        latencies.append((lean[0] - crossing_us) / 1000)
+    assert max(latencies) <= 100, latencies

@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x12256E72
+SCHEMA_HASH = 0x332BD012
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -187,7 +187,7 @@ class ConfigKey(IntEnum):
     SERVO_DIRECTION = 11  # 1 or -1: sign of a positive excursion (default 1, -1..1)
     SERVO_US_PER_10DEG = 12  # pulse change for 10 degrees of excursion (default 111 us, 10..250)
     ESTOP_ENABLED = 13  # 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1)
-    SLEW_US_PER_FRAME = 14  # largest change of a joint's pulse from one 20 ms servo frame to the next (default 60 us, 5..2000)
+    SLEW_US_PER_FRAME = 14  # largest change of a joint's pulse from one 20 ms servo frame to the next (changed only while idle or in fault) (default 60 us, 5..150)
 
 
 
@@ -239,8 +239,8 @@ CONFIG_SPECS: dict[ConfigKey, ConfigSpec] = {
                                 'pulse change for 10 degrees of excursion'),
     ConfigKey.ESTOP_ENABLED: ConfigSpec(ConfigKey.ESTOP_ENABLED, 'u8', 1, 0, 1, False, '',
                                 '1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot)'),
-    ConfigKey.SLEW_US_PER_FRAME: ConfigSpec(ConfigKey.SLEW_US_PER_FRAME, 'u16', 60, 5, 2000, False, 'us',
-                                "largest change of a joint's pulse from one 20 ms servo frame to the next"),
+    ConfigKey.SLEW_US_PER_FRAME: ConfigSpec(ConfigKey.SLEW_US_PER_FRAME, 'u16', 60, 5, 150, False, 'us',
+                                "largest change of a joint's pulse from one 20 ms servo frame to the next (changed only while idle or in fault)"),
 }
 
 

@@ -409,8 +409,8 @@ static void on_config_set(const seagr_config_set_msg_t *c)
     bool moves = seagr_config_is_servo_key(c->key) || c->key == SEAGR_CONFIG_KEY_BASE_FITTED;
     seagr_config_t next = core.cfg;
     uint8_t reason = seagr_config_set(&next, c->key, c->index, c->value);
-    if (reason == 0u && moves) {
-        reason = motion_config_refusal();
+    if (reason == 0u && (moves || c->key == SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME)) {
+        reason = motion_config_refusal();  /* the slew limit never loosens under a running motion, STOP or the e-stop */
     }
     if (reason == 0u && c->key == SEAGR_CONFIG_KEY_ESTOP_ENABLED && c->value != (int16_t)core.cfg.estop_enabled) {
         reason = estop_config_refusal();

@@ -13,7 +13,7 @@
 #define SEAGR_MUST_CHECK
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x12256E72UL
+#define SEAGR_SCHEMA_HASH 0x332BD012UL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -211,7 +211,7 @@ enum seagr_config_key {
     SEAGR_CONFIG_KEY_SERVO_DIRECTION = 11, /* 1 or -1: sign of a positive excursion (default 1, -1..1) */
     SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG = 12, /* pulse change for 10 degrees of excursion (default 111 us, 10..250) */
     SEAGR_CONFIG_KEY_ESTOP_ENABLED = 13, /* 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1) */
-    SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME = 14, /* largest change of a joint's pulse from one 20 ms servo frame to the next (default 60 us, 5..2000) */
+    SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME = 14, /* largest change of a joint's pulse from one 20 ms servo frame to the next (changed only while idle or in fault) (default 60 us, 5..150) */
 };
 #define SEAGR_CONFIG_KEY_MAX 14u
 
@@ -260,7 +260,7 @@ enum seagr_config_key {
 #define SEAGR_CONFIG_ESTOP_ENABLED_MAX 1
 #define SEAGR_CONFIG_SLEW_US_PER_FRAME_DEFAULT 60
 #define SEAGR_CONFIG_SLEW_US_PER_FRAME_MIN 5
-#define SEAGR_CONFIG_SLEW_US_PER_FRAME_MAX 2000
+#define SEAGR_CONFIG_SLEW_US_PER_FRAME_MAX 150
 
 /* One servo's calibration (the per_servo keys without their servo_ prefix). */
 typedef struct seagr_servo_cal {
@@ -281,7 +281,7 @@ typedef struct seagr_config {
     uint16_t host_timeout_ms; /* wait for GREET after zone entered, then the fallback greeting */
     uint8_t base_fitted; /* 1 when a continuous-rotation base servo is fitted on D11 */
     uint8_t estop_enabled; /* 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) */
-    uint16_t slew_us_per_frame; /* largest change of a joint's pulse from one 20 ms servo frame to the next */
+    uint16_t slew_us_per_frame; /* largest change of a joint's pulse from one 20 ms servo frame to the next (changed only while idle or in fault) */
     seagr_servo_cal_t servo[SEAGR_SERVO_COUNT];
 } seagr_config_t;
 
@@ -316,7 +316,7 @@ typedef struct seagr_config_field {
     {SEAGR_CONFIG_KEY_SERVO_DIRECTION, SEAGR_CFG_I8, 1u, (uint8_t)offsetof(seagr_servo_cal_t, direction), -1, 1}, \
     {SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG, SEAGR_CFG_U8, 1u, (uint8_t)offsetof(seagr_servo_cal_t, us_per_10deg), 10, 250}, \
     {SEAGR_CONFIG_KEY_ESTOP_ENABLED, SEAGR_CFG_U8, 0u, (uint8_t)offsetof(seagr_config_t, estop_enabled), 0, 1}, \
-    {SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, slew_us_per_frame), 5, 2000}, \
+    {SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, slew_us_per_frame), 5, 150}, \
 }
 
 /* HELLO (0x01, from firmware): Sent at boot and in answer to HELLO_REQ. Its layout never changes between versions. */
