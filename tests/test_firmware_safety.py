@@ -713,3 +713,20 @@ def test_step_back_latency_at_the_smallest_slew():
         assert lean, "the torso never leaned back"
         latencies.append((lean[0] - crossing_us) / 1000)
     assert max(latencies) <= 100, latencies
+
+
+def test_estop_release_with_a_visitor_too_close_moves_nothing_at_the_instant_of_release(sim):
+    sim.estop(False)
+    sim.run(100)
+    sim.distance(300)  # too close all through the e-stop
+    sim.estop(True)
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500, step_ms=1)
+    t_release = sim.events(E.ESTOP_RELEASED)[0].time_ms * 1000
+    assert not sim.events(E.TOO_CLOSE)
+    sim.run(1000)
+    # still too close: the normal step-back, but only after two fresh readings (one ping period at least)
+    too_close = sim.events(E.TOO_CLOSE)
+    assert len(too_close) == 1 and sim.gate() == G.TOO_CLOSE
+    assert too_close[0].time_ms * 1000 - t_release >= 35_000 - 1000
+    first_move = min(t for t, _, _ in joint_changes(sim, t_release - 1))
+    assert first_move >= too_close[0].time_ms * 1000 - 1000

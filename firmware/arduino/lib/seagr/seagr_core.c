@@ -369,11 +369,12 @@ static void estop_trip(void)
 }
 
 /* The loop stayed closed for estop_release_ms: release to idle (unless the host's latch holds it).
- * Nothing moves until a gesture starts, and a visitor inside, or one whose visit has not ended (out for
- * less than leave_ms), must leave and come back first. */
+ * Nothing moves until a gesture starts, a visitor too close gets the step-back only after fresh readings,
+ * and a visitor inside, or one whose visit has not ended (out for less than leave_ms), must leave and come back first. */
 static void estop_release(void)
 {
     core.estop = 0;
+    core.close_count = 0;  /* too close needs fresh readings: nothing moves at the instant of release */
     core.must_leave = (uint8_t)(core.must_leave | !core.out | core.visit);
     seagr_motion_rebase(&core.motion, &core.cfg);  /* the next motion starts from the held pose */
     if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.latched) {
