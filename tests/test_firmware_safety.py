@@ -730,3 +730,80 @@ def test_estop_release_with_a_visitor_too_close_moves_nothing_at_the_instant_of_
     assert too_close[0].time_ms * 1000 - t_release >= 35_000 - 1000
     first_move = min(t for t, _, _ in joint_changes(sim, t_release - 1))
     assert first_move >= too_close[0].time_ms * 1000 - 1000
+
+
+# --- an image of an older key set is read over the defaults ------------------------------------
+
+def older_image(n_keys: int, values: dict, seq: int = 1, layout: int | None = None) -> bytes:
+    """A slot image as a firmware with only the first n_keys keys of protocol/seagr.toml writes it."""
+    import hashlib
+    import json
+    import tomllib
+    from pathlib import Path
+    from seagr.frame import crc16
+    keys = tomllib.loads((Path(__file__).resolve().parent.parent / "protocol" / "seagr.toml").read_text())["config"][:n_keys]
+    if layout is None:
+        text = json.dumps([[c["name"], c["id"], c["type"], bool(c.get("per_servo"))] for c in keys], separators=(",", ":"))
+        layout = int.from_bytes(hashlib.sha256(text.encode()).digest()[:2], "big")
+    data = bytearray()
+    i = 0
+    while i < len(keys):  # keys in id order; a run of per-servo keys goes servo by servo
+        j = i + 1
+        if keys[i].get("per_servo"):
+            while j < len(keys) and keys[j].get("per_servo"):
+                j += 1
+        run = keys[i:j]
+        for ch in range(len(P.Servo) if run[0].get("per_servo") else 1):
+            for c in run:
+                default = c["default"][ch] if isinstance(c["default"], list) else c["default"]
+                v = values.get((c["id"], ch), default)
+                data += v.to_bytes(2 if c["type"] == "u16" else 1, "little", signed=c["type"] == "i8")
+        i = j
+    image = bytes([P.EEPROM_MAGIC, layout & 0xFF, layout >> 8, seq, len(data)]) + data
+    return image + crc16(image).to_bytes(2, "big")
+
+
+def boot_on(sim: Sim, image: bytes) -> bool:
+    """Write image into slot 0 (slot 1 blank), reset; True when the board booted on defaults."""
+    for addr in range(P.EEPROM_SLOTS[0], P.EEPROM_SLOTS[1] + P.CONFIG_IMAGE_BYTES):
+        sim.eeprom_poke(addr, 0xFF)
+    for i, b in enumerate(image):
+        sim.eeprom_poke(P.EEPROM_SLOTS[0] + i, b)
+    boot = len(sim.frames)
+    sim.reset()
+    sim.advance_ms(5)
+    defaults = bool(sim.events(E.CONFIG_DEFAULTS, boot))
+    sim.hello()
+    return defaults
+
+
+def test_image_of_an_older_key_set_keeps_its_calibration(sim):
+    # a firmware without slew_us_per_frame (keys 1-13) saved this calibration; this one reads it and gives
+    # the key it adds its default
+    values = {(K.D_MIN_MM, 0): 650, (K.SERVO_MIN_US, P.Servo.HEAD): 1600, (K.SERVO_NEUTRAL_US, P.Servo.HEAD): 1900,
+              (K.SERVO_US_PER_10DEG, P.Servo.TORSO): 120, (K.ESTOP_ENABLED, 0): 1}
+    image = older_image(13, values)
+    assert len(image) < P.CONFIG_IMAGE_BYTES
+    assert not boot_on(sim, image)
+    for (key, index), value in values.items():
+        assert get(sim, key, index) == value, (key, index)
+    assert get(sim, K.SLEW_US_PER_FRAME) == SLEW
+    assert sim.servo_us(P.Servo.HEAD) == 1900
+    # the same for only the plain keys (1-7): the servos keep their defaults
+    assert not boot_on(sim, older_image(7, {(K.D_MAX_MM, 0): 2500}))
+    assert get(sim, K.D_MAX_MM) == 2500 and get(sim, K.SERVO_NEUTRAL_US, P.Servo.HEAD) == 1500
+    # the first save writes this layout into the other slot, and that wins from then on
+    sim.command(P.ConfigSave())
+    sim.run(400)
+    sim.reset()
+    sim.advance_ms(5)
+    sim.hello()
+    assert get(sim, K.D_MAX_MM) == 2500
+
+
+def test_image_of_an_unknown_layout_or_a_bad_length_is_refused(sim):
+    full = older_image(len(P.CONFIG_SPECS), {(K.D_MIN_MM, 0): 650})
+    assert not boot_on(sim, full) and get(sim, K.D_MIN_MM) == 650
+    assert boot_on(sim, older_image(13, {(K.D_MIN_MM, 0): 650}, layout=P.CONFIG_LAYOUT))  # this id, older length
+    assert boot_on(sim, older_image(13, {(K.D_MIN_MM, 0): 650}, layout=0x1234))  # a layout it does not know
+    assert boot_on(sim, older_image(8, {(K.D_MIN_MM, 0): 650}))  # one servo key alone: not a prefix of this order

@@ -44,8 +44,6 @@ def load(schema_path: Path = SCHEMA, cultures_path: Path = CULTURES) -> dict:
     canonical = json.dumps({"schema": schema, "cultures": cultures}, sort_keys=True,
                            ensure_ascii=False, separators=(",", ":")).encode()
     config = schema["config"]
-    layout = json.dumps([[c["name"], c["id"], c["type"], bool(c.get("per_servo"))] for c in config],
-                        separators=(",", ":")).encode()
     enums = list(schema["enum"])
     enums.append({"name": "config_key",
                   "doc": "CONFIG_GET / CONFIG_SET keys (the [[config]] entries). Servo keys take the servo's index; others index 0.",
@@ -59,7 +57,7 @@ def load(schema_path: Path = SCHEMA, cultures_path: Path = CULTURES) -> dict:
         "eeprom": schema["eeprom"],
         "event_detail": schema["event_detail"],
         "config": config,
-        "config_layout": int.from_bytes(hashlib.sha256(layout).digest()[:2], "big"),
+        "config_layout": layout_id(config),
         "enums": enums,
         "messages": schema["message"],
         "cultures": cultures["culture"],
@@ -79,6 +77,47 @@ def servo_defaults(c: dict, count: int) -> list[int]:
     """A per-servo key's default for every servo channel."""
     d = c["default"]
     return list(d) if isinstance(d, list) else [d] * count
+
+
+def layout_id(config: list[dict]) -> int:
+    """The EEPROM layout id of a key set: a hash of every key's name, id, type and servo index."""
+    layout = json.dumps([[c["name"], c["id"], c["type"], bool(c.get("per_servo"))] for c in config],
+                        separators=(",", ":")).encode()
+    return int.from_bytes(hashlib.sha256(layout).digest()[:2], "big")
+
+
+def image_order(config: list[dict], servos: int) -> list[tuple[int, int]]:
+    """(key id, servo) of each value in an image's data, in order: keys in id order, each run of
+    per-servo keys servo by servo (as seagr_config.c's walk)."""
+    order: list[tuple[int, int]] = []
+    i = 0
+    while i < len(config):
+        if not config[i].get("per_servo"):
+            order.append((config[i]["id"], 0))
+            i += 1
+            continue
+        j = i
+        while j < len(config) and config[j].get("per_servo"):
+            j += 1
+        order.extend((c["id"], s) for s in range(servos) for c in config[i:j])
+        i = j
+    return order
+
+
+def readable_layouts(model: dict) -> list[tuple[int, int]]:
+    """(layout id, data bytes) of every key set this firmware can decode over its defaults: each run of
+    the first n keys (n = 1 .. all) whose image data is a prefix of this one's (an older firmware
+    that had only those keys; the last is this layout)."""
+    servos = len(enum_values(model, "servo"))
+    cfg = model["config"]
+    full = image_order(cfg, servos)
+    out = []
+    for n in range(1, len(cfg) + 1):
+        part = image_order(cfg[:n], servos)
+        if full[:len(part)] == part:
+            width = {c["id"]: (2 if c["type"] == "u16" else 1) for c in cfg}
+            out.append((layout_id(cfg[:n]), sum(width[k] for k, _ in part)))
+    return out
 
 
 def config_data_bytes(model: dict) -> int:
@@ -343,6 +382,11 @@ def c_config(model: dict) -> list[str]:
         f"#define SEAGR_CONFIG_KEYS {len(cfg)}u",
         f"#define SEAGR_CONFIG_DATA_BYTES {data_bytes}u",
     ]
+    readable = readable_layouts(model)
+    out.append("/* (layout id, data bytes) of the images this firmware decodes over its defaults: the key sets of")
+    out.append(" * the first n keys whose data is a prefix of this image's (older firmwares; the last is this one). */")
+    out.append(f"#define SEAGR_CONFIG_READABLE_LAYOUTS {len(readable)}u")
+    out.append("#define SEAGR_CONFIG_READABLE_INIT { " + ", ".join(f"{{0x{lid:04X}u, {nb}u}}" for lid, nb in readable) + " }")
     for c in cfg:
         up = c["name"].upper()
         if not isinstance(c["default"], list):
@@ -458,6 +502,8 @@ def py_module(model: dict) -> str:
         if key != "servo":
             out.append(f"{key.upper()}_PIN = {value}")
     out.append(f"CONFIG_LAYOUT = 0x{model['config_layout']:04X}")
+    out.append("# (layout id, data bytes) of the older key sets (the first n keys) the firmware decodes over its defaults")
+    out.append(f"CONFIG_READABLE_LAYOUTS = {tuple(readable_layouts(model))!r}")
     ee = model["eeprom"]
     for key, value in ee.items():
         out.append(f"EEPROM_{key.upper()} = {tuple(value) if isinstance(value, list) else value}")

@@ -37,6 +37,8 @@ SONAR_ECHO_PIN = 2
 ESTOP_PIN = 7
 LED_PIN = 13
 CONFIG_LAYOUT = 0x0024
+# (layout id, data bytes) of the older key sets (the first n keys) the firmware decodes over its defaults
+CONFIG_READABLE_LAYOUTS = ((60972, 2), (28188, 4), (54615, 6), (64887, 8), (17007, 10), (24231, 12), (13005, 13), (23706, 61), (7395, 62), (36, 64))
 EEPROM_MAGIC = 94
 EEPROM_HEADER_BYTES = 5
 EEPROM_SLOTS = (128, 256)

@@ -7,6 +7,14 @@
 static const seagr_config_field_t FIELDS[SEAGR_CONFIG_KEYS] SEAGR_ROM = SEAGR_CONFIG_FIELDS_INIT;
 static const seagr_config_t DEFAULTS SEAGR_ROM = SEAGR_CONFIG_DEFAULTS_INIT;
 
+/* A layout this firmware decodes: its id and data bytes (an older one holds the first keys only). */
+typedef struct {
+    uint16_t layout;
+    uint8_t data_bytes;
+} readable_layout_t;
+
+static const readable_layout_t READABLE[SEAGR_CONFIG_READABLE_LAYOUTS] SEAGR_ROM = SEAGR_CONFIG_READABLE_INIT;
+
 /* Fill cfg with the defaults. */
 void seagr_config_defaults(seagr_config_t *cfg)
 {
@@ -221,15 +229,29 @@ static bool from_data(const uint8_t *data, uint8_t len, seagr_config_t *cfg)
     return true;
 }
 
-/* Decode a slot image; false (cfg untouched) when anything in it is wrong. */
+/* True when (layout, data_bytes) is this layout or an older one whose keys are our first ones. */
+static bool readable(uint16_t layout, uint8_t data_bytes)
+{
+    for (uint8_t i = 0; i < SEAGR_CONFIG_READABLE_LAYOUTS; i++) {
+        readable_layout_t r;
+        seagr_rom_copy(&r, &READABLE[i], sizeof r);
+        if (r.layout == layout && r.data_bytes == data_bytes) {
+            return true;
+        }
+    }
+    return false;
+}
+
+/* Decode a slot image of this layout, or of an older one over the defaults (the keys it has keep their
+ * values); false (cfg untouched) when anything in it is wrong. */
 bool seagr_config_from_image(const uint8_t image[SEAGR_CONFIG_IMAGE_BYTES], seagr_config_t *cfg)
 {
-    if (image[0] != SEAGR_CONFIG_MAGIC || image[1] != (uint8_t)SEAGR_CONFIG_LAYOUT ||
-        image[2] != (uint8_t)(SEAGR_CONFIG_LAYOUT >> 8) || image[4] != SEAGR_CONFIG_DATA_BYTES ||
-        !sealed(image, SEAGR_CONFIG_HEADER_BYTES + SEAGR_CONFIG_DATA_BYTES)) {
+    uint8_t n = image[4];
+    if (image[0] != SEAGR_CONFIG_MAGIC || !readable((uint16_t)(image[1] | (uint16_t)image[2] << 8), n) ||
+        !sealed(image, (uint8_t)(SEAGR_CONFIG_HEADER_BYTES + n))) {
         return false;
     }
-    return from_data(&image[SEAGR_CONFIG_HEADER_BYTES], SEAGR_CONFIG_DATA_BYTES, cfg);
+    return from_data(&image[SEAGR_CONFIG_HEADER_BYTES], n, cfg);
 }
 
 /* Decode a firmware 1.0 image (keys it lacks take their defaults); false (cfg untouched) when it is not a valid one. */

@@ -49,7 +49,8 @@ bool seagr_config_is_servo_key(uint8_t key);
 /* The slot image of cfg with sequence number seq. */
 void seagr_config_to_image(const seagr_config_t *cfg, uint8_t seq, uint8_t image[SEAGR_CONFIG_IMAGE_BYTES]);
 
-/* Decode a slot image; false (cfg untouched) for a wrong magic, layout, length, CRC or an invalid value. */
+/* Decode a slot image of this layout, or of an older one whose keys are this one's first keys (the
+ * others take their defaults); false (cfg untouched) for a wrong magic, layout, length, CRC or an invalid value. */
 SEAGR_MUST_CHECK bool seagr_config_from_image(const uint8_t image[SEAGR_CONFIG_IMAGE_BYTES], seagr_config_t *cfg);
 
 /* Decode a firmware 1.0 image (keys it lacks take their defaults); false (cfg untouched) when it is not a valid one. */

@@ -219,6 +219,10 @@ enum seagr_config_key {
 #define SEAGR_CONFIG_LAYOUT 0x0024u /* changes whenever the keys change */
 #define SEAGR_CONFIG_KEYS 14u
 #define SEAGR_CONFIG_DATA_BYTES 64u
+/* (layout id, data bytes) of the images this firmware decodes over its defaults: the key sets of
+ * the first n keys whose data is a prefix of this image's (older firmwares; the last is this one). */
+#define SEAGR_CONFIG_READABLE_LAYOUTS 10u
+#define SEAGR_CONFIG_READABLE_INIT { {0xEE2Cu, 2u}, {0x6E1Cu, 4u}, {0xD557u, 6u}, {0xFD77u, 8u}, {0x426Fu, 10u}, {0x5EA7u, 12u}, {0x32CDu, 13u}, {0x5C9Au, 61u}, {0x1CE3u, 62u}, {0x0024u, 64u} }
 #define SEAGR_CONFIG_D_MIN_MM_DEFAULT 500
 #define SEAGR_CONFIG_D_MIN_MM_MIN 100
 #define SEAGR_CONFIG_D_MIN_MM_MAX 3000
