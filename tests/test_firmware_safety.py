@@ -807,3 +807,26 @@ def test_image_of_an_unknown_layout_or_a_bad_length_is_refused(sim):
     assert boot_on(sim, older_image(13, {(K.D_MIN_MM, 0): 650}, layout=P.CONFIG_LAYOUT))  # this id, older length
     assert boot_on(sim, older_image(13, {(K.D_MIN_MM, 0): 650}, layout=0x1234))  # a layout it does not know
     assert boot_on(sim, older_image(8, {(K.D_MIN_MM, 0): 650}))  # one servo key alone: not a prefix of this order
+
+
+def test_chattering_loop_trips_though_no_opening_lasts_the_debounce(sim):
+    # the loop opens for 6 ms and re-closes for 2 ms, again and again: no single opening reaches 10 ms
+    sim.engage()
+    sim.command(HANDSHAKE)
+    sim.run(300)
+    t0 = sim.now_us
+    for _ in range(10):
+        sim.estop(False)
+        sim.advance_ms(6)
+        sim.estop(True)
+        sim.advance_ms(2)
+    assert sim.events(E.ESTOP_OPEN) and sim.gate() == G.STOPPED
+    assert (sim.events(E.ESTOP_OPEN)[0].time_ms * 1000 - t0) / 1000 <= 3 * 8
+    # a single short opening is still ignored, and the release needs the loop closed without a break
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500)
+    n = len(sim.events(E.ESTOP_OPEN))
+    sim.estop(False)
+    sim.advance_ms(P.ESTOP_DEBOUNCE_MS / 2)
+    sim.estop(True)
+    sim.run(200)
+    assert len(sim.events(E.ESTOP_OPEN)) == n

@@ -55,6 +55,7 @@ static struct core {
     uint32_t last_host_us;
     uint32_t next_heartbeat_us;
     uint32_t estop_since_us; /* when the loop's raw reading last changed */
+    uint32_t estop_open_us;  /* open time integrated: up while open, down at a quarter of the rate while closed */
     uint8_t image[SEAGR_CONFIG_IMAGE_BYTES];  /* EEPROM image being saved */
 } core;
 
@@ -383,17 +384,27 @@ static void estop_release(void)
     event(SEAGR_EVENT_KIND_ESTOP_RELEASED, 0u);
 }
 
-/* Debounce the e-stop loop (estop_enabled 0 reads it as closed): open for estop_debounce_ms trips,
- * closed for estop_release_ms without a break releases. Returns true when the latch changed. */
-static bool estop_step(void)
+/* Debounce the e-stop loop (estop_enabled 0 reads it as closed): open time is integrated over the
+ * ticks (closed time pays it back at a quarter of the rate) and trips at estop_debounce_ms, so a loop
+ * that chatters open and shut trips too; closed for estop_release_ms without a break releases.
+ * Returns true when the latch changed. */
+static bool estop_step(uint32_t delta_us)
 {
     bool open = core.cfg.estop_enabled && !hal_estop_closed();
     if (open != (bool)core.estop_open) {
         core.estop_open = open;
         core.estop_since_us = core.now_us;
     }
+    if (open) {
+        uint32_t sum = core.estop_open_us + delta_us;
+        core.estop_open_us = sum < SEAGR_ESTOP_DEBOUNCE_MS * 1000ul ? sum : SEAGR_ESTOP_DEBOUNCE_MS * 1000ul;
+    } else {
+        uint32_t back = delta_us >> 2;
+        core.estop_open_us = core.estop_open_us > back ? core.estop_open_us - back : 0u;
+    }
     uint32_t held_us = seagr_elapsed(core.now_us, core.estop_since_us);
-    if (!core.estop && open && held_us >= SEAGR_ESTOP_DEBOUNCE_MS * 1000ul) {
+    if (!core.estop && open && core.estop_open_us >= SEAGR_ESTOP_DEBOUNCE_MS * 1000ul) {
+        core.estop_open_us = 0;
         estop_trip();
         return true;
     }
@@ -665,6 +676,7 @@ void seagr_core_init(uint32_t now_us)
 void seagr_core_tick(uint32_t now_us)
 {
     uint32_t delta_us = seagr_elapsed(now_us, core.last_us);
+    uint32_t tick_us = delta_us;
     core.last_us = now_us;
     core.now_us = now_us;
     if (delta_us >= 60000u) {
@@ -705,7 +717,7 @@ void seagr_core_tick(uint32_t now_us)
     }
     seagr_sonar_result_t r = seagr_sonar_tick(&core.sonar, now_us);
     uint8_t before = core.gate;
-    busy = estop_step() || busy;
+    busy = estop_step(tick_us) || busy;
     gate_step(r);
     busy = busy || core.gate != before;
     if (r.flags & SEAGR_SONAR_FAULT_RAISED) {
