@@ -244,13 +244,16 @@ def test_estop_enabled_zero_ignores_the_loop_but_never_releases_a_trip(sim):
     sim.estop(False)
     sim.engage()
     assert sim.gate() == G.ENGAGED
-    on = P.ConfigSet(K.ESTOP_ENABLED, 0, 1)
-    assert answer(sim, on) == P.Nack(sim.seq - 1, on.ID, R.WRONG_STATE)  # not idle
-    sim.distance(3500)
-    sim.run_until(lambda: sim.gate() == G.IDLE, 3000)
-    assert isinstance(answer(sim, on), P.Ack)
+    assert answer(sim, P.ConfigSet(K.ESTOP_ENABLED, 0, 1)) == P.Ack(sim.seq - 1, P.ConfigSet.ID)  # on: any state
     sim.run(50)
     assert sim.gate() == G.STOPPED
+    # off only while idle or in fault
+    sim.estop(True)
+    sim.run_until(lambda: len(sim.events(E.ESTOP_RELEASED)) == 3, 1500)
+    sim.distance(3500)
+    sim.run(1500)
+    sim.engage()
+    assert answer(sim, off) == P.Nack(sim.seq - 1, off.ID, R.WRONG_STATE)
 
 
 def test_estop_open_at_boot_stops_before_anything_moves(sim):

@@ -283,8 +283,9 @@ static uint8_t motion_config_refusal(void)
     return 0u;
 }
 
-/* Why estop_enabled may not change now; 0 when it may: never while the e-stop is tripped or its loop reads
- * open (turning it off would release the e-stop with the loop still open), and only while idle or in fault. */
+/* Why estop_enabled may not be turned off now; 0 when it may: never while the e-stop is tripped or its loop
+ * reads open (that would release the e-stop with the loop still open), and only while idle or in fault.
+ * Turning it on only adds a stop and is always accepted. */
 static uint8_t estop_config_refusal(void)
 {
     return core.estop_open ? (uint8_t)SEAGR_NACK_REASON_STOPPED : motion_config_refusal();
@@ -424,7 +425,7 @@ static void on_config_set(const seagr_config_set_msg_t *c)
     if (reason == 0u && (moves || c->key == SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME)) {
         reason = motion_config_refusal();  /* the slew limit never loosens under a running motion, STOP or the e-stop */
     }
-    if (reason == 0u && c->key == SEAGR_CONFIG_KEY_ESTOP_ENABLED && c->value != (int16_t)core.cfg.estop_enabled) {
+    if (reason == 0u && c->key == SEAGR_CONFIG_KEY_ESTOP_ENABLED && c->value == 0 && core.cfg.estop_enabled) {
         reason = estop_config_refusal();
     }
     if (reason == 0u) {
