@@ -57,9 +57,10 @@ class Sim:
     sanitized: bool = False
     clock_offset_us: int = 0
     tick_us: int = 100
-    # simulated time with nobody in front before the test starts: the first ping after boot (35 ms + 25 ms
-    # timeout) must see nobody, or the board takes whoever it sees as already inside (no greeting until they leave)
-    empty_boot_ms: float = 70
+    # simulated time with nobody in front before the test starts: three pings after boot (35 ms apart, the
+    # first at 35 ms + 25 ms timeout) must see nobody, or the board takes whoever it sees as already inside
+    # (no greeting until they leave)
+    empty_boot_ms: float = 150
     lib: ctypes.CDLL = field(init=False, repr=False)
     decoder: Decoder = field(init=False, repr=False)
     frames: list[Received] = field(init=False, default_factory=list)

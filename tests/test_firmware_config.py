@@ -120,13 +120,15 @@ def test_eeprom_corruption_recovered(sim, damage):
         for a, b in enumerate(image):
             sim.eeprom_poke(base + a, b)
     sim.reset()
+    boot_us = sim.now_us
     sim.advance_ms(5)
     assert sim.frames[-2].msg.__class__ is P.Hello
     assert sim.frames[-1].msg.event == P.EventKind.CONFIG_DEFAULTS
     sim.hello()
     assert get(sim, K.LEAVE_MS) == P.CONFIG_SPECS[K.LEAVE_MS].default
     assert sim.status().flags & P.StatusFlag.CONFIG_DEFAULT
-    # and the robot works on its defaults
+    # and the robot works on its defaults (nobody was in front at boot: three pings without an echo)
+    sim.run_until(lambda: sim.now_us - boot_us >= 150_000, 200)
     sim.engage()
     assert sim.gate() == P.GateState.ENGAGED
 

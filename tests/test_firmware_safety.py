@@ -271,8 +271,7 @@ def test_estop_open_at_boot_stops_before_anything_moves(sim):
 def gesture_trace(culture: int, gesture: int, alpha: int, slew: int | None) -> list[tuple[int, int, int]]:
     s = Sim()
     s.hello()
-    if slew is not None:
-        s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, slew))
+    s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, SLEW if slew is None else slew))  # the same timing either way
     s.engage()
     t0 = s.now_us
     s.command(P.Greet(culture, gesture, alpha, alpha, 0))
@@ -833,3 +832,21 @@ def test_chattering_loop_trips_though_no_opening_lasts_the_debounce(sim):
     sim.estop(True)
     sim.run(200)
     assert len(sim.events(E.ESTOP_OPEN)) == n
+
+
+def test_visitor_inside_at_boot_whose_first_ping_gets_no_echo_is_not_greeted():
+    # the first ping after the reset misses the visitor standing in the zone; the next ones see them
+    from fwsim import FAULT_NOECHO, FAULT_NONE
+    s = Sim()
+    s.distance(1500)
+    s.fault(FAULT_NOECHO)
+    s.reset()
+    s.advance_ms(40)  # one ping without an echo
+    s.fault(FAULT_NONE)
+    s.hello()
+    s.run(5000)
+    assert not s.events(E.ZONE_ENTERED) and not s.events(E.GESTURE_STARTED) and s.gate() == G.IDLE
+    s.distance(3500)
+    s.run(1500)
+    s.engage()
+    assert len(s.events(E.ZONE_ENTERED)) == 1

@@ -11,6 +11,7 @@
 #include "seagr_util.h"      /* seagr_reached, seagr_elapsed, seagr_sat_inc, SEAGR_ROM */
 
 #define CLOSE_READINGS 2u       /* consecutive raw readings below d_min that mean too close */
+#define BOOT_EMPTY_READINGS 3u  /* no-echo readings after boot that mean nobody was inside (one may be a missed echo) */
 
 uint16_t seagr_core_extra_capabilities;
 void (*seagr_core_gate_hook)(uint8_t from, uint8_t to, uint32_t now_us);
@@ -31,7 +32,8 @@ static struct core {
     uint8_t estop;           /* e-stop latch: the loop opened and has not been closed for estop_release_ms */
     uint8_t estop_open;      /* the loop reads open now (before debouncing) */
     uint8_t must_leave;      /* someone was inside at boot or at the e-stop's release: no greeting until they leave */
-    uint8_t first_reading;   /* the first ping after boot decides whether someone was inside */
+    uint8_t first_reading;   /* the first echo (or BOOT_EMPTY_READINGS without one) after boot decides whether someone was inside */
+    uint8_t boot_misses;     /* no-echo readings since boot while first_reading */
     uint8_t host_online;
     uint8_t config_default;  /* running on defaults (not loaded from EEPROM) */
     uint8_t out;             /* nobody within d_max + hysteresis since out_since_us */
@@ -151,9 +153,14 @@ static void gate_step(seagr_sonar_result_t r)
     }
     core.out = out;
     bool left = out && seagr_elapsed(now, core.out_since_us) >= (uint32_t)cfg->leave_ms * 1000u;
-    if (core.first_reading && (r.flags & SEAGR_SONAR_READING)) {
-        core.first_reading = 0;  /* nobody within d_max + hysteresis on the first ping: nobody was inside at boot */
-        if (r.raw_mm == 0u || r.raw_mm > (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm) {
+    if (core.first_reading && (r.flags & SEAGR_SONAR_READING) && r.raw_mm == 0u) {
+        if (++core.boot_misses >= BOOT_EMPTY_READINGS) {
+            core.first_reading = 0;  /* no echo, ping after ping: nobody was inside at boot */
+            core.must_leave = 0;
+        }
+    } else if (core.first_reading && (r.flags & SEAGR_SONAR_READING)) {
+        core.first_reading = 0;  /* the first echo: beyond d_max + hysteresis, nobody was inside at boot */
+        if (r.raw_mm > (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm) {
             core.must_leave = 0;
         }
     } else if (core.first_reading && core.uptime_ms >= SEAGR_BOOT_LOOK_MS) {
