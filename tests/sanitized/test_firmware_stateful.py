@@ -159,7 +159,8 @@ class FirmwareMachine(RuleBasedStateMachine):
         start = len(self.sim.frames)
         self.deliver(wire)
         got = [r.msg for r in self.sim.frames[start:]]
-        answers = [m for m in got if isinstance(m, (P.Ack, P.Nack))]
+        # a CONFIG_SAVE is answered when its write is verified, which may fall into this window
+        answers = [m for m in got if isinstance(m, (P.Ack, P.Nack)) and m.acked_msg != P.ConfigSave.ID]
         assert answers and (answers[0].acked_seq, answers[0].acked_msg) == (seq, msg_id)
         assert getattr(answers[0], "reason", 0) == first[2], "a duplicate got a different answer"
         assert not [m for m in got if isinstance(m, (P.Hello, P.Status, P.Config))], "a duplicate was re-run"
@@ -403,10 +404,10 @@ class FirmwareMachine(RuleBasedStateMachine):
                 assert 500 <= us <= 2500, (t, ch, us)
                 prev = self.last_pulse.get(ch)
                 if not any(c[ch][0] <= us <= c[ch][1] for c in cals):
-                    # outside the calibration in force only while gliding into it at the slew limit (invariant 9)
-                    c = cals[-1][ch]
-                    gap = lambda v: max(c[0] - v, v - c[1], 0)  # noqa: E731
-                    assert prev and gap(us) < gap(prev), (t, ch, us, prev, cals)
+                    # outside the calibration in force only while gliding into it at the slew limit (invariant 9);
+                    # within the slack of a change, either calibration may be the one the pulse was written under
+                    gap = lambda c, v: max(c[0] - v, v - c[1], 0)  # noqa: E731
+                    assert prev and any(gap(c[ch], us) < gap(c[ch], prev) for c in cals), (t, ch, us, prev, cals)
                 if ch != P.Servo.BASE and prev:
                     # invariant 13: no joint's pulse moves more than the slew limit from one frame to the next
                     slews = [v for when, v in self.slew_history if t - CAL_SLACK_US <= when <= t + STEP_MS * 1000]
