@@ -1,10 +1,13 @@
 """Safety on the simulated board: the D7 e-stop loop, the slew limit, saves that survive a reset at any instant, one greeting per visit across resets."""
 from __future__ import annotations
 
+import random
+
 import pytest
 
 from fwsim import EEPROM_WRITE_US, FRAME_US, Sim
 from seagr import _protocol as P
+from seagr.frame import encode_message
 
 G = P.GateState
 E = P.EventKind
@@ -132,6 +135,31 @@ def test_estop_release_needs_the_loop_closed_for_a_second_and_starts_nothing(sim
     assert largest_step(sim, t_open + 40_000) <= SLEW
 
 
+def test_visitor_back_within_leave_ms_of_an_estop_release_is_not_greeted_twice(sim):
+    # the stateful test's case: greeted, e-stop, they step out just before the release and come back
+    # before leave_ms has ended their visit: the same visit, no second greeting
+    sim.engage()
+    sim.command(HANDSHAKE)
+    sim.run(2500)
+    assert len(sim.events(E.GESTURE_STARTED)) == 1 and sim.gate() == G.DONE
+    sim.estop(False)
+    sim.run(300)
+    sim.estop(True)
+    sim.run(700)
+    sim.distance(3500)
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 600, step_ms=1)
+    assert sim.gate() == G.IDLE
+    sim.distance(1500)
+    sim.run(4000)
+    assert len(sim.events(E.ZONE_ENTERED)) == 1 and len(sim.events(E.GESTURE_STARTED)) == 1
+    # they leave for good and come back: a new visit, greeted
+    sim.distance(3500)
+    sim.run(P.CONFIG_SPECS[K.LEAVE_MS].default + 500)
+    assert sim.events(E.ZONE_LEFT)
+    sim.engage()
+    assert len(sim.events(E.ZONE_ENTERED)) == 2
+
+
 def test_resume_clears_only_the_hosts_latch(sim):
     sim.engage()
     sim.command(P.Stop())
@@ -177,19 +205,55 @@ def test_stop_during_estop_moves_nothing(sim):
     assert sim.events(E.STOPPED)[-1].detail == P.StopReason.HOST
 
 
-def test_estop_enabled_zero_ignores_the_loop_and_releases_a_trip(sim):
+def answer(sim: Sim, msg: P.Message) -> P.Message:
+    """Send msg and return its one ACK or NACK."""
+    start = len(sim.frames)
+    seq = sim.send(msg)
+    sim.advance_ms(15)
+    got = sim.answer_to(seq, msg.ID, start)
+    assert len(got) == 1, got
+    return got[0]
+
+
+def test_estop_enabled_zero_ignores_the_loop_but_never_releases_a_trip(sim):
     assert get(sim, K.ESTOP_ENABLED) == 1
     sim.estop(False)
     sim.run(200)
     assert sim.gate() == G.STOPPED
-    sim.command(P.ConfigSet(K.ESTOP_ENABLED, 0, 0))
-    sim.run(1200)
-    assert sim.events(E.ESTOP_RELEASED) and sim.gate() == G.IDLE
-    sim.engage()  # the loop is still open: bench work goes on
+    off = P.ConfigSet(K.ESTOP_ENABLED, 0, 0)
+    assert answer(sim, off) == P.Nack(sim.seq - 1, off.ID, R.STOPPED)
+    sim.run(1500)
+    assert not sim.events(E.ESTOP_RELEASED) and sim.gate() == G.STOPPED and get(sim, K.ESTOP_ENABLED) == 1
+    sim.distance(300)  # still nothing moves: no step-back
+    sim.run(500)
+    assert not sim.events(E.TOO_CLOSE)
+    sim.distance(3500)
+    sim.estop(True)
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500)
+    assert sim.gate() == G.IDLE
+    # loop open but not yet latched (within the debounce): refused too
+    sim.estop(False)
+    sim.advance_ms(2)
+    assert answer(sim, off) == P.Nack(sim.seq - 1, off.ID, R.STOPPED)
+    sim.run(100)
+    assert sim.gate() == G.STOPPED
+    sim.estop(True)
+    sim.run_until(lambda: len(sim.events(E.ESTOP_RELEASED)) == 2, 1500)
+    # idle with the loop closed: accepted; then the open loop is ignored (bench work)
+    assert isinstance(answer(sim, off), P.Ack)
+    sim.estop(False)
+    sim.engage()
     assert sim.gate() == G.ENGAGED
-    sim.command(P.ConfigSet(K.ESTOP_ENABLED, 0, 1))
+    assert answer(sim, P.ConfigSet(K.ESTOP_ENABLED, 0, 1)) == P.Ack(sim.seq - 1, P.ConfigSet.ID)  # on: any state
     sim.run(50)
     assert sim.gate() == G.STOPPED
+    # off only while idle or in fault
+    sim.estop(True)
+    sim.run_until(lambda: len(sim.events(E.ESTOP_RELEASED)) == 3, 1500)
+    sim.distance(3500)
+    sim.run(1500)
+    sim.engage()
+    assert answer(sim, off) == P.Nack(sim.seq - 1, off.ID, R.WRONG_STATE)
 
 
 def test_estop_open_at_boot_stops_before_anything_moves(sim):
@@ -207,8 +271,7 @@ def test_estop_open_at_boot_stops_before_anything_moves(sim):
 def gesture_trace(culture: int, gesture: int, alpha: int, slew: int | None) -> list[tuple[int, int, int]]:
     s = Sim()
     s.hello()
-    if slew is not None:
-        s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, slew))
+    s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, SLEW if slew is None else slew))  # the same timing either way
     s.engage()
     t0 = s.now_us
     s.command(P.Greet(culture, gesture, alpha, alpha, 0))
@@ -255,7 +318,7 @@ def test_calibration_change_after_step_back_is_slew_limited(sim):
     assert sim.servo_us(P.Servo.TORSO) == 1500
 
 
-@pytest.mark.parametrize("slew", [5, 20, 300])
+@pytest.mark.parametrize("slew", [5, 20, P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].maximum])
 def test_configured_slew_holds_for_defaults_and_a_changed_image(slew):
     s = Sim()
     s.hello()
@@ -277,6 +340,162 @@ def test_step_back_latency_with_the_slew_limit():
     from test_firmware_gate import step_back_latency_ms
     latencies = [step_back_latency_ms(offset_ms=7.3 * i, during_greeting=i % 2 == 1)[0] for i in range(10)]
     assert max(latencies) <= 100, latencies
+
+
+# --- the slew limit on every path (the stateful test's three falsifying shapes) ----------------
+
+class Replay:
+    """Sends as the stateful test does: each frame followed by its transfer time and 12 ms; heartbeats while time passes."""
+
+    def __init__(self) -> None:
+        self.sim = Sim()
+        self.sim.advance_ms(5)  # as the machine's power_on
+
+    def deliver(self, msg: P.Message, seq: int) -> None:
+        wire = encode_message(msg, seq)
+        self.sim.feed(wire)
+        self.sim.advance_ms(len(wire) * 0.087 + 12)
+
+    def advance(self, ms: float) -> None:
+        while ms > 0:
+            self.deliver(P.Heartbeat(0), random.Random(ms).randrange(256))
+            self.sim.advance_ms(min(ms, 200))
+            ms -= 200
+
+    def calibrate(self, ch: int, lo: int, span: int, at: float, direction: int, us_per_10deg: int) -> None:
+        hi = min(lo + span, 2500)
+        for key, value in ((K.SERVO_MAX_US, 2500), (K.SERVO_MIN_US, lo), (K.SERVO_MAX_US, hi),
+                           (K.SERVO_NEUTRAL_US, round(lo + (hi - lo) * at)), (K.SERVO_DIRECTION, direction),
+                           (K.SERVO_US_PER_10DEG, us_per_10deg)):
+            self.deliver(P.ConfigSet(key, ch, value), random.Random(value).randrange(256))
+
+    def estop_episode(self, open_ms: int, closed_ms: int, enabled: int) -> None:
+        if not enabled:
+            self.deliver(P.ConfigSet(K.ESTOP_ENABLED, 0, 0), 77)
+        self.sim.estop(False)
+        self.sim.advance_ms(open_ms)
+        self.sim.estop(True)
+        self.advance(closed_ms)
+        if not enabled:
+            self.deliver(P.ConfigSet(K.ESTOP_ENABLED, 0, 1), 78)
+
+
+def test_stateful_example_estop_hold_then_smaller_slew():
+    # the stateful test's example: the head glides down at 60 us a frame, the e-stop holds it, the slew
+    # drops to 5, and the rest glide that the sonar fault starts at the release went 55 us the wrong way
+    r = Replay()
+    r.sim.distance(0)
+    r.calibrate(ch=0, lo=500, span=1, at=0.0, direction=1, us_per_10deg=10)
+    r.deliver(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5), 5)  # before the e-stop (under it, it is refused)
+    r.sim.advance_ms(2 * FRAME_US / 1000)  # the frame already on its way at the old slew
+    t0 = r.sim.now_us
+    r.estop_episode(open_ms=27, closed_ms=312, enabled=1)
+    r.estop_episode(open_ms=30, closed_ms=557, enabled=0)
+    r.advance(2000)
+    assert r.sim.events(E.ESTOP_RELEASED) and r.sim.gate() == G.FAULT
+    assert largest_step(r.sim, t0) <= 5
+    assert joint_changes(r.sim, t0), "the head should glide on to its rest pose"
+
+
+@pytest.mark.parametrize("offset_ms", [0, 3, 7, 11, 15, 19])
+def test_motion_after_an_estop_hold_and_a_smaller_slew_moves_at_the_new_slew(sim, offset_ms):
+    # the head glides up, the e-stop holds it mid-way, the slew drops; after the release a calibration
+    # change starts a glide further up, at any instant between two servo frames
+    sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 2100))
+    sim.run(100)
+    sim.estop(False)
+    sim.run(100)
+    held = sim.servo_us(P.Servo.HEAD)
+    assert 1500 < held < 2100
+    sim.estop(True)
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500, step_ms=1)
+    sim.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5))  # idle again: accepted
+    assert get(sim, K.SLEW_US_PER_FRAME) == 5
+    t0 = sim.now_us
+    sim.advance_ms(offset_ms)
+    sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 2200))  # max_us 2200
+    sim.run(600)
+    assert largest_step(sim, t0) <= 5
+    assert sim.servo_us(P.Servo.HEAD) > held
+
+
+@pytest.mark.parametrize("offset_ms", [0, 4, 9, 13, 18])
+def test_greeting_after_a_smaller_slew_mid_glide_moves_at_the_new_slew(sim, offset_ms):
+    # the slew drops while a glide runs; a greeting that starts between two frames keeps to the new slew
+    sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 1100))
+    sim.run(60)
+    sim.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5))
+    t0 = sim.now_us
+    sim.engage()
+    sim.advance_ms(offset_ms)
+    sim.command(P.Greet(culture_id=0, gesture=P.Gesture.NOD, alpha_q15=P.Q15_ONE, beta_q15=P.Q15_ONE, tone=0))
+    sim.run(3000)
+    assert sim.events(E.GESTURE_STARTED)
+    assert largest_step(sim, t0) <= 5
+
+
+def test_calibrations_in_quick_succession_keep_the_slew():
+    # the stateful test's case: every calibration value restarts the glide to rest; three frames fell into
+    # one servo frame and the head moved twice the slew limit
+    r = Replay()
+    r.deliver(P.ConfigSet(K.ESTOP_ENABLED, 0, 0), 252)
+    r.calibrate(ch=P.Servo.HEAD, lo=500, span=1, at=0.0448, direction=1, us_per_10deg=171)
+    r.calibrate(ch=P.Servo.TORSO, lo=1261, span=1, at=1.0, direction=-1, us_per_10deg=10)
+    r.deliver(P.ConfigSet(K.ESTOP_ENABLED, 0, 1), 81)
+    r.calibrate(ch=P.Servo.HEAD, lo=1199, span=1, at=1.0, direction=-1, us_per_10deg=250)
+    r.advance(1500)
+    assert joint_changes(r.sim, 300_000), "the head should glide to its changed rest pose"
+    assert largest_step(r.sim) <= SLEW
+
+
+@pytest.mark.parametrize("gap_ms", [1, 4, 7, 9, 13])
+def test_motion_restarted_every_few_milliseconds_keeps_the_slew(sim, gap_ms):
+    # each calibration change restarts the glide to rest between two frames, faster than the frame
+    targets = [2200, 800, 2200, 800, 2200, 800, 2200, 800]
+    t0 = sim.now_us
+    for value in targets:
+        sim.send(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, value))
+        sim.advance_ms(gap_ms)
+    sim.run(2000)
+    assert largest_step(sim, t0) <= SLEW
+    assert sim.servo_us(P.Servo.HEAD) == 800
+
+
+@pytest.mark.parametrize("gesture", [P.Gesture.NOD, P.Gesture.BOW, P.Gesture.HANDSHAKE])
+@pytest.mark.parametrize("offset_ms", [0, 5, 10, 15])
+def test_one_microsecond_head_calibration_during_a_greeting_is_slew_limited(gesture, offset_ms):
+    r = Replay()
+    r.sim.distance(3500)
+    r.sim.hello()
+    r.deliver(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 20), 20)
+    t0 = r.sim.now_us
+    r.sim.engage()
+    r.sim.advance_ms(offset_ms)
+    r.deliver(P.Greet(culture_id=0, gesture=gesture, alpha_q15=P.Q15_ONE, beta_q15=P.Q15_ONE, tone=0), 9)
+    r.advance(150)
+    r.calibrate(ch=P.Servo.HEAD, lo=500, span=1, at=1.0, direction=-1, us_per_10deg=250)
+    r.advance(2500)
+    r.calibrate(ch=P.Servo.HEAD, lo=1400, span=1, at=0.0, direction=1, us_per_10deg=10)
+    r.advance(2500)
+    assert r.sim.events(E.GESTURE_STARTED)
+    assert largest_step(r.sim, t0) <= 20
+
+
+@pytest.mark.parametrize("alpha,beta", [(1, 1), (1, P.Q15_ONE), (P.Q15_ONE, 1), (3, 7)])
+@pytest.mark.parametrize("offset_ms", [0, 6, 12, 17])
+def test_tiny_alpha_and_beta_greetings_keep_the_slew(alpha, beta, offset_ms):
+    r = Replay()
+    r.sim.distance(3500)
+    r.sim.hello()
+    r.calibrate(ch=P.Servo.HEAD, lo=500, span=1, at=0.0, direction=1, us_per_10deg=10)
+    r.deliver(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 20), 20)
+    t0 = r.sim.now_us
+    r.sim.engage()
+    r.sim.advance_ms(offset_ms)
+    r.deliver(P.Greet(culture_id=3, gesture=0, alpha_q15=alpha, beta_q15=beta, tone=0), 9)
+    r.advance(3000)
+    assert r.sim.events(E.GESTURE_STARTED)
+    assert largest_step(r.sim, t0) <= 20
 
 
 # --- EEPROM: a save survives a reset at any instant --------------------------------------------
@@ -417,3 +636,217 @@ def test_reset_mid_visit_does_not_greet_the_same_visitor_again(sim):
 def test_nobody_at_boot_then_a_visitor_is_greeted(sim):
     sim.engage()
     assert sim.gate() == G.ENGAGED
+
+
+# --- a calibration change never cancels a step-back ---------------------------------------------
+
+def step_in_and_calibrate(send_at_us: int | None) -> Sim:
+    """A visitor steps too close at 200 ms; a servo calibration change is sent at send_at_us (None: none)."""
+    s = Sim()
+    s.distance(3500)
+    s.hello()
+    s.advance_us(200_000 - s.now_us)
+    s.distance(300)
+    if send_at_us is not None:
+        s.advance_us(send_at_us - s.now_us)
+        s.send(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 1510))
+    s.advance_ms(800)
+    return s
+
+
+def test_calibration_change_landing_with_the_too_close_reading_keeps_the_step_back():
+    # the review's case: the change is accepted in the tick whose reading is the second too-close one;
+    # the next tick's rest glide then stopped the step-back for good (the gate stayed too_close)
+    ref = step_in_and_calibrate(None)
+    t_close = next(t for t, _, to in ref.transitions if to == G.TOO_CLOSE)
+    cancelled = []
+    for send_at in range(t_close - 3000, t_close + 500, 100):  # every tick around the frame's arrival
+        s = step_in_and_calibrate(send_at)
+        assert s.gate() == G.TOO_CLOSE and s.events(E.TOO_CLOSE)
+        if s.servo_us(P.Servo.TORSO) >= 1400:  # leaned back until they clear
+            cancelled.append(send_at - t_close)
+    assert not cancelled, f"step-back cancelled by a change sent {cancelled} us before the too-close transition"
+
+
+# --- the slew limit cannot be loosened while anything moves or is stopped ------------------------
+
+def test_slew_changes_only_while_idle_or_in_fault(sim):
+    spec = P.CONFIG_SPECS[K.SLEW_US_PER_FRAME]
+    assert spec.maximum <= 150
+    too_big = P.ConfigSet(K.SLEW_US_PER_FRAME, 0, spec.maximum + 1)
+    assert answer(sim, too_big) == P.Nack(sim.seq - 1, too_big.ID, R.BAD_VALUE)
+    loosen = P.ConfigSet(K.SLEW_US_PER_FRAME, 0, spec.maximum)
+    sim.engage()
+    sim.command(HANDSHAKE)
+    sim.run(300)
+    assert answer(sim, loosen) == P.Nack(sim.seq - 1, loosen.ID, R.WRONG_STATE)  # mid-gesture
+    sim.command(P.Stop())
+    assert answer(sim, loosen) == P.Nack(sim.seq - 1, loosen.ID, R.STOPPED)  # under STOP
+    sim.command(P.Resume())
+    sim.estop(False)
+    sim.run(100)
+    assert answer(sim, loosen) == P.Nack(sim.seq - 1, loosen.ID, R.STOPPED)  # under the e-stop
+    assert get(sim, K.SLEW_US_PER_FRAME) == SLEW
+    sim.estop(True)
+    sim.distance(3500)
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500)
+    sim.run_until(lambda: sim.gate() == G.IDLE, 3000)
+    assert answer(sim, loosen) == P.Ack(sim.seq - 1, loosen.ID)
+    sim.distance(0)  # no echo: fault
+    sim.run_until(lambda: sim.gate() == G.FAULT, 2000)
+    assert answer(sim, P.ConfigSet(K.SLEW_US_PER_FRAME, 0, SLEW)) == P.Ack(sim.seq - 1, P.ConfigSet.ID)
+
+
+def test_step_back_latency_at_the_smallest_slew():
+    from test_firmware_gate import NEUTRAL_US
+    spec = P.CONFIG_SPECS[K.SLEW_US_PER_FRAME]
+    latencies = []
+    for i in range(6):
+        s = Sim()
+        s.hello()
+        s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, spec.minimum))
+        assert get(s, K.SLEW_US_PER_FRAME) == spec.minimum
+        s.engage(1200)
+        s.run(7.3 * i)
+        crossing_us = s.now_us + 700_000
+        s.walk(300, 900)  # 1200 -> 300 mm in 900 ms: crosses d_min (500 mm) after 700 ms
+        s.run(1200)
+        lean = [t for t, ch, us in s.servo_events if ch == P.Servo.TORSO and t > crossing_us - 200_000 and us < NEUTRAL_US]
+        assert lean, "the torso never leaned back"
+        latencies.append((lean[0] - crossing_us) / 1000)
+    assert max(latencies) <= 100, latencies
+
+
+def test_estop_release_with_a_visitor_too_close_moves_nothing_at_the_instant_of_release(sim):
+    sim.estop(False)
+    sim.run(100)
+    sim.distance(300)  # too close all through the e-stop
+    sim.estop(True)
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500, step_ms=1)
+    t_release = sim.events(E.ESTOP_RELEASED)[0].time_ms * 1000
+    assert not sim.events(E.TOO_CLOSE)
+    sim.run(1000)
+    # still too close: the normal step-back, but only after two fresh readings (one ping period at least)
+    too_close = sim.events(E.TOO_CLOSE)
+    assert len(too_close) == 1 and sim.gate() == G.TOO_CLOSE
+    assert too_close[0].time_ms * 1000 - t_release >= 35_000 - 1000
+    first_move = min(t for t, _, _ in joint_changes(sim, t_release - 1))
+    assert first_move >= too_close[0].time_ms * 1000 - 1000
+
+
+# --- an image of an older key set is read over the defaults ------------------------------------
+
+def older_image(n_keys: int, values: dict, seq: int = 1, layout: int | None = None) -> bytes:
+    """A slot image as a firmware with only the first n_keys keys of protocol/seagr.toml writes it."""
+    import hashlib
+    import json
+    import tomllib
+    from pathlib import Path
+    from seagr.frame import crc16
+    keys = tomllib.loads((Path(__file__).resolve().parent.parent / "protocol" / "seagr.toml").read_text())["config"][:n_keys]
+    if layout is None:
+        text = json.dumps([[c["name"], c["id"], c["type"], bool(c.get("per_servo"))] for c in keys], separators=(",", ":"))
+        layout = int.from_bytes(hashlib.sha256(text.encode()).digest()[:2], "big")
+    data = bytearray()
+    i = 0
+    while i < len(keys):  # keys in id order; a run of per-servo keys goes servo by servo
+        j = i + 1
+        if keys[i].get("per_servo"):
+            while j < len(keys) and keys[j].get("per_servo"):
+                j += 1
+        run = keys[i:j]
+        for ch in range(len(P.Servo) if run[0].get("per_servo") else 1):
+            for c in run:
+                default = c["default"][ch] if isinstance(c["default"], list) else c["default"]
+                v = values.get((c["id"], ch), default)
+                data += v.to_bytes(2 if c["type"] == "u16" else 1, "little", signed=c["type"] == "i8")
+        i = j
+    image = bytes([P.EEPROM_MAGIC, layout & 0xFF, layout >> 8, seq, len(data)]) + data
+    return image + crc16(image).to_bytes(2, "big")
+
+
+def boot_on(sim: Sim, image: bytes) -> bool:
+    """Write image into slot 0 (slot 1 blank), reset; True when the board booted on defaults."""
+    for addr in range(P.EEPROM_SLOTS[0], P.EEPROM_SLOTS[1] + P.CONFIG_IMAGE_BYTES):
+        sim.eeprom_poke(addr, 0xFF)
+    for i, b in enumerate(image):
+        sim.eeprom_poke(P.EEPROM_SLOTS[0] + i, b)
+    boot = len(sim.frames)
+    sim.reset()
+    sim.advance_ms(5)
+    defaults = bool(sim.events(E.CONFIG_DEFAULTS, boot))
+    sim.hello()
+    return defaults
+
+
+def test_image_of_an_older_key_set_keeps_its_calibration(sim):
+    # a firmware without slew_us_per_frame (keys 1-13) saved this calibration; this one reads it and gives
+    # the key it adds its default
+    values = {(K.D_MIN_MM, 0): 650, (K.SERVO_MIN_US, P.Servo.HEAD): 1600, (K.SERVO_NEUTRAL_US, P.Servo.HEAD): 1900,
+              (K.SERVO_US_PER_10DEG, P.Servo.TORSO): 120, (K.ESTOP_ENABLED, 0): 1}
+    image = older_image(13, values)
+    assert len(image) < P.CONFIG_IMAGE_BYTES
+    assert not boot_on(sim, image)
+    for (key, index), value in values.items():
+        assert get(sim, key, index) == value, (key, index)
+    assert get(sim, K.SLEW_US_PER_FRAME) == SLEW
+    assert sim.servo_us(P.Servo.HEAD) == 1900
+    # the same for only the plain keys (1-7): the servos keep their defaults
+    assert not boot_on(sim, older_image(7, {(K.D_MAX_MM, 0): 2500}))
+    assert get(sim, K.D_MAX_MM) == 2500 and get(sim, K.SERVO_NEUTRAL_US, P.Servo.HEAD) == 1500
+    # the first save writes this layout into the other slot, and that wins from then on
+    sim.command(P.ConfigSave())
+    sim.run(400)
+    sim.reset()
+    sim.advance_ms(5)
+    sim.hello()
+    assert get(sim, K.D_MAX_MM) == 2500
+
+
+def test_image_of_an_unknown_layout_or_a_bad_length_is_refused(sim):
+    full = older_image(len(P.CONFIG_SPECS), {(K.D_MIN_MM, 0): 650})
+    assert not boot_on(sim, full) and get(sim, K.D_MIN_MM) == 650
+    assert boot_on(sim, older_image(13, {(K.D_MIN_MM, 0): 650}, layout=P.CONFIG_LAYOUT))  # this id, older length
+    assert boot_on(sim, older_image(13, {(K.D_MIN_MM, 0): 650}, layout=0x1234))  # a layout it does not know
+    assert boot_on(sim, older_image(8, {(K.D_MIN_MM, 0): 650}))  # one servo key alone: not a prefix of this order
+
+
+def test_chattering_loop_trips_though_no_opening_lasts_the_debounce(sim):
+    # the loop opens for 6 ms and re-closes for 2 ms, again and again: no single opening reaches 10 ms
+    sim.engage()
+    sim.command(HANDSHAKE)
+    sim.run(300)
+    t0 = sim.now_us
+    for _ in range(10):
+        sim.estop(False)
+        sim.advance_ms(6)
+        sim.estop(True)
+        sim.advance_ms(2)
+    assert sim.events(E.ESTOP_OPEN) and sim.gate() == G.STOPPED
+    assert (sim.events(E.ESTOP_OPEN)[0].time_ms * 1000 - t0) / 1000 <= 3 * 8
+    # a single short opening is still ignored, and the release needs the loop closed without a break
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500)
+    n = len(sim.events(E.ESTOP_OPEN))
+    sim.estop(False)
+    sim.advance_ms(P.ESTOP_DEBOUNCE_MS / 2)
+    sim.estop(True)
+    sim.run(200)
+    assert len(sim.events(E.ESTOP_OPEN)) == n
+
+
+def test_visitor_inside_at_boot_whose_first_ping_gets_no_echo_is_not_greeted():
+    # the first ping after the reset misses the visitor standing in the zone; the next ones see them
+    from fwsim import FAULT_NOECHO, FAULT_NONE
+    s = Sim()
+    s.distance(1500)
+    s.fault(FAULT_NOECHO)
+    s.reset()
+    s.advance_ms(40)  # one ping without an echo
+    s.fault(FAULT_NONE)
+    s.hello()
+    s.run(5000)
+    assert not s.events(E.ZONE_ENTERED) and not s.events(E.GESTURE_STARTED) and s.gate() == G.IDLE
+    s.distance(3500)
+    s.run(1500)
+    s.engage()
+    assert len(s.events(E.ZONE_ENTERED)) == 1

@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x1BA4E372
+SCHEMA_HASH = 0x3FA71112
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -37,6 +37,8 @@ SONAR_ECHO_PIN = 2
 ESTOP_PIN = 7
 LED_PIN = 13
 CONFIG_LAYOUT = 0x0024
+# (layout id, data bytes) of the older key sets (the first n keys) the firmware decodes over its defaults
+CONFIG_READABLE_LAYOUTS = ((60972, 2), (28188, 4), (54615, 6), (64887, 8), (17007, 10), (24231, 12), (13005, 13), (23706, 61), (7395, 62), (36, 64))
 EEPROM_MAGIC = 94
 EEPROM_HEADER_BYTES = 5
 EEPROM_SLOTS = (128, 256)
@@ -187,7 +189,7 @@ class ConfigKey(IntEnum):
     SERVO_DIRECTION = 11  # 1 or -1: sign of a positive excursion (default 1, -1..1)
     SERVO_US_PER_10DEG = 12  # pulse change for 10 degrees of excursion (default 111 us, 10..250)
     ESTOP_ENABLED = 13  # 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1)
-    SLEW_US_PER_FRAME = 14  # largest change of a joint's pulse from one 20 ms servo frame to the next (default 60 us, 5..2000)
+    SLEW_US_PER_FRAME = 14  # largest change of a joint's pulse from one 20 ms servo frame to the next (changed only while idle or in fault) (default 60 us, 5..150)
 
 
 
@@ -239,8 +241,8 @@ CONFIG_SPECS: dict[ConfigKey, ConfigSpec] = {
                                 'pulse change for 10 degrees of excursion'),
     ConfigKey.ESTOP_ENABLED: ConfigSpec(ConfigKey.ESTOP_ENABLED, 'u8', 1, 0, 1, False, '',
                                 '1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot)'),
-    ConfigKey.SLEW_US_PER_FRAME: ConfigSpec(ConfigKey.SLEW_US_PER_FRAME, 'u16', 60, 5, 2000, False, 'us',
-                                "largest change of a joint's pulse from one 20 ms servo frame to the next"),
+    ConfigKey.SLEW_US_PER_FRAME: ConfigSpec(ConfigKey.SLEW_US_PER_FRAME, 'u16', 60, 5, 150, False, 'us',
+                                "largest change of a joint's pulse from one 20 ms servo frame to the next (changed only while idle or in fault)"),
 }
 
 

@@ -11,6 +11,7 @@
 #include "seagr_util.h"      /* seagr_reached, seagr_elapsed, seagr_sat_inc, SEAGR_ROM */
 
 #define CLOSE_READINGS 2u       /* consecutive raw readings below d_min that mean too close */
+#define BOOT_EMPTY_READINGS 3u  /* no-echo readings after boot that mean nobody was inside (one may be a missed echo) */
 
 uint16_t seagr_core_extra_capabilities;
 void (*seagr_core_gate_hook)(uint8_t from, uint8_t to, uint32_t now_us);
@@ -31,7 +32,8 @@ static struct core {
     uint8_t estop;           /* e-stop latch: the loop opened and has not been closed for estop_release_ms */
     uint8_t estop_open;      /* the loop reads open now (before debouncing) */
     uint8_t must_leave;      /* someone was inside at boot or at the e-stop's release: no greeting until they leave */
-    uint8_t first_reading;   /* the first ping after boot decides whether someone was inside */
+    uint8_t first_reading;   /* the first echo (or BOOT_EMPTY_READINGS without one) after boot decides whether someone was inside */
+    uint8_t boot_misses;     /* no-echo readings since boot while first_reading */
     uint8_t host_online;
     uint8_t config_default;  /* running on defaults (not loaded from EEPROM) */
     uint8_t out;             /* nobody within d_max + hysteresis since out_since_us */
@@ -55,6 +57,7 @@ static struct core {
     uint32_t last_host_us;
     uint32_t next_heartbeat_us;
     uint32_t estop_since_us; /* when the loop's raw reading last changed */
+    uint32_t estop_open_us;  /* open time integrated: up while open, down at a quarter of the rate while closed */
     uint8_t image[SEAGR_CONFIG_IMAGE_BYTES];  /* EEPROM image being saved */
 } core;
 
@@ -100,6 +103,7 @@ static void abort_to(uint8_t to)
 /* Too close: abort, lean back, drive the base back (when fitted), report. */
 static void step_back(void)
 {
+    core.rest_pending = 0;  /* a calibration change's rest glide must not cancel the step-back */
     abort_to(SEAGR_GATE_STATE_TOO_CLOSE);
     start_plain(SEAGR_GESTURE_STEP_BACK);
     seagr_motion_base_back(&core.motion, &core.cfg, core.now_us);
@@ -110,6 +114,7 @@ static void step_back(void)
 /* Start the visitor's greeting and report it. */
 static void greet(uint8_t gesture, uint8_t amplitude_deg, uint16_t duration_ms, uint16_t alpha_q15, uint16_t beta_q15)
 {
+    core.rest_pending = 0;
     seagr_motion_start(&core.motion, gesture, amplitude_deg, duration_ms, alpha_q15, beta_q15, core.now_us);
     core.greeted = 1;
     go(SEAGR_GATE_STATE_GREETING);
@@ -148,9 +153,14 @@ static void gate_step(seagr_sonar_result_t r)
     }
     core.out = out;
     bool left = out && seagr_elapsed(now, core.out_since_us) >= (uint32_t)cfg->leave_ms * 1000u;
-    if (core.first_reading && (r.flags & SEAGR_SONAR_READING)) {
-        core.first_reading = 0;  /* nobody within d_max + hysteresis on the first ping: nobody was inside at boot */
-        if (r.raw_mm == 0u || r.raw_mm > (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm) {
+    if (core.first_reading && (r.flags & SEAGR_SONAR_READING) && r.raw_mm == 0u) {
+        if (++core.boot_misses >= BOOT_EMPTY_READINGS) {
+            core.first_reading = 0;  /* no echo, ping after ping: nobody was inside at boot */
+            core.must_leave = 0;
+        }
+    } else if (core.first_reading && (r.flags & SEAGR_SONAR_READING)) {
+        core.first_reading = 0;  /* the first echo: beyond d_max + hysteresis, nobody was inside at boot */
+        if (r.raw_mm > (uint32_t)cfg->d_max_mm + cfg->hysteresis_mm) {
             core.must_leave = 0;
         }
     } else if (core.first_reading && core.uptime_ms >= SEAGR_BOOT_LOOK_MS) {
@@ -280,6 +290,14 @@ static uint8_t motion_config_refusal(void)
     return 0u;
 }
 
+/* Why estop_enabled may not be turned off now; 0 when it may: never while the e-stop is tripped or its loop
+ * reads open (that would release the e-stop with the loop still open), and only while idle or in fault.
+ * Turning it on only adds a stop and is always accepted. */
+static uint8_t estop_config_refusal(void)
+{
+    return core.estop_open ? (uint8_t)SEAGR_NACK_REASON_STOPPED : motion_config_refusal();
+}
+
 /* GREET: validate every field, then the state; ACK and start, or NACK with the first reason. */
 static void on_greet(const seagr_greet_msg_t *g)
 {
@@ -324,6 +342,7 @@ static void on_stop(void)
     }
     core.latched = 1;
     if (core.gate != SEAGR_GATE_STATE_TOO_CLOSE && !core.estop) {
+        core.rest_pending = 0;
         abort_to(SEAGR_GATE_STATE_STOPPED);
         start_plain(SEAGR_GESTURE_REST);
         seagr_motion_base_stop(&core.motion, &core.cfg);
@@ -359,11 +378,13 @@ static void estop_trip(void)
 }
 
 /* The loop stayed closed for estop_release_ms: release to idle (unless the host's latch holds it).
- * Nothing moves until a gesture starts, and a visitor inside must leave and come back first. */
+ * Nothing moves until a gesture starts, a visitor too close gets the step-back only after fresh readings,
+ * and a visitor inside, or one whose visit has not ended (out for less than leave_ms), must leave and come back first. */
 static void estop_release(void)
 {
     core.estop = 0;
-    core.must_leave = (uint8_t)(core.must_leave | !core.out);
+    core.close_count = 0;  /* too close needs fresh readings: nothing moves at the instant of release */
+    core.must_leave = (uint8_t)(core.must_leave | !core.out | core.visit);
     seagr_motion_rebase(&core.motion, &core.cfg);  /* the next motion starts from the held pose */
     if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.latched) {
         go(SEAGR_GATE_STATE_IDLE);
@@ -371,17 +392,27 @@ static void estop_release(void)
     event(SEAGR_EVENT_KIND_ESTOP_RELEASED, 0u);
 }
 
-/* Debounce the e-stop loop (estop_enabled 0 reads it as closed): open for estop_debounce_ms trips,
- * closed for estop_release_ms without a break releases. Returns true when the latch changed. */
-static bool estop_step(void)
+/* Debounce the e-stop loop (estop_enabled 0 reads it as closed): open time is integrated over the
+ * ticks (closed time pays it back at a quarter of the rate) and trips at estop_debounce_ms, so a loop
+ * that chatters open and shut trips too; closed for estop_release_ms without a break releases.
+ * Returns true when the latch changed. */
+static bool estop_step(uint32_t delta_us)
 {
     bool open = core.cfg.estop_enabled && !hal_estop_closed();
     if (open != (bool)core.estop_open) {
         core.estop_open = open;
         core.estop_since_us = core.now_us;
     }
+    if (open) {
+        uint32_t sum = core.estop_open_us + delta_us;
+        core.estop_open_us = sum < SEAGR_ESTOP_DEBOUNCE_MS * 1000ul ? sum : SEAGR_ESTOP_DEBOUNCE_MS * 1000ul;
+    } else {
+        uint32_t back = delta_us >> 2;
+        core.estop_open_us = core.estop_open_us > back ? core.estop_open_us - back : 0u;
+    }
     uint32_t held_us = seagr_elapsed(core.now_us, core.estop_since_us);
-    if (!core.estop && open && held_us >= SEAGR_ESTOP_DEBOUNCE_MS * 1000ul) {
+    if (!core.estop && open && core.estop_open_us >= SEAGR_ESTOP_DEBOUNCE_MS * 1000ul) {
+        core.estop_open_us = 0;
         estop_trip();
         return true;
     }
@@ -398,8 +429,11 @@ static void on_config_set(const seagr_config_set_msg_t *c)
     bool moves = seagr_config_is_servo_key(c->key) || c->key == SEAGR_CONFIG_KEY_BASE_FITTED;
     seagr_config_t next = core.cfg;
     uint8_t reason = seagr_config_set(&next, c->key, c->index, c->value);
-    if (reason == 0u && moves) {
-        reason = motion_config_refusal();
+    if (reason == 0u && (moves || c->key == SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME)) {
+        reason = motion_config_refusal();  /* the slew limit never loosens under a running motion, STOP or the e-stop */
+    }
+    if (reason == 0u && c->key == SEAGR_CONFIG_KEY_ESTOP_ENABLED && c->value == 0 && core.cfg.estop_enabled) {
+        reason = estop_config_refusal();
     }
     if (reason == 0u) {
         core.cfg = next;
@@ -650,6 +684,7 @@ void seagr_core_init(uint32_t now_us)
 void seagr_core_tick(uint32_t now_us)
 {
     uint32_t delta_us = seagr_elapsed(now_us, core.last_us);
+    uint32_t tick_us = delta_us;
     core.last_us = now_us;
     core.now_us = now_us;
     if (delta_us >= 60000u) {
@@ -667,12 +702,17 @@ void seagr_core_tick(uint32_t now_us)
     uint8_t budget = SEAGR_LINK_RX_BYTES_PER_TICK;
     bool busy = false;
     if (core.rest_pending) {
-        /* The tick after a calibration change: its divisions get a tick of their own, before any command. */
+        /* The tick after a calibration change: its divisions get a tick of their own, before any command.
+         * The glide to rest starts only where nothing else moves the robot (never over a step-back). */
         core.rest_pending = 0;
         busy = true;
         seagr_motion_rebase(&core.motion, &core.cfg);
-        start_plain(SEAGR_GESTURE_REST);
-        seagr_motion_base_stop(&core.motion, &core.cfg);
+        uint8_t g = core.gate;
+        if (g == SEAGR_GATE_STATE_IDLE || g == SEAGR_GATE_STATE_ENTERING || g == SEAGR_GATE_STATE_FAULT ||
+            g == SEAGR_GATE_STATE_DONE) {
+            start_plain(SEAGR_GESTURE_REST);
+            seagr_motion_base_stop(&core.motion, &core.cfg);
+        }
     } else if (seagr_link_poll(&core.link, &budget)) {
         bool was_online = core.host_online;
         dispatch();
@@ -685,7 +725,7 @@ void seagr_core_tick(uint32_t now_us)
     }
     seagr_sonar_result_t r = seagr_sonar_tick(&core.sonar, now_us);
     uint8_t before = core.gate;
-    busy = estop_step() || busy;
+    busy = estop_step(tick_us) || busy;
     gate_step(r);
     busy = busy || core.gate != before;
     if (r.flags & SEAGR_SONAR_FAULT_RAISED) {
