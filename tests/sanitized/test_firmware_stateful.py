@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, Phase, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 
-from fwsim import ALLOWED, CONFIG_IMAGE_BYTES, FAULT_NONE, Sim
+from fwsim import ALLOWED, CONFIG_IMAGE_BYTES, FAULT_NONE, FRAME_US, Sim
 from seagr import _protocol as P
 from seagr.frame import Decoder, Frame, encode, encode_message
 
@@ -393,6 +393,12 @@ class FirmwareMachine(RuleBasedStateMachine):
 
     def digest_servos(self) -> None:
         events = self.sim.servo_events
+        # a glide at the slew limit s covers the whole 500-2500 us range in 2000 / s frames: a cause's motion
+        # may last that much longer than its gesture (the smallest slew in force lately; 12 s covers slew 5)
+        since = self.sim.now_us - 12_000_000
+        recent = [v for when, v in self.slew_history if when >= since] + \
+            [v for when, v in self.slew_history if when < since][-1:]
+        window_us = MOTION_WINDOW_US + 2000 // min(recent) * FRAME_US
         for i in range(self.servo_seen, len(events)):
             t, ch, us = events[i]
             # invariant 9: inside 500-2500 us and the calibration in force (allowing a frame for a change)
@@ -418,7 +424,7 @@ class FirmwareMachine(RuleBasedStateMachine):
                     assert t <= self.estop_since_us + 30_000, (t, ch, us, self.estop_since_us)
             self.last_pulse[ch] = us
             # invariant 8: a servo moves only after a GREET, a fallback, a step-back or a return to rest
-            assert any(c - 25_000 <= t <= c + MOTION_WINDOW_US for c in self.causes[-64:]), \
+            assert any(c - 25_000 <= t <= c + window_us for c in self.causes[-64:]), \
                 f"servo {ch} moved to {us} us at {t} us with no cause"
         self.servo_seen = len(events)
 
