@@ -9,7 +9,7 @@ HELP = "latch STOP on the robot (a running seagr-host run, or the board on --por
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of stop."""
+    """Options of stop (and of resume, which shares them)."""
     parser.add_argument("--port", help=PORT_HELP + "; default: the only running seagr-host run, else auto")
     from ..venue import add_mqtt_arguments
     add_mqtt_arguments(parser)  # --mqtt URL --venue V: every robot of the venue
@@ -17,12 +17,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Send STOP and say where it went."""
+    return operator_run("stop", args)
+
+
+def operator_run(command: str, args: argparse.Namespace) -> int:
+    """Send stop or resume to the venue (--mqtt), a running run's control socket, or the board on --port."""
     from ..cli import CliError
     from ..control import ControlError, operator_command
     if args.mqtt or args.venue:
         from ..venue import venue_cli
-        return venue_cli("stop", args)
+        return venue_cli(command, args)
     try:
-        return operator_command("stop", "stop", args.port)
+        return operator_command(command, command, args.port)
     except ControlError as exc:
         raise CliError(str(exc)) from None
