@@ -351,6 +351,7 @@ def test_the_orchestrator_reports_a_failing_subscriber_and_greets_on(tmp_path):
         orch = Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(), echo=said.append)
         orch.bus.subscribe("console", lambda rec: 1 / 0)
         d = orch.greet_visitor(time.monotonic() * 1000.0)
+        assert orch.bus.flush(10.0)  # the failing subscriber's thread has seen (and failed on) every record
         orch._check_subscribers(force=True)
         assert orch.bus.flush(10.0)
     finally:
