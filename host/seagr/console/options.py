@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--console-token", action="store_true",
                         help="require the console's token on 127.0.0.1 too (a machine other people log in to)")
     parser.add_argument("--console-preview", choices=PREVIEW_MODES, default="blur",
-                        help="the console's camera preview: blur = faces without consent blurred (default); off = no "
+                        help="the console's camera preview: blur = the picture blurred but for consenting faces (default); off = no "
                              "preview at all")
 
 

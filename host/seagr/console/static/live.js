@@ -68,7 +68,7 @@ function show(s) {
   document.getElementById("notices").replaceChildren(...s.notices.map(n => {
     const li = document.createElement("li"); li.textContent = n; return li; }));
   if (window.previewOn) document.getElementById("preview-note").textContent =
-    "faces without consent blurred; " + s.preview_fps + " fps";
+    "blurred but for consenting faces; " + s.preview_fps + " fps";
   document.getElementById("live").textContent = "live: state " + s.version + " at " + new Date().toLocaleTimeString();
   document.body.dataset.version = s.version;
 }
