@@ -39,11 +39,22 @@ class Page:
     routes: Callable[["Console"], list[BaseRoute]] = field(default=lambda console: [])
 
 
+# The end of every page's header ({{controls}}): the navigation, STOP and RESUME (console.js binds them), the answer line.
+CONTROLS = """<nav>{{nav}}</nav>
+  <div class="controls">
+    <button id="stop" class="stop">STOP</button>
+    <button id="resume" class="resume">RESUME</button>
+  </div>
+</header>
+<p id="answer" class="answer" role="status"></p>"""
+
+
 def page_response(console: "Console", page: Page) -> HTMLResponse:
     """A page's HTML with the run's CSRF token and the navigation filled in."""
     here = ' class="here"'
     nav = " ".join(f'<a href="{p.path}"{here if p is page else ""}>{p.name}</a>' for p in console.pages)
-    html = page.html.read_text(encoding="utf-8").replace("{{csrf}}", console.csrf).replace("{{nav}}", nav)
+    html = (page.html.read_text(encoding="utf-8").replace("{{controls}}", CONTROLS).replace("{{csrf}}", console.csrf)
+            .replace("{{nav}}", nav))
     return HTMLResponse(html, headers={**NO_STORE, "Content-Security-Policy": "default-src 'self'; img-src 'self' blob:",
                                        "X-Frame-Options": "DENY", "Referrer-Policy": "no-referrer"})
 
