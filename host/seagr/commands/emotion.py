@@ -30,14 +30,10 @@ def run(args: argparse.Namespace) -> int:
     """Analyse each image; unreadable ones are reported on stderr and make the exit status 1."""
     from ..cli import CliError
     from ..perception import DEFAULT_THRESHOLD, EmotionModel, FaceDetector, analyze_frame
-    from ..perception.sources import read_images
+    from ..perception.sources import read_images, source_problem
 
-    if not args.images and args.camera is None:
-        raise CliError("give IMAGE files or --camera N")
-    if args.images and args.camera is not None:
-        raise CliError("give IMAGE files or --camera N, not both")
-    if args.seconds is not None and args.seconds <= 0:
-        raise CliError(f"--seconds must be positive, got {args.seconds}")
+    if (problem := source_problem(args.images, args.camera, args.seconds)) is not None:
+        raise CliError(problem)
     threshold = DEFAULT_THRESHOLD if args.threshold is None else args.threshold
     if not 0.0 <= threshold <= 1.0:
         raise CliError(f"--threshold must be between 0 and 1, got {threshold}")

@@ -33,14 +33,10 @@ def run(args: argparse.Namespace) -> int:
     """Scan each image or the live camera; unreadable images are reported on stderr and make the exit status 1."""
     from ..cli import CliError
     from ..perception import DEFAULT_FORMATS, BadgeReader, parse_formats
-    from ..perception.sources import read_images
+    from ..perception.sources import read_images, source_problem
 
-    if not args.images and args.camera is None:
-        raise CliError("give IMAGE files or --camera N")
-    if args.images and args.camera is not None:
-        raise CliError("give IMAGE files or --camera N, not both")
-    if args.seconds is not None and args.seconds <= 0:
-        raise CliError(f"--seconds must be positive, got {args.seconds}")
+    if (problem := source_problem(args.images, args.camera, args.seconds)) is not None:
+        raise CliError(problem)
     if args.calibrate_fov is not None and not 0.2 <= args.calibrate_fov <= 10.0:
         raise CliError(f"--calibrate-fov must be a distance between 0.2 and 10 m, got {args.calibrate_fov}")
     try:

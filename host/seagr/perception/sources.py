@@ -23,6 +23,17 @@ class SourceError(Exception):
     """A camera, video file, image or folder that cannot be opened or read."""
 
 
+def source_problem(images: list, camera: str | None, seconds: float | None) -> str | None:
+    """What is wrong with a command's choice of input (IMAGE files or --camera N, and --seconds), None when fine."""
+    if not images and camera is None:
+        return "give IMAGE files or --camera N"
+    if images and camera is not None:
+        return "give IMAGE files or --camera N, not both"
+    if seconds is not None and seconds <= 0:
+        return f"--seconds must be positive, got {seconds}"
+    return None
+
+
 def read_image(path: str | Path) -> np.ndarray:
     """An image file as a BGR uint8 frame; SourceError (naming the file) when it cannot be read."""
     p = Path(path)
