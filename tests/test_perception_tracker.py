@@ -280,26 +280,67 @@ def test_greeting_goes_on_neutral_while_the_camera_is_away_and_uses_it_again_onc
         peer.unplug()
 
 
-def test_fers_own_framing_is_found_near_a_blazeface_box():
-    from perception_support import expression_frames, new_fer
+def test_fers_own_framing_is_fers_box_to_the_pixel():
+    from perception_support import expression_frames
     from seagr.perception import FaceDetector
     from seagr.perception.faces import HaarFraming, box_iou
-    fer = new_fer()
+    cascade = cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
     detector = FaceDetector("blazeface", model="far", num_threads=1)
     framing = HaarFraming()
-    frames = [f for desc, f in expression_frames() if desc.startswith("astronaut")][::4]
-    checked = 0
-    for frame in frames:
-        theirs = [Box(*(int(v) for v in face["box"])) for face in fer.detect_emotions(frame)]
-        ours = detector.detect(frame)
-        for b in ours:
+    checked = exact = 0
+    for _, frame in expression_frames():
+        gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        # fer's own call (fer/fer.py find_faces): the whole frame, scaleFactor 1.1, minNeighbors 5, 50 px
+        theirs = [Box(*(int(v) for v in r)) for r in np.asarray(
+            cascade.detectMultiScale(gray, scaleFactor=1.1, minNeighbors=5, flags=cv2.CASCADE_SCALE_IMAGE,
+                                     minSize=(50, 50))).reshape(-1, 4)]
+        for b in detector.detect(frame):
             match = [t for t in theirs if box_iou(t, b) > 0.3]
             if not match:
                 continue
-            found = framing.frame(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), b)
-            assert found is not None and box_iou(found, match[0]) > 0.8, (found, match[0])
+            found = framing.frame(gray, b)
             checked += 1
-    assert checked >= 4
+            if found is None:
+                continue  # BlazeFace's box too far off fer's for the windows searched: the tracker keeps fer_framing's
+            assert box_iou(found, match[0]) > 0.8, (found, match[0])
+            exact += (found.x, found.y, found.w, found.h) == (match[0].x, match[0].y, match[0].w, match[0].h)
+            again = framing.frame(gray, b, predicted=found)
+            assert again is not None and box_iou(again, found) > 0.9, "a prediction from an earlier lookup finds it too"
+    assert checked >= 20
+    assert exact >= 0.9 * checked, f"fer's box to the pixel on {exact} of {checked} faces"
+
+
+def test_tracks_are_followed_in_their_crop_and_the_whole_frame_searched_every_third_frame(perception):
+    calls = []
+    detector = perception.track_detector()
+    counted = type("Counted", (), {"detect": lambda self, f: calls.append(1) or detector.detect(f)})()
+    tracker = VisitorTracker(lambda badge_id: False, detector=counted, badges=False)
+    t = feed(tracker, scene_640x480(astronaut_bgr(), 0.6, 100, 40), n=12)
+    assert len(tracker.tracks) == 1 and tracker.tracks[0].frames == 12, "followed on every frame"
+    assert len(calls) == 4, "searched on frames 0, 3, 6 and 9 only"
+    both = two_people()
+    for k in range(3):
+        tracker.update(both, now_s=t + (k + 1) / 15)
+    assert len(tracker.tracks) >= 2, "a newcomer is found within three frames"
+    calls.clear()
+    plain = VisitorTracker(lambda badge_id: False, detector=counted, badges=False, follow=False)
+    feed(plain, both, n=5)
+    assert len(calls) == 5 and len(plain.tracks) == 2
+
+
+def test_a_face_lost_in_its_crop_makes_the_tracker_search_at_once(perception):
+    calls = []
+    detector = perception.track_detector()
+    counted = type("Counted", (), {"detect": lambda self, f: calls.append(1) or detector.detect(f)})()
+    tracker = VisitorTracker(lambda badge_id: False, detector=counted, badges=False)
+    t = feed(tracker, scene_640x480(astronaut_bgr(), 0.6, 0, 20), n=2)
+    calls.clear()
+    moved = scene_640x480(astronaut_bgr(), 0.6, 330, 20)  # she stepped aside by more than her crop
+    tracker.update(moved, now_s=t + 1 / 15)
+    assert len(calls) == 1, "the crop lost her: the detector searches on this frame, not the third"
+    tracker.update(moved, now_s=t + 2 / 15)
+    assert len(calls) == 2, "and on the next (the centred crop, then the whole frame), until she is found"
+    assert any(tr.box.x > 330 and tr.last_s == t + 2 / 15 for tr in tracker.tracks)
 
 
 def test_far_faces_are_found_in_the_centred_crop():

@@ -226,6 +226,7 @@ class Orchestrator:
         self.tracker = p.per.VisitorTracker(self._consent_for_badge, detector=p.track_detector(), reader=p.badges,
                                             face_probs=p.face_probs, fov_deg=self.settings.camera_fov_deg,
                                             framing="none" if p.detector_kind == "haar" else "fer",
+                                            follow=p.detector_kind != "haar",
                                             threshold=self.settings.emotion_threshold,
                                             min_votes=self.settings.badge_min_votes,
                                             emotion_window=self.settings.emotion_frames)

@@ -10,7 +10,7 @@ import numpy as np
 from ._litert import load_interpreter, packaged_file
 
 __all__ = ["Box", "FaceDetector", "BlazeFace", "BlazeFaceAuto", "BlazeFaceFar", "FaceTracker", "HaarFaces",
-           "pick_visitor", "pick_by_distance", "expected_face_px", "fov_from_face", "fer_framing", "HaarFraming",
+           "pick_visitor", "pick_by_distance", "follow_face", "expected_face_px", "fov_from_face", "fer_framing", "HaarFraming",
            "relative_to", "apply_relative", "box_iou",
            "DETECTORS", "DEFAULT_FOV_DEG", "FACE_BOX_HEIGHT_M"]
 
@@ -40,6 +40,13 @@ FER_BOX_UP = 0.08
 # Far faces (BlazeFaceFar): a square centred crop, the part of the frame the sonar looks at, is
 # searched as well as the whole frame, so faces down to about 18 px are found in a 640x480 frame.
 FAR_CROP_FRACTION = 0.5  # the crop's side as a fraction of the frame's width
+FOLLOW_CROP_SCALE = 2.2  # a followed face is searched in a square this many times its size (follow_face)
+# fer's own framing looked up near a face (HaarFraming): the window sizes scanned, as a range of the
+# size fer_framing predicts (or of a box predicted from an earlier lookup: narrower), placed within
+# HAAR_REACH x that size of where they would sit. fer's box groups windows of about 0.6-1.45x its size.
+HAAR_REACH = 0.15
+_HAAR_SIZES = (0.45, 1.8)
+_HAAR_SIZES_PREDICTED = (0.6, 1.5)
 
 
 @dataclass(frozen=True)
@@ -255,7 +262,7 @@ class FaceTracker:
     model = "track"
 
     def __init__(self, min_score: float = 0.5, num_threads: int = 2, redetect_every: int = 15,
-                 crop_scale: float = 2.2) -> None:
+                 crop_scale: float = FOLLOW_CROP_SCALE) -> None:
         if redetect_every < 1 or crop_scale < 1.2:
             raise ValueError("redetect_every must be >= 1 and crop_scale >= 1.2")
         self.full = BlazeFace(min_score, "full", num_threads)
@@ -286,16 +293,22 @@ class FaceTracker:
 
     def _detect_around(self, bgr: np.ndarray, box: Box) -> list[Box]:
         """The face nearest the last one, searched in a square crop around it (frame coordinates)."""
-        h_px, w_px = bgr.shape[:2]
-        side = int(max(box.w, box.h) * self.crop_scale)
-        cx, cy = box.centre
-        x0 = int(min(max(cx - side / 2, 0), max(w_px - side, 0)))
-        y0 = int(min(max(cy - side / 2, 0), max(h_px - side, 0)))
-        crop = bgr[y0:y0 + side, x0:x0 + side]
-        found = [Box(b.x + x0, b.y + y0, b.w, b.h, b.score) for b in self.short.detect(crop)]
-        if not found:
-            return []
-        return [min(found, key=lambda b: math.hypot(b.centre[0] - cx, b.centre[1] - cy))]
+        found = follow_face(self.short, bgr, box, self.crop_scale)
+        return [found] if found is not None else []
+
+
+def follow_face(short: BlazeFace, bgr: np.ndarray, box: Box, crop_scale: float = FOLLOW_CROP_SCALE) -> Box | None:
+    """The face nearest box found by the (short-range) model in a square crop crop_scale x its size around it, or None."""
+    h_px, w_px = bgr.shape[:2]
+    side = max(8, int(max(box.w, box.h) * crop_scale))
+    cx, cy = box.centre
+    x0 = int(min(max(cx - side / 2, 0), max(w_px - side, 0)))
+    y0 = int(min(max(cy - side / 2, 0), max(h_px - side, 0)))
+    crop = bgr[y0:y0 + side, x0:x0 + side]
+    found = [Box(b.x + x0, b.y + y0, b.w, b.h, b.score) for b in short.detect(crop)]
+    if not found:
+        return None
+    return min(found, key=lambda b: math.hypot(b.centre[0] - cx, b.centre[1] - cy))
 
 
 class HaarFaces:
@@ -431,31 +444,78 @@ def fer_framing(box: Box) -> Box:
 
 
 class HaarFraming:
-    """fer's own framing of a face found by BlazeFace: fer's Haar cascade and settings (scaleFactor
-    1.1, minNeighbors 5) over the whole grayscale frame, but only at window sizes near the size
-    fer_framing predicts (0.6-1.6x: the windows fer groups into its box), so it costs a few scales
-    of the pyramid instead of all. The window grid and scales are fer's, so the box is (nearly
-    always) the one fer itself would crop.
+    """fer's own framing of a face found by BlazeFace, at a fraction of fer's cost: fer's Haar cascade
+    and settings (scaleFactor 1.1, minNeighbors 5), its image pyramid rebuilt exactly as OpenCV's
+    detectMultiScale builds it (the same scales, the whole frame resized to each with
+    INTER_LINEAR_EXACT), but at each scale only the windows near the face are scanned, and the hits
+    grouped as detectMultiScale groups them. Near means: window sizes 0.45-1.8x the size fer_framing
+    predicts (0.6-1.5x a box predicted from an earlier lookup), top-left corners within HAAR_REACH x
+    that size of where they would sit. Where the windows fer groups into its box all lie there, the
+    box is fer's own to the pixel (99 of 103 faces of the bench's frames; within 2 px otherwise).
     """
 
-    def __init__(self, size_lo: float = 0.6, size_hi: float = 1.6) -> None:
+    def __init__(self, reach: float = HAAR_REACH) -> None:
         self.haar = HaarFaces(scale_factor=1.1, min_neighbors=5, min_size_px=50)
-        self.size_lo, self.size_hi = size_lo, size_hi
+        self.reach = reach
 
-    def frame(self, gray: np.ndarray, box: Box) -> Box | None:
-        """fer's Haar box for the face BlazeFace found at box (gray: the whole frame), or None."""
-        guess = fer_framing(box)
-        lo = max(self.haar.min_size_px, int(guess.h * self.size_lo))
-        hi = max(lo + 1, int(guess.h * self.size_hi))
-        rects = self.haar._cascade.detectMultiScale(gray, scaleFactor=1.1, minNeighbors=5,
-                                                    flags=cv2.CASCADE_SCALE_IMAGE, minSize=(lo, lo), maxSize=(hi, hi))
+    def frame(self, gray: np.ndarray, box: Box, predicted: Box | None = None) -> Box | None:
+        """fer's Haar box for the face BlazeFace found at box (gray: the whole frame), or None;
+        predicted: where an earlier lookup puts fer's box now (a narrower search)."""
+        guess, (size_lo, size_hi) = (predicted, _HAAR_SIZES_PREDICTED) if predicted else (fer_framing(box), _HAAR_SIZES)
+        lo = max(self.haar.min_size_px, int(guess.h * size_lo))
+        hi = max(lo + 1, int(guess.h * size_hi))
+        hits = self._hits_near(gray, guess, lo, hi)
+        if not hits:
+            return None
+        rects, _ = cv2.groupRectangles(hits, self.haar.min_neighbors, 0.2)
         best, best_overlap = None, 0.3
-        for x, y, w, h in rects:
+        for x, y, w, h in np.asarray(rects).reshape(-1, 4).tolist():
             cand = Box(int(x), int(y), int(w), int(h), box.score)
             overlap = box_iou(cand, guess)
             if overlap > best_overlap:
                 best, best_overlap = cand, overlap
         return best
+
+    def _hits_near(self, gray: np.ndarray, guess: Box, lo: int, hi: int) -> list[list[int]]:
+        """The cascade's raw hits (frame px) at fer's scales whose window is lo..hi px, near guess."""
+        h_px, w_px = gray.shape[:2]
+        cx, cy = guess.centre
+        reach = self.reach * guess.h
+        hits: list[list[int]] = []
+        for scale in _haar_scales(lo, hi, self.haar.scale_factor):
+            sw, sh = int(round(w_px / scale)), int(round(h_px / scale))
+            if sw <= _HAAR_WINDOW or sh <= _HAAR_WINDOW:
+                break
+            win = int(round(_HAAR_WINDOW * scale))
+            x0 = max(0, int((cx - win / 2 - reach) / scale) - 2)
+            y0 = max(0, int((cy - win / 2 - reach) / scale) - 2)
+            x1 = min(sw, int((cx - win / 2 + reach) / scale) + _HAAR_WINDOW + 3)
+            y1 = min(sh, int((cy - win / 2 + reach) / scale) + _HAAR_WINDOW + 3)
+            if x1 - x0 <= _HAAR_WINDOW or y1 - y0 <= _HAAR_WINDOW:
+                continue
+            scaled = cv2.resize(gray, (sw, sh), interpolation=cv2.INTER_LINEAR_EXACT)
+            # Scales of 2 and more are scanned at every pixel: the crop, doubled, is scanned at scale 2
+            # (OpenCV halves it back exactly), so every window of the crop is tried once, as in the frame.
+            doubled = cv2.resize(scaled[y0:y1, x0:x1], None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+            two = 2 * _HAAR_WINDOW
+            found = self.haar._cascade.detectMultiScale(doubled, scaleFactor=2.0, minNeighbors=0,
+                                                        minSize=(two, two), maxSize=(two, two))
+            for x, y, _, _ in np.asarray(found).reshape(-1, 4).tolist():
+                hits.append([int(round((x // 2 + x0) * scale)), int(round((y // 2 + y0) * scale)), win, win])
+        return hits
+
+
+_HAAR_WINDOW = 24  # the frontal-face cascade's window (px)
+
+
+def _haar_scales(lo: int, hi: int, scale_factor: float) -> list[float]:
+    """detectMultiScale's scales whose window is lo..hi px: powers of scale_factor, as float32, as OpenCV keeps them."""
+    out, factor = [], 1.0
+    while int(round(_HAAR_WINDOW * factor)) <= hi:
+        if int(round(_HAAR_WINDOW * factor)) >= lo:
+            out.append(float(np.float32(factor)))
+        factor *= scale_factor
+    return out
 
 
 def relative_to(inner: Box, outer: Box) -> tuple[float, float, float]:

@@ -1,10 +1,13 @@
 """VisitorTracker: faces followed over frames while people approach, each with its own badge vote, consent and emotion.
 
 Fed every camera frame (update), it keeps one Track per face in view. Per frame:
-  1. faces: a detector (BlazeFaceFar by default, alternating: the whole frame on one frame, a
-     centred crop where faces down to about 18 px are found on the next; a track outlives the
-     frames it is not searched in) and greedy matching to the tracks by overlap and size (a face that moved less
-     than its own width and kept its size within a factor 1.5 is the same person);
+  1. faces: each live track is followed by the short-range BlazeFace model in a crop around its
+     last box (faces.follow_face, about a third of a whole-frame search); the detector (BlazeFaceFar
+     by default, alternating: the whole frame on one search, a centred crop where faces down to
+     about 18 px are found on the next) searches for newcomers every _SEARCH_EVERY-th frame, and at
+     once when a track was not found in its crop; a track outlives the frames it is not found in.
+     Faces go to tracks by greedy matching on overlap and size (a face that moved less than its own
+     width and kept its size within a factor 1.5 is the same person);
   2. badges: one zxing-cpp pass over the whole frame (cheap), then retries (upscaled, rectified)
      only inside the body region of tracks whose badge is not yet decided, within retry_budget_ms
      per frame; each code is given to the track on whose body it lies (badges.on_body; nearest
@@ -34,13 +37,14 @@ import numpy as np
 
 from .badges import Badge, BadgeReader, BadgeVote, body_region, on_body
 from .emotion import DEFAULT_THRESHOLD, EmotionModel, EmotionSmoother, category_masses
-from .faces import (DEFAULT_FOV_DEG, Box, FaceDetector, HaarFraming, apply_relative, fer_framing, pick_by_distance,
-                    relative_to)
+from .faces import (DEFAULT_FOV_DEG, BlazeFace, Box, FaceDetector, HaarFraming, apply_relative, fer_framing,
+                    follow_face, pick_by_distance, relative_to)
 
 __all__ = ["Track", "VisitorState", "VisitorTracker"]
 
 _MATCH_MAX_SHIFT = 1.0   # a face moved by at most this many face widths between frames...
 _MATCH_MAX_SCALE = 1.5   # ...and changed its size by at most this factor is the same track
+_SEARCH_EVERY = 3        # the detector looks for newcomers every 3rd frame (0.2 s at 15 fps); tracks are followed on every frame
 _DECIDED_VOTES = 3       # a badge seen in this many frames is settled: re-read only every _REREAD_EVERY frames
 _REREAD_EVERY = 5
 _REFRAME_EVERY = 3       # fer's own (Haar) framing of a consenting face is looked up again every 3rd analysis...
@@ -48,6 +52,11 @@ _REFRAME_CLEAR = 9       # ...or only every 9th while its emotion is clear:
 _CLEAR_MASS = 0.8        # the winning coarse category had this share (the framing hardly changes it)
 _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
+
+
+def _same_face(a: Box, b: Box) -> bool:
+    """Two boxes of one face: centres closer than half the larger box's width."""
+    return math.hypot(a.centre[0] - b.centre[0], a.centre[1] - b.centre[1]) < 0.5 * max(a.w, b.w, 1)
 
 
 @dataclass
@@ -101,12 +110,13 @@ class VisitorTracker:
     def __init__(self, consent: Callable[[str | None], bool] | None = None, detector=None,
                  reader: BadgeReader | None = None, model: EmotionModel | None = None,
                  face_probs: Callable[[np.ndarray, Box], np.ndarray | None] | None = None,
-                 framing: str = "fer", badges: bool = True,
+                 framing: str = "fer", badges: bool = True, follow: bool = True,
                  fov_deg: float = DEFAULT_FOV_DEG, retry_budget_ms: float = 4.0, min_votes: int = 2,
                  emotion_window: int = 8, threshold: float = DEFAULT_THRESHOLD, lost_after_s: float = 0.7,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.consent_for = consent or (lambda badge_id: False)
         self.detector = detector if detector is not None else FaceDetector("blazeface", model="far", num_threads=1, alternate=True)
+        self._follower = BlazeFace(model="short", num_threads=1) if follow else None  # False: the detector on every frame
         self.reader = reader if reader is not None else BadgeReader()
         self._region_reader = BadgeReader(pattern=self.reader.pattern, formats=self.reader.formats,
                                           retries=True, retry_budget_ms=retry_budget_ms)
@@ -142,7 +152,7 @@ class VisitorTracker:
     def update(self, frame: np.ndarray, now_s: float | None = None) -> None:
         """Analyse one frame: faces to tracks, badges to the bodies they are on, consent, emotion."""
         now_s = self.clock() if now_s is None else now_s
-        boxes = self.detector.detect(frame)
+        boxes = self._faces(frame, now_s)
         with self._cond:
             if self._last_frame_s is None or now_s - self._last_frame_s > self.lost_after_s:
                 self._fed_since_s = now_s
@@ -169,6 +179,25 @@ class VisitorTracker:
         with self._cond:
             self._cond.notify_all()
 
+    def _faces(self, frame: np.ndarray, now_s: float) -> list[Box]:
+        """This frame's faces: each live track followed in its crop, plus the detector's search when due
+        (every _SEARCH_EVERY-th frame, or now when a track was not found); a face found twice counts once."""
+        with self._cond:
+            live = [t.box for t in self.tracks if now_s - t.last_s <= self.lost_after_s]
+        if self._follower is None:
+            return self.detector.detect(frame)
+        boxes: list[Box] = []
+        lost = False
+        for last in live:
+            found = follow_face(self._follower, frame, last)
+            if found is None:
+                lost = True
+            elif not any(_same_face(found, b) for b in boxes):
+                boxes.append(found)
+        if lost or not live or self.frames % _SEARCH_EVERY == 0:
+            boxes += [b for b in self.detector.detect(frame) if not any(_same_face(b, f) for f in boxes)]
+        return boxes
+
     def _framed(self, frame: np.ndarray, t: Track) -> Box:
         """The track's face box framed as fer frames faces for its model.
 
@@ -182,7 +211,8 @@ class VisitorTracker:
         every = _REFRAME_CLEAR if (t.clear_mass >= _CLEAR_MASS and t.fer_rel is not None) else _REFRAME_EVERY
         if t.emotion_frames % every == 0:
             gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-            haar = self._haar_framing.frame(gray, t.box)
+            predicted = apply_relative(t.fer_rel, t.box) if t.fer_rel is not None else None
+            haar = self._haar_framing.frame(gray, t.box, predicted)
             if haar is not None:
                 t.fer_rel = relative_to(haar, t.box)
         return apply_relative(t.fer_rel, t.box) if t.fer_rel is not None else fer_framing(t.box)
