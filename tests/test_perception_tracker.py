@@ -310,22 +310,37 @@ def test_fers_own_framing_is_fers_box_to_the_pixel():
     assert exact >= 0.9 * checked, f"fer's box to the pixel on {exact} of {checked} faces"
 
 
-def test_tracks_are_followed_in_their_crop_and_the_whole_frame_searched_every_third_frame(perception):
+def test_tracks_are_followed_in_their_crop_and_the_whole_frame_searched_every_fifth_frame(perception):
     calls = []
     detector = perception.track_detector()
     counted = type("Counted", (), {"detect": lambda self, f: calls.append(1) or detector.detect(f)})()
     tracker = VisitorTracker(lambda badge_id: False, detector=counted, badges=False)
     t = feed(tracker, scene_640x480(astronaut_bgr(), 0.6, 100, 40), n=12)
     assert len(tracker.tracks) == 1 and tracker.tracks[0].frames == 12, "followed on every frame"
-    assert len(calls) == 4, "searched on frames 0, 3, 6 and 9 only"
+    assert len(calls) == 3, "searched on frames 0, 5 and 10 only"
     both = two_people()
-    for k in range(3):
+    for k in range(5):
         tracker.update(both, now_s=t + (k + 1) / 15)
-    assert len(tracker.tracks) >= 2, "a newcomer is found within three frames"
+    assert len(tracker.tracks) >= 2, "a newcomer is found within five frames"
     calls.clear()
     plain = VisitorTracker(lambda badge_id: False, detector=counted, badges=False, follow=False)
     feed(plain, both, n=5)
     assert len(calls) == 5 and len(plain.tracks) == 2
+
+
+@pytest.mark.parametrize("happy, lookups", [(0.52, 12), (0.7, 4), (0.95, 2)])
+def test_fers_framing_is_looked_up_on_every_analysis_only_while_the_emotion_is_borderline(perception, happy, lookups):
+    from seagr.perception.emotion import EMOTIONS
+    probs = np.full(len(EMOTIONS), (1.0 - happy) / (len(EMOTIONS) - 1), np.float32)
+    probs[EMOTIONS.index("happy")] = happy  # relaxed gathers `happy`: 0.02 from the threshold, 0.2, 0.45
+    tracker = VisitorTracker(lambda badge_id: True, detector=perception.track_detector(), badges=False,
+                             face_probs=lambda frame, box: probs)
+    looked = []
+    real = tracker._haar_framing.frame
+    tracker._haar_framing.frame = lambda *a: looked.append(1) or real(*a)
+    feed(tracker, scene_640x480(astronaut_bgr(), 0.6, 100, 40), n=12)
+    assert tracker.face_analyses == 12
+    assert len(looked) == lookups, "every analysis while borderline, every 3rd, every 9th while clear"
 
 
 def test_a_face_lost_in_its_crop_makes_the_tracker_search_at_once(perception):
@@ -337,7 +352,7 @@ def test_a_face_lost_in_its_crop_makes_the_tracker_search_at_once(perception):
     calls.clear()
     moved = scene_640x480(astronaut_bgr(), 0.6, 330, 20)  # she stepped aside by more than her crop
     tracker.update(moved, now_s=t + 1 / 15)
-    assert len(calls) == 1, "the crop lost her: the detector searches on this frame, not the third"
+    assert len(calls) == 1, "the crop lost her: the detector searches on this frame, not the fifth"
     tracker.update(moved, now_s=t + 2 / 15)
     assert len(calls) == 2, "and on the next (the centred crop, then the whole frame), until she is found"
     assert any(tr.box.x > 330 and tr.last_s == t + 2 / 15 for tr in tracker.tracks)

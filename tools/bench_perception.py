@@ -273,15 +273,17 @@ def agreement_bench(repeats: int) -> dict:
     return out
 
 
-def tracked_agreement_bench(frames_per_face: int = 10) -> dict:
-    """The tracker's own emotion framing (fer's Haar box looked up every 3rd analysis, kept relative
-    to the tracked box) against fer's own pipeline, frame by frame, on short videos: each LFW face
-    and expression frame drifting 2 px and growing 1 % a frame; and both pipelines' time per frame
-    (the tracker with badges off and consent for every face, so faces and emotion only)."""
+def tracked_agreement_bench(frames_per_face: int = 15) -> dict:
+    """The tracker as the host runs it (faces followed in their crop, fer's own Haar box looked up
+    near the face every few analyses and kept relative to the tracked box in between) against fer's
+    own pipeline, frame by frame, on 1 s videos at 15 fps: each LFW face and expression frame
+    drifting 2 px and growing 1 % a frame; both pipelines timed side by side on each frame, wall
+    clock and CPU time of the process (the tracker with badges off and consent for every face, so
+    faces and emotion only)."""
     fer = new_fer()
     still = FaceDetector("blazeface", model="far", num_threads=1)
     agree = both = 0
-    fer_ms, ours_ms = [], []
+    fer_ms, ours_ms, fer_cpu, ours_cpu = [], [], [], []
     seen: list = []
     model = EmotionModel(num_threads=1)
     tracker = VisitorTracker(lambda badge_id: True, badges=False,
@@ -294,14 +296,16 @@ def tracked_agreement_bench(frames_per_face: int = 10) -> dict:
         for k in range(frames_per_face):
             m = np.float32([[1 + 0.01 * k, 0, 2 * k - 320 * 0.01 * k], [0, 1 + 0.01 * k, k - 240 * 0.01 * k]])
             frame = cv2.warpAffine(first, m, (640, 480), borderMode=cv2.BORDER_REPLICATE)
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             theirs = fer.detect_emotions(frame)
-            t1 = time.perf_counter()
+            c1, t1 = time.process_time(), time.perf_counter()
             n = len(seen)
             tracker.update(frame, now_s=100.0 * i + k / 15)
-            t2 = time.perf_counter()
+            c2, t2 = time.process_time(), time.perf_counter()
             fer_ms.append((t1 - t0) * 1e3)
             ours_ms.append((t2 - t1) * 1e3)
+            fer_cpu.append(c1 - c0)
+            ours_cpu.append(c2 - c1)
             for box, probs in seen[n:]:
                 match = [t for t in theirs if _iou(tuple(int(v) for v in t["box"]), (box.x, box.y, box.w, box.h)) > 0.3]
                 if match and probs is not None:
@@ -311,7 +315,9 @@ def tracked_agreement_bench(frames_per_face: int = 10) -> dict:
     return {"frames": len(fer_ms), "both_found": both, "agree": agree, "agreement": round(agree / max(both, 1), 3),
             "fer": stats(fer_ms), "tracker_faces_and_emotion": stats(ours_ms),
             "speed_ratio": round(float(np.median(fer_ms) / np.median(ours_ms)), 2),
-            "speed_ratio_mean": round(float(np.mean(fer_ms) / np.mean(ours_ms)), 2)}
+            "speed_ratio_mean": round(float(np.mean(fer_ms) / np.mean(ours_ms)), 2),
+            "cpu_ratio": round(float(np.sum(fer_cpu) / max(np.sum(ours_cpu), 1e-9)), 2),
+            "frames_per_face": frames_per_face}
 
 
 def far_face_bench() -> dict:
@@ -426,11 +432,12 @@ def main() -> int:
           f"fer {tm['fer']['median_ms']} ms median")
     for name, s in tm["ours"].items():
         print(f"    {name}: {s['median_ms']} ms median, x{s['speed_ratio']} (x{s['speed_ratio_mean']} on the means)")
-    tracked = tracked_agreement_bench(4 if args.quick else 10)
-    print(f"  the tracker frame by frame on {tracked['frames']} frames of short videos of the same faces: same category "
-          f"{tracked['agree']}/{tracked['both_found']} ({tracked['agreement'] * 100:.1f} %); fer "
-          f"{tracked['fer']['median_ms']} ms, the tracker's faces + emotion {tracked['tracker_faces_and_emotion']['median_ms']} "
-          f"ms median: x{tracked['speed_ratio']} (x{tracked['speed_ratio_mean']} on the means)")
+    tracked = tracked_agreement_bench(5 if args.quick else 15)
+    print(f"  the tracker frame by frame, side by side with fer on {tracked['frames']} frames ({tracked['frames_per_face']}-frame "
+          f"videos of the same faces): same category {tracked['agree']}/{tracked['both_found']} "
+          f"({tracked['agreement'] * 100:.1f} %, target 90 %); fer {tracked['fer']['median_ms']} ms, the tracker's faces + "
+          f"emotion {tracked['tracker_faces_and_emotion']['median_ms']} ms median: x{tracked['speed_ratio']} "
+          f"(x{tracked['speed_ratio_mean']} on the means, x{tracked['cpu_ratio']} in CPU time; target x10)")
     agreement["tracked"] = tracked
     far = far_face_bench()
     print(f"smallest face found in a 640x480 frame (astronaut centred): {far['smallest_face_px']}")

@@ -16,10 +16,11 @@ Fed every camera frame (update), it keeps one Track per face in view. Per frame:
      be analysed (the operator's policy and the attendee's record); consent(None) answers for a
      face without a badge (True only under a signage policy);
   4. emotion: only for tracks with consent, fer's model on the face framed as fer frames it
-     (fer's own Haar box, looked up near the face every 3rd analysis, every 9th while the emotion
-     is clear, and kept relative to the tracked box; faces.fer_framing's fixed mapping until
-     found), smoothed per track; a track's smoothing starts when its consent is given and is
-     cleared whenever its badge (and so its consent) changes.
+     (fer's own Haar box, faces.HaarFraming, looked up near the face every 3rd analysis, every 9th
+     while the emotion is clear, on every analysis while it is borderline, and kept relative to
+     the tracked box in between; faces.fer_framing's fixed mapping until found), smoothed per
+     track; a track's smoothing starts when its consent is given and is cleared whenever its
+     badge (and so its consent) changes.
 A track not seen for lost_after_s is dropped. visitor(distance_mm) is the decision at zone entry:
 the track whose face size fits the sonar's distance (faces.pick_by_distance), with its badge,
 consent, emotion and age. Frames are never kept: only boxes, badge ids and probabilities.
@@ -44,12 +45,13 @@ __all__ = ["Track", "VisitorState", "VisitorTracker"]
 
 _MATCH_MAX_SHIFT = 1.0   # a face moved by at most this many face widths between frames...
 _MATCH_MAX_SCALE = 1.5   # ...and changed its size by at most this factor is the same track
-_SEARCH_EVERY = 3        # the detector looks for newcomers every 3rd frame (0.2 s at 15 fps); tracks are followed on every frame
+_SEARCH_EVERY = 5        # the detector looks for newcomers every 5th frame (1/3 s at 15 fps); tracks are followed on every frame
 _DECIDED_VOTES = 3       # a badge seen in this many frames is settled: re-read only every _REREAD_EVERY frames
 _REREAD_EVERY = 5
-_REFRAME_EVERY = 3       # fer's own (Haar) framing of a consenting face is looked up again every 3rd analysis...
-_REFRAME_CLEAR = 9       # ...or only every 9th while its emotion is clear:
-_CLEAR_MASS = 0.8        # the winning coarse category had this share (the framing hardly changes it)
+_REFRAME_EVERY = 3       # fer's own (Haar) framing of a consenting face is looked up again every 3rd analysis,
+_REFRAME_CLEAR = 9       # only every 9th while its emotion is clear (the winning coarse category's share
+_CLEAR_MARGIN = 0.3      # is this far from the threshold: a few pixels of framing hardly change it),
+_BORDERLINE_MARGIN = 0.1  # and on every analysis while it is this close (where fer's exact crop decides)
 _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
 
@@ -76,7 +78,7 @@ class Track:
     emotion_frames: int = 0  # frames analysed since consent (the smoother keeps the last window)
     retry_cursor: int = 0  # the badge retry this track's body region starts with on the next frame
     fer_rel: tuple[float, float, float] | None = None  # fer's Haar box relative to this face's box, when found
-    clear_mass: float = 0.0  # the winning coarse category's share in the last analysis
+    margin: float = 0.0  # how far the last analysis's winning coarse share was from the threshold
 
     def age_s(self, now_s: float) -> float:
         """How long this face has been followed."""
@@ -171,7 +173,7 @@ class VisitorTracker:
             if t.consent and t.last_s == now_s:
                 probs = self.face_probs(frame, self._framed(frame, t))
                 self.face_analyses += 1
-                t.clear_mass = max(category_masses(probs).values()) if probs is not None else 0.0
+                t.margin = abs(max(category_masses(probs).values()) - self.threshold) if probs is not None else 0.0
                 with self._cond:
                     if t.consent:
                         t.smoother.add(probs)
@@ -202,13 +204,14 @@ class VisitorTracker:
         """The track's face box framed as fer frames faces for its model.
 
         framing "fer": fer's own Haar box (HaarFraming) is looked up for the track's first analysis
-        and every _REFRAME_EVERY-th (every _REFRAME_CLEAR-th while the last analysis was clear),
-        and kept relative to the BlazeFace box in between; until one is found, fer_framing's fixed
-        mapping. "none": the box as it is (a Haar detector's own).
+        and every _REFRAME_EVERY-th (every _REFRAME_CLEAR-th while the last analysis was clear, on
+        every one while it was borderline), and kept relative to the tracked box in between; until
+        one is found, fer_framing's fixed mapping. "none": the box as it is (a Haar detector's own).
         """
         if self._haar_framing is None:
             return t.box
-        every = _REFRAME_CLEAR if (t.clear_mass >= _CLEAR_MASS and t.fer_rel is not None) else _REFRAME_EVERY
+        every = (_REFRAME_EVERY if t.fer_rel is None or _BORDERLINE_MARGIN <= t.margin < _CLEAR_MARGIN
+                 else 1 if t.margin < _BORDERLINE_MARGIN else _REFRAME_CLEAR)
         if t.emotion_frames % every == 0:
             gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
             predicted = apply_relative(t.fer_rel, t.box) if t.fer_rel is not None else None
