@@ -427,8 +427,8 @@ def main() -> int:
                   f"{v['agree_haar_framing']}/{v['both_found']} with fer's Haar framing looked up")
     tm = agreement["timing"]
     print(f"  overall agreement: fixed framing {agreement['overall_agreement_fer_framing'] * 100:.1f} %, fer's Haar "
-          f"framing looked up {agreement['overall_agreement_haar_framing'] * 100:.1f} % (the tracker's: looked up every "
-          f"3rd analysis), raw box {agreement['overall_agreement_raw_box'] * 100:.1f} %; side by side on these {tm['frames_timed']} frames: "
+          f"framing looked up {agreement['overall_agreement_haar_framing'] * 100:.1f} % (the tracker's, looked up on every "
+          f"frame here), raw box {agreement['overall_agreement_raw_box'] * 100:.1f} %; side by side on these {tm['frames_timed']} frames: "
           f"fer {tm['fer']['median_ms']} ms median")
     for name, s in tm["ours"].items():
         print(f"    {name}: {s['median_ms']} ms median, x{s['speed_ratio']} (x{s['speed_ratio_mean']} on the means)")
