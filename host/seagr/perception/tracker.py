@@ -51,7 +51,7 @@ _REREAD_EVERY = 5
 _REFRAME_EVERY = 3       # fer's own (Haar) framing of a consenting face is looked up again every 3rd analysis,
 _REFRAME_CLEAR = 9       # only every 9th while its emotion is clear (the winning coarse category's share
 _CLEAR_MARGIN = 0.3      # is this far from the threshold: a few pixels of framing hardly change it),
-_BORDERLINE_MARGIN = 0.1  # and on every analysis while it is this close (where fer's exact crop decides)
+_BORDERLINE_MARGIN = 0.05  # and on every analysis while it is this close (where fer's exact crop decides)
 _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
 
