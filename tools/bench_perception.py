@@ -377,6 +377,28 @@ def print_pipelines(pipelines: dict) -> None:
               f"faces {s['faces_found']:>5}  false {s['false_positives']}{ratio}")
 
 
+PAYLOAD_KINDS = ("plain id", "URL", "vCard")  # badge_text's payloads, by i % 3 (1D codes: plain ids only)
+
+
+def badge_rate(cells: dict, formats: tuple[str, ...], sizes_px: tuple[int, ...], payload: str | None = None) -> float:
+    """The decode rate over the clean and mildly degraded cells of these formats and sizes (one payload kind if named)."""
+    chosen = [s for cell, s in cells.items() if cell.split()[0] in formats
+              and int(cell.split()[1][:-2]) in sizes_px and "strong" not in cell]
+    if payload is None:
+        return sum(s["rate"] * s["n"] for s in chosen) / sum(s["n"] for s in chosen)
+    return sum(s["ok_by_payload"][payload] for s in chosen) / max(1, sum(s["n_by_payload"][payload] for s in chosen))
+
+
+def print_pdf417_breakdown(cells: dict) -> None:
+    """PDF417 by code size and payload (its width in modules), clean or mildly degraded."""
+    modules = {kind: code_modules("PDF417", badge_text("PDF417", k)).shape[1] for k, kind in enumerate(PAYLOAD_KINDS)}
+    for size_px in (100, 150, 200, 300):
+        by_kind = ", ".join(f"{kind} ({modules[kind]} modules, {size_px / modules[kind]:.2f} px each) "
+                            f"{badge_rate(cells, ('PDF417',), (size_px,), kind) * 100:.0f} %" for kind in PAYLOAD_KINDS)
+        print(f"  PDF417 {size_px} px, clean or mildly degraded: {badge_rate(cells, ('PDF417',), (size_px,)) * 100:.1f} % "
+              f"({by_kind})")
+
+
 def badge_bench(per_cell: int, sizes_px: tuple[int, ...]) -> dict:
     """Decode rate and time by format, code size and degradation (frames 640x480, independent encoders)."""
     reader = BadgeReader(formats=("QRCode", "MicroQRCode", "Aztec", "DataMatrix", "PDF417", "Code128", "Code39"))
@@ -386,19 +408,53 @@ def badge_bench(per_cell: int, sizes_px: tuple[int, ...]) -> dict:
         # Wide codes are also tried at 300 px (reported, not in the >= 100 px figures, which use the QR sizes).
         for size_px in sizes_px + ((300,) if fmt in ("PDF417", "Code128", "Code39") else ()):
             for degradation in DEGRADATIONS:
-                ok, times = 0, []
+                ok, times = [], []
                 for i in range(per_cell):
                     text = badge_text(fmt, i)
                     frame = badge_frame(fmt, text, size_px, degradation, rng)
                     t0 = time.perf_counter()
                     badges = reader.read(frame)
                     times.append((time.perf_counter() - t0) * 1e3)
-                    ok += any(b.text == text for b in badges)
+                    ok.append(any(b.text == text for b in badges))
                 table[f"{fmt} {size_px}px {degradation}"] = {
-                    "rate": round(ok / per_cell, 3), "n": per_cell, **stats(times)}
+                    "rate": round(sum(ok) / per_cell, 3), "n": per_cell, **stats(times),
+                    "ok_by_payload": {kind: sum(ok[k::3]) for k, kind in enumerate(PAYLOAD_KINDS)},
+                    "n_by_payload": {kind: len(ok[k::3]) for k, kind in enumerate(PAYLOAD_KINDS)}}
     empty = [np.full((480, 640), 128, np.uint8), cv2.cvtColor(scene_640x480(astronaut_bgr(), 0.9, 60, 0), cv2.COLOR_BGR2GRAY)]
     times = timed(reader.read, empty, 5)
     return {"cells": table, "frame without a code (every retry runs)": stats(times)}
+
+
+def print_tracker_bench(seconds: float | None) -> dict:
+    """tracker_bench, printed: CPU per wall second at 15 fps and each zone entry."""
+    track = tracker_bench(seconds)
+    print(f"tracker at 15 fps on the demo scene + a bystander ({track['frames']} frames): "
+          f"{track['cpu_s_per_wall_s_at_15fps']} CPU s per wall s ({track['cpu_ms_per_frame']} ms a frame), "
+          f"{track['face_analyses']} emotion runs")
+    for z in track["zone_entries"]:
+        print(f"  zone entered at {z['t_ms']} ms ({z['distance_mm']} mm): face followed {z['face_followed_ms']} ms, "
+              f"badge {'read' if z['badge'] else 'none'}, consent {z['consent']}, {z['emotion_frames']} emotion frames")
+    return track
+
+
+def print_badge_bench(per_cell: int) -> dict:
+    """badge_bench, printed: every cell, the time of a frame without a code, the rates at 100-200 px
+    (the acceptance figures), and PDF417 at 100-300 px and by size and payload."""
+    badges = badge_bench(per_cell, (60, 80, 100, 150, 200))
+    print(f"badge decode rate and median/p95 time per 640x480 frame ({per_cell} badges per cell)")
+    for cell, s in badges["cells"].items():
+        print(f"  {cell:<32} {s['rate'] * 100:6.1f} %  {s['median_ms']:7.2f} ms  {s['p95_ms']:7.2f} ms")
+    e = badges["frame without a code (every retry runs)"]
+    print(f"  frame without a code (every retry runs): median {e['median_ms']} ms, p95 {e['p95_ms']} ms")
+    for group in (("QRCode", "Aztec", "DataMatrix"), ("PDF417",), ("Code128",), ("Code39",)):
+        rate = badge_rate(badges["cells"], group, (100, 150, 200))
+        print(f"  {'/'.join(group)} 100-200 px, clean or mildly degraded: {rate * 100:.2f} %")
+        badges[f"rate_at_100px_up {'/'.join(group)}"] = round(rate, 4)
+    rate = badge_rate(badges["cells"], ("PDF417",), (100, 150, 200, 300))
+    print(f"  PDF417 100-300 px, clean or mildly degraded: {rate * 100:.2f} %")
+    badges["rate_100_300px PDF417"] = round(rate, 4)
+    print_pdf417_breakdown(badges["cells"])
+    return badges
 
 
 def main() -> int:
@@ -408,8 +464,18 @@ def main() -> int:
     parser.add_argument("--badges-per-cell", type=int, default=20)
     parser.add_argument("--quick", action="store_true", help="1 pass, 5 badges per cell")
     parser.add_argument("--faces-only", action="store_true", help="skip the badge bench")
+    parser.add_argument("--badges-only", action="store_true",
+                        help="the tracker's CPU budget and the badge bench only (no face or emotion benches)")
     args = parser.parse_args()
     repeats, per_cell = (1, 5) if args.quick else (args.repeats, args.badges_per_cell)
+    out_dir = ROOT / "build" / "bench"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if args.badges_only:
+        result = {"tracker": print_tracker_bench(12.0 if args.quick else None)}
+        result["badges"] = print_badge_bench(per_cell)
+        (out_dir / "perception_badges.json").write_text(json.dumps(result, indent=2))
+        print(f"written {out_dir / 'perception_badges.json'}")
+        return 0
 
     agreement = agreement_bench(repeats)
     print("coarse emotion, fer's own pipeline vs BlazeFace + fer framing, where both find the face:")
@@ -434,13 +500,7 @@ def main() -> int:
     agreement["tracked"] = tracked
     far = far_face_bench()
     print(f"smallest face found in a 640x480 frame (astronaut centred): {far['smallest_face_px']}")
-    track = tracker_bench(12.0 if args.quick else None)
-    print(f"tracker at 15 fps on the demo scene + a bystander ({track['frames']} frames): "
-          f"{track['cpu_s_per_wall_s_at_15fps']} CPU s per wall s ({track['cpu_ms_per_frame']} ms a frame), "
-          f"{track['face_analyses']} emotion runs")
-    for z in track["zone_entries"]:
-        print(f"  zone entered at {z['t_ms']} ms ({z['distance_mm']} mm): face followed {z['face_followed_ms']} ms, "
-              f"badge {'read' if z['badge'] else 'none'}, consent {z['consent']}, {z['emotion_frames']} emotion frames")
+    track = print_tracker_bench(12.0 if args.quick else None)
     faces = face_bench(repeats)
     print(f"face + emotion per 640x480 frame ({faces['frames']} frames x {repeats}, interleaved; "
           f"{faces['cpu_count']} CPUs, load {faces['load_average'][0]:.2f}, OpenCV {faces['opencv_threads']} "
@@ -452,25 +512,10 @@ def main() -> int:
     print_pipelines(video["pipelines"])
     result = {"faces": faces, "video": video, "agreement": agreement, "far_faces": far, "tracker": track}
 
-    out_dir = ROOT / "build" / "bench"
-    out_dir.mkdir(parents=True, exist_ok=True)
     if args.faces_only:
         (out_dir / "perception.json").write_text(json.dumps(result, indent=2))
         return 0
-    badges = badge_bench(per_cell, (60, 80, 100, 150, 200))
-    print(f"badge decode rate and median/p95 time per 640x480 frame ({per_cell} badges per cell)")
-    for cell, s in badges["cells"].items():
-        print(f"  {cell:<32} {s['rate'] * 100:6.1f} %  {s['median_ms']:7.2f} ms  {s['p95_ms']:7.2f} ms")
-    e = badges["frame without a code (every retry runs)"]
-    print(f"  frame without a code (every retry runs): median {e['median_ms']} ms, p95 {e['p95_ms']} ms")
-    for group in (("QRCode", "Aztec", "DataMatrix"), ("PDF417",), ("Code128",), ("Code39",)):
-        at_100 = [s for cell, s in badges["cells"].items() if cell.split()[0] in group
-                  and 100 <= int(cell.split()[1][:-2]) <= 200 and "strong" not in cell]
-        rate = sum(s["rate"] * s["n"] for s in at_100) / sum(s["n"] for s in at_100)
-        print(f"  {'/'.join(group)} 100-200 px, clean or mildly degraded: {rate * 100:.2f} %")
-        badges[f"rate_at_100px_up {'/'.join(group)}"] = round(rate, 4)
-
-    result["badges"] = badges
+    result["badges"] = print_badge_bench(per_cell)
     (out_dir / "perception.json").write_text(json.dumps(result, indent=2))
     print(f"written {out_dir / 'perception.json'}")
     return 0

@@ -210,13 +210,19 @@ class BadgeReader:
         First the regions that look like a code (dense, strong local contrast), each rescaled to a
         few sizes: zxing-cpp's module sampling is sensitive to scale, most of all under tilt. Then
         the whole frame sharpened (blur), rescaled 1.5x, upscaled 2x and sharpened (small or
-        distant codes), and upscaled overlapping tiles.
+        distant codes), and upscaled overlapping tiles. Wide codes (PDF417, 1D) come first: their
+        elongated regions rectified at three widths, then deconvolved for a camera's blur.
         """
         h_px, w_px = gray.shape
         if self._long:
-            for quad in long_code_quads(gray)[:_MAX_LONG_REGIONS]:
+            quads = long_code_quads(gray)[:_MAX_LONG_REGIONS]
+            for quad in quads:
                 for width_px in _LONG_WIDTHS_PX:
                     yield lambda quad=quad, width_px=width_px: self._decode_rectified(gray, quad, width_px)
+            for quad in quads[:_MAX_DEBLUR_REGIONS]:
+                for sigma_px, rectify in _DEBLUR_ATTEMPTS:
+                    yield lambda quad=quad, sigma_px=sigma_px, rectify=rectify: self._decode_deblurred(
+                        gray, quad, sigma_px, rectify)
         for x, y, w, h in code_regions(gray)[:_MAX_REGIONS]:
             margin = max(w, h) // 4
             x0, y0 = max(0, x - margin), max(0, y - margin)
@@ -269,6 +275,24 @@ class BadgeReader:
         box = Box(int(xs.min()), int(ys.min()), max(1, int(xs.max() - xs.min())), max(1, int(ys.max() - ys.min())), 1.0)
         return [Badge(b.text, b.format, b.badge_id, box) for b in found]
 
+    def _decode_deblurred(self, gray: np.ndarray, quad: np.ndarray, sigma_px: float, rectify: bool) -> list[Badge]:
+        """A wide code's region (its bounding box and a margin) Wiener-deconvolved for a Gaussian blur of
+        sigma_px, decoded as it is or rectified to twice its width: a PDF417's one-module bars, 1-1.5 px
+        wide at 100-200 px, are smeared below zxing-cpp's threshold by a blur sharpening does not undo."""
+        x, y, w, h = cv2.boundingRect(quad.astype(np.float32))
+        margin = max(8, h // 2)
+        x0, y0 = max(0, x - margin), max(0, y - margin)
+        crop = gray[y0:y + h + margin, x0:x + w + margin]
+        if crop.shape[0] < 16 or crop.shape[1] < 16:
+            return []
+        sharp = wiener_deblurred(crop, sigma_px)
+        if not rectify:
+            return self._decode(sharp, x0, y0, 1.0)
+        local = quad - np.float32([x0, y0])
+        found = self._decode_rectified(sharp, local, int(round(2 * max(w, 16))))
+        return [Badge(b.text, b.format, b.badge_id, Box(b.box.x + x0, b.box.y + y0, b.box.w, b.box.h, 1.0))
+                for b in found]
+
     def _decode(self, gray: np.ndarray, x0: int, y0: int, scale: float) -> list[Badge]:
         """zxing-cpp over one image; boxes mapped back to the frame (offset x0, y0, upscaled by scale)."""
         badges: dict[tuple[str, str], Badge] = {}
@@ -307,6 +331,11 @@ def code_regions(gray: np.ndarray) -> list[tuple[int, int, int, int]]:
 
 _LONG_WIDTHS_PX = (420, 300, 600)  # a wide code's region is rectified to these widths
 _MAX_LONG_REGIONS = 3  # elongated regions tried per frame, largest first
+_MAX_DEBLUR_REGIONS = 2  # of which the largest two are also deconvolved...
+# ...for these (Gaussian sigma px, rectified?): defocus of 0.6-1.2 px, the likeliest first.
+_DEBLUR_ATTEMPTS = ((1.0, False), (0.8, True), (1.2, True))
+_WIENER_NOISE_RATIO = 0.002  # Wiener's noise-to-signal power ratio: how far deconvolution boosts faint detail
+_WIENER_PAD_PX = 16  # mirrored border around a deconvolved crop (the FFT wraps around)
 
 
 def long_code_quads(gray: np.ndarray) -> list[np.ndarray]:
@@ -336,6 +365,19 @@ def _ordered(corners: np.ndarray) -> np.ndarray:
     total, diff = corners.sum(axis=1), corners[:, 1] - corners[:, 0]
     return np.float32([corners[np.argmin(total)], corners[np.argmin(diff)],
                        corners[np.argmax(total)], corners[np.argmax(diff)]])
+
+
+def wiener_deblurred(gray: np.ndarray, sigma_px: float) -> np.ndarray:
+    """The image Wiener-deconvolved for a Gaussian blur of sigma_px: detail the blur attenuated
+    (to a few per cent at a PDF417 module's frequency) is restored, noise amplified by at most
+    1 / (2 sqrt(_WIENER_NOISE_RATIO)), about 11x."""
+    pad = _WIENER_PAD_PX
+    img = cv2.copyMakeBorder(gray.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_REFLECT)
+    h_px, w_px = img.shape
+    fy, fx = np.fft.fftfreq(h_px)[:, None], np.fft.rfftfreq(w_px)[None, :]
+    otf = np.exp(-2.0 * np.pi ** 2 * sigma_px ** 2 * (fx ** 2 + fy ** 2))
+    restored = np.fft.irfft2(np.fft.rfft2(img) * (otf / (otf * otf + _WIENER_NOISE_RATIO)), s=(h_px, w_px))
+    return np.clip(restored[pad:-pad, pad:-pad], 0, 255).astype(np.uint8)
 
 
 def _sharpened(gray: np.ndarray, sigma_px: float) -> np.ndarray:
