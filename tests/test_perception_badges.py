@@ -175,3 +175,52 @@ def test_rectangular_datamatrix(reader):
     _place(frame, render_code(modules, 200), 60, 100)
     (badge,) = reader.read(frame)
     assert badge.format == "DataMatrix" and badge.badge_id == "SEAGR-000321"
+
+
+# PDF417 badges the reader missed before it deconvolved wide codes' regions (checked against that
+# code): (code px, seed of the frames' generator, index of the frame drawn from it).
+_TILTED_BLURRED_MISSED_BEFORE = ((200, 1, 2), (200, 6, 1), (200, 6, 2), (200, 7, 2), (200, 8, 1), (200, 8, 2),
+                                 (150, 3, 0), (150, 5, 0), (150, 7, 0))
+_BLURRED_MISSED_BEFORE = ((150, 1, 0), (150, 2, 1), (150, 3, 2), (150, 4, 2), (150, 6, 1), (150, 9, 2))
+
+
+def _pdf417_frame(size_px, seed, index, degradation):
+    """The index-th PDF417 badge frame (payload badge_text(index)) drawn from a generator seeded with seed."""
+    rng = np.random.default_rng(seed)
+    for i in range(index + 1):
+        text = badge_text("PDF417", i)
+        frame = badge_frame("PDF417", text, size_px, degradation, rng)
+    return text, frame
+
+
+@pytest.mark.parametrize("degradation, cases", [("mild-all", _TILTED_BLURRED_MISSED_BEFORE),
+                                                ("blur", _BLURRED_MISSED_BEFORE)])
+def test_tilted_and_blurred_pdf417_badges_are_read_after_deconvolution(reader, degradation, cases):
+    """Tilted 10-25 degrees in perspective, blurred 0.6-1.2 px, noisy and JPEG'd (mild-all), or blurred only."""
+    missed = []
+    for size_px, seed, index in cases:
+        text, frame = _pdf417_frame(size_px, seed, index, degradation)
+        if not any(b.text == text and b.format == "PDF417" for b in reader.read(frame)):
+            missed.append((size_px, seed, index))
+    assert len(missed) <= 1, missed
+
+
+def test_deconvolution_retries_stop_at_the_retry_budget(monkeypatch):
+    """No deconvolution without budget; a budget of N attempts' worth of a fake clock runs N retries."""
+    import types
+    from seagr.perception import badges
+
+    text, frame = _pdf417_frame(*_BLURRED_MISSED_BEFORE[0], "blur")
+    calls = []
+    real = badges.wiener_deblurred
+    monkeypatch.setattr(badges, "wiener_deblurred", lambda *args: calls.append(args) or real(*args))
+    zero = BadgeReader(retry_budget_ms=0)
+    assert zero.read(frame) == [] and zero.retries_tried == 0 and calls == []
+    unbounded = BadgeReader()
+    assert [b.text for b in unbounded.read(frame)] == [text] and calls
+    ticks = iter(np.arange(0.0, 100.0, 0.002))  # a clock that advances 2 ms each time it is read
+    monkeypatch.setattr(badges, "time", types.SimpleNamespace(perf_counter=lambda: float(next(ticks))))
+    bounded = BadgeReader(retry_budget_ms=7)  # read at 0 ms; attempts start at 2, 4 and 6 ms; 8 ms stops
+    assert bounded.read(frame) == [] and bounded.retries_tried == 3
+    bounded.retry_budget_ms = 1e4
+    assert [b.text for b in bounded.read(frame)] == [text] and 3 < bounded.retries_tried

@@ -219,10 +219,11 @@ class BadgeReader:
             for quad in quads:
                 for width_px in _LONG_WIDTHS_PX:
                     yield lambda quad=quad, width_px=width_px: self._decode_rectified(gray, quad, width_px)
-            for quad in quads[:_MAX_DEBLUR_REGIONS]:
-                for sigma_px, rectify in _DEBLUR_ATTEMPTS:
-                    yield lambda quad=quad, sigma_px=sigma_px, rectify=rectify: self._decode_deblurred(
-                        gray, quad, sigma_px, rectify)
+            deblurred: dict = {}  # (region, sigma, noise ratio) -> its crop's origin and deconvolved pixels
+            for k, quad in enumerate(quads[:_MAX_DEBLUR_REGIONS]):
+                for sigma_px, noise_ratio, scale in _DEBLUR_ATTEMPTS:
+                    yield lambda k=k, quad=quad, sigma_px=sigma_px, noise_ratio=noise_ratio, scale=scale: \
+                        self._decode_deblurred(gray, quad, deblurred, (k, sigma_px, noise_ratio), scale)
         for x, y, w, h in code_regions(gray)[:_MAX_REGIONS]:
             margin = max(w, h) // 4
             x0, y0 = max(0, x - margin), max(0, y - margin)
@@ -275,21 +276,25 @@ class BadgeReader:
         box = Box(int(xs.min()), int(ys.min()), max(1, int(xs.max() - xs.min())), max(1, int(ys.max() - ys.min())), 1.0)
         return [Badge(b.text, b.format, b.badge_id, box) for b in found]
 
-    def _decode_deblurred(self, gray: np.ndarray, quad: np.ndarray, sigma_px: float, rectify: bool) -> list[Badge]:
-        """A wide code's region (its bounding box and a margin) Wiener-deconvolved for a Gaussian blur of
-        sigma_px, decoded as it is or rectified to twice its width: a PDF417's one-module bars, 1-1.5 px
-        wide at 100-200 px, are smeared below zxing-cpp's threshold by a blur sharpening does not undo."""
+    def _decode_deblurred(self, gray: np.ndarray, quad: np.ndarray, cache: dict, key: tuple, scale: float) -> list[Badge]:
+        """A wide code's region (its bounding box and a margin) Wiener-deconvolved for a Gaussian blur
+        (key: region index, sigma px, noise ratio), decoded as it is (scale 0) or rectified to scale
+        times its width. A PDF417's one-module bars, 1-1.5 px wide at 100-200 px, are smeared below
+        zxing-cpp's threshold by a blur that sharpening does not undo. cache keeps each deconvolution
+        for the region's other attempts."""
         x, y, w, h = cv2.boundingRect(quad.astype(np.float32))
-        margin = max(8, h // 2)
-        x0, y0 = max(0, x - margin), max(0, y - margin)
-        crop = gray[y0:y + h + margin, x0:x + w + margin]
-        if crop.shape[0] < 16 or crop.shape[1] < 16:
+        if key not in cache:
+            margin = max(8, h // 2)
+            x0, y0 = max(0, x - margin), max(0, y - margin)
+            crop = gray[y0:y + h + margin, x0:x + w + margin]
+            too_small = crop.shape[0] < 16 or crop.shape[1] < 16
+            cache[key] = (x0, y0, None if too_small else wiener_deblurred(crop, key[1], key[2]))
+        x0, y0, restored = cache[key]
+        if restored is None:
             return []
-        sharp = wiener_deblurred(crop, sigma_px)
-        if not rectify:
-            return self._decode(sharp, x0, y0, 1.0)
-        local = quad - np.float32([x0, y0])
-        found = self._decode_rectified(sharp, local, int(round(2 * max(w, 16))))
+        if not scale:
+            return self._decode(restored, x0, y0, 1.0)
+        found = self._decode_rectified(restored, quad - np.float32([x0, y0]), int(round(scale * max(w, 16))))
         return [Badge(b.text, b.format, b.badge_id, Box(b.box.x + x0, b.box.y + y0, b.box.w, b.box.h, 1.0))
                 for b in found]
 
@@ -332,9 +337,10 @@ def code_regions(gray: np.ndarray) -> list[tuple[int, int, int, int]]:
 _LONG_WIDTHS_PX = (420, 300, 600)  # a wide code's region is rectified to these widths
 _MAX_LONG_REGIONS = 3  # elongated regions tried per frame, largest first
 _MAX_DEBLUR_REGIONS = 2  # of which the largest two are also deconvolved...
-# ...for these (Gaussian sigma px, rectified?): defocus of 0.6-1.2 px, the likeliest first.
-_DEBLUR_ATTEMPTS = ((1.0, False), (0.8, True), (1.2, True))
-_WIENER_NOISE_RATIO = 0.002  # Wiener's noise-to-signal power ratio: how far deconvolution boosts faint detail
+# ...for these (Gaussian sigma px, Wiener's noise-to-signal power ratio, rectified to this many times the
+# region's width or 0: as it is): a defocus of 0.6-1.2 px, the likeliest first (measured on frames from
+# seeds other than the bench's). A ratio of 0.002 boosts faint detail up to 11x, 0.01 up to 5x (noisier frames).
+_DEBLUR_ATTEMPTS = ((1.0, 0.002, 2), (0.8, 0.002, 0), (0.8, 0.002, 3), (1.0, 0.01, 3), (1.2, 0.002, 2))
 _WIENER_PAD_PX = 16  # mirrored border around a deconvolved crop (the FFT wraps around)
 
 
@@ -367,16 +373,16 @@ def _ordered(corners: np.ndarray) -> np.ndarray:
                        corners[np.argmax(total)], corners[np.argmax(diff)]])
 
 
-def wiener_deblurred(gray: np.ndarray, sigma_px: float) -> np.ndarray:
+def wiener_deblurred(gray: np.ndarray, sigma_px: float, noise_ratio: float = 0.002) -> np.ndarray:
     """The image Wiener-deconvolved for a Gaussian blur of sigma_px: detail the blur attenuated
     (to a few per cent at a PDF417 module's frequency) is restored, noise amplified by at most
-    1 / (2 sqrt(_WIENER_NOISE_RATIO)), about 11x."""
+    1 / (2 sqrt(noise_ratio)) (the noise-to-signal power ratio assumed)."""
     pad = _WIENER_PAD_PX
     img = cv2.copyMakeBorder(gray.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_REFLECT)
     h_px, w_px = img.shape
     fy, fx = np.fft.fftfreq(h_px)[:, None], np.fft.rfftfreq(w_px)[None, :]
     otf = np.exp(-2.0 * np.pi ** 2 * sigma_px ** 2 * (fx ** 2 + fy ** 2))
-    restored = np.fft.irfft2(np.fft.rfft2(img) * (otf / (otf * otf + _WIENER_NOISE_RATIO)), s=(h_px, w_px))
+    restored = np.fft.irfft2(np.fft.rfft2(img) * (otf / (otf * otf + noise_ratio)), s=(h_px, w_px))
     return np.clip(restored[pad:-pad, pad:-pad], 0, 255).astype(np.uint8)
 
 
