@@ -148,9 +148,9 @@ def test_a_retry_budget_bounds_the_work_on_frames_without_codes():
     from skimage import data
 
     class CountingReader(BadgeReader):
-        def _decode(self, gray, x0, y0, scale):
+        def _decode(self, *args, **options):
             self.passes = getattr(self, "passes", 0) + 1
-            return super()._decode(gray, x0, y0, scale)
+            return super()._decode(*args, **options)
 
     photo = cv2.resize(cv2.cvtColor(data.astronaut(), cv2.COLOR_RGB2GRAY), (640, 480))
     zero, unbounded = CountingReader(retry_budget_ms=0), CountingReader()

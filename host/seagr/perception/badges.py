@@ -254,9 +254,9 @@ class BadgeReader:
                     seen.setdefault((badge.format, badge.text), badge)
         return list(seen.values())
 
-    def _decode_rectified(self, gray: np.ndarray, quad: np.ndarray, width_px: int) -> list[Badge]:
+    def _decode_rectified(self, gray: np.ndarray, quad: np.ndarray, width_px: int, upright: bool = False) -> list[Badge]:
         """A wide code's region warped to a frontal rectangle width_px wide (undoing tilt and perspective),
-        sharpened, decoded; boxes are the region's bounding box in the frame."""
+        decoded plain and sharpened (upright: as _decode); boxes are the region's bounding box in the frame."""
         (tl, tr, br, bl) = quad
         w_src = max(np.linalg.norm(tr - tl), np.linalg.norm(br - bl))
         h_src = max(np.linalg.norm(bl - tl), np.linalg.norm(br - tr))
@@ -269,7 +269,8 @@ class BadgeReader:
         matrix = cv2.getPerspectiveTransform(quad.astype(np.float32), dst)
         size = (int(width_px + 2 * mx), int(height_px + 2 * my))
         flat = cv2.warpPerspective(gray, matrix, size, flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-        found = self._decode(flat, 0, 0, 1.0) or self._decode(_sharpened(flat, _SHARPEN_SIGMA_PX), 0, 0, 1.0)
+        found = (self._decode(flat, 0, 0, 1.0, upright)
+                 or self._decode(_sharpened(flat, _SHARPEN_SIGMA_PX), 0, 0, 1.0, upright))
         if not found:
             return []
         xs, ys = quad[:, 0], quad[:, 1]
@@ -281,7 +282,8 @@ class BadgeReader:
         (key: region index, sigma px, noise ratio), decoded as it is (scale 0) or rectified to scale
         times its width. A PDF417's one-module bars, 1-1.5 px wide at 100-200 px, are smeared below
         zxing-cpp's threshold by a blur that sharpening does not undo. cache keeps each deconvolution
-        for the region's other attempts."""
+        for the region's other attempts. Badges hang upright (turned up to about 10 degrees), dark on
+        light: these attempts skip zxing-cpp's rotated and inverted passes."""
         x, y, w, h = cv2.boundingRect(quad.astype(np.float32))
         if key not in cache:
             margin = max(8, h // 2)
@@ -293,15 +295,19 @@ class BadgeReader:
         if restored is None:
             return []
         if not scale:
-            return self._decode(restored, x0, y0, 1.0)
-        found = self._decode_rectified(restored, quad - np.float32([x0, y0]), int(round(scale * max(w, 16))))
+            return self._decode(restored, x0, y0, 1.0, upright=True)
+        width_px = int(round(scale * max(w, 16)))
+        found = self._decode_rectified(restored, quad - np.float32([x0, y0]), width_px, upright=True)
         return [Badge(b.text, b.format, b.badge_id, Box(b.box.x + x0, b.box.y + y0, b.box.w, b.box.h, 1.0))
                 for b in found]
 
-    def _decode(self, gray: np.ndarray, x0: int, y0: int, scale: float) -> list[Badge]:
-        """zxing-cpp over one image; boxes mapped back to the frame (offset x0, y0, upscaled by scale)."""
+    def _decode(self, gray: np.ndarray, x0: int, y0: int, scale: float, upright: bool = False) -> list[Badge]:
+        """zxing-cpp over one image; boxes mapped back to the frame (offset x0, y0, upscaled by scale).
+        upright: the code is known to be dark on light and turned less than 45 degrees, so zxing-cpp
+        skips its inverted and 90-degree passes (a quarter of the time of a deconvolution retry)."""
         badges: dict[tuple[str, str], Badge] = {}
-        for result in zxingcpp.read_barcodes(gray, formats=self._formats):
+        for result in zxingcpp.read_barcodes(gray, formats=self._formats, try_rotate=not upright,
+                                             try_invert=not upright):
             if not result.valid:
                 continue
             fmt = result.format.name
@@ -340,7 +346,7 @@ _MAX_DEBLUR_REGIONS = 2  # of which the largest two are also deconvolved...
 # ...for these (Gaussian sigma px, Wiener's noise-to-signal power ratio, rectified to this many times the
 # region's width or 0: as it is): a defocus of 0.6-1.2 px, the likeliest first (measured on frames from
 # seeds other than the bench's). A ratio of 0.002 boosts faint detail up to 11x, 0.01 up to 5x (noisier frames).
-_DEBLUR_ATTEMPTS = ((1.0, 0.002, 2), (0.8, 0.002, 0), (0.8, 0.002, 3), (1.0, 0.01, 3), (1.2, 0.002, 2))
+_DEBLUR_ATTEMPTS = ((1.0, 0.002, 2), (0.8, 0.002, 0), (0.8, 0.002, 3), (1.0, 0.01, 3), (1.2, 0.002, 2), (0.6, 0.002, 3))
 _WIENER_PAD_PX = 16  # mirrored border around a deconvolved crop (the FFT wraps around)
 
 
@@ -378,12 +384,16 @@ def wiener_deblurred(gray: np.ndarray, sigma_px: float, noise_ratio: float = 0.0
     (to a few per cent at a PDF417 module's frequency) is restored, noise amplified by at most
     1 / (2 sqrt(noise_ratio)) (the noise-to-signal power ratio assumed)."""
     pad = _WIENER_PAD_PX
-    img = cv2.copyMakeBorder(gray.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_REFLECT)
-    h_px, w_px = img.shape
-    fy, fx = np.fft.fftfreq(h_px)[:, None], np.fft.rfftfreq(w_px)[None, :]
-    otf = np.exp(-2.0 * np.pi ** 2 * sigma_px ** 2 * (fx ** 2 + fy ** 2))
-    restored = np.fft.irfft2(np.fft.rfft2(img) * (otf / (otf * otf + noise_ratio)), s=(h_px, w_px))
-    return np.clip(restored[pad:-pad, pad:-pad], 0, 255).astype(np.uint8)
+    h_px, w_px = gray.shape
+    dft_h, dft_w = cv2.getOptimalDFTSize(h_px + 2 * pad), cv2.getOptimalDFTSize(w_px + 2 * pad)
+    img = cv2.copyMakeBorder(gray, pad, dft_h - h_px - pad, pad, dft_w - w_px - pad, cv2.BORDER_REFLECT)
+    spectrum = cv2.dft(img.astype(np.float32), flags=cv2.DFT_COMPLEX_OUTPUT)
+    fy, fx = np.fft.fftfreq(dft_h).astype(np.float32), np.fft.fftfreq(dft_w).astype(np.float32)
+    k = np.float32(-2.0 * np.pi ** 2 * sigma_px ** 2)
+    otf = np.exp(k * fy * fy)[:, None] * np.exp(k * fx * fx)[None, :]  # a Gaussian's transform is separable
+    spectrum *= (otf / (otf * otf + np.float32(noise_ratio)))[:, :, None]
+    restored = cv2.idft(spectrum, flags=cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)
+    return np.clip(restored[pad:pad + h_px, pad:pad + w_px], 0, 255).astype(np.uint8)
 
 
 def _sharpened(gray: np.ndarray, sigma_px: float) -> np.ndarray:
