@@ -144,6 +144,11 @@ def test_read_refuses_bad_frames(reader):
         reader.read(np.zeros((10, 10), np.float64))
 
 
+@pytest.mark.parametrize("shape", [(1, 1), (2, 3), (5, 300), (300, 5)])
+def test_frames_a_few_pixels_across_hold_no_code(reader, shape):
+    assert reader.read(np.full(shape, 255, np.uint8)) == []
+
+
 def test_a_retry_budget_bounds_the_work_on_frames_without_codes():
     from skimage import data
 
@@ -224,3 +229,17 @@ def test_deconvolution_retries_stop_at_the_retry_budget(monkeypatch):
     assert bounded.read(frame) == [] and bounded.retries_tried == 3
     bounded.retry_budget_ms = 1e4
     assert [b.text for b in bounded.read(frame)] == [text] and 3 < bounded.retries_tried
+
+
+def test_wiener_deblurring_restores_the_contrast_of_thin_bars():
+    """Bars 2 px wide (a PDF417 module at 200 px) blurred by 1 px lose most of their contrast; deconvolution restores it."""
+    from seagr.perception.badges import wiener_deblurred
+
+    bars = np.tile(np.where(np.arange(120) // 2 % 2 == 0, 30, 230).astype(np.uint8), (60, 1))
+    blurred = cv2.GaussianBlur(bars, (0, 0), 1.0)
+    restored = wiener_deblurred(blurred, 1.0)
+    inner = (slice(10, -10), slice(10, -10))
+    assert restored.shape == bars.shape and restored.dtype == np.uint8
+    assert blurred[inner].std() < 0.4 * bars[inner].std()
+    assert restored[inner].std() > 0.8 * bars[inner].std()
+    assert np.abs(restored[inner].astype(int) - bars[inner]).mean() < 25

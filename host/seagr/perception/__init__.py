@@ -48,9 +48,10 @@ Public API (what the orchestrator calls):
         .read(bgr) -> list[Badge]; Badge(text, format, badge_id, box), .as_dict(). pattern: a
         regular expression for the badge id in the payload (group "id", else group 1, else the
         match); without it badge_id_from's rules (plain ids, URLs, vCards). When the whole-frame
-        pass reads nothing, retries (code-like regions at several scales, sharpened, upscaled,
-        tiles) run until one reads a code or retry_budget_ms has passed; a frame with no code at
-        all costs the most (make bench reports how much), so a loop may want a budget.
+        pass reads nothing, retries (wide codes' regions rectified and deconvolved, code-like
+        regions at several scales, sharpened, upscaled, tiles) run until one reads a code or
+        retry_budget_ms has passed; a frame with no code at all costs the most (make bench
+        reports how much), so a loop may want a budget.
     BadgeVote(window=15): .add(list[Badge]) once per frame, .votes, .winner(min_votes=2) -> id or
         None (also None on a tie), .reset()
     body_region(face_box) -> Box, on_body(badge_box, face_box) -> bool: where a person's badge can

@@ -244,6 +244,8 @@ class BadgeReader:
         """Overlapping tiles of the frame, each upscaled 2x and sharpened: codes too small for the frame."""
         h_px, w_px = gray.shape
         tile_w, tile_h = w_px * 2 // (_TILE_GRID + 1), h_px * 2 // (_TILE_GRID + 1)
+        if tile_w < 8 or tile_h < 8:
+            return []  # a frame a few pixels across holds no code
         seen: dict[tuple[str, str], Badge] = {}
         for row in range(_TILE_GRID):
             for col in range(_TILE_GRID):
