@@ -348,7 +348,7 @@ _MAX_DEBLUR_REGIONS = 2  # of which the largest two are also deconvolved...
 # ...for these (Gaussian sigma px, Wiener's noise-to-signal power ratio, rectified to this many times the
 # region's width or 0: as it is): a defocus of 0.6-1.2 px, the likeliest first (measured on frames from
 # seeds other than the bench's). A ratio of 0.002 boosts faint detail up to 11x, 0.01 up to 5x (noisier frames).
-_DEBLUR_ATTEMPTS = ((1.0, 0.002, 2), (0.8, 0.002, 0), (0.8, 0.002, 3), (1.0, 0.01, 3), (1.2, 0.002, 2), (0.6, 0.002, 3))
+_DEBLUR_ATTEMPTS = ((1.0, 0.002, 2), (0.8, 0.002, 0), (0.8, 0.002, 3), (1.0, 0.01, 3), (1.2, 0.002, 2))
 _WIENER_PAD_PX = 16  # mirrored border around a deconvolved crop (the FFT wraps around)
 
 
