@@ -207,11 +207,12 @@ class BadgeReader:
     def _retry_attempts(self, gray: np.ndarray):
         """The retries, cheapest and likeliest first, each a callable returning what it read.
 
-        First the regions that look like a code (dense, strong local contrast), each rescaled to a
-        few sizes: zxing-cpp's module sampling is sensitive to scale, most of all under tilt. Then
-        the whole frame sharpened (blur), rescaled 1.5x, upscaled 2x and sharpened (small or
-        distant codes), and upscaled overlapping tiles. Wide codes (PDF417, 1D) come first: their
-        elongated regions rectified at three widths, then deconvolved for a camera's blur.
+        With a wide format (PDF417, 1D) on: first the elongated regions rectified at three widths,
+        then the largest two deconvolved for a camera's blur (_DEBLUR_ATTEMPTS). Then the regions
+        that look like a code (dense, strong local contrast), each rescaled to a few sizes:
+        zxing-cpp's module sampling is sensitive to scale, most of all under tilt. Then the whole
+        frame sharpened (blur), rescaled 1.5x, upscaled 2x and sharpened (small or distant codes),
+        and upscaled overlapping tiles.
         """
         h_px, w_px = gray.shape
         if self._long:
