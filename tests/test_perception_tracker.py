@@ -310,11 +310,16 @@ def test_fers_own_framing_is_fers_box_to_the_pixel():
     assert exact >= 0.9 * checked, f"fer's box to the pixel on {exact} of {checked} faces"
 
 
-def test_tracks_are_followed_in_their_crop_and_the_whole_frame_searched_every_fifth_frame(perception):
+def searches_counted(perception):
+    """A tracker (badges off) whose real detector counts its searches: (tracker, detector, calls)."""
     calls = []
     detector = perception.track_detector()
     counted = type("Counted", (), {"detect": lambda self, f: calls.append(1) or detector.detect(f)})()
-    tracker = VisitorTracker(lambda badge_id: False, detector=counted, badges=False)
+    return VisitorTracker(lambda badge_id: False, detector=counted, badges=False), counted, calls
+
+
+def test_tracks_are_followed_in_their_crop_and_the_whole_frame_searched_every_fifth_frame(perception):
+    tracker, counted, calls = searches_counted(perception)
     t = feed(tracker, scene_640x480(astronaut_bgr(), 0.6, 100, 40), n=12)
     assert len(tracker.tracks) == 1 and tracker.tracks[0].frames == 12, "followed on every frame"
     assert len(calls) == 3, "searched on frames 0, 5 and 10 only"
@@ -344,10 +349,7 @@ def test_fers_framing_is_looked_up_on_every_analysis_only_while_the_emotion_is_b
 
 
 def test_a_face_lost_in_its_crop_makes_the_tracker_search_at_once(perception):
-    calls = []
-    detector = perception.track_detector()
-    counted = type("Counted", (), {"detect": lambda self, f: calls.append(1) or detector.detect(f)})()
-    tracker = VisitorTracker(lambda badge_id: False, detector=counted, badges=False)
+    tracker, _, calls = searches_counted(perception)
     t = feed(tracker, scene_640x480(astronaut_bgr(), 0.6, 0, 20), n=2)
     calls.clear()
     moved = scene_640x480(astronaut_bgr(), 0.6, 330, 20)  # she stepped aside by more than her crop
