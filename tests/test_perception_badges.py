@@ -227,6 +227,17 @@ def test_deconvolution_retries_stop_at_the_retry_budget(monkeypatch):
     monkeypatch.setattr(badges, "time", types.SimpleNamespace(perf_counter=lambda: float(next(ticks))))
     bounded = BadgeReader(retry_budget_ms=7)  # read at 0 ms; attempts start at 2, 4 and 6 ms; 8 ms stops
     assert bounded.read(frame) == [] and bounded.retries_tried == 3
+    # A PDF417-like texture that is no code (random modules): the deconvolution attempts all run and fail.
+    rng = np.random.default_rng(5)
+    fake = np.full((480, 640), 140, np.uint8)
+    bars = render_code(np.repeat(rng.random((24, 103)) < 0.5, 3, axis=0), 200)
+    fake[150:150 + bars.shape[0], 200:200 + bars.shape[1]] = bars
+    fake = cv2.GaussianBlur(fake, (0, 0), 1.0)
+    first_deblur = min(len(badges.long_code_quads(fake)), badges._MAX_LONG_REGIONS) * len(badges._LONG_WIDTHS_PX)
+    assert first_deblur > 0, "the texture is taken for a wide code"
+    calls.clear()
+    assert bounded.read(fake, first_retry=first_deblur) == [] and bounded.retries_tried == 3
+    assert len(calls) == 2, "three deconvolution attempts within the budget: two deconvolutions, the third reuses one"
     bounded.retry_budget_ms = 1e4
     assert [b.text for b in bounded.read(frame)] == [text] and 3 < bounded.retries_tried
 

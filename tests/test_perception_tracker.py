@@ -356,7 +356,7 @@ def test_a_face_lost_in_its_crop_makes_the_tracker_search_at_once(perception):
     tracker.update(moved, now_s=t + 1 / 15)
     assert len(calls) == 1, "the crop lost her: the detector searches on this frame, not the fifth"
     tracker.update(moved, now_s=t + 2 / 15)
-    assert len(calls) == 2, "and on the next (the centred crop, then the whole frame), until she is found"
+    assert len(calls) == 2, "and on the next (the centred crop, then the whole frame): her old track is still live"
     assert any(tr.box.x > 330 and tr.last_s == t + 2 / 15 for tr in tracker.tracks)
 
 

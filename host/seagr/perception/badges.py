@@ -281,9 +281,10 @@ class BadgeReader:
         return [Badge(b.text, b.format, b.badge_id, box) for b in found]
 
     def _decode_deblurred(self, gray: np.ndarray, quad: np.ndarray, cache: dict, key: tuple, scale: float) -> list[Badge]:
-        """A wide code's region (its bounding box and a margin) Wiener-deconvolved for a Gaussian blur
-        (key: region index, sigma px, noise ratio), decoded as it is (scale 0) or rectified to scale
-        times its width. A PDF417's one-module bars, 1-1.5 px wide at 100-200 px, are smeared below
+        """What a wide code's region reads after Wiener deconvolution for a Gaussian blur.
+
+        The region (its bounding box and a margin; key: region index, sigma px, noise ratio) is
+        decoded as it is (scale 0) or rectified to scale times its width. A PDF417's one-module bars, 1-1.5 px wide at 100-200 px, are smeared below
         zxing-cpp's threshold by a blur that sharpening does not undo. cache keeps each deconvolution
         for the region's other attempts. Badges hang upright (turned up to about 10 degrees), dark on
         light: these attempts skip zxing-cpp's rotated and inverted passes."""

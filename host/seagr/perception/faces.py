@@ -484,14 +484,14 @@ class HaarFraming:
         hits: list[list[int]] = []
         for scale in _haar_scales(lo, hi, self.haar.scale_factor):
             sw, sh = int(round(w_px / scale)), int(round(h_px / scale))
-            if sw <= _HAAR_WINDOW or sh <= _HAAR_WINDOW:
-                break
+            if sw < _HAAR_WINDOW or sh < _HAAR_WINDOW:
+                break  # OpenCV scans a layer as long as one window fits
             win = int(round(_HAAR_WINDOW * scale))
             x0 = max(0, int((cx - win / 2 - reach) / scale) - 2)
             y0 = max(0, int((cy - win / 2 - reach) / scale) - 2)
             x1 = min(sw, int((cx - win / 2 + reach) / scale) + _HAAR_WINDOW + 3)
             y1 = min(sh, int((cy - win / 2 + reach) / scale) + _HAAR_WINDOW + 3)
-            if x1 - x0 <= _HAAR_WINDOW or y1 - y0 <= _HAAR_WINDOW:
+            if x1 - x0 < _HAAR_WINDOW or y1 - y0 < _HAAR_WINDOW:
                 continue
             scaled = cv2.resize(gray, (sw, sh), interpolation=cv2.INTER_LINEAR_EXACT)
             # Scales of 2 and more are scanned at every pixel: the crop, doubled, is scanned at scale 2

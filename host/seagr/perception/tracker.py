@@ -56,6 +56,13 @@ _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
 
 
+def _continues(b: Box, last: Box) -> bool:
+    """Whether b is close enough to last, in place and size, for _match to take it as the same face."""
+    shift = math.hypot(b.centre[0] - last.centre[0], b.centre[1] - last.centre[1]) / max(last.w, 1)
+    scale = max(b.h, 1) / max(last.h, 1)
+    return shift <= _MATCH_MAX_SHIFT and 1 / _MATCH_MAX_SCALE <= scale <= _MATCH_MAX_SCALE
+
+
 def _same_face(a: Box, b: Box) -> bool:
     """Two boxes of one face: centres closer than half the larger box's width."""
     return math.hypot(a.centre[0] - b.centre[0], a.centre[1] - b.centre[1]) < 0.5 * max(a.w, b.w, 1)
@@ -173,7 +180,8 @@ class VisitorTracker:
             if t.consent and t.last_s == now_s:
                 probs = self.face_probs(frame, self._framed(frame, t))
                 self.face_analyses += 1
-                t.margin = abs(max(category_masses(probs).values()) - self.threshold) if probs is not None else 0.0
+                if probs is not None:  # a face the model skipped keeps its last margin
+                    t.margin = abs(max(category_masses(probs).values()) - self.threshold)
                 with self._cond:
                     if t.consent:
                         t.smoother.add(probs)
@@ -192,12 +200,16 @@ class VisitorTracker:
         lost = False
         for last in live:
             found = follow_face(self._follower, frame, last)
-            if found is None:
-                lost = True
-            elif not any(_same_face(found, b) for b in boxes):
+            if found is None or any(_same_face(found, b) for b in boxes) or not _continues(found, last):
+                lost = True  # not found, or found as another track's face or too far off to be matched
+            else:
                 boxes.append(found)
         if lost or not live or self.frames % _SEARCH_EVERY == 0:
-            boxes += [b for b in self.detector.detect(frame) if not any(_same_face(b, f) for f in boxes)]
+            for b in self.detector.detect(frame):
+                if not any(_same_face(b, f) for f in boxes):
+                    # A new (or found again) face takes the follower's box too: a track's boxes keep one
+                    # model's shape (the full-range model frames faces slightly higher and larger).
+                    boxes.append(follow_face(self._follower, frame, b) or b)
         return boxes
 
     def _framed(self, frame: np.ndarray, t: Track) -> Box:
@@ -216,6 +228,8 @@ class VisitorTracker:
             gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
             predicted = apply_relative(t.fer_rel, t.box) if t.fer_rel is not None else None
             haar = self._haar_framing.frame(gray, t.box, predicted)
+            if haar is None and predicted is not None:
+                haar = self._haar_framing.frame(gray, t.box)  # not where it was: the wider search
             if haar is not None:
                 t.fer_rel = relative_to(haar, t.box)
         return apply_relative(t.fer_rel, t.box) if t.fer_rel is not None else fer_framing(t.box)
@@ -238,10 +252,9 @@ class VisitorTracker:
         pairs = []
         for bi, b in enumerate(boxes):
             for ti, t in enumerate(self.tracks):
-                shift = math.hypot(b.centre[0] - t.box.centre[0], b.centre[1] - t.box.centre[1]) / max(t.box.w, 1)
-                scale = max(b.h, 1) / max(t.box.h, 1)
-                if shift <= _MATCH_MAX_SHIFT and 1 / _MATCH_MAX_SCALE <= scale <= _MATCH_MAX_SCALE:
-                    pairs.append((shift + abs(math.log(scale)), bi, ti))
+                if _continues(b, t.box):
+                    shift = math.hypot(b.centre[0] - t.box.centre[0], b.centre[1] - t.box.centre[1]) / max(t.box.w, 1)
+                    pairs.append((shift + abs(math.log(max(b.h, 1) / max(t.box.h, 1))), bi, ti))
         used_b, used_t = set(), set()
         for _, bi, ti in sorted(pairs):
             if bi in used_b or ti in used_t:
