@@ -299,6 +299,8 @@ def test_the_page_follows_a_scene_live_stops_the_board_and_jogs_a_joint(tmp_path
         browser.find_element("id", "apply-gate").click()
         wait_for(browser, lambda d: "gate 600..2500 mm" in text(d, "answer"), 30, "d_min set")
         assert live.session.link.config_get(P.ConfigKey.D_MIN_MM) == 600
+        # The answer shows before the page has read the board again (which refills the fields): wait for it.
+        wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-busy") == "", 30, "idle page")
         browser.find_element("id", "d_max_mm").clear()
         browser.find_element("id", "d_max_mm").send_keys("500")
         browser.find_element("id", "apply-gate").click()
