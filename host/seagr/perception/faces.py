@@ -451,7 +451,8 @@ class HaarFraming:
     grouped as detectMultiScale groups them. Near means: window sizes 0.45-1.8x the size fer_framing
     predicts (0.6-1.5x a box predicted from an earlier lookup), top-left corners within HAAR_REACH x
     that size of where they would sit. Where the windows fer groups into its box all lie there, the
-    box is fer's own to the pixel (99 of 103 faces of the bench's frames; within 2 px otherwise).
+    box is fer's own to the pixel (99 of 103 faces of the bench's frames; the others a few pixels off,
+    or not found where BlazeFace's box lies far from fer's).
     """
 
     def __init__(self, reach: float = HAAR_REACH) -> None:
