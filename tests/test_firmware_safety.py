@@ -606,15 +606,20 @@ def test_firmware_1_0_image_is_read_when_no_slot_is_valid(sim):
 
 # --- one greeting per visit across resets -----------------------------------------------------
 
-def test_visitor_inside_at_boot_is_not_greeted_until_they_come_back():
-    s = Sim(empty_boot_ms=0)
-    s.distance(1500)  # there before the first ping
+def not_greeted_until_they_leave_and_return(s: Sim) -> None:
+    """A visitor in the zone since boot: the host says hello, 5 s pass without a greeting; they leave and come back."""
     s.hello()
     s.run(5000)
     assert not s.events(E.ZONE_ENTERED) and not s.events(E.GESTURE_STARTED) and s.gate() == G.IDLE
     s.distance(3500)
     s.run(1500)
     s.engage()
+
+
+def test_visitor_inside_at_boot_is_not_greeted_until_they_come_back():
+    s = Sim(empty_boot_ms=0)
+    s.distance(1500)  # there before the first ping
+    not_greeted_until_they_leave_and_return(s)
     s.run(2000)
     assert len(s.events(E.ZONE_ENTERED)) == 1 and s.events(E.FALLBACK_USED)
 
@@ -843,10 +848,5 @@ def test_visitor_inside_at_boot_whose_first_ping_gets_no_echo_is_not_greeted():
     s.reset()
     s.advance_ms(40)  # one ping without an echo
     s.fault(FAULT_NONE)
-    s.hello()
-    s.run(5000)
-    assert not s.events(E.ZONE_ENTERED) and not s.events(E.GESTURE_STARTED) and s.gate() == G.IDLE
-    s.distance(3500)
-    s.run(1500)
-    s.engage()
+    not_greeted_until_they_leave_and_return(s)
     assert len(s.events(E.ZONE_ENTERED)) == 1

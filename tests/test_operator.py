@@ -34,17 +34,6 @@ def own_runtime_dir(monkeypatch):
     shutil.rmtree(folder, ignore_errors=True)
 
 
-@pytest.fixture
-def frames(tmp_path):
-    """A folder with one empty-room JPEG: run needs a source; no badge, no face."""
-    import cv2
-    from seagr.scene import background
-    folder = tmp_path / "frames"
-    folder.mkdir()
-    cv2.imwrite(str(folder / "f0001.jpg"), background())
-    return folder
-
-
 def board_status(sim: Simulator) -> P.Status:
     """STATUS read over a fresh link (the simulator runs with --no-reset-on-open, so the board keeps its state)."""
     link = Link(sim.pty, reconnect=False)

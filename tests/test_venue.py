@@ -54,6 +54,16 @@ def bridge_for(broker, tmp_path: Path, robot: str, lines: list[str] | None = Non
     return VenueBridge(cfg, echo=(lines.append if lines is not None else (lambda s: None)))
 
 
+def bridge_and_consumer(broker, tmp_path: Path, robot: str, lines: list[str]) -> tuple:
+    """A robot's bridge and the venue's consumer, both connected: (bridge, stream, the records it receives)."""
+    bridge = bridge_for(broker, tmp_path, robot, lines)
+    wait_for(lambda: bridge.connected, what="connected")
+    seen: list[dict] = []
+    stream = RecordStream(config_from_args(venue_args(broker, tmp_path)), seen.append)
+    wait_for(stream.client.is_connected, what="the consumer connected")
+    return bridge, stream, seen
+
+
 def wait_for(predicate, timeout_s: float = 10.0, what: str = "") -> None:
     """Poll until predicate() holds."""
     deadline = time.monotonic() + timeout_s
@@ -145,11 +155,7 @@ def test_no_broker_greeting_goes_on_and_records_wait_on_disk(tmp_path, broker):
 def test_a_failing_queue_database_keeps_records_in_memory_in_order(tmp_path, broker):
     from seagr.venue import Outbox
     lines: list[str] = []
-    bridge = bridge_for(broker, tmp_path, "flaky", lines)
-    wait_for(lambda: bridge.connected, what="connected")
-    seen: list[dict] = []
-    stream = RecordStream(config_from_args(venue_args(broker, tmp_path)), seen.append)
-    wait_for(stream.client.is_connected, what="the consumer connected")
+    bridge, stream, seen = bridge_and_consumer(broker, tmp_path, "flaky", lines)
     bridge.on_record(R.RecordBus().publish(R.VisitStarted(visit=1)))
     wait_for(lambda: bridge.waiting() == 0, 5.0, "the first record acknowledged")
     path = bridge.outbox.path
@@ -179,11 +185,7 @@ def test_a_bug_in_the_bridge_thread_is_said_and_sending_goes_on(tmp_path, broker
                 raise KeyError("a bug in the bridge")
             return super().after(seq, limit)
     lines: list[str] = []
-    bridge = bridge_for(broker, tmp_path, "buggy", lines)
-    wait_for(lambda: bridge.connected, what="connected")
-    seen: list[dict] = []
-    stream = RecordStream(config_from_args(venue_args(broker, tmp_path)), seen.append)
-    wait_for(stream.client.is_connected, what="the consumer connected")
+    bridge, stream, seen = bridge_and_consumer(broker, tmp_path, "buggy", lines)
     path = bridge.outbox.path
     bridge.outbox.close()
     bridge.outbox = Buggy(path)
@@ -460,17 +462,6 @@ def test_a_visitor_greeted_at_the_entrance_hears_welcome_back_at_the_booth(tmp_p
     text = json.dumps(seen)
     assert "SEAGR-0042" not in text and "Secretname" not in text and first.badge_hash not in text
     stream.close()
-
-
-@pytest.fixture
-def frames(tmp_path):
-    """A folder with one empty-room JPEG: run needs a source; no badge, no face."""
-    import cv2
-    from seagr.scene import background
-    folder = tmp_path / "frames"
-    folder.mkdir()
-    cv2.imwrite(str(folder / "f0001.jpg"), background())
-    return folder
 
 
 def robot_status(watcher: VenueWatcher, robot: str) -> dict | None:

@@ -56,11 +56,13 @@ _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
 
 
-def _continues(b: Box, last: Box) -> bool:
-    """Whether b is close enough to last, in place and size, for _match to take it as the same face."""
+def _continuation(b: Box, last: Box) -> float | None:
+    """How far b is from last (shift in face widths + |ln size ratio|), or None when too far for the same face."""
     shift = math.hypot(b.centre[0] - last.centre[0], b.centre[1] - last.centre[1]) / max(last.w, 1)
     scale = max(b.h, 1) / max(last.h, 1)
-    return shift <= _MATCH_MAX_SHIFT and 1 / _MATCH_MAX_SCALE <= scale <= _MATCH_MAX_SCALE
+    if shift <= _MATCH_MAX_SHIFT and 1 / _MATCH_MAX_SCALE <= scale <= _MATCH_MAX_SCALE:
+        return shift + abs(math.log(scale))
+    return None
 
 
 def _same_face(a: Box, b: Box) -> bool:
@@ -200,7 +202,7 @@ class VisitorTracker:
         lost = False
         for last in live:
             found = follow_face(self._follower, frame, last)
-            if found is None or any(_same_face(found, b) for b in boxes) or not _continues(found, last):
+            if found is None or any(_same_face(found, b) for b in boxes) or _continuation(found, last) is None:
                 lost = True  # not found, or found as another track's face or too far off to be matched
             else:
                 boxes.append(found)
@@ -252,9 +254,9 @@ class VisitorTracker:
         pairs = []
         for bi, b in enumerate(boxes):
             for ti, t in enumerate(self.tracks):
-                if _continues(b, t.box):
-                    shift = math.hypot(b.centre[0] - t.box.centre[0], b.centre[1] - t.box.centre[1]) / max(t.box.w, 1)
-                    pairs.append((shift + abs(math.log(max(b.h, 1) / max(t.box.h, 1))), bi, ti))
+                cost = _continuation(b, t.box)
+                if cost is not None:
+                    pairs.append((cost, bi, ti))
         used_b, used_t = set(), set()
         for _, bi, ti in sorted(pairs):
             if bi in used_b or ti in used_t:
