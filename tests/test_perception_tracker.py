@@ -14,7 +14,7 @@ from seagr.culture import Catalogue
 from seagr.interaction_log import InteractionLog
 from seagr.link import Link
 from seagr.orchestrator import LatestFrame, Orchestrator, Perception, Settings
-from seagr.perception import Box, VisitorTracker, body_region, expected_face_px, on_body
+from seagr.perception import Box, VisitorTracker, body_region, expected_face_px, on_body, track_detector
 from seagr.registry import Registry
 
 CONSENTING, DECLINING = "SEAGR-0042", "SEAGR-0107"
@@ -318,22 +318,22 @@ def searches_counted(perception):
     return VisitorTracker(lambda badge_id: False, detector=counted, badges=False), counted, calls
 
 
-def test_tracks_are_followed_in_their_crop_and_the_whole_frame_searched_every_fifth_frame(perception):
+def test_tracks_are_followed_in_their_crop_and_the_whole_frame_searched_every_sixth_frame(perception):
     tracker, counted, calls = searches_counted(perception)
-    t = feed(tracker, scene_640x480(astronaut_bgr(), 0.6, 100, 40), n=12)
-    assert len(tracker.tracks) == 1 and tracker.tracks[0].frames == 12, "followed on every frame"
-    assert len(calls) == 3, "searched on frames 0, 5 and 10 only"
+    t = feed(tracker, scene_640x480(astronaut_bgr(), 0.6, 100, 40), n=13)
+    assert len(tracker.tracks) == 1 and tracker.tracks[0].frames == 13, "followed on every frame"
+    assert len(calls) == 3, "searched on frames 0, 6 and 12 only"
     both = two_people()
-    for k in range(5):
+    for k in range(6):
         tracker.update(both, now_s=t + (k + 1) / 15)
-    assert len(tracker.tracks) >= 2, "a newcomer is found within five frames"
+    assert len(tracker.tracks) >= 2, "a newcomer is found within six frames"
     calls.clear()
     plain = VisitorTracker(lambda badge_id: False, detector=counted, badges=False, follow=False)
     feed(plain, both, n=5)
     assert len(calls) == 5 and len(plain.tracks) == 2
 
 
-@pytest.mark.parametrize("happy, lookups", [(0.52, 12), (0.7, 4), (0.95, 2)])
+@pytest.mark.parametrize("happy, lookups", [(0.52, 12), (0.7, 3), (0.95, 2)])
 def test_fers_framing_is_looked_up_on_every_analysis_only_while_the_emotion_is_borderline(perception, happy, lookups):
     from seagr.perception.emotion import EMOTIONS
     probs = np.full(len(EMOTIONS), (1.0 - happy) / (len(EMOTIONS) - 1), np.float32)
@@ -345,7 +345,7 @@ def test_fers_framing_is_looked_up_on_every_analysis_only_while_the_emotion_is_b
     tracker._haar_framing.frame = lambda *a: looked.append(1) or real(*a)
     feed(tracker, scene_640x480(astronaut_bgr(), 0.6, 100, 40), n=12)
     assert tracker.face_analyses == 12
-    assert len(looked) == lookups, "every analysis while borderline, every 3rd, every 9th while clear"
+    assert len(looked) == lookups, "every analysis while borderline, every 5th, every 9th while clear"
 
 
 def test_a_face_lost_in_its_crop_makes_the_tracker_search_at_once(perception):
@@ -354,7 +354,7 @@ def test_a_face_lost_in_its_crop_makes_the_tracker_search_at_once(perception):
     calls.clear()
     moved = scene_640x480(astronaut_bgr(), 0.6, 330, 20)  # she stepped aside by more than her crop
     tracker.update(moved, now_s=t + 1 / 15)
-    assert len(calls) == 1, "the crop lost her: the detector searches on this frame, not the fifth"
+    assert len(calls) == 1, "the crop lost her: the detector searches on this frame, not at the next scheduled search"
     tracker.update(moved, now_s=t + 2 / 15)
     assert len(calls) == 2, "and on the next (the centred crop, then the whole frame): her old track is still live"
     assert any(tr.box.x > 330 and tr.last_s == t + 2 / 15 for tr in tracker.tracks)
@@ -369,7 +369,7 @@ def test_far_faces_are_found_in_the_centred_crop():
         assert whole.detect(frame) == []
         (face,) = far.detect(frame)
         assert abs(face.centre[0] - 320) < 10 and abs(face.centre[1] - 240) < 10 and 18 <= face.h <= 36
-    # Alternating (as the tracker runs it): the whole frame, then the crop.
-    alternating = FaceDetector("blazeface", model="far", num_threads=1, alternate=True)
+    # Alternating (as the tracker searches, on its threads): the whole frame, then the crop.
+    alternating = track_detector(num_threads=1)
     frame = scene_640x480(astronaut_bgr(), 0.3, int(320 - 224 * 0.3), int(240 - 113 * 0.3))
     assert [len(alternating.detect(frame)) for _ in range(4)] == [0, 1, 0, 1]

@@ -19,6 +19,7 @@ from perception_support import (DEGRADATIONS, astronaut_bgr, badge_frame, badge_
 from seagr.perception import (EMOTIONS, Box, BadgeReader, EmotionModel, FaceDetector, VisitorTracker,  # noqa: E402
                               coarse, fer_framing)
 from seagr.perception.faces import HaarFraming  # noqa: E402
+from seagr.perception.tracker import TRACK_THREADS, track_detector  # noqa: E402
 
 FER_REFERENCE_MS = 31.9  # fer's FER(mtcnn=False).detect_emotions, median, on the machine the DESIGN names
 
@@ -119,8 +120,7 @@ def face_bench(repeats: int) -> dict:
         "blazeface full, 1 thread": FaceDetector("blazeface", model="full", num_threads=1),
         "blazeface full, 2 threads (default)": FaceDetector("blazeface", model="full", num_threads=2),
         "blazeface far, crop every frame, 1 thread": FaceDetector("blazeface", model="far", num_threads=1),
-        "blazeface far, whole/crop alternating (tracker), 1 thread": FaceDetector("blazeface", model="far",
-                                                                                  num_threads=1, alternate=True),
+        "blazeface far, whole/crop alternating (as the tracker searches), 1 thread": track_detector(num_threads=1),
         "blazeface short, 2 threads": FaceDetector("blazeface", model="short", num_threads=2),
         "haar 1.1/5/50 (paper baseline = fer's settings)": FaceDetector("haar", scale_factor=1.1,
                                                                          min_neighbors=5, min_size_px=50),
@@ -220,7 +220,7 @@ def agreement_bench(repeats: int) -> dict:
             "astronaut and cameraman, 8 warped expressions x 3 variants": expression_frames()}
     fer = new_fer()
     detector = FaceDetector("blazeface", model="far", num_threads=1)  # whole frame and crop on every frame
-    tracking = FaceDetector("blazeface", model="far", num_threads=1, alternate=True)  # as the tracker runs it
+    tracking = track_detector(num_threads=1)  # as the tracker searches (on 1 thread here)
     model = EmotionModel(num_threads=1)
     haar_framing = HaarFraming()
 
@@ -317,7 +317,7 @@ def tracked_agreement_bench(frames_per_face: int = 15) -> dict:
             "speed_ratio": round(float(np.median(fer_ms) / np.median(ours_ms)), 2),
             "speed_ratio_mean": round(float(np.mean(fer_ms) / np.mean(ours_ms)), 2),
             "cpu_ratio": round(float(np.sum(fer_cpu) / max(np.sum(ours_cpu), 1e-9)), 2),
-            "frames_per_face": frames_per_face}
+            "frames_per_face": frames_per_face, "tracker_threads": TRACK_THREADS, "opencv_threads": cv2.getNumThreads()}
 
 
 def far_face_bench() -> dict:
@@ -503,7 +503,8 @@ def main() -> int:
           f"videos of the same faces): same category {tracked['agree']}/{tracked['both_found']} "
           f"({tracked['agreement'] * 100:.1f} %, target 90 %); fer {tracked['fer']['median_ms']} ms, the tracker's faces + "
           f"emotion {tracked['tracker_faces_and_emotion']['median_ms']} ms median: x{tracked['speed_ratio']} "
-          f"(x{tracked['speed_ratio_mean']} on the means, x{tracked['cpu_ratio']} in CPU time; target x10)")
+          f"(x{tracked['speed_ratio_mean']} on the means, x{tracked['cpu_ratio']} in CPU time; target x10; the tracker's "
+          f"BlazeFace models on {tracked['tracker_threads']} threads, fer's OpenCV on {tracked['opencv_threads']})")
     agreement["tracked"] = tracked
     far = far_face_bench()
     print(f"smallest face found in a 640x480 frame (astronaut centred): {far['smallest_face_px']}")

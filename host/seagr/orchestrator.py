@@ -78,7 +78,7 @@ class Perception:
         """A detector of its own for one tracker thread (BlazeFace over the whole frame and the centred
         crop the sonar looks at, in turn), warmed up so that the first real frame is not the slow one."""
         if self.detector_kind == "blazeface":
-            detector = self.per.FaceDetector("blazeface", model="far", num_threads=1, alternate=True)
+            detector = self.per.track_detector()
         else:
             detector = self.per.FaceDetector(self.detector_kind)
         blank = np.zeros((480, 640, 3), np.uint8)

@@ -62,6 +62,7 @@ Public API (what the orchestrator calls):
         tracked, badges voted per face on the body they lie on, consent asked per badge, emotion
         smoothed only for consenting tracks; .visitor(distance_mm) -> VisitorState (box, badge_id,
         votes, consent, emotion, emotion_frames, probs, age_s, off_body, others, fresh)
+    track_detector(num_threads=TRACK_THREADS): the tracker's searcher (BlazeFaceFar, alternating)
 
 Nothing here writes frames to disk.
 """
@@ -75,7 +76,7 @@ from .faces import (DEFAULT_FOV_DEG, DETECTORS, BlazeFace, BlazeFaceAuto, BlazeF
                     HaarFaces, expected_face_px, fer_framing, fov_from_face, pick_by_distance, pick_visitor)
 from .pipeline import analyze_frame
 from .sources import FrameSource, SourceError, open_source, read_image
-from .tracker import Track, VisitorState, VisitorTracker
+from .tracker import TRACK_THREADS, Track, VisitorState, VisitorTracker, track_detector
 
 __all__ = [
     "BADGE_FORMATS", "DEFAULT_FORMATS", "Badge", "BadgeReader", "BadgeVote", "badge_id_from", "body_region",
@@ -86,5 +87,5 @@ __all__ = [
     "HaarFaces", "expected_face_px", "fer_framing", "fov_from_face", "pick_by_distance", "pick_visitor",
     "analyze_frame",
     "FrameSource", "SourceError", "open_source", "read_image",
-    "Track", "VisitorState", "VisitorTracker",
+    "TRACK_THREADS", "Track", "VisitorState", "VisitorTracker", "track_detector",
 ]

@@ -6,6 +6,7 @@ Fed every camera frame (update), it keeps one Track per face in view. Per frame:
      by default, alternating: the whole frame on one search, a centred crop where faces down to
      about 18 px are found on the next) searches for newcomers every _SEARCH_EVERY-th frame, and at
      once when a track was not found in its crop; a track outlives the frames it is not found in.
+     Both models run on TRACK_THREADS threads (fer's own pipeline uses OpenCV's threads too).
      Faces go to tracks by greedy matching on overlap and size (a face that moved less than its own
      width and kept its size within a factor 1.5 is the same person);
   2. badges: one zxing-cpp pass over the whole frame (cheap), then retries (upscaled, rectified)
@@ -16,7 +17,7 @@ Fed every camera frame (update), it keeps one Track per face in view. Per frame:
      be analysed (the operator's policy and the attendee's record); consent(None) answers for a
      face without a badge (True only under a signage policy);
   4. emotion: only for tracks with consent, fer's model on the face framed as fer frames it
-     (fer's own Haar box, faces.HaarFraming, looked up near the face every 3rd analysis, every 9th
+     (fer's own Haar box, faces.HaarFraming, looked up near the face every 5th analysis, every 9th
      while the emotion is clear, on every analysis while it is borderline, and kept relative to
      the tracked box in between; faces.fer_framing's fixed mapping until found), smoothed per
      track; a track's smoothing starts when its consent is given and is cleared whenever its
@@ -38,22 +39,29 @@ import numpy as np
 
 from .badges import Badge, BadgeReader, BadgeVote, body_region, on_body
 from .emotion import DEFAULT_THRESHOLD, EmotionModel, EmotionSmoother, category_masses
-from .faces import (DEFAULT_FOV_DEG, BlazeFace, Box, FaceDetector, HaarFraming, apply_relative, fer_framing,
+from .faces import (DEFAULT_FOV_DEG, BlazeFace, BlazeFaceFar, Box, FaceDetector, HaarFraming, apply_relative, fer_framing,
                     follow_face, pick_by_distance, relative_to)
 
-__all__ = ["Track", "VisitorState", "VisitorTracker"]
+__all__ = ["TRACK_THREADS", "Track", "VisitorState", "VisitorTracker", "track_detector"]
+
+TRACK_THREADS = 2        # LiteRT threads of the tracker's two BlazeFace models (the frame's work is theirs, mostly)
 
 _MATCH_MAX_SHIFT = 1.0   # a face moved by at most this many face widths between frames...
 _MATCH_MAX_SCALE = 1.5   # ...and changed its size by at most this factor is the same track
-_SEARCH_EVERY = 5        # the detector looks for newcomers every 5th frame (1/3 s at 15 fps); tracks are followed on every frame
+_SEARCH_EVERY = 6        # the detector looks for newcomers every 6th frame (0.4 s at 15 fps); tracks are followed on every frame
 _DECIDED_VOTES = 3       # a badge seen in this many frames is settled: re-read only every _REREAD_EVERY frames
 _REREAD_EVERY = 5
-_REFRAME_EVERY = 3       # fer's own (Haar) framing of a consenting face is looked up again every 3rd analysis,
+_REFRAME_EVERY = 5       # fer's own (Haar) framing of a consenting face is looked up again every 5th analysis,
 _REFRAME_CLEAR = 9       # only every 9th while its emotion is clear (the winning coarse category's share
 _CLEAR_MARGIN = 0.3      # is this far from the threshold: a few pixels of framing hardly change it),
 _BORDERLINE_MARGIN = 0.05  # and on every analysis while it is this close (where fer's exact crop decides)
 _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
+
+
+def track_detector(num_threads: int = TRACK_THREADS) -> BlazeFaceFar:
+    """The tracker's searcher: full-range BlazeFace over the whole frame and the centred crop the sonar looks at, in turn."""
+    return FaceDetector("blazeface", model="far", num_threads=num_threads, alternate=True)
 
 
 def _continuation(b: Box, last: Box) -> float | None:
@@ -126,8 +134,8 @@ class VisitorTracker:
                  emotion_window: int = 8, threshold: float = DEFAULT_THRESHOLD, lost_after_s: float = 0.7,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.consent_for = consent or (lambda badge_id: False)
-        self.detector = detector if detector is not None else FaceDetector("blazeface", model="far", num_threads=1, alternate=True)
-        self._follower = BlazeFace(model="short", num_threads=1) if follow else None  # False: the detector on every frame
+        self.detector = detector if detector is not None else track_detector()
+        self._follower = BlazeFace(model="short", num_threads=TRACK_THREADS) if follow else None  # False: the detector on every frame
         self.reader = reader if reader is not None else BadgeReader()
         self._region_reader = BadgeReader(pattern=self.reader.pattern, formats=self.reader.formats,
                                           retries=True, retry_budget_ms=retry_budget_ms)
