@@ -546,6 +546,25 @@ def test_greeted_today_starts_again_at_midnight(tmp_path, broker, monkeypatch):
     b.close()
 
 
+def test_the_greeting_path_reads_no_database_when_the_day_rolls_over(tmp_path, broker, monkeypatch):
+    import seagr.venue as V
+    day = ["2026-12-14"]
+    monkeypatch.setattr(V, "today", lambda: day[0])
+    a = bridge_for(broker, tmp_path, "entrance")
+    salt = (tmp_path / "venue.salt").read_bytes().strip()
+    a.outbox.seen_add("2026-12-15", venue_hash(salt, "SEAGR-8"), "booth", "w")  # kept before the day rolls over here
+    readers: list[str] = []
+    real = a.outbox.seen_on
+    a.outbox.seen_on = lambda d: readers.append(threading.current_thread().name) or real(d)
+    day[0] = "2026-12-15"
+    assert a.returning("SEAGR-7") is None, "a new day: not returning"
+    assert threading.current_thread().name not in readers, "the greeting path waited on the database"
+    wait_for(lambda: a.greeted_by("SEAGR-8") == "booth", 5.0, "the day's stored markers added by the bridge's thread")
+    assert readers == ["seagr-venue"], "read once, on the bridge's thread"
+    assert a.greeted_by("SEAGR-7") == "entrance", "today's own greeting kept when the stored ones were added"
+    a.close()
+
+
 def test_the_console_shows_the_venue_when_run_has_both(tmp_path, broker, frames):
     import http.client
     import re

@@ -372,6 +372,7 @@ class VenueBridge:
         self._mids: dict[int, tuple[int, float]] = {}  # MQTT message id -> (seq, when handed)
         self._day = today()
         self._seen = self.outbox.seen_on(self._day)  # venue hash -> robot that greeted first, today
+        self._loaded_day = self._day  # the day whose markers in the database have joined _seen (_load_day)
         self._map: OrderedDict[str, str] = OrderedDict()  # log hash -> venue hash
         self._replays: deque[tuple[int, int]] = deque()  # (first, last) seqs a consumer asked for again
         self._fresh: set[str] = set()  # visitors first greeted here whose marker is not yet out
@@ -455,11 +456,33 @@ class VenueBridge:
             return self._seen.get(vh)
 
     def _roll_day(self) -> None:
-        """At local midnight: today's set starts empty (the lock held)."""
+        """At local midnight: today's set starts empty (the lock held). Nothing is read here: this runs on the
+        greeting path; the bridge's thread adds the day's markers kept in the database (_load_day)."""
         day = today()
         if day != self._day:
             self._day = day
-            self._seen = self.outbox.seen_on(day)
+            self._seen = {}
+
+    def _load_day(self) -> None:
+        """Once a day, on the bridge's thread: the day's markers in the database (those stored before the day
+        rolled over here) join today's set; a read that fails is said and tried again on the next round. Until
+        then (0.2 s, or the failing read's time) a visitor the database knows from today counts as new."""
+        with self._lock:
+            self._roll_day()
+            day = self._day
+        if day == self._loaded_day:
+            return
+        try:
+            stored = self.outbox.seen_on(day)
+        except sqlite3.Error as exc:
+            self._say(f"{self.name}: cannot read today's greeted visitors from {self.cfg.queue_path}: {exc}; "
+                      "trying again (meanwhile a visitor another robot greeted today may count as new here)")
+            return
+        with self._lock:
+            if day == self._day:
+                for vh, robot in stored.items():
+                    self._seen.setdefault(vh, robot)
+        self._loaded_day = day
 
     def on_record(self, record: R.Record) -> None:
         """One record of the session: fold it into the status, queue it for the broker, mark a greeted visitor."""
@@ -573,6 +596,7 @@ class VenueBridge:
         while not self._closing.is_set():
             self._wake.wait(0.2)
             self._wake.clear()
+            self._load_day()
             try:
                 if self._memory:
                     self._drain_memory()
