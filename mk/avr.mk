@@ -67,9 +67,9 @@ flash: firmware
 # The simavr harness: the real ELF on a simulated ATmega328P with HC-SR04, servo recorder and a pty.
 # It links the simulator contract and world model that seagr-fwsim links (firmware/arduino/sim, mk/firmware.mk).
 SIM_DIR := firmware/arduino/sim
-SIMAVR_CFLAGS := -std=gnu11 -O2 -g -Wall -Wextra -Werror -I$(SIM_DIR) -idirafter /usr/include/simavr -idirafter /usr/include/simavr/parts
+SIMAVR_CFLAGS := -std=gnu11 -O2 -g -Wall -Wextra -Werror -I$(SIM_DIR) -I$(CORE) -idirafter /usr/include/simavr -idirafter /usr/include/simavr/parts
 SIMAVR_SRCS := tools/simavr/seagr_simavr.c $(SIM_DIR)/sim_contract.c $(SIM_DIR)/sim_model.c
-$(AVR)/seagr-simavr: $(SIMAVR_SRCS) $(SIM_DIR)/sim_contract.h $(SIM_DIR)/sim_model.h
+$(AVR)/seagr-simavr: $(SIMAVR_SRCS) $(SIM_DIR)/sim_contract.h $(SIM_DIR)/sim_model.h $(CORE)/seagr_protocol.h
 	@mkdir -p $(@D)
 	$(CC) $(SIMAVR_CFLAGS) $(SIMAVR_SRCS) -o $@ $$(pkg-config --libs simavr simavrparts) -lelf -lutil -lm
 

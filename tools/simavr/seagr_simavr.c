@@ -20,9 +20,10 @@
 
 #include "sim_contract.h"    /* options, commands, scenario, pty, trace, stats: shared with seagr-fwsim */
 #include "sim_model.h"       /* the target and the HC-SR04 echo timing: shared with seagr-fwsim */
+#include "seagr_protocol.h"  /* SEAGR_PIN_*, SEAGR_SERVO_PORT*_BITS: the pin map of protocol/seagr.toml */
 
 #define MCU_HZ 16000000.0
-#define SERVO_COUNT 6
+#define SERVO_COUNT ((int)SEAGR_SERVO_COUNT)
 #define SERVO_OFF_US 45000      /* no pulse for this long: the channel is off */
 #define PUMP_US 200             /* host I/O, scenario and pacing every 200 us of simulated time */
 #define RX_FIFO_BYTES 4096
@@ -32,9 +33,13 @@
 #define SPL_ADDR 0x5D
 #define SPH_ADDR 0x5E
 #define SRAM_START 0x100
+#define PINB_ADDR 0x23
 #define PIND_ADDR 0x29
 #define TIFR1_ADDR 0x36         /* data-space address of TIFR1: write 1 to clear a flag */
-#define ESTOP_BIT 7             /* D7 = PD7: the e-stop loop, a normally-closed button to GND */
+/* A pin of the map as simavr names it: its port letter and bit. */
+#define PIN_PORT(on_portb) ((on_portb) ? 'B' : 'D')
+#define ESTOP_PORT PIN_PORT(SEAGR_PIN_ESTOP_ON_PORTB)  /* the e-stop loop, a normally-closed button to GND */
+#define ESTOP_BIT SEAGR_PIN_ESTOP_BIT
 #define UART_BYTE_CYCLES 1360   /* 10 bits at 117647 Bd (UBRR 16 with U2X, as the firmware sets it) */
 #define UART_LOG_BYTES 128      /* --trace-uart prints at most this many bytes of a frame */
 
@@ -88,7 +93,7 @@ struct uart_log {
 static struct uart_log rx_log, tx_log;
 static avr_cycle_count_t rx_wire_free_cycle;
 
-/* The HC-SR04 model (sim_model.h) on D4 / D2. */
+/* The HC-SR04 model (sim_model.h) on the pin map's TRIG and ECHO pins. */
 static sim_target_t target;
 static int fault = SIM_FAULT_NONE;
 static uint8_t trig_level;
@@ -99,20 +104,30 @@ static avr_irq_t *echo_irq;
 static uint64_t sonar_pings, sonar_echoes;
 static double trig_min_us, trig_max_us;  /* TRIG pulse widths seen */
 
-/* The e-stop loop on D7: closed = the button holds the pin at GND, open = the pull-up reads high. */
+/* The e-stop loop: closed = the button holds the pin at GND, open = the pull-up reads high. */
 static bool estop_closed = true;
 
-/* Servo recorder, in the order of enum seagr_servo. */
-static struct servo servos[SERVO_COUNT] = {
-    { 'B', 1, 0, 0, 0, 0, 0, 0, 0, 0 },  /* head D9 */
-    { 'B', 2, 0, 0, 0, 0, 0, 0, 0, 0 },  /* torso D10 */
-    { 'D', 5, 0, 0, 0, 0, 0, 0, 0, 0 },  /* left shoulder D5 */
-    { 'D', 6, 0, 0, 0, 0, 0, 0, 0, 0 },  /* right shoulder D6 */
-    { 'D', 3, 0, 0, 0, 0, 0, 0, 0, 0 },  /* right elbow D3 */
-    { 'B', 3, 0, 0, 0, 0, 0, 0, 0, 0 },  /* base D11 */
-};
+/* Servo recorder, in the order of enum seagr_servo; each channel's port and bit from the pin map (servo_pins). */
+static struct servo servos[SERVO_COUNT];
+static const uint8_t servo_portb_bits[SERVO_COUNT] = SEAGR_SERVO_PORTB_BITS;
+static const uint8_t servo_portd_bits[SERVO_COUNT] = SEAGR_SERVO_PORTD_BITS;
+_Static_assert(SEAGR_SERVO_COUNT == SIM_SERVOS, "the pin map's servo count differs from the contract's stats arrays");
 
-/* The status LED on D13 (PB5): level changes and time on. */
+/* Each servo channel's port and bit, read from the pin map's per-channel port masks. */
+static void servo_pins(void)
+{
+    for (int ch = 0; ch < SERVO_COUNT; ch++) {
+        unsigned mask = servo_portb_bits[ch] ? servo_portb_bits[ch] : servo_portd_bits[ch];
+        if (mask == 0 || (mask & (mask - 1u)) != 0 || (servo_portb_bits[ch] && servo_portd_bits[ch])) {
+            fprintf(stderr, NAME ": servo channel %d is not on one pin of port B or D in seagr_protocol.h\n", ch);
+            exit(2);
+        }
+        servos[ch].port = PIN_PORT(servo_portb_bits[ch] != 0);
+        servos[ch].bit = (uint8_t)__builtin_ctz(mask);
+    }
+}
+
+/* The status LED: level changes and time on. */
 static uint8_t led_level;
 static uint64_t led_changes;
 static avr_cycle_count_t led_on_since, led_on_cycles;
@@ -205,16 +220,16 @@ static void set_fault(int f)
     avr_raise_irq(echo_irq, f == SIM_FAULT_STUCK ? 1 : 0);
 }
 
-/* Drive D7 as the loop does: low while closed, high while open (the pull-up, also after PORTD writes). */
+/* Drive the e-stop pin as the loop does: low while closed, high while open (the pull-up, also after port writes). */
 static void set_estop(bool closed)
 {
     estop_closed = closed;
-    avr_ioport_external_t ext = { .name = 'D', .mask = 1u << ESTOP_BIT, .value = closed ? 0u : 1u << ESTOP_BIT };
-    avr_ioctl(avr, AVR_IOCTL_IOPORT_SET_EXTERNAL('D'), &ext);
-    avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), ESTOP_BIT), closed ? 0 : 1);
+    avr_ioport_external_t ext = { .name = ESTOP_PORT, .mask = 1u << ESTOP_BIT, .value = closed ? 0u : 1u << ESTOP_BIT };
+    avr_ioctl(avr, AVR_IOCTL_IOPORT_SET_EXTERNAL(ESTOP_PORT), &ext);
+    avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(ESTOP_PORT), ESTOP_BIT), closed ? 0 : 1);
 }
 
-/* TRIG on D4: a high pulse of >= 10 us starts a measurement on its falling edge. */
+/* TRIG: a high pulse of >= 10 us starts a measurement on its falling edge. */
 static void trig_changed(avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq; (void)param;
@@ -287,7 +302,7 @@ static void servo_check_off(void)
     }
 }
 
-/* D13 changed: count it and add up the time the LED was lit. */
+/* The LED pin changed: count it and add up the time the LED was lit. */
 static void led_changed(avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq; (void)param;
@@ -442,7 +457,7 @@ static void print_extra_stats(void)
     sim_stat("trig_min_us", "%.1f", trig_min_us);
     sim_stat("trig_max_us", "%.1f", trig_max_us);
     sim_stat("uart_tx_dropped", "%llu", (unsigned long long)uart_tx_dropped);
-    sim_stat("estop_pin", "%d", (avr->data[PIND_ADDR] >> ESTOP_BIT) & 1);
+    sim_stat("estop_pin", "%d", (avr->data[SEAGR_PIN_ESTOP_ON_PORTB ? PINB_ADDR : PIND_ADDR] >> ESTOP_BIT) & 1);
     sim_stat("led_changes", "%llu", (unsigned long long)led_changes);
     sim_stat("led_on_ms", "%.1f",
              (double)(led_on_cycles + (led_level ? avr->cycle - led_on_since : 0)) * 1e3 / MCU_HZ);
@@ -662,13 +677,16 @@ static void make_avr(void)
     bss_end = SRAM_START + fw.datasize + fw.bsssize;
     paint_stack();
 
-    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 4), trig_changed, NULL);
-    echo_irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 2);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(PIN_PORT(SEAGR_PIN_SONAR_TRIG_ON_PORTB)),
+                                          SEAGR_PIN_SONAR_TRIG_BIT), trig_changed, NULL);
+    echo_irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(PIN_PORT(SEAGR_PIN_SONAR_ECHO_ON_PORTB)), SEAGR_PIN_SONAR_ECHO_BIT);
+    servo_pins();
     for (int ch = 0; ch < SERVO_COUNT; ch++) {
         avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(servos[ch].port), servos[ch].bit),
                                 servo_changed, &servos[ch]);
     }
-    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 5), led_changed, NULL);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(PIN_PORT(SEAGR_PIN_LED_ON_PORTB)), SEAGR_PIN_LED_BIT),
+                            led_changed, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), uart_out, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON), uart_xon_cb, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), uart_xoff_cb, NULL);
