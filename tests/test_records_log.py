@@ -365,7 +365,8 @@ def test_the_orchestrator_reports_a_failing_subscriber_and_greets_on(tmp_path):
 
 def test_run_greets_with_its_log_on_a_full_disk_and_writes_it_when_space_returns(tiny_disk, tmp_path):
     """The real seagr-host run against the firmware simulator, its log on a full tmpfs: the visitor is greeted,
-    one warning is printed, and the records held in memory are written once the filler file is removed."""
+    one warning is printed (a notice record, so the console and the venue see it too), and the records held in
+    memory are written once the filler file is removed."""
     import sys
     import time
     from pathlib import Path
@@ -408,3 +409,35 @@ def test_run_greets_with_its_log_on_a_full_disk_and_writes_it_when_space_returns
     kinds = [r["kind"] for r in records]
     assert "decision" in kinds and "greet" in kinds and "notice" in kinds, kinds
     assert next(r for r in records if r["kind"] == "greet")["sent"] is True
+    said = [r for r in records if r["kind"] == "notice" and r["source"] == "log"]
+    assert any(r["message"].startswith("cannot write") and "No space left on device" in r["message"] for r in said), said
+    assert any(r["message"].startswith("writing again") for r in said), said
+
+
+def test_log_trouble_is_a_notice_record_from_open_to_close(tmp_path):
+    """While a session is open the log's warnings are notice records (the terminal, the log, the console and the
+    venue get them): one handed in before the loop ever ran is published by close(); after close() the log's
+    own warn target says them again."""
+    from seagr.link import Link
+    from seagr.orchestrator import Settings
+    from seagr.runtime import Inputs
+    from seagr.session import Session
+    from seagr.simulator import Simulator, exists
+    if not exists("native"):
+        pytest.skip("build/native/seagr-fwsim is not built (make sim)")
+    said: list[str] = []
+    warned: list[str] = []
+    log = InteractionLog(tmp_path / "run.jsonl", warn=warned.append)
+    inputs = Inputs(registry=None, catalogue=Catalogue.default(), settings=Settings(status_poll_ms=100))
+    with Simulator("native") as sim:
+        session = Session("test", Link(sim.pty), inputs, log, keys=False, control=False, echo=said.append)
+        session.open()
+        log.files[0].warn("log: cannot write /full/run.jsonl: No space left on device")  # as the log's thread says it
+        assert not any("cannot write" in line for line in said + warned), "handed in as a record, not printed"
+        session.close()
+    log.close()
+    assert said.count("log: cannot write /full/run.jsonl: No space left on device") == 1, said
+    notices = [r for r in read_log(tmp_path / "run.jsonl") if r["kind"] == "notice"]
+    assert [(r["source"], r["message"]) for r in notices] == [("log", "cannot write /full/run.jsonl: No space left on device")]
+    log.files[0].warn("log: after the session")
+    assert warned == ["log: after the session"], "the log's own warn target again after close()"

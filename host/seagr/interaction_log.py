@@ -283,6 +283,12 @@ class InteractionLog:
                                       t_ms=self.t_ms))
         self.refused = 0  # records that could not be serialised
         self._sub: Subscription | None = None
+        self.warn = warn  # where trouble is said unless report_to names another
+
+    def report_to(self, warn: Callable[[str], None] | None) -> None:
+        """Where a target that cannot be written (and writes again) is said from now on (warn until then)."""
+        for f in self.files:
+            f.warn = warn
 
     def t_ms(self) -> float:
         """Milliseconds since the log was opened."""

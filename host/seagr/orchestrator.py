@@ -266,7 +266,7 @@ class Orchestrator:
             ev = self.link.next_event(0.02)
             if ev is not None:
                 self.handle(ev)
-            self._take_handoffs()
+            self.take_handoffs()
             self._poll_status()
             self._check_camera()
             self._check_subscribers()
@@ -276,7 +276,7 @@ class Orchestrator:
                 break
         if self.speaker is not None:
             self.speaker.wait(10.0)
-        self._take_handoffs()
+        self.take_handoffs()
         self._check_subscribers(force=True)
         self.bus.flush(5.0)
         self.close()
@@ -286,7 +286,7 @@ class Orchestrator:
         """A record made on another thread (an operator's key or command): the loop publishes it in order."""
         self._handoff.put(record)
 
-    def _take_handoffs(self) -> None:
+    def take_handoffs(self) -> None:
         """Publish the records other threads handed in (the loop owns the stream)."""
         while True:
             try:

@@ -40,6 +40,8 @@ class Session:
         self.interrupted = False  # a second Ctrl-C ended the session at once
         self.stopped_early = False  # the operator (or a signal) ended the session, not its own end
         self.operator = Operator(link, self.stop, self._tell)
+        if log.warn is not None:
+            log.report_to(self._log_trouble)  # a record while the session is open: the console and the venue see it too
         self.bus = RecordBus()  # the session's record stream: the orchestrator publishes, every sink subscribes
         self.bus.subscribe("operator-latch", self._link_back)
         self.venue = venue  # a VenueBridge (seagr-host run --mqtt): subscribes to the bus, obeys a venue STOP/RESUME
@@ -50,7 +52,8 @@ class Session:
         self._keys: KeyReader | None = None
         self._control: ControlServer | None = None
         self._opened = False
-        self._running = False  # the orchestrator's loop runs (and publishes what is handed in)
+        self._loop_done = False  # close() has taken the last notices: from then on they are said on the terminal only
+        self._notice_lock = threading.Lock()
         self.hooks = list(hooks)  # add-ons (the operator console): hook.open(session) after the link, hook.close(session) first
 
     def open(self) -> P.Hello:
@@ -75,15 +78,12 @@ class Session:
     def run(self, until_visits: int | None = None, idle_after_s: float = 0.0) -> Summary:
         """Greet until stop (Ctrl-C, SIGTERM, the quit key, seagr-host quit) or until_visits visitors have left."""
         assert self.orchestrator is not None, "open() first"
-        self._running = True
         with self._signals():
             try:
                 summary = self.orchestrator.run(self.stop, until_visits=until_visits, idle_after_s=idle_after_s)
             except KeyboardInterrupt:
                 self.interrupted = True
                 summary = self.orchestrator.summary
-            finally:
-                self._running = False
         self.stopped_early = self.stop.is_set()
         return summary
 
@@ -93,11 +93,21 @@ class Session:
             self.operator.link_back(record.state)
 
     def _tell(self, text: str) -> None:
-        """What the operator did, as a record (terminal and log) while the session runs, else on the terminal."""
-        if self.orchestrator is not None and self._running:
-            self.orchestrator.hand_in(R.Notice(source="operator", message=text))
-        else:
-            self.echo(f"operator: {text}")
+        """What the operator did."""
+        self._notice("operator", text)
+
+    def _log_trouble(self, text: str) -> None:
+        """A log target that cannot be written, or writes again ("log: ..." from the log's own thread)."""
+        self._notice("log", text.removeprefix("log: "))
+
+    def _notice(self, source: str, text: str) -> None:
+        """A notice record (terminal, log, console, venue) from open() until close() (handed in: the loop publishes
+        it, close() publishes those handed in after the loop's last look or when it never ran), else said on the terminal."""
+        with self._notice_lock:
+            if self.orchestrator is not None and not self._loop_done:
+                self.orchestrator.hand_in(R.Notice(source=source, message=text))
+                return
+        self.echo(f"{source}: {text}")
 
     @contextlib.contextmanager
     def _signals(self) -> Iterator[None]:
@@ -147,7 +157,12 @@ class Session:
         elif self._opened:
             self.echo(f"{self.name}: the board is not connected: nothing sent; it greets on its own (offline fallback)")
         self.link.close()
+        with self._notice_lock:
+            self._loop_done = True
+            if self.orchestrator is not None:
+                self.orchestrator.take_handoffs()  # notices handed in after the loop's last look, or when it never ran
         self.bus.close()  # deliver what is queued (terminal, log) and stop the subscribers' threads
+        self.log.report_to(self.log.warn)
         if self.frames is not None:
             self.frames.stop()
         if self.perception is not None:
