@@ -411,7 +411,8 @@ def test_run_greets_with_its_log_on_a_full_disk_and_writes_it_when_space_returns
     assert next(r for r in records if r["kind"] == "greet")["sent"] is True
     said = [r for r in records if r["kind"] == "notice" and r["source"] == "log"]
     assert any(r["message"].startswith("cannot write") and "No space left on device" in r["message"] for r in said), said
-    assert any(r["message"].startswith("writing again") for r in said), said
+    assert sum(r["message"].startswith("writing again") for r in said) == 1, said
+    assert not any(r["message"].startswith("log writable again") for r in said), "the recovery said once, not twice"
 
 
 def test_log_trouble_is_a_notice_record_from_open_to_close(tmp_path):

@@ -131,6 +131,7 @@ class LogFile:
         self._last_warn = -1e18
         self._last_check = -1e18
         self._dropped_reported = 0
+        self.notes_itself = True  # False while warn makes a record this log writes (the note would be said twice)
 
     def target(self, day: str) -> Path:
         """The file a line of this day goes to."""
@@ -166,13 +167,14 @@ class LogFile:
             was, self.failing = self.failing, None
             lost = self.dropped - self._dropped_reported
             self._dropped_reported = self.dropped
-            note = {"t_ms": round(self._t_ms(), 1), "wall": wall_now(), "kind": "notice", "source": "log",
-                    "message": f"log writable again after: {was}; {lost} record(s) dropped"}
-            try:
-                self._write_line(self.target(note["wall"][:10]), json.dumps(note, ensure_ascii=False))
-            except OSError as exc:
-                self._fail(exc, now)
-                return
+            if self.notes_itself:
+                note = {"t_ms": round(self._t_ms(), 1), "wall": wall_now(), "kind": "notice", "source": "log",
+                        "message": f"log writable again after: {was}; {lost} record(s) dropped"}
+                try:
+                    self._write_line(self.target(note["wall"][:10]), json.dumps(note, ensure_ascii=False))
+                except OSError as exc:
+                    self._fail(exc, now)
+                    return
             if self.warn is not None:
                 self.warn(f"log: writing again ({lost} record(s) dropped while it could not be written)")
 
@@ -285,10 +287,11 @@ class InteractionLog:
         self._sub: Subscription | None = None
         self.warn = warn  # where trouble is said unless report_to names another
 
-    def report_to(self, warn: Callable[[str], None] | None) -> None:
-        """Where a target that cannot be written (and writes again) is said from now on (warn until then)."""
+    def report_to(self, warn: Callable[[str], None] | None, as_records: bool = False) -> None:
+        """Where a target that cannot be written (and writes again) is said from now on (warn until then);
+        as_records: warn makes a record that this log writes too, so a target writing again adds no note of its own."""
         for f in self.files:
-            f.warn = warn
+            f.warn, f.notes_itself = warn, not as_records
 
     def t_ms(self) -> float:
         """Milliseconds since the log was opened."""

@@ -41,7 +41,7 @@ class Session:
         self.stopped_early = False  # the operator (or a signal) ended the session, not its own end
         self.operator = Operator(link, self.stop, self._tell)
         if log.warn is not None:
-            log.report_to(self._log_trouble)  # a record while the session is open: the console and the venue see it too
+            log.report_to(self._log_trouble, as_records=True)  # a record while the session is open: the console and the venue see it too
         self.bus = RecordBus()  # the session's record stream: the orchestrator publishes, every sink subscribes
         self.bus.subscribe("operator-latch", self._link_back)
         self.venue = venue  # a VenueBridge (seagr-host run --mqtt): subscribes to the bus, obeys a venue STOP/RESUME
