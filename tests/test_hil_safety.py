@@ -184,8 +184,11 @@ def test_stack_and_loop_under_load():
         m = sim.stats()
     assert status.greetings == 1 and status.step_backs >= 1 and status.sonar_stuck >= 1
     assert m["free_stack_bytes"] >= STACK_MIN_BYTES, f"free stack {m['free_stack_bytes']:.0f} B"
-    # painting cross-checks the lowest stack pointer: the stack cannot have written below it
-    assert m["free_stack_bytes"] <= m["free_stack_painted_bytes"] <= m["free_stack_bytes"] + 128
+    # painting cross-checks the lowest stack pointer: the stack cannot have written below it, and the deepest
+    # frames leave unwritten at most the link's two wire-sized buffers (a frame and its COBS encoding, reserved
+    # whole, written as far as the frame reaches) and a handler's locals
+    unwritten_max = 2 * P.MAX_WIRE_BYTES + 32
+    assert m["free_stack_bytes"] <= m["free_stack_painted_bytes"] <= m["free_stack_bytes"] + unwritten_max
     assert m["loop_max_us"] <= LOOP_SANITY_US, f"a loop iteration took {m['loop_max_us']} us"
     assert m["resets"] == 0
     record("load", free_stack_bytes=m["free_stack_bytes"], loop_max_us=m["loop_max_us"],

@@ -299,8 +299,13 @@ static uint8_t estop_config_refusal(void)
 }
 
 /* GREET: validate every field, then the state; ACK and start, or NACK with the first reason. */
-static void on_greet(const seagr_greet_msg_t *g)
+static void on_greet(const seagr_frame_t *f)
 {
+    seagr_greet_msg_t msg;
+    if (!seagr_greet_unpack(f->payload, f->len, &msg)) {
+        return;
+    }
+    const seagr_greet_msg_t *g = &msg;
     uint8_t reason = 0;
     if (g->culture_id >= SEAGR_CULTURE_COUNT) {
         reason = SEAGR_NACK_REASON_BAD_CULTURE;
@@ -334,8 +339,9 @@ static void on_greet(const seagr_greet_msg_t *g)
 }
 
 /* STOP: abort, rest and latch (a running step-back keeps going; under the e-stop nothing moves). */
-static void on_stop(void)
+static void on_stop(const seagr_frame_t *f)
 {
+    (void)f;
     seagr_link_answer(&core.link, 0u);
     if (core.latched) {
         return;
@@ -351,8 +357,9 @@ static void on_stop(void)
 }
 
 /* RESUME: clear the host's latch (the e-stop's stays until its loop is closed). */
-static void on_resume(void)
+static void on_resume(const seagr_frame_t *f)
 {
+    (void)f;
     seagr_link_answer(&core.link, 0u);
     if (!core.latched) {
         return;
@@ -424,8 +431,13 @@ static bool estop_step(uint32_t delta_us)
 }
 
 /* CONFIG_SET: one value, all or nothing; calibration changes move the servos to their changed rest pose. */
-static void on_config_set(const seagr_config_set_msg_t *c)
+static void on_config_set(const seagr_frame_t *f)
 {
+    seagr_config_set_msg_t msg;
+    if (!seagr_config_set_unpack(f->payload, f->len, &msg)) {
+        return;
+    }
+    const seagr_config_set_msg_t *c = &msg;
     bool moves = seagr_config_is_servo_key(c->key) || c->key == SEAGR_CONFIG_KEY_BASE_FITTED;
     seagr_config_t next = core.cfg;
     uint8_t reason = seagr_config_set(&next, c->key, c->index, c->value);
@@ -449,8 +461,9 @@ static void on_config_set(const seagr_config_set_msg_t *c)
 }
 
 /* CONFIG_SAVE: start writing the image; the answer comes when it is written and verified. */
-static void on_config_save(void)
+static void on_config_save(const seagr_frame_t *f)
 {
+    (void)f;
     if (core.saving || (core.gate != SEAGR_GATE_STATE_IDLE && core.gate != SEAGR_GATE_STATE_FAULT)) {
         seagr_link_answer(&core.link, SEAGR_NACK_REASON_WRONG_STATE);
         return;
@@ -461,7 +474,77 @@ static void on_config_save(void)
     seagr_link_answer(&core.link, SEAGR_ANSWER_PENDING);
 }
 
-/* Validate and run the frame in core.link.frame. */
+/* HELLO_REQ: a host (re)connects: forget the last sequence numbers and say who we are. */
+static void on_hello_req(const seagr_frame_t *f)
+{
+    (void)f;
+    seagr_link_answer(&core.link, 0u);
+    seagr_link_forget(&core.link);
+    send_hello();
+}
+
+/* HEARTBEAT: the host is alive (any frame from it counts: seagr_core_tick). */
+static void on_heartbeat(const seagr_frame_t *f)
+{
+    (void)f;
+    seagr_link_answer(&core.link, 0u);
+}
+
+/* STATUS_REQ: answer, then the status. */
+static void on_status_req(const seagr_frame_t *f)
+{
+    (void)f;
+    seagr_link_answer(&core.link, 0u);
+    send_status();
+}
+
+/* CONFIG_GET: one value, or NACK for an unknown key or index. */
+static void on_config_get(const seagr_frame_t *f)
+{
+    seagr_config_get_msg_t g;
+    int16_t value = 0;
+    if (seagr_config_get_unpack(f->payload, f->len, &g)) {
+        uint8_t reason = seagr_config_get(&core.cfg, g.key, g.index, &value);
+        seagr_link_answer(&core.link, reason);
+        if (reason == 0u) {
+            send_config(g.key, g.index);
+        }
+    }
+}
+
+/* CONFIG_DEFAULTS: while CONFIG_SAVE writes, defaults would leave RAM and EEPROM disagreeing about config_default. */
+static void on_config_defaults(const seagr_frame_t *f)
+{
+    (void)f;
+    uint8_t reason = core.saving ? (uint8_t)SEAGR_NACK_REASON_WRONG_STATE : motion_config_refusal();
+    seagr_link_answer(&core.link, reason);
+    if (reason == 0u) {
+        seagr_config_defaults(&core.cfg);
+        core.config_default = 1;
+        core.rest_pending = 1;
+    }
+}
+
+/* What the host may send and who runs it (in flash); each handler answers and checks the state it needs. */
+typedef struct {
+    uint8_t msg_id;
+    void (*run)(const seagr_frame_t *f);
+} handler_t;
+
+static const handler_t HANDLERS[] SEAGR_ROM = {
+    {SEAGR_MSG_HELLO_REQ, on_hello_req},
+    {SEAGR_MSG_HEARTBEAT, on_heartbeat},
+    {SEAGR_MSG_GREET, on_greet},
+    {SEAGR_MSG_STATUS_REQ, on_status_req},
+    {SEAGR_MSG_CONFIG_GET, on_config_get},
+    {SEAGR_MSG_CONFIG_SET, on_config_set},
+    {SEAGR_MSG_CONFIG_SAVE, on_config_save},
+    {SEAGR_MSG_CONFIG_DEFAULTS, on_config_defaults},
+    {SEAGR_MSG_STOP, on_stop},
+    {SEAGR_MSG_RESUME, on_resume},
+};
+
+/* Validate the frame in core.link.frame (duplicate, known, from the host, its length), then run its handler. */
 static void dispatch(void)
 {
     seagr_link_t *l = &core.link;
@@ -478,69 +561,15 @@ static void dispatch(void)
         seagr_link_answer(l, SEAGR_NACK_REASON_BAD_LENGTH);
         return;
     }
-    switch (f->msg_id) {
-    case SEAGR_MSG_HELLO_REQ:
-        seagr_link_answer(l, 0u);
-        seagr_link_forget(l);
-        send_hello();
-        break;
-    case SEAGR_MSG_HEARTBEAT:
-        seagr_link_answer(l, 0u);
-        break;
-    case SEAGR_MSG_GREET: {
-        seagr_greet_msg_t g;
-        if (seagr_greet_unpack(f->payload, f->len, &g)) {
-            on_greet(&g);
+    for (uint8_t i = 0; i < sizeof HANDLERS / sizeof HANDLERS[0]; i++) {
+        handler_t h;
+        seagr_rom_copy(&h, &HANDLERS[i], sizeof h);
+        if (h.msg_id == f->msg_id) {
+            h.run(f);
+            return;
         }
-        break;
     }
-    case SEAGR_MSG_STATUS_REQ:
-        seagr_link_answer(l, 0u);
-        send_status();
-        break;
-    case SEAGR_MSG_CONFIG_GET: {
-        seagr_config_get_msg_t g;
-        int16_t value = 0;
-        if (seagr_config_get_unpack(f->payload, f->len, &g)) {
-            uint8_t reason = seagr_config_get(&core.cfg, g.key, g.index, &value);
-            seagr_link_answer(l, reason);
-            if (reason == 0u) {
-                send_config(g.key, g.index);
-            }
-        }
-        break;
-    }
-    case SEAGR_MSG_CONFIG_SET: {
-        seagr_config_set_msg_t c;
-        if (seagr_config_set_unpack(f->payload, f->len, &c)) {
-            on_config_set(&c);
-        }
-        break;
-    }
-    case SEAGR_MSG_CONFIG_SAVE:
-        on_config_save();
-        break;
-    case SEAGR_MSG_CONFIG_DEFAULTS: {
-        /* while CONFIG_SAVE writes, defaults would leave RAM and EEPROM disagreeing about config_default */
-        uint8_t reason = core.saving ? (uint8_t)SEAGR_NACK_REASON_WRONG_STATE : motion_config_refusal();
-        seagr_link_answer(l, reason);
-        if (reason == 0u) {
-            seagr_config_defaults(&core.cfg);
-            core.config_default = 1;
-            core.rest_pending = 1;
-        }
-        break;
-    }
-    case SEAGR_MSG_STOP:
-        on_stop();
-        break;
-    case SEAGR_MSG_RESUME:
-        on_resume();
-        break;
-    default:
-        seagr_link_answer(l, SEAGR_NACK_REASON_UNKNOWN_MSG);
-        break;
-    }
+    seagr_link_answer(l, SEAGR_NACK_REASON_UNKNOWN_MSG);
 }
 
 /* Write the pending image into the slot not in force, one byte per tick, only the bytes that differ,
