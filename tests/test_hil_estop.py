@@ -117,10 +117,10 @@ def test_visitor_inside_at_boot_is_not_greeted_on_the_avr():
 
 def config_for(k: int) -> dict:
     """The configuration of save k: three values that differ from save k - 1's and k - 2's."""
-    return {(K.D_MIN_MM, 0): 600 + k, (K.DWELL_MS, 0): 350 + 3 * k, (K.SERVO_MAX_US, S.BASE): 2100 + 7 * k}
+    return {(K.D_MIN_MM, 0): 600 + k, (K.DWELL_MS, 0): 350 + 3 * k, (K.SERVO_MAX_US, S.BASE): 2100 + 5 * k}
 
 
-SLOW = 0.01  # simulated time per wall-clock time in the reset test: 1 ms of wall clock is 10 us on the board
+SLOW = 0.1  # simulated time per wall-clock time in the reset test: 1 ms of wall clock is 100 us on the board
 
 
 def read_config(c: RawClient, keys, seq: int) -> dict:
@@ -130,12 +130,13 @@ def read_config(c: RawClient, keys, seq: int) -> dict:
 
 def test_reset_during_config_save_on_the_avr_leaves_old_or_new():
     """Save a changed configuration and close the port (the Uno resets and is held until it opens again) at
-    22 points from 0 to 3 ms of the board's time after CONFIG_SAVE left the host (its frame takes 0.5 ms on
-    the wire; simavr writes an EEPROM byte in one loop pass, so this save of 7 changed bytes lasts about
-    0.6 ms; the board runs at 1/100 of real time here). After each reset the board boots on the old or the
-    new image, never on defaults."""
+    60 points, every 0.5 ms from 0 to 29.5 ms of the board's time after CONFIG_SAVE left the host (its frame takes 0.5 ms on
+    the wire; the harness programs an EEPROM byte in 3.4 ms as the chip does, so this save of about 7 changed
+    bytes lasts about 25 ms; the board runs at 1/10 of real time here). After each reset the board boots on
+    the old or the new image, never on defaults, also when the reset cut a byte's programming short (the
+    cell left erased)."""
     keys = list(config_for(0))
-    delays_ms = [k * 14 for k in range(22)]  # wall clock: 0 .. 2.9 ms of simulated time, plus the close
+    delays_ms = [k * 5 for k in range(60)]  # wall clock: 0 .. 29.5 ms of simulated time, plus the close
     outcomes = []
     with Simavr("0 distance 3500\n", speed=SLOW, label="eeprom-reset") as sim:
         with RawClient(sim.pty) as c:  # both slots hold save 0
@@ -171,8 +172,11 @@ def test_reset_during_config_save_on_the_avr_leaves_old_or_new():
             assert E.CONFIG_DEFAULTS not in kinds(events_of(c))
             assert got in (old, new)
             outcomes.append("new" if got == new else "old")
+        cut = sim.stats()["eeprom_writes_cut"]
     assert len(outcomes) == len(delays_ms) and "old" in outcomes and "new" in outcomes, outcomes
-    record("eeprom-reset", reset_points=len(outcomes), kept_old=outcomes.count("old"), got_new=outcomes.count("new"))
+    assert cut >= 20, f"only {cut} of the resets landed while a byte was being programmed"
+    record("eeprom-reset", reset_points=len(outcomes), kept_old=outcomes.count("old"), got_new=outcomes.count("new"),
+           bytes_cut=cut)
 
 
 def test_slew_limit_over_a_run_with_calibration_changes_on_the_avr():

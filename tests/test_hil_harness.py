@@ -7,8 +7,9 @@ import time
 
 import pytest
 
-from hil import AVR_DIR, SERVO_JITTER_US, SIMAVR, RawClient, Simavr, require_binaries
+from hil import AVR_DIR, SERVO_JITTER_US, SIMAVR, RawClient, Simavr, record, require_binaries
 from seagr import _protocol as P
+from seagr import frame
 
 
 def test_a_missing_elf_is_a_clear_error(tmp_path):
@@ -134,8 +135,10 @@ def test_trigger_pulse_is_at_least_10_us_and_led_blinks_while_host_is_offline():
 
 def test_config_saved_to_eeprom_survives_a_reset():
     """CONFIG_SET + CONFIG_SAVE write the ATmega328P's EEPROM through the HAL (one byte at a time, never
-    blocking); after a reset the board boots with the saved value and without the defaults event."""
-    with Simavr(speed=0.0, label="eeprom") as sim:
+    blocking); after a reset the board boots with the saved value and without the defaults event. The harness
+    programs a byte in 3.4 ms as the chip does (simavr alone: at once), so the save takes that long a byte and
+    the loop never waits on it."""
+    with Simavr(speed=0.0, trace_uart=True, label="eeprom") as sim:
         with RawClient(sim.pty) as c:
             c.wait_for(lambda m: isinstance(m, P.Event) and m.event == P.EventKind.CONFIG_DEFAULTS)  # blank EEPROM
             assert c.request(P.ConfigSet(P.ConfigKey.D_MIN_MM, 0, 620), 1, P.Config).value == 620
@@ -145,6 +148,7 @@ def test_config_saved_to_eeprom_survives_a_reset():
             assert isinstance(ans, P.Ack), ans
             status = c.request(P.StatusReq(), 3, P.Status)
             assert not status.flags & P.StatusFlag.CONFIG_DEFAULT
+        saved = sim.stats()
         time.sleep(0.1)
         with RawClient(sim.pty) as c:
             c.wait_for(lambda m: isinstance(m, P.Hello))
@@ -153,4 +157,14 @@ def test_config_saved_to_eeprom_survives_a_reset():
             assert P.EventKind.CONFIG_DEFAULTS not in [m.event for _, m in c.messages(P.Event)]
         m = sim.stats()
     assert m["resets"] == 1
-    assert m["loop_max_us"] <= 5000, "EEPROM writes blocked the loop"
+    written = saved["eeprom_writes"]
+    assert 0.9 * P.CONFIG_IMAGE_BYTES <= written <= P.CONFIG_IMAGE_BYTES, f"{written} bytes: a blank slot takes " \
+        "every byte of the image that is not 0xFF already"
+    save = next(u for u in sim.uart_frames("rx") if isinstance(u.decoded(), frame.Frame)
+                and u.decoded().msg_id == P.ConfigSave.ID)
+    ack = next(u for u in sim.uart_frames("tx") if u.start_us > save.end_us and isinstance(u.decoded(), frame.Frame)
+               and u.decoded().msg_id == P.Ack.ID and u.decoded().message().acked_seq == 2)
+    took_ms = (ack.start_us - save.end_us) / 1000
+    assert written * 3.4 <= took_ms <= written * 3.4 + 60, f"{written} bytes saved in {took_ms:.1f} ms"
+    record("eeprom-save", bytes_written=written, save_ms=round(took_ms, 1), loop_max_us=m["loop_max_us"])
+    assert m["loop_max_us"] < 3400, "the loop waited on the EEPROM (longer than one byte's programming)"

@@ -17,6 +17,7 @@
 #include <sim_cycle_timers.h> /* avr_cycle_timer_register_usec */
 #include <avr_ioport.h>      /* AVR_IOCTL_IOPORT_GETIRQ */
 #include <avr_uart.h>        /* AVR_IOCTL_UART_GETIRQ, UART_IRQ_*, flags */
+#include <avr_eeprom.h>      /* AVR_IOCTL_EEPROM_GET: the cells the EEPROM model writes */
 
 #include "sim_contract.h"    /* options, commands, scenario, pty, trace, stats: shared with seagr-fwsim */
 #include "sim_model.h"       /* the target and the HC-SR04 echo timing: shared with seagr-fwsim */
@@ -36,6 +37,16 @@
 #define PINB_ADDR 0x23
 #define PIND_ADDR 0x29
 #define TIFR1_ADDR 0x36         /* data-space address of TIFR1: write 1 to clear a flag */
+#define EECR_ADDR 0x3F          /* data-space addresses of the EEPROM's control, data and address registers */
+#define EEDR_ADDR 0x40
+#define EEARL_ADDR 0x41
+#define EEARH_ADDR 0x42
+#define EECR_EERE 0x01u
+#define EECR_EEPE 0x02u
+#define EECR_EEMPE 0x04u
+#define EECR_EERIE 0x08u
+#define EECR_EEPM 0x30u         /* programming mode: 0x00 erase and write, 0x10 erase only, 0x20 write only */
+#define EEPROM_BYTES 1024u
 /* A pin of the map as simavr names it: its port letter and bit. */
 #define PIN_PORT(on_portb) ((on_portb) ? 'B' : 'D')
 #define ESTOP_PORT PIN_PORT(SEAGR_PIN_ESTOP_ON_PORTB)  /* the e-stop loop, a normally-closed button to GND */
@@ -106,6 +117,12 @@ static double trig_min_us, trig_max_us;  /* TRIG pulse widths seen */
 
 /* The e-stop loop: closed = the button holds the pin at GND, open = the pull-up reads high. */
 static bool estop_closed = true;
+
+/* The EEPROM model (model_eeprom): simavr's cells, the byte being programmed and counts. */
+static uint8_t *eeprom_cells;
+static uint16_t eeprom_addr;     /* the byte being programmed */
+static uint8_t eeprom_value;     /* what it holds at the end */
+static uint64_t eeprom_writes, eeprom_cut;  /* bytes programmed; programming cut short by a reset */
 
 /* Servo recorder, in the order of enum seagr_servo; each channel's port and bit from the pin map (servo_pins). */
 static struct servo servos[SERVO_COUNT];
@@ -456,6 +473,8 @@ static void print_extra_stats(void)
     sim_stat("free_stack_painted_bytes", "%d", painted_free_bytes());
     sim_stat("trig_min_us", "%.1f", trig_min_us);
     sim_stat("trig_max_us", "%.1f", trig_max_us);
+    sim_stat("eeprom_writes", "%llu", (unsigned long long)eeprom_writes);
+    sim_stat("eeprom_writes_cut", "%llu", (unsigned long long)eeprom_cut);
     sim_stat("uart_tx_dropped", "%llu", (unsigned long long)uart_tx_dropped);
     sim_stat("estop_pin", "%d", (avr->data[SEAGR_PIN_ESTOP_ON_PORTB ? PINB_ADDR : PIND_ADDR] >> ESTOP_BIT) & 1);
     sim_stat("led_changes", "%llu", (unsigned long long)led_changes);
@@ -487,6 +506,9 @@ static void apply(const sim_command_t *c)
 /* Reset the AVR as the Uno's DTR line does when a client opens the port. */
 static void reset_avr(void)
 {
+    if (avr->data[EECR_ADDR] & EECR_EEPE) {
+        eeprom_cut++;  /* the cell stays erased: avr_reset drops the timer that would have written it */
+    }
     avr_reset(avr);
     paint_stack();
     uart_clear_flags();
@@ -649,6 +671,78 @@ static void fix_tifr1(void)
     avr->io[AVR_DATA_TO_IO(TIFR1_ADDR)].w.param = NULL;
 }
 
+/* The EEPROM as the ATmega328P programs it (simavr 1.6 writes a byte at once and clears EEPE at once): EEPE
+ * stays set while a byte is programmed, 3.4 ms for erase and write (1.8 ms for erase or write only); the cell
+ * is erased when programming starts and holds the new value only at the end, so a reset in between leaves it
+ * erased (0xFF); a read or another write while EEPE is set is ignored, as the datasheet says. */
+
+static avr_cycle_count_t eempe_expired(avr_t *a, avr_cycle_count_t when, void *param)
+{
+    (void)when; (void)param;
+    a->data[EECR_ADDR] &= (uint8_t)~EECR_EEMPE;  /* EEPE must follow EEMPE within four cycles */
+    return 0;
+}
+
+static avr_cycle_count_t eeprom_programmed(avr_t *a, avr_cycle_count_t when, void *param)
+{
+    (void)when; (void)param;
+    eeprom_cells[eeprom_addr] = eeprom_value;
+    a->data[EECR_ADDR] &= (uint8_t)~EECR_EEPE;
+    eeprom_writes++;
+    return 0;
+}
+
+/* EECR written: arm (EEMPE), program (EEPE within four cycles of EEMPE, while not busy), read (EERE). */
+static void eecr_written(avr_t *a, avr_io_addr_t addr, uint8_t v, void *param)
+{
+    (void)addr; (void)param;
+    uint8_t was = a->data[EECR_ADDR];
+    bool busy = (was & EECR_EEPE) != 0;
+    uint16_t cell = (uint16_t)((a->data[EEARL_ADDR] | (a->data[EEARH_ADDR] << 8)) & (EEPROM_BYTES - 1u));
+    if (v & EECR_EERIE) {
+        fprintf(stderr, NAME ": the firmware enabled the EEPROM-ready interrupt, which this model does not raise\n");
+        exit(2);
+    }
+    uint8_t now = (uint8_t)((v & (EECR_EEPM | EECR_EEMPE)) | (was & (EECR_EEPE | EECR_EEMPE)));
+    if (busy) {
+        now = (uint8_t)((now & ~EECR_EEPM) | (was & EECR_EEPM));  /* the mode cannot change while programming */
+    }
+    if ((v & EECR_EEMPE) && !(was & EECR_EEMPE)) {
+        avr_cycle_timer_register(a, 4, eempe_expired, NULL);
+    }
+    if ((v & EECR_EEPE) && (was & EECR_EEMPE) && !busy) {
+        uint8_t mode = now & EECR_EEPM;
+        eeprom_addr = cell;
+        eeprom_value = mode == 0x10u ? 0xFFu : mode == 0x20u ? (uint8_t)(eeprom_cells[cell] & a->data[EEDR_ADDR])
+                                                            : a->data[EEDR_ADDR];
+        if (mode != 0x20u) {
+            eeprom_cells[cell] = 0xFFu;  /* erased first */
+        }
+        now = (uint8_t)((now | EECR_EEPE) & ~EECR_EEMPE);
+        avr_cycle_timer_register_usec(a, mode == 0x00u ? 3400u : 1800u, eeprom_programmed, NULL);
+    } else if ((v & EECR_EERE) && !busy) {
+        a->data[EEDR_ADDR] = eeprom_cells[cell];
+    }
+    a->data[EECR_ADDR] = now;
+}
+
+/* Replace simavr's EECR write handler by the model above (unless SEAGR_SIMAVR_STOCK_EEPROM is set). */
+static void model_eeprom(void)
+{
+    if (getenv("SEAGR_SIMAVR_STOCK_EEPROM")) {
+        return;
+    }
+    avr_eeprom_desc_t desc = { .ee = NULL, .offset = 0, .size = 0 };
+    avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &desc);  /* simavr 1.6 answers -1 but points desc.ee at the cells */
+    if (desc.ee == NULL) {
+        fprintf(stderr, NAME ": simavr gave no EEPROM for this mcu\n");
+        exit(2);
+    }
+    eeprom_cells = desc.ee;
+    avr->io[AVR_DATA_TO_IO(EECR_ADDR)].w.c = eecr_written;
+    avr->io[AVR_DATA_TO_IO(EECR_ADDR)].w.param = NULL;
+}
+
 /* Load the ELF into a fresh ATmega328P and hook up the sonar, servos, UART and probes. */
 static void make_avr(void)
 {
@@ -674,6 +768,7 @@ static void make_avr(void)
     avr->sleep = no_sleep;
     avr->log = 0;
     fix_tifr1();
+    model_eeprom();
     bss_end = SRAM_START + fw.datasize + fw.bsssize;
     paint_stack();
 
