@@ -82,6 +82,7 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.greetings_this_visit = 0
         self.latched = False  # the firmware's STOP latch, followed from its events
         self.loop_open = False  # the e-stop loop as this test set it
+        self.loop_changes: list[tuple[int, bool]] = [(0, False)]  # (sim us, open) each time this test set it
         self.estop = False      # the firmware's e-stop latch, followed from its events
         self.estop_since_us = 0
         self.slew_history: list[tuple[int, int]] = [(0, self.cfg[(K.SLEW_US_PER_FRAME, 0)])]
@@ -202,14 +203,21 @@ class FirmwareMachine(RuleBasedStateMachine):
         """The e-stop loop opens for a while (sometimes shorter than its debounce), then closes again."""
         if not enabled:
             self.deliver(encode_message(P.ConfigSet(K.ESTOP_ENABLED, 0, 0), 77))
-        self.loop_open = True
-        self.sim.estop(False)
+        self.set_loop(True)
         self.settle(open_ms)  # exactly open_ms (a heartbeat's delivery alone takes 13 ms)
-        self.loop_open = False
-        self.sim.estop(True)
+        self.set_loop(False)
         self.advance(closed_ms, True)
         if not enabled:
             self.deliver(encode_message(P.ConfigSet(K.ESTOP_ENABLED, 0, 1), 78))
+
+    def set_loop(self, open_: bool) -> None:
+        self.loop_open = open_
+        self.loop_changes.append((self.sim.now_us, open_))
+        self.sim.estop(not open_)
+
+    def loop_open_at(self, t_us: int) -> bool:
+        """The loop as this test had set it at t_us (an event is read up to a slice after it happened)."""
+        return next(open_ for since, open_ in reversed(self.loop_changes) if since <= t_us)
 
     @rule(slew=st.sampled_from([5, 20, 60, 150, 2000]))
     def set_slew(self, slew):
@@ -371,7 +379,7 @@ class FirmwareMachine(RuleBasedStateMachine):
                     self.estop, self.estop_since_us = True, self.event_us(m)
                     assert m.gate_state == G.STOPPED
                 elif m.event == E.ESTOP_RELEASED:
-                    assert self.estop and not (self.loop_open and self.cfg[(K.ESTOP_ENABLED, 0)])
+                    assert self.estop and not (self.loop_open_at(self.event_us(m)) and self.cfg[(K.ESTOP_ENABLED, 0)])
                     self.estop = False
                     assert m.gate_state == (G.STOPPED if self.latched else G.IDLE)
                 elif m.event == E.TOO_CLOSE and m.gate_state != G.TOO_CLOSE:
