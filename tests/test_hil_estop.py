@@ -130,11 +130,11 @@ def read_config(c: RawClient, keys, seq: int) -> dict:
 
 def test_reset_during_config_save_on_the_avr_leaves_old_or_new():
     """Save a changed configuration and close the port (the Uno resets and is held until it opens again) at
-    60 points, every 0.5 ms from 0 to 29.5 ms of the board's time after CONFIG_SAVE left the host (its frame takes 0.5 ms on
-    the wire; the harness programs an EEPROM byte in 3.4 ms as the chip does, so this save of about 7 changed
-    bytes lasts about 25 ms; the board runs at 1/10 of real time here). After each reset the board boots on
-    the old or the new image, never on defaults, also when the reset cut a byte's programming short (the
-    cell left erased)."""
+    60 points, every 0.5 ms from 0 to 29.5 ms of the board's time after CONFIG_SAVE left the host (its frame
+    takes 0.5 ms on the wire; the harness programs an EEPROM byte in 3.4 ms as the chip does, so this save of
+    about 6 changed bytes lasts about 20 ms; the board runs at 1/10 of real time here). After each reset the
+    board boots on the old or the new image, never on defaults, also when the reset cut a byte's programming
+    short (the cell left erased)."""
     keys = list(config_for(0))
     delays_ms = [k * 5 for k in range(60)]  # wall clock: 0 .. 29.5 ms of simulated time, plus the close
     outcomes = []

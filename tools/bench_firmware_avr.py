@@ -82,6 +82,13 @@ def main() -> int:
         target = 2 * WIRE_MS + 1
         print(f"  GREET->ACK            median {statistics.median(rtt):.2f} ms, worst {max(rtt):.2f} ms on the "
               f"simulated wire; wire time {WIRE_MS:.2f} ms (target <= {target:.2f})  {verdict(max(rtt) <= target)}")
+    for r in rows:
+        if r.get("label") == "eeprom-save" and "save_ms" in r:
+            print(f"  EEPROM save           {r['bytes_written']:.0f} B into a blank slot in {r['save_ms']:.1f} ms "
+                  f"(3.4 ms a byte), longest loop meanwhile {r['loop_max_us']:.0f} us")
+        if r.get("label") == "eeprom-reset" and "reset_points" in r:
+            print(f"  resets during a save  {r['reset_points']} (every 0.5 ms): {r['kept_old']} booted on the old image, "
+                  f"{r['got_new']} on the new, {r['bytes_cut']:.0f} cut a byte mid-programming, none on defaults")
     print(f"  HIL suite             {'passed' if suite.returncode == 0 else 'FAILED (see above)'}")
     return 0
 
