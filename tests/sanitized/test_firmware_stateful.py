@@ -81,8 +81,7 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.gate = G.IDLE
         self.greetings_this_visit = 0
         self.latched = False  # the firmware's STOP latch, followed from its events
-        self.loop_open = False  # the e-stop loop as this test set it
-        self.loop_changes: list[tuple[int, bool]] = [(0, False)]  # (sim us, open) each time this test set it
+        self.loop_changes: list[tuple[int, bool]] = [(0, False)]  # (sim us, open): the e-stop loop as this test set it
         self.estop = False      # the firmware's e-stop latch, followed from its events
         self.estop_since_us = 0
         self.slew_history: list[tuple[int, int]] = [(0, self.cfg[(K.SLEW_US_PER_FRAME, 0)])]
@@ -210,8 +209,11 @@ class FirmwareMachine(RuleBasedStateMachine):
         if not enabled:
             self.deliver(encode_message(P.ConfigSet(K.ESTOP_ENABLED, 0, 1), 78))
 
+    @property
+    def loop_open(self) -> bool:
+        return self.loop_changes[-1][1]
+
     def set_loop(self, open_: bool) -> None:
-        self.loop_open = open_
         self.loop_changes.append((self.sim.now_us, open_))
         self.sim.estop(not open_)
 

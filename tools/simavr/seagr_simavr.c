@@ -45,7 +45,10 @@
 #define EECR_EEPE 0x02u
 #define EECR_EEMPE 0x04u
 #define EECR_EERIE 0x08u
-#define EECR_EEPM 0x30u         /* programming mode: 0x00 erase and write, 0x10 erase only, 0x20 write only */
+#define EECR_EEPM 0x30u         /* the programming mode bits: */
+#define EEPM_ERASE_WRITE 0x00u  /* erase and write, 3.4 ms */
+#define EEPM_ERASE_ONLY 0x10u   /* 1.8 ms */
+#define EEPM_WRITE_ONLY 0x20u   /* 1.8 ms: can only clear bits */
 #define EEPROM_BYTES 1024u
 /* A pin of the map as simavr names it: its port letter and bit. */
 #define PIN_PORT(on_portb) ((on_portb) ? 'B' : 'D')
@@ -712,14 +715,16 @@ static void eecr_written(avr_t *a, avr_io_addr_t addr, uint8_t v, void *param)
     }
     if ((v & EECR_EEPE) && (was & EECR_EEMPE) && !busy) {
         uint8_t mode = now & EECR_EEPM;
+        uint8_t data = a->data[EEDR_ADDR];
         eeprom_addr = cell;
-        eeprom_value = mode == 0x10u ? 0xFFu : mode == 0x20u ? (uint8_t)(eeprom_cells[cell] & a->data[EEDR_ADDR])
-                                                            : a->data[EEDR_ADDR];
-        if (mode != 0x20u) {
+        if (mode == EEPM_WRITE_ONLY) {
+            eeprom_value = (uint8_t)(eeprom_cells[cell] & data);
+        } else {
+            eeprom_value = mode == EEPM_ERASE_ONLY ? 0xFFu : data;
             eeprom_cells[cell] = 0xFFu;  /* erased first */
         }
         now = (uint8_t)((now | EECR_EEPE) & ~EECR_EEMPE);
-        avr_cycle_timer_register_usec(a, mode == 0x00u ? 3400u : 1800u, eeprom_programmed, NULL);
+        avr_cycle_timer_register_usec(a, mode == EEPM_ERASE_WRITE ? 3400u : 1800u, eeprom_programmed, NULL);
     } else if ((v & EECR_EERE) && !busy) {
         a->data[EEDR_ADDR] = eeprom_cells[cell];
     }
