@@ -10,7 +10,8 @@ collect_ignore = [] if os.environ.get("SEAGR_SANITIZED") == "1" else ["sanitized
 def frames(tmp_path):
     """A folder with one empty-room JPEG: run needs a source; no badge, no face."""
     import cv2
-    from seagr.scene import background
+
+    from seagr.sim.scene import background
     folder = tmp_path / "frames"
     folder.mkdir()
     cv2.imwrite(str(folder / "f0001.jpg"), background())

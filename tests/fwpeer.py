@@ -1,4 +1,4 @@
-"""A scripted firmware-side peer on a real pty (os.openpty) that speaks the link protocol with seagr.frame, for link tests."""
+"""A scripted firmware-side peer on a real pty (os.openpty) that speaks the link protocol with seagr.board.frame, for link tests."""
 from __future__ import annotations
 
 import os
@@ -8,7 +8,7 @@ import time
 import tty
 
 from seagr import _protocol as P
-from seagr import frame
+from seagr.board import frame
 
 
 class FirmwarePeer:

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from seagr import _protocol as P
-from seagr.frame import Decoder, Frame, encode_message
+from seagr.board.frame import Decoder, Frame, encode_message
 
 # SEAGR_NATIVE_DIR points the tests at another build (e.g. a deliberately broken core, to see them fail).
 NATIVE = Path(os.environ.get("SEAGR_NATIVE_DIR", Path(__file__).resolve().parent.parent / "build" / "native"))

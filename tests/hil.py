@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from seagr import _protocol as P
-from seagr import frame
+from seagr.board import frame
 
 ROOT = Path(__file__).resolve().parents[1]
 AVR_DIR = ROOT / "build" / "avr"

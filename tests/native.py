@@ -5,7 +5,7 @@ import ctypes
 from pathlib import Path
 
 from seagr import _protocol as P
-from seagr.frame import Frame, RxError
+from seagr.board.frame import Frame, RxError
 
 NATIVE = Path(__file__).resolve().parent.parent / "build" / "native"
 

@@ -2,7 +2,7 @@
 import pytest
 
 from seagr import _protocol as P
-from seagr.affect import affect, from_q15, to_q15
+from seagr.greeting.affect import affect, from_q15, to_q15
 
 
 @pytest.mark.parametrize("category,scale,tone", [

@@ -4,11 +4,11 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from hostproc import Host, host
+
 from seagr import _protocol as P
-from seagr.link import Link
-from seagr.simulator import Simulator, exists
+from seagr.board.link import Link
+from seagr.sim.simulator import Simulator, exists
 
 pytestmark = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
 NOT_SAVED = "NOT SAVED: these values last only until the next port open"

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from seagr.simulator import Simulator, exists
+from seagr.sim.simulator import Simulator, exists
 
 ROOT = Path(__file__).resolve().parents[1]
 HOST = Path(sys.executable).parent / "seagr-host"
@@ -23,7 +23,8 @@ def host(*args, timeout=120, cwd=ROOT):
 def video_folder(tmp_path):
     """A folder with one frame of the demo scene as a JPEG."""
     import cv2
-    from seagr.scene import demo_scene
+
+    from seagr.sim.scene import demo_scene
     folder = tmp_path / "frames"
     folder.mkdir()
     cv2.imwrite(str(folder / "f0001.jpg"), demo_scene().render(3000))
@@ -129,8 +130,9 @@ def test_demo_short_greets_and_writes_the_timeline(tmp_path):
 @needs_fwsim
 def test_run_greets_from_a_video_against_the_simulator(tmp_path):
     import cv2
-    from seagr.interaction_log import read_log
-    from seagr.scene import short_scene
+
+    from seagr.records.log import read_log
+    from seagr.sim.scene import short_scene
     scene = short_scene()
     scenario, registry = scene.write(tmp_path)
     video = tmp_path / "walk.avi"
@@ -173,7 +175,7 @@ def test_an_unknown_option_gets_did_you_mean_with_the_subcommands_usage():
 
 @needs_fwsim
 def test_sim_scenario_is_relative_to_the_current_folder(tmp_path):
-    from seagr.link import Link
+    from seagr.board.link import Link
     (tmp_path / "booth_scene.txt").write_text("0 distance 1500\n300 quit\n", encoding="utf-8")
     p = host("sim", "--scenario", "missing.txt", cwd=tmp_path)
     assert p.returncode == 2 and f"missing.txt: no such file (looked for {tmp_path / 'missing.txt'})" in p.stderr
@@ -194,6 +196,7 @@ def test_sim_scenario_is_relative_to_the_current_folder(tmp_path):
 
 def test_a_build_older_than_its_sources_is_said(tmp_path):
     import os
+
     from seagr.paths import stale_note
     src = tmp_path / "src"
     src.mkdir()

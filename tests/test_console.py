@@ -13,12 +13,13 @@ from pathlib import Path
 import pytest
 
 from seagr import _protocol as P
-from seagr.interaction_log import InteractionLog
-from seagr.link import Link
-from seagr.orchestrator import Settings
-from seagr.runtime import load_inputs, wait_until
-from seagr.session import Session
-from seagr.simulator import Simulator, exists
+from seagr.board.link import Link
+from seagr.records.log import InteractionLog
+from polling import wait_until
+from seagr.session.inputs import load_inputs
+from seagr.session.session import Session
+from seagr.session.settings import Settings
+from seagr.sim.simulator import Simulator, exists
 
 pytest.importorskip("starlette", reason="the console's web stack is not installed (make setup)")
 from seagr.console.options import hooks_from, parse_address  # noqa: E402
@@ -33,7 +34,8 @@ class Live:
     """A session on the simulator with a console, run on a thread (no keys, no control socket)."""
 
     def __init__(self, tmp: Path, console: Console, scene=None, trace: bool = False) -> None:
-        from seagr.orchestrator import LatestFrame, Perception
+        from seagr.session.camera import LatestFrame
+        from seagr.session.perceiver import Perception
         self.console = console
         scenario, registry = (None, None)
         if scene is not None:
@@ -153,9 +155,10 @@ def test_the_guard_refuses_without_token_cross_site_and_without_csrf(tmp_path):
 def test_loopback_console_refuses_a_rebound_host_name_and_writes_no_token(tmp_path):
     import re
 
-    from seagr.console.app import Page
     from starlette.responses import PlainTextResponse
     from starlette.routing import Route
+
+    from seagr.console.app import Page
     console = Console("127.0.0.1", 0)
     extra = tmp_path / "venue.html"
     extra.write_text('<html><meta name="csrf-token" content="{{csrf}}"><nav>{{nav}}</nav>venue page</html>')
@@ -247,7 +250,8 @@ def head_pulses(sim: Simulator, since: int) -> list[int]:
 @needs_fwsim
 def test_the_page_follows_a_scene_live_stops_the_board_and_jogs_a_joint(tmp_path, browser):
     from selenium.webdriver.support.ui import Select
-    from seagr.scene import short_scene
+
+    from seagr.sim.scene import short_scene
     console = Console("127.0.0.1", 0)
     live = Live(tmp_path, console, scene=short_scene(), trace=True)
     try:
@@ -374,9 +378,10 @@ def test_faces_without_consent_are_blurred_and_frames_are_encoded_only_while_wat
 
     import cv2
     import numpy as np
+
     from seagr.console.preview import FrameTap, render
-    from seagr.orchestrator import LatestFrame
-    from seagr.scene import demo_scene
+    from seagr.session.camera import LatestFrame
+    from seagr.sim.scene import demo_scene
     frame = demo_scene().render(13500)  # the second visitor (no consent to face analysis) at 1.4 m
     declined = tracked(frame, consent=False)
     faces, badges, age_s = declined.faces_now()
@@ -435,7 +440,8 @@ def test_run_console_serves_the_session_and_its_stop_reaches_the_board(tmp_path)
 
     import cv2
     from hostproc import Host
-    from seagr.scene import background
+
+    from seagr.sim.scene import background
     folder = tmp_path / "frames"
     folder.mkdir()
     cv2.imwrite(str(folder / "f0001.jpg"), background())
@@ -507,7 +513,7 @@ def test_the_state_folds_the_record_stream_and_starts_the_counters_again_each_da
 
 @needs_fwsim
 def test_preview_off_serves_no_picture_at_all(tmp_path):
-    from seagr.scene import short_scene
+    from seagr.sim.scene import short_scene
     console = Console("127.0.0.1", 0, preview=False)
     live = Live(tmp_path, console, scene=short_scene())
     try:
@@ -558,7 +564,7 @@ def test_demo_console_serves_while_the_scene_runs(tmp_path):
 @needs_fwsim
 def test_stop_answers_while_every_preview_thread_waits_for_a_frame(tmp_path):
     """Sixty browsers wait on a camera that gives no frame (each holds a wait of 3 s): STOP still answers before any of them."""
-    from seagr.orchestrator import LatestFrame
+    from seagr.session.camera import LatestFrame
     stalled = threading.Event()
 
     def camera():

@@ -6,8 +6,8 @@ import json
 import pytest
 
 from seagr import _protocol as P
-from seagr.culture import Catalogue, CatalogueError, load_catalogue, parse_gesture
-from seagr.registry import Attendee
+from seagr.greeting.culture import Catalogue, CatalogueError, load_catalogue, parse_gesture
+from seagr.greeting.registry import Attendee
 
 
 def person(nat, lang=None, pref=None, consent=False):
@@ -104,7 +104,8 @@ def test_bad_user_catalogue_names_file_entry_and_field(tmp_path):
         load_catalogue([broken])
 
 
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -127,7 +128,7 @@ def test_any_user_catalogue_extends_or_is_refused_clearly(tmp_path, value):
 def test_the_readme_venue_example_loads_and_does_what_it_says():
     from pathlib import Path
 
-    from seagr.culture import load_catalogue
+    from seagr.greeting.culture import load_catalogue
     root = Path(__file__).resolve().parents[1]
     example = root / "docs" / "examples" / "venue.toml"
     readme = (root / "README.md").read_text(encoding="utf-8")

@@ -4,10 +4,10 @@ from __future__ import annotations
 import time
 
 import pytest
-
 from hostproc import Host, host
+
 from seagr import _protocol as P
-from seagr.simulator import Simulator, exists
+from seagr.sim.simulator import Simulator, exists
 
 pytestmark = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
 
@@ -95,6 +95,7 @@ def test_on_a_terminal_the_operator_says_which_servo_did_not_move():
 
 def test_the_readme_shows_the_same_led_legend():
     from pathlib import Path
+
     from seagr.commands.doctor import LED_LEGEND
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
     rows = [line.strip("|").split("|") for line in readme.splitlines() if line.startswith("| ")]

@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 import pytest
-
 from fwsim import CONFIG_IMAGE_BYTES, EEPROM_WRITE_US, Sim
+
 from seagr import _protocol as P
 
 K = P.ConfigKey
@@ -112,7 +112,7 @@ def test_eeprom_corruption_recovered(sim, damage):
         sim.eeprom_poke(base + 1, sim.eeprom(base + 1) ^ 1)  # an image written by another layout
     else:
         # a CRC-valid image holding a value out of range (d_min = 0) is refused too
-        from seagr.frame import crc16
+        from seagr.board.frame import crc16
         image = bytearray(sim.eeprom(base + a) for a in range(CONFIG_IMAGE_BYTES))
         h = P.EEPROM_HEADER_BYTES
         image[h:h + 2] = (0).to_bytes(2, "little")

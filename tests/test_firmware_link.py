@@ -2,12 +2,11 @@
 from __future__ import annotations
 
 import pytest
-
-from fwsim import Sim
-from seagr import _protocol as P
 from cobs import cobs
+from fwsim import Sim
 
-from seagr.frame import crc16, encode
+from seagr import _protocol as P
+from seagr.board.frame import crc16, encode
 
 R = P.NackReason
 GREET_OK = dict(culture_id=0, gesture=0, alpha_q15=32768, beta_q15=32768, tone=0)

@@ -4,10 +4,10 @@ from __future__ import annotations
 import random
 
 import pytest
-
 from fwsim import EEPROM_WRITE_US, FRAME_US, Sim
+
 from seagr import _protocol as P
-from seagr.frame import encode_message
+from seagr.board.frame import encode_message
 
 G = P.GateState
 E = P.EventKind
@@ -579,7 +579,7 @@ def test_bytes_written_per_save():
 
 
 def test_firmware_1_0_image_is_read_when_no_slot_is_valid(sim):
-    from seagr.frame import crc16
+    from seagr.board.frame import crc16
     data = bytearray()
     values = {K.D_MIN_MM: 650, K.D_MAX_MM: 2500, K.DWELL_MS: 300, K.HYSTERESIS_MM: 150, K.LEAVE_MS: 1000,
               K.HOST_TIMEOUT_MS: 1500}
@@ -747,7 +747,8 @@ def older_image(n_keys: int, values: dict, seq: int = 1, layout: int | None = No
     import json
     import tomllib
     from pathlib import Path
-    from seagr.frame import crc16
+
+    from seagr.board.frame import crc16
     keys = tomllib.loads((Path(__file__).resolve().parent.parent / "protocol" / "seagr.toml").read_text())["config"][:n_keys]
     if layout is None:
         text = json.dumps([[c["name"], c["id"], c["type"], bool(c.get("per_servo"))] for c in keys], separators=(",", ":"))

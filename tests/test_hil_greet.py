@@ -4,11 +4,11 @@ from __future__ import annotations
 import statistics
 
 import pytest
-
 from hil import NEUTRAL_US, SERVO_JITTER_US, Simavr, excursion, motion_span, record
+
 from seagr import _protocol as P
-from seagr import frame
-from seagr.link import Link
+from seagr.board import frame
+from seagr.board.link import Link
 
 US_PER_DEG = P.CONFIG_SPECS[P.ConfigKey.SERVO_US_PER_10DEG].default[0] / 10  # default calibration
 S = P.Servo

@@ -6,10 +6,10 @@ import subprocess
 import time
 
 import pytest
-
 from hil import AVR_DIR, SERVO_JITTER_US, SIMAVR, RawClient, Simavr, record, require_binaries
+
 from seagr import _protocol as P
-from seagr import frame
+from seagr.board import frame
 
 
 def test_a_missing_elf_is_a_clear_error(tmp_path):

@@ -6,11 +6,11 @@ import time
 from collections import Counter
 
 from cobs import cobs
-
 from hil import NEUTRAL_US, SERVO_JITTER_US, RawClient, Simavr
+
 from seagr import _protocol as P
-from seagr import frame
-from seagr.link import Link
+from seagr.board import frame
+from seagr.board.link import Link
 
 JOINTS = (P.Servo.HEAD, P.Servo.TORSO, P.Servo.LEFT_SHOULDER, P.Servo.RIGHT_SHOULDER, P.Servo.RIGHT_ELBOW)
 

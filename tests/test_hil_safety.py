@@ -5,10 +5,10 @@ import statistics
 import time
 
 import pytest
-
 from hil import NEUTRAL_US, SERVO_JITTER_US, RawClient, Simavr, excursion, motion_span, onset, record
+
 from seagr import _protocol as P
-from seagr.link import Link
+from seagr.board.link import Link
 
 S = P.Servo
 E = P.EventKind

@@ -7,7 +7,7 @@ import time
 import pytest
 
 from seagr.cli import main
-from seagr.registry import Registry
+from seagr.greeting.registry import Registry
 
 HEADER = "badge_id,name,nationality,preferred_language,greeting_preference,face_analysis_consent\n"
 
@@ -208,8 +208,8 @@ def test_an_eventbrite_export_maps_its_columns(tmp_path):
 
 
 def test_run_starts_with_the_good_rows_and_strict_refuses(tmp_path):
-    from seagr.orchestrator import Settings
-    from seagr.runtime import load_inputs
+    from seagr.session.inputs import load_inputs
+    from seagr.session.settings import Settings
     p = write(tmp_path, "mixed.csv", HEADER + "A1,a,JP,,,yes\nA2,b,Narnia,,,\nA3,c,FR,,,no\n")
     inputs = load_inputs(str(p), [], Settings(), strict=False)
     assert not inputs.problems and len(inputs.registry) == 2 and inputs.bad_rows == 1

@@ -5,13 +5,13 @@ import os
 import time
 
 import pytest
-
 from fwpeer import FirmwarePeer
+
 from seagr import _protocol as P
-from seagr import frame
-from seagr.link import Link, LinkDown, NackError, PortDown, SchemaMismatch
-from seagr.runtime import wait_until
-from seagr.simulator import Simulator, exists
+from seagr.board import frame
+from seagr.board.link import Link, LinkDown, NackError, PortDown, SchemaMismatch
+from polling import wait_until
+from seagr.sim.simulator import Simulator, exists
 
 
 def next_of_kind(link: Link, kind: str, timeout_s: float):
@@ -312,7 +312,7 @@ def test_a_lost_board_is_said_and_so_is_its_return(tmp_path):
 
 
 def test_a_board_back_with_another_schema_is_retried_and_refused_loudly(tmp_path, monkeypatch):
-    import seagr.link as link_module
+    import seagr.board.link as link_module
     monkeypatch.setattr(link_module, "MISMATCH_RETRY_MS", 300)
     port = tmp_path / "ttySEAGR"
     peer = FirmwarePeer()

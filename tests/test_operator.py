@@ -12,13 +12,16 @@ import time
 from pathlib import Path
 
 import pytest
-
 from hostproc import Host, host
+
 from seagr import _protocol as P
-from seagr import control, ports
-from seagr.interaction_log import read_log
-from seagr.link import Link
-from seagr.simulator import Simulator, exists
+from seagr.board import ports
+from seagr.board.link import Link
+from seagr.records.log import read_log
+from seagr.session import control
+from seagr.session.keys import KeyReader
+from seagr.session.operator import Operator
+from seagr.sim.simulator import Simulator, exists
 
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
 
@@ -244,6 +247,7 @@ def test_likely_boards_are_marked_and_auto_picks_the_only_one():
 
 def test_port_problems_are_worded_once():
     import errno
+
     import serial
     denied = serial.SerialException(errno.EACCES, "could not open port /dev/ttyACM0: [Errno 13] Permission denied: '/dev/ttyACM0'")
     assert str(ports.open_error("/dev/ttyACM0", denied)) == (
@@ -386,11 +390,11 @@ class FaultyLink(Link):
 def test_a_bug_behind_stop_is_said_and_the_socket_and_keys_keep_working():
     import threading
     said: list[str] = []
-    operator = control.Operator(FaultyLink("/dev/null-seagr"), threading.Event(), said.append)
+    operator = Operator(FaultyLink("/dev/null-seagr"), threading.Event(), said.append)
     server = control.ControlServer("/dev/null-seagr", operator)
     master, slave = os.openpty()
     stream = os.fdopen(slave, "r")
-    keys = control.KeyReader(operator, stream)
+    keys = KeyReader(operator, stream)
     try:
         answer = control._ask(server.path, "stop")
         assert answer.startswith("error: RuntimeError: a bug below the operator"), answer

@@ -6,16 +6,19 @@ import threading
 import time
 
 import pytest
-
 from fwpeer import FirmwarePeer
+
 from seagr import _protocol as P
-from seagr.culture import Catalogue
-from seagr.interaction_log import InteractionLog, read_log
-from seagr.link import Link
-from seagr.orchestrator import LatestFrame, Orchestrator, Perception, Settings
-from seagr.registry import Registry
-from seagr.scene import Scene, Visitor, Walk
-from seagr.simulator import Simulator, exists
+from seagr.board.link import Link
+from seagr.greeting.culture import Catalogue
+from seagr.greeting.registry import Registry
+from seagr.records.log import InteractionLog, read_log
+from seagr.session.camera import LatestFrame
+from seagr.session.orchestrator import Orchestrator
+from seagr.session.perceiver import Perception
+from seagr.session.settings import Settings
+from seagr.sim.scene import Scene, Visitor, Walk
+from seagr.sim.simulator import Simulator, exists
 from seagr.speech import Speaker
 
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
@@ -289,7 +292,7 @@ def test_deadline_fits_a_shorter_host_timeout_configured_on_the_board(tmp_path, 
 
 
 def test_a_zone_entered_handled_too_late_sends_no_greet():
-    from seagr.link import LinkEvent
+    from seagr.board.link import LinkEvent
     peer = FirmwarePeer()
     link = Link(peer.path, reconnect=False)
     log = InteractionLog(None)

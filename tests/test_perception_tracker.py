@@ -7,15 +7,18 @@ import time
 import cv2
 import numpy as np
 import pytest
-
 from fwpeer import FirmwarePeer
 from perception_support import astronaut_bgr, camera_bgr, code_modules, render_code, scene_640x480
-from seagr.culture import Catalogue
-from seagr.interaction_log import InteractionLog
-from seagr.link import Link
-from seagr.orchestrator import LatestFrame, Orchestrator, Perception, Settings
+
+from seagr.board.link import Link
+from seagr.greeting.culture import Catalogue
+from seagr.greeting.registry import Registry
 from seagr.perception import Box, VisitorTracker, body_region, expected_face_px, on_body, track_detector
-from seagr.registry import Registry
+from seagr.records.log import InteractionLog
+from seagr.session.camera import LatestFrame
+from seagr.session.orchestrator import Orchestrator
+from seagr.session.perceiver import Perception
+from seagr.session.settings import Settings
 
 CONSENTING, DECLINING = "SEAGR-0042", "SEAGR-0107"
 
@@ -282,6 +285,7 @@ def test_greeting_goes_on_neutral_while_the_camera_is_away_and_uses_it_again_onc
 
 def test_fers_own_framing_is_fers_box_to_the_pixel():
     from perception_support import expression_frames
+
     from seagr.perception import FaceDetector
     from seagr.perception.faces import HaarFraming, box_iou
     cascade = cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")

@@ -8,13 +8,13 @@ import sys
 from pathlib import Path
 
 import pytest
+import vectors
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-import vectors
 from native import CCodec
+
 from seagr import _protocol as P
-from seagr import frame
+from seagr.board import frame
 
 ROOT = Path(__file__).resolve().parent.parent
 C_HEADER = ROOT / "firmware" / "arduino" / "lib" / "seagr" / "seagr_protocol.h"

@@ -10,11 +10,11 @@ import pytest
 
 from seagr import _protocol as P
 from seagr import records as R
-from seagr.culture import Catalogue
-from seagr.decide import coarse_emotion, consent_for, decide
-from seagr.interaction_log import InteractionLog, LogError, LogReader, badge_hash, load_salt, read_log
-from seagr.registry import Attendee
-from seagr.report import summarize
+from seagr.greeting.culture import Catalogue
+from seagr.greeting.decide import coarse_emotion, consent_for, decide
+from seagr.greeting.registry import Attendee
+from seagr.records.log import InteractionLog, LogError, LogReader, badge_hash, load_salt, read_log
+from seagr.records.report import summarize
 
 
 class FakeClock:
@@ -139,7 +139,7 @@ def test_decide_culture_preference_and_neutral():
 # --- one fold for the live run and the report ---------------------------------------------------
 
 def test_the_live_fold_and_the_report_of_the_log_agree(tmp_path):
-    from seagr.summary import SummaryFold
+    from seagr.records.summary import SummaryFold
     bus = R.RecordBus()
     fold = SummaryFold()
     bus.subscribe("summary", fold.add_record, inline=True)
@@ -258,8 +258,10 @@ def test_greeting_goes_on_with_the_log_on_a_full_disk(tiny_disk):
     import time
 
     from fwpeer import FirmwarePeer
-    from seagr.link import Link
-    from seagr.orchestrator import Orchestrator, Settings
+
+    from seagr.board.link import Link
+    from seagr.session.orchestrator import Orchestrator
+    from seagr.session.settings import Settings
     disk, _ = tiny_disk
     peer = FirmwarePeer()
     link = Link(peer.path, reconnect=False)
@@ -340,8 +342,10 @@ def test_the_orchestrator_reports_a_failing_subscriber_and_greets_on(tmp_path):
     import time
 
     from fwpeer import FirmwarePeer
-    from seagr.link import Link
-    from seagr.orchestrator import Orchestrator, Settings
+
+    from seagr.board.link import Link
+    from seagr.session.orchestrator import Orchestrator
+    from seagr.session.settings import Settings
     peer = FirmwarePeer()
     link = Link(peer.path, reconnect=False)
     log = InteractionLog(None, warn=None)
@@ -373,8 +377,8 @@ def test_run_greets_with_its_log_on_a_full_disk_and_writes_it_when_space_returns
 
     import cv2
 
-    from seagr.scene import short_scene
-    from seagr.simulator import Simulator, exists
+    from seagr.sim.scene import short_scene
+    from seagr.sim.simulator import Simulator, exists
     if not exists("native"):
         pytest.skip("build/native/seagr-fwsim is not built (make sim)")
     disk, filler = tiny_disk
@@ -419,11 +423,11 @@ def test_log_trouble_is_a_notice_record_from_open_to_close(tmp_path):
     """While a session is open the log's warnings are notice records (the terminal, the log, the console and the
     venue get them): one handed in before the loop ever ran is published by close(); after close() the log's
     own warn target says them again."""
-    from seagr.link import Link
-    from seagr.orchestrator import Settings
-    from seagr.runtime import Inputs
-    from seagr.session import Session
-    from seagr.simulator import Simulator, exists
+    from seagr.board.link import Link
+    from seagr.session.inputs import Inputs
+    from seagr.session.session import Session
+    from seagr.session.settings import Settings
+    from seagr.sim.simulator import Simulator, exists
     if not exists("native"):
         pytest.skip("build/native/seagr-fwsim is not built (make sim)")
     said: list[str] = []

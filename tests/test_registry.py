@@ -6,7 +6,7 @@ import json
 import pytest
 
 from seagr import _protocol as P
-from seagr.registry import Registry, RegistryError
+from seagr.greeting.registry import Registry, RegistryError
 
 HEADER = "badge_id,name,nationality,preferred_language,greeting_preference,face_analysis_consent\n"
 
@@ -125,7 +125,8 @@ def test_quoted_fields_and_crlf_take_the_csv_path(tmp_path):
     assert reg.lookup("Q2").greeting_preference == P.Gesture.NOD
 
 
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st
 
 CELL = st.sampled_from(["", "JP", "Japan", "xx", "yes", "no", "bow", "none", "en", "pt-BR", " ", '"', ",", "\n",
                         "B1", "B2", "Ünï", "\x00", "1", "true", "[", "{"])

@@ -5,8 +5,8 @@ import json
 
 import pytest
 
-from seagr.interaction_log import InteractionLog, LogError, badge_hash, load_salt, read_log
-from seagr.report import summarize, table, timeline_png, visits_table
+from seagr.records.log import InteractionLog, LogError, badge_hash, load_salt, read_log
+from seagr.records.report import summarize, table, timeline_png, visits_table
 
 
 def sample_log(path):
@@ -76,7 +76,7 @@ def test_salt_file_is_created_once_and_reused(tmp_path):
 
 
 def test_bad_log_lines_are_skipped_counted_and_named(tmp_path):
-    from seagr.interaction_log import LogReader
+    from seagr.records.log import LogReader
     p = tmp_path / "bad.jsonl"
     p.write_text(json.dumps({"t_ms": 0, "kind": "link"}) + "\n{oops\n" + '{"a": 1}\n' + '{"t_ms": "abc", "kind": "x"}\n'
                  + json.dumps({"t_ms": 5, "kind": "link"}) + "\n", encoding="utf-8")

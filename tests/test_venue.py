@@ -10,20 +10,31 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import mosquitto
 import pytest
 
-import mosquitto
 from seagr import _protocol as P
 from seagr import records as R
-from seagr.culture import Catalogue, CatalogueError
-from seagr.interaction_log import InteractionLog
-from seagr.link import Link
-from seagr.orchestrator import Settings
-from seagr.runtime import Inputs
-from seagr.session import Session
-from seagr.simulator import Simulator, exists
-from seagr.venue import (RecordStream, VenueBridge, VenueConfig, VenueError, VenueWatcher, config_from_args, make_client,
-                         parse_url, venue_command, venue_hash, venue_view)
+from seagr.board.link import Link
+from seagr.greeting.culture import Catalogue, CatalogueError
+from seagr.records.log import InteractionLog
+from seagr.session.inputs import Inputs
+from seagr.session.session import Session
+from seagr.session.settings import Settings
+from seagr.sim.simulator import Simulator, exists
+from seagr.venue import (
+    RecordStream,
+    VenueBridge,
+    VenueConfig,
+    VenueError,
+    VenueWatcher,
+    config_from_args,
+    make_client,
+    parse_url,
+    venue_command,
+    venue_hash,
+    venue_view,
+)
 
 pytestmark = pytest.mark.skipif(mosquitto.available() is not None, reason=str(mosquitto.available()))
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
@@ -411,16 +422,17 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
 @pytest.fixture(scope="module")
 def perception():
     """The real perception stack, loaded once."""
-    from seagr.orchestrator import Perception
+    from seagr.session.perceiver import Perception
     return Perception("blazeface")
 
 
 @needs_fwsim
 def test_a_visitor_greeted_at_the_entrance_hears_welcome_back_at_the_booth(tmp_path, broker, perception):
     """The real greeting path twice: the same badge walks up to two seagr-fwsim robots; the second says welcome back."""
-    from seagr.orchestrator import LatestFrame, Orchestrator
-    from seagr.registry import Registry
-    from seagr.scene import Scene, Visitor, Walk
+    from seagr.greeting.registry import Registry
+    from seagr.session.camera import LatestFrame
+    from seagr.session.orchestrator import Orchestrator
+    from seagr.sim.scene import Scene, Visitor, Walk
     visitor = Visitor("v", "astronaut", "SEAGR-0042", "Germany", "de", "", True, "Hanna Secretname")
     scene = Scene([visitor], [Walk(200, 1200, 3000, 1400, 0), Walk(1200, 3700, 1400, 1400, 0),
                               Walk(3700, 4200, 1400, 3800, 0)], end_ms=6500)
@@ -568,6 +580,7 @@ def test_the_greeting_path_reads_no_database_when_the_day_rolls_over(tmp_path, b
 def test_the_console_shows_the_venue_when_run_has_both(tmp_path, broker, frames):
     import http.client
     import re
+
     from hostproc import Host
     login = ["--mqtt", broker.tls_url, "--venue", "hall-1", "--mqtt-user", mosquitto.USER,
              "--mqtt-password-file", str(broker.password_file), "--mqtt-ca", str(broker.ca)]

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from seagr.frame import Frame, RxError
+from seagr.board.frame import Frame, RxError
 
 FILE = Path(__file__).resolve().parent.parent / "protocol" / "vectors" / "frames.txt"
 

@@ -10,7 +10,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "host"))
 
 from seagr import _protocol as P  # noqa: E402
-from seagr import frame  # noqa: E402
+from seagr.board import frame  # noqa: E402
 
 
 def per_call_us(fn, number: int = 20000) -> float:

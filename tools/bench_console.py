@@ -16,13 +16,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "host"))
 
-from seagr.interaction_log import InteractionLog  # noqa: E402
-from seagr.link import Link  # noqa: E402
-from seagr.orchestrator import LatestFrame, Perception, Settings  # noqa: E402
-from seagr.runtime import load_inputs  # noqa: E402
-from seagr.scene import demo_scene  # noqa: E402
-from seagr.session import Session  # noqa: E402
-from seagr.simulator import Simulator, exists  # noqa: E402
+from seagr.board.link import Link  # noqa: E402
+from seagr.records.log import InteractionLog  # noqa: E402
+from seagr.session.camera import LatestFrame
+from seagr.session.inputs import load_inputs  # noqa: E402
+from seagr.session.perceiver import Perception
+from seagr.session.session import Session  # noqa: E402
+from seagr.session.settings import Settings  # noqa: E402
+from seagr.sim.scene import demo_scene  # noqa: E402
+from seagr.sim.simulator import Simulator, exists  # noqa: E402
 
 CONSOLE_THREADS = ("seagr-console", "seagr-sub-console", "AnyIO worker")  # the server, its bus subscriber, its pool
 TICKS_S = os.sysconf("SC_CLK_TCK")

@@ -18,10 +18,11 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from seagr import _protocol as P  # noqa: E402
 from seagr import records as R  # noqa: E402
-from seagr.culture import Catalogue  # noqa: E402
-from seagr.interaction_log import InteractionLog  # noqa: E402
-from seagr.link import Link, LinkEvent  # noqa: E402
-from seagr.orchestrator import Orchestrator, Settings  # noqa: E402
+from seagr.board.link import Link, LinkEvent  # noqa: E402
+from seagr.greeting.culture import Catalogue  # noqa: E402
+from seagr.records.log import InteractionLog  # noqa: E402
+from seagr.session.orchestrator import Orchestrator
+from seagr.session.settings import Settings  # noqa: E402
 
 STATUS_EVERY_S = 0.2  # the orchestrator's STATUS poll (Settings.status_poll_ms)
 VISIT_EVERY_S = 30.0  # a visitor every 30 s: 1,200 over 10 hours
@@ -118,7 +119,7 @@ def bench_report(log: Path) -> tuple[float, float, int]:
 
 def bench_million(folder: Path) -> float:
     """Seconds to load a 1,000,000-row registry (CSV)."""
-    from seagr.registry import Registry
+    from seagr.greeting.registry import Registry
     nations = ["Japan", "JP", "USA", "DEU", "France", "UK", "IN", "BRA", "Thailand", "NG", "AE", "Russia"]
     p = folder / "million.csv"
     with open(p, "w", encoding="utf-8") as f:
@@ -135,7 +136,7 @@ def bench_million(folder: Path) -> float:
 
 def bench_pycountry() -> tuple[float, float]:
     """(ms to build the country index once, µs per lookup) — whether pycountry is fit for the registry."""
-    from seagr import countries
+    from seagr.greeting import countries
     countries.index.cache_clear()
     t0 = time.perf_counter()
     countries.index()

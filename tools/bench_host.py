@@ -12,14 +12,17 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "host"))
 
-from seagr.culture import Catalogue  # noqa: E402
-from seagr.interaction_log import InteractionLog  # noqa: E402
-from seagr.link import Link  # noqa: E402
 from seagr import _protocol as P  # noqa: E402
-from seagr.orchestrator import LatestFrame, Orchestrator, Perception, Settings  # noqa: E402
-from seagr.registry import Registry  # noqa: E402
-from seagr.scene import demo_scene  # noqa: E402
-from seagr.simulator import Simulator, exists  # noqa: E402
+from seagr.board.link import Link  # noqa: E402
+from seagr.greeting.culture import Catalogue  # noqa: E402
+from seagr.greeting.registry import Registry  # noqa: E402
+from seagr.records.log import InteractionLog  # noqa: E402
+from seagr.session.camera import LatestFrame
+from seagr.session.orchestrator import Orchestrator
+from seagr.session.perceiver import Perception
+from seagr.session.settings import Settings  # noqa: E402
+from seagr.sim.scene import demo_scene  # noqa: E402
+from seagr.sim.simulator import Simulator, exists  # noqa: E402
 
 ROWS = 100_000
 NATIONS = ["Japan", "JP", "USA", "DEU", "France", "Spain", "IN", "BRA", "Thailand", "NG", "AE", "GB", "KOR", "Kenya"]

@@ -14,10 +14,20 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))  # perception_support: fer's own code on LiteRT, badge makers
 
-from perception_support import (DEGRADATIONS, astronaut_bgr, badge_frame, badge_text, camera_bgr,  # noqa: E402
-                                code_modules, expression_frames, new_fer, render_code, scene_640x480)
-from seagr.perception import (EMOTIONS, Box, BadgeReader, EmotionModel, FaceDetector, VisitorTracker,  # noqa: E402
-                              coarse, fer_framing)
+from perception_support import (  # noqa: E402
+    DEGRADATIONS,
+    astronaut_bgr,
+    badge_frame,
+    badge_text,
+    camera_bgr,
+    code_modules,
+    expression_frames,
+    new_fer,
+    render_code,
+    scene_640x480,
+)
+
+from seagr.perception import EMOTIONS, BadgeReader, Box, EmotionModel, FaceDetector, VisitorTracker, coarse, fer_framing
 from seagr.perception.faces import HaarFraming  # noqa: E402
 from seagr.perception.tracker import TRACK_THREADS, track_detector  # noqa: E402
 
@@ -345,7 +355,7 @@ def tracker_bench(seconds: float | None = None) -> dict:
     plus a bystander with a badge standing at the side: CPU seconds (all of the process's threads
     while the tracker analyses a frame; the scene is drawn outside) per second of video, and
     whether the decision was ready at each zone entry."""
-    from seagr.scene import demo_scene
+    from seagr.sim.scene import demo_scene
     scene = demo_scene()
     bystander = cv2.resize(camera_bgr(), None, fx=0.35, fy=0.35, interpolation=cv2.INTER_AREA)
     card = render_code(code_modules("QRCode", "SEAGR-9001"), 34)

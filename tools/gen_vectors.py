@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "host"))
 
 from seagr import _protocol as P  # noqa: E402
-from seagr import frame  # noqa: E402
+from seagr.board import frame  # noqa: E402
 
 OUT = ROOT / "protocol" / "vectors" / "frames.txt"
 HEADER = """\

@@ -8,14 +8,11 @@ import pkgutil
 import sys
 
 from . import __version__, commands
+from .errors import CliError
 
 # Every module in seagr.commands is a subcommand named after the module (underscores become
 # dashes). It has HELP (one line), add_arguments(parser) and run(args) -> exit status, and
 # imports its heavy dependencies inside run() so that --help stays fast.
-
-
-class CliError(Exception):
-    """A user-facing error: printed as one line, exit status 2."""
 
 
 class CommandParser(argparse.ArgumentParser):

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import _protocol as P
-from .culture import primary_language, text_problem
+from .greeting.culture import primary_language, text_problem
 
 # espeak-ng voice per primary language (the voices Debian's espeak-ng ships).
 VOICES = {"en": "en-us", "ja": "ja", "hi": "hi", "de": "de", "fr": "fr-fr", "ar": "ar", "pt": "pt-br", "th": "th",

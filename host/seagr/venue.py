@@ -189,7 +189,7 @@ def config_from_args(args: Any, robot: bool = False, log_folder: Path | None = N
             raise VenueError(f"--mqtt-ca {args.mqtt_ca}: no such file")
         cfg.ca = args.mqtt_ca
     if robot:
-        from .interaction_log import LogError, load_salt
+        from .records.log import LogError, load_salt
         folder = log_folder or Path(".")
         path = Path(args.venue_salt) if args.venue_salt else folder / VENUE_SALT_NAME
         if not (check_only and not path.exists()):
@@ -1066,7 +1066,7 @@ def command_text(name: str, cfg: VenueConfig, command: str, acks: dict[str, dict
 
 def venue_cli(name: str, args: Any) -> int:
     """seagr-host stop|resume --mqtt URL --venue V: the command to every robot, each one's answer; exit status."""
-    from .cli import CliError
+    from .errors import CliError
     try:
         cfg = config_from_args(args)
         if cfg is None:

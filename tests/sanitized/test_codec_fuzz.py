@@ -3,10 +3,10 @@ from __future__ import annotations
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from native import CCodec
+
 from seagr import _protocol as P
-from seagr import frame
+from seagr.board import frame
 
 C = CCodec(sanitized=True)
 FUZZ = settings(max_examples=10_000, deadline=None, suppress_health_check=[HealthCheck.too_slow])

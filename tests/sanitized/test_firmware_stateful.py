@@ -4,13 +4,13 @@ from __future__ import annotations
 import os
 import random
 
+from fwsim import ALLOWED, CONFIG_IMAGE_BYTES, FAULT_NONE, FRAME_US, Sim
 from hypothesis import HealthCheck, Phase, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 
-from fwsim import ALLOWED, CONFIG_IMAGE_BYTES, FAULT_NONE, FRAME_US, Sim
 from seagr import _protocol as P
-from seagr.frame import Decoder, Frame, encode, encode_message
+from seagr.board.frame import Decoder, Frame, encode, encode_message
 
 K = P.ConfigKey
 E = P.EventKind

@@ -26,15 +26,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the scene, start the simulator, greet every visitor, then print the summary and write the PNG."""
-    from ..cli import CliError
-    from ..interaction_log import InteractionLog, read_log
-    from ..link import Link, LinkError
-    from ..orchestrator import LatestFrame, Perception, Settings
-    from ..report import summarize, table, timeline_png
-    from ..runtime import describe_hello, load_inputs
-    from ..scene import demo_scene, short_scene
-    from ..session import Session
-    from ..simulator import Simulator, SimulatorError
+    from ..board.link import Link, LinkError, describe_hello
+    from ..errors import CliError
+    from ..records.log import InteractionLog, read_log
+    from ..records.report import summarize, table, timeline_png
+    from ..session.camera import LatestFrame
+    from ..session.inputs import load_inputs
+    from ..session.perceiver import Perception
+    from ..session.session import Session
+    from ..session.settings import Settings
+    from ..sim.scene import demo_scene, short_scene
+    from ..sim.simulator import Simulator, SimulatorError
     from ..speech import Speaker, SpeechError
 
     try:
@@ -114,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
 def _stale_simulator(firmware: str) -> str | None:
     """A note when the simulator binary in the repository's build folder is older than the firmware it was built from."""
     from ..paths import REPO, stale_note
-    from ..simulator import BINARIES
+    from ..sim.simulator import BINARIES
     sources = [REPO / "firmware" / "arduino" / "lib", REPO / "firmware" / "arduino" / "sim", REPO / "protocol"]
     if firmware == "avr":
         sources = [REPO / "firmware" / "arduino", REPO / "tools" / "simavr", REPO / "protocol"]

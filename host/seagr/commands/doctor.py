@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..ports import PORT_HELP
+from ..board.ports import PORT_HELP
 
 HELP = "check the board's wiring: handshake, sonar (hand test), e-stop loop, counters, each servo by pin"
 SWEEP_US = 60  # each servo's rest pose moves this much each way and back
@@ -33,11 +33,10 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from .. import _protocol as P
-    from .. import ports
-    from ..cli import CliError
-    from ..control import KeyReader
-    from ..link import Link, LinkError, NackError
-    from ..runtime import describe_hello
+    from ..board import ports
+    from ..board.link import Link, LinkError, NackError, describe_hello
+    from ..errors import CliError
+    from ..session.keys import KeyReader
 
     try:
         port = ports.resolve(args.port)

@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Analyse each image; unreadable ones are reported on stderr and make the exit status 1."""
-    from ..cli import CliError
+    from ..errors import CliError
     from ..perception import DEFAULT_THRESHOLD, EmotionModel, FaceDetector, analyze_frame
     from ..perception.sources import read_images, source_problem
 

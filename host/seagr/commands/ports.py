@@ -12,7 +12,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print one line per port, then what --port auto picks."""
-    from .. import ports
+    from ..board import ports
     found = ports.listing()
     if not found:
         print("ports: no serial ports found (is the board plugged in? a USB cable that only charges shows nothing)")

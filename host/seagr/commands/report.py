@@ -22,10 +22,19 @@ def run(args: argparse.Namespace) -> int:
     """Print the summary and write the PNG."""
     import json
 
-    from ..cli import CliError
-    from ..interaction_log import LogError, LogReader
-    from ..report import in_window, parse_hhmm, summarize, table, timeline_png, visit_rows, visits_table, window_records
-    from ..summary import SummaryFold
+    from ..errors import CliError
+    from ..records.log import LogError, LogReader
+    from ..records.report import (
+        in_window,
+        parse_hhmm,
+        summarize,
+        table,
+        timeline_png,
+        visit_rows,
+        visits_table,
+        window_records,
+    )
+    from ..records.summary import SummaryFold
 
     window = None
     if args.time_from is not None or args.time_to is not None:

@@ -5,9 +5,9 @@ import argparse
 import threading
 from pathlib import Path
 
+from ..board.ports import PORT_HELP
 from ..console.options import add_arguments as console_arguments
 from ..console.options import hooks_from
-from ..ports import PORT_HELP
 
 HELP = "greet visitors with the robot on a serial port (or --check the configuration)"
 MAX_NOTES_PRINTED = 25  # skipped registry rows and other notes printed when run starts; --check lists all
@@ -67,16 +67,16 @@ def run(args: argparse.Namespace) -> int:
     """Check the inputs; with --check stop there, else open the link and greet until interrupted."""
     import shutil
 
-    from ..cli import CliError
-    from ..orchestrator import Settings
-    from ..runtime import load_inputs
+    from ..errors import CliError
+    from ..session.inputs import load_inputs
+    from ..session.settings import Settings
 
     settings = Settings(face_policy=args.face_analysis, venue_language=args.venue_language,
                         greet_deadline_ms=args.greet_deadline_ms, camera_fov_deg=args.camera_fov)
     problems, notes = [], []
     columns = None
     if args.columns is not None:
-        from ..registry import parse_columns
+        from ..greeting.registry import parse_columns
         try:
             columns = parse_columns(args.columns)
         except ValueError as exc:
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         problems.append(f"{'--video' if args.video else '--camera'} {source_spec}: {exc}")
     perception = None
     try:
-        from ..orchestrator import Perception
+        from ..session.perceiver import Perception
         formats = per.parse_formats(args.badge_formats) if args.badge_formats else None
         perception = Perception(args.detector, args.badge_pattern, formats)
     except Exception as exc:
@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _port_problem(args: argparse.Namespace) -> str | None:
     """The problem with --port (resolving auto), or None; args.port becomes the resolved port."""
-    from .. import ports
+    from ..board import ports
     if not args.port:
         return None
     try:
@@ -164,12 +164,11 @@ def _greet(args, inputs, source, perception, settings) -> int:
     """Open the link and greet until Ctrl-C, q, --minutes, or SIGTERM; the summary, and STOP unless --on-exit standalone."""
     import time
 
-    from ..cli import CliError
-    from ..interaction_log import InteractionLog, LogError, load_salt
-    from ..link import Link, LinkError
-    from ..orchestrator import LatestFrame
-    from ..runtime import describe_hello
-    from ..session import Session
+    from ..board.link import Link, LinkError, describe_hello
+    from ..errors import CliError
+    from ..records.log import InteractionLog, LogError, load_salt
+    from ..session.camera import LatestFrame
+    from ..session.session import Session
     from ..speech import Speaker, SpeechError
 
     log_path, log_dir, salt_path = _log_targets(args)
@@ -241,7 +240,7 @@ def _check_venue(args: argparse.Namespace, notes: list[str]) -> list[str]:
 
 def _venue_bridge(args: argparse.Namespace, log_path: Path | None, log_dir: Path | None):
     """The venue bridge of --mqtt (None without): connects in the background, never holds up greeting."""
-    from ..cli import CliError
+    from ..errors import CliError
     from ..venue import VenueBridge, VenueError, config_from_args
     folder = log_dir or (log_path.parent if log_path else None)
     try:
@@ -261,7 +260,7 @@ def _venue_bridge(args: argparse.Namespace, log_path: Path | None, log_dir: Path
 
 def _log_targets(args: argparse.Namespace) -> tuple[Path | None, Path | None, Path]:
     """(--log file, --log-dir directory, salt file) as run will use them: logs/ daily when neither is given."""
-    from ..interaction_log import default_salt_path
+    from ..records.log import default_salt_path
 
     log_path = Path(args.log) if args.log else None
     log_dir = Path(args.log_dir) if args.log_dir else (None if log_path else Path("logs"))
@@ -274,8 +273,8 @@ def _check_run_paths(args: argparse.Namespace, notes: list[str]) -> list[str]:
     """Problems with what run would write or read besides the inputs: log file and directory, salt, venue language, numbers."""
     import re
 
-    from ..culture import Catalogue, primary_language
-    from ..interaction_log import LogError, check_log_target, load_salt
+    from ..greeting.culture import Catalogue, primary_language
+    from ..records.log import LogError, check_log_target, load_salt
 
     problems = []
     log_path, log_dir, salt = _log_targets(args)

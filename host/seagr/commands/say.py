@@ -21,8 +21,8 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .. import _protocol as P
-    from ..cli import CliError
-    from ..culture import CatalogueError, load_catalogue
+    from ..errors import CliError
+    from ..greeting.culture import CatalogueError, load_catalogue
     from ..speech import Speaker, SpeechError
 
     text, language = args.text, args.language

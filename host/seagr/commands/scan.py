@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Scan each image or the live camera; unreadable images are reported on stderr and make the exit status 1."""
-    from ..cli import CliError
+    from ..errors import CliError
     from ..perception import DEFAULT_FORMATS, BadgeReader, parse_formats
     from ..perception.sources import read_images, source_problem
 

@@ -26,8 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Start the simulator; forward stdin lines to it (its answers are printed as they come), or run the scripted session.
     SIGTERM, like Ctrl-C, stops the simulator before seagr-host exits."""
-    from ..cli import CliError
-    from ..simulator import Simulator, SimulatorError
+    from ..errors import CliError
+    from ..sim.simulator import Simulator, SimulatorError
 
     def on_sigterm(signum, frame) -> None:
         raise KeyboardInterrupt
@@ -75,9 +75,8 @@ def _session(sim) -> int:
     import time
 
     from .. import _protocol as P
-    from ..cli import CliError
-    from ..link import Link, LinkError
-    from ..runtime import describe_hello
+    from ..board.link import Link, LinkError, describe_hello
+    from ..errors import CliError
 
     link = Link(sim.pty, reconnect=False)
     try:

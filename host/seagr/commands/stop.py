@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..ports import PORT_HELP
+from ..board.ports import PORT_HELP
 
 HELP = "latch STOP on the robot (a running seagr-host run, or the board on --port)"
 
@@ -22,8 +22,8 @@ def run(args: argparse.Namespace) -> int:
 
 def operator_run(command: str, args: argparse.Namespace) -> int:
     """Send stop or resume to the venue (--mqtt), a running run's control socket, or the board on --port."""
-    from ..cli import CliError
-    from ..control import ControlError, operator_command
+    from ..errors import CliError
+    from ..session.control import ControlError, operator_command
     if args.mqtt or args.venue:
         from ..venue import venue_cli
         return venue_cli(command, args)

@@ -21,7 +21,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     import time
 
-    from ..cli import CliError
+    from ..errors import CliError
     from ..venue import VenueError, VenueWatcher, config_from_args, render_view, venue_view
     if not 0.2 <= args.every <= 3600:
         raise CliError(f"--every {args.every}: must be between 0.2 and 3600 seconds")

@@ -5,8 +5,8 @@ import threading
 from typing import Any
 
 from .. import _protocol as P
-from ..commands import calibrate as cal
-from ..link import LinkError, NackError
+from ..board import config as cal
+from ..board.link import LinkError, NackError
 
 GATE_KEYS = ("d_min_mm", "d_max_mm")
 
@@ -25,7 +25,7 @@ class Calibration:
 
     def _guarded(self, action, *args) -> Any:
         """Run one action alone; the board's refusals and calibrate's own as CalibrationError."""
-        from ..cli import CliError
+        from ..errors import CliError
         if not self._lock.acquire(timeout=0.1):
             raise CalibrationError("another calibration request is still running")
         try:

@@ -113,7 +113,7 @@ class Console:
 
     def _store_token(self) -> None:
         """Write the token to an owner-only file in the control folder (gone when the console closes)."""
-        from ..control import ControlError, runtime_dir
+        from ..session.control import ControlError, runtime_dir
         try:
             self.token_path = runtime_dir() / f"console-{self.port}.token"
             write_token(self.token_path, self.token)
@@ -124,7 +124,7 @@ class Console:
     def _read_board(self, link: Any) -> None:
         """The state before the first record: STATUS flags, gate, distance, and d_min/d_max."""
         from .. import _protocol as P
-        from ..link import LinkError
+        from ..board.link import LinkError
         try:
             st = link.status()
             self.state.set_flags(int(st.flags))

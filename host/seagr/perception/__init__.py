@@ -68,12 +68,34 @@ Nothing here writes frames to disk.
 """
 from __future__ import annotations
 
-from .badges import (BADGE_FORMATS, DEFAULT_FORMATS, Badge, BadgeReader, BadgeVote, badge_id_from, body_region,
-                     on_body, parse_formats)
-from .emotion import (CATEGORIES, DEFAULT_THRESHOLD, EMOTIONS, EmotionModel, EmotionSmoother,
-                      category_masses, coarse)
-from .faces import (DEFAULT_FOV_DEG, DETECTORS, BlazeFace, BlazeFaceAuto, BlazeFaceFar, Box, FaceDetector, FaceTracker,
-                    HaarFaces, expected_face_px, fer_framing, fov_from_face, pick_by_distance, pick_visitor)
+from .badges import (
+    BADGE_FORMATS,
+    DEFAULT_FORMATS,
+    Badge,
+    BadgeReader,
+    BadgeVote,
+    badge_id_from,
+    body_region,
+    on_body,
+    parse_formats,
+)
+from .emotion import CATEGORIES, DEFAULT_THRESHOLD, EMOTIONS, EmotionModel, EmotionSmoother, category_masses, coarse
+from .faces import (
+    DEFAULT_FOV_DEG,
+    DETECTORS,
+    BlazeFace,
+    BlazeFaceAuto,
+    BlazeFaceFar,
+    Box,
+    FaceDetector,
+    FaceTracker,
+    HaarFaces,
+    expected_face_px,
+    fer_framing,
+    fov_from_face,
+    pick_by_distance,
+    pick_visitor,
+)
 from .pipeline import analyze_frame
 from .sources import FrameSource, SourceError, open_source, read_image
 from .tracker import TRACK_THREADS, Track, VisitorState, VisitorTracker, track_detector

@@ -38,7 +38,8 @@ BODY_TOP = 0.0           # from the top of the face (a badge held up beside the 
 BODY_BOTTOM = 4.5        # ...to 4.5 h below it (the waist; 3.5 face heights below the chin)
 BADGE_MIN_WIDTH = 0.1    # a worn code is 0.1-2.0 face widths wide (same distance as the face);
 BADGE_MAX_WIDTH = 2.0    # much larger or smaller is nearer or farther than the wearer
-from ..badge_grammar import PLAIN_ID  # the one badge-id grammar, shared with the registry
+from ..greeting.badge_grammar import PLAIN_ID  # the one badge-id grammar, shared with the registry
+
 # URL query keys and vCard properties that carry a badge id, most specific first.
 _URL_KEYS = ("badge_id", "badgeid", "badge", "attendee_id", "attendee", "uid", "id")
 _VCARD_KEYS = ("X-BADGE-ID", "X-SEAGR-BADGE", "X-ATTENDEE-ID", "UID")

@@ -39,8 +39,19 @@ import numpy as np
 
 from .badges import Badge, BadgeReader, BadgeVote, body_region, on_body
 from .emotion import DEFAULT_THRESHOLD, EmotionModel, EmotionSmoother, category_masses
-from .faces import (DEFAULT_FOV_DEG, BlazeFace, BlazeFaceFar, Box, FaceDetector, HaarFraming, apply_relative, fer_framing,
-                    follow_face, pick_by_distance, relative_to)
+from .faces import (
+    DEFAULT_FOV_DEG,
+    BlazeFace,
+    BlazeFaceFar,
+    Box,
+    FaceDetector,
+    HaarFraming,
+    apply_relative,
+    fer_framing,
+    follow_face,
+    pick_by_distance,
+    relative_to,
+)
 
 __all__ = ["TRACK_THREADS", "Track", "VisitorState", "VisitorTracker", "track_detector"]
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import crcmod.predefined
 from cobs import cobs
 
-from . import _protocol as P
+from .. import _protocol as P
 
 crc16 = crcmod.predefined.mkCrcFun("crc-ccitt-false")
 """CRC-16/CCITT-FALSE of a bytes object (poly 0x1021, init 0xFFFF, check 0x29B1)."""

@@ -6,7 +6,7 @@ import re
 from pathlib import Path
 from typing import Any, Iterable
 
-from . import _protocol as P
+from .. import _protocol as P
 from .summary import SummaryFold, VisitRow, clock_of
 
 GATE_ORDER = [g.name.lower() for g in P.GateState]
@@ -179,8 +179,9 @@ def _overview_png(f: SummaryFold, out: Path, title: str) -> Path:
 def _detail_png(records: list[dict[str, Any]], out: Path, title: str) -> Path:
     """Distance, gate state, gestures and emotion against time (seconds since start, or clock time when known)."""
     plt = _pyplot()
-    import matplotlib.dates as mdates
     from datetime import datetime
+
+    import matplotlib.dates as mdates
 
     def when(r: dict[str, Any]) -> Any:
         """The x of a record: its wall clock, else seconds."""

@@ -11,9 +11,8 @@ from typing import Any, Callable
 
 import serial
 
-from . import _protocol as P
-from . import frame
-from . import ports
+from .. import _protocol as P
+from . import frame, ports
 
 # Human text of the firmware's NACK reasons (the wire carries codes only).
 NACK_TEXT = {
@@ -479,3 +478,11 @@ class Link:
             return self.events.get(timeout=timeout_s)
         except queue.Empty:
             return None
+
+
+def describe_hello(hello: P.Hello) -> str:
+    """HELLO as one line."""
+    caps = [c.name.lower() for c in P.Capability if hello.capabilities & c]
+    return (f"firmware {hello.fw_version >> 8}.{hello.fw_version & 0xFF}, protocol v{hello.proto_version}, "
+            f"schema 0x{hello.schema_hash:08X}, {hello.culture_count} cultures, "
+            f"capabilities {', '.join(caps) or 'none'}")

@@ -5,149 +5,27 @@ import queue
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
-import numpy as np
+from .. import _protocol as P
+from .. import records as R
+from ..board.link import Link, LinkError, LinkEvent, NackError
+from ..greeting.culture import Catalogue
+from ..greeting.decide import Decision, consent_for, decide
+from ..greeting.registry import Registry
+from ..records import RecordBus
+from ..records.log import InteractionLog
+from ..records.summary import SummaryFold
+from ..records.terminal import TerminalLines
+from .camera import LatestFrame
+from .perceiver import Perception
+from .settings import Settings
 
-from . import _protocol as P
-from . import records as R
-from .culture import Catalogue
-from .decide import FACE_POLICIES, Decision, consent_for, decide
-from .interaction_log import InteractionLog
-from .link import Link, LinkError, LinkEvent, NackError
-from .records import RecordBus
-from .registry import Registry
-from .summary import SummaryFold
-from .terminal import TerminalLines
-
-__all__ = ["Decision", "FACE_POLICIES", "LatestFrame", "Orchestrator", "Perception", "Settings", "Summary"]
 HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the board gives up and falls back
 MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
 MAX_DECISIONS = 100  # the last decisions kept for the end-of-run summary (the log has them all)
 HEALTH_EVERY_S = 10.0  # how often the subscribers' counters are checked for drops and failures
 NO_FRAMES_WAIT_MS = 250  # at zone entry without a recent frame, wait this long for one, then greet without
-
-
-@dataclass
-class Settings:
-    """Timing and policy of one deployment."""
-
-    badge_window_ms: int = 600  # read the badge for at most this long after zone entered
-    badge_min_votes: int = 2  # frames that must agree on a badge id
-    emotion_frames: int = 5  # frames with a face averaged for the emotion
-    greet_deadline_ms: int = 1000  # GREET is sent by this time after zone entered (before the firmware's host_timeout_ms)
-    face_policy: str = "consent"
-    venue_language: str = "en"
-    emotion_threshold: float = 0.5
-    status_poll_ms: int = 200  # STATUS for the timeline (distance, gate); 0 = never
-    track_settle_ms: int = 800  # a face followed this long without a badge read has none: decide at once
-    camera_fov_deg: float = 60.0  # horizontal field of view, for matching a face's size to the sonar's distance
-
-    def check(self) -> list[str]:
-        """Problems with these settings, as sentences."""
-        problems = []
-        if self.face_policy not in FACE_POLICIES:
-            problems.append(f"face-analysis policy {self.face_policy!r} is not one of {', '.join(FACE_POLICIES)}")
-        if not 0 < self.badge_window_ms < self.greet_deadline_ms:
-            problems.append(f"badge window {self.badge_window_ms} ms must be positive and below the GREET deadline")
-        if not 0 < self.greet_deadline_ms <= 1300:
-            problems.append(f"GREET deadline {self.greet_deadline_ms} ms must leave margin before the firmware's {P.CONFIG_SPECS[P.ConfigKey.HOST_TIMEOUT_MS].default} ms host timeout")
-        if self.emotion_frames < 1 or self.badge_min_votes < 1:
-            problems.append("emotion frames and badge votes must be at least 1")
-        if not 10.0 <= self.camera_fov_deg <= 170.0:
-            problems.append(f"camera field of view {self.camera_fov_deg} degrees must be between 10 and 170")
-        return problems
-
-
-class Perception:
-    """The perception pieces the orchestrator uses (seagr.perception), created once."""
-
-    def __init__(self, detector: str = "blazeface", badge_pattern: str | None = None,
-                 badge_formats: tuple[str, ...] | None = None) -> None:
-        from . import perception as per  # heavy: LiteRT, OpenCV, zxing-cpp
-        self.per = per
-        self.badges = per.BadgeReader(pattern=badge_pattern, formats=badge_formats or per.DEFAULT_FORMATS)
-        if detector not in per.DETECTORS:
-            raise ValueError(f"unknown face detector {detector!r}; choose one of {', '.join(per.DETECTORS)}")
-        self.detector_kind = detector
-        self.model = per.EmotionModel()
-        self._model_lock = threading.Lock()  # one LiteRT interpreter, used by every tracker thread
-
-    def track_detector(self) -> Any:
-        """A detector of its own for one tracker thread (BlazeFace over the whole frame and the centred
-        crop the sonar looks at, in turn), warmed up so that the first real frame is not the slow one."""
-        if self.detector_kind == "blazeface":
-            detector = self.per.track_detector()
-        else:
-            detector = self.per.FaceDetector(self.detector_kind)
-        blank = np.zeros((480, 640, 3), np.uint8)
-        detector.detect(blank)
-        detector.detect(blank)
-        return detector
-
-    def face_probs(self, bgr: np.ndarray, box: Any) -> np.ndarray | None:
-        """The 7 emotion probabilities of one face box (already framed as fer frames faces)."""
-        with self._model_lock:
-            return self.model.predict(bgr, box)
-
-    def close(self) -> None:
-        """Release the zxing-cpp and LiteRT objects now, not at interpreter exit (where nanobind reports them leaked)."""
-        self.badges = self.detector = self.model = None
-
-
-class LatestFrame:
-    """Keeps the newest frame of a source read on a thread; frames stay in memory only."""
-
-    def __init__(self, source: Iterable[np.ndarray], pace_fps: float = 0.0) -> None:
-        self._source = source
-        self._pace_s = 1.0 / pace_fps if pace_fps > 0 else 0.0
-        self._cond = threading.Condition()
-        self._frame: np.ndarray | None = None
-        self._count = 0
-        self.ended = False
-        self.error: str | None = None
-        self._stop = False
-        self._thread = threading.Thread(target=self._run, name="seagr-frames", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        """Read frames until the source ends or stop()."""
-        try:
-            for frame in self._source:
-                with self._cond:
-                    self._frame, self._count = frame, self._count + 1
-                    self._cond.notify_all()
-                if self._stop:
-                    break
-                if self._pace_s:
-                    time.sleep(self._pace_s)
-        except Exception as exc:  # a camera that fails mid-run: reported, the robot keeps its fallback
-            self.error = f"{type(exc).__name__}: {exc}"
-        with self._cond:
-            self.ended = True
-            self._cond.notify_all()
-
-    def next(self, after: int, timeout_s: float) -> tuple[int, np.ndarray | None]:
-        """The first frame newer than number after, waiting up to timeout_s: (its number, frame or None)."""
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while self._count <= after and not self.ended:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return self._count, None
-                self._cond.wait(left)
-            if self._count <= after:
-                return self._count, None
-            return self._count, self._frame
-
-    def stop(self) -> None:
-        """Stop reading."""
-        self._stop = True
-        close = getattr(self._source, "close", None)
-        self._thread.join(1.0)
-        if callable(close):
-            close()
 
 
 class Summary:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from . import _protocol as P
+from .. import _protocol as P
 
 CATEGORIES = ("relaxed", "neutral", "stressed", "unknown")
 

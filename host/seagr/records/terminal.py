@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-from . import records as R
+from .. import records as R
 
 _SAID_EVENTS = {"too_close", "clear", "gesture_aborted", "sensor_fault", "sensor_ok", "host_lost", "stopped", "resumed",
                 "estop_open", "estop_released"}

@@ -6,12 +6,12 @@ import csv
 import io
 import json
 import re
+from collections.abc import Mapping
 from itertools import repeat
 from pathlib import Path
-from collections.abc import Mapping
 from typing import Any, Iterator, NamedTuple
 
-from . import _protocol as P
+from .. import _protocol as P
 from .badge_grammar import PLAIN_ID, badge_problem
 from .culture import Catalogue, parse_gesture
 

@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
-ROOT = Path(__file__).resolve().parents[2]
+from ..paths import REPO as ROOT
+
 BINARIES = {"native": ROOT / "build" / "native" / "seagr-fwsim", "avr": ROOT / "build" / "avr" / "seagr-simavr"}
 MAKE_HINT = {"native": "make sim", "avr": "make sim (needs make firmware)"}
 PTY_WAIT_S = 10.0

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from . import _protocol as P
+from .. import _protocol as P
 from . import countries
 
 NEUTRAL_ID = 0

@@ -1,14 +1,12 @@
-"""What the run, demo and sim subcommands share: loading and checking inputs, HELLO as text (the greeting session itself is seagr.session)."""
+"""What run, demo and sim share: the inputs of a session (catalogue, registry, settings), loaded and checked (file:line: problem)."""
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable
 
-from . import _protocol as P
-from .culture import Catalogue, CatalogueError, load_catalogue
-from .orchestrator import Settings
-from .registry import Registry, RegistryError
+from ..greeting.culture import Catalogue, CatalogueError, load_catalogue
+from ..greeting.registry import Registry, RegistryError
+from .settings import Settings
 
 
 @dataclass
@@ -51,21 +49,3 @@ def load_inputs(attendees: str | None, cultures: list[str] | None, settings: Set
         except RegistryError as exc:
             problems += exc.problems
     return Inputs(catalogue, registry, settings, problems, (time.perf_counter() - t0) * 1000.0, skipped, bad_rows, notes)
-
-
-def describe_hello(hello: P.Hello) -> str:
-    """HELLO as one line."""
-    caps = [c.name.lower() for c in P.Capability if hello.capabilities & c]
-    return (f"firmware {hello.fw_version >> 8}.{hello.fw_version & 0xFF}, protocol v{hello.proto_version}, "
-            f"schema 0x{hello.schema_hash:08X}, {hello.culture_count} cultures, "
-            f"capabilities {', '.join(caps) or 'none'}")
-
-
-def wait_until(pred: Callable[[], bool], timeout_s: float) -> bool:
-    """Poll pred every 10 ms until true or timeout_s."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()

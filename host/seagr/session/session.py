@@ -7,14 +7,18 @@ import signal
 import threading
 from typing import Any, Callable, Iterator, Sequence
 
-from . import _protocol as P
-from . import records as R
-from .control import KEY_HELP, ControlError, ControlServer, KeyReader, Operator
-from .interaction_log import InteractionLog
-from .link import Link, LinkError
-from .orchestrator import LatestFrame, Orchestrator, Perception, Summary
-from .records import RecordBus
-from .runtime import Inputs
+from .. import _protocol as P
+from .. import records as R
+from ..board.link import Link, LinkError
+from ..records import RecordBus
+from ..records.log import InteractionLog
+from .camera import LatestFrame
+from .control import ControlError, ControlServer
+from .inputs import Inputs
+from .keys import KEY_HELP, KeyReader
+from .operator import Operator
+from .orchestrator import Orchestrator, Summary
+from .perceiver import Perception
 
 ON_EXIT = ("stop", "standalone")
 EXIT_TEXT = {

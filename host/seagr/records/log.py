@@ -13,7 +13,7 @@ from collections import deque
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from .records import Record, RecordBus, Subscription, wall_now
+from . import Record, RecordBus, Subscription, wall_now
 
 # Keys that would carry personal data or images; write() refuses them.
 FORBIDDEN_KEYS = {"name", "badge_id", "badge_text", "frame", "image", "face", "pixels"}

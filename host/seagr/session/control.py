@@ -4,20 +4,17 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-import select
 import socket
 import stat
-import sys
 import threading
 from pathlib import Path
 from typing import Callable
 
-from . import _protocol as P
-from .link import Link, LinkError, NackError
+from .. import _protocol as P
+from ..board.link import Link, LinkError
+from .operator import Operator
 
 SOCKET_TIMEOUT_S = 3.0  # a client waits this long for the session's answer
-KEY_HELP = "keys: s or space = STOP (latched), r = resume, q = quit"
-COMMANDS = ("stop", "resume", "status", "port", "quit")
 
 
 class ControlError(Exception):
@@ -47,76 +44,6 @@ def socket_path(port: str) -> Path:
     if len(slug) > 60:
         slug = slug[:40] + "_" + hashlib.sha256(real.encode()).hexdigest()[:12]
     return runtime_dir() / f"run-{slug}.sock"
-
-
-class Operator:
-    """What an operator can ask of a session: STOP, RESUME, its state, quit."""
-
-    def __init__(self, link: Link, quit_event: threading.Event, echo: Callable[[str], None] = print) -> None:
-        self.link, self.quit_event, self.echo = link, quit_event, echo
-        self.latch: tuple[str, str] | None = None  # the STOP asked for: (origin "local" or "venue", who); sent again after a reset
-        self._lock = threading.Lock()
-
-    def do(self, command: str, source: str, origin: str = "local") -> str:
-        """Run one operator command; its answer as one line ("ok: ..." or "error: ..."). origin "venue": a venue command."""
-        try:
-            if command == "stop":
-                with self._lock:
-                    if self.latch is None or self.latch[0] != "local":
-                        self.latch = (origin, source)  # a local STOP stays local: a venue RESUME must not clear it
-                self.link.command(P.Stop())
-                answer = "ok: STOP latched: the robot stays still (step-back still works) until resume"
-            elif command == "resume":
-                with self._lock:
-                    latch = self.latch
-                if origin == "venue" and latch is not None and latch[0] == "local":
-                    answer = f"error: STOP was latched here ({latch[1]}): a venue RESUME does not clear it; resume at the robot"
-                    self.echo(f"{source}: {answer[7:]}")
-                    return answer
-                self.link.command(P.Resume())
-                with self._lock:
-                    self.latch = None
-                answer = "ok: resumed: the robot greets again"
-                if self.link.status().flags & P.StatusFlag.ESTOP_OPEN:
-                    answer = ("ok: STOP cleared, but the e-stop loop on D7 is open: the robot stays stopped until "
-                              "the loop is closed")
-            elif command == "status":
-                st = self.link.status()
-                latched = "STOP latched" if st.flags & P.StatusFlag.LATCHED else "running"
-                estop = ", e-stop loop open" if st.flags & P.StatusFlag.ESTOP_OPEN else ""
-                return f"ok: {latched}{estop}, gate {P.GateState(st.gate_state).name.lower()}, distance {st.distance_mm} mm"
-            elif command == "port":
-                return f"ok: {self.link.port}"
-            elif command == "quit":
-                self.quit_event.set()
-                answer = "ok: quitting"
-            else:
-                return f"error: unknown command {command!r} (one of {', '.join(COMMANDS)})"
-        except NackError as exc:
-            return f"error: {exc}"
-        except LinkError as exc:
-            if command == "stop":
-                self.echo(f"{source}: STOP not sent (link: {exc}): it is sent as soon as the board is back")
-            return f"error: link: {exc}"
-        except Exception as exc:  # a bug must not end the thread that reads keys or the socket
-            self.echo(f"{source}: {command} failed: {type(exc).__name__}: {exc}")
-            return f"error: {type(exc).__name__}: {exc}"
-        self.echo(f"{source}: {answer[4:]}")
-        return answer
-
-    def link_back(self, state: str) -> None:
-        """The link came up again or the board reset (which forgets STOP): send the latched STOP again and say so."""
-        with self._lock:
-            latch = self.latch
-        if latch is None:
-            return
-        why = "the board reset" if state == "reset" else "the link is back"
-        try:
-            self.link.command(P.Stop())
-        except (LinkError, NackError) as exc:
-            self.echo(f"{why}: STOP ({latch[1]}) could not be sent again: {exc}")
-            return
-        self.echo(f"{why} and had forgotten STOP: sent it again ({latch[1]}); resume to clear it")
 
 
 class ControlServer:
@@ -251,71 +178,9 @@ def ask_session(port: str | None, command: str) -> tuple[str, str] | None:
     return only, _ask(path, command)
 
 
-class KeyReader:
-    """Single keys on the terminal (cbreak mode, Ctrl-C still works): s/space STOP, r resume, q quit."""
-
-    KEYS = {"s": "stop", " ": "stop", "r": "resume", "q": "quit"}
-
-    def __init__(self, operator: Operator, stream=None) -> None:
-        import termios
-        import tty
-        self.operator = operator
-        self.stream = stream or sys.stdin
-        self.fd = self.stream.fileno()
-        self._saved = termios.tcgetattr(self.fd)
-        tty.setcbreak(self.fd)
-        self._closing = False
-        self._thread = threading.Thread(target=self._read, name="seagr-keys", daemon=True)
-        self._thread.start()
-
-    @staticmethod
-    def usable(stream=None) -> bool:
-        """Whether stdin is a terminal that keys can be read from, and ours (a background job gets no keys)."""
-        stream = stream or sys.stdin
-        try:
-            if stream is None or not stream.isatty():
-                return False
-            fd = stream.fileno()
-        except (ValueError, OSError):
-            return False
-        try:
-            return os.tcgetpgrp(fd) == os.getpgrp()
-        except OSError:
-            return True  # not our controlling terminal: no job control, so no SIGTTOU either
-
-    def _read(self) -> None:
-        """Turn key presses into operator commands until closed."""
-        while not self._closing:
-            try:
-                ready, _, _ = select.select([self.fd], [], [], 0.1)
-                if not ready:
-                    continue
-                key = os.read(self.fd, 1).decode("ascii", "replace").lower()
-            except OSError:
-                return
-            if not key:
-                return
-            command = self.KEYS.get(key)
-            if command is not None:
-                try:
-                    self.operator.do(command, f"key {key!r}" if key != " " else "key space")
-                except Exception as exc:  # keep reading keys: STOP must still work
-                    self.operator.echo(f"keys: {command} failed: {type(exc).__name__}: {exc}")
-
-    def close(self) -> None:
-        """Stop reading and give the terminal back as it was."""
-        import termios
-        self._closing = True
-        self._thread.join(1.0)
-        try:
-            termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
-        except (termios.error, OSError):
-            pass
-
-
 def operator_command(name: str, command: str, port_spec: str | None, echo: Callable[[str], None] = print) -> int:
     """stop / resume: through a running session's socket, or else by opening the port (which resets an Uno); exit status."""
-    from . import ports
+    from ..board import ports
 
     port = None
     try:
