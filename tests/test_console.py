@@ -34,7 +34,7 @@ class Live:
     """A session on the simulator with a console, run on a thread (no keys, no control socket)."""
 
     def __init__(self, tmp: Path, console: Console, scene=None, trace: bool = False) -> None:
-        from seagr.session.camera import LatestFrame
+        from seagr.session.camera import LatestImage
         from seagr.session.perceiver import Perception
         self.console = console
         scenario, registry = (None, None)
@@ -45,7 +45,7 @@ class Live:
         self.sim = Simulator("native", scenario=scenario, trace=trace)
         inputs = load_inputs(str(registry) if registry else None, [], Settings())
         link = Link(self.sim.pty, reconnect=False)
-        frames = LatestFrame(scene.camera(link.firmware_ms)) if scene is not None else None
+        frames = LatestImage(scene.camera(link.firmware_ms)) if scene is not None else None
         perception = Perception("blazeface") if scene is not None else None
         self.log = InteractionLog(tmp / "log.jsonl")
         self.session = Session("test", link, inputs, self.log, frames=frames, perception=perception, keys=False,
@@ -380,7 +380,7 @@ def test_faces_without_consent_are_blurred_and_frames_are_encoded_only_while_wat
     import numpy as np
 
     from seagr.console.preview import FrameTap, render
-    from seagr.session.camera import LatestFrame
+    from seagr.session.camera import LatestImage
     from seagr.sim.scene import demo_scene
     frame = demo_scene().render(13500)  # the second visitor (no consent to face analysis) at 1.4 m
     declined = tracked(frame, consent=False)
@@ -403,7 +403,7 @@ def test_faces_without_consent_are_blurred_and_frames_are_encoded_only_while_wat
     late = time.monotonic() + 0.5  # the tracker's boxes half a second old: a face may have moved out of them
     assert FrameTap(None, lambda: agreed)._faces(late)[0] is None, "old boxes show nothing sharp"
 
-    frames = LatestFrame(itertools.repeat(frame), pace_fps=30)
+    frames = LatestImage(itertools.repeat(frame), pace_fps=30)
     feeding = threading.Event()
 
     def feed():
@@ -564,7 +564,7 @@ def test_demo_console_serves_while_the_scene_runs(tmp_path):
 @needs_fwsim
 def test_stop_answers_while_every_preview_thread_waits_for_a_frame(tmp_path):
     """Sixty browsers wait on a camera that gives no frame (each holds a wait of 3 s): STOP still answers before any of them."""
-    from seagr.session.camera import LatestFrame
+    from seagr.session.camera import LatestImage
     stalled = threading.Event()
 
     def camera():
@@ -577,7 +577,7 @@ def test_stop_answers_while_every_preview_thread_waits_for_a_frame(tmp_path):
     sim = Simulator("native")
     inputs = load_inputs(None, [], Settings())
     log = InteractionLog(tmp_path / "log.jsonl")
-    session = Session("test", Link(sim.pty, reconnect=False), inputs, log, frames=LatestFrame(camera()), keys=False,
+    session = Session("test", Link(sim.pty, reconnect=False), inputs, log, frames=LatestImage(camera()), keys=False,
                       control=False, echo=lambda line: None, hooks=[console])
     done: list[float] = []
     viewers: list[threading.Thread] = []

@@ -1,4 +1,4 @@
-"""The link client over real ptys with pyserial: HELLO on open or on request, schema refusal, ACK/NACK, retransmission, heartbeats, reconnection."""
+"""The link client over real ptys with pyserial (through BlockingLink, its loop on a thread): HELLO on open or on request, schema refusal, ACK/NACK, retransmission, heartbeats, reconnection, the one-owner check."""
 from __future__ import annotations
 
 import os
@@ -9,7 +9,8 @@ from fwpeer import FirmwarePeer
 
 from seagr import _protocol as P
 from seagr.board import frame
-from seagr.board.link import Link, LinkDown, NackError, PortDown, SchemaMismatch
+from seagr.board.blocking import BlockingLink as Link
+from seagr.board.link import LinkDown, NackError, PortDown, SchemaMismatch
 from polling import wait_until
 from seagr.sim.simulator import Simulator, exists
 
@@ -40,7 +41,7 @@ def test_hello_on_open_and_greet_acked():
         while ev is None or ev.kind != "event":
             ev = link.next_event(2.0)
             assert ev is not None
-        assert ev.event.event == P.EventKind.GESTURE_STARTED
+        assert ev.board_event.event == P.EventKind.GESTURE_STARTED
     finally:
         link.close()
         peer.unplug()
@@ -187,17 +188,19 @@ def test_fwsim_hello_on_open_and_greet_only_when_engaged():
             with pytest.raises(NackError) as err:
                 link.config_set(P.ConfigKey.D_MIN_MM, 0, 9999)
             assert err.value.reason == P.NackReason.BAD_VALUE
-            time.sleep(0.1)  # the board's first ping (35-60 ms after boot) must see nobody, or the visitor counts as already inside
+            # a visitor inside the zone at boot is not greeted until they leave: first the board sees them far away
+            sim.send("distance 3500")
+            assert wait_until(lambda: abs(link.status().distance_mm - 3500) <= 100, 5.0), "the board saw the visitor far away"
             sim.send("distance 1500")
             ev = link.next_event(3.0)
-            while ev is not None and not (ev.kind == "event" and ev.event.event == P.EventKind.ZONE_ENTERED):
+            while ev is not None and not (ev.kind == "event" and ev.board_event.event == P.EventKind.ZONE_ENTERED):
                 ev = link.next_event(3.0)
             assert ev is not None, "zone entered"
             link.greet(3, 0, P.Q15_FALLBACK, P.Q15_FALLBACK, 0)
             ev = link.next_event(1.0)
-            while ev is not None and not (ev.kind == "event" and ev.event.event == P.EventKind.GESTURE_STARTED):
+            while ev is not None and not (ev.kind == "event" and ev.board_event.event == P.EventKind.GESTURE_STARTED):
                 ev = link.next_event(1.0)
-            assert ev is not None and ev.event.detail == P.Gesture.HANDSHAKE
+            assert ev is not None and ev.board_event.detail == P.Gesture.HANDSHAKE
             # heartbeats keep the firmware's host_online flag up for well over host_lost_ms
             time.sleep(1.5)
             st = link.status()
@@ -216,11 +219,9 @@ def test_fwsim_without_reset_on_open_answers_hello_req_and_duplicates_are_not_re
             before = link.status().duplicates
             # a lost ACK, as the firmware sees it: the same frame (seq and msg_id) twice
             wire = frame.encode_message(P.ConfigSet(P.ConfigKey.DWELL_MS, 0, 320), 77)
-            link._write(wire)
-            link._write(wire)
-            time.sleep(0.1)
-            st = link.status()
-            assert st.duplicates == before + 1
+            link.send_raw(wire)
+            link.send_raw(wire)
+            assert wait_until(lambda: link.status().duplicates == before + 1, 3.0), "the second copy counted as a duplicate"
             assert link.config_get(P.ConfigKey.DWELL_MS) == 320
         finally:
             link.close()
@@ -242,8 +243,8 @@ def test_fwsim_reconnects_after_the_board_is_unplugged(tmp_path):
         port.symlink_to(sim.pty)
         ev = next_of_kind(link, "up", 4.0)
         assert ev is not None and link.up
-        time.sleep(0.3)
-        assert link.status().flags & P.StatusFlag.HOST_ONLINE and link.stats.reconnects == 1
+        assert wait_until(lambda: link.status().flags & P.StatusFlag.HOST_ONLINE, 3.0), "the board sees its host again"
+        assert link.stats.reconnects == 1
     finally:
         link.close()
         sim.stop()
@@ -276,7 +277,7 @@ def test_line_noise_is_counted_and_the_link_keeps_working():
         bad_crc = good[:-3] + bytes([good[-3] ^ 0x55]) + good[-2:]
         peer.garbage(bytes(rng.randrange(256) for _ in range(500)) + b"\x00" + bad_crc + b"\x01" * 80 + b"\x00")
         peer.garbage(frame.encode(0x7E, 1, b"\x01\x02"))  # an intact frame of an unknown message
-        time.sleep(0.2)
+        assert wait_until(lambda: link.stats.rx_errors["bad_message"] == 1, 3.0), "the noise has been read"
         link.greet(1, 0, P.Q15_ONE, P.Q15_ONE, 0)
         assert link.up and len(peer.greets_run) == 1
         errors = link.stats.rx_errors
@@ -357,4 +358,21 @@ def test_a_busy_port_is_named_busy():
         assert err.value.kind == "busy" and f"pid {os.getpid()}" in str(err.value)
     finally:
         first.close()
+        peer.unplug()
+
+
+def test_a_call_from_another_thread_than_the_loops_fails():
+    import asyncio
+    from seagr.board.link import WrongThread
+    peer = FirmwarePeer()
+    link = Link(peer.path, reconnect=False)
+    try:
+        link.open()
+        with pytest.raises(WrongThread, match="not from its loop's"):
+            asyncio.run(link.link.status())  # this thread's own loop: not the link's
+        with pytest.raises(WrongThread):
+            link.link.send_raw(b"\x00")
+        assert link.status().flags & P.StatusFlag.HOST_ONLINE, "its own loop still works"
+    finally:
+        link.close()
         peer.unplug()

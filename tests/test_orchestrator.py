@@ -13,7 +13,7 @@ from seagr.board.link import Link
 from seagr.greeting.culture import Catalogue
 from seagr.greeting.registry import Registry
 from seagr.records.log import InteractionLog, read_log
-from seagr.session.camera import LatestFrame
+from seagr.session.camera import LatestImage
 from seagr.session.orchestrator import Orchestrator
 from seagr.session.perceiver import Perception
 from seagr.session.settings import Settings
@@ -79,7 +79,7 @@ def test_visit_against_the_firmware_core(tmp_path, perception):
     speaker = Speaker(tmp_path / "speech")
     with Simulator("native", scenario=scenario) as sim:
         link = Link(sim.pty, reconnect=False)
-        frames = LatestFrame(scene.camera(link.firmware_ms))
+        frames = LatestImage(scene.camera(link.firmware_ms))
         link.open()
         orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, log, Settings(),
                             speaker=speaker, echo=lambda s: None)
@@ -128,7 +128,7 @@ def still_frames(scene: Scene, t_ms: int):
         time.sleep(1 / 15)
 
 
-def running(frames: LatestFrame) -> LatestFrame:
+def running(frames: LatestImage) -> LatestImage:
     """The frames once the camera delivers (a booth's camera runs before anyone walks up)."""
     assert frames.next(0, 10.0)[1] is not None
     return frames
@@ -141,7 +141,7 @@ def test_consent_and_policy_decide_whether_faces_are_analysed(tmp_path, percepti
     scene = scene_of(visitor)
     registry = registry_for(tmp_path, scene)
     counting = CountingPerception(perception)
-    frames = running(LatestFrame(still_frames(scene, 2000)))
+    frames = running(LatestImage(still_frames(scene, 2000)))
     peer = FirmwarePeer()
     log = InteractionLog(None)
     try:
@@ -167,7 +167,7 @@ def test_preference_and_unregistered_and_no_camera(tmp_path, perception):
     registry = registry_for(tmp_path, scene)
     peer = FirmwarePeer()
     log = InteractionLog(None)
-    frames = running(LatestFrame(still_frames(scene, 2000)))
+    frames = running(LatestImage(still_frames(scene, 2000)))
     try:
         d = greet_once(peer.path, lambda link: Orchestrator(link, frames, registry, Catalogue.default(), perception,
                                                             log, Settings(), echo=lambda s: None))
@@ -194,7 +194,7 @@ def test_greet_is_sent_by_the_deadline_even_when_perception_is_slow(tmp_path, pe
     scene = scene_of(visitor)
     registry = registry_for(tmp_path, scene)
 
-    frames = running(LatestFrame(still_frames(scene, 2000)))
+    frames = running(LatestImage(still_frames(scene, 2000)))
     peer = FirmwarePeer()
     settings = Settings(emotion_frames=20)
     try:
@@ -213,7 +213,7 @@ def test_a_camera_that_ends_is_reported_once_and_greeting_goes_on(tmp_path):
         yield from ()
         raise OSError("camera unplugged")
 
-    frames = LatestFrame(broken())
+    frames = LatestImage(broken())
     peer = FirmwarePeer()
     link = Link(peer.path, reconnect=False)
     said = []
@@ -271,7 +271,7 @@ def test_deadline_fits_a_shorter_host_timeout_configured_on_the_board(tmp_path, 
 
     scenario = tmp_path / "walk.txt"
     scenario.write_text("0 distance 3900\n300 walk 1400 600\n6000 quit\n", encoding="utf-8")
-    frames = running(LatestFrame(still_frames(scene, 2000)))
+    frames = running(LatestImage(still_frames(scene, 2000)))
     log = InteractionLog(None)
     with Simulator("native", scenario=scenario) as sim:
         link = Link(sim.pty, reconnect=False)

@@ -15,7 +15,7 @@ from seagr.greeting.culture import Catalogue
 from seagr.greeting.registry import Registry
 from seagr.perception import Box, VisitorTracker, body_region, expected_face_px, on_body, track_detector
 from seagr.records.log import InteractionLog
-from seagr.session.camera import LatestFrame
+from seagr.session.camera import LatestImage
 from seagr.session.orchestrator import Orchestrator
 from seagr.session.perceiver import Perception
 from seagr.session.settings import Settings
@@ -199,7 +199,7 @@ def watched(orch, frames: int = 25, at_least_s: float = 1.2) -> None:
 
 def decide(perception, tmp_path, frame, distances_mm):
     """An orchestrator watching frame for about a second (people approaching), then a zone entered per distance."""
-    frames = LatestFrame(still(frame))
+    frames = LatestImage(still(frame))
     peer = FirmwarePeer()
     log = InteractionLog(None)
     reg = registry(tmp_path)
@@ -250,7 +250,7 @@ def test_greeting_goes_on_neutral_while_the_camera_is_away_and_uses_it_again_onc
     # the file is moved aside, and comes back when the file is restored.
     source = ReopeningSource(lambda: cv2.VideoCapture(str(video)), "camera test", backoff_s=(0.1, 0.2),
                              notify=messages.append)
-    frames = LatestFrame(source, pace_fps=15)
+    frames = LatestImage(source, pace_fps=15)
     peer = FirmwarePeer()
     link = Link(peer.path, reconnect=False)
     link.open()

@@ -430,7 +430,7 @@ def perception():
 def test_a_visitor_greeted_at_the_entrance_hears_welcome_back_at_the_booth(tmp_path, broker, perception):
     """The real greeting path twice: the same badge walks up to two seagr-fwsim robots; the second says welcome back."""
     from seagr.greeting.registry import Registry
-    from seagr.session.camera import LatestFrame
+    from seagr.session.camera import LatestImage
     from seagr.session.orchestrator import Orchestrator
     from seagr.sim.scene import Scene, Visitor, Walk
     visitor = Visitor("v", "astronaut", "SEAGR-0042", "Germany", "de", "", True, "Hanna Secretname")
@@ -449,7 +449,7 @@ def test_a_visitor_greeted_at_the_entrance_hears_welcome_back_at_the_booth(tmp_p
         bridge.attach(bus)
         with Simulator("native", scenario=scenario) as sim:
             link = Link(sim.pty, reconnect=False)
-            frames = LatestFrame(scene.camera(link.firmware_ms))
+            frames = LatestImage(scene.camera(link.firmware_ms))
             link.open()
             orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, log, Settings(),
                                 echo=lambda s: None, bus=bus, venue=bridge)

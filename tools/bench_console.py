@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "host"))
 
 from seagr.board.link import Link  # noqa: E402
 from seagr.records.log import InteractionLog  # noqa: E402
-from seagr.session.camera import LatestFrame
+from seagr.session.camera import LatestImage
 from seagr.session.inputs import load_inputs  # noqa: E402
 from seagr.session.perceiver import Perception
 from seagr.session.session import Session  # noqa: E402
@@ -120,7 +120,7 @@ def one_arm(folder: Path, with_console: bool, watchers: int, browsers: bool) -> 
     perception = Perception("blazeface")
     sim = Simulator("native", scenario=scenario)
     link = Link(sim.pty, reconnect=False)
-    frames = LatestFrame(scene.camera(link.firmware_ms))
+    frames = LatestImage(scene.camera(link.firmware_ms))
     log = InteractionLog(folder / "log.jsonl", warn=None)
     console = Console("127.0.0.1", 0, echo=lambda line: None) if with_console else None
     session = Session("bench", link, inputs, log, frames=frames, perception=perception, keys=False, control=False,

@@ -17,7 +17,7 @@ from seagr.board.link import Link  # noqa: E402
 from seagr.greeting.culture import Catalogue  # noqa: E402
 from seagr.greeting.registry import Registry  # noqa: E402
 from seagr.records.log import InteractionLog  # noqa: E402
-from seagr.session.camera import LatestFrame
+from seagr.session.camera import LatestImage
 from seagr.session.orchestrator import Orchestrator
 from seagr.session.perceiver import Perception
 from seagr.session.settings import Settings  # noqa: E402
@@ -68,7 +68,7 @@ def bench_greet() -> None:
         registry = Registry.load(reg_path)
         with Simulator("native", scenario=scenario) as sim:
             link = Link(sim.pty, reconnect=False)
-            frames = LatestFrame(scene.camera(link.firmware_ms))
+            frames = LatestImage(scene.camera(link.firmware_ms))
             link.open()
             orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, InteractionLog(None),
                                 Settings(), echo=lambda s: None)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import glob
 import os
+import queue
 import shutil
 import subprocess
 import tempfile
@@ -22,6 +23,7 @@ VOICES = {"en": "en-us", "ja": "ja", "hi": "hi", "de": "de", "fr": "fr-fr", "ar"
 # (words per minute, amplitude 0-200, pitch 0-99) per tone: softened is slower, quieter and lower.
 TONE_SETTINGS = {P.Tone.NORMAL: (170, 100, 50), P.Tone.SOFTENED: (135, 60, 35)}
 SYNTH_TIMEOUT_S = 10.0
+SPEECH_QUEUE = 4  # phrases waiting for the speech worker at most (a greeting is said as its gesture starts, or not at all)
 
 
 class SpeechError(RuntimeError):
@@ -74,7 +76,9 @@ class Speaker:
             self.wav_dir.mkdir(parents=True, exist_ok=True)
         self._count = 0
         self._lock = threading.Lock()
-        self._threads: list[threading.Thread] = []
+        self._queue: queue.Queue[tuple | None] = queue.Queue(maxsize=SPEECH_QUEUE)
+        self._worker: threading.Thread | None = None
+        self._waiting = 0  # phrases handed in and not yet reported
 
     def synthesize(self, text: str, language: str | None, tone: P.Tone, wav_path: Path) -> Utterance:
         """Write text spoken in the language's voice and the tone to wav_path."""
@@ -109,32 +113,70 @@ class Speaker:
             play(utt.wav_path)
             return Utterance(utt.text, utt.voice, utt.tone, None, utt.audio_s, utt.synth_ms)
 
-    def say_async(self, text: str, language: str | None, tone: P.Tone, done: object = None) -> threading.Thread:
-        """Say text on a thread; done(utterance or the exception) is called when it finishes, whatever happened."""
-        def work() -> None:
-            """Say it and report the outcome; no error ends the thread unreported."""
+    def say_async(self, text: str, language: str | None, tone: P.Tone, done: object = None) -> None:
+        """Say text on the speech worker ("seagr-speech", one thread, started on first use); done(utterance or the
+        exception) is called on that thread when it finishes, whatever happened. More than SPEECH_QUEUE phrases
+        waiting: this one is dropped and done() says so at once (greeting never waits for speech)."""
+        with self._lock:
+            if self._worker is None:
+                self._worker = threading.Thread(target=self._work, name="seagr-speech", daemon=True)
+                self._worker.start()
+            try:
+                self._queue.put_nowait((text, language, tone, done))
+            except queue.Full:
+                self._report(done, SpeechError(f"speech is {SPEECH_QUEUE} phrases behind: {text!r} not said"))
+                return
+            self._waiting += 1
+
+    def _work(self) -> None:
+        """The speech worker: say each phrase in turn and report it; no error ends the thread unreported."""
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            text, language, tone, done = item
             try:
                 result: Utterance | Exception = self.say(text, language, tone)
             except SpeechError as exc:
                 result = exc
             except Exception as exc:  # an unexpected failure is reported like any other, never a dead thread
                 result = SpeechError(f"speech failed: {type(exc).__name__}: {exc}")
-            if callable(done):
-                try:
-                    done(result)
-                except Exception:  # the caller's own callback failing must not kill later speech
-                    pass
-        t = threading.Thread(target=work, name="seagr-speech", daemon=True)
-        t.start()
-        self._threads = [x for x in self._threads if x.is_alive()] + [t]
-        return t
+            self._report(done, result)
+            with self._lock:
+                self._waiting -= 1
+
+    @staticmethod
+    def _report(done: object, result: object) -> None:
+        """Call the caller's callback; its own failure must not kill later speech."""
+        if callable(done):
+            try:
+                done(result)
+            except Exception:  # noqa: BLE001 - the callback's failure is the caller's to report
+                pass
+
+    def busy(self) -> bool:
+        """Whether a phrase is being said or waits to be."""
+        with self._lock:
+            return self._waiting > 0
 
     def wait(self, timeout_s: float = 10.0) -> None:
-        """Wait for speech started with say_async to finish."""
+        """Wait for the phrases handed to say_async to be said (at most timeout_s)."""
         deadline = time.monotonic() + timeout_s
-        for t in self._threads:
-            t.join(max(0.0, deadline - time.monotonic()))
-        self._threads = [t for t in self._threads if t.is_alive()]
+        while self.busy() and time.monotonic() < deadline:
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        """End the worker after the phrase it is saying."""
+        with self._lock:
+            worker, self._worker = self._worker, None
+        if worker is not None:
+            while True:
+                try:
+                    self._queue.get_nowait()
+                except queue.Empty:
+                    break
+            self._queue.put(None)
+            worker.join(SYNTH_TIMEOUT_S)
 
 
 def player() -> list[str] | None:

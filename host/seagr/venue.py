@@ -782,20 +782,16 @@ class VenueBridge:
             self._last_cmd = cid  # a standing RESUME found at start: nothing to clear
             return
         self._last_cmd = cid
-        threading.Thread(target=self._apply, args=(command, cid, clean_text(body.get("by", "venue"), 64)), daemon=True,
-                         name="seagr-venue-cmd").start()
-
-    def _apply(self, command: str, cid: str, by: str) -> None:
-        """Carry out one venue command through the operator; acknowledge it."""
-        t0 = time.monotonic()
-        while not self._closing.is_set() and time.monotonic() - t0 < LINK_WAIT_S and (
-                self.operator is None or not getattr(self.operator.link, "up", True)):
-            time.sleep(0.05)  # a STOP found at start waits for the board's link to come up
-        t0 = time.monotonic()
         if self.operator is None:
-            answer = "error: no session"
-        else:
-            answer = self.operator.do(command, f"venue {self.cfg.venue} ({by})", origin="venue")
+            self._acknowledge(command, cid, "error: no session", time.monotonic())
+            return
+        t0 = time.monotonic()
+        self.operator.request(command, f"venue {self.cfg.venue} ({clean_text(body.get('by', 'venue'), 64)})",
+                              origin="venue", wait_link_s=LINK_WAIT_S,
+                              done=lambda answer: self._acknowledge(command, cid, answer, t0))
+
+    def _acknowledge(self, command: str, cid: str, answer: str, t0: float) -> None:
+        """A venue command carried out (the session's loop calls this): acknowledged on the robot's ack topic."""
         board_ms = round((time.monotonic() - t0) * 1000.0, 1)
         self.applied.append({"id": cid, "command": command, "answer": answer, "mono": time.monotonic()})
         self.client.publish(self.t_ack, json.dumps({"v": PAYLOAD_VERSION, "robot": self.robot, "id": cid,

@@ -1,28 +1,35 @@
 """The board's configuration over the link: key names and ranges, reading all, setting with the range allowed now, backups, gliding a joint."""
 from __future__ import annotations
 
+import asyncio
+from typing import Callable
+
+from .. import _protocol as P
+from ..errors import CliError
+from .link import NackError
+
 JOG_MOVE_STEP_US = 100  # a --jog move goes in steps of at most this much...
 GLIDE_S = 0.7  # ...each given the time of the board's glide to a changed rest pose (600 ms)
 STORE = ("neutral", "min", "max")
 
 
-def parse_assignment(text: str, P) -> tuple[int, int, int]:
+def parse_assignment(text: str) -> tuple[int, int, int]:
     """KEY[:SERVO]=VALUE as (key, index, value); ValueError naming what is wrong."""
     lhs, sep, value = text.partition("=")
     if not sep:
         raise ValueError(f"{text!r}: expected KEY[:SERVO]=VALUE")
-    key, index = parse_name(lhs, P, text)
+    key, index = parse_name(lhs, text)
     try:
         v = int(value, 0)
     except ValueError:
         raise ValueError(f"{text!r}: value {value!r} is not an integer") from None
     spec = P.CONFIG_SPECS[P.ConfigKey(key)]
     if not spec.minimum <= v <= spec.maximum:
-        raise ValueError(f"refused: {text}: {describe_range(P, key, spec.minimum, spec.maximum)}")
+        raise ValueError(f"refused: {text}: {describe_range(key, spec.minimum, spec.maximum)}")
     return key, index, v
 
 
-def parse_name(lhs: str, P, text: str) -> tuple[int, int]:
+def parse_name(lhs: str, text: str) -> tuple[int, int]:
     """KEY[:SERVO] as (key, index); ValueError naming what is wrong."""
     key_name, _, servo_name = lhs.strip().partition(":")
     try:
@@ -34,11 +41,11 @@ def parse_name(lhs: str, P, text: str) -> tuple[int, int]:
         raise ValueError(f"{text!r}: {'servo keys need :SERVO' if per_servo else 'only servo keys take :SERVO'}")
     index = 0
     if servo_name:
-        index = parse_servo(servo_name, P, text)
+        index = parse_servo(servo_name, text)
     return int(key), int(index)
 
 
-def parse_servo(name: str, P, text: str) -> int:
+def parse_servo(name: str, text: str) -> int:
     """A servo's name as its index; ValueError naming the servos."""
     try:
         return int(P.Servo[name.strip().upper()])
@@ -46,13 +53,13 @@ def parse_servo(name: str, P, text: str) -> int:
         raise ValueError(f"{text!r}: unknown servo {name!r} (one of {', '.join(s.name.lower() for s in P.Servo)})") from None
 
 
-def name_of(P, key: int, index: int) -> str:
+def name_of(key: int, index: int) -> str:
     """key or key:servo."""
     spec = P.CONFIG_SPECS[P.ConfigKey(key)]
     return P.ConfigKey(key).name.lower() + (f":{P.Servo(index).name.lower()}" if spec.per_servo else "")
 
 
-def describe_range(P, key: int, lo: int, hi: int) -> str:
+def describe_range(key: int, lo: int, hi: int) -> str:
     """'the board allows LO..HI UNIT for KEY'."""
     spec = P.CONFIG_SPECS[P.ConfigKey(key)]
     unit = f" {spec.unit}" if spec.unit else ""
@@ -61,7 +68,7 @@ def describe_range(P, key: int, lo: int, hi: int) -> str:
     return f"the board allows {lo}..{hi}{unit}" if lo <= hi else "no value fits the other settings now"
 
 
-def allowed_now(P, key: int, index: int, cfg: dict[str, int]) -> tuple[int, int, str]:
+def allowed_now(key: int, index: int, cfg: dict[str, int]) -> tuple[int, int, str]:
     """The range the board accepts for key:index given the other values it holds, and the rule that narrows it."""
     K = P.ConfigKey
     spec = P.CONFIG_SPECS[K(key)]
@@ -89,37 +96,35 @@ def allowed_now(P, key: int, index: int, cfg: dict[str, int]) -> tuple[int, int,
     return lo, hi, why
 
 
-def read_all(link, P) -> dict[str, int]:
+async def read_all(link) -> dict[str, int]:
     """Every configuration value, servo keys as key:servo."""
     out = {}
     for key, spec in P.CONFIG_SPECS.items():
         for index in (P.Servo if spec.per_servo else (0,)):
-            out[name_of(P, key, index)] = link.config_get(key, index)
+            out[name_of(key, index)] = await link.config_get(key, index)
     return out
 
 
-def set_value(link, P, key: int, index: int, value: int) -> int:
+async def set_value(link, key: int, index: int, value: int, say: Callable[[str], None] = print) -> int:
     """CONFIG_SET one value and say it; a refusal names the range the board accepts now."""
-    from ..errors import CliError
-    from .link import NackError
-    name = name_of(P, key, index)
+    name = name_of(key, index)
     try:
-        got = link.config_set(key, index, value)
+        got = await link.config_set(key, index, value)
     except NackError as exc:
         if exc.reason == P.NackReason.BAD_VALUE:
-            lo, hi, why = allowed_now(P, key, index, read_all(link, P))
-            raise CliError(f"refused: {name}={value}: {describe_range(P, key, lo, hi)} now{why}") from None
+            lo, hi, why = allowed_now(key, index, await read_all(link))
+            raise CliError(f"refused: {name}={value}: {describe_range(key, lo, hi)} now{why}") from None
         if exc.reason == P.NackReason.WRONG_STATE:
             raise CliError(f"refused: {name}={value}: servo calibration changes only while nobody is in the zone "
                            "(gate idle or sonar fault); ask the visitor to step away") from None
         if exc.reason == P.NackReason.STOPPED:
             raise CliError(f"refused: {name}={value}: STOP is latched (seagr-host resume first)") from None
         raise
-    print(f"calibrate: {name} = {got}")
+    say(f"calibrate: {name} = {got}")
     return got
 
 
-def load_backup(path, P) -> list[tuple[int, int, int]]:
+def load_backup(path) -> list[tuple[int, int, int]]:
     """The (key, index, value) triples of a --to file; ValueError as file:line: problem."""
     import json
     try:
@@ -145,39 +150,37 @@ def load_backup(path, P) -> list[tuple[int, int, int]]:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ValueError(f"{path}:{line}: {name}: value {value!r} is not an integer")
         try:
-            out.append(parse_assignment(f"{name}={value}", P))
+            out.append(parse_assignment(f"{name}={value}"))
         except ValueError as exc:
             raise ValueError(f"{path}:{line}: {exc}") from None
     return out
 
 
-def apply_backup(link, P, values: list[tuple[int, int, int]]) -> int:
+async def apply_backup(link, values: list[tuple[int, int, int]], say: Callable[[str], None] = print) -> int:
     """Set every value that differs, in passes, so values that depend on each other land in any order; how many were set."""
-    from ..errors import CliError
-    from .link import NackError
-    pending = [(k, i, v) for k, i, v in values if link.config_get(k, i) != v]
+    pending = [(k, i, v) for k, i, v in values if await link.config_get(k, i) != v]
     count = len(pending)
     while pending:
         refused = []
         for key, index, value in pending:
             try:
-                link.config_set(key, index, value)
+                await link.config_set(key, index, value)
             except NackError as exc:
                 if exc.reason != P.NackReason.BAD_VALUE:
                     raise
                 refused.append((key, index, value))
         if len(refused) == len(pending):
             key, index, value = refused[0]
-            set_value(link, P, key, index, value)  # raises with the range the board accepts now
-            raise CliError(f"refused: {name_of(P, key, index)}={value}")
+            await set_value(link, key, index, value, say)  # raises with the range the board accepts now
+            raise CliError(f"refused: {name_of(key, index)}={value}")
         pending = refused
     return count
 
 
-def parse_jog(text: str, P) -> tuple[int, int | None]:
+def parse_jog(text: str) -> tuple[int, int | None]:
     """JOINT[=US] as (servo index, target us or None for keys)."""
     name, sep, value = text.partition("=")
-    servo = parse_servo(name, P, text)
+    servo = parse_servo(name, text)
     if servo == P.Servo.BASE:
         raise ValueError(f"{text!r}: the base is a drive, not a joint: it cannot be jogged")
     if not sep:
@@ -188,31 +191,31 @@ def parse_jog(text: str, P) -> tuple[int, int | None]:
         raise ValueError(f"{text!r}: {value!r} is not a pulse in us") from None
 
 
-def _step_to(link, P, servo: int, start: int, target: int) -> int:
+async def step_to(link, servo: int, start: int, target: int) -> int:
     """Move the joint's rest pose from start to target in steps of JOG_MOVE_STEP_US, each glided; where it ends."""
-    import time
     pos = start
     while pos != target:
         pos += max(-JOG_MOVE_STEP_US, min(JOG_MOVE_STEP_US, target - pos))
-        link.config_set(P.ConfigKey.SERVO_NEUTRAL_US, servo, pos)
-        time.sleep(GLIDE_S)
+        await link.config_set(P.ConfigKey.SERVO_NEUTRAL_US, servo, pos)
+        await asyncio.sleep(GLIDE_S)
     return pos
 
 
-def _store(link, P, servo: int, what: str, pos: int, cal: dict[str, int]) -> None:
+async def store_pose(link, servo: int, what: str, pos: int, cal: dict[str, int],
+                     say: Callable[[str], None] = print) -> None:
     """Store pos as the joint's neutral, min or max; the rest pose returns to the stored neutral."""
     name = P.Servo(servo).name.lower()
     if what == "neutral":
         cal["neutral"] = pos
     else:
         key = P.ConfigKey.SERVO_MIN_US if what == "min" else P.ConfigKey.SERVO_MAX_US
-        set_value(link, P, key, servo, pos)
+        await set_value(link, key, servo, pos, say)
         cal[what] = pos
         if what == "min" and cal["neutral"] < pos or what == "max" and cal["neutral"] > pos:
-            print(f"calibrate: {name} neutral {cal['neutral']} us is outside the limits now: neutral set to {pos} us")
+            say(f"calibrate: {name} neutral {cal['neutral']} us is outside the limits now: neutral set to {pos} us")
             cal["neutral"] = pos
     if cal["neutral"] != pos:
-        _step_to(link, P, servo, pos, cal["neutral"])
+        await step_to(link, servo, pos, cal["neutral"])
     else:
-        link.config_set(P.ConfigKey.SERVO_NEUTRAL_US, servo, pos)
-    print(f"calibrate: {name} {what} = {pos} us stored (neutral {cal['neutral']}, limits {cal['min']}..{cal['max']} us)")
+        await link.config_set(P.ConfigKey.SERVO_NEUTRAL_US, servo, pos)
+    say(f"calibrate: {name} {what} = {pos} us stored (neutral {cal['neutral']}, limits {cal['min']}..{cal['max']} us)")

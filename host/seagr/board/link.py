@@ -1,10 +1,10 @@
-"""The host's link client (protocol/PROTOCOL.md): open, HELLO and schema check, heartbeats, ACK/NACK with retransmission, reconnection said out loud, events as a stream."""
+"""The host's link to the board (protocol/PROTOCOL.md), owned by one asyncio loop: open, HELLO and schema check, heartbeats, ACK/NACK with retransmission, reconnection said out loud, events to a callback."""
 from __future__ import annotations
 
-import queue
+import asyncio
+import os
 import re
 import threading
-import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -35,7 +35,9 @@ REPLY_WAIT_MS = 300  # after an ACK, how long the report it announces (STATUS, C
 RECONNECT_EVERY_MS = 500
 MISMATCH_RETRY_MS = 5000  # a board with another schema is reopened (which resets an Uno) this rarely
 NOTICE_EVERY_MS = 60_000  # while the board stays lost or refused, say so again this often
-READ_TIMEOUT_S = 0.02
+KEEP_EVERY_MS = 20  # how often the keeper looks at the link (heartbeat due, board silent, reconnection due)
+TX_LIMIT = 4096  # bytes waiting for the port at most; a port that takes none for this long is dropped
+READ_CHUNK = 4096
 
 
 class LinkError(Exception):
@@ -77,13 +79,17 @@ class NackError(LinkError):
         super().__init__(f"{msg_name} (seq {seq}) refused: {text}")
 
 
+class WrongThread(RuntimeError):
+    """A call into the Link from a thread other than its loop's: a bug (other threads hand work to the loop)."""
+
+
 @dataclass(frozen=True)
 class LinkEvent:
     """One item of the event stream: an EVENT from the board, or a change of the link itself."""
 
     kind: str  # "event", "up", "down" (also repeated while it stays down) or "reset" (the board rebooted while connected)
     host_ms: float  # host monotonic clock, milliseconds
-    event: P.Event | None = None
+    board_event: P.Event | None = None
     hello: P.Hello | None = None
     reason: str = ""
 
@@ -103,129 +109,261 @@ class LinkStats:
 
 
 def now_ms() -> float:
-    """The host's monotonic clock in milliseconds."""
+    """The host's monotonic clock in milliseconds (the loop's clock)."""
+    import time
     return time.monotonic() * 1000.0
 
 
-def _default_serial(port: str, baud: int) -> serial.Serial:
-    """Open a serial port (or pty) in the link's settings."""
-    return serial.Serial(port, baud, timeout=READ_TIMEOUT_S, write_timeout=1.0, exclusive=True)
+def msg_name(msg: P.Message) -> str:
+    """A message's wire name (STATUS_REQ for StatusReq)."""
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", type(msg).__name__).upper()
+
+
+def describe_hello(hello: P.Hello) -> str:
+    """HELLO as one line."""
+    caps = [c.name.lower() for c in P.Capability if hello.capabilities & c]
+    return (f"firmware {hello.fw_version >> 8}.{hello.fw_version & 0xFF}, protocol v{hello.proto_version}, "
+            f"schema 0x{hello.schema_hash:08X}, {hello.culture_count} cultures, "
+            f"capabilities {', '.join(caps) or 'none'}")
+
+
+class FirmwareClock:
+    """The firmware's clock as last seen, readable from any thread (the demo's camera shows the scene at its time)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._seen: tuple[int, float] | None = None  # (firmware ms, host ms when it arrived)
+
+    def seen(self, fw_ms: int, host_ms: float) -> None:
+        """A timestamped frame arrived."""
+        with self._lock:
+            self._seen = (fw_ms, host_ms)
+
+    def forget(self) -> None:
+        """A new connection: the board's clock started again."""
+        with self._lock:
+            self._seen = None
+
+    def now_ms(self) -> float | None:
+        """The firmware's clock now, extrapolated from its last timestamped frame; None before one arrived."""
+        with self._lock:
+            seen = self._seen
+        return None if seen is None else seen[0] + (now_ms() - seen[1])
+
+
+class _Port:
+    """One open port: its descriptor read by the loop (add_reader), written without blocking (add_writer for the rest)."""
+
+    def __init__(self, ser: Any, loop: asyncio.AbstractEventLoop, on_data: Callable[[bytes], None],
+                 on_lost: Callable[[str], None]) -> None:
+        self.ser, self.loop, self.on_data, self.on_lost = ser, loop, on_data, on_lost
+        self.fd = ser.fileno()
+        self._tx = bytearray()
+        self._writing = False
+        self.closed = False
+        loop.add_reader(self.fd, self._readable)
+
+    def _readable(self) -> None:
+        """Bytes came (or the device went away: readable with no data)."""
+        try:
+            data = os.read(self.fd, READ_CHUNK)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            self.on_lost(f"port lost: {exc.strerror or exc}")
+            return
+        if not data:
+            self.on_lost("port lost: the device went away (unplugged, or the simulator ended)")
+            return
+        self.on_data(data)
+
+    def write(self, data: bytes) -> None:
+        """Send now what the port takes; the rest when it is writable. LinkDown when it cannot be written."""
+        if self.closed:
+            raise LinkDown("the port is closed")
+        if self._tx:
+            self._tx += data
+        else:
+            sent = self._send(data)
+            if sent < len(data):
+                self._tx += data[sent:]
+        if len(self._tx) > TX_LIMIT:
+            raise LinkDown(f"the port took no data: {len(self._tx)} bytes wait")
+        if self._tx and not self._writing:
+            self._writing = True
+            self.loop.add_writer(self.fd, self._writable)
+
+    def _send(self, data: bytes) -> int:
+        """One non-blocking write; how much went."""
+        try:
+            return os.write(self.fd, data)
+        except BlockingIOError:
+            return 0
+        except OSError as exc:
+            raise LinkDown(f"write failed: {exc.strerror or exc}") from None
+
+    def _writable(self) -> None:
+        """The port takes data again: send what waits."""
+        try:
+            sent = self._send(bytes(self._tx))
+        except LinkDown as exc:
+            self.on_lost(str(exc))
+            return
+        del self._tx[:sent]
+        if not self._tx:
+            self._writing = False
+            self.loop.remove_writer(self.fd)
+
+    def close(self) -> None:
+        """Stop watching the descriptor and close the port."""
+        if self.closed:
+            return
+        self.closed = True
+        self.loop.remove_reader(self.fd)
+        if self._writing:
+            self.loop.remove_writer(self.fd)
+        try:
+            self.ser.close()
+        except (serial.SerialException, OSError):
+            pass
+
+
+def _open_serial(port: str, baud: int) -> Any:
+    """Open a serial port (or pty) in the link's settings, non-blocking (pyserial opens it O_NONBLOCK)."""
+    return serial.Serial(port, baud, timeout=0, write_timeout=0, exclusive=True)
 
 
 class Link:
-    """A connection to the firmware over a serial port; thread-safe, one command in flight at a time."""
+    """A connection to the firmware over a serial port, owned by the asyncio loop that opened it.
+
+    Every method is called on that loop's thread (WrongThread otherwise); other threads hand their work to the
+    loop (seagr.session's Session.call, or BlockingLink). One command is in flight at a time (the firmware
+    remembers only the last one for its duplicate check); the others wait their turn in order.
+    """
 
     def __init__(self, port: str, *, baud: int = P.BAUD, hello_wait_ms: int = P.HELLO_WAIT_MS,
                  heartbeat_ms: int = P.HEARTBEAT_MS, retransmit_ms: int = P.RETRANSMIT_MS,
                  retries: int = P.RETRIES, lost_ms: int = P.HOST_LOST_MS, reconnect: bool = True,
-                 notice_ms: int = NOTICE_EVERY_MS,
-                 on_event: Callable[[LinkEvent], None] | None = None,
-                 serial_factory: Callable[[str, int], Any] = _default_serial) -> None:
+                 notice_ms: int = NOTICE_EVERY_MS, on_event: Callable[[LinkEvent], None] | None = None) -> None:
         self.port, self.baud = port, baud
         self.hello_wait_ms, self.heartbeat_ms = hello_wait_ms, heartbeat_ms
         self.retransmit_ms, self.retries, self.lost_ms = retransmit_ms, retries, lost_ms
-        self.reconnect = reconnect
-        self.notice_ms = notice_ms
-        self._down_since: float | None = None  # host ms when an up link was lost
-        self._last_notice_ms = 0.0
+        self.reconnect, self.notice_ms = reconnect, notice_ms
         self.on_event = on_event
-        self._serial_factory = serial_factory
-        self.events: queue.Queue[LinkEvent] = queue.Queue()
         self.stats = LinkStats()
         self.hello: P.Hello | None = None
-        self._ser: Any = None
+        self.fw_clock = FirmwareClock()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._owner: int | None = None
+        self._port: _Port | None = None
+        self._decoder = frame.Decoder()
         self._up = False
         self._closing = False
         self._seq = 0
         self._fw_seq: int | None = None
-        self._fw_clock: tuple[int, float] | None = None  # (firmware ms, host ms when it arrived)
         self._last_rx_ms = 0.0
         self._last_hb_ms = 0.0
-        self._write_lock = threading.Lock()
-        self._cmd_lock = threading.Lock()
-        self._state_lock = threading.Lock()
-        self._answers: queue.Queue[tuple[int, P.Message]] = queue.Queue()  # (seq, ACK or NACK)
-        self._reports: queue.Queue[P.Message] = queue.Queue()  # HELLO, STATUS, CONFIG
-        self._hello_seen = threading.Event()
-        self._any_rx = threading.Event()
-        self._reader: threading.Thread | None = None
-        self._keeper: threading.Thread | None = None
+        self._down_since: float | None = None
+        self._last_notice_ms = 0.0
+        self._turn = asyncio.Lock()  # one command in flight
+        self._answer: tuple[int, int, asyncio.Future[P.Message]] | None = None  # (seq, msg id, future) awaited
+        self._report: tuple[type, asyncio.Future[P.Message]] | None = None  # the report an ACK announces
+        self._hello_wait: asyncio.Future[P.Hello] | None = None
+        self._any_rx = False
+        self._keeper: asyncio.Task[None] | None = None
+        self._heartbeat: asyncio.Task[Any] | None = None
 
-    # --- opening and closing -----------------------------------------------------------------
+    # --- the owner ----------------------------------------------------------------------------
+
+    def _check(self) -> None:
+        """Calls come from the owning loop's thread only (the first call on a running loop takes ownership)."""
+        me = threading.get_ident()
+        if self._owner is None:
+            self._loop = asyncio.get_running_loop()
+            self._owner = me
+        elif me != self._owner:
+            raise WrongThread(f"Link({self.port}) called from thread {threading.current_thread().name}, not from its "
+                              "loop's: hand the call to the session's loop")
 
     @property
     def up(self) -> bool:
-        """True while the link is up (HELLO received and checked, nothing lost since)."""
+        """True while the link is up (HELLO received and checked, nothing lost since); readable from any thread."""
         return self._up
 
-    def open(self) -> P.Hello:
-        """Open the port, wait for HELLO (asking with HELLO_REQ if none comes), check the schema; start the threads."""
+    def firmware_ms(self) -> float | None:
+        """The firmware's clock now (from any thread: it reads fw_clock)."""
+        return self.fw_clock.now_ms()
+
+    # --- opening and closing -----------------------------------------------------------------
+
+    async def open(self) -> P.Hello:
+        """Open the port, wait for HELLO (asking with HELLO_REQ if none comes), check the schema; start the keeper."""
+        self._check()
         self._closing = False
-        hello = self._connect()
+        hello = await self._connect()
         if self._keeper is None:
-            self._keeper = threading.Thread(target=self._keep, name="seagr-link-keeper", daemon=True)
-            self._keeper.start()
+            self._keeper = asyncio.get_running_loop().create_task(self._keep(), name="seagr-link-keeper")
         return hello
 
-    def close(self) -> None:
-        """Stop the threads and close the port."""
+    async def close(self) -> None:
+        """Stop the keeper and close the port."""
+        self._check()
         self._closing = True
+        for task in (self._keeper, self._heartbeat):
+            if task is not None and task is not asyncio.current_task():
+                task.cancel()
+                try:
+                    await task
+                except (asyncio.CancelledError, LinkError):
+                    pass
+        self._keeper = self._heartbeat = None
         self._drop_port("closed by the host", announce=False)
-        for t in (self._reader, self._keeper):
-            if t is not None and t is not threading.current_thread():
-                t.join(1.0)
-        self._reader = self._keeper = None
 
-    def __enter__(self) -> Link:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def _connect(self, back_after_s: float | None = None) -> P.Hello:
+    async def _connect(self, back_after_s: float | None = None) -> P.Hello:
         """One attempt: open the port, send a lone delimiter, wait for a HELLO with our schema."""
         try:
-            ser = self._serial_factory(self.port, self.baud)
+            ser = _open_serial(self.port, self.baud)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise PortDown(ports.open_error(self.port, exc)) from None
-        with self._state_lock:
-            if self._closing and self._keeper is not None and threading.current_thread() is self._keeper:
-                ser.close()
-                raise LinkDown("closed by the host")
-            self._ser = ser
-            self._fw_seq = None
-            self._fw_clock = None
-            self._hello_seen.clear()
-            self._any_rx.clear()
-            self.hello = None
-        self._reader = threading.Thread(target=self._read_loop, args=(ser,), name="seagr-link-reader", daemon=True)
-        self._reader.start()
+        loop = asyncio.get_running_loop()
+        self._fw_seq = None
+        self.fw_clock.forget()
+        self.hello = None
+        self._decoder = frame.Decoder()
+        self._any_rx = False
+        self._hello_wait = loop.create_future()
+        self._port = _Port(ser, loop, self._on_data, lambda why: self._drop_port(why))
         t0 = now_ms()
         try:
             self._write(b"\x00")  # discard whatever the board's receiver held before
             next_req = t0 + FIRST_HELLO_REQ_MS
             deadline = t0 + self.hello_wait_ms
-            while not self._hello_seen.is_set():
+            while not self._hello_wait.done():
                 now = now_ms()
                 if now >= deadline:
                     raise PortDown(ports.PortError(self.port, "not_seagr", f"no HELLO within {self.hello_wait_ms} ms"))
-                if now >= next_req or (self._any_rx.is_set() and now >= t0 + 50):
-                    self._any_rx.clear()
+                if self._port is None:
+                    raise LinkDown(f"{self.port} went away while waiting for HELLO")
+                if now >= next_req or (self._any_rx and now >= t0 + 50):
+                    self._any_rx = False
                     self._write(frame.encode_message(P.HelloReq(), self._next_seq()))
                     self.stats.hello_reqs += 1
                     next_req = now + HELLO_REQ_EVERY_MS
-                self._hello_seen.wait(min(0.05, max(0.0, (min(next_req, deadline) - now) / 1000.0)))
-            hello = self.hello
-            assert hello is not None
+                try:
+                    await asyncio.wait_for(asyncio.shield(self._hello_wait),
+                                           min(0.05, max(0.0, (min(next_req, deadline) - now) / 1000.0)))
+                except asyncio.TimeoutError:
+                    pass
+            hello = self._hello_wait.result()
             self._check_hello(hello)
-        except LinkError:
+        except BaseException:  # a refusal, or the open cancelled by close(): the port is closed again
             self._drop_port("open failed", announce=False)
             raise
-        with self._state_lock:
-            self._up = True
-            self._last_rx_ms = now_ms()
-            self._last_hb_ms = 0.0
+        finally:
+            self._hello_wait = None
+        self._up = True
+        self._last_rx_ms = now_ms()
+        self._last_hb_ms = 0.0
         reason = f"HELLO after {now_ms() - t0:.0f} ms"
         if back_after_s is not None:
             reason = f"board back after {back_after_s:.1f} s ({reason})"
@@ -241,39 +379,28 @@ class Link:
             raise SchemaMismatch(hello.schema_hash, P.SCHEMA_HASH, detail)
 
     def _drop_port(self, reason: str, announce: bool = True) -> None:
-        """Close the port and mark the link down."""
-        with self._state_lock:
-            ser, self._ser = self._ser, None
-            was_up, self._up = self._up, False
-        if ser is not None:
-            try:
-                ser.close()
-            except (serial.SerialException, OSError):
-                pass
+        """Close the port and mark the link down; whoever waits for an answer learns it now."""
+        port, self._port = self._port, None
+        was_up, self._up = self._up, False
+        if port is not None:
+            port.close()
+        for waiting in (self._answer, self._report):
+            if waiting is not None and not waiting[-1].done():
+                waiting[-1].set_exception(LinkDown(f"{self.port}: {reason}"))
         if was_up and announce:
             self._down_since = self._last_notice_ms = now_ms()
             self._emit(LinkEvent("down", now_ms(), reason=(f"board lost, reconnecting... ({reason})" if self.reconnect
                                                            else f"board lost ({reason})")))
 
-    # --- threads ------------------------------------------------------------------------------
+    # --- receiving ----------------------------------------------------------------------------
 
-    def _read_loop(self, ser: Any) -> None:
-        """Read frames from one open port until it closes; dispatch each."""
-        decoder = frame.Decoder()
-        while not self._closing and self._ser is ser:
-            try:
-                data = ser.read(max(1, ser.in_waiting))
-            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
-                if self._ser is ser:
-                    self._drop_port(f"port lost: {exc}")
-                return
-            if not data:
-                continue
-            for item in decoder.feed(data):
-                if isinstance(item, frame.RxError):
-                    self.stats.rx_errors[item.name.lower()] += 1
-                else:
-                    self._dispatch(item)
+    def _on_data(self, data: bytes) -> None:
+        """Bytes from the port: each intact frame dispatched, each bad one counted."""
+        for item in self._decoder.feed(data):
+            if isinstance(item, frame.RxError):
+                self.stats.rx_errors[item.name.lower()] += 1
+            else:
+                self._dispatch(item)
 
     def _dispatch(self, fr: frame.Frame) -> None:
         """Route one intact firmware frame: answers to the waiting command, reports to their waiter, events out."""
@@ -289,20 +416,26 @@ class Link:
         self._last_rx_ms = now_ms()
         fw_ms = getattr(msg, "uptime_ms", None) if not isinstance(msg, P.Event) else msg.time_ms
         if fw_ms is not None:
-            self._fw_clock = (fw_ms, self._last_rx_ms)
+            self.fw_clock.seen(fw_ms, self._last_rx_ms)
         if self._fw_seq is not None:
             gap = (fr.seq - self._fw_seq - 1) & 0xFF
             if gap and not isinstance(msg, P.Hello):
                 self.stats.rx_lost += gap
         self._fw_seq = fr.seq
-        self._any_rx.set()
+        self._any_rx = True
         if isinstance(msg, (P.Ack, P.Nack)):
-            self._answers.put((msg.acked_seq, msg))
-        elif isinstance(msg, P.Hello):
-            first = not self._hello_seen.is_set()
+            if self._answer is not None:
+                seq, msg_id, fut = self._answer
+                if msg.acked_seq == seq and msg.acked_msg == msg_id and not fut.done():
+                    fut.set_result(msg)
+            return
+        if self._report is not None and isinstance(msg, self._report[0]) and not self._report[1].done():
+            self._report[1].set_result(msg)
+        if isinstance(msg, P.Hello):
+            first = self.hello is None
             self.hello = msg
-            self._hello_seen.set()
-            self._reports.put(msg)
+            if self._hello_wait is not None and not self._hello_wait.done():
+                self._hello_wait.set_result(msg)
             if not first and self._up:
                 try:
                     self._check_hello(msg)
@@ -310,37 +443,33 @@ class Link:
                 except SchemaMismatch as exc:
                     self._drop_port(f"the board came back with another schema: {exc}")
         elif isinstance(msg, P.Event):
-            self._emit(LinkEvent("event", now_ms(), event=msg))
-        elif isinstance(msg, (P.Status, P.Config)):
-            self._reports.put(msg)
+            self._emit(LinkEvent("event", now_ms(), board_event=msg))
 
     def _emit(self, ev: LinkEvent) -> None:
-        """Put an item on the event stream and call the callback."""
-        self.events.put(ev)
+        """Hand an item of the event stream to the callback (on the loop)."""
         if self.on_event is not None:
             self.on_event(ev)
 
-    def _keep(self) -> None:
+    # --- the keeper: heartbeats, loss, reconnection --------------------------------------------
+
+    async def _keep(self) -> None:
         """Heartbeats while up, loss detection, and reconnection while down (said again every notice_ms)."""
         last_try = 0.0
         retry_ms = RECONNECT_EVERY_MS
         while not self._closing:
-            time.sleep(0.02)
+            await asyncio.sleep(KEEP_EVERY_MS / 1000.0)
             now = now_ms()
             if self._up:
                 if now - self._last_rx_ms > self.lost_ms:
                     self._drop_port(f"nothing from the firmware for {now - self._last_rx_ms:.0f} ms")
-                elif now - self._last_hb_ms >= self.heartbeat_ms:
+                elif now - self._last_hb_ms >= self.heartbeat_ms and (self._heartbeat is None or self._heartbeat.done()):
                     self._last_hb_ms = now
-                    try:
-                        self.command(P.Heartbeat(int(now) & 0xFFFFFFFF))
-                    except LinkError:
-                        pass
-            elif self.reconnect and not self._closing and now - last_try >= retry_ms:
+                    self._heartbeat = asyncio.get_running_loop().create_task(self._beat(now))
+            elif self.reconnect and now - last_try >= retry_ms:
                 last_try = now
                 since = self._down_since if self._down_since is not None else now
                 try:
-                    self._connect(back_after_s=(now_ms() - since) / 1000.0)
+                    await self._connect(back_after_s=(now_ms() - since) / 1000.0)
                     self.stats.reconnects += 1
                     self._down_since = None
                     retry_ms = RECONNECT_EVERY_MS
@@ -358,6 +487,13 @@ class Link:
                         self._emit(LinkEvent("down", now_ms(), reason=(
                             f"board still lost after {(now_ms() - since) / 1000:.0f} s, reconnecting... ({exc})")))
 
+    async def _beat(self, now: float) -> None:
+        """One heartbeat (a lost one shows as the link going down, said by whoever notices)."""
+        try:
+            await self.command(P.Heartbeat(int(now) & 0xFFFFFFFF))
+        except LinkError:
+            pass
+
     # --- commands -----------------------------------------------------------------------------
 
     def _next_seq(self) -> int:
@@ -368,121 +504,93 @@ class Link:
 
     def _write(self, data: bytes) -> None:
         """Write bytes to the port; LinkDown when it is gone."""
-        with self._write_lock:
-            ser = self._ser
-            if ser is None:
-                raise LinkDown(f"{self.port} is not open")
-            try:
-                ser.write(data)
-            except (serial.SerialException, OSError) as exc:
-                self._drop_port(f"write failed: {exc}")
-                raise LinkDown(f"write to {self.port} failed: {exc}") from None
+        if self._port is None:
+            raise LinkDown(f"{self.port} is not open")
+        try:
+            self._port.write(data)
+        except LinkDown as exc:
+            self._drop_port(str(exc))
+            raise LinkDown(f"write to {self.port} failed: {exc}") from None
         self.stats.tx_frames += 1
 
-    def command(self, msg: P.Message, reply: type[P.Message] | None = None,
-                answer_ms: float | None = None) -> tuple[float, P.Message | None]:
+    def send_raw(self, data: bytes) -> None:
+        """Write bytes as they are (tests: noise, a frame sent twice)."""
+        self._check()
+        self._write(data)
+
+    async def command(self, msg: P.Message, reply: type[P.Message] | None = None,
+                      answer_ms: float | None = None) -> tuple[float, P.Message | None]:
         """Send one command, resending every retransmit_ms (or answer_ms) up to retries times until ACK or NACK.
 
         Returns (round trip in ms from the first transmission to the ACK, the report announced by the
         ACK when reply names its type). NackError when refused, LinkDown when never answered.
         """
-        name = re.sub(r"(?<!^)(?=[A-Z])", "_", type(msg).__name__).upper()
-        with self._cmd_lock:
-            if self._ser is None:
+        self._check()
+        name = msg_name(msg)
+        async with self._turn:
+            if self._port is None:
                 raise LinkDown(f"{self.port} is not open")
-            while not self._answers.empty():
-                self._answers.get_nowait()
-            while not self._reports.empty():
-                self._reports.get_nowait()
+            loop = asyncio.get_running_loop()
             seq = self._next_seq()
             wire = frame.encode_message(msg, seq)
-            t0 = now_ms()
-            for attempt in range(self.retries + 1):
-                if attempt:
-                    self.stats.retransmits += 1
-                self._write(wire)
-                deadline = now_ms() + (answer_ms or self.retransmit_ms)
-                answer = self._wait_answer(seq, msg.ID, deadline)
-                if answer is not None:
-                    break
-            else:
-                self._drop_port(f"{name} seq {seq} unanswered after {self.retries + 1} tries")
-                raise LinkDown(f"no answer to {name} (seq {seq}) after {self.retries + 1} tries, "
-                               f"{self.retransmit_ms} ms apart")
-            rtt_ms = now_ms() - t0
-            if isinstance(answer, P.Nack):
-                self.stats.nacks += 1
-                raise NackError(name, seq, answer.reason)
-            if reply is None:
-                return rtt_ms, None
-            deadline = now_ms() + REPLY_WAIT_MS
-            while True:
-                left = deadline - now_ms()
-                if left <= 0:
-                    raise LinkDown(f"{name} was acknowledged but no {reply.__name__.upper()} followed")
-                try:
-                    rep = self._reports.get(timeout=left / 1000.0)
-                except queue.Empty:
-                    continue
-                if isinstance(rep, reply):
-                    return rtt_ms, rep
-
-    def _wait_answer(self, seq: int, msg_id: int, deadline_ms: float) -> P.Message | None:
-        """The ACK or NACK naming seq and msg_id, or None at the deadline."""
-        while True:
-            left = deadline_ms - now_ms()
-            if left <= 0:
-                return None
+            answer_fut: asyncio.Future[P.Message] = loop.create_future()
+            report_fut: asyncio.Future[P.Message] | None = loop.create_future() if reply is not None else None
+            self._answer = (seq, msg.ID, answer_fut)
+            self._report = (reply, report_fut) if reply is not None and report_fut is not None else None
             try:
-                got_seq, ans = self._answers.get(timeout=left / 1000.0)
-            except queue.Empty:
-                return None
-            if got_seq == seq and ans.acked_msg == msg_id:
-                return ans
+                t0 = now_ms()
+                for attempt in range(self.retries + 1):
+                    if attempt:
+                        self.stats.retransmits += 1
+                    self._write(wire)
+                    try:
+                        await asyncio.wait_for(asyncio.shield(answer_fut), (answer_ms or self.retransmit_ms) / 1000.0)
+                        break
+                    except asyncio.TimeoutError:
+                        continue
+                else:
+                    self._drop_port(f"{name} seq {seq} unanswered after {self.retries + 1} tries")
+                    raise LinkDown(f"no answer to {name} (seq {seq}) after {self.retries + 1} tries, "
+                                   f"{self.retransmit_ms} ms apart")
+                answer = answer_fut.result()
+                rtt_ms = now_ms() - t0
+                if isinstance(answer, P.Nack):
+                    self.stats.nacks += 1
+                    raise NackError(name, seq, answer.reason)
+                if report_fut is None:
+                    return rtt_ms, None
+                try:
+                    report = await asyncio.wait_for(asyncio.shield(report_fut), REPLY_WAIT_MS / 1000.0)
+                except asyncio.TimeoutError:
+                    raise LinkDown(f"{name} was acknowledged but no {reply.__name__.upper()} followed") from None
+                return rtt_ms, report
+            finally:
+                self._answer = self._report = None
+                for fut in (answer_fut, report_fut):
+                    if fut is not None and fut.done() and not fut.cancelled():
+                        fut.exception()  # retrieved: an answer nobody waits for any more is not an error
 
-    def greet(self, culture_id: int, gesture: int, alpha_q15: int, beta_q15: int, tone: int) -> float:
+    async def greet(self, culture_id: int, gesture: int, alpha_q15: int, beta_q15: int, tone: int) -> float:
         """Send GREET; the ACK round trip in ms."""
-        rtt_ms, _ = self.command(P.Greet(culture_id, gesture, alpha_q15, beta_q15, tone))
+        rtt_ms, _ = await self.command(P.Greet(culture_id, gesture, alpha_q15, beta_q15, tone))
         return rtt_ms
 
-    def status(self) -> P.Status:
+    async def status(self) -> P.Status:
         """The firmware's STATUS (gate, distance, error counters)."""
-        _, rep = self.command(P.StatusReq(), reply=P.Status)
+        _, rep = await self.command(P.StatusReq(), reply=P.Status)
         assert isinstance(rep, P.Status)
         return rep
 
-    def config_get(self, key: int, index: int = 0) -> int:
+    async def config_get(self, key: int, index: int = 0) -> int:
         """One configuration value."""
-        _, rep = self.command(P.ConfigGet(key, index), reply=P.Config)
+        _, rep = await self.command(P.ConfigGet(key, index), reply=P.Config)
         assert isinstance(rep, P.Config)
         return rep.value
 
-    def config_set(self, key: int, index: int, value: int) -> int:
+    async def config_set(self, key: int, index: int, value: int) -> int:
         """Change one configuration value in RAM; the value the firmware now holds."""
         if not -32768 <= value <= 32767:
             raise ValueError(f"configuration value {value} does not fit in an i16")
-        _, rep = self.command(P.ConfigSet(key, index, value), reply=P.Config)
+        _, rep = await self.command(P.ConfigSet(key, index, value), reply=P.Config)
         assert isinstance(rep, P.Config)
         return rep.value
-
-    def firmware_ms(self) -> float | None:
-        """The firmware's clock now, extrapolated from its last timestamped frame; None before one arrived."""
-        if self._fw_clock is None:
-            return None
-        fw_ms, host_ms = self._fw_clock
-        return fw_ms + (now_ms() - host_ms)
-
-    def next_event(self, timeout_s: float | None = None) -> LinkEvent | None:
-        """The next item of the event stream, or None after timeout_s."""
-        try:
-            return self.events.get(timeout=timeout_s)
-        except queue.Empty:
-            return None
-
-
-def describe_hello(hello: P.Hello) -> str:
-    """HELLO as one line."""
-    caps = [c.name.lower() for c in P.Capability if hello.capabilities & c]
-    return (f"firmware {hello.fw_version >> 8}.{hello.fw_version & 0xFF}, protocol v{hello.proto_version}, "
-            f"schema 0x{hello.schema_hash:08X}, {hello.culture_count} cultures, "
-            f"capabilities {', '.join(caps) or 'none'}")

@@ -3,17 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..board.config import (
-    STORE,
-    _step_to,
-    _store,
-    apply_backup,
-    load_backup,
-    parse_assignment,
-    parse_jog,
-    read_all,
-    set_value,
-)
+from ..board import config
 from ..board.ports import PORT_HELP
 
 HELP = "read and write the board's configuration (gate distances, timings, servo calibration; jog a joint)"
@@ -33,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jog", metavar="JOINT[=US]",
                         help="move one joint: to US in small steps, or with no =US step it with keys on the terminal "
                              f"(+/- {JOG_STEP_US} us, ]/[ {JOG_BIG_STEP_US} us, n/l/h store neutral/min/max, q done)")
-    parser.add_argument("--store", choices=STORE, help="with --jog JOINT=US: store that pulse as the joint's neutral, min or max")
+    parser.add_argument("--store", choices=config.STORE, help="with --jog JOINT=US: store that pulse as the joint's neutral, min or max")
     parser.add_argument("--save", action="store_true", help="write the configuration to EEPROM (survives resets)")
     parser.add_argument("--to", metavar="FILE", help="also write the configuration read back as JSON (read by --from)")
 
@@ -45,13 +35,14 @@ def run(args: argparse.Namespace) -> int:
 
     from .. import _protocol as P
     from ..board import ports
-    from ..board.link import Link, LinkError, NackError
+    from ..board.blocking import BlockingLink
+    from ..board.link import LinkError, NackError
     from ..errors import CliError
 
     try:
-        changes = [parse_assignment(s, P) for s in args.set]
-        restore = load_backup(Path(args.from_file), P) if args.from_file else []
-        jog = parse_jog(args.jog, P) if args.jog else None
+        changes = [config.parse_assignment(s) for s in args.set]
+        restore = config.load_backup(Path(args.from_file)) if args.from_file else []
+        jog = config.parse_jog(args.jog) if args.jog else None
     except ValueError as exc:
         raise CliError(str(exc)) from None
     if args.store and (jog is None or jog[1] is None):
@@ -60,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         port = ports.resolve(args.port)
     except ports.PortError as exc:
         raise CliError(str(exc)) from None
-    link = Link(port, reconnect=False)
+    link = BlockingLink(port, reconnect=False)
     changed = False
     try:
         link.open()
@@ -69,19 +60,19 @@ def run(args: argparse.Namespace) -> int:
             print("calibrate: defaults loaded")
             changed = True
         if restore:
-            restored = apply_backup(link, P, restore)
+            restored = link.run(config.apply_backup, link.link, restore)
             print(f"calibrate: restored {restored} value(s) from {args.from_file} "
                   f"({len(restore) - restored} already as in the file)")
             changed = changed or restored > 0
         for key, index, value in changes:
-            set_value(link, P, key, index, value)
+            link.run(config.set_value, link.link, key, index, value)
             changed = True
         if jog is not None:
             changed = run_jog(link, P, jog, args.store) or changed
         if args.save:
             link.command(P.ConfigSave(), answer_ms=1000)
             print("calibrate: saved to EEPROM")
-        cfg = read_all(link, P)
+        cfg = link.run(config.read_all, link.link)
     except NackError as exc:
         raise CliError(f"refused: {exc}") from None
     except LinkError as exc:
@@ -105,7 +96,7 @@ def run_jog(link, P, jog: tuple[int, int | None], store: str | None) -> bool:
     servo, target = jog
     s = P.Servo(servo)
     pin = P.SERVO_PINS[s]
-    cal = {k: link.config_get(getattr(P.ConfigKey, f"SERVO_{k.upper()}_US"), servo) for k in STORE}
+    cal = {k: link.config_get(getattr(P.ConfigKey, f"SERVO_{k.upper()}_US"), servo) for k in config.STORE}
     print(f"calibrate: jogging {s.name.lower()} on D{pin} (neutral {cal['neutral']}, limits {cal['min']}..{cal['max']} us); "
           "watch it")
     if target is None:
@@ -118,13 +109,13 @@ def run_jog(link, P, jog: tuple[int, int | None], store: str | None) -> bool:
     if not cal["min"] <= target <= cal["max"]:
         raise CliError(f"--jog {s.name.lower()}={target}: outside its calibrated limits {cal['min']}..{cal['max']} us "
                        f"(widen them first with --set servo_min_us:{s.name.lower()}=... or servo_max_us)")
-    pos = _step_to(link, P, servo, cal["neutral"], target)
+    pos = link.run(config.step_to, link.link, servo, cal["neutral"], target)
     print(f"calibrate: {s.name.lower()} (D{pin}) at {pos} us")
     if store is None:
-        _step_to(link, P, servo, pos, cal["neutral"])
+        link.run(config.step_to, link.link, servo, pos, cal["neutral"])
         print(f"calibrate: nothing stored (--store neutral|min|max keeps {pos} us); {s.name.lower()} back at {cal['neutral']} us")
         return False
-    _store(link, P, servo, store, pos, cal)
+    link.run(config.store_pose, link.link, servo, store, pos, cal)
     return True
 
 
@@ -161,11 +152,11 @@ def _jog_keys(link, P, servo: int, cal: dict[str, int], stream) -> bool:
                 link.config_set(P.ConfigKey.SERVO_NEUTRAL_US, servo, pos)
                 print(f"calibrate: {name} at {pos} us", flush=True)
             elif key in stores:
-                _store(link, P, servo, stores[key], pos, cal)
+                link.run(config.store_pose, link.link, servo, stores[key], pos, cal)
                 pos, stored = cal["neutral"], True
     finally:
         termios.tcsetattr(fd, termios.TCSADRAIN, saved)
     if pos != cal["neutral"]:
-        _step_to(link, P, servo, pos, cal["neutral"])
+        link.run(config.step_to, link.link, servo, pos, cal["neutral"])
     print(f"calibrate: {name} back at its neutral {cal['neutral']} us", flush=True)
     return stored

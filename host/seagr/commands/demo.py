@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import CliError
     from ..records.log import InteractionLog, read_log
     from ..records.report import summarize, table, timeline_png
-    from ..session.camera import LatestFrame
+    from ..session.camera import LatestImage
     from ..session.inputs import load_inputs
     from ..session.perceiver import Perception
     from ..session.session import Session
@@ -76,18 +76,15 @@ def run(args: argparse.Namespace) -> int:
     print(f"demo: {args.firmware} firmware simulator on {sim.pty}")
     log = InteractionLog(log_path)
     link = Link(sim.pty, reconnect=False)
-    frames = LatestFrame(scene.camera(link.firmware_ms))  # the camera shows the scene at the firmware's time
-    session = Session("demo", link, inputs, log, frames=frames, perception=perception, speaker=speaker, hooks=hooks)
+    images = LatestImage(scene.camera(link.firmware_ms))  # the camera shows the scene at the firmware's time
+    session = Session("demo", link, inputs, log, images=images, perception=perception, speaker=speaker, hooks=hooks,
+                      simulator=args.firmware)
     try:
-        hello = session.open()
-        log.write("session", mode="demo", firmware=args.firmware, hello=describe_hello(hello),
-                  registry_rows=len(inputs.registry or []), face_policy=args.face_analysis)
-        print(f"demo: link up: {describe_hello(hello)}")
-        summary = session.run(until_visits=len(scene.visitors), idle_after_s=0.5)
+        summary = session.run(until_visits=len(scene.visitors), idle_after_s=0.5,
+                              on_up=lambda hello: print(f"demo: link up: {describe_hello(hello)}", flush=True))
     except LinkError as exc:
         raise CliError(f"link: {exc}") from None
     finally:
-        session.close()
         err = sim.stop()
         log.close()
     records = read_log(log_path)

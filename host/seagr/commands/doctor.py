@@ -34,7 +34,8 @@ def run(args: argparse.Namespace) -> int:
 
     from .. import _protocol as P
     from ..board import ports
-    from ..board.link import Link, LinkError, NackError, describe_hello
+    from ..board.blocking import BlockingLink
+    from ..board.link import LinkError, NackError, describe_hello
     from ..errors import CliError
     from ..session.keys import KeyReader
 
@@ -43,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     except ports.PortError as exc:
         raise CliError(str(exc)) from None
     asking = KeyReader.usable()
-    link = Link(port, reconnect=False)
+    link = BlockingLink(port, reconnect=False)
     problems: list[str] = []
     try:
         t0 = time.monotonic()

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import threading
 from pathlib import Path
 
 from ..board.ports import PORT_HELP
@@ -167,7 +166,7 @@ def _greet(args, inputs, source, perception, settings) -> int:
     from ..board.link import Link, LinkError, describe_hello
     from ..errors import CliError
     from ..records.log import InteractionLog, LogError, load_salt
-    from ..session.camera import LatestFrame
+    from ..session.camera import LatestImage
     from ..session.session import Session
     from ..speech import Speaker, SpeechError
 
@@ -189,29 +188,25 @@ def _greet(args, inputs, source, perception, settings) -> int:
     if bridge is not None:
         from ..console.venue_page import add_venue_page
         hooks += add_venue_page(hooks, bridge.cfg)  # --console with --mqtt: the console shows the venue too
-    frames = LatestFrame(source, pace_fps=args.video_fps if args.video else 0.0)
-    session = Session("run", Link(args.port), inputs, log, frames=frames, perception=perception, speaker=speaker,
+    images = LatestImage(source, pace_fps=args.video_fps if args.video else 0.0)
+    session = Session("run", Link(args.port), inputs, log, images=images, perception=perception, speaker=speaker,
                       on_exit=args.on_exit, hooks=hooks, venue=bridge)
-    if args.minutes:
-        timer = threading.Timer(args.minutes * 60.0, session.stop.set)
-        timer.daemon = True
-        timer.start()
     summary = None
     t0 = time.monotonic()
-    try:
-        print(f"run: opening {args.port} and waiting for HELLO ...")
-        hello = session.open()
+
+    def up(hello) -> None:
+        """The link came up: say so (the session greets from now on)."""
+        nonlocal t0
         if inputs.registry is not None:
             print(f"run: {len(inputs.registry)} attendees from {args.attendees} (loaded in {inputs.registry_ms:.0f} ms)")
-        print(f"run: link up: {describe_hello(hello)}; log {log_path}; Ctrl-C to end the run")
-        log.write("session", mode="run", hello=describe_hello(hello), face_policy=settings.face_policy,
-                  registry_rows=len(inputs.registry or []), cultures=inputs.catalogue.sources)
+        print(f"run: link up: {describe_hello(hello)}; log {log_path}; Ctrl-C to end the run", flush=True)
         t0 = time.monotonic()
-        summary = session.run()
+    try:
+        print(f"run: opening {args.port} and waiting for HELLO ...", flush=True)
+        summary = session.run(minutes=args.minutes, on_up=up)
     except LinkError as exc:
         raise CliError(f"link: {exc}") from None
     finally:
-        session.close()
         if bridge is not None:
             bridge.close()
         log.close()

@@ -8,6 +8,10 @@ import sys
 from ..paths import existing_file
 
 HELP = "run the firmware simulator and print its pty (or run a scripted --session)"
+FAR_MM = 3500  # where --session's visitor is first seen: beyond d_max and its hysteresis
+SEEN_WITHIN_MM = 100
+SEEN_WAIT_S = 5.0
+STATUS_EVERY_S = 0.05
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -71,21 +75,26 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _session(sim) -> int:
-    """HELLO, STATUS, a visitor at 1.5 m, GREET on zone entered, the gesture's events, STATUS."""
+    """HELLO, STATUS, a visitor seen far away, then at 1.5 m, GREET on zone entered, the gesture's events, STATUS."""
     import time
 
     from .. import _protocol as P
-    from ..board.link import Link, LinkError, describe_hello
+    from ..board.blocking import BlockingLink
+    from ..board.link import LinkError, describe_hello
     from ..errors import CliError
 
-    link = Link(sim.pty, reconnect=False)
+    link = BlockingLink(sim.pty, reconnect=False)
     try:
         t0 = time.monotonic()
         hello = link.open()
         print(f"session: HELLO after {(time.monotonic() - t0) * 1000:.0f} ms: {describe_hello(hello)}")
         st = link.status()
         print(f"session: gate {P.GateState(st.gate_state).name.lower()}, distance {st.distance_mm} mm")
-        time.sleep(0.1)  # after the board's first ping: a visitor there at boot is not greeted until they come back
+        # A visitor inside the zone at boot is not greeted until they leave and come back: first the board sees
+        # the visitor far away (its first echo, beyond d_max), then they walk up.
+        sim.send(f"distance {FAR_MM}")
+        if not _wait_status(link, lambda s: abs(s.distance_mm - FAR_MM) <= SEEN_WITHIN_MM, SEEN_WAIT_S):
+            raise CliError(f"the board's sonar did not see the visitor at {FAR_MM} mm within {SEEN_WAIT_S:.0f} s")
         sim.send("distance 1500")
         print("session: visitor placed at 1500 mm")
         deadline = time.monotonic() + 8.0
@@ -94,14 +103,14 @@ def _session(sim) -> int:
             ev = link.next_event(0.2)
             if ev is None or ev.kind != "event":
                 continue
-            e = ev.event
-            kind = P.EventKind(e.event).name.lower()
-            print(f"session: [{e.time_ms:6d} ms] {kind} (gate {P.GateState(e.gate_state).name.lower()}, {e.distance_mm} mm)")
-            if e.event == P.EventKind.ZONE_ENTERED and not greeted:
+            be = ev.board_event
+            kind = P.EventKind(be.event).name.lower()
+            print(f"session: [{be.time_ms:6d} ms] {kind} (gate {P.GateState(be.gate_state).name.lower()}, {be.distance_mm} mm)")
+            if be.event == P.EventKind.ZONE_ENTERED and not greeted:
                 rtt = link.greet(5, P.Gesture.DEFAULT, P.Q15_FALLBACK, P.Q15_FALLBACK, P.Tone.NORMAL)
                 greeted = True
                 print(f"session: GREET culture france (nod), alpha = beta = 0.85: ACK in {rtt:.1f} ms")
-            if e.event in (P.EventKind.GESTURE_DONE, P.EventKind.FALLBACK_USED) and greeted:
+            if be.event in (P.EventKind.GESTURE_DONE, P.EventKind.FALLBACK_USED) and greeted:
                 break
         st = link.status()
         print(f"session: greetings {st.greetings}, fallbacks {st.fallbacks}, crc errors {st.rx_crc_errors}, "
@@ -113,3 +122,14 @@ def _session(sim) -> int:
         raise CliError(f"link: {exc}") from None
     finally:
         link.close()
+
+
+def _wait_status(link, ok, timeout_s: float) -> bool:
+    """Poll STATUS until ok(status) or timeout_s."""
+    import time
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if ok(link.status()):
+            return True
+        time.sleep(STATUS_EVERY_S)
+    return False

@@ -7,10 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
-import anyio
-import anyio.to_thread
 from starlette.applications import Starlette
-from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from starlette.routing import BaseRoute, Mount, Route
@@ -73,31 +70,8 @@ async def _body(request: Request) -> dict[str, Any]:
     return data
 
 
-class Limiters:
-    """Thread pools of their own: preview waits cannot take the threads that STOP and RESUME need (made in the server's loop)."""
-
-    def __init__(self) -> None:
-        self._made: dict[str, anyio.CapacityLimiter] = {}
-
-    def get(self, name: str, size: int) -> anyio.CapacityLimiter:
-        """The limiter of that name (size threads at once)."""
-        if name not in self._made:
-            self._made[name] = anyio.CapacityLimiter(size)
-        return self._made[name]
-
-
-PREVIEW_THREADS = 8  # preview waits at once; more viewers wait for a turn
-OPERATOR_THREADS = 4  # STOP/RESUME at once, never behind a preview
-
-
 def live_routes(console: "Console") -> list[BaseRoute]:
     """The live page's API: state, the event stream, the preview, STOP and RESUME."""
-    limiters = Limiters()
-
-    def preview_wait(tap: Any, seq: int, timeout_s: float) -> Any:
-        """tap.wait_newer on the preview's own threads."""
-        return anyio.to_thread.run_sync(tap.wait_newer, seq, timeout_s, limiter=limiters.get("preview", PREVIEW_THREADS))
-
     async def state(request: Request) -> Response:
         """The state now, as JSON."""
         return Response(console.state.json(), media_type="application/json", headers=NO_STORE)
@@ -134,7 +108,7 @@ def live_routes(console: "Console") -> list[BaseRoute]:
             try:
                 seq = 0
                 while not console.closing:
-                    seq, jpeg = await preview_wait(tap, seq, 0.5)
+                    seq, jpeg = await tap.next_jpeg(seq, 0.5)
                     if jpeg is not None:
                         console.frames_sent += 1
                         yield (b"--" + BOUNDARY.encode() + b"\r\nContent-Type: image/jpeg\r\nContent-Length: " + str(len(jpeg)).encode()
@@ -151,7 +125,7 @@ def live_routes(console: "Console") -> list[BaseRoute]:
             return Response("preview off", 404, headers=NO_STORE)
         tap.attach()
         try:
-            _, jpeg = await preview_wait(tap, 0, 3.0)
+            _, jpeg = await tap.next_jpeg(0, 3.0)
         finally:
             tap.detach()
         if jpeg is None:
@@ -163,8 +137,7 @@ def live_routes(console: "Console") -> list[BaseRoute]:
         command = request.path_params["command"]
         if command not in ("stop", "resume"):
             return JSONResponse({"ok": False, "answer": f"error: {command!r}: only stop and resume"}, status_code=404)
-        answer = await anyio.to_thread.run_sync(console.operator.do, command, "console",
-                                                limiter=limiters.get("operator", OPERATOR_THREADS))
+        answer = await console.operator.do(command, "console")  # on the session's loop, as the keys' and the socket's
         return JSONResponse({"ok": answer.startswith("ok"), "answer": answer}, status_code=200 if answer.startswith("ok") else 409,
                             headers=NO_STORE)
 
@@ -181,9 +154,9 @@ def calibration_routes(console: "Console") -> list[BaseRoute]:
     """The calibration page's API: joints and gate, jog, store, done, gate distances, save."""
 
     async def call(action: Callable[..., Any], *args: Any) -> Response:
-        """Run one calibration action off the event loop; a refusal is a 409 with its sentence."""
+        """Run one calibration action (on the session's loop, which owns the link); a refusal is a 409 with its sentence."""
         try:
-            result = await run_in_threadpool(action, *args)
+            result = await action(*args)
         except CalibrationError as exc:
             return JSONResponse({"ok": False, "error": str(exc)}, status_code=409, headers=NO_STORE)
         if isinstance(result, dict) and {"d_min_mm", "d_max_mm"} <= set(result):
@@ -192,7 +165,10 @@ def calibration_routes(console: "Console") -> list[BaseRoute]:
 
     async def config(request: Request) -> Response:
         """Every joint and the gate distances."""
-        return await call(lambda: {"joints": console.calibration.joints(), "gate": console.calibration.gate()})
+        async def both() -> dict[str, Any]:
+            """Joints, then the gate."""
+            return {"joints": await console.calibration.joints(), "gate": await console.calibration.gate()}
+        return await call(both)
 
     async def post(request: Request) -> Response:
         """One calibration action named in the path, its arguments in the JSON body."""

@@ -1,7 +1,7 @@
 """The console's calibration actions: jog a joint within its limits, store neutral/min/max, set d_min/d_max, save; the same code as seagr-host calibrate."""
 from __future__ import annotations
 
-import threading
+import asyncio
 from typing import Any
 
 from .. import _protocol as P
@@ -18,18 +18,19 @@ class CalibrationError(Exception):
 class Calibration:
     """Calibration over a session's link, one request at a time; jogged joints go back to their neutral on close()."""
 
-    def __init__(self, link: Any) -> None:
-        self.link = link
-        self._lock = threading.Lock()
+    def __init__(self, link: Any, echo: Any = print) -> None:
+        self.link, self.echo = link, echo
+        self._lock = asyncio.Lock()
         self.home: dict[int, int] = {}  # servo -> its stored neutral while it is jogged away from it
 
-    def _guarded(self, action, *args) -> Any:
-        """Run one action alone; the board's refusals and calibrate's own as CalibrationError."""
+    async def _guarded(self, action, *args) -> Any:
+        """Run one action alone (on the session's loop); the board's refusals and calibrate's own as CalibrationError."""
         from ..errors import CliError
-        if not self._lock.acquire(timeout=0.1):
+        if self._lock.locked():
             raise CalibrationError("another calibration request is still running")
+        await self._lock.acquire()
         try:
-            return action(*args)
+            return await action(*args)
         except CliError as exc:
             raise CalibrationError(str(exc)) from None
         except NackError as exc:
@@ -44,85 +45,85 @@ class Calibration:
         finally:
             self._lock.release()
 
-    def joints(self) -> list[dict[str, Any]]:
+    async def joints(self) -> list[dict[str, Any]]:
         """Every joint that can be jogged with its pin, limits, stored neutral and where it is now."""
-        return self._guarded(self._joints)
+        return await self._guarded(self._joints)
 
-    def _joints(self) -> list[dict[str, Any]]:
+    async def _joints(self) -> list[dict[str, Any]]:
         """joints() without the lock."""
         out = []
         for s in P.Servo:
             if s == P.Servo.BASE:
                 continue
-            lo = self.link.config_get(P.ConfigKey.SERVO_MIN_US, s)
-            hi = self.link.config_get(P.ConfigKey.SERVO_MAX_US, s)
-            now = self.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, s)
+            lo = await self.link.config_get(P.ConfigKey.SERVO_MIN_US, s)
+            hi = await self.link.config_get(P.ConfigKey.SERVO_MAX_US, s)
+            now = await self.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, s)
             out.append({"servo": s.name.lower(), "pin": P.SERVO_PINS[s], "min_us": lo, "max_us": hi,
                         "neutral_us": self.home.get(int(s), now), "at_us": now})
         return out
 
-    def gate(self) -> dict[str, Any]:
+    async def gate(self) -> dict[str, Any]:
         """d_min, d_max and hysteresis as the board holds them, with the range each may take now."""
-        return self._guarded(self._gate)
+        return await self._guarded(self._gate)
 
-    def _gate(self) -> dict[str, Any]:
+    async def _gate(self) -> dict[str, Any]:
         """gate() without the lock."""
-        values = {k: self.link.config_get(getattr(P.ConfigKey, k.upper())) for k in (*GATE_KEYS, "hysteresis_mm")}
-        ranges = {k: cal.allowed_now(P, int(getattr(P.ConfigKey, k.upper())), 0, values)[:2] for k in GATE_KEYS}
+        values = {k: await self.link.config_get(getattr(P.ConfigKey, k.upper())) for k in (*GATE_KEYS, "hysteresis_mm")}
+        ranges = {k: cal.allowed_now(int(getattr(P.ConfigKey, k.upper())), 0, values)[:2] for k in GATE_KEYS}
         return {**values, "ranges": ranges}
 
-    def jog(self, servo_name: str, target_us: int | None = None, step_us: int | None = None) -> dict[str, Any]:
+    async def jog(self, servo_name: str, target_us: int | None = None, step_us: int | None = None) -> dict[str, Any]:
         """Move one joint's rest pose to target_us, or by step_us (kept inside its limits), gliding as calibrate --jog does."""
-        return self._guarded(self._jog, servo_name, target_us, step_us)
+        return await self._guarded(self._jog, servo_name, target_us, step_us)
 
-    def _jog(self, servo_name: str, target_us: int | None, step_us: int | None) -> dict[str, Any]:
+    async def _jog(self, servo_name: str, target_us: int | None, step_us: int | None) -> dict[str, Any]:
         """jog() without the lock."""
         servo, _ = self._servo(servo_name)
-        lo = self.link.config_get(P.ConfigKey.SERVO_MIN_US, servo)
-        hi = self.link.config_get(P.ConfigKey.SERVO_MAX_US, servo)
-        pos = self.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, servo)
+        lo = await self.link.config_get(P.ConfigKey.SERVO_MIN_US, servo)
+        hi = await self.link.config_get(P.ConfigKey.SERVO_MAX_US, servo)
+        pos = await self.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, servo)
         if target_us is None:
             target_us = max(lo, min(hi, pos + int(step_us or 0)))
         elif not lo <= target_us <= hi:
             raise CalibrationError(f"{servo_name}={target_us}: outside its calibrated limits {lo}..{hi} us")
         self.home.setdefault(servo, pos)
-        pos = cal._step_to(self.link, P, servo, pos, target_us)
+        pos = await cal.step_to(self.link, servo, pos, target_us)
         return {"servo": servo_name, "at_us": pos, "neutral_us": self.home[servo], "min_us": lo, "max_us": hi}
 
-    def store(self, servo_name: str, what: str) -> dict[str, Any]:
+    async def store(self, servo_name: str, what: str) -> dict[str, Any]:
         """Keep where the joint is as its neutral, min or max (calibrate's --store); it glides back to its neutral."""
         if what not in cal.STORE:
             raise CalibrationError(f"store {what!r}: one of {', '.join(cal.STORE)}")
-        return self._guarded(self._store, servo_name, what)
+        return await self._guarded(self._store, servo_name, what)
 
-    def _store(self, servo_name: str, what: str) -> dict[str, Any]:
+    async def _store(self, servo_name: str, what: str) -> dict[str, Any]:
         """store() without the lock."""
         servo, _ = self._servo(servo_name)
-        pos = self.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, servo)
-        limits = {k: self.link.config_get(getattr(P.ConfigKey, f"SERVO_{k.upper()}_US"), servo) for k in ("min", "max")}
+        pos = await self.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, servo)
+        limits = {k: await self.link.config_get(getattr(P.ConfigKey, f"SERVO_{k.upper()}_US"), servo) for k in ("min", "max")}
         values = {"neutral": self.home.get(servo, pos), **limits}
-        cal._store(self.link, P, servo, what, pos, values)
+        await cal.store_pose(self.link, servo, what, pos, values, self.echo)
         self.home.pop(servo, None)
         return {"servo": servo_name, "stored": what, "us": pos, "neutral_us": values["neutral"],
                 "min_us": values["min"], "max_us": values["max"]}
 
-    def done(self, servo_name: str) -> dict[str, Any]:
+    async def done(self, servo_name: str) -> dict[str, Any]:
         """Glide a jogged joint back to its neutral."""
-        return self._guarded(self._done, servo_name)
+        return await self._guarded(self._done, servo_name)
 
-    def _done(self, servo_name: str) -> dict[str, Any]:
+    async def _done(self, servo_name: str) -> dict[str, Any]:
         """done() without the lock."""
         servo, _ = self._servo(servo_name)
-        pos = self.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, servo)
+        pos = await self.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, servo)
         home = self.home.pop(servo, pos)
-        cal._step_to(self.link, P, servo, pos, home)
+        await cal.step_to(self.link, servo, pos, home)
         return {"servo": servo_name, "at_us": home, "neutral_us": home}
 
-    def set_gate(self, values: dict[str, int]) -> dict[str, Any]:
+    async def set_gate(self, values: dict[str, int]) -> dict[str, Any]:
         """Set d_min_mm and/or d_max_mm (checked as calibrate --set checks them; a refusal names the range allowed now)."""
-        return self._guarded(self._set_gate, values)
+        return await self._guarded(self._set_gate, values)
 
-    def _set_gate(self, values: dict[str, int]) -> dict[str, Any]:
+    async def _set_gate(self, values: dict[str, int]) -> dict[str, Any]:
         """set_gate() without the lock."""
         changes = []
         for name, value in values.items():
@@ -131,7 +132,7 @@ class Calibration:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise CalibrationError(f"{name}: {value!r} is not a whole number of mm")
             try:
-                changes.append(cal.parse_assignment(f"{name}={value}", P))
+                changes.append(cal.parse_assignment(f"{name}={value}"))
             except ValueError as exc:
                 raise CalibrationError(str(exc)) from None
         pending = list(changes)
@@ -139,32 +140,32 @@ class Calibration:
             left = []
             for key, index, value in pending:
                 try:
-                    self.link.config_set(key, index, value)
+                    await self.link.config_set(key, index, value)
                 except NackError as exc:
                     if exc.reason != P.NackReason.BAD_VALUE:
                         raise
                     left.append((key, index, value))
             pending = left
         for key, index, value in pending:
-            cal.set_value(self.link, P, key, index, value)  # raises naming the range the board accepts now
+            await cal.set_value(self.link, key, index, value, self.echo)  # raises naming the range the board accepts now
         return self._gate()
 
-    def save(self) -> str:
+    async def save(self) -> str:
         """Write the configuration to EEPROM (as calibrate --save)."""
-        return self._guarded(self._save)
+        return await self._guarded(self._save)
 
-    def _save(self) -> str:
+    async def _save(self) -> str:
         """save() without the lock."""
         for servo in list(self.home):
-            self._done(P.Servo(servo).name.lower())  # a jogged pose is no neutral until stored
-        self.link.command(P.ConfigSave(), answer_ms=1000)
+            await self._done(P.Servo(servo).name.lower())  # a jogged pose is no neutral until stored
+        await self.link.command(P.ConfigSave(), answer_ms=1000)
         return "saved to EEPROM: the board boots with these values"
 
-    def close(self) -> None:
+    async def close(self) -> None:
         """Every jogged joint back to its neutral (best effort: the link may be gone)."""
         for servo in list(self.home):
             try:
-                self._guarded(self._done, P.Servo(servo).name.lower())
+                await self._guarded(self._done, P.Servo(servo).name.lower())
             except CalibrationError:
                 self.home.pop(servo, None)
 
@@ -172,7 +173,7 @@ class Calibration:
     def _servo(name: str) -> tuple[int, str]:
         """A joint's name as its index (the base drive is no joint)."""
         try:
-            servo, _ = cal.parse_jog(str(name), P)
+            servo, _ = cal.parse_jog(str(name))
         except ValueError as exc:
             raise CalibrationError(str(exc)) from None
         return servo, str(name)

@@ -1,13 +1,14 @@
-"""The console's frame tap: the newest camera frame blurred but for consenting tracked faces, boxes drawn, JPEG in memory only, and only while a browser watches."""
+"""The console's image tap: the newest camera image blurred but for consenting tracked faces, boxes drawn, JPEG in memory only, and only while a browser watches."""
 from __future__ import annotations
 
+import asyncio
 import threading
 import time
 from typing import Any, Callable
 
 import numpy as np
 
-PREVIEW_FPS = 8.0  # frames encoded per second while somebody watches
+PREVIEW_FPS = 8.0  # images encoded per second while somebody watches
 JPEG_QUALITY = 70
 MAX_WIDTH_PX = 640
 FRESH_S = 0.25  # tracker boxes older than this may miss a moved face: nothing is shown sharp
@@ -56,12 +57,16 @@ def render(frame: np.ndarray, faces: list[tuple[Any, bool, str]] | None, badges:
     return img
 
 
-class FrameTap:
-    """Encodes the newest frame of a LatestFrame at PREVIEW_FPS while at least one viewer is registered; nothing is kept but the last JPEG."""
+class ImageTap:
+    """Encodes the newest camera image of a LatestImage at PREVIEW_FPS on its own thread while at least one viewer
+    is registered ("seagr-console-preview"); nothing is kept but the last JPEG. Viewers wait on the session's loop."""
 
-    def __init__(self, frames: Any, tracker: Callable[[], Any], fps: float = PREVIEW_FPS,
-                 clock: Callable[[], float] = time.monotonic, on_fps: Callable[[float], None] | None = None) -> None:
-        self.frames, self._tracker, self.period_s, self._clock = frames, tracker, 1.0 / fps, clock
+    def __init__(self, images: Any, tracker: Callable[[], Any], loop: asyncio.AbstractEventLoop | None = None,
+                 fps: float = PREVIEW_FPS, clock: Callable[[], float] = time.monotonic,
+                 on_fps: Callable[[float], None] | None = None) -> None:
+        self.images, self._tracker, self.period_s, self._clock = images, tracker, 1.0 / fps, clock
+        self._loop = loop  # the session's loop, woken after each JPEG (next_jpeg waits there)
+        self._fresh: asyncio.Event | None = asyncio.Event() if loop is not None else None
         self._on_fps = on_fps or (lambda fps: None)  # told the encoded rate once a second (0 when nobody watches)
         self._lock = threading.Condition()
         self.viewers = 0
@@ -91,6 +96,7 @@ class FrameTap:
             self._closed = True
             self._lock.notify_all()
             thread = self._thread
+        self._wake_viewers()
         if thread is not None:
             thread.join(2.0)
 
@@ -104,6 +110,33 @@ class FrameTap:
                     return self.seq, None
                 self._lock.wait(left)
             return self.seq, (self.jpeg if self.seq > seq else None)
+
+    async def next_jpeg(self, seq: int, timeout_s: float) -> tuple[int, bytes | None]:
+        """wait_newer on the session's loop (no thread waits): the first JPEG newer than seq, or None after timeout_s."""
+        assert self._fresh is not None, "made without the session's loop"
+        deadline = self._clock() + timeout_s
+        while True:
+            with self._lock:
+                if self.seq > seq:
+                    return self.seq, self.jpeg
+                if self._closed:
+                    return self.seq, None
+            left = deadline - self._clock()
+            if left <= 0:
+                return self.seq, None
+            self._fresh.clear()
+            try:
+                await asyncio.wait_for(self._fresh.wait(), left)
+            except asyncio.TimeoutError:
+                pass
+
+    def _wake_viewers(self) -> None:
+        """A new JPEG (or the end): the loop's viewers look again."""
+        if self._loop is not None and self._fresh is not None:
+            try:
+                self._loop.call_soon_threadsafe(self._fresh.set)
+            except RuntimeError:  # the loop has ended
+                pass
 
     def _faces(self, now_s: float) -> tuple[list | None, list]:
         """The tracker's faces and badges; None (blur everything) without a tracker or when its boxes are not fresh."""
@@ -124,21 +157,23 @@ class FrameTap:
                 if self._closed or self.viewers == 0:
                     self._thread, self.jpeg = None, None
                     self._lock.notify_all()
+                    self._wake_viewers()
                     self._on_fps(0.0)
                     return
             if self._clock() - rate_s >= 1.0:
                 self._on_fps((self.encoded - rate_n) / (self._clock() - rate_s))
                 rate_s, rate_n = self._clock(), self.encoded
-            seen, frame = self.frames.next(seen, 0.5)
-            if frame is None:
+            seen, image = self.images.next(seen, 0.5)
+            if image is None:
                 continue
             t0 = time.perf_counter()
             faces, badges = self._faces(self._clock())
-            ok, buf = cv2.imencode(".jpg", render(frame, faces, badges), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+            ok, buf = cv2.imencode(".jpg", render(image, faces, badges), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
             with self._lock:
                 self.encode_s += time.perf_counter() - t0
                 if ok:
                     self.jpeg, self.seq, self.encoded = buf.tobytes(), self.seq + 1, self.encoded + 1
                     self._lock.notify_all()
+            self._wake_viewers()
             next_s = max(next_s + self.period_s, self._clock())
             time.sleep(max(0.0, next_s - self._clock()))

@@ -1,8 +1,9 @@
-"""The console's server: a session hook that serves the console (Starlette on uvicorn, in a thread) while the session runs."""
+"""The console's server: a session hook that serves the console (Starlette on uvicorn, on the session's loop) while the session runs."""
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import socket
-import threading
 import time
 from typing import Any, Callable
 
@@ -14,6 +15,7 @@ from .state import ConsoleState
 __all__ = ["Console", "ConsoleError", "Page"]
 DEFAULT_HOST = "127.0.0.1"
 START_WAIT_S = 5.0
+STOP_WAIT_S = 5.0
 
 
 class ConsoleError(Exception):
@@ -42,7 +44,7 @@ class Console:
         self.token_path: Any = None
         self._sub: Any = None
         self._server: Any = None
-        self._thread: threading.Thread | None = None
+        self._task: asyncio.Task[None] | None = None
         self._sock: socket.socket | None = None
 
     def bind(self) -> None:
@@ -75,33 +77,34 @@ class Console:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"http://{'127.0.0.1' if host in ('0.0.0.0', '[::]') else host}:{self.port}/"
 
-    def open(self, session: Any) -> None:
-        """Subscribe to the session's records, read the board's state, bind and start serving; print the address."""
+    async def open(self, session: Any) -> None:
+        """On the session's loop: fold its records, read the board's state, bind and serve (uvicorn on this loop)."""
         import uvicorn
         self.session = session
-        self._sub = session.bus.subscribe("console", self.state.add, queue_size=2000)
-        self._read_board(session.link)
-        self.calibration = Calibration(session.link)
-        if self.preview_mode == "blur" and session.frames is not None:
-            from .preview import FrameTap
-            self.tap = FrameTap(session.frames, lambda: getattr(session.orchestrator, "tracker", None),
+        self._sub = session.bus.subscribe("console", self.state.add, inline=True)  # a cheap fold, on the loop
+        await self._read_board(session.link)
+        self.calibration = Calibration(session.link, echo=session.echo)
+        loop = asyncio.get_running_loop()
+        if self.preview_mode == "blur" and session.images is not None:
+            from .preview import ImageTap
+            self.tap = ImageTap(session.images, lambda: getattr(session.orchestrator, "tracker", None), loop,
                                 on_fps=self.state.set_preview_fps)
         try:
             self.bind()
         except ValueError as exc:
-            self.close(session)
+            await self.close(session)
             raise ConsoleError(str(exc)) from None
         sock = self._sock
         guard = Guard(make_app(self), port=self.port, bind_host=self.host, token=self.token, csrf=self.csrf)
         config = uvicorn.Config(guard, log_level="warning", access_log=False, lifespan="off", http="h11", ws="none",
                                 timeout_graceful_shutdown=1)
-        self._server = uvicorn.Server(config)
-        self._thread = threading.Thread(target=self._server.run, kwargs={"sockets": [sock]}, name="seagr-console",
-                                        daemon=True)
-        self._thread.start()
+        self._server = _LoopServer(config)
+        self._task = loop.create_task(self._server.serve(sockets=[sock]), name="seagr-console-server")
         deadline = time.monotonic() + START_WAIT_S
-        while not self._server.started and self._thread.is_alive() and time.monotonic() < deadline:
-            time.sleep(0.01)
+        while not self._server.started and not self._task.done() and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
+        if self._task.done() and self._task.exception() is not None:
+            raise ConsoleError(f"--console {self.host}:{self.port}: the server did not start: {self._task.exception()}")
         if self.token is not None:
             self._store_token()
         everywhere = " (every address of this machine)" if self.host in ("0.0.0.0", "::") else ""
@@ -121,28 +124,33 @@ class Console:
             self.token_path = None
             self.echo(f"console: token not stored: {exc}")
 
-    def _read_board(self, link: Any) -> None:
+    async def _read_board(self, link: Any) -> None:
         """The state before the first record: STATUS flags, gate, distance, and d_min/d_max."""
         from .. import _protocol as P
         from ..board.link import LinkError
         try:
-            st = link.status()
+            st = await link.status()
             self.state.set_flags(int(st.flags))
             self.state.gate = P.GateState(st.gate_state).name.lower()
             self.state.link = {"state": "up" if link.up else "down", "reason": "", "fw_version": None}
-            self.state.set_gate_limits(link.config_get(P.ConfigKey.D_MIN_MM), link.config_get(P.ConfigKey.D_MAX_MM))
+            self.state.set_gate_limits(await link.config_get(P.ConfigKey.D_MIN_MM),
+                                       await link.config_get(P.ConfigKey.D_MAX_MM))
         except (LinkError, ValueError):
             pass
 
-    def close(self, session: Any) -> None:
+    async def close(self, session: Any) -> None:
         """Jogged joints back to neutral, stop serving, drop the subscription, the preview and the token file."""
         self.closing = True
         if self.calibration is not None:
-            self.calibration.close()
+            await self.calibration.close()
         if self._server is not None:
             self._server.should_exit = True
-        if self._thread is not None:
-            self._thread.join(5.0)
+        if self._task is not None:
+            try:
+                await asyncio.wait_for(self._task, STOP_WAIT_S)
+            except (asyncio.TimeoutError, Exception):  # a server that does not end in time is left behind
+                pass
+            self._task = None
         if self.tap is not None:
             self.tap.close()
         if self._sock is not None:
@@ -152,3 +160,18 @@ class Console:
             self._sub = None
         if self.token_path is not None:
             self.token_path.unlink(missing_ok=True)
+
+
+class _LoopServer:
+    """uvicorn's Server on the session's loop: the session owns SIGINT and SIGTERM, so uvicorn installs no handlers."""
+
+    def __new__(cls, config: Any) -> Any:
+        import uvicorn
+
+        class Server(uvicorn.Server):
+            """uvicorn.Server without its signal capture."""
+
+            def capture_signals(self) -> contextlib.AbstractContextManager[None]:  # type: ignore[override]
+                """The session's loop handles the signals."""
+                return contextlib.nullcontext()
+        return Server(config)

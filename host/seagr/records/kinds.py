@@ -38,6 +38,8 @@ class Session(Record):
     registry_rows: int = 0
     registry_problems: int = 0
     cultures: list[str] = field(default_factory=list)
+    port: str = ""  # the board's serial port (a simulator's pty in the demo)
+    simulator: str | None = None  # "native" or "avr" when the board is a firmware simulator
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""The newest camera image of a source read on its own thread; images stay in memory only."""
+"""The newest camera image of a source, read on its own thread ("seagr-camera"); images stay in memory only."""
 from __future__ import annotations
 
 import threading
@@ -8,27 +8,27 @@ from typing import Iterable
 import numpy as np
 
 
-class LatestFrame:
-    """Keeps the newest frame of a source read on a thread; frames stay in memory only."""
+class LatestImage:
+    """Keeps the newest camera image of a source read on a thread; images stay in memory only."""
 
     def __init__(self, source: Iterable[np.ndarray], pace_fps: float = 0.0) -> None:
         self._source = source
         self._pace_s = 1.0 / pace_fps if pace_fps > 0 else 0.0
         self._cond = threading.Condition()
-        self._frame: np.ndarray | None = None
+        self._image: np.ndarray | None = None
         self._count = 0
         self.ended = False
         self.error: str | None = None
         self._stop = False
-        self._thread = threading.Thread(target=self._run, name="seagr-frames", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="seagr-camera", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
-        """Read frames until the source ends or stop()."""
+        """Read images until the source ends or stop()."""
         try:
-            for frame in self._source:
+            for image in self._source:
                 with self._cond:
-                    self._frame, self._count = frame, self._count + 1
+                    self._image, self._count = image, self._count + 1
                     self._cond.notify_all()
                 if self._stop:
                     break
@@ -41,7 +41,7 @@ class LatestFrame:
             self._cond.notify_all()
 
     def next(self, after: int, timeout_s: float) -> tuple[int, np.ndarray | None]:
-        """The first frame newer than number after, waiting up to timeout_s: (its number, frame or None)."""
+        """The first image newer than number after, waiting up to timeout_s: (its number, image or None)."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while self._count <= after and not self.ended:
@@ -51,7 +51,7 @@ class LatestFrame:
                 self._cond.wait(left)
             if self._count <= after:
                 return self._count, None
-            return self._count, self._frame
+            return self._count, self._image
 
     def stop(self) -> None:
         """Stop reading."""

@@ -1,17 +1,18 @@
-"""Operator control of a running session: STOP and RESUME from keys on the terminal and from a local control socket (seagr-host stop / resume)."""
+"""The control socket of a running session (seagr-host stop / resume reach it), its client side, and stop/resume by opening the port when no session runs."""
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import os
 import re
 import socket
 import stat
-import threading
 from pathlib import Path
 from typing import Callable
 
 from .. import _protocol as P
-from ..board.link import Link, LinkError
+from ..board.blocking import BlockingLink
+from ..board.link import LinkError
 from .operator import Operator
 
 SOCKET_TIMEOUT_S = 3.0  # a client waits this long for the session's answer
@@ -47,61 +48,55 @@ def socket_path(port: str) -> Path:
 
 
 class ControlServer:
-    """A local socket (AF_UNIX, owner-only) on which seagr-host stop / resume reach this session."""
+    """A local socket (AF_UNIX, owner-only) on which seagr-host stop / resume reach this session, served by its loop."""
 
     def __init__(self, port: str, operator: Operator) -> None:
         self.operator = operator
         self.path = socket_path(port)
+        self._server: asyncio.AbstractServer | None = None
+        self._tasks: set[asyncio.Task[None]] = set()
+
+    async def open(self) -> None:
+        """Listen (a socket left by a killed session is replaced; a live one is refused: ControlError)."""
         if self.path.exists():
             try:
                 _ask(self.path, "port", 0.5)
             except ControlError:
                 self.path.unlink(missing_ok=True)  # left by a session that was killed
             else:
-                raise ControlError(f"{self.path}: another session already listens for {port}")
-        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                raise ControlError(f"{self.path}: another session already listens for {self.operator.link.port}")
         old = os.umask(0o177)
         try:
-            self._sock.bind(str(self.path))
-            self._sock.listen(4)
+            self._server = await asyncio.start_unix_server(self._serve, path=str(self.path))
         finally:
             os.umask(old)
         os.chmod(self.path, 0o600)
-        self._sock.settimeout(0.2)
-        self._closing = False
-        self._thread = threading.Thread(target=self._serve, name="seagr-control", daemon=True)
-        self._thread.start()
 
-    def _serve(self) -> None:
-        """Answer one command per connection until closed."""
-        while not self._closing:
-            try:
-                conn, _ = self._sock.accept()
-            except socket.timeout:
-                continue
-            except OSError:
-                return
-            with conn:
-                conn.settimeout(SOCKET_TIMEOUT_S)
-                try:
-                    if _peer_uid(conn) != os.getuid():
-                        conn.sendall(b"error: not your session\n")
-                        continue
-                    command = conn.recv(64).decode("ascii", "replace").strip().lower()
-                    conn.sendall((self.operator.do(command, "seagr-host " + command) + "\n").encode())
-                except OSError:
-                    continue
-                except Exception as exc:  # keep serving: the next seagr-host stop must still work
-                    self.operator.echo(f"control socket: {type(exc).__name__}: {exc}")
-
-    def close(self) -> None:
-        """Stop listening and remove the socket."""
-        self._closing = True
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        """Answer one command per connection (from this user only)."""
         try:
-            self._sock.close()
-        except OSError:
+            sock = writer.get_extra_info("socket")
+            if _peer_uid(sock) != os.getuid():
+                writer.write(b"error: not your session\n")
+                return
+            raw = await asyncio.wait_for(reader.read(64), SOCKET_TIMEOUT_S)
+            command = raw.decode("ascii", "replace").strip().lower()
+            answer = await self.operator.do(command, "seagr-host " + command)
+            writer.write((answer + "\n").encode())
+            await writer.drain()
+        except (OSError, asyncio.TimeoutError):
             pass
-        self._thread.join(1.0)
+        except Exception as exc:  # keep serving: the next seagr-host stop must still work
+            self.operator.echo(f"control socket: {type(exc).__name__}: {exc}")
+        finally:
+            writer.close()
+
+    async def close(self) -> None:
+        """Stop listening and remove the socket."""
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+            self._server = None
         self.path.unlink(missing_ok=True)
 
 
@@ -202,7 +197,7 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
         raise ControlError(problem)
     echo(f"{name}: no seagr-host run holds {port}: opening it. Opening an Uno's port resets the board "
          f"(a gesture in progress ends; it boots in about 2 s{', which clears STOP by itself' if command == 'resume' else ''})")
-    link = Link(port, reconnect=False)
+    link = BlockingLink(port, reconnect=False)
     try:
         link.open()
         link.command(P.Stop() if command == "stop" else P.Resume())

@@ -1,10 +1,10 @@
-"""Single keys on the terminal as operator commands: s/space STOP, r resume, q quit."""
+"""Single keys on the terminal as operator commands, read by the session's loop (add_reader on stdin): s/space STOP, r resume, q quit."""
 from __future__ import annotations
 
+import asyncio
 import os
-import select
 import sys
-import threading
+from typing import Any
 
 from .operator import Operator
 
@@ -12,24 +12,24 @@ KEY_HELP = "keys: s or space = STOP (latched), r = resume, q = quit"
 
 
 class KeyReader:
-    """Single keys on the terminal (cbreak mode, Ctrl-C still works): s/space STOP, r resume, q quit."""
+    """Single keys on the terminal (cbreak mode, Ctrl-C still works): s/space STOP, r resume, q quit; on the loop."""
 
     KEYS = {"s": "stop", " ": "stop", "r": "resume", "q": "quit"}
 
-    def __init__(self, operator: Operator, stream=None) -> None:
+    def __init__(self, operator: Operator, loop: asyncio.AbstractEventLoop, stream: Any = None) -> None:
         import termios
         import tty
-        self.operator = operator
+        self.operator, self.loop = operator, loop
         self.stream = stream or sys.stdin
         self.fd = self.stream.fileno()
         self._saved = termios.tcgetattr(self.fd)
         tty.setcbreak(self.fd)
-        self._closing = False
-        self._thread = threading.Thread(target=self._read, name="seagr-keys", daemon=True)
-        self._thread.start()
+        self._tasks: set[asyncio.Task[str]] = set()
+        self._reading = True
+        loop.add_reader(self.fd, self._key)
 
     @staticmethod
-    def usable(stream=None) -> bool:
+    def usable(stream: Any = None) -> bool:
         """Whether stdin is a terminal that keys can be read from, and ours (a background job gets no keys)."""
         stream = stream or sys.stdin
         try:
@@ -43,30 +43,33 @@ class KeyReader:
         except OSError:
             return True  # not our controlling terminal: no job control, so no SIGTTOU either
 
-    def _read(self) -> None:
-        """Turn key presses into operator commands until closed."""
-        while not self._closing:
-            try:
-                ready, _, _ = select.select([self.fd], [], [], 0.1)
-                if not ready:
-                    continue
-                key = os.read(self.fd, 1).decode("ascii", "replace").lower()
-            except OSError:
-                return
-            if not key:
-                return
-            command = self.KEYS.get(key)
-            if command is not None:
-                try:
-                    self.operator.do(command, f"key {key!r}" if key != " " else "key space")
-                except Exception as exc:  # keep reading keys: STOP must still work
-                    self.operator.echo(f"keys: {command} failed: {type(exc).__name__}: {exc}")
+    def _key(self) -> None:
+        """A key press (the loop saw stdin readable): its operator command as a task on the loop."""
+        try:
+            key = os.read(self.fd, 1).decode("ascii", "replace").lower()
+        except BlockingIOError:
+            return
+        except OSError:
+            key = ""
+        if not key:  # the terminal went away
+            self._stop_reading()
+            return
+        command = self.KEYS.get(key)
+        if command is not None:
+            task = self.loop.create_task(self.operator.do(command, f"key {key!r}" if key != " " else "key space"))
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
+
+    def _stop_reading(self) -> None:
+        """Stop watching the terminal."""
+        if self._reading:
+            self._reading = False
+            self.loop.remove_reader(self.fd)
 
     def close(self) -> None:
-        """Stop reading and give the terminal back as it was."""
+        """Stop reading and give the terminal back as it was (on the loop)."""
         import termios
-        self._closing = True
-        self._thread.join(1.0)
+        self._stop_reading()
         try:
             termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
         except (termios.error, OSError):

@@ -1,7 +1,7 @@
-"""The orchestrator: on zone entered, badge -> attendee -> consent -> emotion -> decide -> GREET before the host timeout; speech on gesture started; every step published once as a record."""
+"""The orchestrator, on the session's loop: on zone entered, badge -> attendee -> consent -> emotion -> decide -> GREET before the host timeout; speech on gesture started; every step published once as a record."""
 from __future__ import annotations
 
-import queue
+import asyncio
 import threading
 import time
 from collections import deque
@@ -17,15 +17,15 @@ from ..records import RecordBus
 from ..records.log import InteractionLog
 from ..records.summary import SummaryFold
 from ..records.terminal import TerminalLines
-from .camera import LatestFrame
+from .camera import LatestImage
 from .perceiver import Perception
-from .settings import Settings
+from .settings import HOST_TIMEOUT_MARGIN_MS, MIN_DEADLINE_MS, Settings
 
-HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the board gives up and falls back
-MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
 MAX_DECISIONS = 100  # the last decisions kept for the end-of-run summary (the log has them all)
 HEALTH_EVERY_S = 10.0  # how often the subscribers' counters are checked for drops and failures
-NO_FRAMES_WAIT_MS = 250  # at zone entry without a recent frame, wait this long for one, then greet without
+NO_IMAGES_WAIT_MS = 250  # at zone entry without a recent camera image, wait this long for one, then greet without
+CAMERA_CHECK_S = 0.2  # how often the loop looks whether the camera has ended
+SPEECH_WAIT_S = 10.0  # at the end, speech already started may finish this long
 
 
 class Summary:
@@ -67,14 +67,18 @@ class Summary:
 
 
 class Orchestrator:
-    """Runs greetings: reads the link's events, answers each zone entered with a GREET, publishes every step as a record."""
+    """Runs greetings on the session's loop: the link's events in, a GREET for each zone entered, every step a record.
 
-    def __init__(self, link: Link, frames: LatestFrame | None, registry: Registry | None, catalogue: Catalogue,
+    Everything here runs on the loop's thread except _feed_tracker (the tracker's own thread, which only feeds
+    camera images to the tracker and wakes the loop) and the speech worker's done callback (handed to the loop).
+    """
+
+    def __init__(self, link: Link, images: LatestImage | None, registry: Registry | None, catalogue: Catalogue,
                  perception: Perception | None, log: InteractionLog | None, settings: Settings | None = None,
                  speaker: Any = None, echo: Callable[[str], None] | None = print, bus: RecordBus | None = None,
                  venue: Any = None) -> None:
-        self.link, self.frames, self.registry, self.catalogue = link, frames, registry, catalogue
-        self.venue = venue  # a VenueBridge: returning(badge_id, log_hash) says who greeted this visitor today
+        self.link, self.images, self.registry, self.catalogue = link, images, registry, catalogue
+        self.venue = venue  # a VenueBridge: greeted_by(badge_id) says who greeted this visitor today
         self.perception, self.log = perception, log
         self.settings = settings or Settings()
         self.speaker = speaker
@@ -85,100 +89,161 @@ class Orchestrator:
             log.attach(self.bus)
         if echo is not None:
             self.bus.subscribe("terminal", TerminalLines(echo))
-        self._handoff: queue.SimpleQueue[R.Record] = queue.SimpleQueue()  # records made on other threads (speech)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._early: list[R.Record] = []  # records handed in before the loop started
         self._pending: Decision | None = None  # the GREET whose gesture_started starts speech
-        self._last_status_ms = 0.0
-        self._last_health_s = time.monotonic()
+        self._greeting: asyncio.Task[Decision] | None = None
+        self._tasks: list[asyncio.Task[Any]] = []
         self._reported_trouble: dict[str, tuple[int, int]] = {}
-        self._visits_left = 0
+        self.visits_left = 0  # visitors who left the zone (zone_left events)
+        self.left_changed: asyncio.Event | None = None
         self._camera_reported = False
         self.deadline_ms = float(self.settings.greet_deadline_ms)  # lowered to fit the board's host timeout
-        self.tracker: Any = None  # perception's VisitorTracker, fed every frame by _feed_tracker
-        self.zone_distance_mm: float | None = None  # the last zone entered's distance
-        if frames is not None and perception is not None:
-            self._start_tracker()
-
-    def _start_tracker(self) -> None:
-        """Follow the faces in view from now on: badges, consent and emotion are known before zone entry."""
-        p = self.perception
-        self.tracker = p.per.VisitorTracker(self._consent_for_badge, detector=p.track_detector(), reader=p.badges,
-                                            face_probs=p.face_probs, fov_deg=self.settings.camera_fov_deg,
-                                            framing="none" if p.detector_kind == "haar" else "fer",
-                                            follow=p.detector_kind != "haar",
-                                            threshold=self.settings.emotion_threshold,
-                                            min_votes=self.settings.badge_min_votes,
-                                            emotion_window=self.settings.emotion_frames)
+        self.tracker: Any = None  # perception's VisitorTracker, fed every camera image by _feed_tracker
+        self._tracked: asyncio.Event | None = None  # set (from the tracker's thread) after each analysed image
         self._tracker_stop = threading.Event()
-        self._tracker_thread = threading.Thread(target=self._feed_tracker, name="seagr-tracker", daemon=True)
-        self._tracker_thread.start()
+        self._tracker_thread: threading.Thread | None = None
+        self.zone_distance_mm: float | None = None  # the last zone entered's distance
+        if images is not None and perception is not None:
+            self.tracker = self._make_tracker()
 
-    def _feed_tracker(self) -> None:
-        """The frame loop: the newest frame into the tracker, until the source ends or close()."""
-        seen = 0
-        while not self._tracker_stop.is_set() and not self.frames.ended:
-            seen, frame = self.frames.next(seen, 0.5)
-            if frame is not None:
-                self.tracker.update(frame)
+    def _make_tracker(self) -> Any:
+        """The tracker that follows the faces in view: badges, consent and emotion are known before zone entry."""
+        p = self.perception
+        return p.per.VisitorTracker(self._consent_for_badge, detector=p.track_detector(), reader=p.badges,
+                                    face_probs=p.face_probs, fov_deg=self.settings.camera_fov_deg,
+                                    framing="none" if p.detector_kind == "haar" else "fer",
+                                    follow=p.detector_kind != "haar", threshold=self.settings.emotion_threshold,
+                                    min_votes=self.settings.badge_min_votes,
+                                    emotion_window=self.settings.emotion_frames)
+
+    # --- on the loop ----------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Take the loop (call on it): the tracker's thread, the STATUS poll, the camera and subscriber checks."""
+        self._loop = asyncio.get_running_loop()
+        self._tracked = asyncio.Event()
+        self.left_changed = asyncio.Event()
+        for rec in self._early:
+            self.publish(rec)
+        self._early.clear()
+        if self.tracker is not None:
+            self._tracker_thread = threading.Thread(target=self._feed_tracker, name="seagr-tracker", daemon=True)
+            self._tracker_thread.start()
+        for job, name in ((self._poll_status, "status-poll"), (self._watch_camera, "camera-check"),
+                          (self._watch_subscribers, "subscriber-check")):
+            self._tasks.append(self._loop.create_task(job(), name=f"seagr-{name}"))
+
+    async def stop(self, hurry: bool = False) -> None:
+        """End the periodic work and the greeting in progress; let speech already started finish (not when hurried)."""
+        for task in self._tasks + ([self._greeting] if self._greeting is not None else []):
+            task.cancel()
+        for task in self._tasks:
+            try:
+                await task
+            except asyncio.CancelledError:
+                pass
+        self._tasks.clear()
+        if self.speaker is not None and not hurry:
+            await self._wait_speech()
+        self._check_subscribers(force=True)
+        self.close()
+
+    async def _wait_speech(self) -> None:
+        """Speech already started may finish (its records come back to the loop meanwhile)."""
+        deadline = time.monotonic() + SPEECH_WAIT_S
+        while self.speaker.busy() and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
 
     def close(self) -> None:
-        """Stop feeding the tracker."""
-        if self.tracker is not None:
+        """Stop feeding the tracker (from any thread)."""
+        if self._tracker_thread is not None:
             self._tracker_stop.set()
             self._tracker_thread.join(2.0)
+            self._tracker_thread = None
+
+    def publish(self, record: R.Record) -> R.Record:
+        """Put one record on the stream (the only way anything the orchestrator does is told); on the loop."""
+        return self.bus.publish(record)
+
+    def hand_in(self, record: R.Record) -> bool:
+        """A record made on another thread (speech, the log's trouble): the loop publishes it in order.
+        False when the loop has ended (the caller says it some other way)."""
+        if self._loop is None:
+            self._early.append(record)
+            return True
+        try:
+            self._loop.call_soon_threadsafe(self.publish, record)
+        except RuntimeError:  # the loop is closed
+            return False
+        return True
 
     def _consent_for_badge(self, badge_id: str | None) -> bool:
-        """Whether the wearer of this badge (None: a face without one) may have their face analysed."""
+        """Whether the wearer of this badge (None: a face without one) may have their face analysed (tracker's thread)."""
         attendee = self.registry.lookup(badge_id) if (self.registry is not None and badge_id) else None
         return consent_for(attendee, self.settings.face_policy)[0]
 
-    def publish(self, record: R.Record) -> R.Record:
-        """Put one record on the stream (the only way anything the orchestrator does is told)."""
-        return self.bus.publish(record)
+    def _feed_tracker(self) -> None:
+        """The tracker's thread: the newest camera image into the tracker, then wake the loop; until the source ends."""
+        seen = 0
+        loop = self._loop
+        assert loop is not None and self._tracked is not None
+        while not self._tracker_stop.is_set() and not self.images.ended:
+            seen, image = self.images.next(seen, 0.5)
+            if image is not None:
+                self.tracker.update(image)
+                try:
+                    loop.call_soon_threadsafe(self._tracked.set)
+                except RuntimeError:  # the loop ended before this thread was told to stop
+                    return
 
-    # --- the loop -----------------------------------------------------------------------------
+    async def _tracker_update(self, timeout_s: float) -> None:
+        """Until the tracker has analysed another camera image, or timeout_s."""
+        assert self._tracked is not None
+        self._tracked.clear()
+        try:
+            await asyncio.wait_for(self._tracked.wait(), max(0.0, timeout_s))
+        except asyncio.TimeoutError:
+            pass
 
-    def run(self, stop: threading.Event, until_visits: int | None = None, idle_after_s: float = 0.0) -> Summary:
-        """Handle events until stop is set (or until_visits visitors have left, plus idle_after_s)."""
-        done_at: float | None = None
-        while not stop.is_set():
-            ev = self.link.next_event(0.02)
-            if ev is not None:
-                self.handle(ev)
-            self.take_handoffs()
-            self._poll_status()
-            self._check_camera()
-            self._check_subscribers()
-            if until_visits is not None and done_at is None and self._visits_left >= until_visits:
-                done_at = time.monotonic() + idle_after_s
-            if done_at is not None and time.monotonic() >= done_at:
-                break
-        if self.speaker is not None:
-            self.speaker.wait(10.0)
-        self.take_handoffs()
-        self._check_subscribers(force=True)
-        self.bus.flush(5.0)
-        self.close()
-        return self.summary
-
-    def hand_in(self, record: R.Record) -> None:
-        """A record made on another thread (an operator's key or command): the loop publishes it in order."""
-        self._handoff.put(record)
-
-    def take_handoffs(self) -> None:
-        """Publish the records other threads handed in (the loop owns the stream)."""
+    async def _poll_status(self) -> None:
+        """STATUS now and then for the timeline (distance and gate state)."""
+        every_s = self.settings.status_poll_ms / 1000.0
+        if not every_s:
+            return
         while True:
+            await asyncio.sleep(every_s)
+            if not self.link.up:
+                continue
             try:
-                rec = self._handoff.get_nowait()
-            except queue.Empty:
-                return
-            self.publish(rec)
+                st = await self.link.status()
+            except LinkError:
+                continue
+            gate = (P.GateState(st.gate_state).name.lower() if st.gate_state in P.GateState._value2member_map_
+                    else f"unknown_{st.gate_state}")
+            self.publish(R.StatusSample(gate=gate, distance_mm=st.distance_mm, fw_ms=st.uptime_ms,
+                                        greetings=st.greetings, fallbacks=st.fallbacks,
+                                        sonar_timeouts=st.sonar_timeouts, sonar_stuck=st.sonar_stuck,
+                                        step_backs=st.step_backs, rx_crc_errors=st.rx_crc_errors,
+                                        duplicates=st.duplicates, flags=int(st.flags)))
+
+    async def _watch_camera(self) -> None:
+        """Say once when the camera's source has ended or failed: greetings go on without badges or faces."""
+        if self.images is None:
+            return
+        while not self.images.ended:
+            await asyncio.sleep(CAMERA_CHECK_S)
+        self._camera_reported = True
+        self.publish(R.Camera(state="ended", reason=self.images.error or "the source ended"))
+
+    async def _watch_subscribers(self) -> None:
+        """Every HEALTH_EVERY_S, a notice for each subscriber that dropped or failed records since the last one."""
+        while True:
+            await asyncio.sleep(HEALTH_EVERY_S)
+            self._check_subscribers()
 
     def _check_subscribers(self, force: bool = False) -> None:
-        """Every HEALTH_EVERY_S: a notice for each subscriber that dropped or failed records since the last one."""
-        now = time.monotonic()
-        if not force and now - self._last_health_s < HEALTH_EVERY_S:
-            return
-        self._last_health_s = now
+        """A notice for each subscriber that dropped or failed records since the last look."""
         for h in self.bus.health():
             seen = (h["dropped"], h["failed"])
             if (h["dropped"] or h["failed"]) and self._reported_trouble.get(h["name"]) != seen:
@@ -187,43 +252,18 @@ class Orchestrator:
                     f"subscriber {h['name']} is behind or failing: {h['dropped']} record(s) dropped, {h['failed']} failed"
                     + (f" (last: {h['last_error']})" if h["last_error"] else "") + "; greeting goes on")))
 
-    def _fit_deadline(self) -> None:
+    async def _fit_deadline(self) -> None:
         """Keep the GREET deadline at least HOST_TIMEOUT_MARGIN_MS inside the board's configured host timeout."""
         try:
-            host_timeout_ms = self.link.config_get(P.ConfigKey.HOST_TIMEOUT_MS)
+            host_timeout_ms = await self.link.config_get(P.ConfigKey.HOST_TIMEOUT_MS)
         except LinkError:
             return
         fitted = min(float(self.settings.greet_deadline_ms), float(host_timeout_ms - HOST_TIMEOUT_MARGIN_MS))
-        fitted = max(fitted, float(MIN_DEADLINE_MS))
-        self.deadline_ms = fitted
-        self.publish(R.Deadline(greet_deadline_ms=fitted, host_timeout_ms=host_timeout_ms))
-
-    def _check_camera(self) -> None:
-        """Say once when the frame source has ended or failed: greetings go on without badges or faces."""
-        if self.frames is None or not self.frames.ended or self._camera_reported:
-            return
-        self._camera_reported = True
-        self.publish(R.Camera(state="ended", reason=self.frames.error or "the source ended"))
-
-    def _poll_status(self) -> None:
-        """Publish STATUS now and then for the timeline (distance and gate state)."""
-        s = self.settings.status_poll_ms
-        now = time.monotonic() * 1000.0
-        if not s or not self.link.up or now - self._last_status_ms < s:
-            return
-        self._last_status_ms = now
-        try:
-            st = self.link.status()
-        except LinkError:
-            return
-        gate = P.GateState(st.gate_state).name.lower() if st.gate_state in P.GateState._value2member_map_ else f"unknown_{st.gate_state}"
-        self.publish(R.StatusSample(gate=gate, distance_mm=st.distance_mm, fw_ms=st.uptime_ms, greetings=st.greetings,
-                                    fallbacks=st.fallbacks, sonar_timeouts=st.sonar_timeouts, sonar_stuck=st.sonar_stuck,
-                                    step_backs=st.step_backs, rx_crc_errors=st.rx_crc_errors, duplicates=st.duplicates,
-                                    flags=int(st.flags)))
+        self.deadline_ms = max(fitted, float(MIN_DEADLINE_MS))
+        self.publish(R.Deadline(greet_deadline_ms=self.deadline_ms, host_timeout_ms=host_timeout_ms))
 
     def handle(self, ev: LinkEvent) -> None:
-        """One item of the link's event stream."""
+        """One item of the link's event stream (the link's callback, on the loop)."""
         if ev.kind != "event":
             if ev.kind in ("down", "reset"):
                 self._pending = None  # a board that rebooted or vanished will not start that gesture
@@ -231,51 +271,68 @@ class Orchestrator:
                                       fw_version=(f"{ev.hello.fw_version >> 8}.{ev.hello.fw_version & 0xFF}"
                                                   if ev.hello else None)))
             if ev.kind in ("up", "reset"):
-                self._fit_deadline()
+                self.spawn(self._fit_deadline(), "fit-deadline")
             return
-        e = ev.event
-        assert e is not None
+        be = ev.board_event
+        assert be is not None
         try:
-            kind = P.EventKind(e.event)
+            kind: P.EventKind | None = P.EventKind(be.event)
             kind_name = kind.name.lower()
         except ValueError:
-            kind, kind_name = None, f"unknown_{e.event}"
+            kind, kind_name = None, f"unknown_{be.event}"
         try:
-            gate = P.GateState(e.gate_state).name.lower()
+            gate = P.GateState(be.gate_state).name.lower()
         except ValueError:
-            gate = f"unknown_{e.gate_state}"
-        detail: Any = e.detail
+            gate = f"unknown_{be.gate_state}"
+        detail: Any = be.detail
         if kind in (P.EventKind.GESTURE_STARTED, P.EventKind.GESTURE_DONE, P.EventKind.GESTURE_ABORTED):
             try:
-                detail = P.Gesture(e.detail).name.lower()
+                detail = P.Gesture(be.detail).name.lower()
             except ValueError:
                 pass
-        self.publish(R.BoardEvent(event=kind_name, detail=detail, gate=gate, distance_mm=e.distance_mm, fw_ms=e.time_ms))
+        self.publish(R.BoardEvent(event=kind_name, detail=detail, gate=gate, distance_mm=be.distance_mm, fw_ms=be.time_ms))
         if kind == P.EventKind.ZONE_ENTERED:
             late_ms = _now_ms() - ev.host_ms
-            self.publish(R.VisitStarted(visit=self.summary.visits, distance_mm=e.distance_mm, late_ms=round(late_ms, 1)))
+            self.publish(R.VisitStarted(visit=self.summary.visits, distance_mm=be.distance_mm, late_ms=round(late_ms, 1)))
             if late_ms > self.deadline_ms:
                 self.publish(R.GreetRefused(error=f"zone entered {late_ms:.0f} ms ago: too late, the board greets on its own"))
+            elif self._greeting is not None and not self._greeting.done():
+                self.publish(R.GreetRefused(error="the previous visitor's GREET is still being decided"))
             else:
-                self.zone_distance_mm = e.distance_mm  # the sonar's distance: which face is the visitor's
-                self.greet_visitor(ev.host_ms)
+                self.zone_distance_mm = be.distance_mm  # the sonar's distance: which face is the visitor's
+                self._greeting = self.spawn(self.greet_visitor(ev.host_ms), "greeting")
         elif kind == P.EventKind.GESTURE_STARTED and detail not in ("rest", "step_back"):
             self._speak_for(detail)
         elif kind == P.EventKind.ZONE_LEFT:
-            self._visits_left += 1
+            self.visits_left += 1
             self._pending = None
+            if self.left_changed is not None:
+                self.left_changed.set()
+
+    def spawn(self, coro: Any, name: str) -> asyncio.Task[Any]:
+        """A task on the loop whose failure is said as a notice, never lost."""
+        assert self._loop is not None
+        task = self._loop.create_task(coro, name=f"seagr-{name}")
+
+        def done(t: asyncio.Task[Any]) -> None:
+            """Say a task's unexpected failure."""
+            if not t.cancelled() and t.exception() is not None:
+                exc = t.exception()
+                self.publish(R.Notice(source="session", message=f"{name} failed: {type(exc).__name__}: {exc}"))
+        task.add_done_callback(done)
+        return task
 
     # --- one visitor --------------------------------------------------------------------------
 
-    def greet_visitor(self, entered_ms: float, distance_mm: float | None = None) -> Decision:
-        """Take the tracker's visitor (badge, then emotion with consent), decide, publish, then GREET, all before the deadline.
+    async def greet_visitor(self, entered_ms: float, distance_mm: float | None = None) -> Decision:
+        """Take the tracker's visitor (badge, then emotion with consent), decide, GREET, then publish, all before the deadline.
 
         distance_mm: the sonar's distance at zone entry (default: the last zone entered event's).
         """
         st = self.settings
         distance_mm = self.zone_distance_mm if distance_mm is None else distance_mm
         deadline = entered_ms + self.deadline_ms
-        state = self._visitor_state(entered_ms, distance_mm, deadline - 60.0)
+        state = await self._visitor_state(entered_ms, distance_mm, deadline - 60.0)
         badge_id, votes = (state.badge_id, state.votes) if state is not None else (None, 0)
         badge_ms = _now_ms() - entered_ms
         attendee = self.registry.lookup(badge_id) if (self.registry is not None and badge_id) else None
@@ -306,7 +363,7 @@ class Orchestrator:
                                     beta=aff.beta, tone=aff.tone.name.lower(), reason=sel.reason,
                                     decide_ms=round(d.decide_ms, 1)))
         try:
-            rtt = self.link.greet(sel.culture.id, sel.gesture, aff.alpha_q15, aff.beta_q15, aff.tone)
+            rtt = await self.link.greet(sel.culture.id, sel.gesture, aff.alpha_q15, aff.beta_q15, aff.tone)
             d.greet_ms, d.rtt_ms, d.outcome = _now_ms() - entered_ms - rtt, rtt, "greeted"
             self._pending = d
             self.publish(R.GreetSent(greet_ms=round(d.greet_ms, 1), rtt_ms=round(d.rtt_ms, 2), culture_id=sel.culture.id,
@@ -322,15 +379,15 @@ class Orchestrator:
         self.summary.decisions.append(d)
         return d
 
-    def _visitor_state(self, entered_ms: float, distance_mm: float | None, deadline_ms: float) -> Any:
+    async def _visitor_state(self, entered_ms: float, distance_mm: float | None, deadline_ms: float) -> Any:
         """The tracker's visitor (the face fitting the sonar's distance) once its decision is ready.
 
         Ready at once when the face has been followed long enough: its badge is decided, or it has
         been in view track_settle_ms without any badge read on it (a badge read once and not yet
         confirmed is waited for), and (with consent) emotion_frames are smoothed.
-        Otherwise (a face only just seen) this waits for more frames, for the badge until the badge
-        window closes and for the emotion until deadline_ms. No recent frame (a camera that went
-        away): the stale state, with no face, after at most NO_FRAMES_WAIT_MS; no camera at all: None.
+        Otherwise (a face only just seen) this waits for more camera images, for the badge until the badge
+        window closes and for the emotion until deadline_ms. No recent image (a camera that went
+        away): the stale state, with no face, after at most NO_IMAGES_WAIT_MS; no camera at all: None.
         """
         if self.tracker is None:
             return None
@@ -339,8 +396,8 @@ class Orchestrator:
         while True:
             s = self.tracker.visitor(distance_mm)
             now = _now_ms()
-            if not s.fresh and (self.frames.ended or now >= entered_ms + NO_FRAMES_WAIT_MS):
-                return s  # no frames: decide without badge or face
+            if not s.fresh and (self.images.ended or now >= entered_ms + NO_IMAGES_WAIT_MS):
+                return s  # no camera images: decide without badge or face
             followed_ms = (s.age_s if s.box is not None else s.frames_s) * 1000.0
             badge_known = s.fresh and (s.badge_id is not None or
                                        (followed_ms >= st.track_settle_ms and not s.pending_votes))
@@ -349,8 +406,7 @@ class Orchestrator:
                 return s
             if now >= deadline_ms:
                 return s
-            self.tracker.wait_update(min(0.1, max(0.0, (deadline_ms - now) / 1000.0)))
-
+            await self._tracker_update(min(0.1, max(0.0, (deadline_ms - now) / 1000.0)))
 
     def _speak_for(self, gesture: Any) -> None:
         """Speech starts with the gesture: the pending GREET's phrase, or the neutral one for a fallback."""
@@ -366,14 +422,14 @@ class Orchestrator:
             return
 
         def done(result: Any) -> None:
-            """Hand the utterance (or why there was none) to the loop, which publishes it."""
+            """On the speech worker: hand the utterance (or why there was none) to the loop, which publishes it."""
             if isinstance(result, BaseException) or not hasattr(result, "voice"):
                 rec = R.Speech(phrase_language=language, phrase=phrase, tone=tone_name, spoken=False, reason=str(result))
             else:
                 rec = R.Speech(phrase_language=language, phrase=phrase, voice=result.voice, tone=tone_name, spoken=True,
                                audio_s=round(result.audio_s, 3), synth_ms=round(result.synth_ms, 1),
                                wav=str(result.wav_path) if result.wav_path else None)
-            self._handoff.put(rec)
+            self.hand_in(rec)
         self.speaker.say_async(phrase, language, tone, done)
 
 

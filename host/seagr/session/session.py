@@ -1,18 +1,19 @@
-"""One greeting session for run and demo, started and stopped in one order: link, operator controls (keys, control socket), orchestrator; an orderly exit sends STOP unless standalone."""
+"""One greeting session for run and demo on one asyncio loop, the only code that touches the board link: started and stopped in one order (signals, link, orchestrator, control socket and keys, hooks); an orderly exit sends STOP unless standalone."""
 from __future__ import annotations
 
-import contextlib
+import asyncio
 import gc
+import inspect
 import signal
 import threading
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Sequence, TypeVar
 
 from .. import _protocol as P
 from .. import records as R
-from ..board.link import Link, LinkError
+from ..board.link import Link, LinkError, describe_hello
 from ..records import RecordBus
 from ..records.log import InteractionLog
-from .camera import LatestFrame
+from .camera import LatestImage
 from .control import ControlError, ControlServer
 from .inputs import Inputs
 from .keys import KEY_HELP, KeyReader
@@ -20,81 +21,263 @@ from .operator import Operator
 from .orchestrator import Orchestrator, Summary
 from .perceiver import Perception
 
+T = TypeVar("T")
 ON_EXIT = ("stop", "standalone")
 EXIT_TEXT = {
     "stop": "STOP sent before closing: the board stays still (LED blinking 2 Hz) until seagr-host resume "
             "or the next port open, which resets an Uno",
     "standalone": "left standalone: the board greets on its own (its offline fallback) once it misses the host",
 }
+START_WAIT_S = 30.0  # start() waits this long for the link to come up (HELLO takes at most 3 s; perception loads first)
+CLOSE_WAIT_S = 20.0  # close() waits this long for the loop to end in order (speech may take 10 s)
+CALL_WAIT_S = 5.0
+MAIN_TASK = "seagr-session-main"
+
+
+class SessionNotRunning(RuntimeError):
+    """call() on a session whose loop is not running."""
 
 
 class Session:
-    """The parts of one greeting session; open(), run(), close() in that order (close is safe after a failed open)."""
+    """The parts of one greeting session, run on one asyncio loop: run() in the calling thread (the commands), or
+    start() on a thread of its own and close() (tests, benches). Other threads reach the loop with call()."""
 
-    def __init__(self, name: str, link: Link, inputs: Inputs, log: InteractionLog, *, frames: LatestFrame | None = None,
+    def __init__(self, name: str, link: Link, inputs: Inputs, log: InteractionLog, *, images: LatestImage | None = None,
                  perception: Perception | None = None, speaker: Any = None, on_exit: str = "stop",
                  keys: bool = True, control: bool = True, echo: Callable[[str], None] = print,
-                 hooks: Sequence[Any] = (), venue: Any = None) -> None:
+                 hooks: Sequence[Any] = (), venue: Any = None, simulator: str | None = None) -> None:
         if on_exit not in ON_EXIT:
             raise ValueError(f"on_exit {on_exit!r} is not one of {', '.join(ON_EXIT)}")
         self.name, self.link, self.inputs, self.log = name, link, inputs, log
-        self.frames, self.perception, self.speaker = frames, perception, speaker
+        self.images, self.perception, self.speaker = images, perception, speaker
         self.on_exit, self.echo = on_exit, echo
-        self.stop = threading.Event()
+        self.simulator = simulator  # "native" or "avr" when the board is a simulator (the demo), for the session record
         self.interrupted = False  # a second Ctrl-C ended the session at once
-        self.stopped_early = False  # the operator (or a signal) ended the session, not its own end
-        self.operator = Operator(link, self.stop, self._tell)
-        if log.warn is not None:
-            log.report_to(self._log_trouble, as_records=True)  # a record while the session is open: the console and the venue see it too
+        self.stopped_early = False  # the operator (or a signal, or --minutes) ended the session, not its own end
+        self.operator = Operator(link, self.request_stop, self._tell)
         self.bus = RecordBus()  # the session's record stream: the orchestrator publishes, every sink subscribes
-        self.bus.subscribe("operator-latch", self._link_back)
+        self.bus.subscribe("operator-latch", self._link_back, inline=True)
         self.venue = venue  # a VenueBridge (seagr-host run --mqtt): subscribes to the bus, obeys a venue STOP/RESUME
         if venue is not None:
             venue.attach(self.bus, self.operator)
-        self.orchestrator: Orchestrator | None = None
+        self.orchestrator = Orchestrator(link, images, inputs.registry, inputs.catalogue, perception, log,
+                                         inputs.settings, speaker=speaker, echo=echo, bus=self.bus, venue=venue)
+        link.on_event = self.orchestrator.handle
+        if log.warn is not None:
+            log.report_to(self._log_trouble, as_records=True)  # a record while the session is open: the console and the venue see it too
+        self.hooks = list(hooks)  # add-ons (the operator console): await hook.open(session) after the link, hook.close first
         self._want_keys, self._want_control = keys, control
         self._keys: KeyReader | None = None
         self._control: ControlServer | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._stop_asked = threading.Event()  # asked before the loop's event existed
         self._opened = False
-        self._loop_done = False  # close() has taken the last notices: from then on they are said on the terminal only
+        self._ran = False
+        self._closing = False
+        self._loop_done = False  # from then on notices are said on the terminal only
         self._notice_lock = threading.Lock()
-        self.hooks = list(hooks)  # add-ons (the operator console): hook.open(session) after the link, hook.close(session) first
+        self._thread: threading.Thread | None = None
+        self._up = threading.Event()
+        self._failure: BaseException | None = None
+        self.hello: P.Hello | None = None
+        self.summary: Summary | None = None
 
-    def open(self) -> P.Hello:
-        """Open the link (waiting for HELLO), then start listening to the operator."""
-        hello = self.link.open()
-        self._opened = True
-        self.orchestrator = Orchestrator(self.link, self.frames, self.inputs.registry, self.inputs.catalogue,
-                                         self.perception, self.log, self.inputs.settings, speaker=self.speaker,
-                                         echo=self.echo, bus=self.bus, venue=self.venue)
-        if self._want_control:
+    # --- from any thread ----------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        """End the session in order (from any thread: a key, the control socket, a signal, a timer)."""
+        self._stop_asked.set()
+        loop, stop = self.loop, self._stop
+        if loop is not None and stop is not None:
             try:
-                self._control = ControlServer(self.link.port, self.operator)
+                loop.call_soon_threadsafe(stop.set)
+            except RuntimeError:  # the loop has ended already
+                pass
+
+    def call(self, fn: Callable[..., Any], *args: Any, timeout_s: float = CALL_WAIT_S) -> Any:
+        """Run fn(*args) on the session's loop from another thread and wait for its result (awaited when fn is a
+        coroutine function): the way tests and other threads reach the link. SessionNotRunning when it is not."""
+        loop = self.loop
+        if loop is None or loop.is_closed() or not loop.is_running():
+            raise SessionNotRunning(f"session {self.name} is not running")
+
+        async def on_loop() -> Any:
+            """fn on the loop."""
+            result = fn(*args)
+            return await result if inspect.isawaitable(result) else result
+        return asyncio.run_coroutine_threadsafe(on_loop(), loop).result(timeout_s)
+
+    # --- the whole session on this thread -----------------------------------------------------
+
+    def run(self, until_visits: int | None = None, idle_after_s: float = 0.0, minutes: float | None = None,
+            on_up: Callable[[P.Hello], None] | None = None) -> Summary:
+        """Open the link, greet until stop (Ctrl-C, SIGTERM, the quit key, seagr-host quit, minutes) or until
+        until_visits visitors have left (plus idle_after_s), then close in order; all on one loop in this thread.
+        LinkError when the link does not come up (after closing what was opened)."""
+        loop = asyncio.new_event_loop()
+        self._ran = True
+        try:
+            main = loop.create_task(self._main(until_visits, idle_after_s, minutes, on_up), name=MAIN_TASK)
+            return loop.run_until_complete(main)
+        finally:
+            loop.run_until_complete(loop.shutdown_asyncgens())
+            loop.close()
+            self.loop = None
+            gc.collect()
+
+    def start(self, until_visits: int | None = None, idle_after_s: float = 0.0,
+              timeout_s: float = START_WAIT_S) -> P.Hello:
+        """run() on a thread of its own ("seagr-session"); returns once the link is up (the open's error otherwise)."""
+        def body() -> None:
+            """The session's thread."""
+            try:
+                self.run(until_visits, idle_after_s)
+            except BaseException as exc:  # handed to start() or close(), which raise it in the caller
+                self._failure = exc
+                self._up.set()
+        self._thread = threading.Thread(target=body, name="seagr-session", daemon=True)
+        self._thread.start()
+        if not self._up.wait(timeout_s):
+            raise TimeoutError(f"session {self.name}: the link did not come up in {timeout_s:.0f} s")
+        if self._failure is not None:
+            raise self._failure
+        assert self.hello is not None
+        return self.hello
+
+    def close(self, timeout_s: float = CLOSE_WAIT_S) -> Summary | None:
+        """After start(): end the session in order and wait for its thread; the summary."""
+        self.request_stop()
+        if not self._ran:  # never run: what the constructor started goes
+            self.orchestrator.close()
+            self.bus.close()
+            if self.images is not None:
+                self.images.stop()
+            return None
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                raise TimeoutError(f"session {self.name} did not end in {timeout_s:.0f} s")
+            self._thread = None
+        return self.summary
+
+    def join(self, timeout_s: float | None = None) -> bool:
+        """After start(): wait for the session to end by itself; whether it has."""
+        if self._thread is None:
+            return True
+        self._thread.join(timeout_s)
+        return not self._thread.is_alive()
+
+    # --- on the loop --------------------------------------------------------------------------
+
+    async def _main(self, until_visits: int | None, idle_after_s: float, minutes: float | None,
+                    on_up: Callable[[P.Hello], None] | None) -> Summary:
+        """Signals first, then the link, the orchestrator, the operator's ways in and the hooks; greet; close."""
+        loop = asyncio.get_running_loop()
+        self.loop = self.operator.loop = loop
+        self._stop = asyncio.Event()
+        if self._stop_asked.is_set():
+            self._stop.set()
+        restore = self._signals(loop)
+        timer = loop.call_later(minutes * 60.0, self._stop.set) if minutes else None
+        self.orchestrator.start()
+        try:
+            self.hello = await self.link.open()
+            self._opened = True
+            await self._open_controls(loop)
+            for hook in self.hooks:
+                opened = hook.open(self)
+                if inspect.isawaitable(opened):
+                    await opened
+            if on_up is not None:
+                on_up(self.hello)
+            inputs = self.inputs
+            self.orchestrator.publish(R.Session(mode=self.name, hello=describe_hello(self.hello),
+                                                face_policy=inputs.settings.face_policy,
+                                                registry_rows=len(inputs.registry or []),
+                                                registry_problems=inputs.bad_rows, cultures=list(inputs.catalogue.sources),
+                                                port=self.link.port, simulator=self.simulator))
+            self._up.set()
+            await self._greet_until_done(until_visits, idle_after_s)
+            self.stopped_early = self._stop.is_set()
+        except asyncio.CancelledError:
+            if not self.interrupted:
+                raise
+            self.stopped_early = True
+        finally:
+            if timer is not None:
+                timer.cancel()
+            await self._close()
+            restore()
+        self.summary = self.orchestrator.summary
+        return self.summary
+
+    async def _greet_until_done(self, until_visits: int | None, idle_after_s: float) -> None:
+        """Until stop, or until until_visits visitors have left and idle_after_s more has passed."""
+        assert self._stop is not None and self.orchestrator.left_changed is not None
+        stop = self._stop
+        if until_visits is None:
+            await stop.wait()
+            return
+        left = self.orchestrator.left_changed
+        while not stop.is_set() and self.orchestrator.visits_left < until_visits:
+            left.clear()
+            waits = [asyncio.ensure_future(stop.wait()), asyncio.ensure_future(left.wait())]
+            await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+            for w in waits:
+                w.cancel()
+        if not stop.is_set() and idle_after_s:
+            try:
+                await asyncio.wait_for(stop.wait(), idle_after_s)
+            except asyncio.TimeoutError:
+                pass
+
+    async def _open_controls(self, loop: asyncio.AbstractEventLoop) -> None:
+        """The control socket (seagr-host stop / resume) and the keys on the terminal."""
+        if self._want_control:
+            control = ControlServer(self.link.port, self.operator)
+            try:
+                await control.open()
+                self._control = control
             except (ControlError, OSError) as exc:
                 self.echo(f"{self.name}: no control socket, seagr-host stop cannot reach this session: {exc}")
         if self._want_keys and KeyReader.usable():
-            self._keys = KeyReader(self.operator)
+            self._keys = KeyReader(self.operator, loop)
             self.echo(f"{self.name}: {KEY_HELP}")
-        for hook in self.hooks:
-            hook.open(self)
-        return hello
 
-    def run(self, until_visits: int | None = None, idle_after_s: float = 0.0) -> Summary:
-        """Greet until stop (Ctrl-C, SIGTERM, the quit key, seagr-host quit) or until_visits visitors have left."""
-        assert self.orchestrator is not None, "open() first"
-        with self._signals():
-            try:
-                summary = self.orchestrator.run(self.stop, until_visits=until_visits, idle_after_s=idle_after_s)
-            except KeyboardInterrupt:
+    def _signals(self, loop: asyncio.AbstractEventLoop) -> Callable[[], None]:
+        """SIGINT and SIGTERM end the session in order, a second SIGINT at once; in place before the port opens.
+        Only the main thread has signals: elsewhere nothing is installed. Returns what puts the old ones back."""
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+
+        def on_sigint() -> None:
+            """First Ctrl-C: orderly stop; the next one ends the waiting at once (closing still sends STOP)."""
+            assert self._stop is not None
+            if self._stop.is_set():
                 self.interrupted = True
-                summary = self.orchestrator.summary
-        self.stopped_early = self.stop.is_set()
-        return summary
+                if not self._closing:
+                    for task in asyncio.all_tasks(loop):
+                        if task.get_name() == MAIN_TASK:
+                            task.cancel()
+                return
+            self._stop.set()
+            self.echo(f"{self.name}: stopping (Ctrl-C again to quit at once)")
+
+        assert self._stop is not None
+        loop.add_signal_handler(signal.SIGINT, on_sigint)
+        loop.add_signal_handler(signal.SIGTERM, self._stop.set)
+
+        def restore() -> None:
+            """The default handlers back."""
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.remove_signal_handler(sig)
+        return restore
 
     def _link_back(self, record: R.Record) -> None:
-        """A board that reset or came back has forgotten STOP: the operator sends a latched one again."""
-        if isinstance(record, R.LinkChange) and record.state in ("up", "reset"):
-            self.operator.link_back(record.state)
+        """A board that reset or came back has forgotten STOP: the operator sends a latched one again (inline on the loop)."""
+        if isinstance(record, R.LinkChange) and record.state in ("up", "reset") and self.operator.latch is not None:
+            self.orchestrator.spawn(self.operator.link_back(record.state), "stop-again")
 
     def _tell(self, text: str) -> None:
         """What the operator did."""
@@ -105,54 +288,35 @@ class Session:
         self._notice("log", text.removeprefix("log: "))
 
     def _notice(self, source: str, text: str) -> None:
-        """A notice record (terminal, log, console, venue) from open() until close() (handed in: the loop publishes
-        it, close() publishes those handed in after the loop's last look or when it never ran), else said on the terminal."""
+        """A notice record (terminal, log, console, venue) while the loop runs, else said on the terminal."""
         with self._notice_lock:
-            if self.orchestrator is not None and not self._loop_done:
-                self.orchestrator.hand_in(R.Notice(source=source, message=text))
+            if not self._loop_done and self.orchestrator.hand_in(R.Notice(source=source, message=text)):
                 return
         self.echo(f"{source}: {text}")
 
-    @contextlib.contextmanager
-    def _signals(self) -> Iterator[None]:
-        """SIGINT and SIGTERM end the session in order; a second SIGINT ends it at once."""
-        if threading.current_thread() is not threading.main_thread():
-            yield
-            return
-
-        def on_sigint(signum: int, frame: Any) -> None:
-            """First Ctrl-C: orderly stop; the next one interrupts."""
-            if self.stop.is_set():
-                raise KeyboardInterrupt
-            self.stop.set()
-            self.echo(f"{self.name}: stopping (Ctrl-C again to quit at once)")
-
-        old_int = signal.signal(signal.SIGINT, on_sigint)
-        old_term = signal.signal(signal.SIGTERM, lambda *_: self.stop.set())
-        try:
-            yield
-        finally:
-            signal.signal(signal.SIGINT, old_int)
-            signal.signal(signal.SIGTERM, old_term)
-
-    def close(self) -> None:
-        """Stop listening to the operator, send STOP unless standalone, close the link, the frames and perception."""
-        self.stop.set()
+    async def _close(self) -> None:
+        """Hooks first, then the keys and the socket, STOP unless standalone, the link, the records, camera, perception."""
+        assert self._stop is not None
+        self._stop.set()
+        self._closing = True
         for hook in self.hooks:
             try:
-                hook.close(self)
+                closed = hook.close(self)
+                if inspect.isawaitable(closed):
+                    await closed
             except Exception as exc:  # an add-on that fails to close never keeps STOP from being sent
                 self.echo(f"{self.name}: {type(hook).__name__} did not close cleanly: {exc}")
         if self._keys is not None:
             self._keys.close()
             self._keys = None
         if self._control is not None:
-            self._control.close()
+            await self._control.close()
             self._control = None
+        await self.orchestrator.stop(hurry=self.interrupted)
         if self.link.up:
             if self.on_exit == "stop":
                 try:
-                    self.link.command(P.Stop())
+                    await self.link.command(P.Stop())
                     self.echo(f"{self.name}: {EXIT_TEXT['stop']}")
                 except LinkError as exc:
                     self.echo(f"{self.name}: STOP not sent ({exc}): the board falls back to greeting on its own")
@@ -160,16 +324,15 @@ class Session:
                 self.echo(f"{self.name}: {EXIT_TEXT['standalone']}")
         elif self._opened:
             self.echo(f"{self.name}: the board is not connected: nothing sent; it greets on its own (offline fallback)")
-        self.link.close()
+        await self.link.close()
+        await asyncio.sleep(0)  # the callbacks handed in before this point are published now
         with self._notice_lock:
             self._loop_done = True
-            if self.orchestrator is not None:
-                self.orchestrator.take_handoffs()  # notices handed in after the loop's last look, or when it never ran
         self.bus.close()  # deliver what is queued (terminal, log) and stop the subscribers' threads
         self.log.report_to(self.log.warn)
-        if self.frames is not None:
-            self.frames.stop()
+        if self.images is not None:
+            self.images.stop()
+        if self.speaker is not None and hasattr(self.speaker, "close"):
+            self.speaker.close()
         if self.perception is not None:
             self.perception.close()  # zxing-cpp and LiteRT objects go before the interpreter does
-        self.orchestrator = None
-        gc.collect()

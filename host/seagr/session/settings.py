@@ -6,6 +6,9 @@ from dataclasses import dataclass
 from .. import _protocol as P
 from ..greeting.decide import FACE_POLICIES
 
+HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the board gives up and falls back
+MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
+
 
 @dataclass
 class Settings:
