@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from seagr import _protocol as P
+from seagr.board.blocking import BlockingLink
 from seagr.board.link import Link
 from seagr.records.log import InteractionLog
 from polling import wait_until
@@ -28,40 +29,49 @@ from seagr.console.server import Console  # noqa: E402
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
 REPO = Path(__file__).resolve().parents[1]
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
+PAGE_FIRST_MS = 4000  # the page is open before the scene's visitor walks up (as docs/ARCHITECTURE.md advises)
 
 
 class Live:
     """A session on the simulator with a console, run on a thread (no keys, no control socket)."""
 
-    def __init__(self, tmp: Path, console: Console, scene=None, trace: bool = False) -> None:
+    def __init__(self, tmp: Path, console: Console, scene=None, trace: bool = False, delay_ms: int = 0) -> None:
+        """delay_ms: the scene starts this much later (the sonar's walks and the camera alike), so that a browser
+        that loads the page meanwhile does not share the two cores with the visitor's greeting."""
         from seagr.session.camera import LatestImage
         from seagr.session.perceiver import Perception
         self.console = console
         scenario, registry = (None, None)
         if scene is not None:
             scenario, registry = scene.write(tmp)
-            text = scenario.read_text().splitlines()
-            scenario.write_text("\n".join(ln for ln in text if not ln.endswith(" quit")) + "\n")  # the board stays
+            lines = [ln.split(" ", 1) for ln in scenario.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+            scenario.write_text("".join(f"{int(at) + delay_ms} {cmd}\n" for at, cmd in lines
+                                        if not cmd.startswith("quit")))  # the board stays
         self.sim = Simulator("native", scenario=scenario, trace=trace)
         inputs = load_inputs(str(registry) if registry else None, [], Settings())
         link = Link(self.sim.pty, reconnect=False)
-        frames = LatestImage(scene.camera(link.firmware_ms)) if scene is not None else None
+
+        def scene_ms():
+            """The scene's time: the firmware's, less the delay."""
+            fw_ms = link.firmware_ms()
+            return None if fw_ms is None or fw_ms < delay_ms else fw_ms - delay_ms
+        frames = LatestImage(scene.camera(scene_ms)) if scene is not None else None
         perception = Perception("blazeface") if scene is not None else None
         self.log = InteractionLog(tmp / "log.jsonl")
-        self.session = Session("test", link, inputs, self.log, frames=frames, perception=perception, keys=False,
+        self.session = Session("test", link, inputs, self.log, images=frames, perception=perception, keys=False,
                                control=False, echo=lambda line: None, hooks=[console])
-        self.session.open()
-        self.thread = threading.Thread(target=self.session.run, daemon=True)
-        self.thread.start()
+        self.session.start()
+
+    def board(self, fn, *args):
+        """A call on the session's link (through its loop, not through the console)."""
+        return self.session.call(fn, *args)
 
     def flags(self) -> int:
         """The board's STATUS flags, asked over the session's link (not through the console)."""
-        return int(self.session.link.status().flags)
+        return int(self.board(self.session.link.status).flags)
 
     def close(self) -> None:
         """End the session and the simulator."""
-        self.session.stop.set()
-        self.thread.join(10.0)
         self.session.close()
         self.log.close()
         self.sim.stop()
@@ -253,7 +263,7 @@ def test_the_page_follows_a_scene_live_stops_the_board_and_jogs_a_joint(tmp_path
 
     from seagr.sim.scene import short_scene
     console = Console("127.0.0.1", 0)
-    live = Live(tmp_path, console, scene=short_scene(), trace=True)
+    live = Live(tmp_path, console, scene=short_scene(), trace=True, delay_ms=PAGE_FIRST_MS)
     try:
         browser.get(console.url)
         assert browser.title == "SEAGR console"
@@ -285,7 +295,7 @@ def test_the_page_follows_a_scene_live_stops_the_board_and_jogs_a_joint(tmp_path
         browser.get(console.url + "calibrate")
         wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-loaded"), 30, "joints read")
         Select(browser.find_element("id", "joint")).select_by_value("head")
-        neutral = live.session.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, P.Servo.HEAD)
+        neutral = live.board(live.session.link.config_get, P.ConfigKey.SERVO_NEUTRAL_US, P.Servo.HEAD)
         since = len(live.sim.trace())
         browser.find_element("css selector", "[data-step='50']").click()
         wait_for(browser, lambda d: f"head at {neutral + 50}" in text(d, "answer"), 30, "the jog's answer")
@@ -296,13 +306,13 @@ def test_the_page_follows_a_scene_live_stops_the_board_and_jogs_a_joint(tmp_path
         wait_for(browser, lambda d: f"head back at {neutral}" in text(d, "answer"), 30, "back to neutral")
         wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-busy") == "", 30,
                  "the page has read the board again")
-        assert live.session.link.config_get(P.ConfigKey.SERVO_NEUTRAL_US, P.Servo.HEAD) == neutral
+        assert live.board(live.session.link.config_get, P.ConfigKey.SERVO_NEUTRAL_US, P.Servo.HEAD) == neutral
 
         browser.find_element("id", "d_min_mm").clear()
         browser.find_element("id", "d_min_mm").send_keys("600")
         browser.find_element("id", "apply-gate").click()
         wait_for(browser, lambda d: "gate 600..2500 mm" in text(d, "answer"), 30, "d_min set")
-        assert live.session.link.config_get(P.ConfigKey.D_MIN_MM) == 600
+        assert live.board(live.session.link.config_get, P.ConfigKey.D_MIN_MM) == 600
         # The answer shows before the page has read the board again (which refills the fields): wait for it.
         wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-busy") == "", 30, "idle page")
         browser.find_element("id", "d_max_mm").clear()
@@ -310,7 +320,7 @@ def test_the_page_follows_a_scene_live_stops_the_board_and_jogs_a_joint(tmp_path
         browser.find_element("id", "apply-gate").click()
         wait_for(browser, lambda d: "refused" in text(d, "answer") and "allows" in text(d, "answer"), 30,
                  "an impossible d_max refused, naming the range")
-        assert live.session.link.config_get(P.ConfigKey.D_MAX_MM) == 2500
+        assert live.board(live.session.link.config_get, P.ConfigKey.D_MAX_MM) == 2500
         wait_for(browser, lambda d: d.find_element("tag name", "body").get_attribute("data-busy") == "", 30, "idle page")
         browser.find_element("id", "save").click()
         wait_for(browser, lambda d: "saved to EEPROM" in text(d, "answer"), 30, "saved")
@@ -373,13 +383,21 @@ def tracked(frame, consent: bool):
     return tracker
 
 
-def test_faces_without_consent_are_blurred_and_frames_are_encoded_only_while_watched():
+def camera_images(images, n: int) -> None:
+    """Until the camera has delivered n more images (the positive event before asserting that nothing was encoded)."""
+    seen, _ = images.next(0, 0.0)
+    for _ in range(n):
+        seen, image = images.next(seen, 5.0)
+        assert image is not None, "the camera delivers"
+
+
+def test_faces_without_consent_are_blurred_and_images_are_encoded_only_while_watched():
     import itertools
 
     import cv2
     import numpy as np
 
-    from seagr.console.preview import FrameTap, render
+    from seagr.console.preview import ImageTap, render
     from seagr.session.camera import LatestImage
     from seagr.sim.scene import demo_scene
     frame = demo_scene().render(13500)  # the second visitor (no consent to face analysis) at 1.4 m
@@ -401,7 +419,7 @@ def test_faces_without_consent_are_blurred_and_frames_are_encoded_only_while_wat
     badge = agreed.faces_now()[1][0][0]  # a printed badge has detail, and is no face
     assert sharpness(shown, badge) < sharpness(frame, badge) / 10, "only the consenting face is shown sharp"
     late = time.monotonic() + 0.5  # the tracker's boxes half a second old: a face may have moved out of them
-    assert FrameTap(None, lambda: agreed)._faces(late)[0] is None, "old boxes show nothing sharp"
+    assert ImageTap(None, lambda: agreed)._faces(late)[0] is None, "old boxes show nothing sharp"
 
     frames = LatestImage(itertools.repeat(frame), pace_fps=30)
     feeding = threading.Event()
@@ -412,9 +430,9 @@ def test_faces_without_consent_are_blurred_and_frames_are_encoded_only_while_wat
             declined.update(frame)
     feeder = threading.Thread(target=feed, daemon=True)
     feeder.start()
-    tap = FrameTap(frames, lambda: declined)
+    tap = ImageTap(frames, lambda: declined)
     try:
-        time.sleep(0.5)
+        camera_images(frames, 10)
         assert tap.encoded == 0 and tap.jpeg is None, "nothing is encoded while nobody watches"
         tap.attach()
         seq, jpeg = tap.wait_newer(0, 5.0)
@@ -424,8 +442,8 @@ def test_faces_without_consent_are_blurred_and_frames_are_encoded_only_while_wat
         tap.detach()
         assert wait_until(lambda: tap._thread is None, 3.0) and tap.jpeg is None, "the encoder stops with the last viewer"
         count = tap.encoded
-        time.sleep(0.5)
-        assert tap.encoded == count
+        camera_images(frames, 10)
+        assert tap.encoded == count, "nor after the last viewer went"
     finally:
         feeding.set()
         feeder.join(2.0)
@@ -465,7 +483,7 @@ def test_run_console_serves_the_session_and_its_stop_reaches_the_board(tmp_path)
             assert "Traceback" not in run.output()
         finally:
             run.close()
-        link = Link(sim.pty, reconnect=False)
+        link = BlockingLink(sim.pty, reconnect=False)
         try:
             link.open()
             assert link.status().flags & P.StatusFlag.LATCHED
@@ -563,7 +581,7 @@ def test_demo_console_serves_while_the_scene_runs(tmp_path):
 
 @needs_fwsim
 def test_stop_answers_while_every_preview_thread_waits_for_a_frame(tmp_path):
-    """Sixty browsers wait on a camera that gives no frame (each holds a wait of 3 s): STOP still answers before any of them."""
+    """Sixty browsers wait on a camera that gives no image (each holds a wait of 3 s): STOP still answers before any of them."""
     from seagr.session.camera import LatestImage
     stalled = threading.Event()
 
@@ -577,14 +595,12 @@ def test_stop_answers_while_every_preview_thread_waits_for_a_frame(tmp_path):
     sim = Simulator("native")
     inputs = load_inputs(None, [], Settings())
     log = InteractionLog(tmp_path / "log.jsonl")
-    session = Session("test", Link(sim.pty, reconnect=False), inputs, log, frames=LatestImage(camera()), keys=False,
+    session = Session("test", Link(sim.pty, reconnect=False), inputs, log, images=LatestImage(camera()), keys=False,
                       control=False, echo=lambda line: None, hooks=[console])
     done: list[float] = []
     viewers: list[threading.Thread] = []
     try:
-        session.open()
-        runner = threading.Thread(target=session.run, daemon=True)
-        runner.start()
+        session.start()
         assert console.tap is not None
 
         def watch():
@@ -602,10 +618,9 @@ def test_stop_answers_while_every_preview_thread_waits_for_a_frame(tmp_path):
         answered = time.monotonic()
         assert status == 200 and json.loads(body)["answer"].startswith("ok: STOP latched"), body
         assert not [t for t in done if t < answered], "STOP waited behind a preview"
-        assert session.link.status().flags & P.StatusFlag.LATCHED
+        assert session.call(session.link.status).flags & P.StatusFlag.LATCHED
     finally:
         stalled.set()
-        session.stop.set()
         session.close()  # the console goes first: every preview wait ends
         log.close()
         sim.stop()

@@ -1,15 +1,15 @@
 """The orchestrator on real frames (scikit-image photos with segno badges), the real perception, and links to the real firmware core (seagr-fwsim) or a scripted peer."""
 from __future__ import annotations
 
+import asyncio
 import json
-import threading
 import time
 
 import pytest
 from fwpeer import FirmwarePeer
+from orchestration import greet_once, run_orchestrator
 
 from seagr import _protocol as P
-from seagr.board.link import Link
 from seagr.greeting.culture import Catalogue
 from seagr.greeting.registry import Registry
 from seagr.records.log import InteractionLog, read_log
@@ -78,16 +78,18 @@ def test_visit_against_the_firmware_core(tmp_path, perception):
     log = InteractionLog(tmp_path / "log.jsonl")
     speaker = Speaker(tmp_path / "speech")
     with Simulator("native", scenario=scenario) as sim:
-        link = Link(sim.pty, reconnect=False)
-        frames = LatestImage(scene.camera(link.firmware_ms))
-        link.open()
-        orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, log, Settings(),
-                            speaker=speaker, echo=lambda s: None)
-        summary = orch.run(threading.Event(), until_visits=1, idle_after_s=0.3)
-        status = link.status()
-        link.close()
-    frames.stop()
+        holder = {}
+
+        def make(link):
+            """The orchestrator, its camera showing the scene at the firmware's time."""
+            holder["images"] = LatestImage(scene.camera(link.firmware_ms))
+            return Orchestrator(link, holder["images"], registry, Catalogue.default(), perception, log, Settings(),
+                                speaker=speaker, echo=lambda s: None)
+        orch, status = run_orchestrator(sim.pty, make, until_visits=1, idle_after_s=0.3,
+                                        after=lambda link, orch: link.status())
+    holder["images"].stop()
     log.close()
+    summary = orch.summary
     assert summary.visits == 1 and summary.greeted == 1
     assert status.greetings == 1 and status.fallbacks == 0, "the GREET beat the firmware's host timeout"
     (d,) = summary.decisions
@@ -106,18 +108,6 @@ def test_visit_against_the_firmware_core(tmp_path, perception):
     text = (tmp_path / "log.jsonl").read_text(encoding="utf-8")
     assert "SEAGR-0042" not in text and "Secretname" not in text, "no raw badge ids, no names"
     assert any(r["kind"] == "status" and r["distance_mm"] > 0 for r in records)
-
-
-def greet_once(peer_path, orch_factory):
-    """Open a link to a scripted peer, run greet_visitor once; (decision, peer greets, log records)."""
-    link = Link(peer_path, reconnect=False)
-    link.open()
-    try:
-        orch = orch_factory(link)
-        d = orch.greet_visitor(time.monotonic() * 1000.0)
-    finally:
-        link.close()
-    return d
 
 
 def still_frames(scene: Scene, t_ms: int):
@@ -215,19 +205,17 @@ def test_a_camera_that_ends_is_reported_once_and_greeting_goes_on(tmp_path):
 
     frames = LatestImage(broken())
     peer = FirmwarePeer()
-    link = Link(peer.path, reconnect=False)
     said = []
     log = InteractionLog(None)
+
+    async def greet(link, orch):
+        """A visitor once the camera's end has been said."""
+        return await orch.greet_visitor(time.monotonic() * 1000.0)
     try:
-        link.open()
-        orch = Orchestrator(link, frames, None, Catalogue.default(), None, log, Settings(status_poll_ms=0),
-                            echo=said.append)
-        stop = threading.Event()
-        threading.Timer(0.3, stop.set).start()
-        orch.run(stop)
-        d = orch.greet_visitor(time.monotonic() * 1000.0)
+        _, d = run_orchestrator(peer.path, lambda link: Orchestrator(link, frames, None, Catalogue.default(), None, log,
+                                                                     Settings(status_poll_ms=0), echo=said.append),
+                                until=lambda orch: any(r["kind"] == "camera" for r in log.records), after=greet)
     finally:
-        link.close()
         peer.unplug()
     cams = [r for r in log.records if r["kind"] == "camera"]
     assert len(cams) == 1 and "camera unplugged" in cams[0]["reason"]
@@ -237,24 +225,22 @@ def test_a_camera_that_ends_is_reported_once_and_greeting_goes_on(tmp_path):
 @needs_fwsim
 def test_a_host_too_slow_gets_the_firmware_fallback_and_speaks_the_neutral_phrase(tmp_path):
     class TooSlow(Orchestrator):
-        def greet_visitor(self, entered_ms):
-            time.sleep(1.8)  # past the firmware's 1500 ms host timeout
+        async def greet_visitor(self, entered_ms, distance_mm=None):
+            await asyncio.sleep(1.8)  # past the firmware's 1500 ms host timeout
             return None
 
     scenario = tmp_path / "walk.txt"
     scenario.write_text("0 distance 3900\n100 walk 1400 800\n5000 quit\n", encoding="utf-8")
     log = InteractionLog(tmp_path / "log.jsonl")
     with Simulator("native", scenario=scenario) as sim:
-        link = Link(sim.pty, reconnect=False)
-        link.open()
-        orch = TooSlow(link, None, None, Catalogue.default(), None, log, Settings(venue_language="de"),
-                       speaker=Speaker(tmp_path / "speech"), echo=lambda s: None)
-        stop = threading.Event()
-        threading.Timer(3.5, stop.set).start()
-        summary = orch.run(stop)
-        st = link.status()
-        link.close()
+        orch, st = run_orchestrator(sim.pty, lambda link: TooSlow(link, None, None, Catalogue.default(), None, log,
+                                                                  Settings(venue_language="de"),
+                                                                  speaker=Speaker(tmp_path / "speech"),
+                                                                  echo=lambda s: None),
+                                    until=lambda orch: orch.summary.fallbacks == 1 and orch.summary.spoken == 1,
+                                    after=lambda link, orch: link.status())
     log.close()
+    summary = orch.summary
     assert st.fallbacks == 1 and summary.fallbacks == 1
     records = read_log(tmp_path / "log.jsonl")
     started = next(r for r in records if r.get("event") == "gesture_started")
@@ -273,18 +259,18 @@ def test_deadline_fits_a_shorter_host_timeout_configured_on_the_board(tmp_path, 
     scenario.write_text("0 distance 3900\n300 walk 1400 600\n6000 quit\n", encoding="utf-8")
     frames = running(LatestImage(still_frames(scene, 2000)))
     log = InteractionLog(None)
+    async def shorter(link, orch):
+        """The operator shortens the board's host timeout; the orchestrator fits its deadline to it."""
+        assert await link.config_set(P.ConfigKey.HOST_TIMEOUT_MS, 0, 700) == 700
+        await orch.fit_deadline()
     with Simulator("native", scenario=scenario) as sim:
-        link = Link(sim.pty, reconnect=False)
-        link.open()
-        assert link.config_set(P.ConfigKey.HOST_TIMEOUT_MS, 0, 700) == 700
-        orch = Orchestrator(link, frames, registry, Catalogue.default(), SlowPerception(perception, 0.1), log,
-                            Settings(emotion_frames=20), echo=lambda s: None)
-        stop = threading.Event()
-        threading.Timer(3.0, stop.set).start()
-        summary = orch.run(stop)
-        st = link.status()
-        link.close()
+        orch, st = run_orchestrator(sim.pty, lambda link: Orchestrator(link, frames, registry, Catalogue.default(),
+                                                                       SlowPerception(perception, 0.1), log,
+                                                                       Settings(emotion_frames=20), echo=lambda s: None),
+                                    before=shorter, until=lambda orch: orch.summary.greeted == 1,
+                                    after=lambda link, orch: link.status())
     frames.stop()
+    summary = orch.summary
     assert orch.deadline_ms == 300
     assert summary.greeted == 1 and st.fallbacks == 0 and st.greetings == 1
     (d,) = summary.decisions
@@ -294,17 +280,19 @@ def test_deadline_fits_a_shorter_host_timeout_configured_on_the_board(tmp_path, 
 def test_a_zone_entered_handled_too_late_sends_no_greet():
     from seagr.board.link import LinkEvent
     peer = FirmwarePeer()
-    link = Link(peer.path, reconnect=False)
     log = InteractionLog(None)
-    try:
-        link.open()
-        orch = Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(), echo=lambda s: None)
+
+    async def late_then_fresh(link, orch):
+        """A zone entered that waited 1.6 s in a queue, then a fresh one."""
         stale = P.Event(P.EventKind.ZONE_ENTERED, 0, P.GateState.ENGAGED, 2000, 100)
-        orch.handle(LinkEvent("event", time.monotonic() * 1000.0 - 1600.0, event=stale))
+        orch.handle(LinkEvent("event", time.monotonic() * 1000.0 - 1600.0, board_event=stale))
         fresh = P.Event(P.EventKind.ZONE_ENTERED, 0, P.GateState.ENGAGED, 2000, 5000)
-        orch.handle(LinkEvent("event", time.monotonic() * 1000.0, event=fresh))
+        orch.handle(LinkEvent("event", time.monotonic() * 1000.0, board_event=fresh))
+        await orch.greeting
+    try:
+        run_orchestrator(peer.path, lambda link: Orchestrator(link, None, None, Catalogue.default(), None, log,
+                                                              Settings(), echo=lambda s: None), after=late_then_fresh)
     finally:
-        link.close()
         peer.unplug()
     greets = [r for r in log.records if r["kind"] == "greet"]
     assert not greets[0]["sent"] and "too late" in greets[0]["error"]

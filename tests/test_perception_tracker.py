@@ -1,6 +1,7 @@
 """The visitor tracker on real photos (scikit-image) with independently encoded badges (segno, libzint): badges belong to their wearer, the sonar picks the visitor, emotion only after consent."""
 from __future__ import annotations
 
+import asyncio
 import json
 import time
 
@@ -8,9 +9,9 @@ import cv2
 import numpy as np
 import pytest
 from fwpeer import FirmwarePeer
+from orchestration import run_orchestrator
 from perception_support import astronaut_bgr, camera_bgr, code_modules, render_code, scene_640x480
 
-from seagr.board.link import Link
 from seagr.greeting.culture import Catalogue
 from seagr.greeting.registry import Registry
 from seagr.perception import Box, VisitorTracker, body_region, expected_face_px, on_body, track_detector
@@ -188,13 +189,13 @@ def still(frame: np.ndarray):
         time.sleep(1 / 15)
 
 
-def watched(orch, frames: int = 25, at_least_s: float = 1.2) -> None:
+async def watched(orch, frames: int = 25, at_least_s: float = 1.2) -> None:
     """Until the tracker has analysed `frames` frames and at least at_least_s have passed (people
     approaching for about a second; counted in frames too, so a loaded machine gets as many)."""
     t0 = time.monotonic()
     while orch.tracker.frames < frames or time.monotonic() - t0 < at_least_s:
         assert time.monotonic() - t0 < 30.0, "the tracker is not being fed"
-        time.sleep(0.05)
+        await asyncio.sleep(0.05)
 
 
 def decide(perception, tmp_path, frame, distances_mm):
@@ -203,15 +204,16 @@ def decide(perception, tmp_path, frame, distances_mm):
     peer = FirmwarePeer()
     log = InteractionLog(None)
     reg = registry(tmp_path)
-    link = Link(peer.path, reconnect=False)
-    link.open()
+
+    async def visitors(link, orch):
+        """People approach for a second, then one zone entered per distance."""
+        await watched(orch)
+        return [await orch.greet_visitor(time.monotonic() * 1000.0, d) for d in distances_mm]
     try:
-        orch = Orchestrator(link, frames, reg, Catalogue.default(), perception, log, Settings(), echo=lambda s: None)
-        watched(orch)
-        decisions = [orch.greet_visitor(time.monotonic() * 1000.0, d) for d in distances_mm]
-        orch.close()
+        _, decisions = run_orchestrator(peer.path, lambda link: Orchestrator(link, frames, reg, Catalogue.default(),
+                                                                             perception, log, Settings(),
+                                                                             echo=lambda s: None), after=visitors)
     finally:
-        link.close()
         frames.stop()
         peer.unplug()
     return decisions, list(log.records)
@@ -252,33 +254,33 @@ def test_greeting_goes_on_neutral_while_the_camera_is_away_and_uses_it_again_onc
                              notify=messages.append)
     frames = LatestImage(source, pace_fps=15)
     peer = FirmwarePeer()
-    link = Link(peer.path, reconnect=False)
-    link.open()
-    try:
-        orch = Orchestrator(link, frames, registry(tmp_path), Catalogue.default(), perception, InteractionLog(None),
-                            Settings(), echo=lambda s: None)
+
+    async def away_and_back(link, orch):
+        """Greeting while the camera is away, then once it is back."""
         video.rename(away)  # the open capture still plays the file; reopening it will fail
         t0 = time.monotonic()
         while not messages:  # the file has ended and reopening it fails
             assert time.monotonic() - t0 < 20.0
-            time.sleep(0.05)
-        time.sleep(1.0)  # the tracker's last frame is stale
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(1.0)  # the tracker's last frame is stale
         assert "no frames" in messages[0]
         t0 = time.monotonic()
-        gone = orch.greet_visitor(time.monotonic() * 1000.0)
+        gone = await orch.greet_visitor(time.monotonic() * 1000.0)
         assert time.monotonic() - t0 < 0.5, "no waiting for a camera that is away"
         assert gone.outcome == "greeted" and gone.badge_hash is None and gone.selection.culture.id == 0
         away.rename(video)
         t0 = time.monotonic()
         while orch.tracker.visitor(None).badge_id is None:
             assert time.monotonic() - t0 < 20.0, "the badge is read again once the camera is back"
-            time.sleep(0.05)
+            await asyncio.sleep(0.05)
         assert source.reopened >= 1 and any("reopened" in m for m in messages)
-        back = orch.greet_visitor(time.monotonic() * 1000.0)
+        back = await orch.greet_visitor(time.monotonic() * 1000.0)
         assert back.selection.culture.key == "japan" and back.consent
-        orch.close()
+    try:
+        run_orchestrator(peer.path, lambda link: Orchestrator(link, frames, registry(tmp_path), Catalogue.default(),
+                                                              perception, InteractionLog(None), Settings(),
+                                                              echo=lambda s: None), after=away_and_back)
     finally:
-        link.close()
         frames.stop()
         peer.unplug()
 

@@ -255,24 +255,19 @@ def test_a_full_disk_longer_than_the_buffer_drops_the_oldest_and_counts_them(tin
 
 
 def test_greeting_goes_on_with_the_log_on_a_full_disk(tiny_disk):
-    import time
 
     from fwpeer import FirmwarePeer
+    from orchestration import greet_once
 
-    from seagr.board.link import Link
     from seagr.session.orchestrator import Orchestrator
     from seagr.session.settings import Settings
     disk, _ = tiny_disk
     peer = FirmwarePeer()
-    link = Link(peer.path, reconnect=False)
     log = InteractionLog(disk / "log.jsonl", warn=None)
     try:
-        link.open()
-        orch = Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(), echo=None)
-        d = orch.greet_visitor(time.monotonic() * 1000.0)
-        assert orch.bus.flush(10.0)
+        d = greet_once(peer.path, lambda link: Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(),
+                                                            echo=None))
     finally:
-        link.close()
         peer.unplug()
     assert d.outcome == "greeted" and len(peer.greets_run) == 1
     assert log.files[0].failing and log.files[0].pending
@@ -342,24 +337,30 @@ def test_the_orchestrator_reports_a_failing_subscriber_and_greets_on(tmp_path):
     import time
 
     from fwpeer import FirmwarePeer
+    from orchestration import run_orchestrator
 
-    from seagr.board.link import Link
     from seagr.session.orchestrator import Orchestrator
     from seagr.session.settings import Settings
     peer = FirmwarePeer()
-    link = Link(peer.path, reconnect=False)
     log = InteractionLog(None, warn=None)
     said: list[str] = []
-    try:
-        link.open()
+
+    def make(link):
+        """An orchestrator with a subscriber that fails on every record."""
         orch = Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(), echo=said.append)
         orch.bus.subscribe("console", lambda rec: 1 / 0)
-        d = orch.greet_visitor(time.monotonic() * 1000.0)
+        return orch
+
+    async def greet_and_check(link, orch):
+        """One visitor, then the subscribers' health looked at."""
+        d = await orch.greet_visitor(time.monotonic() * 1000.0)
         assert orch.bus.flush(10.0)  # the failing subscriber's thread has seen (and failed on) every record
         orch._check_subscribers(force=True)
         assert orch.bus.flush(10.0)
+        return d
+    try:
+        _, d = run_orchestrator(peer.path, make, after=greet_and_check)
     finally:
-        link.close()
         peer.unplug()
     assert d.outcome == "greeted"
     notice = next(r for r in log.records if r["kind"] == "notice")
@@ -420,9 +421,8 @@ def test_run_greets_with_its_log_on_a_full_disk_and_writes_it_when_space_returns
 
 
 def test_log_trouble_is_a_notice_record_from_open_to_close(tmp_path):
-    """While a session is open the log's warnings are notice records (the terminal, the log, the console and the
-    venue get them): one handed in before the loop ever ran is published by close(); after close() the log's
-    own warn target says them again."""
+    """While a session runs the log's warnings are notice records (the terminal, the log, the console and the
+    venue get them), handed to the session's loop; after close() the log's own warn target says them again."""
     from seagr.board.link import Link
     from seagr.session.inputs import Inputs
     from seagr.session.session import Session
@@ -436,10 +436,10 @@ def test_log_trouble_is_a_notice_record_from_open_to_close(tmp_path):
     inputs = Inputs(registry=None, catalogue=Catalogue.default(), settings=Settings(status_poll_ms=100))
     with Simulator("native") as sim:
         session = Session("test", Link(sim.pty), inputs, log, keys=False, control=False, echo=said.append)
-        session.open()
+        session.start()
         log.files[0].warn("log: cannot write /full/run.jsonl: No space left on device")  # as the log's thread says it
-        assert not any("cannot write" in line for line in said + warned), "handed in as a record, not printed"
         session.close()
+        assert not warned, "handed in as a record, not given to the log's own warn target"
     log.close()
     assert said.count("log: cannot write /full/run.jsonl: No space left on device") == 1, said
     notices = [r for r in read_log(tmp_path / "run.jsonl") if r["kind"] == "notice"]

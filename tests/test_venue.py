@@ -12,6 +12,7 @@ from types import SimpleNamespace
 
 import mosquitto
 import pytest
+from orchestration import run_orchestrator
 
 from seagr import _protocol as P
 from seagr import records as R
@@ -283,13 +284,17 @@ def session_for(sim: Simulator, bridge: VenueBridge | None, name: str) -> Sessio
                    venue=bridge)
 
 
-def synthetic_visit(bus: R.RecordBus, n: int) -> None:
-    """One visit's records as the orchestrator publishes them (for the bulk of the day)."""
-    bus.publish(R.BoardEvent(event="zone_entered", gate="engaged", distance_mm=1400))
-    bus.publish(R.VisitStarted(visit=n, distance_mm=1400))
-    bus.publish(R.DecisionMade(culture="neutral", gesture="nod", phrase="Hello, and welcome", alpha=0.85, beta=0.85))
-    bus.publish(R.GreetSent(greet_ms=12.0, rtt_ms=1.5, gesture="nod"))
-    bus.publish(R.BoardEvent(event="zone_left", gate="idle", distance_mm=3000))
+def synthetic_visit(session: Session, n: int) -> None:
+    """One visit's records as the orchestrator publishes them (for the bulk of the day), on the session's loop."""
+    def publish() -> None:
+        """The visit's records, in order."""
+        for rec in (R.BoardEvent(event="zone_entered", gate="engaged", distance_mm=1400),
+                    R.VisitStarted(visit=n, distance_mm=1400),
+                    R.DecisionMade(culture="neutral", gesture="nod", phrase="Hello, and welcome", alpha=0.85, beta=0.85),
+                    R.GreetSent(greet_ms=12.0, rtt_ms=1.5, gesture="nod"),
+                    R.BoardEvent(event="zone_left", gate="idle", distance_mm=3000)):
+            session.bus.publish(rec)
+    session.call(publish)
 
 
 @needs_fwsim
@@ -307,17 +312,14 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
     sims = {r: Simulator("native", scenario=scenario, speed=2.0) for r in robots}
     bridges = {r: bridge_for(broker, tmp_path, r, said[r]) for r in robots}
     sessions = {r: session_for(sims[r], bridges[r], r) for r in robots}
-    threads = {}
     try:
         for r in robots:
-            sessions[r].open()  # r4 joins later
-            threads[r] = threading.Thread(target=sessions[r].run, daemon=True)
-            threads[r].start()
+            sessions[r].start()  # r4 joins later
         wait_for(lambda: all(b.connected for b in bridges.values()), what="three robots on the broker")
         watcher = VenueWatcher(config_from_args(venue_args(broker, tmp_path)))
         for k in range(200):
             for r in robots:
-                synthetic_visit(sessions[r].bus, k)
+                synthetic_visit(sessions[r], k)
             if k in (60, 140):
                 broker.kill()  # SIGKILL: the broker says goodbye to nobody
                 if k == 140:  # r2's bridge restarts while the broker is away: its queue survives on disk
@@ -331,7 +333,7 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
                 broker.start()
             time.sleep(0.002)
         wait_for(lambda: all(b.connected for b in bridges.values()), 15.0, "reconnection")
-        wait_for(lambda: all(sessions[r].link.status().greetings >= 3 for r in robots), 20.0,
+        wait_for(lambda: all(sessions[r].call(sessions[r].link.status).greetings >= 3 for r in robots), 20.0,
                  "three real greetings on every simulated board")
         wait_for(lambda: all(b.waiting() == 0 for b in bridges.values()), 20.0, "the queues drained")
         # the venue stop: every robot latches STOP, measured from the command to each robot's acknowledgement
@@ -341,18 +343,18 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
         stop_ms = {r: a["ms"] for r, a in acks.items()}
         assert max(stop_ms.values()) <= 200.0, f"venue STOP took {stop_ms} ms"
         for r in robots:
-            assert sessions[r].link.status().flags & P.StatusFlag.LATCHED, f"{r} did not latch STOP"
+            assert sessions[r].call(sessions[r].link.status).flags & P.StatusFlag.LATCHED, f"{r} did not latch STOP"
         wait_for(lambda: all(v["state"] == "stopped" for v in venue_view(watcher)["robots"]), 10.0, "the view to say stopped")
         cid, acks, missing = venue_command(config_from_args(venue_args(broker, tmp_path)), "resume", by="test")
         assert sorted(acks) == robots and all(a["ok"] for a in acks.values())
         for r in robots:
-            assert not sessions[r].link.status().flags & P.StatusFlag.LATCHED
+            assert not sessions[r].call(sessions[r].link.status).flags & P.StatusFlag.LATCHED
         login = ["--mqtt", broker.tls_url, "--venue", "hall-1", "--mqtt-user", mosquitto.USER,
                  "--mqtt-password-file", str(broker.password_file), "--mqtt-ca", str(broker.ca)]
         host = str(ROOT / ".venv/bin/seagr-host")
         out = subprocess.run([host, "stop", *login], capture_output=True, text=True, timeout=30)
         assert out.returncode == 0 and "STOP reached 3 of 3 online robot(s)" in out.stdout, out.stdout + out.stderr
-        assert all(sessions[r].link.status().flags & P.StatusFlag.LATCHED for r in robots)
+        assert all(sessions[r].call(sessions[r].link.status).flags & P.StatusFlag.LATCHED for r in robots)
         out = subprocess.run([host, "venue", *login, "--once"], capture_output=True, text=True, timeout=30)
         assert out.returncode == 0 and "3 of 3 robot(s) online" in out.stdout, out.stdout + out.stderr
         assert all(f"{r}  " in out.stdout for r in robots) and "stopped" in out.stdout
@@ -361,20 +363,18 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
         said["r4"] = []
         bridges["r4"] = bridge_for(broker, tmp_path, "r4", said["r4"])
         sessions["r4"] = session_for(sims["r4"], bridges["r4"], "r4")
-        sessions["r4"].open()
+        sessions["r4"].start()
         robots.append("r4")
-        wait_for(lambda: sessions["r4"].link.status().flags & P.StatusFlag.LATCHED, 10.0, "r4 to latch the standing STOP")
+        wait_for(lambda: sessions["r4"].call(sessions["r4"].link.status).flags & P.StatusFlag.LATCHED, 10.0, "r4 to latch the standing STOP")
         assert bridges["r4"].applied and bridges["r4"].applied[0]["command"] == "stop"
         out = subprocess.run([host, "resume", *login], capture_output=True, text=True, timeout=30)
         assert out.returncode == 0 and "RESUME reached 4 of 4" in out.stdout, out.stdout + out.stderr
-        assert not any(sessions[r].link.status().flags & P.StatusFlag.LATCHED for r in robots)
+        assert not any(sessions[r].call(sessions[r].link.status).flags & P.StatusFlag.LATCHED for r in robots)
         robots.remove("r4")
         sessions["r4"].close()
         bridges["r4"].close()
         sims["r4"].stop()
         for r in robots:
-            sessions[r].stop.set()
-            threads[r].join(10)
             sessions[r].close()
         for r in robots:
             assert bridges[r].flush(15.0), f"{r}: {bridges[r].waiting()} record(s) still queued"
@@ -410,9 +410,6 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
         assert any("back on the broker" in line for line in said["r1"])
     finally:
         for r in sessions:
-            sessions[r].stop.set()
-            if r in threads:
-                threads[r].join(5)
             sessions[r].close()
             bridges[r].close(timeout_s=0.5)
             sims[r].stop()
@@ -448,13 +445,16 @@ def test_a_visitor_greeted_at_the_entrance_hears_welcome_back_at_the_booth(tmp_p
         bus = R.RecordBus()
         bridge.attach(bus)
         with Simulator("native", scenario=scenario) as sim:
-            link = Link(sim.pty, reconnect=False)
-            frames = LatestImage(scene.camera(link.firmware_ms))
-            link.open()
-            orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, log, Settings(),
-                                echo=lambda s: None, bus=bus, venue=bridge)
-            summary = orch.run(threading.Event(), until_visits=1, idle_after_s=0.3)
-            link.close()
+            holder = {}
+
+            def make(link):
+                """The robot's orchestrator, its camera showing the scene at the firmware's time."""
+                holder["frames"] = LatestImage(scene.camera(link.firmware_ms))
+                return Orchestrator(link, holder["frames"], registry, Catalogue.default(), perception, log, Settings(),
+                                    echo=lambda s: None, bus=bus, venue=bridge)
+            orch, _ = run_orchestrator(sim.pty, make, until_visits=1, idle_after_s=0.3)
+            summary = orch.summary
+        frames = holder["frames"]
         frames.stop()
         bus.close()
         log.close()
@@ -633,19 +633,18 @@ def test_a_venue_resume_clears_only_a_stop_the_venue_set(tmp_path, broker):
     session = session_for(sim, bridge, "booth")
     cfg = config_from_args(venue_args(broker, tmp_path))
     try:
-        session.open()
-        threading.Thread(target=session.run, daemon=True).start()
+        session.start()
         wait_for(lambda: bridge.connected, what="the robot on the broker")
-        assert session.operator.do("stop", "key 's'").startswith("ok: STOP latched")
+        assert session.call(session.operator.do, "stop", "key 's'").startswith("ok: STOP latched")
         cid, acks, missing = venue_command(cfg, "resume", by="test")
         assert not missing and not acks["booth"]["ok"], acks
         assert "a venue RESUME does not clear it" in acks["booth"]["answer"], acks
-        assert session.link.status().flags & P.StatusFlag.LATCHED, "the booth's STOP still holds"
-        assert session.operator.do("resume", "key 'r'").startswith("ok: resumed")
+        assert session.call(session.link.status).flags & P.StatusFlag.LATCHED, "the booth's STOP still holds"
+        assert session.call(session.operator.do, "resume", "key 'r'").startswith("ok: resumed")
         cid, acks, missing = venue_command(cfg, "stop", by="test")
-        assert acks["booth"]["ok"] and session.link.status().flags & P.StatusFlag.LATCHED
+        assert acks["booth"]["ok"] and session.call(session.link.status).flags & P.StatusFlag.LATCHED
         cid, acks, missing = venue_command(cfg, "resume", by="test")
-        assert acks["booth"]["ok"] and not session.link.status().flags & P.StatusFlag.LATCHED, acks
+        assert acks["booth"]["ok"] and not session.call(session.link.status).flags & P.StatusFlag.LATCHED, acks
     finally:
         session.close()
         bridge.close(timeout_s=0.5)

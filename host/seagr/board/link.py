@@ -266,7 +266,9 @@ class Link:
         self._down_since: float | None = None
         self._last_notice_ms = 0.0
         self._turn = asyncio.Lock()  # one command in flight
-        self._answer: tuple[int, int, asyncio.Future[P.Message]] | None = None  # (seq, msg id, future) awaited
+        self._answer: tuple[int, int, Callable[[P.Message, float], None] | None, asyncio.Future[P.Message]] | None = None
+        # the answer awaited: (seq, msg id, on_answer called as it arrives, future)
+        self._sent_ms = 0.0  # when the command awaited was first transmitted
         self._report: tuple[type, asyncio.Future[P.Message]] | None = None  # the report an ACK announces
         self._hello_wait: asyncio.Future[P.Hello] | None = None
         self._any_rx = False
@@ -425,8 +427,10 @@ class Link:
         self._any_rx = True
         if isinstance(msg, (P.Ack, P.Nack)):
             if self._answer is not None:
-                seq, msg_id, fut = self._answer
+                seq, msg_id, on_answer, fut = self._answer
                 if msg.acked_seq == seq and msg.acked_msg == msg_id and not fut.done():
+                    if on_answer is not None:
+                        on_answer(msg, now_ms() - self._sent_ms)  # now, before the frames after it (a gesture's EVENT follows its GREET's ACK)
                     fut.set_result(msg)
             return
         if self._report is not None and isinstance(msg, self._report[0]) and not self._report[1].done():
@@ -518,12 +522,13 @@ class Link:
         self._check()
         self._write(data)
 
-    async def command(self, msg: P.Message, reply: type[P.Message] | None = None,
-                      answer_ms: float | None = None) -> tuple[float, P.Message | None]:
+    async def command(self, msg: P.Message, reply: type[P.Message] | None = None, answer_ms: float | None = None,
+                      on_answer: Callable[[P.Message, float], None] | None = None) -> tuple[float, P.Message | None]:
         """Send one command, resending every retransmit_ms (or answer_ms) up to retries times until ACK or NACK.
 
         Returns (round trip in ms from the first transmission to the ACK, the report announced by the
-        ACK when reply names its type). NackError when refused, LinkDown when never answered.
+        ACK when reply names its type). NackError when refused, LinkDown when never answered. on_answer(ACK or
+        NACK, round trip ms) is called the moment the answer is read, before any frame after it is dispatched.
         """
         self._check()
         name = msg_name(msg)
@@ -535,10 +540,10 @@ class Link:
             wire = frame.encode_message(msg, seq)
             answer_fut: asyncio.Future[P.Message] = loop.create_future()
             report_fut: asyncio.Future[P.Message] | None = loop.create_future() if reply is not None else None
-            self._answer = (seq, msg.ID, answer_fut)
+            self._answer = (seq, msg.ID, on_answer, answer_fut)
             self._report = (reply, report_fut) if reply is not None and report_fut is not None else None
             try:
-                t0 = now_ms()
+                t0 = self._sent_ms = now_ms()
                 for attempt in range(self.retries + 1):
                     if attempt:
                         self.stats.retransmits += 1
@@ -570,9 +575,10 @@ class Link:
                     if fut is not None and fut.done() and not fut.cancelled():
                         fut.exception()  # retrieved: an answer nobody waits for any more is not an error
 
-    async def greet(self, culture_id: int, gesture: int, alpha_q15: int, beta_q15: int, tone: int) -> float:
-        """Send GREET; the ACK round trip in ms."""
-        rtt_ms, _ = await self.command(P.Greet(culture_id, gesture, alpha_q15, beta_q15, tone))
+    async def greet(self, culture_id: int, gesture: int, alpha_q15: int, beta_q15: int, tone: int,
+                    on_answer: Callable[[P.Message, float], None] | None = None) -> float:
+        """Send GREET; the ACK round trip in ms (on_answer as for command())."""
+        rtt_ms, _ = await self.command(P.Greet(culture_id, gesture, alpha_q15, beta_q15, tone), on_answer=on_answer)
         return rtt_ms
 
     async def status(self) -> P.Status:

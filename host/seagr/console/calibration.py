@@ -148,7 +148,7 @@ class Calibration:
             pending = left
         for key, index, value in pending:
             await cal.set_value(self.link, key, index, value, self.echo)  # raises naming the range the board accepts now
-        return self._gate()
+        return await self._gate()
 
     async def save(self) -> str:
         """Write the configuration to EEPROM (as calibrate --save)."""

@@ -162,6 +162,11 @@ class Orchestrator:
             self._tracker_thread.join(2.0)
             self._tracker_thread = None
 
+    @property
+    def greeting(self) -> asyncio.Task[Decision] | None:
+        """The greeting being decided (or the last one), a task on the loop."""
+        return self._greeting
+
     def publish(self, record: R.Record) -> R.Record:
         """Put one record on the stream (the only way anything the orchestrator does is told); on the loop."""
         return self.bus.publish(record)
@@ -252,7 +257,7 @@ class Orchestrator:
                     f"subscriber {h['name']} is behind or failing: {h['dropped']} record(s) dropped, {h['failed']} failed"
                     + (f" (last: {h['last_error']})" if h["last_error"] else "") + "; greeting goes on")))
 
-    async def _fit_deadline(self) -> None:
+    async def fit_deadline(self) -> None:
         """Keep the GREET deadline at least HOST_TIMEOUT_MARGIN_MS inside the board's configured host timeout."""
         try:
             host_timeout_ms = await self.link.config_get(P.ConfigKey.HOST_TIMEOUT_MS)
@@ -271,7 +276,7 @@ class Orchestrator:
                                       fw_version=(f"{ev.hello.fw_version >> 8}.{ev.hello.fw_version & 0xFF}"
                                                   if ev.hello else None)))
             if ev.kind in ("up", "reset"):
-                self.spawn(self._fit_deadline(), "fit-deadline")
+                self.spawn(self.fit_deadline(), "fit-deadline")
             return
         be = ev.board_event
         assert be is not None
@@ -362,13 +367,16 @@ class Orchestrator:
                                     phrase_language=sel.language, phrase=sel.phrase, emotion=d.emotion, alpha=aff.alpha,
                                     beta=aff.beta, tone=aff.tone.name.lower(), reason=sel.reason,
                                     decide_ms=round(d.decide_ms, 1)))
+        def answered(answer: P.Message, rtt_ms: float) -> None:
+            """The board's ACK, the moment it is read: the gesture's own events come after it, and its speech with it."""
+            if isinstance(answer, P.Ack):
+                d.greet_ms, d.rtt_ms, d.outcome = _now_ms() - entered_ms - rtt_ms, rtt_ms, "greeted"
+                self._pending = d
+                self.publish(R.GreetSent(greet_ms=round(d.greet_ms, 1), rtt_ms=round(d.rtt_ms, 2),
+                                         culture_id=sel.culture.id, gesture=sel.gesture_name, alpha_q15=aff.alpha_q15,
+                                         beta_q15=aff.beta_q15, tone=aff.tone.name.lower()))
         try:
-            rtt = await self.link.greet(sel.culture.id, sel.gesture, aff.alpha_q15, aff.beta_q15, aff.tone)
-            d.greet_ms, d.rtt_ms, d.outcome = _now_ms() - entered_ms - rtt, rtt, "greeted"
-            self._pending = d
-            self.publish(R.GreetSent(greet_ms=round(d.greet_ms, 1), rtt_ms=round(d.rtt_ms, 2), culture_id=sel.culture.id,
-                                     gesture=sel.gesture_name, alpha_q15=aff.alpha_q15, beta_q15=aff.beta_q15,
-                                     tone=aff.tone.name.lower()))
+            await self.link.greet(sel.culture.id, sel.gesture, aff.alpha_q15, aff.beta_q15, aff.tone, on_answer=answered)
         except NackError as exc:
             d.outcome = f"nacked: {exc.reason.name.lower() if hasattr(exc.reason, 'name') else exc.reason}"
             self.summary.nacked += 1

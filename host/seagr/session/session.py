@@ -157,7 +157,8 @@ class Session:
         if self._thread is not None:
             self._thread.join(timeout_s)
             if self._thread.is_alive():
-                raise TimeoutError(f"session {self.name} did not end in {timeout_s:.0f} s")
+                raise TimeoutError(f"session {self.name} did not end in {timeout_s:.0f} s; it waits in "
+                                   f"{_where(self._thread)}")
             self._thread = None
         return self.summary
 
@@ -336,3 +337,14 @@ class Session:
             self.speaker.close()
         if self.perception is not None:
             self.perception.close()  # zxing-cpp and LiteRT objects go before the interpreter does
+
+
+def _where(thread: threading.Thread) -> str:
+    """Where a thread is now: its innermost frames, for a session that does not end (a bug to find)."""
+    import sys
+    import traceback
+    frame = sys._current_frames().get(thread.ident or 0)
+    if frame is None:
+        return "(gone)"
+    return " <- ".join(f"{f.name} ({f.filename.rsplit('/', 1)[-1]}:{f.lineno})"
+                       for f in reversed(traceback.extract_stack(frame)[-6:]))
