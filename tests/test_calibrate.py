@@ -7,7 +7,7 @@ import pytest
 from hostproc import Host, host
 
 from seagr import _protocol as P
-from seagr.board.link import Link
+from seagr.board.blocking import BlockingLink as Link
 from seagr.sim.simulator import Simulator, exists
 
 pytestmark = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")

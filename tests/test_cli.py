@@ -175,7 +175,7 @@ def test_an_unknown_option_gets_did_you_mean_with_the_subcommands_usage():
 
 @needs_fwsim
 def test_sim_scenario_is_relative_to_the_current_folder(tmp_path):
-    from seagr.board.link import Link
+    from seagr.board.blocking import BlockingLink as Link
     (tmp_path / "booth_scene.txt").write_text("0 distance 1500\n300 quit\n", encoding="utf-8")
     p = host("sim", "--scenario", "missing.txt", cwd=tmp_path)
     assert p.returncode == 2 and f"missing.txt: no such file (looked for {tmp_path / 'missing.txt'})" in p.stderr

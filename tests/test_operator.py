@@ -16,12 +16,17 @@ from hostproc import Host, host
 
 from seagr import _protocol as P
 from seagr.board import ports
+from seagr.board.blocking import BlockingLink
 from seagr.board.link import Link
 from seagr.records.log import read_log
 from seagr.session import control
 from seagr.session.keys import KeyReader
 from seagr.session.operator import Operator
 from seagr.sim.simulator import Simulator, exists
+
+# a greeting of the board's own needs the dwell, the host timeout and a nod: this much of its clock is plenty
+GREETING_OF_ITS_OWN_MS = (P.CONFIG_SPECS[P.ConfigKey.DWELL_MS].default + P.CONFIG_SPECS[P.ConfigKey.HOST_TIMEOUT_MS].default
+                          + 1000)
 
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
 
@@ -39,12 +44,23 @@ def own_runtime_dir(monkeypatch):
 
 def board_status(sim: Simulator) -> P.Status:
     """STATUS read over a fresh link (the simulator runs with --no-reset-on-open, so the board keeps its state)."""
-    link = Link(sim.pty, reconnect=False)
+    link = BlockingLink(sim.pty, reconnect=False)
     try:
         link.open()
         return link.status()
     finally:
         link.close()
+
+
+def wait_for_board(sim: Simulator, ok, what: str, timeout_s: float = 10.0) -> P.Status:
+    """The board's STATUS once ok(status) holds (the positive event a test waits for first)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        st = board_status(sim)
+        if ok(st):
+            return st
+        assert time.monotonic() < deadline, f"not within {timeout_s} s: {what} (last STATUS {st})"
+        time.sleep(0.05)
 
 
 def head_moves_after(sim: Simulator, since_line: int) -> list[int]:
@@ -149,7 +165,10 @@ def test_stop_without_a_run_opens_the_port_and_latches_then_resume_clears_it():
         assert f"STOP latched on {sim.pty}" in p.stdout
         mark = len(sim.trace())
         sim.send("distance 1500")
-        time.sleep(3.0)
+        arrived = wait_for_board(sim, lambda st: abs(st.distance_mm - 1500) <= 100, "the visitor in the zone")
+        assert arrived.gate_state == P.GateState.STOPPED and arrived.flags & P.StatusFlag.LATCHED
+        # long enough on the board's own clock for a greeting of its own: dwell, host timeout and a nod
+        wait_for_board(sim, lambda st: st.uptime_ms >= arrived.uptime_ms + GREETING_OF_ITS_OWN_MS, "the board's clock")
         assert len(set(head_moves_after(sim, mark))) <= 1, "latched: no greeting of its own"
         assert board_status(sim).flags & P.StatusFlag.LATCHED
         p = host("resume", "--port", sim.pty)
@@ -197,7 +216,12 @@ def test_demo_stop_key_holds_the_robot_and_quit_ends_it(tmp_path):
         demo.wait_for("demo: link up", timeout_s=120)
         demo.key("s")
         demo.wait_for("operator: key 's': STOP latched")
-        time.sleep(4.0)  # the visitor walks in at about 1.4 s: no greeting while latched
+        # the visitor walks in at about 1.4 s: wait until the board has seen them in the zone (the log's STATUS
+        # records), then long enough on its own clock for a greeting, which must not come while latched
+        log = tmp_path / "demo" / "interaction.jsonl"
+        arrived = wait_for_record(log, lambda r: r["kind"] == "status" and 0 < r["distance_mm"] <= 2500, "the visitor")
+        wait_for_record(log, lambda r: r["kind"] == "status" and r["fw_ms"] >= arrived["fw_ms"] + GREETING_OF_ITS_OWN_MS,
+                        "the board's clock")
         demo.key("q")
         assert demo.finish(60) == 0
         out = demo.output()
@@ -206,6 +230,17 @@ def test_demo_stop_key_holds_the_robot_and_quit_ends_it(tmp_path):
         no_leak_no_traceback(out)
     finally:
         demo.close()
+
+
+def wait_for_record(log: Path, ok, what: str, timeout_s: float = 60.0) -> dict:
+    """The first record of a log being written that satisfies ok (read again until it comes)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for rec in (read_log(log) if log.exists() else []):
+            if ok(rec):
+                return rec
+        time.sleep(0.1)
+    raise AssertionError(f"not within {timeout_s} s: {what} in {log}")
 
 
 # --- the control socket's folder ------------------------------------------------------------------
@@ -380,21 +415,34 @@ def test_a_stop_latched_before_the_board_resets_is_sent_again_when_it_is_back(tm
 
 
 class FaultyLink(Link):
-    """A real Link whose command() hits a bug below the operator (not a link error): the operator's threads must live on."""
+    """A real Link whose command() hits a bug below the operator (not a link error): the socket and keys must live on."""
 
-    def command(self, *args, **kwargs):
+    async def command(self, *args, **kwargs):
         """Fail as a bug would."""
         raise RuntimeError("a bug below the operator")
 
 
 def test_a_bug_behind_stop_is_said_and_the_socket_and_keys_keep_working():
+    import asyncio
     import threading
     said: list[str] = []
-    operator = Operator(FaultyLink("/dev/null-seagr"), threading.Event(), said.append)
+    loop = asyncio.new_event_loop()
+    runner = threading.Thread(target=loop.run_forever, daemon=True)
+    runner.start()
+
+    def on_loop(fn):
+        """fn() on the loop, waited for."""
+        async def call():
+            result = fn()
+            return await result if asyncio.iscoroutine(result) else result
+        return asyncio.run_coroutine_threadsafe(call(), loop).result(5.0)
+    operator = Operator(FaultyLink("/dev/null-seagr"), lambda: None, said.append)
+    operator.loop = loop
     server = control.ControlServer("/dev/null-seagr", operator)
+    on_loop(server.open)
     master, slave = os.openpty()
     stream = os.fdopen(slave, "r")
-    keys = KeyReader(operator, stream)
+    keys = on_loop(lambda: KeyReader(operator, loop, stream))
     try:
         answer = control._ask(server.path, "stop")
         assert answer.startswith("error: RuntimeError: a bug below the operator"), answer
@@ -407,9 +455,11 @@ def test_a_bug_behind_stop_is_said_and_the_socket_and_keys_keep_working():
         while sum("failed: RuntimeError" in line for line in said) < 3 and time.monotonic() < deadline:
             time.sleep(0.02)
         assert sum("failed: RuntimeError" in line for line in said) == 3, said
-        assert keys._thread.is_alive() and server._thread.is_alive()
+        assert control._ask(server.path, "port") == "ok: /dev/null-seagr", "and still answers after the keys' failures"
     finally:
-        keys.close()
-        server.close()
+        on_loop(keys.close)
+        on_loop(server.close)
+        loop.call_soon_threadsafe(loop.stop)
+        runner.join(5.0)
         stream.close()
         os.close(master)
