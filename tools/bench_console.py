@@ -123,11 +123,11 @@ def one_arm(folder: Path, with_console: bool, watchers: int, browsers: bool) -> 
     frames = LatestImage(scene.camera(link.firmware_ms))
     log = InteractionLog(folder / "log.jsonl", warn=None)
     console = Console("127.0.0.1", 0, echo=lambda line: None) if with_console else None
-    session = Session("bench", link, inputs, log, frames=frames, perception=perception, keys=False, control=False,
+    session = Session("bench", link, inputs, log, images=frames, perception=perception, keys=False, control=False,
                       echo=lambda line: None, hooks=[console] if console else [])
     procs = []
     try:
-        session.open()
+        session.start(until_visits=len(scene.visitors), idle_after_s=0.5)
         for d in drivers:
             d.get(console.url)
         if console is not None and not drivers:
@@ -137,15 +137,16 @@ def one_arm(folder: Path, with_console: bool, watchers: int, browsers: bool) -> 
         cpu0, wall0 = process_cpu_s(), time.monotonic()
         console_cpu0 = thread_cpu_s(CONSOLE_THREADS + ("seagr-console-preview",))
         preview0 = console.tap.encoded if console is not None and console.tap is not None else 0
-        sent0 = console.frames_sent if console is not None else 0
+        sent0 = console.images_sent if console is not None else 0
         events0 = console.events_sent if console is not None else 0
-        summary = session.run(until_visits=len(scene.visitors), idle_after_s=0.5)
+        session.join()
+        summary = session.summary
         wall = time.monotonic() - wall0
         console_cpu = thread_cpu_s(CONSOLE_THREADS + ("seagr-console-preview",)) - console_cpu0
         cpu = process_cpu_s() - cpu0
         encoded = (console.tap.encoded - preview0) if console is not None and console.tap is not None else 0
         encode_s = console.tap.encode_s if console is not None and console.tap is not None else 0.0
-        sent = (console.frames_sent - sent0) if console is not None else 0
+        sent = (console.images_sent - sent0) if console is not None else 0
         events = (console.events_sent - events0) if console is not None else 0
         browsers_cpu = tree_cpu_s([d.service.process.pid for d in drivers]) - browsers0
     finally:

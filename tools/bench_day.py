@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import asyncio
 import os
 import resource
 import subprocess
@@ -21,7 +22,7 @@ from seagr import records as R  # noqa: E402
 from seagr.board.link import Link, LinkEvent  # noqa: E402
 from seagr.greeting.culture import Catalogue  # noqa: E402
 from seagr.records.log import InteractionLog  # noqa: E402
-from seagr.session.orchestrator import Orchestrator
+from seagr.session.orchestrator import Orchestrator  # noqa: E402
 from seagr.session.settings import Settings  # noqa: E402
 
 STATUS_EVERY_S = 0.2  # the orchestrator's STATUS poll (Settings.status_poll_ms)
@@ -51,6 +52,11 @@ class SimWall:
 def simulated_day(folder: Path, hours: float) -> tuple[Path, list[tuple[int, int]]]:
     """Run the real orchestrator for `hours` of simulated time: STATUS samples at 5 Hz and a visitor every 30 s, each
     greeted by a real GREET over a pty to a scripted firmware peer; (the log, [(hour, RSS KiB)])."""
+    return asyncio.run(_simulated_day(folder, hours))
+
+
+async def _simulated_day(folder: Path, hours: float) -> tuple[Path, list[tuple[int, int]]]:
+    """simulated_day on its own loop (the session's: the orchestrator and the link live there)."""
     from fwpeer import FirmwarePeer
 
     start = datetime(2026, 12, 15, 8, 0, tzinfo=timezone(timedelta(hours=1)))
@@ -59,10 +65,12 @@ def simulated_day(folder: Path, hours: float) -> tuple[Path, list[tuple[int, int
     log = InteractionLog(None, salt=b"0123456789abcdef", log_dir=folder, warn=print)
     peer = FirmwarePeer()
     link = Link(peer.path, reconnect=False)
-    link.open()
     sink = open(os.devnull, "w", encoding="utf-8")
     orch = Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(status_poll_ms=0),
                         echo=lambda s: sink.write(s + "\n"), bus=bus)
+    link.on_event = orch.handle
+    orch.start()
+    await link.open()
     samples: list[tuple[int, int]] = [(0, rss_kib())]
     steps = int(hours * 3600 / STATUS_EVERY_S)
     per_visit = int(VISIT_EVERY_S / STATUS_EVERY_S)
@@ -78,21 +86,22 @@ def simulated_day(folder: Path, hours: float) -> tuple[Path, list[tuple[int, int
             if i % per_visit == 0:
                 now_ms = time.monotonic() * 1000.0
                 entered = P.Event(P.EventKind.ZONE_ENTERED, 0, P.GateState.ENGAGED, 1400, fw_ms)
-                orch.handle(LinkEvent("event", now_ms, event=entered))
+                orch.handle(LinkEvent("event", now_ms, board_event=entered))
+                await orch.greeting  # the GREET and its ACK, over the pty
                 started = P.Event(P.EventKind.GESTURE_STARTED, int(P.Gesture.NOD), P.GateState.GREETING, 1400, fw_ms)
-                orch.handle(LinkEvent("event", now_ms, event=started))
+                orch.handle(LinkEvent("event", now_ms, board_event=started))
                 left = P.Event(P.EventKind.ZONE_LEFT, 0, P.GateState.IDLE, 3800, fw_ms)
-                orch.handle(LinkEvent("event", now_ms, event=left))
-                while (ev := link.next_event(0.0)) is not None:  # what the peer said after GREET, as run() takes it
-                    orch.handle(ev)
+                orch.handle(LinkEvent("event", now_ms, board_event=left))
                 peer.greets_run.clear()  # the peer lives in this process: its own record of GREETs is not the host's
             if i % 500 == 0:
                 bus.flush(30.0)  # the log keeps up (a real day has 200 ms between records)
+                await asyncio.sleep(0)  # the link's heartbeats and the peer's events meanwhile
             if i % per_hour == 0:
                 samples.append((i // per_hour, rss_kib()))
         bus.flush(60.0)
     finally:
-        link.close()
+        await orch.stop()
+        await link.close()
         peer.unplug()
         log.close()
         sink.close()

@@ -2,11 +2,11 @@
 """Host speed figures (make bench): registry load time for 100,000 rows, and zone entered -> GREET sent in the demo scene against seagr-fwsim."""
 from __future__ import annotations
 
+import asyncio
 import json
 import statistics
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -56,6 +56,27 @@ def bench_registry() -> None:
                   f"load median {statistics.median(times_ms):.0f} ms, worst {max(times_ms):.0f} ms (7 loads)")
 
 
+async def greet_scene(port: str, scene, registry, perception):
+    """The orchestrator on this loop until every visitor of the scene has left; then 200 heartbeats' round trips."""
+    link = Link(port, reconnect=False)
+    frames = LatestImage(scene.camera(link.firmware_ms))
+    orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, InteractionLog(None), Settings(),
+                        echo=lambda s: None)
+    link.on_event = orch.handle
+    orch.start()
+    try:
+        await link.open()
+        while orch.visits_left < len(scene.visitors):
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(0.2)
+        rtts = [(await link.command(P.Heartbeat(0)))[0] for _ in range(200)]
+    finally:
+        await orch.stop()
+        await link.close()
+        orch.bus.close()
+    return orch.summary, rtts, frames
+
+
 def bench_greet() -> None:
     """The demo scene twice over (six visitors) against the firmware core: zone entered -> GREET sent, and GREET -> ACK."""
     if not exists("native"):
@@ -67,14 +88,7 @@ def bench_greet() -> None:
         scenario, reg_path = scene.write(tmp)
         registry = Registry.load(reg_path)
         with Simulator("native", scenario=scenario) as sim:
-            link = Link(sim.pty, reconnect=False)
-            frames = LatestImage(scene.camera(link.firmware_ms))
-            link.open()
-            orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, InteractionLog(None),
-                                Settings(), echo=lambda s: None)
-            summary = orch.run(threading.Event(), until_visits=len(scene.visitors), idle_after_s=0.2)
-            rtts = [link.command(P.Heartbeat(0))[0] for _ in range(200)]
-            link.close()
+            summary, rtts, frames = asyncio.run(greet_scene(sim.pty, scene, registry, perception))
         frames.stop()
     g = summary.greet_ms
     print(f"greet: zone entered -> GREET sent over {len(g)} visits of the demo scene: median {statistics.median(g):.0f} ms, "

@@ -351,11 +351,7 @@ class Link:
                     self._write(frame.encode_message(P.HelloReq(), self._next_seq()))
                     self.stats.hello_reqs += 1
                     next_req = now + HELLO_REQ_EVERY_MS
-                try:
-                    await asyncio.wait_for(asyncio.shield(self._hello_wait),
-                                           min(0.05, max(0.0, (min(next_req, deadline) - now) / 1000.0)))
-                except asyncio.TimeoutError:
-                    pass
+                await asyncio.wait((self._hello_wait,), timeout=min(0.05, max(0.0, (min(next_req, deadline) - now) / 1000.0)))
             hello = self._hello_wait.result()
             self._check_hello(hello)
         except BaseException:  # a refusal, or the open cancelled by close(): the port is closed again
@@ -548,11 +544,9 @@ class Link:
                     if attempt:
                         self.stats.retransmits += 1
                     self._write(wire)
-                    try:
-                        await asyncio.wait_for(asyncio.shield(answer_fut), (answer_ms or self.retransmit_ms) / 1000.0)
+                    await asyncio.wait((answer_fut,), timeout=(answer_ms or self.retransmit_ms) / 1000.0)
+                    if answer_fut.done():
                         break
-                    except asyncio.TimeoutError:
-                        continue
                 else:
                     self._drop_port(f"{name} seq {seq} unanswered after {self.retries + 1} tries")
                     raise LinkDown(f"no answer to {name} (seq {seq}) after {self.retries + 1} tries, "
@@ -564,11 +558,10 @@ class Link:
                     raise NackError(name, seq, answer.reason)
                 if report_fut is None:
                     return rtt_ms, None
-                try:
-                    report = await asyncio.wait_for(asyncio.shield(report_fut), REPLY_WAIT_MS / 1000.0)
-                except asyncio.TimeoutError:
-                    raise LinkDown(f"{name} was acknowledged but no {reply.__name__.upper()} followed") from None
-                return rtt_ms, report
+                await asyncio.wait((report_fut,), timeout=REPLY_WAIT_MS / 1000.0)
+                if not report_fut.done():
+                    raise LinkDown(f"{name} was acknowledged but no {reply.__name__.upper()} followed")
+                return rtt_ms, report_fut.result()
             finally:
                 self._answer = self._report = None
                 for fut in (answer_fut, report_fut):

@@ -110,7 +110,7 @@ def live_routes(console: "Console") -> list[BaseRoute]:
                 while not console.closing:
                     seq, jpeg = await tap.next_jpeg(seq, 0.5)
                     if jpeg is not None:
-                        console.frames_sent += 1
+                        console.images_sent += 1
                         yield (b"--" + BOUNDARY.encode() + b"\r\nContent-Type: image/jpeg\r\nContent-Length: " + str(len(jpeg)).encode()
                                + b"\r\n\r\n" + jpeg + b"\r\n")
             finally:

@@ -36,7 +36,7 @@ class Console:
         self.state = ConsoleState()
         self.closing = False
         self.viewers = 0  # preview streams open now
-        self.frames_sent = 0  # preview pictures sent, all streams together
+        self.images_sent = 0  # preview pictures sent, all streams together
         self.events_sent = 0  # state events sent, all event streams together
         self.session: Any = None
         self.tap: Any = None
