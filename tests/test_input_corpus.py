@@ -127,7 +127,7 @@ PATH_CASES = [
     ("a bad venue language", lambda t: ["--venue-language", "english!"], "--venue-language 'english!': not a language code"),
     ("no frames per second", lambda t: ["--video-fps", "0"], "--video-fps 0.0: must be above 0"),
     ("negative minutes", lambda t: ["--minutes", "-1"], "--minutes -1.0: must be above 0"),
-    ("a deadline past the board's", lambda t: ["--greet-deadline-ms", "5000"], "GREET deadline 5000 ms must leave margin"),
+    ("a deadline past the board's", lambda t: ["--greet-deadline-ms", "5000"], "--greet-deadline-ms 5000: must be between 150 and 1100 ms"),
     ("bad --columns", lambda t: ["--columns", "badge=Barcode"], "--columns: unknown field 'badge'"),
     ("unknown preset", lambda t: ["--attendees", write(t, "a.csv", HEADER), "--preset", "cvent9"], "--preset 'cvent9': one of"),
     ("--wav is a file", lambda t: ["--wav", write(t, "afile", "x")], "--wav "),

@@ -9,10 +9,14 @@ import sys
 
 from . import __version__, commands
 from .errors import CliError
+from .session.settings import Settings
+from .session.settings import add_options as add_setting_options
 
 # Every module in seagr.commands is a subcommand named after the module (underscores become
 # dashes). It has HELP (one line), add_arguments(parser) and run(args) -> exit status, and
-# imports its heavy dependencies inside run() so that --help stays fast.
+# imports its heavy dependencies inside run() so that --help stays fast. The host settings it
+# takes (seagr.session.settings) add their options here and are checked before run(args), unless
+# the module sets CHECKS_SETTINGS (run: --check lists them with every other problem).
 
 
 class CommandParser(argparse.ArgumentParser):
@@ -61,7 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
         name = info.name.replace("_", "-")
         p = sub.add_parser(name, help=mod.HELP, description=(mod.__doc__ or mod.HELP).strip())
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        add_setting_options(p, name)
+        p.set_defaults(_run=mod.run, _checks_settings=getattr(mod, "CHECKS_SETTINGS", False))
     return parser
 
 
@@ -74,6 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(typo)
     args = parser.parse_args(argv)
     try:
+        if not args._checks_settings and (problems := Settings.from_args(args).check()):
+            raise CliError("\n".join(problems))
         return int(args._run(args) or 0)
     except CliError as exc:
         print(f"seagr-host {args.command}: {exc}", file=sys.stderr)

@@ -11,13 +11,11 @@ HELP = "run SEAGR end to end on its built-in default, no hardware"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Demo options."""
+    """Demo options besides its host settings (those come from seagr.session.settings)."""
     parser.add_argument("--firmware", choices=("native", "avr"), default="native",
                         help="native: the firmware core built for the PC (default); avr: the real AVR binary under simavr")
     parser.add_argument("--out", type=cwd_path, default="build/demo",
                         help="folder for the scene, log, WAVs and PNG, relative to the current folder (default build/demo)")
-    parser.add_argument("--face-analysis", choices=("consent", "signage", "off"), default="consent",
-                        help="face analysis policy (default consent: only attendees who agreed)")
     parser.add_argument("--voice", action="store_true", help="play speech on the audio device instead of writing WAVs")
     parser.add_argument("--no-voice", action="store_true", help="no speech at all")
     parser.add_argument("--short", action="store_true", help="one visitor instead of three")
@@ -39,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
     from ..sim.simulator import Simulator, SimulatorError
     from ..speech import Speaker, SpeechError
 
+    settings = Settings.from_args(args)  # checked by seagr.cli
     try:
         hooks = hooks_from(args)  # the operator console, when --console is given
     except ValueError as exc:
@@ -58,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
             who = (f"badge {v.badge_id}, {v.nationality}, prefers {v.preferred_language or '-'}, "
                    f"face analysis {'yes' if v.face_analysis_consent else 'no'}")
         print(f"  {v.label}: {who} (photo: scikit-image {v.photo})")
-    inputs = load_inputs(str(registry_path), [], Settings(face_policy=args.face_analysis))
+    inputs = load_inputs(str(registry_path), [], settings)
     if inputs.problems:
         raise CliError("the generated scene is invalid:\n" + "\n".join(inputs.problems))
     print("demo: loading perception (BlazeFace, fer emotion model on LiteRT, zxing-cpp badges) ...")

@@ -9,7 +9,7 @@ HELP = "detect faces and estimate their emotion in images or a live camera (JSON
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """IMAGE..., the detector and the confidence threshold."""
+    """IMAGE..., the camera, the detector and its model (its host settings come from seagr.session.settings)."""
     parser.add_argument("images", nargs="*", metavar="IMAGE", help="image files to analyse")
     parser.add_argument("--camera", metavar="N",
                         help="a live camera index (or a video file to rehearse with): print the faces once a second")
@@ -21,22 +21,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="BlazeFace model: full (faces down to about 40 px, default), short "
                              "(faster, faces above about 80 px), auto (short, then full), far (full over "
                              "the whole frame and a centred crop: faces down to about 18 px)")
-    parser.add_argument("--threshold", type=float, default=None, metavar="P",
-                        help="least probability the winning coarse category needs, else unknown "
-                             "(default 0.5)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Analyse each image; unreadable ones are reported on stderr and make the exit status 1."""
     from ..errors import CliError
-    from ..perception import DEFAULT_THRESHOLD, EmotionModel, FaceDetector, analyze_frame
+    from ..perception import EmotionModel, FaceDetector, analyze_frame
     from ..perception.sources import read_images, source_problem
+    from ..session.settings import Settings
 
+    settings = Settings.from_args(args)  # checked by seagr.cli
     if (problem := source_problem(args.images, args.camera, args.seconds)) is not None:
         raise CliError(problem)
-    threshold = DEFAULT_THRESHOLD if args.threshold is None else args.threshold
-    if not 0.0 <= threshold <= 1.0:
-        raise CliError(f"--threshold must be between 0 and 1, got {threshold}")
+    threshold = settings.emotion_threshold
     if args.detector == "haar" and args.model != "full":
         raise CliError("--model applies to --detector blazeface only")
     detector = FaceDetector(args.detector, **({"model": args.model} if args.detector == "blazeface" else {}))

@@ -10,11 +10,12 @@ from ..console.options import add_arguments as console_arguments
 from ..console.options import hooks_from
 
 HELP = "greet visitors with the robot on a serial port (or --check the configuration)"
+CHECKS_SETTINGS = True  # its host settings are checked by load_inputs, so that --check lists them with every other problem
 MAX_NOTES_PRINTED = 25  # skipped registry rows and other notes printed when run starts; --check lists all
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of run."""
+    """Options of run besides its host settings (those come from seagr.session.settings)."""
     parser.add_argument("--port", help=PORT_HELP)
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--camera", help="camera index (default 0 when no --video)")
@@ -23,9 +24,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--attendees", help="attendee registry, .csv or .json")
     parser.add_argument("--cultures", action="append", default=[], metavar="FILE",
                         help="user catalogue (.toml or .json) extending or overriding the built-in one; repeatable")
-    parser.add_argument("--face-analysis", choices=("consent", "signage", "off"), default="consent",
-                        help="consent: only attendees whose record agrees (default); signage: everyone, the operator "
-                             "has put up signage; off: never")
     parser.add_argument("--log", help="interaction log, one JSON-lines file (beside --log-dir when both are given)")
     parser.add_argument("--log-dir", metavar="DIR", help="daily logs DIR/seagr-YYYY-MM-DD.jsonl (default logs, when no --log)")
     parser.add_argument("--log-salt", help="file holding the salt of badge hashes (created 0600 if absent; "
@@ -38,16 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                               "(default: start with the good rows and list the bad ones)")
     parser.add_argument("--no-voice", action="store_true", help="no speech")
     parser.add_argument("--wav", metavar="DIR", help="write speech as WAV files into DIR instead of playing it")
-    parser.add_argument("--venue-language", default="en", help="language of the neutral greeting (default en)")
     parser.add_argument("--detector", choices=("blazeface", "haar"), default="blazeface", help="face detector")
     parser.add_argument("--badge-pattern", help="regular expression for the badge id in a badge's code")
     parser.add_argument("--badge-formats", metavar="LIST", help="comma-separated badge symbologies (default "
                         "QRCode,MicroQRCode,Aztec,DataMatrix,PDF417; Code128, Code39 on request)")
-    parser.add_argument("--camera-fov", type=float, default=60.0, metavar="DEG",
-                        help="camera's horizontal field of view, to match faces to the sonar's distance "
-                             "(default 60; measure it with scan --calibrate-fov DIST_M)")
-    parser.add_argument("--greet-deadline-ms", type=int, default=1000,
-                        help="send GREET at most this long after zone entered (default 1000; the board waits its host_timeout_ms)")
     parser.add_argument("--minutes", type=float, help="stop after this many minutes (default: until Ctrl-C)")
     parser.add_argument("--check", action="store_true", help="validate every input and the configuration, then exit")
     add_operator_arguments(parser)
@@ -69,10 +61,9 @@ def run(args: argparse.Namespace) -> int:
 
     from ..errors import CliError
     from ..session.inputs import load_inputs
-    from ..session.settings import Settings
+    from ..session.settings import Settings, by_name
 
-    settings = Settings(face_policy=args.face_analysis, venue_language=args.venue_language,
-                        greet_deadline_ms=args.greet_deadline_ms, camera_fov_deg=args.camera_fov)
+    settings = Settings.from_args(args)  # load_inputs checks them
     problems, notes = [], []
     columns = None
     if args.columns is not None:
@@ -90,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
         (problems if args.check else notes).append(f"{args.attendees}: {inputs.bad_rows} bad row(s) skipped, "
                                                    f"{len(inputs.registry or [])} attendees loaded (run starts with them; --strict refuses)")
     problems += _check_run_paths(args, notes)
+    if by_name("venue_language").problem(settings.venue_language) is None:
+        notes += _venue_language_notes(settings.venue_language)
     problems += _check_venue(args, notes)
     if not args.check and not args.port:
         problems.append("--port is required (or --check)")
@@ -269,11 +262,20 @@ def _log_targets(args: argparse.Namespace) -> tuple[Path | None, Path | None, Pa
     return log_path, log_dir, salt
 
 
-def _check_run_paths(args: argparse.Namespace, notes: list[str]) -> list[str]:
-    """Problems with what run would write or read besides the inputs: log file and directory, salt, venue language, numbers."""
-    import re
-
+def _venue_language_notes(lang: str) -> list[str]:
+    """A note when the built-in neutral greeting has no phrase in the venue's language."""
     from ..greeting.culture import Catalogue, primary_language
+    from ..session.settings import by_name
+
+    neutral = Catalogue.default().cultures[0]
+    if primary_language(lang) in neutral.phrases or primary_language(lang) == primary_language(neutral.language):
+        return []
+    return [f"{by_name('venue_language').label} {lang}: the neutral greeting has no phrase in it; it says "
+            f"{neutral.phrase!r} ({neutral.language}) (add one in a --cultures file)"]
+
+
+def _check_run_paths(args: argparse.Namespace, notes: list[str]) -> list[str]:
+    """Problems with what run would write or read besides the inputs and settings: log file and directory, salt, numbers."""
     from ..records.log import LogError, check_log_target, load_salt
 
     problems = []
@@ -291,14 +293,6 @@ def _check_run_paths(args: argparse.Namespace, notes: list[str]) -> list[str]:
         problems.append(f"--log-salt {salt}: {why}")
     else:
         notes.append(f"the salt {salt} will be created (mode 0600) at the first run")
-    lang = args.venue_language
-    if not re.fullmatch(r"[A-Za-z]{2,3}([-_][A-Za-z0-9]{2,8})*", lang or ""):
-        problems.append(f"--venue-language {lang!r}: not a language code like en, de or pt-BR")
-    else:
-        neutral = Catalogue.default().cultures[0]
-        if primary_language(lang) not in neutral.phrases and primary_language(lang) != primary_language(neutral.language):
-            notes.append(f"--venue-language {lang}: the neutral greeting has no phrase in it; it says "
-                         f"{neutral.phrase!r} ({neutral.language}) (add one in a --cultures file)")
     if not 0 < args.video_fps <= 240:
         problems.append(f"--video-fps {args.video_fps}: must be above 0 and at most 240")
     if args.minutes is not None and not 0 < args.minutes <= 7 * 24 * 60:

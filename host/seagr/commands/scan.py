@@ -6,6 +6,9 @@ import json
 import re
 import sys
 
+from ..session.settings import by_name
+
+FOV = by_name("camera_fov_deg")  # what --calibrate-fov measures, for run's option
 HELP = "read the badge codes in images or a live camera (JSON lines); --calibrate-fov DIST_M"
 
 
@@ -26,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="one pass over each whole image (no upscaled retries for small codes)")
     parser.add_argument("--calibrate-fov", type=float, metavar="DIST_M",
                         help="someone faces the camera DIST_M metres away (as the sonar measures): print the "
-                             "camera's field of view that fits their face size (for run --camera-fov)")
+                             f"camera's field of view that fits their face size (for run {FOV.spec.option})")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -116,6 +119,8 @@ def _calibrate(args: argparse.Namespace, CliError) -> int:
     fov = fov_from_face(face_px, args.calibrate_fov, width_px)
     print(json.dumps({"calibration": {"distance_m": args.calibrate_fov, "face_px": face_px, "frames_with_face": len(heights),
                                       "frame_width_px": width_px, "fov_deg": round(fov, 1)}}), flush=True)
+    advice = (f"use run {FOV.spec.option} {fov:.1f}" if FOV.problem(round(fov, 1)) is None else
+              f"outside the {FOV.range_text()} run {FOV.spec.option} takes: check the distance and that one face is in view")
     print(f"seagr-host scan: camera field of view {fov:.1f} degrees (face {face_px:.0f} px at {args.calibrate_fov:g} m); "
-          f"use run --camera-fov {fov:.1f}", file=sys.stderr)
+          f"{advice}", file=sys.stderr)
     return 0

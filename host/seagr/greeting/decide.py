@@ -7,10 +7,12 @@ from typing import Any, Sequence
 from .affect import Affect, affect
 from .culture import Catalogue, Selection
 
-FACE_POLICIES = ("consent", "signage", "off")
-# consent: analyse faces of attendees whose record says yes; signage: everyone (the operator has put
-# up signage and takes responsibility); off: never.
-DEFAULT_EMOTION_THRESHOLD = 0.5
+FACE_POLICIES = {  # which visitors' faces are analysed, and what each policy means
+    "consent": "only attendees whose record agrees",
+    "signage": "everyone (the operator has put up signage and takes responsibility)",
+    "off": "never",
+}
+DEFAULT_EMOTION_THRESHOLD = 0.5  # a coarse category must gather this much probability, else "unknown"
 _EMOTIONS = ("angry", "disgust", "fear", "happy", "sad", "surprise", "neutral")  # the FER2013 model's order
 _CATEGORIES = {"relaxed": (3,), "neutral": (6, 5), "stressed": (0, 1, 2, 4)}  # DESIGN section 3, paper Eq. 4
 

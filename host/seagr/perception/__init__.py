@@ -22,7 +22,7 @@ Public API (what the orchestrator calls):
         crop every n-th frame): faces down to about 18 px.
     Box(x, y, w, h, score): pixels in the frame; .area_px, .centre, .as_dict()
     pick_visitor(boxes, frame_shape) -> Box | None: the largest, most central face
-    pick_by_distance(boxes, frame_shape, distance_mm, fov_deg=60) -> Box | None: the face whose
+    pick_by_distance(boxes, frame_shape, distance_mm, fov_deg=DEFAULT_FOV_DEG) -> Box | None: the face whose
         size fits the sonar's distance, ties broken by centrality; None when none fits (2x off)
     expected_face_px(distance_m, frame_width_px, fov_deg), fov_from_face(face_px, distance_m,
         frame_width_px): the pinhole model behind it, and its calibration
@@ -34,7 +34,7 @@ Public API (what the orchestrator calls):
         is prepared exactly as fer 25.10.3 prepares it (see emotion.fer_crop).
     coarse(probs, threshold=DEFAULT_THRESHOLD) -> "relaxed" | "neutral" | "stressed" | "unknown"
         relaxed = happy; neutral = neutral + surprise; stressed = angry + disgust + fear + sad. The
-        category with the most probability wins if it gathers at least threshold (0.5), else
+        category with the most probability wins if it gathers at least threshold, else
         unknown; probs None (no face, no consent) is unknown.
     EmotionSmoother(window=8, threshold=DEFAULT_THRESHOLD): .add(probs), .probs (mean of the last
         window frames, or None), .count, .category(threshold=None), .reset()
@@ -58,7 +58,7 @@ Public API (what the orchestrator calls):
         be (docs/PERCEPTION.md); parse_formats("QRCode,PDF417") -> tuple of format names
 
     VisitorTracker(consent=badge_id -> bool, detector=None, reader=None, model=None, face_probs=None,
-                   fov_deg=60, retry_budget_ms=4.0, ...): .update(frame) on every frame; faces
+                   fov_deg=DEFAULT_FOV_DEG, retry_budget_ms=4.0, ...): .update(frame) on every frame; faces
         tracked, badges voted per face on the body they lie on, consent asked per badge, emotion
         smoothed only for consenting tracks; .visitor(distance_mm) -> VisitorState (box, badge_id,
         votes, consent, emotion, emotion_frames, probs, age_s, off_body, others, fresh)

@@ -6,6 +6,7 @@ from collections import deque
 import cv2
 import numpy as np
 
+from ..greeting.decide import DEFAULT_EMOTION_THRESHOLD as DEFAULT_THRESHOLD  # the one threshold, shared with decide()
 from ._litert import load_interpreter, packaged_file
 from .faces import Box
 
@@ -21,8 +22,6 @@ CATEGORIES = {
     "stressed": ("angry", "disgust", "fear", "sad"),
 }
 _CATEGORY_MEMBERS = {c: np.array([EMOTIONS.index(e) for e in es]) for c, es in CATEGORIES.items()}
-# A category must gather at least this much probability, else the estimate is "unknown".
-DEFAULT_THRESHOLD = 0.5
 
 _FER_MODEL = "fer/data/emotion_model_quantized.tflite"
 # fer/fer.py: PADDING = 40 (the whole image is padded by it), offsets = (10, 10), input 64x64.

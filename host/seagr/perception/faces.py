@@ -29,6 +29,7 @@ _NMS_IOU = 0.3           # MediaPipe's min_suppression_threshold for this model
 
 # The camera and the face, for matching a face to the sonar's distance (pick_by_distance).
 DEFAULT_FOV_DEG = 60.0   # horizontal field of view of a typical USB webcam; calibrate with scan --calibrate-fov
+# (the host setting camera_fov_deg's default, seagr.session.settings, is the same: tests/test_settings.py)
 FACE_BOX_HEIGHT_M = 0.18  # the height a BlazeFace box spans on an adult face (brow to chin, about 18 cm)
 SIZE_TIE = 0.15          # faces whose size misfit (|ln(measured / expected)|) differs by less are a tie
 SIZE_MISFIT_MAX = 0.7    # a face more than about 2x off the expected size is not the person the sonar sees

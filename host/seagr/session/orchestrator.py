@@ -19,10 +19,8 @@ from ..records.summary import SummaryFold
 from ..records.terminal import TerminalLines
 from .camera import LatestFrame
 from .perceiver import Perception
-from .settings import Settings
+from .settings import HOST_TIMEOUT_MARGIN_MS, MIN_DEADLINE_MS, Settings
 
-HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the board gives up and falls back
-MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
 MAX_DECISIONS = 100  # the last decisions kept for the end-of-run summary (the log has them all)
 HEALTH_EVERY_S = 10.0  # how often the subscribers' counters are checked for drops and failures
 NO_FRAMES_WAIT_MS = 250  # at zone entry without a recent frame, wait this long for one, then greet without

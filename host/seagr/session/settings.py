@@ -1,38 +1,209 @@
-"""The host's settings of one deployment: timing and policy of greeting."""
+"""The host's settings of one deployment, defined once: each field of Settings is a row of the table that gives its command-line option, default, help, range or choices, validation and README row."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+import argparse
+import re
+import typing
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
 
 from .. import _protocol as P
-from ..greeting.decide import FACE_POLICIES
+from ..greeting.decide import DEFAULT_EMOTION_THRESHOLD, FACE_POLICIES
+
+HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the board gives up and falls back
+MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
+BOARD_HOST_TIMEOUT_MS: int = P.CONFIG_SPECS[P.ConfigKey.HOST_TIMEOUT_MS].default  # the board's until calibrated
+MAX_DEADLINE_MS = BOARD_HOST_TIMEOUT_MS - HOST_TIMEOUT_MARGIN_MS
+LANGUAGE_CODE = r"[A-Za-z]{2,3}([-_][A-Za-z0-9]{2,8})*"  # en, de, pt-BR, zh-Hant
+
+
+@dataclass(frozen=True)
+class Spec:
+    """What the table says of one setting besides its name, type and default."""
+
+    unit: str  # "ms", "degrees", or "" for a count, a ratio or a word
+    help: str  # what it does, one phrase (the option's --help and the README say default and range after it)
+    option: str | None = None  # its command-line option; None: set in code only
+    commands: tuple[str, ...] = ()  # the subcommands that take the option
+    minimum: float | None = None
+    maximum: float | None = None
+    bounds: str = ""  # why the range is what it is, where it follows from other constants
+    choices: Mapping[str, str] | None = None  # each allowed value and what it means
+    pattern: str | None = None  # a regular expression the whole value must match
+    shape: str = ""  # what pattern allows, in words ("a language code like en")
+    metavar: str | None = None
+
+
+def setting(default: Any, unit: str, help: str, **spec: Any) -> Any:
+    """A field of Settings: its default and the rest of its row of the table (Spec's fields)."""
+    return field(default=default, metadata={"spec": Spec(unit, help, **spec)})
 
 
 @dataclass
 class Settings:
-    """Timing and policy of one deployment."""
+    """Timing and policy of one deployment: one field per host setting, each a row of the table."""
 
-    badge_window_ms: int = 600  # read the badge for at most this long after zone entered
-    badge_min_votes: int = 2  # frames that must agree on a badge id
-    emotion_frames: int = 5  # frames with a face averaged for the emotion
-    greet_deadline_ms: int = 1000  # GREET is sent by this time after zone entered (before the firmware's host_timeout_ms)
-    face_policy: str = "consent"
-    venue_language: str = "en"
-    emotion_threshold: float = 0.5
-    status_poll_ms: int = 200  # STATUS for the timeline (distance, gate); 0 = never
-    track_settle_ms: int = 800  # a face followed this long without a badge read has none: decide at once
-    camera_fov_deg: float = 60.0  # horizontal field of view, for matching a face's size to the sonar's distance
+    badge_window_ms: int = setting(600, "ms", "read the badge for at most this long after zone entered", minimum=1)
+    badge_min_votes: int = setting(2, "", "frames that must agree on a badge id", minimum=1)
+    emotion_frames: int = setting(5, "", "frames with a face averaged for the emotion", minimum=1)
+    greet_deadline_ms: int = setting(
+        1000, "ms", "send GREET at most this long after zone entered; the board waits its host_timeout_ms, then "
+                    "greets neutrally", option="--greet-deadline-ms", commands=("run",), metavar="MS",
+        minimum=MIN_DEADLINE_MS, maximum=MAX_DEADLINE_MS,
+        bounds=f"at least MIN_DEADLINE_MS = {MIN_DEADLINE_MS} ms to read a badge, at most the board's default "
+               f"host_timeout_ms {BOARD_HOST_TIMEOUT_MS} ms less HOST_TIMEOUT_MARGIN_MS = {HOST_TIMEOUT_MARGIN_MS} ms, "
+               f"so that GREET reaches the board before it gives up; a board calibrated to a shorter host_timeout_ms "
+               f"cuts the deadline further at link up")
+    face_policy: str = setting("consent", "", "face analysis", option="--face-analysis", commands=("run", "demo"),
+                               choices=FACE_POLICIES)
+    venue_language: str = setting("en", "", "language of the neutral greeting", option="--venue-language",
+                                  commands=("run",), pattern=LANGUAGE_CODE, shape="a language code like en, de or pt-BR",
+                                  metavar="LANG")
+    emotion_threshold: float = setting(DEFAULT_EMOTION_THRESHOLD, "", "least probability the winning coarse emotion "
+                                       "category needs, else unknown", option="--threshold", commands=("emotion",),
+                                       minimum=0.0, maximum=1.0, metavar="P")
+    status_poll_ms: int = setting(200, "ms", "STATUS for the timeline (distance, gate) this often; 0 = never", minimum=0)
+    track_settle_ms: int = setting(800, "ms", "a face followed this long without a badge read has none: decide at once",
+                                   minimum=0)
+    camera_fov_deg: float = setting(60.0, "degrees",  # perception's DEFAULT_FOV_DEG too (tests/test_settings.py) "camera's horizontal field of view, to match faces to the "
+                                    "sonar's distance; measure it with scan --calibrate-fov DIST_M",
+                                    option="--camera-fov", commands=("run",), minimum=10.0, maximum=170.0,
+                                    metavar="DEG")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Settings:
+        """The settings a subcommand's options give (the table's default for every other one)."""
+        given = vars(args)
+        return cls(**{s.name: given[s.dest] for s in SETTINGS if s.dest and s.dest in given})
 
     def check(self) -> list[str]:
-        """Problems with these settings, as sentences."""
-        problems = []
-        if self.face_policy not in FACE_POLICIES:
-            problems.append(f"face-analysis policy {self.face_policy!r} is not one of {', '.join(FACE_POLICIES)}")
-        if not 0 < self.badge_window_ms < self.greet_deadline_ms:
-            problems.append(f"badge window {self.badge_window_ms} ms must be positive and below the GREET deadline")
-        if not 0 < self.greet_deadline_ms <= 1300:
-            problems.append(f"GREET deadline {self.greet_deadline_ms} ms must leave margin before the firmware's {P.CONFIG_SPECS[P.ConfigKey.HOST_TIMEOUT_MS].default} ms host timeout")
-        if self.emotion_frames < 1 or self.badge_min_votes < 1:
-            problems.append("emotion frames and badge votes must be at least 1")
-        if not 10.0 <= self.camera_fov_deg <= 170.0:
-            problems.append(f"camera field of view {self.camera_fov_deg} degrees must be between 10 and 170")
+        """Problems with these settings, one line each, naming the option (or the field when it has none)."""
+        problems = [p for s in SETTINGS if (p := s.problem(getattr(self, s.name))) is not None]
+        if not problems and self.badge_window_ms >= self.greet_deadline_ms:
+            deadline = by_name("greet_deadline_ms")
+            problems.append(f"{deadline.label} {self.greet_deadline_ms}: must be above badge_window_ms "
+                            f"({self.badge_window_ms} ms), the longest the badge is read before GREET")
         return problems
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One row of the table: a field of Settings with its Spec."""
+
+    name: str
+    type: type
+    default: Any
+    spec: Spec
+
+    @property
+    def dest(self) -> str | None:
+        """The attribute argparse gives the option's value (None without an option)."""
+        return self.spec.option.lstrip("-").replace("-", "_") if self.spec.option else None
+
+    @property
+    def label(self) -> str:
+        """How a message names the setting: its option, else its field."""
+        return self.spec.option or self.name
+
+    def show(self, value: Any) -> str:
+        """A value as a person reads it: 60, not 60.0."""
+        return str(int(value)) if isinstance(value, float) and value.is_integer() else str(value)
+
+    def show_with_unit(self, value: Any) -> str:
+        """A value and the setting's unit: 1000 ms."""
+        return self.show(value) + (f" {self.spec.unit}" if self.spec.unit else "")
+
+    def range_text(self, sentence: bool = False) -> str:
+        """The allowed values ("150..1100 ms", in a sentence "between 150 and 1100 ms"; "consent, signage, off"; "")."""
+        s = self.spec
+        if s.choices is not None:
+            return ", ".join(s.choices)
+        if s.pattern is not None:
+            return s.shape
+        unit = f" {s.unit}" if s.unit else ""
+        if s.minimum is not None and s.maximum is not None:
+            if sentence:
+                return f"between {self.show(s.minimum)} and {self.show(s.maximum)}{unit}"
+            return f"{self.show(s.minimum)}..{self.show(s.maximum)}{unit}"
+        if s.minimum is not None:
+            return f"at least {self.show(s.minimum)}{unit}"
+        if s.maximum is not None:
+            return f"at most {self.show(s.maximum)}{unit}"
+        return ""
+
+    def help_text(self) -> str:
+        """The option's --help: what it does, each choice's meaning, the default and the range."""
+        s = self.spec
+        text = s.help
+        if s.choices is not None:
+            text += ": " + "; ".join(f"{k} = {v}" for k, v in s.choices.items())
+        default = self.show_with_unit(self.default)
+        limits = "" if s.choices is not None else self.range_text()
+        return f"{text} (default {default}" + (f"; {limits}" if limits else "") + ")"
+
+    def problem(self, value: Any) -> str | None:
+        """Why this value is refused, one line naming the option; None when it is allowed."""
+        s = self.spec
+        number = self.type in (int, float)
+        accepted = (int, float) if self.type is float else (self.type,)
+        if isinstance(value, bool) or not isinstance(value, accepted):
+            kind = "a whole number" if self.type is int else "a number" if number else "text"
+            return f"{self.label} {value!r}: must be {kind}"
+        if s.choices is not None and value not in s.choices:
+            return f"{self.label} {value!r}: not one of {', '.join(s.choices)}"
+        if s.pattern is not None and not re.fullmatch(s.pattern, value):
+            return f"{self.label} {value!r}: not {s.shape}"
+        if number and not ((s.minimum is None or value >= s.minimum) and (s.maximum is None or value <= s.maximum)):
+            why = f": {s.bounds}" if s.bounds else ""
+            return f"{self.label} {self.show(value)}: must be {self.range_text(sentence=True)}{why}"
+        return None
+
+    def add_to(self, parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+        """This setting's option on a subcommand's parser (or a group of it)."""
+        assert self.spec.option is not None
+        kwargs: dict[str, Any] = {"default": self.default, "help": self.help_text().replace("%", "%%")}
+        if self.type is not str:
+            kwargs["type"] = self.type
+        if self.spec.choices is not None:
+            kwargs["choices"] = tuple(self.spec.choices)
+        if self.spec.metavar:
+            kwargs["metavar"] = self.spec.metavar
+        parser.add_argument(self.spec.option, **kwargs)
+
+    def markdown_row(self) -> str:
+        """This setting's row of the README's table."""
+        s = self.spec
+        option = f"`{s.option}` ({', '.join(s.commands)})" if s.option else "in code only"
+        meaning = s.help + (": " + "; ".join(f"`{k}` = {v}" for k, v in s.choices.items()) if s.choices else "")
+        meaning += f" ({s.bounds})" if s.bounds else ""
+        cells = [f"`{self.name}`", option, self.type.__name__, self.show_with_unit(self.default), self.range_text() or "-", meaning]
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+
+def _table() -> tuple[Setting, ...]:
+    """Every field of Settings as a row, in the order they are declared."""
+    types = typing.get_type_hints(Settings)
+    return tuple(Setting(f.name, types[f.name], f.default, f.metadata["spec"]) for f in fields(Settings))
+
+
+SETTINGS: tuple[Setting, ...] = _table()
+
+
+def by_name(name: str) -> Setting:
+    """The row of the setting with this field name."""
+    return next(s for s in SETTINGS if s.name == name)
+
+
+def add_options(parser: argparse.ArgumentParser, command: str) -> None:
+    """The options of every setting this subcommand takes, as a group of its --help (seagr.cli calls it for each one)."""
+    taken = [s for s in SETTINGS if command in s.spec.commands]
+    if taken:
+        group = parser.add_argument_group("host settings", "the README's table of host settings lists every one")
+        for s in taken:
+            s.add_to(group)
+
+
+def markdown_table() -> str:
+    """The README's table of host settings."""
+    return "\n".join(["| setting | option (subcommands) | type | default | range or choices | meaning |",
+                      "|---|---|---|---|---|---|", *(s.markdown_row() for s in SETTINGS)])
