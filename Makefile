@@ -45,10 +45,12 @@ $(STAMP): tools/setup.sh requirements.lock pyproject.toml
 generate: $(STAMP)
 	$(PY) tools/gen_protocol.py
 	$(PY) tools/gen_vectors.py
+	$(PY) tools/gen_settings.py
 
 check-generated: $(STAMP)
 	$(PY) tools/gen_protocol.py --check
 	$(PY) tools/gen_vectors.py --check
+	$(PY) tools/gen_settings.py --check
 
 # Native (PC) builds of the portable core for the tests: plain and sanitized.
 native: $(NATIVE)/libcodec.so $(NATIVE)/libcodec_asan.so $(NATIVE)/test_vectors
