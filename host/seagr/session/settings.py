@@ -38,9 +38,6 @@ def setting(default: Any, unit: str, help: str, **spec: Any) -> Any:
     """A field of Settings: its default and the rest of its row of the table (Spec's fields)."""
     return field(default=default, metadata={"spec": Spec(unit, help, **spec)})
 
-HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the board gives up and falls back
-MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
-
 
 @dataclass
 class Settings:
