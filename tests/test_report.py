@@ -119,3 +119,60 @@ def test_day_report_has_clock_times_visitors_per_hour_and_an_hourly_overview(tmp
     table_rows = [line for line in out.splitlines() if line[:3] in ("08:", "09:", "10:") and "france" in line]
     assert [r[:8] for r in table_rows] == ["09:00:00", "09:10:00", "09:20:00"]
     assert (tmp_path / "detail.png").stat().st_size > 10_000
+
+
+def test_the_live_fold_gives_today_the_state_the_last_hour_and_the_faults_from_any_thread():
+    """The one fold the terminal, the log's report, the console and the venue's status read: today's counters (by the
+    records' local date), the robot's state, greetings in the last hour, the faults; read while another thread folds."""
+    import threading
+
+    from seagr import records as R
+    from seagr.records.summary import SummaryFold
+    wall, mono = ["2026-12-15T23:30:00.000+01:00"], [1000.0]
+    bus = R.RecordBus(clock=lambda: mono[0], wall=lambda: wall[0])
+    fold = SummaryFold(keep_visits=False)
+    bus.subscribe("summary", fold.add_record, inline=True)
+    fold.add_earlier_greetings([("2026-12-15T23:10:00.000+01:00", mono[0] - 1200.0),  # an earlier run's, 20 min ago
+                                ("2026-12-15T22:00:00.000+01:00", mono[0] - 5400.0)])  # and one more than an hour ago
+    assert fold.snapshot(now_s=mono[0])["state"] == "starting"
+    bus.publish(R.LinkChange(state="up"))
+    bus.publish(R.StatusSample(gate="idle", distance_mm=3000, sonar_timeouts=2, rx_crc_errors=1))
+    bus.publish(R.BoardEvent(event="zone_entered", gate="engaged"))
+    bus.publish(R.ConsentDecided(consent=True))
+    bus.publish(R.GreetSent(greet_ms=120.0))
+    bus.publish(R.Speech(spoken=True))
+    bus.publish(R.BoardEvent(event="too_close", gate="too_close"))
+    bus.publish(R.BoardEvent(event="fallback_used", gate="greeting"))
+    bus.publish(R.GreetRefused(error="GREET refused: stopped"))
+    bus.publish(R.BoardEvent(event="stopped", gate="stopped"))
+    bus.publish(R.BoardEvent(event="sensor_fault", gate="fault"))
+    bus.publish(R.Camera(state="ended", reason="the video ended"))
+    live = fold.snapshot(now_s=mono[0])
+    assert live["today"] == {"visits": 1, "greeted": 1, "fallbacks": 1, "refused": 1, "spoken": 1, "step_backs": 1,
+                             "consented": 1} and live["day"] == "2026-12-15"
+    assert live["state"] == "stopped" and live["gate"] == "idle"
+    assert live["greetings_hour"] == 3, "the GREET, the fallback and the earlier run's greeting of 20 minutes ago"
+    assert live["faults"] == {"sonar_timeouts": 2, "sonar_stuck": 0, "rx_crc_errors": 1, "sensor_faults": 1,
+                              "camera": "the video ended"}
+    assert fold.snapshot(now_s=mono[0] + 3600.5)["greetings_hour"] == 0, "an hour later they have left the count"
+    mono[0] += 60.0
+    wall[0] = "2026-12-16T00:01:00.000+01:00"
+    bus.publish(R.BoardEvent(event="resumed", gate="idle"))
+    live = fold.snapshot(now_s=mono[0])
+    assert live["day"] == "2026-12-16" and live["today"]["visits"] == 0 and live["state"] == "running"
+    assert live["visits"] == 1 and live["greetings"] == 1 and live["fallbacks"] == 1, "the run's totals go on"
+    bus.publish(R.LinkChange(state="down"))
+    assert fold.snapshot()["state"] == "link down"
+
+    def publish_many() -> None:
+        """Another thread folding while this one reads."""
+        for _ in range(2000):
+            bus.publish(R.BoardEvent(event="zone_entered", gate="engaged"))
+            bus.publish(R.DecisionMade(culture="france", gesture="nod"))
+    t = threading.Thread(target=publish_many)
+    t.start()
+    while t.is_alive():
+        fold.snapshot()
+        fold.summary()
+    t.join()
+    assert fold.summary()["visits"] == 2001 and fold.snapshot()["today"]["visits"] == 2000

@@ -1,13 +1,20 @@
-"""The one summary fold: counts, timings, visitors per hour and per-visit rows, built record by record by the live run and by report over a log read back."""
+"""The one fold of the record stream: counts, timings, visitors per hour and per-visit rows, today's counters, greetings
+in the last hour and the robot's state, built record by record by the live run (terminal, console, venue status) and
+by report over a log read back."""
 from __future__ import annotations
 
 import statistics
+import threading
+import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Any
+from typing import Any, Iterable
 
 MAX_VISIT_ROWS = 100_000  # per-visit rows kept (a day at a busy booth is a few thousand)
+HOUR_S = 3600.0  # "greetings in the last hour"
+CLOCK_BACK_S = 1.0  # a record stamped this much before the newest one comes from another process (a log of several runs)
+STATES = {"stopped": "stopped", "estop_open": "e-stop open", "resumed": "running", "estop_released": "running"}
 
 
 def _num(value: Any) -> float | None:
@@ -58,14 +65,23 @@ class HourBin:
     greeted: int = 0
     fallbacks: int = 0
     too_close: int = 0
+    refused: int = 0  # GREETs not sent or refused
+    spoken: int = 0
+    consented: int = 0  # visitors whose face could be analysed
     emotions: Counter = field(default_factory=Counter)
     distance_min_mm: float | None = None
 
 
 class SummaryFold:
-    """Folds records (log-line dicts) one at a time into a day's summary; memory bounded by visits, not records."""
+    """Folds records (log-line dicts) one at a time into a day's summary; memory bounded by visits, not records.
+
+    add() runs on the publisher's thread (an inline subscriber of the bus); snapshot() and summary() may be read
+    from any other thread: all three hold the fold's lock. "Today" is the local date of the newest record's wall
+    clock (the hour bins of that date), so the counters start again at local midnight without a roll-over of their own.
+    """
 
     def __init__(self, keep_visits: bool = True) -> None:
+        self._lock = threading.RLock()
         self.records = 0
         self.first_t_ms: float | None = None
         self.last_t_ms: float | None = None
@@ -89,10 +105,24 @@ class SummaryFold:
         self.notices = 0
         self.visit_rows: deque[VisitRow] = deque(maxlen=MAX_VISIT_ROWS if keep_visits else 1)  # the live run keeps one
         self.hours: dict[str, HourBin] = {}
+        self.day: str | None = None  # YYYY-MM-DD of the newest record's wall clock
+        self.state = "starting"  # running, stopped (STOP latched), e-stop open, link down
+        self.gate = ""
+        self.board: dict[str, int] = {"sonar_timeouts": 0, "sonar_stuck": 0, "rx_crc_errors": 0}  # the last STATUS's
+        self.camera: str | None = None  # why the frame source ended, once it did
+        self._greetings_mono: deque[float] = deque()  # monotonic s of the greetings (GREET or fallback) in the last hour
+        self._last_mono: float | None = None
 
     def add_record(self, record: Any) -> None:
         """Fold a live record (records.Record)."""
         self.add(record.as_dict())
+
+    def add_earlier_greetings(self, stamps: Iterable[tuple[str, float]]) -> None:
+        """Greetings of an earlier run of this robot, as (wall, monotonic s now), for the last hour's count: those
+        before this fold's first record (a later one is a record this fold has, or will have, folded)."""
+        with self._lock:
+            kept = [mono for wall, mono in stamps if self.first_wall is None or wall < self.first_wall]
+            self._greetings_mono = deque(sorted([*kept, *self._greetings_mono]))
 
     def _hour(self, rec: dict[str, Any]) -> HourBin | None:
         """The hour bin of a record with a wall clock."""
@@ -106,7 +136,42 @@ class SummaryFold:
 
     def add(self, rec: dict[str, Any]) -> None:
         """Fold one record (a dict with at least a numeric t_ms and a kind)."""
+        with self._lock:
+            self._add(rec)
+
+    def _greeting(self, rec: dict[str, Any]) -> None:
+        """A greeting (GREET sent or the board's fallback) for the last hour's count, on the record's monotonic clock."""
+        mono = _num(rec.get("mono_ms"))
+        if mono is not None:
+            self._greetings_mono.append(mono / 1000.0)
+
+    def _clock(self, rec: dict[str, Any]) -> None:
+        """The newest record's day, and the last hour's greetings as of its monotonic stamp (a log read back may hold
+        several runs: a clock that went back is another process's, and forgets the earlier run's last hour)."""
+        wall = rec.get("wall")
+        if isinstance(wall, str) and len(wall) >= 10:
+            self.day = wall[:10]
+        mono = _num(rec.get("mono_ms"))
+        if mono is None:
+            return
+        now = mono / 1000.0
+        if self._last_mono is not None and now < self._last_mono - CLOCK_BACK_S:
+            self._greetings_mono.clear()
+        elif self._last_mono is not None and now < self._last_mono:
+            return  # stamped just before a record another thread published first
+        self._last_mono = now
+        self._forget_before(now - HOUR_S)
+
+    def _forget_before(self, since: float) -> None:
+        """Greetings older than the last hour leave the count."""
+        q = self._greetings_mono
+        while q and q[0] < since:
+            q.popleft()
+
+    def _add(self, rec: dict[str, Any]) -> None:
+        """Fold one record, the lock held."""
         self.records += 1
+        self._clock(rec)
         t = _num(rec.get("t_ms"))
         if t is not None:
             if self.first_t_ms is None:
@@ -122,6 +187,10 @@ class SummaryFold:
             ev = rec.get("event")
             if isinstance(ev, str):
                 self.events[ev] += 1
+            if ev in STATES:
+                self.state = STATES[str(ev)]
+            if ev == "fallback_used":
+                self._greeting(rec)
             b = self._hour(rec) if ev in ("zone_entered", "fallback_used", "too_close") else None
             if b is not None:
                 if ev == "zone_entered":
@@ -131,6 +200,11 @@ class SummaryFold:
                 else:
                     b.too_close += 1
         elif kind == "status":
+            if self.state in ("starting", "link down"):
+                self.state = "running"
+            self.gate = str(rec.get("gate", ""))
+            for key in self.board:
+                self.board[key] = int(_num(rec.get(key)) or 0)
             d = _num(rec.get("distance_mm"))
             if d:
                 b = self._hour(rec)
@@ -144,11 +218,15 @@ class SummaryFold:
                     self.greet_ms.append(g)
                 if r is not None:
                     self.rtt_ms.append(r)
+                self._greeting(rec)
                 b = self._hour(rec)
                 if b is not None:
                     b.greeted += 1
             else:
                 self.greets_failed += 1
+                b = self._hour(rec)
+                if b is not None:
+                    b.refused += 1
             if self.visit_rows and self.visit_rows[-1].outcome == "pending":
                 row = self.visit_rows[-1]
                 row.outcome = "greeted" if rec.get("sent") is True else "not sent"
@@ -174,13 +252,22 @@ class SummaryFold:
         elif kind == "consent":
             if rec.get("consent") is True:
                 self.face_analysis += 1
+                b = self._hour(rec)
+                if b is not None:
+                    b.consented += 1
         elif kind == "speech":
             if rec.get("spoken") is True:
                 self.spoken += 1
+                b = self._hour(rec)
+                if b is not None:
+                    b.spoken += 1
             elif rec.get("reason") != "voice off":
                 self.speech_failed += 1
         elif kind == "link":
             self.links[str(rec.get("state"))] += 1
+            self.state = "running" if rec.get("state") in ("up", "reset") else "link down"
+        elif kind == "camera":
+            self.camera = str(rec.get("reason") or rec.get("state") or "ended")
         elif kind == "notice":
             self.notices += 1
 
@@ -198,17 +285,50 @@ class SummaryFold:
 
     def visitors_per_hour(self) -> dict[str, int]:
         """Visits in each hour of the wall clock (YYYY-MM-DD HH -> count)."""
-        return {h: b.visits for h, b in sorted(self.hours.items())}
+        with self._lock:
+            return {h: b.visits for h, b in sorted(self.hours.items())}
 
     def latency_text(self) -> str:
         """Zone entered -> GREET sent: median and worst."""
-        if not self.greet_ms:
-            return "no GREET sent"
-        return (f"median {statistics.median(self.greet_ms):.0f} ms, worst {max(self.greet_ms):.0f} ms "
-                f"over {len(self.greet_ms)}")
+        with self._lock:
+            if not self.greet_ms:
+                return "no GREET sent"
+            return (f"median {statistics.median(self.greet_ms):.0f} ms, worst {max(self.greet_ms):.0f} ms "
+                    f"over {len(self.greet_ms)}")
+
+    def today(self) -> dict[str, int]:
+        """Today's counters (the hour bins of the newest record's date): visits, greeted, fallbacks, refused, spoken,
+        step_backs, consented."""
+        with self._lock:
+            out = dict.fromkeys(("visits", "greeted", "fallbacks", "refused", "spoken", "step_backs", "consented"), 0)
+            if self.day is None:
+                return out
+            for hour, b in self.hours.items():
+                if hour.startswith(self.day):
+                    for key, value in (("visits", b.visits), ("greeted", b.greeted), ("fallbacks", b.fallbacks),
+                                       ("refused", b.refused), ("spoken", b.spoken), ("step_backs", b.too_close),
+                                       ("consented", b.consented)):
+                        out[key] += value
+            return out
+
+    def snapshot(self, now_s: float | None = None) -> dict[str, Any]:
+        """What the live run shows (the console, the venue's status) as plain values: the day and today's counters,
+        the state, the gate, totals since the start, greetings in the last hour (as of now_s on the monotonic clock
+        the bus stamps, default now) and the faults."""
+        with self._lock:
+            self._forget_before((time.monotonic() if now_s is None else now_s) - HOUR_S)
+            return {"day": self.day or "", "today": self.today(), "state": self.state, "gate": self.gate,
+                    "visits": self.visits, "greetings": self.greets_sent, "fallbacks": self.fallbacks,
+                    "greetings_hour": len(self._greetings_mono),
+                    "faults": {**self.board, "sensor_faults": self.events.get("sensor_fault", 0), "camera": self.camera}}
 
     def summary(self) -> dict[str, Any]:
         """The summary as plain JSON values (the keys report prints)."""
+        with self._lock:
+            return self._summary()
+
+    def _summary(self) -> dict[str, Any]:
+        """The summary, the lock held."""
         span_s = ((self.last_t_ms or 0.0) - (self.first_t_ms or 0.0)) / 1000.0
         if self.first_wall and self.last_wall:  # t_ms starts again at each restart; the wall clock does not
             try:
