@@ -479,14 +479,18 @@ def test_run_check_refuses_a_console_address_it_cannot_use():
     assert p.returncode == 1 and "--console '80a': the port must be a number 0..65535" in p.stdout, p.stdout + p.stderr
 
 
-def test_the_state_folds_the_record_stream_and_starts_the_counters_again_each_day():
+def test_the_state_shows_the_record_stream_and_the_folds_counters_start_again_each_day():
     from seagr import records as R
     from seagr.console.state import ConsoleState
+    from seagr.records.summary import SummaryFold
     wall = ["2026-12-15T23:59:58.000+01:00"]
     bus = R.RecordBus(wall=lambda: wall[0])
-    state = ConsoleState()
+    fold = SummaryFold(keep_visits=False)  # as the session's orchestrator subscribes it: inline, first
+    bus.subscribe("summary", fold.add_record, inline=True)
+    state = ConsoleState(fold)
     bus.subscribe("console", state.add, inline=True)
     bus.publish(R.StatusSample(gate="idle", distance_mm=3000, flags=int(P.StatusFlag.HOST_ONLINE)))
+    bus.publish(R.BoardEvent(event="zone_entered", gate="engaged", distance_mm=1400))
     bus.publish(R.VisitStarted(visit=1, distance_mm=1400))
     bus.publish(R.DecisionMade(culture="japan", gesture="bow", alpha=1.0, beta=1.0, tone="normal", emotion="relaxed"))
     bus.publish(R.GreetSent(greet_ms=3.5))
@@ -504,11 +508,15 @@ def test_the_state_folds_the_record_stream_and_starts_the_counters_again_each_da
     bus.publish(R.StatusSample(gate="stopped", flags=int(P.StatusFlag.LATCHED | P.StatusFlag.SENSOR_FAULT)))
     s = state.snapshot()
     assert s["latched"] and s["sensor"] == "fault" and not s["host_online"]
+    bus.publish(R.GreetRefused(error="GREET refused: stopped"))
+    assert state.snapshot()["counters"]["refused"] == 1
     wall[0] = "2026-12-16T00:00:01.000+01:00"
+    bus.publish(R.BoardEvent(event="zone_entered", gate="engaged", distance_mm=1400))
     bus.publish(R.VisitStarted(visit=2))
     s = state.snapshot()
     assert s["day"] == "2026-12-16" and s["counters"]["visits"] == 1 and s["counters"]["greeted"] == 0
-    assert len(s["feed"]) == 2, "the feed keeps the last greetings across midnight"
+    assert s["counters"]["refused"] == 0 and fold.summary()["greets_failed"] == 1, "today's counters, not the run's"
+    assert len(s["feed"]) == 3, "the feed keeps the last greetings across midnight"
 
 
 @needs_fwsim

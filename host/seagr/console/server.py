@@ -79,6 +79,7 @@ class Console:
         """Subscribe to the session's records, read the board's state, bind and start serving; print the address."""
         import uvicorn
         self.session = session
+        self.state.fold = session.orchestrator.summary.fold  # the session's one fold: today's counters
         self._sub = session.bus.subscribe("console", self.state.add, queue_size=2000)
         self._read_board(session.link)
         self.calibration = Calibration(session.link)

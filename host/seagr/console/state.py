@@ -1,4 +1,5 @@
-"""The console's live state: a fold of the record stream (sonar history, gate, link, sensor, e-stop, greeting feed, counters) read as JSON by the page."""
+"""The console's live state: what the page shows of the record stream (sonar history, gate, link, sensor, e-stop, greeting
+feed, notices) beside today's counters read from the session's one fold (records.summary), read as JSON by the page."""
 from __future__ import annotations
 
 import json
@@ -9,6 +10,7 @@ from typing import Any
 
 from .. import _protocol as P
 from .. import records as R
+from ..records.summary import SummaryFold
 
 HISTORY_S = 30.0  # the sonar plot's width
 FEED_KEPT = 50  # greetings kept for the feed (the log has them all)
@@ -26,9 +28,14 @@ LED_LEGEND = [
 
 
 class ConsoleState:
-    """Folds records into what the page shows; add() runs on the console's bus thread, snapshot() on the server's."""
+    """Keeps what the page shows of the records; add() runs on the console's bus thread, snapshot() on the server's.
 
-    def __init__(self, clock=time.monotonic) -> None:
+    The counters are the fold's (fold.today()): the session's summary fold, given at open (Console.open); until then
+    a fold of its own that nothing feeds (zeros).
+    """
+
+    def __init__(self, fold: SummaryFold | None = None, clock=time.monotonic) -> None:
+        self.fold = fold if fold is not None else SummaryFold(keep_visits=False)
         self._clock = clock
         self._lock = threading.Lock()
         self.version = 0  # bumped on every change; the event stream sends a snapshot when it moved
@@ -45,16 +52,9 @@ class ConsoleState:
         self.d_max_mm: int | None = None
         self.feed: deque[dict[str, Any]] = deque(maxlen=FEED_KEPT)
         self.board: dict[str, int] = {}
-        self.day = ""
-        self.counters = self._zero()
         self.notices: deque[str] = deque(maxlen=5)
         self._decision: dict[str, Any] | None = None  # the decision whose GREET outcome comes next
         self.preview_fps = 0.0
-
-    @staticmethod
-    def _zero() -> dict[str, int]:
-        """The day's counters at the start of a day."""
-        return {"visits": 0, "greeted": 0, "fallbacks": 0, "refused": 0, "spoken": 0, "step_backs": 0, "consented": 0}
 
     def set_gate_limits(self, d_min_mm: int, d_max_mm: int) -> None:
         """The gate's distances as the board holds them (read at start and after calibration)."""
@@ -78,25 +78,15 @@ class ConsoleState:
     def add(self, rec: R.Record) -> None:
         """Fold one record (the bus subscriber's callback)."""
         with self._lock:
-            self._roll_day(rec.wall[:10])
-            changed = self._fold(rec)
-            if changed:
+            if self._take(rec):
                 self.version += 1
-
-    def _roll_day(self, day: str) -> None:
-        """The counters start again at local midnight (the record's wall clock carries the local offset)."""
-        if day and day != self.day:
-            if self.day:
-                self.counters = self._zero()
-            self.day = day
 
     def _sonar(self, distance_mm: int) -> None:
         """One distance sample now."""
         self.sonar.append((self._clock(), int(distance_mm)))
 
-    def _fold(self, rec: R.Record) -> bool:
-        """Update the state from one record; whether anything shown changed."""
-        c = self.counters
+    def _take(self, rec: R.Record) -> bool:
+        """Update what is shown from one record; whether anything shown changed (today's counters included)."""
         if isinstance(rec, R.StatusSample):
             self._sonar(rec.distance_mm)
             self.gate = rec.gate
@@ -110,21 +100,15 @@ class ConsoleState:
             self._sonar(rec.distance_mm)
             self.gate = rec.gate or self.gate
             self._event(rec)
-        elif isinstance(rec, R.VisitStarted):
-            c["visits"] += 1
-        elif isinstance(rec, R.ConsentDecided):
-            c["consented"] += bool(rec.consent)
+        elif isinstance(rec, (R.VisitStarted, R.ConsentDecided, R.Speech)):
+            pass  # only today's counters changed (the fold has them)
         elif isinstance(rec, R.DecisionMade):
             self._decision = {"time": rec.wall[11:19], "culture": rec.culture, "gesture": rec.gesture,
                               "alpha": rec.alpha, "beta": rec.beta, "tone": rec.tone, "emotion": rec.emotion}
         elif isinstance(rec, R.GreetSent):
-            c["greeted"] += 1
             self._feed_entry(latency_ms=rec.greet_ms, outcome="greeted")
         elif isinstance(rec, R.GreetRefused):
-            c["refused"] += 1
             self._feed_entry(latency_ms=None, outcome=f"not sent: {rec.error}")
-        elif isinstance(rec, R.Speech):
-            c["spoken"] += bool(rec.spoken)
         elif isinstance(rec, (R.Notice, R.Camera)):
             self.notices.append(f"{rec.wall[11:19]} " + (rec.message if isinstance(rec, R.Notice) else f"camera: {rec.reason}"))
         else:
@@ -135,14 +119,11 @@ class ConsoleState:
         """The board's events that change what is shown besides the gate."""
         ev = rec.event
         if ev == "fallback_used":
-            self.counters["fallbacks"] += 1
             why = str(rec.detail).lower() if not isinstance(rec.detail, int) else (
                 P.FallbackReason(rec.detail).name.lower() if rec.detail in P.FallbackReason._value2member_map_ else str(rec.detail))
             self.feed.appendleft({"time": rec.wall[11:19], "culture": "neutral", "gesture": "nod", "alpha": 0.85,
                                   "beta": 0.85, "tone": "normal", "emotion": "-", "latency_ms": None,
                                   "fallback": True, "outcome": f"board's fallback ({why})"})
-        elif ev == "too_close":
-            self.counters["step_backs"] += 1
         elif ev in ("sensor_fault", "sensor_ok"):
             self.sensor = "fault" if ev == "sensor_fault" else "ok"
         elif ev in ("estop_open", "estop_released"):
@@ -160,7 +141,8 @@ class ConsoleState:
         self.feed.appendleft({**d, "latency_ms": latency_ms, "fallback": False, "outcome": outcome})
 
     def snapshot(self) -> dict[str, Any]:
-        """What the page shows, as plain values (sonar times as seconds before now)."""
+        """What the page shows, as plain values (sonar times as seconds before now); the counters are today's, from the fold."""
+        live = self.fold.snapshot()
         with self._lock:
             now = self._clock()
             while self.sonar and now - self.sonar[0][0] > HISTORY_S:
@@ -169,7 +151,7 @@ class ConsoleState:
                     "estop_open": self.estop_open, "latched": self.latched, "host_online": self.host_online,
                     "d_min_mm": self.d_min_mm, "d_max_mm": self.d_max_mm,
                     "sonar": [[round(t - now, 2), d] for t, d in self.sonar], "feed": list(self.feed),
-                    "counters": dict(self.counters), "board": dict(self.board), "day": self.day,
+                    "counters": live["today"], "board": dict(self.board), "day": live["day"],
                     "notices": list(self.notices), "preview_fps": self.preview_fps}
 
     def json(self) -> str:
