@@ -22,19 +22,10 @@ from seagr.session.inputs import Inputs
 from seagr.session.session import Session
 from seagr.session.settings import Settings
 from seagr.sim.simulator import Simulator, exists
-from seagr.venue import (
-    RecordStream,
-    VenueBridge,
-    VenueConfig,
-    VenueError,
-    VenueWatcher,
-    config_from_args,
-    make_client,
-    parse_url,
-    venue_command,
-    venue_hash,
-    venue_view,
-)
+from seagr.venue.bridge import VenueBridge
+from seagr.venue.consumers import RecordStream, VenueWatcher, venue_command, venue_view
+from seagr.venue.options import VenueConfig, VenueError, config_from_args, parse_url
+from seagr.venue.wire import make_client, venue_hash
 
 pytestmark = pytest.mark.skipif(mosquitto.available() is not None, reason=str(mosquitto.available()))
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
@@ -164,18 +155,18 @@ def test_no_broker_greeting_goes_on_and_records_wait_on_disk(tmp_path, broker):
 
 
 def test_a_failing_queue_database_keeps_records_in_memory_in_order(tmp_path, broker):
-    from seagr.venue import Outbox
+    from seagr.venue.outbox import Outbox
     lines: list[str] = []
     bridge, stream, seen = bridge_and_consumer(broker, tmp_path, "flaky", lines)
     bridge.on_record(R.RecordBus().publish(R.VisitStarted(visit=1)))
     wait_for(lambda: bridge.waiting() == 0, 5.0, "the first record acknowledged")
     path = bridge.outbox.path
-    bridge.outbox._db.close()  # the database goes away under the bridge (as on a failing disk)
+    bridge.outbox.db.close()  # the database goes away under the bridge (as on a failing disk)
     for n in (2, 3, 4):
         bridge.on_record(R.RecordBus().publish(R.VisitStarted(visit=n)))
     assert any("records wait in memory" in line for line in lines) and len(bridge._memory) == 3
     bridge.outbox = Outbox(path)  # it works again
-    bridge._wake.set()
+    bridge.wake()
     wait_for(lambda: sorted(r["visit"] for r in seen if r["kind"] == "visit") == [1, 2, 3, 4], 10.0, "every visit")
     assert [r["seq"] for r in seen] == [1, 2, 3, 4]
     stream.close()
@@ -183,7 +174,7 @@ def test_a_failing_queue_database_keeps_records_in_memory_in_order(tmp_path, bro
 
 
 def test_a_bug_in_the_bridge_thread_is_said_and_sending_goes_on(tmp_path, broker):
-    from seagr.venue import Outbox
+    from seagr.venue.outbox import Outbox
 
     class Buggy(Outbox):
         """The real durable queue, whose reading fails once as a bug would (not a database error)."""
@@ -230,12 +221,15 @@ def test_returning_visitors_across_robots_and_restarts(tmp_path, broker):
     wait_for(lambda: a.connected, what="entrance connected")
     assert a.returning("SEAGR-0001", "loghash1") is None  # first greeting of the day
     a.on_record(R.RecordBus().publish(R.DecisionMade(badge="loghash1", culture="japan")))
+    assert a.greeted_by("SEAGR-0001") is None, "a decision marks nobody: the board's ACK of the GREET does"
+    a.on_record(R.RecordBus().publish(R.GreetSent(badge="loghash1")))
+    assert a.greeted_by("SEAGR-0001") == "entrance"
     b = bridge_for(broker, tmp_path, "booth")  # starts later: the retained marker tells it
     wait_for(lambda: b.connected, what="booth connected")
     wait_for(lambda: b.greeted_by("SEAGR-0001") == "entrance", 5.0, "the booth to know the entrance's visitor")
     assert b.returning("SEAGR-0001") == "entrance"
     assert b.returning("SEAGR-0002", "lh2") is None
-    b.on_record(R.RecordBus().publish(R.DecisionMade(badge="lh2")))
+    b.on_record(R.RecordBus().publish(R.GreetSent(badge="lh2")))
     a.close()
     broker.restart(signal.SIGTERM)
     a = bridge_for(broker, tmp_path, "entrance")  # restarted, and the broker too
@@ -325,7 +319,7 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
                     sessions["r2"].bus.unsubscribe(bridges["r2"].sub)
                     bridges["r2"].close(timeout_s=0.1)
                     bridges["r2"] = bridge_for(broker, tmp_path, "r2", said["r2"])
-                    bridges["r2"].attach(sessions["r2"].bus, sessions["r2"].operator)
+                    bridges["r2"].attach(sessions["r2"].bus, sessions["r2"].operator, sessions["r2"].orchestrator.summary.fold)
                     sessions["r2"].venue = bridges["r2"]
             if k in (100, 180):
                 broker.start()
@@ -467,13 +461,86 @@ def test_a_visitor_greeted_at_the_entrance_hears_welcome_back_at_the_booth(tmp_p
     assert again.selection.phrase == "Willkommen zurück" and again.selection.gesture_name == "handshake"
     assert again.affect == first.affect, "the same gesture, scaled as usual"
     assert "greeted today by robot entrance" in again.selection.reason
-    wait_for(lambda: sum(r["kind"] == "decision" for r in seen) == 2, 5.0, "both decisions on the broker")
-    published = [r for r in seen if r["kind"] == "decision"]
+    wait_for(lambda: sum(r["kind"] in ("decision", "greet") for r in seen) == 4, 5.0, "both decisions and GREETs on the broker")
+    published = [r for r in seen if r["kind"] in ("decision", "greet")]
     salt = (tmp_path / "venue.salt").read_bytes().strip()
     assert {r["badge"] for r in published} == {venue_hash(salt, "SEAGR-0042")}, "the venue's hash, the same on both"
     text = json.dumps(seen)
     assert "SEAGR-0042" not in text and "Secretname" not in text and first.badge_hash not in text
     stream.close()
+
+
+@needs_fwsim
+@pytest.mark.parametrize("failure", ["nacked", "lost with the link"])
+def test_a_greet_the_board_never_acknowledged_marks_nobody_greeted(tmp_path, broker, perception, failure):
+    """The real greeting path on seagr-fwsim: the visitor is decided (and the decision published), then the board
+    NACKs the GREET (STOP latched between decision and GREET: reason stopped) or the GREET is lost with the link
+    (the simulator killed before it could answer). Nobody is marked greeted: a robot already on the venue gets the
+    entrance's later marker of another visitor, but none for this one, and would not say welcome back."""
+    from seagr.greeting.registry import Registry
+    from seagr.session.camera import LatestFrame
+    from seagr.session.operator import Operator
+    from seagr.session.orchestrator import Orchestrator
+    from seagr.sim.scene import Scene, Visitor, Walk
+    visitor = Visitor("v", "astronaut", "SEAGR-0042", "Germany", "de", "", True, "Hanna Secretname")
+    scene = Scene([visitor], [Walk(200, 1200, 3000, 1400, 0), Walk(1200, 6000, 1400, 1400, 0)], end_ms=6500)
+    scenario, reg = scene.write(tmp_path)
+    seen: list[dict] = []
+    stream = RecordStream(config_from_args(venue_args(broker, tmp_path)), seen.append)
+    booth = bridge_for(broker, tmp_path, "booth")  # on the venue before: it gets the entrance's markers live, in order
+    entrance = bridge_for(broker, tmp_path, "entrance")
+    wait_for(lambda: booth.connected and entrance.connected and stream.client.is_connected(), what="both on the broker")
+    bus = R.RecordBus()
+    entrance.attach(bus)
+    refused = threading.Event()
+    log = InteractionLog(tmp_path / "entrance.jsonl")
+    try:
+        with Simulator("native", scenario=scenario) as sim:
+            link = Link(sim.pty, reconnect=False)
+            operator = Operator(link, threading.Event(), echo=lambda s: None)
+
+            def between_decision_and_greet(record: R.Record) -> None:
+                """On the greeting path itself (inline), after the decision is published and before the GREET."""
+                if isinstance(record, R.DecisionMade) and failure == "nacked":
+                    assert operator.do("stop", "the test").startswith("ok: STOP latched")
+                elif isinstance(record, R.DecisionMade):
+                    sim.proc.kill()
+                    sim.proc.wait(5)
+                elif isinstance(record, R.GreetRefused):
+                    refused.set()
+            bus.subscribe("the test", between_decision_and_greet, inline=True)
+            frames = LatestFrame(scene.camera(link.firmware_ms))
+            link.open()
+            orch = Orchestrator(link, frames, Registry.load(reg), Catalogue.default(), perception, log, Settings(),
+                                echo=lambda s: None, bus=bus, venue=entrance)
+            summary = orch.run(refused)  # until the GREET is refused
+            link.close()
+        frames.stop()
+        (decision,) = summary.decisions
+        assert decision.badge_hash is not None, "the visitor's badge was read: the venue was asked about it"
+        assert decision.outcome == ("nacked: stopped" if failure == "nacked" else "link_down"), decision.outcome
+        assert summary.greeted == 0
+        wait_for(lambda: any(r["kind"] == "greet" and r["sent"] is False for r in seen), 10.0,
+                 "the refusal on the venue's records topic")
+        salt = (tmp_path / "venue.salt").read_bytes().strip()
+        (published,) = [r for r in seen if r["kind"] == "decision"]
+        assert published["badge"] == venue_hash(salt, "SEAGR-0042"), "the decision itself is told to the venue"
+        assert entrance.greeted_by("SEAGR-0042") is None, "the entrance does not count the visitor greeted either"
+        assert entrance.returning("SEAGR-0099", "lh99") is None  # then someone else is greeted there for real
+        bus.publish(R.GreetSent(badge="lh99", gesture="nod"))
+        wait_for(lambda: booth.greeted_by("SEAGR-0099") == "entrance", 10.0, "the later visitor's marker at the booth")
+        assert booth.greeted_by("SEAGR-0042") is None and booth.returning("SEAGR-0042") is None, \
+            f"GREET {failure}: the booth must not say welcome back"
+        late = bridge_for(broker, tmp_path, "late")  # and a robot starting now reads the same from the retained markers
+        wait_for(lambda: late.greeted_by("SEAGR-0099") == "entrance", 10.0, "the retained marker at a late robot")
+        assert late.greeted_by("SEAGR-0042") is None
+        late.close()
+    finally:
+        bus.close()
+        log.close()
+        stream.close()
+        booth.close()
+        entrance.close()
 
 
 def robot_status(watcher: VenueWatcher, robot: str) -> dict | None:
@@ -516,7 +583,7 @@ def test_run_with_mqtt_is_online_with_a_last_will_and_check_validates(tmp_path, 
                         run.proc.wait(10)
                         want = "lost"
                     wait_for(lambda: not robot_status(watcher, "desk")["online"], 10.0, f"offline ({want})")
-                    assert watcher._listener.statuses["desk"]["reason"] == want
+                    assert robot_status(watcher, "desk")["reason"] == want
                 finally:
                     run.close()
         assert stat.S_IMODE((tmp_path / "logs" / "venue.salt").stat().st_mode) == 0o600
@@ -528,13 +595,13 @@ def test_run_with_mqtt_is_online_with_a_last_will_and_check_validates(tmp_path, 
 
 
 def test_greeted_today_starts_again_at_midnight(tmp_path, broker, monkeypatch):
-    import seagr.venue as V
+    import seagr.venue.greeted as V
     day = ["2026-12-14"]
     monkeypatch.setattr(V, "today", lambda: day[0])
     a = bridge_for(broker, tmp_path, "entrance")
     wait_for(lambda: a.connected, what="connected")
     assert a.returning("SEAGR-7", "lh7") is None
-    a.on_record(R.RecordBus().publish(R.DecisionMade(badge="lh7")))
+    a.on_record(R.RecordBus().publish(R.GreetSent(badge="lh7")))
     salt = (tmp_path / "venue.salt").read_bytes().strip()
     retained: dict[str, bytes] = {}
     watcher = make_client(config_from_args(venue_args(broker, tmp_path)), "watch-markers")
@@ -546,9 +613,9 @@ def test_greeted_today_starts_again_at_midnight(tmp_path, broker, monkeypatch):
     wait_for(lambda: retained.get(topic), 5.0, "the marker on the broker")
     day[0] = "2026-12-15"
     assert a.returning("SEAGR-7") is None, "a new day: not returning"
-    a._wake.set()
+    a.wake()
     wait_for(lambda: retained.get(topic) == b"", 5.0, "yesterday's marker cleared")
-    a.on_record(R.RecordBus().publish(R.DecisionMade(badge="lh7")))  # today's greeting: a marker of the new day
+    a.on_record(R.RecordBus().publish(R.GreetSent(badge="lh7")))  # today's greeting: a marker of the new day
     b = bridge_for(broker, tmp_path, "booth")
     wait_for(lambda: b.connected, what="booth connected")
     wait_for(lambda: b.greeted_by("SEAGR-7") == "entrance", 5.0, "today's greeting known to a robot starting later")
@@ -559,17 +626,18 @@ def test_greeted_today_starts_again_at_midnight(tmp_path, broker, monkeypatch):
 
 
 def test_the_greeting_path_reads_no_database_when_the_day_rolls_over(tmp_path, broker, monkeypatch):
-    import seagr.venue as V
+    import seagr.venue.greeted as V
     day = ["2026-12-14"]
     monkeypatch.setattr(V, "today", lambda: day[0])
     a = bridge_for(broker, tmp_path, "entrance")
     salt = (tmp_path / "venue.salt").read_bytes().strip()
-    a.outbox.seen_add("2026-12-15", venue_hash(salt, "SEAGR-8"), "booth", "w")  # kept before the day rolls over here
+    a.greeted.table.add("2026-12-15", venue_hash(salt, "SEAGR-8"), "booth", "w")  # kept before the day rolls over here
     readers: list[str] = []
-    real = a.outbox.seen_on
-    a.outbox.seen_on = lambda d: readers.append(threading.current_thread().name) or real(d)
+    real = a.greeted.table.on
+    a.greeted.table.on = lambda d: readers.append(threading.current_thread().name) or real(d)
     day[0] = "2026-12-15"
-    assert a.returning("SEAGR-7") is None, "a new day: not returning"
+    assert a.returning("SEAGR-7", "lh7") is None, "a new day: not returning"
+    a.on_record(R.RecordBus().publish(R.GreetSent(badge="lh7")))  # the board's ACK: greeted here today
     assert threading.current_thread().name not in readers, "the greeting path waited on the database"
     wait_for(lambda: a.greeted_by("SEAGR-8") == "booth", 5.0, "the day's stored markers added by the bridge's thread")
     assert readers == ["seagr-venue"], "read once, on the bridge's thread"
@@ -654,7 +722,8 @@ def test_a_venue_resume_clears_only_a_stop_the_venue_set(tmp_path, broker):
 
 def test_names_and_texts_from_the_network_are_checked_before_the_terminal(tmp_path, broker):
     """A marker's robot, a status's texts and a robot's name from the broker: never control characters, never unbounded."""
-    from seagr.venue import render_view, today
+    from seagr.venue.greeted import today
+    from seagr.venue.view import render_view
     said: list[str] = []
     booth = bridge_for(broker, tmp_path, "booth", said)
     cfg = config_from_args(venue_args(broker, tmp_path))

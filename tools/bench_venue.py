@@ -17,7 +17,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import mosquitto  # noqa: E402
 from seagr import records as R  # noqa: E402
-from seagr.venue import RecordStream, VenueBridge, config_from_args  # noqa: E402
+from seagr.venue.bridge import VenueBridge  # noqa: E402
+from seagr.venue.consumers import RecordStream  # noqa: E402
+from seagr.venue.options import config_from_args  # noqa: E402
 
 P95_TARGET_MS = 100.0  # a record reaches a consumer within this (p95) on loopback
 

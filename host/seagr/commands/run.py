@@ -52,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--check", action="store_true", help="validate every input and the configuration, then exit")
     add_operator_arguments(parser)
     console_arguments(parser)
-    from ..venue import add_mqtt_arguments
+    from ..venue.options import add_mqtt_arguments
     add_mqtt_arguments(parser, robot=True)
 
 
@@ -188,7 +188,7 @@ def _greet(args, inputs, source, perception, settings) -> int:
     hooks = list(args.hooks)
     if bridge is not None:
         from ..console.venue_page import add_venue_page
-        hooks += add_venue_page(hooks, bridge.cfg)  # --console with --mqtt: the console shows the venue too
+        hooks += add_venue_page(hooks, bridge)  # --console with --mqtt: the console shows the venue too
     frames = LatestFrame(source, pace_fps=args.video_fps if args.video else 0.0)
     session = Session("run", Link(args.port), inputs, log, frames=frames, perception=perception, speaker=speaker,
                       on_exit=args.on_exit, hooks=hooks, venue=bridge)
@@ -226,7 +226,7 @@ def _greet(args, inputs, source, perception, settings) -> int:
 
 def _check_venue(args: argparse.Namespace, notes: list[str]) -> list[str]:
     """Problems with the --mqtt options (none without --mqtt: a robot alone)."""
-    from ..venue import VenueError, config_from_args
+    from ..venue.options import VenueError, config_from_args
     log_path, log_dir, _ = _log_targets(args)
     try:
         cfg = config_from_args(args, robot=True, log_folder=log_dir or (log_path.parent if log_path else None),
@@ -241,7 +241,8 @@ def _check_venue(args: argparse.Namespace, notes: list[str]) -> list[str]:
 def _venue_bridge(args: argparse.Namespace, log_path: Path | None, log_dir: Path | None):
     """The venue bridge of --mqtt (None without): connects in the background, never holds up greeting."""
     from ..errors import CliError
-    from ..venue import VenueBridge, VenueError, config_from_args
+    from ..venue.bridge import VenueBridge
+    from ..venue.options import VenueError, config_from_args
     folder = log_dir or (log_path.parent if log_path else None)
     try:
         probe = config_from_args(args, robot=True, log_folder=folder, check_only=True)

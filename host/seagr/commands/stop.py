@@ -11,7 +11,7 @@ HELP = "latch STOP on the robot (a running seagr-host run, or the board on --por
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of stop (and of resume, which shares them)."""
     parser.add_argument("--port", help=PORT_HELP + "; default: the only running seagr-host run, else auto")
-    from ..venue import add_mqtt_arguments
+    from ..venue.options import add_mqtt_arguments
     add_mqtt_arguments(parser)  # --mqtt URL --venue V: every robot of the venue
 
 
@@ -25,7 +25,7 @@ def operator_run(command: str, args: argparse.Namespace) -> int:
     from ..errors import CliError
     from ..session.control import ControlError, operator_command
     if args.mqtt or args.venue:
-        from ..venue import venue_cli
+        from ..venue.consumers import venue_cli
         return venue_cli(command, args)
     try:
         return operator_command(command, command, args.port)

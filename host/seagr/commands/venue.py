@@ -8,7 +8,7 @@ HELP = "watch every robot of a venue on its MQTT broker (state, greetings per ho
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of venue."""
-    from ..venue import add_mqtt_arguments
+    from ..venue.options import add_mqtt_arguments
     add_mqtt_arguments(parser)
     parser.add_argument("--every", type=float, default=2.0, metavar="S", help="redraw every S seconds (default 2)")
     parser.add_argument("--once", action="store_true", help="print the view once (after the retained statuses) and exit")
@@ -22,7 +22,9 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from ..errors import CliError
-    from ..venue import VenueError, VenueWatcher, config_from_args, render_view, venue_view
+    from ..venue.consumers import VenueWatcher, venue_view
+    from ..venue.options import VenueError, config_from_args
+    from ..venue.view import render_view
     if not 0.2 <= args.every <= 3600:
         raise CliError(f"--every {args.every}: must be between 0.2 and 3600 seconds")
     try:

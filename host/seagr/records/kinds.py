@@ -137,10 +137,11 @@ class DecisionMade(Record):
 
 @dataclass
 class GreetSent(Record):
-    """GREET acknowledged by the board."""
+    """GREET acknowledged by the board (badge: the visitor's hashed badge, as in the decision; None without one)."""
 
     kind: ClassVar[str] = "greet"
     sent: bool = True
+    badge: str | None = None
     greet_ms: float = 0.0
     rtt_ms: float = 0.0
     culture_id: int = 0

@@ -309,7 +309,7 @@ class Orchestrator:
             rtt = self.link.greet(sel.culture.id, sel.gesture, aff.alpha_q15, aff.beta_q15, aff.tone)
             d.greet_ms, d.rtt_ms, d.outcome = _now_ms() - entered_ms - rtt, rtt, "greeted"
             self._pending = d
-            self.publish(R.GreetSent(greet_ms=round(d.greet_ms, 1), rtt_ms=round(d.rtt_ms, 2), culture_id=sel.culture.id,
+            self.publish(R.GreetSent(badge=bh, greet_ms=round(d.greet_ms, 1), rtt_ms=round(d.rtt_ms, 2), culture_id=sel.culture.id,
                                      gesture=sel.gesture_name, alpha_q15=aff.alpha_q15, beta_q15=aff.beta_q15,
                                      tone=aff.tone.name.lower()))
         except NackError as exc:

@@ -48,9 +48,7 @@ class Session:
             log.report_to(self._log_trouble, as_records=True)  # a record while the session is open: the console and the venue see it too
         self.bus = RecordBus()  # the session's record stream: the orchestrator publishes, every sink subscribes
         self.bus.subscribe("operator-latch", self._link_back)
-        self.venue = venue  # a VenueBridge (seagr-host run --mqtt): subscribes to the bus, obeys a venue STOP/RESUME
-        if venue is not None:
-            venue.attach(self.bus, self.operator)
+        self.venue = venue  # a VenueBridge (seagr-host run --mqtt): subscribes to the bus at open, obeys a venue STOP/RESUME
         self.orchestrator: Orchestrator | None = None
         self._want_keys, self._want_control = keys, control
         self._keys: KeyReader | None = None
@@ -67,6 +65,8 @@ class Session:
         self.orchestrator = Orchestrator(self.link, self.frames, self.inputs.registry, self.inputs.catalogue,
                                          self.perception, self.log, self.inputs.settings, speaker=self.speaker,
                                          echo=self.echo, bus=self.bus, venue=self.venue)
+        if self.venue is not None:
+            self.venue.attach(self.bus, self.operator, self.orchestrator.summary.fold)
         if self._want_control:
             try:
                 self._control = ControlServer(self.link.port, self.operator)

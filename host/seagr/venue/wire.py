@@ -1,0 +1,59 @@
+"""What both ends of the venue share on the wire: the payload version, the paho client, the venue hash and salt id, and
+text from the network made fit for a terminal."""
+from __future__ import annotations
+
+import hashlib
+import hmac
+from typing import Any
+
+from .options import VenueConfig, VenueError
+
+PAYLOAD_VERSION = 1  # every payload carries "v": 1
+KEEPALIVE_S = 5
+WINDOW = 64  # records handed to the MQTT client and not yet acknowledged (PUBACK)
+RECONNECT_S = (0.2, 2.0)  # first and longest wait between reconnection attempts
+SALT_ID_TEXT = b"seagr venue salt id"
+
+
+def make_client(cfg: VenueConfig, client_id: str, clean: bool = True) -> Any:
+    """A paho-mqtt client for the broker (MQTT 3.1.1): login, TLS, quick reconnection, at most WINDOW in flight; not yet connected."""
+    import paho.mqtt.client as mqtt
+    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, clean_session=clean,
+                         protocol=mqtt.MQTTv311)
+    if cfg.user:
+        client.username_pw_set(cfg.user, cfg.password)
+    if cfg.tls:
+        import ssl
+        try:
+            client.tls_set(ca_certs=cfg.ca, cert_reqs=ssl.CERT_REQUIRED)
+        except (OSError, ssl.SSLError, ValueError) as exc:
+            raise VenueError(f"--mqtt-ca {cfg.ca}: {exc}") from None
+    client.reconnect_delay_set(*RECONNECT_S)  # paho's own loop (the consumers'); the bridge's loop waits the same
+    client.max_inflight_messages_set(WINDOW)
+    return client
+
+
+def connect_reason(reason: Any) -> str:
+    """A CONNACK's refusal in words (bad user or password, not authorised, ...)."""
+    return str(reason)
+
+
+def venue_hash(salt: bytes, badge_id: str) -> str:
+    """A badge id as the venue's hash (HMAC-SHA256 with the venue salt, 16 hex digits): the same on every robot."""
+    return hmac.new(salt, badge_id.encode("utf-8"), hashlib.sha256).hexdigest()[:16]
+
+
+def salt_id(salt: bytes) -> str:
+    """A fingerprint of the venue salt that reveals nothing of it: robots with different salts can be told apart."""
+    return hmac.new(salt, SALT_ID_TEXT, hashlib.sha256).hexdigest()[:8]
+
+
+def clean_text(value: Any, limit: int = 80) -> str:
+    """A string from the network fit for the terminal and the log: control characters dropped, at most limit characters."""
+    text = "".join(ch for ch in str(value) if ch.isprintable())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def number(value: Any) -> int | float:
+    """A count from the network, or 0 when it is none."""
+    return value if isinstance(value, (int, float)) and not isinstance(value, bool) and abs(value) < 1e12 else 0
