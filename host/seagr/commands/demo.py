@@ -26,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the scene, start the simulator, greet every visitor, then print the summary and write the PNG."""
+    from .. import records as R
     from ..board.link import Link, LinkError, describe_hello
     from ..errors import CliError
     from ..records.log import InteractionLog, read_log
@@ -80,8 +81,9 @@ def run(args: argparse.Namespace) -> int:
     session = Session("demo", link, inputs, log, frames=frames, perception=perception, speaker=speaker, hooks=hooks)
     try:
         hello = session.open()
-        log.write("session", mode="demo", firmware=args.firmware, hello=describe_hello(hello),
-                  registry_rows=len(inputs.registry or []), face_policy=args.face_analysis)
+        session.orchestrator.publish(R.Session(mode="demo", firmware=args.firmware, hello=describe_hello(hello),
+                                               registry_rows=len(inputs.registry or []), face_policy=args.face_analysis,
+                                               cultures=inputs.catalogue.sources))  # through the bus, as every record
         print(f"demo: link up: {describe_hello(hello)}")
         summary = session.run(until_visits=len(scene.visitors), idle_after_s=0.5)
     except LinkError as exc:

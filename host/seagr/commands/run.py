@@ -164,6 +164,7 @@ def _greet(args, inputs, source, perception, settings) -> int:
     """Open the link and greet until Ctrl-C, q, --minutes, or SIGTERM; the summary, and STOP unless --on-exit standalone."""
     import time
 
+    from .. import records as R
     from ..board.link import Link, LinkError, describe_hello
     from ..errors import CliError
     from ..records.log import InteractionLog, LogError, load_salt
@@ -204,8 +205,9 @@ def _greet(args, inputs, source, perception, settings) -> int:
         if inputs.registry is not None:
             print(f"run: {len(inputs.registry)} attendees from {args.attendees} (loaded in {inputs.registry_ms:.0f} ms)")
         print(f"run: link up: {describe_hello(hello)}; log {log_path}; Ctrl-C to end the run")
-        log.write("session", mode="run", hello=describe_hello(hello), face_policy=settings.face_policy,
-                  registry_rows=len(inputs.registry or []), cultures=inputs.catalogue.sources)
+        session.orchestrator.publish(R.Session(mode="run", hello=describe_hello(hello), face_policy=settings.face_policy,
+                                               registry_rows=len(inputs.registry or []), registry_problems=inputs.bad_rows,
+                                               cultures=inputs.catalogue.sources))  # through the bus: log, console, venue
         t0 = time.monotonic()
         summary = session.run()
     except LinkError as exc:

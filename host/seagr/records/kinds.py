@@ -33,6 +33,7 @@ class Session(Record):
 
     kind: ClassVar[str] = "session"
     mode: str = "run"
+    firmware: str | None = None  # the demo's simulator (native or avr)
     hello: str | None = None
     face_policy: str | None = None
     registry_rows: int = 0
