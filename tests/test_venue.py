@@ -445,6 +445,9 @@ def test_a_visitor_greeted_at_the_entrance_hears_welcome_back_at_the_booth(tmp_p
             link = Link(sim.pty, reconnect=False)
             frames = LatestFrame(scene.camera(link.firmware_ms))
             link.open()
+            # the visitor stands close a while before zone entered: the first robot's tracker (the first use of the
+            # models) followed their face only ~350 ms and read the badge at ~500 ms, near the 600 ms badge window
+            link.config_set(P.ConfigKey.DWELL_MS, 0, 1500)
             orch = Orchestrator(link, frames, registry, Catalogue.default(), perception, log, Settings(),
                                 echo=lambda s: None, bus=bus, venue=bridge)
             summary = orch.run(threading.Event(), until_visits=1, idle_after_s=0.3)
@@ -511,6 +514,7 @@ def test_a_greet_the_board_never_acknowledged_marks_nobody_greeted(tmp_path, bro
             bus.subscribe("the test", between_decision_and_greet, inline=True)
             frames = LatestFrame(scene.camera(link.firmware_ms))
             link.open()
+            link.config_set(P.ConfigKey.DWELL_MS, 0, 1500)  # the visitor stands close a while: their badge is read first
             orch = Orchestrator(link, frames, Registry.load(reg), Catalogue.default(), perception, log, Settings(),
                                 echo=lambda s: None, bus=bus, venue=entrance)
             summary = orch.run(refused)  # until the GREET is refused
