@@ -55,7 +55,7 @@ class VenueBridge:
         self.salt_id = salt_id(cfg.salt)
         self.fold = SummaryFold(keep_visits=False)  # the session's fold once attached; this one until then
         self.statuses = StatusBoard()  # every robot's status, once watch_venue() was asked (the console's venue page)
-        self._lock = threading.Lock()
+        self._attach_lock = threading.Lock()  # attached, operator and a command that came before attach()
         self._closing = threading.Event()
         self._acked = threading.Condition()  # notified at each PUBACK of a record (flush)
         self._close_within_s = 0.0
@@ -113,7 +113,7 @@ class VenueBridge:
         fold.add_earlier_greetings(self._greetings_last_hour())
         self.fold = fold
         self.sub = bus.subscribe("venue", self.take, inline=True)
-        with self._lock:
+        with self._attach_lock:
             self.operator, self._attached = operator, True
             waiting, self._waiting_cmd = self._waiting_cmd, None
         if waiting is not None:
@@ -469,7 +469,7 @@ class VenueBridge:
         if msg.retain and command != "stop":
             return  # a standing RESUME found at start: nothing to clear
         order = (command, cid, f"venue {self.cfg.venue} ({clean_text(body.get('by', 'venue'), 64)})")
-        with self._lock:
+        with self._attach_lock:
             if not self._attached:
                 self._waiting_cmd = order  # a standing STOP found before the session attached: carried out then
                 return
