@@ -81,7 +81,8 @@ class Console:
         """On the session's loop: fold its records, read the board's state, bind and serve (uvicorn on this loop)."""
         import uvicorn
         self.session = session
-        self._sub = session.bus.subscribe("console", self.state.add, inline=True)  # a cheap fold, on the loop
+        self.state.fold = session.orchestrator.summary.fold  # the session's one fold: today's counters
+        self._sub = session.bus.subscribe("console", self.state.add, inline=True)  # presentation only, on the loop
         await self._read_board(session.link)
         self.calibration = Calibration(session.link, echo=session.echo)
         loop = asyncio.get_running_loop()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 from typing import Any, Callable
 
 from .. import _protocol as P
@@ -18,7 +19,9 @@ class Operator:
     def __init__(self, link: Link, on_quit: Callable[[], None], echo: Callable[[str], None] = print) -> None:
         self.link, self.on_quit, self.echo = link, on_quit, echo
         self.latch: tuple[str, str] | None = None  # the STOP asked for: (origin "local" or "venue", who); sent again after a reset
-        self.loop: asyncio.AbstractEventLoop | None = None  # the session's loop, once it runs
+        self.loop: asyncio.AbstractEventLoop | None = None  # the session's loop, once it runs (start())
+        self._early: list[tuple[str, str, str, Callable[[str], None] | None, float]] = []  # requests before it ran
+        self._lock = threading.Lock()  # between request() from other threads and start()
 
     async def do(self, command: str, source: str, origin: str = "local") -> str:
         """Run one operator command on the loop; its answer as one line ("ok: ..." or "error: ...").
@@ -70,17 +73,25 @@ class Operator:
                 wait_link_s: float = LINK_WAIT_S) -> None:
         """From any thread, without blocking: the loop carries command out once the link is up (waiting up to
         wait_link_s), as do() would; done(answer) is then called on the loop (it must only hand the answer on)."""
-        loop = self.loop
-        if loop is None or loop.is_closed():
-            if done is not None:
-                done("error: the session is not running")
-            return
+        with self._lock:
+            loop = self.loop
+            if loop is None:  # the session has not started yet: carried out once it does
+                self._early.append((command, source, origin, done, wait_link_s))
+                return
         try:
             loop.call_soon_threadsafe(lambda: loop.create_task(self._requested(command, source, origin, done,
                                                                                wait_link_s)))
-        except RuntimeError:  # the loop closed meanwhile
+        except RuntimeError:  # the loop has closed: the session has ended
             if done is not None:
                 done("error: the session is not running")
+
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        """The session's loop runs (called on it): requests handed in before are carried out now."""
+        with self._lock:
+            self.loop = loop
+            early, self._early = self._early, []
+        for command, source, origin, done, wait_link_s in early:
+            loop.create_task(self._requested(command, source, origin, done, wait_link_s))
 
     async def _requested(self, command: str, source: str, origin: str, done: Callable[[str], None] | None,
                          wait_link_s: float) -> None:

@@ -372,7 +372,7 @@ class Orchestrator:
             if isinstance(answer, P.Ack):
                 d.greet_ms, d.rtt_ms, d.outcome = _now_ms() - entered_ms - rtt_ms, rtt_ms, "greeted"
                 self._pending = d
-                self.publish(R.GreetSent(greet_ms=round(d.greet_ms, 1), rtt_ms=round(d.rtt_ms, 2),
+                self.publish(R.GreetSent(badge=bh, greet_ms=round(d.greet_ms, 1), rtt_ms=round(d.rtt_ms, 2),
                                          culture_id=sel.culture.id, gesture=sel.gesture_name, alpha_q15=aff.alpha_q15,
                                          beta_q15=aff.beta_q15, tone=aff.tone.name.lower()))
         try:

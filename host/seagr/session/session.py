@@ -58,10 +58,10 @@ class Session:
         self.bus = RecordBus()  # the session's record stream: the orchestrator publishes, every sink subscribes
         self.bus.subscribe("operator-latch", self._link_back, inline=True)
         self.venue = venue  # a VenueBridge (seagr-host run --mqtt): subscribes to the bus, obeys a venue STOP/RESUME
-        if venue is not None:
-            venue.attach(self.bus, self.operator)
         self.orchestrator = Orchestrator(link, images, inputs.registry, inputs.catalogue, perception, log,
                                          inputs.settings, speaker=speaker, echo=echo, bus=self.bus, venue=venue)
+        if venue is not None:
+            venue.attach(self.bus, self.operator, self.orchestrator.summary.fold)
         link.on_event = self.orchestrator.handle
         if log.warn is not None:
             log.report_to(self._log_trouble, as_records=True)  # a record while the session is open: the console and the venue see it too
@@ -175,7 +175,8 @@ class Session:
                     on_up: Callable[[P.Hello], None] | None) -> Summary:
         """Signals first, then the link, the orchestrator, the operator's ways in and the hooks; greet; close."""
         loop = asyncio.get_running_loop()
-        self.loop = self.operator.loop = loop
+        self.loop = loop
+        self.operator.start(loop)
         self._stop = asyncio.Event()
         if self._stop_asked.is_set():
             self._stop.set()
