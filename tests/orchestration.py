@@ -15,13 +15,16 @@ def run_orchestrator(port: str, make: Callable[[Link], Orchestrator], *, until_v
                      until: Callable[[Orchestrator], bool] | None = None, idle_after_s: float = 0.0,
                      before: Callable[[Link, Orchestrator], Awaitable[Any]] | None = None,
                      after: Callable[[Link, Orchestrator], Awaitable[Any]] | None = None,
-                     timeout_s: float = 30.0) -> tuple[Orchestrator, Any]:
+                     timeout_s: float = 30.0, link_class: type[Link] = Link,
+                     keep_bus: bool = False) -> tuple[Orchestrator, Any]:
     """Open the link with the orchestrator on it; run before(link, orch); wait until until_visits visitors have left
     and/or until(orch) holds (each first, the positive event), then idle_after_s; run after(link, orch); stop and close.
-    Returns (the orchestrator, after's result). TimeoutError when the awaited event does not come in timeout_s."""
+    Returns (the orchestrator, after's result). TimeoutError when the awaited event does not come in timeout_s.
+    link_class: a Link of the test's own (one whose GREET fails, say); keep_bus: the bus stays open (the test's own,
+    published to afterwards), else it is closed with the rest."""
     async def body() -> tuple[Orchestrator, Any]:
         """All on this loop."""
-        link = Link(port, reconnect=False)
+        link = link_class(port, reconnect=False)
         orch = make(link)
         link.on_event = orch.handle
         orch.start()
@@ -43,7 +46,10 @@ def run_orchestrator(port: str, make: Callable[[Link], Orchestrator], *, until_v
         finally:
             await orch.stop()
             await link.close()
-            orch.bus.close()
+            if keep_bus:
+                orch.bus.flush(10.0)
+            else:
+                orch.bus.close()
         return orch, result
     return asyncio.run(body())
 

@@ -360,7 +360,8 @@ def test_three_robots_a_day_broker_killed_twice_nothing_lost(tmp_path, broker):
         sessions["r4"].start()
         robots.append("r4")
         wait_for(lambda: sessions["r4"].call(sessions["r4"].link.status).flags & P.StatusFlag.LATCHED, 10.0, "r4 to latch the standing STOP")
-        assert bridges["r4"].applied and bridges["r4"].applied[0]["command"] == "stop"
+        wait_for(lambda: bridges["r4"].applied, 10.0, "r4's acknowledgement of the standing STOP")
+        assert bridges["r4"].applied[0]["command"] == "stop"
         out = subprocess.run([host, "resume", *login], capture_output=True, text=True, timeout=30)
         assert out.returncode == 0 and "RESUME reached 4 of 4" in out.stdout, out.stdout + out.stderr
         assert not any(sessions[r].call(sessions[r].link.status).flags & P.StatusFlag.LATCHED for r in robots)
@@ -482,8 +483,7 @@ def test_a_greet_the_board_never_acknowledged_marks_nobody_greeted(tmp_path, bro
     (the simulator killed before it could answer). Nobody is marked greeted: a robot already on the venue gets the
     entrance's later marker of another visitor, but none for this one, and would not say welcome back."""
     from seagr.greeting.registry import Registry
-    from seagr.session.camera import LatestFrame
-    from seagr.session.operator import Operator
+    from seagr.session.camera import LatestImage
     from seagr.session.orchestrator import Orchestrator
     from seagr.sim.scene import Scene, Visitor, Walk
     visitor = Visitor("v", "astronaut", "SEAGR-0042", "Germany", "de", "", True, "Hanna Secretname")
@@ -498,29 +498,35 @@ def test_a_greet_the_board_never_acknowledged_marks_nobody_greeted(tmp_path, bro
     entrance.attach(bus)
     refused = threading.Event()
     log = InteractionLog(tmp_path / "entrance.jsonl")
+    bus.subscribe("the test", lambda record: refused.set() if isinstance(record, R.GreetRefused) else None, inline=True)
     try:
         with Simulator("native", scenario=scenario) as sim:
-            link = Link(sim.pty, reconnect=False)
-            operator = Operator(link, threading.Event(), echo=lambda s: None)
+            class FailingGreet(Link):
+                """The real link, with the board failing the GREET after the decision was published."""
 
-            def between_decision_and_greet(record: R.Record) -> None:
-                """On the greeting path itself (inline), after the decision is published and before the GREET."""
-                if isinstance(record, R.DecisionMade) and failure == "nacked":
-                    assert operator.do("stop", "the test").startswith("ok: STOP latched")
-                elif isinstance(record, R.DecisionMade):
-                    sim.proc.kill()
-                    sim.proc.wait(5)
-                elif isinstance(record, R.GreetRefused):
-                    refused.set()
-            bus.subscribe("the test", between_decision_and_greet, inline=True)
-            frames = LatestFrame(scene.camera(link.firmware_ms))
-            link.open()
-            link.config_set(P.ConfigKey.DWELL_MS, 0, 1500)  # the visitor stands close a while: their badge is read first
-            orch = Orchestrator(link, frames, Registry.load(reg), Catalogue.default(), perception, log, Settings(),
-                                echo=lambda s: None, bus=bus, venue=entrance)
-            summary = orch.run(refused)  # until the GREET is refused
-            link.close()
-        frames.stop()
+                async def greet(self, *args, **kwargs):
+                    """STOP latched first (the board NACKs the GREET: stopped), or the board gone (the GREET is lost)."""
+                    if failure == "nacked":
+                        await self.command(P.Stop())
+                    else:
+                        sim.proc.kill()
+                        sim.proc.wait(5)
+                    return await super().greet(*args, **kwargs)
+            holder = {}
+
+            def make(link):
+                """The entrance's orchestrator, its camera showing the scene at the firmware's time."""
+                holder["frames"] = LatestImage(scene.camera(link.firmware_ms))
+                return Orchestrator(link, holder["frames"], Registry.load(reg), Catalogue.default(), perception, log,
+                                    Settings(), echo=lambda s: None, bus=bus, venue=entrance)
+
+            async def dwell(link, orch):
+                """The visitor stands close a while: their badge is read first."""
+                await link.config_set(P.ConfigKey.DWELL_MS, 0, 1500)
+            orch, _ = run_orchestrator(sim.pty, make, link_class=FailingGreet, before=dwell,
+                                       until=lambda orch: refused.is_set(), keep_bus=True)  # until the GREET is refused
+            summary = orch.summary
+        holder["frames"].stop()
         (decision,) = summary.decisions
         assert decision.badge_hash is not None, "the visitor's badge was read: the venue was asked about it"
         assert decision.outcome == ("nacked: stopped" if failure == "nacked" else "link_down"), decision.outcome
