@@ -74,7 +74,7 @@ demo: $(STAMP) native
 	.venv/bin/seagr-host demo
 
 sim: $(SIMS)
-	@[ -n "$(SIMS)" ] || echo "sim: no simulator yet (issue 3)"
+	@echo "sim: built $(strip $(SIMS)) (seagr-host sim --firmware native|avr runs one behind a pty)"
 
 bench: $(STAMP) native bench-codec $(BENCHES)
 

@@ -16,7 +16,7 @@ FAULT_NONE, FAULT_NOECHO, FAULT_STUCK = 0, 1, 2
 PROBLEMS = ("servo_out_of_range", "eeprom_write_busy", "trigger_too_soon", "rx_overrun", "refused_transition", "log_full")
 CONFIG_IMAGE_BYTES = P.CONFIG_IMAGE_BYTES  # one EEPROM slot image
 EEPROM_WRITE_US = 3400
-FRAME_US = P.SERVO_FRAME_US
+FRAME_US = P.SERVO_PERIOD_US  # the servo period
 
 G = P.GateState
 # The gate's allowed transitions, written from DESIGN section 3 independently of the C table in

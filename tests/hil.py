@@ -210,12 +210,12 @@ def largest_joint_step(run: Run) -> int:
 
 def check_slew(run: Run, label: str = "") -> None:
     """Record the run's largest per-frame joint change; AssertionError when it exceeds the default slew
-    limit plus the edge jitter of both pulses (no HIL test changes slew_us_per_frame)."""
+    limit plus the edge jitter of both pulses (no HIL test changes slew_us_per_period)."""
     worst = largest_joint_step(run)
     MEASUREMENTS.parent.mkdir(parents=True, exist_ok=True)
     with MEASUREMENTS.open("a") as f:
         f.write(json.dumps({"label": label, "largest_joint_step_us": worst}) + "\n")
-    limit = P.CONFIG_SPECS[P.ConfigKey.SLEW_US_PER_FRAME].default + 2 * SERVO_JITTER_US
+    limit = P.CONFIG_SPECS[P.ConfigKey.SLEW_US_PER_PERIOD].default + 2 * SERVO_JITTER_US
     assert worst <= limit, f"a joint moved {worst} us in one frame in run {label!r} (slew limit {limit - 2 * SERVO_JITTER_US} us)"
 
 

@@ -96,7 +96,7 @@ def test_jog_to_a_pulse_in_small_steps_and_store_it():
         pulses = head_pulses(sim)
         assert max(pulses) == 1650 and pulses[-1] == 1500, "there and back to neutral"
         steps = [abs(b - a) for a, b in zip(pulses, pulses[1:])]
-        assert max(steps) <= P.CONFIG_SPECS[P.ConfigKey.SLEW_US_PER_FRAME].default
+        assert max(steps) <= P.CONFIG_SPECS[P.ConfigKey.SLEW_US_PER_PERIOD].default
         assert config(sim.pty, P.ConfigKey.SERVO_MAX_US, P.Servo.HEAD) == 1650
         p = host("calibrate", "--port", sim.pty, "--jog", "head=1700")
         assert p.returncode == 2 and "outside its calibrated limits 800..1650 us" in p.stderr

@@ -14,7 +14,7 @@ E = P.EventKind
 K = P.ConfigKey
 R = P.NackReason
 JOINTS = range(P.Servo.BASE)  # every channel but the base drive
-SLEW = P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].default
+SLEW = P.CONFIG_SPECS[K.SLEW_US_PER_PERIOD].default
 HANDSHAKE = P.Greet(culture_id=3, gesture=0, alpha_q15=P.Q15_ONE, beta_q15=P.Q15_ONE, tone=0)
 
 
@@ -271,7 +271,7 @@ def test_estop_open_at_boot_stops_before_anything_moves(sim):
 def gesture_trace(culture: int, gesture: int, alpha: int, slew: int | None) -> list[tuple[int, int, int]]:
     s = Sim()
     s.hello()
-    s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, SLEW if slew is None else slew))  # the same timing either way
+    s.command(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, SLEW if slew is None else slew))  # the same timing either way
     s.engage()
     t0 = s.now_us
     s.command(P.Greet(culture, gesture, alpha, alpha, 0))
@@ -284,7 +284,7 @@ def test_default_slew_keeps_every_gesture_shape(alpha):
     cases = [(c["id"], 0) for c in P.CULTURES] + [(0, g) for g in range(P.Gesture.NOD, P.Gesture.STILL + 1)]
     for culture, gesture in cases:
         limited = gesture_trace(culture, gesture, alpha, None)
-        free = gesture_trace(culture, gesture, alpha, P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].maximum)
+        free = gesture_trace(culture, gesture, alpha, P.CONFIG_SPECS[K.SLEW_US_PER_PERIOD].maximum)
         assert limited == free, (culture, gesture)
 
 
@@ -318,12 +318,12 @@ def test_calibration_change_after_step_back_is_slew_limited(sim):
     assert sim.servo_us(P.Servo.TORSO) == 1500
 
 
-@pytest.mark.parametrize("slew", [5, 20, P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].maximum])
+@pytest.mark.parametrize("slew", [5, 20, P.CONFIG_SPECS[K.SLEW_US_PER_PERIOD].maximum])
 def test_configured_slew_holds_for_defaults_and_a_changed_image(slew):
     s = Sim()
     s.hello()
     s.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 2100))
-    s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, slew))
+    s.command(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, slew))
     s.command(P.ConfigSave())
     s.run(400)
     s.reset()  # boots on the saved image: the first pulses, at 2100, are exempt
@@ -386,7 +386,7 @@ def test_stateful_example_estop_hold_then_smaller_slew():
     r = Replay()
     r.sim.distance(0)
     r.calibrate(ch=0, lo=500, span=1, at=0.0, direction=1, us_per_10deg=10)
-    r.deliver(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5), 5)  # before the e-stop (under it, it is refused)
+    r.deliver(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, 5), 5)  # before the e-stop (under it, it is refused)
     r.sim.advance_ms(2 * FRAME_US / 1000)  # the frame already on its way at the old slew
     t0 = r.sim.now_us
     r.estop_episode(open_ms=27, closed_ms=312, enabled=1)
@@ -409,8 +409,8 @@ def test_motion_after_an_estop_hold_and_a_smaller_slew_moves_at_the_new_slew(sim
     assert 1500 < held < 2100
     sim.estop(True)
     sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500, step_ms=1)
-    sim.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5))  # idle again: accepted
-    assert get(sim, K.SLEW_US_PER_FRAME) == 5
+    sim.command(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, 5))  # idle again: accepted
+    assert get(sim, K.SLEW_US_PER_PERIOD) == 5
     t0 = sim.now_us
     sim.advance_ms(offset_ms)
     sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 2200))  # max_us 2200
@@ -424,7 +424,7 @@ def test_greeting_after_a_smaller_slew_mid_glide_moves_at_the_new_slew(sim, offs
     # the slew drops while a glide runs; a greeting that starts between two frames keeps to the new slew
     sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 1100))
     sim.run(60)
-    sim.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 5))
+    sim.command(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, 5))
     t0 = sim.now_us
     sim.engage()
     sim.advance_ms(offset_ms)
@@ -467,7 +467,7 @@ def test_one_microsecond_head_calibration_during_a_greeting_is_slew_limited(gest
     r = Replay()
     r.sim.distance(3500)
     r.sim.hello()
-    r.deliver(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 20), 20)
+    r.deliver(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, 20), 20)
     t0 = r.sim.now_us
     r.sim.engage()
     r.sim.advance_ms(offset_ms)
@@ -488,7 +488,7 @@ def test_tiny_alpha_and_beta_greetings_keep_the_slew(alpha, beta, offset_ms):
     r.sim.distance(3500)
     r.sim.hello()
     r.calibrate(ch=P.Servo.HEAD, lo=500, span=1, at=0.0, direction=1, us_per_10deg=10)
-    r.deliver(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, 20), 20)
+    r.deliver(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, 20), 20)
     t0 = r.sim.now_us
     r.sim.engage()
     r.sim.advance_ms(offset_ms)
@@ -510,7 +510,7 @@ OLD = {(K.D_MIN_MM, 0): 700, (K.SERVO_MIN_US, P.Servo.HEAD): 1600, (K.SERVO_NEUT
 ONE_VALUE = {(K.DWELL_MS, 0): 400}
 ALL_VALUES = {(K.D_MIN_MM, 0): 600, (K.D_MAX_MM, 0): 2400, (K.DWELL_MS, 0): 350, (K.HYSTERESIS_MM, 0): 120,
               (K.LEAVE_MS, 0): 1200, (K.HOST_TIMEOUT_MS, 0): 1400, (K.BASE_FITTED, 0): 1, (K.ESTOP_ENABLED, 0): 0,
-              (K.SLEW_US_PER_FRAME, 0): 70,
+              (K.SLEW_US_PER_PERIOD, 0): 70,
               **{(key, ch): value + ch for ch in range(len(P.Servo))
                  for key, value in ((K.SERVO_MIN_US, 700), (K.SERVO_MAX_US, 2300), (K.SERVO_NEUTRAL_US, 1450),
                                     (K.SERVO_US_PER_10DEG, 120))},
@@ -601,7 +601,7 @@ def test_firmware_1_0_image_is_read_when_no_slot_is_valid(sim):
     sim.hello()
     assert get(sim, K.D_MIN_MM) == 650 and get(sim, K.SERVO_MIN_US, 0) == 1600
     assert sim.servo_us(P.Servo.HEAD) == 1900
-    assert get(sim, K.SLEW_US_PER_FRAME) == SLEW and get(sim, K.ESTOP_ENABLED) == 1
+    assert get(sim, K.SLEW_US_PER_PERIOD) == SLEW and get(sim, K.ESTOP_ENABLED) == 1
 
 
 # --- one greeting per visit across resets -----------------------------------------------------
@@ -676,11 +676,11 @@ def test_calibration_change_landing_with_the_too_close_reading_keeps_the_step_ba
 # --- the slew limit cannot be loosened while anything moves or is stopped ------------------------
 
 def test_slew_changes_only_while_idle_or_in_fault(sim):
-    spec = P.CONFIG_SPECS[K.SLEW_US_PER_FRAME]
+    spec = P.CONFIG_SPECS[K.SLEW_US_PER_PERIOD]
     assert spec.maximum <= 150
-    too_big = P.ConfigSet(K.SLEW_US_PER_FRAME, 0, spec.maximum + 1)
+    too_big = P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, spec.maximum + 1)
     assert answer(sim, too_big) == P.Nack(sim.seq - 1, too_big.ID, R.BAD_VALUE)
-    loosen = P.ConfigSet(K.SLEW_US_PER_FRAME, 0, spec.maximum)
+    loosen = P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, spec.maximum)
     sim.engage()
     sim.command(HANDSHAKE)
     sim.run(300)
@@ -691,7 +691,7 @@ def test_slew_changes_only_while_idle_or_in_fault(sim):
     sim.estop(False)
     sim.run(100)
     assert answer(sim, loosen) == P.Nack(sim.seq - 1, loosen.ID, R.STOPPED)  # under the e-stop
-    assert get(sim, K.SLEW_US_PER_FRAME) == SLEW
+    assert get(sim, K.SLEW_US_PER_PERIOD) == SLEW
     sim.estop(True)
     sim.distance(3500)
     sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500)
@@ -699,18 +699,18 @@ def test_slew_changes_only_while_idle_or_in_fault(sim):
     assert answer(sim, loosen) == P.Ack(sim.seq - 1, loosen.ID)
     sim.distance(0)  # no echo: fault
     sim.run_until(lambda: sim.gate() == G.FAULT, 2000)
-    assert answer(sim, P.ConfigSet(K.SLEW_US_PER_FRAME, 0, SLEW)) == P.Ack(sim.seq - 1, P.ConfigSet.ID)
+    assert answer(sim, P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, SLEW)) == P.Ack(sim.seq - 1, P.ConfigSet.ID)
 
 
 def test_step_back_latency_at_the_smallest_slew():
     from test_firmware_gate import NEUTRAL_US
-    spec = P.CONFIG_SPECS[K.SLEW_US_PER_FRAME]
+    spec = P.CONFIG_SPECS[K.SLEW_US_PER_PERIOD]
     latencies = []
     for i in range(6):
         s = Sim()
         s.hello()
-        s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, spec.minimum))
-        assert get(s, K.SLEW_US_PER_FRAME) == spec.minimum
+        s.command(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, spec.minimum))
+        assert get(s, K.SLEW_US_PER_PERIOD) == spec.minimum
         s.engage(1200)
         s.run(7.3 * i)
         crossing_us = s.now_us + 700_000
@@ -786,7 +786,7 @@ def boot_on(sim: Sim, image: bytes) -> bool:
 
 
 def test_image_of_an_older_key_set_keeps_its_calibration(sim):
-    # a firmware without slew_us_per_frame (keys 1-13) saved this calibration; this one reads it and gives
+    # a firmware without slew_us_per_period (keys 1-13) saved this calibration; this one reads it and gives
     # the key it adds its default
     values = {(K.D_MIN_MM, 0): 650, (K.SERVO_MIN_US, P.Servo.HEAD): 1600, (K.SERVO_NEUTRAL_US, P.Servo.HEAD): 1900,
               (K.SERVO_US_PER_10DEG, P.Servo.TORSO): 120, (K.ESTOP_ENABLED, 0): 1}
@@ -795,7 +795,7 @@ def test_image_of_an_older_key_set_keeps_its_calibration(sim):
     assert not boot_on(sim, image)
     for (key, index), value in values.items():
         assert get(sim, key, index) == value, (key, index)
-    assert get(sim, K.SLEW_US_PER_FRAME) == SLEW
+    assert get(sim, K.SLEW_US_PER_PERIOD) == SLEW
     assert sim.servo_us(P.Servo.HEAD) == 1900
     # the same for only the plain keys (1-7): the servos keep their defaults
     assert not boot_on(sim, older_image(7, {(K.D_MAX_MM, 0): 2500}))

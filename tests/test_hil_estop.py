@@ -10,7 +10,7 @@ S = P.Servo
 E = P.EventKind
 K = P.ConfigKey
 JOINTS = (S.HEAD, S.TORSO, S.LEFT_SHOULDER, S.RIGHT_SHOULDER, S.RIGHT_ELBOW)
-SLEW = P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].default
+SLEW = P.CONFIG_SPECS[K.SLEW_US_PER_PERIOD].default
 HOLD_MS = 40  # no joint's pulse changes later than this after the loop opens
 T_OPEN, T_CLOSE = 580, 2500  # the e-stop scenario: the loop opens while the fallback nod goes down (about 484-653 ms)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import itertools
 import json
 import sys
 import tomllib
@@ -105,10 +106,19 @@ def image_order(config: list[dict], servos: int) -> list[tuple[int, int]]:
     return order
 
 
+def former_layouts(config: list[dict]) -> list[int]:
+    """The layout ids a key set has had: each renamed key under one of its former names ("was"), or
+    its name now; the layout of the names now comes last."""
+    choices = [[c["name"], *c.get("was", [])] for c in config]
+    ids = [layout_id([{**c, "name": n} for c, n in zip(config, names)]) for names in itertools.product(*choices)]
+    return ids[:0:-1] + ids[:1]
+
+
 def readable_layouts(model: dict) -> list[tuple[int, int]]:
     """(layout id, data bytes) of every key set this firmware can decode over its defaults: each run of
     the first n keys (n = 1 .. all) whose image data is a prefix of this one's (an older firmware
-    that had only those keys; the last is this layout)."""
+    that had only those keys), under its names now or a renamed key's former name (the image the
+    firmware before the rename saved); the last is this layout."""
     servos = len(enum_values(model, "servo"))
     cfg = model["config"]
     full = image_order(cfg, servos)
@@ -117,7 +127,7 @@ def readable_layouts(model: dict) -> list[tuple[int, int]]:
         part = image_order(cfg[:n], servos)
         if full[:len(part)] == part:
             width = {c["id"]: (2 if c["type"] == "u16" else 1) for c in cfg}
-            out.append((layout_id(cfg[:n]), sum(width[k] for k, _ in part)))
+            out.extend((lid, sum(width[k] for k, _ in part)) for lid in former_layouts(cfg[:n]))
     return out
 
 
@@ -198,6 +208,12 @@ def validate(model: dict) -> None:
             raise SchemaError(f"config {c['name']}: a list default needs per_servo and {servos} values")
         if not all(c["min"] <= d <= c["max"] for d in defaults):
             raise SchemaError(f"config {c['name']}: default outside min..max")
+    every_name = [c["name"] for c in model["config"]] + [w for c in model["config"] for w in c.get("was", [])]
+    if any(not isinstance(c.get("was", []), list) or not all(isinstance(w, str) for w in c.get("was", []))
+           for c in model["config"]) or len(set(every_name)) != len(every_name):
+        raise SchemaError("config: was (former names) must be a list of names no other key has, or had")
+    if any(c.get("was") and c.get("per_servo") for c in model["config"]):
+        raise SchemaError("config: a per_servo key keeps its name (was is for plain keys)")
     pins = model["pins"]
     if len(pins["servo"]) != servos:
         raise SchemaError(f"pins.servo: {servos} pins expected, in the order of enum servo")
@@ -611,6 +627,10 @@ def py_tables(model: dict) -> list[str]:
                    f"{c['min']}, {c['max']}, {ps}, {c['unit']!r},")
         out.append(f"                                {c['doc']!r}),")
     out.append("}")
+    out.append("")
+    out.append("# Former names of renamed keys (seagr.toml \"was\"): a backup or --set that uses one still means the key.")
+    out.append("CONFIG_FORMER_NAMES: dict[str, ConfigKey] = {" +
+               ", ".join(f"{w!r}: ConfigKey.{c['name'].upper()}" for c in model["config"] for w in c.get("was", [])) + "}")
     return out
 
 
@@ -651,7 +671,8 @@ def md_section(model: dict) -> str:
         default = ", ".join(map(str, d)) if isinstance(d, list) else str(d)
         if c.get("per_servo") and not isinstance(d, list):
             default += " (every servo)"
-        out.append(f"| {c['id']} | `{c['name']}` | {c['type']} | {default} | {c['min']}..{c['max']} | {c['unit']} | {c['doc']} |")
+        was = "".join(f" (formerly `{w}`)" for w in c.get("was", []))
+        out.append(f"| {c['id']} | `{c['name']}`{was} | {c['type']} | {default} | {c['min']}..{c['max']} | {c['unit']} | {c['doc']} |")
     out.append("")
     out.append("### Pins and limits")
     out.append("")

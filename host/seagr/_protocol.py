@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x3FA71112
+SCHEMA_HASH = 0xDC222BCF
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -27,7 +27,7 @@ RETRIES = 5
 HELLO_WAIT_MS = 3000
 PULSE_MIN_US = 500
 PULSE_MAX_US = 2500
-SERVO_FRAME_US = 20000
+SERVO_PERIOD_US = 20000
 ZONE_REACH_MM = 4300
 ESTOP_DEBOUNCE_MS = 10
 ESTOP_RELEASE_MS = 1000
@@ -36,9 +36,9 @@ SONAR_TRIG_PIN = 4
 SONAR_ECHO_PIN = 2
 ESTOP_PIN = 7
 LED_PIN = 13
-CONFIG_LAYOUT = 0x0024
+CONFIG_LAYOUT = 0x546F
 # (layout id, data bytes) of the older key sets (the first n keys) the firmware decodes over its defaults
-CONFIG_READABLE_LAYOUTS = ((60972, 2), (28188, 4), (54615, 6), (64887, 8), (17007, 10), (24231, 12), (13005, 13), (23706, 61), (7395, 62), (36, 64))
+CONFIG_READABLE_LAYOUTS = ((60972, 2), (28188, 4), (54615, 6), (64887, 8), (17007, 10), (24231, 12), (13005, 13), (23706, 61), (7395, 62), (36, 64), (21615, 64))
 EEPROM_MAGIC = 94
 EEPROM_HEADER_BYTES = 5
 EEPROM_SLOTS = (128, 256)
@@ -189,7 +189,7 @@ class ConfigKey(IntEnum):
     SERVO_DIRECTION = 11  # 1 or -1: sign of a positive excursion (default 1, -1..1)
     SERVO_US_PER_10DEG = 12  # pulse change for 10 degrees of excursion (default 111 us, 10..250)
     ESTOP_ENABLED = 13  # 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1)
-    SLEW_US_PER_FRAME = 14  # largest change of a joint's pulse from one 20 ms servo frame to the next (changed only while idle or in fault) (default 60 us, 5..150)
+    SLEW_US_PER_PERIOD = 14  # largest change of a joint's pulse from one 20 ms servo period to the next (changed only while idle or in fault) (default 60 us, 5..150)
 
 
 
@@ -241,9 +241,12 @@ CONFIG_SPECS: dict[ConfigKey, ConfigSpec] = {
                                 'pulse change for 10 degrees of excursion'),
     ConfigKey.ESTOP_ENABLED: ConfigSpec(ConfigKey.ESTOP_ENABLED, 'u8', 1, 0, 1, False, '',
                                 '1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot)'),
-    ConfigKey.SLEW_US_PER_FRAME: ConfigSpec(ConfigKey.SLEW_US_PER_FRAME, 'u16', 60, 5, 150, False, 'us',
-                                "largest change of a joint's pulse from one 20 ms servo frame to the next (changed only while idle or in fault)"),
+    ConfigKey.SLEW_US_PER_PERIOD: ConfigSpec(ConfigKey.SLEW_US_PER_PERIOD, 'u16', 60, 5, 150, False, 'us',
+                                "largest change of a joint's pulse from one 20 ms servo period to the next (changed only while idle or in fault)"),
 }
+
+# Former names of renamed keys (seagr.toml "was"): a backup or --set that uses one still means the key.
+CONFIG_FORMER_NAMES: dict[str, ConfigKey] = {'slew_us_per_frame': ConfigKey.SLEW_US_PER_PERIOD}
 
 
 @dataclass(frozen=True)

@@ -48,8 +48,8 @@ commands = st.one_of(
     st.builds(P.Heartbeat, st.integers(0, 2**32 - 1)),
     st.just(P.HelloReq()), st.just(P.StatusReq()), st.just(P.Stop()), st.just(P.Stop()), st.just(P.Resume()),
     st.just(P.ConfigDefaults()), st.just(P.ConfigSave()),
-    st.builds(P.ConfigGet, st.integers(0, P.ConfigKey.SLEW_US_PER_FRAME + 1), st.integers(0, 7)),
-    st.builds(P.ConfigSet, st.integers(0, P.ConfigKey.SLEW_US_PER_FRAME + 1), st.integers(0, 7), config_values),
+    st.builds(P.ConfigGet, st.integers(0, P.ConfigKey.SLEW_US_PER_PERIOD + 1), st.integers(0, 7)),
+    st.builds(P.ConfigSet, st.integers(0, P.ConfigKey.SLEW_US_PER_PERIOD + 1), st.integers(0, 7), config_values),
 )
 distances = st.one_of(st.sampled_from([0, 150, 300, 450, 520, 700, 1500, 1500, 2450, 2600, 2700, 3500, 5000]),
                       st.integers(0, 4500))
@@ -84,7 +84,7 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.loop_changes: list[tuple[int, bool]] = [(0, False)]  # (sim us, open): the e-stop loop as this test set it
         self.estop = False      # the firmware's e-stop latch, followed from its events
         self.estop_since_us = 0
-        self.slew_history: list[tuple[int, int]] = [(0, self.cfg[(K.SLEW_US_PER_FRAME, 0)])]
+        self.slew_history: list[tuple[int, int]] = [(0, self.cfg[(K.SLEW_US_PER_PERIOD, 0)])]
         self.last_pulse: dict[int, int] = {}
         self.below_since_us: int | None = None
         self.fault = FAULT_NONE
@@ -223,7 +223,7 @@ class FirmwareMachine(RuleBasedStateMachine):
 
     @rule(slew=st.sampled_from([5, 20, 60, 150, 2000]))
     def set_slew(self, slew):
-        self.deliver(encode_message(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, slew), slew & 0xFF))
+        self.deliver(encode_message(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, slew), slew & 0xFF))
 
     @rule(kind=st.sampled_from([0, 0, 0, 1, 2]))
     def sonar_fault(self, kind):
@@ -263,7 +263,7 @@ class FirmwareMachine(RuleBasedStateMachine):
             self.active = 0  # with no valid slot the next save goes to slot 1
         self.cfg = default_config() if expect_defaults else dict(self.slots[self.active][0])
         self.cal_history.append((self.boot_us, limits(self.cfg)))
-        self.slew_history.append((self.boot_us, self.cfg[(K.SLEW_US_PER_FRAME, 0)]))
+        self.slew_history.append((self.boot_us, self.cfg[(K.SLEW_US_PER_PERIOD, 0)]))
         start = len(self.sim.frames)
         self.settle(5)
         boot = [r.msg for r in self.sim.frames[start:]]
@@ -340,7 +340,7 @@ class FirmwareMachine(RuleBasedStateMachine):
                 if reason == 0 and m.acked_msg == P.ConfigDefaults.ID:
                     self.cfg = default_config()
                     self.cal_history.append((r.t_us, limits(self.cfg)))
-                    self.slew_history.append((r.t_us, self.cfg[(K.SLEW_US_PER_FRAME, 0)]))
+                    self.slew_history.append((r.t_us, self.cfg[(K.SLEW_US_PER_PERIOD, 0)]))
                     self.causes.append(r.t_us)
             elif isinstance(m, P.Hello):
                 # invariant 6: a report comes right after the ACK of the command that asked for it
@@ -357,7 +357,7 @@ class FirmwareMachine(RuleBasedStateMachine):
                 else:
                     self.cfg[(m.key, m.index)] = m.value
                     self.cal_history.append((r.t_us, limits(self.cfg)))
-                    if m.key == K.SLEW_US_PER_FRAME:
+                    if m.key == K.SLEW_US_PER_PERIOD:
                         self.slew_history.append((r.t_us, m.value))
                     if m.key in MOTION_KEYS:
                         self.causes.append(r.t_us)

@@ -7,13 +7,13 @@
 #include <string.h>    /* memmove */
 #include <time.h>      /* clock_gettime */
 #include <unistd.h>    /* read, write */
+#include "seagr_protocol.h"  /* SEAGR_SERVO_PERIOD_US */
 #include "sim_api.h"
 #include "sim_contract.h"
 
 #define NAME "seagr-fwsim"
 #define TICK_US 100u
 #define FAST_CHUNK_US 20000u
-#define FRAME_US 20000u
 #define STEP_US 200u          /* the target is traced this often, as seagr-simavr's pump does */
 
 /* One servo channel's pulses for `stats`: the width in effect since since_us, and what was seen. */
@@ -64,23 +64,23 @@ static void trace_target(void)
     sim_trace_target(now_ms(), sim_distance_mm(), sim_now_us() < walk_end_us);
 }
 
-/* Frames with a pulse on a channel from since_us up to (not including) t_us. */
-static uint32_t frames_until(const struct servo_stats *s, uint64_t t_us)
+/* Servo periods with a pulse on a channel from since_us up to (not including) t_us. */
+static uint32_t periods_until(const struct servo_stats *s, uint64_t t_us)
 {
     if (s->us == 0u || t_us <= s->since_us) {
         return 0u;
     }
-    return (uint32_t)((t_us - s->since_us + FRAME_US - 1u) / FRAME_US);
+    return (uint32_t)((t_us - s->since_us + SEAGR_SERVO_PERIOD_US - 1u) / SEAGR_SERVO_PERIOD_US);
 }
 
-/* A pulse width change from the HAL's log: count the frames of the old width, trace the new one. */
+/* A pulse width change from the HAL's log: count the periods of the old width, trace the new one. */
 static void servo_changed(const sim_servo_event_t *ev)
 {
     if (ev->channel >= SIM_SERVOS) {
         return;
     }
     struct servo_stats *s = &servo[ev->channel];
-    s->pulses += frames_until(s, ev->t_us);
+    s->pulses += periods_until(s, ev->t_us);
     s->since_us = ev->t_us;
     s->us = ev->pulse_us;
     if (ev->pulse_us != 0u) {
@@ -116,7 +116,7 @@ static void fill_stats(sim_stats_t *st)
     st->uart_rx_bytes = uart_rx_bytes;
     st->uart_tx_bytes = uart_tx_bytes;
     for (int ch = 0; ch < SIM_SERVOS; ch++) {
-        st->servo_pulses[ch] = servo[ch].pulses + frames_until(&servo[ch], sim_now_us() + 1u);
+        st->servo_pulses[ch] = servo[ch].pulses + periods_until(&servo[ch], sim_now_us() + 1u);
         st->servo_min_us[ch] = servo[ch].min_us;
         st->servo_max_us[ch] = servo[ch].max_us;
     }

@@ -37,7 +37,7 @@ typedef struct sim_stats {
     double sim_ms;                       /* simulated time since the board's latest start */
     uint64_t sonar_pings, sonar_echoes;  /* trigger pulses accepted, echoes returned */
     uint64_t uart_rx_bytes, uart_tx_bytes;
-    uint32_t servo_pulses[SIM_SERVOS];   /* pulses (20 ms frames with a pulse) per channel */
+    uint32_t servo_pulses[SIM_SERVOS];   /* pulses (20 ms servo periods with a pulse) per channel */
     int servo_min_us[SIM_SERVOS], servo_max_us[SIM_SERVOS];  /* shortest and longest pulse, 0 = none */
 } sim_stats_t;
 

@@ -1,4 +1,4 @@
-/* sim_hal.c: the simulated board: seagr_hal.h on a virtual clock (HC-SR04, 20 ms servo frames, UART at 115200, EEPROM timing). */
+/* sim_hal.c: the simulated board: seagr_hal.h on a virtual clock (HC-SR04, 20 ms servo periods, UART at 115200, EEPROM timing). */
 #include <string.h>      /* memset, memcpy */
 #include "seagr_core.h"  /* seagr_core_init, seagr_core_tick, seagr_core_gate_hook */
 #include "seagr_hal.h"   /* the interface implemented here */
@@ -9,7 +9,7 @@
 #define LOG_CAP 65536u                 /* servo changes and transitions kept until read */
 #define WIRE_CAP (1u << 20)            /* bytes on the wire kept until read */
 #define HOST_CAP (1u << 16)            /* host bytes not yet delivered */
-#define FRAME_US SEAGR_SERVO_FRAME_US
+#define SERVO_PERIOD_US SEAGR_SERVO_PERIOD_US
 #define MIN_TRIGGER_GAP_US 30000u
 
 /* A byte ring of fixed capacity. */
@@ -37,7 +37,7 @@ static struct sim {
     uint64_t last_trigger_us, min_gap_us;
     /* servos */
     uint16_t pending_us[SEAGR_SERVO_COUNT], output_us[SEAGR_SERVO_COUNT];
-    uint64_t next_frame_us;
+    uint64_t next_period_us;
     uint64_t servo_writes;
     size_t servo_head, servo_len, gate_head, gate_len;
     /* uart */
@@ -108,7 +108,7 @@ static void boot(void)
     memset(S.pending_us, 0, sizeof S.pending_us);
     S.echo_pending = 0;
     S.echo_bits = 0;
-    S.next_frame_us = S.now_us;
+    S.next_period_us = S.now_us;
     seagr_core_extra_capabilities = SEAGR_CAPABILITY_SIMULATOR;
     seagr_core_gate_hook = on_gate;
     seagr_core_init(core_clock(S.now_us));
@@ -180,7 +180,7 @@ void sim_set_estop_closed(int closed)
     estop_closed = closed ? 1 : 0;
 }
 
-/* Deliver due edges, servo frames, UART bytes; then one core tick. */
+/* Deliver due edges, servo periods, UART bytes; then one core tick. */
 static void step(void)
 {
     S.now_us += S.tick_us;
@@ -194,7 +194,7 @@ static void step(void)
         S.fall_stamp = core_clock(S.fall_at_us);
         S.echo_pending = 0;
     }
-    while (S.now_us >= S.next_frame_us) {
+    while (S.now_us >= S.next_period_us) {
         for (uint32_t ch = 0; ch < SEAGR_SERVO_COUNT; ch++) {
             if (S.output_us[ch] != S.pending_us[ch]) {
                 S.output_us[ch] = S.pending_us[ch];
@@ -202,12 +202,12 @@ static void step(void)
                     S.problems[5]++;
                 } else {
                     servo_log[(S.servo_head + S.servo_len) % LOG_CAP] =
-                        (sim_servo_event_t){S.next_frame_us, ch, S.output_us[ch]};
+                        (sim_servo_event_t){S.next_period_us, ch, S.output_us[ch]};
                     S.servo_len++;
                 }
             }
         }
-        S.next_frame_us += FRAME_US;
+        S.next_period_us += SERVO_PERIOD_US;
     }
     uint64_t now_ns = S.now_us * 1000u;
     while (S.tx_next_ns <= now_ns) {
@@ -360,7 +360,7 @@ uint64_t sim_servo_writes(void)
 
 /* ---- seagr_hal.h ---- */
 
-/* HAL: set a servo pulse from the next 20 ms frame; out-of-range writes are counted, then clamped. */
+/* HAL: set a servo pulse from the next 20 ms servo period; out-of-range writes are counted, then clamped. */
 void hal_servo_write_us(uint8_t channel, uint16_t pulse_us)
 {
     S.servo_writes++;

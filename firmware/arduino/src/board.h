@@ -26,7 +26,7 @@ extern "C" {
 /* Timer1 runs free at F_CPU / 8: two ticks per microsecond. */
 #define BOARD_T1_TICKS_PER_US 2u
 
-/* Configure the servo pins and start the Timer1 compare-A servo frame (all channels off). */
+/* Configure the servo pins and start the Timer1 compare-A servo period (all channels off). */
 void board_servo_init(void);
 
 /* Configure TRIG and ECHO and enable INT0 on any echo edge. */

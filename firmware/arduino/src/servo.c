@@ -1,14 +1,14 @@
-/* servo.c: up to 6 hobby servos from the Timer1 compare-A interrupt, one pulse after another in a 20 ms frame. */
+/* servo.c: up to 6 hobby servos from the Timer1 compare-A interrupt, one pulse after another in each 20 ms servo period. */
 #include <avr/interrupt.h>  /* ISR, cli, SREG */
 #include <util/atomic.h>    /* ATOMIC_BLOCK */
 
 #include "board.h"
 #include "seagr_hal.h"      /* hal_servo_write_us, SEAGR_SERVO_COUNT */
 
-#define SERVO_FRAME_US SEAGR_SERVO_FRAME_US
+#define SERVO_PERIOD_US SEAGR_SERVO_PERIOD_US
 #define SERVO_MIN_US SEAGR_PULSE_MIN_US
 #define SERVO_MAX_US SEAGR_PULSE_MAX_US
-#define SERVO_SLOT_GAP 0xFFu  /* the rest of the frame after the last pulse */
+#define SERVO_SLOT_GAP 0xFFu  /* the rest of the period after the last pulse */
 
 #define SERVO_MASK_B SEAGR_SERVO_PORTB_MASK
 #define SERVO_MASK_D SEAGR_SERVO_PORTD_MASK
@@ -23,9 +23,9 @@ static volatile uint16_t servo_pulse_us[SEAGR_SERVO_COUNT];
 static uint8_t servo_next_slot = SERVO_SLOT_GAP;
 static uint8_t servo_next_b;
 static uint8_t servo_next_d;
-static uint16_t servo_next_ticks = (uint16_t)(SERVO_FRAME_US * BOARD_T1_TICKS_PER_US);
-/* Timer1 ticks taken by the pulses of this frame so far, the one scheduled next included. */
-static uint16_t servo_frame_used_ticks;
+static uint16_t servo_next_ticks = (uint16_t)(SERVO_PERIOD_US * BOARD_T1_TICKS_PER_US);
+/* Timer1 ticks taken by the pulses of this period so far, the one scheduled next included. */
+static uint16_t servo_period_used_ticks;
 
 /* Servo pins as low outputs; Timer1 free running at 2 MHz with the compare-A interrupt on. */
 void board_servo_init(void)
@@ -61,7 +61,7 @@ void hal_servo_write_us(uint8_t channel, uint16_t pulse_us)
 
 /* Start the slot prepared by the previous match: one write per port ends the last pulse and raises
  * the next one at a fixed point after the match, so every width is exact. Then prepare the slot
- * after it. Each compare time is the previous one plus a width: the frame never drifts. */
+ * after it. Each compare time is the previous one plus a width: the period never drifts. */
 ISR(TIMER1_COMPA_vect)
 {
     PORTB = (uint8_t)((PORTB & (uint8_t)~SERVO_MASK_B) | servo_next_b);
@@ -70,7 +70,7 @@ ISR(TIMER1_COMPA_vect)
 
     uint8_t slot = (servo_next_slot == SERVO_SLOT_GAP) ? 0u : (uint8_t)(servo_next_slot + 1u);
     if (slot == 0u) {
-        servo_frame_used_ticks = 0;
+        servo_period_used_ticks = 0;
     }
     while (slot < SEAGR_SERVO_COUNT && servo_pulse_us[slot] == 0u) {
         slot++;
@@ -79,9 +79,9 @@ ISR(TIMER1_COMPA_vect)
         servo_next_ticks = (uint16_t)(servo_pulse_us[slot] * BOARD_T1_TICKS_PER_US);
         servo_next_b = servo_bit_b[slot];
         servo_next_d = servo_bit_d[slot];
-        servo_frame_used_ticks = (uint16_t)(servo_frame_used_ticks + servo_next_ticks);
+        servo_period_used_ticks = (uint16_t)(servo_period_used_ticks + servo_next_ticks);
     } else {
-        servo_next_ticks = (uint16_t)((uint16_t)(SERVO_FRAME_US * BOARD_T1_TICKS_PER_US) - servo_frame_used_ticks);
+        servo_next_ticks = (uint16_t)((uint16_t)(SERVO_PERIOD_US * BOARD_T1_TICKS_PER_US) - servo_period_used_ticks);
         servo_next_b = 0;
         servo_next_d = 0;
         slot = SERVO_SLOT_GAP;

@@ -26,7 +26,7 @@ def parse_name(lhs: str, P, text: str) -> tuple[int, int]:
     """KEY[:SERVO] as (key, index); ValueError naming what is wrong."""
     key_name, _, servo_name = lhs.strip().partition(":")
     try:
-        key = P.ConfigKey[key_name.strip().upper()]
+        key = P.CONFIG_FORMER_NAMES.get(key_name.strip().lower()) or P.ConfigKey[key_name.strip().upper()]
     except KeyError:
         raise ValueError(f"{text!r}: unknown key {key_name!r} (one of {', '.join(k.name.lower() for k in P.ConfigKey)})") from None
     per_servo = P.CONFIG_SPECS[key].per_servo

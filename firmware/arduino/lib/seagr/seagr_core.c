@@ -441,7 +441,7 @@ static void on_config_set(const seagr_frame_t *f)
     bool moves = seagr_config_is_servo_key(c->key) || c->key == SEAGR_CONFIG_KEY_BASE_FITTED;
     seagr_config_t next = core.cfg;
     uint8_t reason = seagr_config_set(&next, c->key, c->index, c->value);
-    if (reason == 0u && (moves || c->key == SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME)) {
+    if (reason == 0u && (moves || c->key == SEAGR_CONFIG_KEY_SLEW_US_PER_PERIOD)) {
         reason = motion_config_refusal();  /* the slew limit never loosens under a running motion, STOP or the e-stop */
     }
     if (reason == 0u && c->key == SEAGR_CONFIG_KEY_ESTOP_ENABLED && c->value == 0 && core.cfg.estop_enabled) {
@@ -726,8 +726,8 @@ void seagr_core_tick(uint32_t now_us)
         core.uptime_ms++;
     }
     seagr_link_flush(&core.link);
-    /* At most one command per tick, and no servo frame in a tick that dispatched one or started a motion:
-     * each tick stays well under 1 ms on the AVR (the frame or the next command waits one short tick). */
+    /* At most one command per tick, and no pose written in a tick that dispatched one or started a motion:
+     * each tick stays well under 1 ms on the AVR (the pose or the next command waits one short tick). */
     uint8_t budget = SEAGR_LINK_RX_BYTES_PER_TICK;
     bool busy = false;
     if (core.rest_pending) {

@@ -113,20 +113,20 @@ static void write_base(seagr_motion_t *m, const seagr_config_t *cfg)
     write(m, SEAGR_SERVO_BASE, seagr_motion_pulse_us(cal, offset_dd));
 }
 
-/* Write every joint's pulse for the commanded pose, each moved at most slew_us_per_frame from the
+/* Write every joint's pulse for the commanded pose, each moved at most slew_us_per_period from the
  * pulse it has (a channel that was off gets its pulse at once); held joints keep theirs. Each call is
- * a frame: it counts as writing every joint, changed or not. */
+ * one pose write: it counts as writing every joint, changed or not. */
 static void write_pose(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us)
 {
-    uint16_t slew = cfg->slew_us_per_frame;
-    /* A frame sooner than a period after the last one (a motion started between frames) may fall into
-     * the HAL's frame period of the last one, which then never reaches the servo: it stays within slew
-     * of both the last two pulses (a joint where they are more than the slew apart, as after the slew was
-     * lowered, keeps its pulse). A third frame within a period writes nothing. */
-    bool early = seagr_elapsed(now_us, m->last_frame_us) < SEAGR_FRAME_US;
-    bool crowded = early && seagr_elapsed(now_us, m->prev_frame_us) < SEAGR_FRAME_US;
-    m->prev_frame_us = m->last_frame_us;
-    m->last_frame_us = now_us;
+    uint16_t slew = cfg->slew_us_per_period;
+    /* A pose written sooner than a servo period after the last one (a motion started between two) may fall
+     * into the same HAL servo period as the last one, which then never reaches the servo: it stays within
+     * slew of both the last two pulses (a joint where they are more than the slew apart, as after the slew
+     * was lowered, keeps its pulse). A third pose within a period writes nothing. */
+    bool early = seagr_elapsed(now_us, m->last_pose_us) < SEAGR_SERVO_PERIOD_US;
+    bool crowded = early && seagr_elapsed(now_us, m->prev_pose_us) < SEAGR_SERVO_PERIOD_US;
+    m->prev_pose_us = m->last_pose_us;
+    m->last_pose_us = now_us;
     for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {
         uint16_t have = m->pulse_us[j];
         uint16_t prev = m->prev_us[j];
@@ -158,9 +158,9 @@ void seagr_motion_init(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t no
 {
     *m = (seagr_motion_t){0};
     m->gesture = SEAGR_GESTURE_NONE;
-    m->next_frame_us = now_us;
-    m->last_frame_us = now_us - SEAGR_FRAME_US;
-    m->prev_frame_us = now_us - 2u * SEAGR_FRAME_US;
+    m->next_pose_us = now_us;
+    m->last_pose_us = now_us - SEAGR_SERVO_PERIOD_US;
+    m->prev_pose_us = now_us - 2u * SEAGR_SERVO_PERIOD_US;
     write_pose(m, cfg, now_us);
 }
 
@@ -211,10 +211,10 @@ void seagr_motion_start(seagr_motion_t *m, uint8_t gesture, uint8_t amplitude_de
     /* 0.1 degree per table degree, Q12: 10 x G_base / reference x alpha; the one division per gesture */
     m->gain_q12 = seagr_mul_q15((uint32_t)m->amplitude_deg * 40960u / def.ref_deg, alpha_q15);
     enter(m, &def, 0, now_us);
-    /* the next seagr_motion_tick writes the first frame (and reports a 0 ms gesture done), unless the last
-     * frame already followed another within a period: then the first one waits for the next period */
-    if (seagr_elapsed(now_us, m->prev_frame_us) >= SEAGR_FRAME_US) {
-        m->next_frame_us = now_us;
+    /* the next seagr_motion_tick writes the first pose (and reports a 0 ms gesture done), unless the last
+     * pose already followed another within a servo period: then the first one waits for the next period */
+    if (seagr_elapsed(now_us, m->prev_pose_us) >= SEAGR_SERVO_PERIOD_US) {
+        m->next_pose_us = now_us;
     }
 }
 
@@ -282,25 +282,25 @@ static uint32_t progress_q15(uint32_t elapsed_us, uint32_t span_us)
     return (elapsed_us << 15) / span_us;
 }
 
-/* Advance one frame when due; returns the gesture that finished this tick, or SEAGR_GESTURE_NONE. */
+/* Write the next servo period's pose when due; returns the gesture that finished this tick, or SEAGR_GESTURE_NONE. */
 uint8_t seagr_motion_tick(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us)
 {
     if (m->base_driving && seagr_reached(now_us, m->base_until_us)) {
         seagr_motion_base_stop(m, cfg);
     }
-    if (!seagr_reached(now_us, m->next_frame_us)) {
+    if (!seagr_reached(now_us, m->next_pose_us)) {
         return SEAGR_GESTURE_NONE;
     }
-    /* the next frame a whole period after this one (only a start comes sooner, see write_pose), so the
-     * slew limit holds from one output frame of the HAL to the next */
-    m->next_frame_us = now_us + SEAGR_FRAME_US;
+    /* the next pose a whole servo period after this one (only a start comes sooner, see write_pose), so the
+     * slew limit holds from one servo period of the HAL to the next */
+    m->next_pose_us = now_us + SEAGR_SERVO_PERIOD_US;
     if (m->gesture == SEAGR_GESTURE_NONE) {
         write_pose(m, cfg, now_us);
         return SEAGR_GESTURE_NONE;
     }
     gesture_def_t def;
     load(m->gesture, &def);
-    uint32_t at_us = now_us + SEAGR_FRAME_US; /* a write takes effect by the next frame: aim at that instant */
+    uint32_t at_us = now_us + SEAGR_SERVO_PERIOD_US; /* a write takes effect by the next servo period: aim at that instant */
     uint8_t finished = SEAGR_GESTURE_NONE;
     while (seagr_elapsed(at_us, m->segment_start_us) >= m->segment_us) {
         for (uint8_t j = 0; j < SEAGR_JOINTS; j++) {

@@ -1,4 +1,4 @@
-/* seagr_gesture.h: keyframe gesture engine: alpha-scaled excursions, beta-scaled durations, smooth motion at the 20 ms frame, calibrated outputs. */
+/* seagr_gesture.h: keyframe gesture engine: alpha-scaled excursions, beta-scaled durations, smooth motion at the 20 ms servo period, calibrated outputs. */
 #ifndef SEAGR_GESTURE_H
 #define SEAGR_GESTURE_H
 
@@ -10,7 +10,6 @@
 extern "C" {
 #endif
 
-#define SEAGR_FRAME_US SEAGR_SERVO_FRAME_US  /* servo frame period */
 #define SEAGR_JOINTS 5u              /* head, torso, left shoulder, right shoulder, right elbow */
 #define SEAGR_BASE_BACK_US 200u      /* base drive speed while stepping back (offset from its neutral) */
 #define SEAGR_BASE_BACK_MS 800u      /* how long the base drives back per step-back */
@@ -27,9 +26,9 @@ typedef struct seagr_motion {
     uint32_t gain_q12;          /* 0.1 degree per table degree (Q12): 10 x G_base / reference x alpha */
     uint32_t segment_start_us;
     uint32_t segment_us;
-    uint32_t next_frame_us;
-    uint32_t last_frame_us;     /* when the last frame was written */
-    uint32_t prev_frame_us;     /* when the frame before it was written */
+    uint32_t next_pose_us;      /* when the next servo period's pose is due */
+    uint32_t last_pose_us;      /* when the last pose was written */
+    uint32_t prev_pose_us;      /* when the pose before it was written */
     uint32_t base_until_us;     /* base drives back until then */
     uint8_t base_driving;
     uint8_t held;               /* e-stop: every joint keeps its pulse until the next start */
@@ -37,25 +36,25 @@ typedef struct seagr_motion {
     int16_t to_dd[SEAGR_JOINTS];    /* pose at segment end */
     int16_t pose_dd[SEAGR_JOINTS];  /* pose last commanded */
     uint16_t pulse_us[SEAGR_SERVO_COUNT];  /* pulses last written */
-    uint16_t prev_us[SEAGR_JOINTS];        /* each joint's pulse before the last frame (0: it was off) */
+    uint16_t prev_us[SEAGR_JOINTS];        /* each joint's pulse before the last pose write (0: it was off) */
 } seagr_motion_t;
 
 /* Reset at the neutral pose and write the rest pulses. */
 void seagr_motion_init(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us);
 
 /* Start a gesture from the pose it is in now; amplitude_deg/duration_ms 0 = the gesture's own defaults.
- * Its first frame is written by the next seagr_motion_tick. */
+ * Its first pose is written by the next seagr_motion_tick. */
 void seagr_motion_start(seagr_motion_t *m, uint8_t gesture, uint8_t amplitude_deg,
                         uint16_t duration_ms, uint16_t alpha_q15, uint16_t beta_q15, uint32_t now_us);
 
 /* Stop where it is (the caller starts what comes next); returns the gesture that was running or NONE. */
 uint8_t seagr_motion_abort(seagr_motion_t *m);
 
-/* Advance one frame when due; returns the gesture that finished this tick, or SEAGR_GESTURE_NONE.
- * A step-back never finishes: it holds the retreat pose until the next start. Frames are SEAGR_FRAME_US
- * apart (a start's first frame may come sooner, at most once a period), and no joint's pulse moves more
- * than cfg->slew_us_per_frame from one HAL output frame to the next (the first pulse of a channel that
- * was off excepted), whatever the pose asks for and however the slew changes. */
+/* Write the next servo period's pose when due; returns the gesture that finished this tick, or
+ * SEAGR_GESTURE_NONE. A step-back never finishes: it holds the retreat pose until the next start. Poses
+ * are SEAGR_SERVO_PERIOD_US apart (a start's first pose may come sooner, at most once a period), and no
+ * joint's pulse moves more than cfg->slew_us_per_period from one HAL servo period to the next (the first
+ * pulse of a channel that was off excepted), whatever the pose asks for and however the slew changes. */
 uint8_t seagr_motion_tick(seagr_motion_t *m, const seagr_config_t *cfg, uint32_t now_us);
 
 /* After a calibration change: re-express the pose from the pulses now held, so the next motion starts there. */

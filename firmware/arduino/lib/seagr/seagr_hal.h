@@ -13,7 +13,7 @@ extern "C" {
 /* Servo channels: SEAGR_SERVO_COUNT, in the order of enum seagr_servo, on the pins SEAGR_PIN_SERVO_*
  * (protocol/seagr.toml [pins]). */
 
-/* Set a servo's pulse width in microseconds from the next 20 ms frame on; 0 stops its pulses.
+/* Set a servo's pulse width in microseconds from the next 20 ms servo period on; 0 stops its pulses.
  * The HAL clamps to 500..2500 us again as a last line of defence. */
 void hal_servo_write_us(uint8_t channel, uint16_t pulse_us);
 

@@ -13,7 +13,7 @@
 #define SEAGR_MUST_CHECK
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x3FA71112UL
+#define SEAGR_SCHEMA_HASH 0xDC222BCFUL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -33,7 +33,7 @@
 #define SEAGR_HELLO_WAIT_MS 3000u
 #define SEAGR_PULSE_MIN_US 500u
 #define SEAGR_PULSE_MAX_US 2500u
-#define SEAGR_SERVO_FRAME_US 20000u
+#define SEAGR_SERVO_PERIOD_US 20000u
 #define SEAGR_ZONE_REACH_MM 4300u
 #define SEAGR_ESTOP_DEBOUNCE_MS 10u
 #define SEAGR_ESTOP_RELEASE_MS 1000u
@@ -211,18 +211,18 @@ enum seagr_config_key {
     SEAGR_CONFIG_KEY_SERVO_DIRECTION = 11, /* 1 or -1: sign of a positive excursion (default 1, -1..1) */
     SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG = 12, /* pulse change for 10 degrees of excursion (default 111 us, 10..250) */
     SEAGR_CONFIG_KEY_ESTOP_ENABLED = 13, /* 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1) */
-    SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME = 14, /* largest change of a joint's pulse from one 20 ms servo frame to the next (changed only while idle or in fault) (default 60 us, 5..150) */
+    SEAGR_CONFIG_KEY_SLEW_US_PER_PERIOD = 14, /* largest change of a joint's pulse from one 20 ms servo period to the next (changed only while idle or in fault) (default 60 us, 5..150) */
 };
 #define SEAGR_CONFIG_KEY_MAX 14u
 
 /* Configuration (protocol/seagr.toml [[config]]): 14 keys, 64 bytes in an EEPROM image. */
-#define SEAGR_CONFIG_LAYOUT 0x0024u /* changes whenever the keys change */
+#define SEAGR_CONFIG_LAYOUT 0x546Fu /* changes whenever the keys change */
 #define SEAGR_CONFIG_KEYS 14u
 #define SEAGR_CONFIG_DATA_BYTES 64u
 /* (layout id, data bytes) of the images this firmware decodes over its defaults: the key sets of
  * the first n keys whose data is a prefix of this image's (older firmwares; the last is this one). */
-#define SEAGR_CONFIG_READABLE_LAYOUTS 10u
-#define SEAGR_CONFIG_READABLE_INIT { {0xEE2Cu, 2u}, {0x6E1Cu, 4u}, {0xD557u, 6u}, {0xFD77u, 8u}, {0x426Fu, 10u}, {0x5EA7u, 12u}, {0x32CDu, 13u}, {0x5C9Au, 61u}, {0x1CE3u, 62u}, {0x0024u, 64u} }
+#define SEAGR_CONFIG_READABLE_LAYOUTS 11u
+#define SEAGR_CONFIG_READABLE_INIT { {0xEE2Cu, 2u}, {0x6E1Cu, 4u}, {0xD557u, 6u}, {0xFD77u, 8u}, {0x426Fu, 10u}, {0x5EA7u, 12u}, {0x32CDu, 13u}, {0x5C9Au, 61u}, {0x1CE3u, 62u}, {0x0024u, 64u}, {0x546Fu, 64u} }
 #define SEAGR_CONFIG_D_MIN_MM_DEFAULT 500
 #define SEAGR_CONFIG_D_MIN_MM_MIN 100
 #define SEAGR_CONFIG_D_MIN_MM_MAX 3000
@@ -262,9 +262,9 @@ enum seagr_config_key {
 #define SEAGR_CONFIG_ESTOP_ENABLED_DEFAULT 1
 #define SEAGR_CONFIG_ESTOP_ENABLED_MIN 0
 #define SEAGR_CONFIG_ESTOP_ENABLED_MAX 1
-#define SEAGR_CONFIG_SLEW_US_PER_FRAME_DEFAULT 60
-#define SEAGR_CONFIG_SLEW_US_PER_FRAME_MIN 5
-#define SEAGR_CONFIG_SLEW_US_PER_FRAME_MAX 150
+#define SEAGR_CONFIG_SLEW_US_PER_PERIOD_DEFAULT 60
+#define SEAGR_CONFIG_SLEW_US_PER_PERIOD_MIN 5
+#define SEAGR_CONFIG_SLEW_US_PER_PERIOD_MAX 150
 
 /* One servo's calibration (the per_servo keys without their servo_ prefix). */
 typedef struct seagr_servo_cal {
@@ -285,7 +285,7 @@ typedef struct seagr_config {
     uint16_t host_timeout_ms; /* wait for GREET after zone entered, then the fallback greeting */
     uint8_t base_fitted; /* 1 when a continuous-rotation base servo is fitted on D11 */
     uint8_t estop_enabled; /* 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) */
-    uint16_t slew_us_per_frame; /* largest change of a joint's pulse from one 20 ms servo frame to the next (changed only while idle or in fault) */
+    uint16_t slew_us_per_period; /* largest change of a joint's pulse from one 20 ms servo period to the next (changed only while idle or in fault) */
     seagr_servo_cal_t servo[SEAGR_SERVO_COUNT];
 } seagr_config_t;
 
@@ -320,7 +320,7 @@ typedef struct seagr_config_field {
     {SEAGR_CONFIG_KEY_SERVO_DIRECTION, SEAGR_CFG_I8, 1u, (uint8_t)offsetof(seagr_servo_cal_t, direction), -1, 1}, \
     {SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG, SEAGR_CFG_U8, 1u, (uint8_t)offsetof(seagr_servo_cal_t, us_per_10deg), 10, 250}, \
     {SEAGR_CONFIG_KEY_ESTOP_ENABLED, SEAGR_CFG_U8, 0u, (uint8_t)offsetof(seagr_config_t, estop_enabled), 0, 1}, \
-    {SEAGR_CONFIG_KEY_SLEW_US_PER_FRAME, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, slew_us_per_frame), 5, 150}, \
+    {SEAGR_CONFIG_KEY_SLEW_US_PER_PERIOD, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, slew_us_per_period), 5, 150}, \
 }
 
 /* HELLO (0x01, from firmware): Sent at boot and in answer to HELLO_REQ. Its layout never changes between versions. */
