@@ -1,7 +1,13 @@
-"""What protocol/seagr.toml generates for both sides: the renamed slew key's old EEPROM images and backups still load."""
+"""What protocol/seagr.toml generates for both sides: a gesture without its GESTURES row fails the build; GREET's
+per-gesture flag decides the host and the board alike; the renamed slew key's old EEPROM images and backups still load."""
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 from fwsim import Sim
@@ -10,7 +16,121 @@ from seagr import _protocol as P
 from seagr.board.config import load_backup, name_of, parse_assignment
 from seagr.board.frame import crc16
 
+ROOT = Path(__file__).resolve().parent.parent
 K = P.ConfigKey
+
+
+# --- the gesture enum and its two consumers --------------------------------------------------------
+
+WAVE_ROW = '  ["wave", 10, "one arm raised and waved (a gesture added by a test)", {greet = %s}],\n'
+NOD_ROW = "    {15u, 3u, 0u, 500u, {{102u, EASE_SMOOTH, {15, 0, 0, 0, 0}}, {26u, EASE_SMOOTH, {15, 0, 0, 0, 0}}, {128u, EASE_SMOOTH, {0, 0, 0, 0, 0}}}},\n"
+
+
+def copy_with_wave(tmp_path: Path, greet: bool, row: bool) -> Path:
+    """A copy of the definition, generator, core, simulator and host with gesture 10 "wave" appended to the
+    enum (GREET may name it when greet) and regenerated; with row, GESTURES gets its row (a nod's keyframes)."""
+    repo = tmp_path / "repo"
+    for rel in ("protocol", "tools", "host/seagr", "firmware/arduino/lib/seagr", "firmware/arduino/sim"):
+        shutil.copytree(ROOT / rel, repo / rel, ignore=shutil.ignore_patterns("__pycache__"))
+    toml = repo / "protocol" / "seagr.toml"
+    text = toml.read_text()
+    last = text.index("\n", text.index('["step_back", 9,')) + 1
+    toml.write_text(text[:last] + WAVE_ROW % ("true" if greet else "false") + text[last:])
+    gen = subprocess.run([sys.executable, str(repo / "tools" / "gen_protocol.py")], capture_output=True, text=True)
+    assert gen.returncode == 0, gen.stderr
+    if row:
+        src = repo / "firmware/arduino/lib/seagr/seagr_gesture.c"
+        text = src.read_text()
+        end = text.index("};\nSEAGR_GESTURE_TABLE_CHECK(GESTURES);")
+        src.write_text(text[:end] + NOD_ROW + text[end:])
+    return repo
+
+
+def compile_gestures(repo: Path, compiler: list[str]) -> subprocess.CompletedProcess:
+    core = repo / "firmware/arduino/lib/seagr"
+    return subprocess.run([*compiler, "-Wall", "-Wextra", "-Werror", "-fsyntax-only", f"-I{core}", str(core / "seagr_gesture.c")],
+                          capture_output=True, text=True)
+
+
+COMPILERS = {"gcc": [os.environ.get("CC", "gcc"), "-std=c11"],
+             "avr-gcc": ["avr-gcc", "-mmcu=atmega328p", "-DF_CPU=16000000L", "-Os", "-std=gnu11"]}
+
+
+@pytest.mark.parametrize("compiler", COMPILERS)
+def test_a_gesture_without_its_gestures_row_fails_the_build(tmp_path, compiler):
+    missing = compile_gestures(copy_with_wave(tmp_path / "missing", greet=True, row=False), COMPILERS[compiler])
+    assert missing.returncode != 0
+    assert "GESTURES needs one row per gesture of protocol/seagr.toml" in missing.stderr
+    assert compile_gestures(copy_with_wave(tmp_path / "with_row", greet=True, row=True), COMPILERS[compiler]).returncode == 0
+
+
+# Run in a process of its own with the copy's host package and simulator library: the host's catalogue and
+# registry checks and the board's answer to GREET naming gesture 10, as JSON.
+WAVE_PROBE = r'''
+import json, sys
+from pathlib import Path
+import seagr
+from seagr import _protocol as P
+from seagr.greeting.culture import Catalogue, CatalogueError, parse_gesture
+from seagr.greeting.registry import Registry, RegistryError
+from fwsim import Sim
+
+tmp = Path(sys.argv[1])
+out = {"package": seagr.__file__, "gesture": P.Gesture.WAVE.value}
+try:
+    out["parse"] = parse_gesture("wave") == P.Gesture.WAVE
+except ValueError:
+    out["parse"] = False
+venue = tmp / "venue.toml"
+venue.write_text('[[culture]]\nkey = "neutral"\ngesture = "wave"\n', encoding="utf-8")
+try:
+    out["catalogue"] = Catalogue.default().extend(venue).cultures[0].gesture_override == P.Gesture.WAVE
+except CatalogueError:
+    out["catalogue"] = False
+registry = tmp / "registry.csv"
+registry.write_text("badge_id,name,nationality,preferred_language,greeting_preference,face_analysis_consent\n"
+                    "A1,Ann,Japan,ja,wave,yes\n", encoding="utf-8")
+try:
+    out["registry"] = Registry.load(registry).lookup("A1").greeting_preference == P.Gesture.WAVE
+except RegistryError:
+    out["registry"] = False
+sim = Sim()
+sim.hello()
+sim.engage()
+seq = sim.send(P.Greet(0, P.Gesture.WAVE, P.Q15_ONE, P.Q15_ONE, P.Tone.NORMAL))
+sim.advance_ms(20)
+got = sim.answer_to(seq, P.Greet.ID)
+out["board"] = "ack" if got == [P.Ack(seq, P.Greet.ID)] else [P.NackReason(m.reason).name.lower() for m in got if isinstance(m, P.Nack)]
+out["started"] = [e.detail for e in sim.events(P.EventKind.GESTURE_STARTED)]
+print(json.dumps(out))
+'''
+
+
+@pytest.mark.parametrize("greet", [False, True], ids=["flag off", "flag on"])
+def test_greet_flag_decides_the_host_and_the_board_alike(tmp_path, greet):
+    """Gesture 10 appended with its greet flag: off, the host's catalogue, registry and preference parsing refuse it
+    as the board NACKs it (bad_gesture); on, both accept it and the board plays it."""
+    repo = copy_with_wave(tmp_path, greet=greet, row=True)
+    core, sim_dir, build = repo / "firmware/arduino/lib/seagr", repo / "firmware/arduino/sim", repo / "build"
+    build.mkdir()
+    cc = subprocess.run([os.environ.get("CC", "gcc"), "-std=c11", "-O1", "-Wall", "-Wextra", "-Werror", f"-I{core}", f"-I{sim_dir}",
+                         "-fPIC", "-shared", *map(str, sorted(core.glob("*.c"))), str(sim_dir / "sim_hal.c"),
+                         str(sim_dir / "sim_model.c"), "-o", str(build / "libseagr_sim.so")], capture_output=True, text=True)
+    assert cc.returncode == 0, cc.stderr
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(repo / "host"), str(ROOT / "tests")]), SEAGR_NATIVE_DIR=str(build))
+    probe = subprocess.run([sys.executable, "-c", WAVE_PROBE, str(tmp_path)], capture_output=True, text=True, env=env, timeout=120)
+    assert probe.returncode == 0, probe.stderr
+    out = json.loads(probe.stdout)
+    assert Path(out["package"]).is_relative_to(repo) and out["gesture"] == 10
+    assert (out["parse"], out["catalogue"], out["registry"]) == (greet, greet, greet)
+    assert out["board"] == ("ack" if greet else ["bad_gesture"])
+    assert out["started"] == ([10] if greet else [])
+
+
+def test_greet_gestures_are_the_flagged_rows_and_the_host_derives_from_them():
+    from seagr.greeting.culture import GREET_GESTURES as CATALOGUE_GESTURES
+    assert P.GREET_GESTURES == frozenset(P.Gesture) - {P.Gesture.REST, P.Gesture.STEP_BACK}
+    assert set(CATALOGUE_GESTURES.values()) == P.GREET_GESTURES - {P.Gesture.DEFAULT}
 
 
 # --- slew_us_per_frame, renamed slew_us_per_period ---------------------------------------------------

@@ -45,7 +45,7 @@ def load(schema_path: Path = SCHEMA, cultures_path: Path = CULTURES) -> dict:
     canonical = json.dumps({"schema": schema, "cultures": cultures}, sort_keys=True,
                            ensure_ascii=False, separators=(",", ":")).encode()
     config = schema["config"]
-    enums = list(schema["enum"])
+    enums = [split_row_flags(e) for e in schema["enum"]]
     enums.append({"name": "config_key",
                   "doc": "CONFIG_GET / CONFIG_SET keys (the [[config]] entries). Servo keys take the servo's index; others index 0.",
                   "values": [[c["name"], c["id"], config_doc(c)] for c in config]})
@@ -67,6 +67,26 @@ def load(schema_path: Path = SCHEMA, cultures_path: Path = CULTURES) -> dict:
     }
     validate(model)
     return model
+
+
+def split_row_flags(enum: dict) -> dict:
+    """An enum with its rows as [name, value, doc]; the gesture enum's fourth element ({greet = true/false},
+    whether GREET may name the gesture) becomes its "greet" list of names."""
+    if enum["name"] != "gesture":
+        return enum
+    rows, greet = [], []
+    for row in enum["values"]:
+        if len(row) != 4 or not isinstance(row[3], dict) or set(row[3]) != {"greet"} or not isinstance(row[3]["greet"], bool):
+            raise SchemaError(f"enum gesture: row {row[:1]} needs a fourth element {{greet = true}} or {{greet = false}}")
+        rows.append(row[:3])
+        if row[3]["greet"]:
+            greet.append(row[0])
+    return {**enum, "values": rows, "greet": greet}
+
+
+def contiguous(enum: dict) -> bool:
+    """True when an enum's values are 0, 1, ... n-1 in order (a table can be indexed by them)."""
+    return [v[1] for v in enum["values"]] == list(range(len(enum["values"])))
 
 
 def config_doc(c: dict) -> str:
@@ -142,9 +162,14 @@ def pin_port(pin: int) -> tuple[str, int]:
     return ("D", pin) if pin < 8 else ("B", pin - 8)
 
 
+def enum_model(model: dict, name: str) -> dict:
+    """One enum's definition."""
+    return next(e for e in model["enums"] if e["name"] == name)
+
+
 def enum_values(model: dict, name: str) -> list:
     """The [name, value, doc] rows of one enum."""
-    return next(e for e in model["enums"] if e["name"] == name)["values"]
+    return enum_model(model, name)["values"]
 
 
 def cls_name(name: str) -> str:
@@ -165,6 +190,8 @@ def validate(model: dict) -> None:
         raise SchemaError("max_payload_bytes does not fit max_wire_bytes after COBS and delimiter")
     enums = {}
     for enum in model["enums"]:
+        if any(len(v) != 3 for v in enum["values"]):
+            raise SchemaError(f"enum {enum['name']}: rows are [name, value, doc]")
         values = [v[1] for v in enum["values"]]
         names = [v[0] for v in enum["values"]]
         if len(set(values)) != len(values) or len(set(names)) != len(names):
@@ -220,6 +247,11 @@ def validate(model: dict) -> None:
     every_pin = list(pins["servo"]) + [v for k, v in pins.items() if k != "servo"]
     if len(set(every_pin)) != len(every_pin) or not all(0 <= p <= 13 for p in every_pin):
         raise SchemaError("pins: every pin once, each an Uno digital pin 0..13")
+    gesture = next(e for e in model["enums"] if e["name"] == "gesture")
+    if not contiguous(gesture):
+        raise SchemaError("enum gesture: values must be 0, 1, 2, ... in order (the firmware's GESTURES is indexed by them)")
+    if "default" not in gesture["greet"]:
+        raise SchemaError("enum gesture: default (the culture's own gesture) must have greet = true")
     kinds = enums["event_kind"]
     for kind, enum in model["event_detail"].items():
         if kind not in kinds or enum not in enums:
@@ -231,8 +263,8 @@ def validate(model: dict) -> None:
     if culture_ids != list(range(len(culture_ids))):
         raise SchemaError("culture ids must be 0, 1, 2, ... in order")
     for c in model["cultures"]:
-        if c["gesture"] not in enums["gesture"] or c["gesture"] in ("default", "rest", "step_back"):
-            raise SchemaError(f"culture {c['key']}: gesture {c['gesture']} not allowed")
+        if c["gesture"] not in gesture["greet"] or c["gesture"] == "default":
+            raise SchemaError(f"culture {c['key']}: gesture {c['gesture']} not allowed (a gesture with greet = true, not default)")
         if not (0 <= c["amplitude_deg"] <= 90 and 100 <= c["duration_ms"] <= 10000):
             raise SchemaError(f"culture {c['key']}: amplitude_deg or duration_ms out of range")
 
@@ -254,6 +286,13 @@ def c_header(model: dict) -> str:
         "#define SEAGR_MUST_CHECK __attribute__((warn_unused_result))",
         "#else",
         "#define SEAGR_MUST_CHECK",
+        "#endif",
+        "",
+        "/* A condition the build checks (C11 _Static_assert; static_assert in C++). */",
+        "#if defined(__cplusplus)",
+        "#define SEAGR_STATIC_ASSERT(cond, msg) static_assert(cond, msg)",
+        "#else",
+        "#define SEAGR_STATIC_ASSERT(cond, msg) _Static_assert(cond, msg)",
         "#endif",
         "",
         f"#define SEAGR_SCHEMA_HASH 0x{model['hash']:08X}UL",
@@ -293,6 +332,8 @@ def c_header(model: dict) -> str:
         top = max(v[1] for v in enum["values"])
         out.append(f"#define SEAGR_{enum['name'].upper()}_MAX {top}u")
         out.append("")
+        if enum["name"] == "gesture":
+            out.extend(c_gesture_rules(enum))
     out.extend(c_config(model))
     for msg in model["messages"]:
         up, name = msg["name"].upper(), msg["name"]
@@ -359,6 +400,30 @@ def c_header(model: dict) -> str:
     out.append("")
     out.append("#endif /* SEAGR_PROTOCOL_H */")
     return "\n".join(out) + "\n"
+
+
+def c_gesture_rules(enum: dict) -> list[str]:
+    """Which gestures GREET may name (the rows' greet flag), and the check that GESTURES has a row for each."""
+    out = [f"#define SEAGR_GESTURE_COUNT {len(enum['values'])}u /* ids 0 .. count - 1 */",
+           "",
+           "/* True when GREET may name this gesture (protocol/seagr.toml: the gesture rows' greet flag). */",
+           "static inline bool seagr_gesture_greet_allowed(uint8_t gesture)",
+           "{",
+           "    switch (gesture) {"]
+    out.extend(f"    case SEAGR_GESTURE_{name.upper()}:" for name in enum["greet"])
+    out.extend(["        return true;",
+                "    default:",
+                "        return false;",
+                "    }",
+                "}",
+                "",
+                "/* The gesture table (seagr_gesture.c) must hold one row per gesture id, in id order: a gesture added",
+                " * to protocol/seagr.toml without its row fails the build (as nanopb's generated PB_STATIC_ASSERT). */",
+                "#define SEAGR_GESTURE_TABLE_CHECK(table) \\",
+                "    SEAGR_STATIC_ASSERT(sizeof(table) / sizeof((table)[0]) == SEAGR_GESTURE_COUNT, \\",
+                '                        "GESTURES needs one row per gesture of protocol/seagr.toml")',
+                ""])
+    return out
 
 
 def c_pins(model: dict) -> list[str]:
@@ -540,6 +605,11 @@ def py_module(model: dict) -> str:
         for vname, value, doc in enum["values"]:
             out.append(f"    {vname.upper()} = {value}  # {doc}")
         out.append("")
+    greet = enum_model(model, "gesture")["greet"]
+    out.append("")
+    out.append("# The gestures GREET may name (protocol/seagr.toml: the gesture rows' greet flag); the board NACKs")
+    out.append("# any other with bad_gesture.")
+    out.append("GREET_GESTURES: frozenset[Gesture] = frozenset({" + ", ".join(f"Gesture.{g.upper()}" for g in greet) + "})")
     out.extend(py_tables(model))
     out.append("")
     out.append("")
@@ -690,6 +760,9 @@ def md_section(model: dict) -> str:
     for enum in model["enums"]:
         out.append(f"`{enum['name']}`: {enum['doc']} " +
                    ", ".join(f"{v[1]} `{v[0]}`" for v in enum["values"]) + ".")
+        if "greet" in enum:
+            out.append(f"GREET may name: {', '.join(f'`{g}`' for g in enum['greet'])} (the rows' `greet` flag; "
+                       "any other gesture: NACK `bad_gesture`).")
         out.append("")
     out.append("### Cultures")
     out.append("")

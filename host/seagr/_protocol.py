@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0xDC222BCF
+SCHEMA_HASH = 0x550F93A7
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -191,6 +191,10 @@ class ConfigKey(IntEnum):
     ESTOP_ENABLED = 13  # 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1)
     SLEW_US_PER_PERIOD = 14  # largest change of a joint's pulse from one 20 ms servo period to the next (changed only while idle or in fault) (default 60 us, 5..150)
 
+
+# The gestures GREET may name (protocol/seagr.toml: the gesture rows' greet flag); the board NACKs
+# any other with bad_gesture.
+GREET_GESTURES: frozenset[Gesture] = frozenset({Gesture.DEFAULT, Gesture.NOD, Gesture.BOW, Gesture.NAMASTE, Gesture.WAI, Gesture.HANDSHAKE, Gesture.VERBAL, Gesture.STILL})
 
 
 # Arduino Uno pin of each servo channel (DESIGN section 2).

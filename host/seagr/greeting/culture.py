@@ -13,9 +13,10 @@ from . import countries
 
 NEUTRAL_ID = 0
 
-# Gestures an attendee or a user catalogue may ask for in GREET ("rest" and "step_back" are the
-# firmware's own); "none" means no gestures at all and becomes "still".
-GREET_GESTURES = {g.name.lower(): g for g in P.Gesture if g not in (P.Gesture.DEFAULT, P.Gesture.REST, P.Gesture.STEP_BACK)}
+# Gestures an attendee or a user catalogue may ask for: those GREET may name (protocol/seagr.toml's greet
+# flag, as the board checks it) but "default", which means the culture's own; "none" means no gestures at
+# all and becomes "still".
+GREET_GESTURES = {g.name.lower(): g for g in P.Gesture if g in P.GREET_GESTURES and g != P.Gesture.DEFAULT}
 GESTURE_ALIASES = {"none": P.Gesture.STILL, "no_gestures": P.Gesture.STILL, "handshake_invitation": P.Gesture.HANDSHAKE}
 
 

@@ -259,7 +259,7 @@ class Orchestrator:
             else:
                 self.zone_distance_mm = e.distance_mm  # the sonar's distance: which face is the visitor's
                 self.greet_visitor(ev.host_ms)
-        elif kind == P.EventKind.GESTURE_STARTED and detail not in ("rest", "step_back"):
+        elif kind == P.EventKind.GESTURE_STARTED and e.detail in P.GREET_GESTURES:
             self._speak_for(detail)
         elif kind == P.EventKind.ZONE_LEFT:
             self._visits_left += 1

@@ -309,7 +309,7 @@ static void on_greet(const seagr_frame_t *f)
     uint8_t reason = 0;
     if (g->culture_id >= SEAGR_CULTURE_COUNT) {
         reason = SEAGR_NACK_REASON_BAD_CULTURE;
-    } else if (g->gesture > SEAGR_GESTURE_STILL) {
+    } else if (!seagr_gesture_greet_allowed(g->gesture)) {
         reason = SEAGR_NACK_REASON_BAD_GESTURE;
     } else if (g->alpha_q15 == 0u || g->alpha_q15 > SEAGR_Q15_ONE) {
         reason = SEAGR_NACK_REASON_BAD_ALPHA;

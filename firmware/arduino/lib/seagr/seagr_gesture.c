@@ -25,8 +25,9 @@ typedef struct gesture_def {
     keyframe_t key[MAX_KEYS];
 } gesture_def_t;
 
-/* The gesture table (DESIGN section 3; tune on hardware here and only here). Index = enum seagr_gesture. */
-static const gesture_def_t GESTURES[SEAGR_GESTURE_MAX + 1u] SEAGR_ROM = {
+/* The gesture table (DESIGN section 3; tune on hardware here and only here). Index = enum seagr_gesture:
+ * one row per gesture of protocol/seagr.toml, checked by the build (SEAGR_GESTURE_TABLE_CHECK below). */
+static const gesture_def_t GESTURES[] SEAGR_ROM = {
     /* default: never played (resolved to the culture's gesture) */
     {1u, 1u, 0u, 600u, {{255u, EASE_SMOOTH, {0, 0, 0, 0, 0}}}},
     /* nod: head down 15 degrees, a short hold, back; 0.5 s */
@@ -54,11 +55,12 @@ static const gesture_def_t GESTURES[SEAGR_GESTURE_MAX + 1u] SEAGR_ROM = {
     /* step back: torso leans back 15 degrees at once, arms and head to neutral; held until clear */
     {15u, 1u, 1u, 250u, {{255u, EASE_FAST, {0, -15, 0, 0, 0}}}},
 };
+SEAGR_GESTURE_TABLE_CHECK(GESTURES);
 
 /* The table entry of a gesture (copied out of flash). */
 static void load(uint8_t gesture, gesture_def_t *def)
 {
-    seagr_rom_copy(def, &GESTURES[gesture <= SEAGR_GESTURE_MAX ? gesture : SEAGR_GESTURE_REST], sizeof *def);
+    seagr_rom_copy(def, &GESTURES[gesture < SEAGR_GESTURE_COUNT ? gesture : SEAGR_GESTURE_REST], sizeof *def);
 }
 
 /* The gesture's own G_base (degrees) and T_base (ms), used when GREET overrides the culture's gesture. */

@@ -13,7 +13,14 @@
 #define SEAGR_MUST_CHECK
 #endif
 
-#define SEAGR_SCHEMA_HASH 0xDC222BCFUL
+/* A condition the build checks (C11 _Static_assert; static_assert in C++). */
+#if defined(__cplusplus)
+#define SEAGR_STATIC_ASSERT(cond, msg) static_assert(cond, msg)
+#else
+#define SEAGR_STATIC_ASSERT(cond, msg) _Static_assert(cond, msg)
+#endif
+
+#define SEAGR_SCHEMA_HASH 0x550F93A7UL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -86,6 +93,32 @@ enum seagr_gesture {
     SEAGR_GESTURE_STEP_BACK = 9, /* torso leans back, base drives back if fitted (firmware only) */
 };
 #define SEAGR_GESTURE_MAX 9u
+
+#define SEAGR_GESTURE_COUNT 10u /* ids 0 .. count - 1 */
+
+/* True when GREET may name this gesture (protocol/seagr.toml: the gesture rows' greet flag). */
+static inline bool seagr_gesture_greet_allowed(uint8_t gesture)
+{
+    switch (gesture) {
+    case SEAGR_GESTURE_DEFAULT:
+    case SEAGR_GESTURE_NOD:
+    case SEAGR_GESTURE_BOW:
+    case SEAGR_GESTURE_NAMASTE:
+    case SEAGR_GESTURE_WAI:
+    case SEAGR_GESTURE_HANDSHAKE:
+    case SEAGR_GESTURE_VERBAL:
+    case SEAGR_GESTURE_STILL:
+        return true;
+    default:
+        return false;
+    }
+}
+
+/* The gesture table (seagr_gesture.c) must hold one row per gesture id, in id order: a gesture added
+ * to protocol/seagr.toml without its row fails the build (as nanopb's generated PB_STATIC_ASSERT). */
+#define SEAGR_GESTURE_TABLE_CHECK(table) \
+    SEAGR_STATIC_ASSERT(sizeof(table) / sizeof((table)[0]) == SEAGR_GESTURE_COUNT, \
+                        "GESTURES needs one row per gesture of protocol/seagr.toml")
 
 /* Vocal tone selected from the emotion (paper Eq. 5). */
 enum seagr_tone {
