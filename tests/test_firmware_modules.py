@@ -1,5 +1,6 @@
-"""What protocol/seagr.toml generates for both sides: a gesture without its GESTURES row fails the build; GREET's
-per-gesture flag decides the host and the board alike; the renamed slew key's old EEPROM images and backups still load."""
+"""The firmware's command rules and what protocol/seagr.toml generates for both sides: each command's NACK under
+STOP, the e-stop, a save and the gate; a gesture without its GESTURES row fails the build; GREET's per-gesture flag
+decides the host and the board alike; the renamed slew key's old EEPROM images and backups still load."""
 from __future__ import annotations
 
 import json
@@ -17,7 +18,9 @@ from seagr.board.config import load_backup, name_of, parse_assignment
 from seagr.board.frame import crc16
 
 ROOT = Path(__file__).resolve().parent.parent
-K = P.ConfigKey
+K, R = P.ConfigKey, P.NackReason
+ACK = "ack"
+LATE = "ack, late"  # CONFIG_SAVE: no answer until the image is written, then ACK
 
 
 # --- the gesture enum and its two consumers --------------------------------------------------------
@@ -184,3 +187,83 @@ def test_a_backup_or_set_under_the_former_key_name_means_the_key(tmp_path):
     assert name_of(P, K.SLEW_US_PER_PERIOD, 0) == "slew_us_per_period"
     with pytest.raises(ValueError, match="unknown key 'slew_us_per_servo_frame'"):
         parse_assignment("slew_us_per_servo_frame=20", P)
+
+
+# --- each command under each condition ------------------------------------------------------------
+
+def fresh(condition: str) -> Sim:
+    """A board, host online, in one condition."""
+    sim = Sim()
+    sim.hello()
+    if condition == "engaged":
+        sim.engage()
+    elif condition == "stopped":
+        sim.command(P.Stop())
+    elif condition == "estop":
+        sim.estop(False)
+        sim.run_until(lambda: sim.events(P.EventKind.ESTOP_OPEN), 100, step_ms=1)
+    elif condition == "loop open":  # open for less than the debounce: nothing latched yet
+        sim.estop(False)
+        sim.advance_ms(2)
+    elif condition in ("saving", "saving, engaged"):
+        sim.command(P.ConfigSet(K.DWELL_MS, 0, 0))  # engaged at the next ping, well within the save
+        seq = sim.send(P.ConfigSave())
+        sim.advance_ms(5)
+        assert not sim.answer_to(seq, P.ConfigSave.ID), "the save ended before the test could use it"
+        if condition == "saving, engaged":
+            sim.engage()
+            assert not sim.answer_to(seq, P.ConfigSave.ID), "the save ended before the visitor was engaged"
+    assert sim.gate() == GATE_IN[condition]
+    return sim
+
+
+def answer(sim: Sim, msg: P.Message) -> str:
+    """ACK, LATE or the NACK reason's name of one command."""
+    seq = sim.send(msg)
+    sim.advance_ms(10)
+    got = sim.answer_to(seq, msg.ID)
+    if not got and isinstance(msg, P.ConfigSave):
+        sim.run_until(lambda: sim.answer_to(seq, msg.ID), 1000)
+        got = sim.answer_to(seq, msg.ID)
+        return LATE if got == [P.Ack(seq, msg.ID)] else f"late {got}"
+    assert len(got) == 1, got
+    return ACK if isinstance(got[0], P.Ack) else R(got[0].reason).name.lower()
+
+
+G = P.GateState
+GATE_IN = {"idle": G.IDLE, "engaged": G.ENGAGED, "stopped": G.STOPPED, "estop": G.STOPPED, "loop open": G.IDLE,
+           "saving": G.IDLE, "saving, engaged": G.ENGAGED}
+CONDITIONS = tuple(GATE_IN)
+GREET = P.Greet(0, P.Gesture.DEFAULT, P.Q15_ONE, P.Q15_ONE, P.Tone.NORMAL)
+WS, STOP = "wrong_state", "stopped"
+# what each command gets in each condition (PROTOCOL.md: "Commands with their own rules", "E-stop", "Slew limit")
+EXPECTED = {
+    "greet": (GREET, (WS, ACK, STOP, STOP, WS, WS, ACK)),
+    "set servo key": (P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 1500), (ACK, WS, STOP, STOP, ACK, ACK, WS)),
+    "set base_fitted": (P.ConfigSet(K.BASE_FITTED, 0, 0), (ACK, WS, STOP, STOP, ACK, ACK, WS)),
+    "set slew": (P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, 60), (ACK, WS, STOP, STOP, ACK, ACK, WS)),
+    "e-stop loop off": (P.ConfigSet(K.ESTOP_ENABLED, 0, 0), (ACK, WS, STOP, STOP, STOP, ACK, WS)),
+    "e-stop loop on": (P.ConfigSet(K.ESTOP_ENABLED, 0, 1), (ACK,) * 7),
+    "set d_min": (P.ConfigSet(K.D_MIN_MM, 0, 600), (ACK,) * 7),
+    "bad value first": (P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 3000), ("bad_value",) * 7),
+    "bad key first": (P.ConfigSet(99, 0, 0), ("bad_key",) * 7),
+    "bad gesture first": (P.Greet(0, P.Gesture.REST, P.Q15_ONE, P.Q15_ONE, 0), ("bad_gesture",) * 7),
+    "save": (P.ConfigSave(), (LATE, WS, WS, WS, LATE, WS, WS)),
+    "defaults": (P.ConfigDefaults(), (ACK, WS, STOP, STOP, ACK, WS, WS)),
+    "get": (P.ConfigGet(K.D_MIN_MM, 0), (ACK,) * 7),
+    "status": (P.StatusReq(), (ACK,) * 7),
+    "heartbeat": (P.Heartbeat(0), (ACK,) * 7),
+    "stop": (P.Stop(), (ACK,) * 7),
+    "resume": (P.Resume(), (ACK,) * 7),
+    "hello": (P.HelloReq(), (ACK,) * 7),
+}
+
+
+@pytest.mark.parametrize("condition", CONDITIONS)
+def test_each_command_gets_its_rule_s_answer(condition):
+    """One rule per command row, enforced by dispatch: payload reasons first, then saving, STOP, the e-stop, the gate."""
+    got = {}
+    for name, (msg, want) in EXPECTED.items():
+        got[name] = answer(fresh(condition), msg)
+    want = {name: expected[CONDITIONS.index(condition)] for name, (_msg, expected) in EXPECTED.items()}
+    assert got == want

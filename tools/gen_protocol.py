@@ -519,6 +519,17 @@ def c_config(model: dict) -> list[str]:
                    f"(uint8_t){off}, {c['min']}, {c['max']}}}, \\")
     out.append("}")
     out.append("")
+    out.append("/* True for the keys that take a servo index (the per_servo keys). */")
+    out.append("static inline bool seagr_config_key_per_servo(uint8_t key)")
+    out.append("{")
+    out.append("    switch (key) {")
+    out.extend(f"    case SEAGR_CONFIG_KEY_{c['name'].upper()}:" for c in servo)
+    out.append("        return true;")
+    out.append("    default:")
+    out.append("        return false;")
+    out.append("    }")
+    out.append("}")
+    out.append("")
     return out
 
 

@@ -108,13 +108,6 @@ static bool lookup(uint8_t key, seagr_config_field_t *f)
     return false;
 }
 
-/* True for the keys that take a servo index. */
-bool seagr_config_is_servo_key(uint8_t key)
-{
-    seagr_config_field_t f;
-    return lookup(key, &f) && f.per_servo;
-}
-
 /* The table row of a key with a valid index; false for an unknown key or index. */
 static bool find(uint8_t key, uint8_t index, seagr_config_field_t *f)
 {
@@ -132,8 +125,10 @@ uint8_t seagr_config_get(const seagr_config_t *cfg, uint8_t key, uint8_t index, 
     return 0;
 }
 
-/* Change one value, all or nothing; 0 or a seagr_nack_reason (bad_key, bad_value). */
-uint8_t seagr_config_set(seagr_config_t *cfg, uint8_t key, uint8_t index, int16_t value)
+/* Try one value in place: its range, then the rules between keys with it set (cfg is valid and only this
+ * value changes, so they suffice); keep it when accepted and keep, else put the old value back.
+ * 0 or a seagr_nack_reason (bad_key, bad_value). */
+static uint8_t try_value(seagr_config_t *cfg, uint8_t key, uint8_t index, int16_t value, bool keep)
 {
     seagr_config_field_t f;
     if (!find(key, index, &f)) {
@@ -142,13 +137,26 @@ uint8_t seagr_config_set(seagr_config_t *cfg, uint8_t key, uint8_t index, int16_
     if (value < f.min || value > f.max) {
         return SEAGR_NACK_REASON_BAD_VALUE;
     }
-    seagr_config_t next = *cfg;  /* valid, and only this value changes: its range and the rules suffice */
-    store(where(&next, &f, index), f.kind, value);
-    if (!rules_hold(&next)) {
-        return SEAGR_NACK_REASON_BAD_VALUE;
+    uint8_t *p = where(cfg, &f, index);
+    int16_t was = load(p, f.kind);
+    store(p, f.kind, value);
+    bool ok = rules_hold(cfg);
+    if (!ok || !keep) {
+        store(p, f.kind, was);
     }
-    *cfg = next;
-    return 0;
+    return ok ? 0u : (uint8_t)SEAGR_NACK_REASON_BAD_VALUE;
+}
+
+/* Whether seagr_config_set would accept the value: 0 or its seagr_nack_reason; cfg as it was. */
+uint8_t seagr_config_check(seagr_config_t *cfg, uint8_t key, uint8_t index, int16_t value)
+{
+    return try_value(cfg, key, index, value, false);
+}
+
+/* Change one value, all or nothing; 0 or a seagr_nack_reason (bad_key, bad_value). */
+uint8_t seagr_config_set(seagr_config_t *cfg, uint8_t key, uint8_t index, int16_t value)
+{
+    return try_value(cfg, key, index, value, true);
 }
 
 /* Walk the data bytes in image order (keys in id order; each run of per-servo keys servo by servo), up to

@@ -40,11 +40,12 @@ bool seagr_config_valid(const seagr_config_t *cfg);
 /* Read one value; 0 or a seagr_nack_reason (bad_key). */
 SEAGR_MUST_CHECK uint8_t seagr_config_get(const seagr_config_t *cfg, uint8_t key, uint8_t index, int16_t *value);
 
+/* Whether seagr_config_set would accept the value: 0 or its seagr_nack_reason (bad_key, bad_value). The value
+ * is tried in place; cfg is as it was on return. */
+SEAGR_MUST_CHECK uint8_t seagr_config_check(seagr_config_t *cfg, uint8_t key, uint8_t index, int16_t value);
+
 /* Change one value, all or nothing; 0 or a seagr_nack_reason (bad_key, bad_value). */
 SEAGR_MUST_CHECK uint8_t seagr_config_set(seagr_config_t *cfg, uint8_t key, uint8_t index, int16_t value);
-
-/* True for the keys that take a servo index. */
-bool seagr_config_is_servo_key(uint8_t key);
 
 /* The slot image of cfg with sequence number seq. */
 void seagr_config_to_image(const seagr_config_t *cfg, uint8_t seq, uint8_t image[SEAGR_CONFIG_IMAGE_BYTES]);

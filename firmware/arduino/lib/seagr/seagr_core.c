@@ -1,13 +1,15 @@
-/* seagr_core.c: the firmware's behaviour: command dispatch, the proxemic gate, step-back, fallback, EEPROM and timers. */
+/* seagr_core.c: the firmware's behaviour: command dispatch, the proxemic gate, step-back, fallback and timers. */
 #include "seagr_core.h"
-#include "seagr_config.h"    /* seagr_config_t, EEPROM image */
+#include "seagr_config.h"    /* seagr_config_t */
 #include "seagr_cultures.h"  /* SEAGR_CULTURE_TABLE: culture -> gesture, G_base, T_base */
+#include "seagr_estop.h"     /* seagr_estop_* */
 #include "seagr_gate.h"      /* seagr_gate_go */
 #include "seagr_gesture.h"   /* seagr_motion_* */
-#include "seagr_hal.h"       /* hal_eeprom_*, hal_led */
+#include "seagr_hal.h"       /* hal_led */
 #include "seagr_link.h"      /* seagr_link_* */
 #include "seagr_protocol.h"  /* messages, enums */
 #include "seagr_sonar.h"     /* seagr_sonar_* */
+#include "seagr_store.h"     /* seagr_store_* */
 #include "seagr_util.h"      /* seagr_reached, seagr_elapsed, seagr_sat_inc, SEAGR_ROM */
 
 #define CLOSE_READINGS 2u       /* consecutive raw readings below d_min that mean too close */
@@ -18,19 +20,20 @@ void (*seagr_core_gate_hook)(uint8_t from, uint8_t to, uint32_t now_us);
 
 static const seagr_culture_t CULTURES[SEAGR_CULTURE_COUNT] SEAGR_ROM = SEAGR_CULTURE_TABLE;
 
-/* Everything the core remembers (static: no heap). */
+/* Everything the core remembers (static: no heap). The e-stop, the EEPROM store, the sonar, the
+ * motion and the link each keep their state in their own struct, written only by their module. */
 static struct core {
     seagr_config_t cfg;
     seagr_sonar_t sonar;
     seagr_motion_t motion;
     seagr_link_t link;
+    seagr_estop_t estop;     /* the D7 loop and its latch (seagr_estop.c) */
+    seagr_store_t store;     /* the EEPROM slot in force and a save being written (seagr_store.c) */
     uint8_t gate;            /* enum seagr_gate_state */
     uint8_t close_count;     /* consecutive raw readings below d_min */
     uint8_t visit;           /* the zone was entered and the visitor has not left */
     uint8_t greeted;         /* this visit had its greeting */
     uint8_t latched;         /* the host's STOP latch (RESUME clears it) */
-    uint8_t estop;           /* e-stop latch: the loop opened and has not been closed for estop_release_ms */
-    uint8_t estop_open;      /* the loop reads open now (before debouncing) */
     uint8_t must_leave;      /* someone was inside at boot or at the e-stop's release: no greeting until they leave */
     uint8_t first_reading;   /* the first echo (or BOOT_EMPTY_READINGS without one) after boot decides whether someone was inside */
     uint8_t boot_misses;     /* no-echo readings since boot while first_reading */
@@ -38,11 +41,7 @@ static struct core {
     uint8_t config_default;  /* running on defaults (not loaded from EEPROM) */
     uint8_t out;             /* nobody within d_max + hysteresis since out_since_us */
     uint8_t led;
-    uint8_t saving;          /* CONFIG_SAVE writing image[save_at...] */
     uint8_t rest_pending;    /* the calibration changed: glide to the changed rest pose next tick */
-    uint8_t save_at;
-    uint8_t slot;            /* EEPROM slot holding the configuration in force (or the one to keep) */
-    uint8_t seq;             /* its sequence number */
     uint16_t greetings;
     uint16_t fallbacks;
     uint16_t step_backs;
@@ -56,9 +55,6 @@ static struct core {
     uint32_t out_since_us;
     uint32_t last_host_us;
     uint32_t next_heartbeat_us;
-    uint32_t estop_since_us; /* when the loop's raw reading last changed */
-    uint32_t estop_open_us;  /* open time integrated: up while open, down at a quarter of the rate while closed */
-    uint8_t image[SEAGR_CONFIG_IMAGE_BYTES];  /* EEPROM image being saved */
 } core;
 
 /* Send an EVENT with the gate state, filtered distance and clock now. */
@@ -170,7 +166,7 @@ static void gate_step(seagr_sonar_result_t r)
     if (left) {
         core.must_leave = 0;
     }
-    if (core.estop) {
+    if (core.estop.latched) {
         return;  /* the e-stop outranks everything: no step-back, no greeting, nothing moves */
     }
     bool fault = core.sonar.fault != SEAGR_SONAR_OK;
@@ -258,13 +254,177 @@ static void send_status(void)
                               (core.latched ? SEAGR_STATUS_FLAG_LATCHED : 0u) |
                               (core.sonar.fault ? SEAGR_STATUS_FLAG_SENSOR_FAULT : 0u) |
                               (core.config_default ? SEAGR_STATUS_FLAG_CONFIG_DEFAULT : 0u) |
-                              (core.estop ? SEAGR_STATUS_FLAG_ESTOP_OPEN : 0u));
+                              (core.estop.latched ? SEAGR_STATUS_FLAG_ESTOP_OPEN : 0u));
     seagr_status_msg_t st = {core.gate, flags, core.sonar.filtered_mm, core.uptime_ms,
                              l->rx_crc_errors, l->rx_cobs_errors, l->rx_oversize, l->rx_short,
                              l->nacks_sent, l->duplicates, core.sonar.timeouts, core.sonar.stuck,
                              core.greetings, core.fallbacks, core.step_backs, l->tx_dropped};
     uint8_t p[SEAGR_MSG_STATUS_LEN];
     seagr_link_send(&core.link, SEAGR_MSG_STATUS, p, seagr_status_pack(&st, p));
+}
+
+/* The e-stop latched (seagr_estop.c): stop the motion where it is (every joint holds its pulse), stop the
+ * base, report. */
+static void estop_tripped(void)
+{
+    core.rest_pending = 0;
+    if (core.gate != SEAGR_GATE_STATE_STOPPED) {
+        abort_to(SEAGR_GATE_STATE_STOPPED);
+    }
+    seagr_motion_hold(&core.motion, &core.cfg);
+    event(SEAGR_EVENT_KIND_ESTOP_OPEN, 0u);
+    event(SEAGR_EVENT_KIND_STOPPED, SEAGR_STOP_REASON_ESTOP);
+}
+
+/* The e-stop released (its loop stayed closed for estop_release_ms): go to idle (unless the host's latch holds it).
+ * Nothing moves until a gesture starts, a visitor too close gets the step-back only after fresh readings,
+ * and a visitor inside, or one whose visit has not ended (out for less than leave_ms), must leave and come back first. */
+static void estop_released(void)
+{
+    core.close_count = 0;  /* too close needs fresh readings: nothing moves at the instant of release */
+    core.must_leave = (uint8_t)(core.must_leave | !core.out | core.visit);
+    seagr_motion_rebase(&core.motion, &core.cfg);  /* the next motion starts from the held pose */
+    if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.latched) {
+        go(SEAGR_GATE_STATE_IDLE);
+    }
+    event(SEAGR_EVENT_KIND_ESTOP_RELEASED, 0u);
+}
+
+/* When a command may run: one rule per row of HANDLERS, enforced by dispatch alone (handlers never check
+ * STOP, the e-stop or a save), in this order, the first that fails naming the NACK: a save writing
+ * (wrong_state), the e-stop loop open (stopped), STOP (stopped), the e-stop (stopped), the gate's
+ * state (wrong_state). PROTOCOL.md "When a command may run" has the table. */
+#define RUN_WHILE_SAVING 0x01u   /* also while CONFIG_SAVE writes */
+#define RUN_WHILE_STOPPED 0x02u  /* also while the host's STOP latch holds */
+#define RUN_WHILE_ESTOP 0x04u    /* also while the e-stop is latched */
+#define RUN_LOOP_CLOSED 0x08u    /* only while the e-stop loop reads closed (debounced or not) */
+#define ANSWER_LATE 0x10u        /* accepted, its answer waits for the work (CONFIG_SAVE: seagr_store_step) */
+#define RUN_ANYTIME (RUN_WHILE_SAVING | RUN_WHILE_STOPPED | RUN_WHILE_ESTOP)
+
+#define GATE_BIT(s) (uint8_t)(1u << SEAGR_GATE_STATE_##s)
+#define IN_ANY_STATE 0xFFu
+#define AT_REST (GATE_BIT(IDLE) | GATE_BIT(FAULT))  /* nobody engaged, nothing moving: where servos may be recalibrated */
+SEAGR_STATIC_ASSERT(SEAGR_GATE_STATE_MAX < 8u, "a rule's gate states are one bit each in a uint8_t");
+
+typedef struct {
+    uint8_t flags;  /* RUN_*, ANSWER_LATE */
+    uint8_t gates;  /* the gate states it may run in, one bit per enum seagr_gate_state */
+} rule_t;
+
+/* Why a command under this rule may not run now; 0 when it may. */
+static uint8_t refusal(rule_t rule)
+{
+    if (core.store.saving && !(rule.flags & RUN_WHILE_SAVING)) {
+        return SEAGR_NACK_REASON_WRONG_STATE;
+    }
+    if ((rule.flags & RUN_LOOP_CLOSED) && core.estop.open) {
+        return SEAGR_NACK_REASON_STOPPED;
+    }
+    if ((core.latched && !(rule.flags & RUN_WHILE_STOPPED)) || (core.estop.latched && !(rule.flags & RUN_WHILE_ESTOP))) {
+        return SEAGR_NACK_REASON_STOPPED;
+    }
+    if (!(((unsigned)rule.gates >> core.gate) & 1u)) {
+        return SEAGR_NACK_REASON_WRONG_STATE;
+    }
+    return 0u;
+}
+
+/* GREET's fields, in the order of their NACK reasons (its state comes after: the rule). */
+static uint8_t check_greet(const seagr_frame_t *f, rule_t *rule)
+{
+    (void)rule;
+    seagr_greet_msg_t g;
+    if (!seagr_greet_unpack(f->payload, f->len, &g)) {
+        return SEAGR_NACK_REASON_BAD_LENGTH;
+    }
+    if (g.culture_id >= SEAGR_CULTURE_COUNT) {
+        return SEAGR_NACK_REASON_BAD_CULTURE;
+    }
+    if (!seagr_gesture_greet_allowed(g.gesture)) {
+        return SEAGR_NACK_REASON_BAD_GESTURE;
+    }
+    if (g.alpha_q15 == 0u || g.alpha_q15 > SEAGR_Q15_ONE) {
+        return SEAGR_NACK_REASON_BAD_ALPHA;
+    }
+    if (g.beta_q15 == 0u || g.beta_q15 > SEAGR_Q15_ONE) {
+        return SEAGR_NACK_REASON_BAD_BETA;
+    }
+    return g.tone > SEAGR_TONE_MAX ? (uint8_t)SEAGR_NACK_REASON_BAD_TONE : 0u;
+}
+
+/* GREET: start the culture's gesture (or the one named) and report it. */
+static void on_greet(const seagr_frame_t *f)
+{
+    seagr_greet_msg_t g;
+    if (!seagr_greet_unpack(f->payload, f->len, &g)) {
+        return;
+    }
+    seagr_culture_t c;
+    seagr_rom_copy(&c, &CULTURES[g.culture_id], sizeof c);
+    uint8_t gesture = g.gesture == SEAGR_GESTURE_DEFAULT ? c.gesture : g.gesture;
+    uint8_t amplitude_deg = c.amplitude_deg;
+    uint16_t duration_ms = c.duration_ms;
+    if (gesture != c.gesture) {
+        seagr_gesture_defaults(gesture, &amplitude_deg, &duration_ms);
+    }
+    seagr_sat_inc(&core.greetings);
+    greet(gesture, amplitude_deg, duration_ms, g.alpha_q15, g.beta_q15);
+}
+
+/* STOP: abort, rest and latch (a running step-back keeps going; under the e-stop nothing moves). */
+static void on_stop(const seagr_frame_t *f)
+{
+    (void)f;
+    if (core.latched) {
+        return;
+    }
+    core.latched = 1;
+    if (core.gate != SEAGR_GATE_STATE_TOO_CLOSE && !core.estop.latched) {
+        core.rest_pending = 0;
+        abort_to(SEAGR_GATE_STATE_STOPPED);
+        start_plain(SEAGR_GESTURE_REST);
+        seagr_motion_base_stop(&core.motion, &core.cfg);
+    }
+    event(SEAGR_EVENT_KIND_STOPPED, SEAGR_STOP_REASON_HOST);
+}
+
+/* RESUME: clear the host's latch (the e-stop's stays until its loop is closed). */
+static void on_resume(const seagr_frame_t *f)
+{
+    (void)f;
+    if (!core.latched) {
+        return;
+    }
+    core.latched = 0;
+    if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.estop.latched) {
+        go(settled_state());
+    }
+    event(SEAGR_EVENT_KIND_RESUMED, 0u);
+}
+
+/* True for the keys whose change moves the servos: the calibration and base_fitted. */
+static bool moves_servos(uint8_t key)
+{
+    return seagr_config_key_per_servo(key) || key == SEAGR_CONFIG_KEY_BASE_FITTED;
+}
+
+/* CONFIG_SET's key, index and value (bad_key, bad_value), then the rule for that key: a change that moves
+ * the servos, or of the slew limit (never under a running motion), only at rest and not under STOP or
+ * the e-stop; turning the e-stop loop off also only while the loop reads closed (it can never release an
+ * e-stop). Turning it on only adds a stop; the other keys may change at any time. */
+static uint8_t check_config_set(const seagr_frame_t *f, rule_t *rule)
+{
+    seagr_config_set_msg_t c;
+    if (!seagr_config_set_unpack(f->payload, f->len, &c)) {
+        return SEAGR_NACK_REASON_BAD_LENGTH;
+    }
+    uint8_t reason = seagr_config_check(&core.cfg, c.key, c.index, c.value);
+    if (reason == 0u && (moves_servos(c.key) || c.key == SEAGR_CONFIG_KEY_SLEW_US_PER_PERIOD)) {
+        *rule = (rule_t){RUN_WHILE_SAVING, AT_REST};
+    } else if (reason == 0u && c.key == SEAGR_CONFIG_KEY_ESTOP_ENABLED && c.value == 0 && core.cfg.estop_enabled) {
+        *rule = (rule_t){RUN_WHILE_SAVING | RUN_LOOP_CLOSED, AT_REST};
+    }
+    return reason;
 }
 
 /* Send CONFIG for one key (known to be valid). */
@@ -278,273 +438,97 @@ static void send_config(uint8_t key, uint8_t index)
     seagr_link_send(&core.link, SEAGR_MSG_CONFIG, p, seagr_config_pack(&c, p));
 }
 
-/* Why a command that moves servos (calibration, defaults) may not run now; 0 when it may. */
-static uint8_t motion_config_refusal(void)
-{
-    if (core.latched || core.estop) {
-        return SEAGR_NACK_REASON_STOPPED;
-    }
-    if (core.gate != SEAGR_GATE_STATE_IDLE && core.gate != SEAGR_GATE_STATE_FAULT) {
-        return SEAGR_NACK_REASON_WRONG_STATE;
-    }
-    return 0u;
-}
-
-/* Why estop_enabled may not be turned off now; 0 when it may: never while the e-stop is tripped or its loop
- * reads open (that would release the e-stop with the loop still open), and only while idle or in fault.
- * Turning it on only adds a stop and is always accepted. */
-static uint8_t estop_config_refusal(void)
-{
-    return core.estop_open ? (uint8_t)SEAGR_NACK_REASON_STOPPED : motion_config_refusal();
-}
-
-/* GREET: validate every field, then the state; ACK and start, or NACK with the first reason. */
-static void on_greet(const seagr_frame_t *f)
-{
-    seagr_greet_msg_t msg;
-    if (!seagr_greet_unpack(f->payload, f->len, &msg)) {
-        return;
-    }
-    const seagr_greet_msg_t *g = &msg;
-    uint8_t reason = 0;
-    if (g->culture_id >= SEAGR_CULTURE_COUNT) {
-        reason = SEAGR_NACK_REASON_BAD_CULTURE;
-    } else if (!seagr_gesture_greet_allowed(g->gesture)) {
-        reason = SEAGR_NACK_REASON_BAD_GESTURE;
-    } else if (g->alpha_q15 == 0u || g->alpha_q15 > SEAGR_Q15_ONE) {
-        reason = SEAGR_NACK_REASON_BAD_ALPHA;
-    } else if (g->beta_q15 == 0u || g->beta_q15 > SEAGR_Q15_ONE) {
-        reason = SEAGR_NACK_REASON_BAD_BETA;
-    } else if (g->tone > SEAGR_TONE_MAX) {
-        reason = SEAGR_NACK_REASON_BAD_TONE;
-    } else if (core.latched || core.estop) {
-        reason = SEAGR_NACK_REASON_STOPPED;
-    } else if (core.gate != SEAGR_GATE_STATE_ENGAGED) {
-        reason = SEAGR_NACK_REASON_WRONG_STATE;
-    }
-    seagr_link_answer(&core.link, reason);
-    if (reason) {
-        return;
-    }
-    seagr_culture_t c;
-    seagr_rom_copy(&c, &CULTURES[g->culture_id], sizeof c);
-    uint8_t gesture = g->gesture == SEAGR_GESTURE_DEFAULT ? c.gesture : g->gesture;
-    uint8_t amplitude_deg = c.amplitude_deg;
-    uint16_t duration_ms = c.duration_ms;
-    if (gesture != c.gesture) {
-        seagr_gesture_defaults(gesture, &amplitude_deg, &duration_ms);
-    }
-    seagr_sat_inc(&core.greetings);
-    greet(gesture, amplitude_deg, duration_ms, g->alpha_q15, g->beta_q15);
-}
-
-/* STOP: abort, rest and latch (a running step-back keeps going; under the e-stop nothing moves). */
-static void on_stop(const seagr_frame_t *f)
-{
-    (void)f;
-    seagr_link_answer(&core.link, 0u);
-    if (core.latched) {
-        return;
-    }
-    core.latched = 1;
-    if (core.gate != SEAGR_GATE_STATE_TOO_CLOSE && !core.estop) {
-        core.rest_pending = 0;
-        abort_to(SEAGR_GATE_STATE_STOPPED);
-        start_plain(SEAGR_GESTURE_REST);
-        seagr_motion_base_stop(&core.motion, &core.cfg);
-    }
-    event(SEAGR_EVENT_KIND_STOPPED, SEAGR_STOP_REASON_HOST);
-}
-
-/* RESUME: clear the host's latch (the e-stop's stays until its loop is closed). */
-static void on_resume(const seagr_frame_t *f)
-{
-    (void)f;
-    seagr_link_answer(&core.link, 0u);
-    if (!core.latched) {
-        return;
-    }
-    core.latched = 0;
-    if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.estop) {
-        go(settled_state());
-    }
-    event(SEAGR_EVENT_KIND_RESUMED, 0u);
-}
-
-/* The loop opened: latch, stop the motion where it is (every joint holds its pulse) and stop the base. */
-static void estop_trip(void)
-{
-    core.estop = 1;
-    core.rest_pending = 0;
-    if (core.gate != SEAGR_GATE_STATE_STOPPED) {
-        abort_to(SEAGR_GATE_STATE_STOPPED);
-    }
-    seagr_motion_hold(&core.motion, &core.cfg);
-    event(SEAGR_EVENT_KIND_ESTOP_OPEN, 0u);
-    event(SEAGR_EVENT_KIND_STOPPED, SEAGR_STOP_REASON_ESTOP);
-}
-
-/* The loop stayed closed for estop_release_ms: release to idle (unless the host's latch holds it).
- * Nothing moves until a gesture starts, a visitor too close gets the step-back only after fresh readings,
- * and a visitor inside, or one whose visit has not ended (out for less than leave_ms), must leave and come back first. */
-static void estop_release(void)
-{
-    core.estop = 0;
-    core.close_count = 0;  /* too close needs fresh readings: nothing moves at the instant of release */
-    core.must_leave = (uint8_t)(core.must_leave | !core.out | core.visit);
-    seagr_motion_rebase(&core.motion, &core.cfg);  /* the next motion starts from the held pose */
-    if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.latched) {
-        go(SEAGR_GATE_STATE_IDLE);
-    }
-    event(SEAGR_EVENT_KIND_ESTOP_RELEASED, 0u);
-}
-
-/* Debounce the e-stop loop (estop_enabled 0 reads it as closed): open time is integrated over the
- * ticks (closed time pays it back at a quarter of the rate) and trips at estop_debounce_ms, so a loop
- * that chatters open and shut trips too; closed for estop_release_ms without a break releases.
- * Returns true when the latch changed. */
-static bool estop_step(uint32_t delta_us)
-{
-    bool open = core.cfg.estop_enabled && !hal_estop_closed();
-    if (open != (bool)core.estop_open) {
-        core.estop_open = open;
-        core.estop_since_us = core.now_us;
-    }
-    if (open) {
-        uint32_t sum = core.estop_open_us + delta_us;
-        core.estop_open_us = sum < SEAGR_ESTOP_DEBOUNCE_MS * 1000ul ? sum : SEAGR_ESTOP_DEBOUNCE_MS * 1000ul;
-    } else {
-        uint32_t back = delta_us >> 2;
-        core.estop_open_us = core.estop_open_us > back ? core.estop_open_us - back : 0u;
-    }
-    uint32_t held_us = seagr_elapsed(core.now_us, core.estop_since_us);
-    if (!core.estop && open && core.estop_open_us >= SEAGR_ESTOP_DEBOUNCE_MS * 1000ul) {
-        core.estop_open_us = 0;
-        estop_trip();
-        return true;
-    }
-    if (core.estop && !open && held_us >= SEAGR_ESTOP_RELEASE_MS * 1000ul) {
-        estop_release();
-        return true;
-    }
-    return false;
-}
-
-/* CONFIG_SET: one value, all or nothing; calibration changes move the servos to their changed rest pose. */
+/* CONFIG_SET: one value (checked), reported back; calibration changes move the servos to their changed rest pose. */
 static void on_config_set(const seagr_frame_t *f)
 {
-    seagr_config_set_msg_t msg;
-    if (!seagr_config_set_unpack(f->payload, f->len, &msg)) {
+    seagr_config_set_msg_t c;
+    if (!seagr_config_set_unpack(f->payload, f->len, &c) || seagr_config_set(&core.cfg, c.key, c.index, c.value) != 0u) {
         return;
     }
-    const seagr_config_set_msg_t *c = &msg;
-    bool moves = seagr_config_is_servo_key(c->key) || c->key == SEAGR_CONFIG_KEY_BASE_FITTED;
-    seagr_config_t next = core.cfg;
-    uint8_t reason = seagr_config_set(&next, c->key, c->index, c->value);
-    if (reason == 0u && (moves || c->key == SEAGR_CONFIG_KEY_SLEW_US_PER_PERIOD)) {
-        reason = motion_config_refusal();  /* the slew limit never loosens under a running motion, STOP or the e-stop */
-    }
-    if (reason == 0u && c->key == SEAGR_CONFIG_KEY_ESTOP_ENABLED && c->value == 0 && core.cfg.estop_enabled) {
-        reason = estop_config_refusal();
-    }
-    if (reason == 0u) {
-        core.cfg = next;
-    }
-    seagr_link_answer(&core.link, reason);
-    if (reason) {
-        return;
-    }
-    send_config(c->key, c->index);
-    if (moves) {
+    send_config(c.key, c.index);
+    if (moves_servos(c.key)) {
         core.rest_pending = 1;
     }
 }
 
-/* CONFIG_SAVE: start writing the image; the answer comes when it is written and verified. */
+/* CONFIG_GET's key and index (bad_key). */
+static uint8_t check_config_get(const seagr_frame_t *f, rule_t *rule)
+{
+    (void)rule;
+    seagr_config_get_msg_t g;
+    int16_t value = 0;
+    if (!seagr_config_get_unpack(f->payload, f->len, &g)) {
+        return SEAGR_NACK_REASON_BAD_LENGTH;
+    }
+    return seagr_config_get(&core.cfg, g.key, g.index, &value);
+}
+
+/* CONFIG_GET: the value. */
+static void on_config_get(const seagr_frame_t *f)
+{
+    seagr_config_get_msg_t g;
+    if (seagr_config_get_unpack(f->payload, f->len, &g)) {
+        send_config(g.key, g.index);
+    }
+}
+
+/* CONFIG_SAVE: start writing the image; the answer comes when it is written and verified (seagr_store_step). */
 static void on_config_save(const seagr_frame_t *f)
 {
     (void)f;
-    if (core.saving || (core.gate != SEAGR_GATE_STATE_IDLE && core.gate != SEAGR_GATE_STATE_FAULT)) {
-        seagr_link_answer(&core.link, SEAGR_NACK_REASON_WRONG_STATE);
-        return;
-    }
-    seagr_config_to_image(&core.cfg, (uint8_t)(core.seq + 1u), core.image);  /* into the other slot */
-    core.saving = 1;
-    core.save_at = 0;
-    seagr_link_answer(&core.link, SEAGR_ANSWER_PENDING);
+    seagr_store_begin(&core.store, &core.cfg);
+}
+
+/* CONFIG_DEFAULTS (not while a save writes: RAM and EEPROM would disagree about config_default). */
+static void on_config_defaults(const seagr_frame_t *f)
+{
+    (void)f;
+    seagr_config_defaults(&core.cfg);
+    core.config_default = 1;
+    core.rest_pending = 1;
 }
 
 /* HELLO_REQ: a host (re)connects: forget the last sequence numbers and say who we are. */
 static void on_hello_req(const seagr_frame_t *f)
 {
     (void)f;
-    seagr_link_answer(&core.link, 0u);
     seagr_link_forget(&core.link);
     send_hello();
 }
 
-/* HEARTBEAT: the host is alive (any frame from it counts: seagr_core_tick). */
-static void on_heartbeat(const seagr_frame_t *f)
-{
-    (void)f;
-    seagr_link_answer(&core.link, 0u);
-}
-
-/* STATUS_REQ: answer, then the status. */
+/* STATUS_REQ: the status. */
 static void on_status_req(const seagr_frame_t *f)
 {
     (void)f;
-    seagr_link_answer(&core.link, 0u);
     send_status();
 }
 
-/* CONFIG_GET: one value, or NACK for an unknown key or index. */
-static void on_config_get(const seagr_frame_t *f)
-{
-    seagr_config_get_msg_t g;
-    int16_t value = 0;
-    if (seagr_config_get_unpack(f->payload, f->len, &g)) {
-        uint8_t reason = seagr_config_get(&core.cfg, g.key, g.index, &value);
-        seagr_link_answer(&core.link, reason);
-        if (reason == 0u) {
-            send_config(g.key, g.index);
-        }
-    }
-}
-
-/* CONFIG_DEFAULTS: while CONFIG_SAVE writes, defaults would leave RAM and EEPROM disagreeing about config_default. */
-static void on_config_defaults(const seagr_frame_t *f)
-{
-    (void)f;
-    uint8_t reason = core.saving ? (uint8_t)SEAGR_NACK_REASON_WRONG_STATE : motion_config_refusal();
-    seagr_link_answer(&core.link, reason);
-    if (reason == 0u) {
-        seagr_config_defaults(&core.cfg);
-        core.config_default = 1;
-        core.rest_pending = 1;
-    }
-}
-
-/* What the host may send and who runs it (in flash); each handler answers and checks the state it needs. */
+/* What the host may send (in flash): when it may run, what its payload must hold, and what it does.
+ * Dispatch answers (ACK, or NACK with the first reason) before the command runs, so every answer
+ * precedes the reports its command causes. A HEARTBEAT does nothing but count (seagr_core_tick). */
 typedef struct {
     uint8_t msg_id;
-    void (*run)(const seagr_frame_t *f);
+    rule_t rule;
+    uint8_t (*check)(const seagr_frame_t *f, rule_t *rule);  /* NULL: nothing to check; may narrow *rule */
+    void (*run)(const seagr_frame_t *f);                     /* NULL: nothing to do */
 } handler_t;
 
 static const handler_t HANDLERS[] SEAGR_ROM = {
-    {SEAGR_MSG_HELLO_REQ, on_hello_req},
-    {SEAGR_MSG_HEARTBEAT, on_heartbeat},
-    {SEAGR_MSG_GREET, on_greet},
-    {SEAGR_MSG_STATUS_REQ, on_status_req},
-    {SEAGR_MSG_CONFIG_GET, on_config_get},
-    {SEAGR_MSG_CONFIG_SET, on_config_set},
-    {SEAGR_MSG_CONFIG_SAVE, on_config_save},
-    {SEAGR_MSG_CONFIG_DEFAULTS, on_config_defaults},
-    {SEAGR_MSG_STOP, on_stop},
-    {SEAGR_MSG_RESUME, on_resume},
+    {SEAGR_MSG_HELLO_REQ, {RUN_ANYTIME, IN_ANY_STATE}, NULL, on_hello_req},
+    {SEAGR_MSG_HEARTBEAT, {RUN_ANYTIME, IN_ANY_STATE}, NULL, NULL},
+    {SEAGR_MSG_GREET, {RUN_WHILE_SAVING, GATE_BIT(ENGAGED)}, check_greet, on_greet},
+    {SEAGR_MSG_STATUS_REQ, {RUN_ANYTIME, IN_ANY_STATE}, NULL, on_status_req},
+    {SEAGR_MSG_CONFIG_GET, {RUN_ANYTIME, IN_ANY_STATE}, check_config_get, on_config_get},
+    {SEAGR_MSG_CONFIG_SET, {RUN_ANYTIME, IN_ANY_STATE}, check_config_set, on_config_set},
+    /* under STOP or the e-stop the gate is stopped (or, STOP latched, in fault: saving moves nothing) */
+    {SEAGR_MSG_CONFIG_SAVE, {RUN_WHILE_STOPPED | RUN_WHILE_ESTOP | ANSWER_LATE, AT_REST}, NULL, on_config_save},
+    {SEAGR_MSG_CONFIG_DEFAULTS, {0u, AT_REST}, NULL, on_config_defaults},
+    {SEAGR_MSG_STOP, {RUN_ANYTIME, IN_ANY_STATE}, NULL, on_stop},
+    {SEAGR_MSG_RESUME, {RUN_ANYTIME, IN_ANY_STATE}, NULL, on_resume},
 };
 
-/* Validate the frame in core.link.frame (duplicate, known, from the host, its length), then run its handler. */
+/* Validate the frame in core.link.frame (duplicate, known, from the host, its length), then its payload and
+ * its row's rule; answer, and run it when accepted. */
 static void dispatch(void)
 {
     seagr_link_t *l = &core.link;
@@ -564,45 +548,20 @@ static void dispatch(void)
     for (uint8_t i = 0; i < sizeof HANDLERS / sizeof HANDLERS[0]; i++) {
         handler_t h;
         seagr_rom_copy(&h, &HANDLERS[i], sizeof h);
-        if (h.msg_id == f->msg_id) {
-            h.run(f);
-            return;
+        if (h.msg_id != f->msg_id) {
+            continue;
         }
+        uint8_t reason = h.check ? h.check(f, &h.rule) : 0u;
+        if (reason == 0u) {
+            reason = refusal(h.rule);
+        }
+        seagr_link_answer(l, reason != 0u ? reason : (h.rule.flags & ANSWER_LATE) ? SEAGR_ANSWER_PENDING : 0u);
+        if (reason == 0u && h.run) {
+            h.run(f);
+        }
+        return;
     }
     seagr_link_answer(l, SEAGR_NACK_REASON_UNKNOWN_MSG);
-}
-
-/* Write the pending image into the slot not in force, one byte per tick, only the bytes that differ,
- * in address order (the CRC last); then verify, make it the slot in force and answer. A reset before
- * the last byte leaves this slot invalid and the other one in force. */
-static void save_step(void)
-{
-    if (!core.saving || !hal_eeprom_ready()) {
-        return;
-    }
-    uint16_t base = SEAGR_CONFIG_SLOT_ADDR(core.slot ^ 1u);
-    while (core.save_at < SEAGR_CONFIG_IMAGE_BYTES &&
-           hal_eeprom_read((uint16_t)(base + core.save_at)) == core.image[core.save_at]) {
-        core.save_at++;
-    }
-    if (core.save_at < SEAGR_CONFIG_IMAGE_BYTES) {
-        hal_eeprom_write((uint16_t)(base + core.save_at), core.image[core.save_at]);
-        core.save_at++;
-        return;
-    }
-    uint8_t reason = 0;
-    for (uint8_t i = 0; i < SEAGR_CONFIG_IMAGE_BYTES; i++) {
-        if (hal_eeprom_read((uint16_t)(base + i)) != core.image[i]) {
-            reason = SEAGR_NACK_REASON_EEPROM;
-        }
-    }
-    core.saving = 0;
-    if (reason == 0u) {
-        core.config_default = 0;
-        core.slot ^= 1u;
-        core.seq = seagr_config_image_seq(core.image);
-    }
-    seagr_link_answer_late(&core.link, reason);
 }
 
 /* Host liveness (lost after host_lost_ms of silence) and our own heartbeat. */
@@ -635,7 +594,7 @@ static void led_step(void)
     core.led_ms = t;
     uint8_t g = core.gate;
     bool on;
-    if (core.estop) {
+    if (core.estop.latched) {
         on = (t / 50u) & 1u;  /* e-stop: 10 Hz */
     } else if (g == SEAGR_GATE_STATE_FAULT) {
         on = (t / 100u) & 1u;
@@ -655,38 +614,6 @@ static void led_step(void)
     }
 }
 
-/* Read n EEPROM bytes from addr into core.image. */
-static void read_image(uint16_t addr, uint8_t n)
-{
-    for (uint8_t i = 0; i < n; i++) {
-        core.image[i] = hal_eeprom_read((uint16_t)(addr + i));
-    }
-}
-
-/* The configuration in force at boot: the valid slot with the newer sequence number, else a firmware 1.0
- * image, else the defaults. */
-static void load_config(void)
-{
-    bool found = false;
-    for (uint8_t slot = 0; slot < SEAGR_CONFIG_SLOTS; slot++) {
-        read_image(SEAGR_CONFIG_SLOT_ADDR(slot), SEAGR_CONFIG_IMAGE_BYTES);
-        uint8_t seq = seagr_config_image_seq(core.image);
-        if ((!found || (int8_t)(uint8_t)(seq - core.seq) > 0) && seagr_config_from_image(core.image, &core.cfg)) {
-            found = true;
-            core.slot = slot;
-            core.seq = seq;
-        }
-    }
-    if (found) {
-        return;
-    }
-    read_image(SEAGR_CONFIG_LEGACY_ADDR, SEAGR_CONFIG_LEGACY_IMAGE_BYTES);
-    if (!seagr_config_from_legacy(core.image, &core.cfg)) {
-        seagr_config_defaults(&core.cfg);
-        core.config_default = 1;
-    }
-}
-
 /* Reset every piece of state, load the configuration, put the servos at rest and send HELLO. */
 void seagr_core_init(uint32_t now_us)
 {
@@ -696,10 +623,10 @@ void seagr_core_init(uint32_t now_us)
     core.state_since_us = now_us;
     core.next_heartbeat_us = now_us + SEAGR_HEARTBEAT_MS * 1000ul;
     seagr_link_init(&core.link);
-    load_config();
+    core.config_default = !seagr_store_load(&core.store, &core.cfg);
     core.must_leave = 1;     /* until the first ping shows nobody inside, or whoever is there leaves */
     core.first_reading = 1;
-    core.estop_since_us = now_us;
+    seagr_estop_init(&core.estop, now_us);
     seagr_motion_init(&core.motion, &core.cfg, now_us);
     seagr_sonar_init(&core.sonar, now_us);
     hal_led(false);
@@ -754,7 +681,13 @@ void seagr_core_tick(uint32_t now_us)
     }
     seagr_sonar_result_t r = seagr_sonar_tick(&core.sonar, now_us);
     uint8_t before = core.gate;
-    busy = estop_step(tick_us) || busy;
+    uint8_t estop = seagr_estop_step(&core.estop, core.cfg.estop_enabled, now_us, tick_us);
+    if (estop == SEAGR_ESTOP_TRIPPED) {
+        estop_tripped();
+    } else if (estop == SEAGR_ESTOP_RELEASED) {
+        estop_released();
+    }
+    busy = busy || estop != SEAGR_ESTOP_UNCHANGED;
     gate_step(r);
     busy = busy || core.gate != before;
     if (r.flags & SEAGR_SONAR_FAULT_RAISED) {
@@ -768,7 +701,13 @@ void seagr_core_tick(uint32_t now_us)
         go(SEAGR_GATE_STATE_DONE);
         event(SEAGR_EVENT_KIND_GESTURE_DONE, finished);
     }
-    save_step();
+    uint8_t saved;
+    if (seagr_store_step(&core.store, &saved)) {
+        if (saved == 0u) {
+            core.config_default = 0;
+        }
+        seagr_link_answer_late(&core.link, saved);
+    }
     link_timers();
     led_step();
 }

@@ -356,6 +356,21 @@ typedef struct seagr_config_field {
     {SEAGR_CONFIG_KEY_SLEW_US_PER_PERIOD, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, slew_us_per_period), 5, 150}, \
 }
 
+/* True for the keys that take a servo index (the per_servo keys). */
+static inline bool seagr_config_key_per_servo(uint8_t key)
+{
+    switch (key) {
+    case SEAGR_CONFIG_KEY_SERVO_MIN_US:
+    case SEAGR_CONFIG_KEY_SERVO_MAX_US:
+    case SEAGR_CONFIG_KEY_SERVO_NEUTRAL_US:
+    case SEAGR_CONFIG_KEY_SERVO_DIRECTION:
+    case SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG:
+        return true;
+    default:
+        return false;
+    }
+}
+
 /* HELLO (0x01, from firmware): Sent at boot and in answer to HELLO_REQ. Its layout never changes between versions. */
 #define SEAGR_MSG_HELLO 0x01u
 #define SEAGR_MSG_HELLO_LEN 10u
