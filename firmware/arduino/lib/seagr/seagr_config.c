@@ -180,7 +180,9 @@ static void walk(seagr_config_t *cfg, uint8_t *data, uint8_t len, bool to_data)
         }
         for (uint8_t s = 0; s < servos; s++) {
             for (uint8_t k = first; k <= last; k++) {
-                row(k, &f);
+                if (last != first) {
+                    row(k, &f);  /* a run of keys; a lone key's row is in f already */
+                }
                 uint8_t width = f.kind == SEAGR_CFG_U16 ? 2u : 1u;
                 if ((uint16_t)at + width > len) {
                     return;

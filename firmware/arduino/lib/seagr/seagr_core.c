@@ -546,11 +546,13 @@ static void dispatch(void)
         return;
     }
     for (uint8_t i = 0; i < sizeof HANDLERS / sizeof HANDLERS[0]; i++) {
-        handler_t h;
-        seagr_rom_copy(&h, &HANDLERS[i], sizeof h);
-        if (h.msg_id != f->msg_id) {
+        uint8_t msg_id;
+        seagr_rom_copy(&msg_id, &HANDLERS[i].msg_id, 1u);  /* the row's id only, until it is the one */
+        if (msg_id != f->msg_id) {
             continue;
         }
+        handler_t h;
+        seagr_rom_copy(&h, &HANDLERS[i], sizeof h);
         uint8_t reason = h.check ? h.check(f, &h.rule) : 0u;
         if (reason == 0u) {
             reason = refusal(h.rule);
