@@ -191,9 +191,10 @@ def test_a_backup_or_set_under_the_former_key_name_means_the_key(tmp_path):
 
 # --- each command under each condition ------------------------------------------------------------
 
-def fresh(condition: str) -> Sim:
-    """A board, host online, in one condition."""
+def fresh(condition: str) -> tuple[Sim, int | None]:
+    """A board, host online, in one condition; the seq of the CONFIG_SAVE that is writing, if one is."""
     sim = Sim()
+    save_seq = None
     sim.hello()
     if condition == "engaged":
         sim.engage()
@@ -206,27 +207,30 @@ def fresh(condition: str) -> Sim:
         sim.estop(False)
         sim.advance_ms(2)
     elif condition in ("saving", "saving, engaged"):
-        sim.command(P.ConfigSet(K.DWELL_MS, 0, 0))  # engaged at the next ping, well within the save
-        seq = sim.send(P.ConfigSave())
+        sim.command(P.ConfigSet(K.DWELL_MS, 0, 0))  # engaged at the next ping, well within the save (240 ms)
+        save_seq = sim.send(P.ConfigSave())
         sim.advance_ms(5)
-        assert not sim.answer_to(seq, P.ConfigSave.ID), "the save ended before the test could use it"
         if condition == "saving, engaged":
             sim.engage()
-            assert not sim.answer_to(seq, P.ConfigSave.ID), "the save ended before the visitor was engaged"
     assert sim.gate() == GATE_IN[condition]
-    return sim
+    return sim, save_seq
 
 
-def answer(sim: Sim, msg: P.Message) -> str:
-    """ACK, LATE or the NACK reason's name of one command."""
+def answer(sim: Sim, msg: P.Message, save_seq: int | None) -> str:
+    """ACK, LATE or the NACK reason's name of one command; while a save writes, its late ACK must come after
+    that answer (the command was answered while the save was writing)."""
+    start = len(sim.frames)
     seq = sim.send(msg)
     sim.advance_ms(10)
-    got = sim.answer_to(seq, msg.ID)
+    got = sim.answer_to(seq, msg.ID, start)
     if not got and isinstance(msg, P.ConfigSave):
-        sim.run_until(lambda: sim.answer_to(seq, msg.ID), 1000)
-        got = sim.answer_to(seq, msg.ID)
+        sim.run_until(lambda: sim.answer_to(seq, msg.ID, start), 1000)
+        got = sim.answer_to(seq, msg.ID, start)
         return LATE if got == [P.Ack(seq, msg.ID)] else f"late {got}"
     assert len(got) == 1, got
+    if save_seq is not None:
+        answered = next(i for i in range(start, len(sim.frames)) if sim.frames[i].msg == got[0])
+        sim.run_until(lambda: sim.answer_to(save_seq, P.ConfigSave.ID, answered + 1), 1000)
     return ACK if isinstance(got[0], P.Ack) else R(got[0].reason).name.lower()
 
 
@@ -236,7 +240,7 @@ GATE_IN = {"idle": G.IDLE, "engaged": G.ENGAGED, "stopped": G.STOPPED, "estop": 
 CONDITIONS = tuple(GATE_IN)
 GREET = P.Greet(0, P.Gesture.DEFAULT, P.Q15_ONE, P.Q15_ONE, P.Tone.NORMAL)
 WS, STOP = "wrong_state", "stopped"
-# what each command gets in each condition (PROTOCOL.md: "Commands with their own rules", "E-stop", "Slew limit")
+# what each command gets in each condition (PROTOCOL.md: "When a command may run")
 EXPECTED = {
     "greet": (GREET, (WS, ACK, STOP, STOP, WS, WS, ACK)),
     "set servo key": (P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 1500), (ACK, WS, STOP, STOP, ACK, ACK, WS)),
@@ -263,7 +267,8 @@ EXPECTED = {
 def test_each_command_gets_its_rule_s_answer(condition):
     """One rule per command row, enforced by dispatch: payload reasons first, then saving, STOP, the e-stop, the gate."""
     got = {}
-    for name, (msg, want) in EXPECTED.items():
-        got[name] = answer(fresh(condition), msg)
+    for name, (msg, _expected) in EXPECTED.items():
+        sim, save_seq = fresh(condition)
+        got[name] = answer(sim, msg, save_seq)
     want = {name: expected[CONDITIONS.index(condition)] for name, (_msg, expected) in EXPECTED.items()}
     assert got == want
