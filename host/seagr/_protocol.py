@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x550F93A7
+SCHEMA_HASH = 0x7F789900
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -441,7 +441,7 @@ class Config(Message):
 
 @dataclass(frozen=True)
 class ConfigSave(Message):
-    """Write the configuration to EEPROM with its CRC. Valid only while idle."""
+    """Write the configuration to EEPROM with its CRC. Valid only while idle or in fault, and not while a save writes; answered when written."""
 
     ID: ClassVar[int] = 0x53
     FROM: ClassVar[str] = 'host'

@@ -20,7 +20,7 @@
 #define SEAGR_STATIC_ASSERT(cond, msg) _Static_assert(cond, msg)
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x550F93A7UL
+#define SEAGR_SCHEMA_HASH 0x7F789900UL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -736,7 +736,7 @@ SEAGR_MUST_CHECK static inline bool seagr_config_unpack(const uint8_t *p, uint8_
     return true;
 }
 
-/* CONFIG_SAVE (0x53, from host): Write the configuration to EEPROM with its CRC. Valid only while idle. */
+/* CONFIG_SAVE (0x53, from host): Write the configuration to EEPROM with its CRC. Valid only while idle or in fault, and not while a save writes; answered when written. */
 #define SEAGR_MSG_CONFIG_SAVE 0x53u
 #define SEAGR_MSG_CONFIG_SAVE_LEN 0u
 
