@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import itertools
 import json
 import sys
 import tomllib
@@ -44,7 +45,7 @@ def load(schema_path: Path = SCHEMA, cultures_path: Path = CULTURES) -> dict:
     canonical = json.dumps({"schema": schema, "cultures": cultures}, sort_keys=True,
                            ensure_ascii=False, separators=(",", ":")).encode()
     config = schema["config"]
-    enums = list(schema["enum"])
+    enums = [split_row_flags(e) for e in schema["enum"]]
     enums.append({"name": "config_key",
                   "doc": "CONFIG_GET / CONFIG_SET keys (the [[config]] entries). Servo keys take the servo's index; others index 0.",
                   "values": [[c["name"], c["id"], config_doc(c)] for c in config]})
@@ -66,6 +67,26 @@ def load(schema_path: Path = SCHEMA, cultures_path: Path = CULTURES) -> dict:
     }
     validate(model)
     return model
+
+
+def split_row_flags(enum: dict) -> dict:
+    """An enum with its rows as [name, value, doc]; the gesture enum's fourth element ({greet = true/false},
+    whether GREET may name the gesture) becomes its "greet" list of names."""
+    if enum["name"] != "gesture":
+        return enum
+    rows, greet = [], []
+    for row in enum["values"]:
+        if len(row) != 4 or not isinstance(row[3], dict) or set(row[3]) != {"greet"} or not isinstance(row[3]["greet"], bool):
+            raise SchemaError(f"enum gesture: row {row[:1]} needs a fourth element {{greet = true}} or {{greet = false}}")
+        rows.append(row[:3])
+        if row[3]["greet"]:
+            greet.append(row[0])
+    return {**enum, "values": rows, "greet": greet}
+
+
+def contiguous(enum: dict) -> bool:
+    """True when an enum's values are 0, 1, ... n-1 in order (a table can be indexed by them)."""
+    return [v[1] for v in enum["values"]] == list(range(len(enum["values"])))
 
 
 def config_doc(c: dict) -> str:
@@ -105,10 +126,19 @@ def image_order(config: list[dict], servos: int) -> list[tuple[int, int]]:
     return order
 
 
+def former_layouts(config: list[dict]) -> list[int]:
+    """The layout ids a key set has had: each renamed key under one of its former names ("was"), or
+    its name now; the layout of the names now comes last."""
+    choices = [[c["name"], *c.get("was", [])] for c in config]
+    ids = [layout_id([{**c, "name": n} for c, n in zip(config, names)]) for names in itertools.product(*choices)]
+    return ids[:0:-1] + ids[:1]
+
+
 def readable_layouts(model: dict) -> list[tuple[int, int]]:
     """(layout id, data bytes) of every key set this firmware can decode over its defaults: each run of
     the first n keys (n = 1 .. all) whose image data is a prefix of this one's (an older firmware
-    that had only those keys; the last is this layout)."""
+    that had only those keys), under its names now or a renamed key's former name (the image the
+    firmware before the rename saved); the last is this layout."""
     servos = len(enum_values(model, "servo"))
     cfg = model["config"]
     full = image_order(cfg, servos)
@@ -117,7 +147,7 @@ def readable_layouts(model: dict) -> list[tuple[int, int]]:
         part = image_order(cfg[:n], servos)
         if full[:len(part)] == part:
             width = {c["id"]: (2 if c["type"] == "u16" else 1) for c in cfg}
-            out.append((layout_id(cfg[:n]), sum(width[k] for k, _ in part)))
+            out.extend((lid, sum(width[k] for k, _ in part)) for lid in former_layouts(cfg[:n]))
     return out
 
 
@@ -132,9 +162,14 @@ def pin_port(pin: int) -> tuple[str, int]:
     return ("D", pin) if pin < 8 else ("B", pin - 8)
 
 
+def enum_model(model: dict, name: str) -> dict:
+    """One enum's definition."""
+    return next(e for e in model["enums"] if e["name"] == name)
+
+
 def enum_values(model: dict, name: str) -> list:
     """The [name, value, doc] rows of one enum."""
-    return next(e for e in model["enums"] if e["name"] == name)["values"]
+    return enum_model(model, name)["values"]
 
 
 def cls_name(name: str) -> str:
@@ -155,6 +190,8 @@ def validate(model: dict) -> None:
         raise SchemaError("max_payload_bytes does not fit max_wire_bytes after COBS and delimiter")
     enums = {}
     for enum in model["enums"]:
+        if any(len(v) != 3 for v in enum["values"]):
+            raise SchemaError(f"enum {enum['name']}: rows are [name, value, doc]")
         values = [v[1] for v in enum["values"]]
         names = [v[0] for v in enum["values"]]
         if len(set(values)) != len(values) or len(set(names)) != len(names):
@@ -198,12 +235,23 @@ def validate(model: dict) -> None:
             raise SchemaError(f"config {c['name']}: a list default needs per_servo and {servos} values")
         if not all(c["min"] <= d <= c["max"] for d in defaults):
             raise SchemaError(f"config {c['name']}: default outside min..max")
+    every_name = [c["name"] for c in model["config"]] + [w for c in model["config"] for w in c.get("was", [])]
+    if any(not isinstance(c.get("was", []), list) or not all(isinstance(w, str) for w in c.get("was", []))
+           for c in model["config"]) or len(set(every_name)) != len(every_name):
+        raise SchemaError("config: was (former names) must be a list of names no other key has, or had")
+    if any(c.get("was") and c.get("per_servo") for c in model["config"]):
+        raise SchemaError("config: a per_servo key keeps its name (was is for plain keys)")
     pins = model["pins"]
     if len(pins["servo"]) != servos:
         raise SchemaError(f"pins.servo: {servos} pins expected, in the order of enum servo")
     every_pin = list(pins["servo"]) + [v for k, v in pins.items() if k != "servo"]
     if len(set(every_pin)) != len(every_pin) or not all(0 <= p <= 13 for p in every_pin):
         raise SchemaError("pins: every pin once, each an Uno digital pin 0..13")
+    gesture = next(e for e in model["enums"] if e["name"] == "gesture")
+    if not contiguous(gesture):
+        raise SchemaError("enum gesture: values must be 0, 1, 2, ... in order (the firmware's GESTURES is indexed by them)")
+    if "default" not in gesture["greet"]:
+        raise SchemaError("enum gesture: default (the culture's own gesture) must have greet = true")
     kinds = enums["event_kind"]
     for kind, enum in model["event_detail"].items():
         if kind not in kinds or enum not in enums:
@@ -215,8 +263,8 @@ def validate(model: dict) -> None:
     if culture_ids != list(range(len(culture_ids))):
         raise SchemaError("culture ids must be 0, 1, 2, ... in order")
     for c in model["cultures"]:
-        if c["gesture"] not in enums["gesture"] or c["gesture"] in ("default", "rest", "step_back"):
-            raise SchemaError(f"culture {c['key']}: gesture {c['gesture']} not allowed")
+        if c["gesture"] not in gesture["greet"] or c["gesture"] == "default":
+            raise SchemaError(f"culture {c['key']}: gesture {c['gesture']} not allowed (a gesture with greet = true, not default)")
         if not (0 <= c["amplitude_deg"] <= 90 and 100 <= c["duration_ms"] <= 10000):
             raise SchemaError(f"culture {c['key']}: amplitude_deg or duration_ms out of range")
 
@@ -238,6 +286,13 @@ def c_header(model: dict) -> str:
         "#define SEAGR_MUST_CHECK __attribute__((warn_unused_result))",
         "#else",
         "#define SEAGR_MUST_CHECK",
+        "#endif",
+        "",
+        "/* A condition the build checks (C11 _Static_assert; static_assert in C++). */",
+        "#if defined(__cplusplus)",
+        "#define SEAGR_STATIC_ASSERT(cond, msg) static_assert(cond, msg)",
+        "#else",
+        "#define SEAGR_STATIC_ASSERT(cond, msg) _Static_assert(cond, msg)",
         "#endif",
         "",
         f"#define SEAGR_SCHEMA_HASH 0x{model['hash']:08X}UL",
@@ -277,6 +332,8 @@ def c_header(model: dict) -> str:
         top = max(v[1] for v in enum["values"])
         out.append(f"#define SEAGR_{enum['name'].upper()}_MAX {top}u")
         out.append("")
+        if enum["name"] == "gesture":
+            out.extend(c_gesture_rules(enum))
     out.extend(c_config(model))
     for msg in model["messages"]:
         up, name = msg["name"].upper(), msg["name"]
@@ -343,6 +400,30 @@ def c_header(model: dict) -> str:
     out.append("")
     out.append("#endif /* SEAGR_PROTOCOL_H */")
     return "\n".join(out) + "\n"
+
+
+def c_gesture_rules(enum: dict) -> list[str]:
+    """Which gestures GREET may name (the rows' greet flag), and the check that GESTURES has a row for each."""
+    out = [f"#define SEAGR_GESTURE_COUNT {len(enum['values'])}u /* ids 0 .. count - 1 */",
+           "",
+           "/* True when GREET may name this gesture (protocol/seagr.toml: the gesture rows' greet flag). */",
+           "static inline bool seagr_gesture_greet_allowed(uint8_t gesture)",
+           "{",
+           "    switch (gesture) {"]
+    out.extend(f"    case SEAGR_GESTURE_{name.upper()}:" for name in enum["greet"])
+    out.extend(["        return true;",
+                "    default:",
+                "        return false;",
+                "    }",
+                "}",
+                "",
+                "/* The gesture table (seagr_gesture.c) must hold one row per gesture id, in id order: a gesture added",
+                " * to protocol/seagr.toml without its row fails the build (as nanopb's generated PB_STATIC_ASSERT). */",
+                "#define SEAGR_GESTURE_TABLE_CHECK(table) \\",
+                "    SEAGR_STATIC_ASSERT(sizeof(table) / sizeof((table)[0]) == SEAGR_GESTURE_COUNT, \\",
+                '                        "GESTURES needs one row per gesture of protocol/seagr.toml")',
+                ""])
+    return out
 
 
 def c_pins(model: dict) -> list[str]:
@@ -438,6 +519,17 @@ def c_config(model: dict) -> list[str]:
                    f"(uint8_t){off}, {c['min']}, {c['max']}}}, \\")
     out.append("}")
     out.append("")
+    out.append("/* True for the keys that take a servo index (the per_servo keys). */")
+    out.append("static inline bool seagr_config_key_per_servo(uint8_t key)")
+    out.append("{")
+    out.append("    switch (key) {")
+    out.extend(f"    case SEAGR_CONFIG_KEY_{c['name'].upper()}:" for c in servo)
+    out.append("        return true;")
+    out.append("    default:")
+    out.append("        return false;")
+    out.append("    }")
+    out.append("}")
+    out.append("")
     return out
 
 
@@ -524,6 +616,11 @@ def py_module(model: dict) -> str:
         for vname, value, doc in enum["values"]:
             out.append(f"    {vname.upper()} = {value}  # {doc}")
         out.append("")
+    greet = enum_model(model, "gesture")["greet"]
+    out.append("")
+    out.append("# The gestures GREET may name (protocol/seagr.toml: the gesture rows' greet flag); the board NACKs")
+    out.append("# any other with bad_gesture.")
+    out.append("GREET_GESTURES: frozenset[Gesture] = frozenset({" + ", ".join(f"Gesture.{g.upper()}" for g in greet) + "})")
     out.extend(py_tables(model))
     out.append("")
     out.append("")
@@ -611,6 +708,10 @@ def py_tables(model: dict) -> list[str]:
                    f"{c['min']}, {c['max']}, {ps}, {c['unit']!r},")
         out.append(f"                                {c['doc']!r}),")
     out.append("}")
+    out.append("")
+    out.append("# Former names of renamed keys (seagr.toml \"was\"): a backup or --set that uses one still means the key.")
+    out.append("CONFIG_FORMER_NAMES: dict[str, ConfigKey] = {" +
+               ", ".join(f"{w!r}: ConfigKey.{c['name'].upper()}" for c in model["config"] for w in c.get("was", [])) + "}")
     return out
 
 
@@ -651,7 +752,8 @@ def md_section(model: dict) -> str:
         default = ", ".join(map(str, d)) if isinstance(d, list) else str(d)
         if c.get("per_servo") and not isinstance(d, list):
             default += " (every servo)"
-        out.append(f"| {c['id']} | `{c['name']}` | {c['type']} | {default} | {c['min']}..{c['max']} | {c['unit']} | {c['doc']} |")
+        was = "".join(f" (formerly `{w}`)" for w in c.get("was", []))
+        out.append(f"| {c['id']} | `{c['name']}`{was} | {c['type']} | {default} | {c['min']}..{c['max']} | {c['unit']} | {c['doc']} |")
     out.append("")
     out.append("### Pins and limits")
     out.append("")
@@ -669,6 +771,9 @@ def md_section(model: dict) -> str:
     for enum in model["enums"]:
         out.append(f"`{enum['name']}`: {enum['doc']} " +
                    ", ".join(f"{v[1]} `{v[0]}`" for v in enum["values"]) + ".")
+        if "greet" in enum:
+            out.append(f"GREET may name: {', '.join(f'`{g}`' for g in enum['greet'])} (the rows' `greet` flag; "
+                       "any other gesture: NACK `bad_gesture`).")
         out.append("")
     out.append("### Cultures")
     out.append("")

@@ -306,7 +306,7 @@ class Orchestrator:
             else:
                 self.zone_distance_mm = be.distance_mm  # the sonar's distance: which face is the visitor's
                 self._greeting = self.spawn(self.greet_visitor(ev.host_ms), "greeting")
-        elif kind == P.EventKind.GESTURE_STARTED and detail not in ("rest", "step_back"):
+        elif kind == P.EventKind.GESTURE_STARTED and be.detail in P.GREET_GESTURES:
             self._speak_for(detail)
         elif kind == P.EventKind.ZONE_LEFT:
             self.visits_left += 1
