@@ -12,3 +12,10 @@ bench-day: $(STAMP)
 	$(PY) tools/bench_day.py
 
 BENCHES += bench-host bench-day
+
+# STOP from each source (key, control socket, console, venue) to the board on a real run (DESIGN: <= 50 ms).
+.PHONY: bench-stop
+bench-stop: $(STAMP) $(NATIVE)/seagr-fwsim
+	$(PY) tools/bench_stop.py
+
+BENCHES += bench-stop

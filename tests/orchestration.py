@@ -11,13 +11,13 @@ from seagr.session.orchestrator import Orchestrator
 LOOK_S = 0.01
 
 
-def run_orchestrator(port: str, make: Callable[[Link], Orchestrator], *, until_visits: int | None = None,
+def run_orchestrator(port: str, make: Callable[[Link], Orchestrator], *, until_left: int | None = None,
                      until: Callable[[Orchestrator], bool] | None = None, idle_after_s: float = 0.0,
                      before: Callable[[Link, Orchestrator], Awaitable[Any]] | None = None,
                      after: Callable[[Link, Orchestrator], Awaitable[Any]] | None = None,
                      timeout_s: float = 30.0, link_class: type[Link] = Link,
                      keep_bus: bool = False) -> tuple[Orchestrator, Any]:
-    """Open the link with the orchestrator on it; run before(link, orch); wait until until_visits visitors have left
+    """Open the link with the orchestrator on it; run before(link, orch); wait until until_left visitors have left
     and/or until(orch) holds (each first, the positive event), then idle_after_s; run after(link, orch); stop and close.
     Returns (the orchestrator, after's result). TimeoutError when the awaited event does not come in timeout_s.
     link_class: a Link of the test's own (one whose GREET fails, say); keep_bus: the bus stays open (the test's own,
@@ -34,7 +34,7 @@ def run_orchestrator(port: str, make: Callable[[Link], Orchestrator], *, until_v
             if before is not None:
                 await before(link, orch)
             deadline = time.monotonic() + timeout_s
-            while not ((until_visits is None or orch.visits_left >= until_visits) and (until is None or until(orch))):
+            while not ((until_left is None or orch.visits_left >= until_left) and (until is None or until(orch))):
                 if time.monotonic() >= deadline:
                     raise TimeoutError(f"the awaited event did not come in {timeout_s:.0f} s "
                                        f"({orch.visits_left} visitor(s) left)")

@@ -182,11 +182,11 @@ def test_an_image_saved_under_the_former_key_name_keeps_its_values():
 def test_a_backup_or_set_under_the_former_key_name_means_the_key(tmp_path):
     backup = tmp_path / "calibration.json"
     backup.write_text(json.dumps({"d_min_mm": 650, "slew_us_per_frame": 20}), encoding="utf-8")
-    assert load_backup(backup, P) == [(K.D_MIN_MM, 0, 650), (K.SLEW_US_PER_PERIOD, 0, 20)]
-    assert parse_assignment("slew_us_per_frame=20", P) == parse_assignment("slew_us_per_period=20", P)
-    assert name_of(P, K.SLEW_US_PER_PERIOD, 0) == "slew_us_per_period"
+    assert load_backup(backup) == [(K.D_MIN_MM, 0, 650), (K.SLEW_US_PER_PERIOD, 0, 20)]
+    assert parse_assignment("slew_us_per_frame=20") == parse_assignment("slew_us_per_period=20")
+    assert name_of(K.SLEW_US_PER_PERIOD, 0) == "slew_us_per_period"
     with pytest.raises(ValueError, match="unknown key 'slew_us_per_servo_frame'"):
-        parse_assignment("slew_us_per_servo_frame=20", P)
+        parse_assignment("slew_us_per_servo_frame=20")
 
 
 # --- each command under each condition ------------------------------------------------------------

@@ -85,7 +85,7 @@ def test_visit_against_the_firmware_core(tmp_path, perception):
             holder["images"] = LatestImage(scene.camera(link.firmware_ms))
             return Orchestrator(link, holder["images"], registry, Catalogue.default(), perception, log, Settings(),
                                 speaker=speaker, echo=lambda s: None)
-        orch, status = run_orchestrator(sim.pty, make, until_visits=1, idle_after_s=0.3,
+        orch, status = run_orchestrator(sim.pty, make, until_left=1, idle_after_s=0.3,
                                         after=lambda link, orch: link.status())
     holder["images"].stop()
     log.close()

@@ -451,7 +451,7 @@ def test_a_visitor_greeted_at_the_entrance_hears_welcome_back_at_the_booth(tmp_p
                 """The visitor stands close a while before zone entered: the first robot's tracker (the first use of
                 the models) followed their face only ~350 ms and read the badge at ~500 ms, near the 600 ms badge window."""
                 await link.config_set(P.ConfigKey.DWELL_MS, 0, 1500)
-            orch, _ = run_orchestrator(sim.pty, make, before=dwell, until_visits=1, idle_after_s=0.3)
+            orch, _ = run_orchestrator(sim.pty, make, before=dwell, until_left=1, idle_after_s=0.3)
             summary = orch.summary
         frames = holder["frames"]
         frames.stop()

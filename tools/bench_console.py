@@ -127,7 +127,7 @@ def one_arm(folder: Path, with_console: bool, watchers: int, browsers: bool) -> 
                       echo=lambda line: None, hooks=[console] if console else [])
     procs = []
     try:
-        session.start(until_visits=len(scene.visitors), idle_after_s=0.5)
+        session.start(until_left=len(scene.visitors), idle_after_s=0.5)
         for d in drivers:
             d.get(console.url)
         if console is not None and not drivers:

@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     session = Session("demo", link, inputs, log, images=images, perception=perception, speaker=speaker, hooks=hooks,
                       simulator=args.firmware)
     try:
-        summary = session.run(until_visits=len(scene.visitors), idle_after_s=0.5,
+        summary = session.run(until_left=len(scene.visitors), idle_after_s=0.5,
                               on_up=lambda hello: print(f"demo: link up: {describe_hello(hello)}", flush=True))
     except LinkError as exc:
         raise CliError(f"link: {exc}") from None

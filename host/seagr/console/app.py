@@ -10,8 +10,7 @@ from typing import TYPE_CHECKING, Any, Callable
 from starlette.applications import Starlette
 from starlette.requests import Request
 from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
-from starlette.routing import BaseRoute, Mount, Route
-from starlette.staticfiles import StaticFiles
+from starlette.routing import BaseRoute, Route
 
 from .calibration import CalibrationError
 from .state import LED_LEGEND
@@ -24,6 +23,8 @@ NO_STORE = {"Cache-Control": "no-store"}  # nothing the console serves is kept b
 EVENT_POLL_S = 0.1  # how often an event stream looks for a new state
 KEEPALIVE_S = 15.0
 BOUNDARY = "seagr_frame"  # between the JPEGs of the MJPEG preview
+ASSET_TYPES = {".js": "text/javascript; charset=utf-8", ".css": "text/css; charset=utf-8", ".html": "text/html; charset=utf-8",
+               ".png": "image/png", ".svg": "image/svg+xml"}
 
 
 @dataclass
@@ -46,14 +47,36 @@ CONTROLS = """<nav>{{nav}}</nav>
 <p id="answer" class="answer" role="status"></p>"""
 
 
-def page_response(console: "Console", page: Page) -> HTMLResponse:
-    """A page's HTML with the run's CSRF token and the navigation filled in."""
+def page_html(console: "Console", page: Page) -> str:
+    """A page's HTML with the run's CSRF token and the navigation filled in (made once, when the app is)."""
     here = ' class="here"'
     nav = " ".join(f'<a href="{p.path}"{here if p is page else ""}>{p.name}</a>' for p in console.pages)
-    html = (page.html.read_text(encoding="utf-8").replace("{{controls}}", CONTROLS).replace("{{csrf}}", console.csrf)
+    return (page.html.read_text(encoding="utf-8").replace("{{controls}}", CONTROLS).replace("{{csrf}}", console.csrf)
             .replace("{{nav}}", nav))
-    return HTMLResponse(html, headers={**NO_STORE, "Content-Security-Policy": "default-src 'self'; img-src 'self' blob:",
-                                       "X-Frame-Options": "DENY", "Referrer-Policy": "no-referrer"})
+
+
+def page_route(html: str) -> Callable[[Request], Any]:
+    """The endpoint serving one page's HTML (async: it runs on the session's loop, no worker thread)."""
+    async def page(request: Request) -> Response:
+        """The page."""
+        return HTMLResponse(html, headers={**NO_STORE, "Content-Security-Policy": "default-src 'self'; img-src 'self' blob:",
+                                           "X-Frame-Options": "DENY", "Referrer-Policy": "no-referrer"})
+    return page
+
+
+def static_route(folder: Path) -> Callable[[Request], Any]:
+    """The endpoint of /static/NAME: the folder's assets read once into memory and served from there (no file
+    reads, so no worker threads, while the session runs); an unknown name is a 404."""
+    assets = {f.name: (f.read_bytes(), ASSET_TYPES.get(f.suffix, "application/octet-stream"))
+              for f in sorted(folder.iterdir()) if f.is_file() and f.suffix in ASSET_TYPES}
+
+    async def asset(request: Request) -> Response:
+        """One asset."""
+        found = assets.get(request.path_params["name"])
+        if found is None:
+            return Response("not found", 404, headers=NO_STORE)
+        return Response(found[0], media_type=found[1], headers=NO_STORE)
+    return asset
 
 
 async def _body(request: Request) -> dict[str, Any]:
@@ -216,7 +239,7 @@ def make_app(console: "Console") -> Starlette:
     """The app of one console: every page's HTML route and API routes, and the static assets (served here, no CDN)."""
     routes: list[BaseRoute] = []
     for page in console.pages:
-        routes.append(Route(page.path, (lambda p: lambda request: page_response(console, p))(page)))
+        routes.append(Route(page.path, page_route(page_html(console, page))))
         routes += page.routes(console)
-    routes.append(Mount("/static", StaticFiles(directory=STATIC), name="static"))
+    routes.append(Route("/static/{name:str}", static_route(STATIC)))
     return Starlette(routes=routes)

@@ -8,7 +8,7 @@ from typing import Any, Callable
 from .. import _protocol as P
 from ..board.link import Link, LinkError, NackError
 
-COMMANDS = ("stop", "resume", "status", "port", "quit")
+COMMANDS = ("stop", "resume", "status", "port", "threads", "quit")
 LINK_WAIT_S = 60.0  # a request (a venue command) that comes before the board's link is up waits this long for it
 LINK_LOOK_S = 0.05  # how often a waiting request looks whether the link is up
 
@@ -52,6 +52,9 @@ class Operator:
                 return f"ok: {latched}{estop}, gate {P.GateState(st.gate_state).name.lower()}, distance {st.distance_mm} mm"
             elif command == "port":
                 return f"ok: {self.link.port}"
+            elif command == "threads":
+                names = sorted(t.name for t in threading.enumerate())
+                return f"ok: {len(names)} thread(s): {', '.join(names)}"
             elif command == "quit":
                 self.on_quit()
                 answer = "ok: quitting"

@@ -110,15 +110,15 @@ class Session:
 
     # --- the whole session on this thread -----------------------------------------------------
 
-    def run(self, until_visits: int | None = None, idle_after_s: float = 0.0, minutes: float | None = None,
+    def run(self, until_left: int | None = None, idle_after_s: float = 0.0, minutes: float | None = None,
             on_up: Callable[[P.Hello], None] | None = None) -> Summary:
         """Open the link, greet until stop (Ctrl-C, SIGTERM, the quit key, seagr-host quit, minutes) or until
-        until_visits visitors have left (plus idle_after_s), then close in order; all on one loop in this thread.
+        until_left visitors have left (plus idle_after_s), then close in order; all on one loop in this thread.
         LinkError when the link does not come up (after closing what was opened)."""
         loop = asyncio.new_event_loop()
         self._ran = True
         try:
-            main = loop.create_task(self._main(until_visits, idle_after_s, minutes, on_up), name=MAIN_TASK)
+            main = loop.create_task(self._main(until_left, idle_after_s, minutes, on_up), name=MAIN_TASK)
             return loop.run_until_complete(main)
         finally:
             loop.run_until_complete(loop.shutdown_asyncgens())
@@ -126,13 +126,13 @@ class Session:
             self.loop = None
             gc.collect()
 
-    def start(self, until_visits: int | None = None, idle_after_s: float = 0.0,
+    def start(self, until_left: int | None = None, idle_after_s: float = 0.0,
               timeout_s: float = START_WAIT_S) -> P.Hello:
         """run() on a thread of its own ("seagr-session"); returns once the link is up (the open's error otherwise)."""
         def body() -> None:
             """The session's thread."""
             try:
-                self.run(until_visits, idle_after_s)
+                self.run(until_left, idle_after_s)
             except BaseException as exc:  # handed to start() or close(), which raise it in the caller
                 self._failure = exc
                 self._up.set()
@@ -171,7 +171,7 @@ class Session:
 
     # --- on the loop --------------------------------------------------------------------------
 
-    async def _main(self, until_visits: int | None, idle_after_s: float, minutes: float | None,
+    async def _main(self, until_left: int | None, idle_after_s: float, minutes: float | None,
                     on_up: Callable[[P.Hello], None] | None) -> Summary:
         """Signals first, then the link, the orchestrator, the operator's ways in and the hooks; greet; close."""
         loop = asyncio.get_running_loop()
@@ -200,7 +200,7 @@ class Session:
                                                 registry_problems=inputs.bad_rows, cultures=list(inputs.catalogue.sources),
                                                 port=self.link.port, simulator=self.simulator))
             self._up.set()
-            await self._greet_until_done(until_visits, idle_after_s)
+            await self._greet_until_done(until_left, idle_after_s)
             self.stopped_early = self._stop.is_set()
         except asyncio.CancelledError:
             if not self.interrupted:
@@ -214,15 +214,15 @@ class Session:
         self.summary = self.orchestrator.summary
         return self.summary
 
-    async def _greet_until_done(self, until_visits: int | None, idle_after_s: float) -> None:
-        """Until stop, or until until_visits visitors have left and idle_after_s more has passed."""
+    async def _greet_until_done(self, until_left: int | None, idle_after_s: float) -> None:
+        """Until stop, or until until_left visitors have left and idle_after_s more has passed."""
         assert self._stop is not None and self.orchestrator.left_changed is not None
         stop = self._stop
-        if until_visits is None:
+        if until_left is None:
             await stop.wait()
             return
         left = self.orchestrator.left_changed
-        while not stop.is_set() and self.orchestrator.visits_left < until_visits:
+        while not stop.is_set() and self.orchestrator.visits_left < until_left:
             left.clear()
             waits = [asyncio.ensure_future(stop.wait()), asyncio.ensure_future(left.wait())]
             await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
