@@ -14,6 +14,7 @@ from seagr.sim.simulator import Simulator, exists
 
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
 MAX_THREADS = 8  # DESIGN section 5; docs/ARCHITECTURE.md says what each one is for
+CAMERA_IMAGES = 300
 EXPECTED = {"MainThread", "seagr-camera", "seagr-tracker", "seagr-sub-log", "seagr-sub-terminal", "seagr-speech",
             "seagr-venue", "seagr-console-preview"}
 
@@ -21,12 +22,15 @@ EXPECTED = {"MainThread", "seagr-camera", "seagr-tracker", "seagr-sub-log", "sea
 @needs_fwsim
 def test_run_with_console_and_mqtt_holds_at_most_eight_threads(tmp_path, frames, monkeypatch):
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))  # this test's own control-socket folder
+    still = (frames / "f0001.jpg").read_bytes()
+    for i in range(2, CAMERA_IMAGES + 1):  # a camera that runs for the whole test: CAMERA_IMAGES at 5 fps
+        (frames / f"f{i:04d}.jpg").write_bytes(still)
     broker = mosquitto.Broker(tmp_path / "broker")
     scenario = tmp_path / "walk.txt"
     scenario.write_text("0 distance 3900\n300 walk 1400 600\n", encoding="utf-8")  # a visitor: greeting and speech
     try:
         with Simulator("native", scenario=scenario) as sim:
-            run = Host("run", "--port", sim.pty, "--video", frames, "--wav", tmp_path / "wav", "--log-dir",
+            run = Host("run", "--port", sim.pty, "--video", frames, "--video-fps", "5", "--wav", tmp_path / "wav", "--log-dir",
                        tmp_path / "logs", "--console", "127.0.0.1:0", "--mqtt", broker.url, "--mqtt-user", mosquitto.USER,
                        "--mqtt-password-file", broker.password_file, "--venue", "hall-1",
                        "--robot-id", "desk", "--venue-salt", tmp_path / "venue.salt")

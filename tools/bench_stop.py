@@ -86,7 +86,7 @@ def main() -> int:
     worst = 0.0
     for source, ms in results.items():
         worst = max(worst, max(ms))
-        print(f"bench-stop: {source:<28} STOP -> board -> its EVENT back: median {statistics.median(ms):5.1f} ms, "
+        print(f"bench-stop: {source:<33} STOP -> board -> its EVENT back: median {statistics.median(ms):5.1f} ms, "
               f"worst {max(ms):5.1f} ms over {len(ms)} (target {TARGET_MS:.0f} ms)")
     print(f"bench-stop: worst of all sources {worst:.1f} ms: {'within' if worst <= TARGET_MS else 'OVER'} the "
           f"{TARGET_MS:.0f} ms target (an upper bound: the board's 'stopped' EVENT has to come back to be seen)")
