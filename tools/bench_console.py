@@ -26,7 +26,8 @@ from seagr.session.settings import Settings  # noqa: E402
 from seagr.sim.scene import demo_scene  # noqa: E402
 from seagr.sim.simulator import Simulator, exists  # noqa: E402
 
-CONSOLE_THREADS = ("seagr-console", "seagr-sub-console", "AnyIO worker")  # the server, its bus subscriber, its pool
+LOOP_THREADS = ("seagr-session",)  # the session's loop: the console's server and state run on it, beside the link
+PREVIEW_THREADS = ("seagr-console-preview",)
 TICKS_S = os.sysconf("SC_CLK_TCK")
 # A watcher is what a browser does: the event stream and the MJPEG preview, read as they come, in its own process.
 WATCHER = r"""
@@ -135,14 +136,15 @@ def one_arm(folder: Path, with_console: bool, watchers: int, browsers: bool) -> 
                                       stdout=subprocess.PIPE, text=True) for _ in range(watchers)]
         browsers0 = tree_cpu_s([d.service.process.pid for d in drivers])
         cpu0, wall0 = process_cpu_s(), time.monotonic()
-        console_cpu0 = thread_cpu_s(CONSOLE_THREADS + ("seagr-console-preview",))
+        loop_cpu0, preview_cpu0 = thread_cpu_s(LOOP_THREADS), thread_cpu_s(PREVIEW_THREADS)
         preview0 = console.tap.encoded if console is not None and console.tap is not None else 0
         sent0 = console.images_sent if console is not None else 0
         events0 = console.events_sent if console is not None else 0
         session.join()
         summary = session.summary
         wall = time.monotonic() - wall0
-        console_cpu = thread_cpu_s(CONSOLE_THREADS + ("seagr-console-preview",)) - console_cpu0
+        loop_cpu = thread_cpu_s(LOOP_THREADS) - loop_cpu0
+        preview_cpu = thread_cpu_s(PREVIEW_THREADS) - preview_cpu0
         cpu = process_cpu_s() - cpu0
         encoded = (console.tap.encoded - preview0) if console is not None and console.tap is not None else 0
         encode_s = console.tap.encode_s if console is not None and console.tap is not None else 0.0
@@ -159,7 +161,7 @@ def one_arm(folder: Path, with_console: bool, watchers: int, browsers: bool) -> 
     if drivers:  # a browser's frames are counted where they leave the console
         seen = [{"frames": sent / len(drivers), "events": events // len(drivers)} for _ in drivers]
     return {"greet_ms": list(summary.greet_ms), "greeted": summary.greeted, "wall_s": wall, "cpu_s": cpu,
-            "console_cpu_s": console_cpu, "browsers_cpu_s": browsers_cpu, "encoded": encoded, "encode_s": encode_s, "watchers": seen}
+            "loop_cpu_s": loop_cpu, "preview_cpu_s": preview_cpu, "browsers_cpu_s": browsers_cpu, "encoded": encoded, "encode_s": encode_s, "watchers": seen}
 
 
 def fmt(values: list[float]) -> str:
@@ -190,7 +192,8 @@ def main() -> int:
                 print(f"console: pair {i + 1} console {'on ' if on else 'off'}: zone entered -> GREET "
                       f"{fmt(arm['greet_ms'])} ({', '.join(f'{ms:.0f}' for ms in arm['greet_ms'])} ms); process CPU {100 * arm['cpu_s'] / arm['wall_s']:.0f} % "
                       f"of a core over {arm['wall_s']:.0f} s" + (
-                          f"; console threads {100 * arm['console_cpu_s'] / arm['wall_s']:.1f} % of a core; preview "
+                          f"; the session's loop {100 * arm['loop_cpu_s'] / arm['wall_s']:.1f} % and the preview encoder "
+                          f"{100 * arm['preview_cpu_s'] / arm['wall_s']:.1f} % of a core; preview "
                           f"{arm['encoded'] / arm['wall_s']:.1f} fps encoded ({1000 * arm['encode_s'] / max(arm['encoded'], 1):.1f} ms "
                           f"each); watchers got " + ", ".join(f"{w.get('frames', 0) / arm['wall_s']:.1f} fps and "
                                                           f"{w.get('events', 0)} state events" for w in arm["watchers"])
@@ -201,13 +204,15 @@ def main() -> int:
     on = [ms for a in arms[True] for ms in a["greet_ms"]]
     cpu_off = statistics.mean(a["cpu_s"] / a["wall_s"] for a in arms[False])
     cpu_on = statistics.mean(a["cpu_s"] / a["wall_s"] for a in arms[True])
-    console_share = statistics.mean(a["console_cpu_s"] / a["wall_s"] for a in arms[True])
+    loop_off = statistics.mean(a["loop_cpu_s"] / a["wall_s"] for a in arms[False])
+    console_share = statistics.mean((a["loop_cpu_s"] + a["preview_cpu_s"]) / a["wall_s"] for a in arms[True]) - loop_off
     fps = min(w.get("frames", 0) / a["wall_s"] for a in arms[True] for w in a["watchers"]) if args.watchers else 0.0
     spread = max(off) - min(off) if off else 0.0
     print(f"console: zone entered -> GREET, console off: {fmt(off)}; on with {args.watchers} watchers: {fmt(on)} "
           f"({len(off)} and {len(on)} greetings; the off runs alone spread {spread:.1f} ms)")
     print(f"console: process CPU off {100 * cpu_off:.0f} %, on {100 * cpu_on:.0f} % of a core (difference "
-          f"{100 * (cpu_on - cpu_off):+.1f} %); the console's own threads {100 * console_share:.1f} % of a core "
+          f"{100 * (cpu_on - cpu_off):+.1f} %); the console's share (the loop's CPU on less off, plus the preview "
+          f"encoder) {100 * console_share:.1f} % of a core "
           f"(target <= 10 %: {'met' if console_share <= 0.10 else 'NOT met'})")
     print(f"console: preview as the slowest watcher received it: {fps:.1f} fps (target >= 5: {'met' if fps >= 5 else 'NOT met'})")
     return 0
