@@ -186,7 +186,7 @@ def test_greet_is_sent_by_the_deadline_even_when_perception_is_slow(tmp_path, pe
 
     frames = running(LatestImage(still_frames(scene, 2000)))
     peer = FirmwarePeer()
-    settings = Settings(emotion_frames=20)
+    settings = Settings(emotion_images=20)
     try:
         d = greet_once(peer.path, lambda link: Orchestrator(link, frames, registry, Catalogue.default(),
                                                             SlowPerception(perception, 0.25), InteractionLog(None),
@@ -266,7 +266,7 @@ def test_deadline_fits_a_shorter_host_timeout_configured_on_the_board(tmp_path, 
     with Simulator("native", scenario=scenario) as sim:
         orch, st = run_orchestrator(sim.pty, lambda link: Orchestrator(link, frames, registry, Catalogue.default(),
                                                                        SlowPerception(perception, 0.1), log,
-                                                                       Settings(emotion_frames=20), echo=lambda s: None),
+                                                                       Settings(emotion_images=20), echo=lambda s: None),
                                     before=shorter, until=lambda orch: orch.summary.greeted == 1,
                                     after=lambda link, orch: link.status())
     frames.stop()

@@ -11,7 +11,7 @@ from seagr.perception import (
     EmotionModel,
     EmotionSmoother,
     FaceDetector,
-    analyze_frame,
+    analyze_image,
     coarse,
 )
 from seagr.perception.emotion import fer_crop, fer_input
@@ -155,7 +155,7 @@ def test_golden_outputs_on_fixed_photo_boxes(model, photos, name):
 def test_astronaut_comes_out_relaxed(photos, model, kind):
     """The acceptance photo: a smiling face, found by either detector, is relaxed."""
     for frame in (photos["astronaut"], photos["scene"], cv2.flip(photos["astronaut"], 1)):
-        result = analyze_frame(frame, FaceDetector(kind), model, consent=True)
+        result = analyze_image(frame, FaceDetector(kind), model, consent=True)
         assert result["visitor"] is not None
         assert result["category"] == "relaxed"
         assert result["faces"][result["visitor"]]["probs"]["happy"] > 0.9
@@ -179,15 +179,15 @@ def test_no_consent_runs_neither_detector_nor_model(photos):
             return self.inner.detect(frame)
 
     model, detector = CountingModel(), CountingDetector()
-    refused = analyze_frame(photos["astronaut"], detector, model, consent=False)
+    refused = analyze_image(photos["astronaut"], detector, model, consent=False)
     assert refused == {"consent": False, "faces": [], "visitor": None, "category": "unknown"}
     assert CountingModel.calls == 0 and CountingDetector.calls == 0
-    allowed = analyze_frame(photos["astronaut"], detector, model, consent=True)
+    allowed = analyze_image(photos["astronaut"], detector, model, consent=True)
     assert allowed["category"] == "relaxed" and CountingModel.calls == 1 and CountingDetector.calls == 1
 
 
 def test_no_face_is_unknown(photos, model):
-    result = analyze_frame(np.full((480, 640, 3), 90, np.uint8), FaceDetector("blazeface"), model, True)
+    result = analyze_image(np.full((480, 640, 3), 90, np.uint8), FaceDetector("blazeface"), model, True)
     assert result["faces"] == [] and result["visitor"] is None and result["category"] == "unknown"
 
 
@@ -254,7 +254,7 @@ def test_smoothing_the_astronaut_over_frames(photos, model):
     rng = np.random.default_rng(3)
     for _ in range(6):
         frame = np.clip(photos["scene"] + rng.normal(0, 12, photos["scene"].shape), 0, 255).astype(np.uint8)
-        result = analyze_frame(frame, detector, model, consent=True)
+        result = analyze_image(frame, detector, model, consent=True)
         visitor = result["faces"][result["visitor"]]
         smoother.add([visitor["probs"][e] for e in EMOTIONS])
     assert smoother.count == 6 and smoother.category() == "relaxed"
@@ -282,8 +282,8 @@ def test_visitor_only_skips_the_other_faces(model):
     frame[100:100 + near.shape[0], 210:210 + near.shape[1]] = near
     frame[20:20 + far.shape[0], 10:10 + far.shape[1]] = far
     detector = FaceDetector("blazeface")
-    every = analyze_frame(frame, detector, model, consent=True)
-    only = analyze_frame(frame, detector, model, consent=True, visitor_only=True)
+    every = analyze_image(frame, detector, model, consent=True)
+    only = analyze_image(frame, detector, model, consent=True, visitor_only=True)
     assert len(every["faces"]) == len(only["faces"]) == 2 and every["visitor"] == only["visitor"]
     other = 1 - only["visitor"]
     assert only["faces"][other]["probs"] is None and only["faces"][other]["category"] == "unknown"

@@ -77,7 +77,7 @@ def test_a_camera_that_is_not_there_is_a_clear_error():
 
 
 @pytest.mark.parametrize("spec, message", [("/no/such/path.avi", "no such camera, video file or folder"),
-                                           ("", "empty frame source"), (True, "not a frame source")])
+                                           ("", "empty image source"), (True, "not an image source")])
 def test_bad_specs(spec, message):
     with pytest.raises(SourceError, match=message):
         open_source(spec)
@@ -121,7 +121,7 @@ def test_a_source_that_goes_away_is_reopened_with_backoff_and_messages(tmp_path)
     threading.Timer(0.5, lambda: away.rename(video)).start()
     again = next(frames)  # blocks through failed reopen tries until the file is back
     assert int(again[0, 0, 0]) < 10 and source.reopened == 1, "from the file's first frame again"
-    assert "no frames (unplugged?)" in messages[0] and "reopened after" in messages[1]
+    assert "no images (unplugged?)" in messages[0] and "reopened after" in messages[1]
     tries = int(messages[1].split("after ")[1].split()[0])
     assert tries >= 3, "several failed tries with backoff while it was away"
     source.close()

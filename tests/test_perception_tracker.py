@@ -111,7 +111,7 @@ def test_two_people_each_get_their_own_badge_and_the_sonar_picks_the_visitor(per
     near_mm = 554.26 * 0.18 / by_size[0].box.h * 1000
     far_mm = 554.26 * 0.18 / by_size[1].box.h * 1000
     near, far = tracker.visitor(near_mm, now_s=t), tracker.visitor(far_mm, now_s=t)
-    assert near.badge_id == CONSENTING and near.consent and near.emotion_frames > 0
+    assert near.badge_id == CONSENTING and near.consent and near.emotion_images > 0
     assert near.emotion == "relaxed", "the astronaut smiles"
     assert near.others == (DECLINING,)
     assert far.badge_id == DECLINING and not far.consent and far.emotion == "unknown" and far.probs is None
@@ -123,7 +123,7 @@ def test_a_badge_held_up_beside_the_face_counts(perception):
     tracker = tracker_for(perception, {CONSENTING: True})
     t = feed(tracker, held_up())
     state = tracker.visitor(None, now_s=t)
-    assert state.badge_id == CONSENTING and state.consent and state.emotion_frames > 0
+    assert state.badge_id == CONSENTING and state.consent and state.emotion_images > 0
     assert not state.off_body
 
 
@@ -144,7 +144,7 @@ def test_emotion_starts_only_once_the_badge_gives_consent(perception):
     t = feed(tracker, held_up(), n=6, t0=t + 2 / 15)
     assert asked == [None, CONSENTING]
     assert tracker.face_analyses == 6, "analysed from the second frame with the badge (its second vote) on"
-    assert tracker.visitor(None, now_s=t).emotion_frames == tracker.face_analyses
+    assert tracker.visitor(None, now_s=t).emotion_images == tracker.face_analyses
 
 
 def test_tracks_are_dropped_when_the_face_is_gone(perception):
@@ -193,7 +193,7 @@ async def watched(orch, frames: int = 25, at_least_s: float = 1.2) -> None:
     """Until the tracker has analysed `frames` frames and at least at_least_s have passed (people
     approaching for about a second; counted in frames too, so a loaded machine gets as many)."""
     t0 = time.monotonic()
-    while orch.tracker.frames < frames or time.monotonic() - t0 < at_least_s:
+    while orch.tracker.images < frames or time.monotonic() - t0 < at_least_s:
         assert time.monotonic() - t0 < 30.0, "the tracker is not being fed"
         await asyncio.sleep(0.05)
 
@@ -263,7 +263,7 @@ def test_greeting_goes_on_neutral_while_the_camera_is_away_and_uses_it_again_onc
             assert time.monotonic() - t0 < 20.0
             await asyncio.sleep(0.05)
         await asyncio.sleep(1.0)  # the tracker's last frame is stale
-        assert "no frames" in messages[0]
+        assert "no images" in messages[0]
         t0 = time.monotonic()
         gone = await orch.greet_visitor(time.monotonic() * 1000.0)
         assert time.monotonic() - t0 < 0.5, "no waiting for a camera that is away"
@@ -327,7 +327,7 @@ def searches_counted(perception):
 def test_tracks_are_followed_in_their_crop_and_the_whole_frame_searched_every_sixth_frame(perception):
     tracker, counted, calls = searches_counted(perception)
     t = feed(tracker, scene_640x480(astronaut_bgr(), 0.6, 100, 40), n=13)
-    assert len(tracker.tracks) == 1 and tracker.tracks[0].frames == 13, "followed on every frame"
+    assert len(tracker.tracks) == 1 and tracker.tracks[0].images == 13, "followed on every image"
     assert len(calls) == 3, "searched on frames 0, 6 and 12 only"
     both = two_people()
     for k in range(6):

@@ -379,7 +379,7 @@ def tracker_bench(seconds: float | None = None) -> dict:
             entries.append(who)  # one zone entered per visitor, after the firmware's 300 ms dwell
             s = tracker.visitor(d_mm, now_s=t_ms / 1000)
             ready.append({"t_ms": round(t_ms), "distance_mm": d_mm, "face_followed_ms": round(s.age_s * 1000),
-                          "badge": s.badge_id, "consent": s.consent, "emotion_frames": s.emotion_frames})
+                          "badge": s.badge_id, "consent": s.consent, "emotion_images": s.emotion_images})
     return {"frames": n, "cpu_s_per_wall_s_at_15fps": round(cpu / (n / 15.0), 3),
             "cpu_ms_per_frame": round(cpu / n * 1e3, 2), "face_analyses": tracker.face_analyses, "zone_entries": ready}
 
@@ -449,7 +449,7 @@ def print_tracker_bench(seconds: float | None) -> dict:
           f"{track['face_analyses']} emotion runs")
     for z in track["zone_entries"]:
         print(f"  zone entered at {z['t_ms']} ms ({z['distance_mm']} mm): face followed {z['face_followed_ms']} ms, "
-              f"badge {'read' if z['badge'] else 'none'}, consent {z['consent']}, {z['emotion_frames']} emotion frames")
+              f"badge {'read' if z['badge'] else 'none'}, consent {z['consent']}, {z['emotion_images']} emotion frames")
     return track
 
 

@@ -20,13 +20,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", choices=("full", "short", "auto", "far"), default="full",
                         help="BlazeFace model: full (faces down to about 40 px, default), short "
                              "(faster, faces above about 80 px), auto (short, then full), far (full over "
-                             "the whole frame and a centred crop: faces down to about 18 px)")
+                             "the whole image and a centred crop: faces down to about 18 px)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Analyse each image; unreadable ones are reported on stderr and make the exit status 1."""
     from ..errors import CliError
-    from ..perception import EmotionModel, FaceDetector, analyze_frame
+    from ..perception import EmotionModel, FaceDetector, analyze_image
     from ..perception.sources import read_images, source_problem
     from ..session.settings import Settings
 
@@ -41,9 +41,9 @@ def run(args: argparse.Namespace) -> int:
     if args.camera is not None:
         return _live(args, detector, model, threshold, CliError)
     unreadable = []
-    for path, frame in read_images(args.images, unreadable.append):
+    for path, image in read_images(args.images, unreadable.append):
         # The operator asked for this analysis of these files: that is the consent here.
-        result = analyze_frame(frame, detector, model, consent=True, threshold=threshold)
+        result = analyze_image(image, detector, model, consent=True, threshold=threshold)
         result.pop("consent")
         print(json.dumps({"file": path, "detector": args.detector, **result}), flush=True)
     for exc in unreadable:
@@ -52,26 +52,26 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _live(args: argparse.Namespace, detector, model, threshold: float, CliError) -> int:
-    """Once a second: the faces of the latest frame, each with its size, distance estimate and emotion."""
-    from ..perception import SourceError, analyze_frame, expected_face_px, open_source
-    from ..perception.sources import CameraSource, timed_frames
+    """Once a second: the faces of the latest image, each with its size, distance estimate and emotion."""
+    from ..perception import SourceError, analyze_image, expected_face_px, open_source
+    from ..perception.sources import CameraSource, timed_images
 
     try:
         source = open_source(args.camera)
     except SourceError as exc:
         raise CliError(f"--camera {args.camera}: {exc}") from None
-    frames, next_report = 0, 1.0
+    images, next_report = 0, 1.0
     with source:
-        for t_s, frame in timed_frames(source, args.seconds, pace_fps=0.0 if isinstance(source, CameraSource) else 15.0):
-            frames += 1
+        for t_s, image in timed_images(source, args.seconds, pace_fps=0.0 if isinstance(source, CameraSource) else 15.0):
+            images += 1
             if t_s < next_report:
                 continue
             # The operator looking at the camera's framing before a day starts: consent is theirs.
-            result = analyze_frame(frame, detector, model, consent=True, threshold=threshold)
+            result = analyze_image(image, detector, model, consent=True, threshold=threshold)
             result.pop("consent")
-            per_metre = expected_face_px(1.0, frame.shape[1])
+            per_metre = expected_face_px(1.0, image.shape[1])
             for face in result["faces"]:
                 face["distance_m_at_60deg"] = round(per_metre / max(face["box"]["h"], 1), 2)
-            print(json.dumps({"t_s": round(t_s, 1), "frames": frames, **result}), flush=True)
-            frames, next_report = 0, next_report + 1.0
+            print(json.dumps({"t_s": round(t_s, 1), "images": images, **result}), flush=True)
+            images, next_report = 0, next_report + 1.0
     return 0

@@ -55,23 +55,23 @@ def run(args: argparse.Namespace) -> int:
     if args.camera is not None:
         return _live(args, reader, CliError)
     unreadable = []
-    for path, frame in read_images(args.images, unreadable.append):
-        badges = [b.as_dict() for b in reader.read(frame)]
+    for path, image in read_images(args.images, unreadable.append):
+        badges = [b.as_dict() for b in reader.read(image)]
         print(json.dumps({"file": path, "badges": badges}, ensure_ascii=False), flush=True)
     for exc in unreadable:
         print(f"seagr-host scan: {exc}", file=sys.stderr)
     return 1 if unreadable else 0
 
 
-def _frames(args: argparse.Namespace, CliError, seconds: float | None):
-    """(elapsed s, frame) from the images or the camera, for `seconds` (camera) or once each (images)."""
+def _images(args: argparse.Namespace, CliError, seconds: float | None):
+    """(elapsed s, image) from the images or the camera, for `seconds` (camera) or once each (images)."""
     from ..perception import SourceError, open_source
-    from ..perception.sources import CameraSource, read_images, timed_frames
+    from ..perception.sources import CameraSource, read_images, timed_images
 
     if args.camera is None:
         unreadable: list = []
-        for i, (_, frame) in enumerate(read_images(args.images, unreadable.append)):
-            yield float(i), frame
+        for i, (_, image) in enumerate(read_images(args.images, unreadable.append)):
+            yield float(i), image
         for exc in unreadable:
             print(f"seagr-host scan: {exc}", file=sys.stderr)
         return
@@ -80,45 +80,45 @@ def _frames(args: argparse.Namespace, CliError, seconds: float | None):
     except SourceError as exc:
         raise CliError(f"--camera {args.camera}: {exc}") from None
     with source:
-        yield from timed_frames(source, seconds, pace_fps=0.0 if isinstance(source, CameraSource) else 15.0)
+        yield from timed_images(source, seconds, pace_fps=0.0 if isinstance(source, CameraSource) else 15.0)
 
 
 def _live(args: argparse.Namespace, reader, CliError) -> int:
-    """Once a second: the badges read in the last second's frames, each with its width in pixels."""
+    """Once a second: the badges read in the last second's images, each with its width in pixels."""
     seen: dict[tuple[str, str], dict] = {}
-    frames, next_report = 0, 1.0
-    for t_s, frame in _frames(args, CliError, args.seconds):
-        frames += 1
-        for b in reader.read(frame):
+    images, next_report = 0, 1.0
+    for t_s, image in _images(args, CliError, args.seconds):
+        images += 1
+        for b in reader.read(image):
             seen[(b.format, b.text)] = {"format": b.format, "badge_id": b.badge_id, "width_px": b.box.w,
                                         "box": b.as_dict()["box"]}
         if t_s >= next_report:
-            print(json.dumps({"t_s": round(t_s, 1), "frames": frames, "badges": list(seen.values())},
+            print(json.dumps({"t_s": round(t_s, 1), "images": images, "badges": list(seen.values())},
                              ensure_ascii=False), flush=True)
             seen.clear()
-            frames, next_report = 0, next_report + 1.0
+            images, next_report = 0, next_report + 1.0
     return 0
 
 
 def _calibrate(args: argparse.Namespace, CliError) -> int:
-    """The median height of the visitor's face over the frames at the given distance -> the field of view."""
+    """The median height of the visitor's face over the images at the given distance -> the field of view."""
     import statistics
 
     from ..perception import FaceDetector, fov_from_face, pick_visitor
 
     detector = FaceDetector("blazeface", model="far", num_threads=1)
     heights, width_px = [], 0
-    for _, frame in _frames(args, CliError, args.seconds or 3.0):
-        box = pick_visitor(detector.detect(frame), frame.shape)
+    for _, image in _images(args, CliError, args.seconds or 3.0):
+        box = pick_visitor(detector.detect(image), image.shape)
         if box is not None:
             heights.append(box.h)
-            width_px = frame.shape[1]
+            width_px = image.shape[1]
     if not heights:
         raise CliError("--calibrate-fov: no face found; stand facing the camera at the given distance")
     face_px = statistics.median(heights)
     fov = fov_from_face(face_px, args.calibrate_fov, width_px)
-    print(json.dumps({"calibration": {"distance_m": args.calibrate_fov, "face_px": face_px, "frames_with_face": len(heights),
-                                      "frame_width_px": width_px, "fov_deg": round(fov, 1)}}), flush=True)
+    print(json.dumps({"calibration": {"distance_m": args.calibrate_fov, "face_px": face_px, "images_with_face": len(heights),
+                                      "image_width_px": width_px, "fov_deg": round(fov, 1)}}), flush=True)
     advice = (f"use run {FOV.spec.option} {fov:.1f}" if FOV.problem(round(fov, 1)) is None else
               f"outside the {FOV.range_text()} run {FOV.spec.option} takes: check the distance and that one face is in view")
     print(f"seagr-host scan: camera field of view {fov:.1f} degrees (face {face_px:.0f} px at {args.calibrate_fov:g} m); "

@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from . import Console
 
 STATIC = Path(__file__).parent / "static"
-NO_STORE = {"Cache-Control": "no-store"}  # nothing the console serves is kept by the browser (no frame on disk)
+NO_STORE = {"Cache-Control": "no-store"}  # nothing the console serves is kept by the browser (no image on disk)
 EVENT_POLL_S = 0.1  # how often an event stream looks for a new state
 KEEPALIVE_S = 15.0
 BOUNDARY = "seagr_frame"  # between the JPEGs of the MJPEG preview
@@ -152,7 +152,7 @@ def live_routes(console: "Console") -> list[BaseRoute]:
         finally:
             tap.detach()
         if jpeg is None:
-            return Response("no frame yet", 503, headers=NO_STORE)
+            return Response("no image yet", 503, headers=NO_STORE)
         return Response(jpeg, media_type="image/jpeg", headers=NO_STORE)
 
     async def operator(request: Request) -> Response:

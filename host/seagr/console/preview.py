@@ -27,11 +27,11 @@ def blur_region(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> None:
     img[y0:y1, x0:x1] = cv2.resize(small, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
 
 
-def render(frame: np.ndarray, faces: list[tuple[Any, bool, str]] | None, badges: list[tuple[Any, bool]]) -> np.ndarray:
-    """The preview picture: a blurred copy of frame with only consenting tracked faces sharp, every box labelled; faces None shows nothing sharp."""
+def render(image: np.ndarray, faces: list[tuple[Any, bool, str]] | None, badges: list[tuple[Any, bool]]) -> np.ndarray:
+    """The preview picture: a blurred copy of image with only consenting tracked faces sharp, every box labelled; faces None shows nothing sharp."""
     import cv2
-    scale = min(1.0, MAX_WIDTH_PX / frame.shape[1])
-    img = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1.0 else frame.copy()
+    scale = min(1.0, MAX_WIDTH_PX / image.shape[1])
+    img = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1.0 else image.copy()
     sharp = img.copy()
     blur_region(img, 0, 0, img.shape[1], img.shape[0])  # a face the tracker missed is blurred too
     if faces is None:
@@ -71,7 +71,7 @@ class ImageTap:
         self._lock = threading.Condition()
         self.viewers = 0
         self.jpeg: bytes | None = None
-        self.seq = 0  # number of the last encoded frame
+        self.seq = 0  # number of the last encoded image
         self.encoded = 0
         self.encode_s = 0.0  # time spent rendering and encoding (for the bench)
         self._thread: threading.Thread | None = None
@@ -147,7 +147,7 @@ class ImageTap:
         return (None, []) if age_s > FRESH_S else (faces, badges)
 
     def _run(self) -> None:
-        """Encode at most PREVIEW_FPS frames a second until nobody watches."""
+        """Encode at most PREVIEW_FPS images a second until nobody watches."""
         import cv2
         seen = 0
         next_s = rate_s = self._clock()

@@ -63,7 +63,7 @@ class ConsoleState:
             self.version += 1
 
     def set_preview_fps(self, fps: float) -> None:
-        """The preview's encoded frame rate over the last second."""
+        """The preview's encoded image rate over the last second."""
         with self._lock:
             self.preview_fps = round(fps, 1)
             self.version += 1

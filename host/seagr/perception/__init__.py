@@ -1,31 +1,31 @@
-"""The host's eyes: frame sources, faces, emotion (fer's model on LiteRT) and badges.
+"""The host's eyes: image sources, faces, emotion (fer's model on LiteRT) and badges.
 
 Public API (what the orchestrator calls):
 
-    open_source(spec) -> FrameSource
+    open_source(spec) -> ImageSource
         spec: a camera index (int or digits), a video file, an image file or a folder of images.
-        Iterate it for BGR uint8 frames; close() it (or use it as a context manager). A camera,
+        Iterate it for BGR uint8 images; close() it (or use it as a context manager). A camera,
         file or folder that cannot be opened raises SourceError with the reason. A camera that
         stops delivering later is reopened with backoff (sources.ReopeningSource).
-    read_image(path) -> BGR frame (SourceError naming the file when it cannot be read)
-    sources.read_images(paths, on_error) -> (path, frame) for each readable file
+    read_image(path) -> BGR image (SourceError naming the file when it cannot be read)
+    sources.read_images(paths, on_error) -> (path, image) for each readable file
 
     FaceDetector(kind="blazeface" | "haar", **options) -> detector with .detect(bgr) -> list[Box]
         blazeface: MediaPipe BlazeFace on LiteRT (model="full": faces down to about 40 px in a
-        640x480 frame; "short": faster, faces above about 80 px; "auto": short, then full when
+        640x480 image; "short": faster, faces above about 80 px; "auto": short, then full when
         short finds nobody; "track": a FaceTracker for a video stream, which searches the whole
-        frame, then only a crop around the visitor with the short model, and the whole frame
-        again when it loses the face or every redetect_every=15 frames; .reset() for a new
+        image, then only a crop around the visitor with the short model, and the whole image
+        again when it loses the face or every redetect_every=15 images; .reset() for a new
         visitor), options min_score=0.5, num_threads=2. haar: OpenCV's frontal-face cascade, options
         scale_factor=1.1, min_neighbors=5, min_size_px=50 (fer's own settings).
-        model="far": BlazeFaceFar, full over the whole frame and a centred crop (every_far=n: the
-        crop every n-th frame): faces down to about 18 px.
-    Box(x, y, w, h, score): pixels in the frame; .area_px, .centre, .as_dict()
-    pick_visitor(boxes, frame_shape) -> Box | None: the largest, most central face
-    pick_by_distance(boxes, frame_shape, distance_mm, fov_deg=DEFAULT_FOV_DEG) -> Box | None: the face whose
+        model="far": BlazeFaceFar, full over the whole image and a centred crop (every_far=n: the
+        crop every n-th image): faces down to about 18 px.
+    Box(x, y, w, h, score): pixels in the image; .area_px, .centre, .as_dict()
+    pick_visitor(boxes, image_shape) -> Box | None: the largest, most central face
+    pick_by_distance(boxes, image_shape, distance_mm, fov_deg=DEFAULT_FOV_DEG) -> Box | None: the face whose
         size fits the sonar's distance, ties broken by centrality; None when none fits (2x off)
-    expected_face_px(distance_m, frame_width_px, fov_deg), fov_from_face(face_px, distance_m,
-        frame_width_px): the pinhole model behind it, and its calibration
+    expected_face_px(distance_m, image_width_px, fov_deg), fov_from_face(face_px, distance_m,
+        image_width_px): the pinhole model behind it, and its calibration
     fer_framing(box) -> Box: a BlazeFace box framed as fer's Haar boxes (1.13x, 8 % higher)
 
     EMOTIONS = ("angry", "disgust", "fear", "happy", "sad", "surprise", "neutral")
@@ -37,9 +37,9 @@ Public API (what the orchestrator calls):
         category with the most probability wins if it gathers at least threshold, else
         unknown; probs None (no face, no consent) is unknown.
     EmotionSmoother(window=8, threshold=DEFAULT_THRESHOLD): .add(probs), .probs (mean of the last
-        window frames, or None), .count, .category(threshold=None), .reset()
+        window images, or None), .count, .category(threshold=None), .reset()
 
-    analyze_frame(bgr, detector, model, consent, threshold=DEFAULT_THRESHOLD) -> dict
+    analyze_image(bgr, detector, model, consent, threshold=DEFAULT_THRESHOLD) -> dict
         {"consent", "faces": [{"box", "probs", "category"}], "visitor", "category"}; with consent
         False nothing runs (no detection, no model) and the category is unknown.
 
@@ -47,24 +47,24 @@ Public API (what the orchestrator calls):
                 PDF417; also Code128, Code39), retries=True, retry_budget_ms=None)
         .read(bgr) -> list[Badge]; Badge(text, format, badge_id, box), .as_dict(). pattern: a
         regular expression for the badge id in the payload (group "id", else group 1, else the
-        match); without it badge_id_from's rules (plain ids, URLs, vCards). When the whole-frame
+        match); without it badge_id_from's rules (plain ids, URLs, vCards). When the whole-image
         pass reads nothing, retries (wide codes' regions rectified and deconvolved, code-like
         regions at several scales, sharpened, upscaled, tiles) run until one reads a code or
-        retry_budget_ms has passed; a frame with no code at all costs the most (make bench
+        retry_budget_ms has passed; an image with no code at all costs the most (make bench
         reports how much), so a loop may want a budget.
-    BadgeVote(window=15): .add(list[Badge]) once per frame, .votes, .winner(min_votes=2) -> id or
+    BadgeVote(window=15): .add(list[Badge]) once per image, .votes, .winner(min_votes=2) -> id or
         None (also None on a tie), .reset()
     body_region(face_box) -> Box, on_body(badge_box, face_box) -> bool: where a person's badge can
         be (docs/PERCEPTION.md); parse_formats("QRCode,PDF417") -> tuple of format names
 
     VisitorTracker(consent=badge_id -> bool, detector=None, reader=None, model=None, face_probs=None,
-                   fov_deg=DEFAULT_FOV_DEG, retry_budget_ms=4.0, ...): .update(frame) on every frame; faces
+                   fov_deg=DEFAULT_FOV_DEG, retry_budget_ms=4.0, ...): .update(image) on every image; faces
         tracked, badges voted per face on the body they lie on, consent asked per badge, emotion
         smoothed only for consenting tracks; .visitor(distance_mm) -> VisitorState (box, badge_id,
-        votes, consent, emotion, emotion_frames, probs, age_s, off_body, others, fresh)
+        votes, consent, emotion, emotion_images, probs, age_s, off_body, others, fresh)
     track_detector(num_threads=TRACK_THREADS): the tracker's searcher (BlazeFaceFar, alternating)
 
-Nothing here writes frames to disk.
+Nothing here writes images to disk.
 """
 from __future__ import annotations
 
@@ -96,8 +96,8 @@ from .faces import (
     pick_by_distance,
     pick_visitor,
 )
-from .pipeline import analyze_frame
-from .sources import FrameSource, SourceError, open_source, read_image
+from .pipeline import analyze_image
+from .sources import ImageSource, SourceError, open_source, read_image
 from .tracker import TRACK_THREADS, Track, VisitorState, VisitorTracker, track_detector
 
 __all__ = [
@@ -107,7 +107,7 @@ __all__ = [
     "category_masses", "coarse",
     "DEFAULT_FOV_DEG", "DETECTORS", "BlazeFace", "BlazeFaceAuto", "BlazeFaceFar", "Box", "FaceTracker", "FaceDetector",
     "HaarFaces", "expected_face_px", "fer_framing", "fov_from_face", "pick_by_distance", "pick_visitor",
-    "analyze_frame",
-    "FrameSource", "SourceError", "open_source", "read_image",
+    "analyze_image",
+    "ImageSource", "SourceError", "open_source", "read_image",
     "TRACK_THREADS", "Track", "VisitorState", "VisitorTracker", "track_detector",
 ]

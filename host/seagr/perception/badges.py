@@ -1,4 +1,4 @@
-"""Badges: QR, Aztec, DataMatrix and PDF417 (Code 128 / Code 39 on request) read with zxing-cpp, the payload's badge id, where a badge sits on its wearer, a vote over frames."""
+"""Badges: QR, Aztec, DataMatrix and PDF417 (Code 128 / Code 39 on request) read with zxing-cpp, the payload's badge id, where a badge sits on its wearer, a vote over images."""
 from __future__ import annotations
 
 import re
@@ -44,10 +44,10 @@ from ..greeting.badge_grammar import PLAIN_ID  # the one badge-id grammar, share
 _URL_KEYS = ("badge_id", "badgeid", "badge", "attendee_id", "attendee", "uid", "id")
 _VCARD_KEYS = ("X-BADGE-ID", "X-SEAGR-BADGE", "X-ATTENDEE-ID", "UID")
 _NOTE_ID = re.compile(r"badge[ _-]?id\s*[:=]\s*([A-Za-z0-9][A-Za-z0-9._:-]{0,63})", re.IGNORECASE)
-# Retries when the whole frame yields nothing: small codes are read from upscaled tiles.
-_UPSCALE_LIMIT_PX = 1600     # upscale the whole frame 2x only up to this width
+# Retries when the whole image yields nothing: small codes are read from upscaled tiles.
+_UPSCALE_LIMIT_PX = 1600     # upscale the whole image 2x only up to this width
 _TILE_GRID = 2               # then 2x2 overlapping tiles, each upscaled 2x
-_MAX_REGIONS = 4             # code-like regions tried per frame, largest first
+_MAX_REGIONS = 4             # code-like regions tried per image, largest first
 _REGION_SIZES_PX = (300, 220, 380)  # each is rescaled so its longer side is these sizes
 _SHARPEN_SIGMA_PX = 1.5      # unsharp mask: subtract a Gaussian of this sigma...
 _SHARPEN_AMOUNT = 1.5        # ...with this weight
@@ -160,7 +160,7 @@ def _url_id(text: str) -> str | None:
 
 
 class BadgeReader:
-    """Reads every badge code in a frame; when a whole-frame pass finds none, retries within a time budget."""
+    """Reads every badge code in an image; when a whole-image pass finds none, retries within a time budget."""
 
     def __init__(self, pattern: str | None = None, formats: tuple[str, ...] = DEFAULT_FORMATS,
                  retries: bool = True, retry_budget_ms: float | None = None) -> None:
@@ -177,19 +177,19 @@ class BadgeReader:
         self._long = any(f in _LONG_FORMATS for f in self.formats)
         self.retries_tried = 0  # retries the last read ran
 
-    def read(self, frame: np.ndarray, first_retry: int = 0) -> list[Badge]:
-        """The distinct codes in a BGR or grayscale frame (a pass over the whole frame, then retries).
+    def read(self, image: np.ndarray, first_retry: int = 0) -> list[Badge]:
+        """The distinct codes in a BGR or grayscale image (a pass over the whole image, then retries).
 
         Retries run only while nothing has been read, and stop starting new attempts once
-        retry_budget_ms (if set) has passed: a frame without any code costs the most.
+        retry_budget_ms (if set) has passed: an image without any code costs the most.
         first_retry: start the retries at this one (modulo their number) and wrap around, so a
-        caller with a small budget per frame tries a different one on each frame of a video;
+        caller with a small budget per image tries a different one on each image of a video;
         self.retries_tried says how many ran.
         """
         self.retries_tried = 0
-        if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.ndim not in (2, 3):
-            raise TypeError("a frame must be a uint8 grayscale or BGR numpy array")
-        gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3):
+            raise TypeError("an image must be a uint8 grayscale or BGR numpy array")
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         found = self._decode(gray, 0, 0, 1.0)
         if found or not self.retries:
             return found
@@ -212,7 +212,7 @@ class BadgeReader:
         then the largest two deconvolved for a camera's blur (_DEBLUR_ATTEMPTS). Then the regions
         that look like a code (dense, strong local contrast), each rescaled to a few sizes:
         zxing-cpp's module sampling is sensitive to scale, most of all under tilt. Then the whole
-        frame sharpened (blur), rescaled 1.5x, upscaled 2x and sharpened (small or distant codes),
+        image sharpened (blur), rescaled 1.5x, upscaled 2x and sharpened (small or distant codes),
         and upscaled overlapping tiles.
         """
         h_px, w_px = gray.shape
@@ -243,11 +243,11 @@ class BadgeReader:
         yield lambda: self._decode_tiles(gray)
 
     def _decode_tiles(self, gray: np.ndarray) -> list[Badge]:
-        """Overlapping tiles of the frame, each upscaled 2x and sharpened: codes too small for the frame."""
+        """Overlapping tiles of the image, each upscaled 2x and sharpened: codes too small for the image."""
         h_px, w_px = gray.shape
         tile_w, tile_h = w_px * 2 // (_TILE_GRID + 1), h_px * 2 // (_TILE_GRID + 1)
         if tile_w < 8 or tile_h < 8:
-            return []  # a frame a few pixels across holds no code
+            return []  # an image a few pixels across holds no code
         seen: dict[tuple[str, str], Badge] = {}
         for row in range(_TILE_GRID):
             for col in range(_TILE_GRID):
@@ -260,7 +260,7 @@ class BadgeReader:
 
     def _decode_rectified(self, gray: np.ndarray, quad: np.ndarray, width_px: int, upright: bool = False) -> list[Badge]:
         """A wide code's region warped to a frontal rectangle width_px wide (undoing tilt and perspective),
-        decoded plain and sharpened (upright: as _decode); boxes are the region's bounding box in the frame."""
+        decoded plain and sharpened (upright: as _decode); boxes are the region's bounding box in the image."""
         (tl, tr, br, bl) = quad
         w_src = max(np.linalg.norm(tr - tl), np.linalg.norm(br - bl))
         h_src = max(np.linalg.norm(bl - tl), np.linalg.norm(br - tr))
@@ -307,7 +307,7 @@ class BadgeReader:
                 for b in found]
 
     def _decode(self, gray: np.ndarray, x0: int, y0: int, scale: float, upright: bool = False) -> list[Badge]:
-        """zxing-cpp over one image; boxes mapped back to the frame (offset x0, y0, upscaled by scale).
+        """zxing-cpp over one image; boxes mapped back to the image (offset x0, y0, upscaled by scale).
         upright: the code is known to be dark on light and turned less than 45 degrees, so zxing-cpp
         skips its inverted and 90-degree passes (a quarter of the time of a deconvolution retry)."""
         badges: dict[tuple[str, str], Badge] = {}
@@ -346,11 +346,11 @@ def code_regions(gray: np.ndarray) -> list[tuple[int, int, int, int]]:
 
 
 _LONG_WIDTHS_PX = (420, 300, 600)  # a wide code's region is rectified to these widths
-_MAX_LONG_REGIONS = 3  # elongated regions tried per frame, largest first
+_MAX_LONG_REGIONS = 3  # elongated regions tried per image, largest first
 _MAX_DEBLUR_REGIONS = 2  # of which the largest two are also deconvolved...
 # ...for these (Gaussian sigma px, Wiener's noise-to-signal power ratio, rectified to this many times the
-# region's width or 0: as it is): a defocus of 0.6-1.2 px, the likeliest first (measured on frames from
-# seeds other than the bench's). A ratio of 0.002 boosts faint detail up to 11x, 0.01 up to 5x (noisier frames).
+# region's width or 0: as it is): a defocus of 0.6-1.2 px, the likeliest first (measured on images from
+# seeds other than the bench's). A ratio of 0.002 boosts faint detail up to 11x, 0.01 up to 5x (noisier images).
 _DEBLUR_ATTEMPTS = ((1.0, 0.002, 2), (0.8, 0.002, 0), (0.8, 0.002, 3), (1.0, 0.01, 3), (1.2, 0.002, 2))
 _WIENER_PAD_PX = 16  # mirrored border around a deconvolved crop (the FFT wraps around)
 
@@ -414,25 +414,25 @@ def _upscaled_sharpened(gray: np.ndarray) -> np.ndarray:
 
 
 class BadgeVote:
-    """A vote over the last `window` frames: each frame gives one vote to each distinct badge id it saw."""
+    """A vote over the last `window` images: each image gives one vote to each distinct badge id it saw."""
 
     def __init__(self, window: int = 15) -> None:
         if window < 1:
-            raise ValueError(f"window must be at least 1 frame, got {window}")
+            raise ValueError(f"window must be at least 1 image, got {window}")
         self.window = window
-        self._frames: deque[frozenset[str]] = deque(maxlen=window)
+        self._images: deque[frozenset[str]] = deque(maxlen=window)
 
     def add(self, badges: list[Badge]) -> None:
-        """Record one frame's badges (an empty list is a frame that saw none)."""
-        self._frames.append(frozenset(b.badge_id for b in badges if b.badge_id))
+        """Record one image's badges (an empty list is an image that saw none)."""
+        self._images.append(frozenset(b.badge_id for b in badges if b.badge_id))
 
     @property
     def votes(self) -> Counter:
-        """How many of the recorded frames saw each badge id."""
-        return Counter(bid for ids in self._frames for bid in ids)
+        """How many of the recorded images saw each badge id."""
+        return Counter(bid for ids in self._images for bid in ids)
 
     def winner(self, min_votes: int = 2) -> str | None:
-        """The id seen in the most frames, if it has at least min_votes and no other id ties it."""
+        """The id seen in the most images, if it has at least min_votes and no other id ties it."""
         ranked = self.votes.most_common(2)
         if not ranked or ranked[0][1] < min_votes:
             return None
@@ -441,5 +441,5 @@ class BadgeVote:
         return ranked[0][0]
 
     def reset(self) -> None:
-        """Forget every frame: a new visitor."""
-        self._frames.clear()
+        """Forget every image: a new visitor."""
+        self._images.clear()

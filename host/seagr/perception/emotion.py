@@ -100,27 +100,27 @@ class EmotionModel:
         self._input_index = self._interpreter.get_input_details()[0]["index"]
         self._output_index = self._interpreter.get_output_details()[0]["index"]
 
-    def predict(self, frame: np.ndarray, box: Box) -> np.ndarray | None:
+    def predict(self, image: np.ndarray, box: Box) -> np.ndarray | None:
         """The 7 probabilities (EMOTIONS order) for the face in box, or None where fer would skip it.
 
-        frame: the whole BGR (or grayscale) frame the box was found in.
+        image: the whole BGR (or grayscale) image the box was found in.
         """
-        if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.ndim not in (2, 3):
-            raise TypeError("frame must be a uint8 grayscale or BGR numpy array")
-        if frame.ndim == 3 and frame.shape[2] != 3:
-            raise ValueError(f"a BGR frame has 3 channels, got shape {frame.shape}")
-        if frame.ndim == 2:
-            return self.predict_face64(fer_crop(frame, box))
-        h_px, w_px = frame.shape[:2]
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3):
+            raise TypeError("image must be a uint8 grayscale or BGR numpy array")
+        if image.ndim == 3 and image.shape[2] != 3:
+            raise ValueError(f"a BGR image has 3 channels, got shape {image.shape}")
+        if image.ndim == 2:
+            return self.predict_face64(fer_crop(image, box))
+        h_px, w_px = image.shape[:2]
         xs, xe, ys, ye = _fer_slice(box, w_px, h_px)
-        # Only the part of the frame that fer's crop covers is converted to grayscale: the same
-        # pixels as converting the whole frame (a per-pixel conversion), at a fraction of the work.
+        # Only the part of the image that fer's crop covers is converted to grayscale: the same
+        # pixels as converting the whole image (a per-pixel conversion), at a fraction of the work.
         wx0, wx1 = min(max(xs - FER_PADDING_PX, 0), w_px), min(max(xe - FER_PADDING_PX, 0), w_px)
         wy0, wy1 = min(max(ys - FER_PADDING_PX, 0), h_px), min(max(ye - FER_PADDING_PX, 0), h_px)
         window = np.zeros((0, 0), np.uint8)  # the crop is all padding
         if wx1 > wx0 and wy1 > wy0:
-            window = cv2.cvtColor(np.ascontiguousarray(frame[wy0:wy1, wx0:wx1]), cv2.COLOR_BGR2GRAY)
-        bottom = cv2.cvtColor(np.ascontiguousarray(frame[h_px - 2:h_px]), cv2.COLOR_BGR2GRAY)
+            window = cv2.cvtColor(np.ascontiguousarray(image[wy0:wy1, wx0:wx1]), cv2.COLOR_BGR2GRAY)
+        bottom = cv2.cvtColor(np.ascontiguousarray(image[h_px - 2:h_px]), cv2.COLOR_BGR2GRAY)
         face = _fer_crop_window(window, wx0, wy0, w_px, h_px, box, cv2.mean(bottom)[0])
         return self.predict_face64(face)
 
@@ -169,34 +169,34 @@ def coarse(probs, threshold: float = DEFAULT_THRESHOLD) -> str:
 
 
 class EmotionSmoother:
-    """The mean of one visitor's probabilities over their last `window` frames."""
+    """The mean of one visitor's probabilities over their last `window` images."""
 
     def __init__(self, window: int = 8, threshold: float = DEFAULT_THRESHOLD) -> None:
         if window < 1:
-            raise ValueError(f"window must be at least 1 frame, got {window}")
+            raise ValueError(f"window must be at least 1 image, got {window}")
         self.window = window
         self.threshold = threshold
         self._history: deque[np.ndarray] = deque(maxlen=window)
 
     def add(self, probs) -> None:
-        """Add one frame's probabilities (None, a frame without the visitor's face, is ignored)."""
+        """Add one image's probabilities (None, an image without the visitor's face, is ignored)."""
         if probs is not None:
             self._history.append(_check_probs(probs))
 
     @property
     def count(self) -> int:
-        """How many frames the current estimate averages."""
+        """How many images the current estimate averages."""
         return len(self._history)
 
     @property
     def probs(self) -> np.ndarray | None:
-        """The smoothed 7 probabilities, or None before any frame."""
+        """The smoothed 7 probabilities, or None before any image."""
         if not self._history:
             return None
         return np.mean(np.stack(self._history), axis=0)
 
     def category(self, threshold: float | None = None) -> str:
-        """The coarse category of the smoothed probabilities (unknown before any frame)."""
+        """The coarse category of the smoothed probabilities (unknown before any image)."""
         return coarse(self.probs, self.threshold if threshold is None else threshold)
 
     def reset(self) -> None:

@@ -38,9 +38,9 @@ SIZE_MISFIT_MAX = 0.7    # a face more than about 2x off the expected size is no
 # face height; fer_framing maps one onto the other before the emotion crop.
 FER_BOX_SCALE = 1.13
 FER_BOX_UP = 0.08
-# Far faces (BlazeFaceFar): a square centred crop, the part of the frame the sonar looks at, is
-# searched as well as the whole frame, so faces down to about 18 px are found in a 640x480 frame.
-FAR_CROP_FRACTION = 0.5  # the crop's side as a fraction of the frame's width
+# Far faces (BlazeFaceFar): a square centred crop, the part of the image the sonar looks at, is
+# searched as well as the whole image, so faces down to about 18 px are found in a 640x480 image.
+FAR_CROP_FRACTION = 0.5  # the crop's side as a fraction of the image's width
 FOLLOW_CROP_SCALE = 2.2  # a followed face is searched in a square this many times its size (follow_face)
 # fer's own framing looked up near a face (HaarFraming): the window sizes scanned, as a range of the
 # size fer_framing predicts (or of a box predicted from an earlier lookup: narrower), placed within
@@ -52,7 +52,7 @@ _HAAR_SIZES_PREDICTED = (0.6, 1.5)
 
 @dataclass(frozen=True)
 class Box:
-    """A face (or code) rectangle in frame pixels, with the detector's confidence in [0, 1]."""
+    """A face (or code) rectangle in image pixels, with the detector's confidence in [0, 1]."""
 
     x: int
     y: int
@@ -123,7 +123,7 @@ def weighted_nms(boxes: np.ndarray, scores: np.ndarray, iou: float = _NMS_IOU) -
 
 
 class BlazeFace:
-    """BlazeFace on LiteRT: letterbox the frame, run the model, decode its anchors, weighted NMS."""
+    """BlazeFace on LiteRT: letterbox the image, run the model, decode its anchors, weighted NMS."""
 
     def __init__(self, min_score: float = 0.5, model: str = "full", num_threads: int = 2) -> None:
         if not 0.0 < min_score < 1.0:
@@ -144,7 +144,7 @@ class BlazeFace:
         self._tensor = np.full((1, self._input_px, self._input_px, 3), -1.0, np.float32)
 
     def _letterbox(self, bgr: np.ndarray) -> tuple[float, float, float]:
-        """Resize the frame into the black-padded input tensor; returns (scale, pad_x, pad_y) in input px."""
+        """Resize the image into the black-padded input tensor; returns (scale, pad_x, pad_y) in input px."""
         h_px, w_px = bgr.shape[:2]
         scale = self._input_px / max(h_px, w_px)
         new_w = max(1, round(w_px * scale))
@@ -161,8 +161,8 @@ class BlazeFace:
         return scale, float(pad_x), float(pad_y)
 
     def detect(self, bgr: np.ndarray) -> list[Box]:
-        """The faces in a BGR frame, best first."""
-        _check_frame(bgr)
+        """The faces in a BGR image, best first."""
+        _check_image(bgr)
         scale, pad_x, pad_y = self._letterbox(bgr)
         self._interpreter.set_tensor(self._input_index, self._tensor)
         self._interpreter.invoke()
@@ -197,19 +197,19 @@ class BlazeFaceAuto:
         self.full = BlazeFace(min_score, "full", num_threads)
 
     def detect(self, bgr: np.ndarray) -> list[Box]:
-        """The faces in a BGR frame, best first."""
+        """The faces in a BGR image, best first."""
         return self.short.detect(bgr) or self.full.detect(bgr)
 
 
 class BlazeFaceFar:
-    """Full-range BlazeFace over the whole frame and over a centred square where the sonar looks.
+    """Full-range BlazeFace over the whole image and over a centred square where the sonar looks.
 
-    The whole frame, letterboxed into the model's 192 px input, loses faces under about 40 px (2.2 m
+    The whole image, letterboxed into the model's 192 px input, loses faces under about 40 px (2.2 m
     with a 60 degree camera); the centred crop (FAR_CROP_FRACTION of the width) is seen at about 2x
     the resolution, so faces down to about 18 px (beyond 5 m) are found there. The two lists are
     merged with the same weighted NMS. every_far: search the crop on every n-th call only (CPU).
-    alternate: for a video, search the whole frame and the crop on alternate calls (one model run a
-    call, as cheap as the whole frame alone; a tracker bridges the frame a face is not searched in).
+    alternate: for a video, search the whole image and the crop on alternate calls (one model run a
+    call, as cheap as the whole image alone; a tracker bridges the image a face is not searched in).
     """
 
     model = "far"
@@ -224,15 +224,15 @@ class BlazeFaceFar:
         self.alternate = alternate
         self._calls = 0
 
-    def crop_window(self, frame_shape: tuple[int, ...]) -> tuple[int, int, int]:
-        """The centred square searched for far faces: (x0, y0, side) in frame pixels."""
-        h_px, w_px = frame_shape[:2]
+    def crop_window(self, image_shape: tuple[int, ...]) -> tuple[int, int, int]:
+        """The centred square searched for far faces: (x0, y0, side) in image pixels."""
+        h_px, w_px = image_shape[:2]
         side = max(1, min(h_px, int(w_px * self.crop_fraction)))
         return (w_px - side) // 2, (h_px - side) // 2, side
 
     def detect(self, bgr: np.ndarray) -> list[Box]:
-        """The faces in a BGR frame, best first (whole frame and centred crop merged)."""
-        _check_frame(bgr)
+        """The faces in a BGR image, best first (whole image and centred crop merged)."""
+        _check_image(bgr)
         self._calls += 1
         crop_turn = self._calls % 2 == 0
         faces = [] if (self.alternate and crop_turn) else self.full.detect(bgr)
@@ -253,10 +253,10 @@ class BlazeFaceFar:
 
 
 class FaceTracker:
-    """BlazeFace that follows the visitor: after a whole-frame detection, the next frames look only
+    """BlazeFace that follows the visitor: after a whole-image detection, the next images look only
     at a square around the last visitor with the short-range model (the face is large in that crop),
-    as MediaPipe's own face pipeline does. The whole frame is searched again when the crop loses
-    the face, and every `redetect_every` frames to notice someone new. Between whole-frame
+    as MediaPipe's own face pipeline does. The whole image is searched again when the crop loses
+    the face, and every `redetect_every` images to notice someone new. Between whole-image
     searches only the tracked face is reported. Call reset() for a new visitor or scene cut.
     """
 
@@ -274,13 +274,13 @@ class FaceTracker:
         self._since_full = 0
 
     def reset(self) -> None:
-        """Forget the tracked face: the next frame is searched whole."""
+        """Forget the tracked face: the next image is searched whole."""
         self._last = None
         self._since_full = 0
 
     def detect(self, bgr: np.ndarray) -> list[Box]:
-        """The faces in a BGR frame: the tracked one (crop search), or all of them (whole-frame search)."""
-        _check_frame(bgr)
+        """The faces in a BGR image: the tracked one (crop search), or all of them (whole-image search)."""
+        _check_image(bgr)
         if self._last is not None and self._since_full < self.redetect_every:
             faces = self._detect_around(bgr, self._last)
             if faces:
@@ -293,7 +293,7 @@ class FaceTracker:
         return faces
 
     def _detect_around(self, bgr: np.ndarray, box: Box) -> list[Box]:
-        """The face nearest the last one, searched in a square crop around it (frame coordinates)."""
+        """The face nearest the last one, searched in a square crop around it (image coordinates)."""
         found = follow_face(self.short, bgr, box, self.crop_scale)
         return [found] if found is not None else []
 
@@ -330,13 +330,13 @@ class HaarFaces:
         self.min_size_px = min_size_px
 
     def detect(self, bgr: np.ndarray) -> list[Box]:
-        """The faces in a BGR (or grayscale) frame, largest first; Haar gives no score, so 1.0."""
-        _check_frame(bgr)
+        """The faces in a BGR (or grayscale) image, largest first; Haar gives no score, so 1.0."""
+        _check_image(bgr)
         gray = bgr if bgr.ndim == 2 else cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
         return self.detect_gray(gray)
 
     def detect_gray(self, gray: np.ndarray) -> list[Box]:
-        """The faces in a grayscale frame, largest first."""
+        """The faces in a grayscale image, largest first."""
         rects = self._cascade.detectMultiScale(
             gray, scaleFactor=self.scale_factor, minNeighbors=self.min_neighbors,
             flags=cv2.CASCADE_SCALE_IMAGE, minSize=(self.min_size_px, self.min_size_px))
@@ -348,8 +348,8 @@ def FaceDetector(kind: str = "blazeface", **options) -> BlazeFace | BlazeFaceAut
     """A face detector by name: "blazeface" (default, LiteRT) or "haar" (OpenCV); options go to it.
 
     blazeface's model option: "full" (default), "short", "auto" (short first, then full), "far"
-    (full over the whole frame and a centred crop: faces down to about 18 px), or "track" (a
-    FaceTracker: whole-frame search, then a crop around the visitor; stateful).
+    (full over the whole image and a centred crop: faces down to about 18 px), or "track" (a
+    FaceTracker: whole-image search, then a crop around the visitor; stateful).
     """
     if kind == "blazeface":
         if options.get("model") == "far":
@@ -367,11 +367,11 @@ def FaceDetector(kind: str = "blazeface", **options) -> BlazeFace | BlazeFaceAut
     raise ValueError(f"unknown face detector {kind!r}; choose one of {', '.join(DETECTORS)}")
 
 
-def pick_visitor(boxes: list[Box], frame_shape: tuple[int, ...]) -> Box | None:
+def pick_visitor(boxes: list[Box], image_shape: tuple[int, ...]) -> Box | None:
     """The visitor: the largest, most central face (area weighted down by distance from the centre)."""
     if not boxes:
         return None
-    h_px, w_px = frame_shape[:2]
+    h_px, w_px = image_shape[:2]
     half_diagonal = math.hypot(w_px, h_px) / 2.0
 
     def weight(box: Box) -> float:
@@ -382,50 +382,50 @@ def pick_visitor(boxes: list[Box], frame_shape: tuple[int, ...]) -> Box | None:
     return max(boxes, key=weight)
 
 
-def focal_px(frame_width_px: int, fov_deg: float = DEFAULT_FOV_DEG) -> float:
+def focal_px(image_width_px: int, fov_deg: float = DEFAULT_FOV_DEG) -> float:
     """The pinhole focal length in pixels of a camera with this horizontal field of view."""
     if not 1.0 <= fov_deg <= 170.0:
         raise ValueError(f"field of view must be between 1 and 170 degrees, got {fov_deg}")
-    return (frame_width_px / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
+    return (image_width_px / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
 
 
-def expected_face_px(distance_m: float, frame_width_px: int, fov_deg: float = DEFAULT_FOV_DEG) -> float:
+def expected_face_px(distance_m: float, image_width_px: int, fov_deg: float = DEFAULT_FOV_DEG) -> float:
     """The height in pixels of a face box at distance_m: focal length x FACE_BOX_HEIGHT_M / distance."""
     if distance_m <= 0:
         raise ValueError(f"distance must be positive, got {distance_m}")
-    return focal_px(frame_width_px, fov_deg) * FACE_BOX_HEIGHT_M / distance_m
+    return focal_px(image_width_px, fov_deg) * FACE_BOX_HEIGHT_M / distance_m
 
 
-def fov_from_face(face_px: float, distance_m: float, frame_width_px: int) -> float:
+def fov_from_face(face_px: float, distance_m: float, image_width_px: int) -> float:
     """The horizontal field of view (degrees) under which a face box face_px tall is at distance_m.
 
     The calibration step (scan --calibrate-fov DIST_M): someone stands at a measured distance, the
-    median face height over some frames gives the focal length f = face_px x distance / FACE_BOX_HEIGHT_M,
+    median face height over some images gives the focal length f = face_px x distance / FACE_BOX_HEIGHT_M,
     and fov = 2 atan(width / 2 / f). It absorbs the camera's lens and how this detector frames faces.
     """
-    if face_px <= 0 or distance_m <= 0 or frame_width_px <= 0:
-        raise ValueError("face height, distance and frame width must be positive")
+    if face_px <= 0 or distance_m <= 0 or image_width_px <= 0:
+        raise ValueError("face height, distance and image width must be positive")
     f = face_px * distance_m / FACE_BOX_HEIGHT_M
-    return math.degrees(2.0 * math.atan(frame_width_px / 2.0 / f))
+    return math.degrees(2.0 * math.atan(image_width_px / 2.0 / f))
 
 
-def size_misfit(box: Box, distance_m: float, frame_width_px: int, fov_deg: float = DEFAULT_FOV_DEG) -> float:
+def size_misfit(box: Box, distance_m: float, image_width_px: int, fov_deg: float = DEFAULT_FOV_DEG) -> float:
     """|ln(measured / expected face height)|: 0 is a perfect fit to the distance, ln 2 a factor 2 off."""
-    return abs(math.log(max(box.h, 1) / expected_face_px(distance_m, frame_width_px, fov_deg)))
+    return abs(math.log(max(box.h, 1) / expected_face_px(distance_m, image_width_px, fov_deg)))
 
 
-def pick_by_distance(boxes: list[Box], frame_shape: tuple[int, ...], distance_mm: float | None,
+def pick_by_distance(boxes: list[Box], image_shape: tuple[int, ...], distance_mm: float | None,
                      fov_deg: float = DEFAULT_FOV_DEG) -> Box | None:
     """The visitor the sonar sees: the face whose size fits distance_mm best, ties broken by centrality.
 
-    Faces whose misfit is within SIZE_TIE of the best one tie; among them the one nearest the frame's
+    Faces whose misfit is within SIZE_TIE of the best one tie; among them the one nearest the image's
     centre (where the sonar points) wins. A face more than SIZE_MISFIT_MAX off (about 2x) is nobody
     the sonar measured, so with only such faces there is no visitor face (None). Without a distance
     this is pick_visitor.
     """
     if distance_mm is None or distance_mm <= 0:
-        return pick_visitor(boxes, frame_shape)
-    h_px, w_px = frame_shape[:2]
+        return pick_visitor(boxes, image_shape)
+    h_px, w_px = image_shape[:2]
     fits = [(size_misfit(b, distance_mm / 1000.0, w_px, fov_deg), b) for b in boxes]
     fits = [(m, b) for m, b in fits if m <= SIZE_MISFIT_MAX]
     if not fits:
@@ -447,12 +447,12 @@ def fer_framing(box: Box) -> Box:
 class HaarFraming:
     """fer's own framing of a face found by BlazeFace, at a fraction of fer's cost: fer's Haar cascade
     and settings (scaleFactor 1.1, minNeighbors 5), its image pyramid rebuilt exactly as OpenCV's
-    detectMultiScale builds it (the same scales, the whole frame resized to each with
+    detectMultiScale builds it (the same scales, the whole image resized to each with
     INTER_LINEAR_EXACT), but at each scale only the windows near the face are scanned, and the hits
     grouped as detectMultiScale groups them. Near means: window sizes 0.45-1.8x the size fer_framing
     predicts (0.6-1.5x a box predicted from an earlier lookup), top-left corners within HAAR_REACH x
     that size of where they would sit. Where the windows fer groups into its box all lie there, the
-    box is fer's own to the pixel (99 of 103 faces of the bench's frames; the others a few pixels off,
+    box is fer's own to the pixel (99 of 103 faces of the bench's images; the others a few pixels off,
     or not found where BlazeFace's box lies far from fer's).
     """
 
@@ -461,7 +461,7 @@ class HaarFraming:
         self.reach = reach
 
     def frame(self, gray: np.ndarray, box: Box, predicted: Box | None = None) -> Box | None:
-        """fer's Haar box for the face BlazeFace found at box (gray: the whole frame), or None;
+        """fer's Haar box for the face BlazeFace found at box (gray: the whole image), or None;
         predicted: where an earlier lookup puts fer's box now (a narrower search)."""
         guess, (size_lo, size_hi) = (predicted, _HAAR_SIZES_PREDICTED) if predicted else (fer_framing(box), _HAAR_SIZES)
         lo = max(self.haar.min_size_px, int(guess.h * size_lo))
@@ -479,7 +479,7 @@ class HaarFraming:
         return best
 
     def _hits_near(self, gray: np.ndarray, guess: Box, lo: int, hi: int) -> list[list[int]]:
-        """The cascade's raw hits (frame px) at fer's scales whose window is lo..hi px, near guess."""
+        """The cascade's raw hits (image px) at fer's scales whose window is lo..hi px, near guess."""
         h_px, w_px = gray.shape[:2]
         cx, cy = guess.centre
         reach = self.reach * guess.h
@@ -497,7 +497,7 @@ class HaarFraming:
                 continue
             scaled = cv2.resize(gray, (sw, sh), interpolation=cv2.INTER_LINEAR_EXACT)
             # Scales of 2 and more are scanned at every pixel: the crop, doubled, is scanned at scale 2
-            # (OpenCV halves it back exactly), so every window of the crop is tried once, as in the frame.
+            # (OpenCV halves it back exactly), so every window of the crop is tried once, as in the image.
             doubled = cv2.resize(scaled[y0:y1, x0:x1], None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
             two = 2 * _HAAR_WINDOW
             found = self.haar._cascade.detectMultiScale(doubled, scaleFactor=2.0, minNeighbors=0,
@@ -543,7 +543,7 @@ def box_iou(a: Box, b: Box) -> float:
 
 
 def _clipped_box(x0: float, y0: float, x1: float, y1: float, score: float, w_px: int, h_px: int) -> Box:
-    """A Box from float corners, clipped to the frame."""
+    """A Box from float corners, clipped to the image."""
     ix0 = int(round(min(max(x0, 0.0), w_px)))
     iy0 = int(round(min(max(y0, 0.0), h_px)))
     ix1 = int(round(min(max(x1, 0.0), w_px)))
@@ -551,9 +551,9 @@ def _clipped_box(x0: float, y0: float, x1: float, y1: float, score: float, w_px:
     return Box(ix0, iy0, ix1 - ix0, iy1 - iy0, float(score))
 
 
-def _check_frame(frame: np.ndarray) -> None:
+def _check_image(image: np.ndarray) -> None:
     """Refuse anything that is not an 8-bit grayscale or BGR image."""
-    if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8:
-        raise TypeError("a frame must be a uint8 numpy array")
-    if not (frame.ndim == 2 or (frame.ndim == 3 and frame.shape[2] == 3)) or min(frame.shape[:2]) < 1:
-        raise ValueError(f"a frame must be HxW or HxWx3, got shape {frame.shape}")
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
+        raise TypeError("an image must be a uint8 numpy array")
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)) or min(image.shape[:2]) < 1:
+        raise ValueError(f"an image must be HxW or HxWx3, got shape {image.shape}")

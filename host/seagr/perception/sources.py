@@ -1,4 +1,4 @@
-"""Frame sources: a camera, a video file or a folder of images, each an iterable of BGR frames."""
+"""Image sources: a camera, a video file or a folder of images, each an iterable of BGR images."""
 from __future__ import annotations
 
 import logging
@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["SourceError", "FrameSource", "CameraSource", "ReopeningSource", "VideoSource", "ImageFolderSource",
+__all__ = ["SourceError", "ImageSource", "CameraSource", "ReopeningSource", "VideoSource", "ImageFolderSource",
            "open_source", "read_image", "read_images", "IMAGE_SUFFIXES", "REOPEN_BACKOFF_S"]
 
 log = logging.getLogger(__name__)
@@ -35,34 +35,34 @@ def source_problem(images: list, camera: str | None, seconds: float | None) -> s
 
 
 def read_image(path: str | Path) -> np.ndarray:
-    """An image file as a BGR uint8 frame; SourceError (naming the file) when it cannot be read."""
+    """An image file as a BGR uint8 image; SourceError (naming the file) when it cannot be read."""
     p = Path(path)
     if not p.exists():
         raise SourceError(f"{p}: no such file")
     if not p.is_file():
         raise SourceError(f"{p}: not a file")
     data = np.fromfile(str(p), dtype=np.uint8)
-    frame = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if frame is None:
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if image is None:
         raise SourceError(f"{p}: not an image OpenCV can decode")
-    return frame
+    return image
 
 
 def read_images(paths, on_error) -> Iterator[tuple[str, np.ndarray]]:
-    """(path, BGR frame) for each readable image file; each unreadable one goes to on_error(SourceError)."""
+    """(path, BGR image) for each readable image file; each unreadable one goes to on_error(SourceError)."""
     for path in paths:
         try:
-            frame = read_image(path)
+            image = read_image(path)
         except SourceError as exc:
             on_error(exc)
             continue
-        yield str(path), frame
+        yield str(path), image
 
 
-class FrameSource:
-    """An iterable of BGR uint8 frames that must be closed (also a context manager)."""
+class ImageSource:
+    """An iterable of BGR uint8 images that must be closed (also a context manager)."""
 
-    description = "frames"
+    description = "images"
 
     def __iter__(self) -> Iterator[np.ndarray]:
         raise NotImplementedError
@@ -70,15 +70,15 @@ class FrameSource:
     def close(self) -> None:
         """Release the camera or file."""
 
-    def __enter__(self) -> FrameSource:
+    def __enter__(self) -> ImageSource:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-class _CaptureSource(FrameSource):
-    """Frames from an OpenCV VideoCapture, which does not raise when it fails, so this checks."""
+class _CaptureSource(ImageSource):
+    """Images from an OpenCV VideoCapture, which does not raise when it fails, so this checks."""
 
     def __init__(self, capture: cv2.VideoCapture, description: str) -> None:
         self._capture = capture
@@ -86,15 +86,15 @@ class _CaptureSource(FrameSource):
 
     def __iter__(self) -> Iterator[np.ndarray]:
         while self._capture is not None:
-            ok, frame = self._capture.read()
-            if not ok or frame is None:
+            ok, image = self._capture.read()
+            if not ok or image is None:
                 return
-            if frame.ndim == 2:
-                frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
-            yield frame
+            if image.ndim == 2:
+                image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+            yield image
 
     def read(self) -> np.ndarray | None:
-        """The next frame, or None at the end of the stream (or when the camera stops)."""
+        """The next image, or None at the end of the stream (or when the camera stops)."""
         return next(iter(self), None)
 
     def close(self) -> None:
@@ -104,12 +104,12 @@ class _CaptureSource(FrameSource):
             self._capture = None
 
 
-class ReopeningSource(FrameSource):
-    """Frames from a capture that is reopened, with backoff and a message, whenever it stops delivering.
+class ReopeningSource(ImageSource):
+    """Images from a capture that is reopened, with backoff and a message, whenever it stops delivering.
 
     opener() returns a cv2.VideoCapture (or anything with isOpened/read/release). Iteration never
     ends on its own: while the capture is gone it waits REOPEN_BACKOFF_S between tries (yielding
-    nothing, so a consumer sees no new frames and greets without them), and says so through
+    nothing, so a consumer sees no new images and greets without them), and says so through
     notify (default: a logging warning) once when it is lost and once when it is back. close()
     ends the iteration, also during a wait.
     """
@@ -151,13 +151,13 @@ class ReopeningSource(FrameSource):
                 self.reopened += 1
                 self.notify(f"{self.description}: reopened after {tries} tr{'y' if tries == 1 else 'ies'}")
                 tries = 0
-            ok, frame = self._capture.read()
-            if ok and frame is not None:
-                yield cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR) if frame.ndim == 2 else frame
+            ok, image = self._capture.read()
+            if ok and image is not None:
+                yield cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image
                 continue
             self._capture.release()
             self._capture = None
-            self.notify(f"{self.description}: no frames (unplugged?); reopening every "
+            self.notify(f"{self.description}: no images (unplugged?); reopening every "
                         f"{self.backoff_s[0]:g}-{self.backoff_s[-1]:g} s; greeting goes on without the camera")
 
     def close(self) -> None:
@@ -174,7 +174,7 @@ class CameraSource(ReopeningSource):
     def __init__(self, index: int, width_px: int = 640, height_px: int = 480,
                  notify: Callable[[str], None] | None = None) -> None:
         def opener() -> cv2.VideoCapture:
-            """The camera, asked for the frame size."""
+            """The camera, asked for the image size."""
             capture = cv2.VideoCapture(index)
             if capture.isOpened():
                 capture.set(cv2.CAP_PROP_FRAME_WIDTH, width_px)
@@ -187,12 +187,12 @@ class CameraSource(ReopeningSource):
                               f"on Linux, check /dev/video{index} and its permissions)")
 
     def read(self) -> np.ndarray | None:
-        """The next frame (waiting while the camera is reopened), or None once closed."""
+        """The next image (waiting while the camera is reopened), or None once closed."""
         return next(iter(self), None)
 
 
 class VideoSource(_CaptureSource):
-    """The frames of a video file."""
+    """The images of a video file."""
 
     def __init__(self, path: str | Path) -> None:
         p = Path(path)
@@ -205,7 +205,7 @@ class VideoSource(_CaptureSource):
         super().__init__(capture, f"video {p}")
 
 
-class ImageFolderSource(FrameSource):
+class ImageFolderSource(ImageSource):
     """The images of a folder in file-name order; unreadable ones are skipped, logged and listed."""
 
     def __init__(self, folder: str | Path) -> None:
@@ -226,41 +226,41 @@ class ImageFolderSource(FrameSource):
                 log.warning("skipping %s", exc)
 
 
-class _SingleImageSource(FrameSource):
-    """One image file as a one-frame source."""
+class _SingleImageSource(ImageSource):
+    """One image file as a one-image source."""
 
     def __init__(self, path: Path) -> None:
-        self._frame = read_image(path)
+        self._image = read_image(path)
         self.description = f"image {path}"
 
     def __iter__(self) -> Iterator[np.ndarray]:
-        yield self._frame
+        yield self._image
 
 
-def timed_frames(source: FrameSource, seconds: float | None = None,
+def timed_images(source: ImageSource, seconds: float | None = None,
                  pace_fps: float = 0.0) -> Iterator[tuple[float, np.ndarray]]:
-    """(seconds since the start, frame) from a source, until it ends or `seconds` have passed;
+    """(seconds since the start, image) from a source, until it ends or `seconds` have passed;
     pace_fps > 0 plays a file no faster than that (a camera paces itself)."""
     import time
     t0 = time.monotonic()
-    for i, frame in enumerate(source):
+    for i, image in enumerate(source):
         if pace_fps > 0:
             time.sleep(max(0.0, t0 + i / pace_fps - time.monotonic()))
         t_s = time.monotonic() - t0
         if seconds is not None and t_s > seconds:
             return
-        yield t_s, frame
+        yield t_s, image
 
 
-def open_source(spec: str | int) -> FrameSource:
-    """A frame source: a camera index (int or digits), a video file, an image file or a folder of images."""
+def open_source(spec: str | int) -> ImageSource:
+    """An image source: a camera index (int or digits), a video file, an image file or a folder of images."""
     if isinstance(spec, bool):
-        raise SourceError(f"not a frame source: {spec!r}")
+        raise SourceError(f"not an image source: {spec!r}")
     if isinstance(spec, int):
         return CameraSource(spec)
     text = str(spec).strip()
     if not text:
-        raise SourceError("empty frame source (give a camera index, a video file or a folder)")
+        raise SourceError("empty image source (give a camera index, a video file or a folder)")
     if text.isdigit() and not Path(text).exists():
         return CameraSource(int(text))
     path = Path(text)

@@ -1,17 +1,17 @@
-"""VisitorTracker: faces followed over frames while people approach, each with its own badge vote, consent and emotion.
+"""VisitorTracker: faces followed over images while people approach, each with its own badge vote, consent and emotion.
 
-Fed every camera frame (update), it keeps one Track per face in view. Per frame:
+Fed every camera image (update), it keeps one Track per face in view. Per image:
   1. faces: each live track is followed by the short-range BlazeFace model in a crop around its
-     last box (faces.follow_face, about a third of a whole-frame search); the detector (BlazeFaceFar
-     by default, alternating: the whole frame on one search, a centred crop where faces down to
-     about 18 px are found on the next) searches for newcomers every _SEARCH_EVERY-th frame, and at
-     once when a track was not found in its crop; a track outlives the frames it is not found in.
+     last box (faces.follow_face, about a third of a whole-image search); the detector (BlazeFaceFar
+     by default, alternating: the whole image on one search, a centred crop where faces down to
+     about 18 px are found on the next) searches for newcomers every _SEARCH_EVERY-th image, and at
+     once when a track was not found in its crop; a track outlives the images it is not found in.
      Both models run on TRACK_THREADS threads (fer's own pipeline uses OpenCV's threads too).
      Faces go to tracks by greedy matching on overlap and size (a face that moved less than its own
      width and kept its size within a factor 1.5 is the same person);
-  2. badges: one zxing-cpp pass over the whole frame (cheap), then retries (upscaled, rectified)
+  2. badges: one zxing-cpp pass over the whole image (cheap), then retries (upscaled, rectified)
      only inside the body region of tracks whose badge is not yet decided, within retry_budget_ms
-     per frame; each code is given to the track on whose body it lies (badges.on_body; nearest
+     per image; each code is given to the track on whose body it lies (badges.on_body; nearest
      face when several), a code on nobody's body is counted as "not on the visitor";
   3. consent: when a track's badge vote has a winner, consent(badge_id) says whether its face may
      be analysed (the operator's policy and the attendee's record); consent(None) answers for a
@@ -24,7 +24,7 @@ Fed every camera frame (update), it keeps one Track per face in view. Per frame:
      badge (and so its consent) changes.
 A track not seen for lost_after_s is dropped. visitor(distance_mm) is the decision at zone entry:
 the track whose face size fits the sonar's distance (faces.pick_by_distance), with its badge,
-consent, emotion and age. Frames are never kept: only boxes, badge ids and probabilities.
+consent, emotion and age. Images are never kept: only boxes, badge ids and probabilities.
 """
 from __future__ import annotations
 
@@ -55,12 +55,12 @@ from .faces import (
 
 __all__ = ["TRACK_THREADS", "Track", "VisitorState", "VisitorTracker", "track_detector"]
 
-TRACK_THREADS = 2        # LiteRT threads of the tracker's two BlazeFace models (the frame's work is theirs, mostly)
+TRACK_THREADS = 2        # LiteRT threads of the tracker's two BlazeFace models (the image's work is theirs, mostly)
 
-_MATCH_MAX_SHIFT = 1.0   # a face moved by at most this many face widths between frames...
+_MATCH_MAX_SHIFT = 1.0   # a face moved by at most this many face widths between images...
 _MATCH_MAX_SCALE = 1.5   # ...and changed its size by at most this factor is the same track
-_SEARCH_EVERY = 6        # the detector looks for newcomers every 6th frame (0.4 s at 15 fps); tracks are followed on every frame
-_DECIDED_VOTES = 3       # a badge seen in this many frames is settled: re-read only every _REREAD_EVERY frames
+_SEARCH_EVERY = 6        # the detector looks for newcomers every 6th image (0.4 s at 15 fps); tracks are followed on every image
+_DECIDED_VOTES = 3       # a badge seen in this many images is settled: re-read only every _REREAD_EVERY images
 _REREAD_EVERY = 5
 _REFRAME_EVERY = 5       # fer's own (Haar) framing of a consenting face is looked up again every 5th analysis,
 _REFRAME_CLEAR = 9       # only every 9th while its emotion is clear (the winning coarse category's share
@@ -71,7 +71,7 @@ _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
 
 
 def track_detector(num_threads: int = TRACK_THREADS) -> BlazeFaceFar:
-    """The tracker's searcher: full-range BlazeFace over the whole frame and the centred crop the sonar looks at, in turn."""
+    """The tracker's searcher: full-range BlazeFace over the whole image and the centred crop the sonar looks at, in turn."""
     return FaceDetector("blazeface", model="far", num_threads=num_threads, alternate=True)
 
 
@@ -91,20 +91,20 @@ def _same_face(a: Box, b: Box) -> bool:
 
 @dataclass
 class Track:
-    """One face followed over frames, with what is known about its wearer."""
+    """One face followed over images, with what is known about its wearer."""
 
     id: int
     box: Box
     first_s: float
     last_s: float
-    frames: int = 1
+    images: int = 1
     vote: BadgeVote = field(default_factory=lambda: BadgeVote(15))
     badge_id: str | None = None
     consent: bool = False
     consent_asked: bool = False
     smoother: EmotionSmoother = field(default_factory=EmotionSmoother)
-    emotion_frames: int = 0  # frames analysed since consent (the smoother keeps the last window)
-    retry_cursor: int = 0  # the badge retry this track's body region starts with on the next frame
+    emotion_images: int = 0  # images analysed since consent (the smoother keeps the last window)
+    retry_cursor: int = 0  # the badge retry this track's body region starts with on the next image
     fer_rel: tuple[float, float, float] | None = None  # fer's Haar box relative to this face's box, when found
     margin: float = 0.0  # how far the last analysis's winning coarse share was from the threshold
 
@@ -124,18 +124,18 @@ class VisitorState:
     votes: int
     consent: bool
     emotion: str
-    emotion_frames: int
+    emotion_images: int
     probs: np.ndarray | None
     faces: int  # faces in view
-    off_body: dict[str, int]  # badge id -> frames it was seen on nobody's body (in the last 2 s)
+    off_body: dict[str, int]  # badge id -> images it was seen on nobody's body (in the last 2 s)
     others: tuple[str, ...]  # badge ids worn by the other faces in view
     pending_votes: int  # votes of the leading badge id while none has won yet (a badge being read)
-    frames_s: float  # how long the tracker has been fed frames without a gap
-    fresh: bool  # whether the last frame is recent (a camera that went away is not)
+    images_s: float  # how long the tracker has been fed images without a gap
+    fresh: bool  # whether the last image is recent (a camera that went away is not)
 
 
 class VisitorTracker:
-    """Faces, badges, consent and emotion tracked over every frame; see the module docstring."""
+    """Faces, badges, consent and emotion tracked over every image; see the module docstring."""
 
     def __init__(self, consent: Callable[[str | None], bool] | None = None, detector=None,
                  reader: BadgeReader | None = None, model: EmotionModel | None = None,
@@ -146,7 +146,7 @@ class VisitorTracker:
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.consent_for = consent or (lambda badge_id: False)
         self.detector = detector if detector is not None else track_detector()
-        self._follower = BlazeFace(model="short", num_threads=TRACK_THREADS) if follow else None  # False: the detector on every frame
+        self._follower = BlazeFace(model="short", num_threads=TRACK_THREADS) if follow else None  # False: the detector on every image
         self.reader = reader if reader is not None else BadgeReader()
         self._region_reader = BadgeReader(pattern=self.reader.pattern, formats=self.reader.formats,
                                           retries=True, retry_budget_ms=retry_budget_ms)
@@ -155,7 +155,7 @@ class VisitorTracker:
             face_probs = (model if model is not None else EmotionModel()).predict
         if framing not in ("fer", "none"):
             raise ValueError(f"framing must be 'fer' or 'none', got {framing!r}")
-        self.face_probs = face_probs  # (frame, box framed for the model) -> probabilities
+        self.face_probs = face_probs  # (image, box framed for the model) -> probabilities
         self.framing = framing
         self.badges = badges  # False: faces and emotion only (a signage policy's consent(None), benches)
         self._haar_framing = HaarFraming() if framing == "fer" else None
@@ -167,31 +167,31 @@ class VisitorTracker:
         self.lost_after_s = lost_after_s
         self.clock = clock
         self.tracks: list[Track] = []
-        self.off_body: dict[str, tuple[int, float]] = {}  # badge id -> (frames, last seen) on nobody's body
-        self.frames = 0
+        self.off_body: dict[str, tuple[int, float]] = {}  # badge id -> (images, last seen) on nobody's body
+        self.images = 0
         self._next_id = 1
         self._shape: tuple[int, ...] = (480, 640, 3)
         self._fed_since_s: float | None = None
-        self._last_frame_s: float | None = None
+        self._last_image_s: float | None = None
         self._cond = threading.Condition()
         self.face_analyses = 0  # emotion model runs, all tracks (for tests and the bench)
-        self.badge_boxes: list[tuple[Box, bool]] = []  # the last frame's codes: (box, on somebody's body), for the preview
+        self.badge_boxes: list[tuple[Box, bool]] = []  # the last image's codes: (box, on somebody's body), for the preview
 
     # --- feeding ------------------------------------------------------------------------------
 
-    def update(self, frame: np.ndarray, now_s: float | None = None) -> None:
-        """Analyse one frame: faces to tracks, badges to the bodies they are on, consent, emotion."""
+    def update(self, image: np.ndarray, now_s: float | None = None) -> None:
+        """Analyse one image: faces to tracks, badges to the bodies they are on, consent, emotion."""
         now_s = self.clock() if now_s is None else now_s
-        boxes = self._faces(frame, now_s)
+        boxes = self._faces(image, now_s)
         with self._cond:
-            if self._last_frame_s is None or now_s - self._last_frame_s > self.lost_after_s:
+            if self._last_image_s is None or now_s - self._last_image_s > self.lost_after_s:
                 self._fed_since_s = now_s
-            self._last_frame_s = now_s
-            self._shape = frame.shape
-            self.frames += 1
+            self._last_image_s = now_s
+            self._shape = image.shape
+            self.images += 1
             self._match(boxes, now_s)
             tracks = list(self.tracks)
-        badges = self._read_badges(frame, tracks) if self.badges else []
+        badges = self._read_badges(image, tracks) if self.badges else []
         with self._cond:
             self._assign(badges, tracks)
             self.badge_boxes = [(b.box, any(on_body(b.box, t.box) for t in tracks)) for b in badges]
@@ -199,41 +199,41 @@ class VisitorTracker:
                 self._settle_consent(t)
         for t in tracks:
             if t.consent and t.last_s == now_s:
-                probs = self.face_probs(frame, self._framed(frame, t))
+                probs = self.face_probs(image, self._framed(image, t))
                 self.face_analyses += 1
                 if probs is not None:  # a face the model skipped keeps its last margin
                     t.margin = abs(max(category_masses(probs).values()) - self.threshold)
                 with self._cond:
                     if t.consent:
                         t.smoother.add(probs)
-                        t.emotion_frames += probs is not None
+                        t.emotion_images += probs is not None
         with self._cond:
             self._cond.notify_all()
 
-    def _faces(self, frame: np.ndarray, now_s: float) -> list[Box]:
-        """This frame's faces: each live track followed in its crop, plus the detector's search when due
-        (every _SEARCH_EVERY-th frame, or now when a track was not found); a face found twice counts once."""
+    def _faces(self, image: np.ndarray, now_s: float) -> list[Box]:
+        """This image's faces: each live track followed in its crop, plus the detector's search when due
+        (every _SEARCH_EVERY-th image, or now when a track was not found); a face found twice counts once."""
         with self._cond:
             live = [t.box for t in self.tracks if now_s - t.last_s <= self.lost_after_s]
         if self._follower is None:
-            return self.detector.detect(frame)
+            return self.detector.detect(image)
         boxes: list[Box] = []
         lost = False
         for last in live:
-            found = follow_face(self._follower, frame, last)
+            found = follow_face(self._follower, image, last)
             if found is None or any(_same_face(found, b) for b in boxes) or _continuation(found, last) is None:
                 lost = True  # not found, or found as another track's face or too far off to be matched
             else:
                 boxes.append(found)
-        if lost or not live or self.frames % _SEARCH_EVERY == 0:
-            for b in self.detector.detect(frame):
+        if lost or not live or self.images % _SEARCH_EVERY == 0:
+            for b in self.detector.detect(image):
                 if not any(_same_face(b, f) for f in boxes):
                     # A new (or found again) face takes the follower's box too: a track's boxes keep one
                     # model's shape (the full-range model frames faces slightly higher and larger).
-                    boxes.append(follow_face(self._follower, frame, b) or b)
+                    boxes.append(follow_face(self._follower, image, b) or b)
         return boxes
 
-    def _framed(self, frame: np.ndarray, t: Track) -> Box:
+    def _framed(self, image: np.ndarray, t: Track) -> Box:
         """The track's face box framed as fer frames faces for its model.
 
         framing "fer": fer's own Haar box (HaarFraming) is looked up for the track's first analysis
@@ -245,8 +245,8 @@ class VisitorTracker:
             return t.box
         every = (_REFRAME_EVERY if t.fer_rel is None or _BORDERLINE_MARGIN <= t.margin < _CLEAR_MARGIN
                  else 1 if t.margin < _BORDERLINE_MARGIN else _REFRAME_CLEAR)
-        if t.emotion_frames % every == 0:
-            gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        if t.emotion_images % every == 0:
+            gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
             predicted = apply_relative(t.fer_rel, t.box) if t.fer_rel is not None else None
             haar = self._haar_framing.frame(gray, t.box, predicted)
             if haar is None and predicted is not None:
@@ -260,10 +260,10 @@ class VisitorTracker:
         with self._cond:
             self.tracks.clear()
             self.off_body.clear()
-            self._fed_since_s = self._last_frame_s = None
+            self._fed_since_s = self._last_image_s = None
 
     def wait_update(self, timeout_s: float) -> None:
-        """Block until the next frame has been analysed, or timeout_s."""
+        """Block until the next image has been analysed, or timeout_s."""
         with self._cond:
             self._cond.wait(max(0.0, timeout_s))
 
@@ -283,19 +283,19 @@ class VisitorTracker:
             used_b.add(bi)
             used_t.add(ti)
             t = self.tracks[ti]
-            t.box, t.last_s, t.frames = boxes[bi], now_s, t.frames + 1
+            t.box, t.last_s, t.images = boxes[bi], now_s, t.images + 1
         for bi, b in enumerate(boxes):
             if bi not in used_b:
                 self.tracks.append(Track(self._next_id, b, now_s, now_s,
                                          smoother=EmotionSmoother(self.emotion_window, self.threshold)))
                 self._next_id += 1
 
-    def _read_badges(self, frame: np.ndarray, tracks: list[Track]) -> list[Badge]:
-        """The codes in this frame: a whole-frame pass, then budgeted retries on undecided tracks' bodies."""
-        found = self._whole_reader.read(frame)
+    def _read_badges(self, image: np.ndarray, tracks: list[Track]) -> list[Badge]:
+        """The codes in this image: a whole-image pass, then budgeted retries on undecided tracks' bodies."""
+        found = self._whole_reader.read(image)
         if not tracks:
             return found
-        h_px, w_px = frame.shape[:2]
+        h_px, w_px = image.shape[:2]
         deadline = time.perf_counter() + self.retry_budget_ms / 1e3
         # Undecided tracks first, largest (nearest) first; a settled badge is re-read now and then.
         for t in sorted(tracks, key=lambda t: -t.box.h):
@@ -304,7 +304,7 @@ class VisitorTracker:
             if any(on_body(b.box, t.box) for b in found):
                 continue
             settled = t.vote.votes.get(t.badge_id or "", 0) >= _DECIDED_VOTES
-            if settled and t.frames % _REREAD_EVERY:
+            if settled and t.images % _REREAD_EVERY:
                 continue
             r = body_region(t.box)
             x0, y0 = max(0, r.x), max(0, r.y)
@@ -312,16 +312,16 @@ class VisitorTracker:
             if x1 - x0 < 16 or y1 - y0 < 16:
                 continue
             self._region_reader.retry_budget_ms = max(0.0, (deadline - time.perf_counter()) * 1e3)
-            region = self._region_reader.read(np.ascontiguousarray(frame[y0:y1, x0:x1]), first_retry=t.retry_cursor)
+            region = self._region_reader.read(np.ascontiguousarray(image[y0:y1, x0:x1]), first_retry=t.retry_cursor)
             if not region:
-                t.retry_cursor += self._region_reader.retries_tried  # the next frame goes on where this one stopped
+                t.retry_cursor += self._region_reader.retries_tried  # the next image goes on where this one stopped
             for b in region:
                 found.append(Badge(b.text, b.format, b.badge_id,
                                    Box(b.box.x + x0, b.box.y + y0, b.box.w, b.box.h, 1.0)))
         return found
 
     def _assign(self, badges: list[Badge], tracks: list[Track]) -> None:
-        """Each badge to the wearer it lies on (the nearest such face); each track votes on this frame's badges."""
+        """Each badge to the wearer it lies on (the nearest such face); each track votes on this image's badges."""
         mine: dict[int, list[Badge]] = {t.id: [] for t in tracks}
         for b in badges:
             if not b.badge_id:
@@ -329,7 +329,7 @@ class VisitorTracker:
             wearers = [t for t in tracks if on_body(b.box, t.box)]
             if not wearers:
                 count = self.off_body.pop(b.badge_id, (0, 0.0))[0]
-                self.off_body[b.badge_id] = (count + 1, self._last_frame_s or 0.0)
+                self.off_body[b.badge_id] = (count + 1, self._last_image_s or 0.0)
                 while len(self.off_body) > _OFF_BODY_KEPT:
                     self.off_body.pop(next(iter(self.off_body)))
                 continue
@@ -337,7 +337,7 @@ class VisitorTracker:
                                          b.box.centre[1] - (t.box.y + 2.5 * t.box.h)) / max(t.box.h, 1)
             mine[min(wearers, key=chest).id].append(b)
         for t in tracks:
-            if t.last_s == self._last_frame_s:
+            if t.last_s == self._last_image_s:
                 t.vote.add(mine[t.id])
 
     def _settle_consent(self, t: Track) -> None:
@@ -346,43 +346,43 @@ class VisitorTracker:
         if winner == t.badge_id and t.consent_asked:
             return
         if winner is None and t.badge_id is not None:
-            return  # keep a decided badge through frames where it is hidden
+            return  # keep a decided badge through images where it is hidden
         t.badge_id = winner
         t.consent = bool(self.consent_for(winner))
         t.consent_asked = True
         t.smoother.reset()  # emotion gathered only under the consent given for this badge
-        t.emotion_frames = 0
+        t.emotion_images = 0
 
     # --- reading ------------------------------------------------------------------------------
 
     def faces_now(self, now_s: float | None = None) -> tuple[list[tuple[Box, bool, str]], list[tuple[Box, bool]], float]:
-        """For the preview: live faces as (box, consent, coarse emotion), the last frame's badges as (box, on a body), its age in s."""
+        """For the preview: live faces as (box, consent, coarse emotion), the last image's badges as (box, on a body), its age in s."""
         now_s = self.clock() if now_s is None else now_s
         with self._cond:
             faces = [(t.box, t.consent, t.smoother.category() if t.consent else "unknown")
                      for t in self.tracks if now_s - t.last_s <= self.lost_after_s]
-            age_s = math.inf if self._last_frame_s is None else now_s - self._last_frame_s
+            age_s = math.inf if self._last_image_s is None else now_s - self._last_image_s
             return faces, list(self.badge_boxes), age_s
 
     def visitor(self, distance_mm: float | None = None, now_s: float | None = None) -> VisitorState:
         """The visitor now: the live track whose face fits the sonar's distance (None: largest central)."""
         now_s = self.clock() if now_s is None else now_s
         with self._cond:
-            fresh = self._last_frame_s is not None and now_s - self._last_frame_s <= self.lost_after_s
+            fresh = self._last_image_s is not None and now_s - self._last_image_s <= self.lost_after_s
             live = [t for t in self.tracks if now_s - t.last_s <= self.lost_after_s] if fresh else []
-            frames_s = (now_s - self._fed_since_s) if (fresh and self._fed_since_s is not None) else 0.0
+            images_s = (now_s - self._fed_since_s) if (fresh and self._fed_since_s is not None) else 0.0
             box = pick_by_distance([t.box for t in live], self._shape, distance_mm, self.fov_deg)
             t = next((t for t in live if t.box is box), None)
             off = {b: n for b, (n, last_s) in self.off_body.items() if now_s - last_s <= _OFF_BODY_RECENT_S}
             others = tuple(o.badge_id for o in live if o is not t and o.badge_id)
             if t is None:
                 return VisitorState(None, None, 0.0, None, 0, False, "unknown", 0, None, len(live), off, others, 0,
-                                    frames_s, fresh)
+                                    images_s, fresh)
             ranked = t.vote.votes.most_common(1)
             votes = t.vote.votes.get(t.badge_id, 0) if t.badge_id else 0
             pending = ranked[0][1] if (ranked and t.badge_id is None) else 0
             probs = t.smoother.probs if t.consent else None
             return VisitorState(t.box, t.id, t.age_s(now_s), t.badge_id, votes, t.consent,
                                 t.smoother.category() if t.consent else "unknown",
-                                t.emotion_frames if t.consent else 0, probs, len(live), off, others, pending,
-                                frames_s, fresh)
+                                t.emotion_images if t.consent else 0, probs, len(live), off, others, pending,
+                                images_s, fresh)

@@ -85,7 +85,7 @@ class VisitStarted(Record):
 
 @dataclass
 class BadgeRead(Record):
-    """The badge on the visitor's body the frames agreed on (hashed), its votes, whether it is registered, and badges ignored."""
+    """The badge on the visitor's body the images agreed on (hashed), its votes, whether it is registered, and badges ignored."""
 
     kind: ClassVar[str] = "badge"
     badge: str | None = None
@@ -108,7 +108,7 @@ class ConsentDecided(Record):
 
 @dataclass
 class EmotionEstimated(Record):
-    """The coarse emotion over the analysed frames (unknown without consent or face)."""
+    """The coarse emotion over the analysed images (unknown without consent or face)."""
 
     kind: ClassVar[str] = "emotion"
     category: str = "unknown"
@@ -198,7 +198,7 @@ class StatusSample(Record):
 
 @dataclass
 class Camera(Record):
-    """The frame source ended or failed."""
+    """The image source ended or failed."""
 
     kind: ClassVar[str] = "camera"
     state: str = "ended"

@@ -109,7 +109,7 @@ class SummaryFold:
         self.state = "starting"  # running, stopped (STOP latched), e-stop open, link down
         self.gate = ""
         self.board: dict[str, int] = {"sonar_timeouts": 0, "sonar_stuck": 0, "rx_crc_errors": 0}  # the last STATUS's
-        self.camera: str | None = None  # why the frame source ended, once it did
+        self.camera: str | None = None  # why the image source ended, once it did
         self._greetings_mono: deque[float] = deque()  # monotonic s of the greetings (GREET or fallback) in the last hour
         self._last_mono: float | None = None
 

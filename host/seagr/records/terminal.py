@@ -60,7 +60,7 @@ class TerminalLines:
             return []
         if isinstance(rec, R.EmotionEstimated):
             return [f"{pad} face analysis {'on' if rec.analysed else 'off'} ({self._policy} policy): emotion {rec.category}"
-                    f"{f' over {rec.faces} frame(s)' if rec.analysed else ''}"]
+                    f"{f' over {rec.faces} image(s)' if rec.analysed else ''}"]
         if isinstance(rec, R.DecisionMade):
             return [f"{pad} culture {rec.culture} ({rec.reason})",
                     f"{pad} alpha {rec.alpha:.2f} beta {rec.beta:.2f} tone {rec.tone} -> gesture {rec.gesture}, "

@@ -115,7 +115,7 @@ class Orchestrator:
                                     framing="none" if p.detector_kind == "haar" else "fer",
                                     follow=p.detector_kind != "haar", threshold=self.settings.emotion_threshold,
                                     min_votes=self.settings.badge_min_votes,
-                                    emotion_window=self.settings.emotion_frames)
+                                    emotion_window=self.settings.emotion_images)
 
     # --- on the loop ----------------------------------------------------------------------------
 
@@ -350,9 +350,9 @@ class Orchestrator:
         consent, source = consent_for(attendee, st.face_policy)
         self.publish(R.ConsentDecided(policy=st.face_policy, consent=consent, source=source))
         faces, probs = 0, None
-        if consent and state is not None and state.consent and state.emotion_frames:
-            # the smoothed mean of the last emotion_frames analyses of this face
-            faces, probs = min(state.emotion_frames, st.emotion_frames), state.probs
+        if consent and state is not None and state.consent and state.emotion_images:
+            # the smoothed mean of the last emotion_images analyses of this face
+            faces, probs = min(state.emotion_images, st.emotion_images), state.probs
         d = decide(attendee, st.face_policy, probs, self.catalogue, st.venue_language, st.emotion_threshold, faces, bh)
         if self.venue is not None and badge_id:
             greeted_by = self.venue.returning(badge_id, bh)
@@ -392,7 +392,7 @@ class Orchestrator:
 
         Ready at once when the face has been followed long enough: its badge is decided, or it has
         been in view track_settle_ms without any badge read on it (a badge read once and not yet
-        confirmed is waited for), and (with consent) emotion_frames are smoothed.
+        confirmed is waited for), and (with consent) emotion_images are smoothed.
         Otherwise (a face only just seen) this waits for more camera images, for the badge until the badge
         window closes and for the emotion until deadline_ms. No recent image (a camera that went
         away): the stale state, with no face, after at most NO_IMAGES_WAIT_MS; no camera at all: None.
@@ -406,10 +406,10 @@ class Orchestrator:
             now = _now_ms()
             if not s.fresh and (self.images.ended or now >= entered_ms + NO_IMAGES_WAIT_MS):
                 return s  # no camera images: decide without badge or face
-            followed_ms = (s.age_s if s.box is not None else s.frames_s) * 1000.0
+            followed_ms = (s.age_s if s.box is not None else s.images_s) * 1000.0
             badge_known = s.fresh and (s.badge_id is not None or
                                        (followed_ms >= st.track_settle_ms and not s.pending_votes))
-            emotion_known = not s.consent or s.emotion_frames >= st.emotion_frames
+            emotion_known = not s.consent or s.emotion_images >= st.emotion_images
             if (badge_known or now >= badge_deadline) and (emotion_known or now >= deadline_ms):
                 return s
             if now >= deadline_ms:

@@ -22,8 +22,8 @@ class Perception:
         self._model_lock = threading.Lock()  # one LiteRT interpreter, used by every tracker thread
 
     def track_detector(self) -> Any:
-        """A detector of its own for one tracker thread (BlazeFace over the whole frame and the centred
-        crop the sonar looks at, in turn), warmed up so that the first real frame is not the slow one."""
+        """A detector of its own for one tracker thread (BlazeFace over the whole image and the centred
+        crop the sonar looks at, in turn), warmed up so that the first real image is not the slow one."""
         if self.detector_kind == "blazeface":
             detector = self.per.track_detector()
         else:

@@ -44,8 +44,8 @@ class Settings:
     """Timing and policy of one deployment: one field per host setting, each a row of the table."""
 
     badge_window_ms: int = setting(600, "ms", "read the badge for at most this long after zone entered", minimum=1)
-    badge_min_votes: int = setting(2, "", "frames that must agree on a badge id", minimum=1)
-    emotion_frames: int = setting(5, "", "frames with a face averaged for the emotion", minimum=1)
+    badge_min_votes: int = setting(2, "", "images that must agree on a badge id", minimum=1)
+    emotion_images: int = setting(5, "", "images with a face averaged for the emotion", minimum=1)
     greet_deadline_ms: int = setting(
         1000, "ms", "send GREET at most this long after zone entered; the board waits its host_timeout_ms, then "
                     "greets neutrally", option="--greet-deadline-ms", commands=("run",), metavar="MS",

@@ -106,12 +106,12 @@ class Scene:
         return self._photos[key]
 
     def render(self, t_ms: float) -> np.ndarray:
-        """The camera frame at scene time t_ms: the room, and the visitor scaled by their distance."""
+        """The camera image at scene time t_ms: the room, and the visitor scaled by their distance."""
         import cv2
-        frame = background()
+        image = background()
         distance_mm, idx = self.distance_at(t_ms)
         if distance_mm is None or idx is None or distance_mm <= 0:
-            return frame
+            return image
         photo = self._photo(self.visitors[idx])
         scale = NEAR_SCALE_MM / max(distance_mm, 300)
         h_px = max(8, int(photo.shape[0] * scale))
@@ -121,11 +121,11 @@ class Scene:
         y0 = FRAME_H_PX - h_px + int(0.08 * h_px)  # the lower edge are out of the picture
         fx0, fy0 = max(0, x0), max(0, y0)
         fx1, fy1 = min(FRAME_W_PX, x0 + w_px), min(FRAME_H_PX, y0 + h_px)
-        frame[fy0:fy1, fx0:fx1] = img[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0]
-        return frame
+        image[fy0:fy1, fx0:fx1] = img[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0]
+        return image
 
     def camera(self, clock: Callable[[], float | None], fps: float = CAMERA_FPS) -> Iterator[np.ndarray]:
-        """Frames paced at fps in real time showing the scene at clock() ms (None: not started, an empty room).
+        """Images paced at fps in real time showing the scene at clock() ms (None: not started, an empty room).
 
         The demo's clock is the firmware's (Link.firmware_ms), so the camera and the simulated sonar agree
         even when the simulator runs slower than real time.
@@ -144,10 +144,10 @@ class Scene:
 def background() -> np.ndarray:
     """An empty booth: a wall with a soft vertical gradient over a darker floor."""
     ramp = np.linspace(200, 150, FRAME_H_PX, dtype=np.float32)[:, None]
-    frame = np.empty((FRAME_H_PX, FRAME_W_PX, 3), np.uint8)
-    frame[:] = np.stack([ramp * 0.95, ramp * 0.9, ramp * 0.8], axis=-1).astype(np.uint8)
-    frame[int(FRAME_H_PX * 0.8):] = (90, 100, 110)
-    return frame
+    image = np.empty((FRAME_H_PX, FRAME_W_PX, 3), np.uint8)
+    image[:] = np.stack([ramp * 0.95, ramp * 0.9, ramp * 0.8], axis=-1).astype(np.uint8)
+    image[int(FRAME_H_PX * 0.8):] = (90, 100, 110)
+    return image
 
 
 def visitor_image(v: Visitor) -> np.ndarray:
