@@ -14,10 +14,11 @@ import pytest
 
 from seagr import _protocol as P
 from seagr.board import frame
+from seagr.sim.simulator import BINARIES, Simulator, SimulatorError
 
 ROOT = Path(__file__).resolve().parents[1]
 AVR_DIR = ROOT / "build" / "avr"
-SIMAVR = AVR_DIR / "seagr-simavr"
+SIMAVR = BINARIES["avr"]
 ELF = ROOT / "build" / "avr" / "seagr.elf"
 # Every harness run appends its measurements here, one JSON object per line: a fresh file per test
 # session unless SEAGR_HIL_MEASUREMENTS names one (tools/bench_firmware_avr.py does, and reads it).
@@ -69,63 +70,56 @@ class Run:
 
 
 class Simavr:
-    """One seagr-simavr process with the real firmware; use as a context manager."""
+    """One seagr-simavr process with the real firmware, started by the host's own launcher (seagr.sim.simulator);
+    use as a context manager."""
 
     def __init__(self, scenario: str | None = None, *, speed: float = 0.0, reset_on_open: bool = True,
-                 trace_uart: bool = False, label: str = "") -> None:
+                 trace_uart: bool = False, label: str = "", elf: Path = ELF, estop: str = "closed") -> None:
         require_binaries()
         self.label = label
         self.run = Run()
         self._lock = threading.Lock()
         self._stats_done = threading.Event()
         self._scenario_file = None
-        args = [str(SIMAVR), "--elf", str(ELF), "--speed", str(speed), "--trace"]
-        if trace_uart:
-            args.append("--trace-uart")
-        if not reset_on_open:
-            args.append("--no-reset-on-open")
         if scenario is not None:
             self._scenario_file = tempfile.NamedTemporaryFile("w", suffix=".scn", delete=False)
             self._scenario_file.write(scenario)
             self._scenario_file.close()
-            args += ["--scenario", self._scenario_file.name]
-        self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, bufsize=1, cwd=ROOT)
-        first = self.proc.stdout.readline().split()
-        if len(first) != 2 or first[0] != "PTY":
-            self.proc.kill()
-            raise RuntimeError(f"seagr-simavr did not announce its pty: {first!r} {self.proc.stderr.read()}")
-        self.pty = first[1]
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
+        extra = ["--elf", str(elf)] + (["--trace-uart"] if trace_uart else [])
+        try:
+            self.proc = Simulator("avr", scenario=self._scenario_file.name if self._scenario_file else None,
+                                  speed=speed, trace=True, reset_on_open=reset_on_open, estop=estop,
+                                  extra_args=extra, on_line=self._line)
+        except SimulatorError:
+            self._remove_scenario()
+            raise
+        self.pty = self.proc.pty
 
-    def _read(self) -> None:
-        """Parse every stdout line of the harness into self.run."""
-        for line in self.proc.stdout:
-            parts = line.split()
-            if not parts:
-                continue
-            with self._lock:
-                if parts[0] == "T" and len(parts) == 5 and parts[2] == "servo":
-                    self.run.servo.append((int(parts[1]), int(parts[3]), int(parts[4])))
-                elif parts[0] == "T" and len(parts) == 4 and parts[2] == "dist":
-                    self.run.dist.append((int(parts[1]), int(parts[3])))
-                elif parts[0] == "U" and len(parts) == 5:
-                    hexpart = parts[4].rstrip(".")
-                    self.run.uart.append(UartFrame(float(parts[1]), float(parts[2]), parts[3], bytes.fromhex(hexpart)))
-                elif parts[0] == "M" and len(parts) == 3:
-                    self.run.measures[parts[1]] = float(int(parts[2], 0)) if parts[2].startswith("0x") else float(parts[2])
-                    if parts[1] == f"servo{P.Servo.BASE.value}_max_us":
-                        self._stats_done.set()
-                elif parts[0] == "ERR":
-                    self.run.errors.append(line.strip())
-                else:
-                    self.run.other.append(line.strip())
+    def _line(self, line: str) -> None:
+        """Parse one stdout line of the harness into self.run (called on the launcher's reader thread)."""
+        parts = line.split()
+        if not parts:
+            return
+        with self._lock:
+            if parts[0] == "T" and len(parts) == 5 and parts[2] == "servo":
+                self.run.servo.append((int(parts[1]), int(parts[3]), int(parts[4])))
+            elif parts[0] == "T" and len(parts) == 4 and parts[2] == "dist":
+                self.run.dist.append((int(parts[1]), int(parts[3])))
+            elif parts[0] == "U" and len(parts) == 5:
+                hexpart = parts[4].rstrip(".")
+                self.run.uart.append(UartFrame(float(parts[1]), float(parts[2]), parts[3], bytes.fromhex(hexpart)))
+            elif parts[0] == "M" and len(parts) == 3:
+                self.run.measures[parts[1]] = float(int(parts[2], 0)) if parts[2].startswith("0x") else float(parts[2])
+                if parts[1] == f"servo{P.Servo.BASE.value}_max_us":
+                    self._stats_done.set()
+            elif parts[0] == "ERR":
+                self.run.errors.append(line.strip())
+            else:
+                self.run.other.append(line.strip())
 
     def send(self, command: str) -> None:
         """One control command on the harness's stdin."""
-        self.proc.stdin.write(command + "\n")
-        self.proc.stdin.flush()
+        self.proc.send(command)
 
     def stats(self, timeout_s: float = 5.0) -> dict[str, float]:
         """The harness's measurements now (the `stats` command)."""
@@ -151,6 +145,11 @@ class Simavr:
         with self._lock:
             return [(t, us) for t, ch, us in self.run.servo if ch == channel]
 
+    def target_series(self) -> list[tuple[int, int]]:
+        """(t_ms, mm) of every traced move of the sonar's target."""
+        with self._lock:
+            return list(self.run.dist)
+
     def uart_frames(self, direction: str) -> list[UartFrame]:
         """Frames seen on the simulated wire in one direction (needs trace_uart=True)."""
         with self._lock:
@@ -158,20 +157,16 @@ class Simavr:
 
     def close(self, timeout_s: float = 10.0) -> Run:
         """Quit the harness, wait for its final measurements, record them; the whole run."""
-        if self.proc.poll() is None:
+        if self.proc.alive():
+            self._stats_done.clear()
             try:
-                self.send("quit")
-            except (BrokenPipeError, OSError):
+                self.send("quit")  # the harness prints its measurements, the servo lines last, and exits
+                self.proc.proc.wait(timeout_s)
+                self._stats_done.wait(timeout_s)
+            except (SimulatorError, subprocess.TimeoutExpired):
                 pass
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.terminate()
-                self.proc.wait(5)
-        self._reader.join(5)
-        if self._scenario_file is not None:
-            os.unlink(self._scenario_file.name)
-            self._scenario_file = None
+        self.proc.stop()  # SIGTERM if quit did not end it; joins the readers
+        self._remove_scenario()
         if self.run.measures:
             MEASUREMENTS.parent.mkdir(parents=True, exist_ok=True)
             with MEASUREMENTS.open("a") as f:
@@ -179,6 +174,12 @@ class Simavr:
         check_servo_pulses(self.run, self.label)
         check_slew(self.run, self.label)
         return self.run
+
+    def _remove_scenario(self) -> None:
+        """Delete the scenario's temporary file."""
+        if self._scenario_file is not None:
+            os.unlink(self._scenario_file.name)
+            self._scenario_file = None
 
     def __enter__(self) -> Simavr:
         return self
@@ -237,15 +238,20 @@ def motion_span(series: list[tuple[int, int]], t0_ms: int = 0, neutral_us: int =
 
 
 class RawClient:
-    """A bare client on the pty: frames in and out with the host codec, no heartbeats or retries of its own."""
+    """A bare client on the pty: frames in and out with the host codec, no heartbeats or retries of its own.
 
-    def __init__(self, pty: str) -> None:
+    on_frame(frame, message), when given, is called on the reader thread for each frame the firmware sends."""
+
+    def __init__(self, pty: str, on_frame=None) -> None:
         import serial  # pyserial, as the host uses it
 
         self.ser = serial.Serial(pty, P.BAUD, timeout=0.02)
-        self.frames: list[tuple[float, frame.Frame]] = []  # (host monotonic s, frame)
+        self.frames: list[tuple[float, frame.Frame, P.Message]] = []  # (host monotonic s, frame, its message)
         self.rx_errors: list[frame.RxError] = []
+        self.read_errors: list[str] = []  # what the port raised while the reader went on
         self._lock = threading.Lock()
+        self._write_lock = threading.Lock()  # the reader thread may answer while a test writes
+        self._on_frame = on_frame
         self._closing = False
         self._decoder = frame.Decoder()
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -256,19 +262,28 @@ class RawClient:
         while not self._closing:
             try:
                 data = self.ser.read(256)
-            except Exception:  # the port closed under us at the end of a test
-                return
+            except Exception as exc:  # pyserial: "readiness to read but returned no data" on a pty now and then
+                if self._closing:
+                    return
+                self.read_errors.append(repr(exc))
+                time.sleep(0.001)
+                continue
             for item in self._decoder.feed(data):
-                with self._lock:
-                    if isinstance(item, frame.RxError):
+                if isinstance(item, frame.RxError):
+                    with self._lock:
                         self.rx_errors.append(item)
-                    else:
-                        self.frames.append((time.monotonic(), item))
+                    continue
+                msg = item.message()
+                with self._lock:
+                    self.frames.append((time.monotonic(), item, msg))
+                if self._on_frame is not None:
+                    self._on_frame(item, msg)
 
     def write(self, data: bytes) -> None:
         """Raw bytes to the firmware."""
-        self.ser.write(data)
-        self.ser.flush()
+        with self._write_lock:
+            self.ser.write(data)
+            self.ser.flush()
 
     def send(self, msg: P.Message, seq: int) -> None:
         """One message as a frame."""
@@ -277,7 +292,7 @@ class RawClient:
     def messages(self, cls: type[P.Message] | None = None) -> list[tuple[int, P.Message]]:
         """(firmware seq, message) of every frame received so far, optionally of one type."""
         with self._lock:
-            out = [(f.seq, f.message()) for _, f in self.frames]
+            out = [(f.seq, m) for _, f, m in self.frames]
         return [(s, m) for s, m in out if cls is None or isinstance(m, cls)]
 
     def wait_for(self, pred, timeout_s: float = 10.0, start: int = 0):
@@ -285,9 +300,8 @@ class RawClient:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self._lock:
-                items = [f for _, f in self.frames[start:]]
-            for f in items:
-                msg = f.message()
+                items = [m for _, _, m in self.frames[start:]]
+            for msg in items:
                 if pred(msg):
                     return msg
             time.sleep(0.01)
