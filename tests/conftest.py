@@ -1,9 +1,37 @@
-"""Shared pytest set-up: the sanitized suite runs only in its own process (see test_sanitized.py); shared fixtures."""
+"""Shared pytest set-up: the sanitized suite runs only in its own process (see test_sanitized.py); the firmware boards (native and AVR), the simulated-board fixture and the skips for what is not built."""
 import os
+import signal
 
 import pytest
 
+from seagr.sim.simulator import BINARIES
+
 collect_ignore = [] if os.environ.get("SEAGR_SANITIZED") == "1" else ["sanitized"]
+
+# @pytest.mark.needs_<name>: skipped, with the reason, when that program is not built (make test builds them all)
+NEEDS = {
+    "needs_fwsim": (BINARIES["native"], "build/native/seagr-fwsim is not built (make sim)"),
+    "needs_simavr": (BINARIES["avr"], "build/avr/seagr-simavr is not built (make sim firmware)"),
+}
+BOARD_SCENARIO = "0 distance 3500\n"  # nobody in front: the sonar sees the far wall (no echo at all is a fault)
+
+
+def pytest_configure(config):
+    for name, (_path, why) in NEEDS.items():
+        config.addinivalue_line("markers", f"{name}: skip when {why}")
+    config.addinivalue_line("markers", "sim_world(distance_mm=3500, host_online=True): how the sim fixture starts")
+
+
+def pytest_runtest_setup(item):
+    for mark in item.iter_markers():
+        if mark.name in NEEDS and not NEEDS[mark.name][0].exists():
+            pytest.skip(NEEDS[mark.name][1])
+
+
+def default_sigint() -> None:
+    """preexec_fn for a child that must see SIGINT: a shell runs background jobs with SIGINT ignored, and a
+    Python child started so never installs its KeyboardInterrupt handler."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 @pytest.fixture
@@ -16,3 +44,68 @@ def frames(tmp_path):
     folder.mkdir()
     cv2.imwrite(str(folder / "f0001.jpg"), background())
     return folder
+
+
+@pytest.fixture
+def sim(request):
+    """The native simulated board (tests/fwsim.py) just powered on: nobody in front (3.5 m) and the host online,
+    unless the test or its module says otherwise with @pytest.mark.sim_world(distance_mm=..., host_online=...)."""
+    from fwsim import Sim
+
+    world = request.node.get_closest_marker("sim_world")
+    distance_mm, host_online = 3500, True
+    if world is not None:
+        distance_mm = world.kwargs.get("distance_mm", distance_mm)
+        host_online = world.kwargs.get("host_online", host_online)
+    s = Sim()
+    s.distance(distance_mm)
+    if host_online:
+        s.hello()
+    else:
+        s.advance_ms(5)  # the boot frames on the wire
+    return s
+
+
+@pytest.fixture(params=["native", "avr"])
+def board_kind(request) -> str:
+    """Which board a test written once runs on: the native core (virtual time) or the AVR binary on simavr."""
+    if request.param == "avr":
+        from hil import require_binaries
+        require_binaries()
+    return request.param
+
+
+@pytest.fixture
+def open_board(board_kind, request):
+    """open_board(scenario=BOARD_SCENARIO, **options): a started board of this test's kind (tests/board.py), closed,
+    with its own checks, at the end of the test. A native board closes the one opened before it (one core per process)."""
+    import board as boards
+
+    opened = []
+
+    def start(scenario: str | None = BOARD_SCENARIO, **options):
+        if board_kind == "native":
+            while opened:
+                opened.pop().close()
+        options.setdefault("label", request.node.name)
+        b = boards.open_board(board_kind, scenario, **options)
+        opened.append(b)
+        return b
+
+    yield start
+    failures = []
+    for b in opened:
+        try:
+            b.close()
+        except AssertionError as exc:
+            failures.append(exc)
+    if failures:
+        raise failures[0]
+
+
+@pytest.fixture
+def board(open_board):
+    """A board of this test's kind with nobody in front and the host online (HELLO_REQ answered, heartbeats on)."""
+    b = open_board()
+    b.hello()
+    return b

@@ -8,9 +8,9 @@ from hostproc import Host, host
 
 from seagr import _protocol as P
 from seagr.board.link import Link
-from seagr.sim.simulator import Simulator, exists
+from seagr.sim.simulator import Simulator
 
-pytestmark = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
+pytestmark = pytest.mark.needs_fwsim
 NOT_SAVED = "NOT SAVED: these values last only until the next port open"
 
 

@@ -7,9 +7,9 @@ import pytest
 from hostproc import Host, host
 
 from seagr import _protocol as P
-from seagr.sim.simulator import Simulator, exists
+from seagr.sim.simulator import Simulator
 
-pytestmark = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
+pytestmark = pytest.mark.needs_fwsim
 
 
 def test_no_echo_at_all_is_a_problem():

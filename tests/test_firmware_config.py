@@ -11,13 +11,6 @@ R = P.NackReason
 SLOT0, SLOT1 = P.EEPROM_SLOTS  # the first save from a blank EEPROM goes to slot 1
 
 
-@pytest.fixture
-def sim() -> Sim:
-    s = Sim()
-    s.hello()
-    return s
-
-
 def get(sim: Sim, key: int, index: int = 0) -> int:
     start = len(sim.frames)
     sim.command(P.ConfigGet(key, index))

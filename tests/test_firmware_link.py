@@ -3,21 +3,13 @@ from __future__ import annotations
 
 import pytest
 from cobs import cobs
-from fwsim import Sim
 
 from seagr import _protocol as P
 from seagr.board.frame import crc16, encode
 
 R = P.NackReason
+pytestmark = pytest.mark.sim_world(distance_mm=1500, host_online=False)  # a visitor there since power on, the host silent
 GREET_OK = dict(culture_id=0, gesture=0, alpha_q15=32768, beta_q15=32768, tone=0)
-
-
-@pytest.fixture
-def sim() -> Sim:
-    s = Sim()
-    s.distance(1500)
-    s.advance_ms(5)  # the boot frames on the wire
-    return s
 
 
 def test_boot_hello_first_with_schema_hash_and_simulator_capability(sim):
