@@ -1,17 +1,27 @@
-"""The proxemic gate on the simulated board: dwell, hysteresis, step-back latency, fallback timing, one greeting per visit, faults, STOP, allowed transitions."""
+"""The proxemic gate: step-back latency, the fallback nod, sonar faults (written once, run on the native core and on the AVR binary: tests/board.py); dwell, hysteresis, one greeting per visit, STOP and the allowed transitions on the native core."""
 from __future__ import annotations
 
 import random
 import statistics
 
 import pytest
-
+from board import NEUTRAL_US, excursion_us
 from fwsim import ALLOWED, FAULT_NOECHO, FAULT_NONE, FAULT_STUCK, Sim
+from hil import motion_span, onset
+
 from seagr import _protocol as P
 
 G = P.GateState
 E = P.EventKind
-NEUTRAL_US = P.CONFIG_SPECS[P.ConfigKey.SERVO_NEUTRAL_US].default[0]
+S = P.Servo
+HOST_TIMEOUT_MS = P.CONFIG_SPECS[P.ConfigKey.HOST_TIMEOUT_MS].default
+US_PER_DEG = P.CONFIG_SPECS[P.ConfigKey.SERVO_US_PER_10DEG].default[0] / 10  # default calibration
+STEP_BACK_TARGET_MS = 100  # DESIGN section 5
+FALLBACK_TARGET_MS = 50
+FALLBACK_Q = P.Q15_FALLBACK / P.Q15_ONE  # g_neutral: alpha = beta = 0.85
+NEUTRAL = next(c for c in P.CULTURES if c["key"] == "neutral")
+JOINTS = (S.HEAD, S.TORSO, S.LEFT_SHOULDER, S.RIGHT_SHOULDER, S.RIGHT_ELBOW)
+ARRIVE = "0 distance 3500\n80 distance "  # the visitor arrives after the first ping (one inside at boot is not greeted)
 
 GREET = P.Greet(culture_id=0, gesture=0, alpha_q15=32768, beta_q15=32768, tone=0)
 
@@ -29,12 +39,133 @@ def transition_time_ms(sim: Sim, to: int, after_us: int = 0) -> float:
     return next(t for t, _, s in sim.transitions if s == to and t >= after_us) / 1000
 
 
-@pytest.fixture
-def sim() -> Sim:
-    s = Sim()
-    s.hello()
-    return s
+def kinds(events: list[P.Event]) -> list[int]:
+    """The event kinds in order."""
+    return [e.event for e in events]
 
+
+def ms_series(board, channel: int) -> list[tuple[int, int]]:
+    """A channel's servo history in whole milliseconds (the AVR harness's resolution), for tests/hil.py's helpers."""
+    return [(int(t), us) for t, us in board.servo_history(channel)]
+
+
+# --- on both boards -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("cross_ms", [200, 480, 1100], ids=["entering", "during-fallback-nod", "after-greeting"])
+def test_too_close_steps_back_within_100_ms(open_board, cross_ms):
+    """A visitor steps from 1.2 m to 0.3 m (host silent): the torso leans back within 100 ms, any gesture aborts, the
+    other joints rest while stepped back, and the robot comes back to rest once the visitor is beyond d_min + hysteresis."""
+    clear_ms = cross_ms + 1500
+    board = open_board(f"{ARRIVE}1200\n{cross_ms} distance 300\n{clear_ms} distance 1200\n", speed=0)
+    board.wait_event(E.CLEAR, clear_ms + 1000)
+    board.advance_until(lambda: abs(board.servo_us(S.TORSO) - NEUTRAL_US) <= board.jitter_us, 1500)
+    status = board.status()
+    events = board.events()
+    t_cross = next(t for t, mm in board.target_history() if mm == 300)
+    torso = ms_series(board, S.TORSO)
+    t_back = onset(torso, t_cross, neutral_us=NEUTRAL_US, tol_us=max(board.jitter_us, 1))
+    assert t_back is not None, f"the torso never leaned back: {torso}"
+    latency_ms = t_back - t_cross
+    assert latency_ms <= STEP_BACK_TARGET_MS, f"step-back began {latency_ms} ms after crossing d_min"
+    lean_us = min(us for t, us in torso if t_cross < t < clear_ms)
+    assert lean_us < NEUTRAL_US - 100, f"torso leaned back only to {lean_us} us"
+    too_close = board.wait_event(E.TOO_CLOSE, 0)
+    assert too_close.time_ms - t_cross <= STEP_BACK_TARGET_MS + board.clock_slack_ms
+    assert status.step_backs == 1
+    for ch in (S.HEAD, S.LEFT_SHOULDER, S.RIGHT_SHOULDER, S.RIGHT_ELBOW):  # the step-back move takes 250 ms
+        assert excursion_us(board, ch, t_back + 300, clear_ms) <= board.jitter_us, f"{ch.name} not at rest while stepped back"
+    if cross_ms == 480:
+        assert E.GESTURE_ABORTED in kinds(events), "the fallback nod was not aborted"
+    board.record(f"step-back-{cross_ms}", step_back_latency_ms=latency_ms, too_close_event_ms=too_close.time_ms - t_cross)
+
+
+def test_silent_host_gets_the_fallback_nod_at_once(open_board):
+    """Nobody answers, ever: on zone entered the board greets on its own, in the same millisecond, with g_neutral
+    (a nod at alpha = beta = 0.85), says why, and greets this visitor once."""
+    board = open_board(f"{ARRIVE}1500\n", speed=0)
+    done = board.wait_event(E.GESTURE_DONE, 3000)
+    status = board.status()
+    events = board.events()
+    zone, fb, started = (board.wait_event(k, 0) for k in (E.ZONE_ENTERED, E.FALLBACK_USED, E.GESTURE_STARTED))
+    order = kinds(events)
+    assert order.index(E.ZONE_ENTERED) < order.index(E.FALLBACK_USED) < order.index(E.GESTURE_STARTED)
+    assert fb.detail == P.FallbackReason.NO_HOST and fb.time_ms - zone.time_ms <= 1
+    assert started.detail == done.detail == P.Gesture.NOD
+    amp_us = excursion_us(board, S.HEAD, started.time_ms - 5)
+    expected_us = NEUTRAL["amplitude_deg"] * US_PER_DEG * FALLBACK_Q
+    assert abs(amp_us - expected_us) <= 2 + board.jitter_us, f"nod of {amp_us} us, expected {expected_us:.0f}"
+    span = motion_span(ms_series(board, S.HEAD), started.time_ms - 5, tol_us=max(board.jitter_us, 1))
+    nominal_ms = NEUTRAL["duration_ms"] * FALLBACK_Q
+    assert span is not None and 0.5 * nominal_ms <= span[1] - span[0] <= 1.1 * nominal_ms + 20, span
+    for ch in (S.TORSO, S.LEFT_SHOULDER, S.RIGHT_SHOULDER, S.RIGHT_ELBOW):
+        assert excursion_us(board, ch) <= board.jitter_us, f"{ch.name} moved in a nod"
+    assert status.fallbacks == 1 and status.greetings == 0 and status.gate_state == G.DONE
+    assert order.count(E.GESTURE_STARTED) == 1, "more than one greeting for one visit"
+
+
+def test_fallback_within_50_ms_of_the_host_timeout(open_board, board_kind):
+    """The host is online but sends no GREET: 1.5 s after zone entered the board decides (within 1 ms) and the nod's
+    first move follows within 50 ms; arrivals spread over a ping period on the native board, one on the AVR's."""
+    for arrive_ms in [80 + 3.1 * i for i in range(8 if board_kind == "native" else 1)]:
+        board = open_board(f"0 distance 3500\n{arrive_ms:.1f} distance 1500\n")
+        board.hello()
+        board.wait_event(E.GESTURE_DONE, 4000)
+        status = board.status()
+        zone, fb = board.wait_event(E.ZONE_ENTERED, 0), board.wait_event(E.FALLBACK_USED, 0)
+        assert fb.detail == P.FallbackReason.TIMEOUT, "fallback for a reason other than the host timeout"
+        timeout_at_ms = zone.time_ms + HOST_TIMEOUT_MS
+        assert 0 <= fb.time_ms - timeout_at_ms <= 1
+        t_move = onset(ms_series(board, S.HEAD), timeout_at_ms - 20, neutral_us=NEUTRAL_US, tol_us=max(board.jitter_us, 1))
+        assert t_move is not None
+        latency_ms = t_move - timeout_at_ms
+        assert latency_ms <= FALLBACK_TARGET_MS, f"fallback nod began {latency_ms} ms after the host timeout"
+        assert status.fallbacks == 1 and status.greetings == 0
+        board.record("fallback-timeout", fallback_latency_ms=latency_ms, fallback_event_ms=fb.time_ms - timeout_at_ms)
+
+
+@pytest.mark.parametrize("fault,detail,counter", [("noecho", 1, "sonar_timeouts"), ("stuck", 2, "sonar_stuck")])
+def test_sonar_fault_means_no_greeting_then_recovery(open_board, fault, detail, counter):
+    """An engaged visitor at 1.5 m, the host online but silent, and the sonar breaks: the fault is reported (a stuck
+    echo line within 97 ms), nobody is greeted (not even by the fallback) and nothing moves; the sensor recovers and
+    the visitor is taken in again."""
+    t_fault, t_recover = 600, 2600
+    board = open_board(f"{ARRIVE}1500\n{t_fault} fault {fault}\n{t_recover} fault none\n")
+    board.hello()
+    board.wait_event(E.ZONE_ENTERED, 1000)
+    fault_ev = board.wait_event(E.SENSOR_FAULT, 1500)
+    during = board.status()
+    assert fault_ev.detail == detail and t_fault - board.clock_slack_ms <= fault_ev.time_ms < t_recover
+    if fault == "stuck":
+        assert fault_ev.time_ms - t_fault <= 60 + 35 + 2 + board.clock_slack_ms
+    assert during.gate_state == G.FAULT and during.flags & P.StatusFlag.SENSOR_FAULT
+    ok = board.wait_event(E.SENSOR_OK, t_recover + 500)
+    assert ok.time_ms >= t_recover - board.clock_slack_ms
+    board.wait_event(E.ZONE_ENTERED, 2000, lambda e: e.time_ms > ok.time_ms)
+    after = board.status()
+    early = [e for e in board.events() if e.time_ms < ok.time_ms]
+    assert E.GESTURE_STARTED not in kinds(early) and E.FALLBACK_USED not in kinds(early), \
+        f"greeted with a broken sonar: {[E(k).name for k in kinds(early)]}"
+    for ch in JOINTS:
+        assert excursion_us(board, ch, 0, ok.time_ms) <= board.jitter_us, f"{ch.name} moved during the fault"
+    assert getattr(after, counter) >= 1 and not after.flags & P.StatusFlag.SENSOR_FAULT
+
+
+def test_sonar_stuck_while_too_close_is_one_episode(open_board):
+    """The echo line sticks while the visitor is too close: one step-back and a fault, not a storm of
+    too_close <-> fault transitions (each counted as another step-back)."""
+    board = open_board(f"{ARRIVE}1200\n600 distance 300\n1500 fault stuck\n2200 fault none\n2300 distance 1200\n",
+                       speed=0)
+    board.wait_event(E.CLEAR, 3500, lambda e: e.time_ms >= 2300)
+    status = board.status()
+    events = board.events()
+    names = [E(k).name for k in kinds(events)]
+    assert board.wait_event(E.SENSOR_FAULT, 0).detail == 2
+    assert kinds(events).count(E.TOO_CLOSE) <= 2, f"gate oscillated: {names}"
+    assert status.step_backs <= 2, f"{status.step_backs} step-backs for one too-close visitor"
+
+
+# --- native only: exact virtual-time instants (dwell to the millisecond, 12 crossings over a ping period) and the
+# --- core's internals (its transition log, HAL problem counters, LED level); on simavr each would take many seconds
 
 def test_dwell_before_zone_entered(sim):
     sim.engage()
@@ -161,83 +292,6 @@ def test_clear_only_beyond_d_min_plus_hysteresis(sim):
     assert sim.events(E.CLEAR)[0].gate_state == G.IDLE and sim.gate() in (G.IDLE, G.ENTERING)
     sim.run(1500)
     assert sim.servo_us(P.Servo.TORSO) == NEUTRAL_US  # back at rest
-    assert_transitions_allowed(sim)
-
-
-def fallback_after_timeout(offset_ms: float) -> tuple[float, float]:
-    """Engage with the host online but silent on GREET: (ms from timeout to FALLBACK_USED, ms to first head move)."""
-    s = Sim()
-    s.hello()
-    s.run(offset_ms)
-    s.distance(1500)
-    s.run_until(lambda: s.gate() == G.ENGAGED, 2000, step_ms=1)
-    engaged_us = next(t for t, _, to in s.transitions if to == G.ENGAGED)
-    timeout_us = engaged_us + 1_500_000
-    s.run_until(lambda: s.events(E.FALLBACK_USED), 2500, step_ms=1)
-    fb = s.events(E.FALLBACK_USED)[0]
-    assert fb.detail == 1  # timeout, not host lost
-    started_us = next(t for t, _, to in s.transitions if to == G.GREETING)
-    s.run(200)
-    moved = next(t for t, ch, us in s.servo_events if ch == P.Servo.HEAD and t > engaged_us and us != NEUTRAL_US)
-    return (started_us - timeout_us) / 1000, (moved - timeout_us) / 1000
-
-
-def test_fallback_within_50_ms_of_host_timeout():
-    results = [fallback_after_timeout(3.1 * i) for i in range(8)]
-    decide = [r[0] for r in results]
-    move = [r[1] for r in results]
-    assert all(0 <= d <= 1 for d in decide), decide
-    assert max(move) <= 50, move
-
-
-def test_fallback_at_once_when_host_absent():
-    s = Sim()  # the host never speaks
-    s.distance(1500)
-    s.run_until(lambda: s.events(E.FALLBACK_USED), 2000, heartbeat_ms=None, step_ms=1)
-    s.advance_ms(3)
-    engaged = transition_time_ms(s, G.ENGAGED)
-    greeting = transition_time_ms(s, G.GREETING)
-    assert greeting - engaged <= 1
-    assert s.events(E.FALLBACK_USED)[0].detail == 2
-    started = s.events(E.GESTURE_STARTED)
-    assert started[0].detail == P.Gesture.NOD
-    s.run(1000, heartbeat_ms=None)
-    assert s.events(E.GESTURE_DONE) and s.gate() == G.DONE
-    assert s.status().fallbacks == 1
-
-
-def test_no_echo_fault_is_nobody_and_recovers(sim):
-    sim.engage()
-    sim.fault(FAULT_NOECHO)
-    sim.run(1500)
-    faults = sim.events(E.SENSOR_FAULT)
-    assert faults and faults[0].detail == 1 and sim.gate() == G.FAULT
-    sim.run(3000)
-    assert not sim.events(E.GESTURE_STARTED) and not sim.events(E.FALLBACK_USED)
-    sim.fault(FAULT_NONE)
-    sim.run(200)
-    assert sim.events(E.SENSOR_OK) and sim.gate() != G.FAULT
-    assert_transitions_allowed(sim)
-
-
-def test_stuck_echo_detected_counted_recovered(sim):
-    sim.distance(1500)
-    sim.run(200)
-    sim.fault(FAULT_STUCK)
-    t0 = sim.now_us
-    sim.run_until(lambda: sim.events(E.SENSOR_FAULT), 500, step_ms=1)
-    assert (sim.now_us - t0) / 1000 <= 60 + 35 + 2
-    assert sim.events(E.SENSOR_FAULT)[0].detail == 2
-    sim.run(2000)
-    assert sim.gate() == G.FAULT and not sim.events(E.GESTURE_STARTED)
-    st = sim.status()
-    assert st.sonar_stuck == 1 and st.flags & P.StatusFlag.SENSOR_FAULT
-    sim.fault(FAULT_NONE)
-    sim.run(200)
-    assert sim.events(E.SENSOR_OK)
-    sim.run(400)
-    assert sim.gate() in (G.ENTERING, G.ENGAGED)
-    assert sim.problem("trigger_too_soon") == 0
     assert_transitions_allowed(sim)
 
 

@@ -1,18 +1,31 @@
-"""Gestures on the simulated board's servo pulses: alpha in the amplitudes, beta in the durations, smooth motion, per-culture joints, calibration limits."""
+"""Gestures on the servo pulses: each culture's joints, alpha in the amplitudes and beta in the durations (written once, run on the native core and on the AVR binary: tests/board.py); smooth motion, per-joint calibration and its limits on the native core."""
 from __future__ import annotations
 
 import random
 
 import pytest
-
+from board import NEUTRAL_US, excursion_us
 from fwsim import FRAME_US, Sim
+from hil import motion_span
+
 from seagr import _protocol as P
 
 S = P.Servo
 K = P.ConfigKey
-NEUTRAL_US = P.CONFIG_SPECS[P.ConfigKey.SERVO_NEUTRAL_US].default[0]
+E = P.EventKind
 US_PER_10DEG = P.CONFIG_SPECS[P.ConfigKey.SERVO_US_PER_10DEG].default[0]
 Q15 = 32768
+JOINTS = (S.HEAD, S.TORSO, S.LEFT_SHOULDER, S.RIGHT_SHOULDER, S.RIGHT_ELBOW)
+# Which channels each gesture moves (DESIGN section 3), and the one whose excursion is G_base.
+GESTURE_JOINTS = {
+    P.Gesture.NOD: ({S.HEAD}, S.HEAD),
+    P.Gesture.BOW: ({S.TORSO, S.HEAD}, S.TORSO),
+    P.Gesture.NAMASTE: ({S.LEFT_SHOULDER, S.RIGHT_SHOULDER, S.HEAD}, S.HEAD),
+    P.Gesture.WAI: ({S.LEFT_SHOULDER, S.RIGHT_SHOULDER, S.HEAD, S.TORSO}, S.HEAD),
+    P.Gesture.HANDSHAKE: ({S.RIGHT_SHOULDER, S.RIGHT_ELBOW}, S.RIGHT_SHOULDER),
+    P.Gesture.VERBAL: ({S.HEAD}, S.HEAD),
+}
+JAPAN = next(c for c in P.CULTURES if c["key"] == "japan")  # a 1.8 s bow
 
 
 def greet(sim: Sim, culture: int, alpha: float = 1.0, beta: float = 1.0, gesture: int = 0) -> list[tuple[int, int, int]]:
@@ -25,70 +38,73 @@ def greet(sim: Sim, culture: int, alpha: float = 1.0, beta: float = 1.0, gesture
     return sim.servo_events[start_events:]
 
 
-def excursion_us(events, channel) -> int:
-    return max((abs(us - NEUTRAL_US) for _, ch, us in events if ch == channel), default=0)
+def greet_on(open_board, culture: dict, alpha: float, beta: float):
+    """A visitor walks in and the host GREETs with this culture: the board once the gesture is over and every joint
+    is at rest again, the gesture's started and done events, and the STATUS then."""
+    board = open_board("0 distance 3500\n80 distance 1500\n")
+    board.hello()
+    board.wait_event(E.ZONE_ENTERED, 1500)
+    answer = board.request(P.Greet(culture["id"], P.Gesture.DEFAULT, round(alpha * Q15), round(beta * Q15), P.Tone.NORMAL))
+    assert isinstance(answer, P.Ack), answer
+    started = board.wait_event(E.GESTURE_STARTED, 500)
+    done = board.wait_event(E.GESTURE_DONE, culture["duration_ms"] * beta + 1000)
+    board.advance_until(lambda: all(abs(board.servo_us(ch) - NEUTRAL_US) <= board.jitter_us for ch in JOINTS), 500)
+    return board, started, done, board.status()
 
 
-def motion_span_ms(events, channel) -> float:
-    times = [t for t, ch, _ in events if ch == channel]
-    return (times[-1] - times[0]) / 1000 if times else 0.0
+def span_ms(board, channel: int, t0_ms: float) -> float:
+    """How long after t0_ms a channel was away from neutral by more than a tenth of its excursion (a measure that
+    scales with beta whatever alpha is) and more than the board's jitter."""
+    tol_us = max(board.jitter_us, 0.1 * excursion_us(board, channel, t0_ms), 1)
+    span = motion_span([(int(t), us) for t, us in board.servo_history(channel)], t0_ms, tol_us=tol_us)
+    assert span is not None, f"{channel.name} never moved"
+    return span[1] - span[0]
 
 
-@pytest.fixture
-def sim() -> Sim:
-    s = Sim()
-    s.hello()
-    return s
+# --- on both boards -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("culture", P.CULTURES, ids=[c["key"] for c in P.CULTURES])
+def test_greet_runs_the_cultures_gesture(open_board, culture):
+    """GREET for each culture (alpha 1, beta 0.5): exactly its gesture's joints move, the primary one by G_base, for
+    T_base x beta; then every joint is back at rest."""
+    beta = 0.5
+    board, started, done, status = greet_on(open_board, culture, 1.0, beta)
+    gesture = P.Gesture[culture["gesture"].upper()]
+    moving, primary = GESTURE_JOINTS[gesture]
+    assert started.detail == done.detail == gesture, "gesture_started names another gesture"
+    assert status.greetings == 1 and status.fallbacks == 0
+    t0 = started.time_ms - 5
+    moved = {ch for ch in JOINTS if excursion_us(board, ch, t0) > board.jitter_us}
+    assert moved == moving, (culture["key"], moved)
+    expected_us = culture["amplitude_deg"] * US_PER_10DEG / 10
+    got_us = excursion_us(board, primary, t0)
+    assert abs(got_us - expected_us) <= 2 + board.jitter_us, \
+        f"{primary.name} moved {got_us} us, G_base {culture['amplitude_deg']} deg = {expected_us:.0f} us"
+    nominal_ms = culture["duration_ms"] * beta
+    assert abs((done.time_ms - started.time_ms) - nominal_ms) <= 25, culture["key"]
+    assert 0.5 * nominal_ms <= span_ms(board, primary, t0) <= 1.1 * nominal_ms + 20
 
 
-def test_alpha_scales_amplitude():
-    peaks = {}
-    for alpha in (1.0, 0.85, 0.65):
-        s = Sim()
-        s.hello()
-        peaks[alpha] = excursion_us(greet(s, culture=0, alpha=alpha), S.HEAD)
-    # neutral culture: a 15 degree nod at 111 us per 10 degrees = 166 us, times alpha (paper Table 2)
-    assert abs(peaks[1.0] - 15 * US_PER_10DEG / 10) <= 2
-    for alpha in (0.85, 0.65):
-        assert abs(peaks[alpha] - peaks[1.0] * alpha) <= 2, peaks
+def test_alpha_scales_amplitude_and_beta_scales_duration(open_board, board_kind):
+    """The same bow at alpha = beta = 1 and scaled down (to 0.85, 0.65 and 0.5 on the native board; 0.5 on the
+    AVR's): the torso's excursion, its time away from rest and the gesture's length all scale with it."""
+    board, started, done, _ = greet_on(open_board, JAPAN, 1.0, 1.0)
+    amp_full = excursion_us(board, S.TORSO, started.time_ms - 5)
+    span_full = span_ms(board, S.TORSO, started.time_ms - 5)
+    length_full = done.time_ms - started.time_ms
+    assert abs(amp_full - JAPAN["amplitude_deg"] * US_PER_10DEG / 10) <= 2 + board.jitter_us
+    assert abs(length_full - JAPAN["duration_ms"]) <= 25 and span_full >= 0.7 * JAPAN["duration_ms"], (length_full, span_full)
+    for scale in (0.85, 0.65, 0.5) if board_kind == "native" else (0.5,):
+        board, started, done, _ = greet_on(open_board, JAPAN, scale, scale)
+        amp = excursion_us(board, S.TORSO, started.time_ms - 5)
+        span = span_ms(board, S.TORSO, started.time_ms - 5)
+        assert abs(amp - scale * amp_full) <= 2 + board.jitter_us, (scale, amp_full, amp)
+        assert abs(span - scale * span_full) <= 40, (scale, span_full, span)
+        assert abs((done.time_ms - started.time_ms) - scale * length_full) <= 25, (scale, length_full)
+        board.record(f"scale-{scale}", amp_full_us=amp_full, amp_scaled_us=amp, span_full_ms=span_full, span_scaled_ms=span)
 
 
-def test_beta_scales_duration():
-    spans = {}
-    for beta in (1.0, 0.65):
-        s = Sim()
-        s.hello()
-        spans[beta] = motion_span_ms(greet(s, culture=1, beta=beta), S.TORSO)  # a 1.8 s bow
-    assert abs(spans[1.0] - 1800) <= 60, spans
-    assert abs(spans[0.65] - 0.65 * spans[1.0]) <= 40, spans
-
-
-def test_each_culture_moves_its_gesture_joints():
-    expect = {  # gesture -> joints that move
-        P.Gesture.NOD: {S.HEAD},
-        P.Gesture.BOW: {S.HEAD, S.TORSO},
-        P.Gesture.NAMASTE: {S.HEAD, S.LEFT_SHOULDER, S.RIGHT_SHOULDER},
-        P.Gesture.WAI: {S.HEAD, S.TORSO, S.LEFT_SHOULDER, S.RIGHT_SHOULDER},
-        P.Gesture.HANDSHAKE: {S.RIGHT_SHOULDER, S.RIGHT_ELBOW},
-        P.Gesture.VERBAL: {S.HEAD},
-    }
-    for culture in P.CULTURES:
-        s = Sim()
-        s.hello()
-        gesture = P.Gesture[culture["gesture"].upper()]
-        events = greet(s, culture=culture["id"])
-        moved = {ch for _, ch, us in events if us != NEUTRAL_US}
-        assert moved == expect[gesture], (culture["key"], moved)
-        primary = {P.Gesture.NOD: S.HEAD, P.Gesture.BOW: S.TORSO, P.Gesture.HANDSHAKE: S.RIGHT_SHOULDER,
-                   P.Gesture.VERBAL: S.HEAD, P.Gesture.NAMASTE: S.HEAD, P.Gesture.WAI: S.HEAD}[gesture]
-        # G_base from the catalogue is the primary joint's excursion
-        assert abs(excursion_us(events, primary) - culture["amplitude_deg"] * US_PER_10DEG / 10) <= 2, culture["key"]
-        assert all(s.servo_us(ch) == NEUTRAL_US for ch in range(5)), "not back at rest"
-        started = s.events(P.EventKind.GESTURE_STARTED)[-1]
-        done = s.events(P.EventKind.GESTURE_DONE)[-1]
-        assert started.detail == done.detail == gesture
-        assert abs((done.time_ms - started.time_ms) - culture["duration_ms"]) <= 25, culture["key"]
-
+# --- native only: frame-exact pulse sequences and calibration sweeps, read from the core's servo log at 1 us ---
 
 def test_gesture_override_and_still(sim):
     events = greet(sim, culture=1, gesture=P.Gesture.STILL)  # Japan, but the attendee asked for no gestures

@@ -1,9 +1,10 @@
-"""Safety on the simulated board: the D7 e-stop loop, the slew limit, saves that survive a reset at any instant, one greeting per visit across resets."""
+"""Safety: the D7 e-stop loop, one greeting per visit from boot, the slew limit (written once, run on the native core and on the AVR binary: tests/board.py); saves that survive a reset at any instant and the slew limit on every path, on the native core."""
 from __future__ import annotations
 
 import random
 
 import pytest
+from board import NEUTRAL_US
 from fwsim import EEPROM_WRITE_US, FRAME_US, Sim
 
 from seagr import _protocol as P
@@ -16,14 +17,6 @@ R = P.NackReason
 JOINTS = range(P.Servo.BASE)  # every channel but the base drive
 SLEW = P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].default
 HANDSHAKE = P.Greet(culture_id=3, gesture=0, alpha_q15=P.Q15_ONE, beta_q15=P.Q15_ONE, tone=0)
-
-
-@pytest.fixture
-def sim() -> Sim:
-    s = Sim()
-    s.distance(3500)  # someone far off: the sonar sees an echo (nothing in range at all is a no-echo fault)
-    s.hello()
-    return s
 
 
 def joint_changes(sim: Sim, after_us: int = 0) -> list[tuple[int, int, int]]:
@@ -48,6 +41,139 @@ def get(sim: Sim, key: int, index: int = 0) -> int:
     return sim.of_type(P.Config, start)[-1].value
 
 
+# --- on both boards -----------------------------------------------------------------------------
+
+T_OPEN = 580  # the e-stop scenario: the loop opens while the fallback nod goes down (about 484-904 ms)
+T_CLOSE, T_BREAK = 2000, 2700  # closed, then a 3 ms break (shorter than the debounce) restarts the release time
+T_RELEASE = T_BREAK + 3 + P.ESTOP_RELEASE_MS
+T_LEAVE, T_BACK = T_RELEASE + 1000, T_RELEASE + 2500
+HOLD_MS = 40  # no joint's pulse changes later than this after the loop opens
+
+
+def joint_steps(board, after_ms: float = 0, until_ms: float | None = None) -> list[tuple[float, int, int]]:
+    """(t_ms, channel, change) of every joint pulse change after after_ms (until until_ms) by more than the board's jitter
+    from the pulse held at after_ms."""
+    out = []
+    for ch in JOINTS:
+        series = board.servo_history(ch)
+        held = [us for t, us in series if t <= after_ms]
+        base = held[-1] if held else NEUTRAL_US
+        out += [(t, ch, us - base) for t, us in series
+                if after_ms < t and (until_ms is None or t <= until_ms) and abs(us - base) > board.jitter_us]
+    return sorted(out)
+
+
+def largest_board_step(board, after_ms: float = 0) -> int:
+    """The largest change of one joint's pulse from one recorded pulse to the next after after_ms."""
+    worst = 0
+    for ch in JOINTS:
+        series = [(t, us) for t, us in board.servo_history(ch) if us]
+        worst = max([worst] + [abs(b - a) for (_, a), (t, b) in zip(series, series[1:]) if t > after_ms])
+    return worst
+
+
+def test_estop_latches_holds_and_releases_to_idle(open_board):
+    """A silent host and a visitor greeted by the fallback nod; the loop opens mid-nod: STOP with reason e-stop, every
+    joint holds within 40 ms, STATUS says so, RESUME does not release it and a CONFIG_SET is refused. The loop closes,
+    breaks for 3 ms (which restarts the count) and stays closed: released to idle 1 s later, nothing moves and the
+    visitor still there is not greeted; they leave and come back: greeted again, within the slew limit."""
+    board = open_board(f"0 distance 3500\n80 distance 1500\n{T_OPEN} estop open\n{T_CLOSE} estop closed\n"
+                       f"{T_BREAK} estop open\n{T_BREAK + 3} estop closed\n{T_LEAVE} distance 3500\n"
+                       f"{T_BACK} distance 1500\n")
+    opened = board.wait_event(E.ESTOP_OPEN, T_OPEN + 500)
+    during = board.status()
+    assert during.flags & P.StatusFlag.ESTOP_OPEN and during.gate_state == G.STOPPED
+    assert isinstance(board.request(P.Resume()), P.Ack)
+    assert board.request(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 1600)).reason == R.STOPPED
+    still = board.status()
+    assert still.flags & P.StatusFlag.ESTOP_OPEN and still.gate_state == G.STOPPED
+    assert still.uptime_ms < T_BREAK, "the checks under the e-stop came too late to mean anything"
+    released = board.wait_event(E.ESTOP_RELEASED, T_RELEASE + 500)
+    assert board.status().gate_state == G.IDLE
+    back = board.wait_event(E.GESTURE_STARTED, T_BACK + 2000, lambda e: e.time_ms > T_BACK)
+    events = board.events()
+    names = [E(e.event).name for e in events]
+    stopped = [e for e in events if e.event == E.STOPPED]
+    assert stopped and stopped[0].detail == P.StopReason.ESTOP, names
+    assert board.wait_event(E.GESTURE_ABORTED, 0).detail == P.Gesture.NOD  # the nod was cut short
+    slack = board.clock_slack_ms
+    assert T_OPEN - slack <= opened.time_ms <= T_OPEN + P.ESTOP_DEBOUNCE_MS + 2 + slack
+    late = joint_steps(board, T_OPEN + HOLD_MS, released.time_ms)
+    assert not late, f"a joint moved under the e-stop: {late}"
+    assert joint_steps(board, T_OPEN - P.SERVO_FRAME_US / 1000, T_OPEN + HOLD_MS), "the nod should be moving when the loop opens"
+    held_us = [us for t, us in board.servo_history(P.Servo.HEAD) if t <= released.time_ms][-1]
+    assert abs(held_us - NEUTRAL_US) > board.jitter_us, "held at rest, not where the nod was"
+    assert [e.event for e in events].count(E.ESTOP_OPEN) == 1, "the 3 ms break tripped the e-stop"
+    assert T_RELEASE - slack <= released.time_ms <= T_RELEASE + 2 + slack
+    assert released.gate_state == G.IDLE
+    assert not joint_steps(board, released.time_ms, T_LEAVE), "a joint moved by itself after the release"
+    assert not [e for e in events if released.time_ms < e.time_ms < T_LEAVE and e.event in (E.GESTURE_STARTED, E.FALLBACK_USED)]
+    assert back.detail == P.Gesture.NOD and board.wait_event(E.ZONE_LEFT, 0).time_ms > T_LEAVE
+    assert largest_board_step(board, T_OPEN + HOLD_MS) <= SLEW + 2 * board.jitter_us
+    board.record("estop", estop_event_ms=opened.time_ms - T_OPEN, estop_release_ms=released.time_ms - (T_BREAK + 3))
+
+
+def test_estop_open_at_boot_stops_before_anything_moves(open_board):
+    """A loop that is open when the board starts stops it before anything moves: only the rest pulses of power-on."""
+    board = open_board("0 distance 3500\n0 estop open\n", speed=0)
+    board.wait_event(E.ESTOP_OPEN, 1000)
+    board.advance(1500)
+    status = board.status()
+    assert status.gate_state == G.STOPPED and status.flags & P.StatusFlag.ESTOP_OPEN
+    assert all(abs(us - NEUTRAL_US) <= board.jitter_us for ch in JOINTS for _, us in board.servo_history(ch))
+    assert board.servo_history(P.Servo.HEAD), "no servo pulse at all"
+
+
+def test_estop_shorter_than_debounce_is_ignored(open_board):
+    """The loop opens for half the debounce time in the middle of the fallback nod: no e-stop, the nod finishes."""
+    t_open = 700
+    board = open_board(f"0 distance 3500\n80 distance 1500\n{t_open} estop open\n"
+                       f"{t_open + P.ESTOP_DEBOUNCE_MS // 2} estop closed\n", speed=0)
+    done = board.wait_event(E.GESTURE_DONE, 2000)
+    assert done.time_ms > t_open
+    assert not board.events(E.ESTOP_OPEN) and not board.events(E.GESTURE_ABORTED)
+    assert board.status().gate_state == G.DONE
+
+
+def test_visitor_inside_at_boot_is_not_greeted_until_they_come_back(open_board):
+    """The board starts with a visitor at 1.5 m and no host: it sees them (STATUS) but greets nobody, and nothing moves,
+    until they leave and come back: then the fallback greets them."""
+    board = open_board("0 distance 1500\n4000 distance 3500\n5500 distance 1500\n", speed=0)
+    board.advance(1000)
+    seen = board.status()
+    assert abs(seen.distance_mm - 1500) <= 12 and seen.gate_state == G.IDLE and seen.uptime_ms < 4000, seen
+    entered = board.wait_event(E.ZONE_ENTERED, 7500)
+    board.wait_event(E.FALLBACK_USED, 100)
+    assert entered.time_ms >= 5500, "greeted a visitor who was there at boot"
+    early = [E(e.event).name for e in board.events() if e.time_ms < 4000]
+    assert "ZONE_ENTERED" not in early and "GESTURE_STARTED" not in early, early
+    assert not joint_steps(board, 0, 4000)
+    assert len(board.events(E.ZONE_ENTERED)) == 1
+
+
+def test_calibration_changes_after_a_step_back_are_slew_limited(open_board):
+    """A step-back; calibration changes while the torso glides back from the lean, and more (one while the head glides
+    to a changed neutral), STOP and RESUME, CONFIG_DEFAULTS: no joint moves more than the slew limit from one frame to
+    the next, and every joint ends at the default rest."""
+    board = open_board("0 distance 3500\n80 distance 300\n900 distance 3500\n", speed=0)
+    board.wait_event(E.CLEAR, 1500)
+    for key, value in ((K.SERVO_MIN_US, 1450), (K.SERVO_NEUTRAL_US, 1700)):
+        assert isinstance(board.config_set(key, P.Servo.TORSO, value), P.Ack)
+    assert isinstance(board.config_set(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 2000), P.Ack)
+    board.send(P.Stop())
+    assert isinstance(board.request(P.Resume()), P.Ack)
+    assert isinstance(board.config_set(K.SERVO_MIN_US, P.Servo.HEAD, 1900), P.Ack)  # while the head glides up
+    board.advance(300)
+    assert isinstance(board.request(P.ConfigDefaults()), P.Ack)
+    board.advance_until(lambda: all(abs(board.servo_us(ch) - NEUTRAL_US) <= board.jitter_us for ch in JOINTS), 2000)
+    worst = largest_board_step(board)
+    assert worst <= SLEW + 2 * board.jitter_us, worst
+    board.record("slew", largest_joint_step_us=worst)
+
+
+# --- native only: exact instants in virtual time (an e-stop opened at a given microsecond, resets at every half
+# --- millisecond of a save), the core's LED level and EEPROM poked through ctypes; too slow or out of reach on simavr
+
 # --- e-stop -----------------------------------------------------------------------------------
 
 def open_loop_during_handshake(sim: Sim) -> int:
@@ -61,26 +187,6 @@ def open_loop_during_handshake(sim: Sim) -> int:
     return t_open
 
 
-def test_estop_open_latches_and_every_joint_holds_within_40_ms(sim):
-    t_open = open_loop_during_handshake(sim)
-    held = {ch: sim.servo_us(ch) for ch in JOINTS}
-    sim.run(2000)
-    late = joint_changes(sim, t_open + 40_000)
-    assert not late, late
-    assert {ch: sim.servo_us(ch) for ch in JOINTS} != {ch: 1500 for ch in JOINTS}  # held where it was
-    last = max(t for t, _, _ in joint_changes(sim, 0) if t >= t_open - FRAME_US) if joint_changes(sim, t_open) else t_open
-    assert (last - t_open) / 1000 <= 40
-    assert all(abs(sim.servo_us(ch) - held[ch]) <= SLEW for ch in JOINTS)  # at most the frame already on its way
-    assert sim.gate() == G.STOPPED
-    opened = sim.events(E.ESTOP_OPEN)
-    stopped = sim.events(E.STOPPED)
-    assert len(opened) == 1 and stopped[-1].detail == P.StopReason.ESTOP
-    assert (opened[0].time_ms * 1000 - t_open) / 1000 <= P.ESTOP_DEBOUNCE_MS + 2
-    assert sim.events(E.GESTURE_ABORTED)[-1].detail == P.Gesture.HANDSHAKE
-    st = sim.status()
-    assert st.flags & P.StatusFlag.ESTOP_OPEN and st.gate_state == G.STOPPED
-
-
 def test_estop_led_blinks_10_hz(sim):
     sim.estop(False)
     sim.run(100)
@@ -90,49 +196,6 @@ def test_estop_led_blinks_10_hz(sim):
         levels.append(sim.led())
     toggles = sum(a != b for a, b in zip(levels, levels[1:]))
     assert 17 <= toggles <= 21, toggles  # 10 Hz: a change every 50 ms
-
-
-def test_estop_shorter_than_debounce_is_ignored(sim):
-    sim.engage()
-    sim.command(HANDSHAKE)
-    sim.run(300)
-    sim.estop(False)
-    sim.advance_ms(P.ESTOP_DEBOUNCE_MS / 2)
-    sim.estop(True)
-    sim.run(2500)
-    assert not sim.events(E.ESTOP_OPEN) and sim.events(E.GESTURE_DONE)
-
-
-def test_estop_release_needs_the_loop_closed_for_a_second_and_starts_nothing(sim):
-    t_open = open_loop_during_handshake(sim)
-    sim.run(500)
-    sim.estop(True)
-    sim.run(700)
-    sim.estop(False)  # a break in the closed loop restarts the release time
-    sim.advance_ms(3)
-    sim.estop(True)
-    t_closed = sim.now_us
-    sim.run(800)
-    assert not sim.events(E.ESTOP_RELEASED) and sim.gate() == G.STOPPED
-    sim.run(400)
-    released = sim.events(E.ESTOP_RELEASED)
-    assert len(released) == 1
-    assert P.ESTOP_RELEASE_MS <= released[0].time_ms - t_closed / 1000 <= P.ESTOP_RELEASE_MS + 2
-    assert sim.gate() == G.IDLE and not sim.status().flags & P.StatusFlag.ESTOP_OPEN
-    # nothing moves by itself, and the visitor still standing there is not greeted
-    sim.run(4000)
-    assert not joint_changes(sim, t_open + 40_000)
-    n_entered = len(sim.events(E.ZONE_ENTERED))
-    assert not sim.events(E.FALLBACK_USED) and len(sim.events(E.GESTURE_STARTED)) == 1
-    # they leave and come back: now greeted (from the held pose, within the slew limit)
-    sim.distance(3500)
-    sim.run(1500)
-    sim.engage()
-    assert len(sim.events(E.ZONE_ENTERED)) == n_entered + 1
-    sim.command(P.Greet(5, 0, P.Q15_ONE, P.Q15_ONE, 0))
-    sim.run(1500)
-    assert sim.events(E.GESTURE_STARTED)[-1].detail == P.Gesture.NOD
-    assert largest_step(sim, t_open + 40_000) <= SLEW
 
 
 def test_visitor_back_within_leave_ms_of_an_estop_release_is_not_greeted_twice(sim):
@@ -256,38 +319,6 @@ def test_estop_enabled_zero_ignores_the_loop_but_never_releases_a_trip(sim):
     assert answer(sim, off) == P.Nack(sim.seq - 1, off.ID, R.WRONG_STATE)
 
 
-def test_estop_open_at_boot_stops_before_anything_moves(sim):
-    sim.distance(0)
-    sim.estop(False)
-    sim.reset()
-    sim.run(3000)
-    first = [e for e in sim.servo_events if e[0] >= sim.now_us - 3_000_000]
-    assert sim.gate() == G.STOPPED and sim.events(E.ESTOP_OPEN)
-    assert all(us == 1500 for _, ch, us in first if ch in JOINTS)  # only the rest pulses of power-on
-
-
-# --- slew limit -------------------------------------------------------------------------------
-
-def gesture_trace(culture: int, gesture: int, alpha: int, slew: int | None) -> list[tuple[int, int, int]]:
-    s = Sim()
-    s.hello()
-    s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, SLEW if slew is None else slew))  # the same timing either way
-    s.engage()
-    t0 = s.now_us
-    s.command(P.Greet(culture, gesture, alpha, alpha, 0))
-    s.run(2600)
-    return [(t - t0, ch, us) for t, ch, us in s.servo_events if t >= t0]
-
-
-@pytest.mark.parametrize("alpha", [P.Q15_ONE, P.Q15_FALLBACK, round(0.65 * P.Q15_ONE)])
-def test_default_slew_keeps_every_gesture_shape(alpha):
-    cases = [(c["id"], 0) for c in P.CULTURES] + [(0, g) for g in range(P.Gesture.NOD, P.Gesture.STILL + 1)]
-    for culture, gesture in cases:
-        limited = gesture_trace(culture, gesture, alpha, None)
-        free = gesture_trace(culture, gesture, alpha, P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].maximum)
-        assert limited == free, (culture, gesture)
-
-
 def test_calibration_change_while_gliding_home_is_slew_limited(sim):
     # the review's case: STOP mid-handshake, RESUME, and the shoulder's limit is lowered while it glides home
     sim.engage()
@@ -301,39 +332,6 @@ def test_calibration_change_while_gliding_home_is_slew_limited(sim):
     sim.run(1500)
     assert largest_step(sim, t0) <= SLEW
     assert sim.servo_us(P.Servo.RIGHT_SHOULDER) == 1500
-
-
-def test_calibration_change_after_step_back_is_slew_limited(sim):
-    sim.distance(300)
-    sim.run(600)
-    assert sim.servo_us(P.Servo.TORSO) < 1400
-    sim.distance(3500)
-    sim.run(150)
-    t0 = sim.now_us
-    sim.command(P.ConfigSet(K.SERVO_MIN_US, P.Servo.TORSO, 1450))
-    sim.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.TORSO, 1700))
-    sim.command(P.ConfigDefaults())
-    sim.run(1500)
-    assert largest_step(sim, t0) <= SLEW
-    assert sim.servo_us(P.Servo.TORSO) == 1500
-
-
-@pytest.mark.parametrize("slew", [5, 20, P.CONFIG_SPECS[K.SLEW_US_PER_FRAME].maximum])
-def test_configured_slew_holds_for_defaults_and_a_changed_image(slew):
-    s = Sim()
-    s.hello()
-    s.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 2100))
-    s.command(P.ConfigSet(K.SLEW_US_PER_FRAME, 0, slew))
-    s.command(P.ConfigSave())
-    s.run(400)
-    s.reset()  # boots on the saved image: the first pulses, at 2100, are exempt
-    s.hello()
-    t0 = s.now_us + 1
-    s.command(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 800))
-    s.run(3000)
-    assert largest_step(s, t0) <= slew
-    if slew >= 20:  # 1300 us at 20 us a frame: 1.3 s
-        assert s.servo_us(P.Servo.HEAD) == 800
 
 
 def test_step_back_latency_with_the_slew_limit():
@@ -614,14 +612,6 @@ def not_greeted_until_they_leave_and_return(s: Sim) -> None:
     s.distance(3500)
     s.run(1500)
     s.engage()
-
-
-def test_visitor_inside_at_boot_is_not_greeted_until_they_come_back():
-    s = Sim(empty_boot_ms=0)
-    s.distance(1500)  # there before the first ping
-    not_greeted_until_they_leave_and_return(s)
-    s.run(2000)
-    assert len(s.events(E.ZONE_ENTERED)) == 1 and s.events(E.FALLBACK_USED)
 
 
 def test_reset_mid_visit_does_not_greet_the_same_visitor_again(sim):

@@ -1,4 +1,4 @@
-"""HIL tests of the link on the real AVR binary under simavr: boot HELLO, schema, floods of garbage and of valid frames."""
+"""HIL tests of the link on the real AVR binary under simavr: boot HELLO, schema, floods of garbage and of valid frames, the GREET->ACK time on the simulated wire."""
 from __future__ import annotations
 
 import random
@@ -6,7 +6,7 @@ import time
 from collections import Counter
 
 from cobs import cobs
-from hil import NEUTRAL_US, SERVO_JITTER_US, RawClient, Simavr
+from hil import NEUTRAL_US, SERVO_JITTER_US, RawClient, Simavr, record
 
 from seagr import _protocol as P
 from seagr.board import frame
@@ -160,3 +160,35 @@ def test_duplicate_is_reanswered_not_rerun():
     assert len(acks) == 2 and all(a.acked_msg == P.Heartbeat.ID for a in acks)
     assert status.duplicates == 1
     assert_no_motion(sim)
+
+
+GREET_WIRE_MS = (13 + 8) * 10 / P.BAUD * 1000  # GREET 13 B + ACK 8 B on the wire: 1.82 ms
+
+
+def test_greet_is_acked_within_two_wire_times():
+    """AVR only (the native board's bytes have no wire times): a GREET's ACK starts back on the simulated wire within
+    the frames' own transfer time plus 1 ms, for each of two greetings."""
+    from board import AvrBoard
+
+    rtts = []
+    for culture in (P.CULTURES[0], P.CULTURES[3]):
+        board = AvrBoard("0 distance 3500\n80 distance 1500\n", trace_uart=True, label=f"greet-ack-{culture['key']}")
+        try:
+            board.hello()
+            board.wait_event(P.EventKind.ZONE_ENTERED, 1500)
+            greet = P.Greet(culture["id"], P.Gesture.DEFAULT, P.Q15_ONE, P.Q15_ONE, P.Tone.NORMAL)
+            assert isinstance(board.request(greet), P.Ack)
+            board.wait_event(P.EventKind.GESTURE_STARTED, 500)
+            greets = [u for u in board.sim.uart_frames("rx") if isinstance(u.decoded(), frame.Frame)
+                      and u.decoded().msg_id == P.Greet.ID]
+            assert len(greets) == 1, "GREET never reached the board, or more than once"
+            seq = greets[0].decoded().seq
+            acks = [u for u in board.sim.uart_frames("tx") if u.start_us > greets[0].start_us
+                    and isinstance(u.decoded(), frame.Frame) and u.decoded().msg_id == P.Ack.ID
+                    and u.decoded().message().acked_seq == seq]
+            assert acks, "no ACK for the GREET on the wire"
+            rtts.append((acks[0].end_us - greets[0].start_us) / 1000.0)
+        finally:
+            board.close()
+        record(f"greet-ack-{culture['key']}", greet_ack_rtt_ms=rtts[-1], wire_ms=GREET_WIRE_MS)
+    assert max(rtts) <= 2 * GREET_WIRE_MS + 1.0, f"GREET->ACK {rtts} ms on the wire"
