@@ -105,7 +105,5 @@ def open_board(board_kind, request):
 
 @pytest.fixture
 def board(open_board):
-    """A board of this test's kind with nobody in front and the host online (HELLO_REQ answered, heartbeats on)."""
-    b = open_board()
-    b.hello()
-    return b
+    """A board of this test's kind just started with nobody in front and the host silent (board.hello() brings it online)."""
+    return open_board()

@@ -1,11 +1,11 @@
-"""The firmware's host link on the simulated board: HELLO, ACK/NACK once per intact frame, NACK reasons, duplicates, heartbeats, host loss, counters."""
+"""The firmware's host link: a duplicate re-answered, not rerun (on both boards: tests/board.py); HELLO, ACK/NACK once per intact frame, NACK reasons, heartbeats, host loss and counters on the native core, frame by frame in virtual time."""
 from __future__ import annotations
 
 import pytest
 from cobs import cobs
 
 from seagr import _protocol as P
-from seagr.board.frame import crc16, encode
+from seagr.board.frame import crc16, encode, encode_message
 
 R = P.NackReason
 pytestmark = pytest.mark.sim_world(distance_mm=1500, host_online=False)  # a visitor there since power on, the host silent
@@ -105,6 +105,21 @@ def test_every_intact_frame_answered_exactly_once_before_its_report(sim):
     kinds = [type(g).__name__ for g in got]
     assert kinds == ["Ack", "Hello", "Ack", "Ack", "Status", "Ack", "Config", "Ack", "Ack", "Config"]
     assert got[6] == P.Config(P.ConfigKey.DWELL_MS, 0, 300) and got[9] == P.Config(P.ConfigKey.LEAVE_MS, 0, 1200)
+
+
+def test_duplicate_is_reanswered_not_rerun(board):
+    """On both boards: a STATUS_REQ arriving twice with one seq (a retransmission after a lost ACK) is ACKed twice,
+    reported once and counted as a duplicate."""
+    start = len(board.messages())
+    seq = board.send(P.StatusReq())
+    board.write(encode_message(P.StatusReq(), seq))
+    board.advance_until(lambda: len([m for m in board.messages()[start:] if isinstance(m, P.Ack)]) >= 2, 200)
+    status = board.status()
+    got = board.messages()[start:]
+    acks = [m for m in got if isinstance(m, (P.Ack, P.Nack)) and m.acked_seq == seq]
+    assert acks == [P.Ack(seq, P.StatusReq.ID)] * 2
+    assert len([m for m in got if isinstance(m, P.Status)]) == 2  # the first copy's (the second is not rerun), status()'s
+    assert status.duplicates == 1
 
 
 def test_duplicate_is_reacked_and_not_rerun(sim):

@@ -146,22 +146,6 @@ def test_valid_frame_flood_gets_one_answer_each_and_no_motion():
     assert_no_motion(sim)
 
 
-def test_duplicate_is_reanswered_not_rerun():
-    """The same seq and msg_id twice: the same answer twice and the duplicates counter, nothing else."""
-    with Simavr(speed=0.0, label="duplicate") as sim, RawClient(sim.pty) as c:
-        c.wait_for(lambda m: isinstance(m, P.Hello))
-        start = c.count()
-        hb = P.Heartbeat(42)
-        c.send(hb, 9)
-        c.send(hb, 9)
-        time.sleep(0.2)
-        status = c.request(P.StatusReq(), 10, P.Status)
-        acks = [m for _, m in c.messages()[start:] if isinstance(m, P.Ack) and m.acked_seq == 9]
-    assert len(acks) == 2 and all(a.acked_msg == P.Heartbeat.ID for a in acks)
-    assert status.duplicates == 1
-    assert_no_motion(sim)
-
-
 GREET_WIRE_MS = (13 + 8) * 10 / P.BAUD * 1000  # GREET 13 B + ACK 8 B on the wire: 1.82 ms
 
 
