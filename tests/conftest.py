@@ -17,6 +17,10 @@ BOARD_SCENARIO = "0 distance 3500\n"  # nobody in front: the sonar sees the far 
 
 
 def pytest_configure(config):
+    # A shell starts background jobs (make test &) with SIGINT ignored, and children inherit that: seagr-host would
+    # never see the SIGINT that tests send it. A handler here is reset to the default in every child at exec.
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     for name, (_path, why) in NEEDS.items():
         config.addinivalue_line("markers", f"{name}: skip when {why}")
     config.addinivalue_line("markers", "sim_world(distance_mm=3500, host_online=True): how the sim fixture starts")
@@ -26,12 +30,6 @@ def pytest_runtest_setup(item):
     for mark in item.iter_markers():
         if mark.name in NEEDS and not NEEDS[mark.name][0].exists():
             pytest.skip(NEEDS[mark.name][1])
-
-
-def default_sigint() -> None:
-    """preexec_fn for a child that must see SIGINT: a shell runs background jobs with SIGINT ignored, and a
-    Python child started so never installs its KeyboardInterrupt handler."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 @pytest.fixture
