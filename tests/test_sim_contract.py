@@ -1,4 +1,4 @@
-"""One simulator contract, checked against both programs: seagr-fwsim (the core on the simulated board) and seagr-simavr (the real ELF)."""
+"""One simulator contract, checked against both programs: seagr-fwsim (the core on the simulated board) and seagr-simavr (the real ELF), both started by the host's own launcher (seagr.sim.simulator.Simulator)."""
 from __future__ import annotations
 
 import os
@@ -14,47 +14,36 @@ import pytest
 import serial
 
 from seagr import _protocol as P
+from seagr.sim.simulator import BINARIES, Simulator
 
-ROOT = Path(__file__).resolve().parents[1]
 HOST = Path(sys.executable).parent / "seagr-host"
-PROGRAMS = {
-    "native": [ROOT / "build" / "native" / "seagr-fwsim"],
-    "avr": [ROOT / "build" / "avr" / "seagr-simavr", "--elf", ROOT / "build" / "avr" / "seagr.elf"],
-}
+PROGRAMS = sorted(BINARIES)  # "avr", "native"
 IDLE_CPU_MAX = 0.05  # of one core, for a board held in reset (no client)
 
 
-@pytest.fixture(params=sorted(PROGRAMS))
-def program(request) -> list[str]:
-    """argv of one simulator program; fails (not skips) when make test did not build it."""
-    argv = [str(a) for a in PROGRAMS[request.param]]
-    missing = [a for a in argv if a.startswith("/") and not Path(a).exists()]
-    assert not missing, f"{missing} not built: run make sim firmware"
-    return argv
+@pytest.fixture(params=PROGRAMS)
+def program(request) -> str:
+    """Which simulator program; fails (not skips) when make test did not build it."""
+    assert BINARIES[request.param].exists(), f"{BINARIES[request.param]} not built: run make sim firmware"
+    return request.param
 
 
 class Proc:
-    """A simulator process whose stdout lines a reader thread collects, read with a time limit."""
+    """A simulator started by seagr.sim.simulator.Simulator, its later stdout and stderr lines read with a time limit."""
 
-    def __init__(self, argv: list[str], *args: str, stdin=subprocess.PIPE) -> None:
-        self.p = subprocess.Popen([*argv, *args], stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                  text=True, bufsize=1)
-        first = self.p.stdout.readline().split()
-        assert len(first) == 2 and first[0] == "PTY" and first[1].startswith("/dev/"), first
-        self.pty = first[1]
+    def __init__(self, firmware: str, **options) -> None:
         self._lines: queue.Queue[str] = queue.Queue()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        """Queue every later stdout line."""
-        for line in self.p.stdout:
-            self._lines.put(line.rstrip("\n"))
+        self._errors: queue.Queue[str] = queue.Queue()
+        self.sim = Simulator(firmware, on_line=self._lines.put, on_error=self._errors.put, **options)
+        self.p = self.sim.proc
+        self.pty = self.sim.pty
+        assert self.pty.startswith("/dev/"), self.pty
+        self.name = self.sim.binary.name
 
     def send(self, text: str) -> None:
         """Lines on the control channel."""
-        self.p.stdin.write(text)
-        self.p.stdin.flush()
+        for line in text.splitlines():
+            self.sim.send(line)
 
     def line(self, timeout_s: float) -> str | None:
         """The next stdout line, or None when none came within timeout_s."""
@@ -64,8 +53,8 @@ class Proc:
             return None
 
     def all_lines(self) -> list[str]:
-        """Every stdout line after the PTY line, once the program has exited."""
-        self._reader.join(10)
+        """Every stdout line not read yet, once the program has exited."""
+        self.sim.stop()  # joins the reader: end of file
         out = []
         while not self._lines.empty():
             out.append(self._lines.get())
@@ -83,18 +72,41 @@ class Proc:
                 return seen
         raise AssertionError(f"no matching line within {timeout_s} s; got {seen[-10:]}")
 
+    def error_line(self, needle: str, timeout_s: float) -> str:
+        """The first stderr line containing needle (AssertionError if none in time)."""
+        deadline, seen = time.monotonic() + timeout_s, []
+        while time.monotonic() < deadline:
+            try:
+                seen.append(self._errors.get(timeout=max(0.0, deadline - time.monotonic())))
+            except queue.Empty:
+                break
+            if needle in seen[-1]:
+                return seen[-1]
+        raise AssertionError(f"{needle!r} not said within {timeout_s} s; stderr {seen[-5:]}")
+
     def close(self) -> str:
-        """SIGTERM, reap, and the program's stderr."""
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGTERM)
-        try:
-            self.p.wait(10)
-        except subprocess.TimeoutExpired:
-            self.p.kill()
-            self.p.wait()
-        if self.p.stdin and not self.p.stdin.closed:
-            self.p.stdin.close()
-        return self.p.stderr.read()
+        """SIGTERM, reap, and the program's last stderr lines."""
+        return self.sim.stop(timeout_s=10)
+
+
+def wait_held(sim: Proc, timeout_s: float = 10.0) -> None:
+    """After the client closed the port: wait until the board is held in reset (its clock stands still)."""
+    deadline = time.monotonic() + timeout_s
+    last = stats(sim)["sim_ms"]
+    while time.monotonic() < deadline:
+        time.sleep(0.05)
+        now = stats(sim)["sim_ms"]
+        if now == last:
+            return
+        last = now
+    raise AssertionError("the board was not held in reset after the port closed")
+
+
+def first_frame(port: serial.Serial, timeout_s: float = 10.0) -> None:
+    """Read until the end of the board's first frame after the open (its HELLO)."""
+    deadline = time.monotonic() + timeout_s
+    while b"\x00" not in port.read(64):
+        assert time.monotonic() < deadline, "no frame after the open"
 
 
 def cpu_seconds(pid: int) -> float:
@@ -112,17 +124,19 @@ def test_a_board_held_in_reset_is_idle(program):
         time.sleep(2.0)
         c1, t1 = cpu_seconds(sim.p.pid), time.monotonic()
         share = (c1 - c0) / (t1 - t0)
-        assert share <= IDLE_CPU_MAX, f"{Path(program[0]).name} held in reset used {share:.0%} of a core"
+        assert share <= IDLE_CPU_MAX, f"{sim.name} held in reset used {share:.0%} of a core"
     finally:
         sim.close()
 
 
 def test_commands_before_the_client_connects_apply_after_the_open_reset(program):
     """distance, estop and fault typed while no client has the port take effect from the board's start."""
-    sim = Proc(program, "--trace", "--speed", "0")
+    sim = Proc(program, trace=True, speed=0)
     try:
-        sim.send("distance 1500\nestop open\n")
-        assert sim.line(0.5) is None  # accepted: nothing to say
+        sim.send("distance 1500\nestop open\nstats\n")
+        first = sim.line(5.0)  # the answer to stats, read after both: no ERR came before it
+        assert first is not None and first.startswith("M "), first
+        sim.lines_until(lambda line: line.startswith("M servo5_max_us "), 5)
         with serial.Serial(sim.pty, P.BAUD, timeout=0.05):
             lines = sim.lines_until(lambda line: " dist " in line, 10)
         assert lines[-1] == "T 0 dist 1500", lines
@@ -132,13 +146,13 @@ def test_commands_before_the_client_connects_apply_after_the_open_reset(program)
 
 def test_a_bad_command_is_answered_at_once(program):
     """ERR comes for the bad line itself, before any later command, held or running."""
-    sim = Proc(program, "--speed", "0")
+    sim = Proc(program, speed=0)
     try:
         sim.send("dance 3\n")
         held = sim.line(2.0)
         assert held is not None and held.startswith("ERR "), held
-        with serial.Serial(sim.pty, P.BAUD, timeout=0.05):
-            time.sleep(0.2)
+        with serial.Serial(sim.pty, P.BAUD, timeout=0.05) as port:
+            first_frame(port)  # the board runs
             sim.send("walk 100\n")
             running = sim.line(2.0)
             assert running is not None and running.startswith("ERR "), running
@@ -147,21 +161,23 @@ def test_a_bad_command_is_answered_at_once(program):
 
 
 def test_end_of_stdin_is_said(program, tmp_path):
-    """EOF on stdin: without a scenario the program says it quits and exits 0; with one it says the scenario goes on."""
+    """EOF on stdin: without a scenario the program says it quits and exits 0; with one it says the scenario goes
+    on, and the board still starts and speaks when a client opens the port."""
     sim = Proc(program)
     sim.p.stdin.close()
     assert sim.p.wait(10) == 0
     assert "end of stdin: quitting" in sim.close()
     scenario = tmp_path / "s.txt"
     scenario.write_text("0 distance 1000\n")
-    sim = Proc(program, "--scenario", str(scenario))
+    sim = Proc(program, scenario=scenario)
     try:
         sim.p.stdin.close()
-        time.sleep(0.5)
-        assert sim.p.poll() is None
+        sim.error_line("end of stdin: the scenario goes on", 10)
+        with serial.Serial(sim.pty, P.BAUD, timeout=0.05) as port:
+            first_frame(port)
+        assert sim.sim.alive()
     finally:
-        err = sim.close()
-    assert "end of stdin: the scenario goes on" in err
+        sim.close()
 
 
 def running(pid: int) -> bool:
@@ -181,7 +197,7 @@ def children(pid: int) -> list[int]:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL], ids=["SIGTERM", "SIGINT", "SIGKILL"])
-@pytest.mark.parametrize("firmware", sorted(PROGRAMS))
+@pytest.mark.parametrize("firmware", PROGRAMS)
 def test_seagr_host_sim_ends_its_simulator_on_a_signal(firmware, sig, tmp_path):
     """`seagr-host sim --scenario` stopped by SIGTERM or SIGINT (it stops its simulator) or killed by SIGKILL
     (the simulator gets SIGTERM when its parent dies) leaves no simulator running."""
@@ -221,35 +237,35 @@ COMMON_STATS = ("sim_ms", "resets", "estop_closed", "sonar_pings", "sonar_echoes
 def test_stats_has_the_common_figures_and_reset_on_open_restarts_the_board(program):
     """Held: time stands still. Each open restarts the board at t = 0 (resets counts them); `stats` names the
     same figures in both programs, the servo lines last; the e-stop loop is reported as commanded."""
-    sim = Proc(program, "--speed", "0")
+    sim = Proc(program, speed=0)
     try:
-        time.sleep(0.2)
         held = stats(sim)
         assert set(COMMON_STATS) <= set(held), set(COMMON_STATS) - set(held)
         assert held["sim_ms"] == 0 and held["estop_closed"] == 1
         for opened in (1, 2):
             with serial.Serial(sim.pty, P.BAUD, timeout=0.05) as port:
-                t0 = time.monotonic()
-                while b"\x00" not in port.read(64):  # the board's first frame (HELLO) after the reset
-                    assert time.monotonic() - t0 < 10, "no frame after the open"
+                first_frame(port)  # the board's first frame (HELLO) after the reset
                 sim.send("estop open\n")
                 running = stats(sim)
             assert running["sim_ms"] > 0 and running["resets"] == opened - 1
             assert running["estop_closed"] == 0 and running["uart_tx_bytes"] > 0
-            time.sleep(0.1)
+            wait_held(sim)
     finally:
         sim.close()
 
 
 def test_no_reset_on_open_runs_from_launch(program):
     """--no-reset-on-open: the board runs before any client, and an open does not restart it."""
-    sim = Proc(program, "--no-reset-on-open", "--speed", "0")
+    sim = Proc(program, reset_on_open=False, speed=0)
     try:
         deadline = time.monotonic() + 10
-        while stats(sim)["sim_ms"] < 50:
+        while (before_ms := stats(sim)["sim_ms"]) < 50:
             assert time.monotonic() < deadline
-        with serial.Serial(sim.pty, P.BAUD, timeout=0.05):
-            time.sleep(0.2)
+        from hil import RawClient
+
+        with RawClient(sim.pty) as c:  # the board's next heartbeat after the open: its clock went on
+            beat = c.wait_for(lambda m: isinstance(m, P.Heartbeat), 10)
+            assert beat.uptime_ms >= before_ms
             assert stats(sim)["resets"] == 0
     finally:
         sim.close()
@@ -270,23 +286,24 @@ def test_a_bad_scenario_is_refused_with_its_file_line_and_reason(program, tmp_pa
     """One parser: the same file is refused with the same `FILE:LINE: reason` (exit 2, nothing on stdout)."""
     bad = tmp_path / "bad.txt"
     bad.write_text(text)
-    r = subprocess.run([*program, "--scenario", str(bad)], capture_output=True, text=True, timeout=10)
+    r = subprocess.run([str(BINARIES[program]), "--scenario", str(bad)], capture_output=True, text=True, timeout=10)
     assert r.returncode == 2 and r.stdout == ""
-    name = Path(program[0]).name
+    name = BINARIES[program].name
     assert r.stderr.strip() == f"{name}: {bad}:{line}: {why}", r.stderr
 
 
 def test_bad_options_exit_2_naming_the_option(program, tmp_path):
-    """--speed, --estop and --scenario with a bad value or a missing file: exit 2 and the option in the message."""
+    """--speed, --estop and --scenario with a bad value or a missing file: exit 2 and the option in the message (run
+    directly, as the bad scenarios above: the launcher builds only good command lines)."""
     for args, word in ((["--speed", "fast"], "--speed"), (["--estop", "ajar"], "--estop"),
                        (["--scenario", str(tmp_path / "none.txt")], "none.txt"), (["--bogus"], "--bogus")):
-        r = subprocess.run([*program, *args], capture_output=True, text=True, timeout=10)
+        r = subprocess.run([str(BINARIES[program]), *args], capture_output=True, text=True, timeout=10)
         assert r.returncode == 2 and word in r.stderr, (args, r.stderr)
 
 
 def test_control_command_errors_are_the_same_words(program):
     """Every malformed command gets the shared parser's ERR line."""
-    sim = Proc(program, "--no-reset-on-open", "--speed", "0")
+    sim = Proc(program, reset_on_open=False, speed=0)
     try:
         sim.send("dance\ndistance -5\nwalk 100\nfault melted\nestop ajar\nstats now\n")
         got = [sim.line(5.0) for _ in range(6)]
@@ -303,8 +320,8 @@ def test_trace_of_a_walk_follows_the_shared_rule(program, tmp_path):
     `T <t_ms> servo <ch> <us>` for the servos; the scenario's quit ends the run with the stats."""
     scenario = tmp_path / "walk.txt"
     scenario.write_text("0 distance 3000\n50 estop open\n100 walk 2000 1000\n1300 quit\n")
-    sim = Proc(program, "--no-reset-on-open", "--speed", "0", "--trace", "--scenario", str(scenario),
-               stdin=subprocess.DEVNULL)
+    sim = Proc(program, reset_on_open=False, speed=0, trace=True, scenario=scenario)
+    sim.p.stdin.close()  # the scenario's quit ends the run
     assert sim.p.wait(60) == 0
     lines = sim.all_lines()
     dist = [(int(p[1]), int(p[3])) for p in (line.split() for line in lines) if p[:1] == ["T"] and p[2] == "dist"]
@@ -324,12 +341,12 @@ def test_the_board_measures_the_scripted_distance(program):
     """The sonar model (one echo timing, 5.8 us per mm) gives the firmware the same distance in both programs."""
     from hil import RawClient
 
-    sim = Proc(program, "--speed", "1")
+    sim = Proc(program, speed=1)
     try:
         sim.send("distance 1234\n")
         with RawClient(sim.pty) as c:
             c.wait_for(lambda m: isinstance(m, P.Hello))
-            time.sleep(0.5)
+            c.wait_for(lambda m: isinstance(m, P.Heartbeat) and m.uptime_ms >= 500, 10)  # a dozen pings on its clock
             status = c.request(P.StatusReq(), 5, P.Status)
         assert abs(status.distance_mm - 1234) <= 12, status
     finally:
@@ -341,9 +358,9 @@ def test_each_open_resets_the_board_and_it_says_hello(program):
     before the open, and `resets` counts the restarts after the first start."""
     from hil import RawClient
 
-    sim = Proc(program, "--speed", "1")
+    sim = Proc(program, speed=1)
     try:
-        time.sleep(0.3)
+        time.sleep(0.3)  # held that long before the first open: nothing of it reaches the client
         for opened in (1, 2):
             with RawClient(sim.pty) as c:
                 hello = c.wait_for(lambda m: isinstance(m, P.Hello))
@@ -353,7 +370,7 @@ def test_each_open_resets_the_board_and_it_says_hello(program):
                 status = c.request(P.StatusReq(), 9, P.Status)
                 assert status.uptime_ms < 1500
             assert stats(sim)["resets"] == opened - 1
-            time.sleep(0.2)
+            wait_held(sim)
     finally:
         sim.close()
 
@@ -361,11 +378,10 @@ def test_each_open_resets_the_board_and_it_says_hello(program):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_a_signal_ends_the_run_at_once_with_the_stats(program, sig):
     """SIGTERM or SIGINT while a client has the port: exit 0 within 2 s, the `M` lines printed."""
-    sim = Proc(program, "--speed", "0")
+    sim = Proc(program, speed=0)
     try:
         with serial.Serial(sim.pty, P.BAUD, timeout=0.05) as port:
-            port.read(64)
-            time.sleep(0.2)
+            first_frame(port)
             t0 = time.monotonic()
             sim.p.send_signal(sig)
             assert sim.p.wait(5) == 0
@@ -379,7 +395,7 @@ def test_speed_paces_simulated_time_to_the_wall_clock(program):
     """--speed 0.25: simulated time runs at a quarter of the wall clock, never ahead of it."""
     from hil import RawClient
 
-    sim = Proc(program, "--speed", "0.25")
+    sim = Proc(program, speed=0.25)
     try:
         with RawClient(sim.pty) as c:
             c.wait_for(lambda m: isinstance(m, P.Hello))
@@ -392,13 +408,14 @@ def test_speed_paces_simulated_time_to_the_wall_clock(program):
         sim.close()
 
 
-@pytest.mark.parametrize("firmware", sorted(PROGRAMS))
+@pytest.mark.parametrize("firmware", PROGRAMS)
 def test_seagr_host_sim_shows_an_answer_at_once_and_says_end_of_input(firmware):
     """Through `seagr-host sim`: a bad command's ERR appears before any later command; EOF on its stdin is said."""
     host = subprocess.Popen([str(HOST), "sim", "--firmware", firmware], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, bufsize=1)
     lines: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(x.rstrip("\n")) for x in host.stdout], daemon=True).start()
+    reader = threading.Thread(target=lambda: [lines.put(x.rstrip("\n")) for x in host.stdout], daemon=True)
+    reader.start()
     try:
         assert lines.get(timeout=20).startswith("PTY /dev/")
         host.stdin.write("dance 3\n")
@@ -412,7 +429,7 @@ def test_seagr_host_sim_shows_an_answer_at_once_and_says_end_of_input(firmware):
         assert any(x.startswith("ERR unknown command") for x in got), got
         host.stdin.close()
         assert host.wait(20) == 0
-        time.sleep(0.2)
+        reader.join(10)  # its stdout's end
         rest = []
         while not lines.empty():
             rest.append(lines.get())
