@@ -1,37 +1,26 @@
 """The seagr-fwsim process running the core: a scenario drives the sonar and the trace shows the firmware's motion (the process contract both simulators share is tests/test_sim_contract.py's)."""
 from __future__ import annotations
 
-import subprocess
-from pathlib import Path
-
 import serial
 
 from seagr import _protocol as P
-
-FWSIM = Path(__file__).resolve().parent.parent / "build" / "native" / "seagr-fwsim"
-
-
-def start(*args: str, stdin=subprocess.PIPE) -> tuple[subprocess.Popen, str]:
-    """Start seagr-fwsim; the process and its pty."""
-    assert FWSIM.exists(), "build/native/seagr-fwsim is missing: run make sim"
-    proc = subprocess.Popen([str(FWSIM), *args], stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    first = proc.stdout.readline()
-    assert first.startswith("PTY /dev/"), first
-    return proc, first.split()[1]
+from seagr.sim.simulator import BINARIES, Simulator
 
 
 def test_scenario_drives_the_sonar_and_trace_shows_servos(tmp_path):
     """A visitor walks in (fallback nod), steps too close (step back within 100 ms) and leaves, from a scenario."""
+    assert BINARIES["native"].exists(), "build/native/seagr-fwsim is missing: run make sim"
     scenario = tmp_path / "visit.txt"
     scenario.write_text("# a visitor walks in, is greeted by the fallback, steps too close, leaves\n"
                         "0 distance 3500\n200 walk 1500 300\n3000 distance 300\n3600 distance 3500\n5000 quit\n")
-    proc, path = start("--scenario", str(scenario), "--speed", "0", "--trace", stdin=subprocess.DEVNULL)
-    with serial.Serial(path, P.BAUD, timeout=0.05) as port:
-        out, err = proc.communicate(timeout=20)
-    assert proc.returncode == 0, err
-    lines = out.splitlines()
-    servo = [tuple(map(int, (l.split()[1], l.split()[3], l.split()[4]))) for l in lines if " servo " in l]
-    dist = [(int(l.split()[1]), int(l.split()[3])) for l in lines if " dist " in l]
+    with Simulator("native", scenario=scenario, speed=0, trace=True) as sim:
+        sim.proc.stdin.close()  # the scenario's quit ends the run
+        with serial.Serial(sim.pty, P.BAUD, timeout=0.05):
+            assert sim.proc.wait(20) == 0, sim.errors
+        sim.stop()  # joins the reader: every line is in
+        lines = sim.trace()
+    servo = [tuple(map(int, (line.split()[1], line.split()[3], line.split()[4]))) for line in lines if " servo " in line]
+    dist = [(int(line.split()[1]), int(line.split()[3])) for line in lines if " dist " in line]
     assert dist[0] == (0, 3500) or dist[0][1] == 3500
     assert any(d == 1500 for _, d in dist) and any(d == 300 for _, d in dist)
     head = [us for t, ch, us in servo if ch == P.Servo.HEAD and 500 < t < 3000]
