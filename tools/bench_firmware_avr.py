@@ -52,8 +52,11 @@ def main() -> int:
     subprocess.run(["make", "-s", "firmware", "build/avr/seagr-simavr"], cwd=ROOT, check=True)
     RESULTS.unlink(missing_ok=True)
     env = dict(os.environ, SEAGR_HIL_MEASUREMENTS=str(RESULTS))
-    suite = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                            *sorted(str(p) for p in (ROOT / "tests").glob("test_hil_*.py"))], cwd=ROOT, env=env)
+    # the AVR-only tests, and the AVR runs of the tests written once for both boards (tests/board.py)
+    files = sorted((ROOT / "tests").glob("test_hil_*.py")) + [ROOT / "tests" / f"test_firmware_{area}.py"
+                                                              for area in ("gate", "motion", "safety", "link")]
+    suite = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-k", "hil or avr",
+                            *map(str, files)], cwd=ROOT, env=env)
     os.environ["SEAGR_HIL_MEASUREMENTS"] = str(RESULTS)
     step_backs_extra = extra_step_backs(8)
     rows = [json.loads(line) for line in RESULTS.read_text().splitlines() if line.strip()]
