@@ -140,6 +140,18 @@ class Simavr:
             assert time.monotonic() < deadline, f"simulated time did not reach {t_ms} ms"
             time.sleep(0.05)
 
+    def wait_held(self, timeout_s: float = 10.0) -> None:
+        """After the client closed the port: block until the harness holds the board in reset (its clock stands still)."""
+        deadline = time.monotonic() + timeout_s
+        last = self.sim_ms()
+        while True:
+            time.sleep(0.05)  # 5 ms of simulated time even at a tenth of real time
+            now = self.sim_ms()
+            if now == last:
+                return
+            assert time.monotonic() < deadline, "the board was not held in reset after the port closed"
+            last = now
+
     def servo_series(self, channel: int) -> list[tuple[int, int]]:
         """(t_ms, pulse_us) of every reported change on one servo channel."""
         with self._lock:

@@ -139,7 +139,7 @@ def test_config_saved_to_eeprom_survives_a_reset():
             status = c.request(P.StatusReq(), 3, P.Status)
             assert not status.flags & P.StatusFlag.CONFIG_DEFAULT
         saved = sim.stats()
-        time.sleep(0.1)
+        sim.wait_held()
         with RawClient(sim.pty) as c:
             c.wait_for(lambda m: isinstance(m, P.Hello))
             assert c.request(P.ConfigGet(P.ConfigKey.D_MIN_MM, 0), 4, P.Config).value == 620
@@ -202,7 +202,7 @@ def test_reset_during_config_save_on_the_avr_leaves_old_or_new():
             for seq in (100, 101):
                 c.send(P.ConfigSave(), seq)
                 c.wait_for(lambda m, seq=seq: isinstance(m, P.Ack) and m.acked_seq == seq, 60)
-        time.sleep(0.1)
+        sim.wait_held()
         old, new, seq = config_for(0), None, 0
         for k, delay in enumerate(delays_ms, start=1):
             with RawClient(sim.pty) as c:  # opening the port starts the board again
@@ -221,7 +221,7 @@ def test_reset_during_config_save_on_the_avr_leaves_old_or_new():
                 c.send(P.ConfigSave(), seq)
                 seq = (seq + 1) & 0xFF
                 time.sleep(delay / 1000)
-            time.sleep(0.1)  # closed: the harness holds the board in reset (within 0.2 ms simulated) until the next open
+            sim.wait_held()  # closed: the harness holds the board in reset (within 0.2 ms simulated) until the next open
         with RawClient(sim.pty) as c:
             c.wait_for(lambda m: isinstance(m, P.Hello), 30)
             got = read_config(c, keys, seq)

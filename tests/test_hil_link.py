@@ -2,11 +2,11 @@
 from __future__ import annotations
 
 import random
-import time
 from collections import Counter
 
 from cobs import cobs
 from hil import NEUTRAL_US, SERVO_JITTER_US, RawClient, Simavr, record
+from polling import wait_until
 
 from seagr import _protocol as P
 from seagr.board import frame
@@ -54,7 +54,7 @@ def test_reopening_the_port_resets_the_board_and_hello_comes_again():
                 assert hello.schema_hash == P.SCHEMA_HASH
                 status = c.request(P.StatusReq(), 1, P.Status)
                 assert status.uptime_ms < 3000, f"open {attempt}: board was not reset"
-            time.sleep(0.1)
+            sim.wait_held()
         assert sim.stats()["resets"] == 1
 
 
@@ -125,7 +125,7 @@ def test_valid_frame_flood_gets_one_answer_each_and_no_motion():
         t0_ms = sim.sim_ms()
         c.write(bytes(wire))
         sim.wait_sim_ms(t0_ms + len(wire) * 10 / P.BAUD * 1000 + 300)
-        time.sleep(0.2)
+        assert wait_until(lambda: len(c.messages(P.Ack) + c.messages(P.Nack)) >= len(sent), 10), "answers missing"
         before_status = c.count()
         status = c.request(P.StatusReq(), 200, P.Status)
         answers = [(s, m) for s, m in c.messages()[start:before_status] if isinstance(m, (P.Ack, P.Nack))]
