@@ -183,6 +183,7 @@ def test_passing_by_shorter_than_dwell_is_not_an_entry(sim):
         sim.run(200)  # in the zone for 200 ms < 300 ms dwell
         sim.distance(3500)
         sim.run(300)
+    assert [to for _, _, to in sim.transitions].count(G.ENTERING) == 5  # each pass was seen: the dwell began
     assert not sim.events(E.ZONE_ENTERED)
     assert G.ENGAGED not in [to for _, _, to in sim.transitions]
 

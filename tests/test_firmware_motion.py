@@ -147,6 +147,7 @@ def test_base_silent_when_not_fitted(sim):
     sim.run(500)
     sim.distance(300)
     sim.run(1000)
+    assert sim.gate() == P.GateState.TOO_CLOSE and sim.servo_us(S.TORSO) < NEUTRAL_US  # stepped back
     assert not [e for e in sim.servo_events if e[1] == S.BASE]
     assert sim.servo_us(S.BASE) == 0
 
