@@ -118,8 +118,8 @@ def parse_scenario(text: str | None) -> list[tuple[float, str, list[str]]]:
     return out
 
 
-class _Links:
-    """What both boards share: the host's side of the link over the board's message list."""
+class _HostLink:
+    """What both boards share: the host's side of the link, over the list of the messages the board sent."""
 
     kind = ""
     jitter_us = 0
@@ -225,7 +225,7 @@ class _Links:
         start = len(self._messages())
         answer = self.request(msg, timeout_ms)
         assert isinstance(answer, P.Ack), f"{msg} answered {answer}"
-        return self.wait_for(reply, condition, timeout_ms, start)
+        return self.wait_for(reply, condition, timeout_ms, self._messages().index(answer, start) + 1)
 
     def hello(self) -> P.Hello:
         hello = self._report(P.HelloReq(), P.Hello)
@@ -241,8 +241,9 @@ class _Links:
     def config_set(self, key: int, index: int, value: int) -> P.Ack | P.Nack:
         start = len(self._messages())
         answer = self.request(P.ConfigSet(key, index, value))
-        if isinstance(answer, P.Ack):  # its CONFIG report follows: read it, so the next answer is the next command's
-            self.wait_for(P.Config, lambda m: (m.key, m.index) == (key, index), 1000, start)
+        if isinstance(answer, P.Ack):  # accepted: the CONFIG report with the value in force follows the ACK
+            after = self._messages().index(answer, start) + 1
+            self.wait_for(P.Config, lambda m: (m.key, m.index) == (key, index), 1000, after)
         return answer
 
     def _heartbeat_answer(self, msg: P.Message) -> None:
@@ -251,7 +252,7 @@ class _Links:
             self.send(P.Heartbeat(msg.uptime_ms))
 
 
-class NativeBoard(_Links):
+class NativeBoard(_HostLink):
     """The portable core on the simulated board (build/native/libseagr_sim.so): one per process at a time (its state is static)."""
 
     kind = "native"
@@ -261,7 +262,7 @@ class NativeBoard(_Links):
     def __init__(self, scenario: str | None = None, *, speed: float | None = None, label: str = "",
                  clock_offset_us: int = 0, sanitized: bool = False) -> None:
         super().__init__()
-        del speed, label  # virtual time: the board waits for the test
+        del speed, label  # the AVR board's: virtual time needs no pacing, and the bench's figures are the AVR's
         self.sim = Sim(sanitized=sanitized, clock_offset_us=clock_offset_us, empty_boot_ms=0)
         self._script = parse_scenario(scenario)
         self._next = 0
@@ -357,7 +358,7 @@ class NativeBoard(_Links):
         assert problems == dict.fromkeys(problems, 0), problems
 
 
-class AvrBoard(_Links):
+class AvrBoard(_HostLink):
     """The real AVR binary on simavr (build/avr/seagr-simavr running build/avr/seagr.elf), reached over its pty."""
 
     kind = "avr"

@@ -76,29 +76,23 @@ def board_kind(request) -> str:
 @pytest.fixture
 def open_board(board_kind, request):
     """open_board(scenario=BOARD_SCENARIO, **options): a started board of this test's kind (tests/board.py), closed,
-    with its own checks, at the end of the test. A native board closes the one opened before it (one core per process)."""
+    with its own checks, when the test opens the next one or ends (one board at a time: the native core's state is
+    static, and a simavr left running would take a core from the next)."""
     import board as boards
 
     opened = []
 
     def start(scenario: str | None = BOARD_SCENARIO, **options):
-        if board_kind == "native":
-            while opened:
-                opened.pop().close()
+        while opened:
+            opened.pop().close()
         options.setdefault("label", request.node.name)
         b = boards.open_board(board_kind, scenario, **options)
         opened.append(b)
         return b
 
     yield start
-    failures = []
-    for b in opened:
-        try:
-            b.close()
-        except AssertionError as exc:
-            failures.append(exc)
-    if failures:
-        raise failures[0]
+    while opened:
+        opened.pop().close()
 
 
 @pytest.fixture
