@@ -4,7 +4,7 @@ How time maps on each board:
 - native (tests/fwsim.py, ctypes): the core runs only inside advance(); advance(ms) runs exactly ms of virtual
   time, so a test's actions land at exact simulated instants and the board waits for the test in between.
 - avr (tests/hil.py, seagr-simavr over a pty): the real ELF runs freely at `speed` times real time (0: as fast as
-  simavr goes); advance(ms) waits until the harness's simulated clock (`stats` sim_ms) has moved at least ms on,
+  simavr goes, about real time for this firmware); advance(ms) waits until the harness's simulated clock (`stats` sim_ms) has moved at least ms on,
   and an action lands when the harness reads it. Timing-critical world changes therefore go in the scenario,
   which both boards apply at its simulated times (the harness itself on avr, this driver between ticks on native).
 Every wait is bounded in simulated time, never by the wall clock alone.
