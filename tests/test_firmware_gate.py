@@ -83,12 +83,13 @@ def test_silent_host_gets_the_fallback_nod_at_once(open_board):
     """Nobody answers, ever: on zone entered the board greets on its own, in the same millisecond, with g_neutral
     (a nod at alpha = beta = 0.85), says why, and greets this visitor once."""
     board = open_board(f"{ARRIVE}1500\n", speed=0)
-    done = board.wait_event(E.GESTURE_DONE, 3000)
+    in_order = [board.recv_match(P.Event, lambda e, k=k: e.event == k, timeout_ms=timeout_ms)  # read as a stream
+                for k, timeout_ms in ((E.ZONE_ENTERED, 1000), (E.FALLBACK_USED, 50), (E.GESTURE_STARTED, 50),
+                                      (E.GESTURE_DONE, 2000))]
+    assert None not in in_order, f"not zone entered, fallback, started, done in that order: {in_order}"
+    zone, fb, started, done = in_order
     status = board.status()
-    events = board.events()
-    zone, fb, started = (board.wait_event(k, 0) for k in (E.ZONE_ENTERED, E.FALLBACK_USED, E.GESTURE_STARTED))
-    order = kinds(events)
-    assert order.index(E.ZONE_ENTERED) < order.index(E.FALLBACK_USED) < order.index(E.GESTURE_STARTED)
+    order = kinds(board.events())
     assert fb.detail == P.FallbackReason.NO_HOST and fb.time_ms - zone.time_ms <= 1
     assert started.detail == done.detail == P.Gesture.NOD
     amp_us = excursion_us(board, S.HEAD, started.time_ms - 5)
