@@ -138,7 +138,7 @@ def test_estop_shorter_than_debounce_is_ignored(open_board):
 def test_visitor_inside_at_boot_is_not_greeted_until_they_come_back(open_board):
     """The board starts with a visitor at 1.5 m and no host: it sees them (STATUS) but greets nobody, and nothing moves,
     until they leave and come back: then the fallback greets them."""
-    board = open_board("0 distance 1500\n4000 distance 3500\n5500 distance 1500\n", speed=0)
+    board = open_board("0 distance 1500\n4000 distance 3500\n5500 distance 1500\n")  # real time: STATUS before 4 s
     board.advance(1000)
     seen = board.status()
     assert abs(seen.distance_mm - 1500) <= 12 and seen.gate_state == G.IDLE and seen.uptime_ms < 4000, seen
