@@ -445,7 +445,7 @@ class AvrBoard(_HostLink):
         record(label, **values)
 
     def _diagnosis(self) -> str:
-        errors = self.port.read_errors[-3:] + self.sim.proc.errors[-3:] + self.sim.run.errors[-3:]
+        errors = self.port.read_errors[-3:] + self.sim.simulator.errors[-3:] + self.sim.run.errors[-3:]
         return f"; the port and the harness said {errors}" if errors else ""
 
     def estop(self, closed: bool) -> float:

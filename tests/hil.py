@@ -87,13 +87,13 @@ class Simavr:
             self._scenario_file.close()
         extra = ["--elf", str(elf)] + (["--trace-uart"] if trace_uart else [])
         try:
-            self.proc = Simulator("avr", scenario=self._scenario_file.name if self._scenario_file else None,
+            self.simulator = Simulator("avr", scenario=self._scenario_file.name if self._scenario_file else None,
                                   speed=speed, trace=True, reset_on_open=reset_on_open, estop=estop,
                                   extra_args=extra, on_line=self._line)
         except SimulatorError:
             self._remove_scenario()
             raise
-        self.pty = self.proc.pty
+        self.pty = self.simulator.pty
 
     def _line(self, line: str) -> None:
         """Parse one stdout line of the harness into self.run (called on the launcher's reader thread)."""
@@ -119,7 +119,7 @@ class Simavr:
 
     def send(self, command: str) -> None:
         """One control command on the harness's stdin."""
-        self.proc.send(command)
+        self.simulator.send(command)
 
     def stats(self, timeout_s: float = 5.0) -> dict[str, float]:
         """The harness's measurements now (the `stats` command)."""
@@ -169,15 +169,15 @@ class Simavr:
 
     def close(self, timeout_s: float = 10.0) -> Run:
         """Quit the harness, wait for its final measurements, record them; the whole run."""
-        if self.proc.alive():
+        if self.simulator.alive():
             self._stats_done.clear()
             try:
                 self.send("quit")  # the harness prints its measurements, the servo lines last, and exits
-                self.proc.proc.wait(timeout_s)
+                self.simulator.proc.wait(timeout_s)
                 self._stats_done.wait(timeout_s)
             except (SimulatorError, subprocess.TimeoutExpired):
                 pass
-        self.proc.stop()  # SIGTERM if quit did not end it; joins the readers
+        self.simulator.stop()  # SIGTERM if quit did not end it; joins the readers
         self._remove_scenario()
         if self.run.measures:
             MEASUREMENTS.parent.mkdir(parents=True, exist_ok=True)
