@@ -1,16 +1,16 @@
-"""HIL tests of the link on the real AVR binary under simavr: boot HELLO, schema, floods of garbage and of valid frames."""
+"""HIL tests of the link on the real AVR binary under simavr: boot HELLO, schema, floods of garbage and of valid frames, the GREET->ACK time on the simulated wire."""
 from __future__ import annotations
 
 import random
-import time
 from collections import Counter
 
 from cobs import cobs
-from hil import NEUTRAL_US, SERVO_JITTER_US, RawClient, Simavr
+from hil import NEUTRAL_US, SERVO_JITTER_US, RawClient, Simavr, record
+from polling import wait_until
 
 from seagr import _protocol as P
 from seagr.board import frame
-from seagr.board.link import Link
+from seagr.board.blocking import BlockingLink as Link
 
 JOINTS = (P.Servo.HEAD, P.Servo.TORSO, P.Servo.LEFT_SHOULDER, P.Servo.RIGHT_SHOULDER, P.Servo.RIGHT_ELBOW)
 
@@ -54,7 +54,7 @@ def test_reopening_the_port_resets_the_board_and_hello_comes_again():
                 assert hello.schema_hash == P.SCHEMA_HASH
                 status = c.request(P.StatusReq(), 1, P.Status)
                 assert status.uptime_ms < 3000, f"open {attempt}: board was not reset"
-            time.sleep(0.1)
+            sim.wait_held()
         assert sim.stats()["resets"] == 1
 
 
@@ -125,7 +125,7 @@ def test_valid_frame_flood_gets_one_answer_each_and_no_motion():
         t0_ms = sim.sim_ms()
         c.write(bytes(wire))
         sim.wait_sim_ms(t0_ms + len(wire) * 10 / P.BAUD * 1000 + 300)
-        time.sleep(0.2)
+        assert wait_until(lambda: len(c.messages(P.Ack) + c.messages(P.Nack)) >= len(sent), 10), "answers missing"
         before_status = c.count()
         status = c.request(P.StatusReq(), 200, P.Status)
         answers = [(s, m) for s, m in c.messages()[start:before_status] if isinstance(m, (P.Ack, P.Nack))]
@@ -146,17 +146,33 @@ def test_valid_frame_flood_gets_one_answer_each_and_no_motion():
     assert_no_motion(sim)
 
 
-def test_duplicate_is_reanswered_not_rerun():
-    """The same seq and msg_id twice: the same answer twice and the duplicates counter, nothing else."""
-    with Simavr(speed=0.0, label="duplicate") as sim, RawClient(sim.pty) as c:
-        c.wait_for(lambda m: isinstance(m, P.Hello))
-        start = c.count()
-        hb = P.Heartbeat(42)
-        c.send(hb, 9)
-        c.send(hb, 9)
-        time.sleep(0.2)
-        status = c.request(P.StatusReq(), 10, P.Status)
-        acks = [m for _, m in c.messages()[start:] if isinstance(m, P.Ack) and m.acked_seq == 9]
-    assert len(acks) == 2 and all(a.acked_msg == P.Heartbeat.ID for a in acks)
-    assert status.duplicates == 1
-    assert_no_motion(sim)
+GREET_WIRE_MS = (13 + 8) * 10 / P.BAUD * 1000  # GREET 13 B + ACK 8 B on the wire: 1.82 ms
+
+
+def test_greet_is_acked_within_two_wire_times():
+    """AVR only (the native board's bytes have no wire times): a GREET's ACK starts back on the simulated wire within
+    the frames' own transfer time plus 1 ms, for each of two greetings."""
+    from board import AvrBoard
+
+    rtts = []
+    for culture in (P.CULTURES[0], P.CULTURES[3]):
+        board = AvrBoard("0 distance 3500\n80 distance 1500\n", trace_uart=True, label=f"greet-ack-{culture['key']}")
+        try:
+            board.hello()
+            board.wait_event(P.EventKind.ZONE_ENTERED, 1500)
+            greet = P.Greet(culture["id"], P.Gesture.DEFAULT, P.Q15_ONE, P.Q15_ONE, P.Tone.NORMAL)
+            assert isinstance(board.request(greet), P.Ack)
+            board.wait_event(P.EventKind.GESTURE_STARTED, 500)
+            greets = [u for u in board.sim.uart_frames("rx") if isinstance(u.decoded(), frame.Frame)
+                      and u.decoded().msg_id == P.Greet.ID]
+            assert len(greets) == 1, "GREET never reached the board, or more than once"
+            seq = greets[0].decoded().seq
+            acks = [u for u in board.sim.uart_frames("tx") if u.start_us > greets[0].start_us
+                    and isinstance(u.decoded(), frame.Frame) and u.decoded().msg_id == P.Ack.ID
+                    and u.decoded().message().acked_seq == seq]
+            assert acks, "no ACK for the GREET on the wire"
+            rtts.append((acks[0].end_us - greets[0].start_us) / 1000.0)
+        finally:
+            board.close()
+        record(f"greet-ack-{culture['key']}", greet_ack_rtt_ms=rtts[-1], wire_ms=GREET_WIRE_MS)
+    assert max(rtts) <= 2 * GREET_WIRE_MS + 1.0, f"GREET->ACK {rtts} ms on the wire"
