@@ -100,7 +100,7 @@ def test_estop_latches_holds_and_releases_to_idle(open_board):
     assert T_OPEN - slack <= opened.time_ms <= T_OPEN + P.ESTOP_DEBOUNCE_MS + 2 + slack
     late = joint_steps(board, T_OPEN + HOLD_MS, released.time_ms)
     assert not late, f"a joint moved under the e-stop: {late}"
-    assert joint_steps(board, T_OPEN - P.SERVO_FRAME_US / 1000, T_OPEN + HOLD_MS), "the nod should be moving when the loop opens"
+    assert joint_steps(board, T_OPEN - P.SERVO_PERIOD_US / 1000, T_OPEN + HOLD_MS), "the nod should be moving when the loop opens"
     held_us = [us for t, us in board.servo_history(P.Servo.HEAD) if t <= released.time_ms][-1]
     assert abs(held_us - NEUTRAL_US) > board.jitter_us, "held at rest, not where the nod was"
     assert [e.event for e in events].count(E.ESTOP_OPEN) == 1, "the 3 ms break tripped the e-stop"
