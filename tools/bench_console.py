@@ -91,18 +91,33 @@ def tree_cpu_s(roots: list[int]) -> float:
     return total
 
 
-def thread_cpu_s(prefixes: tuple[str, ...]) -> float:
-    """CPU seconds (user + system) of this process's live threads whose names start with one of prefixes."""
-    total = 0.0
-    for t in threading.enumerate():
-        if t.native_id is None or not t.name.startswith(prefixes):
-            continue
-        try:
-            fields = Path(f"/proc/self/task/{t.native_id}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        total += (int(fields[11]) + int(fields[12])) / TICKS_S
-    return total
+class ThreadCpu:
+    """CPU seconds of named threads sampled every 0.1 s on a thread of the bench (a thread's last sample counts
+    after it has ended: the session's loop and the preview encoder end with the scene)."""
+
+    def __init__(self, prefixes: tuple[str, ...]) -> None:
+        self.prefixes, self.seen = prefixes, {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+
+    def _sample(self) -> None:
+        """Every 0.1 s: each matching live thread's CPU so far, by its native id."""
+        while not self._stop.wait(0.1):
+            for t in threading.enumerate():
+                if t.native_id is None or not t.name.startswith(self.prefixes):
+                    continue
+                try:
+                    fields = Path(f"/proc/self/task/{t.native_id}/stat").read_text().rsplit(")", 1)[1].split()
+                except OSError:
+                    continue
+                self.seen[t.native_id] = (int(fields[11]) + int(fields[12])) / TICKS_S
+
+    def stop(self) -> float:
+        """Stop sampling; the threads' CPU seconds (each thread's last sample)."""
+        self._stop.set()
+        self._thread.join(1.0)
+        return sum(self.seen.values())
 
 
 def process_cpu_s() -> float:
@@ -136,15 +151,14 @@ def one_arm(folder: Path, with_console: bool, watchers: int, browsers: bool) -> 
                                       stdout=subprocess.PIPE, text=True) for _ in range(watchers)]
         browsers0 = tree_cpu_s([d.service.process.pid for d in drivers])
         cpu0, wall0 = process_cpu_s(), time.monotonic()
-        loop_cpu0, preview_cpu0 = thread_cpu_s(LOOP_THREADS), thread_cpu_s(PREVIEW_THREADS)
+        loop_meter, preview_meter = ThreadCpu(LOOP_THREADS), ThreadCpu(PREVIEW_THREADS)
         preview0 = console.tap.encoded if console is not None and console.tap is not None else 0
         sent0 = console.images_sent if console is not None else 0
         events0 = console.events_sent if console is not None else 0
         session.join()
         summary = session.summary
         wall = time.monotonic() - wall0
-        loop_cpu = thread_cpu_s(LOOP_THREADS) - loop_cpu0
-        preview_cpu = thread_cpu_s(PREVIEW_THREADS) - preview_cpu0
+        loop_cpu, preview_cpu = loop_meter.stop(), preview_meter.stop()
         cpu = process_cpu_s() - cpu0
         encoded = (console.tap.encoded - preview0) if console is not None and console.tap is not None else 0
         encode_s = console.tap.encode_s if console is not None and console.tap is not None else 0.0
