@@ -376,3 +376,32 @@ def test_a_call_from_another_thread_than_the_loops_fails():
     finally:
         link.close()
         peer.unplug()
+
+
+def test_stop_goes_first_and_gives_up_a_command_the_board_does_not_answer():
+    import asyncio
+    import concurrent.futures
+    from seagr.board.link import Superseded
+    peer = FirmwarePeer(drop_first=100)  # GREETs go unanswered: the command in flight would take every retry
+    link = Link(peer.path, reconnect=False)
+    try:
+        link.open()
+        greet = asyncio.run_coroutine_threadsafe(link.link.greet(1, 0, P.Q15_ONE, P.Q15_ONE, 0), link._loop)
+        assert wait_until(lambda: any(f.msg_id == P.Greet.ID for f in peer.received), 2.0), "the GREET is in flight"
+        waiting = asyncio.run_coroutine_threadsafe(link.link.status(), link._loop)  # queued behind it
+        t0 = time.monotonic()
+        link.command(P.Stop())
+        stop_ms = (time.monotonic() - t0) * 1000.0
+        assert stop_ms < 50.0, f"STOP waited {stop_ms:.0f} ms behind an unanswered GREET"
+        stops = [i for i, f in enumerate(peer.received) if f.msg_id == P.Stop.ID]
+        status_reqs = [i for i, f in enumerate(peer.received) if f.msg_id == P.StatusReq.ID]
+        assert stops and (not status_reqs or stops[0] < status_reqs[0]), "STOP went before the command already waiting"
+        with pytest.raises(Superseded, match="GREET given up for a STOP"):
+            greet.result(5.0)
+        assert waiting.result(5.0).flags & P.StatusFlag.HOST_ONLINE, "the waiting command still went, after STOP"
+        assert link.up
+    except concurrent.futures.TimeoutError:
+        raise AssertionError("a command did not end") from None
+    finally:
+        link.close()
+        peer.unplug()

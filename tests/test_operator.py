@@ -130,6 +130,33 @@ def test_on_exit_standalone_leaves_the_board_greeting_on_its_own(tmp_path, frame
 
 
 @needs_fwsim
+def test_a_second_ctrl_c_ends_the_close_at_once_and_still_sends_stop(tmp_path, frames, monkeypatch):
+    import shutil
+    slow = tmp_path / "bin"  # the real espeak-ng behind an 8 s delay: speech is still being made when the run ends
+    slow.mkdir()
+    (slow / "espeak-ng").write_text(f"#!/bin/sh\nsleep 8\nexec {shutil.which('espeak-ng')} \"$@\"\n")
+    (slow / "espeak-ng").chmod(0o755)
+    monkeypatch.setenv("PATH", f"{slow}:{os.environ['PATH']}")
+    scenario = tmp_path / "walk.txt"
+    scenario.write_text("0 distance 3900\n300 walk 1400 600\n", encoding="utf-8")
+    with Simulator("native", scenario=scenario) as sim:
+        run = Host("run", "--port", sim.pty, "--video", frames, "--wav", tmp_path / "wav", "--log", tmp_path / "run.jsonl")
+        try:
+            run.wait_for("gesture nod started")  # the board's fallback nod: its phrase is being made now
+            run.proc.send_signal(signal.SIGINT)
+            run.wait_for("run: stopping (Ctrl-C again to quit at once)")
+            t0 = time.monotonic()
+            run.proc.send_signal(signal.SIGINT)
+            assert run.finish() == 0
+            assert time.monotonic() - t0 < 3.0, "the second Ctrl-C did not wait for the speech"
+            out = run.output()
+            assert "STOP sent before closing" in out, out
+            no_leak_no_traceback(out)
+        finally:
+            run.close()
+
+
+@needs_fwsim
 def test_a_killed_run_leaves_the_board_to_its_fallback(tmp_path, frames):
     with Simulator("native", reset_on_open=False, trace=True) as sim:
         run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")

@@ -165,18 +165,24 @@ class Speaker:
         while self.busy() and time.monotonic() < deadline:
             time.sleep(0.01)
 
-    def close(self) -> None:
-        """End the worker after the phrase it is saying."""
+    def close(self, timeout_s: float | None = None) -> None:
+        """End the worker after the phrase it is saying (waiting at most timeout_s, default a synthesis' limit); the
+        phrases still waiting are not said, and each one's done() says so."""
         with self._lock:
             worker, self._worker = self._worker, None
-        if worker is not None:
-            while True:
-                try:
-                    self._queue.get_nowait()
-                except queue.Empty:
-                    break
-            self._queue.put(None)
-            worker.join(SYNTH_TIMEOUT_S)
+        if worker is None:
+            return
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if item is not None:
+                self._report(item[3], SpeechError(f"the session ended before {item[0]!r} was said"))
+                with self._lock:
+                    self._waiting -= 1
+        self._queue.put(None)
+        worker.join(SYNTH_TIMEOUT_S if timeout_s is None else timeout_s)
 
 
 def player() -> list[str] | None:

@@ -5,7 +5,7 @@ import asyncio
 import os
 import re
 import threading
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -36,6 +36,7 @@ RECONNECT_EVERY_MS = 500
 MISMATCH_RETRY_MS = 5000  # a board with another schema is reopened (which resets an Uno) this rarely
 NOTICE_EVERY_MS = 60_000  # while the board stays lost or refused, say so again this often
 KEEP_EVERY_MS = 20  # how often the keeper looks at the link (heartbeat due, board silent, reconnection due)
+STALL_MS = 200  # a keeper's look this late means the loop was held up: the board's silence is not judged then
 TX_LIMIT = 4096  # bytes waiting for the port at most; a port that takes none for this long is dropped
 READ_CHUNK = 4096
 
@@ -79,6 +80,10 @@ class NackError(LinkError):
         super().__init__(f"{msg_name} (seq {seq}) refused: {text}")
 
 
+class Superseded(LinkError):
+    """A command still waiting for its answer was given up for a STOP (the board may or may not have run it)."""
+
+
 class WrongThread(RuntimeError):
     """A call into the Link from a thread other than its loop's: a bug (other threads hand work to the loop)."""
 
@@ -106,6 +111,8 @@ class LinkStats:
     rx_lost: int = 0  # gaps in the firmware's seq
     rx_errors: Counter = field(default_factory=Counter)  # RxError kind -> count
     reconnects: int = 0
+    callback_errors: int = 0  # a consumer's on_event / on_answer raised (the link went on)
+    last_callback_error: str | None = None
 
 
 def now_ms() -> float:
@@ -228,6 +235,43 @@ class _Port:
             pass
 
 
+class _Turn:
+    """Whose command goes next: one in flight at a time, in the order asked, except that a STOP goes before every
+    command still waiting (and the link gives up the one in flight for it)."""
+
+    def __init__(self) -> None:
+        self._busy = False
+        self._waiting: deque[asyncio.Future[None]] = deque()
+
+    async def take(self, urgent: bool) -> None:
+        """Wait for the turn (urgent: before every other waiter)."""
+        if not self._busy and not self._waiting:
+            self._busy = True
+            return
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        if urgent:
+            self._waiting.appendleft(fut)
+        else:
+            self._waiting.append(fut)
+        try:
+            await fut
+        except asyncio.CancelledError:
+            if fut.done() and not fut.cancelled():
+                self.give()  # the turn was ours already: pass it on
+            elif fut in self._waiting:
+                self._waiting.remove(fut)
+            raise
+
+    def give(self) -> None:
+        """The command is done: the next waiter's turn."""
+        while self._waiting:
+            fut = self._waiting.popleft()
+            if not fut.done():
+                fut.set_result(None)
+                return
+        self._busy = False
+
+
 def _open_serial(port: str, baud: int) -> Any:
     """Open a serial port (or pty) in the link's settings, non-blocking (pyserial opens it O_NONBLOCK)."""
     return serial.Serial(port, baud, timeout=0, write_timeout=0, exclusive=True)
@@ -265,7 +309,8 @@ class Link:
         self._last_hb_ms = 0.0
         self._down_since: float | None = None
         self._last_notice_ms = 0.0
-        self._turn = asyncio.Lock()  # one command in flight
+        self._turn = _Turn()  # one command in flight; STOP first
+        self._in_flight: str | None = None  # the name of the command in flight
         self._answer: tuple[int, int, Callable[[P.Message, float], None] | None, asyncio.Future[P.Message]] | None = None
         # the answer awaited: (seq, msg id, on_answer called as it arrives, future)
         self._sent_ms = 0.0  # when the command awaited was first transmitted
@@ -305,7 +350,15 @@ class Link:
         hello = await self._connect()
         if self._keeper is None:
             self._keeper = asyncio.get_running_loop().create_task(self._keep(), name="seagr-link-keeper")
+            self._keeper.add_done_callback(self._keeper_ended)
         return hello
+
+    def _keeper_ended(self, task: asyncio.Task[None]) -> None:
+        """The keeper ends only at close(); any other end (a bug) is said as the link going down."""
+        if task.cancelled() or self._closing:
+            return
+        exc = task.exception()
+        self._drop_port(f"the link's keeper failed: {type(exc).__name__}: {exc}" if exc else "the link's keeper ended")
 
     async def close(self) -> None:
         """Stop the keeper and close the port."""
@@ -314,10 +367,7 @@ class Link:
         for task in (self._keeper, self._heartbeat):
             if task is not None and task is not asyncio.current_task():
                 task.cancel()
-                try:
-                    await task
-                except (asyncio.CancelledError, LinkError):
-                    pass
+                await asyncio.gather(task, return_exceptions=True)  # whatever it ended with, the port is closed next
         self._keeper = self._heartbeat = None
         self._drop_port("closed by the host", announce=False)
 
@@ -426,7 +476,10 @@ class Link:
                 seq, msg_id, on_answer, fut = self._answer
                 if msg.acked_seq == seq and msg.acked_msg == msg_id and not fut.done():
                     if on_answer is not None:
-                        on_answer(msg, now_ms() - self._sent_ms)  # now, before the frames after it (a gesture's EVENT follows its GREET's ACK)
+                        try:  # now, before the frames after it (a gesture's EVENT follows its GREET's ACK)
+                            on_answer(msg, now_ms() - self._sent_ms)
+                        except Exception as exc:  # the waiter's own bug must not lose the frames behind the answer
+                            self._callback_failed("on_answer", exc)
                     fut.set_result(msg)
             return
         if self._report is not None and isinstance(msg, self._report[0]) and not self._report[1].done():
@@ -446,9 +499,17 @@ class Link:
             self._emit(LinkEvent("event", now_ms(), board_event=msg))
 
     def _emit(self, ev: LinkEvent) -> None:
-        """Hand an item of the event stream to the callback (on the loop)."""
+        """Hand an item of the event stream to the callback (on the loop); its failure is counted, never raised here."""
         if self.on_event is not None:
-            self.on_event(ev)
+            try:
+                self.on_event(ev)
+            except Exception as exc:  # a bug in the consumer must not end the keeper or drop the frames behind
+                self._callback_failed("on_event", exc)
+
+    def _callback_failed(self, which: str, exc: Exception) -> None:
+        """A consumer's callback raised: counted and remembered (stats), the link goes on."""
+        self.stats.callback_errors += 1
+        self.stats.last_callback_error = f"{which}: {type(exc).__name__}: {exc}"
 
     # --- the keeper: heartbeats, loss, reconnection --------------------------------------------
 
@@ -456,11 +517,14 @@ class Link:
         """Heartbeats while up, loss detection, and reconnection while down (said again every notice_ms)."""
         last_try = 0.0
         retry_ms = RECONNECT_EVERY_MS
+        last_look = now_ms()
         while not self._closing:
             await asyncio.sleep(KEEP_EVERY_MS / 1000.0)
             now = now_ms()
+            stalled = now - last_look > STALL_MS  # the loop itself was held up: the port's bytes are read first
+            last_look = now
             if self._up:
-                if now - self._last_rx_ms > self.lost_ms:
+                if now - self._last_rx_ms > self.lost_ms and not stalled:
                     self._drop_port(f"nothing from the firmware for {now - self._last_rx_ms:.0f} ms")
                 elif now - self._last_hb_ms >= self.heartbeat_ms and (self._heartbeat is None or self._heartbeat.done()):
                     self._last_hb_ms = now
@@ -528,9 +592,19 @@ class Link:
         """
         self._check()
         name = msg_name(msg)
-        async with self._turn:
+        urgent = isinstance(msg, P.Stop)
+        if urgent and self._in_flight not in (None, "STOP"):
+            # STOP cannot wait for an answer (or its report) that may take every retry: the command in flight is given up
+            for waiting in (self._answer, self._report):
+                if waiting is not None and not waiting[-1].done():
+                    waiting[-1].set_exception(Superseded(f"{self._in_flight} given up for a STOP"))
+        await self._turn.take(urgent)
+        try:
             if self._port is None:
                 raise LinkDown(f"{self.port} is not open")
+            if not self._up:
+                raise LinkDown(f"{self.port}: the board has not said HELLO (yet)")
+            self._in_flight = name
             loop = asyncio.get_running_loop()
             seq = self._next_seq()
             wire = frame.encode_message(msg, seq)
@@ -564,9 +638,12 @@ class Link:
                 return rtt_ms, report_fut.result()
             finally:
                 self._answer = self._report = None
+                self._in_flight = None
                 for fut in (answer_fut, report_fut):
                     if fut is not None and fut.done() and not fut.cancelled():
                         fut.exception()  # retrieved: an answer nobody waits for any more is not an error
+        finally:
+            self._turn.give()
 
     async def greet(self, culture_id: int, gesture: int, alpha_q15: int, beta_q15: int, tone: int,
                     on_answer: Callable[[P.Message, float], None] | None = None) -> float:

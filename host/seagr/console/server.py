@@ -147,13 +147,17 @@ class Console:
         if self._server is not None:
             self._server.should_exit = True
         if self._task is not None:
-            try:
-                await asyncio.wait_for(self._task, STOP_WAIT_S)
-            except (asyncio.TimeoutError, Exception):  # a server that does not end in time is left behind
-                pass
+            hurry = getattr(session, "hurry", None) or asyncio.Event()  # a second Ctrl-C: no waiting for the browsers
+            hurried = asyncio.ensure_future(hurry.wait())
+            await asyncio.wait((self._task, hurried), timeout=STOP_WAIT_S, return_when=asyncio.FIRST_COMPLETED)
+            hurried.cancel()
+            if not self._task.done():  # connections that do not close in time are closed now
+                self._server.force_exit = True
+                self._task.cancel()
+            await asyncio.gather(self._task, hurried, return_exceptions=True)
             self._task = None
         if self.tap is not None:
-            self.tap.close()
+            await asyncio.to_thread(self.tap.close)  # its thread may be encoding: joined off the loop
         if self._sock is not None:
             self._sock.close()
         if self._sub is not None:

@@ -16,6 +16,7 @@ from ..board.link import LinkError
 from .operator import Operator
 
 SOCKET_TIMEOUT_S = 3.0  # a client waits this long for the session's answer
+STALE_WAIT_S = 0.5  # a socket whose session does not answer this fast was left by a killed one
 
 
 class ControlError(Exception):
@@ -59,12 +60,9 @@ class ControlServer:
     async def open(self) -> None:
         """Listen (a socket left by a killed session is replaced; a live one is refused: ControlError)."""
         if self.path.exists():
-            try:
-                _ask(self.path, "port", 0.5)
-            except ControlError:
-                self.path.unlink(missing_ok=True)  # left by a session that was killed
-            else:
+            if await _answers(self.path, STALE_WAIT_S):
                 raise ControlError(f"{self.path}: another session already listens for {self.operator.link.port}")
+            self.path.unlink(missing_ok=True)  # left by a session that was killed
         old = os.umask(0o177)
         try:
             self._server = await asyncio.start_unix_server(self._serve, path=str(self.path))
@@ -98,6 +96,22 @@ class ControlServer:
             await self._server.wait_closed()
             self._server = None
         self.path.unlink(missing_ok=True)
+
+
+async def _answers(path: Path, timeout_s: float) -> bool:
+    """Whether a session listens on path (asked on the loop: connect and ask its port)."""
+    try:
+        reader, writer = await asyncio.wait_for(asyncio.open_unix_connection(str(path)), timeout_s)
+    except (OSError, asyncio.TimeoutError):
+        return False
+    try:
+        writer.write(b"port\n")
+        await writer.drain()
+        return (await asyncio.wait_for(reader.readline(), timeout_s)).startswith(b"ok")
+    except (OSError, asyncio.TimeoutError):
+        return False
+    finally:
+        writer.close()
 
 
 def _peer_uid(conn: socket.socket) -> int:

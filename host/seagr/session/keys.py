@@ -24,6 +24,9 @@ class KeyReader:
         self.fd = self.stream.fileno()
         self._saved = termios.tcgetattr(self.fd)
         tty.setcbreak(self.fd)
+        mode = termios.tcgetattr(self.fd)
+        mode[6][termios.VMIN], mode[6][termios.VTIME] = 0, 0  # a read never waits: the loop reads only what is there
+        termios.tcsetattr(self.fd, termios.TCSANOW, mode)
         self._tasks: set[asyncio.Task[str]] = set()
         self._reading = True
         loop.add_reader(self.fd, self._key)
@@ -51,8 +54,9 @@ class KeyReader:
             return
         except OSError:
             key = ""
-        if not key:  # the terminal went away
+        if not key:  # readable with nothing to read: the terminal went away (hung up)
             self._stop_reading()
+            self.operator.echo("keys: the terminal gives no more input; keys are off (seagr-host stop still works)")
             return
         command = self.KEYS.get(key)
         if command is not None:

@@ -22,6 +22,8 @@ class Operator:
         self.loop: asyncio.AbstractEventLoop | None = None  # the session's loop, once it runs (start())
         self._early: list[tuple[str, str, str, Callable[[str], None] | None, float]] = []  # requests before it ran
         self._lock = threading.Lock()  # between request() from other threads and start()
+        self._latching = asyncio.Lock()  # STOP, RESUME and the STOP sent again after a reset, one at a time: the latch
+        # is read and written only while the board's answer to it is awaited
 
     async def do(self, command: str, source: str, origin: str = "local") -> str:
         """Run one operator command on the loop; its answer as one line ("ok: ..." or "error: ...").
@@ -30,17 +32,21 @@ class Operator:
         try:
             if command == "stop":
                 if self.latch is None or self.latch[0] != "local":
-                    self.latch = (origin, source)  # a local STOP stays local: a venue RESUME must not clear it
-                await self.link.command(P.Stop())
+                    self.latch = (origin, source)  # at once (a local STOP stays local: a venue RESUME must not clear it)
+                async with self._latching:
+                    await self.link.command(P.Stop())
                 answer = "ok: STOP latched: the robot stays still (step-back still works) until resume"
             elif command == "resume":
-                latch = self.latch
-                if origin == "venue" and latch is not None and latch[0] == "local":
-                    answer = f"error: STOP was latched here ({latch[1]}): a venue RESUME does not clear it; resume at the robot"
-                    self.echo(f"{source}: {answer[7:]}")
-                    return answer
-                await self.link.command(P.Resume())
-                self.latch = None
+                async with self._latching:
+                    latch = self.latch
+                    if origin == "venue" and latch is not None and latch[0] == "local":
+                        answer = (f"error: STOP was latched here ({latch[1]}): a venue RESUME does not clear it; "
+                                  "resume at the robot")
+                        self.echo(f"{source}: {answer[7:]}")
+                        return answer
+                    await self.link.command(P.Resume())
+                    if self.latch == latch:  # a STOP asked meanwhile stands
+                        self.latch = None
                 answer = "ok: resumed: the robot greets again"
                 if (await self.link.status()).flags & P.StatusFlag.ESTOP_OPEN:
                     answer = ("ok: STOP cleared, but the e-stop loop on D7 is open: the robot stays stopped until "
@@ -100,11 +106,16 @@ class Operator:
                          wait_link_s: float) -> None:
         """A request on the loop: wait for the link (a timer, not a thread), do it, answer."""
         waited = 0.0
-        while not self.link.up and waited < wait_link_s:
-            await asyncio.sleep(LINK_LOOK_S)
-            waited += LINK_LOOK_S
-        answer = (await self.do(command, source, origin) if self.link.up
-                  else f"error: the board's link is not up (waited {wait_link_s:.0f} s)")
+        try:
+            while not self.link.up and waited < wait_link_s:
+                await asyncio.sleep(LINK_LOOK_S)
+                waited += LINK_LOOK_S
+            answer = (await self.do(command, source, origin) if self.link.up
+                      else f"error: the board's link is not up (waited {wait_link_s:.0f} s)")
+        except asyncio.CancelledError:  # the session ended first: the requester still hears of it
+            if done is not None:
+                done("error: the session ended before the command was carried out")
+            raise
         if done is not None:
             try:
                 done(answer)
@@ -125,13 +136,14 @@ class Operator:
 
     async def link_back(self, state: str) -> None:
         """The link came up again or the board reset (which forgets STOP): send the latched STOP again and say so."""
-        latch = self.latch
-        if latch is None:
-            return
         why = "the board reset" if state == "reset" else "the link is back"
-        try:
-            await self.link.command(P.Stop())
-        except (LinkError, NackError) as exc:
-            self.echo(f"{why}: STOP ({latch[1]}) could not be sent again: {exc}")
-            return
+        async with self._latching:
+            latch = self.latch  # read with the lock held: a RESUME in progress has finished, or not begun
+            if latch is None:
+                return
+            try:
+                await self.link.command(P.Stop())
+            except (LinkError, NackError) as exc:
+                self.echo(f"{why}: STOP ({latch[1]}) could not be sent again: {exc}")
+                return
         self.echo(f"{why} and had forgotten STOP: sent it again ({latch[1]}); resume to clear it")

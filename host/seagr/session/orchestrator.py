@@ -26,6 +26,7 @@ HEALTH_EVERY_S = 10.0  # how often the subscribers' counters are checked for dro
 NO_IMAGES_WAIT_MS = 250  # at zone entry without a recent camera image, wait this long for one, then greet without
 CAMERA_CHECK_S = 0.2  # how often the loop looks whether the camera has ended
 SPEECH_WAIT_S = 10.0  # at the end, speech already started may finish this long
+GREET_LAST_MS = 1000.0  # at the end, the greeting being decided may take its deadline and this (the GREET's retries)
 
 
 class Summary:
@@ -93,6 +94,7 @@ class Orchestrator:
         self._early: list[R.Record] = []  # records handed in before the loop started
         self._pending: Decision | None = None  # the GREET whose gesture_started starts speech
         self._greeting: asyncio.Task[Decision] | None = None
+        self._next_entry: LinkEvent | None = None  # a zone entered that came while a greeting was being decided
         self._tasks: list[asyncio.Task[Any]] = []
         self._reported_trouble: dict[str, tuple[int, int]] = {}
         self.visits_left = 0  # visitors who left the zone (zone_left events)
@@ -132,34 +134,43 @@ class Orchestrator:
             self._tracker_thread.start()
         for job, name in ((self._poll_status, "status-poll"), (self._watch_camera, "camera-check"),
                           (self._watch_subscribers, "subscriber-check")):
-            self._tasks.append(self._loop.create_task(job(), name=f"seagr-{name}"))
+            self._tasks.append(self.spawn(job(), name))
 
-    async def stop(self, hurry: bool = False) -> None:
-        """End the periodic work and the greeting in progress; let speech already started finish (not when hurried)."""
-        for task in self._tasks + ([self._greeting] if self._greeting is not None else []):
-            task.cancel()
+    async def stop(self, hurry: asyncio.Event | None = None) -> None:
+        """End the periodic work; let the greeting being decided finish (its GREET is told, sent or not) and speech
+        already started finish, unless hurry is set (a second Ctrl-C) meanwhile; stop feeding the tracker."""
+        hurry = hurry or asyncio.Event()
         for task in self._tasks:
-            try:
-                await task
-            except asyncio.CancelledError:
-                pass
+            task.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)  # failures were said as notices by spawn()
         self._tasks.clear()
-        if self.speaker is not None and not hurry:
-            await self._wait_speech()
+        greeting = self._greeting
+        if greeting is not None and not greeting.done():
+            await _until(greeting, hurry, (self.deadline_ms + GREET_LAST_MS) / 1000.0)
+            if not greeting.done():
+                greeting.cancel()
+                await asyncio.gather(greeting, return_exceptions=True)
+                self.publish(R.GreetRefused(error="the session ended while the GREET was being decided"))
+        if self.speaker is not None and not hurry.is_set():
+            speaking = asyncio.ensure_future(self._wait_speech())
+            await _until(speaking, hurry, SPEECH_WAIT_S)
+            speaking.cancel()
+            await asyncio.gather(speaking, return_exceptions=True)
         self._check_subscribers(force=True)
-        self.close()
+        await asyncio.to_thread(self.close)  # the tracker's thread may be inside an analysis: joined off the loop
 
     async def _wait_speech(self) -> None:
         """Speech already started may finish (its records come back to the loop meanwhile)."""
-        deadline = time.monotonic() + SPEECH_WAIT_S
-        while self.speaker.busy() and time.monotonic() < deadline:
+        while self.speaker.busy():
             await asyncio.sleep(0.02)
 
     def close(self) -> None:
-        """Stop feeding the tracker (from any thread)."""
+        """Stop feeding the tracker (from any thread but the tracker's)."""
         if self._tracker_thread is not None:
             self._tracker_stop.set()
             self._tracker_thread.join(2.0)
+            if not self._tracker_thread.is_alive():
+                self.tracker = None  # its models go now (not at interpreter exit, held by a speech callback)
             self._tracker_thread = None
 
     @property
@@ -302,10 +313,11 @@ class Orchestrator:
             if late_ms > self.deadline_ms:
                 self.publish(R.GreetRefused(error=f"zone entered {late_ms:.0f} ms ago: too late, the board greets on its own"))
             elif self._greeting is not None and not self._greeting.done():
-                self.publish(R.GreetRefused(error="the previous visitor's GREET is still being decided"))
+                self._next_entry = ev  # taken up when the GREET being decided is sent (if still in time then)
             else:
                 self.zone_distance_mm = be.distance_mm  # the sonar's distance: which face is the visitor's
                 self._greeting = self.spawn(self.greet_visitor(ev.host_ms), "greeting")
+                self._greeting.add_done_callback(self._take_next_entry)
         elif kind == P.EventKind.GESTURE_STARTED and be.detail in P.GREET_GESTURES:
             self._speak_for(detail)
         elif kind == P.EventKind.ZONE_LEFT:
@@ -313,6 +325,24 @@ class Orchestrator:
             self._pending = None
             if self.left_changed is not None:
                 self.left_changed.set()
+
+    def _take_next_entry(self, done: asyncio.Task[Any]) -> None:
+        """A greeting ended: a zone entered that came meanwhile is taken up now (handle() says if it is too late)."""
+        ev, self._next_entry = self._next_entry, None
+        if ev is not None and not done.cancelled():
+            self._take_entry(ev)
+
+    def _take_entry(self, ev: LinkEvent) -> None:
+        """A zone entered event, again: its greeting (or why not)."""
+        be = ev.board_event
+        assert be is not None
+        late_ms = _now_ms() - ev.host_ms
+        if late_ms > self.deadline_ms:
+            self.publish(R.GreetRefused(error=f"zone entered {late_ms:.0f} ms ago: too late, the board greets on its own"))
+            return
+        self.zone_distance_mm = be.distance_mm
+        self._greeting = self.spawn(self.greet_visitor(ev.host_ms), "greeting")
+        self._greeting.add_done_callback(self._take_next_entry)
 
     def spawn(self, coro: Any, name: str) -> asyncio.Task[Any]:
         """A task on the loop whose failure is said as a notice, never lost."""
@@ -439,6 +469,16 @@ class Orchestrator:
                                wav=str(result.wav_path) if result.wav_path else None)
             self.hand_in(rec)
         self.speaker.say_async(phrase, language, tone, done)
+
+
+async def _until(work: asyncio.Future[Any], hurry: asyncio.Event, timeout_s: float) -> None:
+    """Wait for work to finish, at most timeout_s, and not past hurry being set (work is not cancelled here)."""
+    hurried = asyncio.ensure_future(hurry.wait())
+    try:
+        await asyncio.wait((work, hurried), timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        hurried.cancel()
+        await asyncio.gather(hurried, return_exceptions=True)
 
 
 def _now_ms() -> float:

@@ -71,6 +71,7 @@ class Session:
         self._control: ControlServer | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
+        self._hurry = asyncio.Event()
         self._stop_asked = threading.Event()  # asked before the loop's event existed
         self._opened = False
         self._ran = False
@@ -82,6 +83,11 @@ class Session:
         self._failure: BaseException | None = None
         self.hello: P.Hello | None = None
         self.summary: Summary | None = None
+
+    @property
+    def hurry(self) -> asyncio.Event:
+        """Set by a second Ctrl-C: the close's waits (speech, the console's browsers) end at once; STOP is still sent."""
+        return self._hurry
 
     # --- from any thread ----------------------------------------------------------------------
 
@@ -121,7 +127,13 @@ class Session:
             main = loop.create_task(self._main(until_left, idle_after_s, minutes, on_up), name=MAIN_TASK)
             return loop.run_until_complete(main)
         finally:
+            left = [task for task in asyncio.all_tasks(loop) if not task.done()]
+            for task in left:  # what the close left running (a request waiting for a link that never came, say)
+                task.cancel()
+            if left:
+                loop.run_until_complete(_settle(left))
             loop.run_until_complete(loop.shutdown_asyncgens())
+            loop.run_until_complete(loop.shutdown_default_executor())
             loop.close()
             self.loop = None
             gc.collect()
@@ -178,6 +190,7 @@ class Session:
         self.loop = loop
         self.operator.start(loop)
         self._stop = asyncio.Event()
+        self._hurry = asyncio.Event()  # a second Ctrl-C: the orderly close's waits end at once (STOP is still sent)
         if self._stop_asked.is_set():
             self._stop.set()
         restore = self._signals(loop)
@@ -186,6 +199,10 @@ class Session:
         try:
             self.hello = await self.link.open()
             self._opened = True
+            if self._stop.is_set():  # stopped while waiting for HELLO: nothing more is opened
+                self.stopped_early = True
+                self._up.set()
+                return self.orchestrator.summary
             await self._open_controls(loop)
             for hook in self.hooks:
                 opened = hook.open(self)
@@ -258,6 +275,7 @@ class Session:
             assert self._stop is not None
             if self._stop.is_set():
                 self.interrupted = True
+                self._hurry.set()
                 if not self._closing:
                     for task in asyncio.all_tasks(loop):
                         if task.get_name() == MAIN_TASK:
@@ -297,24 +315,20 @@ class Session:
         self.echo(f"{source}: {text}")
 
     async def _close(self) -> None:
-        """Hooks first, then the keys and the socket, STOP unless standalone, the link, the records, camera, perception."""
+        """Hooks first, then the keys and the socket, the orchestrator, STOP unless standalone, the link, speech, the
+        records, camera, perception; a step that fails is said and the next steps still run (STOP above all)."""
         assert self._stop is not None
         self._stop.set()
         self._closing = True
         for hook in self.hooks:
-            try:
-                closed = hook.close(self)
-                if inspect.isawaitable(closed):
-                    await closed
-            except Exception as exc:  # an add-on that fails to close never keeps STOP from being sent
-                self.echo(f"{self.name}: {type(hook).__name__} did not close cleanly: {exc}")
+            await self._step(f"{type(hook).__name__} did not close cleanly", self._close_hook, hook)
         if self._keys is not None:
-            self._keys.close()
+            await self._step("the keys did not close cleanly", self._keys.close)
             self._keys = None
         if self._control is not None:
-            await self._control.close()
+            await self._step("the control socket did not close cleanly", self._control.close)
             self._control = None
-        await self.orchestrator.stop(hurry=self.interrupted)
+        await self._step("the orchestrator did not stop cleanly", self.orchestrator.stop, self._hurry)
         if self.link.up:
             if self.on_exit == "stop":
                 try:
@@ -326,18 +340,39 @@ class Session:
                 self.echo(f"{self.name}: {EXIT_TEXT['standalone']}")
         elif self._opened:
             self.echo(f"{self.name}: the board is not connected: nothing sent; it greets on its own (offline fallback)")
-        await self.link.close()
+        await self._step("the link did not close cleanly", self.link.close)
+        if self.speaker is not None and hasattr(self.speaker, "close"):
+            # its last reports come back as records before the bus closes; never longer than a phrase's synthesis
+            await self._step("speech did not end cleanly", asyncio.to_thread, self.speaker.close,
+                             0.0 if self._hurry.is_set() else None)
         await asyncio.sleep(0)  # the callbacks handed in before this point are published now
         with self._notice_lock:
             self._loop_done = True
         self.bus.close()  # deliver what is queued (terminal, log) and stop the subscribers' threads
         self.log.report_to(self.log.warn)
         if self.images is not None:
-            self.images.stop()
-        if self.speaker is not None and hasattr(self.speaker, "close"):
-            self.speaker.close()
+            await self._step("the camera did not stop cleanly", asyncio.to_thread, self.images.stop)
         if self.perception is not None:
             self.perception.close()  # zxing-cpp and LiteRT objects go before the interpreter does
+
+    async def _close_hook(self, hook: Any) -> None:
+        """One hook's close (a coroutine or not)."""
+        closed = hook.close(self)
+        if inspect.isawaitable(closed):
+            await closed
+
+    async def _step(self, failed: str, fn: Callable[..., Any], *args: Any) -> None:
+        """One step of the close: awaited when it is a coroutine; its failure said, never the end of the close."""
+        try:
+            result = fn(*args)
+            if inspect.isawaitable(result):
+                await result
+        except Exception as exc:  # the next steps (STOP, closing the link and the log) must still run
+            self.echo(f"{self.name}: {failed}: {type(exc).__name__}: {exc}")
+
+async def _settle(tasks: list[asyncio.Task[Any]]) -> None:
+    """Let cancelled tasks end (whatever they end with)."""
+    await asyncio.gather(*tasks, return_exceptions=True)
 
 
 def _where(thread: threading.Thread) -> str:
