@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import asyncio
-import os
 import re
 import threading
 from collections import Counter, deque
@@ -13,6 +12,7 @@ import serial
 
 from .. import _protocol as P
 from . import frame, ports
+from .port import Port, WriteFailed, open_serial
 
 # Human text of the firmware's NACK reasons (the wire carries codes only).
 NACK_TEXT = {
@@ -37,8 +37,6 @@ MISMATCH_RETRY_MS = 5000  # a board with another schema is reopened (which reset
 NOTICE_EVERY_MS = 60_000  # while the board stays lost or refused, say so again this often
 KEEP_EVERY_MS = 20  # how often the keeper looks at the link (heartbeat due, board silent, reconnection due)
 STALL_MS = 200  # a keeper's look this late means the loop was held up: the board's silence is not judged then
-TX_LIMIT = 4096  # bytes waiting for the port at most; a port that takes none for this long is dropped
-READ_CHUNK = 4096
 
 
 class LinkError(Exception):
@@ -158,83 +156,6 @@ class FirmwareClock:
         return None if seen is None else seen[0] + (now_ms() - seen[1])
 
 
-class _Port:
-    """One open port: its descriptor read by the loop (add_reader), written without blocking (add_writer for the rest)."""
-
-    def __init__(self, ser: Any, loop: asyncio.AbstractEventLoop, on_data: Callable[[bytes], None],
-                 on_lost: Callable[[str], None]) -> None:
-        self.ser, self.loop, self.on_data, self.on_lost = ser, loop, on_data, on_lost
-        self.fd = ser.fileno()
-        self._tx = bytearray()
-        self._writing = False
-        self.closed = False
-        loop.add_reader(self.fd, self._readable)
-
-    def _readable(self) -> None:
-        """Bytes came (or the device went away: readable with no data)."""
-        try:
-            data = os.read(self.fd, READ_CHUNK)
-        except BlockingIOError:
-            return
-        except OSError as exc:
-            self.on_lost(f"port lost: {exc.strerror or exc}")
-            return
-        if not data:
-            self.on_lost("port lost: the device went away (unplugged, or the simulator ended)")
-            return
-        self.on_data(data)
-
-    def write(self, data: bytes) -> None:
-        """Send now what the port takes; the rest when it is writable. LinkDown when it cannot be written."""
-        if self.closed:
-            raise LinkDown("the port is closed")
-        if self._tx:
-            self._tx += data
-        else:
-            sent = self._send(data)
-            if sent < len(data):
-                self._tx += data[sent:]
-        if len(self._tx) > TX_LIMIT:
-            raise LinkDown(f"the port took no data: {len(self._tx)} bytes wait")
-        if self._tx and not self._writing:
-            self._writing = True
-            self.loop.add_writer(self.fd, self._writable)
-
-    def _send(self, data: bytes) -> int:
-        """One non-blocking write; how much went."""
-        try:
-            return os.write(self.fd, data)
-        except BlockingIOError:
-            return 0
-        except OSError as exc:
-            raise LinkDown(f"write failed: {exc.strerror or exc}") from None
-
-    def _writable(self) -> None:
-        """The port takes data again: send what waits."""
-        try:
-            sent = self._send(bytes(self._tx))
-        except LinkDown as exc:
-            self.on_lost(str(exc))
-            return
-        del self._tx[:sent]
-        if not self._tx:
-            self._writing = False
-            self.loop.remove_writer(self.fd)
-
-    def close(self) -> None:
-        """Stop watching the descriptor and close the port."""
-        if self.closed:
-            return
-        self.closed = True
-        self.loop.remove_reader(self.fd)
-        if self._writing:
-            self.loop.remove_writer(self.fd)
-        try:
-            self.ser.close()
-        except (serial.SerialException, OSError):
-            pass
-
-
 class _Turn:
     """Whose command goes next: one in flight at a time, in the order asked, except that a STOP goes before every
     command still waiting (and the link gives up the one in flight for it)."""
@@ -272,11 +193,6 @@ class _Turn:
         self._busy = False
 
 
-def _open_serial(port: str, baud: int) -> Any:
-    """Open a serial port (or pty) in the link's settings, non-blocking (pyserial opens it O_NONBLOCK)."""
-    return serial.Serial(port, baud, timeout=0, write_timeout=0, exclusive=True)
-
-
 class Link:
     """A connection to the firmware over a serial port, owned by the asyncio loop that opened it.
 
@@ -299,7 +215,7 @@ class Link:
         self.fw_clock = FirmwareClock()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._owner: int | None = None
-        self._port: _Port | None = None
+        self._port: Port | None = None
         self._decoder = frame.Decoder()
         self._up = False
         self._closing = False
@@ -374,7 +290,7 @@ class Link:
     async def _connect(self, back_after_s: float | None = None) -> P.Hello:
         """One attempt: open the port, send a lone delimiter, wait for a HELLO with our schema."""
         try:
-            ser = _open_serial(self.port, self.baud)
+            ser = open_serial(self.port, self.baud)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise PortDown(ports.open_error(self.port, exc)) from None
         loop = asyncio.get_running_loop()
@@ -384,7 +300,7 @@ class Link:
         self._decoder = frame.Decoder()
         self._any_rx = False
         self._hello_wait = loop.create_future()
-        self._port = _Port(ser, loop, self._on_data, lambda why: self._drop_port(why))
+        self._port = Port(ser, loop, self._on_data, lambda why: self._drop_port(why))
         t0 = now_ms()
         try:
             self._write(b"\x00")  # discard whatever the board's receiver held before
@@ -572,7 +488,7 @@ class Link:
             raise LinkDown(f"{self.port} is not open")
         try:
             self._port.write(data)
-        except LinkDown as exc:
+        except WriteFailed as exc:
             self._drop_port(str(exc))
             raise LinkDown(f"write to {self.port} failed: {exc}") from None
         self.stats.tx_frames += 1
