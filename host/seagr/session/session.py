@@ -202,23 +202,8 @@ class Session:
             if self._stop.is_set():  # stopped while waiting for HELLO: nothing more is opened
                 self.stopped_early = True
                 self._up.set()
-                return self.orchestrator.summary
-            await self._open_controls(loop)
-            for hook in self.hooks:
-                opened = hook.open(self)
-                if inspect.isawaitable(opened):
-                    await opened
-            if on_up is not None:
-                on_up(self.hello)
-            inputs = self.inputs
-            self.orchestrator.publish(R.Session(mode=self.name, hello=describe_hello(self.hello),
-                                                face_policy=inputs.settings.face_policy,
-                                                registry_rows=len(inputs.registry or []),
-                                                registry_problems=inputs.bad_rows, cultures=list(inputs.catalogue.sources),
-                                                port=self.link.port, simulator=self.simulator))
-            self._up.set()
-            await self._greet_until_done(until_left, idle_after_s)
-            self.stopped_early = self._stop.is_set()
+            else:
+                await self._greet(loop, until_left, idle_after_s, on_up)
         except asyncio.CancelledError:
             if not self.interrupted:
                 raise
@@ -230,6 +215,27 @@ class Session:
             restore()
         self.summary = self.orchestrator.summary
         return self.summary
+
+    async def _greet(self, loop: asyncio.AbstractEventLoop, until_left: int | None, idle_after_s: float,
+                     on_up: Callable[[P.Hello], None] | None) -> None:
+        """The link is up: the operator's ways in, the hooks, the session record; greet until done."""
+        assert self._stop is not None and self.hello is not None
+        await self._open_controls(loop)
+        for hook in self.hooks:
+            opened = hook.open(self)
+            if inspect.isawaitable(opened):
+                await opened
+        if on_up is not None:
+            on_up(self.hello)
+        inputs = self.inputs
+        self.orchestrator.publish(R.Session(mode=self.name, hello=describe_hello(self.hello),
+                                            face_policy=inputs.settings.face_policy,
+                                            registry_rows=len(inputs.registry or []),
+                                            registry_problems=inputs.bad_rows, cultures=list(inputs.catalogue.sources),
+                                            port=self.link.port, simulator=self.simulator))
+        self._up.set()
+        await self._greet_until_done(until_left, idle_after_s)
+        self.stopped_early = self._stop.is_set()
 
     async def _greet_until_done(self, until_left: int | None, idle_after_s: float) -> None:
         """Until stop, or until until_left visitors have left and idle_after_s more has passed."""
