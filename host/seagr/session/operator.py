@@ -22,8 +22,8 @@ class Operator:
         self.loop: asyncio.AbstractEventLoop | None = None  # the session's loop, once it runs (start())
         self._early: list[tuple[str, str, str, Callable[[str], None] | None, float]] = []  # requests before it ran
         self._lock = threading.Lock()  # between request() from other threads and start()
-        self._latching = asyncio.Lock()  # STOP, RESUME and the STOP sent again after a reset, one at a time: the latch
-        # is read and written only while the board's answer to it is awaited
+        self._latching = asyncio.Lock()  # RESUME and the STOP sent again after a reset, one at a time (a STOP takes no
+        # turn here: it sets the latch at once, and a RESUME in progress leaves a latch set meanwhile standing)
 
     async def do(self, command: str, source: str, origin: str = "local") -> str:
         """Run one operator command on the loop; its answer as one line ("ok: ..." or "error: ...").
@@ -31,10 +31,10 @@ class Operator:
         origin "venue": a venue command (a venue RESUME does not clear a STOP latched here)."""
         try:
             if command == "stop":
-                if self.latch is None or self.latch[0] != "local":
-                    self.latch = (origin, source)  # at once (a local STOP stays local: a venue RESUME must not clear it)
-                async with self._latching:
-                    await self.link.command(P.Stop())
+                keep = self.latch is not None and self.latch[0] == "local"  # a local STOP stays local: a venue
+                self.latch = ("local", self.latch[1]) if keep else (origin, source)  # RESUME must not clear it; a new
+                # latch each time, at once: a RESUME still in progress then leaves it standing
+                await self.link.command(P.Stop())  # never behind the lock: STOP goes first on the link too
                 answer = "ok: STOP latched: the robot stays still (step-back still works) until resume"
             elif command == "resume":
                 async with self._latching:
@@ -45,7 +45,7 @@ class Operator:
                         self.echo(f"{source}: {answer[7:]}")
                         return answer
                     await self.link.command(P.Resume())
-                    if self.latch == latch:  # a STOP asked meanwhile stands
+                    if self.latch is latch:  # a STOP asked meanwhile stands
                         self.latch = None
                 answer = "ok: resumed: the robot greets again"
                 if (await self.link.status()).flags & P.StatusFlag.ESTOP_OPEN:
