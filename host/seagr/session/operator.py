@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import asyncio
 import threading
-from typing import Any, Callable
+from typing import Callable
 
 from .. import _protocol as P
 from ..board.link import Link, LinkError, NackError
@@ -121,18 +121,6 @@ class Operator:
                 done(answer)
             except Exception as exc:  # the requester's callback failing is said, never lost
                 self.echo(f"{source}: answering {command} failed: {type(exc).__name__}: {exc}")
-
-    def ask(self, command: str, source: str, timeout_s: float = 5.0) -> str:
-        """From a thread other than the loop's: do() on the loop, waited for (a timeout is an error answer)."""
-        loop = self.loop
-        if loop is None or loop.is_closed():
-            return "error: the session is not running"
-        future: Any = asyncio.run_coroutine_threadsafe(self.do(command, source), loop)
-        try:
-            return future.result(timeout_s)
-        except TimeoutError:
-            future.cancel()
-            return f"error: no answer from the session in {timeout_s:.0f} s"
 
     async def link_back(self, state: str) -> None:
         """The link came up again or the board reset (which forgets STOP): send the latched STOP again and say so."""
