@@ -767,3 +767,42 @@ def test_names_and_texts_from_the_network_are_checked_before_the_terminal(tmp_pa
         raw.disconnect()
         watcher.close()
         booth.close()
+
+
+def test_the_venue_view_keeps_a_bounded_number_of_robots():
+    from seagr.venue.view import MAX_ROBOTS, StatusBoard
+    board = StatusBoard()
+    for i in range(MAX_ROBOTS + 50):
+        assert board.take(f"seagr/v1/hall-1/robot/r{i}/status", b'{"online": true}')
+    assert board.take("seagr/v1/hall-1/robot/r0/status", b'{"online": false}')
+    statuses, _ = board.snapshot()
+    assert len(statuses) == MAX_ROBOTS and statuses["r0"] == {"online": False}, "known robots still update"
+    assert not board.take("seagr/v1/hall-1/robot/a b/status", b"{}") and not board.take("x/status", b"{}")
+
+
+def test_a_flood_of_venue_commands_is_refused_past_a_few_in_hand(tmp_path, broker):
+    """Venue commands the session has not answered yet (its loop not running here) are at most MAX_IN_HAND; every
+    one past them is acknowledged as refused at once, none queued on the session."""
+    from seagr.session.operator import Operator
+    from seagr.venue.bridge import MAX_IN_HAND
+    bridge = bridge_for(broker, tmp_path, "booth")
+    bus = R.RecordBus()
+    operator = Operator(Link("/dev/null-seagr"), lambda: None, echo=lambda s: None)  # its loop never starts
+    bridge.attach(bus, operator)
+    cfg = config_from_args(venue_args(broker, tmp_path))
+    raw = make_client(cfg, "test-flood")
+    try:
+        wait_for(lambda: bridge.connected, what="the robot on the broker")
+        raw.connect(*parse_url(cfg.url)[1:])
+        raw.loop_start()
+        wait_for(raw.is_connected, what="the flooding client connected")
+        for i in range(MAX_IN_HAND + 3):
+            raw.publish(f"{cfg.base}/cmd", json.dumps({"v": 1, "command": "stop", "id": f"c{i}", "by": "flood"}), qos=1)
+        wait_for(lambda: len(bridge.applied) == 3, 10.0, "the commands past the first ones answered")
+        assert all("still being carried out: refused" in a["answer"] for a in bridge.applied), list(bridge.applied)
+        assert len(operator._early) == MAX_IN_HAND, "only the first ones wait for the session"
+    finally:
+        raw.loop_stop()
+        raw.disconnect()
+        bus.close()
+        bridge.close(timeout_s=0.5)

@@ -173,7 +173,7 @@ class VisitorTracker:
         self._shape: tuple[int, ...] = (480, 640, 3)
         self._fed_since_s: float | None = None
         self._last_image_s: float | None = None
-        self._cond = threading.Condition()
+        self._lock = threading.Lock()  # the tracks, read by the session's loop while this thread analyses
         self.face_analyses = 0  # emotion model runs, all tracks (for tests and the bench)
         self.badge_boxes: list[tuple[Box, bool]] = []  # the last image's codes: (box, on somebody's body), for the preview
 
@@ -183,7 +183,7 @@ class VisitorTracker:
         """Analyse one image: faces to tracks, badges to the bodies they are on, consent, emotion."""
         now_s = self.clock() if now_s is None else now_s
         boxes = self._faces(image, now_s)
-        with self._cond:
+        with self._lock:
             if self._last_image_s is None or now_s - self._last_image_s > self.lost_after_s:
                 self._fed_since_s = now_s
             self._last_image_s = now_s
@@ -192,7 +192,7 @@ class VisitorTracker:
             self._match(boxes, now_s)
             tracks = list(self.tracks)
         badges = self._read_badges(image, tracks) if self.badges else []
-        with self._cond:
+        with self._lock:
             self._assign(badges, tracks)
             self.badge_boxes = [(b.box, any(on_body(b.box, t.box) for t in tracks)) for b in badges]
             for t in tracks:
@@ -203,17 +203,15 @@ class VisitorTracker:
                 self.face_analyses += 1
                 if probs is not None:  # a face the model skipped keeps its last margin
                     t.margin = abs(max(category_masses(probs).values()) - self.threshold)
-                with self._cond:
+                with self._lock:
                     if t.consent:
                         t.smoother.add(probs)
                         t.emotion_images += probs is not None
-        with self._cond:
-            self._cond.notify_all()
 
     def _faces(self, image: np.ndarray, now_s: float) -> list[Box]:
         """This image's faces: each live track followed in its crop, plus the detector's search when due
         (every _SEARCH_EVERY-th image, or now when a track was not found); a face found twice counts once."""
-        with self._cond:
+        with self._lock:
             live = [t.box for t in self.tracks if now_s - t.last_s <= self.lost_after_s]
         if self._follower is None:
             return self.detector.detect(image)
@@ -257,15 +255,10 @@ class VisitorTracker:
 
     def reset(self) -> None:
         """Forget every track (a scene cut, a camera reopened)."""
-        with self._cond:
+        with self._lock:
             self.tracks.clear()
             self.off_body.clear()
             self._fed_since_s = self._last_image_s = None
-
-    def wait_update(self, timeout_s: float) -> None:
-        """Block until the next image has been analysed, or timeout_s."""
-        with self._cond:
-            self._cond.wait(max(0.0, timeout_s))
 
     def _match(self, boxes: list[Box], now_s: float) -> None:
         """Give each detected face to the nearest live track it plausibly continues, or a new track."""
@@ -358,7 +351,7 @@ class VisitorTracker:
     def faces_now(self, now_s: float | None = None) -> tuple[list[tuple[Box, bool, str]], list[tuple[Box, bool]], float]:
         """For the preview: live faces as (box, consent, coarse emotion), the last image's badges as (box, on a body), its age in s."""
         now_s = self.clock() if now_s is None else now_s
-        with self._cond:
+        with self._lock:
             faces = [(t.box, t.consent, t.smoother.category() if t.consent else "unknown")
                      for t in self.tracks if now_s - t.last_s <= self.lost_after_s]
             age_s = math.inf if self._last_image_s is None else now_s - self._last_image_s
@@ -367,7 +360,7 @@ class VisitorTracker:
     def visitor(self, distance_mm: float | None = None, now_s: float | None = None) -> VisitorState:
         """The visitor now: the live track whose face fits the sonar's distance (None: largest central)."""
         now_s = self.clock() if now_s is None else now_s
-        with self._cond:
+        with self._lock:
             fresh = self._last_image_s is not None and now_s - self._last_image_s <= self.lost_after_s
             live = [t for t in self.tracks if now_s - t.last_s <= self.lost_after_s] if fresh else []
             images_s = (now_s - self._fed_since_s) if (fresh and self._fed_since_s is not None) else 0.0

@@ -35,7 +35,6 @@ class Summary:
     def __init__(self) -> None:
         self.fold = SummaryFold(keep_visits=False)  # the log has every visit; memory stays flat over a day
         self.decisions: deque[Decision] = deque(maxlen=MAX_DECISIONS)
-        self.nacked = 0
 
     @property
     def visits(self) -> int:
@@ -99,7 +98,6 @@ class Orchestrator:
         self._reported_trouble: dict[str, tuple[int, int]] = {}
         self.visits_left = 0  # visitors who left the zone (zone_left events)
         self.left_changed: asyncio.Event | None = None
-        self._camera_reported = False
         self.deadline_ms = float(self.settings.greet_deadline_ms)  # lowered to fit the board's host timeout
         self.tracker: Any = None  # perception's VisitorTracker, fed every camera image by _feed_tracker
         self._tracked: asyncio.Event | None = None  # set (from the tracker's thread) after each analysed image
@@ -249,7 +247,6 @@ class Orchestrator:
             return
         while not self.images.ended:
             await asyncio.sleep(CAMERA_CHECK_S)
-        self._camera_reported = True
         self.publish(R.Camera(state="ended", reason=self.images.error or "the source ended"))
 
     async def _watch_subscribers(self) -> None:
@@ -310,14 +307,10 @@ class Orchestrator:
         if kind == P.EventKind.ZONE_ENTERED:
             late_ms = _now_ms() - ev.host_ms
             self.publish(R.VisitStarted(visit=self.summary.visits, distance_mm=be.distance_mm, late_ms=round(late_ms, 1)))
-            if late_ms > self.deadline_ms:
-                self.publish(R.GreetRefused(error=f"zone entered {late_ms:.0f} ms ago: too late, the board greets on its own"))
-            elif self._greeting is not None and not self._greeting.done():
+            if self._greeting is not None and not self._greeting.done():
                 self._next_entry = ev  # taken up when the GREET being decided is sent (if still in time then)
             else:
-                self.zone_distance_mm = be.distance_mm  # the sonar's distance: which face is the visitor's
-                self._greeting = self.spawn(self.greet_visitor(ev.host_ms), "greeting")
-                self._greeting.add_done_callback(self._take_next_entry)
+                self._take_entry(ev)
         elif kind == P.EventKind.GESTURE_STARTED and be.detail in P.GREET_GESTURES:
             self._speak_for(detail)
         elif kind == P.EventKind.ZONE_LEFT:
@@ -333,14 +326,14 @@ class Orchestrator:
             self._take_entry(ev)
 
     def _take_entry(self, ev: LinkEvent) -> None:
-        """A zone entered event, again: its greeting (or why not)."""
+        """A zone entered event taken up: its greeting, or why not (too late: the board greets on its own)."""
         be = ev.board_event
         assert be is not None
         late_ms = _now_ms() - ev.host_ms
         if late_ms > self.deadline_ms:
             self.publish(R.GreetRefused(error=f"zone entered {late_ms:.0f} ms ago: too late, the board greets on its own"))
             return
-        self.zone_distance_mm = be.distance_mm
+        self.zone_distance_mm = be.distance_mm  # the sonar's distance: which face is the visitor's
         self._greeting = self.spawn(self.greet_visitor(ev.host_ms), "greeting")
         self._greeting.add_done_callback(self._take_next_entry)
 
@@ -409,7 +402,6 @@ class Orchestrator:
             await self.link.greet(sel.culture.id, sel.gesture, aff.alpha_q15, aff.beta_q15, aff.tone, on_answer=answered)
         except NackError as exc:
             d.outcome = f"nacked: {exc.reason.name.lower() if hasattr(exc.reason, 'name') else exc.reason}"
-            self.summary.nacked += 1
             self.publish(R.GreetRefused(error=str(exc)))
         except LinkError as exc:
             d.outcome = "link_down"

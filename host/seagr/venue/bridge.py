@@ -31,6 +31,8 @@ MAX_REPLAY_REQUESTS = 100  # replay requests waiting at most (more are ignored: 
 REPLAY_CHUNK = 200  # records sent again per turn of the bridge's thread
 STALE_S = 30.0  # a record handed to the MQTT client and connected this long without PUBACK is handed again
 GOODBYE_S = 1.0  # at close, the offline status waits this long for its PUBACK
+APPLIED_KEPT = 100  # venue commands remembered as carried out (memory stays flat over a day of them)
+MAX_IN_HAND = 4  # venue commands handed to the session at once; more are refused (a flood from the broker)
 
 
 class InboxFull(Exception):
@@ -55,7 +57,7 @@ class VenueBridge:
         self.salt_id = salt_id(cfg.salt)
         self.fold = SummaryFold(keep_visits=False)  # the session's fold once attached; this one until then
         self.statuses = StatusBoard()  # every robot's status, once watch_venue() was asked (the console's venue page)
-        self._attach_lock = threading.Lock()  # attached, operator and a command that came before attach()
+        self._attach_lock = threading.Lock()  # attached, operator, a command that came before attach(), in hand
         self._closing = threading.Event()
         self._acked = threading.Condition()  # notified at each PUBACK of a record (flush)
         self._close_within_s = 0.0
@@ -78,7 +80,8 @@ class VenueBridge:
         self._waiting_cmd: tuple[str, str, str] | None = None  # a venue command that came before attach()
         self._attached = False
         self.operator: Any = None
-        self.applied: list[dict[str, Any]] = []  # venue commands carried out (for tests and the terminal)
+        self.applied: deque[dict[str, Any]] = deque(maxlen=APPLIED_KEPT)  # venue commands carried out (the last ones)
+        self._in_hand = 0  # venue commands handed to the session and not yet answered
         self.sub = None
         self.started = R.wall_now()
         t = cfg.base
@@ -185,10 +188,6 @@ class VenueBridge:
                 day = self.greeted.mark_here(vh, record.wall)
                 if day is not None:
                     self._markers.append((day, vh, record.wall))
-        self._queue(d)
-
-    def publish_record(self, d: dict[str, Any]) -> None:
-        """Queue one record as a dict (as_dict()) for the broker: what on_record does, for benches and replays."""
         self._queue(d)
 
     def _state_changed(self) -> None:
@@ -388,6 +387,7 @@ class VenueBridge:
         self._subscribed_day = day
         for old_day, vh in self.greeted.table.forget_before(day, self.robot):
             client.publish(self._marker_topic(old_day, vh), b"", qos=1, retain=True)  # clear yesterday's
+        self._markers.clear()  # those waiting are in the database: every one of today's is published just below
         for vh, wall in self.greeted.table.own(day, self.robot):
             client.publish(self._marker_topic(day, vh), self._marker(wall), qos=1, retain=True)
         self._connected = True
@@ -476,16 +476,29 @@ class VenueBridge:
         self._hand_over(*order)
 
     def _hand_over(self, command: str, cid: str, source: str) -> None:
-        """Give the session the command (it waits for the board's link itself); the answer comes back to _answered."""
+        """Give the session the command (it waits for the board's link itself); the answer comes back to _answered.
+        At most MAX_IN_HAND at once: a flood of commands from the broker is answered, not queued on the session."""
         t0 = time.monotonic()
-        if self.operator is None:
-            self._answered(cid, command, "error: no session", t0)
+        with self._attach_lock:
+            refusal = ("error: no session" if self.operator is None else
+                       f"error: {MAX_IN_HAND} venue commands are still being carried out: refused"
+                       if self._in_hand >= MAX_IN_HAND else None)
+            if refusal is None:
+                self._in_hand += 1
+        if refusal is not None:
+            self._answer(cid, command, refusal, t0)
             return
         self.operator.request(command, source, origin="venue",
                               done=lambda answer: self._answered(cid, command, answer, t0))
 
     def _answered(self, cid: str, command: str, answer: str, t0: float) -> None:
         """The session's answer to a venue command (on the session's thread): queued for the bridge's thread."""
+        with self._attach_lock:
+            self._in_hand -= 1
+        self._answer(cid, command, answer, t0)
+
+    def _answer(self, cid: str, command: str, answer: str, t0: float) -> None:
+        """A venue command's answer, queued for the bridge's thread to acknowledge (from any thread)."""
         now = time.monotonic()
         self._answers.append({"id": cid, "command": command, "answer": answer, "mono": now,
                               "board_ms": round((now - t0) * 1000.0, 1)})

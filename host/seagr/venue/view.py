@@ -9,6 +9,8 @@ from typing import Any
 from .options import NAME_RX, VenueConfig
 from .wire import clean_text, number
 
+MAX_ROBOTS = 256  # robots of one venue the view keeps (memory stays flat whatever names appear on the broker)
+
 
 class StatusBoard:
     """The robots' last statuses (retained or fresh), taken on a client's network thread, read from any thread."""
@@ -32,6 +34,8 @@ class StatusBoard:
         if not isinstance(body, dict):
             return False
         with self._lock:
+            if parts[4] not in self._statuses and len(self._statuses) >= MAX_ROBOTS:
+                return True  # a status, but of one robot too many (names made up on the broker): not kept
             self._statuses[parts[4]] = body
             self._seen_at[parts[4]] = time.monotonic()
         return True
