@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x7F789900
+SCHEMA_HASH = 0x3A902A6F
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -31,6 +31,10 @@ SERVO_PERIOD_US = 20000
 ZONE_REACH_MM = 4300
 ESTOP_DEBOUNCE_MS = 10
 ESTOP_RELEASE_MS = 1000
+ESTOP_AUTO_RESUME_MS = 3000
+ESTOP_WIRING_GLITCHES = 3
+ESTOP_WIRING_WINDOW_MS = 2000
+ESTOP_WIRING_HOLD_MS = 10000
 BOOT_LOOK_MS = 200
 SONAR_TRIG_PIN = 4
 SONAR_ECHO_PIN = 2
@@ -101,9 +105,10 @@ class EventKind(IntEnum):
     HOST_FOUND = 12  # a frame from the host after host_lost
     CONFIG_DEFAULTS = 13  # EEPROM blank or corrupt: defaults loaded
     STOPPED = 14  # STOP latched; detail = stop_reason
-    RESUMED = 15  # RESUME cleared the host's latch
+    RESUMED = 15  # the STOP latch cleared; detail = resume_reason
     ESTOP_OPEN = 16  # the e-stop loop opened: STOP latched with reason e-stop, every joint holds
-    ESTOP_RELEASED = 17  # the loop was closed for estop_release_ms: released to idle, nothing moves by itself
+    ESTOP_RELEASED = 17  # the loop was closed for estop_release_ms: the board stays stopped until RESUME (status flag resume_needed)
+    ESTOP_WIRING = 18  # the e-stop loop opened briefly estop_wiring_glitches times within estop_wiring_window_ms: a loose wire (nothing stopped)
 
 
 class NackReason(IntEnum):
@@ -134,13 +139,20 @@ class StopReason(IntEnum):
     """EVENT stopped detail: which latch stopped the robot."""
 
     HOST = 1  # STOP from the host (RESUME clears it)
-    ESTOP = 2  # the D7 e-stop loop opened (closing it for estop_release_ms clears it)
+    ESTOP = 2  # the D7 e-stop loop opened (closing it for estop_release_ms releases it; RESUME then restarts)
+
+
+class ResumeReason(IntEnum):
+    """EVENT resumed detail: what cleared the latch."""
+
+    HOST = 1  # RESUME from the host
+    AUTO = 2  # e-stop released with no host online, and the zone empty for estop_auto_resume_ms
 
 
 class SensorFaultKind(IntEnum):
     """EVENT sensor_fault detail: what is wrong with the sonar."""
 
-    NO_ECHO = 1  # no echo for about 0.9 s
+    NO_ECHO = 1  # the echo never rose for 25 pings in a row (about 0.9 s): sensor unplugged or dead
     STUCK_HIGH = 2  # the echo line is stuck high
 
 
@@ -171,6 +183,8 @@ class StatusFlag(IntFlag):
     SENSOR_FAULT = 4  # the sonar is in fault
     CONFIG_DEFAULT = 8  # running on default configuration
     ESTOP_OPEN = 16  # the D7 e-stop loop is open, or was and has not yet been closed for estop_release_ms
+    RESUME_NEEDED = 32  # the e-stop released: stopped until RESUME (or, with no host, an empty zone for estop_auto_resume_ms)
+    ESTOP_WIRING = 64  # the e-stop loop opens briefly now and then (estop_wiring): check its wiring
 
 
 class ConfigKey(IntEnum):
@@ -201,7 +215,7 @@ GREET_GESTURES: frozenset[Gesture] = frozenset({Gesture.DEFAULT, Gesture.NOD, Ge
 SERVO_PINS: dict[Servo, int] = {Servo.HEAD: 9, Servo.TORSO: 10, Servo.LEFT_SHOULDER: 5, Servo.RIGHT_SHOULDER: 6, Servo.RIGHT_ELBOW: 3, Servo.BASE: 11}
 
 # The enum EVENT.detail holds for an event kind (the others send 0).
-EVENT_DETAIL: dict[EventKind, type[IntEnum]] = {EventKind.GESTURE_STARTED: Gesture, EventKind.GESTURE_DONE: Gesture, EventKind.GESTURE_ABORTED: Gesture, EventKind.FALLBACK_USED: FallbackReason, EventKind.SENSOR_FAULT: SensorFaultKind, EventKind.STOPPED: StopReason}
+EVENT_DETAIL: dict[EventKind, type[IntEnum]] = {EventKind.GESTURE_STARTED: Gesture, EventKind.GESTURE_DONE: Gesture, EventKind.GESTURE_ABORTED: Gesture, EventKind.FALLBACK_USED: FallbackReason, EventKind.SENSOR_FAULT: SensorFaultKind, EventKind.STOPPED: StopReason, EventKind.RESUMED: ResumeReason}
 
 
 @dataclass(frozen=True)
@@ -461,7 +475,7 @@ class ConfigDefaults(Message):
 
 @dataclass(frozen=True)
 class Stop(Message):
-    """Abort any gesture, go to rest and latch: no motion until RESUME (step-back still works)."""
+    """Stop every motion where it is and latch: nothing moves (no gesture, no step-back) until RESUME."""
 
     ID: ClassVar[int] = 0x60
     FROM: ClassVar[str] = 'host'
@@ -471,7 +485,7 @@ class Stop(Message):
 
 @dataclass(frozen=True)
 class Resume(Message):
-    """Clear the STOP latch."""
+    """Clear the STOP latch (or the one left by a released e-stop); refused while the e-stop loop is open."""
 
     ID: ClassVar[int] = 0x61
     FROM: ClassVar[str] = 'host'

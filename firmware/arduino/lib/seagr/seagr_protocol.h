@@ -20,7 +20,7 @@
 #define SEAGR_STATIC_ASSERT(cond, msg) _Static_assert(cond, msg)
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x7F789900UL
+#define SEAGR_SCHEMA_HASH 0x3A902A6FUL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -44,6 +44,10 @@
 #define SEAGR_ZONE_REACH_MM 4300u
 #define SEAGR_ESTOP_DEBOUNCE_MS 10u
 #define SEAGR_ESTOP_RELEASE_MS 1000u
+#define SEAGR_ESTOP_AUTO_RESUME_MS 3000u
+#define SEAGR_ESTOP_WIRING_GLITCHES 3u
+#define SEAGR_ESTOP_WIRING_WINDOW_MS 2000u
+#define SEAGR_ESTOP_WIRING_HOLD_MS 10000u
 #define SEAGR_BOOT_LOOK_MS 200u
 #define SEAGR_EEPROM_MAGIC 94u
 #define SEAGR_EEPROM_HEADER_BYTES 5u
@@ -156,11 +160,12 @@ enum seagr_event_kind {
     SEAGR_EVENT_KIND_HOST_FOUND = 12, /* a frame from the host after host_lost */
     SEAGR_EVENT_KIND_CONFIG_DEFAULTS = 13, /* EEPROM blank or corrupt: defaults loaded */
     SEAGR_EVENT_KIND_STOPPED = 14, /* STOP latched; detail = stop_reason */
-    SEAGR_EVENT_KIND_RESUMED = 15, /* RESUME cleared the host's latch */
+    SEAGR_EVENT_KIND_RESUMED = 15, /* the STOP latch cleared; detail = resume_reason */
     SEAGR_EVENT_KIND_ESTOP_OPEN = 16, /* the e-stop loop opened: STOP latched with reason e-stop, every joint holds */
-    SEAGR_EVENT_KIND_ESTOP_RELEASED = 17, /* the loop was closed for estop_release_ms: released to idle, nothing moves by itself */
+    SEAGR_EVENT_KIND_ESTOP_RELEASED = 17, /* the loop was closed for estop_release_ms: the board stays stopped until RESUME (status flag resume_needed) */
+    SEAGR_EVENT_KIND_ESTOP_WIRING = 18, /* the e-stop loop opened briefly estop_wiring_glitches times within estop_wiring_window_ms: a loose wire (nothing stopped) */
 };
-#define SEAGR_EVENT_KIND_MAX 17u
+#define SEAGR_EVENT_KIND_MAX 18u
 
 /* Why a command was refused. Human text lives on the host only. */
 enum seagr_nack_reason {
@@ -189,13 +194,20 @@ enum seagr_fallback_reason {
 /* EVENT stopped detail: which latch stopped the robot. */
 enum seagr_stop_reason {
     SEAGR_STOP_REASON_HOST = 1, /* STOP from the host (RESUME clears it) */
-    SEAGR_STOP_REASON_ESTOP = 2, /* the D7 e-stop loop opened (closing it for estop_release_ms clears it) */
+    SEAGR_STOP_REASON_ESTOP = 2, /* the D7 e-stop loop opened (closing it for estop_release_ms releases it; RESUME then restarts) */
 };
 #define SEAGR_STOP_REASON_MAX 2u
 
+/* EVENT resumed detail: what cleared the latch. */
+enum seagr_resume_reason {
+    SEAGR_RESUME_REASON_HOST = 1, /* RESUME from the host */
+    SEAGR_RESUME_REASON_AUTO = 2, /* e-stop released with no host online, and the zone empty for estop_auto_resume_ms */
+};
+#define SEAGR_RESUME_REASON_MAX 2u
+
 /* EVENT sensor_fault detail: what is wrong with the sonar. */
 enum seagr_sensor_fault_kind {
-    SEAGR_SENSOR_FAULT_KIND_NO_ECHO = 1, /* no echo for about 0.9 s */
+    SEAGR_SENSOR_FAULT_KIND_NO_ECHO = 1, /* the echo never rose for 25 pings in a row (about 0.9 s): sensor unplugged or dead */
     SEAGR_SENSOR_FAULT_KIND_STUCK_HIGH = 2, /* the echo line is stuck high */
 };
 #define SEAGR_SENSOR_FAULT_KIND_MAX 2u
@@ -226,8 +238,10 @@ enum seagr_status_flag {
     SEAGR_STATUS_FLAG_SENSOR_FAULT = 4, /* the sonar is in fault */
     SEAGR_STATUS_FLAG_CONFIG_DEFAULT = 8, /* running on default configuration */
     SEAGR_STATUS_FLAG_ESTOP_OPEN = 16, /* the D7 e-stop loop is open, or was and has not yet been closed for estop_release_ms */
+    SEAGR_STATUS_FLAG_RESUME_NEEDED = 32, /* the e-stop released: stopped until RESUME (or, with no host, an empty zone for estop_auto_resume_ms) */
+    SEAGR_STATUS_FLAG_ESTOP_WIRING = 64, /* the e-stop loop opens briefly now and then (estop_wiring): check its wiring */
 };
-#define SEAGR_STATUS_FLAG_MAX 16u
+#define SEAGR_STATUS_FLAG_MAX 64u
 
 /* CONFIG_GET / CONFIG_SET keys (the [[config]] entries). Servo keys take the servo's index; others index 0. */
 enum seagr_config_key {
@@ -744,11 +758,11 @@ SEAGR_MUST_CHECK static inline bool seagr_config_unpack(const uint8_t *p, uint8_
 #define SEAGR_MSG_CONFIG_DEFAULTS 0x54u
 #define SEAGR_MSG_CONFIG_DEFAULTS_LEN 0u
 
-/* STOP (0x60, from host): Abort any gesture, go to rest and latch: no motion until RESUME (step-back still works). */
+/* STOP (0x60, from host): Stop every motion where it is and latch: nothing moves (no gesture, no step-back) until RESUME. */
 #define SEAGR_MSG_STOP 0x60u
 #define SEAGR_MSG_STOP_LEN 0u
 
-/* RESUME (0x61, from host): Clear the STOP latch. */
+/* RESUME (0x61, from host): Clear the STOP latch (or the one left by a released e-stop); refused while the e-stop loop is open. */
 #define SEAGR_MSG_RESUME 0x61u
 #define SEAGR_MSG_RESUME_LEN 0u
 
