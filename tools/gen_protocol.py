@@ -715,14 +715,21 @@ def py_tables(model: dict) -> list[str]:
     return out
 
 
+def md_cell(text: str) -> str:
+    """Text for a markdown table cell: a | in it is escaped, so it does not end the cell."""
+    return text.replace("|", "\\|")
+
+
 def md_section(model: dict) -> str:
     """PROTOCOL.md's generated part: frame constants, message layouts, enums and cultures."""
     fr = model["frame"]
     out = [MD_BEGIN, "", f"Schema hash: `0x{model['hash']:08X}` (protocol version {fr['version']}).", ""]
     out.append(f"- CRC: **{fr['crc_name']}** (poly 0x{fr['crc_poly']:04X}, init 0x{fr['crc_init']:04X}, "
                f"no reflection, no final XOR); check value for `123456789`: **0x{fr['crc_check']:04X}**.")
-    out.append(f"- At most {fr['max_wire_bytes']} bytes per frame on the wire, at most "
-               f"{fr['max_payload_bytes']} payload bytes.")
+    raw_max = fr["header_bytes"] + fr["max_payload_bytes"] + fr["crc_bytes"]
+    out.append(f"- At most {fr['max_wire_bytes']} bytes per frame on the wire, the 0x00 delimiter included (at most "
+               f"{fr['max_wire_bytes'] - 1} COBS bytes before it); at most {raw_max} raw bytes "
+               f"({fr['header_bytes']} header, at most {fr['max_payload_bytes']} payload, {fr['crc_bytes']} CRC).")
     out.append("")
     out.append("### Messages")
     out.append("")
@@ -738,7 +745,7 @@ def md_section(model: dict) -> str:
             for fname, ftype, doc in msg["fields"]:
                 n = TYPES[field_type(ftype)][0]
                 span = f"{off}" if n == 1 else f"{off}-{off + n - 1}"
-                out.append(f"| {span} | `{fname}` | {ftype} | {doc} |")
+                out.append(f"| {span} | `{fname}` | {ftype} | {md_cell(doc)} |")
                 off += n
             out.append("")
     out.append("### Configuration keys")
@@ -753,7 +760,10 @@ def md_section(model: dict) -> str:
         if c.get("per_servo") and not isinstance(d, list):
             default += " (every servo)"
         was = "".join(f" (formerly `{w}`)" for w in c.get("was", []))
-        out.append(f"| {c['id']} | `{c['name']}`{was} | {c['type']} | {default} | {c['min']}..{c['max']} | {c['unit']} | {c['doc']} |")
+        out.append(f"| {c['id']} | `{c['name']}`{was} | {c['type']} | {default} | {c['min']}..{c['max']} | {c['unit']} | {md_cell(c['doc'])} |")
+    out.append("")
+    out.append("A value inside its range is still refused (NACK `bad_value`) when it breaks a rule between keys: "
+               "\"Configuration rules\" above.")
     out.append("")
     out.append("### Pins and limits")
     out.append("")
@@ -772,8 +782,10 @@ def md_section(model: dict) -> str:
         out.append(f"`{enum['name']}`: {enum['doc']} " +
                    ", ".join(f"{v[1]} `{v[0]}`" for v in enum["values"]) + ".")
         if "greet" in enum:
-            out.append(f"GREET may name: {', '.join(f'`{g}`' for g in enum['greet'])} (the rows' `greet` flag; "
-                       "any other gesture: NACK `bad_gesture`).")
+            refused = [f"{v[1]} `{v[0]}`" for v in enum["values"] if v[0] not in enum["greet"]]
+            top = max(v[1] for v in enum["values"])
+            out.append(f"GREET may name: {', '.join(f'`{g}`' for g in enum['greet'])} (the rows' `greet` flag). "
+                       f"GREET may not name: {', '.join(refused)}, or any value above {top}: NACK `bad_gesture`.")
         out.append("")
     out.append("### Cultures")
     out.append("")

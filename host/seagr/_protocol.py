@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x3A902A6F
+SCHEMA_HASH = 0x49741E45
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -102,7 +102,7 @@ class EventKind(IntEnum):
     SENSOR_FAULT = 9  # detail = sensor_fault_kind
     SENSOR_OK = 10  # the sonar recovered
     HOST_LOST = 11  # no frame from the host for host_lost_ms
-    HOST_FOUND = 12  # a frame from the host after host_lost
+    HOST_FOUND = 12  # an intact host frame while the host was offline: the first one after boot, or the first after host_lost
     CONFIG_DEFAULTS = 13  # EEPROM blank or corrupt: defaults loaded
     STOPPED = 14  # STOP latched; detail = stop_reason
     RESUMED = 15  # the STOP latch cleared; detail = resume_reason
@@ -200,7 +200,7 @@ class ConfigKey(IntEnum):
     SERVO_MIN_US = 8  # servo calibrated minimum pulse (default 800 us, 500..2500)
     SERVO_MAX_US = 9  # servo calibrated maximum pulse (default 2200 us, 500..2500)
     SERVO_NEUTRAL_US = 10  # servo pulse at the neutral pose (stop, for the base drive) (default 1500 us, 500..2500)
-    SERVO_DIRECTION = 11  # 1 or -1: sign of a positive excursion (default 1, -1..1)
+    SERVO_DIRECTION = 11  # 1 or -1: sign of a positive excursion (0 is refused: bad_value) (default 1, -1..1)
     SERVO_US_PER_10DEG = 12  # pulse change for 10 degrees of excursion (default 111 us, 10..250)
     ESTOP_ENABLED = 13  # 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1)
     SLEW_US_PER_PERIOD = 14  # largest change of a joint's pulse from one 20 ms servo period to the next (changed only while idle or in fault) (default 60 us, 5..150)
@@ -254,7 +254,7 @@ CONFIG_SPECS: dict[ConfigKey, ConfigSpec] = {
     ConfigKey.SERVO_NEUTRAL_US: ConfigSpec(ConfigKey.SERVO_NEUTRAL_US, 'u16', (1500, 1500, 1500, 1500, 1500, 1500), 500, 2500, True, 'us',
                                 'servo pulse at the neutral pose (stop, for the base drive)'),
     ConfigKey.SERVO_DIRECTION: ConfigSpec(ConfigKey.SERVO_DIRECTION, 'i8', (1, 1, 1, 1, 1, 1), -1, 1, True, '',
-                                '1 or -1: sign of a positive excursion'),
+                                '1 or -1: sign of a positive excursion (0 is refused: bad_value)'),
     ConfigKey.SERVO_US_PER_10DEG: ConfigSpec(ConfigKey.SERVO_US_PER_10DEG, 'u8', (111, 111, 111, 111, 111, 111), 10, 250, True, 'us',
                                 'pulse change for 10 degrees of excursion'),
     ConfigKey.ESTOP_ENABLED: ConfigSpec(ConfigKey.ESTOP_ENABLED, 'u8', 1, 0, 1, False, '',
@@ -315,7 +315,7 @@ class HelloReq(Message):
 
 @dataclass(frozen=True)
 class Heartbeat(Message):
-    """Liveness, at least every timing.heartbeat_ms. The host's is ACKed like any command."""
+    """Liveness: each side sends one every timing.heartbeat_ms (judge silence by timing.host_lost_ms). The host's is ACKed like any command."""
 
     ID: ClassVar[int] = 0x03
     FROM: ClassVar[str] = 'both'
@@ -336,7 +336,7 @@ class Greet(Message):
     gesture: int  # enum:gesture: override, or default for the culture's own
     alpha_q15: int  # u16: amplitude scale alpha, Q1.15, 1..32768
     beta_q15: int  # u16: duration scale beta, Q1.15, 1..32768
-    tone: int  # enum:tone: vocal tone (the firmware records it in events)
+    tone: int  # enum:tone: vocal tone the host speaks in: checked (bad_tone), not echoed in any event
 
 
 @dataclass(frozen=True)
@@ -373,7 +373,7 @@ class Event(Message):
     FORMAT: ClassVar[struct.Struct] = struct.Struct('<BBBHI')
     SIZE: ClassVar[int] = 9
     event: int  # enum:event_kind: what
-    detail: int  # u8: event-specific: gesture, fault kind, culture
+    detail: int  # u8: event-specific: a gesture, fallback, stop or resume reason, or sensor fault kind ([event_detail]); 0 otherwise
     gate_state: int  # enum:gate_state: gate state after the event
     distance_mm: int  # u16: filtered distance, 0 when none
     time_ms: int  # u32: firmware clock
@@ -406,7 +406,7 @@ class Status(Message):
     rx_oversize: int  # u16: frames dropped for exceeding max_wire_bytes
     rx_short: int  # u16: frames dropped for being shorter than a header and CRC
     nacks_sent: int  # u16: NACKs sent
-    duplicates: int  # u16: duplicate commands re-acknowledged
+    duplicates: int  # u16: duplicate commands recognised: re-answered, or (a CONFIG_SAVE still writing) left to its one late answer
     sonar_timeouts: int  # u16: pings without an echo
     sonar_stuck: int  # u16: echo line found stuck high
     greetings: int  # u16: gestures started on GREET

@@ -20,7 +20,7 @@
 #define SEAGR_STATIC_ASSERT(cond, msg) _Static_assert(cond, msg)
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x3A902A6FUL
+#define SEAGR_SCHEMA_HASH 0x49741E45UL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -157,7 +157,7 @@ enum seagr_event_kind {
     SEAGR_EVENT_KIND_SENSOR_FAULT = 9, /* detail = sensor_fault_kind */
     SEAGR_EVENT_KIND_SENSOR_OK = 10, /* the sonar recovered */
     SEAGR_EVENT_KIND_HOST_LOST = 11, /* no frame from the host for host_lost_ms */
-    SEAGR_EVENT_KIND_HOST_FOUND = 12, /* a frame from the host after host_lost */
+    SEAGR_EVENT_KIND_HOST_FOUND = 12, /* an intact host frame while the host was offline: the first one after boot, or the first after host_lost */
     SEAGR_EVENT_KIND_CONFIG_DEFAULTS = 13, /* EEPROM blank or corrupt: defaults loaded */
     SEAGR_EVENT_KIND_STOPPED = 14, /* STOP latched; detail = stop_reason */
     SEAGR_EVENT_KIND_RESUMED = 15, /* the STOP latch cleared; detail = resume_reason */
@@ -255,7 +255,7 @@ enum seagr_config_key {
     SEAGR_CONFIG_KEY_SERVO_MIN_US = 8, /* servo calibrated minimum pulse (default 800 us, 500..2500) */
     SEAGR_CONFIG_KEY_SERVO_MAX_US = 9, /* servo calibrated maximum pulse (default 2200 us, 500..2500) */
     SEAGR_CONFIG_KEY_SERVO_NEUTRAL_US = 10, /* servo pulse at the neutral pose (stop, for the base drive) (default 1500 us, 500..2500) */
-    SEAGR_CONFIG_KEY_SERVO_DIRECTION = 11, /* 1 or -1: sign of a positive excursion (default 1, -1..1) */
+    SEAGR_CONFIG_KEY_SERVO_DIRECTION = 11, /* 1 or -1: sign of a positive excursion (0 is refused: bad_value) (default 1, -1..1) */
     SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG = 12, /* pulse change for 10 degrees of excursion (default 111 us, 10..250) */
     SEAGR_CONFIG_KEY_ESTOP_ENABLED = 13, /* 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1) */
     SEAGR_CONFIG_KEY_SLEW_US_PER_PERIOD = 14, /* largest change of a joint's pulse from one 20 ms servo period to the next (changed only while idle or in fault) (default 60 us, 5..150) */
@@ -318,7 +318,7 @@ typedef struct seagr_servo_cal {
     uint16_t min_us; /* servo calibrated minimum pulse */
     uint16_t max_us; /* servo calibrated maximum pulse */
     uint16_t neutral_us; /* servo pulse at the neutral pose (stop, for the base drive) */
-    int8_t direction; /* 1 or -1: sign of a positive excursion */
+    int8_t direction; /* 1 or -1: sign of a positive excursion (0 is refused: bad_value) */
     uint8_t us_per_10deg; /* pulse change for 10 degrees of excursion */
 } seagr_servo_cal_t;
 
@@ -428,7 +428,7 @@ SEAGR_MUST_CHECK static inline bool seagr_hello_unpack(const uint8_t *p, uint8_t
 #define SEAGR_MSG_HELLO_REQ 0x02u
 #define SEAGR_MSG_HELLO_REQ_LEN 0u
 
-/* HEARTBEAT (0x03, from both): Liveness, at least every timing.heartbeat_ms. The host's is ACKed like any command. */
+/* HEARTBEAT (0x03, from both): Liveness: each side sends one every timing.heartbeat_ms (judge silence by timing.host_lost_ms). The host's is ACKed like any command. */
 #define SEAGR_MSG_HEARTBEAT 0x03u
 #define SEAGR_MSG_HEARTBEAT_LEN 4u
 typedef struct seagr_heartbeat_msg {
@@ -461,7 +461,7 @@ typedef struct seagr_greet_msg {
     uint8_t gesture; /* override, or default for the culture's own */
     uint16_t alpha_q15; /* amplitude scale alpha, Q1.15, 1..32768 */
     uint16_t beta_q15; /* duration scale beta, Q1.15, 1..32768 */
-    uint8_t tone; /* vocal tone (the firmware records it in events) */
+    uint8_t tone; /* vocal tone the host speaks in: checked (bad_tone), not echoed in any event */
 } seagr_greet_msg_t;
 
 /* Pack GREET into p (at least SEAGR_MSG_GREET_LEN bytes); returns the payload length. */
@@ -547,7 +547,7 @@ SEAGR_MUST_CHECK static inline bool seagr_nack_unpack(const uint8_t *p, uint8_t 
 #define SEAGR_MSG_EVENT_LEN 9u
 typedef struct seagr_event_msg {
     uint8_t event; /* what */
-    uint8_t detail; /* event-specific: gesture, fault kind, culture */
+    uint8_t detail; /* event-specific: a gesture, fallback, stop or resume reason, or sensor fault kind ([event_detail]); 0 otherwise */
     uint8_t gate_state; /* gate state after the event */
     uint16_t distance_mm; /* filtered distance, 0 when none */
     uint32_t time_ms; /* firmware clock */
@@ -597,7 +597,7 @@ typedef struct seagr_status_msg {
     uint16_t rx_oversize; /* frames dropped for exceeding max_wire_bytes */
     uint16_t rx_short; /* frames dropped for being shorter than a header and CRC */
     uint16_t nacks_sent; /* NACKs sent */
-    uint16_t duplicates; /* duplicate commands re-acknowledged */
+    uint16_t duplicates; /* duplicate commands recognised: re-answered, or (a CONFIG_SAVE still writing) left to its one late answer */
     uint16_t sonar_timeouts; /* pings without an echo */
     uint16_t sonar_stuck; /* echo line found stuck high */
     uint16_t greetings; /* gestures started on GREET */
