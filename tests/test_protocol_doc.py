@@ -156,6 +156,27 @@ def test_schema_hash_recipe_in_the_prose_gives_the_stated_hash():
     assert value == stated == P.SCHEMA_HASH
 
 
+def test_eeprom_image_and_layout_recipe_match():
+    cfg, ee = SCHEMA["config"], SCHEMA["eeprom"]
+    width = {"u16": 2, "u8": 1, "i8": 1}
+    data = sum(width[c["type"]] * (len(SERVOS) if c.get("per_servo") else 1) for c in cfg)
+    line = re.search(r"^EEPROM: two slots at addresses (\d+) and (\d+)\. A slot image \((\d+) bytes\) is: magic 0x([0-9A-F]{2}),"
+                     r".*the data length \(u8, (\d+) here\), the data \((.*?); each value", GENERATED, re.MULTILINE)
+    assert [int(line.group(1)), int(line.group(2))] == ee["slots"]
+    assert int(line.group(3)) == ee["header_bytes"] + data + SCHEMA["frame"]["crc_bytes"]
+    assert (int(line.group(4), 16), int(line.group(5))) == (ee["magic"], data)
+    assert ticked(line.group(6)) == [c["name"] for c in cfg]  # id order, the per-servo run in one group
+    servo_group = re.search(r"\[for each servo in turn \((.*?)\): (.*?)\]", line.group(6))
+    assert servo_group.group(1).split(", ") == SERVOS
+    assert ticked(servo_group.group(2)) == [c["name"] for c in cfg if c.get("per_servo")]
+    m = re.search(r"servo index: in Python `(.*?)` for the `\[\[config\]\]` entries K", WORDS)
+    assert m, "the layout id recipe is missing"
+    expression = m.group(1).replace("( ", "(").replace(" ]", "]")
+    value = eval(expression, {"__builtins__": {}, "int": int, "bool": bool, "hashlib": hashlib, "json": json}, {"K": cfg})
+    stated = int(re.search(r"^EEPROM layout id `0x([0-9A-F]{4})`", GENERATED, re.MULTILINE).group(1), 16)
+    assert value == stated == P.CONFIG_LAYOUT
+
+
 def test_hello_values_stated_match_the_firmware():
     header = (ROOT / "firmware" / "arduino" / "lib" / "seagr" / "seagr_core.h").read_text()
     fw = int(re.search(r"#define SEAGR_FW_VERSION 0x([0-9A-Fa-f]{4})u", header).group(1), 16)
@@ -166,6 +187,23 @@ def test_hello_values_stated_match_the_firmware():
         assert f"`{name}` ({bit})" in WORDS, name
     default_caps = caps["eeprom_config"]
     assert f"A board with defaults therefore says {default_caps}, `seagr-fwsim` {default_caps | caps['simulator']}." in WORDS
+
+
+def test_the_simulated_board_says_hello_as_the_document_states(sim):
+    caps = dict(enum_rows("capability"))
+    states = re.search(r"A board with defaults therefore says (\d+), `seagr-fwsim` (\d+)\.", WORDS)
+    fw = re.search(r"This firmware sends 0x([0-9A-F]{4})", WORDS)
+    start = len(sim.frames)
+    sim.command(P.HelloReq(), 10)
+    (hello,) = sim.of_type(P.Hello, start)
+    assert hello.capabilities == int(states.group(2)) == caps["eeprom_config"] | caps["simulator"]
+    assert hello.fw_version == int(fw.group(1), 16)
+    assert (hello.proto_version, hello.schema_hash, hello.culture_count) == (1, P.SCHEMA_HASH, len(CULTURES["culture"]))
+    sim.command(P.ConfigSet(P.ConfigKey.BASE_FITTED, 0, 1))
+    start = len(sim.frames)
+    sim.command(P.HelloReq(), 10)
+    (hello,) = sim.of_type(P.Hello, start)
+    assert hello.capabilities == int(states.group(2)) | caps["base_drive"]
 
 
 def test_every_name_of_the_definition_is_explained_in_the_prose():

@@ -720,6 +720,35 @@ def md_cell(text: str) -> str:
     return text.replace("|", "\\|")
 
 
+def md_eeprom(model: dict) -> list[str]:
+    """PROTOCOL.md's EEPROM paragraph: where the slots are and what an image holds, byte by byte."""
+    ee, cfg = model["eeprom"], model["config"]
+    servos = [n for n, _v, _d in enum_values(model, "servo")]
+    parts, i = [], 0
+    while i < len(cfg):
+        j = i
+        while j < len(cfg) and cfg[j].get("per_servo") and cfg[i].get("per_servo"):
+            j += 1
+        if j == i:
+            parts.append(f"`{cfg[i]['name']}`")
+            i += 1
+        else:
+            parts.append(f"[for each servo in turn ({', '.join(servos)}): " + ", ".join(f"`{c['name']}`" for c in cfg[i:j]) + "]")
+            i = j
+    data = config_data_bytes(model)
+    image = ee["header_bytes"] + data + model["frame"]["crc_bytes"]
+    return [
+        f"EEPROM: two slots at addresses {' and '.join(map(str, ee['slots']))}. A slot image ({image} bytes) is: magic "
+        f"0x{ee['magic']:02X}, the layout id (u16, little-endian), a sequence number (u8; of two valid slots the one "
+        f"whose number is ahead of the other's, counting modulo 256, is in force), the data length (u8, {data} here), "
+        f"the data ({', '.join(parts)}; each value little-endian, u16 2 bytes, u8 and i8 1 byte), and the CRC "
+        f"(CRC-16/CCITT-FALSE over every byte before it, high byte first). Firmware before the slots kept one image at "
+        f"address {ee['legacy_addr']}: magic, layout {ee['legacy_layout']} (u8), data length {ee['legacy_data_bytes']} "
+        f"(u8), {ee['legacy_data_bytes']} data bytes in the same order, CRC.",
+        "",
+    ]
+
+
 def md_section(model: dict) -> str:
     """PROTOCOL.md's generated part: frame constants, message layouts, enums and cultures."""
     fr = model["frame"]
@@ -765,6 +794,7 @@ def md_section(model: dict) -> str:
     out.append("A value inside its range is still refused (NACK `bad_value`) when it breaks a rule between keys: "
                "\"Configuration rules\" above.")
     out.append("")
+    out.extend(md_eeprom(model))
     out.append("### Pins and limits")
     out.append("")
     servos = enum_values(model, "servo")
