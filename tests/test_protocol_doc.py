@@ -126,6 +126,9 @@ def test_frame_limits_pins_and_event_details_match():
     assert tuple(int(g, 16) for g in m.groups()) == (fr["crc_poly"], fr["crc_init"], fr["crc_check"])
     # the prose states the same sizes in words
     assert f"A raw frame is 4 to {raw} bytes" in WORDS and f"at most {fr['max_wire_bytes']} bytes *including* its 0x00" in WORDS
+    timing = re.search(r"^Timing: (.*); (\d+) baud\.$", GENERATED, re.MULTILINE)
+    assert {k: int(v) for k, v in re.findall(r"`(\w+)` = (\d+)", timing.group(1))} == SCHEMA["timing"]
+    assert int(timing.group(2)) == fr["baud"] and f"UART0 at {fr['baud']} 8N1" in WORDS
     limits = dict(re.findall(r"`(\w+)` = (\d+)", re.search(r"^Limits: (.*)$", GENERATED, re.MULTILINE).group(1)))
     assert {k: int(v) for k, v in limits.items()} == SCHEMA["limits"]
     assert f"g_neutral's alpha = beta = {SCHEMA['q15']['fallback']}" in GENERATED

@@ -801,6 +801,9 @@ def md_section(model: dict) -> str:
     out.append("Servo pins: " + ", ".join(f"{n} D{p}" for (n, _v, _d), p in zip(servos, model["pins"]["servo"])) +
                "; " + ", ".join(f"{k} D{v}" for k, v in model["pins"].items() if k != "servo") + ".")
     out.append("")
+    out.append("Timing: " + ", ".join(f"`{k}` = {v}" for k, v in model["timing"].items()) +
+               f"; {model['frame']['baud']} baud.")
+    out.append("")
     out.append("Limits: " + ", ".join(f"`{k}` = {v}" for k, v in model["limits"].items()) +
                f"; g_neutral's alpha = beta = {model['q15']['fallback']} (Q1.15).")
     out.append("")

@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x49741E45
+SCHEMA_HASH = 0xFE468D15
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -85,7 +85,7 @@ class GateState(IntEnum):
     DONE = 4  # greeted; no further greeting until the visitor leaves
     TOO_CLOSE = 5  # closer than d_min: stepped back, waiting for clearance
     FAULT = 6  # sonar fault: treated as nobody present
-    STOPPED = 7  # latched by STOP: no motion until RESUME
+    STOPPED = 7  # latched by STOP or the e-stop: nothing moves until RESUME (or the auto-resume after an e-stop)
 
 
 class EventKind(IntEnum):
@@ -124,7 +124,7 @@ class NackReason(IntEnum):
     WRONG_STATE = 8  # not allowed in the gate's current state
     BAD_KEY = 9  # configuration key or index unknown
     BAD_VALUE = 10  # configuration value out of range or inconsistent
-    STOPPED = 11  # latched by STOP; send RESUME first
+    STOPPED = 11  # latched by STOP (send RESUME first) or by the e-stop (close its loop), or the loop reads open
     EEPROM = 12  # EEPROM write failed verification
 
 
@@ -179,7 +179,7 @@ class StatusFlag(IntFlag):
     """Bits of STATUS.flags."""
 
     HOST_ONLINE = 1  # the host has been heard within host_lost_ms
-    LATCHED = 2  # STOP latched
+    LATCHED = 2  # the host's STOP latch holds (RESUME clears it)
     SENSOR_FAULT = 4  # the sonar is in fault
     CONFIG_DEFAULT = 8  # running on default configuration
     ESTOP_OPEN = 16  # the D7 e-stop loop is open, or was and has not yet been closed for estop_release_ms

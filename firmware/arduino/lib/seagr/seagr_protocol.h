@@ -20,7 +20,7 @@
 #define SEAGR_STATIC_ASSERT(cond, msg) _Static_assert(cond, msg)
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x49741E45UL
+#define SEAGR_SCHEMA_HASH 0xFE468D15UL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -140,7 +140,7 @@ enum seagr_gate_state {
     SEAGR_GATE_STATE_DONE = 4, /* greeted; no further greeting until the visitor leaves */
     SEAGR_GATE_STATE_TOO_CLOSE = 5, /* closer than d_min: stepped back, waiting for clearance */
     SEAGR_GATE_STATE_FAULT = 6, /* sonar fault: treated as nobody present */
-    SEAGR_GATE_STATE_STOPPED = 7, /* latched by STOP: no motion until RESUME */
+    SEAGR_GATE_STATE_STOPPED = 7, /* latched by STOP or the e-stop: nothing moves until RESUME (or the auto-resume after an e-stop) */
 };
 #define SEAGR_GATE_STATE_MAX 7u
 
@@ -179,7 +179,7 @@ enum seagr_nack_reason {
     SEAGR_NACK_REASON_WRONG_STATE = 8, /* not allowed in the gate's current state */
     SEAGR_NACK_REASON_BAD_KEY = 9, /* configuration key or index unknown */
     SEAGR_NACK_REASON_BAD_VALUE = 10, /* configuration value out of range or inconsistent */
-    SEAGR_NACK_REASON_STOPPED = 11, /* latched by STOP; send RESUME first */
+    SEAGR_NACK_REASON_STOPPED = 11, /* latched by STOP (send RESUME first) or by the e-stop (close its loop), or the loop reads open */
     SEAGR_NACK_REASON_EEPROM = 12, /* EEPROM write failed verification */
 };
 #define SEAGR_NACK_REASON_MAX 12u
@@ -234,7 +234,7 @@ enum seagr_capability {
 /* Bits of STATUS.flags. */
 enum seagr_status_flag {
     SEAGR_STATUS_FLAG_HOST_ONLINE = 1, /* the host has been heard within host_lost_ms */
-    SEAGR_STATUS_FLAG_LATCHED = 2, /* STOP latched */
+    SEAGR_STATUS_FLAG_LATCHED = 2, /* the host's STOP latch holds (RESUME clears it) */
     SEAGR_STATUS_FLAG_SENSOR_FAULT = 4, /* the sonar is in fault */
     SEAGR_STATUS_FLAG_CONFIG_DEFAULT = 8, /* running on default configuration */
     SEAGR_STATUS_FLAG_ESTOP_OPEN = 16, /* the D7 e-stop loop is open, or was and has not yet been closed for estop_release_ms */
