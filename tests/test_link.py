@@ -83,6 +83,22 @@ def test_silent_port_times_out_with_a_clear_message():
     assert err.value.kind == "missing"
 
 
+def test_port_problems_are_said_in_our_words_never_pyserials(tmp_path):
+    not_a_port = tmp_path / "a-file"
+    not_a_port.write_bytes(b"")
+    with pytest.raises(PortDown) as err:
+        Link(str(not_a_port), reconnect=False).open()
+    assert str(err.value) == f"{not_a_port}: cannot open: not a serial port (it takes no serial settings: a file, or another kind of device)"
+    assert "configure port" not in str(err.value) and "Errno" not in str(err.value)
+    from seagr.board.ports import in_words
+    import serial
+    raw = serial.SerialException("device reports readiness to read but returned no data (device disconnected or "
+                                 "multiple access on port?)")
+    assert in_words(raw) == "the device went away (unplugged, or the simulator ended)"
+    assert in_words(OSError(5, "Input/output error")) == "the device went away (unplugged, or the simulator ended)"
+    assert in_words(serial.SerialException(13, "could not open port /dev/x: [Errno 13] Permission denied")) == "permission denied"
+
+
 def test_lost_greet_is_retransmitted_with_the_same_seq_and_run_once():
     peer = FirmwarePeer(drop_first=2)
     link = Link(peer.path)

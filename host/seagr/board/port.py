@@ -7,6 +7,8 @@ from typing import Any, Callable
 
 import serial
 
+from .ports import in_words
+
 TX_LIMIT = 4096  # bytes waiting for the port at most; a port that takes none for this long is given up
 READ_CHUNK = 4096
 
@@ -34,7 +36,7 @@ class Port:
         except BlockingIOError:
             return
         except OSError as exc:
-            self.on_lost(f"port lost: {exc.strerror or exc}")
+            self.on_lost(f"port lost: {in_words(exc)}")
             return
         if not data:
             self.on_lost("port lost: the device went away (unplugged, or the simulator ended)")
@@ -64,7 +66,7 @@ class Port:
         except BlockingIOError:
             return 0
         except OSError as exc:
-            raise WriteFailed(f"write failed: {exc.strerror or exc}") from None
+            raise WriteFailed(f"write failed: {in_words(exc)}") from None
 
     def _writable(self) -> None:
         """The port takes data again: send what waits."""

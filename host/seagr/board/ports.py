@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
@@ -85,8 +86,26 @@ def classify(exc: BaseException) -> str:
 def open_error(port: str, exc: BaseException) -> PortError:
     """The PortError for an exception raised while opening port."""
     kind = classify(exc)
-    detail = holders(port) if kind == "busy" else ("" if kind in ("missing", "permission") else str(exc))
+    detail = holders(port) if kind == "busy" else ("" if kind in ("missing", "permission") else in_words(exc))
     return PortError(port, kind, detail)
+
+
+def in_words(exc: BaseException) -> str:
+    """A port's OS or pyserial error in our words (pyserial's own sentences never reach the user)."""
+    code = getattr(exc, "errno", None)
+    if code is None and exc.args and isinstance(exc.args[0], int):
+        code = exc.args[0]
+    text = str(exc)
+    if code is None:
+        found = re.search(r"\((\d+), ", text) or re.search(r"\[Errno (\d+)\]", text)
+        code = int(found.group(1)) if found else None
+    if code == errno.ENOTTY or "configure port" in text:
+        return "not a serial port (it takes no serial settings: a file, or another kind of device)"
+    if code in (errno.EIO, errno.ENXIO, errno.ENODEV) or "returned no data" in text:
+        return "the device went away (unplugged, or the simulator ended)"
+    if isinstance(code, int) and code > 0:
+        return os.strerror(code).lower()
+    return f"the port failed ({type(exc).__name__})"
 
 
 def check(port: str) -> str | None:

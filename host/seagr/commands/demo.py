@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     link = Link(sim.pty, reconnect=False)
     images = LatestImage(scene.camera(link.firmware_ms))  # the camera shows the scene at the firmware's time
     session = Session("demo", link, inputs, log, images=images, perception=perception, speaker=speaker, hooks=hooks,
-                      simulator=args.firmware)
+                      simulator=args.firmware, board=sim)
     try:
         summary = session.run(until_left=len(scene.visitors), idle_after_s=0.5,
                               on_up=lambda hello: print(f"demo: link up: {describe_hello(hello)}", flush=True))
@@ -100,8 +100,17 @@ def run(args: argparse.Namespace) -> int:
     print(f"log: {log_path}   timeline: {png}" + (f"   speech: {out / 'speech'}" if speaker and not args.voice else ""))
     if err:
         print(f"simulator said: {err}")
-    if session.stopped_early and summary.greeted == 0:
+    if session.board_ended not in (None, 0):
+        print(f"demo: FAILED: {sim.exit_text()} before the scene was over")
+        return 1
+    if session.link_lost:
+        print("demo: FAILED: the link to the simulator was lost before the scene was over")
+        return 1
+    if session.stopped_early and session.board_ended is None and summary.greeted == 0:
         print("demo: ended by the operator before any greeting")
+        return 0
+    if summary.greeted == 0 and session.operator.latch is not None:
+        print("demo: no visitor was greeted: the robot was stopped (STOP)")
         return 0
     if summary.greeted == 0:
         print("demo: FAILED: no visitor was greeted")

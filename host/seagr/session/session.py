@@ -1,4 +1,4 @@
-"""One greeting session for run and demo on one asyncio loop, the only code that touches the board link: started and stopped in one order (signals, link, orchestrator, control socket and keys, hooks); an orderly exit sends STOP unless standalone."""
+"""One greeting session for run and demo on one asyncio loop, the only code that touches the board link: started and stopped in one order (signals, link, orchestrator, control socket and keys, hooks); an orderly exit sends STOP unless standalone; the end of the board's simulator (the demo's scene) or a link lost for good ends it."""
 from __future__ import annotations
 
 import asyncio
@@ -10,7 +10,7 @@ from typing import Any, Callable, Sequence, TypeVar
 
 from .. import _protocol as P
 from .. import records as R
-from ..board.link import Link, LinkError, describe_hello
+from ..board.link import Link, LinkError, LinkEvent, describe_hello, now_ms
 from ..records import RecordBus
 from ..records.log import InteractionLog
 from .camera import LatestImage
@@ -24,13 +24,15 @@ from .perceiver import Perception
 T = TypeVar("T")
 ON_EXIT = ("stop", "standalone")
 EXIT_TEXT = {
-    "stop": "STOP sent before closing: the board stays still (LED blinking 2 Hz) until seagr-host resume "
-            "or the next port open, which resets an Uno",
+    "stop": "STOP sent before closing: nothing moves, every joint holds (LED blinking 2 Hz) until seagr-host "
+            "resume or the next port open, which resets an Uno",
     "standalone": "left standalone: the board greets on its own (its offline fallback) once it misses the host",
 }
 START_WAIT_S = 30.0  # start() waits this long for the link to come up (HELLO takes at most 3 s; perception loads first)
 CLOSE_WAIT_S = 20.0  # close() waits this long for the loop to end in order (speech may take 10 s)
 CALL_WAIT_S = 5.0
+BOARD_LOOK_S = 0.2  # how often the loop looks whether the board's process (a simulator) has ended
+BOARD_EXIT_WAIT_S = 2.0  # a port lost for good: how long its simulator may take to end before the loss is said as it is
 MAIN_TASK = "seagr-session-main"
 
 
@@ -45,13 +47,18 @@ class Session:
     def __init__(self, name: str, link: Link, inputs: Inputs, log: InteractionLog, *, images: LatestImage | None = None,
                  perception: Perception | None = None, speaker: Any = None, on_exit: str = "stop",
                  keys: bool = True, control: bool = True, echo: Callable[[str], None] = print,
-                 hooks: Sequence[Any] = (), venue: Any = None, simulator: str | None = None) -> None:
+                 hooks: Sequence[Any] = (), venue: Any = None, simulator: str | None = None,
+                 board: Any = None) -> None:
         if on_exit not in ON_EXIT:
             raise ValueError(f"on_exit {on_exit!r} is not one of {', '.join(ON_EXIT)}")
         self.name, self.link, self.inputs, self.log = name, link, inputs, log
         self.images, self.perception, self.speaker = images, perception, speaker
         self.on_exit, self.echo = on_exit, echo
         self.simulator = simulator  # "native" or "avr" when the board is a simulator (the demo), for the session record
+        self.board = board  # the board's process (a seagr.sim Simulator, the demo): its end ends the session
+        self.board_ended: int | None = None  # its exit status, when it ended on its own during the session
+        self.link_lost = False  # the link went down and does not reconnect: the session ended for it
+        self._held_down: tuple[LinkEvent, float] | None = None  # a port lost while its simulator ends (said once)
         self.interrupted = False  # a second Ctrl-C ended the session at once
         self.stopped_early = False  # the operator (or a signal, or --minutes) ended the session, not its own end
         self.operator = Operator(link, self.request_stop, self._tell)
@@ -62,7 +69,7 @@ class Session:
                                          inputs.settings, speaker=speaker, echo=echo, bus=self.bus, venue=venue)
         if venue is not None:
             venue.attach(self.bus, self.operator, self.orchestrator.summary.fold)
-        link.on_event = self.orchestrator.handle
+        link.on_event = self._on_link_event
         if log.warn is not None:
             log.report_to(self._log_trouble, as_records=True)  # a record while the session is open: the console and the venue see it too
         self.hooks = list(hooks)  # add-ons (the operator console): await hook.open(session) after the link, hook.close first
@@ -196,6 +203,8 @@ class Session:
         restore = self._signals(loop)
         timer = loop.call_later(minutes * 60.0, self._stop.set) if minutes else None
         self.orchestrator.start()
+        if self.board is not None:
+            self.orchestrator.spawn(self._watch_board(), "board-process")
         try:
             self.hello = await self.link.open()
             self._opened = True
@@ -300,6 +309,50 @@ class Session:
                 loop.remove_signal_handler(sig)
         return restore
 
+    def _on_link_event(self, ev: LinkEvent) -> None:
+        """The link's events to the orchestrator; a link lost for good (no reconnection) ends the session: with a
+        simulator behind it, its end is awaited and said as one line instead (the watcher)."""
+        if ev.kind == "down" and not self.link.reconnect:
+            if self.board_ended is not None or self._closing:
+                return  # the board's end was said already (or the session is closing it)
+            if self.board is not None:
+                self._held_down = (ev, now_ms())
+                return
+            self.orchestrator.handle(ev)
+            self._end_for_link()
+            return
+        self.orchestrator.handle(ev)
+
+    def _end_for_link(self) -> None:
+        """The link is down and does not reconnect: nothing will come back, so the session ends in order."""
+        assert self._stop is not None
+        if not self._stop.is_set():
+            self.link_lost = True
+            self.orchestrator.publish(R.Notice(source=self.name, message=(
+                "the board's link is lost and this session does not reconnect: closing")))
+            self._stop.set()
+
+    async def _watch_board(self) -> None:
+        """The board's process (a simulator): when it ends on its own (the demo's scene is over, or it failed), said in
+        one line, reaped, and the session ends; a port lost while it still runs is said as it is after a while."""
+        assert self._stop is not None
+        while not self._closing:
+            await asyncio.sleep(BOARD_LOOK_S)
+            status = self.board.exit_status()  # reaps it: no zombie is left behind
+            if status is not None:
+                self.board_ended = status
+                self._held_down = None
+                if not self._stop.is_set():
+                    why = "the scene is over" if status == 0 else "the simulator failed"
+                    self.orchestrator.publish(R.Notice(source=self.name, message=(
+                        f"{why}: {self.board.exit_text()}; closing")))
+                    self._stop.set()
+                return
+            if self._held_down is not None and now_ms() - self._held_down[1] > BOARD_EXIT_WAIT_S * 1000.0:
+                ev, self._held_down = self._held_down[0], None
+                self.orchestrator.handle(ev)
+                self._end_for_link()
+
     def _link_back(self, record: R.Record) -> None:
         """A board that reset or came back has forgotten STOP: the operator sends a latched one again (inline on the loop)."""
         if isinstance(record, R.LinkChange) and record.state in ("up", "reset") and self.operator.latch is not None:
@@ -344,7 +397,7 @@ class Session:
                     self.echo(f"{self.name}: STOP not sent ({exc}): the board falls back to greeting on its own")
             else:
                 self.echo(f"{self.name}: {EXIT_TEXT['standalone']}")
-        elif self._opened:
+        elif self._opened and self.board_ended is None and not self.link_lost:
             self.echo(f"{self.name}: the board is not connected: nothing sent; it greets on its own (offline fallback)")
         await self._step("the link did not close cleanly", self.link.close)
         if self.speaker is not None and hasattr(self.speaker, "close"):

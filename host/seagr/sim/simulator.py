@@ -128,6 +128,22 @@ class Simulator:
         """True while the process runs."""
         return self.proc.poll() is None
 
+    def exit_status(self) -> int | None:
+        """The exit status once the process has ended on its own (reaped now), None while it runs."""
+        return self.proc.poll()
+
+    def exit_text(self) -> str:
+        """How the process ended, in words (for a status from exit_status())."""
+        rc = self.proc.returncode
+        if rc is None:
+            return f"{self.binary.name} is still running"
+        if rc < 0:
+            try:
+                return f"{self.binary.name} was ended by {signal.Signals(-rc).name}"
+            except ValueError:
+                return f"{self.binary.name} was ended by signal {-rc}"
+        return f"{self.binary.name} exited (status {rc})"
+
     def stop(self, timeout_s: float = 3.0) -> str:
         """Stop the process (SIGTERM, then SIGKILL); its stderr text."""
         if self.proc.poll() is None:
