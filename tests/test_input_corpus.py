@@ -179,7 +179,7 @@ def test_report_json_is_one_valid_document(capsys, tmp_path):
     rc, out = run_cli(capsys, "report", p, "--json", "--png", tmp_path / "t.png")
     doc = json.loads(out)
     assert rc == 0 and doc["summary"]["visits"] == 1 and doc["bad_lines"] == 1
-    assert doc["summary"]["visitors_per_hour"] == {"2026-12-15 10": 1} and doc["timeline"] == str(tmp_path / "t.png")
+    assert doc["summary"]["visits_per_hour"] == {"2026-12-15 10": 1} and doc["timeline"] == str(tmp_path / "t.png")
     rc, out = run_cli(capsys, "report", p, "--from", "25:00")
     assert rc == 2 and "--from '25:00': expected a clock time HH:MM" in out
 

@@ -87,11 +87,12 @@ def test_stop_and_resume_reach_a_running_run_and_ctrl_c_exits_in_order(tmp_path,
             assert p.returncode == 0, p.stdout + p.stderr
             assert f"the seagr-host session on {sim.pty} answered: ok: STOP latched" in p.stdout
             assert control.ask_session(sim.pty, "status")[1].startswith("ok: STOP latched, gate stopped")
-            run.wait_for("stopped (gate stopped")
+            run.wait_for("STOP: the robot is stopped: nothing moves, every joint holds. To greet again, press r or run "
+                         "`seagr-host resume`")
             p = host("resume", "--port", sim.pty)
             assert p.returncode == 0 and "answered: ok: resumed" in p.stdout, p.stdout + p.stderr
             assert control.ask_session(sim.pty, "status")[1].startswith("ok: running")
-            run.wait_for("resumed (gate")
+            run.wait_for("resumed: the robot greets again")
             run.proc.send_signal(signal.SIGINT)
             assert run.finish() == 0
             out = run.output()
@@ -215,7 +216,7 @@ def test_keys_on_a_terminal_stop_resume_and_quit(tmp_path, frames):
             assert "keys: s or space = STOP (latched), r = resume, q = quit" in run.output()
             run.key("s")
             run.wait_for("operator: key 's': STOP latched")
-            run.wait_for("stopped (gate stopped")
+            run.wait_for("STOP: the robot is stopped: nothing moves")
             assert board_flags_via_socket(sim.pty).startswith("ok: STOP latched")
             run.key("r")
             run.wait_for("operator: key 'r': resumed")
@@ -254,6 +255,48 @@ def test_demo_stop_key_holds_the_robot_and_quit_ends_it(tmp_path):
         out = demo.output()
         assert "zone entered at" not in out and "gesture bow started" not in out and "greeting 1:" not in out
         assert "demo: ended by the operator before any greeting" in out
+        no_leak_no_traceback(out)
+    finally:
+        demo.close()
+
+
+PYSERIAL_WORDS = ("readiness to read", "SerialException", "could not open port", "multiple access on port")
+
+
+@needs_fwsim
+def test_a_stopped_demo_ends_with_its_scene_in_one_line(tmp_path):
+    """STOP (seagr-host stop) at once: visitors who come later are never in the zone, so the demo cannot end on
+    their leaving; the scene's end ends it."""
+    demo = Host("demo", "--no-voice", "--out", tmp_path / "demo")
+    try:
+        demo.wait_for("demo: link up", timeout_s=120)
+        p = host("stop")
+        assert p.returncode == 0 and "STOP latched: nothing moves" in p.stdout, p.stdout + p.stderr
+        assert demo.finish(90) == 0  # no key, no signal: the simulator's exit at the scene's end ends it
+        out = demo.output()
+        assert out.count("demo: the scene is over: seagr-fwsim exited (status 0); closing") == 1, out
+        assert "link down:" not in out and "nothing sent" not in out, out
+        assert "demo: no visitor was greeted: the robot was stopped (STOP)" in out or "greeting 1:" in out
+        assert not any(w in out for w in PYSERIAL_WORDS), out
+        no_leak_no_traceback(out)
+    finally:
+        demo.close()
+
+
+@needs_fwsim
+def test_a_demo_whose_simulator_dies_ends_and_says_so(tmp_path):
+    demo = Host("demo", "--short", "--no-voice", "--out", tmp_path / "demo")
+    try:
+        demo.wait_for("demo: link up", timeout_s=120)
+        children = Path(f"/proc/{demo.proc.pid}/task/{demo.proc.pid}/children").read_text().split()
+        sims = [int(c) for c in children if Path(f"/proc/{c}/comm").read_text().strip() == "seagr-fwsim"]
+        assert len(sims) == 1, children
+        os.kill(sims[0], signal.SIGKILL)
+        assert demo.finish(60) == 1
+        out = demo.output()
+        assert out.count("demo: the simulator failed: seagr-fwsim was ended by SIGKILL; closing") == 1, out
+        assert "demo: FAILED: seagr-fwsim was ended by SIGKILL before the scene was over" in out
+        assert "link down:" not in out and not any(w in out for w in PYSERIAL_WORDS), out
         no_leak_no_traceback(out)
     finally:
         demo.close()
@@ -353,12 +396,14 @@ def test_the_e_stop_is_shown_in_a_run_and_resume_says_it_still_holds(tmp_path, f
         try:
             run.wait_for("run: link up")
             sim.send("estop open")
-            run.wait_for("estop_open (gate stopped")
+            run.wait_for("e-stop: the emergency stop loop is open: every joint holds. Close the loop (twist the button "
+                         "out); then press r or run `seagr-host resume`")
             p = host("resume")
             assert p.returncode == 0 and "the e-stop loop on D7 is open: the robot stays stopped" in p.stdout, p.stdout
             assert "e-stop loop open" in control.ask_session(sim.pty, "status")[1]
             sim.send("estop closed")
-            run.wait_for("estop_released (gate")
+            out = run.wait_for("e-stop released: the loop is closed again, but the robot stays stopped until a resume")
+            assert "STOP: the robot is stopped" not in out, "the e-stop's stopped event is said once, as the e-stop"
             run.proc.send_signal(signal.SIGINT)
             assert run.finish() == 0
         finally:

@@ -152,7 +152,7 @@ def test_the_live_fold_and_the_report_of_the_log_agree(tmp_path):
     again = summarize(read_log(tmp_path / "day.jsonl"))
     assert live == again
     assert (live["visits"], live["greets_sent"], live["greets_failed"], live["fallbacks"]) == (5, 5, 1, 1)
-    assert sum(live["visitors_per_hour"].values()) == 5
+    assert sum(live["visits_per_hour"].values()) == 5
 
 
 # --- whole lines, newline repair ----------------------------------------------------------------

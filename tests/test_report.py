@@ -176,3 +176,159 @@ def test_the_live_fold_gives_today_the_state_the_last_hour_and_the_faults_from_a
         fold.summary()
     t.join()
     assert fold.summary()["visits"] == 2001 and fold.snapshot()["today"]["visits"] == 2000
+
+
+def stops_log(path, estop_only: bool = False, minutes: int = 3):
+    """A log through the record bus: a STOP of 30 s, an e-stop of 30 s (open, released, resumed), a second STOP said
+    twice (the board reset) and still latched at the end, a loose e-stop wire; one badge visiting twice."""
+    from datetime import datetime, timedelta, timezone
+
+    from seagr import _protocol as P
+    from seagr import records as R
+    t0 = datetime(2026, 12, 15, 8, 0, tzinfo=timezone(timedelta(hours=1)))
+    now = [t0]
+    bus = R.RecordBus(wall=lambda: now[0].isoformat(timespec="milliseconds"))
+    log = InteractionLog(path, salt=b"0123456789abcdef", warn=None)
+    log.attach(bus)
+
+    def at(seconds: float, *records) -> None:
+        now[0] = t0 + timedelta(seconds=seconds)
+        for r in records:
+            bus.publish(r)
+    at(0, R.Session(mode="run"), R.LinkChange(state="up"), R.StatusSample(gate="idle", distance_mm=3000))
+    for s in (5, 50):
+        at(s, R.BoardEvent(event="zone_entered", gate="engaged", distance_mm=1500),
+           R.DecisionMade(badge=log.hash_badge("SEAGR-1"), culture="france", gesture="nod", emotion="neutral"),
+           R.GreetSent(greet_ms=150.0, rtt_ms=2.0))
+    if not estop_only:
+        at(10, R.BoardEvent(event="stopped", detail=P.StopReason.HOST, gate="stopped"))
+        at(40, R.BoardEvent(event="resumed", detail=P.ResumeReason.HOST, gate="idle"))
+    at(60, R.BoardEvent(event="estop_open", gate="stopped"),
+       R.BoardEvent(event="stopped", detail=P.StopReason.ESTOP, gate="stopped"))
+    at(80, R.BoardEvent(event="estop_released", gate="stopped"))
+    at(90, R.BoardEvent(event="resumed", detail=P.ResumeReason.HOST, gate="idle"))
+    at(100, R.BoardEvent(event="estop_wiring", gate="idle"))
+    if not estop_only:
+        at(120, R.BoardEvent(event="stopped", detail=P.StopReason.HOST, gate="stopped"))
+        at(125, R.LinkChange(state="reset"), R.BoardEvent(event="stopped", detail=P.StopReason.HOST, gate="stopped"))
+    at(minutes * 60, R.StatusSample(gate="stopped", distance_mm=3000))
+    log.close()
+
+
+def colours(png) -> set:
+    """The exact RGB colours of a PNG's pixels."""
+    from PIL import Image
+    with Image.open(png) as im:
+        return {c[1][:3] for c in im.convert("RGB").getcolors(maxcolors=1 << 20)}
+
+
+def test_report_counts_stops_and_e_stops_with_how_long_they_stopped_the_robot(tmp_path, capsys):
+    from seagr.cli import main
+    from seagr.records.report import ESTOP_COLOR, STOP_COLOR
+    p = tmp_path / "stops.jsonl"
+    stops_log(p)
+    s = summarize(read_log(p))
+    assert (s["stops"], s["stop_s"], s["estops"], s["estop_s"], s["estop_wiring"]) == (2, 30.0 + 60.0, 1, 30.0, 1)
+    assert s["visits"] == 2 and s["distinct_badges"] == 1 and s["badges_per_hour"] == {"2026-12-15 08": 1}
+    assert main(["report", str(p), "--png", str(tmp_path / "stops.png")]) == 0
+    out = capsys.readouterr().out
+    for line in ("STOPs (host latch)                  2", "stopped by STOP (s)                 90.0",
+                 "e-stops (D7 loop opened)            1", "stopped by the e-stop (s)           30.0",
+                 "e-stop wiring faults                1", "distinct badges (visitors)          1",
+                 "2026-12-15 08:00      2 visit(s)     1 badge(s)"):
+        assert line in out, out
+    assert "visitors per hour" not in out and "visits per hour" in out
+    amber, red = (tuple(int(c[i:i + 2], 16) for i in (1, 3, 5)) for c in (STOP_COLOR, ESTOP_COLOR))
+    assert {amber, red} <= colours(tmp_path / "stops.png"), "the timeline shows both, each in its colour"
+    stops_log(tmp_path / "estop.jsonl", estop_only=True)
+    assert main(["report", str(tmp_path / "estop.jsonl"), "--png", str(tmp_path / "estop.png")]) == 0
+    seen = colours(tmp_path / "estop.png")
+    assert red in seen and amber not in seen, "an e-stop alone is not drawn as a STOP"
+
+
+def test_a_short_log_is_drawn_as_a_timeline_and_a_long_one_as_whole_hours(tmp_path):
+    from PIL import Image
+
+    from seagr.cli import main
+    stops_log(tmp_path / "short.jsonl")
+    assert main(["report", str(tmp_path / "short.jsonl"), "--png", str(tmp_path / "short.png")]) == 0
+    day_log(tmp_path / "day.jsonl")
+    assert main(["report", str(tmp_path / "day.jsonl"), "--png", str(tmp_path / "day.png")]) == 0
+    with Image.open(tmp_path / "short.png") as short, Image.open(tmp_path / "day.png") as day:
+        assert short.size == (1100, 900), "the detail timeline (five rows against time)"
+        assert day.size == (1100, 600), "the hourly overview"
+    stops_log(tmp_path / "long.jsonl", minutes=180)
+    assert main(["report", str(tmp_path / "long.jsonl"), "--png", str(tmp_path / "long.png")]) == 0
+    from seagr.records.report import ESTOP_COLOR, STOP_COLOR
+    with Image.open(tmp_path / "long.png") as long:
+        assert long.size == (1100, 600)
+    assert {tuple(int(c[i:i + 2], 16) for i in (1, 3, 5)) for c in (STOP_COLOR, ESTOP_COLOR)} <= colours(tmp_path / "long.png")
+
+
+def test_from_alone_runs_to_the_end_to_alone_from_the_start_and_bad_windows_are_refused(tmp_path, capsys):
+    from seagr.cli import main
+    p = tmp_path / "day.jsonl"
+    day_log(p)
+    assert main(["report", str(p), "--from", "10:30", "--no-png"]) == 0
+    out = capsys.readouterr().out
+    assert "report: the records from 10:30 to the end of the log" in out and "visits (zone entered)               3" in out
+    assert "\n10:50:00  -      france" in out and "\n10:20:00" not in out
+    assert main(["report", str(p), "--to", "9:00", "--no-png"]) == 0
+    out = capsys.readouterr().out
+    assert "report: the records from the start of the log to 09:00" in out and "visits (zone entered)               6" in out
+    assert main(["report", str(p), "--from", "10:00", "--json", "--no-png"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["summary"]["visits"] == 6 and doc["window"] == ["10:00", "24:00"]
+    for args, said in ((["--from", "14:00", "--to", "13:00"], "--from 14:00 must be before --to 13:00"),
+                       (["--from", "2pm"], "--from '2pm': expected a clock time HH:MM"),
+                       (["--to", "12:60"], "--to '12:60': expected a clock time HH:MM"),
+                       (["--from", "13:00"], "no records from 13:00 to the end of the log (the log holds records "
+                                             "from 08:00:00 to 10:50:00)")):
+        assert main(["report", str(p), *args]) == 2
+        err = capsys.readouterr().err
+        assert said in err and "Traceback" not in err, err
+
+
+def test_the_terminal_says_what_stopped_the_robot_and_what_to_do():
+    from seagr import _protocol as P
+    from seagr import records as R
+    from seagr.records.terminal import TerminalLines
+    said: list[str] = []
+    bus = R.RecordBus()
+    bus.subscribe("terminal", TerminalLines(said.append), inline=True)
+    for event, detail in (("stopped", P.StopReason.HOST), ("resumed", P.ResumeReason.HOST), ("estop_open", 0),
+                          ("stopped", P.StopReason.ESTOP), ("estop_released", 0), ("resumed", P.ResumeReason.AUTO),
+                          ("estop_wiring", 0)):
+        bus.publish(R.BoardEvent(event=event, detail=int(detail), gate="stopped", fw_ms=1000))
+    bus.close()
+    text = [line.split("] ", 1)[1] for line in said]
+    assert text == [
+        "STOP: the robot is stopped: nothing moves, every joint holds. To greet again, press r or run `seagr-host resume`",
+        "resumed: the robot greets again",
+        "e-stop: the emergency stop loop is open: every joint holds. Close the loop (twist the button out); then press r "
+        "or run `seagr-host resume`",
+        "e-stop released: the loop is closed again, but the robot stays stopped until a resume: press r or run "
+        "`seagr-host resume` (with no host online it resumes on its own once the zone has been empty for 3 s)",
+        "resumed on its own: the zone stayed empty for 3 s after the e-stop release with no host online; the robot "
+        "greets again",
+        "e-stop wiring fault: the e-stop loop on D7 opened briefly 3 times within 2 s without tripping: a loose wire or "
+        "a worn contact. Check the button's wires and connectors to D7 and GND; greeting goes on (a real opening still "
+        "stops the robot)"], "the e-stop's own stopped event is not said twice"
+    said.clear()
+    bus = R.RecordBus()
+    bus.subscribe("terminal", TerminalLines(said.append), inline=True)
+    flag = P.StatusFlag
+    for rec in (R.StatusSample(gate="stopped", flags=int(flag.ESTOP_OPEN)),  # a run started while the loop was open
+                R.BoardEvent(event="estop_open", gate="stopped"), R.StatusSample(gate="stopped", flags=int(flag.ESTOP_OPEN)),
+                R.BoardEvent(event="estop_released", gate="stopped"),
+                R.StatusSample(gate="stopped", flags=int(flag.RESUME_NEEDED | flag.ESTOP_WIRING)),
+                R.StatusSample(gate="stopped", flags=int(flag.RESUME_NEEDED)),
+                R.StatusSample(gate="stopped", flags=int(flag.RESUME_NEEDED | flag.ESTOP_WIRING))):
+        bus.publish(rec)
+    bus.close()
+    assert [line.split("] ", 1)[1].split(":")[0] for line in said] == [
+        "e-stop", "e-stop released", "e-stop wiring fault", "e-stop wiring fault"], said
+    lines = TerminalLines(said.append).lines(R.StatusSample(gate="stopped", flags=int(flag.RESUME_NEEDED)))
+    assert [line.split("] ", 1)[1] for line in lines] == [
+        "stopped after an e-stop: the loop is closed, but the robot stays stopped until a resume: press r or run "
+        "`seagr-host resume`"], "a run that connects to a board already waiting for its resume says what is needed"

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 HELP = "summary table and PNG timeline of an interaction log"
@@ -14,8 +13,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--png", help="where to write the timeline (default: the log's name with .png)")
     parser.add_argument("--no-png", action="store_true", help="do not draw the timeline")
     parser.add_argument("--json", action="store_true", help="print one JSON document (summary, visits, bad lines) instead of tables")
-    parser.add_argument("--from", dest="time_from", metavar="HH:MM", help="detail from this clock time (with --to)")
-    parser.add_argument("--to", dest="time_to", metavar="HH:MM", help="detail until this clock time (with --from)")
+    parser.add_argument("--from", dest="time_from", metavar="HH:MM",
+                        help="only the records from this clock time (to --to, or to the end of the log), drawn in detail")
+    parser.add_argument("--to", dest="time_to", metavar="HH:MM",
+                        help="only the records before this clock time (from --from, or from the start of the log)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -25,6 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import CliError
     from ..records.log import LogError, LogReader
     from ..records.report import (
+        DETAIL_MAX_S,
         in_window,
         parse_hhmm,
         summarize,
@@ -34,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
         visits_table,
         window_records,
     )
-    from ..records.summary import SummaryFold
+    from ..records.summary import SummaryFold, clock_of
 
     window = None
     if args.time_from is not None or args.time_to is not None:
@@ -46,24 +48,29 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"--from {window[0]} must be before --to {window[1]}")
     reader = LogReader(args.log)
     fold = SummaryFold()
+    seen = 0
     try:
         for rec in reader:
-            fold.add(rec)
+            seen += 1
+            if window is None or in_window(clock_of(rec), window):
+                fold.add(rec)
     except LogError as exc:
         raise CliError(str(exc)) from None
-    if fold.records == 0:
+    if seen == 0:
         why = f" ({reader.bad} bad line(s), e.g. {reader.problems[0]})" if reader.bad else ""
         raise CliError(f"{args.log}: no log records{why}")
+    if window is not None and fold.records == 0:
+        raise CliError(f"{args.log}: no records {_window_text(window)} (the log holds {_log_span(args.log)})")
     summary = summarize(fold)
     png = None
     if not args.no_png:
         png = Path(args.png) if args.png else Path(args.log).with_suffix(".png")
         detail = window_records(args.log, window) if window is not None else None
-        if window is not None and not detail:
-            print(f"report: no records between {window[0]} and {window[1]}; drawing the hourly overview", file=sys.stderr)
+        if detail is None and summary["span_s"] <= DETAIL_MAX_S:
+            detail = list(LogReader(args.log))  # a short log: its timeline in detail, not an hourly bar chart
         try:
             timeline_png(fold, png, title=f"SEAGR: {Path(args.log).name}"
-                         + (f" {window[0]}-{window[1]}" if detail else ""), detail=detail or None)
+                         + (f" {_window_text(window)}" if window else ""), detail=detail or None)
         except OSError as exc:
             raise CliError(f"--png {png}: cannot write: {exc.strerror}") from None
     if args.json:
@@ -72,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
                "window": list(window) if window else None}
         print(json.dumps(doc, indent=2))
         return 0
+    if window is not None:
+        print(f"report: the records {_window_text(window)}")
     note = reader.summary_line()
     if note:
         print(note)
@@ -84,3 +93,23 @@ def run(args: argparse.Namespace) -> int:
     if png is not None:
         print(f"timeline: {png}")
     return 0
+
+
+def _window_text(window: tuple[str, str]) -> str:
+    """The window in words (--from alone runs to the end of the log, --to alone from its start)."""
+    start = "from the start of the log" if window[0] == "00:00" else f"from {window[0]}"
+    end = "to the end of the log" if window[1] == "24:00" else f"to {window[1]}"
+    return f"{start} {end}"
+
+
+def _log_span(path: str) -> str:
+    """The clock times a log covers, as 'HH:MM:SS to HH:MM:SS' (for a window that holds nothing)."""
+    from ..records.log import LogReader
+    from ..records.summary import clock_of
+    first = last = None
+    for rec in LogReader(path):
+        c = clock_of(rec)
+        if c is not None:
+            first = first or c
+            last = c
+    return f"records from {first} to {last}" if first else "no records with a clock time"

@@ -51,7 +51,7 @@ def add_operator_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of how the operator ends a run."""
     parser.add_argument("--on-exit", choices=("stop", "standalone"), default="stop",
                         help="on an orderly exit (Ctrl-C, q, --minutes, SIGTERM): stop = send STOP before closing, the "
-                             "robot stays still (default); standalone = leave the board greeting on its own")
+                             "robot stays stopped, nothing moves (default); standalone = leave the board greeting on its own")
 
 
 def run(args: argparse.Namespace) -> int:

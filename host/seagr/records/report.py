@@ -1,4 +1,4 @@
-"""The interaction log as a summary table, a per-visit table with clock times, visitors per hour and a PNG timeline (hourly overview, or detail for a time window)."""
+"""The interaction log as a summary table (STOPs and e-stops with how long they stopped the robot), a per-visit table with clock times, visits and distinct badges per hour, and a PNG timeline (detail for a short log or a time window, else an hourly overview)."""
 from __future__ import annotations
 
 import json
@@ -7,11 +7,14 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from .. import _protocol as P
-from .summary import SummaryFold, VisitRow, clock_of
+from .summary import SummaryFold, VisitRow, clock_of, seconds_of
 
 GATE_ORDER = [g.name.lower() for g in P.GateState]
 EMOTION_ORDER = ["stressed", "unknown", "neutral", "relaxed"]
 DETAIL_MAX_S = 2 * 3600  # a log (or window) up to this long is drawn in detail; longer ones as an hourly overview
+STOP_COLOR = "#ff9900"  # the host's STOP, in the timeline (amber)
+ESTOP_COLOR = "#cc0000"  # the e-stop (red)
+STOP_LABELS = {"stop": "STOP (host latch)", "estop": "e-stop (D7 loop)"}
 _HHMM = re.compile(r"^([01][0-9]|2[0-3]):[0-5][0-9]$")
 _WALL_CLOCK = re.compile(rb'"wall": ?"\d{4}-\d\d-\d\dT(\d\d:\d\d)')
 
@@ -43,7 +46,7 @@ def summarize(records: Iterable[dict[str, Any]] | SummaryFold) -> dict[str, Any]
 
 
 def table(summary: dict[str, Any]) -> str:
-    """The summary as an aligned two-column table, then visitors per hour."""
+    """The summary as an aligned two-column table, then visits (and distinct badges) per hour."""
     labels = [
         ("first", "first record"), ("last", "last record"),
         ("span_s", "log span (s)"), ("visits", "visits (zone entered)"), ("greets_sent", "GREET sent"),
@@ -53,6 +56,9 @@ def table(summary: dict[str, Any]) -> str:
         ("link_down", "link down (host)"), ("badges_read", "badges read"), ("badges_registered", "badges registered"),
         ("face_analysis", "visitors with face analysis"), ("spoken", "phrases spoken"), ("speech_failed", "speech failures"),
         ("notices", "notices (log, subscribers)"),
+        ("stops", "STOPs (host latch)"), ("stop_s", "stopped by STOP (s)"),
+        ("estops", "e-stops (D7 loop opened)"), ("estop_s", "stopped by the e-stop (s)"),
+        ("estop_wiring", "e-stop wiring faults"), ("distinct_badges", "distinct badges (visitors)"),
         ("greet_ms_median", "zone entered -> GREET, median (ms)"), ("greet_ms_worst", "zone entered -> GREET, worst (ms)"),
         ("rtt_ms_median", "GREET -> ACK, median (ms)"),
         ("cultures", "cultures"), ("gestures", "gestures"), ("emotions", "emotions"), ("tones", "tones"),
@@ -64,13 +70,14 @@ def table(summary: dict[str, Any]) -> str:
         if isinstance(value, dict):
             value = ", ".join(f"{k} {v}" for k, v in sorted(value.items(), key=lambda kv: -kv[1])) or "-"
         rows.append(f"{label:<{width}}  {'-' if value is None else value}")
-    per_hour = summary.get("visitors_per_hour") or {}
+    per_hour = summary.get("visits_per_hour") or {}
+    badges = summary.get("badges_per_hour") or {}
     if per_hour:
         rows.append("")
-        rows.append("visitors per hour")
+        rows.append("visits per hour (a visitor may come back: distinct badges shown where badges were read)")
         top = max(per_hour.values()) or 1
         for hour, n in per_hour.items():
-            rows.append(f"  {hour}:00  {n:5d}  {'#' * round(40 * n / top)}")
+            rows.append(f"  {hour}:00  {n:5d} visit(s) {badges.get(hour, 0):5d} badge(s)  {'#' * round(40 * n / top)}")
     return "\n".join(rows)
 
 
@@ -144,17 +151,21 @@ def _pyplot() -> Any:
 
 
 def _overview_png(f: SummaryFold, out: Path, title: str) -> Path:
-    """An hourly overview: visits, greetings and fallbacks per hour; the emotions of each hour."""
+    """An hourly overview: visits, greetings, fallbacks, STOPs and e-stops per hour; the emotions of each hour."""
     plt = _pyplot()
+    from matplotlib.ticker import MaxNLocator
     hours = sorted(f.hours)
     fig, (ax_v, ax_e) = plt.subplots(2, 1, sharex=True, figsize=(11, 6), height_ratios=[3, 2])
     x = list(range(len(hours)))
     bins = [f.hours[h] for h in hours]
-    ax_v.bar([i - 0.27 for i in x], [b.visits for b in bins], width=0.27, label="visits", color="tab:blue")
-    ax_v.bar(x, [b.greeted for b in bins], width=0.27, label="greeted (GREET)", color="tab:green")
-    ax_v.bar([i + 0.27 for i in x], [b.fallbacks for b in bins], width=0.27, label="fallback", color="tab:orange")
+    w = 0.17
+    ax_v.bar([i - 2 * w for i in x], [b.visits for b in bins], width=w, label="visits", color="tab:blue")
+    ax_v.bar([i - w for i in x], [b.greeted for b in bins], width=w, label="greeted (GREET)", color="tab:green")
+    ax_v.bar(x, [b.fallbacks for b in bins], width=w, label="fallback", color="tab:olive")
+    ax_v.bar([i + w for i in x], [b.stops for b in bins], width=w, label="STOPs", color=STOP_COLOR)
+    ax_v.bar([i + 2 * w for i in x], [b.estops for b in bins], width=w, label="e-stops", color=ESTOP_COLOR)
     ax_v.set_ylabel("per hour")
-    ax_v.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=3, fontsize=8, frameon=False)
+    ax_v.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=5, fontsize=8, frameon=False)
     bottom = [0] * len(hours)
     colors = {"relaxed": "tab:green", "neutral": "tab:gray", "stressed": "tab:red", "unknown": "black"}
     for emo in reversed(EMOTION_ORDER):
@@ -169,6 +180,7 @@ def _overview_png(f: SummaryFold, out: Path, title: str) -> Path:
     ax_e.set_xlabel("hour of the day (use --from HH:MM --to HH:MM for detail)")
     for ax in (ax_v, ax_e):
         ax.grid(True, axis="y", alpha=0.3)
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts: whole numbers only
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(out, dpi=100)
@@ -201,8 +213,8 @@ def _detail_png(records: list[dict[str, Any]], out: Path, title: str) -> Path:
     dist = [(t(r), r["distance_mm"]) for r in records if r["kind"] in ("status", "event")
             and isinstance(r.get("distance_mm"), (int, float))]
     gate = [(t(r), r["gate"]) for r in records if r["kind"] in ("status", "event") and r.get("gate") in GATE_ORDER]
-    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(11, 8), height_ratios=[3, 2, 1.4, 1.4])
-    ax_d, ax_g, ax_m, ax_e = axes
+    fig, axes = plt.subplots(5, 1, sharex=True, figsize=(11, 9), height_ratios=[3, 2, 1.4, 1.4, 0.9])
+    ax_d, ax_g, ax_m, ax_e, ax_s = axes
     if dist:
         ax_d.plot([a for a, _ in dist], [b if b else float("nan") for _, b in dist], ".-", ms=3, lw=1,
                   color="tab:blue", label="filtered distance (gap: no echo)")
@@ -246,11 +258,12 @@ def _detail_png(records: list[dict[str, Any]], out: Path, title: str) -> Path:
     ax_e.set_yticks(range(len(EMOTION_ORDER)), EMOTION_ORDER, fontsize=7)
     ax_e.set_ylim(-0.5, len(EMOTION_ORDER) - 0.5)
     ax_e.set_ylabel("emotion")
+    _stop_row(ax_s, records, t)
     if clock_mode:
-        ax_e.xaxis.set_major_formatter(mdates.DateFormatter("%H:%M:%S"))
-        ax_e.set_xlabel("clock time")
+        ax_s.xaxis.set_major_formatter(mdates.DateFormatter("%H:%M:%S"))
+        ax_s.set_xlabel("clock time")
     else:
-        ax_e.set_xlabel("time since start (s)")
+        ax_s.set_xlabel("time since start (s)")
     for ax in axes:
         ax.grid(True, alpha=0.3)
     fig.suptitle(title)
@@ -258,3 +271,26 @@ def _detail_png(records: list[dict[str, Any]], out: Path, title: str) -> Path:
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
+
+
+def _stop_row(ax: Any, records: list[dict[str, Any]], t: Any) -> None:
+    """The timeline's last row: when the robot was stopped, a STOP (amber) and an e-stop (red) told apart, each from
+    its stopped event to the resume that cleared it (to the end of the records when none did)."""
+    f = fold(records)
+    spans = list(f.stop_spans)
+    if spans:
+        x_of = {seconds_of(r): t(r) for r in records}
+        end_x = t(records[-1])
+        for span in spans:
+            x0 = x_of.get(span.start_s)
+            x1 = end_x if span.end_s is None else x_of.get(span.end_s, end_x)
+            if x0 is not None:
+                color = STOP_COLOR if span.kind == "stop" else ESTOP_COLOR
+                ax.barh(0, x1 - x0, left=x0, height=0.8, color=color, label=STOP_LABELS[span.kind])
+        handles, labels = ax.get_legend_handles_labels()
+        unique = dict(zip(labels, handles))
+        ax.legend(unique.values(), unique.keys(), loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=2, fontsize=8,
+                  frameon=False)
+    ax.set_yticks([])
+    ax.set_ylim(-0.6, 0.6)
+    ax.set_ylabel("stopped")

@@ -1,4 +1,5 @@
-"""The one fold of the record stream: counts, timings, visitors per hour and per-visit rows, today's counters, greetings
+"""The one fold of the record stream: counts, timings, visits and distinct badges per hour, STOPs and e-stops with
+how long each stopped the robot, per-visit rows, today's counters, greetings
 in the last hour and the robot's state, built record by record by the live run (terminal, console, venue status) and
 by report over a log read back."""
 from __future__ import annotations
@@ -14,7 +15,10 @@ from typing import Any, Iterable
 MAX_VISIT_ROWS = 100_000  # per-visit rows kept (a day at a busy booth is a few thousand)
 HOUR_S = 3600.0  # "greetings in the last hour"
 CLOCK_BACK_S = 1.0  # a record stamped this much before the newest one comes from another process (a log of several runs)
-STATES = {"stopped": "stopped", "estop_open": "e-stop open", "resumed": "running", "estop_released": "running"}
+STATES = {"stopped": "stopped", "estop_open": "e-stop open", "resumed": "running",
+          "estop_released": "stopped: resume needed"}  # released, the board stays stopped until a RESUME
+MAX_STOP_SPANS = 10_000  # the stopped spans kept for the timeline (each STOP or e-stop, from its start to its resume)
+STOP_DETAIL_ESTOP = 2  # EVENT stopped's detail stop_reason estop (protocol/seagr.toml)
 
 
 def _num(value: Any) -> float | None:
@@ -38,6 +42,18 @@ def hour_of(rec: dict[str, Any]) -> str | None:
     if isinstance(wall, str) and len(wall) >= 13 and wall[10] == "T":
         return f"{wall[:10]} {wall[11:13]}"
     return None
+
+
+def seconds_of(rec: dict[str, Any]) -> float | None:
+    """A record's time in seconds: its wall clock (comparable across runs), else its t_ms."""
+    wall = rec.get("wall")
+    if isinstance(wall, str) and len(wall) >= 19:
+        try:
+            return datetime.fromisoformat(wall).timestamp()
+        except ValueError:
+            pass
+    t = _num(rec.get("t_ms"))
+    return None if t is None else t / 1000.0
 
 
 @dataclass
@@ -70,6 +86,19 @@ class HourBin:
     consented: int = 0  # visitors whose face could be analysed
     emotions: Counter = field(default_factory=Counter)
     distance_min_mm: float | None = None
+    stops: int = 0  # STOPs latched (the host's latch)
+    estops: int = 0  # e-stop loop openings that stopped the robot
+    badges: set = field(default_factory=set)  # the distinct badge hashes of the hour's decided visits
+
+
+@dataclass
+class StopSpan:
+    """How long the robot was stopped by one STOP or one e-stop: from its stopped event to the resumed that cleared it
+    (end None: still stopped at the log's end). Seconds on the wall clock (t_ms/1000 in a log without one)."""
+
+    kind: str  # "stop" (the host's STOP) or "estop"
+    start_s: float
+    end_s: float | None = None
 
 
 class SummaryFold:
@@ -94,6 +123,7 @@ class SummaryFold:
         self.greet_ms: list[float] = []
         self.rtt_ms: list[float] = []
         self.badges_read = 0
+        self.badges_seen: set[str] = set()  # distinct badge hashes of the decided visits (visitors, where badged)
         self.badges_registered = 0
         self.face_analysis = 0
         self.cultures: Counter = Counter()
@@ -110,6 +140,12 @@ class SummaryFold:
         self.gate = ""
         self.board: dict[str, int] = {"sonar_timeouts": 0, "sonar_stuck": 0, "rx_crc_errors": 0}  # the last STATUS's
         self.camera: str | None = None  # why the image source ended, once it did
+        self.stops = 0  # STOPs latched (the host's), each counted once however often the board says it
+        self.estops = 0
+        self.stopped_s: Counter = Counter()  # "stop"/"estop" -> seconds stopped, of the spans that ended
+        self.stop_spans: deque[StopSpan] = deque(maxlen=MAX_STOP_SPANS)
+        self._stopping: dict[str, StopSpan] = {}  # the spans still open, by kind
+        self._last_stamp: dict[str, Any] = {}  # the newest record's wall and t_ms (an open span ends there)
         self._greetings_mono: deque[float] = deque()  # monotonic s of the greetings (GREET or fallback) in the last hour
         self._last_mono: float | None = None
 
@@ -183,10 +219,15 @@ class SummaryFold:
                 self.first_wall = wall
             self.last_wall = wall
         kind = rec.get("kind")
+        if kind == "session" and self._stopping:
+            self._end_stops(seconds_of(self._last_stamp))  # another run in the log: the last one's spans end with its records
+        self._last_stamp = {"wall": wall, "t_ms": t}
         if kind == "event":
             ev = rec.get("event")
             if isinstance(ev, str):
                 self.events[ev] += 1
+            if ev in ("stopped", "estop_open", "resumed"):
+                self._stop_event(str(ev), rec, seconds_of(rec))
             if ev in STATES:
                 self.state = STATES[str(ev)]
             if ev == "fallback_used":
@@ -237,8 +278,13 @@ class SummaryFold:
             self.emotions[str(rec.get("emotion"))] += 1
             self.tones[str(rec.get("tone"))] += 1
             b = self._hour(rec)
+            badge = rec.get("badge") if isinstance(rec.get("badge"), str) and rec.get("badge") else None
+            if badge is not None:
+                self.badges_seen.add(badge)
             if b is not None:
                 b.emotions[str(rec.get("emotion"))] += 1
+                if badge is not None:
+                    b.badges.add(badge)
             self.visit_rows.append(VisitRow(t if t is not None else 0.0, clock_of(rec),
                                             rec.get("badge") if isinstance(rec.get("badge"), str) else None,
                                             str(rec.get("culture")), str(rec.get("gesture")), str(rec.get("emotion")),
@@ -271,6 +317,44 @@ class SummaryFold:
         elif kind == "notice":
             self.notices += 1
 
+    def _stop_event(self, ev: str, rec: dict[str, Any], now_s: float | None) -> None:
+        """A STOP or an e-stop begins (counted once: the board says stopped again after a reset), or a resume ends them."""
+        if now_s is None:
+            return
+        if ev == "resumed":
+            self._end_stops(now_s)
+            return
+        kind = "estop" if ev == "estop_open" or rec.get("detail") == STOP_DETAIL_ESTOP else "stop"
+        if kind in self._stopping:
+            return
+        span = self._stopping[kind] = StopSpan(kind, now_s)
+        self.stop_spans.append(span)
+        b = self._hour(rec)
+        if kind == "stop":
+            self.stops += 1
+            if b is not None:
+                b.stops += 1
+        else:
+            self.estops += 1
+            if b is not None:
+                b.estops += 1
+
+    def _end_stops(self, end_s: float | None) -> None:
+        """The open spans end (a resume, or the end of a run's records)."""
+        for kind, span in self._stopping.items():
+            span.end_s = span.start_s if end_s is None else max(end_s, span.start_s)
+            self.stopped_s[kind] += span.end_s - span.start_s
+        self._stopping.clear()
+
+    def stopped_for(self, kind: str) -> float:
+        """Seconds stopped by STOP ("stop") or the e-stop ("estop"), a span still open counted up to the newest record."""
+        with self._lock:
+            total = self.stopped_s.get(kind, 0.0)
+            span, last_s = self._stopping.get(kind), seconds_of(self._last_stamp)
+            if span is not None and last_s is not None:
+                total += max(0.0, last_s - span.start_s)
+            return total
+
     # --- what the fold says -------------------------------------------------------------------
 
     @property
@@ -283,10 +367,15 @@ class SummaryFold:
         """Fallback greetings the board performed on its own."""
         return self.events.get("fallback_used", 0)
 
-    def visitors_per_hour(self) -> dict[str, int]:
-        """Visits in each hour of the wall clock (YYYY-MM-DD HH -> count)."""
+    def visits_per_hour(self) -> dict[str, int]:
+        """Visits (zone entered) in each hour of the wall clock (YYYY-MM-DD HH -> count): one visitor may visit often."""
         with self._lock:
             return {h: b.visits for h, b in sorted(self.hours.items())}
+
+    def badges_per_hour(self) -> dict[str, int]:
+        """Distinct badges among each hour's decided visits (YYYY-MM-DD HH -> count): visitors, where badged."""
+        with self._lock:
+            return {h: len(b.badges) for h, b in sorted(self.hours.items())}
 
     def latency_text(self) -> str:
         """Zone entered -> GREET sent: median and worst."""
@@ -364,5 +453,12 @@ class SummaryFold:
             "greet_ms_median": round(statistics.median(gm), 1) if gm else None,
             "greet_ms_worst": round(max(gm), 1) if gm else None,
             "rtt_ms_median": round(statistics.median(rm), 2) if rm else None,
-            "visitors_per_hour": self.visitors_per_hour(),
+            "stops": self.stops,
+            "stop_s": round(self.stopped_for("stop"), 1),
+            "estops": self.estops,
+            "estop_s": round(self.stopped_for("estop"), 1),
+            "estop_wiring": self.events.get("estop_wiring", 0),
+            "distinct_badges": len(self.badges_seen),
+            "visits_per_hour": self.visits_per_hour(),
+            "badges_per_hour": self.badges_per_hour(),
         }

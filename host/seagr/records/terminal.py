@@ -3,10 +3,24 @@ from __future__ import annotations
 
 from typing import Callable
 
+from .. import _protocol as P
 from .. import records as R
 
-_SAID_EVENTS = {"too_close", "clear", "gesture_aborted", "sensor_fault", "sensor_ok", "host_lost", "stopped", "resumed",
-                "estop_open", "estop_released"}
+_SAID_EVENTS = {"too_close", "clear", "gesture_aborted", "sensor_fault", "sensor_ok", "host_lost"}
+RESUME_HOW = "press r or run `seagr-host resume`"
+ESTOP_OPEN_TEXT = ("e-stop: the emergency stop loop is open: every joint holds. Close the loop (twist the button out); "
+                   f"then {RESUME_HOW}")
+STOP_TEXT = f"STOP: the robot is stopped: nothing moves, every joint holds. To greet again, {RESUME_HOW}"
+ESTOP_RELEASED_TEXT = (f"e-stop released: the loop is closed again, but the robot stays stopped until a resume: {RESUME_HOW} "
+                       f"(with no host online it resumes on its own once the zone has been empty for "
+                       f"{P.ESTOP_AUTO_RESUME_MS / 1000:.0f} s)")
+RESUME_NEEDED_TEXT = f"stopped after an e-stop: the loop is closed, but the robot stays stopped until a resume: {RESUME_HOW}"
+RESUMED_TEXT = "resumed: the robot greets again"
+RESUMED_AUTO_TEXT = (f"resumed on its own: the zone stayed empty for {P.ESTOP_AUTO_RESUME_MS / 1000:.0f} s after the "
+                     "e-stop release with no host online; the robot greets again")
+ESTOP_WIRING_TEXT = (f"e-stop wiring fault: the e-stop loop on D7 opened briefly {P.ESTOP_WIRING_GLITCHES} times within "
+                     f"{P.ESTOP_WIRING_WINDOW_MS / 1000:.0f} s without tripping: a loose wire or a worn contact. Check the "
+                     "button's wires and connectors to D7 and GND; greeting goes on (a real opening still stops the robot)")
 
 
 class TerminalLines:
@@ -15,6 +29,7 @@ class TerminalLines:
     def __init__(self, echo: Callable[[str], None] = print) -> None:
         self.echo = echo
         self._policy = "consent"
+        self._said = 0  # the STATUS flags (WATCHED) already said, by their event or by a STATUS that showed them first
 
     def __call__(self, rec: R.Record) -> None:
         """Print the lines of one record (most records print nothing)."""
@@ -25,6 +40,8 @@ class TerminalLines:
         """The lines for one record."""
         at = f"[{rec.t_ms / 1000:7.2f} s]"
         pad = " " * len(at)
+        if isinstance(rec, R.StatusSample):
+            return [f"{at} {line}" for line in self._flag_lines(rec.flags)]
         if isinstance(rec, R.LinkChange):
             return [f"link {rec.state}: {rec.reason}"]
         if isinstance(rec, R.Deadline):
@@ -42,6 +59,9 @@ class TerminalLines:
                 return [f"{at} visitor left"]
             if rec.event == "gesture_started":
                 return [f"{at} gesture {rec.detail} started"]
+            said = self._stop_lines(rec)
+            if said is not None:
+                return [f"{at} {line}" for line in said]
             if rec.event in _SAID_EVENTS or rec.event.startswith("unknown_"):
                 return [f"{at} {rec.event} (gate {rec.gate}, {rec.distance_mm} mm)"]
             return []
@@ -74,3 +94,41 @@ class TerminalLines:
                 return []
             return [f"{at} speech: {rec.reason}"]
         return []
+
+    def _once(self, flag: int, text: str) -> list[str]:
+        """text, unless what flag stands for was said already (by its event, or by a STATUS that came first)."""
+        if self._said & flag:
+            return []
+        self._said |= int(flag)
+        return [text]
+
+    def _stop_lines(self, rec: R.BoardEvent) -> list[str] | None:
+        """The words for the STOP and e-stop events (what happened, what to do); None for any other event."""
+        if rec.event == "estop_open" or (rec.event == "stopped" and rec.detail == P.StopReason.ESTOP):
+            return self._once(P.StatusFlag.ESTOP_OPEN, ESTOP_OPEN_TEXT)  # the stopped event behind it: said once
+        if rec.event == "stopped":
+            return [STOP_TEXT]
+        if rec.event == "estop_released":
+            self._said &= ~int(P.StatusFlag.ESTOP_OPEN)
+            return self._once(P.StatusFlag.RESUME_NEEDED, ESTOP_RELEASED_TEXT)
+        if rec.event == "resumed":
+            self._said &= ~int(P.StatusFlag.ESTOP_OPEN | P.StatusFlag.RESUME_NEEDED)
+            return [RESUMED_AUTO_TEXT if rec.detail == P.ResumeReason.AUTO else RESUMED_TEXT]
+        if rec.event == "estop_wiring":
+            return self._once(P.StatusFlag.ESTOP_WIRING, ESTOP_WIRING_TEXT)
+        return None
+
+    def _flag_lines(self, flags: int) -> list[str]:
+        """A STATUS showing the e-stop open, a resume needed or loose wiring that no event has said (the board was
+        already so when this run connected): said once; a flag that clears may be said again when it comes back."""
+        self._said &= int(flags) | ~WATCHED
+        lines = []
+        for flag, text in FLAG_TEXT:
+            if flags & flag:
+                lines += self._once(flag, text)
+        return lines
+
+
+FLAG_TEXT = ((P.StatusFlag.ESTOP_OPEN, ESTOP_OPEN_TEXT), (P.StatusFlag.RESUME_NEEDED, RESUME_NEEDED_TEXT),
+             (P.StatusFlag.ESTOP_WIRING, ESTOP_WIRING_TEXT))
+WATCHED = int(P.StatusFlag.ESTOP_OPEN | P.StatusFlag.RESUME_NEEDED | P.StatusFlag.ESTOP_WIRING)

@@ -11,6 +11,8 @@ from ..board.link import Link, LinkError, NackError
 COMMANDS = ("stop", "resume", "status", "port", "threads", "quit")
 LINK_WAIT_S = 60.0  # a request (a venue command) that comes before the board's link is up waits this long for it
 LINK_LOOK_S = 0.05  # how often a waiting request looks whether the link is up
+ESTOP_HOLDS = ("the e-stop loop on D7 is open: the robot stays stopped (every joint holds). Close the loop (twist the "
+               "button out), then resume again")
 
 
 class Operator:
@@ -35,7 +37,8 @@ class Operator:
                 self.latch = ("local", self.latch[1]) if keep else (origin, source)  # RESUME must not clear it; a new
                 # latch each time, at once: a RESUME still in progress then leaves it standing
                 await self.link.command(P.Stop())  # never behind the lock: STOP goes first on the link too
-                answer = "ok: STOP latched: the robot stays still (step-back still works) until resume"
+                answer = ("ok: STOP latched: nothing moves (every joint holds, no gesture, no step-back) until resume "
+                          "(r, or seagr-host resume)")
             elif command == "resume":
                 async with self._latching:
                     latch = self.latch
@@ -44,17 +47,27 @@ class Operator:
                                   "resume at the robot")
                         self.echo(f"{source}: {answer[7:]}")
                         return answer
-                    await self.link.command(P.Resume())
+                    try:
+                        await self.link.command(P.Resume())
+                    except NackError as exc:  # refused while the e-stop loop is open: say that, not the code
+                        if exc.reason == P.NackReason.STOPPED and (await self.link.status()).flags & P.StatusFlag.ESTOP_OPEN:
+                            answer = "error: " + ESTOP_HOLDS
+                            self.echo(f"{source}: {answer[7:]}")
+                            return answer
+                        raise
                     if self.latch is latch:  # a STOP asked meanwhile stands
                         self.latch = None
                 answer = "ok: resumed: the robot greets again"
                 if (await self.link.status()).flags & P.StatusFlag.ESTOP_OPEN:
-                    answer = ("ok: STOP cleared, but the e-stop loop on D7 is open: the robot stays stopped until "
-                              "the loop is closed")
+                    answer = "ok: STOP cleared, but " + ESTOP_HOLDS
             elif command == "status":
                 st = await self.link.status()
                 latched = "STOP latched" if st.flags & P.StatusFlag.LATCHED else "running"
                 estop = ", e-stop loop open" if st.flags & P.StatusFlag.ESTOP_OPEN else ""
+                if st.flags & P.StatusFlag.RESUME_NEEDED:
+                    estop += ", stopped after the e-stop until resume"
+                if st.flags & P.StatusFlag.ESTOP_WIRING:
+                    estop += ", e-stop wiring fault (check the loop's wires)"
                 return f"ok: {latched}{estop}, gate {P.GateState(st.gate_state).name.lower()}, distance {st.distance_mm} mm"
             elif command == "port":
                 return f"ok: {self.link.port}"
