@@ -16,7 +16,7 @@ MAX_VISIT_ROWS = 100_000  # per-visit rows kept (a day at a busy booth is a few 
 HOUR_S = 3600.0  # "greetings in the last hour"
 CLOCK_BACK_S = 1.0  # a record stamped this much before the newest one comes from another process (a log of several runs)
 STATES = {"stopped": "stopped", "estop_open": "e-stop open", "resumed": "running",
-          "estop_released": "stopped: resume needed"}  # released, the board stays stopped until a RESUME
+          "estop_released": "stopped"}  # released, the board stays stopped until a RESUME (status flag resume_needed)
 MAX_STOP_SPANS = 10_000  # the stopped spans kept for the timeline (each STOP or e-stop, from its start to its resume)
 STOP_DETAIL_ESTOP = 2  # EVENT stopped's detail stop_reason estop (protocol/seagr.toml)
 
