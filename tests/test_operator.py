@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import socket
 import stat
 import subprocess
 import sys
@@ -272,14 +273,140 @@ def wait_for_record(log: Path, ok, what: str, timeout_s: float = 60.0) -> dict:
 
 # --- the control socket's folder ------------------------------------------------------------------
 
-def test_control_folder_is_owner_only_and_refused_when_open(own_runtime_dir):
+def test_control_folder_is_owner_only_and_one_not_ours_is_never_used(own_runtime_dir, tmp_path):
     folder = control.runtime_dir()
     assert folder == own_runtime_dir / "seagr" and stat.S_IMODE(folder.stat().st_mode) == 0o700
-    folder.chmod(0o755)
-    with pytest.raises(control.ControlError, match="open to other users"):
-        control.runtime_dir()
-    folder.chmod(0o700)
     assert control.socket_path("/dev/ttyACM0").name == "run-dev_ttyACM0.sock"
+    folder.chmod(0o755)
+    fallback, note = control.choose_dir()
+    assert note == f"{folder} is open to other users (mode 755): control socket in {fallback} instead (seagr-host stop " \
+                   "and resume look there)"
+    assert fallback.parent == own_runtime_dir and fallback.name.startswith("seagr-") and fallback.stat().st_uid == os.getuid()
+    assert stat.S_IMODE(fallback.stat().st_mode) == 0o700
+    assert control.socket_dirs() == [fallback], "an open folder is not looked in: another user may have put sockets there"
+    assert control.choose_dir()[0] == fallback, "the private folder is used again, not one more each time"
+    (own_runtime_dir / "seagr-planted").symlink_to(tmp_path)
+    assert control.socket_dirs() == [fallback], "a symbolic link beside it is no folder of ours"
+    folder.chmod(0o700)
+    assert control.choose_dir() == (folder, None) and control.socket_dirs() == [folder, fallback]
+
+
+@needs_fwsim
+@pytest.mark.skipif(os.getuid() != 0, reason="needs root to give a folder to another user")
+@pytest.mark.parametrize("bad", ["another user's", "a symbolic link"])
+def test_a_control_folder_another_user_made_gets_a_private_one_that_stop_finds(own_runtime_dir, tmp_path, frames, bad):
+    """/tmp/seagr-UID (here $XDG_RUNTIME_DIR/seagr: the same code) made beforehand by someone else, or a link to
+    their folder: the session says so, listens in a private folder beside it, and stop/resume find it there."""
+    usual = own_runtime_dir / "seagr"
+    theirs = usual if bad == "another user's" else tmp_path / "theirs"
+    theirs.mkdir(mode=0o700)
+    os.chown(theirs, 65534, 65534)
+    if bad == "a symbolic link":
+        usual.symlink_to(theirs)
+    with Simulator("native", reset_on_open=False) as sim:
+        run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+        try:
+            out = run.wait_for("run: link up")
+            why = "belongs to another user (uid 65534)" if bad == "another user's" else "is a symbolic link"
+            assert f"control: {usual} {why}: control socket in {own_runtime_dir}/seagr-" in out, out
+            sock = control.socket_path(sim.pty)
+            assert sock.parent.parent == own_runtime_dir and sock.parent != usual and sock.exists()
+            assert sock.parent.stat().st_uid == os.getuid() and stat.S_IMODE(sock.parent.stat().st_mode) == 0o700
+            assert not list(theirs.iterdir()), "nothing of the session's in their folder"
+            p = host("stop")
+            assert p.returncode == 0 and "answered: ok: STOP latched" in p.stdout, p.stdout + p.stderr
+            p = host("resume", "--port", sim.pty)
+            assert p.returncode == 0 and "answered: ok: resumed" in p.stdout, p.stdout + p.stderr
+            run.proc.send_signal(signal.SIGINT)
+            assert run.finish() == 0
+            no_leak_no_traceback(run.output())
+        finally:
+            run.close()
+
+
+@needs_fwsim
+def test_idle_clients_do_not_hold_up_stop_and_a_held_up_run_is_not_taken_for_none(tmp_path, frames):
+    with Simulator("native", reset_on_open=False) as sim:
+        run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+        idle = []
+        try:
+            run.wait_for("run: link up")
+            sock = control.socket_path(sim.pty)
+            for _ in range(3):  # connected, sending nothing
+                idle.append(socket.socket(socket.AF_UNIX, socket.SOCK_STREAM))
+                idle[-1].connect(str(sock))
+            t0 = time.monotonic()
+            p = host("stop")
+            assert p.returncode == 0 and "answered: ok: STOP latched" in p.stdout, p.stdout + p.stderr
+            assert time.monotonic() - t0 < control.SOCKET_TIMEOUT_S + 10, "not behind the idle ones"
+            assert idle[0].recv(100) == b"", "an idle client is let go after its time"
+            for s in idle:
+                s.close()
+            os.kill(run.proc.pid, signal.SIGSTOP)  # the session lives but its loop does not run
+            try:
+                for args in ((), ("--port", sim.pty)):
+                    p = host("resume", *args)
+                    said = p.stdout + p.stderr
+                    assert p.returncode != 0 and f"a seagr-host run listens on {sock} but did not answer" in said, said
+                    assert "no seagr-host run" not in said and "opening it" not in said, "never taken for no run"
+            finally:
+                os.kill(run.proc.pid, signal.SIGCONT)
+            p = host("resume")
+            assert p.returncode == 0 and "answered: ok: resumed" in p.stdout, p.stdout + p.stderr
+            run.proc.send_signal(signal.SIGINT)
+            assert run.finish() == 0
+            no_leak_no_traceback(run.output())
+        finally:
+            for s in idle:
+                s.close()
+            run.close()
+
+
+@needs_fwsim
+def test_the_control_socket_lives_through_running_out_of_file_handles(tmp_path, frames):
+    """The run's file handles used up by connections (its limit lowered with prlimit), then released: said once,
+    with a count, no traceback; stop says the run is there meanwhile and reaches it afterwards."""
+    import resource
+    with Simulator("native", reset_on_open=False) as sim:
+        run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+        held: list[socket.socket] = []
+        try:
+            run.wait_for("run: link up")
+            sock = control.socket_path(sim.pty)
+            pid = run.proc.pid
+            limits = resource.prlimit(pid, resource.RLIMIT_NOFILE)
+            top = max(int(fd) for fd in os.listdir(f"/proc/{pid}/fd"))
+            resource.prlimit(pid, resource.RLIMIT_NOFILE, (top + 4, limits[1]))
+            try:
+                for _ in range(60):
+                    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                    held.append(s)
+                    s.settimeout(2.0)
+                    try:
+                        s.connect(str(sock))
+                    except OSError:  # the listening queue is full
+                        break
+                run.wait_for("out of system resources (Too many open files)", timeout_s=30)
+                p = host("stop")
+                assert "no seagr-host run" not in p.stdout + p.stderr, p.stdout + p.stderr
+            finally:
+                for s in held:
+                    s.close()
+                held.clear()
+            out = run.wait_for("system resources are back: accepting connections again (", timeout_s=60)
+            assert re.search(r"again \((\d+) accept\(\) failure\(s\) while they lacked\)", out), out
+            p = host("stop")
+            assert p.returncode == 0 and "answered: ok: STOP latched" in p.stdout, p.stdout + p.stderr
+            resource.prlimit(pid, resource.RLIMIT_NOFILE, limits)
+            run.proc.send_signal(signal.SIGINT)
+            assert run.finish() == 0
+            out = run.output()
+            assert out.count("out of system resources") == 1, out
+            assert "Traceback" not in out and "socket.accept() out of system resource" not in out, out
+        finally:
+            for s in held:
+                s.close()
+            run.close()
 
 
 # --- finding the board ----------------------------------------------------------------------------

@@ -14,7 +14,7 @@ from ..board.link import Link, LinkError, describe_hello
 from ..records import RecordBus
 from ..records.log import InteractionLog
 from .camera import LatestImage
-from .control import ControlError, ControlServer
+from .control import ControlError, ControlServer, LoopErrors
 from .inputs import Inputs
 from .keys import KEY_HELP, KeyReader
 from .operator import Operator
@@ -122,6 +122,7 @@ class Session:
         until_left visitors have left (plus idle_after_s), then close in order; all on one loop in this thread.
         LinkError when the link does not come up (after closing what was opened)."""
         loop = asyncio.new_event_loop()
+        loop.set_exception_handler(LoopErrors(self.echo, self.name))  # repeats counted, no traceback per failure
         self._ran = True
         try:
             main = loop.create_task(self._main(until_left, idle_after_s, minutes, on_up), name=MAIN_TASK)
