@@ -780,11 +780,11 @@ def test_the_venue_view_keeps_a_bounded_number_of_robots():
     assert not board.take("seagr/v1/hall-1/robot/a b/status", b"{}") and not board.take("x/status", b"{}")
 
 
-def test_a_flood_of_venue_commands_is_refused_past_a_few_in_hand(tmp_path, broker):
-    """Venue commands the session has not answered yet (its loop not running here) are at most MAX_IN_HAND; every
-    one past them is acknowledged as refused at once, none queued on the session."""
+def test_a_flood_of_venue_commands_queues_nothing_on_the_session(tmp_path, broker):
+    """Venue commands the session has not answered yet (its loop not running here): one in its hands, the newest one
+    waiting; each one between is acknowledged at once as superseded, none queued on the session."""
     from seagr.session.operator import Operator
-    from seagr.venue.bridge import MAX_IN_HAND
+    from seagr.venue.bridge import SUPERSEDED
     bridge = bridge_for(broker, tmp_path, "booth")
     bus = R.RecordBus()
     operator = Operator(Link("/dev/null-seagr"), lambda: None, echo=lambda s: None)  # its loop never starts
@@ -796,13 +796,84 @@ def test_a_flood_of_venue_commands_is_refused_past_a_few_in_hand(tmp_path, broke
         raw.connect(*parse_url(cfg.url)[1:])
         raw.loop_start()
         wait_for(raw.is_connected, what="the flooding client connected")
-        for i in range(MAX_IN_HAND + 3):
+        for i in range(7):
             raw.publish(f"{cfg.base}/cmd", json.dumps({"v": 1, "command": "stop", "id": f"c{i}", "by": "flood"}), qos=1)
-        wait_for(lambda: len(bridge.applied) == 3, 10.0, "the commands past the first ones answered")
-        assert all("still being carried out: refused" in a["answer"] for a in bridge.applied), list(bridge.applied)
-        assert len(operator._early) == MAX_IN_HAND, "only the first ones wait for the session"
+        wait_for(lambda: len(bridge.applied) == 5, 10.0, "the commands between the first and the last answered")
+        assert [a["id"] for a in bridge.applied] == ["c1", "c2", "c3", "c4", "c5"], list(bridge.applied)
+        assert all(a["answer"] == SUPERSEDED for a in bridge.applied), list(bridge.applied)
+        assert len(operator._early) == 1 and bridge._next[1] == "c6", "the first in the session's hands, the last waits"
     finally:
         raw.loop_stop()
         raw.disconnect()
         bus.close()
         bridge.close(timeout_s=0.5)
+
+
+def burst(raw, cfg, commands: list[str], tag: str) -> str:
+    """Publish venue commands back to back (as operators' clients would, retained); the last one's id."""
+    for i, command in enumerate(commands):
+        info = raw.publish(f"{cfg.base}/cmd", json.dumps({"v": 1, "command": command, "id": f"{tag}-{i}", "by": "burst"}),
+                           qos=1, retain=True)
+    info.wait_for_publish(10.0)
+    return f"{tag}-{len(commands) - 1}"
+
+
+@needs_fwsim
+def test_bursts_of_venue_commands_end_as_the_last_one_said(tmp_path, broker):
+    """On the real broker and a seagr-fwsim robot: 8 bursts of 8 STOP/RESUME ending in RESUME end resumed, 8 bursts
+    of 30 ending in STOP end stopped, 600 commands start no thread and the last (a RESUME) wins."""
+    from seagr.venue.bridge import SUPERSEDED
+    sim = Simulator("native")
+    bridge = bridge_for(broker, tmp_path, "booth")
+    session = session_for(sim, bridge, "booth")
+    cfg = config_from_args(venue_args(broker, tmp_path))
+    raw = make_client(cfg, "test-burst")
+    try:
+        session.start()
+        wait_for(lambda: bridge.connected and session.link.up, 20.0, "the robot on the broker, its link up")
+        raw.connect(*parse_url(cfg.url)[1:])
+        raw.loop_start()
+        wait_for(raw.is_connected, what="the operators' client connected")
+
+        def ends(last_id: str) -> dict:
+            """The last command's acknowledgement once it came (the ones before it answered or superseded)."""
+            wait_for(lambda: any(a["id"] == last_id for a in bridge.applied), 30.0, f"{last_id} acknowledged")
+            return next(a for a in bridge.applied if a["id"] == last_id)
+
+        def latched() -> bool:
+            """The board's STOP latch, as the board says it."""
+            return bool(session.call(session.link.status).flags & P.StatusFlag.LATCHED)
+        results = []
+        for n in range(8):
+            last = ends(burst(raw, cfg, ["stop", "resume"] * 4, f"r{n}"))
+            results.append(last["answer"].startswith("ok") and not latched() and session.operator.latch is None)
+        assert results == [True] * 8, ("bursts of 8 ending in RESUME", results)
+        results = []
+        for n in range(8):
+            last = ends(burst(raw, cfg, ["resume", "stop"] * 15, f"s{n}"))
+            results.append(last["answer"].startswith("ok") and latched() and session.operator.latch is not None)
+        assert results == [True] * 8, ("bursts of 30 ending in STOP", results)
+        before = threading.active_count()
+        peak = [before]
+        sampling = threading.Event()
+
+        def sample() -> None:
+            """The process's thread count while the commands are carried out."""
+            while not sampling.wait(0.005):
+                peak[0] = max(peak[0], threading.active_count() - 1)
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
+        t0 = len(bridge.applied)
+        last = ends(burst(raw, cfg, ["stop", "resume"] * 300, "big"))
+        sampling.set()
+        sampler.join(5.0)
+        assert last["answer"].startswith("ok") and not latched() and session.operator.latch is None, "the last command, a RESUME, won"
+        assert peak[0] <= before, f"{peak[0] - before} more thread(s) at peak"
+        answers = [a["answer"] for a in list(bridge.applied)[-min(100, len(bridge.applied) - t0):]]
+        assert SUPERSEDED in answers, "commands that came meanwhile were replaced, not queued"
+    finally:
+        raw.loop_stop()
+        raw.disconnect()
+        session.close()
+        bridge.close(timeout_s=0.5)
+        sim.stop()

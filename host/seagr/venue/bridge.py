@@ -32,7 +32,7 @@ REPLAY_CHUNK = 200  # records sent again per turn of the bridge's thread
 STALE_S = 30.0  # a record handed to the MQTT client and connected this long without PUBACK is handed again
 GOODBYE_S = 1.0  # at close, the offline status waits this long for its PUBACK
 APPLIED_KEPT = 100  # venue commands remembered as carried out (memory stays flat over a day of them)
-MAX_IN_HAND = 4  # venue commands handed to the session at once; more are refused (a flood from the broker)
+SUPERSEDED = "error: superseded by a newer venue command before it was carried out"  # the answer of one replaced
 
 
 class InboxFull(Exception):
@@ -81,7 +81,8 @@ class VenueBridge:
         self._attached = False
         self.operator: Any = None
         self.applied: deque[dict[str, Any]] = deque(maxlen=APPLIED_KEPT)  # venue commands carried out (the last ones)
-        self._in_hand = 0  # venue commands handed to the session and not yet answered
+        self._in_hand = False  # a venue command handed to the session and not yet answered (one at a time: in order)
+        self._next: tuple[str, str, str, float] | None = None  # the newest command waiting for that answer
         self.sub = None
         self.started = R.wall_now()
         t = cfg.base
@@ -477,25 +478,36 @@ class VenueBridge:
 
     def _hand_over(self, command: str, cid: str, source: str) -> None:
         """Give the session the command (it waits for the board's link itself); the answer comes back to _answered.
-        At most MAX_IN_HAND at once: a flood of commands from the broker is answered, not queued on the session."""
+        One at a time, in the order they came, so the last one wins: a command that comes meanwhile waits, and a newer
+        one replaces it (the replaced one is acknowledged as superseded). A flood from the broker queues nothing."""
         t0 = time.monotonic()
         with self._attach_lock:
-            refusal = ("error: no session" if self.operator is None else
-                       f"error: {MAX_IN_HAND} venue commands are still being carried out: refused"
-                       if self._in_hand >= MAX_IN_HAND else None)
-            if refusal is None:
-                self._in_hand += 1
-        if refusal is not None:
-            self._answer(cid, command, refusal, t0)
-            return
+            replaced, go = None, not self._in_hand and self.operator is not None
+            if go:
+                self._in_hand = True
+            elif self.operator is not None:
+                replaced, self._next = self._next, (command, cid, source, t0)
+        if self.operator is None:
+            self._answer(cid, command, "error: no session", t0)
+        elif replaced is not None:
+            self._answer(replaced[1], replaced[0], SUPERSEDED, replaced[3])
+        if go:
+            self._request(command, cid, source, t0)
+
+    def _request(self, command: str, cid: str, source: str, t0: float) -> None:
+        """The command into the session's hands."""
         self.operator.request(command, source, origin="venue",
                               done=lambda answer: self._answered(cid, command, answer, t0))
 
     def _answered(self, cid: str, command: str, answer: str, t0: float) -> None:
-        """The session's answer to a venue command (on the session's thread): queued for the bridge's thread."""
+        """The session's answer to a venue command (on the session's thread): queued for the bridge's thread; the
+        command that waited meanwhile goes into the session's hands."""
         with self._attach_lock:
-            self._in_hand -= 1
+            following, self._next = self._next, None
+            self._in_hand = following is not None
         self._answer(cid, command, answer, t0)
+        if following is not None:
+            self._request(*following)
 
     def _answer(self, cid: str, command: str, answer: str, t0: float) -> None:
         """A venue command's answer, queued for the bridge's thread to acknowledge (from any thread)."""
