@@ -25,6 +25,7 @@ from seagr.session.settings import Settings
 from seagr.sim.simulator import Simulator, exists
 from seagr.venue.bridge import VenueBridge
 from seagr.venue.consumers import RecordStream, VenueWatcher, venue_command, venue_view
+from seagr.venue.greeted import today
 from seagr.venue.options import VenueConfig, VenueError, config_from_args, parse_url
 from seagr.venue.wire import make_client, venue_hash
 
@@ -239,7 +240,7 @@ def test_returning_visitors_across_robots_and_restarts(tmp_path, broker):
     text = (tmp_path / "broker" / "data").glob("*")
     assert all(b"SEAGR-000" not in p.read_bytes() for p in text if p.is_file()), "no raw badge id reaches the broker"
     salt = (tmp_path / "venue.salt").read_bytes().strip()
-    assert venue_hash(salt, "SEAGR-0001") != venue_hash(b"another salt 0123456789abcdef", "SEAGR-0001")
+    assert venue_hash(salt, today(), "SEAGR-0001") != venue_hash(b"another salt 0123456789abcdef", today(), "SEAGR-0001")
     a.close()
     b.close()
 
@@ -469,7 +470,7 @@ def test_a_visitor_greeted_at_the_entrance_hears_welcome_back_at_the_booth(tmp_p
     wait_for(lambda: sum(r["kind"] in ("decision", "greet") for r in seen) == 4, 5.0, "both decisions and GREETs on the broker")
     published = [r for r in seen if r["kind"] in ("decision", "greet")]
     salt = (tmp_path / "venue.salt").read_bytes().strip()
-    assert {r["badge"] for r in published} == {venue_hash(salt, "SEAGR-0042")}, "the venue's hash, the same on both"
+    assert {r["badge"] for r in published} == {venue_hash(salt, today(), "SEAGR-0042")}, "the venue's hash, the same on both"
     text = json.dumps(seen)
     assert "SEAGR-0042" not in text and "Secretname" not in text and first.badge_hash not in text
     stream.close()
@@ -535,7 +536,7 @@ def test_a_greet_the_board_never_acknowledged_marks_nobody_greeted(tmp_path, bro
                  "the refusal on the venue's records topic")
         salt = (tmp_path / "venue.salt").read_bytes().strip()
         (published,) = [r for r in seen if r["kind"] == "decision"]
-        assert published["badge"] == venue_hash(salt, "SEAGR-0042"), "the decision itself is told to the venue"
+        assert published["badge"] == venue_hash(salt, today(), "SEAGR-0042"), "the decision itself is told to the venue"
         assert entrance.greeted_by("SEAGR-0042") is None, "the entrance does not count the visitor greeted either"
         assert entrance.returning("SEAGR-0099", "lh99") is None  # then someone else is greeted there for real
         bus.publish(R.GreetSent(badge="lh99", gesture="nod"))
@@ -620,10 +621,10 @@ def test_greeted_today_starts_again_at_midnight(tmp_path, broker, monkeypatch):
     watcher.on_message = lambda c, u, m: retained.__setitem__(m.topic, m.payload)
     watcher.connect("127.0.0.1", broker.tls_port)
     watcher.loop_start()
-    topic = f"seagr/v1/hall-1/greeted/2026-12-14/{venue_hash(salt, 'SEAGR-7')}"
+    topic = f"seagr/v1/hall-1/greeted/2026-12-14/{venue_hash(salt, '2026-12-14', 'SEAGR-7')}"
     wait_for(lambda: retained.get(topic), 5.0, "the marker on the broker")
     day[0] = "2026-12-15"
-    assert a.returning("SEAGR-7") is None, "a new day: not returning"
+    assert a.returning("SEAGR-7", "lh7") is None, "a new day: not returning (and the day's venue hash is another)"
     a.wake()
     wait_for(lambda: retained.get(topic) == b"", 5.0, "yesterday's marker cleared")
     a.on_record(R.RecordBus().publish(R.GreetSent(badge="lh7")))  # today's greeting: a marker of the new day
@@ -642,7 +643,7 @@ def test_the_greeting_path_reads_no_database_when_the_day_rolls_over(tmp_path, b
     monkeypatch.setattr(V, "today", lambda: day[0])
     a = bridge_for(broker, tmp_path, "entrance")
     salt = (tmp_path / "venue.salt").read_bytes().strip()
-    a.greeted.table.add("2026-12-15", venue_hash(salt, "SEAGR-8"), "booth", "w")  # kept before the day rolls over here
+    a.greeted.table.add("2026-12-15", venue_hash(salt, "2026-12-15", "SEAGR-8"), "booth", "w")  # kept before the day rolls over here
     readers: list[str] = []
     real = a.greeted.table.on
     a.greeted.table.on = lambda d: readers.append(threading.current_thread().name) or real(d)
@@ -732,7 +733,6 @@ def test_a_venue_resume_clears_only_a_stop_the_venue_set(tmp_path, broker):
 
 def test_names_and_texts_from_the_network_are_checked_before_the_terminal(tmp_path, broker):
     """A marker's robot, a status's texts and a robot's name from the broker: never control characters, never unbounded."""
-    from seagr.venue.greeted import today
     from seagr.venue.view import render_view
     said: list[str] = []
     booth = bridge_for(broker, tmp_path, "booth", said)
@@ -748,7 +748,7 @@ def test_names_and_texts_from_the_network_are_checked_before_the_terminal(tmp_pa
         assert up.wait(10.0), "the raw client connects"
         salt = (tmp_path / "venue.salt").read_bytes().strip()
         evil = "\x1b[2J\x1b]0;owned\x07" + "x" * 5000
-        vh = venue_hash(salt, "SEAGR-0009")
+        vh = venue_hash(salt, today(), "SEAGR-0009")
         raw.publish(f"{cfg.base}/greeted/{today()}/{vh}", json.dumps({"v": 1, "robot": evil, "wall": "w"}), qos=1, retain=True)
         raw.publish(f"{cfg.base}/robot/{'r' * 300}/status", json.dumps({"online": True, "state": "x"}), qos=1, retain=True)
         raw.publish(f"{cfg.base}/robot/intruder/status",
@@ -877,3 +877,91 @@ def test_bursts_of_venue_commands_end_as_the_last_one_said(tmp_path, broker):
         session.close()
         bridge.close(timeout_s=0.5)
         sim.stop()
+
+
+@needs_fwsim
+def test_forged_markers_and_replay_floods_are_bounded_and_a_venue_stop_goes_through(tmp_path, broker, monkeypatch):
+    """Markers without the venue's salt id or mac (even with the salt id copied from a status) are never taken;
+    50 replay requests for everything get each record the robot has once; 30,000 forged retained markers leave
+    the marker table as it was and a venue STOP behind them still latches (its time printed)."""
+    import seagr.venue.bridge as B
+    monkeypatch.setattr(B, "REPLAY_INTERVAL_S", 120.0)  # the whole test is one interval
+    said: list[str] = []
+    sim = Simulator("native")
+    booth = bridge_for(broker, tmp_path, "booth", said)
+    session = session_for(sim, booth, "booth")
+    entrance = bridge_for(broker, tmp_path, "entrance")
+    cfg = config_from_args(venue_args(broker, tmp_path))
+    raw = make_client(cfg, "test-forger")
+    replayed: list[int] = []
+    raw.on_message = lambda c, u, m: replayed.append(json.loads(m.payload)["seq"]) if b'"replay":true' in m.payload else None
+    try:
+        session.start()
+        wait_for(lambda: booth.connected and entrance.connected and session.link.up, 20.0, "robots on the broker")
+        raw.connect(*parse_url(cfg.url)[1:])
+        raw.subscribe(f"{cfg.base}/robot/booth/records", 1)
+        raw.loop_start()
+        wait_for(raw.is_connected, what="the forger connected")
+        day, salt = today(), (tmp_path / "venue.salt").read_bytes().strip()
+        vh = venue_hash(salt, day, "SEAGR-0009")  # as if the forger knew the hash (from a decision record)
+        sid = booth.salt_id  # public: every status carries it
+        for body in ({"v": 1, "robot": "exit-door", "wall": "w"},
+                     {"v": 1, "robot": "exit-door", "wall": "w", "salt_id": sid},
+                     {"v": 1, "robot": "exit-door", "wall": "w", "salt_id": sid, "mac": "0" * 32}):
+            raw.publish(f"{cfg.base}/greeted/{day}/{vh}", json.dumps(body), qos=1, retain=True).wait_for_publish(5.0)
+        entrance.returning("SEAGR-0010", "lh10")
+        entrance.on_record(R.RecordBus().publish(R.GreetSent(badge="lh10")))  # a genuine marker, after the forged ones
+        wait_for(lambda: booth.greeted_by("SEAGR-0010") == "entrance", 10.0, "the entrance's genuine marker")
+        assert booth.greeted_by("SEAGR-0009") is None, "no forged marker taken"
+        assert any("not made by a robot of this venue" in line for line in said), said
+        for n in range(60):
+            synthetic_visit(session, n)
+        wait_for(lambda: booth.outbox.count() == 0 and booth.outbox.last_sent >= 300, 20.0, "the booth's records acked")
+        has = booth.outbox.last_sent
+        for _ in range(50):
+            raw.publish(f"{cfg.base}/robot/booth/replay", json.dumps({"from": 1, "to": 10_000_000}), qos=1)
+        wait_for(lambda: len(replayed) >= has, 20.0, "the records sent again")
+        synthetic_visit(session, 99)  # records the replays did not cover: asking for them shows every request was read
+        wait_for(lambda: booth.outbox.count() == 0 and booth.outbox.last_sent > has, 20.0, "the new records acked")
+        raw.publish(f"{cfg.base}/robot/booth/replay", json.dumps({"from": has + 1, "to": has + 1}), qos=1)
+        wait_for(lambda: has + 1 in replayed, 20.0, "the last request answered")
+        assert sorted(replayed) == list(range(1, has + 2)), f"each record once: {len(replayed)} for {has + 1} asked"
+        rows = booth.greeted.table.db.execute("SELECT COUNT(*) FROM seen").fetchone()[0]
+        entrance.close(timeout_s=0.5)  # a robot is a process of its own: not a second bridge under this one's GIL
+        t0 = time.monotonic()
+        for i in range(30_000):
+            info = raw.publish(f"{cfg.base}/greeted/{day}/{i:016x}", json.dumps(
+                {"v": 1, "robot": "exit-door", "wall": "w", "salt_id": sid, "mac": f"{i:032x}"}), qos=1, retain=True)
+        info.wait_for_publish(60.0)
+        flood_s = time.monotonic() - t0
+        cid, acks, missing = venue_command(cfg, "stop", by="test", settle_s=0.1, timeout_s=30.0)
+        assert acks["booth"]["ok"] and not missing, acks
+        assert session.call(session.link.status).flags & P.StatusFlag.LATCHED
+        print(f"\n30,000 forged markers published in {flood_s:.1f} s; venue STOP acknowledged by the booth in "
+              f"{acks['booth']['ms']:.0f} ms (board {acks['booth']['board_ms']:.0f} ms)")
+        assert acks["booth"]["ms"] < 1500, "the STOP came on its own connection, not behind the markers"
+        assert booth.greeted.table.db.execute("SELECT COUNT(*) FROM seen").fetchone()[0] == rows, "the table did not grow"
+    finally:
+        raw.loop_stop()
+        raw.disconnect()
+        session.close()
+        booth.close(timeout_s=0.5)
+        entrance.close(timeout_s=0.5)
+        sim.stop()
+
+
+def test_stored_markers_are_bounded_and_the_robots_own_are_kept(tmp_path, monkeypatch):
+    """Past MAX_MARKERS a day the oldest marker another robot sent makes room (memory and database alike); this
+    robot's own ones (real greetings) stay; a marker of another day is not kept."""
+    import seagr.venue.greeted as G
+    from seagr.venue.outbox import Outbox
+    monkeypatch.setattr(G, "MAX_MARKERS", 3)
+    outbox = Outbox(tmp_path / "q.sqlite")
+    greeted = G.GreetedToday(G.MarkerTable(outbox), "booth", b"s" * 32)
+    day = G.today()
+    assert greeted.mark_here("own1", "w") == day
+    for i in range(5):
+        assert greeted.learn(day, f"h{i}", "entrance", "w")
+    assert not greeted.learn("1999-01-01", "old", "entrance", "w"), "not today's: not kept"
+    assert set(greeted.table.on(day)) == {"own1", "h3", "h4"} == set(greeted._seen)
+    outbox.close()

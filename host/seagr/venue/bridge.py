@@ -2,6 +2,7 @@
 (read from the session's fold), the greeted-today markers, replays and the venue's STOP/RESUME, all on one thread."""
 from __future__ import annotations
 
+import hmac
 import json
 import sqlite3
 import threading
@@ -18,7 +19,8 @@ from .netloop import ClientLoop
 from .options import NAME_RX, VenueConfig
 from .outbox import MAX_REPLAY, Outbox
 from .view import StatusBoard, view_of
-from .wire import KEEPALIVE_S, PAYLOAD_VERSION, WINDOW, clean_text, connect_reason, make_client, salt_id
+from .wire import (KEEPALIVE_S, PAYLOAD_VERSION, WINDOW, clean_text, connect_reason, make_client, marker_key, marker_mac,
+                   salt_id)
 
 RECORD_KINDS = ("session", "link", "event", "visit", "decision", "greet", "speech", "camera", "notice")
 STATE_KINDS = ("link", "event", "status", "camera")  # records that may change the state the status says
@@ -27,7 +29,8 @@ TICK_S = 0.2  # the bridge's thread looks at the day, the window and the status 
 MEMORY_QUEUE = 10_000  # records kept in memory while the durable queue's database fails
 INBOX_SIZE = R.QUEUE_SIZE  # records the bus hands over and the bridge's thread has not yet queued (as a bus subscriber's queue)
 INBOX_TURN = 500  # records taken from the inbox per turn (the turn goes back to reading the broker in between)
-MAX_REPLAY_REQUESTS = 100  # replay requests waiting at most (more are ignored: consumers ask again)
+MAX_REPLAY_REQUESTS = 100  # ranges asked for again waiting at most, merged (more are ignored: consumers ask again)
+REPLAY_INTERVAL_S = 5.0  # a record is sent again at most once in this long, whoever asks and however often
 REPLAY_CHUNK = 200  # records sent again per turn of the bridge's thread
 STALE_S = 30.0  # a record handed to the MQTT client and connected this long without PUBACK is handed again
 GOODBYE_S = 1.0  # at close, the offline status waits this long for its PUBACK
@@ -55,6 +58,7 @@ class VenueBridge:
         self.outbox = Outbox(cfg.queue_path)
         self.greeted = GreetedToday(MarkerTable(self.outbox), self.robot, cfg.salt)
         self.salt_id = salt_id(cfg.salt)
+        self._marker_key = marker_key(cfg.salt)
         self.fold = SummaryFold(keep_visits=False)  # the session's fold once attached; this one until then
         self.statuses = StatusBoard()  # every robot's status, once watch_venue() was asked (the console's venue page)
         self._attach_lock = threading.Lock()  # attached, operator, a command that came before attach(), in hand
@@ -66,7 +70,8 @@ class VenueBridge:
         self._problem_said: str | None = None
         self._handed = 0  # the highest seq handed to the MQTT client in this process
         self._mids: dict[int, tuple[int, float]] = {}  # MQTT message id -> (seq, when handed)
-        self._replays: deque[tuple[int, int]] = deque()  # (first, last) seqs a consumer asked for again
+        self._replays: list[tuple[int, int]] = []  # (first, last) seqs asked for again, disjoint, in order
+        self._replayed: deque[tuple[int, int, float]] = deque(maxlen=1000)  # (first, last, when) sent again lately
         self._markers: deque[tuple[str, str, str]] = deque()  # (day, venue hash, wall) of visitors first greeted here
         self._answers: deque[dict[str, Any]] = deque()  # venue commands answered by the session, to acknowledge
         self._inbox: deque[R.Record] = deque()  # records handed over by the bus, for on_record on the bridge's thread
@@ -81,6 +86,7 @@ class VenueBridge:
         self._attached = False
         self.operator: Any = None
         self.applied: deque[dict[str, Any]] = deque(maxlen=APPLIED_KEPT)  # venue commands carried out (the last ones)
+        self._forgeries = 0  # markers ignored as not made by a robot of this venue
         self._in_hand = False  # a venue command handed to the session and not yet answered (one at a time: in order)
         self._next: tuple[str, str, str, float] | None = None  # the newest command waiting for that answer
         self.sub = None
@@ -99,6 +105,12 @@ class VenueBridge:
         self._net = ClientLoop(self.client, lambda why: self._say(
             f"{self.name}: cannot connect to the broker {cfg.url} (retrying): records wait in {cfg.queue_path}; "
             "greeting goes on"))
+        # the venue's commands on a connection of their own: a flood of markers or replay requests never delays a STOP
+        self.cmd_client = make_client(cfg, f"seagr-{cfg.venue}-{self.robot}-cmd-{uuid.uuid4().hex[:8]}")
+        self.cmd_client.on_connect = lambda c, u, f, reason, p=None: None if reason.is_failure else c.subscribe(self.t_cmd, 1)
+        self.cmd_client.on_message = self._guard(self._on_message)
+        self.cmd_client.connect_async(cfg.host, cfg.port, keepalive=KEEPALIVE_S)
+        self._net.add(self.cmd_client, lambda why: None)  # said by the records' connection, which fails alike
         self._thread = threading.Thread(target=self._run, name="seagr-venue", daemon=True)
         self._thread.start()
         waiting = self.outbox.count()
@@ -265,7 +277,7 @@ class VenueBridge:
             self.client.subscribe(self.t_statuses, 1)
         while self._markers:
             day, vh, wall = self._markers.popleft()
-            self.client.publish(self._marker_topic(day, vh), self._marker(wall), qos=1, retain=True)
+            self.client.publish(self._marker_topic(day, vh), self._marker(day, vh, wall), qos=1, retain=True)
         while self._answers:
             self._acknowledge(self._answers.popleft())
         self._send_waiting()
@@ -331,21 +343,24 @@ class VenueBridge:
         """Records asked for again, REPLAY_CHUNK per turn (the turn goes back to reading the broker in between)."""
         if not self._replays:
             return
-        first, last = self._replays.popleft()
-        rows = self.outbox.sent_between(first, min(last, first + REPLAY_CHUNK - 1))
+        first, last = self._replays.pop(0)
+        rows = self.outbox.sent_between(first, last, REPLAY_CHUNK)
         for _, payload in rows:
             self.client.publish(self.t_records, payload[:-1] + ',"replay":true}', qos=1)
-        if rows and rows[-1][0] < last:
-            self._replays.appendleft((rows[-1][0] + 1, last))
+        done = rows[-1][0] if len(rows) == REPLAY_CHUNK else last
+        self._replayed.append((first, done, time.monotonic()))
+        if done < last:
+            self._replays.insert(0, (done + 1, last))
             self._net.wake()
 
     def _marker_topic(self, day: str, vh: str) -> str:
         """The retained marker of one visitor greeted on day."""
         return f"{self.cfg.base}/greeted/{day}/{vh}"
 
-    def _marker(self, wall: str) -> str:
-        """A marker's payload."""
-        return json.dumps({"v": PAYLOAD_VERSION, "robot": self.robot, "wall": wall, "salt_id": self.salt_id})
+    def _marker(self, day: str, vh: str, wall: str) -> str:
+        """A marker's payload, authenticated with the venue salt (mac)."""
+        return json.dumps({"v": PAYLOAD_VERSION, "robot": self.robot, "wall": wall, "salt_id": self.salt_id,
+                           "mac": marker_mac(self._marker_key, day, vh, self.robot, wall)})
 
     def _status_payload(self, online: bool, reason: str = "") -> str:
         """The retained status: online, state, gate, greetings (total and in the last hour), faults, queue, when."""
@@ -382,7 +397,7 @@ class VenueBridge:
         now = time.monotonic()
         day = self.greeted.current_day()
         self._mids = {mid: (seq, now) for mid, (seq, _) in self._mids.items()}  # paho resends these now
-        topics = [(self.t_cmd, 1), (self.t_replay, 1), (f"{self.cfg.base}/greeted/{day}/+", 1)]
+        topics = [(self.t_replay, 1), (f"{self.cfg.base}/greeted/{day}/+", 1)]
         self._watch_subscribed = self._watching
         client.subscribe(topics + ([(self.t_statuses, 1)] if self._watching else []))
         self._subscribed_day = day
@@ -390,7 +405,7 @@ class VenueBridge:
             client.publish(self._marker_topic(old_day, vh), b"", qos=1, retain=True)  # clear yesterday's
         self._markers.clear()  # those waiting are in the database: every one of today's is published just below
         for vh, wall in self.greeted.table.own(day, self.robot):
-            client.publish(self._marker_topic(day, vh), self._marker(wall), qos=1, retain=True)
+            client.publish(self._marker_topic(day, vh), self._marker(day, vh, wall), qos=1, retain=True)
         self._connected = True
         self._status_due = 0.0
         if self._ever_connected:
@@ -427,33 +442,59 @@ class VenueBridge:
             self._marker_from(msg)
 
     def _marker_from(self, msg: Any) -> None:
-        """Another robot's marker (retained): that visitor was greeted on that day."""
+        """Another robot's marker (retained): that visitor was greeted today. Taken only with this venue's salt id and
+        a mac made with the venue salt (a client without the salt file cannot forge one); at most MAX_MARKERS."""
         parts = msg.topic.split("/")
-        if len(parts) != 6 or parts[3] != "greeted" or not msg.payload:
+        if len(parts) != 6 or parts[3] != "greeted" or not msg.payload or len(msg.payload) > 512:
             return
         day, vh = parts[4], parts[5]
         try:
             body = json.loads(msg.payload)
-            robot = str(body["robot"])
+            robot, wall, mac = str(body["robot"]), str(body["wall"]), str(body["mac"])
+            theirs = body["salt_id"]
         except (ValueError, KeyError, TypeError):
-            return
+            return self._forged(f"a marker without robot, wall, salt_id and mac on {clean_text(msg.topic, 120)}")
         if not NAME_RX.match(robot) or not NAME_RX.match(vh) or not NAME_RX.match(day):
             return  # not a robot's name: never shown, logged or said in a welcome back
-        if body.get("salt_id") not in (None, self.salt_id):
+        if theirs != self.salt_id:
             self._say(f"{self.name}: robot {robot} hashes badges with another venue salt: its visitors are not "
                       "recognised here (give every robot the same --venue-salt file)")
             return
-        self.greeted.learn(day, vh, robot, str(body.get("wall", "")))
+        if not hmac.compare_digest(mac, marker_mac(self._marker_key, day, vh, robot, wall)):
+            return self._forged(f"a marker said to be robot {robot}'s whose mac is not of the venue salt")
+        self.greeted.learn(day, vh, robot, wall)
+
+    def _forged(self, what: str) -> None:
+        """A marker not made by a robot of this venue: ignored, said once (then counted in the line)."""
+        self._forgeries += 1
+        if self._forgeries == 1 or self._forgeries % 10_000 == 0:
+            self._say(f"{self.name}: ignored {self._forgeries} greeted-today marker(s) not made by a robot of this venue "
+                      f"(last: {what}); give the broker an ACL on greeted/ (protocol/VENUE.md)", force=True)
 
     def _replay(self, msg: Any) -> None:
-        """A consumer missed records first..last (a broker that lost them): sent again, marked replay, in later turns."""
+        """A consumer missed records first..last (a broker that lost them): sent again, marked replay, in later turns.
+        Only what this robot has (up to the newest record acknowledged), at most MAX_REPLAY per request, each record
+        at most once per REPLAY_INTERVAL_S; requests overlapping waiting ones are merged."""
         try:
             body = json.loads(msg.payload)
             first, last = int(body["from"]), int(body["to"])
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError, OverflowError):
             return
-        if len(self._replays) < MAX_REPLAY_REQUESTS:
-            self._replays.append((first, min(last, first + MAX_REPLAY - 1)))
+        first, last = max(first, 1), min(last, self.outbox.last_sent, max(first, 1) + MAX_REPLAY - 1)
+        now = time.monotonic()
+        while self._replayed and now - self._replayed[0][2] > REPLAY_INTERVAL_S:
+            self._replayed.popleft()
+        wanted = [(first, last)] if first <= last else []
+        for a, b, _ in self._replayed:  # sent again lately: not again
+            wanted = [piece for f, t in wanted for piece in ((f, min(t, a - 1)), (max(f, b + 1), t)) if piece[0] <= piece[1]]
+        merged = sorted(self._replays + wanted)
+        self._replays = []
+        for f, t in merged:
+            if self._replays and f <= self._replays[-1][1] + 1:
+                self._replays[-1] = (self._replays[-1][0], max(self._replays[-1][1], t))
+            else:
+                self._replays.append((f, t))
+        del self._replays[MAX_REPLAY_REQUESTS:]
 
     # --- venue commands --------------------------------------------------------------------------
 
@@ -583,8 +624,9 @@ class VenueBridge:
             end = time.monotonic() + GOODBYE_S
             while self._connected and not info.is_published() and time.monotonic() < end:
                 try:
-                    self._net.step(min(TICK_S, end - time.monotonic()))  # only the network now: no status after this one
+                    self._net.step(min(TICK_S, end - time.monotonic()), only_first=True)  # no status after this one
                 except Exception as exc:  # the broker went away meanwhile: its last will says offline
                     self._say(f"{self.name}: the offline status may not have reached the broker: {exc}")
                     break
         self.client.disconnect()
+        self.cmd_client.disconnect()

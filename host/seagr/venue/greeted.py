@@ -12,6 +12,7 @@ from .outbox import Outbox
 from .wire import venue_hash
 
 MAP_SIZE = 1000  # log hash -> venue hash of the last visitors (records carry the log's hash)
+MAX_MARKERS = 100_000  # markers of one day kept; past them the oldest one another robot sent is dropped for a new one
 
 
 def today() -> str:
@@ -45,6 +46,11 @@ class MarkerTable:
         """This robot's markers of day: (venue hash, wall)."""
         with self.lock:
             return list(self.db.execute("SELECT hash, wall FROM seen WHERE day = ? AND robot = ?", (day, robot)))
+
+    def drop(self, day: str, vhash: str) -> None:
+        """Forget one marker (made room for a newer one)."""
+        with self.lock:
+            self.db.execute("DELETE FROM seen WHERE day = ? AND hash = ?", (day, vhash))
 
     def forget_before(self, day: str, robot: str) -> list[tuple[str, str]]:
         """Drop earlier days; this robot's markers of them as (day, hash), to be cleared on the broker."""
@@ -89,9 +95,8 @@ class GreetedToday:
     def returning(self, badge_id: str, log_hash: str | None = None) -> str | None:
         """The robot that greeted this visitor today, else None; log_hash (the log's hash of the badge) is remembered
         so that the visitor's records can be told to the venue by the venue's hash. Nothing is marked."""
-        vh = venue_hash(self._salt, badge_id)
         with self._lock:
-            self._roll()
+            vh = venue_hash(self._salt, self._roll(), badge_id)
             if log_hash is not None:
                 self._map[log_hash] = vh
                 self._map.move_to_end(log_hash)
@@ -101,10 +106,8 @@ class GreetedToday:
 
     def greeted_by(self, badge_id: str) -> str | None:
         """The robot that greeted this visitor today, as known now."""
-        vh = venue_hash(self._salt, badge_id)
         with self._lock:
-            self._roll()
-            return self._seen.get(vh)
+            return self._seen.get(venue_hash(self._salt, self._roll(), badge_id))
 
     # --- the record stream and the bridge's thread ---------------------------------------------
 
@@ -126,12 +129,25 @@ class GreetedToday:
         self.table.add(day, vh, self.robot, wall)
         return day
 
-    def learn(self, day: str, vh: str, robot: str, wall: str) -> None:
-        """Another robot's marker (from the broker): kept in the database, and in today's set when it is today's."""
-        self.table.add(day, vh, robot, wall)
+    def learn(self, day: str, vh: str, robot: str, wall: str) -> bool:
+        """Another robot's marker of today (from the broker): kept in today's set and in the database, at most
+        MAX_MARKERS of them (the oldest one another robot sent makes room); False when it is not today's."""
+        evicted = None
         with self._lock:
-            if day == self._roll():
-                self._seen.setdefault(vh, robot)
+            if day != self._roll():
+                return False
+            if vh in self._seen:
+                return True
+            if len(self._seen) >= MAX_MARKERS:
+                evicted = next((h for h, r in self._seen.items() if r != self.robot), None)
+                if evicted is None:
+                    return True  # every one is this robot's own (real greetings): nothing of theirs to drop
+                del self._seen[evicted]
+            self._seen[vh] = robot
+        if evicted is not None:
+            self.table.drop(day, evicted)
+        self.table.add(day, vh, robot, wall)
+        return True
 
     def load_day(self) -> None:
         """Once a day, on the bridge's thread: the day's markers in the database join today's set (sqlite3.Error when

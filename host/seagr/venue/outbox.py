@@ -81,11 +81,11 @@ class Outbox:
                 self._waiting -= 1
                 self.last_sent = max(self.last_sent, seq)
 
-    def sent_between(self, first: int, last: int) -> list[tuple[int, str]]:
-        """Records the broker acknowledged, first..last (those still kept), for a consumer that missed them."""
+    def sent_between(self, first: int, last: int, limit: int = MAX_REPLAY) -> list[tuple[int, str]]:
+        """Records the broker acknowledged, first..last (those still kept, at most limit), for a consumer that missed them."""
         with self.lock:
             return list(self.db.execute("SELECT seq, payload FROM sent WHERE seq BETWEEN ? AND ? ORDER BY seq LIMIT ?",
-                                        (first, last, MAX_REPLAY)))
+                                        (first, last, limit)))
 
     def greetings_since(self, wall: str) -> list[str]:
         """The wall stamps of greetings (GREET sent, or the board's fallback) at or after wall, from what this robot sent or queued."""

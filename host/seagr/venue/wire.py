@@ -13,6 +13,7 @@ KEEPALIVE_S = 5
 WINDOW = 64  # records handed to the MQTT client and not yet acknowledged (PUBACK)
 RECONNECT_S = (0.2, 2.0)  # first and longest wait between reconnection attempts
 SALT_ID_TEXT = b"seagr venue salt id"
+MARKER_KEY_TEXT = b"seagr venue marker key"
 
 
 def make_client(cfg: VenueConfig, client_id: str, clean: bool = True) -> Any:
@@ -38,9 +39,21 @@ def connect_reason(reason: Any) -> str:
     return str(reason)
 
 
-def venue_hash(salt: bytes, badge_id: str) -> str:
-    """A badge id as the venue's hash (HMAC-SHA256 with the venue salt, 16 hex digits): the same on every robot."""
-    return hmac.new(salt, badge_id.encode("utf-8"), hashlib.sha256).hexdigest()[:16]
+def venue_hash(salt: bytes, day: str, badge_id: str) -> str:
+    """A badge id as the venue's hash of one day (HMAC-SHA256 of the day and the id with the venue salt, 16 hex
+    digits): the same on every robot that day, another the next day (nobody can follow a badge from day to day)."""
+    return hmac.new(salt, f"{day}\n{badge_id}".encode("utf-8"), hashlib.sha256).hexdigest()[:16]
+
+
+def marker_key(salt: bytes) -> bytes:
+    """The key of greeted-today markers' macs, derived from the venue salt (the salt itself never signs anything)."""
+    return hmac.digest(salt, MARKER_KEY_TEXT, "sha256")
+
+
+def marker_mac(key: bytes, day: str, vhash: str, robot: str, wall: str) -> str:
+    """A greeted-today marker's authentication (HMAC-SHA256 with marker_key(salt), 32 hex digits): only a robot that
+    has the venue's salt file can make one that other robots take."""
+    return hmac.digest(key, f"{day}\n{vhash}\n{robot}\n{wall}".encode("utf-8"), "sha256").hex()[:32]
 
 
 def salt_id(salt: bytes) -> str:
