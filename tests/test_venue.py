@@ -965,3 +965,57 @@ def test_stored_markers_are_bounded_and_the_robots_own_are_kept(tmp_path, monkey
     assert not greeted.learn("1999-01-01", "old", "entrance", "w"), "not today's: not kept"
     assert set(greeted.table.on(day)) == {"own1", "h3", "h4"} == set(greeted._seen)
     outbox.close()
+
+
+@needs_fwsim
+def test_an_offline_robot_keeps_when_it_last_spoke_and_its_days_counts(tmp_path, broker):
+    """Last seen is the robot's last own status (its wall), also for a view started after the robot closed; closing
+    keeps the day's counts; a last will keeps what a watching view knew; a status minutes old says minutes."""
+    from datetime import datetime, timedelta
+
+    from seagr.venue.view import render_view
+    sim = Simulator("native")
+    desk = bridge_for(broker, tmp_path, "desk")
+    session = session_for(sim, desk, "desk")
+    cfg = config_from_args(venue_args(broker, tmp_path))
+    live = VenueWatcher(cfg)
+    later = None
+    raw = make_client(cfg, "test-old-status")
+    try:
+        session.start()
+        wait_for(lambda: desk.connected and session.link.up, 20.0, "the desk on the broker")
+        for n in range(2):
+            synthetic_visit(session, n)
+        wait_for(lambda: (robot_status(live, "desk") or {}).get("greetings") == 2, 15.0, "two greetings in its status")
+        session.close()
+        desk.close(timeout_s=2.0)
+        wait_for(lambda: not robot_status(live, "desk")["online"], 10.0, "the desk offline")
+        row = robot_status(live, "desk")
+        assert row["reason"] == "closed" and row["greetings"] == 2 and row["greetings_hour"] == 2, row
+        later = VenueWatcher(cfg)  # started after the desk closed: only the retained status
+        wait_for(lambda: robot_status(later, "desk") is not None, 10.0, "the retained status")
+        row = robot_status(later, "desk")
+        assert row["greetings"] == 2 and row["last_seen"] == robot_status(live, "desk")["last_seen"], row
+        spoke = datetime.fromisoformat(row["last_seen"])
+        assert abs(row["seen_s_ago"] - (datetime.now().astimezone() - spoke).total_seconds()) < 1.0, row
+        raw.connect(*parse_url(cfg.url)[1:])
+        raw.loop_start()
+        old = (datetime.now().astimezone() - timedelta(minutes=5)).isoformat(timespec="milliseconds")
+        raw.publish(f"{cfg.base}/robot/exit-door/status", json.dumps({"v": 1, "robot": "exit-door", "online": True,
+                    "state": "running", "wall": old, "greetings": 7}), qos=1, retain=True).wait_for_publish(5.0)
+        raw.publish(f"{cfg.base}/robot/exit-door/status", json.dumps({"v": 1, "robot": "exit-door", "online": False,
+                    "state": "offline", "reason": "lost"}), qos=1, retain=True).wait_for_publish(5.0)  # its last will
+        wait_for(lambda: (robot_status(later, "exit-door") or {}).get("reason") == "lost", 10.0, "the will")
+        row = robot_status(later, "exit-door")
+        assert row["last_seen"] == old and 299 <= row["seen_s_ago"] < 330 and row["greetings"] == 7, row
+        line = next(line for line in render_view(venue_view(later)) if line.startswith("exit-door"))
+        assert "(5 min ago)" in line and " offline " in line, line
+    finally:
+        raw.loop_stop()
+        raw.disconnect()
+        live.close()
+        if later is not None:
+            later.close()
+        session.close()
+        desk.close(timeout_s=0.5)
+        sim.stop()

@@ -363,17 +363,19 @@ class VenueBridge:
                            "mac": marker_mac(self._marker_key, day, vh, self.robot, wall)})
 
     def _status_payload(self, online: bool, reason: str = "") -> str:
-        """The retained status: online, state, gate, greetings (total and in the last hour), faults, queue, when."""
-        body: dict[str, Any] = {"v": PAYLOAD_VERSION, "robot": self.robot, "online": online, "wall": R.wall_now(),
-                                "since": self.started, "salt_id": self.salt_id}
-        if online:
+        """The retained status: online, state, gate, greetings (total and in the last hour), faults, queue, when. The
+        last will (reason "lost", written at connection) has no wall and no counts: it cannot know them."""
+        body: dict[str, Any] = {"v": PAYLOAD_VERSION, "robot": self.robot, "online": online, "since": self.started,
+                                "salt_id": self.salt_id, "state": "offline", "reason": reason}
+        if reason != "lost":
             live = self.fold.snapshot()
-            self._status_key = (live["state"], live["faults"]["camera"])
-            body.update(state=live["state"], gate=live["gate"], greetings=live["greetings"], fallbacks=live["fallbacks"],
+            body.update(wall=R.wall_now(), gate=live["gate"], greetings=live["greetings"], fallbacks=live["fallbacks"],
                         visits=live["visits"], faults=live["faults"], greetings_hour=live["greetings_hour"],
                         queued=self.outbox.count(), dropped=self.outbox.dropped)
-        else:
-            body.update(state="offline", reason=reason)
+        if online:
+            self._status_key = (live["state"], live["faults"]["camera"])
+            body.update(state=live["state"])
+            del body["reason"]
         body["last_seq"] = self.outbox.last_sent  # the newest record the broker acknowledged: a consumer's check for a lost tail
         return json.dumps(body)
 
