@@ -575,6 +575,8 @@ def test_run_with_mqtt_is_online_with_a_last_will_and_check_validates(tmp_path, 
     p = host("run", "--check", "--video", frames, "--no-voice", "--log-dir", tmp_path / "logs")
     assert p.returncode == 0 and "venue" not in p.stdout, "without --mqtt nothing changes"
     watcher = VenueWatcher(config_from_args(venue_args(broker, tmp_path)))
+    records: list[dict] = []
+    stream = RecordStream(config_from_args(venue_args(broker, tmp_path)), records.append)
     try:
         for end in ("sigint", "kill"):
             with Simulator("native", reset_on_open=False) as sim:
@@ -586,6 +588,9 @@ def test_run_with_mqtt_is_online_with_a_last_will_and_check_validates(tmp_path, 
                         assert "venue salt" in run.output() and "created: copy it to every robot" in run.output()
                     run.wait_for("run: link up")
                     wait_for(lambda: (robot_status(watcher, "desk") or {}).get("state") == "running", 10.0, "online")
+                    wait_for(lambda: any(r["kind"] == "session" and r["mode"] == "run" for r in records), 10.0,
+                             "the run's session record on the broker (VENUE.md lists it)")
+                    records.clear()
                     if end == "sigint":
                         run.proc.send_signal(signal.SIGINT)
                         assert run.finish() == 0
@@ -603,6 +608,7 @@ def test_run_with_mqtt_is_online_with_a_last_will_and_check_validates(tmp_path, 
         out = run.output()
         assert "Traceback" not in out
     finally:
+        stream.close()
         watcher.close()
 
 
