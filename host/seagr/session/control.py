@@ -402,7 +402,7 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
     finally:
         link.close()
     if command == "stop" and latched:
-        echo(f"{name}: STOP latched on {port}: the robot stays still (step-back still works) until seagr-host resume "
+        echo(f"{name}: STOP latched on {port}: nothing moves (every joint holds, no gesture, no step-back) until seagr-host resume "
              "or the next port open, which resets an Uno and clears STOP")
         return 0
     if command == "resume" and not latched and flags & P.StatusFlag.ESTOP_OPEN:
