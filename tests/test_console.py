@@ -192,7 +192,7 @@ def test_loopback_console_refuses_a_rebound_host_name_and_writes_no_token(tmp_pa
         assert request(console, "GET", "/", {"Host": f"attacker.example:{console.port}"})[0] == 403
         assert request(console, "POST", "/api/operator/stop", {"Content-Type": "application/json"})[0] == 403
         assert request(console, "POST", "/api/calibration/save", {"Content-Type": "application/json"})[0] == 403
-        for bad in (b"[" * 100_000 + b"]" * 100_000, b'{"d_min_mm": ' + b"9" * 5000 + b"}"):
+        for bad in (b"[" * 30_000 + b"]" * 30_000, b'{"d_min_mm": ' + b"9" * 5000 + b"}"):
             status, _, body = request(console, "POST", "/api/calibration/gate", post_headers(console), bad)
             assert status == 400 and b"must be a JSON object" in body, (status, body[:200])
         assert not live.flags() & P.StatusFlag.LATCHED
@@ -287,7 +287,7 @@ def test_the_page_follows_a_scene_live_stops_the_board_and_jogs_a_joint(tmp_path
         browser.find_element("id", "stop").click()
         wait_for(browser, lambda d: "STOP latched" in text(d, "answer"), 30, "the STOP answer")
         assert live.flags() & P.StatusFlag.LATCHED, "the board's STATUS says latched"
-        wait_for(browser, lambda d: text(d, "latched") == "latched", 30, "the page shows the latch")
+        wait_for(browser, lambda d: text(d, "latched") == "stopped: nothing moves until RESUME", 30, "the page shows the latch")
         browser.find_element("id", "resume").click()
         wait_for(browser, lambda d: "resumed" in text(d, "answer"), 30, "the RESUME answer")
         assert not live.flags() & P.StatusFlag.LATCHED
@@ -520,12 +520,13 @@ def test_the_state_shows_the_record_stream_and_the_folds_counters_start_again_ea
     assert fallback["fallback"] and "timeout" in fallback["outcome"]
     assert s["sonar"][0][1] == 3000 and s["gate"] == "greeting" and s["day"] == "2026-12-15"
     bus.publish(R.BoardEvent(event="estop_open", gate="stopped"))
-    assert state.snapshot()["estop_open"] and state.snapshot()["latched"]
+    assert state.snapshot()["estop_open"] and state.snapshot()["stop"]["level"] == "bad"
     bus.publish(R.BoardEvent(event="estop_released", gate="idle"))
-    assert not state.snapshot()["estop_open"] and not state.snapshot()["latched"]
+    assert not state.snapshot()["estop_open"] and state.snapshot()["stop"] == {"text": "running", "level": "good"}
     bus.publish(R.StatusSample(gate="stopped", flags=int(P.StatusFlag.LATCHED | P.StatusFlag.SENSOR_FAULT)))
     s = state.snapshot()
     assert s["latched"] and s["sensor"] == "fault" and not s["host_online"]
+    assert s["stop"] == {"text": "stopped: nothing moves until RESUME", "level": "bad"}
     bus.publish(R.GreetRefused(error="GREET refused: stopped"))
     assert state.snapshot()["counters"]["refused"] == 1
     wall[0] = "2026-12-16T00:00:01.000+01:00"
@@ -535,6 +536,44 @@ def test_the_state_shows_the_record_stream_and_the_folds_counters_start_again_ea
     assert s["day"] == "2026-12-16" and s["counters"]["visits"] == 1 and s["counters"]["greeted"] == 0
     assert s["counters"]["refused"] == 0 and fold.summary()["greets_failed"] == 1, "today's counters, not the run's"
     assert len(s["feed"]) == 3, "the feed keeps the last greetings across midnight"
+
+
+def test_the_stop_and_estop_tiles_say_what_holds_the_robot_and_what_restarts_it():
+    """CONTRACT.md's states as the board tells them (STATUS flags, EVENTs): e-stop open, released but waiting for a
+    RESUME, STOP latched, a wiring warning, running; never green "running" while anything holds the robot."""
+    from seagr import records as R
+    from seagr.console.state import ConsoleState
+    bus = R.RecordBus()
+    state = ConsoleState()
+    bus.subscribe("console", state.add, inline=True)
+    F = P.StatusFlag
+
+    def tiles(flags=None, **event):
+        """The two tiles after one STATUS (flags) or one EVENT."""
+        bus.publish(R.StatusSample(gate="idle", flags=int(F.HOST_ONLINE | flags)) if flags is not None
+                    else R.BoardEvent(**event))
+        s = state.snapshot()
+        return s["estop"]["text"], s["stop"]["text"], s["stop"]["level"]
+    assert tiles(F(0)) == ("closed", "running", "good")
+    assert tiles(event="estop_open", gate="stopped", detail=int(P.StopReason.ESTOP)) == (
+        "OPEN: stopped", "e-stop open: stopped; close the loop, then RESUME", "bad")
+    assert tiles(event="stopped", gate="stopped", detail=int(P.StopReason.ESTOP))[2] == "bad"
+    assert not state.snapshot()["latched"], "the e-stop's stop is no host latch"
+    assert tiles(event="estop_released", gate="stopped") == ("closed", "stopped: press RESUME to restart", "bad")
+    assert tiles(F.RESUME_NEEDED) == ("closed", "stopped: press RESUME to restart", "bad")
+    assert tiles(F.RESUME_NEEDED | F.ESTOP_OPEN)[1].startswith("e-stop open"), "the open loop comes first"
+    assert tiles(F.RESUME_NEEDED)[1] == "stopped: press RESUME to restart"
+    assert tiles(event="resumed", gate="idle", detail=int(P.ResumeReason.HOST)) == ("closed", "running", "good")
+    assert tiles(event="stopped", gate="stopped", detail=int(P.StopReason.HOST)) == (
+        "closed", "stopped: nothing moves until RESUME", "bad")
+    assert tiles(F.LATCHED | F.RESUME_NEEDED)[1] == "stopped: press RESUME to restart"
+    assert tiles(event="resumed", gate="idle", detail=int(P.ResumeReason.AUTO))[1] == "running"
+    wiring = "e-stop wiring: the loop opens now and then; check it"
+    assert tiles(event="estop_wiring", gate="idle") == (wiring, f"running; {wiring}", "warn")
+    assert any(wiring in n for n in state.snapshot()["notices"]), "the warning is in the notices too"
+    assert tiles(F.ESTOP_WIRING | F.LATCHED) == (wiring, "stopped: nothing moves until RESUME", "bad")
+    assert tiles(F(0)) == ("closed", "running", "good"), "the flag gone (10 s without a glitch): the warning goes"
+    assert state.snapshot()["board_wall_ms"] > time.time() * 1000 - 60_000, "when the board last spoke, for the page"
 
 
 @needs_fwsim
@@ -634,3 +673,351 @@ def test_stop_answers_while_every_preview_thread_waits_for_a_frame(tmp_path):
         sim.stop()
     for v in viewers:
         v.join(10.0)
+
+
+# --- never stale green ---------------------------------------------------------------------------------
+
+TILES_JS = """return [...document.querySelectorAll('.tile')].map(t => [t.querySelector('b').id,
+    t.classList.contains('stale'), t.textContent])"""
+
+
+def tiles_stale(driver) -> list[tuple[str, bool, str]]:
+    """Each tile of the live page: (id, whether it has the stale class, its whole text)."""
+    return [tuple(t) for t in driver.execute_script(TILES_JS)]
+
+
+def all_stale(driver) -> bool:
+    """Every tile greyed and saying since when it has no data."""
+    tiles = tiles_stale(driver)
+    return len(tiles) == 7 and all(stale and "no data since" in words for _, stale, words in tiles)
+
+
+def all_live(driver) -> bool:
+    """No tile stale, the link up."""
+    tiles = tiles_stale(driver)
+    return len(tiles) == 7 and not any(stale or "no data since" in words for _, stale, words in tiles) and \
+        text(driver, "link").startswith("up")
+
+
+def run_with_console(tmp_path: Path, sim: Simulator, address: str, nofile: int | None = None):
+    """seagr-host run --console against the simulator (an image folder for a camera, no voice); with nofile, under
+    that RLIMIT_NOFILE (as a default Linux login's 1024); (the Host, the console's port)."""
+    import re
+    import resource
+
+    import cv2
+    from hostproc import Host
+
+    from seagr.sim.scene import background
+    folder = tmp_path / "frames"
+    folder.mkdir(exist_ok=True)
+    cv2.imwrite(str(folder / "f0001.jpg"), background())
+    before = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if nofile is not None:  # the child inherits it; this process opens only the child's pipe meanwhile
+        resource.setrlimit(resource.RLIMIT_NOFILE, (nofile, before[1]))
+    try:
+        run = Host("run", "--port", sim.pty, "--video", folder, "--no-voice", "--log", tmp_path / "run.jsonl",
+                   "--console", address, "--on-exit", "standalone")
+    finally:
+        resource.setrlimit(resource.RLIMIT_NOFILE, before)
+    try:
+        line = run.wait_for("console on http://127.0.0.1:")
+        run.wait_for("run: link up")
+    except AssertionError:
+        run.close()
+        raise
+    return run, int(re.search(r"console on http://127\.0\.0\.1:(\d+)/", line).group(1))
+
+
+def stale_after(browser, signalled_wall_s: float) -> float:
+    """Wait (generously, for a busy machine) until every tile is stale; how long after signalled_wall_s the page
+    turned stale, by its own clock (the page notes the moment in data-stale-at)."""
+    wait_for(browser, all_stale, 30, "every tile stale, saying since when")
+    assert browser.find_element("tag name", "body").get_attribute("data-stale") == "stream"
+    return int(browser.find_element("tag name", "body").get_attribute("data-stale-at")) / 1000 - signalled_wall_s
+
+
+@needs_fwsim
+def test_every_tile_goes_stale_within_2_s_when_the_host_stops_or_dies_and_live_again_when_it_is_back(tmp_path, browser):
+    """A host frozen (SIGSTOP: the stream open but silent, only the page's watchdog can tell) and a host killed
+    (SIGKILL: the stream broken): within 2 s every tile is greyed with "no data since HH:MM:SS"; SIGCONT, or a new
+    host on the same port, makes them live again."""
+    import os
+    import re
+    import signal
+    with Simulator("native", reset_on_open=False) as sim:
+        run, port = run_with_console(tmp_path, sim, "127.0.0.1:0")
+        again = None
+        try:
+            browser.get(f"http://127.0.0.1:{port}/")
+            wait_for(browser, all_live, 30, "live tiles, link up")
+            assert text(browser, "latched") == "running" and "live: state" in text(browser, "live")
+            os.kill(run.proc.pid, signal.SIGSTOP)
+            frozen = time.time()
+            late = stale_after(browser, frozen)
+            assert late <= 2.0, f"stale {late:.2f} s after the host froze"
+            since = re.findall(r"no data since (\d\d):(\d\d):(\d\d)", " ".join(w for _, _, w in tiles_stale(browser)))
+            assert len(since) == 7, "each tile says since when"
+            shown = browser.execute_script("const d = new Date(); return [d.getHours(), d.getMinutes(), d.getSeconds()]")
+            assert abs((int(since[0][0]) * 3600 + int(since[0][1]) * 60 + int(since[0][2]))
+                       - (shown[0] * 3600 + shown[1] * 60 + shown[2])) % 86400 <= 30, "in the browser's local time"
+            assert "no data since" in text(browser, "live") and "stale" in browser.find_element(
+                "id", "sonar").get_attribute("class"), "the footer and the plot say it too"
+            os.kill(run.proc.pid, signal.SIGCONT)
+            wait_for(browser, all_live, 30, "live again after SIGCONT")
+            os.kill(run.proc.pid, signal.SIGKILL)
+            killed = time.time()
+            late = stale_after(browser, killed)
+            assert late <= 2.0, f"stale {late:.2f} s after the host was killed"
+            run.proc.wait(10)
+            again, port2 = run_with_console(tmp_path, sim, f"127.0.0.1:{port}")
+            assert port2 == port
+            wait_for(browser, all_live, 30, "live again with a new host on the same port")
+            again.proc.send_signal(signal.SIGINT)
+            assert again.finish() == 0 and "Traceback" not in again.output()
+        finally:
+            if run.proc.poll() is None:
+                os.kill(run.proc.pid, signal.SIGCONT)
+            run.close()
+            if again is not None:
+                again.close()
+
+
+@needs_fwsim
+def test_the_estop_and_stop_tiles_in_the_browser_follow_the_board(tmp_path, browser):
+    """The simulator's e-stop loop opened and closed, and STOP from the page: the tiles say what holds the robot and what
+    restarts it, never green "running" while it is held."""
+    console = Console("127.0.0.1", 0)
+    live = Live(tmp_path, console)
+
+    def tile(d):
+        """The STOP tile's words and class."""
+        el = d.find_element("id", "latched")
+        return el.text, el.get_attribute("class")
+    try:
+        browser.get(console.url)
+        wait_for(browser, lambda d: tile(d) == ("running", "good") and text(d, "estop") == "closed", 30, "running")
+        live.sim.send("estop open")
+        wait_for(browser, lambda d: tile(d)[0].startswith("e-stop open") and tile(d)[1] == "bad", 30, "e-stop open, red")
+        assert text(browser, "estop") == "OPEN: stopped"
+        live.sim.send("estop closed")
+        assert wait_until(lambda: not live.flags() & P.StatusFlag.ESTOP_OPEN, 30), "the board saw the loop closed"
+        if live.flags() & P.StatusFlag.RESUME_NEEDED:  # CONTRACT.md 3: the board waits for a RESUME
+            wait_for(browser, lambda d: tile(d) == ("stopped: press RESUME to restart", "bad"), 30, "RESUME needed")
+            browser.find_element("id", "resume").click()
+        wait_for(browser, lambda d: tile(d) == ("running", "good") and text(d, "estop") == "closed", 30, "running again")
+        browser.find_element("id", "stop").click()
+        wait_for(browser, lambda d: tile(d) == ("stopped: nothing moves until RESUME", "bad"), 30, "STOP latched")
+        browser.find_element("id", "resume").click()
+        wait_for(browser, lambda d: tile(d) == ("running", "good"), 30, "running after RESUME")
+    finally:
+        live.close()
+
+
+# --- what a client may hold -------------------------------------------------------------------------------
+
+def server_closed(sock) -> bool:
+    """Whether the console has closed this connection (its end read, or a reset); what it sent before is skipped."""
+    import socket
+    try:
+        return sock.recv(65536, socket.MSG_DONTWAIT) == b""
+    except BlockingIOError:
+        return False
+    except OSError:
+        return True
+
+
+def connect(port: int):
+    """One TCP connection to the console (blocking, no timeout: server_closed's reads return at once)."""
+    import socket
+    sock = socket.create_connection(("127.0.0.1", port), timeout=10)
+    sock.settimeout(None)
+    return sock
+
+
+def rss_kb(pid: str = "self") -> int:
+    """A process's resident memory."""
+    import re
+    return int(re.search(r"VmRSS:\s+(\d+)", Path(f"/proc/{pid}/status").read_text()).group(1))
+
+
+@needs_fwsim
+def test_1100_idle_connections_leave_the_host_its_file_handles_its_console_and_its_stop(tmp_path):
+    """As a default login's 1024 file handles: 1,100 idle loopback connections are held to the cap (the oldest idle one
+    makes room for a new one), the host keeps its handles, a normal request and a STOP from the page still answer, and
+    the refusals are said once with a count, never a line (or a traceback) each."""
+    import os
+    import re
+    import resource
+    import signal
+    with Simulator("native", reset_on_open=False) as sim:
+        run, port = run_with_console(tmp_path, sim, "127.0.0.1:0", nofile=1024)
+        socks = []
+        try:
+            page = Console("127.0.0.1", port)
+            status, _, body = request(page, "GET", "/")
+            csrf = re.search(rb'name="csrf-token" content="([^"]+)"', body).group(1).decode()
+            fds = lambda: len(os.listdir(f"/proc/{run.proc.pid}/fd"))  # noqa: E731
+            before = fds()
+            gone: set[int] = set()
+            peak = [before]
+
+            def closed() -> int:
+                """How many of the connections the console has closed (and the most handles the host held meanwhile)."""
+                peak[0] = max(peak[0], fds())
+                gone.update(i for i, s in enumerate(socks) if i not in gone and server_closed(s))
+                return len(gone)
+            for _ in range(1100):
+                socks.append(connect(port))
+                if len(socks) % 50 == 0:
+                    closed()
+            assert wait_until(lambda: closed() >= 1100 - 256, 60), f"the console closed {len(gone)} of 1100"
+            assert peak[0] <= before + 256 + 64 and peak[0] < 1024 - 100, (before, peak)
+            status, _, body = request(page, "GET", "/api/state")
+            assert status == 200 and json.loads(body)["link"]["state"] == "up", "a normal request answers"
+            status, _, body = request(page, "POST", "/api/operator/stop", {
+                "Content-Type": "application/json", "X-CSRF-Token": csrf, "Origin": f"http://127.0.0.1:{port}"})
+            assert status == 200 and json.loads(body)["answer"].startswith("ok: STOP latched"), body
+            run.wait_for("console: STOP latched")
+            for s in socks:
+                s.close()
+            socks.clear()
+            # Out of file handles all the same (another part of the process took them): accept() fails (EMFILE),
+            # asyncio retries each second, and the console says it once, with the count at the end, no traceback.
+            assert wait_until(lambda: fds() < before + 8, 30), "the closed connections are gone"
+            hard = resource.prlimit(run.proc.pid, resource.RLIMIT_NOFILE)[1]
+            resource.prlimit(run.proc.pid, resource.RLIMIT_NOFILE, (fds() + 2, hard))
+            socks += [connect(port) for _ in range(20)]
+            run.wait_for("console: cannot accept connections")
+            time.sleep(3.5)  # accept() retried a few times meanwhile (each said nowhere; counted)
+            resource.prlimit(run.proc.pid, resource.RLIMIT_NOFILE, (1024, hard))
+            assert request(page, "GET", "/api/state")[0] == 200, "the console answers again"
+            run.proc.send_signal(signal.SIGINT)
+            assert run.finish() == 0
+            out = run.output()
+            assert "Traceback" not in out, out[-3000:]
+            lines = [ln for ln in out.splitlines() if "idle connection" in ln]
+            assert lines and len(lines) <= 3 and "said once" in lines[0], lines[:5]
+            failed = [ln for ln in out.splitlines() if "cannot accept" in ln]
+            assert len(failed) == 2 and "Too many open files" in failed[0] and "more time(s)" in failed[1], failed
+            assert len(out.splitlines()) < 40, "no line per connection"
+        finally:
+            for s in socks:
+                s.close()
+            run.close()
+
+
+@needs_fwsim
+def test_trickling_heads_slow_or_large_bodies_and_bad_requests_are_bounded_and_said_once(tmp_path):
+    """A head trickled a byte every 0.5 s is cut at the head timeout (408); a 200 MB JSON POST with the CSRF token
+    gets 413 from its Content-Length, and streamed without one is cut after the limit, memory flat; a body too slow
+    gets 408; 50 malformed requests are said once with a count; with every place taken by a live stream a new
+    connection is refused, and once one stream ends the console answers again."""
+    import selectors
+    console = Console("127.0.0.1", 0, max_connections=8, head_timeout_s=2.0)
+    console.limits.body_timeout_s = 2.0
+    live = Live(tmp_path, console)
+    socks = []
+    try:
+        trickling = [connect(console.port) for _ in range(6)]
+        socks += trickling
+        started = time.monotonic()
+        head = b"GET /api/state HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: " + b"a" * 100
+        ended: dict[int, float] = {}
+        answers: dict[int, bytes] = {i: b"" for i in range(len(trickling))}
+        sel = selectors.DefaultSelector()
+        for i, s in enumerate(trickling):
+            sel.register(s, selectors.EVENT_READ, i)
+        sent = 0
+        while len(ended) < len(trickling) and time.monotonic() - started < 30:
+            for key, _ in sel.select(0.5):
+                try:
+                    data = key.fileobj.recv(4096)
+                except ConnectionResetError:  # closed with the client's next byte unread
+                    data = b""
+                answers[key.data] += data
+                if not data:
+                    ended[key.data] = time.monotonic() - started
+                    sel.unregister(key.fileobj)
+            for i, s in enumerate(trickling):
+                if i not in ended and sent < len(head):
+                    try:
+                        s.send(head[sent:sent + 1])
+                    except OSError:
+                        pass  # closed already: read on the next turn
+            sent += 1
+        assert len(ended) == len(trickling), f"{len(ended)} of {len(trickling)} trickling clients dropped in 30 s"
+        assert all(a.startswith(b"HTTP/1.1 408") for a in answers.values() if a), answers
+        assert any(answers.values()), "the 408 said why"
+        assert 1.5 <= min(ended.values()) and max(ended.values()) <= 2.0 + 1.5, ended
+
+        big = {**post_headers(console), "Content-Length": "200000000", "Host": f"127.0.0.1:{console.port}"}
+        s = connect(console.port)
+        socks.append(s)
+        s.sendall(b"POST /api/calibration/gate HTTP/1.1\r\n" + b"".join(f"{k}: {v}\r\n".encode() for k, v in big.items())
+                  + b"\r\n")
+        answer = s.makefile("rb").read()
+        assert answer.startswith(b"HTTP/1.1 413") and b"over 65536 bytes" in answer, answer[:200]
+
+        rss0 = rss_kb()
+        s = connect(console.port)
+        socks.append(s)
+        chunked = {k: v for k, v in big.items() if k != "Content-Length"}
+        s.sendall(b"POST /api/calibration/gate HTTP/1.1\r\nTransfer-Encoding: chunked\r\n"
+                  + b"".join(f"{k}: {v}\r\n".encode() for k, v in chunked.items()) + b"\r\n")
+        mb = b"%x\r\n" % (1 << 20) + b" " * (1 << 20) + b"\r\n"
+        streamed = 0
+        s.settimeout(10)
+        try:
+            while streamed < 200 << 20:
+                s.sendall(mb)
+                streamed += 1 << 20
+        except OSError:
+            pass  # the console closed the connection: what it refused is not read
+        assert streamed < 32 << 20, f"{streamed >> 20} MB taken before the refusal"
+        assert rss_kb() - rss0 < 30_000, "memory stays flat"
+        assert console.limits.troubles["413"].count == 2
+
+        s = connect(console.port)
+        socks.append(s)
+        s.sendall(b"POST /api/calibration/gate HTTP/1.1\r\nContent-Length: 10\r\n"
+                  + b"".join(f"{k}: {v}\r\n".encode() for k, v in post_headers(console).items() if k != "Content-Length")
+                  + f"Host: 127.0.0.1:{console.port}\r\n\r\n{{".encode())
+        answer = s.makefile("rb").read()
+        assert answer.startswith(b"HTTP/1.1 408") and b"did not arrive within 2 s" in answer, answer[:200]
+        status, _, body = request(console, "POST", "/api/calibration/gate", post_headers(console), b'{"d_min_mm": 700}')
+        assert status == 200, body
+        assert live.board(live.session.link.config_get, P.ConfigKey.D_MIN_MM) == 700, "a body within the limits works"
+
+        for _ in range(50):
+            s = connect(console.port)
+            s.sendall(b"NOT HTTP AT ALL\r\n\r\n")
+            assert s.makefile("rb").read().startswith(b"HTTP/1.1 400")
+            s.close()
+        said = [n for n in console.state.snapshot()["notices"] if "Invalid HTTP request" in n]
+        assert len(said) == 1 and "said once" in said[0], console.state.snapshot()["notices"]
+        assert console.limits.troubles["log:Invalid HTTP request received."].count == 50
+
+        streams = []
+        for _ in range(8):
+            st = connect(console.port)
+            st.sendall(f"GET /api/events HTTP/1.1\r\nHost: 127.0.0.1:{console.port}\r\n\r\n".encode())
+            streams.append(st)
+            socks.append(st)
+        for st in streams:
+            st.settimeout(10)
+            assert st.recv(100).startswith(b"HTTP/1.1 200"), "the stream is open"
+        extra = connect(console.port)
+        socks.append(extra)
+        assert wait_until(lambda: server_closed(extra), 10), "no room: the new connection is closed at once"
+        assert console.limits.troubles["cap"].count >= 1
+        assert live.flags() is not None and not live.flags() & P.StatusFlag.LATCHED
+        streams[0].close()
+        assert wait_until(lambda: len(console._server.server_state.connections) < 8, 10)
+        status, _, body = request(console, "POST", "/api/operator/stop", post_headers(console))
+        assert status == 200 and json.loads(body)["answer"].startswith("ok: STOP latched"), body
+        assert live.flags() & P.StatusFlag.LATCHED
+    finally:
+        for s in socks:
+            s.close()
+        live.close()

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
@@ -21,7 +22,8 @@ if TYPE_CHECKING:
 STATIC = Path(__file__).parent / "static"
 NO_STORE = {"Cache-Control": "no-store"}  # nothing the console serves is kept by the browser (no image on disk)
 EVENT_POLL_S = 0.1  # how often an event stream looks for a new state
-KEEPALIVE_S = 15.0
+BEAT_S = 0.5  # with no new state, a "beat" event this often: the page tells a silent host from a quiet one (live.js)
+RETRY_MS = 1000  # how soon a browser reconnects a broken event stream
 BOUNDARY = "seagr_frame"  # between the JPEGs of the MJPEG preview
 ASSET_TYPES = {".js": "text/javascript; charset=utf-8", ".css": "text/css; charset=utf-8", ".html": "text/html; charset=utf-8",
                ".png": "image/png", ".svg": "image/svg+xml"}
@@ -100,21 +102,22 @@ def live_routes(console: "Console") -> list[BaseRoute]:
         return Response(console.state.json(), media_type="application/json", headers=NO_STORE)
 
     async def events(request: Request) -> Response:
-        """Server-sent events: the state each time it changes, a comment now and then to keep the connection."""
+        """Server-sent events: the state each time it changes, else a beat every BEAT_S (silence means a host gone)."""
         async def stream():
             """One browser's stream, ended by the console's close or the browser going away."""
-            sent, quiet = -1, 0.0
+            sent, last = -1, 0.0
+            yield f"retry: {RETRY_MS}\n\n"
             while not console.closing:
+                now = time.monotonic()
                 if console.state.version != sent:
                     sent = console.state.version
                     console.events_sent += 1
                     yield f"event: state\ndata: {console.state.json()}\n\n"
-                    quiet = 0.0
-                elif quiet >= KEEPALIVE_S:
-                    yield ": keepalive\n\n"
-                    quiet = 0.0
+                    last = now
+                elif now - last >= BEAT_S:
+                    yield f"event: beat\ndata: {sent}\n\n"
+                    last = now
                 await asyncio.sleep(EVENT_POLL_S)
-                quiet += EVENT_POLL_S
         return StreamingResponse(stream(), media_type="text/event-stream", headers={**NO_STORE, "X-Accel-Buffering": "no"})
 
     async def preview(request: Request) -> Response:

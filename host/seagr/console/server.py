@@ -3,12 +3,16 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import socket
 import time
 from typing import Any, Callable
 
+from .. import records as R
 from .app import Page, default_pages, make_app
 from .calibration import Calibration
+from .limits import (BACKLOG, BODY_MAX, CONNECTIONS_MAX, HEAD_TIMEOUT_S, BodyLimit, Limits, LogCounter, accept_trouble,
+                     connection_cap, protocol_class)
 from .security import Guard, is_loopback, new_secret, write_token
 from .state import ConsoleState
 
@@ -26,8 +30,11 @@ class Console:
     """One console for one session: open(session) binds and serves, close(session) stops; see the module docstring."""
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = 0, *, preview: bool = True,
-                 echo: Callable[[str], None] = print, token: bool | None = None) -> None:
+                 echo: Callable[[str], None] = print, token: bool | None = None,
+                 max_connections: int = CONNECTIONS_MAX, head_timeout_s: float = HEAD_TIMEOUT_S,
+                 body_max: int = BODY_MAX) -> None:
         self.host, self.port, self.echo = host, port, echo
+        self.limits = Limits(self._say, cap=max_connections, head_timeout_s=head_timeout_s, body_max=body_max)
         self.preview_mode = "blur" if preview else "off"
         self.need_token = (not is_loopback(host)) if token is None else token
         self.token = new_secret() if self.need_token else None
@@ -46,6 +53,9 @@ class Console:
         self._server: Any = None
         self._task: asyncio.Task[None] | None = None
         self._sock: socket.socket | None = None
+        self._log: LogCounter | None = None
+        self._loop_handler: Any = None
+        self._loop_before: Any = None
 
     def bind(self) -> None:
         """Take the address now (before the link opens), so a port in use is said at start; ValueError when it cannot."""
@@ -59,7 +69,7 @@ class Console:
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             sock.bind((self.host, self.port))
-            sock.listen(16)
+            sock.listen(BACKLOG)
         except OSError as exc:
             sock.close()
             raise ValueError(f"--console {self.host}:{self.port}: cannot listen there: {exc.strerror}") from None
@@ -96,9 +106,13 @@ class Console:
             await self.close(session)
             raise ConsoleError(str(exc)) from None
         sock = self._sock
+        assert sock is not None
+        self.limits.cap = connection_cap(self.limits.cap)
         guard = Guard(make_app(self), port=self.port, bind_host=self.host, token=self.token, csrf=self.csrf)
-        config = uvicorn.Config(guard, log_level="warning", access_log=False, lifespan="off", http="h11", ws="none",
+        config = uvicorn.Config(BodyLimit(guard, self.limits), log_config=None, log_level="warning", access_log=False,
+                                lifespan="off", http=protocol_class(self.limits), ws="none", backlog=BACKLOG,
                                 timeout_graceful_shutdown=1)
+        self._count_troubles(loop, sock)
         self._server = _LoopServer(config)
         self._task = loop.create_task(self._server.serve(sockets=[sock]), name="seagr-console-server")
         deadline = time.monotonic() + START_WAIT_S
@@ -114,6 +128,32 @@ class Console:
         if self.token is not None:
             self.echo(f"{session.name}: console token shown once; it is also in {self.token_path} (owner-only); "
                       f"every request needs it")
+
+    def _count_troubles(self, loop: asyncio.AbstractEventLoop, sock: socket.socket) -> None:
+        """uvicorn's log and the loop's failed accepts on this socket become counted notices (no traceback each)."""
+        self._log = LogCounter(self.limits)
+        uv = logging.getLogger("uvicorn")
+        uv.addHandler(self._log)
+        uv.propagate = False
+        self._loop_before = loop.get_exception_handler()
+        self._loop_handler = accept_trouble(self.limits, sock.fileno(), self._loop_before)
+        loop.set_exception_handler(self._loop_handler)
+
+    def _say(self, text: str) -> None:
+        """A notice of the console's (a refusal, a failure, counted): terminal, log and page, through the records."""
+        session = self.session
+        if session is None:
+            self.echo(f"console: {text}")
+            return
+        notice = R.Notice(source="console", message=text)
+        try:
+            on_loop = asyncio.get_running_loop() is session.loop
+        except RuntimeError:
+            on_loop = False
+        if on_loop:
+            session.bus.publish(notice)
+        elif not session.orchestrator.hand_in(notice):
+            self.echo(f"console: {text}")
 
     def _store_token(self) -> None:
         """Write the token to an owner-only file in the control folder (gone when the console closes)."""
@@ -156,6 +196,14 @@ class Console:
                 self._task.cancel()
             await asyncio.gather(self._task, hurried, return_exceptions=True)
             self._task = None
+        self.limits.flush()
+        if self._log is not None:
+            logging.getLogger("uvicorn").removeHandler(self._log)
+            self._log = None
+        loop = asyncio.get_running_loop()
+        if self._loop_handler is not None and loop.get_exception_handler() is self._loop_handler:
+            loop.set_exception_handler(self._loop_before)
+        self._loop_handler = None
         if self.tap is not None:
             await asyncio.to_thread(self.tap.close)  # its thread may be encoding: joined off the loop
         if self._sock is not None:

@@ -19,12 +19,36 @@ HISTORY_KEPT = 600  # sonar points kept at most (30 s at 20 Hz); memory stays fl
 # The status LED on D13 (the README's table), strongest first: what the operator sees on the robot.
 LED_LEGEND = [
     ("10 Hz flicker", "the e-stop loop on D7 is open: stopped"),
+    ("its own pattern", "e-stop wiring: the loop opens now and then; check it (nothing stopped by itself)"),
     ("5 Hz", "sonar fault (no echo, or echo stuck high): nobody is seen"),
     ("2 Hz", "STOP latched by the host (RESUME clears it)"),
     ("1 Hz", "no host: the board greets on its own (offline fallback)"),
     ("steady on", "someone in the zone: entering, engaged, greeting or too close"),
     ("a blip every 2 s", "idle, host online"),
 ]
+
+ESTOP_WIRING_TEXT = "e-stop wiring: the loop opens now and then; check it"
+
+
+def stop_tiles(estop_open: bool, resume_needed: bool, latched: bool, estop_wiring: bool) -> dict[str, dict[str, str]]:
+    """What the e-stop loop and STOP tiles say (CONTRACT.md), strongest first, and how bad it is (bad, warn, good)."""
+    if estop_open:
+        stop = ("e-stop open: stopped; close the loop, then RESUME", "bad")
+    elif resume_needed:
+        stop = ("stopped: press RESUME to restart", "bad")
+    elif latched:
+        stop = ("stopped: nothing moves until RESUME", "bad")
+    elif estop_wiring:
+        stop = (f"running; {ESTOP_WIRING_TEXT}", "warn")
+    else:
+        stop = ("running", "good")
+    if estop_open:
+        loop = ("OPEN: stopped", "bad")
+    elif estop_wiring:
+        loop = (ESTOP_WIRING_TEXT, "warn")
+    else:
+        loop = ("closed", "good")
+    return {"stop": {"text": stop[0], "level": stop[1]}, "estop": {"text": loop[0], "level": loop[1]}}
 
 
 class ConsoleState:
@@ -34,9 +58,9 @@ class ConsoleState:
     a fold of its own that nothing feeds (zeros).
     """
 
-    def __init__(self, fold: SummaryFold | None = None, clock=time.monotonic) -> None:
+    def __init__(self, fold: SummaryFold | None = None, clock=time.monotonic, wall=time.time) -> None:
         self.fold = fold if fold is not None else SummaryFold(keep_visits=False)
-        self._clock = clock
+        self._clock, self._wall = clock, wall
         self._lock = threading.Lock()
         self.version = 0  # bumped on every change; the event stream sends a snapshot when it moved
         self._json_version = -1
@@ -47,7 +71,10 @@ class ConsoleState:
         self.sensor = "ok"
         self.estop_open = False
         self.latched = False
+        self.resume_needed = False  # the e-stop released: stopped until RESUME
+        self.estop_wiring = False  # the e-stop loop opens briefly now and then
         self.host_online = True
+        self.board_wall_ms: int | None = None  # wall clock (ms since the epoch) of the board's last STATUS or EVENT
         self.d_min_mm: int | None = None
         self.d_max_mm: int | None = None
         self.feed: deque[dict[str, Any]] = deque(maxlen=FEED_KEPT)
@@ -69,9 +96,12 @@ class ConsoleState:
             self.version += 1
 
     def set_flags(self, flags: int) -> None:
-        """Latched, sensor fault, e-stop and host-online from a STATUS's flags."""
+        """Latched, resume needed, sensor fault, e-stop, its wiring and host-online from a STATUS's flags."""
         self.latched = bool(flags & P.StatusFlag.LATCHED)
         self.estop_open = bool(flags & P.StatusFlag.ESTOP_OPEN)
+        self.resume_needed = bool(flags & P.StatusFlag.RESUME_NEEDED)
+        self.estop_wiring = bool(flags & P.StatusFlag.ESTOP_WIRING)
+        self.board_wall_ms = self._wall_ms()
         self.sensor = "fault" if flags & P.StatusFlag.SENSOR_FAULT else "ok"
         self.host_online = bool(flags & P.StatusFlag.HOST_ONLINE)
 
@@ -80,6 +110,10 @@ class ConsoleState:
         with self._lock:
             if self._take(rec):
                 self.version += 1
+
+    def _wall_ms(self) -> int:
+        """The wall clock now, in ms since the epoch (the page shows it in the browser's local time)."""
+        return int(self._wall() * 1000)
 
     def _sonar(self, distance_mm: int) -> None:
         """One distance sample now."""
@@ -97,6 +131,7 @@ class ConsoleState:
         elif isinstance(rec, R.LinkChange):
             self.link = {"state": rec.state, "reason": rec.reason, "fw_version": rec.fw_version or self.link["fw_version"]}
         elif isinstance(rec, R.BoardEvent):
+            self.board_wall_ms = self._wall_ms()
             self._sonar(rec.distance_mm)
             self.gate = rec.gate or self.gate
             self._event(rec)
@@ -126,10 +161,18 @@ class ConsoleState:
                                   "fallback": True, "outcome": f"board's fallback ({why})"})
         elif ev in ("sensor_fault", "sensor_ok"):
             self.sensor = "fault" if ev == "sensor_fault" else "ok"
-        elif ev in ("estop_open", "estop_released"):
-            self.estop_open = self.latched = ev == "estop_open"
-        elif ev in ("stopped", "resumed"):
-            self.latched = ev == "stopped"
+        elif ev == "estop_open":
+            self.estop_open = True
+        elif ev == "estop_released":  # the board stays stopped until RESUME (CONTRACT.md 3) when its gate says so
+            self.estop_open = False
+            self.resume_needed = rec.gate == "stopped"
+        elif ev == "estop_wiring":
+            self.estop_wiring = True
+            self.notices.append(f"{rec.wall[11:19]} {ESTOP_WIRING_TEXT}")
+        elif ev == "stopped" and rec.detail != P.StopReason.ESTOP:  # the e-stop's own stop is estop_open
+            self.latched = True
+        elif ev == "resumed":
+            self.latched = self.resume_needed = False
         elif ev in ("host_lost", "host_found"):
             self.host_online = ev == "host_found"
 
@@ -148,7 +191,9 @@ class ConsoleState:
             while self.sonar and now - self.sonar[0][0] > HISTORY_S:
                 self.sonar.popleft()
             return {"version": self.version, "gate": self.gate, "link": dict(self.link), "sensor": self.sensor,
-                    "estop_open": self.estop_open, "latched": self.latched, "host_online": self.host_online,
+                    "estop_open": self.estop_open, "latched": self.latched, "resume_needed": self.resume_needed,
+                    "estop_wiring": self.estop_wiring, "host_online": self.host_online, "board_wall_ms": self.board_wall_ms,
+                    **stop_tiles(self.estop_open, self.resume_needed, self.latched, self.estop_wiring),
                     "d_min_mm": self.d_min_mm, "d_max_mm": self.d_max_mm,
                     "sonar": [[round(t - now, 2), d] for t, d in self.sonar], "feed": list(self.feed),
                     "counters": live["today"], "board": dict(self.board), "day": live["day"],

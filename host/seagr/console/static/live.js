@@ -1,11 +1,11 @@
 // live.js: the live page: the state from the event stream (SSE) drawn as tiles, a sonar plot and tables; the preview.
 "use strict";
 
-// Set a tile's text and whether it is good or bad news.
-function tile(id, text, bad) {
+// Set a tile's text and how good the news is: "bad", "warn", "good" (or true for bad, false for good).
+function tile(id, text, level) {
   const el = document.getElementById(id);
   el.textContent = text;
-  el.className = bad ? "bad" : "good";
+  el.className = typeof level === "string" ? level : level ? "bad" : "good";
 }
 
 // The sonar's last 30 s with the zone's edges.
@@ -50,8 +50,8 @@ function show(s) {
   tile("link", s.link.state + (s.link.fw_version ? " (fw " + s.link.fw_version + ")" : ""), s.link.state !== "up");
   tile("gate", s.gate, ["stopped", "too_close", "fault"].includes(s.gate));
   tile("sensor", s.sensor, s.sensor !== "ok");
-  tile("estop", s.estop_open ? "OPEN: stopped" : "closed", s.estop_open);
-  tile("latched", s.latched ? "latched" : "running", s.latched);
+  tile("estop", s.estop.text, s.estop.level);
+  tile("latched", s.stop.text, s.stop.level);
   tile("host", s.host_online ? "online" : "lost", !s.host_online);
   tile("distance", last == null ? "–" : last + " mm", false);
   document.getElementById("zone").textContent =
@@ -69,9 +69,46 @@ function show(s) {
     const li = document.createElement("li"); li.textContent = n; return li; }));
   if (window.previewOn) document.getElementById("preview-note").textContent =
     "blurred but for consenting faces; " + s.preview_fps + " fps";
-  document.getElementById("live").textContent = "live: state " + s.version + " at " + new Date().toLocaleTimeString();
   document.body.dataset.version = s.version;
 }
+
+// Never stale green: with no message for STALE_MS (the server beats every 0.5 s) or a broken stream, every tile, the
+// plot and the picture are greyed with the time of the last message; with the board's link down, its tiles are, with
+// the time of its last data. The first message after that makes them live again.
+const STALE_MS = 1500;
+const opened = new Date();
+let heard = 0, heardAt = null, broken = false, last = null;
+
+const hhmmss = d => [d.getHours(), d.getMinutes(), d.getSeconds()].map(n => String(n).padStart(2, "0")).join(":");
+
+function heardNow() { heard = performance.now(); heardAt = new Date(); broken = false; }
+
+function staleness() {
+  const silent = broken || performance.now() - (heardAt ? heard : 0) > STALE_MS;
+  const boardDown = !silent && last !== null && last.link.state !== "up";
+  const boardSince = last && last.board_wall_ms != null ? new Date(last.board_wall_ms) : null;
+  for (const t of document.querySelectorAll(".tile")) {
+    const own = t.querySelector("b").id === "link";
+    const stale = silent || (boardDown && !own);
+    const since = silent ? heardAt || opened : boardSince;
+    t.classList.toggle("stale", stale);
+    t.querySelector(".since").textContent = !stale ? "" : since ? "no data since " + hhmmss(since) : "no data since start";
+  }
+  for (const id of ["sonar", "preview"]) {
+    const el = document.getElementById(id);
+    if (el) el.classList.toggle("stale", silent || (boardDown && id === "sonar"));
+  }
+  const was = document.body.dataset.stale || "";
+  const now = silent ? "stream" : boardDown ? "board" : "";
+  if (now !== was) {
+    document.body.dataset.stale = now;
+    if (now === "stream") document.body.dataset.staleAt = Date.now();
+  }
+  document.getElementById("live").textContent = silent
+    ? "no data since " + hhmmss(heardAt || opened) + ": the host does not answer (reconnecting…)"
+    : heardAt ? "live: state " + (last ? last.version : "–") + " at " + hhmmss(heardAt) : "connecting…";
+}
+setInterval(staleness, 100);
 
 fetch("/api/legend", {credentials: "same-origin"}).then(r => r.json()).then(l => {
   rows("legend", l.led);
@@ -81,6 +118,15 @@ fetch("/api/legend", {credentials: "same-origin"}).then(r => r.json()).then(l =>
   else { img.remove(); document.getElementById("preview-note").textContent = "preview off (the operator's choice)"; }
 });
 
-const events = new EventSource("/api/events");
-events.addEventListener("state", e => show(JSON.parse(e.data)));
-events.onerror = () => { document.getElementById("live").textContent = "connection lost: reconnecting…"; };
+// The event stream; EventSource reconnects by itself, and when it gives up (a refused answer) a new one is made.
+function listen() {
+  const events = new EventSource("/api/events");
+  events.addEventListener("state", e => { heardNow(); last = JSON.parse(e.data); show(last); staleness(); });
+  events.addEventListener("beat", () => { heardNow(); staleness(); });
+  events.onerror = () => {
+    broken = true;
+    staleness();
+    if (events.readyState === EventSource.CLOSED) setTimeout(listen, 2000);
+  };
+}
+listen();
