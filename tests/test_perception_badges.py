@@ -212,7 +212,6 @@ def test_tilted_and_blurred_pdf417_badges_are_read_after_deconvolution(reader, d
 
 def test_deconvolution_retries_stop_at_the_retry_budget(monkeypatch):
     """No deconvolution without budget; a budget of N attempts' worth of a fake clock runs N retries."""
-    import types
     from seagr.perception import badges
 
     text, frame = _pdf417_frame(*_BLURRED_MISSED_BEFORE[0], "blur")
@@ -224,8 +223,8 @@ def test_deconvolution_retries_stop_at_the_retry_budget(monkeypatch):
     unbounded = BadgeReader()
     assert [b.text for b in unbounded.read(frame)] == [text] and calls
     ticks = iter(np.arange(0.0, 100.0, 0.002))  # a clock that advances 2 ms each time it is read
-    monkeypatch.setattr(badges, "time", types.SimpleNamespace(perf_counter=lambda: float(next(ticks))))
-    bounded = BadgeReader(retry_budget_ms=7)  # read at 0 ms; attempts start at 2, 4 and 6 ms; 8 ms stops
+    # read at 0 ms; attempts start at 2, 4 and 6 ms; 8 ms stops (the tracker's clock is its thread's CPU time)
+    bounded = BadgeReader(retry_budget_ms=7, clock=lambda: float(next(ticks)))
     assert bounded.read(frame) == [] and bounded.retries_tried == 3
     # A PDF417-like texture that is no code (random modules): the deconvolution attempts all run and fail.
     rng = np.random.default_rng(5)

@@ -126,3 +126,55 @@ def test_a_source_that_goes_away_is_reopened_with_backoff_and_messages(tmp_path)
     assert tries >= 3, "several failed tries with backoff while it was away"
     source.close()
     assert next(frames, None) is None
+
+
+def test_a_single_image_is_held_and_a_short_clip_held_or_looped(tmp_path):
+    """run --video-end (hold by default): a still image stays in view, a clip keeps its last image or starts over."""
+    import itertools
+
+    from seagr.perception.sources import ReplayingSource
+    frames = _frames(3)
+    still = tmp_path / "still.png"
+    cv2.imwrite(str(still), frames[0])
+    with open_source(str(still)) as ends:
+        assert len(list(ends)) == 1, "at_end end: one image and the source ends (as before)"
+    for at_end in ("hold", "loop"):
+        with open_source(str(still), at_end=at_end) as held:
+            got = list(itertools.islice(held, 40))
+        assert len(got) == 40 and all(np.array_equal(g, frames[0]) for g in got), at_end
+    folder = tmp_path / "clip"
+    folder.mkdir()
+    for i, f in enumerate(frames):
+        cv2.imwrite(str(folder / f"{i}.png"), f)
+    with open_source(str(folder), at_end="hold") as held:
+        assert isinstance(held, ReplayingSource)
+        got = list(itertools.islice(held, 8))
+    assert [next(i for i, f in enumerate(frames) if np.array_equal(g, f)) for g in got] == [0, 1, 2, 2, 2, 2, 2, 2]
+    with open_source(str(folder), at_end="loop") as looped:
+        got = list(itertools.islice(looped, 8))
+        assert looped.passes == 2
+    assert [next(i for i, f in enumerate(frames) if np.array_equal(g, f)) for g in got] == [0, 1, 2, 0, 1, 2, 0, 1]
+    with pytest.raises(SourceError, match="at_end must be one of hold, loop, end"):
+        open_source(str(still), at_end="forever")
+
+
+def test_a_held_image_keeps_the_session_camera_going(tmp_path):
+    """What run --video still.png does: LatestImage keeps delivering new images at the pace, and never ends."""
+    from seagr.session.camera import LatestImage
+    still = tmp_path / "still.png"
+    cv2.imwrite(str(still), _frames(1)[0])
+    images = LatestImage(open_source(str(still), at_end="hold"), pace_fps=50.0)
+    try:
+        seen = 0
+        for _ in range(20):
+            seen, image = images.next(seen, 5.0)
+            assert image is not None and not images.ended
+        assert seen >= 20
+    finally:
+        images.stop()
+    ended = LatestImage(open_source(str(still)), pace_fps=50.0)
+    try:
+        from polling import wait_until
+        assert wait_until(lambda: ended.ended, 5.0), "at_end end: the source ends after its one image"
+    finally:
+        ended.stop()

@@ -15,7 +15,9 @@ from perception_support import astronaut_bgr, camera_bgr, code_modules, render_c
 from seagr.greeting.culture import Catalogue
 from seagr.greeting.registry import Registry
 from seagr.perception import Box, VisitorTracker, body_region, expected_face_px, on_body, track_detector
+from seagr import records as R
 from seagr.records.log import InteractionLog
+from seagr.records.terminal import TerminalLines
 from seagr.session.camera import LatestImage
 from seagr.session.orchestrator import Orchestrator
 from seagr.session.perceiver import Perception
@@ -225,8 +227,25 @@ def test_orchestrator_counter_badge_gives_the_neutral_greeting(perception, tmp_p
     assert d.selection.culture.id == 0 and d.outcome == "greeted"
     badge = next(r for r in records if r["kind"] == "badge")
     assert len(badge["not_on_visitor"]) == 1, "the counter badge is logged as not on the visitor"
+    why = badge["not_on_visitor_why"][badge["not_on_visitor"][0]]
+    assert "face widths beside the nearest face" in why and "within 1.5" in why, why
+    lines = TerminalLines(lambda s: None).lines(R.BadgeRead(**{k: badge[k] for k in ("badge", "votes", "not_on_visitor",
+                                                                                    "not_on_visitor_why")}))
+    assert any(why in line for line in lines), lines
     assert CONSENTING not in json.dumps(records)
     assert d.greet_ms < 100, "decided before the visitor stopped"
+
+
+def test_a_badge_whose_wearer_does_not_fit_the_sonars_distance_says_why(perception, tmp_path):
+    """At 5 m a face is about 20 px tall at --camera-fov 60: neither face (73, 55 px) is the visitor, and the
+    record says so with the numbers and how to calibrate the field of view."""
+    (d,), records = decide(perception, tmp_path, two_people(), [5000])
+    assert d.badge_hash is None and d.selection.culture.id == 0
+    badge = next(r for r in records if r["kind"] == "badge")
+    assert len(badge["not_on_visitor"]) == 2, badge
+    for why in badge["not_on_visitor_why"].values():
+        assert "a face at the sonar's 5000 mm is about 20 px tall at --camera-fov 60" in why, why
+        assert "x off" in why and "scan --calibrate-fov" in why, why
 
 
 def test_orchestrator_two_people_each_greeted_by_their_own_badge(perception, tmp_path):
@@ -339,13 +358,36 @@ def test_tracks_are_followed_in_their_crop_and_the_whole_frame_searched_every_si
     assert len(calls) == 5 and len(plain.tracks) == 2
 
 
+def test_a_busy_tracker_sheds_its_work_in_order_and_still_reads_the_visitors_badge(perception):
+    """docs/PERCEPTION.md, "A busy machine": above each of BUSY_MS one more kind of work is shed (preview, far-face
+    crop, emotion refresh); the badge is read and voted on as on an idle machine."""
+    from seagr.perception.tracker import BUSY_MS, SHED_ORDER
+    tracker = tracker_for(perception, {CONSENTING: True})
+    for level, ms in enumerate((0.0, *BUSY_MS)):
+        tracker.update_ms = ms + 1.0
+        assert [tracker.sheds(w) for w in SHED_ORDER] == [i < level for i in range(len(SHED_ORDER))], ms
+    frame, t = held_up(), 100.0
+    for _ in range(25):
+        tracker.update_ms = 1000.0  # a machine so busy that everything that may be shed is
+        tracker.update(frame, now_s=t)
+        t += 1 / 15
+    state = tracker.visitor(None, now_s=t - 1 / 15)
+    assert state.badge_id == CONSENTING and state.consent and state.votes >= 15, state
+    assert tracker.shed_counts["far_faces"] >= 1 and tracker.shed_counts["emotion_refresh"] >= 10, tracker.shed_counts
+    assert tracker.emotion_window <= tracker.face_analyses <= 25 - tracker.shed_counts["emotion_refresh"], \
+        "the emotion window is filled first; then a smoothed face is analysed every 4th image"
+    idle = tracker_for(perception, {CONSENTING: True})
+    feed(idle, frame, n=25)
+    assert not idle.shed_counts and idle.face_analyses > tracker.face_analyses
+
+
 @pytest.mark.parametrize("happy, lookups", [(0.52, 12), (0.7, 3), (0.95, 2)])
 def test_fers_framing_is_looked_up_on_every_analysis_only_while_the_emotion_is_borderline(perception, happy, lookups):
     from seagr.perception.emotion import EMOTIONS
     probs = np.full(len(EMOTIONS), (1.0 - happy) / (len(EMOTIONS) - 1), np.float32)
     probs[EMOTIONS.index("happy")] = happy  # relaxed gathers `happy`: 0.02 from the threshold, 0.2, 0.45
     tracker = VisitorTracker(lambda badge_id: True, detector=perception.track_detector(), badges=False,
-                             face_probs=lambda frame, box: probs)
+                             face_probs=lambda frame, box: probs, shed=False)  # every analysis, however busy
     looked = []
     real = tracker._haar_framing.frame
     tracker._haar_framing.frame = lambda *a: looked.append(1) or real(*a)

@@ -148,6 +148,8 @@ def test_the_lower_layers_use_the_tables_values():
     assert by_name("face_policy").spec.choices is FACE_POLICIES
     # perception's library default (its package imports OpenCV, too heavy for --help to read it from)
     assert Settings().camera_fov_deg == DEFAULT_FOV_DEG
+    from seagr.perception.sources import AT_END
+    assert tuple(by_name("video_end").spec.choices) == AT_END
 
 
 def test_the_readme_table_is_what_the_generator_writes():

@@ -296,7 +296,7 @@ def tracked_agreement_bench(frames_per_face: int = 15) -> dict:
     fer_ms, ours_ms, fer_cpu, ours_cpu = [], [], [], []
     seen: list = []
     model = EmotionModel(num_threads=1)
-    tracker = VisitorTracker(lambda badge_id: True, badges=False,
+    tracker = VisitorTracker(lambda badge_id: True, badges=False, shed=False,
                              face_probs=lambda f, b: seen.append((b, model.predict(f, b))) or seen[-1][1])
     tracker.update(lfw_frames()[0][1], now_s=0.0)  # warm-up
     for i, (_, first) in enumerate(lfw_frames() + expression_frames()):
@@ -361,7 +361,7 @@ def tracker_bench(seconds: float | None = None) -> dict:
     card = render_code(code_modules("QRCode", "SEAGR-9001"), 34)
     bystander[120:120 + card.shape[0], 60:60 + card.shape[1]] = card[:, :, None]
     consents = {"SEAGR-0042": True}
-    tracker = VisitorTracker(lambda b: consents.get(b, False))
+    tracker = VisitorTracker(lambda b: consents.get(b, False), shed=False)  # all of its work, however busy
     n = int((seconds if seconds is not None else (scene.end_ms - 1000) / 1000.0) * 15)
     cpu = 0.0
     entries, ready, in_zone_since = [], [], None

@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     source = None
     try:
         from .. import perception as per
-        source = per.open_source(source_spec)
+        source = per.open_source(source_spec, at_end=settings.video_end)
     except Exception as exc:  # SourceError, or a perception stack that cannot load
         problems.append(f"{'--video' if args.video else '--camera'} {source_spec}: {exc}")
     perception = None

@@ -1,10 +1,12 @@
 """Badges: QR, Aztec, DataMatrix and PDF417 (Code 128 / Code 39 on request) read with zxing-cpp, the payload's badge id, where a badge sits on its wearer, a vote over images."""
 from __future__ import annotations
 
+import math
 import re
 import time
 from collections import Counter, deque
 from dataclasses import dataclass
+from typing import Callable
 from urllib.parse import parse_qs, unquote, urlsplit
 
 import cv2
@@ -14,7 +16,7 @@ import zxingcpp
 from .faces import Box
 
 __all__ = ["Badge", "BadgeReader", "BadgeVote", "badge_id_from", "BADGE_FORMATS", "DEFAULT_FORMATS", "PLAIN_ID",
-           "body_region", "on_body", "parse_formats"]
+           "body_region", "off_body_reason", "on_body", "parse_formats"]
 
 # The symbologies a conference badge carries.
 BADGE_FORMATS = {
@@ -101,6 +103,28 @@ def on_body(badge: Box, face: Box) -> bool:
     return inside and BADGE_MIN_WIDTH * face.w <= max(badge.w, badge.h) <= BADGE_MAX_WIDTH * face.w
 
 
+def off_body_reason(badge: Box, faces: list[Box]) -> str:
+    """Why a badge lies on nobody's body, with the numbers, measured against the nearest face in view."""
+    if not faces:
+        return "no face in view to wear it"
+    bx, by = badge.centre
+    face = min(faces, key=lambda f: math.hypot(bx - f.centre[0], by - (f.y + 2.5 * f.h)) / max(f.h, 1))
+    width = max(badge.w, badge.h) / max(face.w, 1)
+    across = abs(bx - face.centre[0]) / max(face.w, 1)
+    down = (by - face.y) / max(face.h, 1)
+    near = f"the nearest face ({face.h} px tall at x {face.centre[0]:.0f})"
+    if width > BADGE_MAX_WIDTH:
+        return (f"{width:.1f} face widths wide against {near}: a worn badge is {BADGE_MIN_WIDTH:g}-{BADGE_MAX_WIDTH:g}, "
+                f"so it is nearer the camera than that face (on the counter?)")
+    if width < BADGE_MIN_WIDTH:
+        return (f"{width:.2f} face widths wide against {near}: a worn badge is {BADGE_MIN_WIDTH:g}-{BADGE_MAX_WIDTH:g}, "
+                f"so it is farther than that face (a poster, someone behind?)")
+    if across > BODY_HALF_WIDTH:
+        return f"{across:.1f} face widths beside {near}: a worn badge is within {BODY_HALF_WIDTH:g} (the shoulders)"
+    where = "above its top" if down < BODY_TOP else f"{down:.1f} face heights below its top"
+    return f"{where} against {near}: a worn badge is {BODY_TOP:g}-{BODY_BOTTOM:g} face heights below it (to the waist)"
+
+
 def badge_id_from(text: str, pattern: str | re.Pattern | None = None) -> str | None:
     """The badge id in a code's payload, or None.
 
@@ -163,7 +187,8 @@ class BadgeReader:
     """Reads every badge code in an image; when a whole-image pass finds none, retries within a time budget."""
 
     def __init__(self, pattern: str | None = None, formats: tuple[str, ...] = DEFAULT_FORMATS,
-                 retries: bool = True, retry_budget_ms: float | None = None) -> None:
+                 retries: bool = True, retry_budget_ms: float | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
         unknown = [f for f in formats if f not in BADGE_FORMATS]
         if unknown or not formats:
             raise ValueError(f"unknown badge formats {unknown}; choose from {', '.join(BADGE_FORMATS)}")
@@ -174,6 +199,7 @@ class BadgeReader:
         self._formats = zxingcpp.BarcodeFormats([BADGE_FORMATS[name] for name in formats])
         self.retries = retries
         self.retry_budget_ms = retry_budget_ms
+        self.clock = clock  # what the budget is counted in (seconds): wall time, or a thread's CPU time (time.thread_time)
         self._long = any(f in _LONG_FORMATS for f in self.formats)
         self.retries_tried = 0  # retries the last read ran
 
@@ -193,11 +219,11 @@ class BadgeReader:
         found = self._decode(gray, 0, 0, 1.0)
         if found or not self.retries:
             return found
-        deadline = None if self.retry_budget_ms is None else time.perf_counter() + self.retry_budget_ms / 1e3
+        deadline = None if self.retry_budget_ms is None else self.clock() + self.retry_budget_ms / 1e3
         attempts = list(self._retry_attempts(gray))
         k = first_retry % len(attempts) if attempts else 0
         for attempt in attempts[k:] + attempts[:k]:
-            if deadline is not None and time.perf_counter() > deadline:
+            if deadline is not None and self.clock() > deadline:
                 break
             self.retries_tried += 1
             found = attempt()

@@ -230,13 +230,21 @@ class BlazeFaceFar:
         side = max(1, min(h_px, int(w_px * self.crop_fraction)))
         return (w_px - side) // 2, (h_px - side) // 2, side
 
-    def detect(self, bgr: np.ndarray) -> list[Box]:
-        """The faces in a BGR image, best first (whole image and centred crop merged)."""
+    def crop_turn_next(self) -> bool:
+        """Whether the next call of an alternating detector searches the centred crop (alone)."""
+        return self.alternate and (self._calls + 1) % 2 == 0
+
+    def detect(self, bgr: np.ndarray, far: bool = True) -> list[Box]:
+        """The faces in a BGR image, best first (whole image and centred crop merged).
+
+        far False: the centred crop is not searched (a busy tracker sheds it); an alternating detector's crop turn
+        then finds nothing.
+        """
         _check_image(bgr)
         self._calls += 1
         crop_turn = self._calls % 2 == 0
         faces = [] if (self.alternate and crop_turn) else self.full.detect(bgr)
-        if (self.alternate and not crop_turn) or (not self.alternate and (self._calls - 1) % self.every_far):
+        if not far or (self.alternate and not crop_turn) or (not self.alternate and (self._calls - 1) % self.every_far):
             return faces
         x0, y0, side = self.crop_window(bgr.shape)
         far = [Box(b.x + x0, b.y + y0, b.w, b.h, b.score) for b in self.full.detect(bgr[y0:y0 + side, x0:x0 + side])]

@@ -10,12 +10,14 @@ import cv2
 import numpy as np
 
 __all__ = ["SourceError", "ImageSource", "CameraSource", "ReopeningSource", "VideoSource", "ImageFolderSource",
-           "open_source", "read_image", "read_images", "IMAGE_SUFFIXES", "REOPEN_BACKOFF_S"]
+           "ReplayingSource", "open_source", "read_image", "read_images", "AT_END", "IMAGE_SUFFIXES", "REOPEN_BACKOFF_S"]
 
 log = logging.getLogger(__name__)
 
 # A camera that stops delivering (unplugged, driver reset) is reopened after these waits, the last repeated.
 REOPEN_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)
+# What a file source (a video, an image, a folder) does when its images run out (run --video-end).
+AT_END = ("hold", "loop", "end")  # hold its last image, play it again from the start, or end (session/settings.py)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pnm")
 
 
@@ -237,6 +239,53 @@ class _SingleImageSource(ImageSource):
         yield self._image
 
 
+class ReplayingSource(ImageSource):
+    """A file source that does not end: at its end it holds its last image, or ("loop") plays again from the start.
+
+    opener() opens the file source anew (each loop). A source that yields no image at all ends (there is
+    nothing to hold); a file that cannot be opened again is held at its last image, with a logging warning.
+    The consumer paces it (LatestImage's pace_fps): a held image is yielded as fast as it is asked for.
+    """
+
+    def __init__(self, opener: Callable[[], ImageSource], at_end: str) -> None:
+        if at_end not in ("hold", "loop"):
+            raise ValueError(f"at_end must be hold or loop, got {at_end!r}")
+        self._opener, self.at_end = opener, at_end
+        self._source: ImageSource | None = opener()
+        self.description = self._source.description
+        self.passes = 0  # how many times the file was played to its end
+        self._closed = threading.Event()
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        last = None
+        while not self._closed.is_set() and self._source is not None:
+            played = False
+            for image in self._source:
+                played, last = True, image
+                yield image
+                if self._closed.is_set():
+                    return
+            self.passes += 1
+            if last is None:
+                return
+            if self.at_end == "hold" or not played:
+                break
+            self._source.close()
+            try:
+                self._source = self._opener()
+            except SourceError as exc:
+                log.warning("%s; holding its last image", exc)
+                self._source = None
+        while last is not None and not self._closed.is_set():
+            yield last.copy()  # a copy: nobody downstream can draw on the held image
+
+    def close(self) -> None:
+        """Stop iterating and release the file."""
+        self._closed.set()
+        if self._source is not None:
+            self._source.close()
+
+
 def timed_images(source: ImageSource, seconds: float | None = None,
                  pace_fps: float = 0.0) -> Iterator[tuple[float, np.ndarray]]:
     """(seconds since the start, image) from a source, until it ends or `seconds` have passed;
@@ -252,8 +301,21 @@ def timed_images(source: ImageSource, seconds: float | None = None,
         yield t_s, image
 
 
-def open_source(spec: str | int) -> ImageSource:
-    """An image source: a camera index (int or digits), a video file, an image file or a folder of images."""
+def open_source(spec: str | int, at_end: str = "end") -> ImageSource:
+    """An image source: a camera index (int or digits), a video file, an image file or a folder of images.
+
+    at_end (AT_END): what a file source does when its images run out; a camera is reopened whatever it is.
+    """
+    if at_end not in AT_END:
+        raise SourceError(f"at_end must be one of {', '.join(AT_END)}, got {at_end!r}")
+    if at_end != "end":
+        first = open_source(spec)
+        if isinstance(first, ReopeningSource):
+            return first
+        if isinstance(first, _SingleImageSource):
+            at_end = "hold"  # one image looped is that image held (and not read from its file again and again)
+        opened = [first]  # the first pass uses the source opened here; each loop opens the file again
+        return ReplayingSource(lambda: opened.pop() if opened else open_source(spec), at_end)
     if isinstance(spec, bool):
         raise SourceError(f"not an image source: {spec!r}")
     if isinstance(spec, int):

@@ -31,13 +31,14 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
 
 import cv2
 import numpy as np
 
-from .badges import Badge, BadgeReader, BadgeVote, body_region, on_body
+from .badges import Badge, BadgeReader, BadgeVote, body_region, off_body_reason, on_body
 from .emotion import DEFAULT_THRESHOLD, EmotionModel, EmotionSmoother, category_masses
 from .faces import (
     DEFAULT_FOV_DEG,
@@ -49,11 +50,13 @@ from .faces import (
     apply_relative,
     fer_framing,
     follow_face,
+    expected_face_px,
     pick_by_distance,
     relative_to,
+    size_misfit,
 )
 
-__all__ = ["TRACK_THREADS", "Track", "VisitorState", "VisitorTracker", "track_detector"]
+__all__ = ["BUSY_MS", "SHED_ORDER", "TRACK_THREADS", "Track", "VisitorState", "VisitorTracker", "track_detector"]
 
 TRACK_THREADS = 2        # LiteRT threads of the tracker's two BlazeFace models (the image's work is theirs, mostly)
 
@@ -68,6 +71,13 @@ _CLEAR_MARGIN = 0.3      # is this far from the threshold: a few pixels of frami
 _BORDERLINE_MARGIN = 0.05  # and on every analysis while it is this close (where fer's exact crop decides)
 _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
+# A busy machine (docs/PERCEPTION.md, "A busy machine"): the tracker's smoothed wall time per image says how busy it
+# is; above each of BUSY_MS it sheds one more kind of work, in SHED_ORDER. Badge votes are never shed, and the
+# badge retries' budget is the thread's CPU time, so other processes taking the cores do not starve them.
+SHED_ORDER = ("preview", "far_faces", "emotion_refresh")
+BUSY_MS = (33.0, 50.0, 67.0)  # half, three quarters and all of a 15 fps camera's 67 ms between images
+_BUSY_SMOOTHING = 0.25    # weight of the newest image's time in the smoothed one
+_BUSY_REFRESH_EVERY = 4   # while emotion refresh is shed, a face whose emotion is smoothed is analysed every 4th image
 
 
 def track_detector(num_threads: int = TRACK_THREADS) -> BlazeFaceFar:
@@ -132,6 +142,7 @@ class VisitorState:
     pending_votes: int  # votes of the leading badge id while none has won yet (a badge being read)
     images_s: float  # how long the tracker has been fed images without a gap
     fresh: bool  # whether the last image is recent (a camera that went away is not)
+    why_not: dict[str, str] = field(default_factory=dict)  # badge id in off_body or others -> why it is not the visitor's
 
 
 class VisitorTracker:
@@ -143,13 +154,13 @@ class VisitorTracker:
                  framing: str = "fer", badges: bool = True, follow: bool = True,
                  fov_deg: float = DEFAULT_FOV_DEG, retry_budget_ms: float = 4.0, min_votes: int = 2,
                  emotion_window: int = 8, threshold: float = DEFAULT_THRESHOLD, lost_after_s: float = 0.7,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, shed: bool = True) -> None:
         self.consent_for = consent or (lambda badge_id: False)
         self.detector = detector if detector is not None else track_detector()
         self._follower = BlazeFace(model="short", num_threads=TRACK_THREADS) if follow else None  # False: the detector on every image
         self.reader = reader if reader is not None else BadgeReader()
         self._region_reader = BadgeReader(pattern=self.reader.pattern, formats=self.reader.formats,
-                                          retries=True, retry_budget_ms=retry_budget_ms)
+                                          retries=True, retry_budget_ms=retry_budget_ms, clock=time.thread_time)
         self._whole_reader = BadgeReader(pattern=self.reader.pattern, formats=self.reader.formats, retries=False)
         if face_probs is None:
             face_probs = (model if model is not None else EmotionModel()).predict
@@ -167,7 +178,7 @@ class VisitorTracker:
         self.lost_after_s = lost_after_s
         self.clock = clock
         self.tracks: list[Track] = []
-        self.off_body: dict[str, tuple[int, float]] = {}  # badge id -> (images, last seen) on nobody's body
+        self.off_body: dict[str, tuple[int, float, str]] = {}  # badge id -> (images, last seen, why) on nobody's body
         self.images = 0
         self._next_id = 1
         self._shape: tuple[int, ...] = (480, 640, 3)
@@ -176,12 +187,35 @@ class VisitorTracker:
         self._lock = threading.Lock()  # the tracks, read by the session's loop while this thread analyses
         self.face_analyses = 0  # emotion model runs, all tracks (for tests and the bench)
         self.badge_boxes: list[tuple[Box, bool]] = []  # the last image's codes: (box, on somebody's body), for the preview
+        self.shed = shed  # False: never shed work however busy (benches measuring all of it)
+        self.update_ms = 0.0  # the smoothed wall time of update(): how busy the machine is (BUSY_MS)
+        self.shed_counts: Counter[str] = Counter()  # work shed because of it, by SHED_ORDER's names
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run the follower, fer's framing and the emotion model once, so that the first visitor is not the slow one."""
+        blank = np.zeros((480, 640, 3), np.uint8)
+        if self._follower is not None:
+            self._follower.detect(blank[:200, :200])
+        if self._haar_framing is not None:
+            self._haar_framing.frame(blank[:, :, 0], Box(270, 190, 100, 100, 1.0))
+        self.face_probs(blank, Box(270, 190, 100, 100, 1.0))
+
+    @property
+    def load_level(self) -> int:
+        """How many of SHED_ORDER's kinds of work are being shed now (0: none)."""
+        return sum(self.update_ms > limit for limit in BUSY_MS) if self.shed else 0
+
+    def sheds(self, work: str) -> bool:
+        """Whether this kind of work (one of SHED_ORDER: "preview" is the console's) is being shed now."""
+        return SHED_ORDER.index(work) < self.load_level
 
     # --- feeding ------------------------------------------------------------------------------
 
     def update(self, image: np.ndarray, now_s: float | None = None) -> None:
         """Analyse one image: faces to tracks, badges to the bodies they are on, consent, emotion."""
         now_s = self.clock() if now_s is None else now_s
+        started = time.perf_counter()
         boxes = self._faces(image, now_s)
         with self._lock:
             if self._last_image_s is None or now_s - self._last_image_s > self.lost_after_s:
@@ -199,6 +233,10 @@ class VisitorTracker:
                 self._settle_consent(t)
         for t in tracks:
             if t.consent and t.last_s == now_s:
+                if t.smoother.count >= self.emotion_window and t.images % _BUSY_REFRESH_EVERY and \
+                        self.sheds("emotion_refresh"):
+                    self.shed_counts["emotion_refresh"] += 1
+                    continue
                 probs = self.face_probs(image, self._framed(image, t))
                 self.face_analyses += 1
                 if probs is not None:  # a face the model skipped keeps its last margin
@@ -207,6 +245,8 @@ class VisitorTracker:
                     if t.consent:
                         t.smoother.add(probs)
                         t.emotion_images += probs is not None
+        took_ms = (time.perf_counter() - started) * 1e3
+        self.update_ms += _BUSY_SMOOTHING * (took_ms - self.update_ms)
 
     def _faces(self, image: np.ndarray, now_s: float) -> list[Box]:
         """This image's faces: each live track followed in its crop, plus the detector's search when due
@@ -224,7 +264,11 @@ class VisitorTracker:
             else:
                 boxes.append(found)
         if lost or not live or self.images % _SEARCH_EVERY == 0:
-            for b in self.detector.detect(image):
+            # While a face is followed, a busy tracker sheds the far-face crop (newcomers far away wait).
+            shed_far = bool(live) and isinstance(self.detector, BlazeFaceFar) and self.sheds("far_faces")
+            if shed_far and self.detector.crop_turn_next():
+                self.shed_counts["far_faces"] += 1
+            for b in self.detector.detect(image, far=not shed_far) if shed_far else self.detector.detect(image):
                 if not any(_same_face(b, f) for f in boxes):
                     # A new (or found again) face takes the follower's box too: a track's boxes keep one
                     # model's shape (the full-range model frames faces slightly higher and larger).
@@ -289,10 +333,10 @@ class VisitorTracker:
         if not tracks:
             return found
         h_px, w_px = image.shape[:2]
-        deadline = time.perf_counter() + self.retry_budget_ms / 1e3
+        deadline = time.thread_time() + self.retry_budget_ms / 1e3  # this thread's CPU: others' load does not shrink it
         # Undecided tracks first, largest (nearest) first; a settled badge is re-read now and then.
         for t in sorted(tracks, key=lambda t: -t.box.h):
-            if time.perf_counter() > deadline:
+            if time.thread_time() > deadline:
                 break
             if any(on_body(b.box, t.box) for b in found):
                 continue
@@ -304,7 +348,7 @@ class VisitorTracker:
             x1, y1 = min(w_px, r.x + r.w), min(h_px, r.y + r.h)
             if x1 - x0 < 16 or y1 - y0 < 16:
                 continue
-            self._region_reader.retry_budget_ms = max(0.0, (deadline - time.perf_counter()) * 1e3)
+            self._region_reader.retry_budget_ms = max(0.0, (deadline - time.thread_time()) * 1e3)
             region = self._region_reader.read(np.ascontiguousarray(image[y0:y1, x0:x1]), first_retry=t.retry_cursor)
             if not region:
                 t.retry_cursor += self._region_reader.retries_tried  # the next image goes on where this one stopped
@@ -321,8 +365,9 @@ class VisitorTracker:
                 continue
             wearers = [t for t in tracks if on_body(b.box, t.box)]
             if not wearers:
-                count = self.off_body.pop(b.badge_id, (0, 0.0))[0]
-                self.off_body[b.badge_id] = (count + 1, self._last_image_s or 0.0)
+                count = self.off_body.pop(b.badge_id, (0, 0.0, ""))[0]
+                why = off_body_reason(b.box, [t.box for t in tracks if t.last_s == self._last_image_s])
+                self.off_body[b.badge_id] = (count + 1, self._last_image_s or 0.0, why)
                 while len(self.off_body) > _OFF_BODY_KEPT:
                     self.off_body.pop(next(iter(self.off_body)))
                 continue
@@ -366,11 +411,15 @@ class VisitorTracker:
             images_s = (now_s - self._fed_since_s) if (fresh and self._fed_since_s is not None) else 0.0
             box = pick_by_distance([t.box for t in live], self._shape, distance_mm, self.fov_deg)
             t = next((t for t in live if t.box is box), None)
-            off = {b: n for b, (n, last_s) in self.off_body.items() if now_s - last_s <= _OFF_BODY_RECENT_S}
-            others = tuple(o.badge_id for o in live if o is not t and o.badge_id)
+            recent = {b: v for b, v in self.off_body.items() if now_s - v[1] <= _OFF_BODY_RECENT_S}
+            off = {b: n for b, (n, _, _) in recent.items()}
+            worn = [o for o in live if o is not t and o.badge_id]
+            others = tuple(o.badge_id for o in worn)
+            why_not = {b: why for b, (_, _, why) in recent.items()}
+            why_not.update((o.badge_id, self._not_the_visitor(o.box, box, distance_mm)) for o in worn)
             if t is None:
                 return VisitorState(None, None, 0.0, None, 0, False, "unknown", 0, None, len(live), off, others, 0,
-                                    images_s, fresh)
+                                    images_s, fresh, why_not)
             ranked = t.vote.votes.most_common(1)
             votes = t.vote.votes.get(t.badge_id, 0) if t.badge_id else 0
             pending = ranked[0][1] if (ranked and t.badge_id is None) else 0
@@ -378,4 +427,19 @@ class VisitorTracker:
             return VisitorState(t.box, t.id, t.age_s(now_s), t.badge_id, votes, t.consent,
                                 t.smoother.category() if t.consent else "unknown",
                                 t.emotion_images if t.consent else 0, probs, len(live), off, others, pending,
-                                images_s, fresh)
+                                images_s, fresh, why_not)
+
+    def _not_the_visitor(self, wearer: Box, visitor: Box | None, distance_mm: float | None) -> str:
+        """Why the face wearing a badge is not the visitor the sonar sees, with the numbers (under the lock)."""
+        if distance_mm is None or distance_mm <= 0:
+            return f"worn by another face ({wearer.h} px tall); the visitor is the largest, most central one"
+        width_px = self._shape[1]
+        expected = expected_face_px(distance_mm / 1000.0, width_px, self.fov_deg)
+        fit = f"a face at the sonar's {distance_mm:.0f} mm is about {expected:.0f} px tall at --camera-fov {self.fov_deg:g}"
+        if visitor is not None:
+            return (f"worn by another face ({wearer.h} px tall, x {wearer.centre[0]:.0f}); the visitor's face is "
+                    f"{visitor.h} px tall (x {visitor.centre[0]:.0f}): {fit}")
+        factor = math.exp(size_misfit(wearer, distance_mm / 1000.0, width_px, self.fov_deg))
+        return (f"its wearer's face is {wearer.h} px tall, {factor:.1f}x off: {fit}, so no face in view is the visitor; "
+                f"if the wearer was the visitor, measure the camera's field of view with seagr-host scan "
+                f"--calibrate-fov 1.5 --camera N (someone 1.5 m away) and give run --camera-fov DEG")

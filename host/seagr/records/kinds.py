@@ -94,6 +94,7 @@ class BadgeRead(Record):
     read_ms: float = 0.0
     face_tracked_ms: float | None = None  # how long the visitor's face had been followed at zone entry
     not_on_visitor: list[str] = field(default_factory=list)  # hashed badges in view but not on the visitor's body
+    not_on_visitor_why: dict[str, str] = field(default_factory=dict)  # each of them -> why, with the numbers
 
 
 @dataclass

@@ -54,6 +54,7 @@ class TerminalLines:
             if rec.not_on_visitor:
                 lines.append(f"{pad} ignored {len(rec.not_on_visitor)} badge(s) not on the visitor "
                              f"({', '.join(rec.not_on_visitor)})")
+                lines += [f"{pad}   {h}: {why}" for h, why in rec.not_on_visitor_why.items()]
             return lines
         if isinstance(rec, R.ConsentDecided):
             self._policy = rec.policy

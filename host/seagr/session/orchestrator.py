@@ -365,11 +365,12 @@ class Orchestrator:
         badge_ms = _now_ms() - entered_ms
         attendee = self.registry.lookup(badge_id) if (self.registry is not None and badge_id) else None
         bh = self.log.hash_badge(badge_id) if self.log is not None else None
-        elsewhere = sorted({self.log.hash_badge(b) if self.log is not None else "?"
-                            for b in ([*state.off_body, *state.others] if state else []) if b != badge_id})
+        why_not = {self.log.hash_badge(b) if self.log is not None else "?": state.why_not.get(b, "")
+                   for b in ([*state.off_body, *state.others] if state else []) if b != badge_id}
+        elsewhere = sorted(why_not)
         self.publish(R.BadgeRead(badge=bh, votes=votes, registered=attendee is not None, read_ms=round(badge_ms, 1),
                                  face_tracked_ms=round(state.age_s * 1000.0) if state is not None and state.box else None,
-                                 not_on_visitor=elsewhere))
+                                 not_on_visitor=elsewhere, not_on_visitor_why={h: why_not[h] for h in elsewhere}))
         consent, source = consent_for(attendee, st.face_policy)
         self.publish(R.ConsentDecided(policy=st.face_policy, consent=consent, source=source))
         faces, probs = 0, None

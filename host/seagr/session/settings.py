@@ -14,6 +14,11 @@ HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the boa
 MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
 BOARD_HOST_TIMEOUT_MS: int = P.CONFIG_SPECS[P.ConfigKey.HOST_TIMEOUT_MS].default  # the board's until calibrated
 MAX_DEADLINE_MS = BOARD_HOST_TIMEOUT_MS - HOST_TIMEOUT_MARGIN_MS
+# run --video-end: what a video, image or folder does at its end (perception.sources.AT_END, which tests/test_settings.py
+# checks this against; not imported: the perception stack is heavy)
+VIDEO_END = {"hold": "keep showing its last image: a still image stays in view, as a camera's would",
+             "loop": "play it again from its first image (a single image is held)",
+             "end": "the camera ends; greeting goes on without badges or faces (neutral)"}
 LANGUAGE_CODE = r"[A-Za-z]{2,3}([-_][A-Za-z0-9]{2,8})*"  # en, de, pt-BR, zh-Hant
 
 
@@ -65,10 +70,13 @@ class Settings:
     status_poll_ms: int = setting(200, "ms", "STATUS for the timeline (distance, gate) this often; 0 = never", minimum=0)
     track_settle_ms: int = setting(800, "ms", "a face followed this long without a badge read has none: decide at once",
                                    minimum=0)
-    camera_fov_deg: float = setting(60.0, "degrees",  # perception's DEFAULT_FOV_DEG too (tests/test_settings.py) "camera's horizontal field of view, to match faces to the "
-                                    "sonar's distance; measure it with scan --calibrate-fov DIST_M",
+    camera_fov_deg: float = setting(60.0, "degrees",  # perception's DEFAULT_FOV_DEG too (tests/test_settings.py)
+                                    "camera's horizontal field of view, to match faces to the sonar's distance; "
+                                    "measure it with scan --calibrate-fov DIST_M",
                                     option="--camera-fov", commands=("run",), minimum=10.0, maximum=170.0,
                                     metavar="DEG")
+    video_end: str = setting("hold", "", "what --video does when its images run out (a camera is reopened instead)",
+                             option="--video-end", commands=("run",), choices=VIDEO_END)
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Settings:
