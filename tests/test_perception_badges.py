@@ -253,3 +253,35 @@ def test_wiener_deblurring_restores_the_contrast_of_thin_bars():
     assert blurred[inner].std() < 0.4 * bars[inner].std()
     assert restored[inner].std() > 0.8 * bars[inner].std()
     assert np.abs(restored[inner].astype(int) - bars[inner]).mean() < 25
+
+
+def test_a_pdf417_too_fine_to_read_is_measured_per_module():
+    """A 137-module PDF417 at 100 px (0.73 px a module) cannot be read; too_fine_codes finds its region and measures
+    its module from its start bar; a code fine enough is read and nothing is said; photos and other codes say nothing."""
+    from perception_support import astronaut_bgr, camera_bgr, scene_640x480
+
+    from seagr.perception.badges import MIN_PX_PER_MODULE, too_fine_codes
+    reader = BadgeReader()
+    rng = np.random.default_rng(11)
+    url = badge_text("PDF417", 1)
+    modules = code_modules("PDF417", url).shape[1]
+    measured = []
+    for degradation in ("clean", "noise", "jpeg"):
+        for size_px, truth in ((100, 100 / modules), (123, 123 / modules)):
+            frame = badge_frame("PDF417", url, size_px, degradation, rng)
+            read = reader.read(frame)
+            assert read == [], (size_px, degradation)
+            (fine,) = too_fine_codes(frame, read)
+            assert abs(fine.px_per_module - truth) <= 0.2 * truth, (size_px, degradation, fine)
+            assert abs(fine.width_px - size_px) <= 0.15 * size_px, fine
+            assert f"about {fine.px_per_module:.1f} px per module; needs >= 1.5" in fine.message()
+            measured.append(fine.as_dict()["px_per_module"])
+    assert max(measured) < MIN_PX_PER_MODULE
+    for size_px in (250, 300):
+        frame = badge_frame("PDF417", url, size_px, "clean", rng)
+        read = reader.read(frame)
+        assert [b.text for b in read] == [url] and too_fine_codes(frame, read) == []
+    photos = [scene_640x480(astronaut_bgr(), 0.9, 60, 0), cv2.resize(camera_bgr(), (640, 480))]
+    codes = [badge_frame(fmt, badge_text(fmt, 1), px, "mild-all", rng) for fmt in FORMATS for px in (60, 100)]
+    for frame in photos + codes:
+        assert too_fine_codes(frame, reader.read(frame)) == []

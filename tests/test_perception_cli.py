@@ -133,3 +133,32 @@ def test_live_results_once_a_second_from_a_video_standing_in_for_the_camera(file
     lines = [json.loads(line) for line in r.stdout.splitlines()]
     assert [line["t_s"] for line in lines] == pytest.approx([1.0, 2.0], abs=0.3)
     assert all(line["badges"][0]["badge_id"] == "SEAGR-000777" and line["badges"][0]["width_px"] > 100 for line in lines)
+
+
+def test_scan_says_when_a_pdf417_is_too_fine_to_read(tmp_path):
+    """A 137-module PDF417 drawn 100 px wide (0.73 px a module): scan of the image and of a live source say so, with
+    the module size measured, instead of nothing."""
+    from perception_support import badge_text
+    url = badge_text("PDF417", 1)
+    modules = code_modules("PDF417", url)
+    frame = np.full((480, 640), 190, np.uint8)
+    code = render_code(modules, 100)
+    frame[200:200 + code.shape[0], 250:250 + code.shape[1]] = code
+    image = tmp_path / "far-badge.png"
+    cv2.imwrite(str(image), frame)
+    r = run_cli("scan", image)
+    assert r.returncode == 0, r.stderr
+    (line,) = [json.loads(x) for x in r.stdout.splitlines()]
+    assert line["badges"] == [] and len(line["too_fine"]) == 1, line
+    fine = line["too_fine"][0]
+    assert abs(fine["px_per_module"] - 100 / modules.shape[1]) < 0.15 and fine["needs_px_per_module"] == 1.5, fine
+    assert f"{image}: a barcode-like region of {fine['width_px']} px, about" in r.stderr and "needs >= 1.5" in r.stderr
+    video = tmp_path / "far.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"FFV1"), 15, (640, 480))
+    for _ in range(40):
+        writer.write(cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR))
+    writer.release()
+    r = run_cli("scan", "--camera", video, "--seconds", "1.5")
+    assert r.returncode == 0, r.stderr
+    first = json.loads(r.stdout.splitlines()[0])
+    assert first["badges"] == [] and "px per module; needs >= 1.5" in first["too_fine"][0]["why"], first

@@ -107,14 +107,15 @@ def main() -> int:
     """Idle, then with two busy processes; print and write build/bench/busy.json; with --strict exit 1 when a target is missed."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--rounds", type=int, default=2, help="the demo scene's three visitors this many times")
-    parser.add_argument("--busy", type=int, default=2, help="competing busy processes in the loaded run")
+    parser.add_argument("--busy", default="2", help="competing busy processes in the loaded run; a list (2,4): one run each")
     parser.add_argument("--loaded-only", action="store_true", help="skip the idle run")
     parser.add_argument("--strict", action="store_true", help="exit 1 when a target is missed (a noisy machine misses it too)")
     args = parser.parse_args()
     if not exists("native"):
         print("bench_busy: build/native/seagr-fwsim is not built (make sim); skipped")
         return 0
-    runs = ([] if args.loaded_only else [one_run(0, args.rounds)]) + [one_run(args.busy, args.rounds)]
+    loads = [int(n) for n in args.busy.split(",")]
+    runs = [one_run(n, args.rounds) for n in ([] if args.loaded_only else [0]) + loads]
     ok = True
     for r in runs:
         print(f"busy machine: {r['busy_processes']} competing process(es) on {os.cpu_count()} CPUs, "

@@ -1,4 +1,4 @@
-"""make bench: per-frame face + emotion latency at 640x480 per detector against fer's own pipeline, coarse-emotion agreement with it, the smallest face found, the tracker's CPU per wall second, badge decode rates (QR, Aztec, DataMatrix, PDF417, Code 128/39)."""
+"""make bench: per-frame face + emotion latency at 640x480 per detector against fer's own pipeline, coarse-emotion agreement with it, the smallest face found, the tracker's CPU per wall second, badge decode rates (QR, Aztec, DataMatrix, PDF417 also per px per module, Code 128/39)."""
 from __future__ import annotations
 
 import argparse
@@ -441,6 +441,52 @@ def badge_bench(per_cell: int, sizes_px: tuple[int, ...]) -> dict:
     return {"cells": table, "frame without a code (every retry runs)": stats(times)}
 
 
+PDF417_PX_PER_MODULE = (1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0)
+QR_SET = ("clean", "blur", "tilt", "noise", "jpeg", "mild-all")  # the degradations the QR acceptance figures use
+
+
+def pdf417_module_bench(per_cell: int) -> dict:
+    """PDF417 by pixels per module (each payload's own module count: the code drawn ppm x modules wide) under the QR
+    set's degradations: the decode rate, and for codes under MIN_PX_PER_MODULE that were not read, how many
+    too_fine_codes measured (and how far off its module size was)."""
+    from seagr.perception.badges import MIN_PX_PER_MODULE, too_fine_codes
+    reader = BadgeReader(formats=("PDF417",))
+    rng = np.random.default_rng(417)
+    rows, said, missed_fine, errors = {}, 0, 0, []
+    for ppm in PDF417_PX_PER_MODULE:
+        ok = n = 0
+        for degradation in QR_SET:
+            for i in range(per_cell):
+                text = badge_text("PDF417", i)
+                frame = badge_frame("PDF417", text, int(round(ppm * code_modules("PDF417", text).shape[1])), degradation, rng)
+                read = reader.read(frame)
+                hit = any(b.text == text for b in read)
+                ok, n = ok + hit, n + 1
+                if not hit and ppm < MIN_PX_PER_MODULE:
+                    missed_fine += 1
+                    fine = too_fine_codes(frame, read)
+                    said += bool(fine)
+                    errors += [abs(f.px_per_module - ppm) / ppm for f in fine[:1]]
+        rows[f"{ppm:g}"] = {"rate": round(ok / n, 3), "n": n}
+    at_least = [r for k, r in rows.items() if float(k) >= MIN_PX_PER_MODULE]
+    rate = sum(r["rate"] * r["n"] for r in at_least) / sum(r["n"] for r in at_least)
+    return {"by_px_per_module": rows, f"rate_at_{MIN_PX_PER_MODULE:g}_px_per_module_up": round(rate, 4),
+            "not_read_under_limit": missed_fine, "said_too_fine": said,
+            "module_error_median": round(float(np.median(errors)), 3) if errors else None}
+
+
+def print_pdf417_module_bench(per_cell: int) -> dict:
+    """pdf417_module_bench, printed."""
+    m = pdf417_module_bench(per_cell)
+    rate = next(v for k, v in m.items() if k.startswith("rate_at_"))
+    print(f"PDF417 by px per module, under the QR set's degradations ({per_cell} badges x {len(QR_SET)} degradations "
+          f"a row): " + ", ".join(f"{k} px {r['rate'] * 100:.0f} %" for k, r in m["by_px_per_module"].items()))
+    print(f"  >= 1.5 px per module: {rate * 100:.1f} % (target 80 %); not read under 1.5: {m['not_read_under_limit']}, "
+          f"of which scan says too fine (module measured) {m['said_too_fine']}, its module size off by "
+          f"{(m['module_error_median'] or 0) * 100:.0f} % (median)")
+    return m
+
+
 def print_tracker_bench(seconds: float | None) -> dict:
     """tracker_bench, printed: CPU per wall second at 15 fps and each zone entry."""
     track = tracker_bench(seconds)
@@ -470,6 +516,7 @@ def print_badge_bench(per_cell: int) -> dict:
     print(f"  PDF417 100-300 px, clean or mildly degraded: {rate * 100:.2f} %")
     badges["rate_100_300px PDF417"] = round(rate, 4)
     print_pdf417_breakdown(badges["cells"])
+    badges["pdf417_per_module"] = print_pdf417_module_bench(per_cell)
     return badges
 
 
@@ -480,12 +527,17 @@ def main() -> int:
     parser.add_argument("--badges-per-cell", type=int, default=20)
     parser.add_argument("--quick", action="store_true", help="1 pass, 5 badges per cell")
     parser.add_argument("--faces-only", action="store_true", help="skip the badge bench")
+    parser.add_argument("--pdf417-only", action="store_true", help="PDF417 by px per module only")
     parser.add_argument("--badges-only", action="store_true",
                         help="the tracker's CPU budget and the badge bench only (no face or emotion benches)")
     args = parser.parse_args()
     repeats, per_cell = (1, 5) if args.quick else (args.repeats, args.badges_per_cell)
     out_dir = ROOT / "build" / "bench"
     out_dir.mkdir(parents=True, exist_ok=True)
+    if args.pdf417_only:
+        result = {"pdf417_per_module": print_pdf417_module_bench(per_cell)}
+        (out_dir / "perception_pdf417.json").write_text(json.dumps(result, indent=2))
+        return 0
     if args.badges_only:
         result = {"tracker": print_tracker_bench(12.0 if args.quick else None)}
         result["badges"] = print_badge_bench(per_cell)

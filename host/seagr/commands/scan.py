@@ -36,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     """Scan each image or the live camera; unreadable images are reported on stderr and make the exit status 1."""
     from ..errors import CliError
     from ..perception import DEFAULT_FORMATS, BadgeReader, parse_formats
+    from ..perception.badges import too_fine_codes
     from ..perception.sources import read_images, source_problem
 
     if (problem := source_problem(args.images, args.camera, args.seconds)) is not None:
@@ -53,11 +54,16 @@ def run(args: argparse.Namespace) -> int:
     if args.calibrate_fov is not None:
         return _calibrate(args, CliError)
     if args.camera is not None:
-        return _live(args, reader, CliError)
+        return _live(args, reader, CliError, too_fine_codes)
     unreadable = []
     for path, image in read_images(args.images, unreadable.append):
-        badges = [b.as_dict() for b in reader.read(image)]
-        print(json.dumps({"file": path, "badges": badges}, ensure_ascii=False), flush=True)
+        read = reader.read(image)
+        fine = too_fine_codes(image, read)  # a code too fine for the image: said, with its module size
+        line = {"file": path, "badges": [b.as_dict() for b in read]}
+        print(json.dumps(line | ({"too_fine": [f.as_dict() for f in fine]} if fine else {}), ensure_ascii=False),
+              flush=True)
+        for f in fine:
+            print(f"seagr-host scan: {path}: {f.message()}", file=sys.stderr)
     for exc in unreadable:
         print(f"seagr-host scan: {exc}", file=sys.stderr)
     return 1 if unreadable else 0
@@ -83,19 +89,26 @@ def _images(args: argparse.Namespace, CliError, seconds: float | None):
         yield from timed_images(source, seconds, pace_fps=0.0 if isinstance(source, CameraSource) else 15.0)
 
 
-def _live(args: argparse.Namespace, reader, CliError) -> int:
-    """Once a second: the badges read in the last second's images, each with its width in pixels."""
+def _live(args: argparse.Namespace, reader, CliError, too_fine_codes) -> int:
+    """Once a second: the badges read in the last second's images, each with its width in pixels, and the codes
+    too fine to read at that distance (the last image's, with their module size)."""
     seen: dict[tuple[str, str], dict] = {}
+    fine: list = []
     images, next_report = 0, 1.0
     for t_s, image in _images(args, CliError, args.seconds):
         images += 1
-        for b in reader.read(image):
+        read = reader.read(image)
+        for b in read:
             seen[(b.format, b.text)] = {"format": b.format, "badge_id": b.badge_id, "width_px": b.box.w,
                                         "box": b.as_dict()["box"]}
+        fine = too_fine_codes(image, read) or fine
         if t_s >= next_report:
-            print(json.dumps({"t_s": round(t_s, 1), "images": images, "badges": list(seen.values())},
-                             ensure_ascii=False), flush=True)
+            line = {"t_s": round(t_s, 1), "images": images, "badges": list(seen.values())}
+            if fine:
+                line["too_fine"] = [f.as_dict() | {"why": f.message()} for f in fine]
+            print(json.dumps(line, ensure_ascii=False), flush=True)
             seen.clear()
+            fine = []
             images, next_report = 0, next_report + 1.0
     return 0
 

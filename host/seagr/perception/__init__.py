@@ -2,8 +2,9 @@
 
 Public API (what the orchestrator calls):
 
-    open_source(spec) -> ImageSource
-        spec: a camera index (int or digits), a video file, an image file or a folder of images.
+    open_source(spec, at_end="end") -> ImageSource
+        spec: a camera index (int or digits), a video file, an image file or a folder of images;
+        at_end: what a file does when its images run out: "end", "hold" its last image or "loop".
         Iterate it for BGR uint8 images; close() it (or use it as a context manager). A camera,
         file or folder that cannot be opened raises SourceError with the reason. A camera that
         stops delivering later is reopened with backoff (sources.ReopeningSource).
@@ -61,7 +62,11 @@ Public API (what the orchestrator calls):
                    fov_deg=DEFAULT_FOV_DEG, retry_budget_ms=4.0, ...): .update(image) on every image; faces
         tracked, badges voted per face on the body they lie on, consent asked per badge, emotion
         smoothed only for consenting tracks; .visitor(distance_mm) -> VisitorState (box, badge_id,
-        votes, consent, emotion, emotion_images, probs, age_s, off_body, others, fresh)
+        votes, consent, emotion, emotion_images, probs, age_s, off_body, others, fresh, why_not:
+        badge id -> why it is not the visitor's); .sheds(work) -> bool: work of SHED_ORDER
+        ("preview", "far_faces", "emotion_refresh") shed because the machine is busy
+    badges.too_fine_codes(image, read) -> [FineCode(box, width_px, px_per_module)]: unread
+        barcode-like regions whose module (measured from PDF417's start bar) is under 1.5 px
     track_detector(num_threads=TRACK_THREADS): the tracker's searcher (BlazeFaceFar, alternating)
 
 Nothing here writes images to disk.

@@ -16,7 +16,7 @@ import zxingcpp
 from .faces import Box
 
 __all__ = ["Badge", "BadgeReader", "BadgeVote", "badge_id_from", "BADGE_FORMATS", "DEFAULT_FORMATS", "PLAIN_ID",
-           "body_region", "off_body_reason", "on_body", "parse_formats"]
+           "body_region", "off_body_reason", "on_body", "parse_formats", "FineCode", "MIN_PX_PER_MODULE", "too_fine_codes"]
 
 # The symbologies a conference badge carries.
 BADGE_FORMATS = {
@@ -401,6 +401,96 @@ def long_code_quads(gray: np.ndarray) -> list[np.ndarray]:
         corners = approx.reshape(-1, 2).astype(np.float32) if len(approx) == 4 else cv2.boxPoints(rect)
         quads.append((long_side * short_side, _ordered(corners)))
     return [q for _, q in sorted(quads, key=lambda t: -t[0])]
+
+
+# PDF417 is read from about this many pixels per module (make bench, docs/PERCEPTION.md "PDF417, stated per module").
+MIN_PX_PER_MODULE = 1.5
+_START_BAR_MODULES = 8  # PDF417's start pattern (81111113) opens with a bar 8 modules wide (the stop pattern's: 7)
+
+
+@dataclass(frozen=True)
+class FineCode:
+    """A barcode-like region that did not decode, and its module size as measured from its start bar."""
+
+    box: Box
+    width_px: int  # the region's long side
+    px_per_module: float
+
+    def as_dict(self) -> dict:
+        """JSON-ready values, with what reading needs."""
+        return {"width_px": self.width_px, "px_per_module": round(self.px_per_module, 2),
+                "needs_px_per_module": MIN_PX_PER_MODULE,
+                "box": {k: v for k, v in self.box.as_dict().items() if k != "score"}}
+
+    def message(self) -> str:
+        """One line for a person."""
+        return (f"a barcode-like region of {self.width_px} px, about {self.px_per_module:.1f} px per module; needs >= "
+                f"{MIN_PX_PER_MODULE:g} to be read (bring the badge nearer or print its code larger)")
+
+
+def too_fine_codes(image: np.ndarray, read: list[Badge], limit: float = MIN_PX_PER_MODULE) -> list[FineCode]:
+    """The elongated code-like regions (long_code_quads) that no code in `read` covers, whose modules measure
+    under limit px: a PDF417 too fine for the image to hold. Measured only where a start (or stop) bar spans the
+    middle half of the region's rows at its edge: the widest solid bar there, over 8 modules; nothing is said of a
+    region where no such bar is found."""
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    out = []
+    for quad in long_code_quads(gray)[:_MAX_DEBLUR_REGIONS]:
+        x0, y0 = quad.min(axis=0)
+        x1, y1 = quad.max(axis=0)
+        if any(x0 <= b.box.centre[0] <= x1 and y0 <= b.box.centre[1] <= y1 for b in read):
+            continue
+        upright = np.float32([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])  # where the corners found are off (small codes)
+        measured = _start_bar_px(gray, quad) or _start_bar_px(gray, upright)
+        if measured is None:
+            continue
+        width_px, bar_px = measured
+        ppm = bar_px / _START_BAR_MODULES
+        if ppm < limit:
+            out.append(FineCode(Box(int(x0), int(y0), int(x1 - x0), int(y1 - y0), 1.0), width_px, ppm))
+    return out
+
+
+def _start_bar_px(gray: np.ndarray, quad: np.ndarray) -> tuple[int, float] | None:
+    """(the region's width, its edge bar's width) in px, rectified; None when no bar spans its middle rows at an edge."""
+    tl, tr, br, bl = quad
+    w = int(round(max(np.linalg.norm(tr - tl), np.linalg.norm(br - bl))))
+    h = int(round(max(np.linalg.norm(bl - tl), np.linalg.norm(br - tr))))
+    pad = max(4, w // 20)  # the quiet zone beside the bar, so that the bar's edge is seen
+    m = cv2.getPerspectiveTransform(quad, np.float32([[pad, 0], [w + pad, 0], [w + pad, h], [pad, h]]))
+    crop = cv2.warpPerspective(gray, m, (w + 2 * pad, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    rows = crop[h // 4:max(h // 4 + 1, 3 * h // 4)].astype(np.float32)
+    lo, hi = np.percentile(rows, 5), np.percentile(rows, 95)
+    if hi - lo < 40:
+        return None
+    dark = rows < lo + 0.3 * (hi - lo)  # solid bars only: finer stripes blur to grey
+    quiet = rows[:, :pad].mean() > lo + 0.6 * (hi - lo) and rows[:, -pad:].mean() > lo + 0.6 * (hi - lo)
+    if not quiet:  # a code has a light quiet zone on both sides
+        return None
+    bars = []
+    for side in (dark, dark[:, ::-1]):
+        starts, widths, widest_inside = [], [], []
+        for row in side:
+            runs = _runs(row)
+            if not runs:
+                continue
+            starts.append(runs[0][0])
+            widths.append(runs[0][1])
+            widest_inside.append(max((n for _, n in runs[1:]), default=0))
+        if len(widths) < 0.6 * len(rows):
+            continue
+        start, width = np.median(starts), float(np.median(widths))
+        steady = np.mean(np.abs(np.asarray(widths) - width) <= 1.0)
+        # The start bar (8 modules) is the symbol's widest: a codeword's bars are at most 6 modules wide.
+        if steady >= 0.6 and start <= pad + 0.05 * w and width >= 4 and np.median(widest_inside) <= width:
+            bars.append(width)
+    return (w, max(bars)) if bars else None
+
+
+def _runs(row: np.ndarray) -> list[tuple[int, int]]:
+    """The (start, length) of each run of True in a row."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], row.astype(np.int8), [0]))))
+    return [(int(a), int(b - a)) for a, b in zip(edges[::2], edges[1::2])]
 
 
 def _ordered(corners: np.ndarray) -> np.ndarray:

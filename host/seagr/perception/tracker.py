@@ -22,6 +22,9 @@ Fed every camera image (update), it keeps one Track per face in view. Per image:
      the tracked box in between; faces.fer_framing's fixed mapping until found), smoothed per
      track; a track's smoothing starts when its consent is given and is cleared whenever its
      badge (and so its consent) changes.
+A busy machine (the smoothed wall time of update() above BUSY_MS) sheds work in SHED_ORDER: the console's
+preview (sheds("preview") is its signal), the far-face crop while a face is followed, the emotion refresh of a
+face already smoothed; never the badge votes, whose retries are budgeted in this thread's CPU time.
 A track not seen for lost_after_s is dropped. visitor(distance_mm) is the decision at zone entry:
 the track whose face size fits the sonar's distance (faces.pick_by_distance), with its badge,
 consent, emotion and age. Images are never kept: only boxes, badge ids and probabilities.
@@ -193,13 +196,13 @@ class VisitorTracker:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """Run the follower, fer's framing and the emotion model once, so that the first visitor is not the slow one."""
+        """Run the follower and fer's framing once, so that the first visitor is not the slow one (the emotion
+        model is not run here: face_probs runs only on a consenting face; perceiver.Perception warms it)."""
         blank = np.zeros((480, 640, 3), np.uint8)
         if self._follower is not None:
             self._follower.detect(blank[:200, :200])
         if self._haar_framing is not None:
             self._haar_framing.frame(blank[:, :, 0], Box(270, 190, 100, 100, 1.0))
-        self.face_probs(blank, Box(270, 190, 100, 100, 1.0))
 
     @property
     def load_level(self) -> int:
@@ -268,7 +271,7 @@ class VisitorTracker:
             shed_far = bool(live) and isinstance(self.detector, BlazeFaceFar) and self.sheds("far_faces")
             if shed_far and self.detector.crop_turn_next():
                 self.shed_counts["far_faces"] += 1
-            for b in self.detector.detect(image, far=not shed_far) if shed_far else self.detector.detect(image):
+            for b in self.detector.detect(image, far=False) if shed_far else self.detector.detect(image):
                 if not any(_same_face(b, f) for f in boxes):
                     # A new (or found again) face takes the follower's box too: a track's boxes keep one
                     # model's shape (the full-range model frames faces slightly higher and larger).

@@ -19,6 +19,7 @@ class Perception:
             raise ValueError(f"unknown face detector {detector!r}; choose one of {', '.join(per.DETECTORS)}")
         self.detector_kind = detector
         self.model = per.EmotionModel()
+        self.model.predict(np.zeros((480, 640, 3), np.uint8), per.Box(270, 190, 100, 100, 1.0))  # warm: not the first visitor's
         self._model_lock = threading.Lock()  # one LiteRT interpreter, used by every tracker thread
 
     def track_detector(self) -> Any:
