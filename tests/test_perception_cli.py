@@ -162,3 +162,28 @@ def test_scan_says_when_a_pdf417_is_too_fine_to_read(tmp_path):
     assert r.returncode == 0, r.stderr
     first = json.loads(r.stdout.splitlines()[0])
     assert first["badges"] == [] and "px per module; needs >= 1.5" in first["too_fine"][0]["why"], first
+
+
+@pytest.mark.skipif(not __import__("seagr.sim.simulator", fromlist=["exists"]).exists("native"),
+                    reason="build/native/seagr-fwsim is not built (make sim)")
+def test_run_rehearses_with_one_image_of_a_badged_visitor(tmp_path):
+    """run --video of one image: the image is held (--video-end hold, the default), so the visitor the simulated sonar
+    brings into the zone is greeted by their badge; with --video-end end the source ends at once and they are not."""
+    from seagr.records.log import read_log
+    from seagr.sim.scene import short_scene
+    from seagr.sim.simulator import Simulator
+    scene = short_scene()
+    scenario, registry = scene.write(tmp_path)
+    still = tmp_path / "visitor.png"
+    cv2.imwrite(str(still), scene.render(3000))  # she stands at 1.4 m wearing her badge
+    for at_end, culture in (("hold", "japan"), ("end", "neutral")):
+        log = tmp_path / f"{at_end}.jsonl"
+        with Simulator("native", scenario=scenario) as sim:
+            r = run_cli("run", "--port", sim.pty, "--video", still, "--video-end", at_end, "--attendees", registry,
+                        "--log", log, "--no-voice", "--minutes", 0.12)
+        assert r.returncode == 0, r.stdout + r.stderr
+        records = read_log(log)
+        decision = next(x for x in records if x["kind"] == "decision")
+        assert decision["culture"] == culture, (at_end, decision)
+        ended = [x for x in records if x["kind"] == "camera"]
+        assert bool(ended) == (at_end == "end"), (at_end, ended)
