@@ -1,10 +1,12 @@
 """Badges: QR, Aztec, DataMatrix and PDF417 (Code 128 / Code 39 on request) read with zxing-cpp, the payload's badge id, where a badge sits on its wearer, a vote over images."""
 from __future__ import annotations
 
+import math
 import re
 import time
 from collections import Counter, deque
 from dataclasses import dataclass
+from typing import Callable
 from urllib.parse import parse_qs, unquote, urlsplit
 
 import cv2
@@ -14,7 +16,7 @@ import zxingcpp
 from .faces import Box
 
 __all__ = ["Badge", "BadgeReader", "BadgeVote", "badge_id_from", "BADGE_FORMATS", "DEFAULT_FORMATS", "PLAIN_ID",
-           "body_region", "on_body", "parse_formats"]
+           "body_region", "off_body_reason", "on_body", "parse_formats", "FineCode", "MIN_PX_PER_MODULE", "too_fine_codes"]
 
 # The symbologies a conference badge carries.
 BADGE_FORMATS = {
@@ -101,6 +103,28 @@ def on_body(badge: Box, face: Box) -> bool:
     return inside and BADGE_MIN_WIDTH * face.w <= max(badge.w, badge.h) <= BADGE_MAX_WIDTH * face.w
 
 
+def off_body_reason(badge: Box, faces: list[Box]) -> str:
+    """Why a badge lies on nobody's body, with the numbers, measured against the nearest face in view."""
+    if not faces:
+        return "no face in view to wear it"
+    bx, by = badge.centre
+    face = min(faces, key=lambda f: math.hypot(bx - f.centre[0], by - (f.y + 2.5 * f.h)) / max(f.h, 1))
+    width = max(badge.w, badge.h) / max(face.w, 1)
+    across = abs(bx - face.centre[0]) / max(face.w, 1)
+    down = (by - face.y) / max(face.h, 1)
+    near = f"the nearest face ({face.h} px tall at x {face.centre[0]:.0f})"
+    if width > BADGE_MAX_WIDTH:
+        return (f"{width:.1f} face widths wide against {near}: a worn badge is {BADGE_MIN_WIDTH:g}-{BADGE_MAX_WIDTH:g}, "
+                f"so it is nearer the camera than that face (on the counter?)")
+    if width < BADGE_MIN_WIDTH:
+        return (f"{width:.2f} face widths wide against {near}: a worn badge is {BADGE_MIN_WIDTH:g}-{BADGE_MAX_WIDTH:g}, "
+                f"so it is farther than that face (a poster, someone behind?)")
+    if across > BODY_HALF_WIDTH:
+        return f"{across:.1f} face widths beside {near}: a worn badge is within {BODY_HALF_WIDTH:g} (the shoulders)"
+    where = "above its top" if down < BODY_TOP else f"{down:.1f} face heights below its top"
+    return f"{where} against {near}: a worn badge is {BODY_TOP:g}-{BODY_BOTTOM:g} face heights below it (to the waist)"
+
+
 def badge_id_from(text: str, pattern: str | re.Pattern | None = None) -> str | None:
     """The badge id in a code's payload, or None.
 
@@ -163,7 +187,8 @@ class BadgeReader:
     """Reads every badge code in an image; when a whole-image pass finds none, retries within a time budget."""
 
     def __init__(self, pattern: str | None = None, formats: tuple[str, ...] = DEFAULT_FORMATS,
-                 retries: bool = True, retry_budget_ms: float | None = None) -> None:
+                 retries: bool = True, retry_budget_ms: float | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
         unknown = [f for f in formats if f not in BADGE_FORMATS]
         if unknown or not formats:
             raise ValueError(f"unknown badge formats {unknown}; choose from {', '.join(BADGE_FORMATS)}")
@@ -174,6 +199,7 @@ class BadgeReader:
         self._formats = zxingcpp.BarcodeFormats([BADGE_FORMATS[name] for name in formats])
         self.retries = retries
         self.retry_budget_ms = retry_budget_ms
+        self.clock = clock  # what the budget is counted in (seconds): wall time, or a thread's CPU time (time.thread_time)
         self._long = any(f in _LONG_FORMATS for f in self.formats)
         self.retries_tried = 0  # retries the last read ran
 
@@ -193,11 +219,11 @@ class BadgeReader:
         found = self._decode(gray, 0, 0, 1.0)
         if found or not self.retries:
             return found
-        deadline = None if self.retry_budget_ms is None else time.perf_counter() + self.retry_budget_ms / 1e3
+        deadline = None if self.retry_budget_ms is None else self.clock() + self.retry_budget_ms / 1e3
         attempts = list(self._retry_attempts(gray))
         k = first_retry % len(attempts) if attempts else 0
         for attempt in attempts[k:] + attempts[:k]:
-            if deadline is not None and time.perf_counter() > deadline:
+            if deadline is not None and self.clock() > deadline:
                 break
             self.retries_tried += 1
             found = attempt()
@@ -375,6 +401,96 @@ def long_code_quads(gray: np.ndarray) -> list[np.ndarray]:
         corners = approx.reshape(-1, 2).astype(np.float32) if len(approx) == 4 else cv2.boxPoints(rect)
         quads.append((long_side * short_side, _ordered(corners)))
     return [q for _, q in sorted(quads, key=lambda t: -t[0])]
+
+
+# PDF417 is read from about this many pixels per module (make bench, docs/PERCEPTION.md "PDF417, stated per module").
+MIN_PX_PER_MODULE = 1.5
+_START_BAR_MODULES = 8  # PDF417's start pattern (81111113) opens with a bar 8 modules wide (the stop pattern's: 7)
+
+
+@dataclass(frozen=True)
+class FineCode:
+    """A barcode-like region that did not decode, and its module size as measured from its start bar."""
+
+    box: Box
+    width_px: int  # the region's long side
+    px_per_module: float
+
+    def as_dict(self) -> dict:
+        """JSON-ready values, with what reading needs."""
+        return {"width_px": self.width_px, "px_per_module": round(self.px_per_module, 2),
+                "needs_px_per_module": MIN_PX_PER_MODULE,
+                "box": {k: v for k, v in self.box.as_dict().items() if k != "score"}}
+
+    def message(self) -> str:
+        """One line for a person."""
+        return (f"a barcode-like region of {self.width_px} px, about {self.px_per_module:.1f} px per module; needs >= "
+                f"{MIN_PX_PER_MODULE:g} to be read (bring the badge nearer or print its code larger)")
+
+
+def too_fine_codes(image: np.ndarray, read: list[Badge], limit: float = MIN_PX_PER_MODULE) -> list[FineCode]:
+    """The elongated code-like regions (long_code_quads) that no code in `read` covers, whose modules measure
+    under limit px: a PDF417 too fine for the image to hold. Measured only where a start (or stop) bar spans the
+    middle half of the region's rows at its edge: the widest solid bar there, over 8 modules; nothing is said of a
+    region where no such bar is found."""
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    out = []
+    for quad in long_code_quads(gray)[:_MAX_DEBLUR_REGIONS]:
+        x0, y0 = quad.min(axis=0)
+        x1, y1 = quad.max(axis=0)
+        if any(x0 <= b.box.centre[0] <= x1 and y0 <= b.box.centre[1] <= y1 for b in read):
+            continue
+        upright = np.float32([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])  # where the corners found are off (small codes)
+        measured = _start_bar_px(gray, quad) or _start_bar_px(gray, upright)
+        if measured is None:
+            continue
+        width_px, bar_px = measured
+        ppm = bar_px / _START_BAR_MODULES
+        if ppm < limit:
+            out.append(FineCode(Box(int(x0), int(y0), int(x1 - x0), int(y1 - y0), 1.0), width_px, ppm))
+    return out
+
+
+def _start_bar_px(gray: np.ndarray, quad: np.ndarray) -> tuple[int, float] | None:
+    """(the region's width, its edge bar's width) in px, rectified; None when no bar spans its middle rows at an edge."""
+    tl, tr, br, bl = quad
+    w = int(round(max(np.linalg.norm(tr - tl), np.linalg.norm(br - bl))))
+    h = int(round(max(np.linalg.norm(bl - tl), np.linalg.norm(br - tr))))
+    pad = max(4, w // 20)  # the quiet zone beside the bar, so that the bar's edge is seen
+    m = cv2.getPerspectiveTransform(quad, np.float32([[pad, 0], [w + pad, 0], [w + pad, h], [pad, h]]))
+    crop = cv2.warpPerspective(gray, m, (w + 2 * pad, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    rows = crop[h // 4:max(h // 4 + 1, 3 * h // 4)].astype(np.float32)
+    lo, hi = np.percentile(rows, 5), np.percentile(rows, 95)
+    if hi - lo < 40:
+        return None
+    dark = rows < lo + 0.3 * (hi - lo)  # solid bars only: finer stripes blur to grey
+    quiet = rows[:, :pad].mean() > lo + 0.6 * (hi - lo) and rows[:, -pad:].mean() > lo + 0.6 * (hi - lo)
+    if not quiet:  # a code has a light quiet zone on both sides
+        return None
+    bars = []
+    for side in (dark, dark[:, ::-1]):
+        starts, widths, widest_inside = [], [], []
+        for row in side:
+            runs = _runs(row)
+            if not runs:
+                continue
+            starts.append(runs[0][0])
+            widths.append(runs[0][1])
+            widest_inside.append(max((n for _, n in runs[1:]), default=0))
+        if len(widths) < 0.6 * len(rows):
+            continue
+        start, width = np.median(starts), float(np.median(widths))
+        steady = np.mean(np.abs(np.asarray(widths) - width) <= 1.0)
+        # The start bar (8 modules) is the symbol's widest: a codeword's bars are at most 6 modules wide.
+        if steady >= 0.6 and start <= pad + 0.05 * w and width >= 4 and np.median(widest_inside) <= width:
+            bars.append(width)
+    return (w, max(bars)) if bars else None
+
+
+def _runs(row: np.ndarray) -> list[tuple[int, int]]:
+    """The (start, length) of each run of True in a row."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], row.astype(np.int8), [0]))))
+    return [(int(a), int(b - a)) for a, b in zip(edges[::2], edges[1::2])]
 
 
 def _ordered(corners: np.ndarray) -> np.ndarray:
