@@ -11,6 +11,7 @@ import numpy as np
 PREVIEW_FPS = 8.0  # images encoded per second while somebody watches
 JPEG_QUALITY = 70
 MAX_WIDTH_PX = 640
+SHED_PERIOD_S = 1.0  # while the tracker sheds the preview (a busy machine), at most one image a second
 FRESH_S = 0.25  # tracker boxes older than this may miss a moved face: nothing is shown sharp
 GREEN, RED, YELLOW, GREY = (80, 200, 60), (60, 60, 230), (0, 210, 240), (170, 170, 170)
 
@@ -146,10 +147,15 @@ class ImageTap:
         faces, badges, age_s = tracker.faces_now(now_s)
         return (None, []) if age_s > FRESH_S else (faces, badges)
 
+    def _shedding(self) -> bool:
+        """Whether the tracker sheds the preview now (the machine is busy: badge votes come first)."""
+        tracker = self._tracker()
+        return tracker is not None and tracker.sheds("preview")
+
     def _run(self) -> None:
         """Encode at most PREVIEW_FPS images a second until nobody watches."""
         import cv2
-        seen = 0
+        seen, last_s = 0, float("-inf")
         next_s = rate_s = self._clock()
         rate_n = self.encoded
         while True:
@@ -164,9 +170,9 @@ class ImageTap:
                 self._on_fps((self.encoded - rate_n) / (self._clock() - rate_s))
                 rate_s, rate_n = self._clock(), self.encoded
             seen, image = self.images.next(seen, 0.5)
-            if image is None:
+            if image is None or (self._shedding() and self._clock() - last_s < SHED_PERIOD_S):
                 continue
-            t0 = time.perf_counter()
+            last_s, t0 = self._clock(), time.perf_counter()
             faces, badges = self._faces(self._clock())
             ok, buf = cv2.imencode(".jpg", render(image, faces, badges), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
             with self._lock:
