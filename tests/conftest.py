@@ -13,7 +13,7 @@ NEEDS = {
     "needs_fwsim": (BINARIES["native"], "build/native/seagr-fwsim is not built (make sim)"),
     "needs_simavr": (BINARIES["avr"], "build/avr/seagr-simavr is not built (make sim firmware)"),
 }
-BOARD_SCENARIO = "0 distance 3500\n"  # nobody in front: the sonar sees the far wall (no echo at all is a fault)
+BOARD_SCENARIO = "0 distance 3500\n"  # nobody near: the sonar sees the far wall at 3.5 m
 
 
 def pytest_configure(config):

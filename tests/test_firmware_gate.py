@@ -297,46 +297,54 @@ def test_clear_only_beyond_d_min_plus_hysteresis(sim):
     assert_transitions_allowed(sim)
 
 
-def test_stop_aborts_latches_and_resume_clears(sim):
+def test_stop_aborts_holds_latches_and_resume_clears(sim):
+    """STOP mid-handshake: the gesture stops where it is and every joint holds its pulse (nothing glides home);
+    GREET is refused; a visitor too close is not stepped back from; RESUME clears it and glides to rest."""
     sim.engage()
     sim.command(P.Greet(culture_id=3, gesture=0, alpha_q15=32768, beta_q15=32768, tone=0))  # handshake
     sim.run(400)
     sim.command(P.Stop())
     assert sim.gate() == G.STOPPED
     assert sim.events(E.GESTURE_ABORTED)[0].detail == P.Gesture.HANDSHAKE
-    assert sim.events(E.STOPPED)
+    assert [e.detail for e in sim.events(E.STOPPED)] == [P.StopReason.HOST]
+    held = [sim.servo_us(ch) for ch in range(5)]
+    assert held != [NEUTRAL_US] * 5, "the arm should be out when STOP comes"
     sim.run(1000)
-    rest = [sim.servo_us(ch) for ch in range(5)]
-    assert rest == [NEUTRAL_US] * 5
+    assert [sim.servo_us(ch) for ch in range(5)] == held
     start = len(sim.frames)
     seq = sim.send(GREET)
     sim.run(100)
     assert sim.answer_to(seq, P.Greet.ID, start) == [P.Nack(seq, P.Greet.ID, P.NackReason.STOPPED)]
-    writes = sim.servo_writes()
-    sim.run(2000)
-    assert sim.servo_writes() == writes, "a servo moved while latched"
-    # too close overrides the latch
+    # too close under STOP: no step-back, nothing moves
+    changes = len(sim.servo_events)
     sim.distance(300)
-    sim.run(200)
-    assert sim.gate() == G.TOO_CLOSE and sim.servo_us(P.Servo.TORSO) < NEUTRAL_US
+    sim.run(1000)
+    assert sim.gate() == G.STOPPED and not sim.events(E.TOO_CLOSE) and sim.status().step_backs == 0
+    assert len(sim.servo_events) == changes and [sim.servo_us(ch) for ch in range(5)] == held
     sim.distance(1500)
     sim.run(500)
-    assert sim.gate() == G.STOPPED
     sim.command(P.Resume())
-    assert sim.events(E.RESUMED) and sim.gate() == G.DONE  # this visitor was greeted already
+    assert [e.detail for e in sim.events(E.RESUMED)] == [P.ResumeReason.HOST]
+    assert sim.gate() == G.DONE  # this visitor was greeted already
+    sim.run(1500)
+    assert [sim.servo_us(ch) for ch in range(5)] == [NEUTRAL_US] * 5
     assert_transitions_allowed(sim)
 
 
-def test_stop_latch_survives_a_sonar_fault_while_too_close(sim):
-    """STOP while stepped back, then a stuck echo line and its recovery: the gate comes back stopped,
-    and nobody is greeted (not even by the fallback) until RESUME."""
+def test_stop_during_a_step_back_holds_it(sim):
+    """STOP while stepped back: the step-back stops where it is (the torso holds its pulse), the base stops,
+    the gate goes stopped; a stuck echo line and its recovery leave it stopped, and nobody is greeted (not even
+    by the fallback) until RESUME."""
     sim.distance(300)
     sim.run(300)
     assert sim.gate() == G.TOO_CLOSE
     sim.command(P.Stop())
+    assert sim.gate() == G.STOPPED
+    torso = sim.servo_us(P.Servo.TORSO)
+    assert torso < NEUTRAL_US
     sim.fault(FAULT_STUCK)
     sim.run(500)
-    assert sim.gate() == G.FAULT
+    assert sim.gate() == G.STOPPED and sim.servo_us(P.Servo.TORSO) == torso
     sim.fault(FAULT_NONE)
     sim.distance(1500)
     sim.run(3000)
@@ -376,17 +384,27 @@ def test_config_defaults_refused_while_a_save_is_writing(sim):
     assert not sim.status().flags & P.StatusFlag.CONFIG_DEFAULT
 
 
+def ping_rate_hz(sim: Sim, ms: float) -> float:
+    t0, n0 = sim.now_us, sim.triggers()
+    sim.run(ms)
+    return (sim.triggers() - n0) / ((sim.now_us - t0) / 1e6)
+
+
 def test_sonar_rate_and_trigger_spacing(sim):
-    sim.distance(1500)
-    t0, n0 = sim.now_us, sim.triggers()
-    sim.run(10_000)
-    rate_hz = (sim.triggers() - n0) / ((sim.now_us - t0) / 1e6)
-    assert 28 <= rate_hz <= 29  # every 35 ms
+    sim.distance(1000)
+    assert 28 <= ping_rate_hz(sim, 10_000) <= 29  # every 35 ms
     assert sim.min_trigger_gap_us() >= 30_000 and sim.problem("trigger_too_soon") == 0
-    sim.distance(0)  # nothing in range: each ping times out, the rate holds
-    t0, n0 = sim.now_us, sim.triggers()
-    sim.run(5000)
-    assert (sim.triggers() - n0) / ((sim.now_us - t0) / 1e6) >= 28
+    sim.distance(0)  # nothing in range: the ~38 ms echo; the next ping goes out when it has fallen
+    before = sim.status()
+    empty_hz = ping_rate_hz(sim, 5000)
+    assert 25 <= empty_hz <= 26.5, empty_hz
+    after = sim.status()
+    assert after.sonar_timeouts == before.sonar_timeouts and not after.flags & P.StatusFlag.SENSOR_FAULT
+    assert after.distance_mm == 0 and after.gate_state == G.IDLE and not sim.events(E.SENSOR_FAULT)
+    sim.fault(FAULT_NOECHO)  # no echo at all: each ping times out, the rate holds
+    assert ping_rate_hz(sim, 5000) >= 28
+    assert sim.status().sonar_timeouts - after.sonar_timeouts >= 25 and sim.events(E.SENSOR_FAULT)
+    assert sim.min_trigger_gap_us() >= 30_000 and sim.problem("trigger_too_soon") == 0
 
 
 def test_clock_wrap_is_harmless():

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pytest
 from cobs import cobs
+from fwsim import FAULT_NOECHO
 
 from seagr import _protocol as P
 from seagr.board.frame import crc16, encode, encode_message
@@ -189,7 +190,7 @@ def test_status_flags_and_counters(sim):
     assert not st.flags & P.StatusFlag.LATCHED
     sim.command(P.Stop())
     assert sim.status().flags & P.StatusFlag.LATCHED
-    sim.distance(0)
+    sim.fault(FAULT_NOECHO)  # the echo never rises: a dead sensor
     sim.run(1500)
     st = sim.status()
     assert st.flags & P.StatusFlag.SENSOR_FAULT and st.sonar_timeouts >= 25

@@ -258,7 +258,7 @@ EXPECTED = {
     "status": (P.StatusReq(), (ACK,) * 7),
     "heartbeat": (P.Heartbeat(0), (ACK,) * 7),
     "stop": (P.Stop(), (ACK,) * 7),
-    "resume": (P.Resume(), (ACK,) * 7),
+    "resume": (P.Resume(), (ACK, ACK, ACK, STOP, STOP, ACK, ACK)),
     "hello": (P.HelloReq(), (ACK,) * 7),
 }
 

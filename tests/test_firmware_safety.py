@@ -5,7 +5,7 @@ import random
 
 import pytest
 from board import NEUTRAL_US
-from fwsim import EEPROM_WRITE_US, FRAME_US, Sim
+from fwsim import EEPROM_WRITE_US, FAULT_NOECHO, FRAME_US, Sim
 
 from seagr import _protocol as P
 from seagr.board.frame import encode_message
@@ -72,24 +72,31 @@ def largest_board_step(board, after_ms: float = 0) -> int:
     return worst
 
 
-def test_estop_latches_holds_and_releases_to_idle(open_board):
+def test_estop_latches_holds_and_releases_to_stopped(open_board):
     """A silent host and a visitor greeted by the fallback nod; the loop opens mid-nod: STOP with reason e-stop, every
-    joint holds within 40 ms, STATUS says so, RESUME does not release it and a CONFIG_SET is refused. The loop closes,
-    breaks for 3 ms (which restarts the count) and stays closed: released to idle 1 s later, nothing moves and the
-    visitor still there is not greeted; they leave and come back: greeted again, within the slew limit."""
+    joint holds within 40 ms, STATUS says so, RESUME and a CONFIG_SET are refused. The loop closes, breaks for 3 ms
+    (which restarts the count) and stays closed: released 1 s later to stopped with resume_needed; RESUME restarts
+    (resumed, host), nothing else moves and the visitor still there is not greeted; they leave and come back:
+    greeted again, within the slew limit."""
     board = open_board(f"0 distance 3500\n80 distance 1500\n{T_OPEN} estop open\n{T_CLOSE} estop closed\n"
                        f"{T_BREAK} estop open\n{T_BREAK + 3} estop closed\n{T_LEAVE} distance 3500\n"
                        f"{T_BACK} distance 1500\n")
     opened = board.wait_event(E.ESTOP_OPEN, T_OPEN + 500)
     during = board.status()
     assert during.flags & P.StatusFlag.ESTOP_OPEN and during.gate_state == G.STOPPED
-    assert isinstance(board.request(P.Resume()), P.Ack)
+    assert board.request(P.Resume()).reason == R.STOPPED
     assert board.request(P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 1600)).reason == R.STOPPED
     still = board.status()
     assert still.flags & P.StatusFlag.ESTOP_OPEN and still.gate_state == G.STOPPED
     assert still.uptime_ms < T_BREAK, "the checks under the e-stop came too late to mean anything"
     released = board.wait_event(E.ESTOP_RELEASED, T_RELEASE + 500)
-    assert board.status().gate_state == G.IDLE
+    after = board.status()
+    assert after.gate_state == G.STOPPED and after.flags & P.StatusFlag.RESUME_NEEDED, after
+    assert not after.flags & P.StatusFlag.ESTOP_OPEN
+    assert isinstance(board.request(P.Resume()), P.Ack)
+    resumed = board.wait_event(E.RESUMED, 500)
+    assert resumed.detail == P.ResumeReason.HOST and resumed.time_ms < T_LEAVE
+    assert board.status().gate_state == G.DONE  # this visit had its greeting (the nod, cut short)
     back = board.wait_event(E.GESTURE_STARTED, T_BACK + 2000, lambda e: e.time_ms > T_BACK)
     events = board.events()
     names = [E(e.event).name for e in events]
@@ -105,8 +112,8 @@ def test_estop_latches_holds_and_releases_to_idle(open_board):
     assert abs(held_us - NEUTRAL_US) > board.jitter_us, "held at rest, not where the nod was"
     assert [e.event for e in events].count(E.ESTOP_OPEN) == 1, "the 3 ms break tripped the e-stop"
     assert T_RELEASE - slack <= released.time_ms <= T_RELEASE + 2 + slack
-    assert released.gate_state == G.IDLE
-    assert not joint_steps(board, released.time_ms, T_LEAVE), "a joint moved by itself after the release"
+    assert released.gate_state == G.STOPPED
+    assert not joint_steps(board, T_OPEN + HOLD_MS, resumed.time_ms), "a joint moved before RESUME"
     assert not [e for e in events if released.time_ms < e.time_ms < T_LEAVE and e.event in (E.GESTURE_STARTED, E.FALLBACK_USED)]
     assert back.detail == P.Gesture.NOD and board.wait_event(E.ZONE_LEFT, 0).time_ms > T_LEAVE
     assert largest_board_step(board, T_OPEN + HOLD_MS) <= SLEW + 2 * board.jitter_us
@@ -211,7 +218,8 @@ def test_visitor_back_within_leave_ms_of_an_estop_release_is_not_greeted_twice(s
     sim.run(700)
     sim.distance(3500)
     sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 600, step_ms=1)
-    assert sim.gate() == G.IDLE
+    sim.command(P.Resume())
+    assert sim.gate() == G.DONE  # the same visit: greeted already
     sim.distance(1500)
     sim.run(4000)
     assert len(sim.events(E.ZONE_ENTERED)) == 1 and len(sim.events(E.GESTURE_STARTED)) == 1
@@ -223,27 +231,40 @@ def test_visitor_back_within_leave_ms_of_an_estop_release_is_not_greeted_twice(s
     assert len(sim.events(E.ZONE_ENTERED)) == 2
 
 
-def test_resume_clears_only_the_hosts_latch(sim):
+def test_resume_is_refused_under_the_estop(sim):
+    """RESUME while the loop is open, or closed but not yet released, is NACKed stopped and clears nothing; after
+    the release one RESUME clears both the host's latch and the release's (one resumed event)."""
     sim.engage()
     sim.command(P.Stop())
     sim.run(700)
     sim.estop(False)
     sim.run(100)
     t0 = sim.now_us
-    start = len(sim.frames)
-    seq = sim.send(P.Resume())
-    sim.advance_ms(15)
-    assert sim.answer_to(seq, P.Resume.ID, start) == [P.Ack(seq, P.Resume.ID)]
+    for msg in (P.Resume(), P.Greet(0, 0, P.Q15_ONE, P.Q15_ONE, 0), P.ConfigSet(K.SERVO_NEUTRAL_US, 0, 1600),
+                P.ConfigDefaults()):
+        assert answer(sim, msg) == P.Nack(sim.seq - 1, msg.ID, R.STOPPED)
     assert sim.gate() == G.STOPPED and sim.status().flags & P.StatusFlag.ESTOP_OPEN
-    assert not sim.status().flags & P.StatusFlag.LATCHED
-    for msg in (P.Greet(0, 0, P.Q15_ONE, P.Q15_ONE, 0), P.ConfigSet(K.SERVO_NEUTRAL_US, 0, 1600), P.ConfigDefaults()):
-        start = len(sim.frames)
-        seq = sim.send(msg)
-        sim.advance_ms(15)
-        assert sim.answer_to(seq, msg.ID, start) == [P.Nack(seq, msg.ID, R.STOPPED)]
+    assert sim.status().flags & P.StatusFlag.LATCHED
     sim.distance(300)  # too close: the e-stop outranks the step-back
     sim.run(1000)
     assert sim.gate() == G.STOPPED and not joint_changes(sim, t0) and not sim.events(E.TOO_CLOSE)
+    sim.estop(True)
+    sim.run(500)  # closed, not yet released
+    assert answer(sim, P.Resume()) == P.Nack(sim.seq - 1, P.Resume.ID, R.STOPPED)
+    sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1000)
+    flags = sim.status().flags
+    assert flags & P.StatusFlag.LATCHED and flags & P.StatusFlag.RESUME_NEEDED and not flags & P.StatusFlag.ESTOP_OPEN
+    assert isinstance(answer(sim, P.Resume()), P.Ack)
+    assert [e.detail for e in sim.events(E.RESUMED)] == [P.ResumeReason.HOST]
+    assert not sim.status().flags & (P.StatusFlag.LATCHED | P.StatusFlag.RESUME_NEEDED)
+    assert isinstance(answer(sim, P.Resume()), P.Ack) and len(sim.events(E.RESUMED)) == 1  # nothing latched: no event
+
+
+def test_stop_twice_is_one_latch(sim):
+    """A second STOP is ACKed and changes nothing: no second stopped event."""
+    sim.command(P.Stop())
+    assert isinstance(answer(sim, P.Stop()), P.Ack)
+    assert len(sim.events(E.STOPPED)) == 1 and sim.gate() == G.STOPPED
 
 
 def test_host_latch_outlives_an_estop_release(sim):
@@ -254,9 +275,9 @@ def test_host_latch_outlives_an_estop_release(sim):
     sim.estop(True)
     sim.run(1200)
     assert sim.events(E.ESTOP_RELEASED) and sim.gate() == G.STOPPED
-    assert sim.status().flags & P.StatusFlag.LATCHED
+    assert sim.status().flags & P.StatusFlag.LATCHED and sim.status().flags & P.StatusFlag.RESUME_NEEDED
     sim.command(P.Resume())
-    assert sim.gate() == G.IDLE
+    assert sim.gate() == G.IDLE and [e.detail for e in sim.events(E.RESUMED)] == [P.ResumeReason.HOST]
 
 
 def test_stop_during_estop_moves_nothing(sim):
@@ -293,6 +314,7 @@ def test_estop_enabled_zero_ignores_the_loop_but_never_releases_a_trip(sim):
     sim.distance(3500)
     sim.estop(True)
     sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500)
+    sim.command(P.Resume())
     assert sim.gate() == G.IDLE
     # loop open but not yet latched (within the debounce): refused too
     sim.estop(False)
@@ -302,6 +324,7 @@ def test_estop_enabled_zero_ignores_the_loop_but_never_releases_a_trip(sim):
     assert sim.gate() == G.STOPPED
     sim.estop(True)
     sim.run_until(lambda: len(sim.events(E.ESTOP_RELEASED)) == 2, 1500)
+    sim.command(P.Resume())
     # idle with the loop closed: accepted; then the open loop is ignored (bench work)
     assert isinstance(answer(sim, off), P.Ack)
     sim.estop(False)
@@ -313,6 +336,7 @@ def test_estop_enabled_zero_ignores_the_loop_but_never_releases_a_trip(sim):
     # off only while idle or in fault
     sim.estop(True)
     sim.run_until(lambda: len(sim.events(E.ESTOP_RELEASED)) == 3, 1500)
+    sim.command(P.Resume())
     sim.distance(3500)
     sim.run(1500)
     sim.engage()
@@ -382,7 +406,7 @@ def test_stateful_example_estop_hold_then_smaller_slew():
     # the stateful test's example: the head glides down at 60 us a frame, the e-stop holds it, the slew
     # drops to 5, and the rest glide that the sonar fault starts at the release went 55 us the wrong way
     r = Replay()
-    r.sim.distance(0)
+    r.sim.fault(FAULT_NOECHO)
     r.calibrate(ch=0, lo=500, span=1, at=0.0, direction=1, us_per_10deg=10)
     r.deliver(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, 5), 5)  # before the e-stop (under it, it is refused)
     r.sim.advance_ms(2 * FRAME_US / 1000)  # the frame already on its way at the old slew
@@ -390,7 +414,10 @@ def test_stateful_example_estop_hold_then_smaller_slew():
     r.estop_episode(open_ms=27, closed_ms=312, enabled=1)
     r.estop_episode(open_ms=30, closed_ms=557, enabled=0)
     r.advance(2000)
-    assert r.sim.events(E.ESTOP_RELEASED) and r.sim.gate() == G.FAULT
+    assert r.sim.events(E.ESTOP_RELEASED)
+    r.deliver(P.Resume(), 79)
+    r.advance(1000)
+    assert r.sim.gate() == G.FAULT
     assert largest_step(r.sim, t0) <= 5
     assert joint_changes(r.sim, t0), "the head should glide on to its rest pose"
 
@@ -407,6 +434,7 @@ def test_motion_after_an_estop_hold_and_a_smaller_slew_moves_at_the_new_slew(sim
     assert 1500 < held < 2100
     sim.estop(True)
     sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500, step_ms=1)
+    sim.command(P.Resume())
     sim.command(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, 5))  # idle again: accepted
     assert get(sim, K.SLEW_US_PER_PERIOD) == 5
     t0 = sim.now_us
@@ -685,9 +713,11 @@ def test_slew_changes_only_while_idle_or_in_fault(sim):
     sim.estop(True)
     sim.distance(3500)
     sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500)
+    assert answer(sim, loosen) == P.Nack(sim.seq - 1, loosen.ID, R.STOPPED)  # released: stopped until RESUME
+    sim.command(P.Resume())
     sim.run_until(lambda: sim.gate() == G.IDLE, 3000)
     assert answer(sim, loosen) == P.Ack(sim.seq - 1, loosen.ID)
-    sim.distance(0)  # no echo: fault
+    sim.fault(FAULT_NOECHO)  # no echo: fault
     sim.run_until(lambda: sim.gate() == G.FAULT, 2000)
     assert answer(sim, P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, SLEW)) == P.Ack(sim.seq - 1, P.ConfigSet.ID)
 
@@ -712,21 +742,22 @@ def test_step_back_latency_at_the_smallest_slew():
     assert max(latencies) <= 100, latencies
 
 
-def test_estop_release_with_a_visitor_too_close_moves_nothing_at_the_instant_of_release(sim):
+def test_estop_release_with_a_visitor_too_close_moves_nothing_until_resume(sim):
     sim.estop(False)
     sim.run(100)
     sim.distance(300)  # too close all through the e-stop
     sim.estop(True)
     sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), 1500, step_ms=1)
     t_release = sim.events(E.ESTOP_RELEASED)[0].time_ms * 1000
-    assert not sim.events(E.TOO_CLOSE)
+    sim.run(2000)
+    assert not sim.events(E.TOO_CLOSE) and sim.gate() == G.STOPPED and not joint_changes(sim, t_release - 1)
+    t_resume = sim.now_us
+    sim.command(P.Resume())
     sim.run(1000)
     # still too close: the normal step-back, but only after two fresh readings (one ping period at least)
     too_close = sim.events(E.TOO_CLOSE)
     assert len(too_close) == 1 and sim.gate() == G.TOO_CLOSE
-    assert too_close[0].time_ms * 1000 - t_release >= 35_000 - 1000
-    first_move = min(t for t, _, _ in joint_changes(sim, t_release - 1))
-    assert first_move >= too_close[0].time_ms * 1000 - 1000
+    assert too_close[0].time_ms * 1000 - t_resume >= 35_000 - 1000
 
 
 # --- an image of an older key set is read over the defaults ------------------------------------

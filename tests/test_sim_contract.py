@@ -375,6 +375,31 @@ def test_each_open_resets_the_board_and_it_says_hello(program):
         sim.close()
 
 
+def test_the_scene_outlives_the_open_reset(program):
+    """Opening the pty resets the board (HELLO again, uptime from the open) but not the world: the distance typed
+    before any host connected, and the e-stop loop opened while the board was held, are still there after the
+    next open."""
+    from hil import RawClient
+
+    sim = Proc(program, speed=1)
+    try:
+        sim.send("distance 1234\n")
+        for opened in (1, 2):
+            with RawClient(sim.pty) as c:
+                hello = c.wait_for(lambda m: isinstance(m, P.Hello))
+                assert c.messages()[0][1] == hello
+                c.wait_for(lambda m: isinstance(m, P.Heartbeat) and m.uptime_ms >= 500, 10)  # a dozen pings
+                status = c.request(P.StatusReq(), 9, P.Status)
+            assert status.uptime_ms < 1500, status  # counted from this open: the board was reset
+            assert abs(status.distance_mm - 1234) <= 12, status
+            assert bool(status.flags & P.StatusFlag.ESTOP_OPEN) == (opened == 2), status
+            assert stats(sim)["resets"] == opened - 1
+            wait_held(sim)
+            sim.send("estop open\n")  # typed while held: applied at the next open, kept from then on
+    finally:
+        sim.close()
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_a_signal_ends_the_run_at_once_with_the_stats(program, sig):
     """SIGTERM or SIGINT while a client has the port: exit 0 within 2 s, the `M` lines printed."""

@@ -192,10 +192,13 @@ static double sim_us(void)
 }
 
 
-/* Whole microseconds of simulated time since t = 0 (the target's clock). */
+/* Simulated time of the board's runs before its latest (re)start: the world's clock goes on across resets. */
+static double world_base_us;
+
+/* Whole microseconds of the world's clock (the target's walk follows it; it stands still while the board is held). */
 static uint64_t sim_now_us(void)
 {
-    return (uint64_t)sim_us();
+    return (uint64_t)(world_base_us + sim_us());
 }
 
 /* The target's distance now, following a walk in progress. */
@@ -273,9 +276,7 @@ static void trig_changed(avr_irq_t *irq, uint32_t value, void *param)
         return;
     }
     sonar_pings++;
-    if (!sim_echo_width_us(target_mm(), &echo_width_us)) {
-        return;
-    }
+    echo_width_us = sim_echo_width_us(target_mm());
     echo_busy = true;
     avr_cycle_timer_register_usec(avr, SIM_ECHO_DELAY_US, echo_rise, NULL);
 }
@@ -528,13 +529,15 @@ static void reset_avr(void)
         led_level = 0;
     }
     set_fault(fault);
+    set_estop(estop_closed);
 }
 
-/* Power on or reset the board: the contract puts the world back to its start (t = 0, nobody in front,
- * no fault, the e-stop loop as --estop) and applies what was typed while the board was held. */
+/* Power on or reset the board (t = 0): the world stays as it is (target, walk, fault, e-stop loop) and the
+ * contract applies what was typed while the board was held. */
 static void start_board(void)
 {
     if (started) {
+        world_base_us += sim_us();
         reset_avr();
     }
     started = true;

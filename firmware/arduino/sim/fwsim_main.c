@@ -142,18 +142,18 @@ static uint64_t wall_us(void)
     return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
 }
 
-/* Power the board on (first start) or reset it (a later open), as the Uno's DTR does. */
+/* Power the board on (first start, the loop as --estop) or reset it (a later open, the world as it is), as the
+ * Uno's DTR does. */
 static void start_board(int powered)
 {
-    sim_set_estop_closed(sim_contract_options()->estop_closed); /* before the core boots: it may read the loop */
     if (!powered) {
+        sim_set_estop_closed(sim_contract_options()->estop_closed); /* before the core boots: it may read the loop */
         sim_power_on(0u, TICK_US);
     } else {
         drain_servo_log();
         sim_reset();
     }
     start_sim_us = sim_now_us();
-    walk_end_us = 0;
     sim_board_started();
 }
 

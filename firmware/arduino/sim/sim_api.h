@@ -40,7 +40,7 @@ void sim_advance_us(uint64_t us);
 /* Simulated time since power on. */
 uint64_t sim_now_us(void);
 
-/* The sonar target: distance from now on (0 or > 4000 mm: nothing in range, no echo). */
+/* The sonar target: distance from now on (0 or > 4000 mm: nothing in range, the ~38 ms out-of-range echo). */
 void sim_set_distance_mm(double mm);
 
 /* Move the target linearly to mm over duration_ms from now. */

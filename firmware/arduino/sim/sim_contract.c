@@ -293,6 +293,7 @@ void sim_contract_init(const sim_program_t *prog, const sim_options_t *opt)
 {
     program = prog;
     options = *opt;
+    estop_now = options.estop_closed;
     if (options.scenario_path) {
         load_scenario(options.scenario_path);
     }
@@ -372,19 +373,9 @@ int sim_pty_client(void)
     return client_open;
 }
 
-/* The world back to its start, the held commands applied, the scenario rewound. */
+/* The world kept (a reset is the board's, not the scene's), the held commands applied, the scenario rewound. */
 void sim_board_started(void)
 {
-    sim_command_t c;
-    memset(&c, 0, sizeof c);
-    c.kind = SIM_CMD_DISTANCE;
-    apply(&c);
-    c.kind = SIM_CMD_FAULT;
-    c.fault = SIM_FAULT_NONE;
-    apply(&c);
-    c.kind = SIM_CMD_ESTOP;
-    c.estop_closed = options.estop_closed;
-    apply(&c);
     traced_mm = 0.0;
     traced_walking = 0;
     starts++;

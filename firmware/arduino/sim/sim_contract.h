@@ -86,8 +86,9 @@ enum sim_board_action sim_pty_update(void);
 /* Whether a client has the port open now (as of the latest sim_pty_update). */
 int sim_pty_client(void);
 
-/* The program has just (re)started its board, at its t = 0: the world goes back to its start (nobody in front,
- * no fault, the e-stop loop as --estop), commands typed while it was held are applied, the scenario rewinds. */
+/* The program has just (re)started its board, at its t = 0: the world stays as it was (the target and its walk,
+ * the fault, the e-stop loop: at launch nobody in front, no fault, the loop as --estop), commands typed while
+ * it was held are applied, the scenario rewinds. */
 void sim_board_started(void);
 
 /* Read what stdin has and act on every complete line at once: ERR for a bad one, quit and stats straight

@@ -390,10 +390,7 @@ void hal_sonar_trigger(void)
     if (S.fault != SIM_FAULT_NONE) {
         return;
     }
-    uint32_t width_us;
-    if (!sim_echo_width_us(sim_target_at(&S.target, S.now_us), &width_us)) {
-        return;
-    }
+    uint32_t width_us = sim_echo_width_us(sim_target_at(&S.target, S.now_us));
     S.echo_pending = 1;
     S.rise_at_us = S.now_us + SIM_TRIG_MIN_US + SIM_ECHO_DELAY_US;
     S.fall_at_us = S.rise_at_us + width_us;

@@ -35,12 +35,11 @@ double sim_target_at(sim_target_t *t, uint64_t now_us)
     return t->mm;
 }
 
-/* Whether a target at mm returns an echo, and its width (5.8 us per mm, rounded). */
-int sim_echo_width_us(double mm, uint32_t *width_us)
+/* The echo's width for a target at mm (5.8 us per mm, rounded); nothing in range: the out-of-range pulse. */
+uint32_t sim_echo_width_us(double mm)
 {
     if (mm <= 0.0 || mm > SIM_RANGE_MAX_MM) {
-        return 0;
+        return SIM_EMPTY_ECHO_US;
     }
-    *width_us = (uint32_t)(mm * SIM_ECHO_US_PER_MM + 0.5);
-    return 1;
+    return (uint32_t)(mm * SIM_ECHO_US_PER_MM + 0.5);
 }

@@ -6,11 +6,14 @@
 
 /* HC-SR04, as both simulators model it: a TRIG pulse of at least SIM_TRIG_MIN_US starts a ping; ECHO rises
  * SIM_ECHO_DELAY_US after TRIG's falling edge (the 40 kHz burst) and stays high 5.8 us per mm of distance
- * (58 us per cm, round trip), rounded to the microsecond; no echo for 0 mm (nobody) or beyond SIM_RANGE_MAX_MM. */
+ * (58 us per cm, round trip), rounded to the microsecond; with nothing in range (0 mm: nobody, or beyond
+ * SIM_RANGE_MAX_MM) it stays high SIM_EMPTY_ECHO_US, as a real module answers an empty room. Only the fault
+ * `noecho` (a dead or unplugged sensor) gives no echo at all. */
 #define SIM_TRIG_MIN_US 10u
 #define SIM_ECHO_DELAY_US 400u
 #define SIM_ECHO_US_PER_MM 5.8
 #define SIM_RANGE_MAX_MM 4000.0
+#define SIM_EMPTY_ECHO_US 38000u
 
 /* Sonar faults: none, no echo ever (the echo wire cut), echo line stuck high. */
 #define SIM_FAULT_NONE 0
@@ -34,7 +37,7 @@ void sim_target_walk(sim_target_t *t, double mm, uint64_t dur_us, uint64_t now_u
 /* The target's distance at now_us; a walk that has ended leaves the target at its end (walking = 0). */
 double sim_target_at(sim_target_t *t, uint64_t now_us);
 
-/* The echo for a target at mm: 1 and its width in us, or 0 when there is none. */
-int sim_echo_width_us(double mm, uint32_t *width_us);
+/* The echo's width in us for a target at mm (SIM_EMPTY_ECHO_US when nothing is in range). */
+uint32_t sim_echo_width_us(double mm);
 
 #endif /* SIM_MODEL_H */

@@ -13,7 +13,7 @@
 #include "seagr_util.h"      /* seagr_reached, seagr_elapsed, seagr_sat_inc, SEAGR_ROM */
 
 #define CLOSE_READINGS 2u       /* consecutive raw readings below d_min that mean too close */
-#define BOOT_EMPTY_READINGS 3u  /* no-echo readings after boot that mean nobody was inside (one may be a missed echo) */
+#define BOOT_EMPTY_READINGS 3u  /* misses after boot that mean nobody was inside (one may be a missed echo) */
 
 uint16_t seagr_core_extra_capabilities;
 void (*seagr_core_gate_hook)(uint8_t from, uint8_t to, uint32_t now_us);
@@ -34,9 +34,11 @@ static struct core {
     uint8_t visit;           /* the zone was entered and the visitor has not left */
     uint8_t greeted;         /* this visit had its greeting */
     uint8_t latched;         /* the host's STOP latch (RESUME clears it) */
+    uint8_t resume_needed;   /* the e-stop released: stopped until RESUME, or with no host an empty zone for estop_auto_resume_ms */
+    uint8_t empty;           /* every reading since empty_since_us said nobody within d_max (no fault, no host online) */
     uint8_t must_leave;      /* someone was inside at boot or at the e-stop's release: no greeting until they leave */
     uint8_t first_reading;   /* the first echo (or BOOT_EMPTY_READINGS without one) after boot decides whether someone was inside */
-    uint8_t boot_misses;     /* no-echo readings since boot while first_reading */
+    uint8_t boot_misses;     /* misses since boot while first_reading */
     uint8_t host_online;
     uint8_t config_default;  /* running on defaults (not loaded from EEPROM) */
     uint8_t out;             /* nobody within d_max + hysteresis since out_since_us */
@@ -53,6 +55,7 @@ static struct core {
     uint32_t now_us;
     uint32_t state_since_us;
     uint32_t out_since_us;
+    uint32_t empty_since_us;
     uint32_t last_host_us;
     uint32_t next_heartbeat_us;
 } core;
@@ -133,7 +136,49 @@ static uint8_t settled_state(void)
     return core.greeted ? SEAGR_GATE_STATE_DONE : SEAGR_GATE_STATE_IDLE;
 }
 
-/* The gate: too close first, then sensor fault, then the visit's end, then the state's own rule. */
+/* A latch holds the gate in stopped: the e-stop, the host's STOP, or the one a released e-stop leaves. */
+static bool held(void)
+{
+    return core.estop.latched || core.latched || core.resume_needed;
+}
+
+/* Clear the STOP latches (RESUME, or the zone empty for estop_auto_resume_ms with no host): leave stopped for
+ * where the gate would be and glide from the held pose to rest; a step-back only after fresh readings. */
+static void resume(uint8_t why)
+{
+    core.latched = 0;
+    core.resume_needed = 0;
+    core.close_count = 0;
+    if (core.gate == SEAGR_GATE_STATE_STOPPED) {
+        go(settled_state());
+    }
+    seagr_motion_rebase(&core.motion, &core.cfg);  /* the glide starts from the pulses held */
+    start_plain(SEAGR_GESTURE_REST);
+    event(SEAGR_EVENT_KIND_RESUMED, why);
+}
+
+/* The zone watch for the auto resume: empty while every reading says nobody within d_max, the sonar is not
+ * in fault and no host is online; after estop_auto_resume_ms of it a released e-stop resumes by itself. */
+static void watch_empty(seagr_sonar_result_t r)
+{
+    bool empty = core.empty;
+    if (r.flags & SEAGR_SONAR_READING) {
+        empty = (r.flags & SEAGR_SONAR_NOBODY) || r.raw_mm > core.cfg.d_max_mm;
+    }
+    if (core.sonar.fault != SEAGR_SONAR_OK || core.host_online) {
+        empty = false;
+    }
+    if (empty && !core.empty) {
+        core.empty_since_us = core.now_us;
+    }
+    core.empty = empty;
+    if (core.resume_needed && !core.latched && !core.estop.latched && empty &&
+        seagr_elapsed(core.now_us, core.empty_since_us) >= SEAGR_ESTOP_AUTO_RESUME_MS * 1000ul) {
+        resume(SEAGR_RESUME_REASON_AUTO);
+    }
+}
+
+/* The gate: a latch first, then too close, then sensor fault, then the visit's end, then the state's own rule. */
 static void gate_step(seagr_sonar_result_t r)
 {
     const seagr_config_t *cfg = &core.cfg;
@@ -149,7 +194,10 @@ static void gate_step(seagr_sonar_result_t r)
     }
     core.out = out;
     bool left = out && seagr_elapsed(now, core.out_since_us) >= (uint32_t)cfg->leave_ms * 1000u;
-    if (core.first_reading && (r.flags & SEAGR_SONAR_READING) && r.raw_mm == 0u) {
+    if (core.first_reading && (r.flags & SEAGR_SONAR_NOBODY)) {
+        core.first_reading = 0;  /* nobody in range: nobody was inside at boot */
+        core.must_leave = 0;
+    } else if (core.first_reading && (r.flags & SEAGR_SONAR_READING) && r.raw_mm == 0u) {
         if (++core.boot_misses >= BOOT_EMPTY_READINGS) {
             core.first_reading = 0;  /* no echo, ping after ping: nobody was inside at boot */
             core.must_leave = 0;
@@ -166,9 +214,11 @@ static void gate_step(seagr_sonar_result_t r)
     if (left) {
         core.must_leave = 0;
     }
-    if (core.estop.latched) {
-        return;  /* the e-stop outranks everything: no step-back, no greeting, nothing moves */
+    if (held()) {
+        watch_empty(r);
+        return;  /* the e-stop and STOP outrank everything: no step-back, no greeting, nothing moves */
     }
+    core.empty = 0;
     bool fault = core.sonar.fault != SEAGR_SONAR_OK;
     if (fault) {
         core.close_count = 0; /* readings before a fault are no evidence (else too close <-> fault every tick) */
@@ -199,13 +249,13 @@ static void gate_step(seagr_sonar_result_t r)
         if (core.close_count == 0u && d_mm > (uint32_t)cfg->d_min_mm + cfg->hysteresis_mm) {
             start_plain(SEAGR_GESTURE_REST);
             seagr_motion_base_stop(&core.motion, cfg);
-            go(core.latched ? SEAGR_GATE_STATE_STOPPED : settled_state());
+            go(settled_state());
             event(SEAGR_EVENT_KIND_CLEAR, 0u);
         }
         break;
     case SEAGR_GATE_STATE_FAULT:
         if (!fault) {
-            go(core.latched ? SEAGR_GATE_STATE_STOPPED : settled_state());
+            go(settled_state());
         }
         break;
     case SEAGR_GATE_STATE_IDLE:
@@ -223,9 +273,7 @@ static void gate_step(seagr_sonar_result_t r)
         }
         break;
     case SEAGR_GATE_STATE_ENGAGED:
-        if (core.latched) {
-            go(SEAGR_GATE_STATE_STOPPED);  /* never greet while latched, however the gate got here */
-        } else if (!core.host_online) {
+        if (!core.host_online) {
             fallback(SEAGR_FALLBACK_REASON_NO_HOST);
         } else if (seagr_elapsed(now, core.state_since_us) >= (uint32_t)cfg->host_timeout_ms * 1000u) {
             fallback(SEAGR_FALLBACK_REASON_TIMEOUT);
@@ -254,7 +302,9 @@ static void send_status(void)
                               (core.latched ? SEAGR_STATUS_FLAG_LATCHED : 0u) |
                               (core.sonar.fault ? SEAGR_STATUS_FLAG_SENSOR_FAULT : 0u) |
                               (core.config_default ? SEAGR_STATUS_FLAG_CONFIG_DEFAULT : 0u) |
-                              (core.estop.latched ? SEAGR_STATUS_FLAG_ESTOP_OPEN : 0u));
+                              (core.estop.latched ? SEAGR_STATUS_FLAG_ESTOP_OPEN : 0u) |
+                              (core.resume_needed ? SEAGR_STATUS_FLAG_RESUME_NEEDED : 0u) |
+                              (core.estop.wiring ? SEAGR_STATUS_FLAG_ESTOP_WIRING : 0u));
     seagr_status_msg_t st = {core.gate, flags, core.sonar.filtered_mm, core.uptime_ms,
                              l->rx_crc_errors, l->rx_cobs_errors, l->rx_oversize, l->rx_short,
                              l->nacks_sent, l->duplicates, core.sonar.timeouts, core.sonar.stuck,
@@ -263,39 +313,44 @@ static void send_status(void)
     seagr_link_send(&core.link, SEAGR_MSG_STATUS, p, seagr_status_pack(&st, p));
 }
 
-/* The e-stop latched (seagr_estop.c): stop the motion where it is (every joint holds its pulse), stop the
- * base, report. */
-static void estop_tripped(void)
+/* Stop every motion where it is (every joint holds its pulse, the base stops) and go to stopped: the e-stop and STOP alike. */
+static void hold_all(void)
 {
     core.rest_pending = 0;
     if (core.gate != SEAGR_GATE_STATE_STOPPED) {
         abort_to(SEAGR_GATE_STATE_STOPPED);
     }
     seagr_motion_hold(&core.motion, &core.cfg);
+}
+
+/* The e-stop latched (seagr_estop.c): hold everything, report. */
+static void estop_tripped(void)
+{
+    hold_all();
     event(SEAGR_EVENT_KIND_ESTOP_OPEN, 0u);
     event(SEAGR_EVENT_KIND_STOPPED, SEAGR_STOP_REASON_ESTOP);
 }
 
-/* The e-stop released (its loop stayed closed for estop_release_ms): go to idle (unless the host's latch holds it).
- * Nothing moves until a gesture starts, a visitor too close gets the step-back only after fresh readings,
- * and a visitor inside, or one whose visit has not ended (out for less than leave_ms), must leave and come back first. */
+/* The e-stop released (its loop stayed closed for estop_release_ms): the gate stays stopped under the latch a
+ * release leaves (resume_needed): RESUME clears it, or with no host the zone empty for estop_auto_resume_ms.
+ * Nothing moves until then; a visitor too close gets the step-back only after fresh readings, and a visitor
+ * inside, or one whose visit has not ended (out for less than leave_ms), must leave and come back first. */
 static void estop_released(void)
 {
-    core.close_count = 0;  /* too close needs fresh readings: nothing moves at the instant of release */
+    core.close_count = 0;  /* too close needs fresh readings */
     core.must_leave = (uint8_t)(core.must_leave | !core.out | core.visit);
+    core.resume_needed = 1;
+    core.empty = 0;  /* the empty zone is timed from the release */
     seagr_motion_rebase(&core.motion, &core.cfg);  /* the next motion starts from the held pose */
-    if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.latched) {
-        go(SEAGR_GATE_STATE_IDLE);
-    }
     event(SEAGR_EVENT_KIND_ESTOP_RELEASED, 0u);
 }
 
 /* When a command may run: one rule per row of HANDLERS, enforced by dispatch alone (handlers never check
  * STOP, the e-stop or a save), in this order, the first that fails naming the NACK: a save writing
- * (wrong_state), the e-stop loop open (stopped), STOP (stopped), the e-stop (stopped), the gate's
- * state (wrong_state). PROTOCOL.md "When a command may run" has the table. */
+ * (wrong_state), the e-stop loop open (stopped), STOP or the latch a released e-stop leaves (stopped),
+ * the e-stop (stopped), the gate's state (wrong_state). PROTOCOL.md "When a command may run" has the table. */
 #define RUN_WHILE_SAVING 0x01u   /* also while CONFIG_SAVE writes */
-#define RUN_WHILE_STOPPED 0x02u  /* also while the host's STOP latch holds */
+#define RUN_WHILE_STOPPED 0x02u  /* also while the host's STOP latch (or a released e-stop's) holds */
 #define RUN_WHILE_ESTOP 0x04u    /* also while the e-stop is latched */
 #define RUN_LOOP_CLOSED 0x08u    /* only while the e-stop loop reads closed (debounced or not) */
 #define ANSWER_LATE 0x10u        /* accepted, its answer waits for the work (CONFIG_SAVE: seagr_store_step) */
@@ -320,7 +375,8 @@ static uint8_t refusal(rule_t rule)
     if ((rule.flags & RUN_LOOP_CLOSED) && core.estop.open) {
         return SEAGR_NACK_REASON_STOPPED;
     }
-    if ((core.latched && !(rule.flags & RUN_WHILE_STOPPED)) || (core.estop.latched && !(rule.flags & RUN_WHILE_ESTOP))) {
+    if (((core.latched || core.resume_needed) && !(rule.flags & RUN_WHILE_STOPPED)) ||
+        (core.estop.latched && !(rule.flags & RUN_WHILE_ESTOP))) {
         return SEAGR_NACK_REASON_STOPPED;
     }
     if (!(((unsigned)rule.gates >> core.gate) & 1u)) {
@@ -371,7 +427,8 @@ static void on_greet(const seagr_frame_t *f)
     greet(gesture, amplitude_deg, duration_ms, g.alpha_q15, g.beta_q15);
 }
 
-/* STOP: abort, rest and latch (a running step-back keeps going; under the e-stop nothing moves). */
+/* STOP: every motion stops where it is (gesture and step-back alike), every joint holds, latch. A second STOP
+ * changes nothing. */
 static void on_stop(const seagr_frame_t *f)
 {
     (void)f;
@@ -379,27 +436,18 @@ static void on_stop(const seagr_frame_t *f)
         return;
     }
     core.latched = 1;
-    if (core.gate != SEAGR_GATE_STATE_TOO_CLOSE && !core.estop.latched) {
-        core.rest_pending = 0;
-        abort_to(SEAGR_GATE_STATE_STOPPED);
-        start_plain(SEAGR_GESTURE_REST);
-        seagr_motion_base_stop(&core.motion, &core.cfg);
-    }
+    hold_all();
     event(SEAGR_EVENT_KIND_STOPPED, SEAGR_STOP_REASON_HOST);
 }
 
-/* RESUME: clear the host's latch (the e-stop's stays until its loop is closed). */
+/* RESUME (the loop closed and the e-stop released: dispatch's rule): clear the host's latch and the one a released
+ * e-stop leaves; with nothing latched it changes nothing. */
 static void on_resume(const seagr_frame_t *f)
 {
     (void)f;
-    if (!core.latched) {
-        return;
+    if (core.latched || core.resume_needed) {
+        resume(SEAGR_RESUME_REASON_HOST);
     }
-    core.latched = 0;
-    if (core.gate == SEAGR_GATE_STATE_STOPPED && !core.estop.latched) {
-        go(settled_state());
-    }
-    event(SEAGR_EVENT_KIND_RESUMED, 0u);
 }
 
 /* True for the keys whose change moves the servos: the calibration and base_fitted. */
@@ -520,11 +568,11 @@ static const handler_t HANDLERS[] SEAGR_ROM = {
     {SEAGR_MSG_STATUS_REQ, {RUN_ANYTIME, IN_ANY_STATE}, NULL, on_status_req},
     {SEAGR_MSG_CONFIG_GET, {RUN_ANYTIME, IN_ANY_STATE}, check_config_get, on_config_get},
     {SEAGR_MSG_CONFIG_SET, {RUN_ANYTIME, IN_ANY_STATE}, check_config_set, on_config_set},
-    /* under STOP or the e-stop the gate is stopped (or, STOP latched, in fault: saving moves nothing) */
+    /* under STOP or the e-stop the gate is stopped: not at rest, so this rule refuses it (wrong_state) */
     {SEAGR_MSG_CONFIG_SAVE, {RUN_WHILE_STOPPED | RUN_WHILE_ESTOP | ANSWER_LATE, AT_REST}, NULL, on_config_save},
     {SEAGR_MSG_CONFIG_DEFAULTS, {0u, AT_REST}, NULL, on_config_defaults},
     {SEAGR_MSG_STOP, {RUN_ANYTIME, IN_ANY_STATE}, NULL, on_stop},
-    {SEAGR_MSG_RESUME, {RUN_ANYTIME, IN_ANY_STATE}, NULL, on_resume},
+    {SEAGR_MSG_RESUME, {RUN_WHILE_SAVING | RUN_WHILE_STOPPED | RUN_LOOP_CLOSED, IN_ANY_STATE}, NULL, on_resume},
 };
 
 /* Validate the frame in core.link.frame (duplicate, known, from the host, its length), then its payload and
@@ -585,8 +633,8 @@ static void link_timers(void)
     }
 }
 
-/* Status LED: e-stop 10 Hz, fault 5 Hz, stopped 2 Hz, host offline 1 Hz, someone engaged steady, idle a blip every 2 s.
- * Evaluated every 10 ms only (its divisions are slow on the AVR). */
+/* Status LED: e-stop 10 Hz, e-stop wiring a double blink every second, fault 5 Hz, stopped 2 Hz, host offline 1 Hz,
+ * someone engaged steady, idle a blip every 2 s. Evaluated every 10 ms only (its divisions are slow on the AVR). */
 static void led_step(void)
 {
     uint32_t t = core.uptime_ms;
@@ -598,6 +646,9 @@ static void led_step(void)
     bool on;
     if (core.estop.latched) {
         on = (t / 50u) & 1u;  /* e-stop: 10 Hz */
+    } else if (core.estop.wiring) {
+        uint16_t phase = (uint16_t)(t % 1000u);
+        on = phase < 100u || (phase >= 200u && phase < 300u);  /* two 100 ms blinks every second */
     } else if (g == SEAGR_GATE_STATE_FAULT) {
         on = (t / 100u) & 1u;
     } else if (g == SEAGR_GATE_STATE_STOPPED) {
@@ -688,8 +739,10 @@ void seagr_core_tick(uint32_t now_us)
         estop_tripped();
     } else if (estop == SEAGR_ESTOP_RELEASED) {
         estop_released();
+    } else if (estop == SEAGR_ESTOP_WIRING) {
+        event(SEAGR_EVENT_KIND_ESTOP_WIRING, 0u);
     }
-    busy = busy || estop != SEAGR_ESTOP_UNCHANGED;
+    busy = busy || estop == SEAGR_ESTOP_TRIPPED || estop == SEAGR_ESTOP_RELEASED;
     gate_step(r);
     busy = busy || core.gate != before;
     if (r.flags & SEAGR_SONAR_FAULT_RAISED) {

@@ -35,18 +35,38 @@ static uint16_t median(const seagr_sonar_t *s)
     return s->count ? v[s->count / 2u] : 0u;
 }
 
-/* A ping ended without a valid echo. */
-static void miss(seagr_sonar_t *s, seagr_sonar_result_t *r)
+/* A ping ended without a distance: forget the median after SEAGR_SONAR_STALE_MISSES of them in a row. */
+static void absent(seagr_sonar_t *s, seagr_sonar_result_t *r)
 {
     r->flags |= SEAGR_SONAR_READING;
     r->raw_mm = 0;
-    if (s->misses < 255u) {
-        s->misses++;
+    if (s->absent < 255u) {
+        s->absent++;
     }
-    if (s->misses >= SEAGR_SONAR_STALE_MISSES) {
+    if (s->absent >= SEAGR_SONAR_STALE_MISSES) {
         s->count = 0;
         s->head = 0;
         s->filtered_mm = 0;
+    }
+}
+
+/* An echo came back (a distance or nobody in range): the sensor works, a fault ends. */
+static void echoed(seagr_sonar_t *s, seagr_sonar_result_t *r)
+{
+    s->misses = 0;
+    if (s->fault != SEAGR_SONAR_OK) {
+        s->fault = SEAGR_SONAR_OK;
+        r->flags |= SEAGR_SONAR_RECOVERED;
+    }
+}
+
+/* A ping ended without a valid echo (it never rose, or was too short to be a distance). */
+static void miss(seagr_sonar_t *s, seagr_sonar_result_t *r)
+{
+    seagr_sat_inc(&s->timeouts);
+    absent(s, r);
+    if (s->misses < 255u) {
+        s->misses++;
     }
     if (s->misses >= SEAGR_SONAR_FAULT_MISSES && s->fault == SEAGR_SONAR_OK) {
         s->fault = SEAGR_SONAR_NO_ECHO;
@@ -54,28 +74,37 @@ static void miss(seagr_sonar_t *s, seagr_sonar_result_t *r)
     }
 }
 
+/* The echo was longer than the range (still high SEAGR_SONAR_TIMEOUT_US after it rose, or beyond
+ * SEAGR_SONAR_MAX_MM): a valid reading, nobody in range. */
+static void nobody(seagr_sonar_t *s, seagr_sonar_result_t *r)
+{
+    absent(s, r);
+    r->flags |= SEAGR_SONAR_NOBODY;
+    echoed(s, r);
+}
+
 /* A ping ended with an echo of width_us. */
 static void complete(seagr_sonar_t *s, uint32_t width_us, seagr_sonar_result_t *r)
 {
     uint16_t mm = seagr_sonar_width_to_mm(width_us);
-    if (mm < SEAGR_SONAR_MIN_MM || mm > SEAGR_SONAR_MAX_MM) {
-        seagr_sat_inc(&s->timeouts);
+    if (mm < SEAGR_SONAR_MIN_MM) {
         miss(s, r);
+        return;
+    }
+    if (mm > SEAGR_SONAR_MAX_MM) {
+        nobody(s, r);
         return;
     }
     r->flags |= SEAGR_SONAR_READING;
     r->raw_mm = mm;
-    s->misses = 0;
+    s->absent = 0;
     s->window_mm[s->head] = mm;
     s->head = (uint8_t)((s->head + 1u) % SEAGR_SONAR_MEDIAN_N);
     if (s->count < SEAGR_SONAR_MEDIAN_N) {
         s->count++;
     }
     s->filtered_mm = median(s);
-    if (s->fault != SEAGR_SONAR_OK) {
-        s->fault = SEAGR_SONAR_OK;
-        r->flags |= SEAGR_SONAR_RECOVERED;
-    }
+    echoed(s, r);
 }
 
 /* Track how long the echo line has been high; raise the stuck fault past SEAGR_SONAR_STUCK_US. */
@@ -98,7 +127,8 @@ static void watch_line(seagr_sonar_t *s, uint32_t now_us, seagr_sonar_result_t *
     }
 }
 
-/* Trigger, time and filter pings; never blocks. */
+/* Trigger, time and filter pings; never blocks. The next trigger waits for the echo line to fall (a
+ * nobody-in-range echo lasts ~38 ms, longer than the period): it goes out at the first tick after both. */
 seagr_sonar_result_t seagr_sonar_tick(seagr_sonar_t *s, uint32_t now_us)
 {
     seagr_sonar_result_t r = {0, 0};
@@ -108,14 +138,15 @@ seagr_sonar_result_t seagr_sonar_tick(seagr_sonar_t *s, uint32_t now_us)
         if (edges & SEAGR_ECHO_FELL) {
             s->waiting = 0;
             complete(s, seagr_elapsed(fall_us, rise_us), &r);
-        } else if ((edges & SEAGR_ECHO_ROSE) ? seagr_elapsed(now_us, rise_us) > SEAGR_SONAR_TIMEOUT_US
-                                             : seagr_elapsed(now_us, s->ping_us) > SEAGR_SONAR_TIMEOUT_US) {
-            s->waiting = 0;
-            if (edges & SEAGR_ECHO_ROSE) {
-                s->high = 1;
+        } else if (edges & SEAGR_ECHO_ROSE) {
+            if (seagr_elapsed(now_us, rise_us) > SEAGR_SONAR_TIMEOUT_US) {
+                s->waiting = 0;
+                s->high = 1;  /* the echo is still high: the line watch times it from its rise */
                 s->high_since_us = rise_us;
+                nobody(s, &r);
             }
-            seagr_sat_inc(&s->timeouts);
+        } else if (seagr_elapsed(now_us, s->ping_us) > SEAGR_SONAR_TIMEOUT_US) {
+            s->waiting = 0;
             miss(s, &r);
         }
         return r;
@@ -124,10 +155,10 @@ seagr_sonar_result_t seagr_sonar_tick(seagr_sonar_t *s, uint32_t now_us)
     if (!seagr_reached(now_us, s->next_ping_us)) {
         return r;
     }
-    s->next_ping_us = now_us + SEAGR_SONAR_PERIOD_US;
     if (s->high && s->fault != SEAGR_SONAR_STUCK) {
-        return r; /* the last echo has not ended yet: skip this slot, never trigger into a high line */
+        return r; /* the last echo has not ended yet: never trigger into a high line, wait for it to fall */
     }
+    s->next_ping_us = now_us + SEAGR_SONAR_PERIOD_US;
     hal_sonar_trigger(); /* while stuck, keep triggering: some clones release the line on the next trigger */
     s->ping_us = now_us;
     s->waiting = 1;
