@@ -1,4 +1,4 @@
-"""doctor against the firmware simulator over a real pty: a sonar with no echo is a problem unless a hand is seen, the e-stop loop, each servo by pin with the operator answering, the LED legend."""
+"""doctor against the firmware simulator over a real pty: nobody in range is fine, no echo and a line stuck high are problems, the hand test at 1 m and the sweep after it, a fault seen during doctor, the e-stop loop (open, intermittent), each servo by pin with the operator answering, the LED legend."""
 from __future__ import annotations
 
 import time
@@ -12,6 +12,16 @@ from seagr.sim.simulator import Simulator
 pytestmark = pytest.mark.needs_fwsim
 
 
+def test_nobody_in_range_is_fine():
+    """The empty scene: the sensor answers every ping with its out-of-range echo; nobody there is not a fault."""
+    with Simulator("native") as sim:
+        p = host("doctor", "--port", sim.pty, "--no-sweep")
+        assert p.returncode == 0, p.stdout
+        assert "doctor: sonar none, none, none, none, none" in p.stdout
+        assert "doctor: sonar: nobody in range" in p.stdout and "doctor: ok" in p.stdout
+        assert "sensor_fault" not in p.stdout
+
+
 def test_no_echo_at_all_is_a_problem():
     with Simulator("native", reset_on_open=False) as sim:  # the board runs from launch: faults apply at once
         sim.send("distance 1200")
@@ -19,31 +29,80 @@ def test_no_echo_at_all_is_a_problem():
         time.sleep(1.2)
         p = host("doctor", "--port", sim.pty, "--no-sweep")
         assert p.returncode == 1, p.stdout
-        assert "doctor: sonar no echo, no echo, no echo, no echo, no echo" in p.stdout
-        assert "PROBLEM: the sonar gave no echo at all: nothing within about 4 m, or a wiring fault (ECHO on D2, TRIG on D4" in p.stdout
+        assert "doctor: sonar none, none, none, none, none" in p.stdout
+        assert "doctor: sonar: no echo: the echo never rises after a ping" in p.stdout
+        assert ("PROBLEM: the sonar gives no echo at all (not even the out-of-range one of an empty room): the sensor "
+                "is unplugged or dead; check ECHO on D2, TRIG on D4") in p.stdout
         assert "doctor: ok" not in p.stdout
 
 
-def test_a_hand_at_30_cm_confirms_a_quiet_sonar_and_a_dead_one_stays_a_problem():
+def test_an_echo_line_stuck_high_is_a_problem():
+    with Simulator("native", reset_on_open=False) as sim:
+        sim.send("fault stuck")
+        time.sleep(0.5)
+        p = host("doctor", "--port", sim.pty, "--no-sweep")
+        assert p.returncode == 1, p.stdout
+        assert "doctor: sonar: the echo line is stuck high" in p.stdout
+        assert "PROBLEM: the sonar's echo line is stuck high" in p.stdout and "doctor: ok" not in p.stdout
+
+
+def test_a_hand_at_1_m_then_taken_away_and_the_servo_sweep_is_not_refused():
+    """The hand is asked for inside the zone (beyond d_min: no step-back), then to be taken away; the sweep that
+    follows runs (the gate is idle again), and doctor is ok. A dead sensor stays a problem, hand or not."""
     with Simulator("native") as sim:
-        doc = Host("doctor", "--port", sim.pty, "--no-sweep", "--hand")
+        doc = Host("doctor", "--port", sim.pty, "--hand")
         try:
-            doc.wait_for("Hold a hand about 30 cm in front of the sonar now")
-            sim.send("distance 300")
+            doc.wait_for("hold a hand about 1 m in front of the sonar now")
+            sim.send("distance 1000")
+            doc.wait_for("take your hand away")
+            sim.send("distance 0")
             assert doc.finish() == 0, doc.output()
-            assert "doctor: the sonar sees your hand at 300 mm" in doc.output() and "doctor: ok" in doc.output()
+            out = doc.output()
+            assert "doctor: the sonar sees your hand at 1000 mm" in out and "doctor: ok" in out
+            assert "doctor: swept right elbow on D" in out and "refused" not in out and "too_close" not in out
         finally:
             doc.close()
     with Simulator("native", reset_on_open=False) as sim:
         sim.send("fault noecho")
         doc = Host("doctor", "--port", sim.pty, "--no-sweep", "--hand")
         try:
-            doc.wait_for("Hold a hand about 30 cm")
-            sim.send("distance 300")  # the echo wire is off: the hand is not heard
+            doc.wait_for("hold a hand about 1 m")
+            sim.send("distance 1000")  # the echo wire is off: the hand is not heard
             assert doc.finish() == 1
-            assert "PROBLEM: the sonar gives no echo at all, not even from a hand at 30 cm" in doc.output()
+            assert "PROBLEM: the sonar gives no echo at all, not even from a hand at about 1 m" in doc.output()
         finally:
             doc.close()
+
+
+def test_a_sonar_fault_during_doctor_is_never_followed_by_ok():
+    """The sonar sees a visitor at the start; its echo wire comes off during the servo sweep: the fault flag the
+    later STATUS shows is a problem."""
+    with Simulator("native", reset_on_open=False) as sim:
+        sim.send("distance 1200")
+        doc = Host("doctor", "--port", sim.pty)
+        try:
+            doc.wait_for("doctor: watch the head servo")
+            sim.send("fault noecho")
+            assert doc.finish() == 1, doc.output()
+            out = doc.output()
+            assert "doctor: sonar 1200 mm" in out and "PROBLEM: the sonar was in fault during the check" in out
+            assert "doctor: ok" not in out
+        finally:
+            doc.close()
+
+
+def test_an_intermittent_e_stop_loop_is_a_wiring_problem(tmp_path):
+    """The loop open 9 ms in every 50 ms (never a trip): doctor names the e-stop wiring."""
+    scenario = tmp_path / "glitch.scn"
+    scenario.write_text("0 distance 1200\n" + "".join(f"{t} estop open\n{t + 9} estop closed\n"
+                                                      for t in range(100, 3000, 50)))
+    with Simulator("native", scenario=scenario, reset_on_open=False) as sim:
+        time.sleep(0.5)
+        p = host("doctor", "--port", sim.pty, "--no-sweep")
+        assert p.returncode == 1, p.stdout
+        assert "estop_wiring" in p.stdout  # the flags line
+        assert "PROBLEM: the e-stop loop on D7 opens briefly now and then (estop_wiring)" in p.stdout
+        assert "doctor: e-stop loop on D7: closed" in p.stdout and "doctor: ok" not in p.stdout
 
 
 def test_the_e_stop_loop_is_reported():

@@ -118,7 +118,7 @@ def test_trigger_pulse_is_at_least_10_us_and_led_blinks_while_host_is_offline():
         sim.wait_sim_ms(a["sim_ms"] + 1500)
         b = sim.stats()
     assert 10 <= a["trig_min_us"] <= a["trig_max_us"] <= 20
-    assert a["sonar_pings"] >= 600 / 40
+    assert a["sonar_pings"] >= 600 / 45  # the empty scene: a ping after each ~38 ms out-of-range echo
     toggles_per_s = (b["led_changes"] - a["led_changes"]) / ((b["sim_ms"] - a["sim_ms"]) / 1000)
     assert toggles_per_s > 0.5, "the status LED did not blink with the host offline"
 

@@ -101,8 +101,8 @@ def main() -> int:
         "fallback_first_servo_move_after_host_timeout": summary([f[1] for f in fb]),
         "fallback_start_after_zone_entry_host_absent": summary([host_lost_ms(rng) for _ in range(50)]),
         "estop_open_to_last_joint_change": summary([estop_hold_ms(rng) for _ in range(100)]),
-        "sonar_rate_hz_target_at_1500mm": round(sonar_rate_hz(1500), 2),
-        "sonar_rate_hz_nothing_in_range": round(sonar_rate_hz(0), 2),
+        "sonar_rate_hz_target_at_1000mm": round(sonar_rate_hz(1000), 2),
+        "sonar_rate_hz_nothing_in_range": round(sonar_rate_hz(0), 2),  # the ~38 ms out-of-range echo
     }
     for name, value in results.items():
         print(f"firmware (native simulator, simulated time): {name}: {value}")

@@ -1,4 +1,4 @@
-"""Hypothesis stateful test: random frames, garbage, time, distance walks, faults and resets into the ASan/UBSan-built firmware simulator, checking INVARIANTS.md 6-12 after every step."""
+"""Hypothesis stateful test: random frames, garbage, time, distance walks, faults and resets into the ASan/UBSan-built firmware simulator, checking INVARIANTS.md 6-15 after every step."""
 from __future__ import annotations
 
 import os
@@ -81,6 +81,8 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.gate = G.IDLE
         self.greetings_this_visit = 0
         self.latched = False  # the firmware's STOP latch, followed from its events
+        self.resume_needed = False  # the latch a released e-stop leaves (RESUME or the auto resume clears it)
+        self.held_since_us = 0  # when the latest hold (STOP or e-stop) began
         self.loop_changes: list[tuple[int, bool]] = [(0, False)]  # (sim us, open): the e-stop loop as this test set it
         self.estop = False      # the firmware's e-stop latch, followed from its events
         self.estop_since_us = 0
@@ -253,6 +255,7 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.gate = G.IDLE
         self.greetings_this_visit = 0
         self.latched = False  # the firmware's STOP latch, followed from its events
+        self.resume_needed = False
         self.estop = False
         self.last_pulse = {}  # the board stops every pulse at a reset: the first one after it is exempt
         self.below_since_us = None
@@ -309,7 +312,7 @@ class FirmwareMachine(RuleBasedStateMachine):
     def check_too_close(self) -> None:
         d_mm = self.sim.lib.sim_distance_mm()
         d_min = self.cfg[(K.D_MIN_MM, 0)]
-        if self.fault == FAULT_NONE and 25 <= d_mm < d_min - 5 and not (self.loop_open or self.estop):
+        if self.fault == FAULT_NONE and 25 <= d_mm < d_min - 5 and not (self.loop_open or self.held()):
             if self.below_since_us is None:
                 self.below_since_us = self.sim.now_us
             elif self.sim.now_us - self.below_since_us >= 100_000:
@@ -317,6 +320,10 @@ class FirmwareMachine(RuleBasedStateMachine):
                     f"{d_mm:.0f} mm < d_min {d_min} for 100 ms, gate {G(self.sim.gate()).name}"
         else:
             self.below_since_us = None
+
+    def held(self) -> bool:
+        """A latch holds the robot: STOP, the e-stop, or the one a released e-stop leaves."""
+        return self.latched or self.estop or self.resume_needed
 
     def event_us(self, m: P.Event) -> int:
         return self.boot_us + m.time_ms * 1000
@@ -372,20 +379,30 @@ class FirmwareMachine(RuleBasedStateMachine):
                     assert self.greetings_this_visit == 1, "two greetings in one visit"  # invariant 11
                     assert not self.latched, "a greeting started while STOP was latched"  # invariant 8
                     assert not self.estop, "a greeting started while the e-stop was latched"  # invariant 14
+                    assert not self.resume_needed, "a greeting started before RESUME after an e-stop"  # invariant 14
                 elif m.event == E.STOPPED:
+                    if not self.held():
+                        self.held_since_us = self.event_us(m)
                     self.latched = self.latched or m.detail == P.StopReason.HOST
+                    assert m.gate_state == G.STOPPED  # invariant 15
                 elif m.event == E.RESUMED:
-                    self.latched = False
+                    assert not self.estop
+                    self.latched = self.resume_needed = False
                 elif m.event == E.ESTOP_OPEN:
                     assert not self.estop
+                    if not self.held():
+                        self.held_since_us = self.event_us(m)
                     self.estop, self.estop_since_us = True, self.event_us(m)
                     assert m.gate_state == G.STOPPED
                 elif m.event == E.ESTOP_RELEASED:
                     assert self.estop and not (self.loop_open_at(self.event_us(m)) and self.cfg[(K.ESTOP_ENABLED, 0)])
                     self.estop = False
-                    assert m.gate_state == (G.STOPPED if self.latched else G.IDLE)
+                    self.resume_needed = True
+                    assert m.gate_state == G.STOPPED  # invariant 14: the release restarts nothing
                 elif m.event == E.TOO_CLOSE and m.gate_state != G.TOO_CLOSE:
                     raise AssertionError(f"TOO_CLOSE event with gate {m.gate_state}")
+                elif m.event == E.TOO_CLOSE:
+                    assert not self.held(), "a step-back under STOP or the e-stop"  # invariants 14, 15
         self.frames_seen = len(frames)
         self.digest_transitions()
         self.digest_servos()
@@ -429,9 +446,10 @@ class FirmwareMachine(RuleBasedStateMachine):
                     slews = [v for when, v in self.slew_history if t - CAL_SLACK_US <= when <= t + STEP_MS * 1000]
                     slews += [v for when, v in self.slew_history if when <= t - CAL_SLACK_US][-1:]
                     assert abs(us - prev) <= max(slews), (t, ch, prev, us, slews)
-                if ch != P.Servo.BASE and self.estop:
-                    # invariant 14: under the e-stop no joint moves (a frame already on its way excepted)
-                    assert t <= self.estop_since_us + 30_000, (t, ch, us, self.estop_since_us)
+                if ch != P.Servo.BASE and self.held():
+                    # invariants 14, 15: under the e-stop or STOP (and until RESUME after an e-stop) no joint moves
+                    # (a frame already on its way excepted)
+                    assert t <= self.held_since_us + 30_000, (t, ch, us, self.held_since_us)
             self.last_pulse[ch] = us
             # invariant 8: a servo moves only after a GREET, a fallback, a step-back or a return to rest
             assert any(c - 25_000 <= t <= c + window_us for c in self.causes[-64:]), \

@@ -1,4 +1,4 @@
-"""Check a board for wiring faults: the handshake and versions, the sonar (no echo at all is a problem: a hand at 30 cm confirms it), the e-stop loop, the counters, each servo by pin with the operator watching, and the LED legend."""
+"""Check a board for wiring faults: the handshake and versions, the sonar (nobody in range, no echo, stuck high; a hand at about 1 m confirms it measures), the e-stop loop (open, intermittent), the counters, each servo by pin with the operator watching, and the LED legend."""
 from __future__ import annotations
 
 import argparse
@@ -8,10 +8,13 @@ from ..board.ports import PORT_HELP
 HELP = "check the board's wiring: handshake, sonar (hand test), e-stop loop, counters, each servo by pin"
 SWEEP_US = 60  # each servo's rest pose moves this much each way and back
 SWEEP_HOLD_S = 0.7  # time for the board's glide to each pose (600 ms)
-HAND_MM = (150, 500)  # a hand held at about 30 cm reads inside this
+HAND_MM = (700, 1500)  # a hand held at about 1 m reads inside this: within the zone, beyond d_min (no step-back)
 HAND_WAIT_S = 10.0
+IDLE_WAIT_S = 10.0  # after the hand is taken away: the visit ends (leave_ms) and the gate is idle again
+MISSES_NO_ECHO = 3  # misses among the readings' pings that mean the echo never rises
 LED_LEGEND = (
     ("fast flicker, 10 Hz", "the e-stop loop on D7 is open: stopped"),
+    ("a double blink every second", "the e-stop loop opens briefly now and then: check its wiring (nothing stopped)"),
     ("5 Hz", "sonar fault (no echo, or echo stuck high): nobody is seen"),
     ("2 Hz", "STOP latched by the host (seagr-host resume clears it)"),
     ("1 Hz", "no host: the board greets on its own (offline fallback)"),
@@ -25,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", required=True, help=PORT_HELP)
     parser.add_argument("--no-sweep", action="store_true", help="do not move the servos")
     parser.add_argument("--hand", action="store_true",
-                        help="when the sonar hears nothing, wait for a hand at about 30 cm even without a terminal")
+                        help="when the sonar sees nobody, wait for a hand at about 1 m even without a terminal")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     except ports.PortError as exc:
         raise CliError(str(exc)) from None
     asking = KeyReader.usable()
-    link = BlockingLink(port, reconnect=False)
+    link = _Watched(BlockingLink(port, reconnect=False))
     problems: list[str] = []
     try:
         t0 = time.monotonic()
@@ -61,24 +64,23 @@ def run(args: argparse.Namespace) -> int:
                                                  "nacks_sent", "duplicates", "sonar_timeouts", "sonar_stuck",
                                                  "greetings", "fallbacks", "step_backs", "tx_dropped")}
         print("doctor: counters " + ", ".join(f"{k} {v}" for k, v in counters.items()))
-        if st.flags & P.StatusFlag.SENSOR_FAULT and st.sonar_stuck:
-            problems.append(f"the sonar's echo line is stuck high ({st.sonar_stuck} time(s)): a known HC-SR04 clone "
-                            f"fault; check ECHO on D{P.SONAR_ECHO_PIN}, or replace the module")
         problems += _estop(link, P, st)
         if st.flags & P.StatusFlag.CONFIG_DEFAULT:
             print("doctor: note: running on the default configuration (seagr-host calibrate --save to store one)")
         cfg = {k.name.lower(): link.config_get(k) for k, spec in P.CONFIG_SPECS.items() if not spec.per_servo}
         print("doctor: config " + ", ".join(f"{k} {v}" for k, v in cfg.items()))
-        if not args.no_sweep and st.flags & (P.StatusFlag.LATCHED | P.StatusFlag.ESTOP_OPEN):
-            print("doctor: servo check skipped: the robot is stopped (STOP latched or e-stop open)")
+        if not args.no_sweep and st.flags & (P.StatusFlag.LATCHED | P.StatusFlag.ESTOP_OPEN | P.StatusFlag.RESUME_NEEDED):
+            print("doctor: servo check skipped: the robot is stopped (STOP latched, e-stop open or not yet resumed)")
         elif not args.no_sweep:
             problems += _servo_check(link, P, NackError, asking)
+        link.status()
     except NackError as exc:
         problems.append(str(exc))
     except LinkError as exc:
         raise CliError(f"link: {exc}") from None
     finally:
         link.close()
+    problems += _flags_seen(link, P, problems)
     print("doctor: the status LED on D13:")
     for blink, meaning in LED_LEGEND:
         print(f"  {blink:<20} {meaning}")
@@ -88,36 +90,104 @@ def run(args: argparse.Namespace) -> int:
     return 1 if problems else 0
 
 
+class _Watched:
+    """The link, noting every STATUS flag doctor saw and the latest sonar counters (a fault seen once is reported)."""
+
+    def __init__(self, link) -> None:
+        self._link = link
+        self.flags_seen = 0
+        self.last = None
+
+    def status(self):
+        st = self._link.status()
+        self.flags_seen |= st.flags
+        self.last = st
+        return st
+
+    def __getattr__(self, name):
+        return getattr(self._link, name)
+
+
+def _sonar_state(P, first, last) -> str:
+    """'stuck', 'no echo' or 'nobody' for readings without a distance, from the STATUS flags and counters."""
+    if last.flags & P.StatusFlag.SENSOR_FAULT and last.sonar_stuck:
+        return "stuck"
+    if last.flags & P.StatusFlag.SENSOR_FAULT or last.sonar_timeouts - first.sonar_timeouts >= MISSES_NO_ECHO:
+        return "no echo"
+    return "nobody"
+
+
 def _sonar(link, P, hand: bool, asking: bool) -> list[str]:
-    """Five readings; with no echo at all, a hand at about 30 cm must be seen (else a problem)."""
+    """Five readings. A distance: fine. None: nobody in range (the sensor answers with its out-of-range echo: fine,
+    and with a terminal or --hand a hand at about 1 m, then taken away, shows it measures), no echo (the echo never
+    rises: a problem) or a line stuck high (a problem)."""
     import time
-    readings = []
+    statuses = []
     for _ in range(5):
-        readings.append(link.status().distance_mm)
+        statuses.append(link.status())
         time.sleep(0.1)
-    print(f"doctor: sonar {', '.join(f'{d} mm' if d else 'no echo' for d in readings)}")
+    readings = [st.distance_mm for st in statuses]
+    print(f"doctor: sonar {', '.join(f'{d} mm' if d else 'none' for d in readings)}")
     if any(readings):
         return []
     wiring = f"ECHO on D{P.SONAR_ECHO_PIN}, TRIG on D{P.SONAR_TRIG_PIN}, 5 V and GND of the HC-SR04"
+    state = _sonar_state(P, statuses[0], statuses[-1])
+    if state == "stuck":
+        print("doctor: sonar: the echo line is stuck high")
+        return [f"the sonar's echo line is stuck high ({statuses[-1].sonar_stuck} time(s)): a known HC-SR04 clone "
+                f"fault; check ECHO on D{P.SONAR_ECHO_PIN}, or replace the module"]
+    if state == "nobody":
+        print("doctor: sonar: nobody in range (the sensor answers every ping with its out-of-range echo)")
+    else:
+        print("doctor: sonar: no echo: the echo never rises after a ping")
     if not hand:
-        return [f"the sonar gave no echo at all: nothing within about 4 m, or a wiring fault ({wiring}); run doctor on "
-                "a terminal (or with --hand) and hold a hand about 30 cm in front of it"]
-    print(f"doctor: no echo at all. Hold a hand about 30 cm in front of the sonar now (waiting {HAND_WAIT_S:.0f} s) ...",
-          flush=True)
-    deadline = time.monotonic() + HAND_WAIT_S
-    seen = 0
-    while time.monotonic() < deadline:
-        d = link.status().distance_mm
-        if HAND_MM[0] <= d <= HAND_MM[1]:
-            seen = d
-            break
-        time.sleep(0.1)
+        if state == "nobody":
+            return []
+        return [f"the sonar gives no echo at all (not even the out-of-range one of an empty room): the sensor is "
+                f"unplugged or dead; check {wiring}"]
+    print(f"doctor: hold a hand about 1 m in front of the sonar now (waiting {HAND_WAIT_S:.0f} s) ...", flush=True)
+    seen = _wait_distance(link, lambda d: HAND_MM[0] <= d <= HAND_MM[1], HAND_WAIT_S)
     if not seen:
-        return [f"the sonar gives no echo at all, not even from a hand at 30 cm: check {wiring}"]
+        if state == "nobody":
+            return [f"the sonar did not see a hand at about 1 m: another object in its cone, or a faulty module ({wiring})"]
+        return [f"the sonar gives no echo at all, not even from a hand at about 1 m: check {wiring}"]
     print(f"doctor: the sonar sees your hand at {seen} mm", flush=True)
     if asking and not _yes(f"doctor: is your hand about {seen / 10:.0f} cm from the sonar? [Y/n] ", default=True):
         return [f"the sonar read {seen} mm but the hand is elsewhere: another object in its cone, or a faulty module"]
-    return []
+    print(f"doctor: take your hand away (waiting up to {IDLE_WAIT_S:.0f} s for the robot to be idle again) ...", flush=True)
+    deadline = time.monotonic() + IDLE_WAIT_S
+    while time.monotonic() < deadline:
+        st = link.status()
+        if st.gate_state == P.GateState.IDLE and not (HAND_MM[0] <= st.distance_mm <= HAND_MM[1]):
+            return []
+        time.sleep(0.1)
+    return [f"the robot was not idle {IDLE_WAIT_S:.0f} s after the hand test (gate "
+            f"{P.GateState(link.last.gate_state).name.lower()}): is something still in front of the sonar?"]
+
+
+def _wait_distance(link, ok, timeout_s: float) -> int:
+    """The first STATUS distance for which ok holds within timeout_s, else 0."""
+    import time
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        d = link.status().distance_mm
+        if d and ok(d):
+            return d
+        time.sleep(0.1)
+    return 0
+
+
+def _flags_seen(link, P, problems: list[str]) -> list[str]:
+    """A sonar fault or e-stop wiring fault that any STATUS during doctor showed is a problem (never `doctor: ok`)."""
+    out = []
+    if link.flags_seen & P.StatusFlag.SENSOR_FAULT and not any("sonar" in p for p in problems):
+        out.append("the sonar was in fault during the check (no echo, or the echo line stuck high): check ECHO on "
+                   f"D{P.SONAR_ECHO_PIN}, TRIG on D{P.SONAR_TRIG_PIN} and the module's 5 V and GND")
+    if link.flags_seen & P.StatusFlag.ESTOP_WIRING:
+        out.append(f"the e-stop loop on D{P.ESTOP_PIN} opens briefly now and then (estop_wiring): a loose wire or a "
+                   "worn button contact; check the loop's wires and terminals (the robot is not stopped by it, but a "
+                   "real press may go unnoticed)")
+    return out
 
 
 def _estop(link, P, st) -> list[str]:
@@ -131,7 +201,8 @@ def _estop(link, P, st) -> list[str]:
         print(f"doctor: e-stop loop on D{P.ESTOP_PIN}: OPEN (the robot is stopped)")
         return [f"the e-stop loop on D{P.ESTOP_PIN} is open: close the button, or check its wires (a normally-closed "
                 f"button from D{P.ESTOP_PIN} to GND; a jumper while testing); closed for "
-                f"{P.ESTOP_RELEASE_MS / 1000:.0f} s it releases the robot to idle"]
+                f"{P.ESTOP_RELEASE_MS / 1000:.0f} s it releases, and the robot stays stopped until seagr-host resume "
+                f"(or, with no host, {P.ESTOP_AUTO_RESUME_MS / 1000:.0f} s with nobody in front)"]
     print(f"doctor: e-stop loop on D{P.ESTOP_PIN}: closed (pressing the button stops the robot)")
     return []
 
