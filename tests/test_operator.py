@@ -347,25 +347,28 @@ def test_ports_command_lists_and_says_what_auto_picks():
 
 
 @needs_fwsim
-def test_the_e_stop_is_shown_in_a_run_and_resume_says_it_still_holds(tmp_path, frames):
+def test_the_e_stop_is_shown_in_a_run_resume_is_refused_under_it_and_needed_after_it(tmp_path, frames):
     with Simulator("native", reset_on_open=False) as sim:
         run = Host("run", "--port", sim.pty, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
         try:
             run.wait_for("run: link up")
             sim.send("estop open")
             run.wait_for("estop_open (gate stopped")
-            p = host("resume")
-            assert p.returncode == 0 and "the e-stop loop on D7 is open: the robot stays stopped" in p.stdout, p.stdout
+            p = host("resume")  # refused by the board while its e-stop holds
+            assert p.returncode == 1 and "the e-stop holds the robot (the loop on D7 is open" in p.stdout, p.stdout
             assert "e-stop loop open" in control.ask_session(sim.pty, "status")[1]
             sim.send("estop closed")
-            run.wait_for("estop_released (gate")
+            run.wait_for("estop_released (gate stopped")  # released, still stopped: a RESUME restarts it
+            p = host("resume")
+            assert p.returncode == 0 and "answered: ok: resumed" in p.stdout, p.stdout
+            run.wait_for("resumed (gate")
             run.proc.send_signal(signal.SIGINT)
             assert run.finish() == 0
         finally:
             run.close()
     with Simulator("native", reset_on_open=False, estop="open") as sim:
         p = host("resume", "--port", sim.pty)
-        assert p.returncode == 0 and "STOP cleared on" in p.stdout and "e-stop loop on D7 is open" in p.stdout, p.stdout
+        assert p.returncode == 1 and "RESUME refused on" in p.stdout and "e-stop loop on D7 is open" in p.stdout, p.stdout
 
 
 @needs_fwsim

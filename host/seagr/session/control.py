@@ -12,7 +12,7 @@ from typing import Callable
 
 from .. import _protocol as P
 from ..board.blocking import BlockingLink
-from ..board.link import LinkError
+from ..board.link import LinkError, NackError
 from .operator import Operator
 
 SOCKET_TIMEOUT_S = 3.0  # a client waits this long for the session's answer
@@ -214,7 +214,11 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
     link = BlockingLink(port, reconnect=False)
     try:
         link.open()
-        link.command(P.Stop() if command == "stop" else P.Resume())
+        try:
+            link.command(P.Stop() if command == "stop" else P.Resume())
+        except NackError as exc:
+            if command == "stop" or exc.reason != P.NackReason.STOPPED:
+                raise
         flags = link.status().flags
         latched = bool(flags & P.StatusFlag.LATCHED)
     except LinkError as exc:
@@ -225,9 +229,10 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
         echo(f"{name}: STOP latched on {port}: the robot stays still (step-back still works) until seagr-host resume "
              "or the next port open, which resets an Uno and clears STOP")
         return 0
-    if command == "resume" and not latched and flags & P.StatusFlag.ESTOP_OPEN:
-        echo(f"{name}: STOP cleared on {port}, but the e-stop loop on D7 is open: the robot stays stopped until it is closed")
-        return 0
+    if command == "resume" and flags & P.StatusFlag.ESTOP_OPEN:
+        echo(f"{name}: RESUME refused on {port}: the e-stop loop on D7 is open, and the robot stays stopped; close the "
+             "loop, then resume")
+        return 1
     if command == "resume" and not latched:
         echo(f"{name}: {port} resumed: the board greets on its own (offline fallback) until a seagr-host run connects")
         return 0

@@ -44,13 +44,16 @@ class Operator:
                                   "resume at the robot")
                         self.echo(f"{source}: {answer[7:]}")
                         return answer
-                    await self.link.command(P.Resume())
+                    try:
+                        await self.link.command(P.Resume())
+                    except NackError as exc:
+                        if exc.reason != P.NackReason.STOPPED:
+                            raise
+                        return ("error: the e-stop holds the robot (the loop on D7 is open, or closed for less than "
+                                f"{P.ESTOP_RELEASE_MS / 1000:.0f} s): the robot stays stopped; close the loop, then resume")
                     if self.latch is latch:  # a STOP asked meanwhile stands
                         self.latch = None
                 answer = "ok: resumed: the robot greets again"
-                if (await self.link.status()).flags & P.StatusFlag.ESTOP_OPEN:
-                    answer = ("ok: STOP cleared, but the e-stop loop on D7 is open: the robot stays stopped until "
-                              "the loop is closed")
             elif command == "status":
                 st = await self.link.status()
                 latched = "STOP latched" if st.flags & P.StatusFlag.LATCHED else "running"
