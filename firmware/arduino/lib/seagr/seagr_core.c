@@ -43,7 +43,7 @@ static struct core {
     uint8_t config_default;  /* running on defaults (not loaded from EEPROM) */
     uint8_t out;             /* nobody within d_max + hysteresis since out_since_us */
     uint8_t led;
-    uint8_t rest_pending;    /* the calibration changed: glide to the changed rest pose next tick */
+    uint8_t rest_pending;    /* the calibration changed, or a resume: glide to the rest pose next tick */
     uint16_t greetings;
     uint16_t fallbacks;
     uint16_t step_backs;
@@ -143,7 +143,8 @@ static bool held(void)
 }
 
 /* Clear the STOP latches (RESUME, or the zone empty for estop_auto_resume_ms with no host): leave stopped for
- * where the gate would be and glide from the held pose to rest; a step-back only after fresh readings. */
+ * where the gate would be and, from the next tick (its divisions get a tick of their own), glide from the held
+ * pose to rest; a step-back only after fresh readings. */
 static void resume(uint8_t why)
 {
     core.latched = 0;
@@ -152,8 +153,7 @@ static void resume(uint8_t why)
     if (core.gate == SEAGR_GATE_STATE_STOPPED) {
         go(settled_state());
     }
-    seagr_motion_rebase(&core.motion, &core.cfg);  /* the glide starts from the pulses held */
-    start_plain(SEAGR_GESTURE_REST);
+    core.rest_pending = 1;
     event(SEAGR_EVENT_KIND_RESUMED, why);
 }
 
@@ -711,7 +711,7 @@ void seagr_core_tick(uint32_t now_us)
     uint8_t budget = SEAGR_LINK_RX_BYTES_PER_TICK;
     bool busy = false;
     if (core.rest_pending) {
-        /* The tick after a calibration change: its divisions get a tick of their own, before any command.
+        /* The tick after a calibration change or a resume: its divisions get a tick of their own, before any command.
          * The glide to rest starts only where nothing else moves the robot (never over a step-back). */
         core.rest_pending = 0;
         busy = true;

@@ -20,8 +20,8 @@ static const uint8_t ALLOWED[SEAGR_GATE_STATE_MAX + 1u] SEAGR_ROM = {
     [SEAGR_GATE_STATE_TOO_CLOSE] = B(IDLE) | B(DONE) | B(STOPPED) | B(FAULT),
     /* fault: the sonar recovered (greeted this visit -> done), too close, STOP */
     [SEAGR_GATE_STATE_FAULT] = B(IDLE) | B(DONE) | B(TOO_CLOSE) | B(STOPPED),
-    /* stopped: RESUME (greeted this visit -> done), too close overrides the latch */
-    [SEAGR_GATE_STATE_STOPPED] = B(IDLE) | B(DONE) | B(TOO_CLOSE),
+    /* stopped: RESUME or the auto resume after an e-stop (greeted this visit -> done); nothing overrides it */
+    [SEAGR_GATE_STATE_STOPPED] = B(IDLE) | B(DONE),
 };
 
 /* True when the gate may go from state `from` to state `to`. */
