@@ -80,7 +80,7 @@ $(AVR)/test_%.elf: tests/c/avr_%.c
 	avr-gcc -mmcu=atmega328p -DF_CPU=16000000L -Os -std=gnu11 $(AVR_WARN) $< -o $@
 
 TEST_PREREQS += firmware $(AVR)/seagr-simavr $(AVR_TEST_ELFS)
-SIMS += $(AVR)/seagr-simavr
+SIMS += $(AVR)/seagr-simavr $(AVR)/seagr.elf  # the harness and the firmware it loads
 
 # Size, free stack, loop time, step-back, fallback and GREET->ACK of the real binary (DESIGN section 5).
 .PHONY: bench-firmware-avr

@@ -124,3 +124,13 @@ def test_jog_keys_on_a_terminal_step_and_store_the_neutral():
         finally:
             cal.close()
         assert config(sim.pty, P.ConfigKey.SERVO_NEUTRAL_US, P.Servo.TORSO) == 1480
+
+
+def test_to_a_full_disk_or_a_folder_ends_in_one_line(tmp_path):
+    p = host("calibrate", "--port", "/dev/null", "--to", tmp_path)  # refused before the port is opened
+    assert p.returncode == 2 and p.stderr.strip() == (f"seagr-host calibrate: --to {tmp_path}: is a directory; give a "
+                                                      f"file name (e.g. {tmp_path / 'config.json'})"), p.stderr
+    with Simulator("native", reset_on_open=False) as sim:
+        p = host("calibrate", "--port", sim.pty, "--to", "/dev/full")
+    assert p.returncode == 2 and "d_min_mm" in p.stdout, p.stdout + p.stderr
+    assert p.stderr.strip() == "seagr-host calibrate: --to /dev/full: cannot write: No space left on device", p.stderr

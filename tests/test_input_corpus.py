@@ -243,7 +243,8 @@ def test_every_option_a_message_suggests_exists():
     for sub in parser._subparsers._group_actions[0].choices.values():
         for action in sub._actions:
             options.update(o for o in action.option_strings if o.startswith("--"))
-    other_programs = {"--stdin", "--no-deps", "--no-reset-on-open"}  # espeak-ng's, pip's, the simulators' own
+    other_programs = {"--stdin", "--no-deps", "--require-hashes", "--hash", "--disable-pip-version-check",
+                      "--no-reset-on-open"}  # espeak-ng's, pip's, the simulators' own
     src = Path(__file__).resolve().parents[1] / "host" / "seagr"
     missing = {}
     for f in src.rglob("*.py"):
@@ -251,3 +252,103 @@ def test_every_option_a_message_suggests_exists():
             if m.group(0) not in options | other_programs:
                 missing.setdefault(m.group(0), f.name)
     assert not missing, missing
+
+
+def _fifo(tmp_path, name):
+    """A FIFO nobody writes to (reading it would wait for good)."""
+    import os
+    p = tmp_path / name
+    os.mkfifo(p)
+    return p
+
+
+# (case, argv given the tmp folder, exit status, what the one stderr line says; {t} is the tmp folder)
+SPECIAL_CASES = [
+    ("report of a FIFO", lambda t: ["report", _fifo(t, "log.jsonl")], 2, "{t}/log.jsonl: is a FIFO, not a regular file"),
+    ("calibrate --from a FIFO", lambda t: ["calibrate", "--port", "/dev/null", "--from", _fifo(t, "b.json")], 2,
+     "{t}/b.json: is a FIFO, not a regular file"),
+    ("calibrate --from a Latin-1 file", lambda t: ["calibrate", "--port", "/dev/null", "--from",
+                                                   write(t, "l1.json", '{\n"d_min_mm": 600, "x": "\xe9"}'.encode("latin-1"))],
+     2, "{t}/l1.json:2: not UTF-8 text (invalid continuation byte at byte 25)"),
+    ("calibrate --to a folder", lambda t: ["calibrate", "--port", "/dev/null", "--to", t], 2,
+     "--to {t}: is a directory; give a file name"),
+    ("sim --scenario a FIFO", lambda t: ["sim", "--scenario", _fifo(t, "s.txt")], 2, "{t}/s.txt: is a FIFO, not a regular file"),
+    ("scan a 30,000 x 30,000 PNG", lambda t: ["scan", _huge_png(t, 30_000, 30_000)], 1,
+     "{t}/30000x30000.png: more than 179 Mpx; images are read up to 50 Mpx"),
+    ("emotion on a 30,000 x 30,000 PNG", lambda t: ["emotion", _huge_png(t, 30_000, 30_000)], 1,
+     "{t}/30000x30000.png: more than 179 Mpx; images are read up to 50 Mpx"),
+    ("scan a 9,000 x 9,000 PNG", lambda t: ["scan", _huge_png(t, 9_000, 9_000)], 1,
+     "{t}/9000x9000.png: 9000x9000 px is 81 Mpx; images are read up to 50 Mpx"),
+    ("scan a 200,000 x 1 PNG", lambda t: ["scan", _huge_png(t, 200_000, 1)], 1,
+     "{t}/200000x1.png: 200000x1 px: a side over 20000 px is not a photo"),
+    ("emotion on a 200,000 x 1 PNG", lambda t: ["emotion", _huge_png(t, 200_000, 1)], 1,
+     "{t}/200000x1.png: 200000x1 px: a side over 20000 px is not a photo"),
+]
+
+
+def _huge_png(tmp_path, w: int, h: int):
+    """A valid PNG of w x h black pixels, a few KB on disk (one zlib stream of zero rows)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    z = zlib.compressobj(9)
+    row = b"\x00" * (1 + 3 * w)
+    data = b"".join(z.compress(row) for _ in range(min(h, 64))) + z.flush()  # enough rows for the header to be read
+    p = tmp_path / f"{w}x{h}.png"
+    p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+                  + chunk(b"IDAT", data) + chunk(b"IEND", b""))
+    return p
+
+
+@pytest.mark.parametrize("case,argv,rc_expected,expect", SPECIAL_CASES, ids=[c[0] for c in SPECIAL_CASES])
+def test_special_files_huge_images_and_unwritable_targets_end_in_one_line(tmp_path, case, argv, rc_expected, expect):
+    import resource
+    import subprocess
+    import sys
+    from pathlib import Path
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    p = subprocess.run([str(Path(sys.executable).parent / "seagr-host"), *map(str, argv(tmp_path))], capture_output=True,
+                       text=True, timeout=60, stdin=subprocess.DEVNULL)
+    lines = [x for x in p.stderr.strip().splitlines() if not x.startswith(("usage:", " "))]  # argparse's usage first
+    assert p.returncode == rc_expected and len(lines) == 1 and expect.format(t=tmp_path) in lines[0], (p.returncode, p.stderr)
+    assert "Traceback" not in p.stderr and p.stdout == ""
+    peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    assert peak_mb < 600 or peak_mb <= before / 1024, f"{case}: {peak_mb:.0f} MB"
+
+
+def test_fifos_and_codecs_are_refused_by_run_check(capsys, tmp_path):
+    reg, cat = _fifo(tmp_path, "reg.csv"), _fifo(tmp_path, "cat.toml")
+    rc, out = check(capsys, tmp_path, "--attendees", reg, "--cultures", cat)
+    assert rc == 1 and f"{reg}: is a FIFO, not a regular file" in out and f"{cat}: is a FIFO, not a regular file" in out
+    ok = write(tmp_path, "ok.csv", HEADER + "A1,a,JP,,,yes\n")
+    rc, out = check(capsys, tmp_path, "--attendees", ok, "--encoding", "rot13")
+    assert rc == 1 and "--encoding 'rot13': not a text encoding (e.g. utf-8, cp1252, latin-1, utf-16)" in out, out
+    assert "Traceback" not in out
+
+
+def test_another_programs_sqlite_file_is_not_a_venue_queue(capsys, tmp_path):
+    import sqlite3
+    from pathlib import Path
+
+    from seagr.venue.options import VenueError
+    from seagr.venue.outbox import Outbox
+    other = tmp_path / "app.db"
+    db = sqlite3.connect(other)
+    db.execute("CREATE TABLE seen (day TEXT, who TEXT)")
+    db.commit()
+    db.close()
+    rc, out = check(capsys, tmp_path, "--mqtt", "mqtt://127.0.0.1:1", "--venue", "hall", "--robot-id", "r1",
+                    "--venue-queue", other)
+    assert rc == 1 and f"--venue-queue {other}: is not a SEAGR venue queue (it holds the tables seen); give a new file" in out, out
+    with pytest.raises(VenueError, match="is not a SEAGR venue queue"):
+        Outbox(other)
+    assert sqlite3.connect(other).execute("SELECT name FROM sqlite_master").fetchall() == [("seen",)]  # untouched
+    fresh = Path(tmp_path / "q.sqlite")
+    Outbox(fresh).close()
+    Outbox(fresh).close()  # its own file opens again
+    rc, out = check(capsys, tmp_path, "--mqtt", "mqtt://127.0.0.1:1", "--venue", "hall", "--robot-id", "r1",
+                    "--venue-queue", fresh)
+    assert "venue queue" not in out, out

@@ -94,3 +94,24 @@ def test_a_nul_phrase_is_refused_and_the_speech_thread_goes_on(tmp_path, monkeyp
     assert isinstance(got[0], SpeechError) and "control character" in str(got[0])
     assert isinstance(got[1], SpeechError) and "ValueError: boom" in str(got[1])
     assert got[2].wav_path.exists(), "speech still works after both failures"
+
+
+def test_say_takes_what_its_messages_suggest(capsys, tmp_path, monkeypatch):
+    """Speech errors say "--wav DIR ... or --no-voice": say takes both (a folder gets say.wav) and each works."""
+    import re
+
+    from seagr.cli import main
+    from seagr.speech import audio_problem, play
+    monkeypatch.setattr("seagr.speech.player", lambda: None)  # no audio player: the message every command gives
+    with pytest.raises(SpeechError) as err:
+        play(tmp_path / "x.wav")
+    suggested = set(re.findall(r"--wav DIR|--no-voice", str(err.value)))
+    assert suggested == {"--wav DIR", "--no-voice"} and set(re.findall(r"--wav DIR|--no-voice", audio_problem())) == suggested
+    folder = tmp_path / "speech"
+    folder.mkdir()
+    assert main(["say", "--culture", "japan", "--wav", str(folder)]) == 0
+    assert wave.open(str(folder / "say.wav")).getnframes() > 0
+    assert main(["say", "Hello", "--wav", str(tmp_path / "new") + "/"]) == 0 and (tmp_path / "new" / "say.wav").is_file()
+    assert main(["say", "--culture", "japan", "--no-voice"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == "say: 'こんにちは' in voice ja, normal: not spoken (--no-voice)"
+    assert main(["say", "Hello", "--wav", str(tmp_path / "file.wav")]) == 0 and (tmp_path / "file.wav").is_file()

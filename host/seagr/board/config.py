@@ -127,10 +127,20 @@ async def set_value(link, key: int, index: int, value: int, say: Callable[[str],
 def load_backup(path) -> list[tuple[int, int, int]]:
     """The (key, index, value) triples of a --to file; ValueError as file:line: problem."""
     import json
+
+    from ..paths import special_file
+    if (special := special_file(path)) is not None:
+        raise ValueError(special)
     try:
         text = path.read_text(encoding="utf-8")
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a directory, not a --to backup") from None
     except OSError as exc:
         raise ValueError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        line = path.read_bytes().count(b"\n", 0, exc.start) + 1
+        raise ValueError(f"{path}:{line}: not UTF-8 text ({exc.reason} at byte {exc.start}); "
+                         "calibrate --to writes UTF-8 JSON") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -45,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
         jog = config.parse_jog(args.jog) if args.jog else None
     except ValueError as exc:
         raise CliError(str(exc)) from None
+    if args.to and (problem := _to_problem(Path(args.to))) is not None:  # before the board is touched
+        raise CliError(problem)
     if args.store and (jog is None or jog[1] is None):
         raise CliError("--store needs --jog JOINT=US")
     try:
@@ -83,11 +85,23 @@ def run(args: argparse.Namespace) -> int:
     for k, v in cfg.items():
         print(f"{k:<{width}}  {v}")
     if args.to:
-        Path(args.to).write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
+        try:
+            Path(args.to).write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise CliError(f"--to {args.to}: cannot write: {exc.strerror}") from None
         print(f"calibrate: written to {args.to} (seagr-host calibrate --from {args.to} restores it)")
     if changed and not args.save:
         print(f"calibrate: {NOT_SAVED}")
     return 0
+
+
+def _to_problem(path) -> str | None:
+    """Why --to cannot be written, found before the port is opened: a folder, or a folder that is not there."""
+    if path.is_dir():
+        return f"--to {path}: is a directory; give a file name (e.g. {path / 'config.json'})"
+    if not path.parent.is_dir():
+        return f"--to {path}: no folder {path.parent}"
+    return None
 
 
 def run_jog(link, P, jog: tuple[int, int | None], store: str | None) -> bool:

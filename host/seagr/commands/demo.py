@@ -34,9 +34,11 @@ def run(args: argparse.Namespace) -> int:
     from ..session.session import Session
     from ..session.settings import Settings
     from ..sim.scene import demo_scene, short_scene
-    from ..sim.simulator import Simulator, SimulatorError
+    from ..sim.simulator import Simulator, SimulatorError, missing
     from ..speech import Speaker, SpeechError
 
+    if (problem := missing(args.firmware)) is not None:  # before the scene and perception are loaded
+        raise CliError(problem)
     settings = Settings.from_args(args)  # checked by seagr.cli
     try:
         hooks = hooks_from(args)  # the operator console, when --console is given
@@ -113,6 +115,8 @@ def _stale_simulator(firmware: str) -> str | None:
     """A note when the simulator binary in the repository's build folder is older than the firmware it was built from."""
     from ..paths import REPO, stale_note
     from ..sim.simulator import BINARIES
+    if REPO is None:
+        return None
     sources = [REPO / "firmware" / "arduino" / "lib", REPO / "firmware" / "arduino" / "sim", REPO / "protocol"]
     if firmware == "avr":
         sources = [REPO / "firmware" / "arduino", REPO / "tools" / "simavr", REPO / "protocol"]

@@ -44,6 +44,9 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(str(exc)) from None
         if window[0] >= window[1]:
             raise CliError(f"--from {window[0]} must be before --to {window[1]}")
+    from ..paths import special_file
+    if (special := special_file(args.log)) is not None:
+        raise CliError(special)
     reader = LogReader(args.log)
     fold = SummaryFold()
     try:

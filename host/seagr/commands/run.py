@@ -221,6 +221,9 @@ def _check_venue(args: argparse.Namespace, notes: list[str]) -> list[str]:
                                check_only=True)
     except VenueError as exc:
         return [str(exc)]
+    from ..venue.outbox import queue_problem
+    if cfg is not None and (problem := queue_problem(cfg.queue_path)) is not None:
+        return [problem]
     if cfg is not None and cfg.salt is None:
         notes.append(f"the venue salt {cfg.salt_path} will be created (mode 0600): copy it to every robot of venue {cfg.venue}")
     return []

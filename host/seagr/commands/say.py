@@ -13,7 +13,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--language", help="language of the text, or the preferred language for --culture")
     parser.add_argument("--tone", choices=("normal", "softened"), default="normal")
     parser.add_argument("--cultures", action="append", default=[], metavar="FILE", help="user catalogue file(s)")
-    parser.add_argument("--wav", metavar="FILE", help="write a WAV file instead of playing")
+    out = parser.add_mutually_exclusive_group()
+    out.add_argument("--wav", metavar="FILE|DIR", help="write a WAV file instead of playing: FILE, or DIR/say.wav "
+                                                       "for a folder (a name ending in / is a folder, made if need be)")
+    out.add_argument("--no-voice", action="store_true",
+                     help="no sound: print the text, language and espeak-ng voice it would use")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,10 +44,19 @@ def run(args: argparse.Namespace) -> int:
     if not text:
         raise CliError("give the text to say, or --culture")
     tone = P.Tone.SOFTENED if args.tone == "softened" else P.Tone.NORMAL
+    if args.no_voice:
+        from ..speech import voice_for
+        print(f"say: {text!r} in voice {voice_for(language)}, {args.tone}: not spoken (--no-voice)")
+        return 0
     try:
         if args.wav:
             wav = Path(args.wav)
-            wav.parent.mkdir(parents=True, exist_ok=True)
+            if wav.is_dir() or args.wav.endswith("/"):
+                wav = wav / "say.wav"
+            try:
+                wav.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise CliError(f"--wav {args.wav}: cannot make the folder {wav.parent}: {exc.strerror}") from None
             u = Speaker(wav.parent).synthesize(text, language, tone, wav)
             print(f"say: {text!r} in voice {u.voice}, {args.tone}: {u.audio_s:.2f} s written to {wav} "
                   f"(synthesised in {u.synth_ms:.0f} ms)")

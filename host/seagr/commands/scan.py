@@ -36,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     """Scan each image or the live camera; unreadable images are reported on stderr and make the exit status 1."""
     from ..errors import CliError
     from ..perception import DEFAULT_FORMATS, BadgeReader, parse_formats
+    from ..perception.image_file import bounded
     from ..perception.sources import read_images, source_problem
 
     if (problem := source_problem(args.images, args.camera, args.seconds)) is not None:
@@ -55,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     if args.camera is not None:
         return _live(args, reader, CliError)
     unreadable = []
-    for path, image in read_images(args.images, unreadable.append):
+    for path, image in read_images(bounded(args.images, unreadable.append), unreadable.append):
         badges = [b.as_dict() for b in reader.read(image)]
         print(json.dumps({"file": path, "badges": badges}, ensure_ascii=False), flush=True)
     for exc in unreadable:
@@ -66,11 +67,12 @@ def run(args: argparse.Namespace) -> int:
 def _images(args: argparse.Namespace, CliError, seconds: float | None):
     """(elapsed s, image) from the images or the camera, for `seconds` (camera) or once each (images)."""
     from ..perception import SourceError, open_source
+    from ..perception.image_file import bounded
     from ..perception.sources import CameraSource, read_images, timed_images
 
     if args.camera is None:
         unreadable: list = []
-        for i, (_, image) in enumerate(read_images(args.images, unreadable.append)):
+        for i, (_, image) in enumerate(read_images(bounded(args.images, unreadable.append), unreadable.append)):
             yield float(i), image
         for exc in unreadable:
             print(f"seagr-host scan: {exc}", file=sys.stderr)

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import _protocol as P
+from ..paths import special_file
 from . import countries
 
 NEUTRAL_ID = 0
@@ -287,6 +288,8 @@ def _read_user_file(path: Path) -> tuple[dict[str, Any], str]:
     suffix = path.suffix.lower()
     if suffix not in (".toml", ".json"):
         raise CatalogueError(f"{path}: unknown format (expected .toml or .json)")
+    if (special := special_file(path)) is not None:
+        raise CatalogueError(special)
     try:
         raw = path.read_bytes()
     except IsADirectoryError:

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, Iterator, NamedTuple
 
 from .. import _protocol as P
+from ..paths import special_file
 from .badge_grammar import PLAIN_ID, badge_problem
 from .culture import Catalogue, parse_gesture
 
@@ -159,9 +160,13 @@ def _read_text(path: Path, encoding: str | None) -> str:
     """The file's text: UTF-8 with or without BOM, or the given encoding; RegistryError saying what to do."""
     if encoding is not None:
         try:
-            codecs.lookup(encoding)
+            text_codec = codecs.lookup(encoding)._is_text_encoding  # rot13, base64...: codecs, not text encodings
         except LookupError:
             raise RegistryError([f"--encoding {encoding!r}: unknown encoding (e.g. utf-8, cp1252, latin-1, utf-16)"]) from None
+        if not text_codec:
+            raise RegistryError([f"--encoding {encoding!r}: not a text encoding (e.g. utf-8, cp1252, latin-1, utf-16)"])
+    if (special := special_file(path)) is not None:
+        raise RegistryError([special])
     try:
         data = path.read_bytes()
     except IsADirectoryError:

@@ -10,10 +10,12 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from ..paths import NOT_IN_CHECKOUT
 from ..paths import REPO as ROOT
 
-BINARIES = {"native": ROOT / "build" / "native" / "seagr-fwsim", "avr": ROOT / "build" / "avr" / "seagr-simavr"}
-MAKE_HINT = {"native": "make sim", "avr": "make sim (needs make firmware)"}
+# What each simulator loads, in the checkout's build folder: make sim builds all of it (mk/firmware.mk, mk/avr.mk).
+NEEDS = {"native": ("build/native/seagr-fwsim",), "avr": ("build/avr/seagr-simavr", "build/avr/seagr.elf")}
+BINARIES = {fw: ROOT / files[0] for fw, files in NEEDS.items()} if ROOT is not None else {}
 PTY_WAIT_S = 10.0
 PR_SET_PDEATHSIG = 1
 try:  # resolved here, not in the forked child (a child of a threaded parent must not load libraries)
@@ -39,11 +41,11 @@ class Simulator:
                  trace: bool = False, reset_on_open: bool = True, binary: str | Path | None = None,
                  extra_args: list[str] | None = None, estop: str = "closed",
                  on_line: Callable[[str], None] | None = None, on_error: Callable[[str], None] | None = None) -> None:
-        if firmware not in BINARIES:
+        if firmware not in NEEDS:
             raise SimulatorError(f"unknown firmware {firmware!r} (native or avr)")
+        if binary is None and (problem := missing(firmware)) is not None:
+            raise SimulatorError(problem)
         self.binary = Path(binary) if binary else BINARIES[firmware]
-        if not self.binary.exists():
-            raise SimulatorError(f"{self.binary} is not built: run {MAKE_HINT[firmware]}")
         if estop not in ("open", "closed"):
             raise SimulatorError(f"estop must be open or closed, not {estop!r}")
         argv = [str(self.binary), "--speed", f"{speed:g}", "--estop", estop]
@@ -165,5 +167,15 @@ class Simulator:
 
 def exists(firmware: str = "native") -> bool:
     """Whether that simulator is built."""
-    return BINARIES.get(firmware, Path("/nonexistent")).exists()
+    return missing(firmware) is None
+
+
+def missing(firmware: str) -> str | None:
+    """What that simulator needs and is not built (one line naming make sim), None when it can start."""
+    if ROOT is None:
+        return NOT_IN_CHECKOUT
+    absent = [f for f in NEEDS[firmware] if not (ROOT / f).is_file()]
+    if not absent:
+        return None
+    return f"{' and '.join(absent)} {'is' if len(absent) == 1 else 'are'} not built: run make sim (it builds what both simulators load)"
 

@@ -6,11 +6,48 @@ import threading
 from pathlib import Path
 from typing import Callable
 
+from ..paths import special_file
 from .options import VenueError
 
 MAX_QUEUED = 1_000_000  # records the durable queue holds before new ones are dropped (counted and said)
 KEEP_SENT = 100_000  # records kept after the broker acknowledged them, for consumers asking for a replay
 MAX_REPLAY = 5_000  # records one replay request gets at most
+
+
+# The tables (and their columns) of a queue file: outbox and sent here, seen by greeted.MarkerTable.
+_TABLES = {"outbox": ["seq", "payload"], "sent": ["seq", "payload"]}
+_OTHER_TABLES = {"seen", "sqlite_sequence"}
+
+
+def _check_schema(db: sqlite3.Connection, path: Path) -> None:
+    """VenueError unless the file is new (no tables) or holds a SEAGR venue queue: another program's database is
+    never written into."""
+    tables = {name for (name,) in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    if not tables:
+        return
+    columns = {t: [row[1] for row in db.execute(f"PRAGMA table_info({t})")] for t in _TABLES if t in tables}
+    if tables - set(_TABLES) - _OTHER_TABLES or columns != _TABLES:
+        raise VenueError(f"--venue-queue {path}: is not a SEAGR venue queue (it holds the tables "
+                         f"{', '.join(sorted(tables))}); give a new file")
+
+
+def queue_problem(path: Path) -> str | None:
+    """Why an existing file cannot be the venue queue (opened read-only, nothing written), None when it can."""
+    if (special := special_file(path)) is not None:
+        return f"--venue-queue {special}"
+    if not path.is_file():
+        return None
+    try:
+        db = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
+        try:
+            _check_schema(db, path)
+        finally:
+            db.close()
+    except VenueError as exc:
+        return str(exc)
+    except sqlite3.Error as exc:
+        return f"--venue-queue {path}: {exc}"
+    return None
 
 
 class Outbox:
@@ -21,9 +58,12 @@ class Outbox:
     """
 
     def __init__(self, path: Path) -> None:
+        if (special := special_file(path)) is not None:
+            raise VenueError(f"--venue-queue {special}")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             self.db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
+            _check_schema(self.db, path)
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=NORMAL")
             self.db.execute("CREATE TABLE IF NOT EXISTS outbox (seq INTEGER PRIMARY KEY AUTOINCREMENT, payload TEXT NOT NULL)")
