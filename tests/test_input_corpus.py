@@ -201,7 +201,8 @@ def test_an_eventbrite_export_maps_its_columns(tmp_path):
               "1002,2026-11-02,Raj,Patel,r@example.org,1,General,2002,0814847311126137002,India,Attending\n")
     reg = Registry.load(p)
     assert reg.lookup("0814847311126137001").nationality == "JP" and reg.lookup("0814847311126137002").nationality == "IN"
-    assert "columns of the eventbrite preset" in reg.notes
+    assert ("columns read (eventbrite preset, found from the header): badge_id <- 'Barcode #', nationality <- "
+            "'Home Country', name <- 'First Name'") in reg.notes
     custom = write(tmp_path, "custom.csv", "Ticket,Land\nT-1,Deutschland\n")
     reg = Registry.load(custom, columns={"badge_id": "Ticket", "nationality": "Land"})
     assert reg.lookup("T-1").nationality == "DE"
@@ -303,20 +304,25 @@ def _huge_png(tmp_path, w: int, h: int):
     return p
 
 
+# seagr-host's main, then the peak resident memory of its own address space (VmHWM; a fork's ru_maxrss would count
+# the parent's pages too) written to the file named by argv[1].
+PEAK_WRAPPER = ("import re, sys\nfrom seagr.cli import main\nrc = main(sys.argv[2:])\n"
+                "open(sys.argv[1], 'w').write(re.search(r'VmHWM:\\s*(\\d+)', open('/proc/self/status').read()).group(1))\n"
+                "sys.exit(rc)\n")
+
+
 @pytest.mark.parametrize("case,argv,rc_expected,expect", SPECIAL_CASES, ids=[c[0] for c in SPECIAL_CASES])
 def test_special_files_huge_images_and_unwritable_targets_end_in_one_line(tmp_path, case, argv, rc_expected, expect):
-    import resource
     import subprocess
     import sys
-    from pathlib import Path
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    p = subprocess.run([str(Path(sys.executable).parent / "seagr-host"), *map(str, argv(tmp_path))], capture_output=True,
+    peak = tmp_path / "peak-kb"
+    p = subprocess.run([sys.executable, "-c", PEAK_WRAPPER, str(peak), *map(str, argv(tmp_path))], capture_output=True,
                        text=True, timeout=60, stdin=subprocess.DEVNULL)
     lines = [x for x in p.stderr.strip().splitlines() if not x.startswith(("usage:", " "))]  # argparse's usage first
     assert p.returncode == rc_expected and len(lines) == 1 and expect.format(t=tmp_path) in lines[0], (p.returncode, p.stderr)
     assert "Traceback" not in p.stderr and p.stdout == ""
-    peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    assert peak_mb < 600 or peak_mb <= before / 1024, f"{case}: {peak_mb:.0f} MB"
+    if peak.exists():  # argparse's refusals exit before
+        assert int(peak.read_text()) < 600 * 1024, f"{case}: peak {int(peak.read_text()) / 1024:.0f} MB"
 
 
 def test_fifos_and_codecs_are_refused_by_run_check(capsys, tmp_path):

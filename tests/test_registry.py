@@ -49,7 +49,7 @@ def test_every_bad_csv_row_is_named_by_file_line_and_field(tmp_path):
     assert f"{p}:3: nationality: unknown country 'Narnia' (a country name, ISO 3166 alpha-2 or alpha-3)" in problems
     assert f"{p}:4: badge_id: duplicate 'A1' (first on line 2)" in problems
     assert any(s.startswith(f"{p}:5: greeting_preference: unknown gesture 'wave'") for s in problems)
-    assert f"{p}:5: face_analysis_consent: 'maybe' is not yes or no" in problems
+    assert f"{p}:5: face_analysis_consent: 'maybe' is not yes or no in a language SEAGR knows (a note lists the words accepted)" in problems
     assert any(s.startswith(f"{p}:6: preferred_language:") for s in problems)
     assert f"{p}:7: row: 3 fields, the header has 6" in problems
     assert f"{p}:8: badge_id: empty" in problems
@@ -169,3 +169,42 @@ def test_any_json_loads_or_is_refused_with_file_line_errors(tmp_path, value):
         Registry.load(p)
     except RegistryError as exc:
         assert exc.problems and all(s.startswith(f"{p}:") for s in exc.problems)
+
+
+@pytest.mark.parametrize("quoted", [False, True], ids=["fast path", "row by row"])
+def test_yes_and_no_in_the_venues_languages_are_consent_words(tmp_path, quoted):
+    yes = ["yes", "Oui", "JA", "sí", "si", "Sì", "sim", "はい", "да", "evet", "ndiyo", "TRUE", "1"]
+    no = ["no", "non", "Nein", "não", "nao", "nee", "いいえ", "нет", "hayır", "hapana", "false", "0", ""]
+    q = '"' if quoted else ""
+    rows = "".join(f"Y{i},a,JP,,,{q}{w}{q}\n" for i, w in enumerate(yes)) + "".join(f"N{i},b,FR,,,{q}{w}{q}\n" for i, w in enumerate(no))
+    reg = Registry.load(write(tmp_path, "langs.csv", HEADER + rows))
+    assert [reg.lookup(f"Y{i}").face_analysis_consent for i in range(len(yes))] == [True] * len(yes)
+    assert [reg.lookup(f"N{i}").face_analysis_consent for i in range(len(no))] == [False] * len(no)
+
+
+def test_run_check_shows_what_it_read_and_counts_the_problems_it_lists(tmp_path, frames):
+    import subprocess
+    import sys
+    from pathlib import Path
+    p = write(tmp_path, "eventbrite.csv", "Order #,First Name,Barcode #,Home Country,Preferred Language,Consent\n"
+              "1,Aiko,B001,Japan,ja,はい\n2,Raj,B002,India,en,yes\n3,Lea,B003,,fr,non\n4,Max,B004,,de,nein\n"
+              "5,Bo,B005,Narnia,xx!,maybe\n6,Al,B006,France,fr,oui\n")
+    r = subprocess.run([str(Path(sys.executable).parent / "seagr-host"), "run", "--check", "--attendees", p, "--no-voice",
+                        "--video", frames, "--log-dir", tmp_path / "logs"], capture_output=True, text=True, timeout=120)
+    notes = [line.removeprefix(f"note: {p}: ") for line in r.stdout.splitlines() if line.startswith(f"note: {p}: ")]
+    assert notes[:5] == [
+        "columns read (eventbrite preset, found from the header): badge_id <- 'Barcode #', nationality <- 'Home Country', "
+        "preferred_language <- 'Preferred Language', face_analysis_consent <- 'Consent', name <- 'First Name'",
+        "no greeting_preference column: the culture's own gesture",
+        "5 attendee(s); face analysis consent: yes 3, no 2",
+        "preferred languages: fr 2, ja 1, en 1, de 1",
+        "greeting preferences: (blank: its culture gesture) 5"], r.stdout
+    assert "2 attendee(s) with a blank nationality (greeted with the neutral greeting): B003, B004" in notes
+    assert "note: face_analysis_consent takes (casefolded) yes: yes, true, on, agree, oui," in r.stdout
+    problems = [line for line in r.stdout.splitlines() if line.startswith(f"{p}:")]
+    assert problems == [f"{p}:6: nationality: unknown country 'Narnia' (a country name, ISO 3166 alpha-2 or alpha-3)",
+                        f"{p}:6: preferred_language: 'xx!' is not a language code like en, ja or pt-BR",
+                        f"{p}:6: face_analysis_consent: 'maybe' is not yes or no in a language SEAGR knows (a note lists "
+                        "the words accepted)"]
+    assert r.returncode == 1 and r.stdout.splitlines()[-1] == (
+        f"run --check: 3 problem(s) ({p}: 1 bad row(s) skipped, 5 attendees loaded (run starts with them; --strict refuses))")

@@ -75,10 +75,13 @@ def run(args: argparse.Namespace) -> int:
                          preset=args.preset, strict=args.strict)
     problems += inputs.problems
     notes += inputs.notes
+    bad_rows = ""
     if inputs.skipped and not args.strict:
+        bad_rows = (f"{args.attendees}: {inputs.bad_rows} bad row(s) skipped, {len(inputs.registry or [])} attendees "
+                    "loaded (run starts with them; --strict refuses)")
         (problems if args.check else notes).extend(inputs.skipped)
-        (problems if args.check else notes).append(f"{args.attendees}: {inputs.bad_rows} bad row(s) skipped, "
-                                                   f"{len(inputs.registry or [])} attendees loaded (run starts with them; --strict refuses)")
+        if not args.check:
+            notes.append(bad_rows)
     problems += _check_run_paths(args, notes)
     if by_name("venue_language").problem(settings.venue_language) is None:
         notes += _venue_language_notes(settings.venue_language)
@@ -123,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
         if problems:
             for p in problems:
                 print(p)
-            print(f"run --check: {len(problems)} problem(s)")
+            print(f"run --check: {len(problems)} problem(s)" + (f" ({bad_rows})" if bad_rows else ""))
             return 1
         reg = (f"{len(inputs.registry)} attendees (loaded in {inputs.registry_ms:.0f} ms)"
                if inputs.registry is not None else "no registry")

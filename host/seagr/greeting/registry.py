@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import re
+from collections import Counter
 from collections.abc import Mapping
 from itertools import repeat
 from pathlib import Path
@@ -15,6 +16,7 @@ from .. import _protocol as P
 from ..paths import special_file
 from .badge_grammar import PLAIN_ID, badge_problem
 from .culture import Catalogue, parse_gesture
+from .yes_no import yes_no
 
 FIELDS = ("badge_id", "nationality", "preferred_language", "greeting_preference", "face_analysis_consent")
 REQUIRED = ("badge_id", "nationality")  # a missing optional column: no language, the culture's gesture, no consent
@@ -22,6 +24,7 @@ OPTIONAL = ("name",)
 DELIMITERS = (",", ";", "\t", "|")
 FIELD_LIMIT = 1_000_000  # characters in one CSV field (Python's default, 131,072, is refused as a row problem)
 MAX_PROBLEMS_KEPT = 10_000  # problems listed one by one; beyond that only counted
+MAX_BLANK_SHOWN = 5  # badge ids named for a blank nationality (the rest counted)
 
 # Column presets: the header each registration system's attendee export gives each field (the first
 # header found in the file wins). Sources, from the systems' public documentation and code:
@@ -43,8 +46,6 @@ PRESETS: dict[str, dict[str, tuple[str, ...]]] = {
                    "greeting_preference": ("Greeting Preference",),
                    "face_analysis_consent": ("Face Analysis Consent", "Consent")},
 }
-_TRUE = {"yes", "y", "true", "1", "on"}
-_FALSE = {"no", "n", "false", "0", "off", ""}
 _LANGUAGE = re.compile(r"^[A-Za-z]{2,3}([-_][A-Za-z0-9]{2,8})*$")
 
 
@@ -84,6 +85,17 @@ class Registry:
     def __iter__(self) -> Iterator[Attendee]:
         return iter(self._by_badge.values())
 
+    def tally(self) -> tuple[dict[str, Counter], list[str]]:
+        """({field: Counter of its values} for nationality, preferred_language, greeting_preference and
+        face_analysis_consent (None: blank), the badge ids of the first attendees with a blank nationality)."""
+        if isinstance(self._by_badge, _Columns):
+            badges, cols = self._by_badge._badges, self._by_badge._parsed
+        else:
+            badges = list(self._by_badge)
+            cols = [[a[k] for a in self._by_badge.values()] for k in range(1, 5)]
+        blank = [b for b, n in zip(badges, cols[0]) if n is None][:MAX_BLANK_SHOWN]
+        return dict(zip(FIELDS[1:], map(Counter, cols))), blank
+
     def lookup(self, badge_id: str | None) -> Attendee | None:
         """The attendee with this badge id, None when not registered."""
         return self._by_badge.get(badge_id.strip()) if badge_id else None
@@ -107,6 +119,7 @@ class Registry:
         notes: list[str] = []
         if suffix == ".json":
             keys = _json_keys(columns, preset)
+            notes.append(f"keys read ({preset or 'seagr'} preset): " + ", ".join(f"{f} <- {k!r}" for f, k in zip(_COLUMNS, keys)))
             fast = _fast_json_columns(text, keys)
             rows_factory = lambda: _json_rows(path, text, keys)  # noqa: E731 - built only when needed
         else:
@@ -236,7 +249,6 @@ def _column_index(path: Path, header: list[str], columns: Mapping[str, str] | No
             for name in PRESETS:
                 if name != "seagr" and all(find(mapping_for(name).get(f, ())) is not None for f in REQUIRED):
                     chosen = name
-                    notes.append(f"columns of the {name} preset")
                     break
     mapping = mapping_for(chosen)
     idx = [find(mapping.get(f, ())) for f in _COLUMNS]
@@ -247,6 +259,8 @@ def _column_index(path: Path, header: list[str], columns: Mapping[str, str] | No
                              f"{', '.join(repr(h) for h in header[:12])}{' ...' if len(header) > 12 else ''}; "
                              f"map them with --columns badge_id=\"...\",nationality=... or --preset "
                              f"({', '.join(PRESETS)})"])
+    notes.append(f"columns read ({chosen} preset, {'--preset' if preset else 'found from the header'}): "
+                 + ", ".join(f"{f} <- {header[i]!r}" for f, i in zip(_COLUMNS, idx) if i is not None))
     dup = sorted({header[i] for i in idx if i is not None and folded.count(folded[i]) > 1})
     if dup:
         raise RegistryError([f"{path}:1: header: repeated column(s) {', '.join(dup)}"])
@@ -602,10 +616,10 @@ def _parse_preference(raw: Any) -> tuple[P.Gesture | None, str | None]:
 
 
 def _parse_consent(raw: Any) -> tuple[bool | None, str | None]:
-    """A face_analysis_consent value: yes/no, true/false, 1/0; blank is no consent."""
-    consent = _consent(raw)
+    """A face_analysis_consent value: yes or no in the venue's languages (greeting/yes_no.py); blank is no consent."""
+    consent = yes_no(raw)
     if consent is None:
-        return None, f"{raw!r} is not yes or no"
+        return None, f"{raw!r} is not yes or no in a language SEAGR knows (a note lists the words accepted)"
     return consent, None
 
 
@@ -615,21 +629,4 @@ def _text(value: Any) -> str | None:
         return ""
     if isinstance(value, str):
         return value.strip()
-    return None
-
-
-def _consent(value: Any) -> bool | None:
-    """yes/no, true/false, 1/0 (text or JSON); blank or null is no consent; None when it is anything else."""
-    if isinstance(value, bool):
-        return value
-    if value is None:
-        return False
-    if isinstance(value, int) and value in (0, 1):
-        return bool(value)
-    if isinstance(value, str):
-        word = value.strip().lower()
-        if word in _TRUE:
-            return True
-        if word in _FALSE:
-            return False
     return None

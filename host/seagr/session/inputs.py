@@ -5,7 +5,8 @@ import time
 from dataclasses import dataclass, field
 
 from ..greeting.culture import Catalogue, CatalogueError, load_catalogue
-from ..greeting.registry import Registry, RegistryError
+from ..greeting.registry import MAX_BLANK_SHOWN, Registry, RegistryError
+from ..greeting.yes_no import accepted
 from .settings import Settings
 
 
@@ -45,7 +46,32 @@ def load_inputs(attendees: str | None, cultures: list[str] | None, settings: Set
             registry = Registry.load(attendees, catalogue, encoding=encoding, columns=columns, preset=preset,
                                      strict=strict)
             skipped, bad_rows = registry.problems, registry.bad_rows
-            notes = [f"{attendees}: {n}" for n in registry.notes]
+            notes = [f"{attendees}: {n}" for n in registry.notes] + [f"{attendees}: {n}" for n in tally_notes(registry)]
         except RegistryError as exc:
             problems += exc.problems
+        if any(": face_analysis_consent: " in p and "is not yes or no" in p for p in problems + skipped):
+            notes.append(f"face_analysis_consent takes (casefolded) {accepted()}; blank is no")
     return Inputs(catalogue, registry, settings, problems, (time.perf_counter() - t0) * 1000.0, skipped, bad_rows, notes)
+
+
+def tally_notes(registry: Registry) -> list[str]:
+    """What the registry holds, for run --check: consents, languages, greeting preferences, blank nationalities."""
+    tally, blank = registry.tally()
+
+    def counts(field: str, none: str, top: int = 8) -> str:
+        """The field's values, most frequent first (the rest summed)."""
+        common = tally[field].most_common()
+        shown = [f"{none if v is None else v.name.lower() if hasattr(v, 'name') else v} {n}" for v, n in common[:top]]
+        rest = sum(n for _, n in common[top:])
+        return ", ".join(shown + ([f"{len(common) - top} other(s) {rest}"] if rest else [])) or "-"
+
+    consent = tally["face_analysis_consent"]
+    out = [f"{len(registry)} attendee(s); face analysis consent: yes {consent[True]}, no {consent[False]}",
+           f"preferred languages: {counts('preferred_language', '(blank: its culture language)')}",
+           f"greeting preferences: {counts('greeting_preference', '(blank: its culture gesture)')}"]
+    n_blank = tally["nationality"][None]
+    if n_blank:
+        more = f" and {n_blank - len(blank)} more" if n_blank > MAX_BLANK_SHOWN else ""
+        out.append(f"{n_blank} attendee(s) with a blank nationality (greeted with the neutral greeting): "
+                   f"{', '.join(blank)}{more}")
+    return out
