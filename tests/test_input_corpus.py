@@ -329,6 +329,9 @@ def test_fifos_and_codecs_are_refused_by_run_check(capsys, tmp_path):
     reg, cat = _fifo(tmp_path, "reg.csv"), _fifo(tmp_path, "cat.toml")
     rc, out = check(capsys, tmp_path, "--attendees", reg, "--cultures", cat)
     assert rc == 1 and f"{reg}: is a FIFO, not a regular file" in out and f"{cat}: is a FIFO, not a regular file" in out
+    video = _fifo(tmp_path, "clip.mp4")
+    rc, out = run_cli(capsys, "run", "--check", "--log-dir", tmp_path / "logs", "--no-voice", "--video", video)
+    assert rc == 1 and f"--video {video}: is a FIFO, not a regular file (give a file)" in out, out
     ok = write(tmp_path, "ok.csv", HEADER + "A1,a,JP,,,yes\n")
     rc, out = check(capsys, tmp_path, "--attendees", ok, "--encoding", "rot13")
     assert rc == 1 and "--encoding 'rot13': not a text encoding (e.g. utf-8, cp1252, latin-1, utf-16)" in out, out

@@ -106,9 +106,13 @@ def run(args: argparse.Namespace) -> int:
             (problems if args.check else notes).append(audio)
     source_spec = args.video if args.video else (args.camera if args.camera is not None else "0")
     source = None
+    from ..paths import special_file
     try:
         from .. import perception as per
-        source = per.open_source(source_spec)
+        if args.video and (special := special_file(args.video)) is not None:
+            problems.append(f"--video {special}")
+        else:
+            source = per.open_source(source_spec)
     except Exception as exc:  # SourceError, or a perception stack that cannot load
         problems.append(f"{'--video' if args.video else '--camera'} {source_spec}: {exc}")
     perception = None

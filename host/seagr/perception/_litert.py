@@ -1,10 +1,12 @@
 """The LiteRT interpreter and the packaged model files, found without importing their packages."""
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
 import os
 import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 from ..errors import CliError
@@ -40,16 +42,19 @@ def packaged_file(distribution: str, relative_path: str) -> Path:
 _DELEGATE_INFO = "INFO: Created TensorFlow Lite XNNPACK delegate for CPU."
 
 
-def load_interpreter(path: Path, num_threads: int = 1) -> Interpreter:
-    """A LiteRT interpreter for the model at path, tensors allocated; what the runtime writes to fd 2 meanwhile is
-    passed on to stderr, all but its delegate's INFO line."""
+@contextlib.contextmanager
+def _without_delegate_info() -> Iterator[None]:
+    """What the runtime writes to file descriptor 2 meanwhile goes on to stderr, all but its delegate's INFO line."""
     sys.stderr.flush()
-    saved = os.dup(2)
+    try:
+        saved = os.dup(2)
+    except OSError:  # no fd 2 at all: nothing to keep clean
+        yield
+        return
     with tempfile.TemporaryFile() as caught:
         os.dup2(caught.fileno(), 2)
         try:
-            interpreter = Interpreter(model_path=str(path), num_threads=num_threads)
-            interpreter.allocate_tensors()
+            yield
         finally:
             os.dup2(saved, 2)
             os.close(saved)
@@ -57,4 +62,11 @@ def load_interpreter(path: Path, num_threads: int = 1) -> Interpreter:
             rest = [line for line in caught.read().decode("utf-8", "replace").splitlines() if line != _DELEGATE_INFO]
             if rest:
                 print("\n".join(rest), file=sys.stderr, flush=True)
+
+
+def load_interpreter(path: Path, num_threads: int = 1) -> Interpreter:
+    """A LiteRT interpreter for the model at path, tensors allocated (its delegate's INFO line kept off stderr)."""
+    with _without_delegate_info():
+        interpreter = Interpreter(model_path=str(path), num_threads=num_threads)
+        interpreter.allocate_tensors()
     return interpreter
