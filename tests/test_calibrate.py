@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 from hostproc import Host, host
@@ -130,6 +131,10 @@ def test_to_a_full_disk_or_a_folder_ends_in_one_line(tmp_path):
     p = host("calibrate", "--port", "/dev/null", "--to", tmp_path)  # refused before the port is opened
     assert p.returncode == 2 and p.stderr.strip() == (f"seagr-host calibrate: --to {tmp_path}: is a directory; give a "
                                                       f"file name (e.g. {tmp_path / 'config.json'})"), p.stderr
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)
+    p = host("calibrate", "--port", "/dev/null", "--to", fifo)
+    assert p.returncode == 2 and p.stderr.strip() == f"seagr-host calibrate: --to {fifo}: is a FIFO, not a regular file (give a file)"
     with Simulator("native", reset_on_open=False) as sim:
         p = host("calibrate", "--port", sim.pty, "--to", "/dev/full")
     assert p.returncode == 2 and "d_min_mm" in p.stdout, p.stdout + p.stderr

@@ -96,7 +96,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _to_problem(path) -> str | None:
-    """Why --to cannot be written, found before the port is opened: a folder, or a folder that is not there."""
+    """Why --to cannot be written, found before the port is opened: a folder, a FIFO (writing would wait for a
+    reader), or a folder that is not there. A device is written to (a full one says so after the board was read)."""
+    if path.is_fifo():
+        return f"--to {path}: is a FIFO, not a regular file (give a file)"
     if path.is_dir():
         return f"--to {path}: is a directory; give a file name (e.g. {path / 'config.json'})"
     if not path.parent.is_dir():
