@@ -110,3 +110,18 @@ def test_pip_install_into_a_fresh_venv_outside_the_checkout(tmp_path):
     pip = subprocess.run([str(venv / "bin" / "pip"), "install", "-q", str(src)], capture_output=True, text=True, timeout=600)
     assert pip.returncode == 0, pip.stderr[-3000:]
     _installed_outside(tmp_path, venv)
+
+
+def test_readme_says_how_to_reach_seagr_host_before_its_first_use_and_that_works_in_a_fresh_shell():
+    import os
+    import re
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    blocks = [m.start() for m in re.finditer(r"```sh\n(?:[^`]*\n)*?\s*seagr-host ", readme)]
+    first_use = min(blocks)
+    assert "source .venv/bin/activate" in readme[:first_use] and ".venv/bin/seagr-host" in readme[:first_use]
+    env = {"PATH": "/usr/bin:/bin", "HOME": os.environ.get("HOME", "/root")}  # a fresh login shell's, no venv on it
+    fresh = subprocess.run(["bash", "-c", "seagr-host --version"], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert fresh.returncode == 127  # what the README's reader met before
+    for line in ("source .venv/bin/activate && seagr-host --version", ".venv/bin/seagr-host --version"):
+        r = subprocess.run(["bash", "-c", line], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0 and r.stdout.startswith("seagr-host "), (line, r.stdout, r.stderr)
