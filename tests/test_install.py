@@ -78,6 +78,16 @@ def _installed_outside(tmp_path: Path, venv: Path) -> None:
     emotion = seagr("emotion", str(image))
     assert emotion.returncode == 0 and '"faces": [{' in emotion.stdout, emotion
     assert emotion.stderr == "", emotion.stderr
+    import segno
+    segno.make("SEAGR-000042", error="m").save(str(tmp_path / "badge.png"), scale=8, border=4)
+    scan = seagr("scan", str(tmp_path / "badge.png"))
+    assert scan.returncode == 0 and '"badge_id": "SEAGR-000042"' in scan.stdout, scan
+    log = tmp_path / "day.jsonl"
+    log.write_text('{"t_ms": 0, "wall": "2026-12-15T10:00:00.000+01:00", "kind": "event", "event": "zone_entered"}\n')
+    report = seagr("report", str(log))
+    assert report.returncode == 0 and (tmp_path / "day.png").is_file(), report
+    say = seagr("say", "--culture", "japan", "--no-voice")
+    assert say.returncode == 0 and "in voice ja" in say.stdout, say
 
 
 def test_installed_package_outside_the_checkout(tmp_path):
