@@ -245,7 +245,7 @@ def test_every_option_a_message_suggests_exists():
         for action in sub._actions:
             options.update(o for o in action.option_strings if o.startswith("--"))
     other_programs = {"--stdin", "--no-deps", "--require-hashes", "--hash", "--disable-pip-version-check",
-                      "--no-reset-on-open"}  # espeak-ng's, pip's, the simulators' own
+                      "--force-reinstall", "--no-reset-on-open"}  # espeak-ng's, pip's, the simulators' own
     src = Path(__file__).resolve().parents[1] / "host" / "seagr"
     missing = {}
     for f in src.rglob("*.py"):
