@@ -135,3 +135,18 @@ def test_estop_wiring_flag_holds_10_s_and_the_led_has_its_own_pattern():
     sim.run(500)
     assert len(sim.events(E.ESTOP_WIRING)) == 1 and not sim.status().flags & F.ESTOP_WIRING
     assert not sim.events(E.ESTOP_OPEN)
+
+
+def test_a_visitor_too_close_who_steps_out_of_the_beam_clears_the_step_back(open_board):
+    """A visitor at 300 mm (stepped back from) steps aside out of the beam: nobody in range is no sonar fault any
+    more, so the step-back ends by itself (EVENT clear, gate idle), it is not left waiting in too_close for good."""
+    board = open_board("0 distance 3500\n300 distance 300\n")
+    board.hello()
+    board.wait_event(E.TOO_CLOSE, 1500)
+    t_gone = board.distance(0)
+    clear = board.wait_event(E.CLEAR, 1500)
+    assert clear.time_ms >= t_gone
+    board.advance(200)
+    status = board.status()
+    assert status.gate_state == G.IDLE and not status.flags & F.SENSOR_FAULT, status
+    assert not board.events(E.SENSOR_FAULT)

@@ -75,10 +75,13 @@ def run(args: argparse.Namespace) -> int:
                          preset=args.preset, strict=args.strict)
     problems += inputs.problems
     notes += inputs.notes
+    bad_rows = ""
     if inputs.skipped and not args.strict:
+        bad_rows = (f"{args.attendees}: {inputs.bad_rows} bad row(s) skipped, {len(inputs.registry or [])} attendees "
+                    "loaded (run starts with them; --strict refuses)")
         (problems if args.check else notes).extend(inputs.skipped)
-        (problems if args.check else notes).append(f"{args.attendees}: {inputs.bad_rows} bad row(s) skipped, "
-                                                   f"{len(inputs.registry or [])} attendees loaded (run starts with them; --strict refuses)")
+        if not args.check:
+            notes.append(bad_rows)
     problems += _check_run_paths(args, notes)
     if by_name("venue_language").problem(settings.venue_language) is None:
         notes += _venue_language_notes(settings.venue_language)
@@ -103,9 +106,13 @@ def run(args: argparse.Namespace) -> int:
             (problems if args.check else notes).append(audio)
     source_spec = args.video if args.video else (args.camera if args.camera is not None else "0")
     source = None
+    from ..paths import special_file
     try:
         from .. import perception as per
-        source = per.open_source(source_spec, at_end=settings.video_end)
+        if args.video and (special := special_file(args.video)) is not None:
+            problems.append(f"--video {special}")
+        else:
+            source = per.open_source(source_spec, at_end=settings.video_end)
     except Exception as exc:  # SourceError, or a perception stack that cannot load
         problems.append(f"{'--video' if args.video else '--camera'} {source_spec}: {exc}")
     perception = None
@@ -123,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
         if problems:
             for p in problems:
                 print(p)
-            print(f"run --check: {len(problems)} problem(s)")
+            print(f"run --check: {len(problems)} problem(s)" + (f" ({bad_rows})" if bad_rows else ""))
             return 1
         reg = (f"{len(inputs.registry)} attendees (loaded in {inputs.registry_ms:.0f} ms)"
                if inputs.registry is not None else "no registry")
@@ -221,6 +228,9 @@ def _check_venue(args: argparse.Namespace, notes: list[str]) -> list[str]:
                                check_only=True)
     except VenueError as exc:
         return [str(exc)]
+    from ..venue.outbox import queue_problem
+    if cfg is not None and (problem := queue_problem(cfg.queue_path)) is not None:
+        return [problem]
     if cfg is not None and cfg.salt is None:
         notes.append(f"the venue salt {cfg.salt_path} will be created (mode 0600): copy it to every robot of venue {cfg.venue}")
     return []

@@ -246,7 +246,8 @@ static void gate_step(seagr_sonar_result_t r)
     }
     switch (s) {
     case SEAGR_GATE_STATE_TOO_CLOSE:
-        if (core.close_count == 0u && d_mm > (uint32_t)cfg->d_min_mm + cfg->hysteresis_mm) {
+        /* clear once beyond d_min + hysteresis, or nobody in range at all (stepped out of the beam) */
+        if (core.close_count == 0u && (d_mm == 0u || d_mm > (uint32_t)cfg->d_min_mm + cfg->hysteresis_mm)) {
             start_plain(SEAGR_GESTURE_REST);
             seagr_motion_base_stop(&core.motion, cfg);
             go(settled_state());
