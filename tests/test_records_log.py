@@ -167,7 +167,7 @@ def test_a_killed_writers_fragment_gets_its_newline_and_report_skips_it(tmp_path
     assert lines[1] == '{"t_ms": 12, "kind": "ev' and json.loads(lines[2])["event"] == "zone_entered" and lines[3] == ""
     reader = LogReader(p)
     assert [r["kind"] for r in reader] == ["link", "event"] and reader.bad == 1
-    assert reader.problems == [f"{p}:2: not JSON (Unterminated string starting at, column 22)"]
+    assert reader.problems == [f"{p}:2: not JSON (Unterminated string starting at: column 22)"]
 
 
 def test_a_line_of_tens_of_megabytes_is_skipped_without_reading_it_whole(tmp_path):

@@ -425,7 +425,7 @@ class LogReader:
                 except json.JSONDecodeError as exc:
                     if not raw.strip():
                         continue
-                    self._bad(n, f"not JSON ({exc.msg}, column {exc.colno})")
+                    self._bad(n, f"not JSON ({exc.msg}: column {exc.colno})")
                     continue
                 except (ValueError, RecursionError) as exc:  # a huge integer, nesting too deep
                     self._bad(n, f"not a log record ({str(exc)[:80] or 'nested too deep'})")
