@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from hostproc import Host, host
+from polling import wait_until
 
 from seagr import _protocol as P
 from seagr.board import ports
@@ -613,6 +614,61 @@ def test_a_stop_latched_before_the_board_resets_is_sent_again_when_it_is_back(tm
     try:
         assert board_status(sim).flags & P.StatusFlag.LATCHED, "the exit STOP reached the fresh board"
     finally:
+        sim.stop()
+
+
+def sim_stat(sim: Simulator, name: str) -> int:
+    """One of the simulator's measurements now (its `stats` command's M lines)."""
+    seen = len(sim.trace())
+    sim.send("stats")
+    found: list[int] = []
+
+    def answered() -> bool:
+        found[:] = [int(x.split()[2]) for x in sim.trace()[seen:] if x.startswith(f"M {name} ")]
+        return bool(found)
+    assert wait_until(answered, 10), f"the simulator did not answer stats ({name})"
+    return found[0]
+
+
+def torso_pulses(sim: Simulator) -> list[int]:
+    """Every torso servo pulse the simulator traced (its changes), in order."""
+    return [int(x.split()[4]) for x in sim.trace() if x.startswith("T ") and x.split()[2:4] == ["servo", "1"]]
+
+
+@needs_fwsim
+def test_an_estop_latch_is_held_by_the_host_and_sent_again_after_a_reset(tmp_path, frames):
+    port = tmp_path / "ttyACM-seagr"  # e-stop pressed and released (resume_needed), then the board resets: it forgot
+    sim = Simulator("native", reset_on_open=False)  # that latch, so the host's STOP must hold it until a RESUME
+    port.symlink_to(sim.pty)
+    run = Host("run", "--port", port, "--video", frames, "--no-voice", "--log", tmp_path / "run.jsonl")
+    try:
+        run.wait_for("run: link up")
+        sim.send("estop open")
+        run.wait_for("e-stop: the emergency stop loop is open")
+        sim.send("estop closed")
+        run.wait_for("e-stop released: the loop is closed again")
+        sim.stop()
+        port.unlink()
+        run.wait_for("link down: board lost, reconnecting... (")
+        sim = Simulator("native", reset_on_open=False, trace=True)
+        port.symlink_to(sim.pty)
+        run.wait_for("had forgotten STOP: sent it again (e-stop)")
+        assert control.ask_session(str(port), "status")[1].startswith("ok: STOP latched")
+        rest = torso_pulses(sim)
+        sim.send("distance 400")  # a visitor inside d_min: a board with no latch would step back at once
+        assert wait_until(lambda: "distance 4" in control.ask_session(str(port), "status")[1], 10)
+        pings = sim_stat(sim, "sonar_pings")
+        assert wait_until(lambda: sim_stat(sim, "sonar_pings") >= pings + 5, 10), "the board stopped pinging"
+        status = control.ask_session(str(port), "status")[1]
+        assert status.startswith("ok: STOP latched") and "gate stopped" in status, status
+        assert torso_pulses(sim) == rest, "the torso moved before a RESUME"
+        assert control.ask_session(str(port), "resume")[1].startswith("ok: resumed")
+        assert wait_until(lambda: torso_pulses(sim) != rest, 10), "after RESUME the step-back should move the torso"
+        run.proc.send_signal(signal.SIGINT)
+        assert run.finish() == 0
+        no_leak_no_traceback(run.output())
+    finally:
+        run.close()
         sim.stop()
 
 

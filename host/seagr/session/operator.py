@@ -6,11 +6,14 @@ import threading
 from typing import Callable
 
 from .. import _protocol as P
+from .. import records as R
 from ..board.link import Link, LinkError, NackError
 
 COMMANDS = ("stop", "resume", "status", "port", "threads", "quit")
 LINK_WAIT_S = 60.0  # a request (a venue command) that comes before the board's link is up waits this long for it
 LINK_LOOK_S = 0.05  # how often a waiting request looks whether the link is up
+ESTOP_LATCH = ("local", "e-stop")  # the latch an e-stop leaves on the board (resume_needed), held here like a local STOP
+ESTOP_SEEN = P.StatusFlag.ESTOP_OPEN | P.StatusFlag.RESUME_NEEDED
 ESTOP_HOLDS = ("the e-stop loop on D7 is open: the robot stays stopped (every joint holds). Close the loop (twist the "
                "button out), then resume again")
 
@@ -134,6 +137,14 @@ class Operator:
                 done(answer)
             except Exception as exc:  # the requester's callback failing is said, never lost
                 self.echo(f"{source}: answering {command} failed: {type(exc).__name__}: {exc}")
+
+    def seen(self, record: R.Record) -> None:
+        """The board showed its e-stop (EVENT estop_open / estop_released, STATUS flag estop_open / resume_needed):
+        a reset forgets that latch, so it is held here like a local STOP and sent again until a RESUME clears it."""
+        if self.latch is None and (
+                (isinstance(record, R.BoardEvent) and record.event in ("estop_open", "estop_released")) or
+                (isinstance(record, R.StatusSample) and record.flags & ESTOP_SEEN)):
+            self.latch = ESTOP_LATCH
 
     async def link_back(self, state: str) -> None:
         """The link came up again or the board reset (which forgets STOP): send the latched STOP again and say so."""

@@ -356,6 +356,7 @@ class Session:
 
     def _link_back(self, record: R.Record) -> None:
         """A board that reset or came back has forgotten STOP: the operator sends a latched one again (inline on the loop)."""
+        self.operator.seen(record)
         if isinstance(record, R.LinkChange) and record.state in ("up", "reset") and self.operator.latch is not None:
             self.orchestrator.spawn(self.operator.link_back(record.state), "stop-again")
 
