@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from board import NEUTRAL_US
-from fwsim import Sim
+from fwsim import FAULT_NOECHO, FAULT_NONE, Sim
 
 from seagr import _protocol as P
 
@@ -10,6 +10,7 @@ G = P.GateState
 E = P.EventKind
 F = P.StatusFlag
 JOINTS = range(P.Servo.BASE)  # every channel but the base drive
+LEAVE_MS = P.CONFIG_SPECS[P.ConfigKey.LEAVE_MS].default
 
 
 def joint_changes(board, after_ms: float, until_ms: float | None = None) -> list[tuple[float, int, int]]:
@@ -143,10 +144,91 @@ def test_a_visitor_too_close_who_steps_out_of_the_beam_clears_the_step_back(open
     board = open_board("0 distance 3500\n300 distance 300\n")
     board.hello()
     board.wait_event(E.TOO_CLOSE, 1500)
+    board.advance(500)  # the filter holds only the visitor's 300 mm
     t_gone = board.distance(0)
-    clear = board.wait_event(E.CLEAR, 1500)
-    assert clear.time_ms >= t_gone
+    clear = board.wait_event(E.CLEAR, LEAVE_MS + 1500)
+    assert clear.time_ms >= t_gone + LEAVE_MS - board.clock_slack_ms  # out of the beam for leave_ms, not a few pings
     board.advance(200)
     status = board.status()
     assert status.gate_state == G.IDLE and not status.flags & F.SENSOR_FAULT, status
     assert not board.events(E.SENSOR_FAULT)
+
+
+def test_a_few_absorbed_pings_of_a_visitor_too_close_do_not_end_the_step_back(open_board):
+    """A visitor at 300 mm whose echoes are absorbed for 300 ms (nobody in range, the filter empties) and who is then
+    seen at 300 mm again: the step-back goes on (no clear: the beam was empty for less than leave_ms)."""
+    board = open_board("0 distance 3500\n300 distance 300\n1500 distance 0\n1800 distance 300\n")
+    board.hello()
+    board.wait_event(E.TOO_CLOSE, 1500)
+    board.advance_until(lambda: board.now_ms() >= 1800 + LEAVE_MS + 500, 1800 + LEAVE_MS + 1000)
+    status = board.status()
+    assert status.gate_state == G.TOO_CLOSE and 280 <= status.distance_mm <= 320, status
+    assert status.uptime_ms >= 1800 + LEAVE_MS + 500 - board.clock_slack_ms
+    assert not board.events(E.CLEAR) and len(board.events(E.TOO_CLOSE)) == 1
+
+
+def test_a_resume_with_a_visitor_still_too_close_moves_nothing_towards_them(open_board):
+    """Stepped back from a visitor at 300 mm, STOP holds the lean; RESUME with the visitor still there: no glide to
+    rest (towards them) first: every joint holds until the fresh readings' step-back, which keeps the lean."""
+    board = open_board("0 distance 3500\n300 distance 300\n")
+    board.hello()
+    board.wait_event(E.TOO_CLOSE, 1500)
+    board.advance(1000)  # the lean is complete
+    assert isinstance(board.request(P.Stop()), P.Ack)
+    stopped = board.wait_event(E.STOPPED, 500)
+    board.advance(300)
+    assert isinstance(board.request(P.Resume()), P.Ack)
+    resumed = board.wait_event(E.RESUMED, 500)
+    board.wait_event(E.TOO_CLOSE, 1000, lambda e: e.time_ms >= resumed.time_ms)
+    board.advance(500)
+    moved = [(t, ch, us) for t, ch, us in joint_changes(board, stopped.time_ms)
+             if abs(us - board.servo_history(ch)[-1][1]) > 2 or t < resumed.time_ms]
+    assert not moved, "a joint moved (towards the visitor) after the RESUME"  # 2 us: the pose taken back from pulses
+    assert board.servo_history(P.Servo.TORSO)[-1][1] < NEUTRAL_US - 100, "the lean is kept"
+    assert board.status().gate_state == G.TOO_CLOSE
+
+
+def test_the_auto_resume_waits_for_no_host_no_stop_and_an_unbroken_empty_zone():
+    """Native: after an e-stop release with an empty zone, a host online keeps the board stopped past
+    estop_auto_resume_ms; a host STOP latch (the host lost since) also blocks it; with neither, a miss restarts the
+    empty timer, so the auto resume comes estop_auto_resume_ms after the last miss."""
+    def release(sim: Sim, heartbeat_ms: float | None) -> float:
+        sim.estop(False)
+        sim.run(100, heartbeat_ms)
+        sim.estop(True)
+        sim.run_until(lambda: sim.events(E.ESTOP_RELEASED), P.ESTOP_RELEASE_MS + 500, heartbeat_ms=heartbeat_ms)
+        return sim.events(E.ESTOP_RELEASED)[0].time_ms
+
+    sim = Sim()
+    sim.distance(0)
+    sim.hello()
+    t = release(sim, 200)
+    sim.run(P.ESTOP_AUTO_RESUME_MS + 1000)
+    st = sim.status()
+    assert st.gate_state == G.STOPPED and st.flags & F.RESUME_NEEDED and st.flags & F.HOST_ONLINE, st
+    assert st.uptime_ms - t >= P.ESTOP_AUTO_RESUME_MS + 1000 and not sim.events(E.RESUMED)
+
+    sim = Sim()
+    sim.distance(0)
+    sim.hello()
+    sim.command(P.Stop())
+    release(sim, 200)
+    sim.run_until(lambda: sim.events(E.HOST_LOST), P.HOST_LOST_MS + 500, heartbeat_ms=None)
+    t_lost = sim.events(E.HOST_LOST)[0].time_ms
+    sim.advance_ms(P.ESTOP_AUTO_RESUME_MS + 1000)
+    st = sim.status()
+    assert st.gate_state == G.STOPPED and st.flags & F.LATCHED and st.flags & F.RESUME_NEEDED, st
+    assert st.uptime_ms - t_lost >= P.ESTOP_AUTO_RESUME_MS + 1000 and not sim.events(E.RESUMED)
+
+    sim = Sim()
+    sim.distance(0)
+    t = release(sim, None)  # no host at all: nothing here asks for STATUS
+    sim.advance_ms(P.ESTOP_AUTO_RESUME_MS - 1000)
+    t_fault = sim.now_us / 1000
+    sim.fault(FAULT_NOECHO)  # pings without an echo for 100 ms (a ping every ~35 ms): the zone is not known empty
+    sim.advance_ms(100)
+    sim.fault(FAULT_NONE)
+    sim.run_until(lambda: sim.events(E.RESUMED), P.ESTOP_AUTO_RESUME_MS + 500, heartbeat_ms=None)
+    resumed = sim.events(E.RESUMED)[0]
+    assert resumed.detail == P.ResumeReason.AUTO and not sim.events(E.HOST_FOUND)
+    assert t_fault + P.ESTOP_AUTO_RESUME_MS <= resumed.time_ms <= t_fault + 100 + P.ESTOP_AUTO_RESUME_MS + 100, (t, resumed)

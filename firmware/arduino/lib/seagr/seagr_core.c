@@ -12,8 +12,11 @@
 #include "seagr_store.h"     /* seagr_store_* */
 #include "seagr_util.h"      /* seagr_reached, seagr_elapsed, seagr_sat_inc, SEAGR_ROM */
 
+#define REBASE_AND_REST 1u      /* rest_pending: take the pose from the pulses, then glide to rest */
+#define REBASE_ONLY 2u          /* rest_pending: take the pose from the pulses only (the next motion starts there) */
 #define CLOSE_READINGS 2u       /* consecutive raw readings below d_min that mean too close */
-#define BOOT_EMPTY_READINGS 3u  /* misses after boot that mean nobody was inside (one may be a missed echo) */
+#define BOOT_EMPTY_READINGS 3u  /* pings without a distance after boot (misses or nobody in range: a real HC-SR04's
+                                 * absorbed echo is the out-of-range pulse) that mean nobody was inside */
 
 uint16_t seagr_core_extra_capabilities;
 void (*seagr_core_gate_hook)(uint8_t from, uint8_t to, uint32_t now_us);
@@ -38,12 +41,12 @@ static struct core {
     uint8_t empty;           /* every reading since empty_since_us said nobody within d_max (no fault, no host online) */
     uint8_t must_leave;      /* someone was inside at boot or at the e-stop's release: no greeting until they leave */
     uint8_t first_reading;   /* the first echo (or BOOT_EMPTY_READINGS without one) after boot decides whether someone was inside */
-    uint8_t boot_misses;     /* misses since boot while first_reading */
+    uint8_t boot_misses;     /* pings without a distance since boot while first_reading */
     uint8_t host_online;
     uint8_t config_default;  /* running on defaults (not loaded from EEPROM) */
     uint8_t out;             /* nobody within d_max + hysteresis since out_since_us */
     uint8_t led;
-    uint8_t rest_pending;    /* the calibration changed, or a resume: glide to the rest pose next tick */
+    uint8_t rest_pending;    /* REBASE_AND_REST: the calibration changed, or a resume: glide to rest next tick; REBASE_ONLY: a resume near a visitor */
     uint16_t greetings;
     uint16_t fallbacks;
     uint16_t step_backs;
@@ -144,16 +147,18 @@ static bool held(void)
 
 /* Clear the STOP latches (RESUME, or the zone empty for estop_auto_resume_ms with no host): leave stopped for
  * where the gate would be and, from the next tick (its divisions get a tick of their own), glide from the held
- * pose to rest; a step-back only after fresh readings. */
+ * pose to rest; a step-back only after fresh readings. With the last raw reading below d_min there is no glide
+ * (it would move towards the visitor): the joints hold until the step-back those fresh readings start. */
 static void resume(uint8_t why)
 {
+    bool near = core.close_count != 0u;
     core.latched = 0;
     core.resume_needed = 0;
     core.close_count = 0;
     if (core.gate == SEAGR_GATE_STATE_STOPPED) {
         go(settled_state());
     }
-    core.rest_pending = 1;
+    core.rest_pending = near ? REBASE_ONLY : REBASE_AND_REST;
     event(SEAGR_EVENT_KIND_RESUMED, why);
 }
 
@@ -194,12 +199,9 @@ static void gate_step(seagr_sonar_result_t r)
     }
     core.out = out;
     bool left = out && seagr_elapsed(now, core.out_since_us) >= (uint32_t)cfg->leave_ms * 1000u;
-    if (core.first_reading && (r.flags & SEAGR_SONAR_NOBODY)) {
-        core.first_reading = 0;  /* nobody in range: nobody was inside at boot */
-        core.must_leave = 0;
-    } else if (core.first_reading && (r.flags & SEAGR_SONAR_READING) && r.raw_mm == 0u) {
+    if (core.first_reading && (r.flags & SEAGR_SONAR_READING) && r.raw_mm == 0u) {
         if (++core.boot_misses >= BOOT_EMPTY_READINGS) {
-            core.first_reading = 0;  /* no echo, ping after ping: nobody was inside at boot */
+            core.first_reading = 0;  /* no distance (a miss or nobody in range), ping after ping: nobody was inside */
             core.must_leave = 0;
         }
     } else if (core.first_reading && (r.flags & SEAGR_SONAR_READING)) {
@@ -246,8 +248,9 @@ static void gate_step(seagr_sonar_result_t r)
     }
     switch (s) {
     case SEAGR_GATE_STATE_TOO_CLOSE:
-        /* clear once beyond d_min + hysteresis, or nobody in range at all (stepped out of the beam) */
-        if (core.close_count == 0u && (d_mm == 0u || d_mm > (uint32_t)cfg->d_min_mm + cfg->hysteresis_mm)) {
+        /* clear once beyond d_min + hysteresis, or with no distance for leave_ms (stepped out of the beam: a few
+         * absorbed pings of a visitor still close must not end it) */
+        if (core.close_count == 0u && (d_mm == 0u ? left : d_mm > (uint32_t)cfg->d_min_mm + cfg->hysteresis_mm)) {
             start_plain(SEAGR_GESTURE_REST);
             seagr_motion_base_stop(&core.motion, cfg);
             go(settled_state());
@@ -496,7 +499,7 @@ static void on_config_set(const seagr_frame_t *f)
     }
     send_config(c.key, c.index);
     if (moves_servos(c.key)) {
-        core.rest_pending = 1;
+        core.rest_pending = REBASE_AND_REST;
     }
 }
 
@@ -534,7 +537,7 @@ static void on_config_defaults(const seagr_frame_t *f)
     (void)f;
     seagr_config_defaults(&core.cfg);
     core.config_default = 1;
-    core.rest_pending = 1;
+    core.rest_pending = REBASE_AND_REST;
 }
 
 /* HELLO_REQ: a host (re)connects: forget the last sequence numbers and say who we are. */
@@ -714,12 +717,13 @@ void seagr_core_tick(uint32_t now_us)
     if (core.rest_pending) {
         /* The tick after a calibration change or a resume: its divisions get a tick of their own, before any command.
          * The glide to rest starts only where nothing else moves the robot (never over a step-back). */
+        bool glide = core.rest_pending == REBASE_AND_REST;
         core.rest_pending = 0;
         busy = true;
         seagr_motion_rebase(&core.motion, &core.cfg);
         uint8_t g = core.gate;
-        if (g == SEAGR_GATE_STATE_IDLE || g == SEAGR_GATE_STATE_ENTERING || g == SEAGR_GATE_STATE_FAULT ||
-            g == SEAGR_GATE_STATE_DONE) {
+        if (glide && (g == SEAGR_GATE_STATE_IDLE || g == SEAGR_GATE_STATE_ENTERING || g == SEAGR_GATE_STATE_FAULT ||
+            g == SEAGR_GATE_STATE_DONE)) {
             start_plain(SEAGR_GESTURE_REST);
             seagr_motion_base_stop(&core.motion, &core.cfg);
         }

@@ -60,7 +60,7 @@ static void echoed(seagr_sonar_t *s, seagr_sonar_result_t *r)
     }
 }
 
-/* A ping ended without a valid echo (it never rose, or was too short to be a distance). */
+/* A ping whose echo never rose. */
 static void miss(seagr_sonar_t *s, seagr_sonar_result_t *r)
 {
     seagr_sat_inc(&s->timeouts);
@@ -88,7 +88,8 @@ static void complete(seagr_sonar_t *s, uint32_t width_us, seagr_sonar_result_t *
 {
     uint16_t mm = seagr_sonar_width_to_mm(width_us);
     if (mm < SEAGR_SONAR_MIN_MM) {
-        miss(s, r);
+        seagr_sat_inc(&s->timeouts);  /* no distance, but the echo rose: not a miss (no_echo counts only those) */
+        absent(s, r);
         return;
     }
     if (mm > SEAGR_SONAR_MAX_MM) {

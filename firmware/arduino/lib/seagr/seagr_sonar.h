@@ -43,7 +43,7 @@ typedef struct seagr_sonar {
     uint8_t high;      /* the echo line has been seen high since high_since_us */
     uint8_t fault;     /* SEAGR_SONAR_OK, _NO_ECHO or _STUCK */
     uint8_t misses;    /* consecutive pings whose echo never rose */
-    uint8_t absent;    /* consecutive pings without a distance (misses and nobody in range) */
+    uint8_t absent;    /* consecutive pings without a distance (misses, too-short echoes, nobody in range) */
     uint8_t count;     /* readings in window */
     uint8_t head;      /* next slot in window */
     uint16_t window_mm[SEAGR_SONAR_MEDIAN_N];
