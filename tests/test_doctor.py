@@ -46,6 +46,23 @@ def test_an_echo_line_stuck_high_is_a_problem():
         assert "PROBLEM: the sonar's echo line is stuck high" in p.stdout and "doctor: ok" not in p.stdout
 
 
+def test_an_old_stuck_episode_does_not_make_a_later_no_echo_stuck():
+    """The diagnosis from doctor's first and last STATUS: sonar_stuck counts every episode since the board started,
+    so a stuck episode from before doctor says nothing about a fault that began during it (no echo); a stuck episode
+    counted during doctor, or a fault already up at the start after one, is stuck; no fault and few misses: nobody."""
+    from seagr.commands.doctor import MISSES_NO_ECHO, _sonar_state
+
+    def status(flags: int, stuck: int, timeouts: int) -> P.Status:
+        return P.Status(P.GateState.IDLE, flags, 0, 60_000, 0, 0, 0, 0, 0, 0, timeouts, stuck, 0, 0, 0, 0)
+    fault = int(P.StatusFlag.SENSOR_FAULT | P.StatusFlag.HOST_ONLINE)
+    online = int(P.StatusFlag.HOST_ONLINE)
+    assert _sonar_state(P, status(online, 1, 100), status(fault, 1, 130)) == "no echo"
+    assert _sonar_state(P, status(online, 1, 100), status(fault, 2, 130)) == "stuck"
+    assert _sonar_state(P, status(fault, 1, 100), status(fault, 1, 130)) == "stuck"
+    assert _sonar_state(P, status(online, 1, 100), status(online, 1, 100 + MISSES_NO_ECHO)) == "no echo"
+    assert _sonar_state(P, status(online, 1, 100), status(online, 1, 100)) == "nobody"
+
+
 def test_a_hand_at_1_m_then_taken_away_and_the_servo_sweep_is_not_refused():
     """The hand is asked for inside the zone (beyond d_min: no step-back), then to be taken away; the sweep that
     follows runs (the gate is idle again), and doctor is ok. A dead sensor stays a problem, hand or not."""
@@ -59,6 +76,7 @@ def test_a_hand_at_1_m_then_taken_away_and_the_servo_sweep_is_not_refused():
             assert doc.finish() == 0, doc.output()
             out = doc.output()
             assert "doctor: the sonar sees your hand at 1000 mm" in out and "doctor: ok" in out
+            assert "nods at it on its own after about 1.8 s (doctor sends no greeting)" in out  # said beforehand
             assert "doctor: swept right elbow on D" in out and "refused" not in out and "too_close" not in out
         finally:
             doc.close()
@@ -74,11 +92,12 @@ def test_a_hand_at_1_m_then_taken_away_and_the_servo_sweep_is_not_refused():
             doc.close()
 
 
-def test_a_sonar_fault_during_doctor_is_never_followed_by_ok():
+def test_a_sonar_fault_during_doctor_is_never_followed_by_ok(tmp_path):
     """The sonar sees a visitor at the start; its echo wire comes off during the servo sweep: the fault flag the
     later STATUS shows is a problem."""
-    with Simulator("native", reset_on_open=False) as sim:
-        sim.send("distance 1200")
+    scenario = tmp_path / "visitor.scn"
+    scenario.write_text("0 distance 1200\n")  # there from the board's first ping (a command on stdin would race it)
+    with Simulator("native", scenario=scenario, reset_on_open=False) as sim:
         doc = Host("doctor", "--port", sim.pty)
         try:
             doc.wait_for("doctor: watch the head servo")

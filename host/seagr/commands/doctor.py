@@ -16,7 +16,7 @@ LED_LEGEND = (
     ("fast flicker, 10 Hz", "the e-stop loop on D7 is open: stopped"),
     ("a double blink every second", "the e-stop loop opens briefly now and then: check its wiring (nothing stopped)"),
     ("5 Hz", "sonar fault (no echo, or echo stuck high): nobody is seen"),
-    ("2 Hz", "STOP latched by the host (seagr-host resume clears it)"),
+    ("2 Hz", "stopped: STOP latched by the host, or after an e-stop (seagr-host resume clears it)"),
     ("1 Hz", "no host: the board greets on its own (offline fallback)"),
     ("steady on", "someone in the zone: entering, engaged, greeting or too close"),
     ("a blip every 2 s", "idle, host online"),
@@ -73,12 +73,12 @@ def run(args: argparse.Namespace) -> int:
             print("doctor: servo check skipped: the robot is stopped (STOP latched, e-stop open or not yet resumed)")
         elif not args.no_sweep:
             problems += _servo_check(link, P, NackError, asking)
-        link.status()
     except NackError as exc:
         problems.append(str(exc))
     except LinkError as exc:
         raise CliError(f"link: {exc}") from None
     finally:
+        _last_status(link, LinkError, NackError)
         link.close()
     problems += _flags_seen(link, P, problems)
     print("doctor: the status LED on D13:")
@@ -88,6 +88,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"doctor: PROBLEM: {p}")
     print("doctor: ok" if not problems else f"doctor: {len(problems)} problem(s)")
     return 1 if problems else 0
+
+
+def _last_status(link, *errors: type[Exception]) -> None:
+    """One more STATUS at the end, whatever ended the checks, so a fault that showed only late is reported too (a
+    link that has failed already has nothing more to say)."""
+    try:
+        link.status()
+    except errors:
+        return
 
 
 class _Watched:
@@ -109,8 +118,11 @@ class _Watched:
 
 
 def _sonar_state(P, first, last) -> str:
-    """'stuck', 'no echo' or 'nobody' for readings without a distance, from the STATUS flags and counters."""
-    if last.flags & P.StatusFlag.SENSOR_FAULT and last.sonar_stuck:
+    """'stuck', 'no echo' or 'nobody' for readings without a distance, from the STATUS flags and counters: stuck when
+    a stuck episode began since the first STATUS, or the fault was already up then after one (sonar_stuck counts
+    every episode since the board started, so an older one says nothing about a fault that began later)."""
+    fault = last.flags & P.StatusFlag.SENSOR_FAULT
+    if fault and (last.sonar_stuck > first.sonar_stuck or (first.flags & P.StatusFlag.SENSOR_FAULT and first.sonar_stuck)):
         return "stuck"
     if last.flags & P.StatusFlag.SENSOR_FAULT or last.sonar_timeouts - first.sonar_timeouts >= MISSES_NO_ECHO:
         return "no echo"
@@ -145,7 +157,10 @@ def _sonar(link, P, hand: bool, asking: bool) -> list[str]:
             return []
         return [f"the sonar gives no echo at all (not even the out-of-range one of an empty room): the sensor is "
                 f"unplugged or dead; check {wiring}"]
-    print(f"doctor: hold a hand about 1 m in front of the sonar now (waiting {HAND_WAIT_S:.0f} s) ...", flush=True)
+    greet_s = (link.config_get(P.ConfigKey.DWELL_MS) + link.config_get(P.ConfigKey.HOST_TIMEOUT_MS)) / 1000
+    print(f"doctor: hold a hand about 1 m in front of the sonar now (waiting {HAND_WAIT_S:.0f} s); the robot takes it "
+          f"for a visitor and nods at it on its own after about {greet_s:.1f} s (doctor sends no greeting) ...",
+          flush=True)
     seen = _wait_distance(link, lambda d: HAND_MM[0] <= d <= HAND_MM[1], HAND_WAIT_S)
     if not seen:
         if state == "nobody":
@@ -185,8 +200,8 @@ def _flags_seen(link, P, problems: list[str]) -> list[str]:
                    f"D{P.SONAR_ECHO_PIN}, TRIG on D{P.SONAR_TRIG_PIN} and the module's 5 V and GND")
     if link.flags_seen & P.StatusFlag.ESTOP_WIRING:
         out.append(f"the e-stop loop on D{P.ESTOP_PIN} opens briefly now and then (estop_wiring): a loose wire or a "
-                   "worn button contact; check the loop's wires and terminals (the robot is not stopped by it, but a "
-                   "real press may go unnoticed)")
+                   "worn button contact; check the loop's wires and terminals (the robot is not stopped by it; a real "
+                   "opening still stops the robot)")
     return out
 
 

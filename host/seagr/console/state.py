@@ -19,9 +19,9 @@ HISTORY_KEPT = 600  # sonar points kept at most (30 s at 20 Hz); memory stays fl
 # The status LED on D13 (the README's table), strongest first: what the operator sees on the robot.
 LED_LEGEND = [
     ("10 Hz flicker", "the e-stop loop on D7 is open: stopped"),
-    ("its own pattern", "e-stop wiring: the loop opens now and then; check it (nothing stopped by itself)"),
+    ("a double blink every second", "e-stop wiring: the loop opens now and then; check it (nothing stopped by itself)"),
     ("5 Hz", "sonar fault (no echo, or echo stuck high): nobody is seen"),
-    ("2 Hz", "STOP latched by the host (RESUME clears it)"),
+    ("2 Hz", "stopped: STOP latched by the host, or after an e-stop until RESUME"),
     ("1 Hz", "no host: the board greets on its own (offline fallback)"),
     ("steady on", "someone in the zone: entering, engaged, greeting or too close"),
     ("a blip every 2 s", "idle, host online"),
