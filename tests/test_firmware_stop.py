@@ -110,7 +110,8 @@ def test_an_intermittent_estop_loop_is_a_wiring_fault_not_a_trip(open_board):
 
 
 def test_estop_wiring_flag_holds_10_s_and_the_led_has_its_own_pattern():
-    """Native: three glitches raise the flag; the LED blinks twice a second (not the e-stop's 10 Hz); the flag clears
+    """Native: three glitches raise the flag; the LED gives a double blink every second (not the e-stop's 10 Hz, nor
+    the stopped 2 Hz); the flag clears
     estop_wiring_hold_ms after the last glitch; a lone glitch later raises nothing."""
     sim = Sim()
     sim.distance(3500)
@@ -126,8 +127,18 @@ def test_estop_wiring_flag_holds_10_s_and_the_led_has_its_own_pattern():
     for _ in range(200):
         sim.advance_ms(10)
         levels.append(sim.led())
-    rises = sum(1 for a, b in zip(levels, levels[1:]) if not a and b)
-    assert 3 <= rises <= 5, levels  # two blinks a second over 2 s
+    runs: list[list] = []  # [level, samples] of each run of equal levels, 10 ms a sample
+    for level in levels:
+        if runs and runs[-1][0] == level:
+            runs[-1][1] += 1
+        else:
+            runs.append([level, 1])
+    inner = runs[1:-1]  # the first and last runs are cut by the window
+    assert len(inner) >= 6, runs  # 2 s: at least one and a half double blinks
+    for level, samples in inner:  # 100 ms on, 100 ms off, 100 ms on, 700 ms off (not a plain 2 Hz blink)
+        assert abs(samples - 10) <= 1 or (not level and abs(samples - 70) <= 1), runs
+    long_offs = [i for i, (level, samples) in enumerate(inner) if not level and samples > 20]
+    assert long_offs and all(b - a == 4 for a, b in zip(long_offs, long_offs[1:])), runs  # on, off, on, long off
     sim.run_until(lambda: not sim.status().flags & F.ESTOP_WIRING, P.ESTOP_WIRING_HOLD_MS + 500, step_ms=100)
     assert (sim.now_us - t_last) / 1000 >= P.ESTOP_WIRING_HOLD_MS - 150  # t_last: 100 ms after the last glitch
     sim.estop(False)
