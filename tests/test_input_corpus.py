@@ -280,6 +280,8 @@ SPECIAL_CASES = [
      "{t}/30000x30000.png: more than 179 Mpx; images are read up to 50 Mpx"),
     ("scan a 9,000 x 9,000 PNG", lambda t: ["scan", _huge_png(t, 9_000, 9_000)], 1,
      "{t}/9000x9000.png: 9000x9000 px is 81 Mpx; images are read up to 50 Mpx"),
+    ("scan a 10,000 x 6,000 Radiance HDR (a header Pillow cannot read)", lambda t: ["scan", _huge_hdr(t, 10_000, 6_000)], 1,
+     "{t}/10000x6000.hdr: larger than OpenCV is let decode; images are read up to 50 Mpx"),
     ("scan a 200,000 x 1 PNG", lambda t: ["scan", _huge_png(t, 200_000, 1)], 1,
      "{t}/200000x1.png: 200000x1 px: a side over 20000 px is not a photo"),
     ("emotion on a 200,000 x 1 PNG", lambda t: ["emotion", _huge_png(t, 200_000, 1)], 1,
@@ -304,6 +306,15 @@ def _huge_png(tmp_path, w: int, h: int):
     return p
 
 
+def _huge_hdr(tmp_path, w: int, h: int):
+    """A valid Radiance HDR of w x h black pixels (run-length encoded scanlines: about 600 bytes each)."""
+    runs = [min(127, w - i) for i in range(0, w, 127)]
+    line = bytes([2, 2, w >> 8, w & 0xFF]) + b"".join(bytes([128 + n, 0]) for n in runs) * 4
+    p = tmp_path / f"{w}x{h}.hdr"
+    p.write_bytes(f"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y {h} +X {w}\n".encode() + line * h)
+    return p
+
+
 # seagr-host's main, then the peak resident memory of its own address space (VmHWM; a fork's ru_maxrss would count
 # the parent's pages too) written to the file named by argv[1].
 PEAK_WRAPPER = ("import re, sys\nfrom seagr.cli import main\nrc = main(sys.argv[2:])\n"
@@ -323,6 +334,54 @@ def test_special_files_huge_images_and_unwritable_targets_end_in_one_line(tmp_pa
     assert "Traceback" not in p.stderr and p.stdout == ""
     if peak.exists():  # argparse's refusals exit before
         assert int(peak.read_text()) < 600 * 1024, f"{case}: peak {int(peak.read_text()) / 1024:.0f} MB"
+
+
+@pytest.mark.parametrize("where", ["file", "folder"])
+def test_run_check_refuses_a_huge_video_image_in_one_line_with_memory_bounded(tmp_path, where):
+    import subprocess
+    import sys
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    png = _huge_png(folder, 30_000, 30_000)
+    video = png if where == "file" else folder
+    peak = tmp_path / "peak-kb"
+    p = subprocess.run([sys.executable, "-c", PEAK_WRAPPER, str(peak), "run", "--check", "--no-voice", "--log-dir",
+                        str(tmp_path / "logs"), "--video", str(video)], capture_output=True, text=True, timeout=120,
+                       stdin=subprocess.DEVNULL)
+    said = f"{png}: more than 179 Mpx; images are read up to 50 Mpx"
+    expect = f"--video {said}" if where == "file" else f"--video {folder}: no image that may be read: {said}"
+    problems = [x for x in p.stdout.splitlines() if "Mpx" in x]
+    assert p.returncode == 1 and problems == [expect], (p.stdout, p.stderr)
+    assert "run --check: 1 problem(s)" in p.stdout and "Traceback" not in p.stdout + p.stderr
+    assert int(peak.read_text()) < 600 * 1024, f"peak {int(peak.read_text()) / 1024:.0f} MB"
+
+
+OPENCV_DECODES = ("import sys\nimport seagr\nimport cv2\nimport numpy as np\n"  # seagr first: it sets OpenCV's cap
+                  "try:\n    image = cv2.imdecode(np.fromfile(sys.argv[1], dtype=np.uint8), cv2.IMREAD_GRAYSCALE)\n"
+                  "    print(f'{image.shape[1]}x{image.shape[0]}')\n"
+                  "except cv2.error as exc:\n    print('refused' if 'CV_IO_MAX_IMAGE_PIXELS' in str(exc) else exc)\n")
+
+
+def test_opencv_itself_refuses_more_pixels_than_seagr_reads(tmp_path):
+    """A header Pillow cannot read leaves OpenCV's cap: seagr sets it to its own bound (a complete 60 Mpx PNG)."""
+    import os
+    import struct
+    import subprocess
+    import sys
+    import zlib
+    w, h = 10_000, 6_000
+    z = zlib.compressobj(9)
+    data = b"".join(z.compress(b"\x00" * (1 + w)) for _ in range(h)) + z.flush()
+    png = tmp_path / "60mpx.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + b"".join(struct.pack(">I", len(d)) + k + d + struct.pack(">I", zlib.crc32(k + d))
+                    for k, d in ((b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)), (b"IDAT", data), (b"IEND", b""))))
+    env = {k: v for k, v in os.environ.items() if k != "OPENCV_IO_MAX_IMAGE_PIXELS"}
+    run = [sys.executable, "-c", OPENCV_DECODES, str(png)]
+    capped = subprocess.run(run, capture_output=True, text=True, timeout=60, env=env)
+    opencv_default = subprocess.run(run, capture_output=True, text=True, timeout=60,
+                                    env=env | {"OPENCV_IO_MAX_IMAGE_PIXELS": str(1 << 30)})
+    assert capped.stdout.strip() == "refused", capped.stderr
+    assert opencv_default.stdout.strip() == f"{w}x{h}", opencv_default.stderr  # the same file decodes under OpenCV's own cap
 
 
 def test_fifos_and_codecs_are_refused_by_run_check(capsys, tmp_path):

@@ -96,8 +96,12 @@ def test_read_image_errors_name_the_file(tmp_path):
     (tmp_path / "empty.png").write_bytes(b"")
     with pytest.raises(SourceError, match="empty.png: not an image"):
         read_image(tmp_path / "empty.png")
-    with pytest.raises(SourceError, match="not a file"):
+    with pytest.raises(SourceError, match="is a directory, not an image file"):
         read_image(tmp_path)
+    import os
+    os.mkfifo(tmp_path / "pipe.png")  # nobody writes to it: reading it would wait for good
+    with pytest.raises(SourceError, match="pipe.png: is a FIFO, not a regular file"):
+        read_image(tmp_path / "pipe.png")
 
 
 def test_a_source_that_goes_away_is_reopened_with_backoff_and_messages(tmp_path):

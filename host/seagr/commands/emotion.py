@@ -27,7 +27,6 @@ def run(args: argparse.Namespace) -> int:
     """Analyse each image; unreadable ones are reported on stderr and make the exit status 1."""
     from ..errors import CliError
     from ..perception import EmotionModel, FaceDetector, analyze_image
-    from ..perception.image_file import bounded
     from ..perception.sources import read_images, source_problem
     from ..session.settings import Settings
 
@@ -42,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     if args.camera is not None:
         return _live(args, detector, model, threshold, CliError)
     unreadable = []
-    for path, image in read_images(bounded(args.images, unreadable.append), unreadable.append):
+    for path, image in read_images(args.images, unreadable.append):
         # The operator asked for this analysis of these files: that is the consent here.
         result = analyze_image(image, detector, model, consent=True, threshold=threshold)
         result.pop("consent")

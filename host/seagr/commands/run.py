@@ -114,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
         else:
             source = per.open_source(source_spec, at_end=settings.video_end)
     except Exception as exc:  # SourceError, or a perception stack that cannot load
-        problems.append(f"{'--video' if args.video else '--camera'} {source_spec}: {exc}")
+        said = str(exc) if str(exc).startswith(f"{source_spec}: ") else f"{source_spec}: {exc}"  # named once
+        problems.append(f"{'--video' if args.video else '--camera'} {said}")
     perception = None
     try:
         from ..session.perceiver import Perception

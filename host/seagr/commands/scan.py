@@ -37,7 +37,6 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import CliError
     from ..perception import DEFAULT_FORMATS, BadgeReader, parse_formats
     from ..perception.badges import too_fine_codes
-    from ..perception.image_file import bounded
     from ..perception.sources import read_images, source_problem
 
     if (problem := source_problem(args.images, args.camera, args.seconds)) is not None:
@@ -57,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     if args.camera is not None:
         return _live(args, reader, CliError, too_fine_codes)
     unreadable = []
-    for path, image in read_images(bounded(args.images, unreadable.append), unreadable.append):
+    for path, image in read_images(args.images, unreadable.append):
         read = reader.read(image)
         fine = too_fine_codes(image, read)  # a code too fine for the image: said, with its module size
         line = {"file": path, "badges": [b.as_dict() for b in read]}
@@ -73,12 +72,11 @@ def run(args: argparse.Namespace) -> int:
 def _images(args: argparse.Namespace, CliError, seconds: float | None):
     """(elapsed s, image) from the images or the camera, for `seconds` (camera) or once each (images)."""
     from ..perception import SourceError, open_source
-    from ..perception.image_file import bounded
     from ..perception.sources import CameraSource, read_images, timed_images
 
     if args.camera is None:
         unreadable: list = []
-        for i, (_, image) in enumerate(read_images(bounded(args.images, unreadable.append), unreadable.append)):
+        for i, (_, image) in enumerate(read_images(args.images, unreadable.append)):
             yield float(i), image
         for exc in unreadable:
             print(f"seagr-host scan: {exc}", file=sys.stderr)

@@ -1,13 +1,12 @@
-"""The size bound of an image file, read from its header before anything decodes it (scan and emotion call it)."""
+"""The size bound of an image file, read from its header before anything decodes it (sources.read_image calls it)."""
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
-from .sources import SourceError
+from .. import MAX_IMAGE_PIXELS as MAX_PIXELS
+from ..paths import special_file
 
-MAX_PIXELS = 50_000_000  # 50 Mpx: above any camera or phone photo (decoding 50 Mpx takes about 150 MB)
 MAX_SIDE_PX = 20_000     # a side longer than this is no photo (zxing-cpp refuses images over 65,535 px after upscaling)
 
 
@@ -19,8 +18,10 @@ def image_file_problem(path: str | Path) -> str | None:
     p = Path(path)
     if not p.exists():
         return f"{p}: no such file"
+    if (special := special_file(p)) is not None:
+        return special
     if not p.is_file():
-        return f"{p}: not a regular file"
+        return f"{p}: is a directory, not an image file"
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)
@@ -36,12 +37,3 @@ def image_file_problem(path: str | Path) -> str | None:
         return f"{p}: {w}x{h} px: a side over {MAX_SIDE_PX} px is not a photo (crop or scale it first)"
     return None
 
-
-def bounded(paths: Iterable[str | Path], on_error: Callable[[SourceError], None]) -> Iterator[str | Path]:
-    """The paths whose images may be decoded; each refused one goes to on_error(SourceError) instead."""
-    for path in paths:
-        problem = image_file_problem(path)
-        if problem is None:
-            yield path
-        else:
-            on_error(SourceError(problem))

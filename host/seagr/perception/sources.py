@@ -9,6 +9,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .. import MAX_IMAGE_PIXELS
+from .image_file import image_file_problem
+
 __all__ = ["SourceError", "ImageSource", "CameraSource", "ReopeningSource", "VideoSource", "ImageFolderSource",
            "ReplayingSource", "open_source", "read_image", "read_images", "AT_END", "IMAGE_SUFFIXES", "REOPEN_BACKOFF_S"]
 
@@ -37,14 +40,19 @@ def source_problem(images: list, camera: str | None, seconds: float | None) -> s
 
 
 def read_image(path: str | Path) -> np.ndarray:
-    """An image file as a BGR uint8 image; SourceError (naming the file) when it cannot be read."""
+    """An image file as a BGR uint8 image; SourceError (naming the file) when it cannot be read or its header says
+    it is too large to decode (image_file.image_file_problem)."""
     p = Path(path)
-    if not p.exists():
-        raise SourceError(f"{p}: no such file")
-    if not p.is_file():
-        raise SourceError(f"{p}: not a file")
+    if (problem := image_file_problem(p)) is not None:
+        raise SourceError(problem)
     data = np.fromfile(str(p), dtype=np.uint8)
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    try:
+        image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    except cv2.error as exc:  # OpenCV's own header check (OPENCV_IO_MAX_IMAGE_PIXELS, set in seagr/__init__.py)
+        if "CV_IO_MAX_IMAGE" not in str(exc):
+            raise
+        raise SourceError(f"{p}: larger than OpenCV is let decode; images are read up to "
+                          f"{MAX_IMAGE_PIXELS / 1e6:.0f} Mpx (scale it down first)") from None
     if image is None:
         raise SourceError(f"{p}: not an image OpenCV can decode")
     return image
@@ -208,16 +216,26 @@ class VideoSource(_CaptureSource):
 
 
 class ImageFolderSource(ImageSource):
-    """The images of a folder in file-name order; unreadable ones are skipped, logged and listed."""
+    """The images of a folder in file-name order; unreadable ones (a header too large: found when it is opened)
+    are skipped, logged and listed."""
 
     def __init__(self, folder: str | Path) -> None:
         self.folder = Path(folder)
-        self.paths = sorted(p for p in self.folder.iterdir()
-                            if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
-        if not self.paths:
+        paths = sorted(p for p in self.folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+        if not paths:
             raise SourceError(f"{self.folder}: no images ({', '.join(IMAGE_SUFFIXES)}) in this folder")
+        self.skipped: list[str] = []  # one message per unreadable image (the refused headers first, found here)
+        self.paths = []
+        for p in paths:
+            if (problem := image_file_problem(p)) is None:
+                self.paths.append(p)
+            else:
+                self.skipped.append(problem)
+                log.warning("skipping %s", problem)
+        if not self.paths:
+            more = f" (and {len(self.skipped) - 1} more)" if len(self.skipped) > 1 else ""
+            raise SourceError(f"{self.folder}: no image that may be read: {self.skipped[0]}{more}")
         self.description = f"folder {self.folder}"
-        self.skipped: list[str] = []  # one message per unreadable image
 
     def __iter__(self) -> Iterator[np.ndarray]:
         for path in self.paths:
