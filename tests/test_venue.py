@@ -27,7 +27,7 @@ from seagr.venue.bridge import VenueBridge
 from seagr.venue.consumers import RecordStream, VenueWatcher, venue_command, venue_view
 from seagr.venue.greeted import today
 from seagr.venue.options import VenueConfig, VenueError, config_from_args, parse_url
-from seagr.venue.wire import make_client, venue_hash
+from seagr.venue.wire import make_client, marker_key, marker_mac, venue_hash
 
 pytestmark = pytest.mark.skipif(mosquitto.available() is not None, reason=str(mosquitto.available()))
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
@@ -915,6 +915,15 @@ def test_forged_markers_and_replay_floods_are_bounded_and_a_venue_stop_goes_thro
                      {"v": 1, "robot": "exit-door", "wall": "w", "salt_id": sid},
                      {"v": 1, "robot": "exit-door", "wall": "w", "salt_id": sid, "mac": "0" * 32}):
             raw.publish(f"{cfg.base}/greeted/{day}/{vh}", json.dumps(body), qos=1, retain=True).wait_for_publish(5.0)
+        for i in range(20):  # robots with another salt, each with its own name: counted, not a line each
+            raw.publish(f"{cfg.base}/greeted/{day}/{i:016x}", json.dumps(
+                {"v": 1, "robot": f"other-{i}", "wall": "w", "salt_id": "0badsa1t", "mac": "0" * 32}), qos=1, retain=True)
+        vh11, key = venue_hash(salt, day, "SEAGR-0011"), marker_key(salt)  # then one made with the salt, behind them
+        raw.publish(f"{cfg.base}/greeted/{day}/{vh11}", json.dumps({"v": 1, "robot": "exit-door", "wall": "w", "salt_id": sid,
+                    "mac": marker_mac(key, day, vh11, "exit-door", "w")}), qos=1, retain=True).wait_for_publish(5.0)
+        wait_for(lambda: booth.greeted_by("SEAGR-0011") == "exit-door", 10.0, "the marker made with the salt")
+        markers_said = [line for line in said if "greeted-today marker" in line or "another venue salt" in line]
+        assert len(markers_said) == 1 and booth._forgeries == 23, (booth._forgeries, markers_said)
         entrance.returning("SEAGR-0010", "lh10")
         entrance.on_record(R.RecordBus().publish(R.GreetSent(badge="lh10")))  # a genuine marker, after the forged ones
         wait_for(lambda: booth.greeted_by("SEAGR-0010") == "entrance", 10.0, "the entrance's genuine marker")

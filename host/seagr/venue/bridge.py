@@ -458,10 +458,9 @@ class VenueBridge:
             return self._forged(f"a marker without robot, wall, salt_id and mac on {clean_text(msg.topic, 120)}")
         if not NAME_RX.match(robot) or not NAME_RX.match(vh) or not NAME_RX.match(day):
             return  # not a robot's name: never shown, logged or said in a welcome back
-        if theirs != self.salt_id:
-            self._say(f"{self.name}: robot {robot} hashes badges with another venue salt: its visitors are not "
-                      "recognised here (give every robot the same --venue-salt file)")
-            return
+        if theirs != self.salt_id:  # counted with the forged ones: a flood of robot names is one line
+            return self._forged(f"robot {robot} hashes badges with another venue salt: its visitors are not "
+                                "recognised here; give every robot the same --venue-salt file")
         if not hmac.compare_digest(mac, marker_mac(self._marker_key, day, vh, robot, wall)):
             return self._forged(f"a marker said to be robot {robot}'s whose mac is not of the venue salt")
         self.greeted.learn(day, vh, robot, wall)
