@@ -452,6 +452,44 @@ def test_the_control_socket_lives_through_running_out_of_file_handles(tmp_path, 
             run.close()
 
 
+def test_loop_errors_count_kinds_in_a_bounded_table_and_say_what_is_pending_at_close(caplog):
+    """Only a failed accept() is a resource shortage (another EMFILE is an error of its own kind); errors whose
+    messages differ in a repr share a kind, at most KINDS_KEPT kinds then "other"; close() says the counts."""
+    import asyncio
+    import errno
+    import logging
+    said: list[str] = []
+    errors = control.LoopErrors(said.append, "run")
+    loop = asyncio.new_event_loop()
+    try:
+        emfile = OSError(errno.EMFILE, "Too many open files")
+        with caplog.at_level(logging.ERROR, logger="asyncio"):
+            errors(loop, {"message": "Exception in callback Handle(<bound method X.y of <X at 0x7f01>>)", "exception": emfile})
+            errors(loop, {"message": "Exception in callback Handle(<bound method X.y of <X at 0x7f02>>)", "exception": emfile})
+            assert not any("out of system resources" in line for line in said), said
+            for i in range(100):  # 100 messages that differ early: 31 kinds (the 32nd is the OSError), then "other" (69: 1 said, 68 counted)
+                errors(loop, {"message": f"{i:03d} task exception was never retrieved", "exception": ValueError(i)})
+            assert len(errors._said_at) == control.LoopErrors.KINDS_KEPT + 1
+            tracebacks = len(caplog.records)
+            assert tracebacks == control.LoopErrors.KINDS_KEPT + 1, tracebacks  # the first of each kind only
+            errors(loop, {"message": "socket.accept() out of system resource", "exception": emfile,
+                          "socket": socket.socket(socket.AF_UNIX)})
+            errors(loop, {"message": "socket.accept() out of system resource", "exception": emfile})
+        assert [line for line in said if "out of system resources" in line] == [
+            "run: out of system resources (Too many open files): the control socket stops accepting connections and "
+            "tries again every second (repeats are counted, not printed)"]
+        said.clear()
+        errors.close()
+    finally:
+        loop.close()
+    assert "run: the loop's error 'Exception in callback Handle(<bound method X.y of <X at 0x7f01>>)' (OSError) " \
+           "came again 1 time(s) in 0 s" in said, said
+    assert any(line.startswith("run: the loop's other errors came again 68 time(s)") for line in said), said
+    assert said[-1] == "run: at close the control socket still lacked system resources (2 accept() failure(s) since " \
+                       "the shortage began)", said
+    assert len(said) == 3, said
+
+
 # --- finding the board ----------------------------------------------------------------------------
 
 def _port(device, vid=None, pid=None, description="n/a"):

@@ -200,13 +200,17 @@ class ControlServer:
 class LoopErrors:
     """The session loop's exception handler: each kind of error said once, its repeats counted (said again with the
     count at most every REPEAT_SAY_S), never a traceback per failure. Out of file handles (EMFILE and the like),
-    asyncio's servers (the control socket, the console) stop accepting for a second and try again; the end of the
-    shortage is said with its count."""
+    asyncio's servers stop accepting for a second and try again: for the control socket that is said once and its
+    end with its count (the console's own handler, installed over this one, takes its socket's failures first).
+    close() says the counts not yet said."""
+
+    KINDS_KEPT = 32  # distinct kinds of error counted apart; more share one count ("other")
 
     def __init__(self, echo: Callable[[str], None], name: str) -> None:
         self.echo, self.name = echo, name
         self._counts: dict[tuple[Any, ...], int] = {}  # kind -> failures not yet said
         self._said_at: dict[tuple[Any, ...], float] = {}
+        self._messages: dict[tuple[Any, ...], str] = {}  # kind -> the message it was first seen with
         self._last_shortage = 0.0
         self._shortage: int = 0  # accept() failures for want of resources since the shortage began
         self._watching = False
@@ -214,28 +218,35 @@ class LoopErrors:
     def __call__(self, loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
         """One error the loop could not hand to anybody."""
         exc = context.get("exception")
-        if isinstance(exc, OSError) and exc.errno in RESOURCE_ERRNOS:
+        message = str(context.get("message", ""))
+        if message.startswith("socket.accept()") and isinstance(exc, OSError) and exc.errno in RESOURCE_ERRNOS:
             self._shortage += 1
             self._last_shortage = time.monotonic()
             if self._shortage == 1:
-                self.echo(f"{self.name}: out of system resources ({exc.strerror}): the control socket and the console "
-                          "stop accepting connections and try again every second (repeats are counted, not printed)")
+                self.echo(f"{self.name}: out of system resources ({exc.strerror}): the control socket stops accepting "
+                          "connections and tries again every second (repeats are counted, not printed)")
             if not self._watching:
                 self._watching = True
                 loop.call_later(SETTLED_S, self._settled, loop)
             return
-        key = (context.get("message"), type(exc).__name__, getattr(exc, "errno", None))
+        key: tuple[Any, ...] = (type(exc).__name__, getattr(exc, "errno", None), message[:40])
+        if key not in self._said_at and len(self._said_at) >= self.KINDS_KEPT:
+            key = ("other",)
         now = time.monotonic()
         if key not in self._said_at:
-            self._said_at[key] = now
-            self._counts[key] = 0
+            self._said_at[key], self._counts[key] = now, 0
+            self._messages[key] = "other errors" if key == ("other",) else f"error {message[:80]!r} ({type(exc).__name__})"
             loop.default_exception_handler(context)
             return
         self._counts[key] += 1
         if now - self._said_at[key] >= REPEAT_SAY_S:
-            self.echo(f"{self.name}: the loop's error {context.get('message')!r} ({type(exc).__name__}) came again "
-                      f"{self._counts[key]} time(s) in {now - self._said_at[key]:.0f} s")
-            self._said_at[key], self._counts[key] = now, 0
+            self._say_count(key, now)
+
+    def _say_count(self, key: tuple[Any, ...], now: float) -> None:
+        """The repeats of one kind since it was last said."""
+        self.echo(f"{self.name}: the loop's {self._messages[key]} came again "
+                  f"{self._counts[key]} time(s) in {now - self._said_at[key]:.0f} s")
+        self._said_at[key], self._counts[key] = now, 0
 
     def _settled(self, loop: asyncio.AbstractEventLoop) -> None:
         """A while after the last shortage: over (said, with its count), or look again later."""
@@ -246,6 +257,17 @@ class LoopErrors:
         self.echo(f"{self.name}: system resources are back: accepting connections again "
                   f"({self._shortage} accept() failure(s) while they lacked)")
         self._shortage, self._watching = 0, False
+
+    def close(self) -> None:
+        """At the loop's end: the repeats not yet said, and a shortage that had not ended, with their counts."""
+        now = time.monotonic()
+        for key, count in self._counts.items():
+            if count:
+                self._say_count(key, now)
+        if self._shortage:
+            self.echo(f"{self.name}: at close the control socket still lacked system resources "
+                      f"({self._shortage} accept() failure(s) since the shortage began)")
+            self._shortage, self._watching = 0, False
 
 
 async def _answers(path: Path, timeout_s: float) -> bool:

@@ -129,7 +129,8 @@ class Session:
         until_left visitors have left (plus idle_after_s), then close in order; all on one loop in this thread.
         LinkError when the link does not come up (after closing what was opened)."""
         loop = asyncio.new_event_loop()
-        loop.set_exception_handler(LoopErrors(self.echo, self.name))  # repeats counted, no traceback per failure
+        loop_errors = LoopErrors(self.echo, self.name)  # repeats counted, no traceback per failure
+        loop.set_exception_handler(loop_errors)
         self._ran = True
         try:
             main = loop.create_task(self._main(until_left, idle_after_s, minutes, on_up), name=MAIN_TASK)
@@ -143,6 +144,7 @@ class Session:
             loop.run_until_complete(loop.shutdown_asyncgens())
             loop.run_until_complete(loop.shutdown_default_executor())
             loop.close()
+            loop_errors.close()
             self.loop = None
             gc.collect()
 
