@@ -965,6 +965,31 @@ def test_forged_markers_and_replay_floods_are_bounded_and_a_venue_stop_goes_thro
         sim.stop()
 
 
+def test_replay_ranges_sent_lately_stay_merged_and_bounded():
+    """What was sent again lately is a short sorted list of disjoint ranges (a flood of small requests cannot make
+    each request walk thousands of them); the pieces not sent lately are exactly what is left of a request."""
+    import random
+    from seagr.venue.ranges import RECENT_KEPT, RecentlySent, merged
+    assert merged([(5, 9), (1, 3), (4, 4), (20, 30), (25, 26)]) == [(1, 9), (20, 30)]
+    recent = RecentlySent()
+    recent.add(10, 19, 0.0)
+    recent.add(30, 39, 1.0)
+    recent.add(20, 29, 2.0)  # joins both: one range, as new as its newest part
+    assert recent.ranges == [(10, 39, 2.0)]
+    assert recent.not_recent(1, 50, 3.0, 5.0) == [(1, 9), (40, 50)]
+    assert recent.not_recent(12, 15, 3.0, 5.0) == []
+    assert recent.not_recent(1, 50, 7.5, 5.0) == [(1, 50)] and recent.ranges == [], "older than the interval: forgotten"
+    rng, sent = random.Random(7), set()
+    for i in range(5_000):  # single records far apart: more ranges than are kept
+        seq = rng.randrange(1, 1_000_000)
+        for f, t in recent.not_recent(seq, seq, float(i) * 1e-4, 5.0):
+            recent.add(f, t, float(i) * 1e-4)
+            sent.add(f)
+        assert len(recent.ranges) <= RECENT_KEPT
+        assert all(a[1] + 1 < b[0] for a, b in zip(recent.ranges, recent.ranges[1:])), "sorted, disjoint, merged"
+    assert len(sent) > 4_000
+
+
 def test_stored_markers_are_bounded_and_the_robots_own_are_kept(tmp_path, monkeypatch):
     """Past MAX_MARKERS a day the oldest marker another robot sent makes room (memory and database alike); this
     robot's own ones (real greetings) stay; a marker of another day is not kept."""

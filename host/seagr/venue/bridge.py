@@ -18,6 +18,7 @@ from .greeted import GreetedToday, MarkerTable
 from .netloop import ClientLoop
 from .options import NAME_RX, VenueConfig
 from .outbox import MAX_REPLAY, Outbox
+from .ranges import RecentlySent, merged
 from .view import StatusBoard, view_of
 from .wire import (KEEPALIVE_S, PAYLOAD_VERSION, WINDOW, clean_text, connect_reason, make_client, marker_key, marker_mac,
                    salt_id)
@@ -71,7 +72,7 @@ class VenueBridge:
         self._handed = 0  # the highest seq handed to the MQTT client in this process
         self._mids: dict[int, tuple[int, float]] = {}  # MQTT message id -> (seq, when handed)
         self._replays: list[tuple[int, int]] = []  # (first, last) seqs asked for again, disjoint, in order
-        self._replayed: deque[tuple[int, int, float]] = deque(maxlen=1000)  # (first, last, when) sent again lately
+        self._replayed = RecentlySent()  # seq ranges sent again lately (merged, at most RECENT_KEPT)
         self._markers: deque[tuple[str, str, str]] = deque()  # (day, venue hash, wall) of visitors first greeted here
         self._answers: deque[dict[str, Any]] = deque()  # venue commands answered by the session, to acknowledge
         self._inbox: deque[R.Record] = deque()  # records handed over by the bus, for on_record on the bridge's thread
@@ -348,7 +349,7 @@ class VenueBridge:
         for _, payload in rows:
             self.client.publish(self.t_records, payload[:-1] + ',"replay":true}', qos=1)
         done = rows[-1][0] if len(rows) == REPLAY_CHUNK else last
-        self._replayed.append((first, done, time.monotonic()))
+        self._replayed.add(first, done, time.monotonic())
         if done < last:
             self._replays.insert(0, (done + 1, last))
             self._net.wake()
@@ -482,20 +483,8 @@ class VenueBridge:
         except (ValueError, KeyError, TypeError, OverflowError):
             return
         first, last = max(first, 1), min(last, self.outbox.last_sent, max(first, 1) + MAX_REPLAY - 1)
-        now = time.monotonic()
-        while self._replayed and now - self._replayed[0][2] > REPLAY_INTERVAL_S:
-            self._replayed.popleft()
-        wanted = [(first, last)] if first <= last else []
-        for a, b, _ in self._replayed:  # sent again lately: not again
-            wanted = [piece for f, t in wanted for piece in ((f, min(t, a - 1)), (max(f, b + 1), t)) if piece[0] <= piece[1]]
-        merged = sorted(self._replays + wanted)
-        self._replays = []
-        for f, t in merged:
-            if self._replays and f <= self._replays[-1][1] + 1:
-                self._replays[-1] = (self._replays[-1][0], max(self._replays[-1][1], t))
-            else:
-                self._replays.append((f, t))
-        del self._replays[MAX_REPLAY_REQUESTS:]
+        wanted = self._replayed.not_recent(first, last, time.monotonic(), REPLAY_INTERVAL_S) if first <= last else []
+        self._replays = merged(self._replays + wanted)[:MAX_REPLAY_REQUESTS]  # sent again lately: not again
 
     # --- venue commands --------------------------------------------------------------------------
 
