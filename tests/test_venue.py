@@ -666,6 +666,7 @@ def test_the_greeting_path_reads_no_database_when_the_day_rolls_over(tmp_path, b
 def test_the_console_shows_the_venue_when_run_has_both(tmp_path, broker, frames):
     import http.client
     import re
+    from datetime import datetime, timedelta
 
     from hostproc import Host
     login = ["--mqtt", broker.tls_url, "--venue", "hall-1", "--mqtt-user", mosquitto.USER,
@@ -703,6 +704,32 @@ def test_the_console_shows_the_venue_when_run_has_both(tmp_path, broker, frames)
                 time.sleep(0.3)
             assert view["venue"] == "hall-1" and "error" not in view, view
             assert any(r["robot"] == "desk" and r["online"] for r in view["robots"]), view
+            cfg = config_from_args(venue_args(broker, tmp_path))
+            raw = make_client(cfg, "test-venue-page")
+            raw.connect(*parse_url(cfg.url)[1:])
+            raw.loop_start()
+            try:  # a status minutes old and one whose wall is no time: the page says what venue --once says
+                old = (datetime.now().astimezone() - timedelta(minutes=5)).isoformat(timespec="milliseconds")
+                for robot, wall in (("page-old", old), ("page-odd", "2026-13-99T25:00:00 nonsense")):
+                    raw.publish(f"{cfg.base}/robot/{robot}/status", json.dumps({"v": 1, "robot": robot,
+                                "online": True, "state": "running", "wall": wall}), qos=1, retain=True).wait_for_publish(5.0)
+            finally:
+                raw.loop_stop()
+                raw.disconnect()
+            from test_console import chromium
+            driver = chromium()
+            try:
+                driver.get(f"http://127.0.0.1:{port}/venue")
+                cells: dict = {}
+                deadline = time.monotonic() + 15.0
+                while time.monotonic() < deadline and not {"page-old", "page-odd"} <= set(cells):
+                    cells = {tds[0]: tds for tr in driver.find_elements("css selector", "#robots tbody tr")
+                             if (tds := [td.text for td in tr.find_elements("css selector", "td")])}
+                    time.sleep(0.2)
+                assert cells["page-old"][6] == f"{old[11:19]} (5 min ago)", cells
+                assert cells["page-odd"][6] == "25:00:00 (? ago)", cells  # was "(0 s ago)"
+            finally:
+                driver.quit()
             run.proc.send_signal(signal.SIGINT)
             assert run.finish() == 0
             assert "Traceback" not in run.output()
@@ -1048,6 +1075,7 @@ def test_an_offline_robot_keeps_when_it_last_spoke_and_its_days_counts(tmp_path,
         wait_for(lambda: (robot_status(later, "exit-door") or {}).get("reason") == "lost", 10.0, "the will")
         row = robot_status(later, "exit-door")
         assert row["last_seen"] == old and 299 <= row["seen_s_ago"] < 330 and row["greetings"] == 7, row
+        assert row["seen_ago"] == "5 min", row
         line = next(line for line in render_view(venue_view(later)) if line.startswith("exit-door"))
         assert "(5 min ago)" in line and " offline " in line, line
     finally:

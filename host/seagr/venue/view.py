@@ -50,7 +50,8 @@ class StatusBoard:
 
     def rows(self) -> list[dict[str, Any]]:
         """Every robot seen: name, online, state, greetings per hour, faults, last seen (when it last spoke: the
-        wall of its last own status, and seconds ago; a last will keeps what the robot said last)."""
+        wall of its last own status, seconds ago and that in words, "?" for a wall that is no time; a last will keeps
+        what the robot said last)."""
         statuses, seen = self.snapshot()
         out = []
         for robot, s in sorted(statuses.items()):
@@ -62,7 +63,8 @@ class StatusBoard:
                         "faults": {clean_text(k, 32): (v if number(v) else clean_text(v, 40))
                                    for k, v in list(faults.items())[:12] if v},
                         "queued": number(s.get("queued")), "last_seen": clean_text(s.get("wall", ""), 32),
-                        "seen_s_ago": round(seen[robot], 1) if robot in seen else None})
+                        "seen_s_ago": round(seen[robot], 1) if robot in seen else None,
+                        "seen_ago": ago_text(seen.get(robot))})
         return out
 
 
@@ -97,7 +99,7 @@ def render_view(view: dict[str, Any]) -> list[str]:
              f"{'robot':<16} {'state':<12} {'greet/h':>7} {'total':>6} {'fallbk':>6} {'queued':>6}  {'last seen':<22} faults"]
     for r in robots:
         faults = ", ".join(f"{k} {v}" for k, v in r["faults"].items()) or "-"
-        seen = f"{r['last_seen'][11:19]} ({ago_text(r['seen_s_ago'])} ago)" if r["last_seen"] else "-"
+        seen = f"{r['last_seen'][11:19]} ({r['seen_ago']} ago)" if r["last_seen"] else "-"
         lines.append(f"{r['robot']:<16} {r['state'] if r['online'] else 'offline':<12} {r['greetings_hour']:>7} "
                      f"{r['greetings']:>6} {r['fallbacks']:>6} {r['queued']:>6}  {seen:<22} {faults}")
     return lines

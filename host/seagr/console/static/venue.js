@@ -22,7 +22,7 @@ function draw(v) {
     cell(row, r.greetings);
     cell(row, r.fallbacks);
     cell(row, r.queued);
-    cell(row, r.last_seen ? r.last_seen.slice(11, 19) + " (" + Math.round(r.seen_s_ago) + " s ago)" : "-");
+    cell(row, r.last_seen ? r.last_seen.slice(11, 19) + " (" + (r.seen_ago || "?") + " ago)" : "-");
     cell(row, Object.entries(r.faults || {}).map(([k, n]) => k + " " + n).join(", ") || "-");
     row.className = r.online ? "" : "bad";
     body.appendChild(row);
