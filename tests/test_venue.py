@@ -737,6 +737,28 @@ def test_the_console_shows_the_venue_when_run_has_both(tmp_path, broker, frames)
             run.close()
 
 
+def test_a_broker_refusing_the_venue_commands_connection_is_said_once(tmp_path, broker):
+    """A broker that refuses the commands' connection (here a wrong password, which it refuses for the records'
+    connection alike): the robot says venue STOP cannot reach it, once however often it retries, not silently."""
+    wrong = tmp_path / "wrong-password.txt"
+    wrong.write_text("not-the-password\n")
+    wrong.chmod(0o600)
+    said: list[str] = []
+    bridge = VenueBridge(config_from_args(venue_args(broker, tmp_path, "booth", mqtt_password_file=str(wrong)), robot=True),
+                         echo=said.append)
+    log = broker.folder / "mosquitto.log"
+    try:  # each refusal is in the broker's log: four are both connections refused twice
+        wait_for(lambda: log.read_text(errors="replace").count("not authorised") >= 4, 30.0, "the broker refusing retries")
+        wait_for(lambda: any("venue commands (STOP/RESUME) cannot be received" in line for line in said), 5.0,
+                 "the refusal said")
+    finally:
+        bridge.close(timeout_s=0.5)
+    line = next(line for line in said if "cannot be received" in line)
+    assert "the broker refused that connection: Not authorized" in line and "read access to seagr/v1/hall-1/cmd" in line, said
+    assert sum("cannot be received" in line for line in said) == 1, said
+    assert not bridge.connected
+
+
 @needs_fwsim
 def test_a_venue_resume_clears_only_a_stop_the_venue_set(tmp_path, broker):
     """A booth STOP (a key, seagr-host stop, the console) stays latched through a venue RESUME; a venue STOP is cleared by one."""

@@ -1,7 +1,8 @@
 """The venue: robots of one venue share an MQTT broker (protocol/VENUE.md). How the parts fit:
 
     options.py    --mqtt and its options -> VenueConfig (config_from_args); VenueError for anything unusable
-    wire.py       what both ends share: the paho client (make_client), the venue hash and salt id, clean_text
+    wire.py       what both ends share: the paho client (make_client), the venue hash and salt id, clean_text,
+                  a greeted-today marker checked (read_marker)
     outbox.py     the robot's durable SQLite queue: records wait there for the broker's PUBACK, kept for replays
     greeted.py    who was greeted today (GreetedToday): memory for the greeting path, markers in the same file
     ranges.py     replay ranges: asked for (merged) and sent again lately (RecentlySent, at most 64 ranges)

@@ -2,7 +2,6 @@
 (read from the session's fold), the greeted-today markers, replays and the venue's STOP/RESUME, all on one thread."""
 from __future__ import annotations
 
-import hmac
 import json
 import sqlite3
 import threading
@@ -16,12 +15,12 @@ from .. import records as R
 from ..records.summary import SummaryFold
 from .greeted import GreetedToday, MarkerTable
 from .netloop import ClientLoop
-from .options import NAME_RX, VenueConfig
+from .options import VenueConfig
 from .outbox import MAX_REPLAY, Outbox
 from .ranges import RecentlySent, merged
 from .view import StatusBoard, view_of
 from .wire import (KEEPALIVE_S, PAYLOAD_VERSION, WINDOW, clean_text, connect_reason, make_client, marker_key, marker_mac,
-                   salt_id)
+                   read_marker, salt_id)
 
 RECORD_KINDS = ("session", "link", "event", "visit", "decision", "greet", "speech", "camera", "notice")
 STATE_KINDS = ("link", "event", "status", "camera")  # records that may change the state the status says
@@ -69,6 +68,7 @@ class VenueBridge:
         self._connected = False
         self._ever_connected = False
         self._problem_said: str | None = None
+        self._cmd_problem: str | None = None  # why venue commands cannot be received, as last said
         self._handed = 0  # the highest seq handed to the MQTT client in this process
         self._mids: dict[int, tuple[int, float]] = {}  # MQTT message id -> (seq, when handed)
         self._replays: list[tuple[int, int]] = []  # (first, last) seqs asked for again, disjoint, in order
@@ -108,7 +108,8 @@ class VenueBridge:
             "greeting goes on"))
         # the venue's commands on a connection of their own: a flood of markers or replay requests never delays a STOP
         self.cmd_client = make_client(cfg, f"seagr-{cfg.venue}-{self.robot}-cmd-{uuid.uuid4().hex[:8]}")
-        self.cmd_client.on_connect = lambda c, u, f, reason, p=None: None if reason.is_failure else c.subscribe(self.t_cmd, 1)
+        self.cmd_client.on_connect = self._guard(self._cmd_connected)
+        self.cmd_client.on_subscribe = self._guard(self._cmd_subscribed)
         self.cmd_client.on_message = self._guard(self._on_message)
         self.cmd_client.connect_async(cfg.host, cfg.port, keepalive=KEEPALIVE_S)
         self._net.add(self.cmd_client, lambda why: None)  # said by the records' connection, which fails alike
@@ -419,6 +420,26 @@ class VenueBridge:
         self._ever_connected = True
         self._problem_said = None
 
+    def _cmd_connected(self, client: Any, userdata: Any, flags: Any, reason: Any, properties: Any = None) -> None:
+        """The venue commands' connection: subscribe to them, or say why they cannot be received."""
+        if reason.is_failure:
+            self._cmd_refused(f"the broker refused that connection: {connect_reason(reason)}")
+        else:
+            self._cmd_problem = None
+            client.subscribe(self.t_cmd, 1)
+
+    def _cmd_subscribed(self, client: Any, userdata: Any, mid: int, reasons: list[Any], properties: Any = None) -> None:
+        """SUBACK of the venue commands: a broker ACL may refuse it."""
+        if any(r.is_failure for r in reasons):
+            self._cmd_refused(f"the broker refused the subscription to {self.t_cmd} ({', '.join(map(str, reasons))})")
+
+    def _cmd_refused(self, why: str) -> None:
+        """Venue STOP/RESUME cannot reach this robot: said once per reason (apart from the records' connection's lines)."""
+        if why != self._cmd_problem:
+            self._cmd_problem = why
+            self.echo(f"{self.name}: venue commands (STOP/RESUME) cannot be received: {why}; give this robot's MQTT "
+                      f"user read access to {self.t_cmd} (protocol/VENUE.md); its own STOP keys and the e-stop still work")
+
     def _on_disconnect(self, client: Any, userdata: Any, flags: Any, reason: Any, properties: Any = None) -> None:
         """Lost the broker: records wait in the durable queue; the bridge's loop reconnects."""
         was = self._connected
@@ -445,26 +466,13 @@ class VenueBridge:
             self._marker_from(msg)
 
     def _marker_from(self, msg: Any) -> None:
-        """Another robot's marker (retained): that visitor was greeted today. Taken only with this venue's salt id and
-        a mac made with the venue salt (a client without the salt file cannot forge one); at most MAX_MARKERS."""
-        parts = msg.topic.split("/")
-        if len(parts) != 6 or parts[3] != "greeted" or not msg.payload or len(msg.payload) > 512:
-            return
-        day, vh = parts[4], parts[5]
-        try:
-            body = json.loads(msg.payload)
-            robot, wall, mac = str(body["robot"]), str(body["wall"]), str(body["mac"])
-            theirs = body["salt_id"]
-        except (ValueError, KeyError, TypeError):
-            return self._forged(f"a marker without robot, wall, salt_id and mac on {clean_text(msg.topic, 120)}")
-        if not NAME_RX.match(robot) or not NAME_RX.match(vh) or not NAME_RX.match(day):
-            return  # not a robot's name: never shown, logged or said in a welcome back
-        if theirs != self.salt_id:  # counted with the forged ones: a flood of robot names is one line
-            return self._forged(f"robot {robot} hashes badges with another venue salt: its visitors are not "
-                                "recognised here; give every robot the same --venue-salt file")
-        if not hmac.compare_digest(mac, marker_mac(self._marker_key, day, vh, robot, wall)):
-            return self._forged(f"a marker said to be robot {robot}'s whose mac is not of the venue salt")
-        self.greeted.learn(day, vh, robot, wall)
+        """Another robot's marker (retained): that visitor was greeted today (wire.read_marker checks it); at most
+        MAX_MARKERS. One not made with the venue salt is counted (_forged)."""
+        got = read_marker(msg.topic, msg.payload, self.salt_id, self._marker_key)
+        if isinstance(got, str):
+            self._forged(got)
+        elif got is not None:
+            self.greeted.learn(*got)
 
     def _forged(self, what: str) -> None:
         """A marker not made by a robot of this venue: ignored, said once (then counted in the line)."""

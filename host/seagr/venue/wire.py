@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import json
 from typing import Any
 
-from .options import VenueConfig, VenueError
+from .options import NAME_RX, VenueConfig, VenueError
 
 PAYLOAD_VERSION = 1  # every payload carries "v": 1
 KEEPALIVE_S = 5
@@ -70,3 +71,27 @@ def clean_text(value: Any, limit: int = 80) -> str:
 def number(value: Any) -> int | float:
     """A count from the network, or 0 when it is none."""
     return value if isinstance(value, (int, float)) and not isinstance(value, bool) and abs(value) < 1e12 else 0
+
+
+def read_marker(topic: str, payload: bytes, salt_id: str, key: bytes) -> tuple[str, str, str, str] | str | None:
+    """Another robot's greeted-today marker: (day, venue hash, robot, wall) when it is made with this venue's salt
+    id and a mac of the venue salt (a client without the salt file cannot forge one); why not, in words, when it is
+    not; None for what is no marker or names no robot (never shown, logged or said in a welcome back)."""
+    parts = topic.split("/")
+    if len(parts) != 6 or parts[3] != "greeted" or not payload or len(payload) > 512:
+        return None
+    day, vh = parts[4], parts[5]
+    try:
+        body = json.loads(payload)
+        robot, wall, mac = str(body["robot"]), str(body["wall"]), str(body["mac"])
+        theirs = body["salt_id"]
+    except (ValueError, KeyError, TypeError):
+        return f"a marker without robot, wall, salt_id and mac on {clean_text(topic, 120)}"
+    if not NAME_RX.match(robot) or not NAME_RX.match(vh) or not NAME_RX.match(day):
+        return None
+    if theirs != salt_id:  # counted with the forged ones: a flood of robot names is one line
+        return (f"robot {robot} hashes badges with another venue salt: its visitors are not recognised here; "
+                "give every robot the same --venue-salt file")
+    if not hmac.compare_digest(mac, marker_mac(key, day, vh, robot, wall)):
+        return f"a marker said to be robot {robot}'s whose mac is not of the venue salt"
+    return day, vh, robot, wall
