@@ -477,7 +477,7 @@ def test_run_console_serves_the_session_and_its_stop_reaches_the_board(tmp_path)
             status, _, body = request(page, "POST", "/api/operator/stop", {
                 "Content-Type": "application/json", "X-CSRF-Token": csrf, "Origin": f"http://127.0.0.1:{port}"})
             assert status == 200, body
-            run.wait_for("console: STOP latched")
+            run.wait_for("console: STOP sent")
             run.proc.send_signal(signal.SIGINT)
             assert run.finish() == 0
             assert "Traceback" not in run.output()
@@ -878,7 +878,7 @@ def test_1100_idle_connections_leave_the_host_its_file_handles_its_console_and_i
             status, _, body = request(page, "POST", "/api/operator/stop", {
                 "Content-Type": "application/json", "X-CSRF-Token": csrf, "Origin": f"http://127.0.0.1:{port}"})
             assert status == 200 and json.loads(body)["answer"].startswith("ok: STOP latched"), body
-            run.wait_for("console: STOP latched")
+            run.wait_for("console: STOP sent")
             for s in socks:
                 s.close()
             socks.clear()

@@ -102,7 +102,7 @@ def test_stop_and_resume_reach_a_running_run_and_ctrl_c_exits_in_order(tmp_path,
             no_leak_no_traceback(out)
             assert not sock.exists(), "the socket goes with the session"
             notices = [r for r in read_log(tmp_path / "run.jsonl") if r["kind"] == "notice" and r["source"] == "operator"]
-            assert [n["message"].split(":")[1].strip() for n in notices] == ["STOP latched", "resumed"], notices
+            assert [n["message"].split(":")[1].strip() for n in notices] == ["STOP sent", "RESUME sent"], notices
         finally:
             run.close()
         assert board_status(sim).flags & P.StatusFlag.LATCHED, "STOP reached the board before the port closed"
@@ -216,13 +216,14 @@ def test_keys_on_a_terminal_stop_resume_and_quit(tmp_path, frames):
             run.wait_for("run: link up")
             assert "keys: s or space = STOP (latched), r = resume, q = quit" in run.output()
             run.key("s")
-            run.wait_for("operator: key 's': STOP latched")
-            run.wait_for("STOP: the robot is stopped: nothing moves")
+            run.wait_for("operator: key 's': STOP sent")
+            out = run.wait_for("STOP: the robot is stopped: nothing moves")
+            assert "STOP latched: nothing moves" not in out, "one STOP, one line saying what the robot does"
             assert board_flags_via_socket(sim.pty).startswith("ok: STOP latched")
             run.key("r")
-            run.wait_for("operator: key 'r': resumed")
+            run.wait_for("operator: key 'r': RESUME sent")
             run.key(" ")
-            run.wait_for("operator: key space: STOP latched")
+            run.wait_for("operator: key space: STOP sent")
             run.key("q")
             assert run.finish() == 0
             out = run.output()
@@ -244,7 +245,7 @@ def test_demo_stop_key_holds_the_robot_and_quit_ends_it(tmp_path):
     try:
         demo.wait_for("demo: link up", timeout_s=120)
         demo.key("s")
-        demo.wait_for("operator: key 's': STOP latched")
+        demo.wait_for("operator: key 's': STOP sent")
         # the visitor walks in at about 1.4 s: wait until the board has seen them in the zone (the log's STATUS
         # records), then long enough on its own clock for a greeting, which must not come while latched
         log = tmp_path / "demo" / "interaction.jsonl"

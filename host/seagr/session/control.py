@@ -414,6 +414,7 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
     echo(f"{name}: no seagr-host run holds {port}: opening it. Opening an Uno's port resets the board "
          f"(a gesture in progress ends; it boots in about 2 s{', which clears STOP by itself' if command == 'resume' else ''})")
     link = BlockingLink(port, reconnect=False)
+    refused = False  # the board NACKed the RESUME (its e-stop loop was open): said whatever STATUS says after it
     try:
         link.open()
         try:
@@ -421,6 +422,7 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
         except NackError as exc:
             if command == "stop" or exc.reason != P.NackReason.STOPPED:
                 raise
+            refused = True
         flags = link.status().flags
         latched = bool(flags & P.StatusFlag.LATCHED)
     except LinkError as exc:
@@ -431,8 +433,13 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
         echo(f"{name}: STOP latched on {port}: nothing moves (every joint holds, no gesture, no step-back) until seagr-host resume "
              "or the next port open, which resets an Uno and clears STOP")
         return 0
+    if command == "resume" and refused:
+        now = ("is open, and the robot stays stopped; close the loop, then resume" if flags & P.StatusFlag.ESTOP_OPEN
+               else "was open (closed since: the robot stays stopped until a resume; run it again)")
+        echo(f"{name}: RESUME refused on {port}: the e-stop loop on D7 {now}")
+        return 1
     if command == "resume" and flags & P.StatusFlag.ESTOP_OPEN:
-        echo(f"{name}: RESUME refused on {port}: the e-stop loop on D7 is open, and the robot stays stopped; close the "
+        echo(f"{name}: {port} resumed, but the e-stop loop on D7 opened since: the robot stays stopped; close the "
              "loop, then resume")
         return 1
     if command == "resume" and not latched:

@@ -11,6 +11,7 @@ from ..board.link import Link, LinkError, NackError
 COMMANDS = ("stop", "resume", "status", "port", "threads", "quit")
 LINK_WAIT_S = 60.0  # a request (a venue command) that comes before the board's link is up waits this long for it
 LINK_LOOK_S = 0.05  # how often a waiting request looks whether the link is up
+SENT = {"stop": "STOP sent", "resume": "RESUME sent"}  # the operator's echo of a command the board then confirms
 ESTOP_HOLDS = ("the e-stop loop on D7 is open: the robot stays stopped (every joint holds). Close the loop (twist the "
                "button out), then resume again")
 
@@ -57,9 +58,7 @@ class Operator:
                         raise
                     if self.latch is latch:  # a STOP asked meanwhile stands
                         self.latch = None
-                answer = "ok: resumed: the robot greets again"
-                if (await self.link.status()).flags & P.StatusFlag.ESTOP_OPEN:
-                    answer = "ok: STOP cleared, but " + ESTOP_HOLDS
+                answer = "ok: resumed: the robot greets again"  # an e-stop opened since is the board's own event
             elif command == "status":
                 st = await self.link.status()
                 latched = "STOP latched" if st.flags & P.StatusFlag.LATCHED else "running"
@@ -88,7 +87,7 @@ class Operator:
         except Exception as exc:  # a bug must not end what reads the keys or the socket
             self.echo(f"{source}: {command} failed: {type(exc).__name__}: {exc}")
             return f"error: {type(exc).__name__}: {exc}"
-        self.echo(f"{source}: {answer[4:]}")
+        self.echo(f"{source}: {SENT.get(command, answer[4:])}")  # what the board then does is its event's own line
         return answer
 
     def request(self, command: str, source: str, origin: str = "local", done: Callable[[str], None] | None = None,
