@@ -317,6 +317,17 @@ def wait_for_record(log: Path, ok, what: str, timeout_s: float = 60.0) -> dict:
 
 # --- the control socket's folder ------------------------------------------------------------------
 
+def test_a_client_with_no_session_creates_no_folder(own_runtime_dir):
+    """seagr-host stop / resume --port with no session: nothing made, even when the usual folder cannot be used."""
+    (own_runtime_dir / "seagr").mkdir(mode=0o755)  # open to others (as one another user planted would be)
+    assert control.socket_path("/dev/ttyACM0") == own_runtime_dir / "seagr" / "run-dev_ttyACM0.sock"
+    assert control.ask_session("/dev/ttyACM0", "stop") is None and control.ask_session(None, "stop") is None
+    assert sorted(p.name for p in own_runtime_dir.iterdir()) == ["seagr"], "no private folder made by a client"
+    (own_runtime_dir / "seagr").rmdir()
+    assert control.ask_session("/dev/ttyACM0", "stop") is None
+    assert list(own_runtime_dir.iterdir()) == [], "nor the usual folder"
+
+
 def test_control_folder_is_owner_only_and_one_not_ours_is_never_used(own_runtime_dir, tmp_path):
     folder = control.runtime_dir()
     assert folder == own_runtime_dir / "seagr" and stat.S_IMODE(folder.stat().st_mode) == 0o700

@@ -12,13 +12,14 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any, Iterable
 
+from .. import _protocol as P
+
 MAX_VISIT_ROWS = 100_000  # per-visit rows kept (a day at a busy booth is a few thousand)
 HOUR_S = 3600.0  # "greetings in the last hour"
 CLOCK_BACK_S = 1.0  # a record stamped this much before the newest one comes from another process (a log of several runs)
 STATES = {"stopped": "stopped", "estop_open": "e-stop open", "resumed": "running",
           "estop_released": "stopped"}  # released, the board stays stopped until a RESUME (status flag resume_needed)
 MAX_STOP_SPANS = 10_000  # the stopped spans kept for the timeline (each STOP or e-stop, from its start to its resume)
-STOP_DETAIL_ESTOP = 2  # EVENT stopped's detail stop_reason estop (protocol/seagr.toml)
 
 
 def _num(value: Any) -> float | None:
@@ -324,7 +325,7 @@ class SummaryFold:
         if ev == "resumed":
             self._end_stops(now_s)
             return
-        kind = "estop" if ev == "estop_open" or rec.get("detail") == STOP_DETAIL_ESTOP else "stop"
+        kind = "estop" if ev == "estop_open" or rec.get("detail") == P.StopReason.ESTOP else "stop"
         if kind in self._stopping:
             return
         span = self._stopping[kind] = StopSpan(kind, now_s)

@@ -119,12 +119,12 @@ def socket_name(port: str) -> str:
 
 def socket_path(port: str) -> Path:
     """Where the control socket of the session on port is: the existing one in any of this user's folders, else
-    where a session starting now would put it."""
+    its name in the usual folder (nothing is made: clients such as seagr-host stop never create folders)."""
     name = socket_name(port)
     for folder in socket_dirs():
         if (folder / name).exists():
             return folder / name
-    return runtime_dir() / name
+    return _primary_dir() / name
 
 
 class ControlServer:
