@@ -4,6 +4,7 @@ from __future__ import annotations
 import http.client
 import http.server
 import json
+import logging
 import shutil
 import stat
 import threading
@@ -202,8 +203,10 @@ def test_loopback_console_refuses_a_rebound_host_name_and_writes_no_token(tmp_pa
         assert state["link"]["state"] == "up" and state["d_min_mm"] == 500 and state["d_max_mm"] == 2500
         assert request(console, "GET", "/preview.jpg")[0] == 404, "no camera, no preview"
         assert request(console, "GET", "/static/console.js")[0] == 200
+        assert not logging.getLogger("uvicorn").propagate, "uvicorn's records are counted by the console meanwhile"
     finally:
         live.close()
+    assert logging.getLogger("uvicorn").propagate, "given back at close"
 
 
 # --- in a real browser -----------------------------------------------------------------------------
@@ -889,7 +892,8 @@ def test_1100_idle_connections_leave_the_host_its_file_handles_its_console_and_i
             resource.prlimit(run.proc.pid, resource.RLIMIT_NOFILE, (fds() + 2, hard))
             socks += [connect(port) for _ in range(20)]
             run.wait_for("console: cannot accept connections")
-            time.sleep(3.5)  # accept() retried a few times meanwhile (each said nowhere; counted)
+            from seagr.console.limits import SAY_AGAIN_S  # accept() retried each second meanwhile: counted, said again
+            assert wait_until(lambda: "more time(s)" in run.output(), SAY_AGAIN_S + 30), "the count said while it lasts"
             resource.prlimit(run.proc.pid, resource.RLIMIT_NOFILE, (1024, hard))
             assert request(page, "GET", "/api/state")[0] == 200, "the console answers again"
             run.proc.send_signal(signal.SIGINT)
@@ -899,7 +903,8 @@ def test_1100_idle_connections_leave_the_host_its_file_handles_its_console_and_i
             lines = [ln for ln in out.splitlines() if "idle connection" in ln]
             assert lines and len(lines) <= 3 and "said once" in lines[0], lines[:5]
             failed = [ln for ln in out.splitlines() if "cannot accept" in ln]
-            assert len(failed) == 2 and "Too many open files" in failed[0] and "more time(s)" in failed[1], failed
+            assert 2 <= len(failed) <= 3 and "Too many open files" in failed[0], failed  # at close: what came since
+            assert all("more time(s)" in line for line in failed[1:]), failed
             assert len(out.splitlines()) < 40, "no line per connection"
         finally:
             for s in socks:

@@ -5,6 +5,7 @@ import argparse
 
 from ..board import config
 from ..board.ports import PORT_HELP
+from ..paths import special_file
 
 HELP = "read and write the board's configuration (gate distances, timings, servo calibration; jog a joint)"
 JOG_STEP_US = 10  # one key press, and the step of a --jog move
@@ -97,9 +98,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _to_problem(path) -> str | None:
     """Why --to cannot be written, found before the port is opened: a folder, a FIFO (writing would wait for a
-    reader), or a folder that is not there. A device is written to (a full one says so after the board was read)."""
-    if path.is_fifo():
-        return f"--to {path}: is a FIFO, not a regular file (give a file)"
+    reader) or a socket, or a folder that is not there. A device is written to (a full one says so after the board was read)."""
+    if not (path.is_char_device() or path.is_block_device()) and (special := special_file(path)) is not None:
+        return f"--to {special}"  # a FIFO or a socket, in the words every option that reads a file uses
     if path.is_dir():
         return f"--to {path}: is a directory; give a file name (e.g. {path / 'config.json'})"
     if not path.parent.is_dir():

@@ -56,6 +56,7 @@ class Console:
         self._log: LogCounter | None = None
         self._loop_handler: Any = None
         self._loop_before: Any = None
+        self._propagated = True  # the uvicorn logger's propagate before the console counted its records
 
     def bind(self) -> None:
         """Take the address now (before the link opens), so a port in use is said at start; ValueError when it cannot."""
@@ -134,6 +135,7 @@ class Console:
         self._log = LogCounter(self.limits)
         uv = logging.getLogger("uvicorn")
         uv.addHandler(self._log)
+        self._propagated = uv.propagate  # given back at close()
         uv.propagate = False
         self._loop_before = loop.get_exception_handler()
         self._loop_handler = accept_trouble(self.limits, sock.fileno(), self._loop_before)
@@ -198,7 +200,9 @@ class Console:
             self._task = None
         self.limits.flush()
         if self._log is not None:
-            logging.getLogger("uvicorn").removeHandler(self._log)
+            uv = logging.getLogger("uvicorn")
+            uv.removeHandler(self._log)
+            uv.propagate = self._propagated
             self._log = None
         loop = asyncio.get_running_loop()
         if self._loop_handler is not None and loop.get_exception_handler() is self._loop_handler:
