@@ -103,7 +103,7 @@ def test_stop_and_resume_reach_a_running_run_and_ctrl_c_exits_in_order(tmp_path,
             no_leak_no_traceback(out)
             assert not sock.exists(), "the socket goes with the session"
             notices = [r for r in read_log(tmp_path / "run.jsonl") if r["kind"] == "notice" and r["source"] == "operator"]
-            assert [n["message"].split(":")[1].strip() for n in notices] == ["STOP latched", "resumed"], notices
+            assert [n["message"].split(":")[1].strip() for n in notices] == ["STOP sent", "RESUME sent"], notices
         finally:
             run.close()
         assert board_status(sim).flags & P.StatusFlag.LATCHED, "STOP reached the board before the port closed"
@@ -217,13 +217,14 @@ def test_keys_on_a_terminal_stop_resume_and_quit(tmp_path, frames):
             run.wait_for("run: link up")
             assert "keys: s or space = STOP (latched), r = resume, q = quit" in run.output()
             run.key("s")
-            run.wait_for("operator: key 's': STOP latched")
-            run.wait_for("STOP: the robot is stopped: nothing moves")
+            run.wait_for("operator: key 's': STOP sent")
+            out = run.wait_for("STOP: the robot is stopped: nothing moves")
+            assert "STOP latched: nothing moves" not in out, "one STOP, one line saying what the robot does"
             assert board_flags_via_socket(sim.pty).startswith("ok: STOP latched")
             run.key("r")
-            run.wait_for("operator: key 'r': resumed")
+            run.wait_for("operator: key 'r': RESUME sent")
             run.key(" ")
-            run.wait_for("operator: key space: STOP latched")
+            run.wait_for("operator: key space: STOP sent")
             run.key("q")
             assert run.finish() == 0
             out = run.output()
@@ -245,7 +246,7 @@ def test_demo_stop_key_holds_the_robot_and_quit_ends_it(tmp_path):
     try:
         demo.wait_for("demo: link up", timeout_s=120)
         demo.key("s")
-        demo.wait_for("operator: key 's': STOP latched")
+        demo.wait_for("operator: key 's': STOP sent")
         # the visitor walks in at about 1.4 s: wait until the board has seen them in the zone (the log's STATUS
         # records), then long enough on its own clock for a greeting, which must not come while latched
         log = tmp_path / "demo" / "interaction.jsonl"
@@ -316,6 +317,17 @@ def wait_for_record(log: Path, ok, what: str, timeout_s: float = 60.0) -> dict:
 
 
 # --- the control socket's folder ------------------------------------------------------------------
+
+def test_a_client_with_no_session_creates_no_folder(own_runtime_dir):
+    """seagr-host stop / resume --port with no session: nothing made, even when the usual folder cannot be used."""
+    (own_runtime_dir / "seagr").mkdir(mode=0o755)  # open to others (as one another user planted would be)
+    assert control.socket_path("/dev/ttyACM0") == own_runtime_dir / "seagr" / "run-dev_ttyACM0.sock"
+    assert control.ask_session("/dev/ttyACM0", "stop") is None and control.ask_session(None, "stop") is None
+    assert sorted(p.name for p in own_runtime_dir.iterdir()) == ["seagr"], "no private folder made by a client"
+    (own_runtime_dir / "seagr").rmdir()
+    assert control.ask_session("/dev/ttyACM0", "stop") is None
+    assert list(own_runtime_dir.iterdir()) == [], "nor the usual folder"
+
 
 def test_control_folder_is_owner_only_and_one_not_ours_is_never_used(own_runtime_dir, tmp_path):
     folder = control.runtime_dir()
@@ -451,6 +463,44 @@ def test_the_control_socket_lives_through_running_out_of_file_handles(tmp_path, 
             for s in held:
                 s.close()
             run.close()
+
+
+def test_loop_errors_count_kinds_in_a_bounded_table_and_say_what_is_pending_at_close(caplog):
+    """Only a failed accept() is a resource shortage (another EMFILE is an error of its own kind); errors whose
+    messages differ in a repr share a kind, at most KINDS_KEPT kinds then "other"; close() says the counts."""
+    import asyncio
+    import errno
+    import logging
+    said: list[str] = []
+    errors = control.LoopErrors(said.append, "run")
+    loop = asyncio.new_event_loop()
+    try:
+        emfile = OSError(errno.EMFILE, "Too many open files")
+        with caplog.at_level(logging.ERROR, logger="asyncio"):
+            errors(loop, {"message": "Exception in callback Handle(<bound method X.y of <X at 0x7f01>>)", "exception": emfile})
+            errors(loop, {"message": "Exception in callback Handle(<bound method X.y of <X at 0x7f02>>)", "exception": emfile})
+            assert not any("out of system resources" in line for line in said), said
+            for i in range(100):  # 100 messages that differ early: 31 kinds (the 32nd is the OSError), then "other" (69: 1 said, 68 counted)
+                errors(loop, {"message": f"{i:03d} task exception was never retrieved", "exception": ValueError(i)})
+            assert len(errors._said_at) == control.LoopErrors.KINDS_KEPT + 1
+            tracebacks = len(caplog.records)
+            assert tracebacks == control.LoopErrors.KINDS_KEPT + 1, tracebacks  # the first of each kind only
+            errors(loop, {"message": "socket.accept() out of system resource", "exception": emfile,
+                          "socket": socket.socket(socket.AF_UNIX)})
+            errors(loop, {"message": "socket.accept() out of system resource", "exception": emfile})
+        assert [line for line in said if "out of system resources" in line] == [
+            "run: out of system resources (Too many open files): the control socket stops accepting connections and "
+            "tries again every second (repeats are counted, not printed)"]
+        said.clear()
+        errors.close()
+    finally:
+        loop.close()
+    assert "run: the loop's error 'Exception in callback Handle(<bound method X.y of <X at 0x7f01>>)' (OSError) " \
+           "came again 1 time(s) in 0 s" in said, said
+    assert any(line.startswith("run: the loop's other errors came again 68 time(s)") for line in said), said
+    assert said[-1] == "run: at close the control socket still lacked system resources (2 accept() failure(s) since " \
+                       "the shortage began)", said
+    assert len(said) == 3, said
 
 
 # --- finding the board ----------------------------------------------------------------------------

@@ -27,7 +27,7 @@ from seagr.venue.bridge import VenueBridge
 from seagr.venue.consumers import RecordStream, VenueWatcher, venue_command, venue_view
 from seagr.venue.greeted import today
 from seagr.venue.options import VenueConfig, VenueError, config_from_args, parse_url
-from seagr.venue.wire import make_client, venue_hash
+from seagr.venue.wire import make_client, marker_key, marker_mac, venue_hash
 
 pytestmark = pytest.mark.skipif(mosquitto.available() is not None, reason=str(mosquitto.available()))
 needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
@@ -666,6 +666,7 @@ def test_the_greeting_path_reads_no_database_when_the_day_rolls_over(tmp_path, b
 def test_the_console_shows_the_venue_when_run_has_both(tmp_path, broker, frames):
     import http.client
     import re
+    from datetime import datetime, timedelta
 
     from hostproc import Host
     login = ["--mqtt", broker.tls_url, "--venue", "hall-1", "--mqtt-user", mosquitto.USER,
@@ -703,11 +704,59 @@ def test_the_console_shows_the_venue_when_run_has_both(tmp_path, broker, frames)
                 time.sleep(0.3)
             assert view["venue"] == "hall-1" and "error" not in view, view
             assert any(r["robot"] == "desk" and r["online"] for r in view["robots"]), view
+            cfg = config_from_args(venue_args(broker, tmp_path))
+            raw = make_client(cfg, "test-venue-page")
+            raw.connect(*parse_url(cfg.url)[1:])
+            raw.loop_start()
+            try:  # a status minutes old and one whose wall is no time: the page says what venue --once says
+                old = (datetime.now().astimezone() - timedelta(minutes=5)).isoformat(timespec="milliseconds")
+                for robot, wall in (("page-old", old), ("page-odd", "2026-13-99T25:00:00 nonsense")):
+                    raw.publish(f"{cfg.base}/robot/{robot}/status", json.dumps({"v": 1, "robot": robot,
+                                "online": True, "state": "running", "wall": wall}), qos=1, retain=True).wait_for_publish(5.0)
+            finally:
+                raw.loop_stop()
+                raw.disconnect()
+            from test_console import chromium
+            driver = chromium()
+            try:
+                driver.get(f"http://127.0.0.1:{port}/venue")
+                cells: dict = {}
+                deadline = time.monotonic() + 15.0
+                while time.monotonic() < deadline and not {"page-old", "page-odd"} <= set(cells):
+                    cells = {tds[0]: tds for tr in driver.find_elements("css selector", "#robots tbody tr")
+                             if (tds := [td.text for td in tr.find_elements("css selector", "td")])}
+                    time.sleep(0.2)
+                assert cells["page-old"][6] == f"{old[11:19]} (5 min ago)", cells
+                assert cells["page-odd"][6] == "25:00:00 (? ago)", cells  # was "(0 s ago)"
+            finally:
+                driver.quit()
             run.proc.send_signal(signal.SIGINT)
             assert run.finish() == 0
             assert "Traceback" not in run.output()
         finally:
             run.close()
+
+
+def test_a_broker_refusing_the_venue_commands_connection_is_said_once(tmp_path, broker):
+    """A broker that refuses the commands' connection (here a wrong password, which it refuses for the records'
+    connection alike): the robot says venue STOP cannot reach it, once however often it retries, not silently."""
+    wrong = tmp_path / "wrong-password.txt"
+    wrong.write_text("not-the-password\n")
+    wrong.chmod(0o600)
+    said: list[str] = []
+    bridge = VenueBridge(config_from_args(venue_args(broker, tmp_path, "booth", mqtt_password_file=str(wrong)), robot=True),
+                         echo=said.append)
+    log = broker.folder / "mosquitto.log"
+    try:  # each refusal is in the broker's log: four are both connections refused twice
+        wait_for(lambda: log.read_text(errors="replace").count("not authorised") >= 4, 30.0, "the broker refusing retries")
+        wait_for(lambda: any("venue commands (STOP/RESUME) cannot be received" in line for line in said), 5.0,
+                 "the refusal said")
+    finally:
+        bridge.close(timeout_s=0.5)
+    line = next(line for line in said if "cannot be received" in line)
+    assert "the broker refused that connection: Not authorized" in line and "read access to seagr/v1/hall-1/cmd" in line, said
+    assert sum("cannot be received" in line for line in said) == 1, said
+    assert not bridge.connected
 
 
 @needs_fwsim
@@ -915,6 +964,15 @@ def test_forged_markers_and_replay_floods_are_bounded_and_a_venue_stop_goes_thro
                      {"v": 1, "robot": "exit-door", "wall": "w", "salt_id": sid},
                      {"v": 1, "robot": "exit-door", "wall": "w", "salt_id": sid, "mac": "0" * 32}):
             raw.publish(f"{cfg.base}/greeted/{day}/{vh}", json.dumps(body), qos=1, retain=True).wait_for_publish(5.0)
+        for i in range(20):  # robots with another salt, each with its own name: counted, not a line each
+            raw.publish(f"{cfg.base}/greeted/{day}/{i:016x}", json.dumps(
+                {"v": 1, "robot": f"other-{i}", "wall": "w", "salt_id": "0badsa1t", "mac": "0" * 32}), qos=1, retain=True)
+        vh11, key = venue_hash(salt, day, "SEAGR-0011"), marker_key(salt)  # then one made with the salt, behind them
+        raw.publish(f"{cfg.base}/greeted/{day}/{vh11}", json.dumps({"v": 1, "robot": "exit-door", "wall": "w", "salt_id": sid,
+                    "mac": marker_mac(key, day, vh11, "exit-door", "w")}), qos=1, retain=True).wait_for_publish(5.0)
+        wait_for(lambda: booth.greeted_by("SEAGR-0011") == "exit-door", 10.0, "the marker made with the salt")
+        markers_said = [line for line in said if "greeted-today marker" in line or "another venue salt" in line]
+        assert len(markers_said) == 1 and booth._forgeries == 23, (booth._forgeries, markers_said)
         entrance.returning("SEAGR-0010", "lh10")
         entrance.on_record(R.RecordBus().publish(R.GreetSent(badge="lh10")))  # a genuine marker, after the forged ones
         wait_for(lambda: booth.greeted_by("SEAGR-0010") == "entrance", 10.0, "the entrance's genuine marker")
@@ -954,6 +1012,31 @@ def test_forged_markers_and_replay_floods_are_bounded_and_a_venue_stop_goes_thro
         booth.close(timeout_s=0.5)
         entrance.close(timeout_s=0.5)
         sim.stop()
+
+
+def test_replay_ranges_sent_lately_stay_merged_and_bounded():
+    """What was sent again lately is a short sorted list of disjoint ranges (a flood of small requests cannot make
+    each request walk thousands of them); the pieces not sent lately are exactly what is left of a request."""
+    import random
+    from seagr.venue.ranges import RECENT_KEPT, RecentlySent, merged
+    assert merged([(5, 9), (1, 3), (4, 4), (20, 30), (25, 26)]) == [(1, 9), (20, 30)]
+    recent = RecentlySent()
+    recent.add(10, 19, 0.0)
+    recent.add(30, 39, 1.0)
+    recent.add(20, 29, 2.0)  # joins both: one range, as new as its newest part
+    assert recent.ranges == [(10, 39, 2.0)]
+    assert recent.not_recent(1, 50, 3.0, 5.0) == [(1, 9), (40, 50)]
+    assert recent.not_recent(12, 15, 3.0, 5.0) == []
+    assert recent.not_recent(1, 50, 7.5, 5.0) == [(1, 50)] and recent.ranges == [], "older than the interval: forgotten"
+    rng, sent = random.Random(7), set()
+    for i in range(5_000):  # single records far apart: more ranges than are kept
+        seq = rng.randrange(1, 1_000_000)
+        for f, t in recent.not_recent(seq, seq, float(i) * 1e-4, 5.0):
+            recent.add(f, t, float(i) * 1e-4)
+            sent.add(f)
+        assert len(recent.ranges) <= RECENT_KEPT
+        assert all(a[1] + 1 < b[0] for a, b in zip(recent.ranges, recent.ranges[1:])), "sorted, disjoint, merged"
+    assert len(sent) > 4_000
 
 
 def test_stored_markers_are_bounded_and_the_robots_own_are_kept(tmp_path, monkeypatch):
@@ -1014,6 +1097,7 @@ def test_an_offline_robot_keeps_when_it_last_spoke_and_its_days_counts(tmp_path,
         wait_for(lambda: (robot_status(later, "exit-door") or {}).get("reason") == "lost", 10.0, "the will")
         row = robot_status(later, "exit-door")
         assert row["last_seen"] == old and 299 <= row["seen_s_ago"] < 330 and row["greetings"] == 7, row
+        assert row["seen_ago"] == "5 min", row
         line = next(line for line in render_view(venue_view(later)) if line.startswith("exit-door"))
         assert "(5 min ago)" in line and " offline " in line, line
     finally:

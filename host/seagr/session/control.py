@@ -119,12 +119,12 @@ def socket_name(port: str) -> str:
 
 def socket_path(port: str) -> Path:
     """Where the control socket of the session on port is: the existing one in any of this user's folders, else
-    where a session starting now would put it."""
+    its name in the usual folder (nothing is made: clients such as seagr-host stop never create folders)."""
     name = socket_name(port)
     for folder in socket_dirs():
         if (folder / name).exists():
             return folder / name
-    return runtime_dir() / name
+    return _primary_dir() / name
 
 
 class ControlServer:
@@ -200,13 +200,17 @@ class ControlServer:
 class LoopErrors:
     """The session loop's exception handler: each kind of error said once, its repeats counted (said again with the
     count at most every REPEAT_SAY_S), never a traceback per failure. Out of file handles (EMFILE and the like),
-    asyncio's servers (the control socket, the console) stop accepting for a second and try again; the end of the
-    shortage is said with its count."""
+    asyncio's servers stop accepting for a second and try again: for the control socket that is said once and its
+    end with its count (the console's own handler, installed over this one, takes its socket's failures first).
+    close() says the counts not yet said."""
+
+    KINDS_KEPT = 32  # distinct kinds of error counted apart; more share one count ("other")
 
     def __init__(self, echo: Callable[[str], None], name: str) -> None:
         self.echo, self.name = echo, name
         self._counts: dict[tuple[Any, ...], int] = {}  # kind -> failures not yet said
         self._said_at: dict[tuple[Any, ...], float] = {}
+        self._messages: dict[tuple[Any, ...], str] = {}  # kind -> the message it was first seen with
         self._last_shortage = 0.0
         self._shortage: int = 0  # accept() failures for want of resources since the shortage began
         self._watching = False
@@ -214,28 +218,35 @@ class LoopErrors:
     def __call__(self, loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
         """One error the loop could not hand to anybody."""
         exc = context.get("exception")
-        if isinstance(exc, OSError) and exc.errno in RESOURCE_ERRNOS:
+        message = str(context.get("message", ""))
+        if message.startswith("socket.accept()") and isinstance(exc, OSError) and exc.errno in RESOURCE_ERRNOS:
             self._shortage += 1
             self._last_shortage = time.monotonic()
             if self._shortage == 1:
-                self.echo(f"{self.name}: out of system resources ({exc.strerror}): the control socket and the console "
-                          "stop accepting connections and try again every second (repeats are counted, not printed)")
+                self.echo(f"{self.name}: out of system resources ({exc.strerror}): the control socket stops accepting "
+                          "connections and tries again every second (repeats are counted, not printed)")
             if not self._watching:
                 self._watching = True
                 loop.call_later(SETTLED_S, self._settled, loop)
             return
-        key = (context.get("message"), type(exc).__name__, getattr(exc, "errno", None))
+        key: tuple[Any, ...] = (type(exc).__name__, getattr(exc, "errno", None), message[:40])
+        if key not in self._said_at and len(self._said_at) >= self.KINDS_KEPT:
+            key = ("other",)
         now = time.monotonic()
         if key not in self._said_at:
-            self._said_at[key] = now
-            self._counts[key] = 0
+            self._said_at[key], self._counts[key] = now, 0
+            self._messages[key] = "other errors" if key == ("other",) else f"error {message[:80]!r} ({type(exc).__name__})"
             loop.default_exception_handler(context)
             return
         self._counts[key] += 1
         if now - self._said_at[key] >= REPEAT_SAY_S:
-            self.echo(f"{self.name}: the loop's error {context.get('message')!r} ({type(exc).__name__}) came again "
-                      f"{self._counts[key]} time(s) in {now - self._said_at[key]:.0f} s")
-            self._said_at[key], self._counts[key] = now, 0
+            self._say_count(key, now)
+
+    def _say_count(self, key: tuple[Any, ...], now: float) -> None:
+        """The repeats of one kind since it was last said."""
+        self.echo(f"{self.name}: the loop's {self._messages[key]} came again "
+                  f"{self._counts[key]} time(s) in {now - self._said_at[key]:.0f} s")
+        self._said_at[key], self._counts[key] = now, 0
 
     def _settled(self, loop: asyncio.AbstractEventLoop) -> None:
         """A while after the last shortage: over (said, with its count), or look again later."""
@@ -246,6 +257,17 @@ class LoopErrors:
         self.echo(f"{self.name}: system resources are back: accepting connections again "
                   f"({self._shortage} accept() failure(s) while they lacked)")
         self._shortage, self._watching = 0, False
+
+    def close(self) -> None:
+        """At the loop's end: the repeats not yet said, and a shortage that had not ended, with their counts."""
+        now = time.monotonic()
+        for key, count in self._counts.items():
+            if count:
+                self._say_count(key, now)
+        if self._shortage:
+            self.echo(f"{self.name}: at close the control socket still lacked system resources "
+                      f"({self._shortage} accept() failure(s) since the shortage began)")
+            self._shortage, self._watching = 0, False
 
 
 async def _answers(path: Path, timeout_s: float) -> bool:
@@ -392,6 +414,7 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
     echo(f"{name}: no seagr-host run holds {port}: opening it. Opening an Uno's port resets the board "
          f"(a gesture in progress ends; it boots in about 2 s{', which clears STOP by itself' if command == 'resume' else ''})")
     link = BlockingLink(port, reconnect=False)
+    refused = False  # the board NACKed the RESUME (its e-stop loop was open): said whatever STATUS says after it
     try:
         link.open()
         try:
@@ -399,6 +422,7 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
         except NackError as exc:
             if command == "stop" or exc.reason != P.NackReason.STOPPED:
                 raise
+            refused = True
         flags = link.status().flags
         latched = bool(flags & P.StatusFlag.LATCHED)
     except LinkError as exc:
@@ -409,8 +433,13 @@ def operator_command(name: str, command: str, port_spec: str | None, echo: Calla
         echo(f"{name}: STOP latched on {port}: nothing moves (every joint holds, no gesture, no step-back) until seagr-host resume "
              "or the next port open, which resets an Uno and clears STOP")
         return 0
+    if command == "resume" and refused:
+        now = ("is open, and the robot stays stopped; close the loop, then resume" if flags & P.StatusFlag.ESTOP_OPEN
+               else "was open (closed since: the robot stays stopped until a resume; run it again)")
+        echo(f"{name}: RESUME refused on {port}: the e-stop loop on D7 {now}")
+        return 1
     if command == "resume" and flags & P.StatusFlag.ESTOP_OPEN:
-        echo(f"{name}: RESUME refused on {port}: the e-stop loop on D7 is open, and the robot stays stopped; close the "
+        echo(f"{name}: {port} resumed, but the e-stop loop on D7 opened since: the robot stays stopped; close the "
              "loop, then resume")
         return 1
     if command == "resume" and not latched:
