@@ -34,8 +34,7 @@ def _tool(name: str) -> str:
 class Broker:
     """One mosquitto process with a generated configuration in folder: plain port with login, TLS port with login."""
 
-    def __init__(self, folder: Path, auth: bool = True, tls: bool = True, acl: str | None = None) -> None:
-        """acl: the text of a mosquitto ACL file (none: every user may read and write everything)."""
+    def __init__(self, folder: Path, auth: bool = True, tls: bool = True) -> None:
         self.folder = folder
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "data").mkdir(exist_ok=True)
@@ -53,9 +52,6 @@ class Broker:
             lines += ["allow_anonymous false", f"password_file {folder / 'passwd'}"]
         else:
             lines += ["allow_anonymous true"]
-        if acl is not None:
-            (folder / "acl").write_text(acl)
-            lines += [f"acl_file {folder / 'acl'}"]
         if tls:
             self.ca = folder / "cert.pem"
             subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2",
