@@ -488,6 +488,11 @@ def test_loop_errors_count_kinds_in_a_bounded_table_and_say_what_is_pending_at_c
             errors(loop, {"message": "socket.accept() out of system resource", "exception": emfile,
                           "socket": socket.socket(socket.AF_UNIX)})
             errors(loop, {"message": "socket.accept() out of system resource", "exception": emfile})
+            tracebacks = len(caplog.records)
+            for _ in range(5):  # asyncio's accept() retries left pending when their server closed: counted, no traceback
+                errors(loop, {"message": "Exception in callback BaseSelectorEventLoop._start_serving(<function S>)",
+                              "exception": ValueError("Invalid file descriptor: -1")})
+            assert len(caplog.records) == tracebacks
         assert [line for line in said if "out of system resources" in line] == [
             "run: out of system resources (Too many open files): the control socket stops accepting connections and "
             "tries again every second (repeats are counted, not printed)"]
@@ -498,9 +503,10 @@ def test_loop_errors_count_kinds_in_a_bounded_table_and_say_what_is_pending_at_c
     assert "run: the loop's error 'Exception in callback Handle(<bound method X.y of <X at 0x7f01>>)' (OSError) " \
            "came again 1 time(s) in 0 s" in said, said
     assert any(line.startswith("run: the loop's other errors came again 68 time(s)") for line in said), said
+    assert "run: the loop's accept() retry after its server had closed came again 5 time(s) in 0 s" in said, said
     assert said[-1] == "run: at close the control socket still lacked system resources (2 accept() failure(s) since " \
                        "the shortage began)", said
-    assert len(said) == 3, said
+    assert len(said) == 4, said
 
 
 # --- finding the board ----------------------------------------------------------------------------

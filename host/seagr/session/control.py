@@ -229,6 +229,9 @@ class LoopErrors:
                 self._watching = True
                 loop.call_later(SETTLED_S, self._settled, loop)
             return
+        if "._start_serving" in message and isinstance(exc, (OSError, ValueError)):
+            self._late_retry()  # an accept() retry asyncio left pending when a server closed
+            return
         key: tuple[Any, ...] = (type(exc).__name__, getattr(exc, "errno", None), message[:40])
         if key not in self._said_at and len(self._said_at) >= self.KINDS_KEPT:
             key = ("other",)
@@ -241,6 +244,15 @@ class LoopErrors:
         self._counts[key] += 1
         if now - self._said_at[key] >= REPEAT_SAY_S:
             self._say_count(key, now)
+
+    def _late_retry(self) -> None:
+        """After a shortage asyncio retries accept() a second later; a retry whose server has closed meanwhile fails
+        (its socket is gone): nothing is wrong, so it is only counted (said at close), never a traceback."""
+        key = ("late accept retry",)
+        if key not in self._said_at:
+            self._said_at[key], self._counts[key] = time.monotonic(), 0
+            self._messages[key] = "accept() retry after its server had closed"
+        self._counts[key] += 1
 
     def _say_count(self, key: tuple[Any, ...], now: float) -> None:
         """The repeats of one kind since it was last said."""
