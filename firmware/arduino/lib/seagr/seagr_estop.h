@@ -17,7 +17,7 @@ extern "C" {
 #define SEAGR_ESTOP_WIRING 3u    /* estop_wiring_glitches openings that did not trip within estop_wiring_window_ms: wiring raised */
 
 SEAGR_STATIC_ASSERT(SEAGR_ESTOP_WIRING_GLITCHES >= 2u, "a wiring fault takes at least two glitches (glitch_us has one fewer)");
-#define SEAGR_ESTOP_GLITCH_TIMES (SEAGR_ESTOP_WIRING_GLITCHES - 1u)  /* the earlier glitches a new one is compared with */
+#define SEAGR_ESTOP_GLITCH_TIMES (SEAGR_ESTOP_WIRING_GLITCHES - 1u)  /* the earlier glitches the latest is compared with */
 
 /* The e-stop's state (the core reads latched, open and wiring; only seagr_estop.c writes them). */
 typedef struct seagr_estop {
