@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0xFE468D15
+SCHEMA_HASH = 0x61383A71
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -40,17 +40,17 @@ SONAR_TRIG_PIN = 4
 SONAR_ECHO_PIN = 2
 ESTOP_PIN = 7
 LED_PIN = 13
-CONFIG_LAYOUT = 0x546F
+CONFIG_LAYOUT = 0x6F60
 # (layout id, data bytes) of the older key sets (the first n keys) the firmware decodes over its defaults
-CONFIG_READABLE_LAYOUTS = ((60972, 2), (28188, 4), (54615, 6), (64887, 8), (17007, 10), (24231, 12), (13005, 13), (23706, 61), (7395, 62), (36, 64), (21615, 64))
+CONFIG_READABLE_LAYOUTS = ((60972, 2), (28188, 4), (54615, 6), (64887, 8), (17007, 10), (24231, 12), (13005, 13), (23706, 61), (7395, 62), (36, 64), (21615, 64), (30313, 66), (28512, 66))
 EEPROM_MAGIC = 94
 EEPROM_HEADER_BYTES = 5
 EEPROM_SLOTS = (128, 256)
 EEPROM_LEGACY_ADDR = 0
 EEPROM_LEGACY_LAYOUT = 1
 EEPROM_LEGACY_DATA_BYTES = 61
-CONFIG_DATA_BYTES = 64
-CONFIG_IMAGE_BYTES = 71
+CONFIG_DATA_BYTES = 66
+CONFIG_IMAGE_BYTES = 73
 
 
 class Gesture(IntEnum):
@@ -204,6 +204,7 @@ class ConfigKey(IntEnum):
     SERVO_US_PER_10DEG = 12  # pulse change for 10 degrees of excursion (default 111 us, 10..250)
     ESTOP_ENABLED = 13  # 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1)
     SLEW_US_PER_PERIOD = 14  # largest change of a joint's pulse from one 20 ms servo period to the next (changed only while idle or in fault) (default 60 us, 5..150)
+    FOLLOWUP_MS = 15  # after a greeting's gesture_done, how long the board accepts one follow-up GREET for the same visit while the visitor stays (the second turn); 0: none (default 8000 ms, 0..30000)
 
 
 # The gestures GREET may name (protocol/seagr.toml: the gesture rows' greet flag); the board NACKs
@@ -261,6 +262,8 @@ CONFIG_SPECS: dict[ConfigKey, ConfigSpec] = {
                                 '1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot)'),
     ConfigKey.SLEW_US_PER_PERIOD: ConfigSpec(ConfigKey.SLEW_US_PER_PERIOD, 'u16', 60, 5, 150, False, 'us',
                                 "largest change of a joint's pulse from one 20 ms servo period to the next (changed only while idle or in fault)"),
+    ConfigKey.FOLLOWUP_MS: ConfigSpec(ConfigKey.FOLLOWUP_MS, 'u16', 8000, 0, 30000, False, 'ms',
+                                "after a greeting's gesture_done, how long the board accepts one follow-up GREET for the same visit while the visitor stays (the second turn); 0: none"),
 }
 
 # Former names of renamed keys (seagr.toml "was"): a backup or --set that uses one still means the key.
@@ -326,7 +329,7 @@ class Heartbeat(Message):
 
 @dataclass(frozen=True)
 class Greet(Message):
-    """Greet the engaged visitor. Valid only while the gate is engaged."""
+    """Greet the engaged visitor. Valid while the gate is engaged, and once per visit in done within followup_ms of the greeting's gesture_done while the visitor stays (the follow-up GREET of the second turn)."""
 
     ID: ClassVar[int] = 0x10
     FROM: ClassVar[str] = 'host'

@@ -25,8 +25,11 @@ from .kinds import (
                     GreetRefused,
                     GreetSent,
                     LinkChange,
+                    Microphone,
                     Notice,
                     Record,
+                    ReplyHeard,
+                    SecondTurn,
                     Session,
                     Speech,
                     StatusSample,
@@ -35,5 +38,6 @@ from .kinds import (
 )
 
 __all__ = ["QUEUE_SIZE", "RecordBus", "Subscription", "BadgeRead", "BoardEvent", "Camera", "ConsentDecided", "Deadline",
-           "DecisionMade", "EmotionEstimated", "GreetRefused", "GreetSent", "LinkChange", "Notice", "Record", "Session",
+           "DecisionMade", "EmotionEstimated", "GreetRefused", "GreetSent", "LinkChange", "Microphone", "Notice", "Record",
+           "ReplyHeard", "SecondTurn", "Session",
            "Speech", "StatusSample", "VisitStarted", "wall_now"]

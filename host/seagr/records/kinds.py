@@ -1,5 +1,5 @@
 """The typed records: one per thing that happens (session, link, board event, visit, badge, consent, emotion,
-decision, greet, speech, status, camera, notice), each stamped once by the bus (records.bus)."""
+decision, greet, speech, status, camera, microphone, reply, second turn, notice), each stamped once by the bus (records.bus)."""
 from __future__ import annotations
 
 import dataclasses
@@ -204,6 +204,46 @@ class Camera(Record):
     kind: ClassVar[str] = "camera"
     state: str = "ended"
     reason: str = ""
+
+
+@dataclass
+class Microphone(Record):
+    """The audio input opened, went away, was reopened, or is off (never any audio itself)."""
+
+    kind: ClassVar[str] = "microphone"
+    state: str = "open"  # open, lost, reopened, off, failed
+    device: str = ""  # what it is: "default", a PortAudio index and name, or the replayed file or folder
+    reason: str = ""
+
+
+@dataclass
+class ReplyHeard(Record):
+    """What the visitor answered the first greeting with, as an outcome only: never audio, never the transcript."""
+
+    kind: ClassVar[str] = "reply"
+    source: str = "none"  # speech, gesture, none (silence or nothing recognised in the window)
+    language: str | None = None  # the spoken reply's language (restricted to the catalogue's)
+    phrase_id: str | None = None  # the catalogue reply matched ("ja/konnichiwa"), or the gesture ("bow")
+    culture: str | None = None  # the culture it chooses; None: unsure or not understood
+    confidence: float = 0.0  # 0..1, compared with the reply threshold
+    latency_ms: float | None = None  # the end of the reply -> its outcome known
+    rule: str = ""  # why this culture or none (the catalogue's rule for a shared language or gesture, the threshold)
+
+
+@dataclass
+class SecondTurn(Record):
+    """The follow-up greeting of a visit without a usable badge: what it answered, and whether the board took it."""
+
+    kind: ClassVar[str] = "second_turn"
+    badge: str | None = None
+    outcome: str = "matched"  # matched, unsure, silence, off (no listening), nacked: <reason>, link_down, left
+    culture: str = ""
+    culture_id: int = 0
+    gesture: str = ""
+    phrase_language: str = ""
+    phrase: str = ""
+    reply_end_to_greet_ms: float | None = None  # the reply's end -> follow-up GREET sent
+    greet_sent: bool = False
 
 
 @dataclass

@@ -20,7 +20,7 @@
 #define SEAGR_STATIC_ASSERT(cond, msg) _Static_assert(cond, msg)
 #endif
 
-#define SEAGR_SCHEMA_HASH 0xFE468D15UL
+#define SEAGR_SCHEMA_HASH 0x61383A71UL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -259,17 +259,18 @@ enum seagr_config_key {
     SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG = 12, /* pulse change for 10 degrees of excursion (default 111 us, 10..250) */
     SEAGR_CONFIG_KEY_ESTOP_ENABLED = 13, /* 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) (default 1, 0..1) */
     SEAGR_CONFIG_KEY_SLEW_US_PER_PERIOD = 14, /* largest change of a joint's pulse from one 20 ms servo period to the next (changed only while idle or in fault) (default 60 us, 5..150) */
+    SEAGR_CONFIG_KEY_FOLLOWUP_MS = 15, /* after a greeting's gesture_done, how long the board accepts one follow-up GREET for the same visit while the visitor stays (the second turn); 0: none (default 8000 ms, 0..30000) */
 };
-#define SEAGR_CONFIG_KEY_MAX 14u
+#define SEAGR_CONFIG_KEY_MAX 15u
 
-/* Configuration (protocol/seagr.toml [[config]]): 14 keys, 64 bytes in an EEPROM image. */
-#define SEAGR_CONFIG_LAYOUT 0x546Fu /* changes whenever the keys change */
-#define SEAGR_CONFIG_KEYS 14u
-#define SEAGR_CONFIG_DATA_BYTES 64u
+/* Configuration (protocol/seagr.toml [[config]]): 15 keys, 66 bytes in an EEPROM image. */
+#define SEAGR_CONFIG_LAYOUT 0x6F60u /* changes whenever the keys change */
+#define SEAGR_CONFIG_KEYS 15u
+#define SEAGR_CONFIG_DATA_BYTES 66u
 /* (layout id, data bytes) of the images this firmware decodes over its defaults: the key sets of
  * the first n keys whose data is a prefix of this image's (older firmwares; the last is this one). */
-#define SEAGR_CONFIG_READABLE_LAYOUTS 11u
-#define SEAGR_CONFIG_READABLE_INIT { {0xEE2Cu, 2u}, {0x6E1Cu, 4u}, {0xD557u, 6u}, {0xFD77u, 8u}, {0x426Fu, 10u}, {0x5EA7u, 12u}, {0x32CDu, 13u}, {0x5C9Au, 61u}, {0x1CE3u, 62u}, {0x0024u, 64u}, {0x546Fu, 64u} }
+#define SEAGR_CONFIG_READABLE_LAYOUTS 13u
+#define SEAGR_CONFIG_READABLE_INIT { {0xEE2Cu, 2u}, {0x6E1Cu, 4u}, {0xD557u, 6u}, {0xFD77u, 8u}, {0x426Fu, 10u}, {0x5EA7u, 12u}, {0x32CDu, 13u}, {0x5C9Au, 61u}, {0x1CE3u, 62u}, {0x0024u, 64u}, {0x546Fu, 64u}, {0x7669u, 66u}, {0x6F60u, 66u} }
 #define SEAGR_CONFIG_D_MIN_MM_DEFAULT 500
 #define SEAGR_CONFIG_D_MIN_MM_MIN 100
 #define SEAGR_CONFIG_D_MIN_MM_MAX 3000
@@ -312,6 +313,9 @@ enum seagr_config_key {
 #define SEAGR_CONFIG_SLEW_US_PER_PERIOD_DEFAULT 60
 #define SEAGR_CONFIG_SLEW_US_PER_PERIOD_MIN 5
 #define SEAGR_CONFIG_SLEW_US_PER_PERIOD_MAX 150
+#define SEAGR_CONFIG_FOLLOWUP_MS_DEFAULT 8000
+#define SEAGR_CONFIG_FOLLOWUP_MS_MIN 0
+#define SEAGR_CONFIG_FOLLOWUP_MS_MAX 30000
 
 /* One servo's calibration (the per_servo keys without their servo_ prefix). */
 typedef struct seagr_servo_cal {
@@ -333,11 +337,12 @@ typedef struct seagr_config {
     uint8_t base_fitted; /* 1 when a continuous-rotation base servo is fitted on D11 */
     uint8_t estop_enabled; /* 1: the D7 e-stop loop stops the robot when open; 0 ignores it (bench work only: nothing outside the software can then stop the robot) */
     uint16_t slew_us_per_period; /* largest change of a joint's pulse from one 20 ms servo period to the next (changed only while idle or in fault) */
+    uint16_t followup_ms; /* after a greeting's gesture_done, how long the board accepts one follow-up GREET for the same visit while the visitor stays (the second turn); 0: none */
     seagr_servo_cal_t servo[SEAGR_SERVO_COUNT];
 } seagr_config_t;
 
 /* The default configuration, as an initializer of seagr_config_t. */
-#define SEAGR_CONFIG_DEFAULTS_INIT { 500, 2500, 300, 150, 1000, 1500, 0, 1, 60, {{800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}} }
+#define SEAGR_CONFIG_DEFAULTS_INIT { 500, 2500, 300, 150, 1000, 1500, 0, 1, 60, 8000, {{800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}, {800, 2200, 1500, 1, 111}} }
 
 /* How a config value is stored. */
 enum seagr_cfg_kind { SEAGR_CFG_U8 = 0, SEAGR_CFG_U16 = 1, SEAGR_CFG_I8 = 2 };
@@ -368,6 +373,7 @@ typedef struct seagr_config_field {
     {SEAGR_CONFIG_KEY_SERVO_US_PER_10DEG, SEAGR_CFG_U8, 1u, (uint8_t)offsetof(seagr_servo_cal_t, us_per_10deg), 10, 250}, \
     {SEAGR_CONFIG_KEY_ESTOP_ENABLED, SEAGR_CFG_U8, 0u, (uint8_t)offsetof(seagr_config_t, estop_enabled), 0, 1}, \
     {SEAGR_CONFIG_KEY_SLEW_US_PER_PERIOD, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, slew_us_per_period), 5, 150}, \
+    {SEAGR_CONFIG_KEY_FOLLOWUP_MS, SEAGR_CFG_U16, 0u, (uint8_t)offsetof(seagr_config_t, followup_ms), 0, 30000}, \
 }
 
 /* True for the keys that take a servo index (the per_servo keys). */
@@ -453,7 +459,7 @@ SEAGR_MUST_CHECK static inline bool seagr_heartbeat_unpack(const uint8_t *p, uin
     return true;
 }
 
-/* GREET (0x10, from host): Greet the engaged visitor. Valid only while the gate is engaged. */
+/* GREET (0x10, from host): Greet the engaged visitor. Valid while the gate is engaged, and once per visit in done within followup_ms of the greeting's gesture_done while the visitor stays (the follow-up GREET of the second turn). */
 #define SEAGR_MSG_GREET 0x10u
 #define SEAGR_MSG_GREET_LEN 7u
 typedef struct seagr_greet_msg {
