@@ -68,6 +68,10 @@ Public API (what the orchestrator calls):
     badges.too_fine_codes(image, read) -> [FineCode(box, width_px, px_per_module)]: unread
         barcode-like regions whose module (measured from PDF417's start bar) is under 1.5 px
     track_detector(num_threads=TRACK_THREADS): the tracker's searcher (BlazeFaceFar, alternating)
+    VisitorTracker.keypoints_since(track_id, since_s) -> [(t_s, keypoints)]: BlazeFace's six keypoints of a tracked
+        face (faces.KEYPOINTS: eyes, nose tip, mouth, ears; Box.keypoints) on each image, the last 150 kept
+    replies.BowWatcher(window_start_s): .add(t_s, keypoints), .result() -> ("bow", confidence) or None: a bow from
+        the head pitch's rise over a baseline taken before the reply window (docs/PERCEPTION.md, "Gesture replies")
 
 Nothing here writes images to disk.
 """

@@ -27,14 +27,16 @@ preview (sheds("preview") is its signal), the far-face crop while a face is foll
 face already smoothed; never the badge votes, whose retries are budgeted in this thread's CPU time.
 A track not seen for lost_after_s is dropped. visitor(distance_mm) is the decision at zone entry:
 the track whose face size fits the sonar's distance (faces.pick_by_distance), with its badge,
-consent, emotion and age. Images are never kept: only boxes, badge ids and probabilities.
+consent, emotion and age. keypoints_since(track_id, since_s) gives a track's face keypoints on each image it was
+found in (the last KEYPOINTS_KEPT), for the gesture replies (perception/replies.py). Images are never kept: only
+boxes, keypoints, badge ids and probabilities.
 """
 from __future__ import annotations
 
 import math
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -59,7 +61,8 @@ from .faces import (
     size_misfit,
 )
 
-__all__ = ["BUSY_MS", "SHED_ORDER", "TRACK_THREADS", "Track", "VisitorState", "VisitorTracker", "track_detector"]
+__all__ = ["BUSY_MS", "KEYPOINTS_KEPT", "SHED_ORDER", "TRACK_THREADS", "Track", "VisitorState", "VisitorTracker",
+           "track_detector"]
 
 TRACK_THREADS = 2        # LiteRT threads of the tracker's two BlazeFace models (the image's work is theirs, mostly)
 
@@ -74,6 +77,7 @@ _CLEAR_MARGIN = 0.3      # is this far from the threshold: a few pixels of frami
 _BORDERLINE_MARGIN = 0.05  # and on every analysis while it is this close (where fer's exact crop decides)
 _OFF_BODY_KEPT = 16      # badge ids seen on nobody's body, the most recent kept (memory stays flat)
 _OFF_BODY_RECENT_S = 2.0  # and reported with a visitor when seen this recently
+KEYPOINTS_KEPT = 150     # a track's face keypoints on its last 150 images (10 s at 15 fps): a reply window and its baseline
 # A busy machine (docs/PERCEPTION.md, "A busy machine"): the tracker's smoothed wall time per image says how busy it
 # is; above each of BUSY_MS it sheds one more kind of work, in SHED_ORDER. Badge votes are never shed, and the
 # badge retries' budget is the thread's CPU time, so other processes taking the cores do not starve them.
@@ -120,6 +124,7 @@ class Track:
     retry_cursor: int = 0  # the badge retry this track's body region starts with on the next image
     fer_rel: tuple[float, float, float] | None = None  # fer's Haar box relative to this face's box, when found
     margin: float = 0.0  # how far the last analysis's winning coarse share was from the threshold
+    keypoints: deque = field(default_factory=lambda: deque(maxlen=KEYPOINTS_KEPT))  # (t_s, BlazeFace keypoints)
 
     def age_s(self, now_s: float) -> float:
         """How long this face has been followed."""
@@ -324,10 +329,14 @@ class VisitorTracker:
             used_t.add(ti)
             t = self.tracks[ti]
             t.box, t.last_s, t.images = boxes[bi], now_s, t.images + 1
+            if t.box.keypoints is not None:
+                t.keypoints.append((now_s, t.box.keypoints))
         for bi, b in enumerate(boxes):
             if bi not in used_b:
                 self.tracks.append(Track(self._next_id, b, now_s, now_s,
                                          smoother=EmotionSmoother(self.emotion_window, self.threshold)))
+                if b.keypoints is not None:
+                    self.tracks[-1].keypoints.append((now_s, b.keypoints))
                 self._next_id += 1
 
     def _read_badges(self, image: np.ndarray, tracks: list[Track]) -> list[Badge]:
@@ -395,6 +404,13 @@ class VisitorTracker:
         t.emotion_images = 0
 
     # --- reading ------------------------------------------------------------------------------
+
+    def keypoints_since(self, track_id: int | None, since_s: float) -> list[tuple[float, tuple[tuple[float, float], ...]]]:
+        """A track's face keypoints (faces.KEYPOINTS' six (x, y) px) on each image since since_s, oldest first, as
+        (image time, keypoints); [] for a track no longer followed (a face lost for lost_after_s gets a new id)."""
+        with self._lock:
+            t = next((t for t in self.tracks if t.id == track_id), None)
+            return [] if t is None else [(s, k) for s, k in t.keypoints if s >= since_s]
 
     def faces_now(self, now_s: float | None = None) -> tuple[list[tuple[Box, bool, str]], list[tuple[Box, bool]], float]:
         """For the preview: live faces as (box, consent, coarse emotion), the last image's badges as (box, on a body), its age in s."""
