@@ -23,3 +23,23 @@ def test_q15_edges_and_bad_input():
             to_q15(bad)
     with pytest.raises(ValueError, match="not one of"):
         affect("happy")
+
+
+@pytest.mark.parametrize("policy", ["consent", "signage"])
+def test_an_explicit_no_to_face_analysis_means_no_emotion_estimate_under_any_policy(tmp_path, policy):
+    from seagr.greeting.culture import Catalogue
+    from seagr.greeting.decide import consent_for, decide
+    from seagr.greeting.registry import Registry
+    p = tmp_path / "a.csv"
+    p.write_text("badge_id,nationality,greeting_preference,face_analysis_consent\n"
+                 "NO1,Japan,bow,no\nNO2,India,,いいえ\nYES,Japan,,yes\nBLANK,Japan,,\n", encoding="utf-8")
+    reg = Registry.load(p)
+    happy = [0.0, 0.0, 0.0, 0.97, 0.01, 0.01, 0.01]
+    for badge in ("NO1", "NO2"):
+        d = decide(reg.lookup(badge), policy, happy, Catalogue.default(), "en")
+        assert (d.consent, d.emotion, d.affect.alpha, d.affect.beta) == (False, "unknown", 0.85, 0.85)
+        assert consent_for(reg.lookup(badge), policy) == (False, "attendee record: no face analysis")
+    assert decide(reg.lookup("NO1"), policy, happy, Catalogue.default(), "en").selection.gesture == P.Gesture.BOW
+    assert decide(reg.lookup("YES"), policy, happy, Catalogue.default(), "en").affect.alpha == 1.0
+    blank = decide(reg.lookup("BLANK"), policy, happy, Catalogue.default(), "en")
+    assert blank.consent is (policy == "signage") and blank.affect.alpha == (1.0 if policy == "signage" else 0.85)

@@ -125,7 +125,8 @@ def running(frames: LatestImage) -> LatestImage:
 
 
 @pytest.mark.parametrize("consent,policy,expect_faces", [(False, "consent", False), (True, "off", False),
-                                                         (False, "signage", True), (True, "consent", True)])
+                                                         (False, "signage", False), (True, "signage", True),
+                                                         (True, "consent", True)])
 def test_consent_and_policy_decide_whether_faces_are_analysed(tmp_path, perception, consent, policy, expect_faces):
     visitor = Visitor("v", "astronaut", "B-7", "DEU", "de", "", consent)
     scene = scene_of(visitor)
@@ -141,7 +142,8 @@ def test_consent_and_policy_decide_whether_faces_are_analysed(tmp_path, percepti
         frames.stop()
         peer.unplug()
     assert d.registered and d.selection.culture.key == "germany" and d.selection.phrase == "Guten Tag"
-    assert (counting.face_calls > 0) == expect_faces
+    # Under signage a face is analysed until its badge is read; a record that says no discards that analysis.
+    assert (counting.face_calls > 0) == (expect_faces or policy == "signage")
     assert d.consent == expect_faces
     if expect_faces:
         assert d.emotion == "relaxed" and d.affect.alpha == 1.0

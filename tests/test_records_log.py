@@ -113,7 +113,8 @@ def attendee(nat="JP", consent=True, pref=None, lang=None):
 
 
 @pytest.mark.parametrize("policy,consent,expect", [("consent", True, True), ("consent", False, False),
-                                                   ("signage", False, True), ("off", True, False)])
+                                                   ("consent", None, False), ("signage", None, True),
+                                                   ("signage", False, False), ("off", True, False)])
 def test_decide_honours_consent_and_policy(policy, consent, expect):
     d = decide(attendee(consent=consent), policy, SAD, Catalogue.default(), "en")
     assert d.consent is expect

@@ -29,7 +29,8 @@ def test_csv_rows_parse_into_attendees(tmp_path):
     assert reg.lookup("A2").greeting_preference == P.Gesture.STILL
     assert reg.lookup("A2").nationality == "US"
     assert reg.lookup("A3").greeting_preference == P.Gesture.BOW and reg.lookup("A3").name is None
-    assert reg.lookup("A4").nationality == "ES" and reg.lookup("A4").face_analysis_consent is False
+    assert reg.lookup("A4").nationality == "ES" and reg.lookup("A4").face_analysis_consent is None  # blank: no answer
+    assert reg.lookup("A2").face_analysis_consent is False
     assert reg.lookup(" A1 ") == a1
     assert reg.lookup("nobody") is None and reg.lookup(None) is None
     assert {a.badge_id for a in reg} == {"A1", "A2", "A3", "A4"}
@@ -63,7 +64,7 @@ def test_missing_column_and_empty_file(tmp_path):
         Registry.load(p)
     reg = Registry.load(write(tmp_path, "two.csv", "badge_id,nationality\nA1,JP\n"))
     a1 = reg.lookup("A1")
-    assert (a1.nationality, a1.preferred_language, a1.greeting_preference, a1.face_analysis_consent) == ("JP", None, None, False)
+    assert (a1.nationality, a1.preferred_language, a1.greeting_preference, a1.face_analysis_consent) == ("JP", None, None, None)
     assert any("no face_analysis_consent column: nobody consents" in n for n in reg.notes)
     with pytest.raises(RegistryError, match=r"empty.csv:1: header: the file is empty"):
         Registry.load(write(tmp_path, "empty.csv", ""))
@@ -174,12 +175,15 @@ def test_any_json_loads_or_is_refused_with_file_line_errors(tmp_path, value):
 @pytest.mark.parametrize("quoted", [False, True], ids=["fast path", "row by row"])
 def test_yes_and_no_in_the_venues_languages_are_consent_words(tmp_path, quoted):
     yes = ["yes", "Oui", "JA", "sí", "si", "Sì", "sim", "はい", "да", "evet", "ndiyo", "TRUE", "1"]
-    no = ["no", "non", "Nein", "não", "nao", "nee", "いいえ", "нет", "hayır", "hapana", "false", "0", ""]
+    no = ["no", "non", "Nein", "não", "nao", "nee", "いいえ", "нет", "hayır", "hapana", "false", "0"]
     q = '"' if quoted else ""
     rows = "".join(f"Y{i},a,JP,,,{q}{w}{q}\n" for i, w in enumerate(yes)) + "".join(f"N{i},b,FR,,,{q}{w}{q}\n" for i, w in enumerate(no))
     reg = Registry.load(write(tmp_path, "langs.csv", HEADER + rows))
     assert [reg.lookup(f"Y{i}").face_analysis_consent for i in range(len(yes))] == [True] * len(yes)
     assert [reg.lookup(f"N{i}").face_analysis_consent for i in range(len(no))] == [False] * len(no)
+    rows = f"B0,c,JP,,,{q}{q}\nB1,d,JP,,,{q}  {q}\n"
+    reg = Registry.load(write(tmp_path, "blank.csv", HEADER + rows))
+    assert [reg.lookup(f"B{i}").face_analysis_consent for i in range(2)] == [None, None]  # blank is no answer, not no
 
 
 def test_run_check_shows_what_it_read_and_counts_the_problems_it_lists(tmp_path, frames):
@@ -196,7 +200,7 @@ def test_run_check_shows_what_it_read_and_counts_the_problems_it_lists(tmp_path,
         "columns read (eventbrite preset, found from the header): badge_id <- 'Barcode #', nationality <- 'Home Country', "
         "preferred_language <- 'Preferred Language', face_analysis_consent <- 'Consent', name <- 'First Name'",
         "no greeting_preference column: the culture's own gesture",
-        "5 attendee(s); face analysis consent: yes 3, no 2",
+        "5 attendee(s); face analysis consent: yes 3, no 2, blank 0",
         "preferred languages: fr 2, ja 1, en 1, de 1",
         "greeting preferences: (blank: its culture gesture) 5"], r.stdout
     assert "2 attendee(s) with a blank nationality (greeted with the neutral greeting): B003, B004" in notes
@@ -208,3 +212,68 @@ def test_run_check_shows_what_it_read_and_counts_the_problems_it_lists(tmp_path,
                         "the words accepted)"]
     assert r.returncode == 1 and r.stdout.splitlines()[-1] == (
         f"run --check: 3 problem(s) ({p}: 1 bad row(s) skipped, 5 attendees loaded (run starts with them; --strict refuses))")
+
+
+def test_each_greeting_preference_overrides_phi_for_any_nationality(tmp_path):
+    from seagr.greeting.culture import Catalogue
+    from seagr.greeting.decide import decide
+    from seagr.greeting.preferences import PREFERENCES, preference_name
+    nationalities = ["Japan", "India", "Thailand", "USA", "Iceland", ""]  # Iceland has no culture entry; blank: neutral
+    rows = [f"P{i}{j},x,{nat},,{pref},yes" for i, pref in enumerate(PREFERENCES) for j, nat in enumerate(nationalities)]
+    reg = Registry.load(write(tmp_path, "prefs.csv", HEADER + "\n".join(rows) + "\n"))
+    cat = Catalogue.default()
+    for i, (word, gesture) in enumerate(PREFERENCES.items()):
+        for j in range(len(nationalities)):
+            a = reg.lookup(f"P{i}{j}")
+            assert a.greeting_preference == gesture and preference_name(gesture) == word
+            d = decide(a, "consent", None, cat, "en")
+            assert d.selection.gesture == gesture, (word, a.nationality)
+            assert d.selection.gesture_name == ("still" if word == "none" else word)
+            said = "no gestures" if word == "none" else word
+            assert d.selection.reason.endswith(f"; attendee prefers {said}"), d.selection.reason
+    none = decide(reg.lookup("P60"), "consent", None, cat, "en").selection
+    assert none.gesture == P.Gesture.STILL and none.phrase  # "none": the spoken greeting, no gesture
+    blank = Registry.load(write(tmp_path, "blank.csv", HEADER + "B1,x,Japan,,,yes\n")).lookup("B1")
+    assert decide(blank, "consent", None, cat, "en").selection.gesture == P.Gesture.DEFAULT  # the culture's own
+
+
+@pytest.mark.parametrize("preset,header", [
+    ("eventbrite", "Barcode #,Home Country,Preferred Language,Greeting Preference,Face Analysis Consent"),
+    ("open-event", "Ticket ID,Country,Language,Greeting Preference,Consent"),
+    (None, "Badge,Land,Sprache,Gruss,Gesicht")])
+def test_preferences_are_mapped_by_presets_and_columns(tmp_path, preset, header):
+    from seagr.greeting.registry import parse_columns
+    columns = None if preset else parse_columns("badge_id=Badge,nationality=Land,preferred_language=Sprache,"
+                                                "greeting_preference=Gruss,face_analysis_consent=Gesicht")
+    p = write(tmp_path, "export.csv", header + "\nB1,Japan,ja,wai,nein\nB2,India,hi,namaste,\nB3,France,fr,none,oui\n")
+    reg = Registry.load(p, preset=preset, columns=columns)
+    got = [(a.greeting_preference, a.preferred_language, a.face_analysis_consent) for a in reg]
+    assert got == [(P.Gesture.WAI, "ja", False), (P.Gesture.NAMASTE, "hi", None), (P.Gesture.STILL, "fr", True)]
+
+
+def test_run_check_counts_each_preference_and_names_bad_values(tmp_path, frames):
+    import subprocess
+    import sys
+    from pathlib import Path
+    p = write(tmp_path, "prefs.csv", HEADER + "A1,a,Japan,ja,bow,yes\nA2,b,Japan,ja,bow,no\nA3,c,India,hi,namaste,\n"
+              "A4,d,Thailand,th,wai,no\nA5,e,USA,en,handshake,\nA6,f,UK,,nod,yes\nA7,g,France,fr,verbal,yes\n"
+              "A8,h,Germany,de,none,\nA9,i,Spain,es,,nein\n")
+    hostexe = str(Path(sys.executable).parent / "seagr-host")
+    run = [hostexe, "run", "--check", "--no-voice", "--video", frames, "--log-dir", tmp_path / "logs"]
+    r = subprocess.run(run + ["--attendees", p], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    notes = [line.removeprefix(f"note: {p}: ") for line in r.stdout.splitlines() if line.startswith(f"note: {p}: ")]
+    assert "9 attendee(s); face analysis consent: yes 3, no 3, blank 3" in notes, notes
+    assert "greeting preferences: bow 2, namaste 1, wai 1, handshake 1, nod 1, verbal 1, none 1, " \
+           "(blank: its culture gesture) 1" in notes, notes
+    assert "preferred languages: ja 2, hi 1, th 1, en 1, (blank: its culture language) 1, fr 1, de 1, es 1" in notes
+    bad = write(tmp_path, "bad.csv", HEADER + "A1,a,Japan,ja,wave,yes\nA2,b,India,hi,,perhaps\nA3,c,India,english!,,\n")
+    r = subprocess.run(run + ["--attendees", bad], capture_output=True, text=True, timeout=120)
+    problems = [line for line in r.stdout.splitlines() if line.startswith(f"{bad}:")]
+    assert problems == [
+        f"{bad}:2: greeting_preference: unknown gesture 'wave' (one of bow, namaste, wai, handshake, nod, verbal, none; "
+        "blank: the culture's own)",
+        f"{bad}:3: face_analysis_consent: 'perhaps' is not yes or no in a language SEAGR knows (a note lists the words "
+        "accepted)",
+        f"{bad}:4: preferred_language: 'english!' is not a language code like en, ja or pt-BR"], r.stdout
+    assert r.returncode == 1

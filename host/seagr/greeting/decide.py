@@ -37,16 +37,23 @@ class Decision:
 
 
 def consent_for(attendee: Any | None, policy: str) -> tuple[bool, str]:
-    """Whether this visitor's face may be analysed under the policy, and why (for the log)."""
+    """Whether this visitor's face may be analysed under the policy, and why (for the log).
+
+    An attendee whose record says no (face_analysis_consent False, not a blank None) is never analysed, under signage
+    too: no emotion estimate, alpha = beta = 0.85, whatever the rest of the record allows.
+    """
     if policy == "off":
         return False, "disabled"
+    if policy not in FACE_POLICIES:
+        raise ValueError(f"face-analysis policy {policy!r} is not one of {', '.join(FACE_POLICIES)}")
+    said = None if attendee is None else attendee.face_analysis_consent
+    if said is False:
+        return False, "attendee record: no face analysis"
     if policy == "signage":
         return True, "operator signage"
-    if policy != "consent":
-        raise ValueError(f"face-analysis policy {policy!r} is not one of {', '.join(FACE_POLICIES)}")
     if attendee is None:
         return False, "no record: no consent"
-    return bool(attendee.face_analysis_consent), "attendee record"
+    return (True, "attendee record") if said else (False, "attendee record: blank: no consent")
 
 
 def coarse_emotion(probabilities: Sequence[float] | None, threshold: float = DEFAULT_EMOTION_THRESHOLD) -> str:

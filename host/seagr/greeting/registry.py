@@ -15,8 +15,11 @@ from typing import Any, Iterator, NamedTuple
 from .. import _protocol as P
 from ..paths import special_file
 from .badge_grammar import PLAIN_ID, badge_problem
-from .culture import Catalogue, parse_gesture
-from .yes_no import yes_no
+from .culture import Catalogue
+from .preferences import parse_consent as _parse_consent
+from .preferences import parse_language as _parse_language
+from .preferences import parse_preference as _parse_preference
+from .preferences import text_of as _text
 
 FIELDS = ("badge_id", "nationality", "preferred_language", "greeting_preference", "face_analysis_consent")
 REQUIRED = ("badge_id", "nationality")  # a missing optional column: no language, the culture's gesture, no consent
@@ -46,7 +49,6 @@ PRESETS: dict[str, dict[str, tuple[str, ...]]] = {
                    "greeting_preference": ("Greeting Preference",),
                    "face_analysis_consent": ("Face Analysis Consent", "Consent")},
 }
-_LANGUAGE = re.compile(r"^[A-Za-z]{2,3}([-_][A-Za-z0-9]{2,8})*$")
 
 
 class RegistryError(ValueError):
@@ -64,7 +66,7 @@ class Attendee(NamedTuple):
     nationality: str | None  # ISO 3166 alpha-2, None when not given
     preferred_language: str | None  # language tag, None when not given
     greeting_preference: P.Gesture | None  # GREET gesture override; STILL = no gestures; None = the culture's own
-    face_analysis_consent: bool
+    face_analysis_consent: bool | None  # yes, no, or None: blank (an explicit no holds even under signage)
     name: str | None = None
 
 
@@ -590,43 +592,3 @@ def _parse_nationality(catalogue: Catalogue) -> Any:
             return None, None
         return catalogue.country_problem(text)
     return parse
-
-
-def _parse_language(raw: Any) -> tuple[str | None, str | None]:
-    """A preferred_language value: a language tag, or blank."""
-    text = _text(raw)
-    if text is None:
-        return None, f"{raw!r} is not text"
-    if not text:
-        return None, None
-    if not _LANGUAGE.match(text):
-        return None, f"{text!r} is not a language code like en, ja or pt-BR"
-    return text.replace("_", "-"), None
-
-
-def _parse_preference(raw: Any) -> tuple[P.Gesture | None, str | None]:
-    """A greeting_preference value: a gesture name, none, or blank."""
-    text = _text(raw)
-    if text is None:
-        return None, f"{raw!r} is not text"
-    try:
-        return parse_gesture(text), None
-    except ValueError as exc:
-        return None, str(exc)
-
-
-def _parse_consent(raw: Any) -> tuple[bool | None, str | None]:
-    """A face_analysis_consent value: yes or no in the venue's languages (greeting/yes_no.py); blank is no consent."""
-    consent = yes_no(raw)
-    if consent is None:
-        return None, f"{raw!r} is not yes or no in a language SEAGR knows (a note lists the words accepted)"
-    return consent, None
-
-
-def _text(value: Any) -> str | None:
-    """A field as stripped text: None for a non-text JSON value, '' for null."""
-    if value is None:
-        return ""
-    if isinstance(value, str):
-        return value.strip()
-    return None

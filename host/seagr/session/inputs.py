@@ -5,6 +5,7 @@ import time
 from dataclasses import dataclass, field
 
 from ..greeting.culture import Catalogue, CatalogueError, load_catalogue
+from ..greeting.preferences import preference_name
 from ..greeting.registry import MAX_BLANK_SHOWN, Registry, RegistryError
 from ..greeting.yes_no import accepted
 from .settings import Settings
@@ -50,7 +51,8 @@ def load_inputs(attendees: str | None, cultures: list[str] | None, settings: Set
         except RegistryError as exc:
             problems += exc.problems
         if any(": face_analysis_consent: " in p and "is not yes or no" in p for p in problems + skipped):
-            notes.append(f"face_analysis_consent takes (casefolded) {accepted()}; blank is no")
+            notes.append(f"face_analysis_consent takes (casefolded) {accepted()}; blank is no answer (analysed only "
+                         "under --face-analysis signage; an explicit no never is)")
     return Inputs(catalogue, registry, settings, problems, (time.perf_counter() - t0) * 1000.0, skipped, bad_rows, notes)
 
 
@@ -61,12 +63,13 @@ def tally_notes(registry: Registry) -> list[str]:
     def counts(field: str, none: str, top: int = 8) -> str:
         """The field's values, most frequent first (the rest summed)."""
         common = tally[field].most_common()
-        shown = [f"{none if v is None else v.name.lower() if hasattr(v, 'name') else v} {n}" for v, n in common[:top]]
+        shown = [f"{none if v is None else preference_name(v) if hasattr(v, 'name') else v} {n}" for v, n in common[:top]]
         rest = sum(n for _, n in common[top:])
         return ", ".join(shown + ([f"{len(common) - top} other(s) {rest}"] if rest else [])) or "-"
 
     consent = tally["face_analysis_consent"]
-    out = [f"{len(registry)} attendee(s); face analysis consent: yes {consent[True]}, no {consent[False]}",
+    out = [f"{len(registry)} attendee(s); face analysis consent: yes {consent[True]}, no {consent[False]}, "
+           f"blank {consent[None]}",
            f"preferred languages: {counts('preferred_language', '(blank: its culture language)')}",
            f"greeting preferences: {counts('greeting_preference', '(blank: its culture gesture)')}"]
     n_blank = tally["nationality"][None]
