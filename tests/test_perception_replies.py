@@ -74,8 +74,16 @@ def test_the_watcher_needs_a_baseline_and_a_held_rise():
     assert w.result() is None
     for i in range(6, 20):
         w.add(1.0 + i / 15, level if i < 10 else bowed)
+        assert w.result() is None or i >= 16  # 0.4 s from the first bowed image (i = 10)
     kind, confidence = w.result()
     assert kind == "bow" and 0.6 < confidence < 0.9
+    again = BowWatcher(1.0)
+    for _ in range(3):  # the same growing list given again and again, as a session polling the tracker gives it
+        for i in range(15):
+            again.add(i / 15, level)
+        for i in range(3):
+            again.add(1.0 + i / 15, bowed)
+    assert again.result() is None  # three bowed images (0.13 s), however often they are given
 
 
 def test_warped_photo_raises_the_pitch_index_through_the_detector():

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from collections import defaultdict
@@ -34,6 +35,7 @@ def watch(tracker: VisitorTracker, frames) -> tuple[tuple[str, float] | None, in
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seeds", type=int, default=2, help="sequences per movement, distance and side")
+    parser.add_argument("--json", type=Path, default=ROOT / "build" / "bench" / "bow.json", help="where the figures go")
     args = parser.parse_args()
     tracker = VisitorTracker(face_probs=lambda image, box: None, badges=False)
     frames_per = int((BASELINE_S + 3.0) * 15)
@@ -67,6 +69,14 @@ def main() -> int:
     if noise:
         print(f"pitch index sd of a still (swaying) head: median {sorted(noise)[len(noise) // 2]:.3f}")
     print(f"{time.perf_counter() - started:.0f} s")
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps({
+        "data": "synthetic: scikit-image's astronaut photo warped in pitch and yaw (tests/bow_support.py), not people",
+        "rows": [{"movement": name, "bow": bow, "scale": scale, "sequences": n, "reported": hits,
+                  "found_share": round(found / (n * frames_per), 3), "confidences": conf}
+                 for (name, bow, scale), (n, hits, found, conf) in rows.items()],
+        "still_index_sd": sorted(noise)[len(noise) // 2] if noise else None}, indent=1) + "\n")
+    print(f"wrote {args.json}")
     return 0
 
 

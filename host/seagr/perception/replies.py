@@ -69,8 +69,9 @@ class BowWatcher:
     """Watches one visitor's keypoints for a bow in a reply window that opens at window_start_s (see the module).
 
     add(t_s, keypoints) for every image the visitor's face was found in, in time order (the images before the window
-    give the baseline: tracker.keypoints_since(track_id, window_start_s - BASELINE_S) has them); result() is
-    ("bow", confidence) once a bow has been seen, else None.
+    give the baseline: tracker.keypoints_since(track_id, window_start_s - BASELINE_S) has them; an image at or before
+    the last one added is ignored, so the same list may be given again as it grows); result() is ("bow", confidence)
+    once a bow has been seen, else None. window_start_s is on the tracker's clock (time.monotonic by default).
     """
 
     def __init__(self, window_start_s: float, rise: float = BOW_RISE, min_duration_s: float = BOW_MIN_S,
@@ -85,7 +86,8 @@ class BowWatcher:
         self._baseline: list[float] = []
         self._recent: list[float] = []   # the last _MEDIAN_OF raw pitch indices of the window
         self._run: list[tuple[float, float]] = []  # (t_s, rise) of the current run above the threshold
-        self._last_s: float | None = None
+        self._last_s: float | None = None  # the last image of the window with a pitch index
+        self._added_s = -math.inf  # the last image added
         self._found: tuple[str, float] | None = None
 
     @property
@@ -95,6 +97,9 @@ class BowWatcher:
 
     def add(self, t_s: float, keypoints: Keypoints | None) -> None:
         """One image's keypoints of the visitor's face at t_s (None: not found, ignored)."""
+        if t_s <= self._added_s:
+            return
+        self._added_s = t_s
         index = pitch_index(keypoints) if keypoints is not None else None
         if index is None or self._found is not None:
             return
