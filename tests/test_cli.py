@@ -209,3 +209,55 @@ def test_a_build_older_than_its_sources_is_said(tmp_path):
     os.utime(built, (2000, 2000))
     note = stale_note(built, [src])
     assert note is not None and f"{built} is older than {src / 'b.c'}" in note and "make sim" in note
+
+
+def test_listen_refuses_what_it_cannot_use_in_one_line(tmp_path):
+    """listen's input checks, before any model loads (so these run without engineer asr's recogniser)."""
+    p = host("listen")
+    assert p.returncode == 2 and "seagr-host listen: give WAV files or --mic N|default" in p.stderr
+    (tmp_path / "notes.txt").write_text("not audio")
+    p = host("listen", tmp_path / "notes.txt")
+    assert p.returncode == 1 and f"seagr-host listen: {tmp_path / 'notes.txt'}: not a WAV file" in p.stderr
+    assert "Traceback" not in p.stderr
+    p = host("listen", "--seconds", "3", tmp_path / "notes.txt")
+    assert p.returncode == 2 and "--seconds goes with --mic" in p.stderr
+
+
+def test_listen_prints_one_line_per_reply_in_real_espeak_wavs(tmp_path):
+    """End to end with the real recogniser and replies.match_speech (engineer asr's: runs once the branches are
+    merged and `seagr-host models install` has the Whisper model; skipped where listening/recogniser.py is absent)."""
+    import json
+    import shutil
+    import wave
+
+    import numpy as np
+    pytest.importorskip("seagr.listening.recogniser")
+    if shutil.which("espeak-ng") is None:
+        pytest.skip("espeak-ng is not installed")
+    ja = tmp_path / "ja.wav"
+    subprocess.run(["espeak-ng", "-v", "ja", "-w", str(ja), "こんにちは"], check=True)
+    with wave.open(str(ja)) as w:
+        mono = np.frombuffer(w.readframes(w.getnframes()), dtype="<i2")
+        rate = w.getframerate()
+    stereo = tmp_path / "stereo.wav"
+    with wave.open(str(stereo), "wb") as w:  # the same reply as two channels at its rate (22050 Hz)
+        w.setnchannels(2)
+        w.setsampwidth(2)
+        w.setframerate(rate)
+        w.writeframes(np.repeat(mono, 2).tobytes())
+    quiet = tmp_path / "quiet.wav"
+    with wave.open(str(quiet), "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(16000)
+        w.writeframes(bytes(2 * 16000))
+    p = host("listen", ja, stereo, quiet, timeout=180)
+    assert p.returncode == 0, p.stderr
+    lines = [json.loads(line) for line in p.stdout.splitlines()]
+    assert [line["file"] for line in lines] == [str(ja), str(stereo)], p.stdout
+    for line in lines:
+        assert line["language"] == "ja" and line["culture"] == "japan" and line["phrase_id"].startswith("ja/")
+        assert 0 < line["confidence"] <= 1 and line["speech_ms"] > 300 and line["recognise_ms"] > 0
+        assert "text" not in line  # never the transcript
+    assert f"{stereo}: 2 channels mixed to mono, resampled from 22050 Hz to 16000 Hz" in p.stderr
+    assert f"{quiet}: silent: the audio peaks at -inf dBFS" in p.stderr and f"{quiet}: no speech in 1.0 s" in p.stderr

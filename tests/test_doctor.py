@@ -180,3 +180,21 @@ def test_the_readme_shows_the_same_led_legend():
     table = {a.strip(): b.strip().replace("`", "") for a, b, *_ in rows}
     for blink, meaning in LED_LEGEND:
         assert table.get(blink) == meaning, blink
+
+
+def test_doctor_reports_the_microphone():
+    """Real PortAudio on this machine (it has no input device): doctor says the PortAudio version and that there is no
+    input device (a note: greeting works without one); --mic-level on a microphone that is not there is a problem."""
+    pytest.importorskip("sounddevice")
+    with Simulator("native") as sim:
+        p = host("doctor", "--port", sim.pty, "--no-sweep")
+        assert p.returncode == 0, p.stdout
+        assert "doctor: microphone: PortAudio V19" in p.stdout
+        line = next(x for x in p.stdout.splitlines() if x.startswith("doctor: microphone:"))
+        assert "input device" in line and "Traceback" not in p.stdout
+        if "no input device" not in line:
+            return  # a machine with a sound card: its devices are listed; the level check needs someone to speak
+        p = host("doctor", "--port", sim.pty, "--no-sweep", "--mic-level", "default")
+        assert p.returncode == 1, p.stdout
+        assert ("PROBLEM: microphone default: PortAudio finds no input device (is a microphone plugged in? "
+                "seagr-host doctor lists them)") in p.stdout

@@ -5,6 +5,7 @@ cd "$(dirname "$0")/.."
 
 APT_PACKAGES=(make gcc g++ libc6-dev pkg-config gcc-avr avr-libc binutils-avr arduino-core-avr
               simavr libsimavr-dev libelf-dev espeak-ng avrdude alsa-utils  # alsa-utils: aplay plays speech
+              libportaudio2  # the microphone (sounddevice opens it through PortAudio)
               chromium chromium-driver  # the console's browser tests (Selenium drives them; nothing downloaded)
               mosquitto mosquitto-clients)  # the venue tests start their own broker
 missing=()

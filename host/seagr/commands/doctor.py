@@ -11,6 +11,7 @@ SWEEP_HOLD_S = 0.7  # time for the board's glide to each pose (600 ms)
 HAND_MM = (700, 1500)  # a hand held at about 1 m reads inside this: within the zone, beyond d_min (no step-back)
 HAND_WAIT_S = 10.0
 IDLE_WAIT_S = 10.0  # after the hand is taken away: the visit ends (leave_ms) and the gate is idle again
+MIC_LEVEL_S = 2.0  # doctor --mic-level records this long (kept in memory only, never written)
 MISSES_NO_ECHO = 3  # misses among the readings' pings that mean the echo never rises
 LED_LEGEND = (
     ("fast flicker, 10 Hz", "the e-stop loop on D7 is open: stopped"),
@@ -29,6 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-sweep", action="store_true", help="do not move the servos")
     parser.add_argument("--hand", action="store_true",
                         help="when the sonar sees nobody, wait for a hand at about 1 m even without a terminal")
+    parser.add_argument("--mic-level", metavar="N|default",
+                        help=f"record {MIC_LEVEL_S:g} s from this microphone and report its level (silent, clipping)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,8 +50,8 @@ def run(args: argparse.Namespace) -> int:
     except ports.PortError as exc:
         raise CliError(str(exc)) from None
     asking = KeyReader.usable()
+    problems: list[str] = _microphone(args.mic_level)
     link = _Watched(BlockingLink(port, reconnect=False))
-    problems: list[str] = []
     try:
         t0 = time.monotonic()
         hello = link.open()
@@ -261,3 +264,34 @@ def _yes(question: str, default: bool | None) -> bool:
             return default
         if answer in ("y", "yes", "n", "no"):
             return answer.startswith("y")
+
+
+def _microphone(level_of: str | None) -> list[str]:
+    """PortAudio, the input devices and the default one; with --mic-level a short recording's level. A missing
+    microphone is a note (run listens only with --mic); a level check that fails is a problem."""
+    from ..listening.audio import MIC_LEVEL_NOTE, AudioProblem, mic_level, portaudio
+    from ..listening.audio import input_devices as inputs
+
+    try:
+        sd = portaudio()
+    except AudioProblem as exc:
+        print(f"doctor: {exc}")
+        return [str(exc)] if level_of is not None else []
+    found = inputs(sd)
+    default = sd.default.device[0]
+    print(f"doctor: microphone: {sd.get_portaudio_version()[1]}; "
+          + (f"{len(found)} input device(s): " + ", ".join(
+              f"{d['index']} {d['name']} ({d['hostapi']}, {d['channels']} ch, {d['rate']} Hz)"
+              + (" [default]" if d["index"] == default else "") for d in found) if found else
+             "no input device (run --mic needs one; greeting works without it, first turn only)"))
+    if level_of is None:
+        return []
+    try:
+        level = mic_level(sd, level_of, MIC_LEVEL_S)
+    except AudioProblem as exc:
+        print(f"doctor: {exc}")
+        return [str(exc)]
+    note = level.note()
+    print(f"doctor: microphone {level_of}: {MIC_LEVEL_S:g} s at rms {level.rms_text}, peak {level.peak_text}"
+          + (f": {note[1]}" if note else f" ({MIC_LEVEL_NOTE})"))
+    return [f"microphone {level_of}: {note[1]}"] if note else []

@@ -211,7 +211,7 @@ class Microphone(Record):
     """The audio input opened, went away, was reopened, or is off (never any audio itself)."""
 
     kind: ClassVar[str] = "microphone"
-    state: str = "open"  # open, lost, reopened, off, failed
+    state: str = "open"  # open, lost, reopened, off, failed; silent, clipping (its level)
     device: str = ""  # what it is: "default", a PortAudio index and name, or the replayed file or folder
     reason: str = ""
 
