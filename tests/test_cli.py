@@ -261,3 +261,16 @@ def test_listen_prints_one_line_per_reply_in_real_espeak_wavs(tmp_path):
         assert "text" not in line  # never the transcript
     assert f"{stereo}: 2 channels mixed to mono, resampled from 22050 Hz to 16000 Hz" in p.stderr
     assert f"{quiet}: silent: the audio peaks at -inf dBFS" in p.stderr and f"{quiet}: no speech in 1.0 s" in p.stderr
+
+
+def test_listen_without_a_microphone_says_so_in_one_line():
+    """listen --mic on a machine without an input device (this one): one line, exit 2. Needs engineer asr's recogniser
+    (the listener makes it before it opens the microphone): runs after the merge."""
+    sd = pytest.importorskip("sounddevice")
+    pytest.importorskip("seagr.listening.recogniser")
+    if any(d["max_input_channels"] > 0 for d in sd.query_devices()):
+        pytest.skip("this machine has an input device")
+    p = host("listen", "--mic", "default", "--seconds", "2", timeout=120)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.strip().splitlines() == ["seagr-host listen: microphone default: PortAudio finds no input device "
+                                             "(is a microphone plugged in? seagr-host doctor lists them)"]

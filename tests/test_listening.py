@@ -1,9 +1,12 @@
 """Listening's plumbing with real audio: espeak-ng speech made at test time (never committed), the real Silero VAD on onnxruntime, real WAV decoding and resampling (PyAV), real PortAudio where the machine has it. What is NOT real here is said per test: the recogniser is a stand-in that reports each utterance the real VAD cut (Whisper is engineer asr's), and a microphone that vanishes is a PortAudio-free stream seam (this machine has no sound card)."""
 from __future__ import annotations
 
+import ast
+import os
 import shutil
 import struct
 import subprocess
+import sys
 import threading
 import time
 import wave
@@ -416,6 +419,7 @@ def test_a_missing_model_and_mic_off_answer_at_once(tmp_path, records):
     off = started(Listener("off", None, StandIn, records.append))
     try:
         assert off.state == "off" and Window(off, 3.0, time.monotonic()).result(2) == (None, "off", None)
+        assert records[-1].state == "off" and records[-1].reason.startswith("--mic off and no --audio")
     finally:
         off.close()
 
@@ -427,3 +431,49 @@ def test_the_ring_is_bounded_and_the_backoff_is_the_cameras():
     assert ring.dropped == 10_000 - 31 and ring.take(0.0)[0] == 10_000 - 31
     from seagr.perception.sources import REOPEN_BACKOFF_S
     assert A.REOPEN_BACKOFF_S == REOPEN_BACKOFF_S
+
+
+ASOUNDRC = """pcm.seagrfile {{ type file slave.pcm "null" file "/dev/null" infile "{raw}" format "raw" }}
+pcm.seagrmic {{ type plug slave {{ pcm "seagrfile" format S16_LE rate 16000 channels 1 }}
+  hint {{ show on description "SEAGR test input (ALSA file plugin)" }} }}
+"""
+PROBE = """
+import time
+from seagr.listening.audio import AudioProblem, MicStream, Ring, input_devices, portaudio
+found = input_devices(portaudio())
+print([d["name"] for d in found])
+index = next(d["index"] for d in found if d["name"] == "seagrmic")
+try:
+    MicStream("5", Ring(1.0)).open()
+except AudioProblem as exc:
+    print(exc)
+mic = MicStream(str(index), Ring(5.0))
+mic.open()
+deadline = time.monotonic() + 5
+while (item := mic.ring.take(0.5)) is None and time.monotonic() < deadline:
+    pass
+mic.close()
+print(mic.name, mic.rate, None if item is None else len(item[1]))
+"""
+
+
+def test_real_portaudio_lists_opens_and_streams_an_alsa_input(tmp_path):
+    """Real PortAudio and ALSA (no sound card here): an ALSA file-plugin input defined in a test HOME's .asoundrc is
+    listed, chosen by index, opened at 16 kHz and delivers 512-sample frames through the callback into the ring; an
+    index that is not there is refused naming the inputs. Not tested on a real device: the samples' content (PortAudio's
+    mmap capture through this plugin returns no real audio) and a device unplugged (the seam test above does that)."""
+    pytest.importorskip("sounddevice")
+    raw = tmp_path / "in.raw"
+    raw.write_bytes(bytes(2 * 16000 * 2))
+    home = tmp_path / "home"
+    home.mkdir()
+    (home / ".asoundrc").write_text(ASOUNDRC.format(raw=raw))
+    p = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, timeout=60,
+                       env={**os.environ, "HOME": str(home)})
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.splitlines()
+    names = ast.literal_eval(lines[0])
+    assert "seagrmic" in names
+    index = names.index("seagrmic")
+    assert lines[1].startswith("microphone 5: ") and f"{index} seagrmic" in lines[1].split("(input devices: ")[1]
+    assert lines[2] == f"{index} (seagrmic) {SAMPLE_RATE} {FRAME}", lines[2]

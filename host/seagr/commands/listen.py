@@ -89,7 +89,7 @@ def _files(args: argparse.Namespace, catalogue) -> int:
                 for u in found:
                     utterances += 1
                     print(_line(catalogue, threshold, recogniser.recognise(u.samples), file=path,
-                                start_s=round(u.start_s, 2), end_s=round(u.end_s, 2)), flush=True)
+                                start_s=round(max(0.0, u.start_s), 2), end_s=round(u.end_s, 2)), flush=True)
             for frame in wav.frames():
                 level.add(frame)
                 frames.append(frame)
@@ -118,9 +118,13 @@ def _live(args: argparse.Namespace, catalogue, CliError) -> int:
     from ..listening.audio import AudioProblem, dbfs
     from ..listening.listener import Listener
 
+    opened = threading.Event()
+
     def notify(record) -> None:
-        print(f"seagr-host listen: {record.device}: {record.state}" + (f": {record.reason}" if record.reason else ""),
-              file=sys.stderr, flush=True)
+        """The microphone's state changes on stderr, once it is open (a failed start is the command's one error line)."""
+        if opened.is_set():
+            print(f"seagr-host listen: {record.device}: {record.state}" + (f": {record.reason}" if record.reason else ""),
+                  file=sys.stderr, flush=True)
     try:
         listener = Listener(args.mic, None, lambda: _recogniser(catalogue), notify)
     except AudioProblem as exc:
@@ -132,7 +136,8 @@ def _live(args: argparse.Namespace, catalogue, CliError) -> int:
         while listener.state == "starting":
             time.sleep(0.05)
         if listener.state != "listening":
-            raise CliError(f"{listener.device}: {listener.state}")
+            raise CliError(listener.state.split(": ", 1)[-1])
+        opened.set()
         threshold = _threshold(args)
         not_before = t0
         while time.monotonic() < stop_at:

@@ -321,7 +321,11 @@ class MicStream:
         else:
             self._stream = self._open_portaudio(refresh)
         self._last = time.monotonic()
-        self._stream.start()
+        try:
+            self._stream.start()
+        except Exception as exc:  # noqa: BLE001 - PortAudio's error for a device busy or gone: said, retried
+            self.close()
+            raise AudioProblem(f"microphone {self.name}: cannot be started ({exc})") from None
 
     def _open_portaudio(self, refresh: bool):
         """sounddevice's InputStream on the device, at 16 kHz when it takes that, else its own rate."""

@@ -116,6 +116,8 @@ class Listener:
         try:
             if self._state != "off":
                 self._start_input()
+            else:
+                self._say("off", "--mic off and no --audio: spoken replies are not listened for")
             while not self._closed.is_set():
                 self._watch_mic()
                 wait = IDLE_POLL_S if self._mic is None or self._mic.alive() else \
@@ -237,6 +239,9 @@ class Listener:
         except AudioProblem as exc:  # a replayed file that went away or broke off
             self._say("lost", str(exc))
             heard, why, at = None, f"no microphone: {exc}", None
+        except Exception as exc:  # noqa: BLE001 - whatever else broke this window: answered, and the ears go on
+            log.warning("listener: the window failed: %s", exc)
+            heard, why, at = None, f"failed: {exc}", None
         self._answer(done, heard, why, at)
 
     def _frames(self, not_before_s: float, window_s: float) -> Iterator[tuple[float, np.ndarray]]:
