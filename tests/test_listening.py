@@ -370,7 +370,10 @@ def test_a_microphone_that_vanishes_is_said_lost_and_reopened_with_backoff(tmp_p
     room = Room()
     listener = started(Listener("3", None, StandIn, records.append, open_stream=room.open_stream))
     try:
+        during = Window(listener, 10.0, time.monotonic())  # a window open when it goes: answered, not left waiting
         room.plugged = False
+        heard, why, _ = during.result(5)
+        assert heard is None and why == "no microphone: lost: no audio for 1 s (unplugged?)"
         assert wait_until(lambda: any(r.state == "lost" for r in records), 5)
         lost = next(r for r in records if r.state == "lost")
         assert lost.reason.startswith("no audio for 1 s (unplugged?); reopening every") and "greeting goes on" in lost.reason
@@ -399,6 +402,9 @@ def test_no_microphone_at_start_is_said_and_every_window_answers_at_once(records
         assert "greeting goes on (first turn only)" in records[0].reason
         heard, why, _ = Window(listener, 3.0, time.monotonic()).result(2)
         assert heard is None and why.startswith("no microphone: lost: ")
+        # retried with backoff, PortAudio re-initialised each time to look for a microphone plugged in since
+        assert wait_until(lambda: listener._tries >= 2, 10) and listener.state.startswith("lost: ")
+        assert [r.state for r in records] == ["lost"]
     finally:
         listener.close()
     with pytest.raises(AudioProblem, match="--mic must be off, default or a device index"):

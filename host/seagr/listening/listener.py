@@ -13,8 +13,8 @@ import numpy as np
 
 from ..errors import CliError
 from ..records import kinds as R
-from .audio import (FRAME, FRAME_S, REOPEN_BACKOFF_S, SAMPLE_RATE, AudioProblem, Level, MicStream, Ring, mic_device,
-                    portaudio, wav_files)
+from .audio import (FRAME, FRAME_S, REOPEN_BACKOFF_S, SAMPLE_RATE, AudioProblem, Level, MicStream, Ring, portaudio,
+                    wav_files)
 from .vad import MAX_UTTERANCE_S, Vad
 
 __all__ = ["Listener", "SAMPLE_RATE", "RING_S", "LEVEL_NOTE_S"]
@@ -44,13 +44,12 @@ class Listener:
                  *, open_stream: Callable | None = None, ring_s: float = RING_S) -> None:
         self._files = wav_files(audio) if audio is not None else []  # AudioProblem: `file: problem`
         self._audio = audio
+        self._mic: MicStream | None = None
         if audio is None and mic != "off":
             try:
-                mic_device(mic)
-            except ValueError as exc:
+                self._mic = MicStream(mic, Ring(ring_s), open_stream)
+            except ValueError as exc:  # not off, default or an index
                 raise AudioProblem(str(exc)) from None
-        self._use_mic = audio is None and mic != "off"
-        self._mic = MicStream(mic, Ring(ring_s), open_stream) if self._use_mic else None
         self._factory = recogniser
         self._notify = notify
         self._recogniser = None
