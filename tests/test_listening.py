@@ -150,6 +150,7 @@ def test_a_wav_of_another_rate_and_channel_count_is_converted_and_says_so(tmp_pa
     assert wav.conversion() == f"{stereo}: 2 channels mixed to mono, resampled from 48000 Hz to 16000 Hz"
     x = np.concatenate(list(wav.blocks()))
     assert x.dtype == np.float32 and abs(len(x) / SAMPLE_RATE - wav.duration_s) < 0.05
+    assert abs(np.abs(x).max() - np.abs(hello).max()) < 0.05  # the channels averaged: no 3 dB louder (and clipping)
     assert len(vad_utterances(x)) == 1
     assert WavFile(write_wav(tmp_path / "mono16k.wav", hello, 16000)).conversion() is None
 

@@ -39,21 +39,23 @@ def dbfs(x: float) -> str:
 
 
 class Resampler:
-    """Any rate and channel count in, 16 kHz mono float32 out (libswresample through PyAV, as faster-whisper decodes)."""
+    """Any rate and channel count in, 16 kHz mono float32 out: libswresample (through PyAV, as faster-whisper decodes)
+    resamples each channel, and the channels are averaged here (swresample's own downmix adds 3 dB, which would clip a
+    loud stereo file)."""
 
-    def __init__(self) -> None:
+    def __init__(self, layout: str = "mono") -> None:
         import av
         self._av = av
-        self._resampler = av.AudioResampler(format="flt", layout="mono", rate=SAMPLE_RATE)
+        self._resampler = av.AudioResampler(format="fltp", layout=layout, rate=SAMPLE_RATE)
 
     def frames(self, frame) -> list[np.ndarray]:
         """An av.AudioFrame (None: the end) as 16 kHz mono float32 blocks."""
-        return [o.to_ndarray().reshape(-1).astype(np.float32, copy=False) for o in self._resampler.resample(frame)]
+        return [o.to_ndarray().mean(axis=0, dtype=np.float32) for o in self._resampler.resample(frame)]
 
     def samples(self, x: np.ndarray, rate: int) -> list[np.ndarray]:
         """Mono float32 samples at `rate` as 16 kHz blocks."""
         frame = self._av.AudioFrame.from_ndarray(np.ascontiguousarray(x, dtype=np.float32).reshape(1, -1),
-                                                 format="flt", layout="mono")
+                                                 format="fltp", layout="mono")
         frame.sample_rate = rate
         return self.frames(frame)
 
@@ -180,10 +182,10 @@ class WavFile:
         import av
         limit = None if max_s is None else int(max_s * SAMPLE_RATE)
         done = 0
-        resampler = Resampler()
         try:
             with av.open(str(self.path)) as container:
                 stream = container.streams.audio[0]
+                resampler = Resampler(stream.layout.name)
                 pending, pending_n = [], 0
                 for frame in container.decode(stream):
                     for block in resampler.frames(frame):
