@@ -19,14 +19,15 @@ EEPROM_WRITE_US = 3400
 FRAME_US = P.SERVO_PERIOD_US  # the servo period
 
 G = P.GateState
-# The gate's allowed transitions, written from DESIGN section 3 independently of the C table in
-# firmware/arduino/lib/seagr/seagr_gate.c that the gate and stateful tests check against it.
+# The gate's allowed transitions, written from DESIGN section 3 (and 3c's two-step greeting: done -> greeting is the
+# visit's one follow-up GREET) independently of the C table in firmware/arduino/lib/seagr/seagr_gate.c that the gate
+# and stateful tests check against it.
 ALLOWED = {
     G.IDLE: {G.ENTERING, G.TOO_CLOSE, G.FAULT, G.STOPPED},
     G.ENTERING: {G.IDLE, G.ENGAGED, G.TOO_CLOSE, G.FAULT, G.STOPPED},
     G.ENGAGED: {G.IDLE, G.GREETING, G.TOO_CLOSE, G.FAULT, G.STOPPED},
     G.GREETING: {G.DONE, G.TOO_CLOSE, G.FAULT, G.STOPPED},
-    G.DONE: {G.IDLE, G.TOO_CLOSE, G.FAULT, G.STOPPED},
+    G.DONE: {G.IDLE, G.GREETING, G.TOO_CLOSE, G.FAULT, G.STOPPED},
     G.TOO_CLOSE: {G.IDLE, G.DONE, G.STOPPED, G.FAULT},
     G.FAULT: {G.IDLE, G.DONE, G.TOO_CLOSE, G.STOPPED},
     G.STOPPED: {G.IDLE, G.DONE},

@@ -24,6 +24,10 @@ JOINTS = (S.HEAD, S.TORSO, S.LEFT_SHOULDER, S.RIGHT_SHOULDER, S.RIGHT_ELBOW)
 ARRIVE = "0 distance 3500\n80 distance "  # the visitor arrives after the first ping (one inside at boot is not greeted)
 
 GREET = P.Greet(culture_id=0, gesture=0, alpha_q15=32768, beta_q15=32768, tone=0)
+FOLLOWUP_MS = P.CONFIG_SPECS[P.ConfigKey.FOLLOWUP_MS].default
+# the events that end or interrupt a greeting or take the gate out of done
+EPISODES = {E.GESTURE_DONE, E.GESTURE_ABORTED, E.TOO_CLOSE, E.CLEAR, E.SENSOR_FAULT, E.SENSOR_OK, E.STOPPED, E.RESUMED,
+            E.ESTOP_OPEN, E.ZONE_LEFT}
 
 
 def assert_transitions_allowed(sim: Sim) -> None:
@@ -212,15 +216,20 @@ def test_leave_needs_hysteresis_and_time(sim):
 
 
 def test_one_greeting_per_visit(sim):
+    """One greeting per visit, and its one follow-up GREET (the second turn, tests/test_firmware_followup.py)."""
     sim.engage()
-    seq = sim.send(GREET)
+    sim.send(GREET)
     sim.run(3000)
     assert sim.gate() == G.DONE
+    start = len(sim.frames)
+    seq = sim.send(GREET)  # the follow-up, within followup_ms of gesture_done: accepted
+    sim.run(3000)
+    assert sim.answer_to(seq, P.Greet.ID, start) == [P.Ack(seq, P.Greet.ID)] and sim.gate() == G.DONE
     start = len(sim.frames)
     seq = sim.send(GREET)  # the host tries again: refused
     sim.run(5000)
     assert sim.answer_to(seq, P.Greet.ID, start) == [P.Nack(seq, P.Greet.ID, P.NackReason.WRONG_STATE)]
-    assert len(sim.events(E.GESTURE_STARTED)) == 1
+    assert len(sim.events(E.GESTURE_STARTED)) == 2
     assert not sim.events(E.FALLBACK_USED)  # no fallback either: already greeted
     sim.distance(3500)
     sim.run(1500)
@@ -229,7 +238,7 @@ def test_one_greeting_per_visit(sim):
     sim.run(600)
     sim.command(GREET)
     sim.run(1000)
-    assert len(sim.events(E.GESTURE_STARTED)) == 2
+    assert len(sim.events(E.GESTURE_STARTED)) == 3
     assert_transitions_allowed(sim)
 
 
@@ -426,12 +435,14 @@ def test_clock_wrap_is_harmless():
 
 
 def test_long_random_runs_only_allowed_transitions():
-    """Ten simulated minutes per seed of random visitors, faults, host silence and commands."""
+    """Ten simulated minutes per seed of random visitors, faults, host silence and commands: at most a greeting and
+    its follow-up per visit, the follow-up only straight after the greeting's gesture_done, the fallback only first."""
+    followups = 0
     for seed in range(4):
         rng = random.Random(seed)
         s = Sim()
         s.hello()
-        greetings_in_visit = 0
+        greetings_in_visit, last = 0, None
         for _ in range(400):
             r = rng.random()
             if r < 0.35:
@@ -450,10 +461,19 @@ def test_long_random_runs_only_allowed_transitions():
         for m in s.of_type(P.Event):
             if m.event == E.ZONE_LEFT:
                 greetings_in_visit = 0
-            elif m.event == E.GESTURE_STARTED:
+            elif m.event == E.FALLBACK_USED:
+                assert greetings_in_visit == 0, f"seed {seed}: a fallback after a greeting of the visit"
+            elif m.event == E.GESTURE_STARTED and greetings_in_visit:
+                assert greetings_in_visit == 1, f"seed {seed}: three greetings in one visit"
+                assert last.event == E.GESTURE_DONE and m.time_ms - last.time_ms < FOLLOWUP_MS, \
+                    f"seed {seed}: a second greeting not straight after the first one's gesture_done: {last}, {m}"
+                followups += 1
+            if m.event == E.GESTURE_STARTED:
                 greetings_in_visit += 1
-                assert greetings_in_visit == 1, f"seed {seed}: two greetings in one visit"
+            if m.event in EPISODES:
+                last = m
         assert s.problems() == {k: 0 for k in s.problems()}
+    assert followups, "no follow-up GREET was accepted in these runs"
 
 
 def test_distance_measured_to_the_millimetre(sim):

@@ -139,8 +139,9 @@ def test_greet_gestures_are_the_flagged_rows_and_the_host_derives_from_them():
 # --- slew_us_per_frame, renamed slew_us_per_period ---------------------------------------------------
 
 # SEAGR_CONFIG_LAYOUT of the firmware before the rename (keys 1-14, key 14 named slew_us_per_frame): the
-# layout id in every slot image it saved
+# layout id in every slot image it saved, and that image's data bytes (followup_ms, key 15, came later)
 FORMER_LAYOUT = 0x0024
+FORMER_DATA_BYTES = P.CONFIG_DATA_BYTES - 2
 
 
 def config_value(sim: Sim, key: int, index: int = 0) -> int:
@@ -150,7 +151,7 @@ def config_value(sim: Sim, key: int, index: int = 0) -> int:
 
 
 def test_an_image_saved_under_the_former_key_name_keeps_its_values():
-    assert (FORMER_LAYOUT, P.CONFIG_DATA_BYTES) in P.CONFIG_READABLE_LAYOUTS and FORMER_LAYOUT != P.CONFIG_LAYOUT
+    assert (FORMER_LAYOUT, FORMER_DATA_BYTES) in P.CONFIG_READABLE_LAYOUTS and FORMER_LAYOUT != P.CONFIG_LAYOUT
     sim = Sim()
     sim.hello()
     sim.command(P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, 20))
@@ -163,10 +164,13 @@ def test_an_image_saved_under_the_former_key_name_keeps_its_values():
     assert image[1] | image[2] << 8 == P.CONFIG_LAYOUT
 
     def boot_on(layout: int) -> bool:
-        """The saved data under another layout id, as the firmware of that layout writes it; True when booted on it."""
-        image[1:3] = layout.to_bytes(2, "little")
-        image[-2:] = crc16(bytes(image[:-2])).to_bytes(2, "big")
-        for i, b in enumerate(image):
+        """The saved data of keys 1-14 under another layout id, as the firmware of that layout writes it; True when
+        booted on it."""
+        old = image[:P.EEPROM_HEADER_BYTES + FORMER_DATA_BYTES]
+        old[1:3] = layout.to_bytes(2, "little")
+        old[4] = FORMER_DATA_BYTES
+        old += crc16(bytes(old)).to_bytes(2, "big")
+        for i, b in enumerate(old):
             sim.eeprom_poke(slot + i, b)
         start = len(sim.frames)
         sim.reset()
@@ -198,6 +202,11 @@ def fresh(condition: str) -> tuple[Sim, int | None]:
     sim.hello()
     if condition == "engaged":
         sim.engage()
+    elif condition in ("follow-up", "done"):  # greeted: the follow-up's window open, or the follow-up already run
+        sim.engage()
+        for _ in range(1 if condition == "follow-up" else 2):
+            sim.command(NOD_FAST)
+            sim.run_until(lambda: sim.gate() == G.DONE, 500, step_ms=1)
     elif condition == "stopped":
         sim.command(P.Stop())
     elif condition == "estop":
@@ -236,30 +245,33 @@ def answer(sim: Sim, msg: P.Message, save_seq: int | None) -> str:
 
 G = P.GateState
 GATE_IN = {"idle": G.IDLE, "engaged": G.ENGAGED, "stopped": G.STOPPED, "estop": G.STOPPED, "loop open": G.IDLE,
-           "saving": G.IDLE, "saving, engaged": G.ENGAGED}
+           "saving": G.IDLE, "saving, engaged": G.ENGAGED, "follow-up": G.DONE, "done": G.DONE}
 CONDITIONS = tuple(GATE_IN)
+N = len(CONDITIONS)
 GREET = P.Greet(0, P.Gesture.DEFAULT, P.Q15_ONE, P.Q15_ONE, P.Tone.NORMAL)
+NOD_FAST = P.Greet(0, P.Gesture.DEFAULT, P.Q15_ONE, P.Q15_ONE // 10, P.Tone.NORMAL)  # a nod in 50 ms
 WS, STOP = "wrong_state", "stopped"
 # what each command gets in each condition (PROTOCOL.md: "When a command may run")
 EXPECTED = {
-    "greet": (GREET, (WS, ACK, STOP, STOP, WS, WS, ACK)),
-    "set servo key": (P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 1500), (ACK, WS, STOP, STOP, ACK, ACK, WS)),
-    "set base_fitted": (P.ConfigSet(K.BASE_FITTED, 0, 0), (ACK, WS, STOP, STOP, ACK, ACK, WS)),
-    "set slew": (P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, 60), (ACK, WS, STOP, STOP, ACK, ACK, WS)),
-    "e-stop loop off": (P.ConfigSet(K.ESTOP_ENABLED, 0, 0), (ACK, WS, STOP, STOP, STOP, ACK, WS)),
-    "e-stop loop on": (P.ConfigSet(K.ESTOP_ENABLED, 0, 1), (ACK,) * 7),
-    "set d_min": (P.ConfigSet(K.D_MIN_MM, 0, 600), (ACK,) * 7),
-    "bad value first": (P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 3000), ("bad_value",) * 7),
-    "bad key first": (P.ConfigSet(99, 0, 0), ("bad_key",) * 7),
-    "bad gesture first": (P.Greet(0, P.Gesture.REST, P.Q15_ONE, P.Q15_ONE, 0), ("bad_gesture",) * 7),
-    "save": (P.ConfigSave(), (LATE, WS, WS, WS, LATE, WS, WS)),
-    "defaults": (P.ConfigDefaults(), (ACK, WS, STOP, STOP, ACK, WS, WS)),
-    "get": (P.ConfigGet(K.D_MIN_MM, 0), (ACK,) * 7),
-    "status": (P.StatusReq(), (ACK,) * 7),
-    "heartbeat": (P.Heartbeat(0), (ACK,) * 7),
-    "stop": (P.Stop(), (ACK,) * 7),
-    "resume": (P.Resume(), (ACK, ACK, ACK, STOP, STOP, ACK, ACK)),
-    "hello": (P.HelloReq(), (ACK,) * 7),
+    "greet": (GREET, (WS, ACK, STOP, STOP, WS, WS, ACK, ACK, WS)),
+    "set servo key": (P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 1500), (ACK, WS, STOP, STOP, ACK, ACK, WS, WS, WS)),
+    "set base_fitted": (P.ConfigSet(K.BASE_FITTED, 0, 0), (ACK, WS, STOP, STOP, ACK, ACK, WS, WS, WS)),
+    "set slew": (P.ConfigSet(K.SLEW_US_PER_PERIOD, 0, 60), (ACK, WS, STOP, STOP, ACK, ACK, WS, WS, WS)),
+    "e-stop loop off": (P.ConfigSet(K.ESTOP_ENABLED, 0, 0), (ACK, WS, STOP, STOP, STOP, ACK, WS, WS, WS)),
+    "e-stop loop on": (P.ConfigSet(K.ESTOP_ENABLED, 0, 1), (ACK,) * N),
+    "set d_min": (P.ConfigSet(K.D_MIN_MM, 0, 600), (ACK,) * N),
+    "set followup_ms": (P.ConfigSet(K.FOLLOWUP_MS, 0, 0), (ACK,) * N),
+    "bad value first": (P.ConfigSet(K.SERVO_NEUTRAL_US, P.Servo.HEAD, 3000), ("bad_value",) * N),
+    "bad key first": (P.ConfigSet(99, 0, 0), ("bad_key",) * N),
+    "bad gesture first": (P.Greet(0, P.Gesture.REST, P.Q15_ONE, P.Q15_ONE, 0), ("bad_gesture",) * N),
+    "save": (P.ConfigSave(), (LATE, WS, WS, WS, LATE, WS, WS, WS, WS)),
+    "defaults": (P.ConfigDefaults(), (ACK, WS, STOP, STOP, ACK, WS, WS, WS, WS)),
+    "get": (P.ConfigGet(K.D_MIN_MM, 0), (ACK,) * N),
+    "status": (P.StatusReq(), (ACK,) * N),
+    "heartbeat": (P.Heartbeat(0), (ACK,) * N),
+    "stop": (P.Stop(), (ACK,) * N),
+    "resume": (P.Resume(), (ACK, ACK, ACK, STOP, STOP, ACK, ACK, ACK, ACK)),
+    "hello": (P.HelloReq(), (ACK,) * N),
 }
 
 

@@ -54,7 +54,7 @@ def main() -> int:
     env = dict(os.environ, SEAGR_HIL_MEASUREMENTS=str(RESULTS))
     # the AVR-only tests, and the AVR runs of the tests written once for both boards (tests/board.py)
     files = sorted((ROOT / "tests").glob("test_hil_*.py")) + [ROOT / "tests" / f"test_firmware_{area}.py"
-                                                              for area in ("gate", "motion", "safety", "link", "stop")]
+                                                              for area in ("gate", "followup", "motion", "safety", "link", "stop")]
     suite = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-k", "hil or avr",
                             *map(str, files)], cwd=ROOT, env=env)
     os.environ["SEAGR_HIL_MEASUREMENTS"] = str(RESULTS)

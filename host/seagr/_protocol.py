@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x61383A71
+SCHEMA_HASH = 0x0216FF6A
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -82,7 +82,7 @@ class GateState(IntEnum):
     ENTERING = 1  # somebody inside [d_min, d_max], dwell time running
     ENGAGED = 2  # zone entered, waiting for the host's GREET
     GREETING = 3  # a gesture is running
-    DONE = 4  # greeted; no further greeting until the visitor leaves
+    DONE = 4  # greeted; no further greeting until the visitor leaves, but for the visit's one follow-up GREET
     TOO_CLOSE = 5  # closer than d_min: stepped back, waiting for clearance
     FAULT = 6  # sonar fault: treated as nobody present
     STOPPED = 7  # latched by STOP or the e-stop: nothing moves until RESUME (or the auto-resume after an e-stop)

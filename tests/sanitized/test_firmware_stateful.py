@@ -1,10 +1,10 @@
-"""Hypothesis stateful test: random frames, garbage, time, distance walks, faults and resets into the ASan/UBSan-built firmware simulator, checking INVARIANTS.md 6-15 after every step."""
+"""Hypothesis stateful test: random frames, garbage, time, distance walks, faults and resets into the ASan/UBSan-built firmware simulator, checking INVARIANTS.md 6-15 and 18 (the follow-up GREET) after every step."""
 from __future__ import annotations
 
 import os
 import random
 
-from fwsim import ALLOWED, CONFIG_IMAGE_BYTES, FAULT_NONE, FRAME_US, Sim
+from fwsim import ALLOWED, CONFIG_IMAGE_BYTES, FAULT_NONE, FAULT_STUCK, FRAME_US, Sim
 from hypothesis import HealthCheck, Phase, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
@@ -22,7 +22,9 @@ CAL_SLACK_US = 45_000           # a calibration change reaches the pulses within
 STEP_MS = 10                    # the collector's slice: time stamps are late by at most this
 GREETING_MAX_US = 2_100_000     # the longest gesture (T_base 2 s at beta 1) and a frame
 MIN_STEPS = 2000                # make test runs at least this many stateful steps
-STEPS = {"rules": 0}
+STEPS = {"rules": 0, "follow-ups": 0, "follow-ups foreseen: ack": 0, "follow-ups foreseen: nack": 0}
+SURELY_OUT_US = 250_000         # beyond d_max + hysteresis (or nobody) this long: >= 6 pings, the filtered reading is out
+MARGIN_MM = 50                  # how far inside (or beyond) a limit the visitor must be for the model to be sure
 
 
 def default_config() -> dict[tuple[int, int], int]:
@@ -48,9 +50,11 @@ commands = st.one_of(
     st.builds(P.Heartbeat, st.integers(0, 2**32 - 1)),
     st.just(P.HelloReq()), st.just(P.StatusReq()), st.just(P.Stop()), st.just(P.Stop()), st.just(P.Resume()),
     st.just(P.ConfigDefaults()), st.just(P.ConfigSave()),
-    st.builds(P.ConfigGet, st.integers(0, P.ConfigKey.SLEW_US_PER_PERIOD + 1), st.integers(0, 7)),
-    st.builds(P.ConfigSet, st.integers(0, P.ConfigKey.SLEW_US_PER_PERIOD + 1), st.integers(0, 7), config_values),
+    st.builds(P.ConfigGet, st.integers(0, max(P.ConfigKey) + 1), st.integers(0, 7)),
+    st.builds(P.ConfigSet, st.integers(0, max(P.ConfigKey) + 1), st.integers(0, 7), config_values),
 )
+followup_waits = st.one_of(st.integers(0, 300), st.integers(0, 300), st.integers(0, 3000),
+                           st.just(P.CONFIG_SPECS[K.FOLLOWUP_MS].default + 200))  # within, around and after the window
 distances = st.one_of(st.sampled_from([0, 150, 300, 450, 520, 700, 1500, 1500, 2450, 2600, 2700, 3500, 5000]),
                       st.integers(0, 4500))
 
@@ -80,6 +84,13 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.trans_seen = 0
         self.gate = G.IDLE
         self.greetings_this_visit = 0
+        self.visit_greetings = 0  # transitions to greeting since the gate was last idle (a visit's greetings)
+        self.window_since: int | None = None  # when the visit's first greeting ended with gesture_done, while in done
+        self.followup_history: list[tuple[int, int]] = [(0, self.cfg[(K.FOLLOWUP_MS, 0)])]
+        self.walk_until_us = 0
+        self.far_from: int | None = None  # since when the visitor is surely beyond d_max + hysteresis (or gone)
+        self.last_surely_out_us = -1  # the last sample at which the filtered reading surely said "leaving"
+        self.last_not_inside_us = 0  # the last sample at which the visitor was not surely inside the zone
         self.latched = False  # the firmware's STOP latch, followed from its events
         self.resume_needed = False  # the latch a released e-stop leaves (RESUME or the auto resume clears it)
         self.held_since_us = 0  # when the latest hold (STOP or e-stop) began
@@ -120,7 +131,7 @@ class FirmwareMachine(RuleBasedStateMachine):
     def visitor_episode(self, steps):
         """A visitor's path: a few positions held for a while, with or without the host's heartbeats."""
         for mm, ms, heartbeat in steps:
-            self.sim.distance(mm)
+            self.place(mm)
             self.advance(ms, heartbeat)
 
     @rule(msg=st.builds(P.Greet, culture_id=st.integers(0, len(P.CULTURES) - 1), gesture=st.integers(0, 7),
@@ -129,7 +140,7 @@ class FirmwareMachine(RuleBasedStateMachine):
           seq=seqs, mm=st.integers(600, 2400), hold_ms=st.integers(0, 2500))
     def visitor_greeted(self, msg, seq, mm, hold_ms):
         """A visitor steps into the zone with the host online; once engaged, the host's GREET; then time passes."""
-        self.sim.distance(mm)
+        self.place(mm)
         for _ in range(20):
             if self.gate == G.ENGAGED:
                 break
@@ -170,6 +181,84 @@ class FirmwareMachine(RuleBasedStateMachine):
         fallbacks = [m for m in got if isinstance(m, P.Event) and m.event == E.FALLBACK_USED]
         assert len(started) <= len(fallbacks), "a duplicate GREET started a gesture"
 
+    @precondition(lambda self: self.gate == G.DONE)
+    @rule(msg=valid_greets, seq=seqs, wait_ms=followup_waits)
+    def followup_greet(self, msg, seq, wait_ms):
+        """The host's follow-up GREET some time after the visit's greeting (the second turn)."""
+        self.advance(wait_ms, True)
+        self.send_followup(msg, seq)
+
+    @rule(first=valid_greets, second=valid_greets, seq=seqs, mm=st.integers(700, 2300), wait_ms=followup_waits,
+          between=st.sampled_from(["nothing", "nothing", "too close", "stop", "leaving", "sonar fault"]))
+    def second_turn(self, first, second, seq, mm, wait_ms, between):
+        """A visitor steps in and stays; the host greets, and after the greeting's gesture_done answers their reply,
+        sometimes after an episode that closes the follow-up's window (a step-back, STOP, a leave begun, a fault)."""
+        self.sonar_fault(FAULT_NONE)  # the sonar works (again), the host has released its STOP, the last visitor left
+        if self.latched or self.resume_needed:
+            self.deliver(encode_message(P.Resume(), (seq + 4) & 0xFF))
+        self.place(3500)
+        self.advance(min(self.cfg[(K.LEAVE_MS, 0)], 3000) + 300, True)
+        self.visitor_greeted(first, seq, mm, 0)
+        for _ in range(25):
+            if self.gate != G.GREETING:
+                break
+            self.advance(100, True)
+        if between == "too close":
+            self.place(300)
+            self.advance(300, True)
+        elif between == "stop":
+            self.deliver(encode_message(P.Stop(), (seq + 2) & 0xFF))
+            self.deliver(encode_message(P.Resume(), (seq + 3) & 0xFF))
+        elif between == "leaving":
+            self.place(3500)
+            self.advance(400, True)
+        elif between == "sonar fault":
+            self.sonar_fault(FAULT_STUCK)
+            self.advance(200, True)
+            self.sonar_fault(FAULT_NONE)
+        self.place(mm)
+        self.advance(wait_ms, True)
+        self.send_followup(second, (seq + 1) & 0xFF)
+
+    def send_followup(self, msg: P.Greet, seq: int) -> None:
+        """Send a valid GREET; where the model is sure, ACK while the follow-up's window is open and NACK
+        wrong_state once it has closed (invariant 18)."""
+        if self.last_cmd is not None and self.last_cmd[1:] == (seq, P.Greet.ID):
+            seq = (seq + 1) & 0xFF  # not a retransmission
+        expected = self.followup_expected()
+        start = len(self.answers)
+        self.deliver(encode_message(msg, seq))
+        got = [a[2] for a in self.answers[start:] if a[:2] == (seq, P.Greet.ID)]
+        if expected is not None:
+            STEPS["follow-ups foreseen: ack" if expected == 0 else "follow-ups foreseen: nack"] += 1
+            assert got == [expected], f"follow-up GREET answered {got}, the model expected {expected}"
+
+    def followup_expected(self) -> int | None:
+        """What a valid GREET sent now gets, where the model is sure: 0 (ACK) or wrong_state; None where unsure."""
+        if self.gate != G.DONE or self.held() or self.loop_open or self.fault != FAULT_NONE:
+            return None
+        now, since = self.sim.now_us, self.window_since
+        if since is None or now - since >= self.cfg[(K.FOLLOWUP_MS, 0)] * 1000 or self.last_surely_out_us >= since:
+            return P.NackReason.WRONG_STATE  # never opened, spent, left done, passed, or a leave began
+        changed = [when for when, _ in self.followup_history if when >= since - CAL_SLACK_US]
+        if changed or now - since + 5000 >= self.cfg[(K.FOLLOWUP_MS, 0)] * 1000 or now < self.walk_until_us or \
+                self.last_not_inside_us >= since - SURELY_OUT_US:
+            return None
+        return 0
+
+    def sample_visitor(self) -> None:
+        """Where the visitor is, sampled every slice: surely inside [d_min, d_max + hysteresis], or surely beyond it
+        (or gone) for long enough that the filtered reading says they are leaving."""
+        d, now = self.sim.lib.sim_distance_mm(), self.sim.now_us
+        reach = self.cfg[(K.D_MAX_MM, 0)] + self.cfg[(K.HYSTERESIS_MM, 0)]
+        ok = self.fault == FAULT_NONE
+        if not (ok and self.cfg[(K.D_MIN_MM, 0)] + MARGIN_MM <= d <= reach - MARGIN_MM):
+            self.last_not_inside_us = now
+        far = ok and (d <= 0 or d > reach + MARGIN_MM)
+        self.far_from = (now if self.far_from is None else self.far_from) if far else None
+        if far and now - self.far_from >= SURELY_OUT_US:
+            self.last_surely_out_us = now
+
     # --- the world ---------------------------------------------------------------------------
     @rule(ms=st.one_of(st.integers(1, 120), st.integers(100, 3000)), heartbeat=st.booleans())
     def advance(self, ms, heartbeat):
@@ -180,13 +269,19 @@ class FirmwareMachine(RuleBasedStateMachine):
             self.settle(step)
             ms -= step
 
+    def place(self, mm: float) -> None:
+        """Put the visitor at mm (a walk in progress ends)."""
+        self.sim.distance(mm)
+        self.walk_until_us = 0
+
     @rule(mm=distances, duration_ms=st.integers(0, 3000))
     def walk(self, mm, duration_ms):
         self.sim.walk(mm, duration_ms)
+        self.walk_until_us = self.sim.now_us + duration_ms * 1000
 
     @rule(mm=distances)
     def jump(self, mm):
-        self.sim.distance(mm)
+        self.place(mm)
 
     @rule(ch=st.integers(0, 5), lo=st.integers(500, 1500), span=st.integers(1, 600), at=st.floats(0, 1),
           direction=st.sampled_from([1, -1]), us_per_10deg=st.integers(10, 250))
@@ -254,6 +349,8 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.last_cmd = None
         self.gate = G.IDLE
         self.greetings_this_visit = 0
+        self.visit_greetings = 0
+        self.window_since = None
         self.latched = False  # the firmware's STOP latch, followed from its events
         self.resume_needed = False
         self.estop = False
@@ -267,6 +364,7 @@ class FirmwareMachine(RuleBasedStateMachine):
         self.cfg = default_config() if expect_defaults else dict(self.slots[self.active][0])
         self.cal_history.append((self.boot_us, limits(self.cfg)))
         self.slew_history.append((self.boot_us, self.cfg[(K.SLEW_US_PER_PERIOD, 0)]))
+        self.followup_history.append((self.boot_us, self.cfg[(K.FOLLOWUP_MS, 0)]))
         start = len(self.sim.frames)
         self.settle(5)
         boot = [r.msg for r in self.sim.frames[start:]]
@@ -298,6 +396,7 @@ class FirmwareMachine(RuleBasedStateMachine):
                 self.sim.advance_ms(step)
             remaining -= step
             self.digest()
+            self.sample_visitor()
             self.check_too_close()
             self.check_greeting_ends()
             if remaining <= 0:
@@ -348,6 +447,7 @@ class FirmwareMachine(RuleBasedStateMachine):
                     self.cfg = default_config()
                     self.cal_history.append((r.t_us, limits(self.cfg)))
                     self.slew_history.append((r.t_us, self.cfg[(K.SLEW_US_PER_PERIOD, 0)]))
+                    self.followup_history.append((r.t_us, self.cfg[(K.FOLLOWUP_MS, 0)]))
                     self.causes.append(r.t_us)
             elif isinstance(m, P.Hello):
                 # invariant 6: a report comes right after the ACK of the command that asked for it
@@ -366,6 +466,8 @@ class FirmwareMachine(RuleBasedStateMachine):
                     self.cal_history.append((r.t_us, limits(self.cfg)))
                     if m.key == K.SLEW_US_PER_PERIOD:
                         self.slew_history.append((r.t_us, m.value))
+                    if m.key == K.FOLLOWUP_MS:
+                        self.followup_history.append((r.t_us, m.value))
                     if m.key in MOTION_KEYS:
                         self.causes.append(r.t_us)
             elif isinstance(m, P.Event):
@@ -374,9 +476,11 @@ class FirmwareMachine(RuleBasedStateMachine):
                     self.causes.append(self.event_us(m))
                 if m.event == E.ZONE_LEFT:
                     self.greetings_this_visit = 0
+                elif m.event == E.FALLBACK_USED:
+                    assert self.greetings_this_visit == 0, "a fallback after a greeting of the visit"  # invariant 18
                 elif m.event == E.GESTURE_STARTED:
                     self.greetings_this_visit += 1
-                    assert self.greetings_this_visit == 1, "two greetings in one visit"  # invariant 11
+                    assert self.greetings_this_visit <= 2, "three greetings in one visit"  # invariants 11, 18
                     assert not self.latched, "a greeting started while STOP was latched"  # invariant 8
                     assert not self.estop, "a greeting started while the e-stop was latched"  # invariant 14
                     assert not self.resume_needed, "a greeting started before RESUME after an e-stop"  # invariant 14
@@ -415,8 +519,27 @@ class FirmwareMachine(RuleBasedStateMachine):
             assert to in ALLOWED[frm], f"forbidden transition {G(frm).name} -> {G(to).name}"  # invariant 11
             if to in (G.GREETING, G.TOO_CLOSE, G.FAULT, G.STOPPED) or frm == G.TOO_CLOSE:
                 self.causes.append(t)
+            if (frm, to) == (G.DONE, G.GREETING):
+                self.check_followup_started(t)
+            if to == G.GREETING:
+                self.visit_greetings += 1
+            # the window opens when the visit's first greeting ends with gesture_done; any other move closes it
+            self.window_since = t if (frm, to) == (G.GREETING, G.DONE) and self.visit_greetings == 1 else None
+            if to == G.IDLE:
+                self.visit_greetings = 0
             self.gate = to
         self.trans_seen = len(trans)
+
+    def check_followup_started(self, t: int) -> None:
+        """Invariant 18: a greeting from done is the visit's one follow-up, straight after its first greeting's
+        gesture_done (nothing took the gate out of done since), within followup_ms, the visitor not leaving."""
+        since = self.window_since
+        assert since is not None and self.visit_greetings == 1, "a follow-up not straight after the visit's first greeting"
+        values = [v for when, v in self.followup_history if since - CAL_SLACK_US <= when <= t]
+        values += [v for when, v in self.followup_history if when < since - CAL_SLACK_US][-1:]
+        assert t - since < max(values) * 1000, f"a follow-up {(t - since) / 1000:.1f} ms after gesture_done, followup_ms {values}"
+        assert self.last_surely_out_us < since, "a follow-up after the visitor began to leave"
+        STEPS["follow-ups"] += 1
 
     def digest_servos(self) -> None:
         events = self.sim.servo_events
@@ -483,3 +606,4 @@ test_firmware_stateful = FirmwareMachine.TestCase
 def test_enough_stateful_steps_ran():
     """Runs after the machine (file order): the acceptance asks for >= 2,000 steps per make test."""
     assert STEPS["rules"] >= MIN_STEPS, STEPS
+    assert STEPS["follow-ups"] and STEPS["follow-ups foreseen: ack"] and STEPS["follow-ups foreseen: nack"], STEPS

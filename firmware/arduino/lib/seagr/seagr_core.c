@@ -35,7 +35,8 @@ static struct core {
     uint8_t gate;            /* enum seagr_gate_state */
     uint8_t close_count;     /* consecutive raw readings below d_min */
     uint8_t visit;           /* the zone was entered and the visitor has not left */
-    uint8_t greeted;         /* this visit had its greeting */
+    uint8_t greeted;         /* greetings started in this visit: 0, 1, 2 with its follow-up */
+    uint8_t followup;        /* the visit's one follow-up GREET may come (its window runs from state_since_us) */
     uint8_t latched;         /* the host's STOP latch (RESUME clears it) */
     uint8_t resume_needed;   /* the e-stop released: stopped until RESUME, or with no host an empty zone for estop_auto_resume_ms */
     uint8_t empty;           /* every reading since empty_since_us said nobody within d_max (no fault, no host online) */
@@ -80,6 +81,7 @@ static void go(uint8_t to)
         return;
     }
     core.state_since_us = core.now_us;
+    core.followup = 0;  /* the window lives in done only: the follow-up, a step-back, fault, STOP or the visit's end closes it */
     if (seagr_core_gate_hook) {
         seagr_core_gate_hook(from, to, core.now_us);
     }
@@ -118,7 +120,7 @@ static void greet(uint8_t gesture, uint8_t amplitude_deg, uint16_t duration_ms, 
 {
     core.rest_pending = 0;
     seagr_motion_start(&core.motion, gesture, amplitude_deg, duration_ms, alpha_q15, beta_q15, core.now_us);
-    core.greeted = 1;
+    core.greeted = (uint8_t)(core.greeted + 1u);
     go(SEAGR_GATE_STATE_GREETING);
     event(SEAGR_EVENT_KIND_GESTURE_STARTED, gesture);
 }
@@ -183,6 +185,14 @@ static void watch_empty(seagr_sonar_result_t r)
     }
 }
 
+/* True while the visit's follow-up GREET may come: its first greeting ended with gesture_done, the gate has stayed in
+ * done since, every filtered reading since had the visitor within d_max + hysteresis (gate_step), and followup_ms
+ * (the value in force now; 0: none) has not passed since that gesture_done. */
+static bool followup_open(void)
+{
+    return core.followup && seagr_elapsed(core.now_us, core.state_since_us) < (uint32_t)core.cfg.followup_ms * 1000u;
+}
+
 /* The gate: a latch first, then too close, then sensor fault, then the visit's end, then the state's own rule. */
 static void gate_step(seagr_sonar_result_t r)
 {
@@ -198,6 +208,7 @@ static void gate_step(seagr_sonar_result_t r)
         core.out_since_us = now;
     }
     core.out = out;
+    core.followup = (uint8_t)(followup_open() && !out);  /* closed for good once a leave begins or the window passes */
     bool left = out && seagr_elapsed(now, core.out_since_us) >= (uint32_t)cfg->leave_ms * 1000u;
     if (core.first_reading && (r.flags & SEAGR_SONAR_READING) && r.raw_mm == 0u) {
         if (++core.boot_misses >= BOOT_EMPTY_READINGS) {
@@ -389,10 +400,13 @@ static uint8_t refusal(rule_t rule)
     return 0u;
 }
 
-/* GREET's fields, in the order of their NACK reasons (its state comes after: the rule). */
+/* GREET's fields, in the order of their NACK reasons (its state comes after: the rule, narrowed to engaged unless
+ * the visit's follow-up may come now). */
 static uint8_t check_greet(const seagr_frame_t *f, rule_t *rule)
 {
-    (void)rule;
+    if (!followup_open()) {
+        rule->gates = GATE_BIT(ENGAGED);
+    }
     seagr_greet_msg_t g;
     if (!seagr_greet_unpack(f->payload, f->len, &g)) {
         return SEAGR_NACK_REASON_BAD_LENGTH;
@@ -568,7 +582,8 @@ typedef struct {
 static const handler_t HANDLERS[] SEAGR_ROM = {
     {SEAGR_MSG_HELLO_REQ, {RUN_ANYTIME, IN_ANY_STATE}, NULL, on_hello_req},
     {SEAGR_MSG_HEARTBEAT, {RUN_ANYTIME, IN_ANY_STATE}, NULL, NULL},
-    {SEAGR_MSG_GREET, {RUN_WHILE_SAVING, GATE_BIT(ENGAGED)}, check_greet, on_greet},
+    /* done: only the visit's one follow-up, within followup_ms of its first greeting's gesture_done (check_greet) */
+    {SEAGR_MSG_GREET, {RUN_WHILE_SAVING, GATE_BIT(ENGAGED) | GATE_BIT(DONE)}, check_greet, on_greet},
     {SEAGR_MSG_STATUS_REQ, {RUN_ANYTIME, IN_ANY_STATE}, NULL, on_status_req},
     {SEAGR_MSG_CONFIG_GET, {RUN_ANYTIME, IN_ANY_STATE}, check_config_get, on_config_get},
     {SEAGR_MSG_CONFIG_SET, {RUN_ANYTIME, IN_ANY_STATE}, check_config_set, on_config_set},
@@ -759,6 +774,7 @@ void seagr_core_tick(uint32_t now_us)
     uint8_t finished = busy ? SEAGR_GESTURE_NONE : seagr_motion_tick(&core.motion, &core.cfg, now_us);
     if (finished != SEAGR_GESTURE_NONE && core.gate == SEAGR_GATE_STATE_GREETING) {
         go(SEAGR_GATE_STATE_DONE);
+        core.followup = (uint8_t)(core.greeted == 1u && !core.out);  /* the first greeting's end opens the window */
         event(SEAGR_EVENT_KIND_GESTURE_DONE, finished);
     }
     uint8_t saved;

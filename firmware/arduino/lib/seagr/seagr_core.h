@@ -9,7 +9,7 @@ extern "C" {
 #endif
 
 /* Firmware version reported in HELLO (major << 8 | minor). */
-#define SEAGR_FW_VERSION 0x0101u
+#define SEAGR_FW_VERSION 0x0102u
 
 /* Reset every piece of state, load the configuration from EEPROM (defaults when blank or
  * corrupt), put the servos at rest and send HELLO. now_us is the HAL clock (wraps at 2^32). */

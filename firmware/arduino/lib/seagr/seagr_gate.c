@@ -14,8 +14,9 @@ static const uint8_t ALLOWED[SEAGR_GATE_STATE_MAX + 1u] SEAGR_ROM = {
     [SEAGR_GATE_STATE_ENGAGED] = B(IDLE) | B(GREETING) | B(TOO_CLOSE) | B(FAULT) | B(STOPPED),
     /* greeting: gesture done, aborted by too close, fault or STOP */
     [SEAGR_GATE_STATE_GREETING] = B(DONE) | B(TOO_CLOSE) | B(FAULT) | B(STOPPED),
-    /* done: the visitor left, too close, fault, STOP */
-    [SEAGR_GATE_STATE_DONE] = B(IDLE) | B(TOO_CLOSE) | B(FAULT) | B(STOPPED),
+    /* done: the visitor left, the visit's one follow-up GREET (within followup_ms of the first greeting's
+     * gesture_done, the visitor still there: seagr_core.c), too close, fault, STOP */
+    [SEAGR_GATE_STATE_DONE] = B(IDLE) | B(GREETING) | B(TOO_CLOSE) | B(FAULT) | B(STOPPED),
     /* too close: clear again (greeted this visit -> done), latched by STOP meanwhile, fault */
     [SEAGR_GATE_STATE_TOO_CLOSE] = B(IDLE) | B(DONE) | B(STOPPED) | B(FAULT),
     /* fault: the sonar recovered (greeted this visit -> done), too close, STOP */

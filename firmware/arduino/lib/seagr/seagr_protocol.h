@@ -20,7 +20,7 @@
 #define SEAGR_STATIC_ASSERT(cond, msg) _Static_assert(cond, msg)
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x61383A71UL
+#define SEAGR_SCHEMA_HASH 0x0216FF6AUL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
@@ -137,7 +137,7 @@ enum seagr_gate_state {
     SEAGR_GATE_STATE_ENTERING = 1, /* somebody inside [d_min, d_max], dwell time running */
     SEAGR_GATE_STATE_ENGAGED = 2, /* zone entered, waiting for the host's GREET */
     SEAGR_GATE_STATE_GREETING = 3, /* a gesture is running */
-    SEAGR_GATE_STATE_DONE = 4, /* greeted; no further greeting until the visitor leaves */
+    SEAGR_GATE_STATE_DONE = 4, /* greeted; no further greeting until the visitor leaves, but for the visit's one follow-up GREET */
     SEAGR_GATE_STATE_TOO_CLOSE = 5, /* closer than d_min: stepped back, waiting for clearance */
     SEAGR_GATE_STATE_FAULT = 6, /* sonar fault: treated as nobody present */
     SEAGR_GATE_STATE_STOPPED = 7, /* latched by STOP or the e-stop: nothing moves until RESUME (or the auto-resume after an e-stop) */
