@@ -9,7 +9,8 @@ MAX_LINES = 640  # "about 600": the largest (the registry's presets and column m
 # Lowest first: a module may import its own layer and those below, never one above.
 LAYERS = [
     ("seagr", "seagr._protocol", "seagr.errors", "seagr.paths"),
-    ("seagr.board", "seagr.greeting", "seagr.records", "seagr.perception", "seagr.speech", "seagr.sim"),
+    ("seagr.board", "seagr.greeting", "seagr.records", "seagr.perception", "seagr.speech", "seagr.sim",
+     "seagr.listening"),
     ("seagr.session",),
     ("seagr.console", "seagr.venue"),
     ("seagr.commands",),

@@ -6,6 +6,7 @@ import argparse
 import hashlib
 import itertools
 import json
+import re
 import sys
 import tomllib
 from pathlib import Path
@@ -63,6 +64,8 @@ def load(schema_path: Path = SCHEMA, cultures_path: Path = CULTURES) -> dict:
         "messages": schema["message"],
         "cultures": cultures["culture"],
         "welcome_back": cultures.get("welcome_back", {}),
+        "reply_defaults": cultures.get("reply_defaults", {}),
+        "second_phrase": cultures.get("second_phrase", {}),
         "hash": int.from_bytes(hashlib.sha256(canonical).digest()[:4], "big"),
     }
     validate(model)
@@ -267,6 +270,33 @@ def validate(model: dict) -> None:
             raise SchemaError(f"culture {c['key']}: gesture {c['gesture']} not allowed (a gesture with greet = true, not default)")
         if not (0 <= c["amplitude_deg"] <= 90 and 100 <= c["duration_ms"] <= 10000):
             raise SchemaError(f"culture {c['key']}: amplitude_deg or duration_ms out of range")
+    validate_replies(model)
+
+
+REPLY_GESTURES = ("bow", "namaste", "wai", "handshake", "wave")  # the gesture replies the second turn watches for
+REPLY_ID = re.compile(r"^[a-z]{2,3}/[a-z0-9_]+$")
+
+
+def validate_replies(model: dict) -> None:
+    """The second turn's data: replies, reply_gestures, [reply_defaults] and [second_phrase] (host only)."""
+    listed: dict[str, set[str]] = {}
+    for c in model["cultures"]:
+        replies, gestures = c.get("replies", {}), c.get("reply_gestures", [])
+        for pid, spellings in replies.items():
+            if not REPLY_ID.match(pid) or not isinstance(spellings, list) or not spellings or \
+                    not all(isinstance(x, str) and x.strip() for x in spellings):
+                raise SchemaError(f"culture {c['key']}: replies.{pid}: needs an id \"language/name\" and a list of spellings")
+            listed.setdefault(pid.split("/")[0], set()).add(c["key"])
+        if not isinstance(gestures, list) or any(g not in REPLY_GESTURES for g in gestures):
+            raise SchemaError(f"culture {c['key']}: reply_gestures: one of {', '.join(REPLY_GESTURES)} each")
+        for g in gestures:
+            listed.setdefault(g, set()).add(c["key"])
+    for k, v in model["reply_defaults"].items():
+        if v not in listed.get(k, ()):
+            raise SchemaError(f"cultures.toml [reply_defaults]: {k} = {v!r}: not a culture whose replies list {k}")
+    second = model["second_phrase"]
+    if "en" not in second or not all(isinstance(v, str) and v.strip() for v in second.values()):
+        raise SchemaError("cultures.toml [second_phrase]: needs an \"en\" phrase, and language = \"phrase\" entries only")
 
 
 def c_header(model: dict) -> str:
@@ -671,6 +701,13 @@ def py_module(model: dict) -> str:
     out.append("")
     out.append("# The returning visitor's phrase by language (cultures.toml [welcome_back]).")
     out.append(f"WELCOME_BACK: dict[str, str] = {model['welcome_back']!r}")
+    out.append("")
+    out.append("# The culture answering a shared reply language or gesture (cultures.toml [reply_defaults]).")
+    out.append(f"REPLY_DEFAULTS: dict[str, str] = {model['reply_defaults']!r}")
+    out.append("")
+    out.append("# The warm neutral second phrase by language (cultures.toml [second_phrase]).")
+    out.append(f"SECOND_PHRASE: dict[str, str] = {model['second_phrase']!r}")
+    out.append(f"REPLY_GESTURES: tuple[str, ...] = {REPLY_GESTURES!r}")
     return "\n".join(out) + "\n"
 
 

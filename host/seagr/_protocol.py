@@ -6,7 +6,7 @@ from dataclasses import astuple, dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-SCHEMA_HASH = 0x61383A71
+SCHEMA_HASH = 0x8FFED868
 PROTO_VERSION = 1
 MAX_WIRE_BYTES = 64
 MAX_PAYLOAD_BYTES = 58
@@ -500,17 +500,24 @@ MESSAGES: dict[int, type[Message]] = {m.ID: m for m in (Hello, HelloReq, Heartbe
 
 # The culture catalogue of protocol/cultures.toml, as plain data.
 CULTURES: tuple[dict, ...] = (
-    {'id': 0, 'key': 'neutral', 'name': 'Neutral (anyone else, or no badge)', 'countries': [], 'gesture': 'nod', 'amplitude_deg': 15, 'duration_ms': 500, 'language': 'en', 'phrase': 'Hello, and welcome', 'phrases': {'de': 'Hallo und willkommen', 'fr': 'Bonjour et bienvenue', 'ja': 'ようこそ', 'pt': 'Olá, bem-vindo'}},
-    {'id': 1, 'key': 'japan', 'name': 'Japan', 'countries': [['JP', 'JPN', 'Japan']], 'gesture': 'bow', 'amplitude_deg': 15, 'duration_ms': 1800, 'language': 'ja', 'phrase': 'こんにちは', 'phrases': {'en': 'Konnichiwa'}},
-    {'id': 2, 'key': 'india', 'name': 'India', 'countries': [['IN', 'IND', 'India']], 'gesture': 'namaste', 'amplitude_deg': 12, 'duration_ms': 2000, 'language': 'hi', 'phrase': 'नमस्ते', 'phrases': {'en': 'Namaste'}},
-    {'id': 3, 'key': 'usa', 'name': 'United States', 'countries': [['US', 'USA', 'United States'], ['US', 'USA', 'United States of America'], ['US', 'USA', 'USA']], 'gesture': 'handshake', 'amplitude_deg': 40, 'duration_ms': 2000, 'language': 'en', 'phrase': 'Hello', 'phrases': {}},
-    {'id': 4, 'key': 'germany', 'name': 'Germany', 'countries': [['DE', 'DEU', 'Germany'], ['DE', 'DEU', 'Deutschland']], 'gesture': 'handshake', 'amplitude_deg': 40, 'duration_ms': 2000, 'language': 'de', 'phrase': 'Guten Tag', 'phrases': {'en': 'Good day'}},
-    {'id': 5, 'key': 'france', 'name': 'France', 'countries': [['FR', 'FRA', 'France']], 'gesture': 'nod', 'amplitude_deg': 15, 'duration_ms': 500, 'language': 'fr', 'phrase': 'Bonjour', 'phrases': {'en': 'Bonjour'}},
-    {'id': 6, 'key': 'uae', 'name': 'United Arab Emirates', 'countries': [['AE', 'ARE', 'United Arab Emirates'], ['AE', 'ARE', 'UAE']], 'gesture': 'verbal', 'amplitude_deg': 6, 'duration_ms': 1500, 'language': 'ar', 'phrase': 'السلام عليكم', 'phrases': {'en': 'As-salamu Alaikum'}},
-    {'id': 7, 'key': 'brazil', 'name': 'Brazil', 'countries': [['BR', 'BRA', 'Brazil'], ['BR', 'BRA', 'Brasil']], 'gesture': 'handshake', 'amplitude_deg': 40, 'duration_ms': 2000, 'language': 'pt', 'phrase': 'Olá', 'phrases': {'en': 'Hello'}},
-    {'id': 8, 'key': 'thailand', 'name': 'Thailand', 'countries': [['TH', 'THA', 'Thailand']], 'gesture': 'wai', 'amplitude_deg': 14, 'duration_ms': 2000, 'language': 'th', 'phrase': 'สวัสดี', 'phrases': {'en': 'Sawasdee'}},
-    {'id': 9, 'key': 'nigeria', 'name': 'Nigeria', 'countries': [['NG', 'NGA', 'Nigeria']], 'gesture': 'nod', 'amplitude_deg': 15, 'duration_ms': 500, 'language': 'en', 'phrase': 'Hello', 'phrases': {}},
+    {'id': 0, 'key': 'neutral', 'name': 'Neutral (anyone else, or no badge)', 'countries': [], 'gesture': 'nod', 'amplitude_deg': 15, 'duration_ms': 500, 'language': 'en', 'phrase': 'Hello, and welcome', 'phrases': {'de': 'Hallo und willkommen', 'fr': 'Bonjour et bienvenue', 'ja': 'ようこそ', 'pt': 'Olá, bem-vindo'}, 'replies': {}, 'reply_gestures': []},
+    {'id': 1, 'key': 'japan', 'name': 'Japan', 'countries': [['JP', 'JPN', 'Japan']], 'gesture': 'bow', 'amplitude_deg': 15, 'duration_ms': 1800, 'language': 'ja', 'phrase': 'こんにちは', 'phrases': {'en': 'Konnichiwa'}, 'replies': {'ja/konnichiwa': ['こんにちは', 'こんにちわ', '今日は', 'konnichiwa'], 'ja/ohayou': ['おはようございます', 'おはよう', 'ohayou gozaimasu'], 'ja/konbanwa': ['こんばんは', 'こんばんわ', 'konbanwa'], 'ja/hajimemashite': ['はじめまして', 'hajimemashite']}, 'reply_gestures': ['bow']},
+    {'id': 2, 'key': 'india', 'name': 'India', 'countries': [['IN', 'IND', 'India']], 'gesture': 'namaste', 'amplitude_deg': 12, 'duration_ms': 2000, 'language': 'hi', 'phrase': 'नमस्ते', 'phrases': {'en': 'Namaste'}, 'replies': {'hi/namaste': ['नमस्ते', 'नमस्कार', 'namaste', 'namaskar']}, 'reply_gestures': ['namaste']},
+    {'id': 3, 'key': 'usa', 'name': 'United States', 'countries': [['US', 'USA', 'United States'], ['US', 'USA', 'United States of America'], ['US', 'USA', 'USA']], 'gesture': 'handshake', 'amplitude_deg': 40, 'duration_ms': 2000, 'language': 'en', 'phrase': 'Hello', 'phrases': {}, 'replies': {'en/hello': ['hello', 'hi', 'hey', 'hello there', 'hi there'], 'en/good_morning': ['good morning'], 'en/good_afternoon': ['good afternoon'], 'en/good_evening': ['good evening']}, 'reply_gestures': ['handshake']},
+    {'id': 4, 'key': 'germany', 'name': 'Germany', 'countries': [['DE', 'DEU', 'Germany'], ['DE', 'DEU', 'Deutschland']], 'gesture': 'handshake', 'amplitude_deg': 40, 'duration_ms': 2000, 'language': 'de', 'phrase': 'Guten Tag', 'phrases': {'en': 'Good day'}, 'replies': {'de/guten_tag': ['guten tag'], 'de/guten_morgen': ['guten morgen'], 'de/guten_abend': ['guten abend'], 'de/hallo': ['hallo'], 'de/servus': ['servus', 'moin']}, 'reply_gestures': ['handshake']},
+    {'id': 5, 'key': 'france', 'name': 'France', 'countries': [['FR', 'FRA', 'France']], 'gesture': 'nod', 'amplitude_deg': 15, 'duration_ms': 500, 'language': 'fr', 'phrase': 'Bonjour', 'phrases': {'en': 'Bonjour'}, 'replies': {'fr/bonjour': ['bonjour'], 'fr/salut': ['salut'], 'fr/bonsoir': ['bonsoir']}, 'reply_gestures': []},
+    {'id': 6, 'key': 'uae', 'name': 'United Arab Emirates', 'countries': [['AE', 'ARE', 'United Arab Emirates'], ['AE', 'ARE', 'UAE']], 'gesture': 'verbal', 'amplitude_deg': 6, 'duration_ms': 1500, 'language': 'ar', 'phrase': 'السلام عليكم', 'phrases': {'en': 'As-salamu Alaikum'}, 'replies': {'ar/salam': ['السلام عليكم', 'السلام', 'assalamu alaikum', 'salam alaikum', 'salam'], 'ar/marhaba': ['مرحبا', 'مرحبا بك', 'marhaba']}, 'reply_gestures': []},
+    {'id': 7, 'key': 'brazil', 'name': 'Brazil', 'countries': [['BR', 'BRA', 'Brazil'], ['BR', 'BRA', 'Brasil']], 'gesture': 'handshake', 'amplitude_deg': 40, 'duration_ms': 2000, 'language': 'pt', 'phrase': 'Olá', 'phrases': {'en': 'Hello'}, 'replies': {'pt/ola': ['olá', 'ola'], 'pt/oi': ['oi'], 'pt/bom_dia': ['bom dia'], 'pt/boa_tarde': ['boa tarde'], 'pt/boa_noite': ['boa noite']}, 'reply_gestures': ['handshake']},
+    {'id': 8, 'key': 'thailand', 'name': 'Thailand', 'countries': [['TH', 'THA', 'Thailand']], 'gesture': 'wai', 'amplitude_deg': 14, 'duration_ms': 2000, 'language': 'th', 'phrase': 'สวัสดี', 'phrases': {'en': 'Sawasdee'}, 'replies': {'th/sawasdee': ['สวัสดี', 'สวัสดีครับ', 'สวัสดีค่ะ', 'sawasdee', 'sawatdee']}, 'reply_gestures': ['wai']},
+    {'id': 9, 'key': 'nigeria', 'name': 'Nigeria', 'countries': [['NG', 'NGA', 'Nigeria']], 'gesture': 'nod', 'amplitude_deg': 15, 'duration_ms': 500, 'language': 'en', 'phrase': 'Hello', 'phrases': {}, 'replies': {'en/hello': ['hello', 'hi', 'hey', 'hello there', 'hi there'], 'en/good_morning': ['good morning'], 'en/good_afternoon': ['good afternoon'], 'en/good_evening': ['good evening']}, 'reply_gestures': []},
 )
 
 # The returning visitor's phrase by language (cultures.toml [welcome_back]).
 WELCOME_BACK: dict[str, str] = {'en': 'Welcome back', 'de': 'Willkommen zurück', 'fr': 'Bon retour', 'ja': 'おかえりなさい', 'hi': 'फिर से स्वागत है', 'ar': 'أهلاً بعودتك', 'pt': 'Bem-vindo de volta', 'th': 'ยินดีต้อนรับกลับมา'}
+
+# The culture answering a shared reply language or gesture (cultures.toml [reply_defaults]).
+REPLY_DEFAULTS: dict[str, str] = {}
+
+# The warm neutral second phrase by language (cultures.toml [second_phrase]).
+SECOND_PHRASE: dict[str, str] = {'en': 'Lovely to see you', 'de': 'Schön, dass Sie da sind', 'fr': 'Ravi de vous voir', 'ja': 'お会いできてうれしいです', 'hi': 'आपसे मिलकर खुशी हुई', 'ar': 'سعيد برؤيتك', 'pt': 'Que bom ver você', 'th': 'ยินดีที่ได้พบคุณ'}
+REPLY_GESTURES: tuple[str, ...] = ('bow', 'namaste', 'wai', 'handshake', 'wave')

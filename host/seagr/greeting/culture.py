@@ -37,6 +37,8 @@ class Culture:
     phrase: str
     phrases: dict[str, str] = field(default_factory=dict)
     gesture_override: P.Gesture = P.Gesture.DEFAULT
+    replies: dict[str, tuple[str, ...]] = field(default_factory=dict)  # phrase id "ja/konnichiwa" -> spellings
+    reply_gestures: tuple[str, ...] = ()  # gesture replies that choose this culture (bow, namaste, ...)
 
     def phrase_for(self, language: str | None) -> tuple[str, str]:
         """(phrase, language) in the preferred language when the catalogue has it, else its own."""
@@ -93,6 +95,8 @@ class Catalogue:
         self._names = names  # the catalogue's own folded names and aliases -> alpha-2 (ISO ones come from pycountry)
         self.sources: list[str] = ["protocol/cultures.toml"]
         self.welcome: dict[str, str] = dict(P.WELCOME_BACK)  # returning visitor's phrase by primary language
+        self.reply_defaults: dict[str, str] = dict(P.REPLY_DEFAULTS)  # shared reply language/gesture -> culture key
+        self.second_phrase: dict[str, str] = dict(P.SECOND_PHRASE)  # the warm neutral second phrase by language
 
     @classmethod
     def default(cls) -> Catalogue:
@@ -102,7 +106,8 @@ class Catalogue:
         country_culture: dict[str, int] = {}
         for c in P.CULTURES:
             cultures[c["id"]] = Culture(c["id"], c["key"], c["name"], c["gesture"], c["language"], c["phrase"],
-                                        dict(c["phrases"]))
+                                        dict(c["phrases"]), replies={k: tuple(v) for k, v in c["replies"].items()},
+                                        reply_gestures=tuple(c["reply_gestures"]))
             for alpha2, alpha3, name in c["countries"]:
                 country_culture[alpha2] = c["id"]
                 for n in (alpha2, alpha3, name):
@@ -169,25 +174,12 @@ class Catalogue:
         country_culture = dict(self.country_culture)
         names = dict(self._names)
         errors: list[str] = []
-        unknown = set(data) - {"culture", "country", "welcome_back"}
+        sections = ("culture", "country", "welcome_back", "second_phrase", "reply_defaults")
+        unknown = set(data) - set(sections)
         if unknown:
-            errors.append(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (expected culture, country, welcome_back)")
-        welcome = dict(self.welcome)
-        if "welcome_back" in data:
-            where = f"{path}: welcome_back"
-            table = data["welcome_back"]
-            if not isinstance(table, dict):
-                errors.append(f"{where}: must map language codes to phrases")
-            else:
-                for k, v in table.items():
-                    if not isinstance(v, str) or not v.strip():
-                        errors.append(f"{where}.{str(k)[:40]}: must be a non-empty string")
-                    elif not _LANGUAGE_TAG.match(k):
-                        errors.append(f"{where}: {k[:40]!r} is not a language code like en, ja or pt-BR")
-                    elif (bad := text_problem(v)) is not None:
-                        errors.append(f"{where}.{k}: {bad} (a phrase is plain text)")
-                    else:
-                        welcome[primary_language(k)] = v.strip()
+            errors.append(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (expected {', '.join(sections)})")
+        welcome = _phrase_table(path, text, data, "welcome_back", self.welcome, errors)
+        second_phrase = _phrase_table(path, text, data, "second_phrase", self.second_phrase, errors)
         for i, entry in enumerate(_entries(path, data, "culture", errors)):
             where = f"{culture_lines(i)}: culture[{i}]"
             ref = entry.get("key", entry.get("id"))
@@ -225,7 +217,16 @@ class Catalogue:
                     changes["gesture_override"] = g if g is not None else P.Gesture.DEFAULT
                 except ValueError as exc:
                     errors.append(f"{where}: gesture: {exc}")
-            extra = set(entry) - {"key", "id", "phrase", "language", "name", "phrases", "gesture"}
+            if "replies" in entry:
+                _check_replies(f"{where}: replies", entry["replies"], base.replies, changes, errors)
+            if "reply_gestures" in entry:
+                gestures = entry["reply_gestures"]
+                if not isinstance(gestures, list) or not all(g in P.REPLY_GESTURES for g in gestures):
+                    errors.append(f"{where}: reply_gestures: must be a list of {', '.join(P.REPLY_GESTURES)}")
+                else:
+                    changes["reply_gestures"] = tuple(dict.fromkeys(gestures))
+            extra = set(entry) - {"key", "id", "phrase", "language", "name", "phrases", "gesture", "replies",
+                                  "reply_gestures"}
             if extra:
                 errors.append(f"{where}: unknown field(s) {', '.join(sorted(extra))}")
             cultures[base.id] = replace(cultures[base.id], **changes)
@@ -260,11 +261,17 @@ class Catalogue:
             country_culture[alpha2] = target.id
             for n in (alpha2, *aliases, *([entry["alpha3"]] if isinstance(entry.get("alpha3"), str) else [])):
                 names[_norm(n)] = alpha2
+        reply_defaults = dict(self.reply_defaults)
+        if "reply_defaults" in data:
+            _check_reply_defaults(f"{_section_line(path, text, 'reply_defaults')}: reply_defaults", data["reply_defaults"],
+                                  cultures, reply_defaults, errors)
         if errors:
             raise CatalogueError("\n".join(errors))
         out = Catalogue(cultures, country_culture, names)
         out.sources = [*self.sources, str(path)]
         out.welcome = welcome
+        out.second_phrase = second_phrase
+        out.reply_defaults = reply_defaults
         return out
 
 
@@ -280,6 +287,79 @@ def text_problem(text: str) -> str | None:
 
 
 _LANGUAGE_TAG = re.compile(r"^[A-Za-z]{2,3}([-_][A-Za-z0-9]{2,8})*$")
+_REPLY_ID = re.compile(r"^[a-z]{2,3}/[a-z0-9_]{1,40}$")
+
+
+def _section_line(path: Path, text: str, section: str) -> str:
+    """"file:line" of a [section] header in a TOML file ("file" for JSON or when absent)."""
+    rx = re.compile(r"^\s*\[\s*%s\s*\]" % re.escape(section))
+    lines = [n for n, line in enumerate(text.splitlines(), 1) if rx.match(line)] if path.suffix.lower() == ".toml" else []
+    return f"{path}:{lines[0]}" if lines else str(path)
+
+
+def _phrase_table(path: Path, text: str, data: dict[str, Any], section: str, base: dict[str, str],
+                  errors: list[str]) -> dict[str, str]:
+    """A language -> phrase section ([welcome_back], [second_phrase]) applied over base, errors recorded."""
+    out = dict(base)
+    if section not in data:
+        return out
+    where = f"{_section_line(path, text, section)}: {section}"
+    table = data[section]
+    if not isinstance(table, dict):
+        errors.append(f"{where}: must map language codes to phrases")
+        return out
+    for k, v in table.items():
+        if not isinstance(v, str) or not v.strip():
+            errors.append(f"{where}.{str(k)[:40]}: must be a non-empty string")
+        elif not _LANGUAGE_TAG.match(k):
+            errors.append(f"{where}: {k[:40]!r} is not a language code like en, ja or pt-BR")
+        elif (bad := text_problem(v)) is not None:
+            errors.append(f"{where}.{k}: {bad} (a phrase is plain text)")
+        else:
+            out[primary_language(k)] = v.strip()
+    return out
+
+
+def _check_replies(where: str, replies: Any, base: dict[str, tuple[str, ...]], changes: dict[str, Any],
+                   errors: list[str]) -> None:
+    """A culture's replies table from a user file: ids "language/name" -> spellings; merged over base (an empty list removes)."""
+    from .replies import normalise  # the matcher's own folding: a spelling must keep some letters after it
+
+    if not isinstance(replies, dict):
+        errors.append(f"{where}: must map phrase ids like \"ja/konnichiwa\" to lists of spellings")
+        return
+    merged = dict(base)
+    for pid, spellings in replies.items():
+        if not isinstance(pid, str) or not _REPLY_ID.match(pid):
+            errors.append(f"{where}: {str(pid)[:40]!r} is not a phrase id like \"ja/konnichiwa\" (language/name, "
+                          "lower case)")
+        elif not isinstance(spellings, list) or not all(isinstance(x, str) for x in spellings):
+            errors.append(f"{where}.{pid}: must be a list of spellings (strings)")
+        elif (bad := next((x for x in spellings if text_problem(x) or not normalise(x)), None)) is not None:
+            errors.append(f"{where}.{pid}: {bad[:40]!r}: {text_problem(bad) or 'no letters to match'}")
+        elif spellings:
+            merged[pid] = tuple(x.strip() for x in spellings)
+        else:
+            merged.pop(pid, None)
+    changes["replies"] = merged
+
+
+def _check_reply_defaults(where: str, table: Any, cultures: dict[int, Culture], out: dict[str, str],
+                          errors: list[str]) -> None:
+    """[reply_defaults]: a shared reply language or gesture -> the key of a culture that lists it."""
+    if not isinstance(table, dict):
+        errors.append(f"{where}: must map a language or a gesture to a culture key")
+        return
+    for k, v in table.items():
+        listing = sorted(c.key for c in cultures.values()
+                         if k in c.reply_gestures or any(pid.split("/")[0] == k for pid in c.replies))
+        if not listing:
+            errors.append(f"{where}.{str(k)[:40]}: no culture lists replies in {str(k)[:40]!r} "
+                          f"(a reply language like en, or one of {', '.join(P.REPLY_GESTURES)})")
+        elif not isinstance(v, str) or v.strip().lower() not in listing:
+            errors.append(f"{where}.{k}: {v!r} is not a culture whose replies list {k} ({', '.join(listing)})")
+        else:
+            out[k] = v.strip().lower()
 _TOML_AT = re.compile(r"^(.*) \(at line (\d+), column (\d+)\)$", re.S)
 
 

@@ -20,7 +20,7 @@
 #define SEAGR_STATIC_ASSERT(cond, msg) _Static_assert(cond, msg)
 #endif
 
-#define SEAGR_SCHEMA_HASH 0x61383A71UL
+#define SEAGR_SCHEMA_HASH 0x8FFED868UL
 #define SEAGR_PROTO_VERSION 1u
 #define SEAGR_MAX_WIRE_BYTES 64u
 #define SEAGR_MAX_PAYLOAD_BYTES 58u
