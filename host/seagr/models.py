@@ -86,7 +86,7 @@ def whisper_problems() -> list[str]:
     for name, sha in WHISPER_FILES.items():
         path = WHISPER_DIR / name
         if not path.is_file():
-            out.append(f"{path}: missing (the Whisper model is joined from {WHISPER_PACKAGES})")
+            out.append(f"{path}: missing")
         elif _sha256(path) != sha:
             out.append(f"{path}: SHA-256 differs from the pinned one (a changed or damaged model file)")
     return out
