@@ -243,7 +243,8 @@ def report(cat, results: list[Result], conditions, fixed: float | None) -> None:
             best = (t, right10)
     threshold = fixed if fixed is not None else (best[0] if best else 0.5)
     print(f"\nreply threshold: {threshold:.2f}" + (" (given)" if fixed is not None else
-          " (the lowest with false adaptations <= 2 % and the most right cultures at 10 dB)"))
+          " (the lowest with false adaptations <= 2 % and the most right cultures at 10 dB)") +
+          f"; the default (greeting/replies.py REPLY_THRESHOLD) is {R.REPLY_THRESHOLD:.2f}")
     names = [c[0] if c[1] is None else f"{c[0]} {c[1]}" for c in conditions]
     print("\nright culture % per language and condition (greetings; n per cell in brackets):")
     print("| language | " + " | ".join(names) + " |")

@@ -25,6 +25,10 @@ from .. import _protocol as P
 from .culture import NEUTRAL_ID, Catalogue, Culture, Selection, primary_language
 
 SIMILARITY_MIN = 0.8  # a transcript this close to a spelling (difflib ratio of the normalised texts) is that reply
+# The default reply threshold (--reply-threshold): make bench-listen's lowest with false adaptations <= 2 % of
+# non-greetings (1.4 % there: other speech, the robot's own phrases, coughs, silence, clean and noisy) and the most
+# greetings right at 10 dB SNR. Below it a reply is unsure: the warm neutral second phrase, never a guessed culture.
+REPLY_THRESHOLD = 0.55
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,10 @@ SAMPLE_RATE = 16000
 MAX_UTTERANCE_S = 15.0  # a longer input is cut here
 PAD_S = 0.25  # silence added before and after the utterance: Whisper misses onsets that start at the first sample
 CANDIDATES = 3  # allowed languages decoded per utterance (the most likely by identification)
+# Greedy. A beam of 5 (make bench-listen) got more clean greetings right with no threshold (60 % against 54 %)
+# but took some non-greetings for greetings with more confidence: at <= 2 % false adaptations, 7 % right at 10 dB
+# against 13 % greedy.
+BEAM_SIZE = 1
 MAX_PROMPT_TOKENS = 223  # faster-whisper's limit for previous text (half the decoder's 448 positions, less one)
 MAX_NEW_TOKENS = 96  # decoded at most: a greeting is a few tokens; longer speech is no greeting anyway
 
@@ -100,7 +104,7 @@ class Recogniser:
         candidates = sorted(self.languages, key=lambda x: -probs.get(x, 0.0))[:CANDIDATES]
         batch = ctranslate2.StorageView.from_array(np.repeat(np.asarray(encoded), len(candidates), axis=0))
         prompts = [self._prefix + list(self._tokenizers[x].sot_sequence) + [self._no_timestamps] for x in candidates]
-        results = self._model.model.generate(batch, prompts, beam_size=1, return_scores=True, return_no_speech_prob=True,
+        results = self._model.model.generate(batch, prompts, beam_size=BEAM_SIZE, return_scores=True, return_no_speech_prob=True,
                                              max_length=len(prompts[0]) + MAX_NEW_TOKENS)
         best = None
         for language, result in zip(candidates, results):
