@@ -68,8 +68,12 @@ class Recogniser:
         problem = model_problem()
         if problem is not None:
             raise ModelMissing(problem)
-        from faster_whisper import WhisperModel
-        from faster_whisper.tokenizer import _LANGUAGE_CODES, Tokenizer
+        try:
+            from faster_whisper import WhisperModel
+            from faster_whisper.tokenizer import _LANGUAGE_CODES, Tokenizer
+        except ImportError as exc:
+            raise ModelMissing(f"the speech recogniser cannot load: {exc} (faster-whisper 1.2.1 is pinned in "
+                               "requirements.lock: run make setup); greeting goes on without the second turn") from None
 
         self.languages = sorted({x.lower() for x in languages if x.lower() in _LANGUAGE_CODES})
         self.unsupported = sorted({x.lower() for x in languages} - set(self.languages))
