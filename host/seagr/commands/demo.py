@@ -1,7 +1,9 @@
-"""Run SEAGR end to end with no hardware: the firmware simulator, a generated scene (visitors with QR badges walk up), the real perception, speech to WAV files, the log and its timeline PNG."""
+"""Run SEAGR end to end with no hardware: the firmware simulator, a generated scene (visitors with QR badges walk up, badge-less ones answer the neutral greeting), the real perception, replies replayed from WAVs made now with espeak-ng, speech to WAV files, the log and its timeline PNG."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import tempfile
 
 from ..console.options import add_arguments as console_arguments
 from ..console.options import hooks_from
@@ -18,12 +20,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="folder for the scene, log, WAVs and PNG, relative to the current folder (default build/demo)")
     parser.add_argument("--voice", action="store_true", help="play speech on the audio device instead of writing WAVs")
     parser.add_argument("--no-voice", action="store_true", help="no speech at all")
-    parser.add_argument("--short", action="store_true", help="one visitor instead of three")
+    parser.add_argument("--short", action="store_true", help="one visitor instead of five")
     console_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Write the scene, start the simulator, greet every visitor, then print the summary and write the PNG."""
+    with tempfile.TemporaryDirectory(prefix="seagr-demo-replies-") as replies:  # made now, gone after: no audio kept
+        return _demo(args, replies)
+
+
+def _demo(args: argparse.Namespace, replies: str) -> int:
+    """The demo, its visitors' spoken replies (if any) in the folder replies."""
     from ..board.link import Link, LinkError, describe_hello
     from ..errors import CliError
     from ..records.log import InteractionLog, read_log
@@ -48,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     stale = _stale_simulator(args.firmware)
     if stale:
         print(f"demo: note: {stale}")
-    scene = short_scene() if args.short else demo_scene()
+    scene = short_scene() if args.short else demo_scene(replies=True)
     scenario, registry_path = scene.write(out)
     log_path = out / "interaction.jsonl"
     log_path.unlink(missing_ok=True)
@@ -58,7 +66,16 @@ def run(args: argparse.Namespace) -> int:
         if v.badge_id:
             who = (f"badge {v.badge_id}, {v.nationality}, prefers {v.preferred_language or '-'}, "
                    f"face analysis {'yes' if v.face_analysis_consent else 'no'}")
+        if not v.badge_id and not args.short:
+            who += f", answers {v.reply!r} ({v.reply_language})" if v.reply else ", says nothing"
         print(f"  {v.label}: {who} (photo: scikit-image {v.photo})")
+    if not args.short:
+        try:
+            made = scene.write_replies(replies)
+            settings = dataclasses.replace(settings, audio=replies)  # each listening window replays the next reply
+            print(f"demo: {len(made)} spoken replies made with espeak-ng, replayed in the listening windows")
+        except SpeechError as exc:
+            print(f"demo: no spoken replies ({exc}): badge-less visitors get the first turn only")
     inputs = load_inputs(str(registry_path), [], settings)
     if inputs.problems:
         raise CliError("the generated scene is invalid:\n" + "\n".join(inputs.problems))
@@ -98,6 +115,21 @@ def run(args: argparse.Namespace) -> int:
               f"saying {d.selection.phrase!r} ({d.selection.language}), emotion {d.emotion}, "
               f"alpha {d.affect.alpha:.2f} beta {d.affect.beta:.2f}, tone {d.affect.tone.name.lower()}, "
               f"{d.outcome}" + (f" {d.greet_ms:.0f} ms after zone entered" if d.greet_ms is not None else ""))
+    turns = [r for r in records if r.get("kind") in ("reply", "second_turn")]
+    reply: dict = {}
+    n = 0
+    for r in turns:
+        if r["kind"] == "reply":
+            reply = r
+            continue
+        n += 1
+        heard = (f"heard {reply.get('phrase_id') or reply.get('source')} (confidence {reply.get('confidence', 0):.2f})"
+                 if reply.get("source") not in (None, "none") else f"heard nothing ({reply.get('rule') or '-'})")
+        did = (f"{r['gesture']} for culture {r['culture']}, saying {r['phrase']!r} ({r['phrase_language']}), "
+               f"follow-up GREET {r['reply_end_to_greet_ms']:.0f} ms after the reply" if r.get("greet_sent")
+               else "no follow-up greeting")
+        print(f"second turn {n}: {r['outcome']}: {heard if reply else 'no reply'}; {did}")
+        reply = {}
     print(f"zone entered -> GREET sent: {summary.latency_text()}")
     print(f"log: {log_path}   timeline: {png}" + (f"   speech: {out / 'speech'}" if speaker and not args.voice else ""))
     if err:

@@ -81,6 +81,8 @@ class ConsoleState:
         self.board: dict[str, int] = {}
         self.notices: deque[str] = deque(maxlen=5)
         self._decision: dict[str, Any] | None = None  # the decision whose GREET outcome comes next
+        self._first: dict[str, Any] = {}  # the last first turn's alpha/beta/tone: its second turn's too
+        self._reply = ""  # the last reply heard, for its second turn's line
         self.preview_fps = 0.0
 
     def set_gate_limits(self, d_min_mm: int, d_max_mm: int) -> None:
@@ -144,6 +146,12 @@ class ConsoleState:
             self._feed_entry(latency_ms=rec.greet_ms, outcome="greeted")
         elif isinstance(rec, R.GreetRefused):
             self._feed_entry(latency_ms=None, outcome=f"not sent: {rec.error}")
+        elif isinstance(rec, R.ReplyHeard):
+            self._reply = (f"{rec.phrase_id or rec.source} ({rec.source}, {rec.confidence:.2f})" if rec.source != "none"
+                           else f"none: {rec.rule}")
+            return False  # shown with its second turn
+        elif isinstance(rec, R.SecondTurn):
+            self._second_turn(rec)
         elif isinstance(rec, (R.Notice, R.Camera)):
             self.notices.append(f"{rec.wall[11:19]} " + (rec.message if isinstance(rec, R.Notice) else f"camera: {rec.reason}"))
         else:
@@ -156,9 +164,9 @@ class ConsoleState:
         if ev == "fallback_used":
             why = str(rec.detail).lower() if not isinstance(rec.detail, int) else (
                 P.FallbackReason(rec.detail).name.lower() if rec.detail in P.FallbackReason._value2member_map_ else str(rec.detail))
-            self.feed.appendleft({"time": rec.wall[11:19], "culture": "neutral", "gesture": "nod", "alpha": 0.85,
-                                  "beta": 0.85, "tone": "normal", "emotion": "-", "latency_ms": None,
-                                  "fallback": True, "outcome": f"board's fallback ({why})"})
+            self.feed.appendleft({"time": rec.wall[11:19], "turn": 1, "culture": "neutral", "gesture": "nod",
+                                  "alpha": 0.85, "beta": 0.85, "tone": "normal", "emotion": "-", "latency_ms": None,
+                                  "fallback": True, "reply": "", "outcome": f"board's fallback ({why})"})
         elif ev in ("sensor_fault", "sensor_ok"):
             self.sensor = "fault" if ev == "sensor_fault" else "ok"
         elif ev == "estop_open":
@@ -181,7 +189,18 @@ class ConsoleState:
         d, self._decision = self._decision, None
         if d is None:
             d = {"time": "", "culture": "-", "gesture": "-", "alpha": None, "beta": None, "tone": "-", "emotion": "-"}
-        self.feed.appendleft({**d, "latency_ms": latency_ms, "fallback": False, "outcome": outcome})
+        self._first = {k: d[k] for k in ("alpha", "beta", "tone")}
+        self.feed.appendleft({**d, "turn": 1, "latency_ms": latency_ms, "fallback": False, "reply": "", "outcome": outcome})
+
+    def _second_turn(self, rec: R.SecondTurn) -> None:
+        """The feed's line for a visit's second turn: the reply, the follow-up greeting, reply end -> GREET sent."""
+        reply, self._reply = self._reply, ""
+        outcome = rec.outcome if rec.greet_sent or not rec.culture else f"{rec.outcome}: follow-up not taken"
+        self.feed.appendleft({"time": rec.wall[11:19], "turn": 2, "culture": rec.culture or "-",
+                              "gesture": rec.gesture or "-", "alpha": self._first.get("alpha"),
+                              "beta": self._first.get("beta"), "tone": self._first.get("tone", "-"), "emotion": "-",
+                              "latency_ms": rec.reply_end_to_greet_ms if rec.greet_sent else None, "fallback": False,
+                              "reply": reply or "-", "outcome": f"second turn: {outcome}"})
 
     def snapshot(self) -> dict[str, Any]:
         """What the page shows, as plain values (sonar times as seconds before now); the counters are today's, from the fold."""

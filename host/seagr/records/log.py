@@ -16,7 +16,7 @@ from typing import Any, Callable, Iterator
 from . import Record, RecordBus, Subscription, wall_now
 
 # Keys that would carry personal data or images; write() refuses them.
-FORBIDDEN_KEYS = {"name", "badge_id", "badge_text", "frame", "image", "face", "pixels"}
+FORBIDDEN_KEYS = {"name", "badge_id", "badge_text", "frame", "image", "face", "pixels", "transcript", "samples"}
 SALT_BYTES = 16
 SALT_NAME = "seagr.salt"  # the salt file of a log directory
 BUFFER_LINES = 20_000  # lines that wait in memory while the log cannot be written; older ones are dropped

@@ -56,6 +56,8 @@ def table(summary: dict[str, Any]) -> str:
         ("link_down", "link down (host)"), ("badges_read", "badges read"), ("badges_registered", "badges registered"),
         ("face_analysis", "visitors with face analysis"), ("spoken", "phrases spoken"), ("speech_failed", "speech failures"),
         ("notices", "notices (log, subscribers)"),
+        ("second_turns", "second turns (badge-less visitors)"), ("second_greets", "follow-up GREETs taken"),
+        ("replies", "replies heard"),
         ("stops", "STOPs (host latch)"), ("stop_s", "stopped by STOP (s)"),
         ("estops", "e-stops (D7 loop opened)"), ("estop_s", "stopped by the e-stop (s)"),
         ("estop_wiring", "e-stop wiring faults"), ("distinct_badges", "distinct badges (visitors)"),
@@ -96,13 +98,13 @@ def in_window(clock: str | None, window: tuple[str, str] | None) -> bool:
 
 def visits_table(records: Iterable[dict[str, Any]] | SummaryFold, window: tuple[str, str] | None = None) -> str:
     """One line per decision: clock time (or seconds since start), badge hash, culture, gesture, emotion, alpha/beta, tone, GREET latency."""
-    rows = [("time", "badge", "culture", "gesture", "emotion", "alpha/beta", "tone", "GREET (ms)")]
+    rows = [("time", "badge", "culture", "gesture", "emotion", "alpha/beta", "tone", "GREET (ms)", "second turn")]
     for v in visit_rows(records):
         if not in_window(v.clock, window):
             continue
         latency = f"{v.greet_ms:.0f}" if v.outcome == "greeted" and v.greet_ms is not None else "not sent"
         rows.append((v.clock or f"{v.t_ms / 1000:.1f} s", v.badge or "-", v.culture, v.gesture, v.emotion,
-                     f"{v.alpha:.2f}/{v.beta:.2f}", v.tone, latency))
+                     f"{v.alpha:.2f}/{v.beta:.2f}", v.tone, latency, v.second_turn or "-"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows)
 

@@ -72,6 +72,7 @@ class VisitRow:
     tone: str
     greet_ms: float | None = None
     outcome: str = "pending"
+    second_turn: str | None = None  # a badge-less visit's second turn: "matched: japan bow", "silence", ...
 
 
 @dataclass
@@ -134,6 +135,9 @@ class SummaryFold:
         self.spoken = 0
         self.speech_failed = 0
         self.notices = 0
+        self.second_turns: Counter = Counter()  # by outcome (nacked: its reason counted as nacked)
+        self.second_greets = 0  # follow-up GREETs the board took
+        self.replies: Counter = Counter()  # ReplyHeard by source: speech, gesture, none
         self.visit_rows: deque[VisitRow] = deque(maxlen=MAX_VISIT_ROWS if keep_visits else 1)  # the live run keeps one
         self.hours: dict[str, HourBin] = {}
         self.day: str | None = None  # YYYY-MM-DD of the newest record's wall clock
@@ -317,6 +321,16 @@ class SummaryFold:
             self.camera = str(rec.get("reason") or rec.get("state") or "ended")
         elif kind == "notice":
             self.notices += 1
+        elif kind == "reply":
+            self.replies[str(rec.get("source"))] += 1
+        elif kind == "second_turn":
+            outcome = str(rec.get("outcome")).split(":", 1)[0]
+            self.second_turns[outcome] += 1
+            if rec.get("greet_sent") is True:
+                self.second_greets += 1
+            if self.visit_rows:
+                self.visit_rows[-1].second_turn = (f"{outcome}: {rec.get('culture')} {rec.get('gesture')}"
+                                                   if rec.get("greet_sent") is True else outcome)
 
     def _stop_event(self, ev: str, rec: dict[str, Any], now_s: float | None) -> None:
         """A STOP or an e-stop begins (counted once: the board says stopped again after a reset), or a resume ends them."""
@@ -451,6 +465,9 @@ class SummaryFold:
             "spoken": self.spoken,
             "speech_failed": self.speech_failed,
             "notices": self.notices,
+            "second_turns": dict(self.second_turns),
+            "second_greets": self.second_greets,
+            "replies": dict(self.replies),
             "greet_ms_median": round(statistics.median(gm), 1) if gm else None,
             "greet_ms_worst": round(max(gm), 1) if gm else None,
             "rtt_ms_median": round(statistics.median(rm), 2) if rm else None,

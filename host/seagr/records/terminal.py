@@ -88,6 +88,13 @@ class TerminalLines:
                     f"phrase {rec.phrase!r} ({rec.phrase_language})"]
         if isinstance(rec, R.GreetSent):
             return [f"{pad} GREET sent {rec.greet_ms:.0f} ms after zone entered, ACK in {rec.rtt_ms:.1f} ms"]
+        if isinstance(rec, R.Microphone):
+            return [f"microphone {rec.state}: {rec.device or '-'}" + (f" ({rec.reason})" if rec.reason else "")
+                    + ("; greeting goes on (first turn only)" if rec.state in ("lost", "failed") else "")]
+        if isinstance(rec, R.ReplyHeard):
+            return [f"{at} {reply_text(rec)}"]
+        if isinstance(rec, R.SecondTurn):
+            return [f"{pad} {second_turn_text(rec)}"]
         if isinstance(rec, R.Speech):
             if rec.spoken:
                 return [f"{at} said {rec.phrase!r} ({rec.phrase_language}, {rec.tone}, voice {rec.voice}, {rec.audio_s or 0:.1f} s)"]
@@ -128,6 +135,31 @@ class TerminalLines:
             if flags & flag:
                 lines += self._once(flag, text)
         return lines
+
+
+SECOND_TURN_WHY = {"silence": "no reply heard", "off": "nothing was listening", "left": "the visitor left first",
+                   "stopped": "the robot was stopped", "aborted": "the first greeting was cut short (step back or fault)",
+                   "link_down": "the board's link went down or it reset", "ended": "the session ended first"}
+
+
+def reply_text(rec: R.ReplyHeard) -> str:
+    """What the visitor answered, as an outcome (never what was said)."""
+    if rec.source == "none":
+        return f"reply: none ({rec.rule})"
+    what = f"{rec.phrase_id or rec.source}" + (f" ({rec.language})" if rec.language else "")
+    after = f", known {rec.latency_ms:.0f} ms after it ended" if rec.latency_ms is not None else ""
+    return (f"reply {rec.source}: {what}, confidence {rec.confidence:.2f}{after} -> "
+            f"{'culture ' + rec.culture if rec.culture else 'not understood'} ({rec.rule})")
+
+
+def second_turn_text(rec: R.SecondTurn) -> str:
+    """What the second turn did: the follow-up greeting and its GREET, or why there was none."""
+    if rec.greet_sent:
+        return (f"second turn {rec.outcome}: culture {rec.culture} -> gesture {rec.gesture}, phrase {rec.phrase!r} "
+                f"({rec.phrase_language}); follow-up GREET sent {rec.reply_end_to_greet_ms or 0:.0f} ms after the reply")
+    if rec.culture:  # decided, but the board did not take it
+        return f"second turn {rec.outcome}: the follow-up GREET ({rec.culture}, {rec.gesture}) was not taken"
+    return f"second turn {rec.outcome}: none ({SECOND_TURN_WHY.get(rec.outcome, rec.outcome)})"
 
 
 FLAG_TEXT = ((P.StatusFlag.ESTOP_OPEN, ESTOP_OPEN_TEXT), (P.StatusFlag.RESUME_NEEDED, RESUME_NEEDED_TEXT),

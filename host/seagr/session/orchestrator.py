@@ -19,6 +19,7 @@ from ..records.summary import SummaryFold
 from ..records.terminal import TerminalLines
 from .camera import LatestImage
 from .perceiver import Perception
+from .second_turn import SecondTurns
 from .settings import HOST_TIMEOUT_MARGIN_MS, MIN_DEADLINE_MS, Settings
 
 MAX_DECISIONS = 100  # the last decisions kept for the end-of-run summary (the log has them all)
@@ -76,7 +77,7 @@ class Orchestrator:
     def __init__(self, link: Link, images: LatestImage | None, registry: Registry | None, catalogue: Catalogue,
                  perception: Perception | None, log: InteractionLog | None, settings: Settings | None = None,
                  speaker: Any = None, echo: Callable[[str], None] | None = print, bus: RecordBus | None = None,
-                 venue: Any = None) -> None:
+                 venue: Any = None, listener: Any = None) -> None:
         self.link, self.images, self.registry, self.catalogue = link, images, registry, catalogue
         self.venue = venue  # a VenueBridge: greeted_by(badge_id) says who greeted this visitor today
         self.perception, self.log = perception, log
@@ -89,6 +90,8 @@ class Orchestrator:
             log.attach(self.bus)
         if echo is not None:
             self.bus.subscribe("terminal", TerminalLines(echo))
+        self.turns = SecondTurns(self, listener)  # a badge-less visitor's reply and the follow-up GREET
+        self.bus.subscribe("second-turn", self.turns.see, inline=True)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._early: list[R.Record] = []  # records handed in before the loop started
         self._pending: Decision | None = None  # the GREET whose gesture_started starts speech
@@ -149,6 +152,7 @@ class Orchestrator:
                 greeting.cancel()
                 await asyncio.gather(greeting, return_exceptions=True)
                 self.publish(R.GreetRefused(error="the session ended while the GREET was being decided"))
+        self.turns.close()
         if self.speaker is not None and not hurry.is_set():
             speaking = asyncio.ensure_future(self._wait_speech())
             await _until(speaking, hurry, SPEECH_WAIT_S)
@@ -399,6 +403,7 @@ class Orchestrator:
                 self.publish(R.GreetSent(badge=bh, greet_ms=round(d.greet_ms, 1), rtt_ms=round(d.rtt_ms, 2),
                                          culture_id=sel.culture.id, gesture=sel.gesture_name, alpha_q15=aff.alpha_q15,
                                          beta_q15=aff.beta_q15, tone=aff.tone.name.lower()))
+                self.turns.begin(d, attendee)
         try:
             await self.link.greet(sel.culture.id, sel.gesture, aff.alpha_q15, aff.beta_q15, aff.tone, on_answer=answered)
         except NackError as exc:
@@ -438,6 +443,10 @@ class Orchestrator:
             if now >= deadline_ms:
                 return s
             await self._tracker_update(min(0.1, max(0.0, (deadline_ms - now) / 1000.0)))
+
+    def speak_on_start(self, d: Decision) -> None:
+        """This GREET was ACKed: its gesture_started speaks its phrase (the second turn's follow-up)."""
+        self._pending = d
 
     def _speak_for(self, gesture: Any) -> None:
         """Speech starts with the gesture: the pending GREET's phrase, or the neutral one for a fallback."""

@@ -1,4 +1,4 @@
-"""One greeting session for run and demo on one asyncio loop, the only code that touches the board link: started and stopped in one order (signals, link, orchestrator, control socket and keys, hooks); an orderly exit sends STOP unless standalone; the end of the board's simulator (the demo's scene) or a link lost for good ends it."""
+"""One greeting session for run and demo on one asyncio loop, the only code that touches the board link: started and stopped in one order (signals, orchestrator and microphone, link, control socket and keys, hooks); an orderly exit sends STOP unless standalone; the end of the board's simulator (the demo's scene) or a link lost for good ends it."""
 from __future__ import annotations
 
 import asyncio
@@ -65,8 +65,10 @@ class Session:
         self.bus = RecordBus()  # the session's record stream: the orchestrator publishes, every sink subscribes
         self.bus.subscribe("operator-latch", self._link_back, inline=True)
         self.venue = venue  # a VenueBridge (seagr-host run --mqtt): subscribes to the bus, obeys a venue STOP/RESUME
+        self.listener = self._make_listener(inputs) if inputs.settings.listening else None  # the second turn's ears
         self.orchestrator = Orchestrator(link, images, inputs.registry, inputs.catalogue, perception, log,
-                                         inputs.settings, speaker=speaker, echo=echo, bus=self.bus, venue=venue)
+                                         inputs.settings, speaker=speaker, echo=echo, bus=self.bus, venue=venue,
+                                         listener=self.listener)
         if venue is not None:
             venue.attach(self.bus, self.operator, self.orchestrator.summary.fold)
         link.on_event = self._on_link_event
@@ -90,6 +92,22 @@ class Session:
         self._failure: BaseException | None = None
         self.hello: P.Hello | None = None
         self.summary: Summary | None = None
+
+    def _make_listener(self, inputs: Inputs) -> Any:
+        """The microphone (or the replayed --audio) with its recogniser restricted to the catalogue's languages; its
+        records (R.Microphone) are published by the loop."""
+        from pathlib import Path
+
+        from ..greeting.replies import reply_languages, reply_prompt
+        from ..listening.listener import Listener
+        catalogue, st = inputs.catalogue, inputs.settings
+
+        def recogniser() -> Any:
+            """Made on the listener's thread when it starts (loading the model takes seconds)."""
+            from ..listening.recogniser import Recogniser
+            return Recogniser(reply_languages(catalogue), reply_prompt(catalogue))
+        return Listener(st.mic, Path(st.audio) if st.audio else None, recogniser,
+                        lambda rec: self.orchestrator.hand_in(rec))
 
     @property
     def hurry(self) -> asyncio.Event:
@@ -171,6 +189,8 @@ class Session:
         """After start(): end the session in order and wait for its thread; the summary."""
         self.request_stop()
         if not self._ran:  # never run: what the constructor started goes
+            if self.listener is not None:
+                self.listener.close()
             self.orchestrator.close()
             self.bus.close()
             if self.images is not None:
@@ -206,6 +226,8 @@ class Session:
         restore = self._signals(loop)
         timer = loop.call_later(minutes * 60.0, self._stop.set) if minutes else None
         self.orchestrator.start()
+        if self.listener is not None:
+            self.listener.start()  # the model loads on the listener's thread while the link comes up
         if self.board is not None:
             self.orchestrator.spawn(self._watch_board(), "board-process")
         try:
@@ -392,6 +414,8 @@ class Session:
             await self._step("the control socket did not close cleanly", self._control.close)
             self._control = None
         await self._step("the orchestrator did not stop cleanly", self.orchestrator.stop, self._hurry)
+        if self.listener is not None:
+            await self._step("the microphone did not close cleanly", asyncio.to_thread, self.listener.close)
         if self.link.up:
             if self.on_exit == "stop":
                 try:

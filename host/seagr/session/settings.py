@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import re
 import typing
+from pathlib import Path
 from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
@@ -20,6 +21,9 @@ VIDEO_END = {"hold": "keep showing its last image: a still image stays in view, 
              "loop": "play it again from its first image (a single image is held)",
              "end": "the camera ends; greeting goes on without badges or faces (neutral)"}
 LANGUAGE_CODE = r"[A-Za-z]{2,3}([-_][A-Za-z0-9]{2,8})*"  # en, de, pt-BR, zh-Hant
+MIC = r"off|default|[0-9]{1,3}"  # --mic: off, the default input, or a PortAudio device index
+PATH_TEXT = r"[^\x00-\x1f\x7f]*"  # a path as typed: no control characters (whether it exists is checked too)
+DEFAULT_REPLY_THRESHOLD = 0.6  # a reply (spoken or gesture) below this confidence is "unsure": the warm neutral second turn
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,21 @@ class Settings:
                                     metavar="DEG")
     video_end: str = setting("hold", "", "what --video does when its images run out (a camera is reopened instead)",
                              option="--video-end", commands=("run",), choices=VIDEO_END)
+    mic: str = setting("off", "", "the microphone that hears a badge-less visitor's reply to the neutral greeting "
+                                  "(the second turn): off, default, or a device index (seagr-host doctor lists them)",
+                       option="--mic", commands=("run",), pattern=MIC, shape="off, default or a device index like 2",
+                       metavar="N|default|off")
+    audio: str = setting("", "", "replay the replies from a WAV file (every listening window) or a folder of them "
+                                 "(each window the next, in name order) instead of a microphone: rehearsals and tests",
+                         option="--audio", commands=("run",), pattern=PATH_TEXT,
+                         shape="a WAV file or a folder of them", metavar="FILE|DIR")
+    reply_window_ms: int = setting(3000, "ms", "after the neutral greeting's phrase ends, listen and watch this long "
+                                               "for the visitor's reply", option="--reply-window-ms",
+                                   commands=("run", "demo"), minimum=500, maximum=10000, metavar="MS")
+    reply_threshold: float = setting(DEFAULT_REPLY_THRESHOLD, "", "least confidence a reply needs to be answered in "
+                                     "its culture; below it the second turn is the warm neutral phrase",
+                                     option="--reply-threshold", commands=("run", "demo"), minimum=0.0, maximum=1.0,
+                                     metavar="P")
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Settings:
@@ -91,7 +110,14 @@ class Settings:
             deadline = by_name("greet_deadline_ms")
             problems.append(f"{deadline.label} {self.greet_deadline_ms}: must be above badge_window_ms "
                             f"({self.badge_window_ms} ms), the longest the badge is read before GREET")
+        if not problems and self.audio and not Path(self.audio).exists():
+            problems.append(f"{by_name('audio').label} {self.audio}: no such file or folder")
         return problems
+
+    @property
+    def listening(self) -> bool:
+        """Whether a second turn may hear replies: a microphone, or replayed audio."""
+        return self.mic != "off" or bool(self.audio)
 
 
 @dataclass(frozen=True)
@@ -114,7 +140,9 @@ class Setting:
         return self.spec.option or self.name
 
     def show(self, value: Any) -> str:
-        """A value as a person reads it: 60, not 60.0."""
+        """A value as a person reads it: 60, not 60.0; none for no text."""
+        if value == "":
+            return "none"
         return str(int(value)) if isinstance(value, float) and value.is_integer() else str(value)
 
     def show_with_unit(self, value: Any) -> str:

@@ -1,9 +1,10 @@
-"""The demo's generated scene: visitors with QR badges walk up; one distance profile drives the simulated sonar and the synthetic camera."""
+"""The demo's generated scene: visitors with QR badges walk up; one distance profile drives the simulated sonar and the synthetic camera; the badge-less visitors' spoken replies are made with espeak-ng when the demo runs."""
 from __future__ import annotations
 
 import csv
 import io
 import time
+import wave
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
@@ -15,6 +16,8 @@ CAMERA_FPS = 15.0
 NEAR_SCALE_MM = 1150.0  # the photo is drawn at its own size (512 px tall) at this distance
 BADGE_CARD_PX = 150  # badge card side in photo pixels
 WALL_MM = 3900  # the booth's back wall: what the sonar sees when nobody is there
+REPLY_RATE_HZ = 16000  # the replies are written as the listener reads them: 16 kHz mono 16-bit
+SILENCE_S = 1.5  # a visitor who says nothing: this much silence
 
 
 @dataclass(frozen=True)
@@ -29,6 +32,8 @@ class Visitor:
     greeting_preference: str = ""
     face_analysis_consent: bool = False
     name: str = ""
+    reply: str = ""  # what a badge-less visitor answers the neutral greeting with ("": nothing)
+    reply_language: str = ""  # its espeak-ng language
 
 
 @dataclass(frozen=True)
@@ -95,6 +100,31 @@ class Scene:
         scenario.write_text(self.scenario(), encoding="utf-8")
         registry.write_text(self.registry_csv(), encoding="utf-8")
         return scenario, registry
+
+    def write_replies(self, folder: str | Path) -> list[Path]:
+        """Each badge-less visitor's reply as a WAV in folder, named so that name order is visit order (the listener
+        replays the next one in each listening window); made now with espeak-ng (SpeechError without it)."""
+        from .. import _protocol as P
+        from ..speech import Speaker
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        speaker = Speaker()
+        paths = []
+        for n, v in enumerate((v for v in self.visitors if not v.badge_id), 1):
+            path = folder / f"{n:02d}-{v.label.replace(' ', '-')}.wav"
+            samples = np.zeros(round(SILENCE_S * REPLY_RATE_HZ), np.int16)
+            if v.reply:
+                spoken = folder / f"{n:02d}-espeak.wav"
+                speaker.synthesize(v.reply, v.reply_language, P.Tone.NORMAL, spoken)
+                samples = _read_mono_16k(spoken)
+                spoken.unlink()
+            with wave.open(str(path), "wb") as w:
+                w.setnchannels(1)
+                w.setsampwidth(2)
+                w.setframerate(REPLY_RATE_HZ)
+                w.writeframes(samples.tobytes())
+            paths.append(path)
+        return paths
 
     # --- the camera ---------------------------------------------------------------------------
 
@@ -172,19 +202,26 @@ def visitor_image(v: Visitor) -> np.ndarray:
     return img
 
 
-def demo_scene(rounds: int = 1) -> Scene:
+def demo_scene(rounds: int = 1, replies: bool = False) -> Scene:
     """The demo: a Japanese attendee who consents, a German one who declines face analysis, a visitor without a badge
     who then steps too close.
 
-    rounds > 1 repeats the three with new badge ids (for benchmarks over more visits).
+    rounds > 1 repeats the three with new badge ids (for benchmarks over more visits). replies: two badge-less
+    visitors come before the last one, who stay for the second turn: one answers "こんにちは" (espeak-ng's Japanese
+    voice, in kana), one says something that is no greeting; the last one says nothing.
     """
     visitors = []
     for r in range(rounds):
+        n = 5 * r if replies else 3 * r
         visitors += [
-            Visitor(f"visitor {3 * r + 1}", "astronaut", f"SEAGR-{42 + 1000 * r:04d}", "Japan", "ja", "", True, "Demo Visitor One"),
-            Visitor(f"visitor {3 * r + 2}", "camera", f"SEAGR-{107 + 1000 * r:04d}", "DEU", "de", "", False, "Demo Visitor Two"),
-            Visitor(f"visitor {3 * r + 3}", "astronaut", None),
+            Visitor(f"visitor {n + 1}", "astronaut", f"SEAGR-{42 + 1000 * r:04d}", "Japan", "ja", "", True, "Demo Visitor One"),
+            Visitor(f"visitor {n + 2}", "camera", f"SEAGR-{107 + 1000 * r:04d}", "DEU", "de", "", False, "Demo Visitor Two"),
         ]
+        if replies:
+            visitors += [Visitor(f"visitor {n + 3}", "camera", None, reply="こんにちは", reply_language="ja"),
+                         Visitor(f"visitor {n + 4}", "astronaut", None,
+                                 reply="Could you tell me where the coffee machine is?", reply_language="en")]
+        visitors.append(Visitor(f"visitor {n + (5 if replies else 3)}", "astronaut", None))
     walks = []
     t = 1000
     for i, v in enumerate(visitors):
@@ -192,6 +229,10 @@ def demo_scene(rounds: int = 1) -> Scene:
             walks += [Walk(t, t + 2000, 3300, 1400, i), Walk(t + 2000, t + 6500, 1400, 1400, i),
                       Walk(t + 6500, t + 8000, 1400, 3600, i)]
             t += 9500
+        elif v.reply:  # stays for the reply, the follow-up greeting and its phrase
+            walks += [Walk(t, t + 2000, 3300, 1400, i), Walk(t + 2000, t + 13000, 1400, 1400, i),
+                      Walk(t + 13000, t + 14500, 1400, 3600, i)]
+            t += 16000
         else:  # after the greeting this visitor steps too close (0.4 m): the board steps back
             walks += [Walk(t, t + 2000, 3300, 1400, i), Walk(t + 2000, t + 4500, 1400, 1400, i),
                       Walk(t + 4500, t + 5100, 1400, 400, i), Walk(t + 5100, t + 6300, 400, 400, i),
@@ -199,6 +240,15 @@ def demo_scene(rounds: int = 1) -> Scene:
                       Walk(t + 8000, t + 9500, 1400, 3600, i)]
             t += 11000
     return Scene(visitors, walks, end_ms=t + 1500)
+
+
+def _read_mono_16k(path: Path) -> np.ndarray:
+    """A 16-bit WAV (espeak-ng's: mono, 22050 Hz) as 16 kHz mono int16 samples (linear interpolation)."""
+    with wave.open(str(path), "rb") as w:
+        rate, channels = w.getframerate(), w.getnchannels()
+        data = np.frombuffer(w.readframes(w.getnframes()), np.int16).reshape(-1, channels).mean(axis=1)
+    t_out = np.arange(round(len(data) * REPLY_RATE_HZ / rate)) / REPLY_RATE_HZ
+    return np.interp(t_out, np.arange(len(data)) / rate, data).round().astype(np.int16)
 
 
 def short_scene() -> Scene:

@@ -57,8 +57,9 @@ function show(s) {
   document.getElementById("zone").textContent =
     s.d_min_mm == null ? "" : "zone " + s.d_min_mm + "–" + s.d_max_mm + " mm";
   plot(s);
-  rows("feed", s.feed.map(f => [f.time, f.culture, f.gesture, f.emotion, num(f.alpha, 2), num(f.beta, 2), f.tone,
-    f.latency_ms == null ? "–" : Math.round(f.latency_ms) + " ms", f.fallback ? "yes" : "no", f.outcome]));
+  rows("feed", s.feed.map(f => [f.time, f.turn === 2 ? "2nd" : "1st", f.culture, f.gesture, f.emotion,
+    num(f.alpha, 2), num(f.beta, 2), f.tone, f.latency_ms == null ? "–" : Math.round(f.latency_ms) + " ms",
+    f.fallback ? "yes" : "no", f.reply || "", f.outcome]));
   const c = s.counters, b = s.board;
   rows("counters", [["visits", c.visits], ["greeted (GREET sent)", c.greeted], ["board's fallback greetings", c.fallbacks],
     ["GREET not sent", c.refused], ["spoken", c.spoken], ["with face analysis (consent)", c.consented],

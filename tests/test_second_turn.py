@@ -1,0 +1,207 @@
+"""The second turn of a badge-less visit against the real firmware core (seagr-fwsim over a pty): the reply heard after
+the neutral phrase, the follow-up GREET with the first turn's alpha/beta/tone, its phrase, and its end when the visitor
+leaves; the ScriptedListener below stands for the session's Listener (listening/listener.py) and keeps to its listen()
+contract."""
+from __future__ import annotations
+
+import threading
+import time
+from types import SimpleNamespace
+
+import pytest
+from orchestration import run_orchestrator
+from polling import wait_until
+
+from seagr import _protocol as P
+from seagr.greeting.culture import Catalogue
+from seagr.records.log import InteractionLog, read_log
+from seagr.session.orchestrator import Orchestrator
+from seagr.session.settings import Settings
+from seagr.sim.simulator import Simulator, exists
+from seagr.speech import Speaker
+
+needs_fwsim = pytest.mark.skipif(not exists("native"), reason="build/native/seagr-fwsim is not built (make sim)")
+
+
+class ScriptedListener:
+    """Stands for the Listener in these tests: listen(window_s, not_before_s, done) as the contract says, done() called
+    exactly once on a thread of its own, after_s after the window opened, with the next scripted reply (text, language,
+    confidence) or None for silence."""
+
+    def __init__(self, *replies, after_s: float = 0.3) -> None:
+        self.replies, self.after_s = list(replies), after_s
+        self.windows: list[tuple[float, float, float]] = []  # (opened at, window_s, not_before_s)
+        self.answered = threading.Event()
+
+    def listen(self, window_s: float, not_before_s: float, done) -> None:
+        self.windows.append((time.monotonic(), window_s, not_before_s))
+        reply = self.replies.pop(0)
+
+        def answer() -> None:
+            time.sleep(self.after_s)  # the visitor speaking (or the window passing in silence)
+            if reply is None:
+                done(None, "silence", None)
+            else:
+                text, language, confidence = reply
+                done(SimpleNamespace(text=text, language=language, language_p=0.9, confidence=confidence,
+                                     speech_ms=600.0, recognise_ms=250.0), "heard", time.monotonic() - 0.02)
+            self.answered.set()
+        threading.Thread(target=answer, daemon=True).start()
+
+
+def scenario(tmp_path, stand_ms: int, visitors: int = 1) -> str:
+    """Visitors walking in to 1.4 m one after the other, standing stand_ms, then leaving."""
+    lines, t = ["0 distance 3900"], 300
+    for _ in range(visitors):
+        lines += [f"{t} walk 1400 600", f"{t + 600 + stand_ms} walk 3800 500", f"{t + 1100 + stand_ms} distance 3900"]
+        t += 3000 + stand_ms
+    lines.append(f"{t} quit")
+    path = tmp_path / "walk.txt"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return str(path)
+
+
+def visit(tmp_path, listener, stand_ms=9000, visitors=1, speaker=True, until=None):
+    """Badge-less visitors (no camera) against seagr-fwsim; the log's records once every visitor has left and until()."""
+    log = InteractionLog(tmp_path / "log.jsonl")
+    speak = Speaker(tmp_path / "speech") if speaker else None
+    with Simulator("native", scenario=scenario(tmp_path, stand_ms, visitors)) as sim:
+        orch, _ = run_orchestrator(
+            sim.pty, lambda link: Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(),
+                                               speaker=speak, echo=lambda s: None, listener=listener),
+            until_left=visitors, until=until, timeout_s=30.0 + visitors * stand_ms / 1000.0)
+    log.close()
+    return orch, read_log(tmp_path / "log.jsonl")
+
+
+def kinds(records):
+    """Each record's kind, an event's name for board events."""
+    return [r["event"] if r["kind"] == "event" else r["kind"] for r in records]
+
+
+@needs_fwsim
+def test_a_japanese_reply_gets_the_bow_and_the_japanese_phrase(tmp_path):
+    listener = ScriptedListener(("こんにちは", "ja", 0.92))
+    orch, records = visit(tmp_path, listener, until=lambda o: o.summary.spoken >= 2)
+    (reply,) = [r for r in records if r["kind"] == "reply"]
+    assert reply["source"] == "speech" and reply["culture"] == "japan" and reply["phrase_id"] == "ja/konnichiwa"
+    assert "text" not in reply and "こんにちは" not in str(reply), "the outcome only, never the transcript"
+    (turn,) = [r for r in records if r["kind"] == "second_turn"]
+    assert turn["outcome"] == "matched" and turn["greet_sent"] and turn["culture"] == "japan" and turn["gesture"] == "bow"
+    assert 0 < turn["reply_end_to_greet_ms"] < 1000
+    first = next(r for r in records if r["kind"] == "greet")
+    speeches = [r for r in records if r["kind"] == "speech"]
+    assert speeches[0]["phrase"] == "Hello, and welcome" and speeches[1]["phrase"] == "こんにちは"
+    (window,) = listener.windows
+    assert window[1] == Settings().reply_window_ms / 1000.0
+    assert window[2] * 1000.0 >= speeches[0]["mono_ms"] - 1, "the window opens after the robot's own phrase"
+    k = kinds(records)
+    started = [i for i, x in enumerate(k) if x == "gesture_started"]
+    assert k.index("speech") < k.index("reply") < k.index("second_turn") < started[1] < len(k) - 1 - k[::-1].index("speech")
+    assert records[started[1]]["detail"] == "bow"
+    (d,) = orch.summary.decisions
+    assert d.selection.culture.key == "neutral" and first["alpha_q15"] == d.affect.alpha_q15
+    assert orch.summary.fold.summary()["second_turns"] == {"matched": 1}
+
+
+@needs_fwsim
+def test_a_reply_not_understood_gets_the_warm_neutral_phrase_and_silence_none(tmp_path):
+    listener = ScriptedListener(("Where is the coffee machine?", "en", 0.88), None)
+    orch, records = visit(tmp_path, listener, visitors=2, stand_ms=7000, speaker=False,
+                          until=lambda o: sum(o.summary.fold.second_turns.values()) >= 2)
+    unsure, silence = [r for r in records if r["kind"] == "second_turn"]
+    assert unsure["outcome"] == "unsure" and unsure["greet_sent"] and unsure["culture"] == "neutral"
+    assert unsure["gesture"] == "verbal" and unsure["phrase"] != "Hello, and welcome"
+    assert silence["outcome"] == "silence" and not silence["greet_sent"]
+    replies = [r for r in records if r["kind"] == "reply"]
+    assert [r["source"] for r in replies] == ["speech", "none"] and replies[0]["culture"] is None
+    done = [r for r in records if r.get("event") == "gesture_done"]
+    assert listener.windows[0][2] * 1000.0 >= done[0]["mono_ms"] - 1, "voice off: the window opens at gesture_done"
+    assert orch.summary.fold.summary()["second_turns"] == {"unsure": 1, "silence": 1}
+
+
+@needs_fwsim
+def test_a_visitor_who_leaves_ends_the_turn_and_the_next_is_greeted_without_waiting(tmp_path):
+    listener = ScriptedListener(("こんにちは", "ja", 0.9), None, after_s=6.0)
+    orch, records = visit(tmp_path, listener, visitors=2, stand_ms=1500, speaker=False,
+                          until=lambda o: sum(o.summary.fold.second_turns.values()) >= 2)
+    assert wait_until(listener.answered.is_set, 10.0)
+    turns = [r for r in records if r["kind"] == "second_turn"]
+    assert [t["outcome"] for t in turns] == ["left", "left"] and not any(t["greet_sent"] for t in turns)
+    assert not [r for r in records if r["kind"] == "reply"], "a reply after the visit's end is dropped"
+    assert orch.summary.greeted == 2, "the second visitor's greeting did not wait for the listener"
+
+
+def test_only_a_visitor_without_a_usable_badge_is_asked():
+    from seagr.greeting.decide import decide
+    from seagr.greeting.registry import Attendee
+    from seagr.session.second_turn import wants_second_turn
+    catalogue = Catalogue.default()
+
+    def asked(nationality, preference=None) -> bool:
+        attendee = Attendee(badge_id="B-1", nationality=nationality, preferred_language=None,
+                            greeting_preference=preference, face_analysis_consent=False)
+        return wants_second_turn(decide(attendee, "consent", None, catalogue, "en"), attendee)
+    assert wants_second_turn(decide(None, "consent", None, catalogue, "en"), None), "no badge, or one not registered"
+    assert asked(None), "no nationality: the neutral culture"
+    assert asked("AQ"), "a country the catalogue has no culture for"
+    assert not asked("JP"), "the badge gives the culture"
+    assert not asked(None, P.Gesture.STILL), "the attendee asked for no gestures"
+
+
+def test_both_turns_are_told_by_the_terminal_counted_by_the_report_and_shown_in_the_console(tmp_path, capsys):
+    import json
+
+    from seagr import records as R
+    from seagr.cli import main
+    from seagr.console.state import ConsoleState
+    from seagr.records.summary import SummaryFold
+    from seagr.records.terminal import TerminalLines
+    bus, lines = R.RecordBus(), []
+    fold = SummaryFold()
+    bus.subscribe("summary", fold.add_record, inline=True)
+    state = ConsoleState(fold)
+    bus.subscribe("console", state.add, inline=True)
+    bus.subscribe("terminal", TerminalLines(lines.append), inline=True)
+    log = InteractionLog(tmp_path / "log.jsonl")
+    log.attach(bus)
+    for reply, turn in [
+            (R.ReplyHeard(source="speech", language="ja", phrase_id="ja/konnichiwa", culture="japan", confidence=0.91,
+                          latency_ms=310.0, rule="japan's reply"),
+             R.SecondTurn(outcome="matched", culture="japan", culture_id=1, gesture="bow", phrase_language="ja",
+                          phrase="こんにちは", reply_end_to_greet_ms=420.0, greet_sent=True)),
+            (R.ReplyHeard(source="speech", language="en", confidence=0.7, rule="no greeting"),
+             R.SecondTurn(outcome="unsure", culture="neutral", gesture="verbal", phrase_language="en",
+                          phrase="Lovely to have you here", reply_end_to_greet_ms=380.0, greet_sent=True)),
+            (R.ReplyHeard(source="none", rule="silence"), R.SecondTurn(outcome="silence")),
+            (None, R.SecondTurn(outcome="left")),
+            (None, R.SecondTurn(outcome="nacked: wrong_state", culture="japan", gesture="bow"))]:
+        bus.publish(R.DecisionMade(culture="neutral", gesture="nod", alpha=0.85, beta=0.85, tone="normal"))
+        bus.publish(R.GreetSent(greet_ms=3.0))
+        if reply is not None:
+            bus.publish(reply)
+        bus.publish(turn)
+    bus.close()
+    log.close()
+    said = "\n".join(lines)
+    assert "reply speech: ja/konnichiwa (ja), confidence 0.91, known 310 ms after it ended -> culture japan" in said
+    assert "second turn matched: culture japan -> gesture bow, phrase 'こんにちは' (ja); follow-up GREET sent 420 ms" in said
+    assert "reply: none (silence)" in said and "second turn silence: none (no reply heard)" in said
+    assert "second turn left: none (the visitor left first)" in said
+    assert "second turn nacked: wrong_state: the follow-up GREET (japan, bow) was not taken" in said
+    s = fold.summary()
+    assert s["second_turns"] == {"matched": 1, "unsure": 1, "silence": 1, "left": 1, "nacked": 1}
+    assert s["second_greets"] == 2 and s["replies"] == {"speech": 2, "none": 1} and s["greets_sent"] == 5
+    feed = state.snapshot()["feed"]
+    assert [f["turn"] for f in feed] == [2, 1] * 5
+    matched = feed[8]
+    assert matched["culture"] == "japan" and matched["gesture"] == "bow" and matched["latency_ms"] == 420.0
+    assert matched["alpha"] == 0.85 and "ja/konnichiwa" in matched["reply"] and "matched" in matched["outcome"]
+    assert main(["report", str(tmp_path / "log.jsonl"), "--json", "--no-png"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["summary"]["second_turns"]["matched"] == 1 and doc["summary"]["second_turns"]["nacked"] == 1
+    assert [v["second_turn"] for v in doc["visits"]] == ["matched: japan bow", "unsure: neutral verbal", "silence",
+                                                         "left", "nacked"]
+    assert main(["report", str(tmp_path / "log.jsonl"), "--no-png"]) == 0
+    table = capsys.readouterr().out
+    assert "second turns (badge-less visitors)" in table and "matched 1" in table and "matched: japan bow" in table
