@@ -165,6 +165,7 @@ def test_both_turns_are_told_by_the_terminal_counted_by_the_report_and_shown_in_
     bus.subscribe("terminal", TerminalLines(lines.append), inline=True)
     log = InteractionLog(tmp_path / "log.jsonl")
     log.attach(bus)
+    bus.publish(R.Microphone(state="failed", device="microphone 2", reason="no such device"))
     for reply, turn in [
             (R.ReplyHeard(source="speech", language="ja", phrase_id="ja/konnichiwa", culture="japan", confidence=0.91,
                           latency_ms=310.0, rule="japan's reply"),
@@ -184,6 +185,8 @@ def test_both_turns_are_told_by_the_terminal_counted_by_the_report_and_shown_in_
     bus.close()
     log.close()
     said = "\n".join(lines)
+    assert "microphone failed: microphone 2 (no such device); greeting goes on (first turn only)" in said
+    assert state.snapshot()["notices"][0].endswith("microphone failed: no such device")
     assert "reply speech: ja/konnichiwa (ja), confidence 0.91, known 310 ms after it ended -> culture japan" in said
     assert "second turn matched: culture japan -> gesture bow, phrase 'こんにちは' (ja); follow-up GREET sent 420 ms" in said
     assert "reply: none (silence)" in said and "second turn silence: none (no reply heard)" in said
@@ -205,3 +208,36 @@ def test_both_turns_are_told_by_the_terminal_counted_by_the_report_and_shown_in_
     assert main(["report", str(tmp_path / "log.jsonl"), "--no-png"]) == 0
     table = capsys.readouterr().out
     assert "second turns (badge-less visitors)" in table and "matched 1" in table and "matched: japan bow" in table
+
+
+@needs_fwsim
+def test_the_demo_answers_konnichiwa_with_a_bow_and_a_reply_not_understood_with_the_neutral_second_turn(tmp_path):
+    """seagr-host demo end to end: seagr-fwsim, the scene's camera and perception, the replies made by espeak-ng now and
+    replayed with --audio into the real Listener and Whisper; its log and its end summary show both second turns."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    out = tmp_path / "demo"
+    p = subprocess.run([str(Path(sys.executable).parent / "seagr-host"), "demo", "--out", str(out)],
+                       capture_output=True, text=True, timeout=400)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "Traceback" not in p.stdout + p.stderr
+    records = read_log(out / "interaction.jsonl")
+    replies = [r for r in records if r["kind"] == "reply"]
+    turns = [r for r in records if r["kind"] == "second_turn"]
+    assert len(turns) == 3, turns  # visitors 3, 4 and 5 have no badge
+    konnichiwa, coffee, quiet = turns
+    assert replies[0]["source"] == "speech" and replies[0]["culture"] == "japan", replies
+    assert konnichiwa["outcome"] == "matched" and konnichiwa["greet_sent"] and konnichiwa["gesture"] == "bow"
+    assert konnichiwa["phrase_language"] == "ja" and konnichiwa["reply_end_to_greet_ms"] < 1000
+    assert replies[1]["culture"] is None, replies
+    assert coffee["outcome"] == "unsure" and coffee["greet_sent"] and coffee["culture"] == "neutral"
+    assert quiet["outcome"] in ("silence", "aborted", "left") and not quiet["greet_sent"], quiet
+    started = [r["detail"] for r in records if r.get("event") == "gesture_started"]
+    assert started.count("bow") == 2, started  # visitor 1 (a Japanese badge) and visitor 3's second turn
+    spoken = [r["phrase"] for r in records if r["kind"] == "speech"]
+    assert spoken.count("こんにちは") == 2 and coffee["phrase"] in spoken
+    assert "coffee" not in (out / "interaction.jsonl").read_text(encoding="utf-8"), "no transcript in the log"
+    assert "second turn 1: matched: heard ja/konnichiwa" in p.stdout and "second turn 2: unsure" in p.stdout
+    assert "second turns (badge-less visitors)" in p.stdout and "matched 1" in p.stdout
+    assert not list(out.rglob("*-visitor-*.wav")), "the replies were made in a temporary folder, not kept"

@@ -95,9 +95,9 @@ def _demo(args: argparse.Namespace, replies: str) -> int:
     log = InteractionLog(log_path)
     link = Link(sim.pty, reconnect=False)
     images = LatestImage(scene.camera(link.firmware_ms))  # the camera shows the scene at the firmware's time
-    session = Session("demo", link, inputs, log, images=images, perception=perception, speaker=speaker, hooks=hooks,
-                      simulator=args.firmware, board=sim)
     try:
+        session = Session("demo", link, inputs, log, images=images, perception=perception, speaker=speaker,
+                          hooks=hooks, simulator=args.firmware, board=sim)
         summary = session.run(until_left=len(scene.visitors), idle_after_s=0.5,
                               on_up=lambda hello: print(f"demo: link up: {describe_hello(hello)}", flush=True))
     except LinkError as exc:

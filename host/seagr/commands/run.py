@@ -190,8 +190,6 @@ def _greet(args, inputs, source, perception, settings) -> int:
         from ..console.venue_page import add_venue_page
         hooks += add_venue_page(hooks, bridge)  # --console with --mqtt: the console shows the venue too
     images = LatestImage(source, pace_fps=args.video_fps if args.video else 0.0)
-    session = Session("run", Link(args.port), inputs, log, images=images, perception=perception, speaker=speaker,
-                      on_exit=args.on_exit, hooks=hooks, venue=bridge)
     summary = None
     t0 = time.monotonic()
 
@@ -203,6 +201,8 @@ def _greet(args, inputs, source, perception, settings) -> int:
         print(f"run: link up: {describe_hello(hello)}; log {log_path}; Ctrl-C to end the run", flush=True)
         t0 = time.monotonic()
     try:
+        session = Session("run", Link(args.port), inputs, log, images=images, perception=perception, speaker=speaker,
+                          on_exit=args.on_exit, hooks=hooks, venue=bridge)  # a --mic or --audio refused: one line
         print(f"run: opening {args.port} and waiting for HELLO ...", flush=True)
         summary = session.run(minutes=args.minutes, on_up=up)
     except LinkError as exc:

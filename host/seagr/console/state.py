@@ -152,6 +152,8 @@ class ConsoleState:
             return False  # shown with its second turn
         elif isinstance(rec, R.SecondTurn):
             self._second_turn(rec)
+        elif isinstance(rec, R.Microphone):
+            self.notices.append(f"{rec.wall[11:19]} microphone {rec.state}: {rec.reason or rec.device}")
         elif isinstance(rec, (R.Notice, R.Camera)):
             self.notices.append(f"{rec.wall[11:19]} " + (rec.message if isinstance(rec, R.Notice) else f"camera: {rec.reason}"))
         else:
