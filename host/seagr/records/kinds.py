@@ -236,7 +236,8 @@ class SecondTurn(Record):
 
     kind: ClassVar[str] = "second_turn"
     badge: str | None = None
-    outcome: str = "matched"  # matched, unsure, silence, off (no listening), nacked: <reason>, link_down, left
+    outcome: str = "matched"  # matched, unsure, silence, off (no listening), nacked: <reason>, link_down, left;
+    # stopped (STOP or e-stop), aborted (the first gesture cut short: no follow-up), ended (the session ended first)
     culture: str = ""
     culture_id: int = 0
     gesture: str = ""
