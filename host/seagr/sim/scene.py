@@ -218,7 +218,9 @@ def demo_scene(rounds: int = 1, replies: bool = False) -> Scene:
             Visitor(f"visitor {n + 2}", "camera", f"SEAGR-{107 + 1000 * r:04d}", "DEU", "de", "", False, "Demo Visitor Two"),
         ]
         if replies:
-            visitors += [Visitor(f"visitor {n + 3}", "camera", None, reply="こんにちは", reply_language="ja"),
+            # "こんにちは" in kana, split where espeak-ng's ja voice then says ち clearly (run together it says
+            # "こんにきは", which Whisper base hears so, below any useful threshold)
+            visitors += [Visitor(f"visitor {n + 3}", "camera", None, reply="こん にち は", reply_language="ja"),
                          Visitor(f"visitor {n + 4}", "astronaut", None,
                                  reply="Could you tell me where the coffee machine is?", reply_language="en")]
         visitors.append(Visitor(f"visitor {n + (5 if replies else 3)}", "astronaut", None))
