@@ -124,7 +124,8 @@ def _demo(args: argparse.Namespace, replies: str) -> int:
             continue
         n += 1
         heard = (f"heard {reply.get('phrase_id') or reply.get('source')} (confidence {reply.get('confidence', 0):.2f})"
-                 if reply.get("source") not in (None, "none") else f"heard nothing ({reply.get('rule') or '-'})")
+                 if reply.get("source") not in (None, "none") else "heard nothing" if reply.get("rule") == "silence"
+                 else f"not understood ({reply.get('rule') or '-'})")
         did = (f"{r['gesture']} for culture {r['culture']}, saying {r['phrase']!r} ({r['phrase_language']}), "
                f"follow-up GREET {r['reply_end_to_greet_ms']:.0f} ms after the reply" if r.get("greet_sent")
                else "no follow-up greeting")

@@ -16,7 +16,8 @@ if TYPE_CHECKING:
     from .orchestrator import Orchestrator
 
 STOPPING_EVENTS = {"stopped": "stopped", "estop_open": "stopped", "zone_left": "left"}  # board event -> outcome
-SILENT_WHYS = ("silence",)  # the listener's why for a window that heard no utterance; any other why: no listening
+NOT_UNDERSTOOD = "not understood"  # how the listener's why begins for utterances without words (a cough): unsure
+WATCH_EVERY_S = 0.05  # how often the gesture watch reads the tracker's newest keypoints
 
 
 def wants_second_turn(decision: Decision, attendee: Any | None) -> bool:
@@ -52,7 +53,7 @@ class SecondTurns:
     def begin(self, decision: Decision, attendee: Any | None) -> None:
         """The first GREET of a visit was ACKed (on the loop): a second turn when the visitor had no usable badge and
         there is a way to hear the reply."""
-        if self.listener is None or not wants_second_turn(decision, attendee):
+        if (self.listener is None and self.orch.tracker is None) or not wants_second_turn(decision, attendee):
             return
         if self.turn is not None:  # a visit that never said it ended (no zone_left)
             self._end("left")
@@ -107,14 +108,16 @@ class SecondTurns:
 
     async def _run(self, t: Turn) -> None:
         """Phrase end -> listening window -> the reply -> the answer -> after the first gesture, the follow-up GREET."""
-        from ..greeting.replies import answer
+        from ..greeting.replies import ReplyMatch, answer
         st = self.orch.settings
         phrase_end_s = await t.phrase_end
-        match, why, end_s = await self._listen(phrase_end_s, st.reply_window_ms / 1000.0)
+        match, why, end_s = await self._reply(phrase_end_s, st.reply_window_ms / 1000.0)
         heard_s = time.monotonic()
+        if match is None and why.startswith(NOT_UNDERSTOOD):  # an utterance, but no words in it: unsure
+            match = ReplyMatch("none", None, None, None, 0.0, why)
         if match is None:
             self.orch.publish(R.ReplyHeard(source="none", rule=why))
-            self._finish(t, "silence" if why in SILENT_WHYS else "off")
+            self._finish(t, "silence" if why == "silence" else "off")
             return
         self.orch.publish(R.ReplyHeard(source=match.kind, language=match.language, phrase_id=match.phrase_id,
                                        culture=match.culture.key if match.culture is not None else None,
@@ -153,6 +156,50 @@ class SecondTurns:
         rec = record or R.SecondTurn(badge=t.decision.badge_hash)
         rec.outcome = outcome
         self.orch.publish(rec)
+
+    async def _reply(self, phrase_end_s: float, window_s: float) -> tuple[Any, str, float | None]:
+        """The reply window, heard and watched at once: (its match or None, why, when the reply ended). A recognised
+        reply wins at once; else, once both have ended, a spoken reply not understood, a gesture below the threshold,
+        or none (the listener's why)."""
+        ways = []
+        if self.listener is not None:
+            ways.append(asyncio.ensure_future(self._listen(phrase_end_s, window_s)))
+        if self.orch.tracker is not None:
+            ways.append(asyncio.ensure_future(self._watch(phrase_end_s, window_s)))
+        results = []
+        try:
+            pending = set(ways)
+            while pending:
+                done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+                for way in done:
+                    match = way.result()[0]
+                    if match is not None and match.culture is not None:
+                        return way.result()
+                results = [w.result() for w in ways if w.done()]
+        finally:
+            for way in ways:
+                way.cancel()
+        return next((r for r in results if r[0] is not None), results[0])
+
+    async def _watch(self, window_start_s: float, window_s: float) -> tuple[Any, str, float | None]:
+        """The visitor's face in the tracker's keypoints, for a bow in the window: (its match or None, why, when seen)."""
+        from ..greeting.replies import match_gesture
+        from ..perception.replies import BASELINE_S, BowWatcher
+        tracker, st = self.orch.tracker, self.orch.settings
+        track = tracker.visitor(self.orch.zone_distance_mm).track_id
+        watcher = BowWatcher(window_start_s)
+        fed_s = window_start_s - BASELINE_S  # the images before the window give the visitor's own baseline
+        while True:
+            for t_s, keypoints in tracker.keypoints_since(track, fed_s):
+                if t_s > fed_s:
+                    watcher.add(t_s, keypoints)
+                    fed_s = t_s
+            seen = watcher.result()
+            if seen is not None:
+                return match_gesture(self.orch.catalogue, seen[0], seen[1], st.reply_threshold), "seen", time.monotonic()
+            if time.monotonic() >= window_start_s + window_s:
+                return None, "silence", None
+            await asyncio.sleep(WATCH_EVERY_S)
 
     async def _listen(self, phrase_end_s: float, window_s: float) -> tuple[Any, str, float | None]:
         """The listening window: (the reply's match or None, why, when it ended)."""
