@@ -132,6 +132,50 @@ def test_a_visitor_who_leaves_ends_the_turn_and_the_next_is_greeted_without_wait
     assert orch.summary.greeted == 2, "the second visitor's greeting did not wait for the listener"
 
 
+@needs_fwsim
+def test_a_bow_seen_in_the_window_is_answered_without_a_microphone(tmp_path):
+    """The real tracker (BlazeFace's keypoints) on a camera showing a real photo whose head bows (bow_support's warp)
+    once the first greeting's gesture is done: the gesture path alone answers the visitor."""
+    from bow_support import _bump, turned_photo
+    from perception_support import scene_640x480
+
+    from seagr import records as R
+    from seagr.session.camera import LatestImage
+    from seagr.session.perceiver import Perception
+    bow_from: list[float] = []
+
+    def camera():
+        """15 images a second: the visitor facing the robot, bowing 30 degrees from bow_from."""
+        while True:
+            pitch = 30.0 * _bump(time.monotonic() - bow_from[0], 0.3, 0.5, 0.8, 0.6) if bow_from else 0.0
+            yield scene_640x480(turned_photo(round(pitch * 2) / 2, 0.0), 1.0, 64, 20)
+            time.sleep(1 / 15)
+
+    def first_done(rec):
+        """The bow starts when the neutral greeting's gesture is done (the window opens then, the voice off)."""
+        if isinstance(rec, R.BoardEvent) and rec.event == "gesture_done" and not bow_from:
+            bow_from.append(time.monotonic())
+    images = LatestImage(camera())
+    log = InteractionLog(tmp_path / "log.jsonl")
+    try:
+        with Simulator("native", scenario=scenario(tmp_path, 9000)) as sim:
+            def make(link):
+                orch = Orchestrator(link, images, None, Catalogue.default(), Perception("blazeface"), log, Settings(),
+                                    echo=lambda s: None)
+                orch.bus.subscribe("bow", first_done, inline=True)
+                return orch
+            orch, _ = run_orchestrator(sim.pty, make, until_left=1, timeout_s=60.0)
+    finally:
+        images.stop()
+        log.close()
+    records = read_log(tmp_path / "log.jsonl")
+    (reply,) = [r for r in records if r["kind"] == "reply"]
+    assert reply["source"] == "gesture" and reply["phrase_id"] == "bow" and reply["culture"], reply
+    (turn,) = [r for r in records if r["kind"] == "second_turn"]
+    assert turn["outcome"] == "matched" and turn["greet_sent"] and turn["culture"] == reply["culture"], turn
+    assert [r["detail"] for r in records if r.get("event") == "gesture_started"][1] == turn["gesture"]
+
+
 def test_only_a_visitor_without_a_usable_badge_is_asked():
     from seagr.greeting.decide import decide
     from seagr.greeting.registry import Attendee
