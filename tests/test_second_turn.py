@@ -133,6 +133,25 @@ def test_a_visitor_who_leaves_ends_the_turn_and_the_next_is_greeted_without_wait
 
 
 @needs_fwsim
+def test_a_board_gone_during_the_window_ends_the_turn_as_link_down(tmp_path):
+    listener = ScriptedListener(("こんにちは", "ja", 0.9), after_s=4.0)
+    path = tmp_path / "walk.txt"
+    path.write_text("0 distance 3900\n300 walk 1400 600\n3500 quit\n", encoding="utf-8")  # gone mid-window
+    log = InteractionLog(tmp_path / "log.jsonl")
+    with Simulator("native", scenario=path) as sim:
+        orch, _ = run_orchestrator(
+            sim.pty, lambda link: Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(),
+                                               echo=lambda s: None, listener=listener),
+            until=lambda o: sum(o.summary.fold.second_turns.values()) >= 1, timeout_s=30.0)
+    assert wait_until(listener.answered.is_set, 10.0)
+    log.close()
+    records = read_log(tmp_path / "log.jsonl")
+    (turn,) = [r for r in records if r["kind"] == "second_turn"]
+    assert turn["outcome"] == "link_down" and not turn["greet_sent"]
+    assert not [r for r in records if r["kind"] == "reply"], "the reply after the link's loss is dropped"
+
+
+@needs_fwsim
 def test_a_bow_seen_in_the_window_is_answered_without_a_microphone(tmp_path):
     """The real tracker (BlazeFace's keypoints) on a camera showing a real photo whose head bows (bow_support's warp)
     once the first greeting's gesture is done: the gesture path alone answers the visitor."""
