@@ -13,10 +13,8 @@ VAD_BLOCK = 16  # frames given to the VAD at once when reading a file (one onnxr
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """WAV..., or --mic; --seconds; the catalogue whose replies are matched."""
+    """WAV..., or --mic (a host setting, session/settings.py); --seconds; the catalogue whose replies are matched."""
     parser.add_argument("wavs", nargs="*", metavar="WAV", help="WAV files to listen to (any rate, any channels)")
-    parser.add_argument("--mic", metavar="N|default",
-                        help="a live microphone (a PortAudio input index, or default; seagr-host doctor lists them)")
     parser.add_argument("--seconds", type=float, metavar="S", help="with --mic: stop after S seconds (default: Ctrl-C)")
     parser.add_argument("--cultures", action="append", default=[], metavar="FILE",
                         help="a user catalogue (as run takes) whose replies are matched; may be repeated")
@@ -27,15 +25,15 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import CliError
     from ..greeting.culture import CatalogueError, load_catalogue
 
-    if bool(args.wavs) == (args.mic is not None):
+    if bool(args.wavs) == (args.mic != "off"):
         raise CliError("give WAV files or --mic N|default" + (", not both" if args.wavs else ""))
-    if args.seconds is not None and (args.seconds <= 0 or args.mic is None):
+    if args.seconds is not None and (args.seconds <= 0 or args.mic == "off"):
         raise CliError("--seconds goes with --mic and must be positive")
     try:
         catalogue = load_catalogue(args.cultures)
     except (CatalogueError, OSError) as exc:
         raise CliError(str(exc)) from None
-    if args.mic is not None:
+    if args.mic != "off":
         return _live(args, catalogue, CliError)
     return _files(args, catalogue)
 

@@ -10,6 +10,7 @@ from typing import Any, Mapping
 
 from .. import _protocol as P
 from ..greeting.decide import DEFAULT_EMOTION_THRESHOLD, FACE_POLICIES
+from ..greeting.replies import REPLY_THRESHOLD
 
 HOST_TIMEOUT_MARGIN_MS = 400  # GREET goes out at least this long before the board gives up and falls back
 MIN_DEADLINE_MS = 150  # below this there is no time to read a badge at all
@@ -23,7 +24,6 @@ VIDEO_END = {"hold": "keep showing its last image: a still image stays in view, 
 LANGUAGE_CODE = r"[A-Za-z]{2,3}([-_][A-Za-z0-9]{2,8})*"  # en, de, pt-BR, zh-Hant
 MIC = r"off|default|[0-9]{1,3}"  # --mic: off, the default input, or a PortAudio device index
 PATH_TEXT = r"[^\x00-\x1f\x7f]*"  # a path as typed: no control characters (whether it exists is checked too)
-DEFAULT_REPLY_THRESHOLD = 0.6  # a reply (spoken or gesture) below this confidence is "unsure": the warm neutral second turn
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,7 @@ class Settings:
                              option="--video-end", commands=("run",), choices=VIDEO_END)
     mic: str = setting("off", "", "the microphone that hears a badge-less visitor's reply to the neutral greeting "
                                   "(the second turn): off, default, or a device index (seagr-host doctor lists them)",
-                       option="--mic", commands=("run",), pattern=MIC, shape="off, default or a device index like 2",
+                       option="--mic", commands=("run", "listen"), pattern=MIC, shape="off, default or a device index like 2",
                        metavar="N|default|off")
     audio: str = setting("", "", "replay the replies from a WAV file (every listening window) or a folder of them "
                                  "(each window the next, in name order) instead of a microphone: rehearsals and tests",
@@ -92,9 +92,10 @@ class Settings:
     reply_window_ms: int = setting(3000, "ms", "after the neutral greeting's phrase ends, listen and watch this long "
                                                "for the visitor's reply", option="--reply-window-ms",
                                    commands=("run", "demo"), minimum=500, maximum=10000, metavar="MS")
-    reply_threshold: float = setting(DEFAULT_REPLY_THRESHOLD, "", "least confidence a reply needs to be answered in "
-                                     "its culture; below it the second turn is the warm neutral phrase",
-                                     option="--reply-threshold", commands=("run", "demo"), minimum=0.0, maximum=1.0,
+    reply_threshold: float = setting(REPLY_THRESHOLD, "", "least confidence a reply needs to be answered in its "
+                                     "culture, else the warm neutral second phrase (default from make bench-listen)",
+                                     option="--reply-threshold", commands=("run", "demo", "listen"), minimum=0.0,
+                                     maximum=1.0,
                                      metavar="P")
 
     @classmethod
