@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import threading
 import time
-from types import SimpleNamespace
 
 import pytest
 from orchestration import run_orchestrator
@@ -14,6 +13,7 @@ from polling import wait_until
 
 from seagr import _protocol as P
 from seagr.greeting.culture import Catalogue
+from seagr.listening.recogniser import Heard
 from seagr.records.log import InteractionLog, read_log
 from seagr.session.orchestrator import Orchestrator
 from seagr.session.settings import Settings
@@ -43,8 +43,8 @@ class ScriptedListener:
                 done(None, "silence", None)
             else:
                 text, language, confidence = reply
-                done(SimpleNamespace(text=text, language=language, language_p=0.9, confidence=confidence,
-                                     speech_ms=600.0, recognise_ms=250.0), "heard", time.monotonic() - 0.02)
+                done(Heard(text=text, language=language, language_p=0.9, confidence=confidence, speech_ms=600.0,
+                           recognise_ms=250.0), "heard", time.monotonic() - 0.02)
             self.answered.set()
         threading.Thread(target=answer, daemon=True).start()
 
@@ -114,7 +114,8 @@ def test_a_reply_not_understood_gets_the_warm_neutral_phrase_and_silence_none(tm
     assert unsure["gesture"] == "verbal" and unsure["phrase"] != "Hello, and welcome"
     assert silence["outcome"] == "silence" and not silence["greet_sent"]
     replies = [r for r in records if r["kind"] == "reply"]
-    assert [r["source"] for r in replies] == ["speech", "none"] and replies[0]["culture"] is None
+    assert [r["culture"] for r in replies] == [None, None] and replies[1]["rule"] == "silence", replies
+    assert "coffee" not in str(replies), "the outcome only, never the transcript"
     done = [r for r in records if r.get("event") == "gesture_done"]
     assert listener.windows[0][2] * 1000.0 >= done[0]["mono_ms"] - 1, "voice off: the window opens at gesture_done"
     assert orch.summary.fold.summary()["second_turns"] == {"unsure": 1, "silence": 1}

@@ -98,8 +98,12 @@ def _demo(args: argparse.Namespace, replies: str) -> int:
     try:
         session = Session("demo", link, inputs, log, images=images, perception=perception, speaker=speaker,
                           hooks=hooks, simulator=args.firmware, board=sim)
-        summary = session.run(until_left=len(scene.visitors), idle_after_s=0.5,
-                              on_up=lambda hello: print(f"demo: link up: {describe_hello(hello)}", flush=True))
+        def up(hello) -> None:
+            """The link is up: say so; with replies to hear, give the board's follow-up window its longest."""
+            print(f"demo: link up: {describe_hello(hello)}", flush=True)
+            if settings.listening:
+                session.orchestrator.spawn(_longest_followup(session.link), "followup-window")
+        summary = session.run(until_left=len(scene.visitors), idle_after_s=0.5, on_up=up)
     except LinkError as exc:
         raise CliError(f"link: {exc}") from None
     finally:
@@ -151,6 +155,15 @@ def _demo(args: argparse.Namespace, replies: str) -> int:
         print("demo: FAILED: no visitor was greeted")
         return 1
     return 0
+
+
+async def _longest_followup(link) -> None:
+    """The simulated board takes a visit's follow-up GREET up to followup_ms's most (30 s) after its first greeting:
+    on a busy two-core machine the recogniser, sharing the cores with perception, may take longer than its default."""
+    from .. import _protocol as P
+    longest = P.CONFIG_SPECS[P.ConfigKey.FOLLOWUP_MS].maximum
+    await link.config_set(P.ConfigKey.FOLLOWUP_MS, 0, longest)
+    print(f"demo: the board takes a follow-up GREET up to {longest / 1000:.0f} s after a visit's first greeting")
 
 
 def _stale_simulator(firmware: str) -> str | None:

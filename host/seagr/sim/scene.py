@@ -232,9 +232,9 @@ def demo_scene(rounds: int = 1, replies: bool = False) -> Scene:
                       Walk(t + 6500, t + 8000, 1400, 3600, i)]
             t += 9500
         elif v.reply:  # stays for the reply, the follow-up greeting and its phrase
-            walks += [Walk(t, t + 2000, 3300, 1400, i), Walk(t + 2000, t + 13000, 1400, 1400, i),
-                      Walk(t + 13000, t + 14500, 1400, 3600, i)]
-            t += 16000
+            walks += [Walk(t, t + 2000, 3300, 1400, i), Walk(t + 2000, t + 16000, 1400, 1400, i),
+                      Walk(t + 16000, t + 17500, 1400, 3600, i)]
+            t += 19000
         else:  # after the greeting this visitor steps too close (0.4 m): the board steps back
             walks += [Walk(t, t + 2000, 3300, 1400, i), Walk(t + 2000, t + 4500, 1400, 1400, i),
                       Walk(t + 4500, t + 5100, 1400, 400, i), Walk(t + 5100, t + 6300, 400, 400, i),
