@@ -224,18 +224,17 @@ def test_listen_refuses_what_it_cannot_use_in_one_line(tmp_path):
 
 
 def test_listen_prints_one_line_per_reply_in_real_espeak_wavs(tmp_path):
-    """End to end with the real recogniser and replies.match_speech (engineer asr's: runs once the branches are
-    merged and `seagr-host models install` has the Whisper model; skipped where listening/recogniser.py is absent)."""
+    """End to end with the real recogniser (Whisper base, installed by make setup) and replies.match_speech."""
     import json
     import shutil
     import wave
 
     import numpy as np
-    pytest.importorskip("seagr.listening.recogniser")
     if shutil.which("espeak-ng") is None:
         pytest.skip("espeak-ng is not installed")
     ja = tmp_path / "ja.wav"
-    subprocess.run(["espeak-ng", "-v", "ja", "-w", str(ja), "こんにちは"], check=True)
+    # word breaks as the demo's reply: espeak-ng's ja voice says ち clearly only between them (Whisper hears こんにきは)
+    subprocess.run(["espeak-ng", "-v", "ja", "-w", str(ja), "こん にち は"], check=True)
     with wave.open(str(ja)) as w:
         mono = np.frombuffer(w.readframes(w.getnframes()), dtype="<i2")
         rate = w.getframerate()

@@ -268,8 +268,8 @@ def test_a_venue_file_sets_the_welcome_back_phrases_and_bad_ones_are_named(tmp_p
     bad.write_text('[welcome_back]\nde = "Hallo\\u0007"\nxx_1 = ""\n', encoding="utf-8")
     with pytest.raises(CatalogueError) as err:
         Catalogue.default().extend(bad)
-    assert f"{bad}: welcome_back.de: control character" in str(err.value)
-    assert f"{bad}: welcome_back.xx_1: must be a non-empty string" in str(err.value)
+    assert f"{bad}:2: welcome_back.de: control character" in str(err.value)
+    assert f"{bad}:3: welcome_back.xx_1: must be a non-empty string" in str(err.value)
 
 
 def session_for(sim: Simulator, bridge: VenueBridge | None, name: str) -> Session:

@@ -297,6 +297,21 @@ def _section_line(path: Path, text: str, section: str) -> str:
     return f"{path}:{lines[0]}" if lines else str(path)
 
 
+def _key_line(path: Path, text: str, section: str, key: str) -> str:
+    """"file:line" of `key = ...` inside a [section] of a TOML file (the header's line when it is not found)."""
+    if path.suffix.lower() != ".toml":
+        return str(path)
+    header = re.compile(r"^\s*\[\s*%s\s*\]" % re.escape(section))
+    entry = re.compile(r"^\s*(?:%s|\"%s\"|'%s')\s*=" % ((re.escape(key),) * 3))
+    inside = False
+    for n, line in enumerate(text.splitlines(), 1):
+        if line.lstrip().startswith("["):
+            inside = bool(header.match(line))
+        elif inside and entry.match(line):
+            return f"{path}:{n}"
+    return _section_line(path, text, section)
+
+
 def _phrase_table(path: Path, text: str, data: dict[str, Any], section: str, base: dict[str, str],
                   errors: list[str]) -> dict[str, str]:
     """A language -> phrase section ([welcome_back], [second_phrase]) applied over base, errors recorded."""
@@ -309,12 +324,13 @@ def _phrase_table(path: Path, text: str, data: dict[str, Any], section: str, bas
         errors.append(f"{where}: must map language codes to phrases")
         return out
     for k, v in table.items():
+        at = f"{_key_line(path, text, section, str(k))}: {section}"
         if not isinstance(v, str) or not v.strip():
-            errors.append(f"{where}.{str(k)[:40]}: must be a non-empty string")
+            errors.append(f"{at}.{str(k)[:40]}: must be a non-empty string")
         elif not _LANGUAGE_TAG.match(k):
-            errors.append(f"{where}: {k[:40]!r} is not a language code like en, ja or pt-BR")
+            errors.append(f"{at}: {k[:40]!r} is not a language code like en, ja or pt-BR")
         elif (bad := text_problem(v)) is not None:
-            errors.append(f"{where}.{k}: {bad} (a phrase is plain text)")
+            errors.append(f"{at}.{k}: {bad} (a phrase is plain text)")
         else:
             out[primary_language(k)] = v.strip()
     return out
