@@ -818,6 +818,10 @@ def test_image_of_an_older_key_set_keeps_its_calibration(sim):
         assert get(sim, key, index) == value, (key, index)
     assert get(sim, K.SLEW_US_PER_PERIOD) == SLEW
     assert sim.servo_us(P.Servo.HEAD) == 1900
+    # firmware 1.1's image (keys 1-14, no followup_ms): its values kept, followup_ms at its default
+    assert not boot_on(sim, older_image(14, {**values, (K.SLEW_US_PER_PERIOD, 0): 20}))
+    assert get(sim, K.D_MIN_MM) == 650 and get(sim, K.SLEW_US_PER_PERIOD) == 20
+    assert get(sim, K.FOLLOWUP_MS) == P.CONFIG_SPECS[K.FOLLOWUP_MS].default
     # the same for only the plain keys (1-7): the servos keep their defaults
     assert not boot_on(sim, older_image(7, {(K.D_MAX_MM, 0): 2500}))
     assert get(sim, K.D_MAX_MM) == 2500 and get(sim, K.SERVO_NEUTRAL_US, P.Servo.HEAD) == 1500

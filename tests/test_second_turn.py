@@ -124,9 +124,9 @@ def test_a_reply_not_understood_gets_the_warm_neutral_phrase_and_silence_none(tm
 @needs_fwsim
 def test_a_visitor_who_leaves_ends_the_turn_and_the_next_is_greeted_without_waiting(tmp_path):
     listener = ScriptedListener(("こんにちは", "ja", 0.9), None, after_s=6.0)
+    # the loop runs on until the late reply has come: it is seen, and dropped
     orch, records = visit(tmp_path, listener, visitors=2, stand_ms=1500, speaker=False,
-                          until=lambda o: sum(o.summary.fold.second_turns.values()) >= 2)
-    assert wait_until(listener.answered.is_set, 10.0)
+                          until=lambda o: sum(o.summary.fold.second_turns.values()) >= 2 and listener.answered.is_set())
     turns = [r for r in records if r["kind"] == "second_turn"]
     assert [t["outcome"] for t in turns] == ["left", "left"] and not any(t["greet_sent"] for t in turns)
     assert not [r for r in records if r["kind"] == "reply"], "a reply after the visit's end is dropped"
@@ -143,13 +143,55 @@ def test_a_board_gone_during_the_window_ends_the_turn_as_link_down(tmp_path):
         orch, _ = run_orchestrator(
             sim.pty, lambda link: Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(),
                                                echo=lambda s: None, listener=listener),
-            until=lambda o: sum(o.summary.fold.second_turns.values()) >= 1, timeout_s=30.0)
-    assert wait_until(listener.answered.is_set, 10.0)
+            until=lambda o: sum(o.summary.fold.second_turns.values()) >= 1 and listener.answered.is_set(),
+            timeout_s=30.0)  # the loop runs on until the late reply has come: it is seen, and dropped
     log.close()
     records = read_log(tmp_path / "log.jsonl")
     (turn,) = [r for r in records if r["kind"] == "second_turn"]
     assert turn["outcome"] == "link_down" and not turn["greet_sent"]
     assert not [r for r in records if r["kind"] == "reply"], "the reply after the link's loss is dropped"
+
+
+@needs_fwsim
+def test_a_visitor_who_comes_too_close_after_the_first_gesture_ends_the_turn(tmp_path):
+    """too_close closes the board's follow-up window: the turn ends so, and no GREET is sent to be NACKed."""
+    listener = ScriptedListener(("こんにちは", "ja", 0.9), after_s=3.0)
+    path = tmp_path / "walk.txt"  # in at 1.4 m, greeted (nod 0.5 s), then steps in to 0.3 m while the reply is heard
+    path.write_text("0 distance 3900\n300 walk 1400 600\n2400 walk 300 200\n6000 walk 3800 500\n"
+                    "6600 distance 3900\n8000 quit\n", encoding="utf-8")
+    log = InteractionLog(tmp_path / "log.jsonl")
+    with Simulator("native", scenario=path) as sim:
+        orch, _ = run_orchestrator(
+            sim.pty, lambda link: Orchestrator(link, None, None, Catalogue.default(), None, log, Settings(),
+                                               echo=lambda s: None, listener=listener),
+            until=lambda o: sum(o.summary.fold.second_turns.values()) >= 1, timeout_s=30.0)
+    assert wait_until(listener.answered.is_set, 10.0)
+    log.close()
+    records = read_log(tmp_path / "log.jsonl")
+    assert [r["event"] for r in records if r["kind"] == "event"].index("gesture_done") < \
+        [r["event"] for r in records if r["kind"] == "event"].index("too_close")
+    (turn,) = [r for r in records if r["kind"] == "second_turn"]
+    assert turn["outcome"] == "too_close" and not turn["greet_sent"]
+    assert orch.summary.greeted == 1
+
+
+def test_a_first_greet_after_the_boards_own_greeting_is_never_sent():
+    """A first GREET decided after the board's fallback (or its host timeout) would be taken as the follow-up."""
+    orch = Orchestrator(None, None, None, Catalogue.default(), None, None, Settings(), echo=None)
+    assert orch._board_greeted_on_its_own(time.monotonic() * 1000.0) is None
+    orch._fallback_ms = time.monotonic() * 1000.0
+    assert "greeted on its own (fallback)" in orch._board_greeted_on_its_own(orch._fallback_ms - 1500.0)
+    assert orch._board_greeted_on_its_own(orch._fallback_ms + 1.0) is None, "an earlier visit's fallback"
+    orch._fallback_ms, orch.host_timeout_ms = float("-inf"), 1500.0
+    assert "past the board's host_timeout_ms" in orch._board_greeted_on_its_own(time.monotonic() * 1000.0 - 1600.0)
+
+
+def test_a_board_window_shorter_than_the_reply_window_is_said_at_link_up():
+    orch = Orchestrator(None, None, None, Catalogue.default(), None, None, Settings(), echo=None,
+                        listener=ScriptedListener())
+    assert orch.turns.possible and orch.turns.window_problem(P.CONFIG_SPECS[P.ConfigKey.FOLLOWUP_MS].default) is None
+    assert "followup_ms 0" in orch.turns.window_problem(0)
+    assert "late replies will be refused" in orch.turns.window_problem(3500)
 
 
 @needs_fwsim

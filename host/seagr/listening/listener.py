@@ -15,6 +15,7 @@ from ..errors import CliError
 from ..records import kinds as R
 from .audio import (FRAME, FRAME_S, REOPEN_BACKOFF_S, SAMPLE_RATE, AudioProblem, Level, MicStream, Ring, portaudio,
                     wav_files)
+from .recogniser import ModelMissing
 from .vad import MAX_UTTERANCE_S, Vad
 
 __all__ = ["Listener", "SAMPLE_RATE", "RING_S", "LEVEL_NOTE_S"]
@@ -147,9 +148,13 @@ class Listener:
         try:
             self._recogniser = self._factory()
             self._vad = Vad()
-        except CliError as exc:  # ModelMissing (asr's) and a VAD whose package is missing
+        except ModelMissing as exc:  # its message names the packages and says the greeting goes on
             self._state = f"failed: model missing: {exc}"
-            self._say("failed", f"model missing: {exc}; greeting goes on (first turn only)")
+            self._say("failed", f"model missing: {exc}")
+            return
+        except CliError as exc:  # the catalogue's languages unknown to Whisper, a VAD whose package is missing
+            self._state = f"failed: {exc}"
+            self._say("failed", f"{exc}; greeting goes on (first turn only)")
             return
         except Exception as exc:  # noqa: BLE001 - a model that will not load: said, the greeting goes on
             log.warning("listener: the recogniser failed to load: %s", exc)

@@ -237,7 +237,9 @@ class SecondTurn(Record):
     kind: ClassVar[str] = "second_turn"
     badge: str | None = None
     outcome: str = "matched"  # matched, unsure, silence, off (no listening), nacked: <reason>, link_down, left;
-    # stopped (STOP or e-stop), aborted (the first gesture cut short: no follow-up), ended (the session ended first)
+    # stopped (STOP or e-stop), aborted (the first gesture cut short: no follow-up), ended (the session ended first),
+    # too_close or fault after the first gesture (either closes the board's follow-up window), late (the reply came
+    # after the board's followup_ms), failed: <error>
     culture: str = ""
     culture_id: int = 0
     gesture: str = ""

@@ -90,7 +90,8 @@ class TerminalLines:
             return [f"{pad} GREET sent {rec.greet_ms:.0f} ms after zone entered, ACK in {rec.rtt_ms:.1f} ms"]
         if isinstance(rec, R.Microphone):
             return [f"microphone {rec.state}: {rec.device or '-'}" + (f" ({rec.reason})" if rec.reason else "")
-                    + ("; greeting goes on (first turn only)" if rec.state in ("lost", "failed") else "")]
+                    + ("; greeting goes on (first turn only)"
+                       if rec.state in ("lost", "failed") and "greeting goes on" not in rec.reason else "")]
         if isinstance(rec, R.ReplyHeard):
             return [f"{at} {reply_text(rec)}"]
         if isinstance(rec, R.SecondTurn):
@@ -139,7 +140,10 @@ class TerminalLines:
 
 SECOND_TURN_WHY = {"silence": "no reply heard", "off": "nothing was listening", "left": "the visitor left first",
                    "stopped": "the robot was stopped", "aborted": "the first greeting was cut short (step back or fault)",
-                   "link_down": "the board's link went down or it reset", "ended": "the session ended first"}
+                   "link_down": "the board's link went down or it reset", "ended": "the session ended first",
+                   "too_close": "the visitor came too close (the board stepped back)",
+                   "fault": "the sonar failed meanwhile",
+                   "late": "the reply came after the board's follow-up window (followup_ms)"}
 
 
 def reply_text(rec: R.ReplyHeard) -> str:

@@ -102,6 +102,8 @@ class Orchestrator:
         self.visits_left = 0  # visitors who left the zone (zone_left events)
         self.left_changed: asyncio.Event | None = None
         self.deadline_ms = float(self.settings.greet_deadline_ms)  # lowered to fit the board's host timeout
+        self.host_timeout_ms: float | None = None  # the board's, read at link up: past it the board greets on its own
+        self._fallback_ms = float("-inf")  # when the last fallback_used arrived (host clock)
         self.tracker: Any = None  # perception's VisitorTracker, fed every camera image by _feed_tracker
         self._tracked: asyncio.Event | None = None  # set (from the tracker's thread) after each analysed image
         self._tracker_stop = threading.Event()
@@ -277,7 +279,16 @@ class Orchestrator:
             return
         fitted = min(float(self.settings.greet_deadline_ms), float(host_timeout_ms - HOST_TIMEOUT_MARGIN_MS))
         self.deadline_ms = max(fitted, float(MIN_DEADLINE_MS))
+        self.host_timeout_ms = float(host_timeout_ms)
         self.publish(R.Deadline(greet_deadline_ms=self.deadline_ms, host_timeout_ms=host_timeout_ms))
+        if self.turns.possible:
+            try:
+                followup_ms = await self.link.config_get(P.ConfigKey.FOLLOWUP_MS)
+            except LinkError:
+                return
+            problem = self.turns.window_problem(followup_ms)
+            if problem is not None:
+                self.publish(R.Notice(source="second turn", message=problem))
 
     def handle(self, ev: LinkEvent) -> None:
         """One item of the link's event stream (the link's callback, on the loop)."""
@@ -309,12 +320,15 @@ class Orchestrator:
                 pass
         self.publish(R.BoardEvent(event=kind_name, detail=detail, gate=gate, distance_mm=be.distance_mm, fw_ms=be.time_ms))
         if kind == P.EventKind.ZONE_ENTERED:
+            self.turns.new_visit()
             late_ms = _now_ms() - ev.host_ms
             self.publish(R.VisitStarted(visit=self.summary.visits, distance_mm=be.distance_mm, late_ms=round(late_ms, 1)))
             if self._greeting is not None and not self._greeting.done():
                 self._next_entry = ev  # taken up when the GREET being decided is sent (if still in time then)
             else:
                 self._take_entry(ev)
+        elif kind == P.EventKind.FALLBACK_USED:
+            self._fallback_ms = ev.host_ms
         elif kind == P.EventKind.GESTURE_STARTED and be.detail in P.GREET_GESTURES:
             self._speak_for(detail)
         elif kind == P.EventKind.ZONE_LEFT:
@@ -404,6 +418,12 @@ class Orchestrator:
                                          culture_id=sel.culture.id, gesture=sel.gesture_name, alpha_q15=aff.alpha_q15,
                                          beta_q15=aff.beta_q15, tone=aff.tone.name.lower()))
                 self.turns.begin(d, attendee)
+        late = self._board_greeted_on_its_own(entered_ms)
+        if late is not None:  # a GREET now would be taken as the visit's follow-up: the board's fallback stands
+            d.outcome = "late"
+            self.publish(R.GreetRefused(error=late))
+            self.summary.decisions.append(d)
+            return d
         try:
             await self.link.greet(sel.culture.id, sel.gesture, aff.alpha_q15, aff.beta_q15, aff.tone, on_answer=answered)
         except NackError as exc:
@@ -414,6 +434,17 @@ class Orchestrator:
             self.publish(R.GreetRefused(error=str(exc)))
         self.summary.decisions.append(d)
         return d
+
+    def _board_greeted_on_its_own(self, entered_ms: float) -> str | None:
+        """Why the first GREET of the visit entered at entered_ms must not be sent (the board's fallback came first,
+        or its host timeout has passed), or None."""
+        now = _now_ms()
+        if self._fallback_ms >= entered_ms:
+            return f"zone entered {now - entered_ms:.0f} ms ago: the board greeted on its own (fallback); GREET not sent"
+        if self.host_timeout_ms is not None and now - entered_ms >= self.host_timeout_ms:
+            return (f"zone entered {now - entered_ms:.0f} ms ago, past the board's host_timeout_ms "
+                    f"({self.host_timeout_ms:.0f} ms): the board greets on its own; GREET not sent")
+        return None
 
     async def _visitor_state(self, entered_ms: float, distance_mm: float | None, deadline_ms: float) -> Any:
         """The tracker's visitor (the face fitting the sonar's distance) once its decision is ready.

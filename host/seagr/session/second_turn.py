@@ -15,7 +15,11 @@ from ..greeting.decide import Decision
 if TYPE_CHECKING:
     from .orchestrator import Orchestrator
 
-STOPPING_EVENTS = {"stopped": "stopped", "estop_open": "stopped", "zone_left": "left"}  # board event -> outcome
+# board event -> outcome: each closes the board's follow-up window (PROTOCOL.md, the follow-up GREET)
+STOPPING_EVENTS = {"stopped": "stopped", "estop_open": "stopped", "zone_left": "left", "too_close": "too_close",
+                   "sensor_fault": "fault"}
+LATE_MARGIN_MS = 100  # a follow-up this close to the end of the board's window is not sent (it would be NACKed)
+RECOGNISE_MARGIN_MS = 2000  # the reply's recognition and the first phrase's length, beyond the window (a warning only)
 NOT_UNDERSTOOD = "not understood"  # how the listener's why begins for utterances without words (a cough): unsure
 WATCH_EVERY_S = 0.05  # how often the gesture watch reads the tracker's newest keypoints
 
@@ -32,7 +36,9 @@ class Turn:
 
     decision: Decision
     phrase_end: asyncio.Future[float]  # monotonic s when the first phrase ended (its Speech, or gesture_done voiceless)
-    first_done: asyncio.Future[None]  # the first greeting's gesture_done: the board takes a follow-up only after it
+    first_done: asyncio.Future[float]  # monotonic s of the first greeting's gesture_done: the board takes a follow-up
+    # only after it, and only for its followup_ms
+    language: str | None = None  # the attendee's preferred language (a registered visitor with no culture), else None
     speech_seen: bool = False  # the first phrase's Speech record has come
     spoken: bool = False  # ... and it was spoken (else its end is the gesture's)
     sending: bool = False  # the follow-up GREET is on the link: its answer decides the outcome, nothing cancels it
@@ -49,18 +55,42 @@ class SecondTurns:
     def __init__(self, orch: Orchestrator, listener: Any = None) -> None:
         self.orch, self.listener = orch, listener
         self.turn: Turn | None = None
+        self.followup_ms: int | None = None  # the board's, read at link up (None: not known; the board decides)
+
+    @property
+    def possible(self) -> bool:
+        """Whether a reply can be heard or seen at all (a listener, or a camera's tracker)."""
+        return self.listener is not None or self.orch.tracker is not None
+
+    def window_problem(self, followup_ms: int) -> str | None:
+        """Why the board's followup_ms is too short for this host's reply window, said once at link up; None if it fits."""
+        self.followup_ms = followup_ms
+        window_ms = self.orch.settings.reply_window_ms
+        if followup_ms == 0:
+            return ("the board takes no follow-up GREET (followup_ms 0): visitors without a badge get the first "
+                    "greeting only; set it with seagr-host calibrate --set followup_ms=8000")
+        if followup_ms < window_ms + RECOGNISE_MARGIN_MS:
+            return (f"the board takes a follow-up GREET only {followup_ms} ms after its first greeting (followup_ms), "
+                    f"less than the reply window {window_ms} ms plus {RECOGNISE_MARGIN_MS} ms to hear it: late replies "
+                    "will be refused; raise it with seagr-host calibrate --set followup_ms=N or shorten --reply-window-ms")
+        return None
 
     def begin(self, decision: Decision, attendee: Any | None) -> None:
         """The first GREET of a visit was ACKed (on the loop): a second turn when the visitor had no usable badge and
         there is a way to hear the reply."""
-        if (self.listener is None and self.orch.tracker is None) or not wants_second_turn(decision, attendee):
+        if not self.possible or not wants_second_turn(decision, attendee):
             return
         if self.turn is not None:  # a visit that never said it ended (no zone_left)
             self._end("left")
         loop = asyncio.get_running_loop()
-        turn = Turn(decision, loop.create_future(), loop.create_future())
+        turn = Turn(decision, loop.create_future(), loop.create_future(), language=getattr(attendee, "preferred_language", None))
         self.turn = turn
         turn.task = self.orch.spawn(self._run(turn), "second-turn")
+
+    def new_visit(self) -> None:
+        """A zone entered (on the loop, before its VisitStarted): a turn still pending belongs to the visit before."""
+        if self.turn is not None:
+            self._end("left")
 
     def see(self, rec: R.Record) -> None:
         """Each record (an inline subscriber of the bus): looked at on the loop once every subscriber has it."""
@@ -87,7 +117,7 @@ class SecondTurns:
                 _resolve(t.phrase_end, time.monotonic())
         elif isinstance(rec, R.BoardEvent):
             if rec.event == "gesture_done" and not t.first_done.done():
-                _resolve(t.first_done, None)
+                _resolve(t.first_done, time.monotonic())
                 if not t.spoken and (t.speech_seen or self.orch.speaker is None):
                     _resolve(t.phrase_end, time.monotonic())
             elif rec.event == "gesture_aborted" and not t.first_done.done():
@@ -107,6 +137,17 @@ class SecondTurns:
         self.orch.publish(R.SecondTurn(badge=t.decision.badge_hash, outcome=outcome))
 
     async def _run(self, t: Turn) -> None:
+        """The turn, whose failure (a bug) still ends it with its one SecondTurn record (and spawn's notice)."""
+        try:
+            await self._turn(t)
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            if self.turn is t:
+                self._finish(t, f"failed: {type(exc).__name__}")
+            raise
+
+    async def _turn(self, t: Turn) -> None:
         """Phrase end -> listening window -> the reply -> the answer -> after the first gesture, the follow-up GREET."""
         from ..greeting.replies import ReplyMatch, answer
         st = self.orch.settings
@@ -124,8 +165,8 @@ class SecondTurns:
                                        confidence=round(float(match.confidence), 3), rule=match.rule,
                                        latency_ms=round((heard_s - end_s) * 1000.0, 1) if end_s is not None else None))
         outcome = "matched" if match.culture is not None else "unsure"
-        sel = answer(self.orch.catalogue, match, st.venue_language)
-        await t.first_done
+        sel = answer(self.orch.catalogue, match, t.language or st.venue_language)
+        done_s = await t.first_done
         second = dataclasses.replace(t.decision, selection=sel)
         aff = second.affect
         record = R.SecondTurn(badge=second.badge_hash, outcome=outcome, culture=sel.culture.key, culture_id=sel.culture.id,
@@ -139,6 +180,9 @@ class SecondTurns:
                 record.reply_end_to_greet_ms = round((sent_s - (end_s if end_s is not None else heard_s)) * 1000.0, 1)
                 self.orch.speak_on_start(second)
                 self._finish(t, outcome, record)
+        if self.followup_ms is not None and (time.monotonic() - done_s) * 1000.0 >= self.followup_ms - LATE_MARGIN_MS:
+            self._finish(t, "late", record)  # the board's follow-up window has closed: a GREET would be NACKed
+            return
         t.sending = True
         try:
             await self.orch.link.greet(sel.culture.id, sel.gesture, aff.alpha_q15, aff.beta_q15, aff.tone,
@@ -179,7 +223,7 @@ class SecondTurns:
         finally:
             for way in ways:
                 way.cancel()
-        return next((r for r in results if r[0] is not None), results[0])
+        return next((r for r in results if r[0] is not None), next((r for r in results if r[1] == "silence"), results[0]))
 
     async def _watch(self, window_start_s: float, window_s: float) -> tuple[Any, str, float | None]:
         """The visitor's face in the tracker's keypoints, for a bow in the window: (its match or None, why, when seen)."""
