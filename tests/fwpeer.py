@@ -132,7 +132,8 @@ class FirmwarePeer:
                                 0, 0, 0, 0, 0, self.duplicates, 0, 0, len(self.greets_run), 0, 0, 0))
         elif isinstance(msg, P.ConfigGet):
             self._answer(fr)
-            self._send(P.Config(msg.key, msg.index, self.config.get((msg.key, msg.index), 0)))
+            spec = P.CONFIG_SPECS.get(msg.key)  # a key never set reads its default, as on a board
+            self._send(P.Config(msg.key, msg.index, self.config.get((msg.key, msg.index), spec.default if spec else 0)))
         elif isinstance(msg, P.ConfigSet):
             self.config[(msg.key, msg.index)] = msg.value
             self._answer(fr)
