@@ -151,8 +151,8 @@ def test_normalise_folds_width_case_accents_and_punctuation_but_keeps_other_scri
     ('[reply_defaults]\nsv = "usa"\n',
      ":1: reply_defaults.sv: no culture lists replies in 'sv' (a reply language like en, or one of bow, namaste, wai, "
      "handshake, wave)"),
-    ('[second_phrase]\nde = ""\n', ":1: second_phrase.de: must be a non-empty string"),
-    ('[second_phrase]\nenglish = "Hi"\n', ":1: second_phrase: 'english' is not a language code like en, ja or pt-BR"),
+    ('[second_phrase]\nde = ""\n', ":2: second_phrase.de: must be a non-empty string"),
+    ('[second_phrase]\nenglish = "Hi"\n', ":2: second_phrase: 'english' is not a language code like en, ja or pt-BR"),
 ])
 def test_bad_reply_data_in_a_user_catalogue_is_file_line_field_problem(tmp_path, body, expected):
     f = tmp_path / "venue.toml"
