@@ -19,6 +19,7 @@ import numpy as np
 
 from perception_support import astronaut_bgr, scene_640x480
 from seagr.perception.faces import BlazeFace
+from seagr.perception.replies import BowWatcher
 
 FPS = 15.0
 BASELINE_S = 1.5  # the images before the reply window opens
@@ -148,3 +149,19 @@ def sequence(movement: Movement, scale: float, seed: int, mirrored: bool = False
         noise = rng.normal(0, 3.0, frame.shape)
         out.append((t, np.clip(frame + noise, 0, 255).astype(np.uint8)))
     return out
+
+
+def watch(tracker, frames) -> tuple[BowWatcher, list]:
+    """A sequence through the real tracker, its visitor's keypoints from the baseline on fed to a BowWatcher whose
+    window opens at BASELINE_S, as the session feeds them: (the watcher, the (t_s, keypoints) seen)."""
+    tracker.reset()
+    track_id = None
+    for t, image in frames:
+        tracker.update(image, now_s=t)
+        if track_id is None and t >= BASELINE_S - 0.5:
+            track_id = tracker.visitor(None, now_s=t).track_id
+    watcher = BowWatcher(BASELINE_S)
+    seen = tracker.keypoints_since(track_id, 0.0)
+    for t, kps in seen:
+        watcher.add(t, kps)
+    return watcher, seen

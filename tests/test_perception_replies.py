@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from bow_support import BASELINE_S, movements, sequence, turned_photo
+from bow_support import BASELINE_S, movements, sequence, turned_photo, watch
 from perception_support import astronaut_bgr, scene_640x480
 from seagr.perception.faces import KEYPOINTS, BlazeFace, follow_face
 from seagr.perception.replies import BOW_RISE, BowWatcher, pitch_index
@@ -20,17 +20,8 @@ def tracker():
 
 def watched(tracker, frames):
     """BowWatcher's result for a sequence fed through the tracker, as the session feeds it."""
-    tracker.reset()
-    track_id = None
-    for t, image in frames:
-        tracker.update(image, now_s=t)
-        if track_id is None and t >= BASELINE_S - 0.5:
-            track_id = tracker.visitor(None, now_s=t).track_id
-    watcher = BowWatcher(BASELINE_S)
-    seen = tracker.keypoints_since(track_id, BASELINE_S - 1.5)
+    watcher, seen = watch(tracker, frames)
     assert len(seen) > 0.9 * sum(t >= BASELINE_S - 1.5 for t, _ in frames)  # the face's keypoints on (nearly) every image
-    for t, kps in seen:
-        watcher.add(t, kps)
     return watcher
 
 

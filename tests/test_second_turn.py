@@ -88,7 +88,8 @@ def test_a_japanese_reply_gets_the_bow_and_the_japanese_phrase(tmp_path):
     assert "text" not in reply and "こんにちは" not in str(reply), "the outcome only, never the transcript"
     (turn,) = [r for r in records if r["kind"] == "second_turn"]
     assert turn["outcome"] == "matched" and turn["greet_sent"] and turn["culture"] == "japan" and turn["gesture"] == "bow"
-    assert 0 < turn["reply_end_to_greet_ms"] < 1000
+    # inside the board's follow-up window (how fast it is on a quiet machine is make bench-listen's to measure)
+    assert 0 < turn["reply_end_to_greet_ms"] < P.CONFIG_SPECS[P.ConfigKey.FOLLOWUP_MS].default
     first = next(r for r in records if r["kind"] == "greet")
     speeches = [r for r in records if r["kind"] == "speech"]
     assert speeches[0]["phrase"] == "Hello, and welcome" and speeches[1]["phrase"] == "こんにちは"

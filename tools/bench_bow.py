@@ -11,24 +11,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))  # bow_support: the warped photo sequences
 
-from bow_support import BASELINE_S, movements, sequence  # noqa: E402
+from bow_support import BASELINE_S, movements, sequence, watch  # noqa: E402
 
-from seagr.perception.replies import BowWatcher, pitch_index  # noqa: E402
+from seagr.perception.replies import pitch_index  # noqa: E402
 from seagr.perception.tracker import VisitorTracker  # noqa: E402
 
 
-def watch(tracker: VisitorTracker, frames) -> tuple[tuple[str, float] | None, int, list[float]]:
+def figures(tracker: VisitorTracker, frames) -> tuple[tuple[str, float] | None, int, list[float]]:
     """(the watcher's result, images with keypoints of the visitor, their pitch indices) for one sequence."""
-    tracker.reset()
-    track_id = None
-    for t, image in frames:
-        tracker.update(image, now_s=t)
-        if track_id is None and t >= BASELINE_S - 0.5:
-            track_id = tracker.visitor(None, now_s=t).track_id
-    watcher = BowWatcher(BASELINE_S)
-    seen = tracker.keypoints_since(track_id, 0.0)
-    for t, kps in seen:
-        watcher.add(t, kps)
+    watcher, seen = watch(tracker, frames)
     return watcher.result(), len(seen), [i for _, k in seen if (i := pitch_index(k)) is not None]
 
 
@@ -46,7 +37,7 @@ def main() -> int:
         for scale in (1.0, 0.7, 0.45):
             for mirrored in (False, True):
                 for seed in range(args.seeds):
-                    result, found, indices = watch(tracker, sequence(m, scale, seed, mirrored))
+                    result, found, indices = figures(tracker, sequence(m, scale, seed, mirrored))
                     r = rows[(m.name, m.bow, scale)]
                     r[0] += 1
                     r[1] += result is not None
